@@ -1,0 +1,1 @@
+"""torchcam3d.cameras (under construction)."""

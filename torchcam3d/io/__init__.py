@@ -1,0 +1,1 @@
+"""torchcam3d.io (under construction)."""

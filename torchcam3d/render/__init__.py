@@ -1,0 +1,1 @@
+"""torchcam3d.render (under construction)."""

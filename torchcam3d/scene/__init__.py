@@ -1,0 +1,1 @@
+"""torchcam3d.scene (under construction)."""

@@ -1,0 +1,1 @@
+"""torchcam3d.viz (under construction)."""
