@@ -30,15 +30,20 @@ def test_small_residuals_are_least_squares(kind):
     s = torch.tensor([0.0, 1e-8, 1e-6], dtype=torch.float64)
     loss = get_loss(kind, 3.0)
     torch.testing.assert_close(loss.rho(s), s, rtol=1e-6, atol=1e-14)
-    torch.testing.assert_close(loss.weight(torch.zeros(1, dtype=torch.float64)),
-                               torch.ones(1, dtype=torch.float64))
+    torch.testing.assert_close(
+        loss.weight(torch.zeros(1, dtype=torch.float64)), torch.ones(1, dtype=torch.float64)
+    )
 
 
 def test_known_values(dtype):
     s = torch.tensor([0.0, 1.0, 4.0, 9.0], dtype=dtype)
-    torch.testing.assert_close(HuberLoss(1.0).rho(s), torch.tensor([0.0, 1.0, 3.0, 5.0], dtype=dtype))
+    torch.testing.assert_close(
+        HuberLoss(1.0).rho(s), torch.tensor([0.0, 1.0, 3.0, 5.0], dtype=dtype)
+    )
     torch.testing.assert_close(CauchyLoss(1.0).weight(s), 1 / (1 + s))
-    torch.testing.assert_close(TukeyLoss(2.0).weight(s), torch.tensor([1.0, 0.5625, 0.0, 0.0], dtype=dtype))
+    torch.testing.assert_close(
+        TukeyLoss(2.0).weight(s), torch.tensor([1.0, 0.5625, 0.0, 0.0], dtype=dtype)
+    )
     torch.testing.assert_close(TukeyLoss(2.0).rho(s)[2:], torch.full((2,), 4.0 / 3.0, dtype=dtype))
     torch.testing.assert_close(L2Loss().rho(s), s)
     assert robust_weights(s, "huber", 1.0).dtype == dtype

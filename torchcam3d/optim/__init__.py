@@ -1,5 +1,6 @@
 """torchcam3d.optim: robust losses and a batched Levenberg-Marquardt / Gauss-Newton solver."""
 
+from .lm import LMConfig, LMReport, LMResult, levenberg_marquardt, retract, tangent_dim
 from .robust import (
     ROBUST_KINDS,
     CauchyLoss,
@@ -13,6 +14,12 @@ from .robust import (
 )
 
 __all__ = [
+    "LMConfig",
+    "LMReport",
+    "LMResult",
+    "levenberg_marquardt",
+    "retract",
+    "tangent_dim",
     "RobustLoss",
     "L2Loss",
     "HuberLoss",

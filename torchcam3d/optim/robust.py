@@ -215,8 +215,9 @@ def get_loss(kind: str | RobustLoss | None, scale: float = 1.0) -> RobustLoss:
     return _LOSSES[key](scale=_check_scale(scale))
 
 
-def robust_weights(residual_sq: torch.Tensor, kind: str | RobustLoss | None = "huber",
-                   scale: float = 1.0) -> torch.Tensor:
+def robust_weights(
+    residual_sq: torch.Tensor, kind: str | RobustLoss | None = "huber", scale: float = 1.0
+) -> torch.Tensor:
     """IRLS weights ``rho'(s)`` for squared residual norms.
 
     Args:
@@ -235,8 +236,9 @@ def robust_weights(residual_sq: torch.Tensor, kind: str | RobustLoss | None = "h
     return get_loss(kind, scale).weight(residual_sq)
 
 
-def robust_rho(residual_sq: torch.Tensor, kind: str | RobustLoss | None = "huber",
-               scale: float = 1.0) -> torch.Tensor:
+def robust_rho(
+    residual_sq: torch.Tensor, kind: str | RobustLoss | None = "huber", scale: float = 1.0
+) -> torch.Tensor:
     """Robust loss values ``rho(s)`` for squared residual norms (see :func:`robust_weights`).
 
     Example:

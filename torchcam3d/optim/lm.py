@@ -1,0 +1,449 @@
+"""Batched Levenberg-Marquardt / Gauss-Newton for many small dense least-squares problems.
+
+The solver minimises, independently for every problem ``b`` of a batch of ``B``,
+
+    cost_b(x) = 0.5 * sum_k rho(||r_bk(x)||^2)
+
+where the residual vector ``r_b (M,)`` is split into ``M / block`` residual blocks ``r_bk``
+(for instance ``block=2`` for pixel reprojection errors) and ``rho`` is a robust loss of
+:mod:`torchcam3d.optim.robust` (plain least squares by default).  Robust losses are handled
+by iteratively reweighted least squares: each step weights block ``k`` with ``rho'(s_k)``.
+
+Parameters are a sequence of *blocks*, each a tensor with the batch as its first dimension.
+Every block lives on a manifold:
+
+* ``"euclidean"``: any shape ``(B, *shape)``, update ``x <- x + delta``;
+* ``"so3"``: rotations ``(B, 3, 3)``, left-multiplicative update ``R <- so3_exp(delta) @ R``;
+* ``"se3"``: transforms ``(B, 4, 4)``, update ``T <- se3_exp(delta) @ T`` with
+  ``delta = (rho, omega)``.
+
+Jacobians are taken with respect to the tangent increments ``delta`` at zero: either supplied
+analytically (``jacobian_fn``) or computed by forward-mode autodiff (:func:`torch.func.jvp`,
+vectorised with :func:`torch.func.vmap` over the tangent basis; the batch is not vmapped, so
+``residual_fn`` may close over batched data tensors).
+
+Damping follows Nielsen (1999) / Madsen, Nielsen & Tingleff, "Methods for non-linear least
+squares problems" (2004), eq. 3.16 and algorithm 3.16: ``mu_0 = tau * max(diag(A))``; on an
+accepted step ``mu *= max(1/3, 1 - (2 rho - 1)^3)``, ``nu = 2``; on a rejected step
+``mu *= nu``, ``nu *= 2``.  The damping matrix is Marquardt's ``diag(A)`` (scale invariant),
+floored for parameters the data do not constrain.
+
+Gradients: with ``implicit_grad=True`` (default), the returned parameters carry gradients
+with respect to whatever ``residual_fn`` closes over, through one Gauss-Newton step taken at
+the (detached) solution: ``x* = x - (J^T W J)^{-1} J^T W r(x)``.  This is the implicit-function
+gradient under the Gauss-Newton approximation of the Hessian (exact for zero-residual
+problems); no gradient flows through the unrolled iterations.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+from torch.func import jvp, vmap
+
+from ..lie import se3_exp, so3_exp
+from .robust import RobustLoss, get_loss
+
+__all__ = ["LMConfig", "LMReport", "LMResult", "levenberg_marquardt", "retract", "tangent_dim"]
+
+MANIFOLDS = ("euclidean", "so3", "se3")
+
+
+@dataclass(frozen=True)
+class LMConfig:
+    """Options of :func:`levenberg_marquardt`.
+
+    Attributes:
+        method: ``"lm"`` (damped, step acceptance) or ``"gn"`` (undamped Gauss-Newton, every
+            step accepted).
+        max_iterations: maximum number of accepted + rejected steps.
+        ftol: stop when the relative cost decrease of an accepted step is below ``ftol``.
+        xtol: stop when ``||delta|| <= xtol * (||x|| + xtol)`` (tangent norm).
+        gtol: stop when ``max |J^T W r| <= gtol``.
+        tau: initial damping ``mu_0 = tau * max(diag(J^T W J))``.
+        loss: robust loss name ("l2", "huber", "cauchy", "tukey") or a ``RobustLoss``.
+        loss_scale: robust loss scale (residual units, e.g. pixels).
+        block: size of a residual block (the robust loss acts on ``||r_k||^2`` per block).
+        implicit_grad: attach implicit-function gradients to the solution (see module doc).
+    """
+
+    method: str = "lm"
+    max_iterations: int = 100
+    ftol: float = 1e-12
+    xtol: float = 1e-12
+    gtol: float = 1e-12
+    tau: float = 1e-4
+    loss: str | RobustLoss | None = None
+    loss_scale: float = 1.0
+    block: int = 1
+    implicit_grad: bool = True
+
+    def __post_init__(self) -> None:
+        if self.method not in ("lm", "gn"):
+            raise ValueError(f"method must be 'lm' or 'gn', got {self.method!r}")
+        if int(self.max_iterations) < 0:
+            raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
+        if int(self.block) < 1:
+            raise ValueError(f"block must be >= 1, got {self.block}")
+        get_loss(self.loss, self.loss_scale)
+
+
+@dataclass
+class LMReport:
+    """Convergence report.
+
+    Attributes:
+        cost_history: list of ``(B,)`` tensors, the robust cost after initialisation and after
+            every iteration (rejected steps repeat the previous cost).
+        iterations: number of iterations run.
+        reason: why the loop stopped, for the whole batch (``"gradient"``, ``"step"``,
+            ``"cost"``, ``"max_iterations"``, ``"no_parameters"``).
+        converged: ``(B,)`` bool, which problems met a convergence test.
+        reasons: per-problem stop reason (list of ``B`` strings).
+        initial_cost, final_cost: ``(B,)``.
+    """
+
+    cost_history: list[torch.Tensor] = field(default_factory=list)
+    iterations: int = 0
+    reason: str = ""
+    converged: torch.Tensor | None = None
+    reasons: list[str] = field(default_factory=list)
+    initial_cost: torch.Tensor | None = None
+    final_cost: torch.Tensor | None = None
+
+
+@dataclass
+class LMResult:
+    """Result of :func:`levenberg_marquardt`: ``params`` (list of blocks) first, then ``report``."""
+
+    params: list[torch.Tensor]
+    report: LMReport
+
+
+def tangent_dim(block: torch.Tensor, manifold: str) -> int:
+    """Tangent dimension of one parameter block ``(B, *shape)`` on ``manifold``."""
+    if manifold == "so3":
+        return 3
+    if manifold == "se3":
+        return 6
+    return int(math.prod(block.shape[1:]))
+
+
+def retract(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Tensor:
+    """Apply a tangent increment ``delta (B, d)`` to a block ``(B, *shape)``.
+
+    Example:
+        >>> R = torch.eye(3, dtype=torch.float64)[None]
+        >>> retract(R, torch.tensor([[0.0, 0.0, 0.1]], dtype=torch.float64), "so3").shape
+        torch.Size([1, 3, 3])
+    """
+    if manifold == "so3":
+        return so3_exp(delta) @ block
+    if manifold == "se3":
+        return se3_exp(delta) @ block
+    return block + delta.reshape(block.shape)
+
+
+def _check_inputs(params, manifolds, fixed):
+    if isinstance(params, torch.Tensor):
+        raise TypeError("params must be a sequence of tensors (parameter blocks), e.g. [x]")
+    params = list(params)
+    if not params:
+        raise ValueError("params must contain at least one parameter block")
+    B = params[0].shape[0] if params[0].dim() > 0 else None
+    for i, p in enumerate(params):
+        if not isinstance(p, torch.Tensor) or not p.is_floating_point():
+            raise TypeError(f"params[{i}] must be a floating-point tensor")
+        if p.dim() < 1 or p.shape[0] != B:
+            raise ValueError(
+                f"params[{i}] must have the batch size {B} as first dimension, got {tuple(p.shape)}"
+            )
+        if p.dtype != params[0].dtype or p.device != params[0].device:
+            raise ValueError(
+                f"params[{i}] has dtype/device {p.dtype}/{p.device}, expected "
+                f"{params[0].dtype}/{params[0].device}"
+            )
+        if not bool(torch.isfinite(p).all()):
+            raise ValueError(f"params[{i}] contains non-finite values")
+    manifolds = ["euclidean"] * len(params) if manifolds is None else list(manifolds)
+    if len(manifolds) != len(params):
+        raise ValueError(
+            f"manifolds has {len(manifolds)} entries for {len(params)} parameter blocks"
+        )
+    for i, (p, m) in enumerate(zip(params, manifolds, strict=True)):
+        if m not in MANIFOLDS:
+            raise ValueError(f"manifolds[{i}] = {m!r}; expected one of {MANIFOLDS}")
+        if m == "so3" and tuple(p.shape[1:]) != (3, 3):
+            raise ValueError(
+                f"params[{i}] on 'so3' must have shape (B, 3, 3), got {tuple(p.shape)}"
+            )
+        if m == "se3" and tuple(p.shape[1:]) != (4, 4):
+            raise ValueError(
+                f"params[{i}] on 'se3' must have shape (B, 4, 4), got {tuple(p.shape)}"
+            )
+    fixed = set(int(i) for i in fixed)
+    bad = [i for i in fixed if not 0 <= i < len(params)]
+    if bad:
+        raise ValueError(f"fixed block indices {bad} out of range for {len(params)} blocks")
+    return params, manifolds, fixed
+
+
+class _Problem:
+    """Holds the free blocks and evaluates residuals / Jacobians in tangent coordinates."""
+
+    def __init__(self, residual_fn, jacobian_fn, params, manifolds, fixed):
+        self.residual_fn, self.jacobian_fn = residual_fn, jacobian_fn
+        self.manifolds = manifolds
+        self.free = [i for i in range(len(params)) if i not in fixed]
+        self.dims = [tangent_dim(params[i], manifolds[i]) for i in self.free]
+        self.D = sum(self.dims)
+
+    def apply(self, params, delta):
+        out = list(params)
+        off = 0
+        for i, d in zip(self.free, self.dims, strict=True):
+            out[i] = retract(params[i], delta[:, off : off + d], self.manifolds[i])
+            off += d
+        return out
+
+    def residuals(self, params):
+        r = self.residual_fn(*params)
+        if r.dim() != 2 or r.shape[0] != params[0].shape[0]:
+            raise ValueError(
+                f"residual_fn must return (B, M) with B = {params[0].shape[0]}, "
+                f"got {tuple(r.shape)}"
+            )
+        return r
+
+    def jacobian(self, params, r):
+        B = params[0].shape[0]
+        if self.jacobian_fn is not None:
+            jac = self.jacobian_fn(*params)
+            cols = [jac[i] for i in self.free]
+            return torch.cat(cols, dim=-1)
+        zero = torch.zeros(B, self.D, dtype=r.dtype, device=r.device)
+        eye = torch.eye(self.D, dtype=r.dtype, device=r.device)
+
+        def g(delta):
+            return self.residual_fn(*self.apply(params, delta))
+
+        def column(e):
+            return jvp(g, (zero,), (e.expand(B, self.D),))[1]
+
+        cols = vmap(column)(eye)  # (D, B, M)
+        return cols.permute(1, 2, 0)
+
+
+def _robust_cost_weights(r, loss, block):
+    B, M = r.shape
+    if M % block:
+        raise ValueError(
+            f"residual length {M} is not a multiple of the residual block size {block}"
+        )
+    s = (r * r).reshape(B, M // block, block).sum(-1)
+    cost = 0.5 * loss.rho(s).sum(-1)
+    w = loss.weight(s).repeat_interleave(block, dim=-1)  # (B, M)
+    return cost, w
+
+
+def _normal_equations(J, r, w):
+    Jw = J * w.unsqueeze(-1)
+    A = Jw.transpose(-1, -2) @ J  # (B, D, D)
+    g = (Jw.transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)  # (B, D)
+    return A, g
+
+
+def _solve_damped(A, g, mu):
+    diag = torch.diagonal(A, dim1=-2, dim2=-1)
+    floor = diag.amax(-1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny) * 1e-9
+    scale = torch.maximum(diag, floor)
+    Ad = A + torch.diag_embed(mu.unsqueeze(-1) * scale)
+    L, info = torch.linalg.cholesky_ex(Ad)
+    ok = info == 0
+    step = torch.cholesky_solve(-g.unsqueeze(-1), L).squeeze(-1)
+    if not bool(ok.all()):
+        alt = torch.linalg.lstsq(Ad, -g.unsqueeze(-1)).solution.squeeze(-1)
+        step = torch.where(ok.unsqueeze(-1), step, alt)
+    return step
+
+
+def _tangent_norm(params, prob):
+    total = 0.0
+    for i in prob.free:
+        total = total + params[i].reshape(params[i].shape[0], -1).pow(2).sum(-1)
+    return torch.sqrt(total)
+
+
+def levenberg_marquardt(
+    residual_fn: Callable[..., torch.Tensor],
+    params: Sequence[torch.Tensor],
+    *,
+    manifolds: Sequence[str] | None = None,
+    fixed: Sequence[int] = (),
+    jacobian_fn: Callable[..., Sequence[torch.Tensor]] | None = None,
+    config: LMConfig | None = None,
+) -> LMResult:
+    """Minimise ``0.5 * sum rho(||r||^2)`` for a batch of small problems.
+
+    Args:
+        residual_fn: ``residual_fn(*blocks) -> (B, M)`` residuals for blocks shaped like
+            ``params``.  Must be built from torch operations (it is differentiated with
+            forward-mode autodiff unless ``jacobian_fn`` is given); it may close over batched
+            data tensors.
+        params: initial parameter blocks, each ``(B, *shape)``.
+        manifolds: per-block manifold ("euclidean", "so3", "se3"); default all euclidean.
+        fixed: indices of blocks held fixed.
+        jacobian_fn: optional analytic Jacobian ``jacobian_fn(*blocks) -> list`` with one
+            ``(B, M, d_i)`` tensor per block (tangent coordinates, left perturbation for
+            so3/se3); entries of fixed blocks are ignored (may be ``None``).
+        config: :class:`LMConfig` (defaults if ``None``).
+
+    Returns:
+        :class:`LMResult` with the optimised ``params`` and a :class:`LMReport`.
+
+    Raises:
+        ValueError / TypeError: inconsistent blocks, manifolds or residual shapes.
+
+    Example:
+        >>> t = torch.linspace(0, 1, 20, dtype=torch.float64)
+        >>> y = 2.0 * torch.exp(-1.5 * t)
+        >>> fn = lambda p: p[:, :1] * torch.exp(p[:, 1:] * t) - y
+        >>> res = levenberg_marquardt(fn, [torch.tensor([[1.0, 0.0]], dtype=torch.float64)])
+        >>> [round(v, 6) for v in res.params[0][0].tolist()], res.report.reason
+        ([2.0, -1.5], 'gradient')
+    """
+    cfg = config or LMConfig()
+    params, manifolds, fixed = _check_inputs(params, manifolds, fixed)
+    params = [p.detach() for p in params]
+    prob = _Problem(residual_fn, jacobian_fn, params, manifolds, fixed)
+    loss = get_loss(cfg.loss, cfg.loss_scale)
+    B = params[0].shape[0]
+    dev, dt = params[0].device, params[0].dtype
+    report = LMReport()
+    with torch.no_grad():
+        r = prob.residuals(params)
+        if not bool(torch.isfinite(r).all()):
+            raise ValueError("residual_fn returned non-finite residuals at the initial parameters")
+        cost, w = _robust_cost_weights(r, loss, cfg.block)
+    report.initial_cost = cost.clone()
+    report.cost_history.append(cost.clone())
+    if prob.D == 0:
+        report.reason, report.converged = (
+            "no_parameters",
+            torch.ones(B, dtype=torch.bool, device=dev),
+        )
+        report.reasons, report.final_cost = ["no_parameters"] * B, cost
+        return LMResult(params, report)
+    active = torch.ones(B, dtype=torch.bool, device=dev)
+    reasons = ["max_iterations"] * B
+    nu = torch.full((B,), 2.0, dtype=dt, device=dev)
+    mu = None
+    need_jac = True
+    it = 0
+    for it in range(1, cfg.max_iterations + 1):  # noqa: B007 - ``it`` is reported
+        with torch.no_grad():
+            if need_jac:
+                J = prob.jacobian(params, r).detach()
+                A, g = _normal_equations(J, r, w)
+                if mu is None:
+                    mu = cfg.tau * torch.diagonal(A, dim1=-2, dim2=-1).amax(-1)
+                gmax = g.abs().amax(-1)
+                done = active & (gmax <= cfg.gtol)
+                _mark(done, "gradient", active, reasons)
+                if not bool(active.any()):
+                    it -= 1
+                    break
+            lam = mu if cfg.method == "lm" else torch.zeros_like(mu)
+            step = _solve_damped(A, g, lam)
+            step = torch.where(active.unsqueeze(-1), step, torch.zeros_like(step))
+            new_params = prob.apply(params, step)
+            r_new = prob.residuals(new_params)
+            finite = torch.isfinite(r_new).all(-1)
+            r_new = torch.where(finite.unsqueeze(-1), r_new, r)
+            cost_new, w_new = _robust_cost_weights(r_new, loss, cfg.block)
+            predicted = -(step * g).sum(-1) - 0.5 * (
+                step * (A @ step.unsqueeze(-1)).squeeze(-1)
+            ).sum(-1)
+            gain = (cost - cost_new) / torch.where(
+                predicted > 0, predicted, torch.ones_like(predicted)
+            )
+            accept = active & finite & (cost_new <= cost) & ((predicted > 0) | (cost_new < cost))
+            if cfg.method == "gn":
+                accept = active & finite
+            # Nielsen damping update
+            factor = torch.clamp(1.0 - (2.0 * gain - 1.0) ** 3, min=1.0 / 3.0)
+            mu = torch.where(accept, mu * factor, torch.where(active, mu * nu, mu))
+            nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2.0, nu))
+            params = [
+                torch.where(_bmask(accept, p), np_, p)
+                for p, np_ in zip(params, new_params, strict=True)
+            ]
+            rel_dec = (cost - cost_new) / cost.clamp_min(torch.finfo(dt).tiny)
+            r = torch.where(accept.unsqueeze(-1), r_new, r)
+            w = torch.where(accept.unsqueeze(-1), w_new, w)
+            cost = torch.where(accept, cost_new, cost)
+            report.cost_history.append(cost.clone())
+            xnorm = _tangent_norm(params, prob)
+            small_step = active & (step.norm(dim=-1) <= cfg.xtol * (xnorm + cfg.xtol))
+            _mark(small_step, "step", active, reasons)
+            small_cost = active & accept & (rel_dec.abs() <= cfg.ftol)
+            _mark(small_cost, "cost", active, reasons)
+            zero_cost = active & (cost <= torch.finfo(dt).tiny)
+            _mark(zero_cost, "cost", active, reasons)
+            need_jac = bool(accept.any())
+            if not bool(active.any()):
+                break
+    report.iterations = it
+    report.converged = torch.tensor([x != "max_iterations" for x in reasons], device=dev)
+    report.reasons = reasons
+    report.reason = _summary(reasons)
+    if cfg.implicit_grad:
+        params, cost = _attach_gradients(prob, params, loss, cfg.block, cost)
+    report.final_cost = cost.detach()
+    return LMResult(params, report)
+
+
+def _bmask(mask, p):
+    return mask.reshape((-1,) + (1,) * (p.dim() - 1))
+
+
+def _mark(mask, why, active, reasons):
+    if bool(mask.any()):
+        for b in torch.nonzero(mask).flatten().tolist():
+            reasons[b] = why
+        active &= ~mask
+
+
+def _summary(reasons):
+    uniq = sorted(set(reasons))
+    if len(uniq) == 1:
+        return uniq[0]
+    if "max_iterations" in uniq:
+        return "max_iterations"
+    return "+".join(uniq)
+
+
+def _attach_gradients(prob, params, loss, block, cost):
+    """One differentiable Gauss-Newton step at the detached solution (implicit gradients)."""
+    if not torch.is_grad_enabled():
+        return params, cost
+    with torch.enable_grad():
+        r = prob.residuals(params)
+        if not r.requires_grad:
+            return params, cost
+        with torch.no_grad():
+            J = prob.jacobian(params, r.detach())
+            _, w = _robust_cost_weights(r.detach(), loss, block)
+        A, _ = _normal_equations(J, r.detach(), w)
+        g = ((J * w.unsqueeze(-1)).transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)
+        diag = torch.diagonal(A, dim1=-2, dim2=-1)
+        tiny = diag.amax(-1, keepdim=True) * 1e-12
+        A = A + torch.diag_embed(tiny.expand_as(diag))
+        step = -torch.linalg.solve(A, g)
+        step = step - step.detach()  # value zero, gradient of the implicit step
+        out = prob.apply(params, step)
+        out = [o if i in prob.free else params[i] for i, o in enumerate(out)]
+    return out, cost
