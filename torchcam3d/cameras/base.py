@@ -1,0 +1,617 @@
+"""Common base class of the learnable camera modules (DESIGN.md section 3).
+
+A camera module holds a batch of ``N`` cameras sharing one image size.  Initial values are
+buffers; the learnable parts are zero-initialised :class:`torch.nn.Parameter` residuals:
+
+=================  ===============  =====================================================
+parameter          shape            meaning
+=================  ===============  =====================================================
+``delta``          ``(N, 6)``       se(3) ``(rho, omega)``;
+                                    ``cam_from_world = se3_exp(delta) @ init_cam_from_world``
+``dlog_focal``     ``(N, 2)``       ``(fx, fy) = init_focal * exp(dlog_focal)``; ``(N, 1)``
+                                    with ``shared_focal=True`` (one factor for fx and fy)
+``dprincipal``     ``(N, 2)``       ``(cx, cy) = init_principal + dprincipal``
+``ddistortion``    ``(N, D)``       ``distortion = init_distortion + ddistortion``
+=================  ===============  =====================================================
+
+``learn_pose``/``learn_intrinsics``/``learn_distortion`` set ``requires_grad`` of the matching
+residuals (:meth:`CameraBase.set_learnable` changes them later).  ``se3_exp(0)`` is exactly the
+identity and ``exp(0) = 1``, so a fresh module reproduces its inputs bit for bit.
+"""
+
+from __future__ import annotations
+
+import operator
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+from .._checks import (
+    ShapeError,
+    check_finite,
+    check_floating,
+    check_positive,
+    check_same_device_dtype,
+    check_shape,
+)
+from ..lie import se3_exp, se3_inverse
+
+__all__ = ["CameraBase", "concat_cameras"]
+
+_ROTATION_TOL = 1e-4
+
+
+def _batched(x: torch.Tensor, core: tuple[int, ...], name: str) -> tuple[torch.Tensor, int | None]:
+    """Accept ``core`` or ``(N, *core)``; return ``(N, *core)`` and N (None when unbatched)."""
+    if x.dim() == len(core):
+        check_shape(x, core, name)
+        return x.unsqueeze(0), None
+    check_shape(x, ("N", *core), name)
+    return x, x.shape[0]
+
+
+def _check_image_size(value: Any, name: str) -> int:
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        value = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name} must be a positive int (pixels), got {value!r}") from None
+    if value <= 0:
+        raise ValueError(f"{name} must be a positive int (pixels), got {value}")
+    return value
+
+
+def _validate_K(K: torch.Tensor) -> None:
+    check_floating(K, "K")
+    check_finite(K, "K")
+    check_positive(K[..., 0, 0], "focal length fx = K[..., 0, 0]")
+    check_positive(K[..., 1, 1], "focal length fy = K[..., 1, 1]")
+    if bool((K[..., 0, 1] != 0).any()):
+        raise ValueError("K has a non-zero skew K[..., 0, 1]; skewed pixels are not supported")
+    bottom = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
+    if bool((K[..., 1, 0] != 0).any()) or not bool((K[..., 2, :] == bottom).all()):
+        raise ValueError("K must have the form [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
+
+
+def _validate_pose(T: torch.Tensor) -> None:
+    check_finite(T, "cam_from_world")
+    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
+    if not bool((T[..., 3, :] == bottom).all()):
+        raise ValueError("cam_from_world must have the last row [0, 0, 0, 1]")
+    R = T[..., :3, :3].detach()
+    eye = torch.eye(3, dtype=T.dtype, device=T.device)
+    err = (R @ R.transpose(-1, -2) - eye).abs().amax()
+    if float(err) > _ROTATION_TOL or bool((torch.linalg.det(R) <= 0).any()):
+        raise ValueError(
+            "cam_from_world[..., :3, :3] must be a rotation (orthonormal, det +1) to "
+            f"{_ROTATION_TOL}; "
+            f"max |R R^T - I| = {float(err):.3g}"
+        )
+
+
+class CameraBase(nn.Module):
+    """Batch of ``N`` cameras with one image size; learnable residuals as in the module docstring.
+
+    Subclasses implement ``_project_cam``, ``_unproject_cam`` and ``_rays_cam`` and set
+    ``model`` (a name) and ``distortion_sizes`` (accepted numbers of coefficients; empty for a
+    model without distortion).
+
+    Args:
+        K: ``(3, 3)`` or ``(N, 3, 3)`` intrinsics ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` in
+            pixels, torchcam3d pixel convention (origin at the top-left image corner).
+        cam_from_world: ``(4, 4)`` or ``(N, 4, 4)`` world -> camera (OpenCV camera frame);
+            identity if ``None``.
+        height, width: image size in pixels (keywords).
+        distortion: ``None``, ``(D,)`` or ``(N, D)`` coefficients of the model.
+        learn_pose, learn_intrinsics, learn_distortion: ``requires_grad`` of the residuals.
+        shared_focal: learn one log-focal residual for fx and fy (keeps their ratio).
+
+    Raises:
+        ShapeError: wrong shapes or inconsistent N.
+        ValueError: non-finite values, non-positive focal or image size, a non-rotation,
+            mismatched dtype/device.
+    """
+
+    model: str = "base"
+    distortion_sizes: tuple[int, ...] = ()
+
+    def __init__(
+        self,
+        K: torch.Tensor,
+        cam_from_world: torch.Tensor | None = None,
+        *,
+        height: int,
+        width: int,
+        distortion: torch.Tensor | None = None,
+        learn_pose: bool = False,
+        learn_intrinsics: bool = False,
+        learn_distortion: bool = False,
+        shared_focal: bool = False,
+    ) -> None:
+        super().__init__()
+        self.height = _check_image_size(height, "height")
+        self.width = _check_image_size(width, "width")
+        K, n_k = _batched(K, (3, 3), "K")
+        _validate_K(K)
+        if cam_from_world is None:
+            cam_from_world = torch.eye(4, dtype=K.dtype, device=K.device)
+        T, n_t = _batched(cam_from_world, (4, 4), "cam_from_world")
+        check_same_device_dtype(("K", K), ("cam_from_world", T))
+        _validate_pose(T)
+        sizes = {"K": n_k, "cam_from_world": n_t}
+        if distortion is not None:
+            distortion, sizes["distortion"] = self._check_distortion(distortion, K)
+        elif self.model == "fisheye":
+            raise ShapeError(
+                "FisheyeCamera needs distortion (k1, k2, k3, k4) of shape (4,) or (N, 4)"
+            )
+        n = self._batch_size(sizes)
+        self.shared_focal = bool(shared_focal)
+        self.register_buffer("init_cam_from_world", T.expand(n, 4, 4).clone())
+        self.register_buffer(
+            "init_focal", torch.stack((K[:, 0, 0], K[:, 1, 1]), -1).expand(n, 2).clone()
+        )
+        self.register_buffer(
+            "init_principal", torch.stack((K[:, 0, 2], K[:, 1, 2]), -1).expand(n, 2).clone()
+        )
+        like = dict(dtype=K.dtype, device=K.device)
+        self.delta = nn.Parameter(torch.zeros(n, 6, **like))
+        self.dlog_focal = nn.Parameter(torch.zeros(n, 1 if shared_focal else 2, **like))
+        self.dprincipal = nn.Parameter(torch.zeros(n, 2, **like))
+        if distortion is None:
+            self.register_buffer("init_distortion", None)
+            self.register_parameter("ddistortion", None)
+        else:
+            D = distortion.shape[-1]
+            self.register_buffer("init_distortion", distortion.expand(n, D).clone())
+            self.ddistortion = nn.Parameter(torch.zeros(n, D, **like))
+        self.set_learnable(
+            pose=learn_pose, intrinsics=learn_intrinsics, distortion=learn_distortion
+        )
+
+    # ------------------------------------------------------------------ construction helpers
+
+    def _check_distortion(
+        self, distortion: torch.Tensor, K: torch.Tensor
+    ) -> tuple[torch.Tensor, int | None]:
+        if not self.distortion_sizes:
+            raise ValueError(f"{type(self).__name__} has no distortion model; pass distortion=None")
+        if not isinstance(distortion, torch.Tensor) or distortion.dim() not in (1, 2):
+            got = (
+                tuple(distortion.shape)
+                if isinstance(distortion, torch.Tensor)
+                else type(distortion).__name__
+            )
+            raise ShapeError(f"distortion must have shape (D,) or (N, D), got {got}")
+        if distortion.shape[-1] not in self.distortion_sizes:
+            raise ShapeError(
+                f"distortion for {type(self).__name__} must have D in {self.distortion_sizes} "
+                f"coefficients, got shape {tuple(distortion.shape)}"
+            )
+        check_same_device_dtype(("K", K), ("distortion", distortion))
+        check_finite(distortion, "distortion")
+        if distortion.dim() == 1:
+            return distortion.unsqueeze(0), None
+        return distortion, distortion.shape[0]
+
+    @staticmethod
+    def _batch_size(sizes: dict[str, int | None]) -> int:
+        given = {k: v for k, v in sizes.items() if v is not None}
+        if len(set(given.values())) > 1:
+            detail = ", ".join(f"{k}: N={v}" for k, v in given.items())
+            raise ShapeError(f"inconsistent camera batch sizes ({detail})")
+        return next(iter(given.values()), 1)
+
+    def _like(self, K, cam_from_world, distortion) -> CameraBase:
+        """A new camera of this class with the same image size and focal sharing."""
+        return type(self)(
+            K=K,
+            cam_from_world=cam_from_world,
+            height=self.height,
+            width=self.width,
+            distortion=distortion,
+            shared_focal=self.shared_focal,
+        )
+
+    # ------------------------------------------------------------------ learnable switches
+
+    def set_learnable(
+        self,
+        *,
+        pose: bool | None = None,
+        intrinsics: bool | None = None,
+        distortion: bool | None = None,
+    ) -> CameraBase:
+        """Switch parameter groups on/off (``requires_grad``); ``None`` leaves a group as it is.
+
+        Returns ``self`` so it can be chained.
+
+        Raises:
+            ValueError: ``distortion=True`` on a camera without distortion coefficients.
+        """
+        if pose is not None:
+            self.delta.requires_grad_(bool(pose))
+        if intrinsics is not None:
+            self.dlog_focal.requires_grad_(bool(intrinsics))
+            self.dprincipal.requires_grad_(bool(intrinsics))
+        if distortion is not None:
+            if self.ddistortion is None:
+                if distortion:
+                    raise ValueError(
+                        f"learn_distortion=True but this {type(self).__name__} has no distortion"
+                    )
+            else:
+                self.ddistortion.requires_grad_(bool(distortion))
+        return self
+
+    @property
+    def learn_pose(self) -> bool:
+        return self.delta.requires_grad
+
+    @property
+    def learn_intrinsics(self) -> bool:
+        return self.dlog_focal.requires_grad
+
+    @property
+    def learn_distortion(self) -> bool:
+        return self.ddistortion is not None and self.ddistortion.requires_grad
+
+    # ------------------------------------------------------------------ current values
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.init_focal.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.init_focal.device
+
+    @property
+    def focal(self) -> torch.Tensor:
+        """``(N, 2)`` ``(fx, fy)`` in pixels."""
+        return self.init_focal * torch.exp(self.dlog_focal)
+
+    @property
+    def principal_point(self) -> torch.Tensor:
+        """``(N, 2)`` ``(cx, cy)`` in pixels (torchcam3d convention, corner origin)."""
+        return self.init_principal + self.dprincipal
+
+    @property
+    def intrinsics(self) -> torch.Tensor:
+        """``(N, 4)`` packed ``(fx, fy, cx, cy)`` as used by the functional core."""
+        return torch.cat((self.focal, self.principal_point), dim=-1)
+
+    @property
+    def fx(self) -> torch.Tensor:
+        return self.focal[:, 0]
+
+    @property
+    def fy(self) -> torch.Tensor:
+        return self.focal[:, 1]
+
+    @property
+    def cx(self) -> torch.Tensor:
+        return self.principal_point[:, 0]
+
+    @property
+    def cy(self) -> torch.Tensor:
+        return self.principal_point[:, 1]
+
+    @property
+    def K(self) -> torch.Tensor:
+        """``(N, 3, 3)`` intrinsic matrices."""
+        fx, fy = self.focal.unbind(-1)
+        cx, cy = self.principal_point.unbind(-1)
+        o, one = torch.zeros_like(fx), torch.ones_like(fx)
+        return torch.stack((fx, o, cx, o, fy, cy, o, o, one), dim=-1).unflatten(-1, (3, 3))
+
+    @property
+    def distortion(self) -> torch.Tensor | None:
+        """``(N, D)`` distortion coefficients (OpenCV order) or ``None``."""
+        if self.init_distortion is None:
+            return None
+        return self.init_distortion + self.ddistortion
+
+    @property
+    def cam_from_world(self) -> torch.Tensor:
+        """``(N, 4, 4)`` world -> camera, ``se3_exp(delta) @ init_cam_from_world``."""
+        return se3_exp(self.delta) @ self.init_cam_from_world
+
+    @property
+    def world_from_cam(self) -> torch.Tensor:
+        """``(N, 4, 4)`` camera -> world (exact rigid inverse)."""
+        return se3_inverse(self.cam_from_world)
+
+    @property
+    def centers(self) -> torch.Tensor:
+        """``(N, 3)`` camera centres in world coordinates (``-R^T t``)."""
+        T = self.cam_from_world
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        return -(R.transpose(-1, -2) @ t.unsqueeze(-1)).squeeze(-1)
+
+    @property
+    def projection_matrix(self) -> torch.Tensor:
+        """``(N, 3, 4)`` ``K [R | t]`` (ignores distortion; pinhole meaning for pinhole cameras)."""
+        return self.K @ self.cam_from_world[:, :3, :]
+
+    @property
+    def fov_x(self) -> torch.Tensor:
+        """``(N,)`` horizontal field of view in degrees from the intrinsics (ignoring distortion).
+
+        ``atan(cx / fx) + atan((W - cx) / fx)``, which is ``2 atan(W / (2 fx))`` for a centred
+        principal point.
+        """
+        fx, cx = self.fx, self.cx
+        return torch.rad2deg(torch.atan(cx / fx) + torch.atan((self.width - cx) / fx))
+
+    @property
+    def fov_y(self) -> torch.Tensor:
+        """``(N,)`` vertical field of view in degrees (see :attr:`fov_x`)."""
+        fy, cy = self.fy, self.cy
+        return torch.rad2deg(torch.atan(cy / fy) + torch.atan((self.height - cy) / fy))
+
+    # ------------------------------------------------------------------ batching
+
+    def __len__(self) -> int:
+        return self.init_focal.shape[0]
+
+    def __getitem__(self, index: int | slice | Sequence[int] | torch.Tensor) -> CameraBase:
+        """Cameras ``index`` (int, slice, sequence or tensor of indices / bool mask).
+
+        The result is a new module of the same class whose *initial* values are this batch's
+        current values at ``index``, still attached to the autograd graph: projecting through
+        ``cam[i]`` back-propagates into this module's residuals.  Its own residuals are zero and
+        frozen.  Index again after each optimiser step (a stored sub-camera keeps a stale
+        graph); use ``cam[i].detach()`` for an independent copy.  An int keeps the batch
+        dimension (``len(cam[0]) == 1``).
+        """
+        if isinstance(index, int):
+            n = len(self)
+            if not -n <= index < n:
+                raise IndexError(f"camera index {index} out of range for a batch of {n}")
+            index = slice(index, index + 1 if index != -1 else None)
+        dist = self.distortion
+        sub = self._like(
+            self.K[index], self.cam_from_world[index], None if dist is None else dist[index]
+        )
+        if len(sub) == 0:
+            raise IndexError("camera index selects no camera")
+        return sub
+
+    def detach(self) -> CameraBase:
+        """An independent copy with the current values as initial values (no autograd graph).
+
+        Learnable switches are kept; residuals are zero again.
+        """
+        dist = self.distortion
+        sub = self._like(
+            self.K.detach(), self.cam_from_world.detach(), None if dist is None else dist.detach()
+        )
+        return sub.set_learnable(
+            pose=self.learn_pose, intrinsics=self.learn_intrinsics, distortion=self.learn_distortion
+        )
+
+    @classmethod
+    def cat(cls, cameras: Sequence[CameraBase]) -> CameraBase:
+        """Concatenate camera batches of one class and image size (see :func:`concat_cameras`)."""
+        return concat_cameras(cameras)
+
+    # ------------------------------------------------------------------ state and printing
+
+    def get_extra_state(self) -> dict[str, Any]:
+        return {
+            "model": self.model,
+            "height": self.height,
+            "width": self.width,
+            "shared_focal": self.shared_focal,
+        }
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        mine = self.get_extra_state()
+        if state != mine:
+            raise ValueError(f"state_dict is for a camera {state}, this camera is {mine}")
+
+    def __repr__(self) -> str:
+        dist = (
+            "none"
+            if self.init_distortion is None
+            else f"{self.model_distortion}({self.init_distortion.shape[-1]})"
+        )
+        groups = [
+            n
+            for n, on in (
+                ("pose", self.learn_pose),
+                ("intrinsics", self.learn_intrinsics),
+                ("distortion", self.learn_distortion),
+            )
+            if on
+        ]
+        return (
+            f"{type(self).__name__}(N={len(self)}, height={self.height}, width={self.width}, "
+            f"dtype={self.dtype}, device={self.device}, distortion={dist}, "
+            f"learnable=[{', '.join(groups)}]{', shared_focal' if self.shared_focal else ''})"
+        )
+
+    model_distortion: str = "none"
+
+    # ------------------------------------------------------------------ geometry
+
+    def _check_points(self, points: torch.Tensor, name: str, last: int) -> torch.Tensor:
+        """``(P, last)`` (shared) or ``(N, P, last)`` with this camera's dtype/device."""
+        if (
+            not isinstance(points, torch.Tensor)
+            or points.dim() not in (2, 3)
+            or points.shape[-1] != last
+        ):
+            got = tuple(points.shape) if isinstance(points, torch.Tensor) else type(points).__name__
+            raise ShapeError(
+                f"{name} must have shape (P, {last}) or (N={len(self)}, P, {last}), got {got}"
+            )
+        if points.dim() == 3 and points.shape[0] != len(self):
+            raise ShapeError(
+                f"{name} must have shape (P, {last}) or (N={len(self)}, P, {last}), "
+                f"got {tuple(points.shape)}"
+            )
+        check_same_device_dtype(("camera", self.init_focal), (name, points))
+        check_finite(points, name)
+        return points
+
+    def _params(self) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Intrinsics ``(N, 1, 4)`` and distortion ``(N, 1, D)`` broadcasting over points."""
+        dist = self.distortion
+        return self.intrinsics.unsqueeze(1), None if dist is None else dist.unsqueeze(1)
+
+    def project(self, points_world: torch.Tensor, return_valid: bool = False):
+        """Project world points to pixels.
+
+        Args:
+            points_world: ``(P, 3)`` (the same points for every camera) or ``(N, P, 3)``.
+            return_valid: also return the validity mask.
+
+        Returns:
+            ``pixels (N, P, 2)`` (torchcam3d convention), ``depth (N, P)`` (camera-frame ``z``),
+            and with ``return_valid`` a bool mask ``(N, P)``: in front of the camera and inside
+            the model's valid region (not an in-image test).  Invalid points have finite pixels
+            and finite gradients.
+        """
+        points_world = self._check_points(points_world, "points_world", 3)
+        T = self.cam_from_world
+        points_cam = points_world @ T[:, :3, :3].transpose(-1, -2) + T[:, None, :3, 3]  # (N, P, 3)
+        pixels, depth, valid = self._project_cam(points_cam)
+        return (pixels, depth, valid) if return_valid else (pixels, depth)
+
+    def project_cam(self, points_cam: torch.Tensor, return_valid: bool = False):
+        """Project camera-frame points ``(P, 3)`` or ``(N, P, 3)`` to pixels ``(N, P, 2)``.
+
+        Returns ``pixels``, or ``(pixels, valid)`` with ``return_valid``.
+        """
+        points_cam = self._check_points(points_cam, "points_cam", 3)
+        if points_cam.dim() == 2:
+            points_cam = points_cam.expand(len(self), *points_cam.shape)
+        pixels, _, valid = self._project_cam(points_cam)
+        return (pixels, valid) if return_valid else pixels
+
+    def _check_depth(
+        self, pixels: torch.Tensor, depth: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        pixels = self._check_points(pixels, "pixels", 2)
+        check_shape(depth, pixels.shape[:-1], "depth")
+        check_same_device_dtype(("pixels", pixels), ("depth", depth))
+        check_finite(depth, "depth")
+        if pixels.dim() == 2:
+            pixels, depth = (
+                pixels.expand(len(self), *pixels.shape),
+                depth.expand(len(self), *depth.shape),
+            )
+        return pixels, depth
+
+    def unproject_cam(self, pixels: torch.Tensor, depth: torch.Tensor, return_valid: bool = False):
+        """Pixels ``(N, P, 2)`` (or shared ``(P, 2)``) and depth to camera points ``(N, P, 3)``."""
+        pixels, depth = self._check_depth(pixels, depth)
+        points_cam, valid = self._unproject_cam(pixels, depth)
+        return (points_cam, valid) if return_valid else points_cam
+
+    def unproject(self, pixels: torch.Tensor, depth: torch.Tensor, return_valid: bool = False):
+        """Inverse of :meth:`project` (distortion included).
+
+        Args:
+            pixels: ``(N, P, 2)`` or ``(P, 2)`` shared by all cameras.
+            depth: ``(N, P)`` or ``(P,)``, camera-frame ``z`` of the points.
+            return_valid: also return the validity mask ``(N, P)`` (false where the pixel is
+                outside the invertible region of the distortion).
+
+        Returns:
+            ``points_world (N, P, 3)`` (and ``valid``).
+        """
+        points_cam, valid = self.unproject_cam(pixels, depth, return_valid=True)
+        T = self.cam_from_world
+        R, t = T[:, :3, :3], T[:, None, :3, 3]
+        points_world = (points_cam - t) @ R
+        return (points_world, valid) if return_valid else points_world
+
+    def pixel_centers(self) -> torch.Tensor:
+        """``(H, W, 2)`` pixel centres ``(j + 0.5, i + 0.5)`` in this camera's dtype/device."""
+        like = dict(dtype=self.dtype, device=self.device)
+        v = torch.arange(self.height, **like) + 0.5
+        u = torch.arange(self.width, **like) + 0.5
+        vv, uu = torch.meshgrid(v, u, indexing="ij")
+        return torch.stack((uu, vv), dim=-1)
+
+    def rays(self, pixels: torch.Tensor | None = None, return_valid: bool = False):
+        """World-frame rays through pixel centres (``pixels=None``) or through given pixels.
+
+        Args:
+            pixels: ``None`` (every pixel centre) or ``(N, P, 2)`` / shared ``(P, 2)``.
+            return_valid: also return the validity mask.
+
+        Returns:
+            ``origins, directions``: ``(N, H, W, 3)`` each (or ``(N, P, 3)``); unit directions.
+            Origins are the camera centres (perspective models) or points on the image plane
+            ``z = 0`` (orthographic).  With ``return_valid`` also ``valid`` ``(N, H, W)`` /
+            ``(N, P)``.
+        """
+        grid = pixels is None
+        if grid:
+            pixels = self.pixel_centers().reshape(1, -1, 2).expand(len(self), -1, -1)
+        else:
+            pixels = self._check_points(pixels, "pixels", 2)
+            if pixels.dim() == 2:
+                pixels = pixels.expand(len(self), *pixels.shape)
+        origins_cam, dirs_cam, valid = self._rays_cam(pixels)
+        T = self.cam_from_world
+        R, t = T[:, :3, :3], T[:, None, :3, 3]
+        origins = (origins_cam - t) @ R
+        directions = dirs_cam @ R
+        if grid:
+            shape = (len(self), self.height, self.width)
+            origins, directions, valid = (
+                origins.reshape(*shape, 3),
+                directions.reshape(*shape, 3),
+                valid.reshape(shape),
+            )
+        return (origins, directions, valid) if return_valid else (origins, directions)
+
+    # ------------------------------------------------------------------ model hooks
+
+    def _project_cam(self, points_cam: torch.Tensor):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _unproject_cam(self, pixels: torch.Tensor, depth: torch.Tensor):  # pragma: no cover
+        raise NotImplementedError
+
+    def _rays_cam(self, pixels: torch.Tensor):  # pragma: no cover
+        raise NotImplementedError
+
+
+def concat_cameras(cameras: Sequence[CameraBase]) -> CameraBase:
+    """Concatenate camera batches of one class, image size, dtype, device and distortion size.
+
+    Like :meth:`CameraBase.__getitem__`, the result's initial values are the inputs' current
+    values (attached to the autograd graph) and its residuals are zero and frozen.
+
+    Raises:
+        ValueError: empty list, or cameras that differ in class, image size, dtype, device,
+            focal sharing or distortion size.
+    """
+    cameras = list(cameras)
+    if not cameras:
+        raise ValueError("concat_cameras needs at least one camera")
+    first = cameras[0]
+    for i, c in enumerate(cameras[1:], start=1):
+        if type(c) is not type(first) or (c.height, c.width) != (first.height, first.width):
+            raise ValueError(
+                f"camera {i} is a {type(c).__name__} of {c.height}x{c.width}, camera 0 a "
+                f"{type(first).__name__} of {first.height}x{first.width}; they must match"
+            )
+        check_same_device_dtype(("cameras[0]", first.init_focal), (f"cameras[{i}]", c.init_focal))
+        d0 = None if first.init_distortion is None else first.init_distortion.shape[-1]
+        di = None if c.init_distortion is None else c.init_distortion.shape[-1]
+        if d0 != di or c.shared_focal != first.shared_focal:
+            raise ValueError(f"camera {i} differs from camera 0 in distortion size or shared_focal")
+    K = torch.cat([c.K for c in cameras])
+    T = torch.cat([c.cam_from_world for c in cameras])
+    dist = None if first.init_distortion is None else torch.cat([c.distortion for c in cameras])
+    return first._like(K, T, dist)
