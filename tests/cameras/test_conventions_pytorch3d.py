@@ -1,0 +1,126 @@
+"""PyTorch3D ``PerspectiveCameras`` conversion.
+
+PyTorch3D is not installed in the test environment, so ``_p3d_pixels`` below re-implements the
+projection from PyTorch3D's documentation (docs/notes/cameras.md and the ``CamerasBase``
+docstring), independently of torchcam3d's converter:
+
+* world -> view with row vectors: ``X_view = X_world @ R + T``; view axes +X left, +Y up,
+  +Z into the scene;
+* perspective projection in NDC: ``x_ndc = fx * X / Z + px`` (same for y);
+* screen-space parameters convert to NDC as ``fx_ndc = fx_screen * 2 / s``,
+  ``px_ndc = -(px_screen - W / 2) * 2 / s`` with ``s = min(W, H)``;
+* NDC: (+1, +1) is the top-left corner for square images, the shorter side spans [-1, 1];
+  screen: (0, 0) is the top-left corner of the top-left pixel and (W, H) the bottom-right
+  corner of the bottom-right pixel.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchcam3d import ShapeError
+from torchcam3d.cameras import PinholeCamera
+from torchcam3d.cameras.conventions import (
+    K_from_pytorch3d,
+    K_to_pytorch3d,
+    cam_from_world_to_pytorch3d,
+    from_pytorch3d,
+    pytorch3d_to_cam_from_world,
+    to_pytorch3d,
+)
+from torchcam3d.lie import se3_from_rt, so3_exp
+
+
+def _p3d_pixels(points_world, R, T, focal, principal, image_size, in_ndc):
+    """Screen coordinates of PyTorch3D's documented projection (see the module docstring)."""
+    H, W = (float(v) for v in image_size)
+    s = min(H, W)
+    X = points_world @ R + T[:, None, :]  # (N, P, 3) view coordinates, row vectors
+    if not in_ndc:
+        focal = focal * 2.0 / s
+        principal = -(principal - torch.tensor([W / 2.0, H / 2.0], dtype=principal.dtype)) * 2.0 / s
+    ndc = focal[:, None, :] * X[..., :2] / X[..., 2:] + principal[:, None, :]
+    # NDC -> screen: x_ndc = +1 at the left edge (shorter side), -1 at the right; same for y.
+    u = W / 2.0 - ndc[..., 0] * s / 2.0
+    v = H / 2.0 - ndc[..., 1] * s / 2.0
+    return torch.stack((u, v), dim=-1)
+
+
+def _camera(generator, n=3, height=48, width=80):
+    omega = torch.randn(n, 3, generator=generator, dtype=torch.float64)
+    t = torch.randn(n, 3, generator=generator, dtype=torch.float64) * 0.2
+    t[:, 2] += 5.0
+    K = torch.tensor([[70.0, 0, 37.3], [0, 65.0, 26.1], [0, 0, 1]], dtype=torch.float64)
+    return PinholeCamera(K=K.expand(n, 3, 3), cam_from_world=se3_from_rt(so3_exp(omega), t),
+                         height=height, width=width)
+
+
+@pytest.mark.parametrize("in_ndc", [True, False])
+@pytest.mark.parametrize("size", [(48, 80), (80, 48), (64, 64)])
+def test_to_pytorch3d_projects_to_same_pixels(in_ndc, size, generator):
+    cam = _camera(generator, height=size[0], width=size[1])
+    points = torch.rand(25, 3, generator=generator, dtype=torch.float64) - 0.5
+    p3d = to_pytorch3d(cam, in_ndc=in_ndc)
+    assert p3d["image_size"].tolist() == [list(size)] * 3
+    ref = _p3d_pixels(points, p3d["R"], p3d["T"], p3d["focal_length"], p3d["principal_point"],
+                      size, in_ndc)
+    ours, _ = cam.project(points)
+    torch.testing.assert_close(ours, ref, rtol=0, atol=1e-9)
+
+
+def test_pytorch3d_view_axes(generator):
+    """A point right of and below the optical axis (OpenCV +x, +y) is at view -X, -Y."""
+    R, T = cam_from_world_to_pytorch3d(torch.eye(4, dtype=torch.float64))
+    view = torch.tensor([[0.3, 0.2, 2.0]], dtype=torch.float64) @ R + T
+    torch.testing.assert_close(view, torch.tensor([[-0.3, -0.2, 2.0]], dtype=torch.float64))
+
+
+def test_pytorch3d_image_centre_is_ndc_origin():
+    K = torch.tensor([[50.0, 0, 40], [0, 50.0, 24], [0, 0, 1]], dtype=torch.float64)
+    focal, principal = K_to_pytorch3d(K, height=48, width=80, in_ndc=True)
+    torch.testing.assert_close(principal, torch.zeros(2, dtype=torch.float64))
+    torch.testing.assert_close(focal, torch.tensor([50.0 / 24, 50.0 / 24], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("in_ndc", [True, False])
+def test_pytorch3d_round_trip(in_ndc, generator):
+    cam = _camera(generator)
+    back = from_pytorch3d(**to_pytorch3d(cam, in_ndc=in_ndc), in_ndc=in_ndc)
+    assert (back.height, back.width) == (cam.height, cam.width)
+    torch.testing.assert_close(back.K, cam.K, rtol=0, atol=1e-12)
+    assert torch.equal(back.cam_from_world, cam.cam_from_world)  # sign flips only: exact
+
+
+def test_pytorch3d_pose_round_trip_exact(generator):
+    R = so3_exp(torch.randn(4, 3, generator=generator, dtype=torch.float64))
+    T = torch.randn(4, 3, generator=generator, dtype=torch.float64)
+    R2, T2 = cam_from_world_to_pytorch3d(pytorch3d_to_cam_from_world(R, T))
+    assert torch.equal(R2, R) and torch.equal(T2, T)
+
+
+def test_K_from_pytorch3d_single_focal():
+    K = K_from_pytorch3d(torch.tensor([[2.0]]), torch.zeros(1, 2), height=40, width=100)
+    assert K[0, 0, 0] == K[0, 1, 1] == 40.0
+
+
+def test_from_pytorch3d_rejects_mixed_image_sizes(generator):
+    p3d = to_pytorch3d(_camera(generator, n=2))
+    p3d["image_size"] = torch.tensor([[48, 80], [80, 48]])
+    with pytest.raises(ValueError, match="share one image_size"):
+        from_pytorch3d(**p3d)
+
+
+def test_from_pytorch3d_rejects_bad_principal_point_shape(generator):
+    p3d = to_pytorch3d(_camera(generator, n=2))
+    p3d["principal_point"] = torch.zeros(2, 3, dtype=torch.float64)
+    with pytest.raises(ShapeError, match="principal_point"):
+        from_pytorch3d(**p3d)
+
+
+def test_to_pytorch3d_rejects_distortion():
+    K = torch.tensor([[50.0, 0, 40], [0, 50.0, 24], [0, 0, 1]], dtype=torch.float64)
+    cam = PinholeCamera(K=K, height=48, width=80,
+                        distortion=torch.tensor([0.1, 0, 0, 0, 0], dtype=torch.float64))
+    with pytest.raises(ValueError, match="no lens distortion"):
+        to_pytorch3d(cam)

@@ -1,0 +1,691 @@
+"""Conversions between torchcam3d's camera conventions and those of other libraries.
+
+This is the ONLY module of torchcam3d where camera axes flip or the principal point shifts
+between conventions (DESIGN.md section 2). Every converter is lossless: converting there and
+back returns the same camera up to floating-point rounding (axis flips, transposes and the
+0.5 px shift are exact; only matrix inverses and the field-of-view <-> focal-length formulas
+round).
+
+========================  ===================  =====================  =====================
+convention                camera axes          pixel origin           pose stored
+========================  ===================  =====================  =====================
+torchcam3d, COLMAP        +x right, +y down,   top-left *corner*      ``cam_from_world``,
+                          +z forward                                  column vectors
+OpenCV, kornia            +x right, +y down,   top-left pixel         ``cam_from_world``
+                          +z forward           *centre* (-0.5 px)     (R, t) / 4x4
+Blender / NeRF / OpenGL   +x right, +y up,     top-left corner        ``world_from_cam``
+                          +z backward                                 4x4
+PyTorch3D                 +x left, +y up,      corner (screen), or    world->view, *row*
+                          +z forward           NDC (+1, +1 top left)  vectors ``X R + T``
+========================  ===================  =====================  =====================
+
+Formulas (``F_gl = diag(1, -1, -1)``, ``F_p3d = diag(-1, -1, 1)``, ``s = min(H, W) / 2``):
+
+* OpenCV:   ``cx = cx_cv + 0.5``, ``cy = cy_cv + 0.5``; ``R``, ``t`` unchanged.
+* Blender:  ``world_from_cam = world_from_cam_blender @ diag(1, -1, -1, 1)``;
+  ``fx = fy = W / (2 tan(camera_angle_x / 2))``, ``cx = W / 2``, ``cy = H / 2``.
+* PyTorch3D: ``R_p3d = R^T F_p3d``, ``T_p3d = F_p3d t``; screen space: ``focal = (fx, fy)``,
+  ``principal_point = (cx, cy)``; NDC: ``focal = (fx, fy) / s``,
+  ``principal_point = ((W / 2 - cx) / s, (H / 2 - cy) / s)``.
+* kornia: ``intrinsics = [[K_cv, 0], [0, 1]]`` (4x4), ``extrinsics = cam_from_world``.
+
+See ``docs/conventions.md`` for the derivations and the COLMAP models.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+
+from .._checks import ShapeError, check_finite, check_floating, check_shape
+from ..lie import se3_from_rt, se3_inverse, so3_exp, so3_log
+
+__all__ = [
+    "K_from_opencv",
+    "K_to_opencv",
+    "blender_to_cam_from_world",
+    "cam_from_world_to_blender",
+    "focal_from_fov",
+    "fov_from_focal",
+    "pytorch3d_to_cam_from_world",
+    "cam_from_world_to_pytorch3d",
+    "K_from_pytorch3d",
+    "K_to_pytorch3d",
+    "from_opencv",
+    "to_opencv",
+    "from_blender",
+    "to_blender",
+    "from_pytorch3d",
+    "to_pytorch3d",
+    "from_kornia",
+    "to_kornia",
+]
+
+#: OpenCV camera axes from OpenGL/Blender camera axes (y and z flip); its own inverse.
+_OPENCV_FROM_OPENGL = (1.0, -1.0, -1.0)
+#: OpenCV camera axes from PyTorch3D view axes (x and y flip); its own inverse.
+_OPENCV_FROM_PYTORCH3D = (-1.0, -1.0, 1.0)
+
+
+def _camera_classes():
+    # Imported lazily: torchcam3d.cameras imports this module.
+    from . import FisheyeCamera, OrthographicCamera, PinholeCamera
+
+    return PinholeCamera, FisheyeCamera, OrthographicCamera
+
+
+def _as_tensor(x: Any, name: str, like: torch.Tensor | None = None) -> torch.Tensor:
+    """numpy arrays / sequences -> tensor (dtype kept; on ``like``'s device if given)."""
+    if isinstance(x, torch.Tensor):
+        return x
+    try:
+        t = torch.as_tensor(x)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name} must be a tensor or array, got {type(x).__name__}") from err
+    if like is not None:
+        if not t.is_floating_point():
+            t = t.to(like.dtype)
+        t = t.to(like.device)
+    return t
+
+
+def _check_inputs(named: list[tuple[str, torch.Tensor]]) -> None:
+    first_name, first = named[0]
+    for name, t in named:
+        check_floating(t, name)
+        check_finite(t, name)
+        if t.dtype != first.dtype or t.device != first.device:
+            raise ValueError(
+                f"{name} has dtype {t.dtype} on {t.device} but {first_name} has dtype "
+                f"{first.dtype} on {first.device}; torchcam3d never casts silently"
+            )
+
+
+def _shift_principal_point(K: torch.Tensor, shift: float) -> torch.Tensor:
+    offset = torch.zeros_like(K)
+    offset[..., 0, 2] = shift
+    offset[..., 1, 2] = shift
+    return K + offset
+
+
+def _check_K(K: torch.Tensor, name: str) -> None:
+    check_shape(K, ("...", 3, 3), name)
+    last = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
+    if not bool((K[..., 2, :] == last).all()):
+        raise ValueError(f"{name} must have last row (0, 0, 1), got {K[..., 2, :].tolist()}")
+
+
+def K_from_opencv(K_opencv: torch.Tensor) -> torch.Tensor:
+    """torchcam3d intrinsics from OpenCV's (integer coordinates at pixel centres).
+
+    OpenCV puts pixel ``(i, j)``'s centre at ``(j, i)``; torchcam3d (like COLMAP) at
+    ``(j + 0.5, i + 0.5)``. So ``cx = cx_cv + 0.5`` and ``cy = cy_cv + 0.5``; focal lengths and
+    skew are unchanged.
+
+    Args:
+        K_opencv: ``(..., 3, 3)`` OpenCV camera matrix, pixels.
+
+    Returns:
+        ``(..., 3, 3)`` torchcam3d ``K``.
+
+    Example:
+        >>> K_from_opencv(torch.tensor([[100.0, 0, 49.5], [0, 100, 39.5], [0, 0, 1]]))[:2, 2]
+        tensor([50., 40.])
+    """
+    _check_K(K_opencv, "K_opencv")
+    return _shift_principal_point(K_opencv, 0.5)
+
+
+def K_to_opencv(K: torch.Tensor) -> torch.Tensor:
+    """OpenCV camera matrix from torchcam3d ``K`` ``(..., 3, 3)``: ``cx_cv = cx - 0.5``.
+
+    Example:
+        >>> K_to_opencv(torch.tensor([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]]))[:2, 2]
+        tensor([49.5000, 39.5000])
+    """
+    _check_K(K, "K")
+    return _shift_principal_point(K, -0.5)
+
+
+def _flip_columns(T: torch.Tensor, signs: tuple[float, float, float]) -> torch.Tensor:
+    """``T @ diag(*signs, 1)`` done by exact sign flips."""
+    scale = T.new_tensor((*signs, 1.0))
+    return T * scale
+
+
+def _check_rigid(T: torch.Tensor, name: str, tol: float) -> None:
+    check_shape(T, ("...", 4, 4), name)
+    R = T[..., :3, :3]
+    eye = torch.eye(3, dtype=T.dtype, device=T.device)
+    err = (R.transpose(-1, -2) @ R - eye).abs().amax(dim=(-1, -2))
+    bottom = T.new_tensor((0.0, 0.0, 0.0, 1.0))
+    bad = (err > tol) | ~(T[..., 3, :] == bottom).all(-1)
+    if bool(bad.any()):
+        idx = torch.nonzero(bad.flatten())[0].item()
+        raise ValueError(
+            f"{name}[{idx}] is not a rigid transform (rotation error {err.flatten()[idx]:.3g} > "
+            f"{tol:g} or bottom row is not (0, 0, 0, 1))"
+        )
+
+
+def blender_to_cam_from_world(world_from_cam_blender: torch.Tensor) -> torch.Tensor:
+    """OpenCV-frame ``cam_from_world`` from a Blender/NeRF/OpenGL camera-to-world matrix.
+
+    Blender's camera looks along its -z with +y up; the OpenCV camera frame has +y down and +z
+    forward, so ``world_from_cam = world_from_cam_blender @ diag(1, -1, -1, 1)`` (an exact
+    sign flip of two columns) and ``cam_from_world`` is its rigid inverse.
+
+    Args:
+        world_from_cam_blender: ``(..., 4, 4)`` rigid transforms (``transform_matrix`` of a
+            NeRF ``transforms.json`` frame); rotation orthonormal within 1e-4.
+
+    Returns:
+        ``(..., 4, 4)`` ``cam_from_world`` in the OpenCV camera frame.
+
+    Example:
+        >>> blender_to_cam_from_world(torch.eye(4)).diagonal()
+        tensor([ 1., -1., -1.,  1.])
+    """
+    check_floating(world_from_cam_blender, "world_from_cam_blender")
+    check_finite(world_from_cam_blender, "world_from_cam_blender")
+    _check_rigid(world_from_cam_blender, "world_from_cam_blender", 1e-4)
+    return se3_inverse(_flip_columns(world_from_cam_blender, _OPENCV_FROM_OPENGL))
+
+
+def cam_from_world_to_blender(cam_from_world: torch.Tensor) -> torch.Tensor:
+    """Blender/NeRF camera-to-world ``(..., 4, 4)`` from an OpenCV ``cam_from_world``.
+
+    Inverse of :func:`blender_to_cam_from_world`.
+
+    Example:
+        >>> cam_from_world_to_blender(torch.eye(4)).diagonal()
+        tensor([ 1., -1., -1.,  1.])
+    """
+    check_shape(cam_from_world, ("...", 4, 4), "cam_from_world")
+    return _flip_columns(se3_inverse(cam_from_world), _OPENCV_FROM_OPENGL)
+
+
+def focal_from_fov(fov: torch.Tensor | float, size: int | float) -> torch.Tensor:
+    """Focal length in pixels of a full field of view ``fov`` (radians) across ``size`` pixels.
+
+    ``f = size / (2 tan(fov / 2))``.
+
+    Example:
+        >>> round(float(focal_from_fov(torch.tensor(math.pi / 2), 100)), 6)
+        50.0
+    """
+    fov = torch.as_tensor(fov)
+    if not fov.is_floating_point():
+        fov = fov.to(torch.get_default_dtype())
+    if not bool(((fov > 0) & (fov < math.pi)).all()):
+        raise ValueError(f"field of view must lie in (0, pi) radians, got {fov.tolist()}")
+    return 0.5 * size / torch.tan(0.5 * fov)
+
+
+def fov_from_focal(focal: torch.Tensor, size: int | float) -> torch.Tensor:
+    """Full field of view in radians across ``size`` pixels: ``2 atan(size / (2 f))``.
+
+    Example:
+        >>> fov_from_focal(torch.tensor(50.0), 100)
+        tensor(1.5708)
+    """
+    return 2.0 * torch.atan(0.5 * size / focal)
+
+
+def cam_from_world_to_pytorch3d(cam_from_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """PyTorch3D world-to-view ``(R, T)`` from an OpenCV ``cam_from_world``.
+
+    PyTorch3D uses row vectors, ``X_view = X_world @ R + T``, and view axes +x left, +y up,
+    +z forward, i.e. ``X_view = F x_cam`` with ``F = diag(-1, -1, 1)``. Hence
+    ``R = R_cv^T F`` and ``T = F t_cv`` (exact sign flips and a transpose).
+
+    Args:
+        cam_from_world: ``(..., 4, 4)``.
+
+    Returns:
+        ``R (..., 3, 3)`` and ``T (..., 3)`` in PyTorch3D's convention.
+
+    Example:
+        >>> R, T = cam_from_world_to_pytorch3d(se3_from_rt(torch.eye(3), torch.tensor([1.0, 2, 3])))
+        >>> R.diagonal(), T
+        (tensor([-1., -1.,  1.]), tensor([-1., -2.,  3.]))
+    """
+    check_shape(cam_from_world, ("...", 4, 4), "cam_from_world")
+    flip = cam_from_world.new_tensor(_OPENCV_FROM_PYTORCH3D)
+    R_cv, t_cv = cam_from_world[..., :3, :3], cam_from_world[..., :3, 3]
+    return R_cv.transpose(-1, -2) * flip, t_cv * flip
+
+
+def pytorch3d_to_cam_from_world(R: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
+    """OpenCV ``cam_from_world (..., 4, 4)`` from PyTorch3D's ``R (..., 3, 3)``, ``T (..., 3)``.
+
+    Inverse of :func:`cam_from_world_to_pytorch3d`: ``R_cv = (R F)^T``, ``t_cv = F T``.
+
+    Example:
+        >>> pytorch3d_to_cam_from_world(torch.eye(3), torch.zeros(3)).diagonal()
+        tensor([-1., -1.,  1.,  1.])
+    """
+    check_shape(R, ("...", 3, 3), "R")
+    check_shape(T, ("...", 3), "T")
+    flip = R.new_tensor(_OPENCV_FROM_PYTORCH3D)
+    return se3_from_rt((R * flip).transpose(-1, -2), T * flip)
+
+
+def K_to_pytorch3d(
+    K: torch.Tensor, *, height: int, width: int, in_ndc: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """PyTorch3D ``(focal_length, principal_point)`` ``(..., 2)`` each from torchcam3d ``K``.
+
+    PyTorch3D's screen space has its origin at the top-left *corner* (its docs: "(0,0) is the
+    top left corner of the top left pixel"), like torchcam3d, so screen-space parameters are
+    ``(fx, fy)`` and ``(cx, cy)`` unchanged. Its NDC space has +x left, +y up and spans
+    ``[-1, 1]`` along the shorter image side (``[-W/H, W/H]`` along the longer one), so with
+    ``s = min(H, W) / 2``: ``focal = (fx, fy) / s`` and
+    ``principal_point = ((W / 2 - cx) / s, (H / 2 - cy) / s)``.
+
+    Raises:
+        ValueError: if ``K`` has skew (PyTorch3D's ``PerspectiveCameras`` has none).
+
+    Example:
+        >>> K = torch.tensor([[100.0, 0, 50], [0, 100, 20], [0, 0, 1]])
+        >>> K_to_pytorch3d(K, height=40, width=100)
+        (tensor([5., 5.]), tensor([0., 0.]))
+    """
+    _check_K(K, "K")
+    if bool((K[..., 0, 1] != 0).any()):
+        raise ValueError("K has non-zero skew K[0, 1]; PyTorch3D PerspectiveCameras has no skew")
+    focal = torch.stack((K[..., 0, 0], K[..., 1, 1]), dim=-1)
+    principal = K[..., :2, 2]
+    if not in_ndc:
+        return focal, principal
+    s = min(height, width) / 2.0
+    centre = principal.new_tensor((width / 2.0, height / 2.0))
+    return focal / s, (centre - principal) / s
+
+
+def K_from_pytorch3d(
+    focal_length: torch.Tensor,
+    principal_point: torch.Tensor,
+    *,
+    height: int,
+    width: int,
+    in_ndc: bool = True,
+) -> torch.Tensor:
+    """torchcam3d ``K (..., 3, 3)`` from PyTorch3D ``focal_length``, ``principal_point``.
+
+    Inverse of :func:`K_to_pytorch3d`. ``focal_length`` may be ``(..., 1)`` (one focal length
+    for both axes, as PyTorch3D accepts) or ``(..., 2)``.
+
+    Example:
+        >>> K_from_pytorch3d(torch.tensor([5.0, 5.0]), torch.zeros(2), height=40, width=100)
+        tensor([[100.,   0.,  50.],
+                [  0., 100.,  20.],
+                [  0.,   0.,   1.]])
+    """
+    check_shape(principal_point, ("...", 2), "principal_point")
+    if focal_length.shape[-1:] == (1,):
+        focal_length = focal_length.expand(*focal_length.shape[:-1], 2)
+    check_shape(focal_length, ("...", 2), "focal_length")
+    if in_ndc:
+        s = min(height, width) / 2.0
+        centre = principal_point.new_tensor((width / 2.0, height / 2.0))
+        focal_length, principal_point = focal_length * s, centre - principal_point * s
+    batch = torch.broadcast_shapes(focal_length.shape[:-1], principal_point.shape[:-1])
+    K = torch.zeros(*batch, 3, 3, dtype=focal_length.dtype, device=focal_length.device)
+    K[..., 0, 0] = focal_length[..., 0]
+    K[..., 1, 1] = focal_length[..., 1]
+    K[..., :2, 2] = principal_point
+    K[..., 2, 2] = 1.0
+    return K
+
+
+# ----------------------------------------------------------------------------- OpenCV
+
+
+def _as_rotation(R: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices from matrices or Rodrigues vectors (see :func:`from_opencv`)."""
+    if R.shape[-2:] == (3, 3):
+        return R
+    if R.shape[-1:] == (1,) and R.ndim >= 2:
+        R = R[..., 0]
+    if R.shape[-1:] == (3,) and R.ndim <= 2:
+        return so3_exp(R)
+    raise ShapeError(
+        "R must be a rotation matrix (3, 3) / (N, 3, 3) or a Rodrigues vector (3,) / (3, 1) / "
+        f"(N, 3) / (N, 3, 1), got {tuple(R.shape)}"
+    )
+
+
+def from_opencv(
+    K: Any,
+    dist_coeffs: Any,
+    R: Any,
+    t: Any,
+    *,
+    height: int,
+    width: int,
+    fisheye: bool = False,
+    **camera_kwargs: Any,
+):
+    """Build a camera from OpenCV calibration results.
+
+    Args:
+        K: ``(3, 3)`` or ``(N, 3, 3)`` OpenCV camera matrix (integer coordinates at pixel
+            centres); ``cx, cy`` are shifted by +0.5 px (:func:`K_from_opencv`).
+        dist_coeffs: ``None``, ``(D,)``, ``(1, D)`` or ``(N, D)`` in OpenCV's order: Brown-Conrady
+            ``(k1, k2, p1, p2[, k3[, k4, k5, k6]])`` or, with ``fisheye=True``, ``(k1, k2, k3,
+            k4)``. ``None`` or ``D = 0`` means no distortion.
+        R: rotation ``cam_from_world``: matrix ``(3, 3)`` / ``(N, 3, 3)`` or Rodrigues vector
+            ``(3,)`` / ``(3, 1)`` / ``(N, 3)`` / ``(N, 3, 1)`` (radians). A ``(3, 3)`` input is
+            always a matrix; pass three Rodrigues vectors as ``(3, 3, 1)``.
+        t: translation ``(3,)`` / ``(3, 1)`` / ``(N, 3)`` / ``(N, 3, 1)``, world units.
+        height, width: image size in pixels.
+        fisheye: build a :class:`FisheyeCamera` (OpenCV ``cv2.fisheye`` model).
+        **camera_kwargs: forwarded to the camera (``learn_pose=``, ...).
+
+    numpy arrays are accepted; the dtype of ``K`` is kept (float64 from OpenCV).
+
+    Returns:
+        :class:`PinholeCamera` or :class:`FisheyeCamera` with N cameras.
+    """
+    K = _as_tensor(K, "K")
+    R = _as_tensor(R, "R", like=K)
+    t = _as_tensor(t, "t", like=K)
+    if t.shape[-1:] == (1,) and t.ndim >= 2:
+        t = t[..., 0]
+    check_shape(t, ("...", 3), "t")
+    _check_inputs([("K", K), ("R", R), ("t", t)])
+    rot = _as_rotation(R)
+    K = K_from_opencv(K)
+    cam_from_world = se3_from_rt(rot, t)
+    if cam_from_world.ndim > 3 or K.ndim > 3:
+        raise ShapeError(
+            f"expected at most one batch dimension, got K {tuple(K.shape)}, "
+            f"R {tuple(R.shape)}, t {tuple(t.shape)}"
+        )
+    if cam_from_world.ndim == 3 and K.ndim == 3 and len(K) not in (1, len(cam_from_world)):
+        raise ShapeError(f"K has {len(K)} cameras but R, t have {len(cam_from_world)}")
+    distortion = None
+    if dist_coeffs is not None:
+        distortion = _as_tensor(dist_coeffs, "dist_coeffs", like=K)
+        if distortion.ndim == 2 and distortion.shape[1] == 1:  # OpenCV's (D, 1) column
+            distortion = distortion[:, 0]
+        _check_inputs([("K", K), ("dist_coeffs", distortion)])
+        if distortion.numel() == 0:
+            distortion = None
+    n = max(len(x) if x.ndim == 3 else 1 for x in (K, cam_from_world))
+    K = K.expand(n, 3, 3) if K.ndim == 2 else K.expand(n, 3, 3)
+    cam_from_world = cam_from_world.expand(n, 4, 4)
+    if distortion is not None:
+        if distortion.ndim == 1:
+            distortion = distortion.expand(n, -1)
+        if distortion.ndim != 2 or len(distortion) not in (1, n):
+            raise ShapeError(
+                f"dist_coeffs must have shape (D,) or ({n}, D), got {tuple(distortion.shape)}"
+            )
+        distortion = distortion.expand(n, -1)
+        allowed = (4,) if fisheye else (4, 5, 8)
+        if distortion.shape[-1] not in allowed:
+            raise ShapeError(
+                f"dist_coeffs must have {' or '.join(map(str, allowed))} "
+                f"coefficients, got {distortion.shape[-1]}"
+            )
+    PinholeCamera, FisheyeCamera, _ = _camera_classes()
+    cls = FisheyeCamera if fisheye else PinholeCamera
+    return cls(
+        K=K.contiguous(),
+        cam_from_world=cam_from_world.contiguous(),
+        height=height,
+        width=width,
+        distortion=None if distortion is None else distortion.contiguous(),
+        **camera_kwargs,
+    )
+
+
+def to_opencv(cam, *, rodrigues: bool = False):
+    """OpenCV ``(K, dist_coeffs, R, t)`` of a pinhole or fisheye camera batch.
+
+    Args:
+        cam: :class:`PinholeCamera` or :class:`FisheyeCamera` with N cameras.
+        rodrigues: return Rodrigues vectors ``(N, 3)`` instead of matrices ``(N, 3, 3)``.
+
+    Returns:
+        ``K (N, 3, 3)`` in OpenCV's pixel-centre convention (``cx - 0.5``), ``dist_coeffs
+        (N, D)`` (``D = 0`` for an undistorted camera; OpenCV accepts an empty array), ``R``
+        and ``t (N, 3)`` of ``cam_from_world``. Pass ``cam.to_opencv()`` pieces for camera
+        ``i`` to ``cv2.projectPoints(points, R[i], t[i], K[i], dist[i])`` (as numpy).
+    """
+    PinholeCamera, FisheyeCamera, _ = _camera_classes()
+    if not isinstance(cam, (PinholeCamera, FisheyeCamera)):
+        raise TypeError(
+            f"to_opencv needs a PinholeCamera or FisheyeCamera, got {type(cam).__name__}"
+        )
+    K = K_to_opencv(cam.K)
+    T = cam.cam_from_world
+    dist = cam.distortion
+    if dist is None:
+        dist = K.new_zeros(len(K), 0)
+    R = T[..., :3, :3]
+    return K, dist, (so3_log(R) if rodrigues else R), T[..., :3, 3]
+
+
+# ----------------------------------------------------------------------------- Blender / NeRF
+
+
+def from_blender(
+    world_from_cam_blender: torch.Tensor,
+    *,
+    camera_angle_x: float | torch.Tensor,
+    height: int,
+    width: int,
+    **camera_kwargs: Any,
+):
+    """Pinhole cameras from NeRF ``transforms.json`` poses (OpenGL camera-to-world).
+
+    ``fx = fy = W / (2 tan(camera_angle_x / 2))`` (square pixels), principal point at the image
+    centre ``(W / 2, H / 2)`` in torchcam3d's corner convention, as nerfstudio does. (The
+    original NeRF code casts rays through integer pixel indices, half a pixel away from the
+    pixel centres torchcam3d uses.)
+
+    Args:
+        world_from_cam_blender: ``(4, 4)`` or ``(N, 4, 4)`` rigid camera-to-world, Blender
+            camera axes (looks along -z, +y up).
+        camera_angle_x: horizontal field of view in radians, float or ``(N,)``.
+        height, width: image size in pixels.
+        **camera_kwargs: forwarded to :class:`PinholeCamera`.
+
+    Example:
+        >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
+        >>> cam.fx, cam.cx
+        (tensor([20.]), tensor([20.]))
+    """
+    T = _as_tensor(world_from_cam_blender, "world_from_cam_blender")
+    check_shape(T, ("...", 4, 4), "world_from_cam_blender")
+    if T.ndim > 3:
+        raise ShapeError(
+            f"world_from_cam_blender must be (4, 4) or (N, 4, 4), got {tuple(T.shape)}"
+        )
+    cam_from_world = blender_to_cam_from_world(T.reshape(-1, 4, 4))
+    angle = torch.as_tensor(camera_angle_x, dtype=T.dtype, device=T.device)
+    f = focal_from_fov(angle, width).expand(len(cam_from_world))
+    K = torch.zeros_like(cam_from_world[:, :3, :3])
+    K[:, 0, 0] = f
+    K[:, 1, 1] = f
+    K[:, 0, 2] = width / 2.0
+    K[:, 1, 2] = height / 2.0
+    K[:, 2, 2] = 1.0
+    PinholeCamera, _, _ = _camera_classes()
+    return PinholeCamera(
+        K=K, cam_from_world=cam_from_world, height=height, width=width, **camera_kwargs
+    )
+
+
+def _close(a: torch.Tensor, b: torch.Tensor | float, scale: float) -> bool:
+    tol = 64 * torch.finfo(a.dtype).eps * scale
+    return bool(((a - b).abs() <= tol).all())
+
+
+def to_blender(cam) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(world_from_cam_blender (N, 4, 4), camera_angle_x (N,))`` of a pinhole camera batch.
+
+    Raises:
+        ValueError: if the camera is not representable by ``camera_angle_x`` alone (so the
+            conversion would lose information): distortion, skew, ``fx != fy`` or a principal
+            point off the image centre. Write such cameras with
+            :func:`torchcam3d.io.blender.write_transforms_json` (``fl_x``/``fl_y``/``cx``/``cy``).
+    """
+    PinholeCamera, _, _ = _camera_classes()
+    if type(cam) is not PinholeCamera:
+        raise TypeError(f"to_blender needs a PinholeCamera, got {type(cam).__name__}")
+    K = cam.K
+    W, H = cam.width, cam.height
+    dist = cam.distortion
+    if dist is not None and bool((dist != 0).any()):
+        raise ValueError("camera has distortion; camera_angle_x cannot represent it")
+    if not _close(K[:, 0, 1], 0.0, float(K[:, 0, 0].abs().max())):
+        raise ValueError("camera has skew; camera_angle_x cannot represent it")
+    if not _close(K[:, 0, 0], K[:, 1, 1], float(K[:, 0, 0].abs().max())):
+        raise ValueError("camera has fx != fy; camera_angle_x cannot represent it")
+    if not (_close(K[:, 0, 2], W / 2.0, W) and _close(K[:, 1, 2], H / 2.0, H)):
+        raise ValueError(
+            f"principal point is not the image centre ({W / 2}, {H / 2}); camera_angle_x "
+            "cannot represent it"
+        )
+    return cam_from_world_to_blender(cam.cam_from_world), fov_from_focal(K[:, 0, 0], W)
+
+
+# ----------------------------------------------------------------------------- PyTorch3D
+
+
+def to_pytorch3d(cam, *, in_ndc: bool = True) -> dict[str, torch.Tensor]:
+    """Keyword arguments for ``pytorch3d.renderer.PerspectiveCameras`` of a pinhole camera.
+
+    ``PerspectiveCameras(**to_pytorch3d(cam), in_ndc=True)`` projects every world point to
+    the same place as ``cam`` (see :func:`K_to_pytorch3d`, :func:`cam_from_world_to_pytorch3d`).
+    Note that PyTorch3D's own ``cameras_from_opencv_projection`` does not shift OpenCV's
+    principal point by 0.5 px, so it differs from this by half a pixel.
+
+    Returns:
+        dict with ``R (N, 3, 3)``, ``T (N, 3)``, ``focal_length (N, 2)``,
+        ``principal_point (N, 2)`` and ``image_size (N, 2)`` (``(height, width)``, int64).
+
+    Raises:
+        ValueError: if the camera has non-zero distortion or skew.
+    """
+    PinholeCamera, _, _ = _camera_classes()
+    if type(cam) is not PinholeCamera:
+        raise TypeError(f"to_pytorch3d needs a PinholeCamera, got {type(cam).__name__}")
+    if cam.distortion is not None and bool((cam.distortion != 0).any()):
+        raise ValueError("PyTorch3D PerspectiveCameras has no lens distortion; camera has some")
+    R, T = cam_from_world_to_pytorch3d(cam.cam_from_world)
+    focal, principal = K_to_pytorch3d(cam.K, height=cam.height, width=cam.width, in_ndc=in_ndc)
+    size = torch.tensor([[cam.height, cam.width]], device=R.device).expand(len(R), 2)
+    return {"R": R, "T": T, "focal_length": focal, "principal_point": principal, "image_size": size}
+
+
+def _image_size(image_size: Any) -> tuple[int, int]:
+    size = torch.as_tensor(image_size).reshape(-1, 2)
+    if not bool((size == size[0]).all()):
+        raise ValueError(
+            f"all cameras of a batch must share one image_size, got {size.unique(dim=0).tolist()}"
+        )
+    return int(size[0, 0]), int(size[0, 1])
+
+
+def from_pytorch3d(
+    R: torch.Tensor,
+    T: torch.Tensor,
+    focal_length: torch.Tensor,
+    principal_point: torch.Tensor,
+    *,
+    image_size: Any,
+    in_ndc: bool = True,
+    **camera_kwargs: Any,
+):
+    """Pinhole camera batch from PyTorch3D ``PerspectiveCameras`` parameters.
+
+    Args:
+        R: ``(N, 3, 3)`` world-to-view rotation, row-vector convention.
+        T: ``(N, 3)`` world-to-view translation.
+        focal_length: ``(N, 1)`` or ``(N, 2)``; NDC units if ``in_ndc`` else pixels.
+        principal_point: ``(N, 2)``; NDC units if ``in_ndc`` else pixels.
+        image_size: ``(height, width)`` or ``(N, 2)`` with one shared size.
+        in_ndc: whether the intrinsics are in NDC (PyTorch3D's default) or screen space.
+        **camera_kwargs: forwarded to :class:`PinholeCamera`.
+    """
+    R, T = _as_tensor(R, "R"), _as_tensor(T, "T")
+    focal_length = _as_tensor(focal_length, "focal_length", like=R)
+    principal_point = _as_tensor(principal_point, "principal_point", like=R)
+    if focal_length.ndim == 1 and focal_length.shape[0] != 2:  # (N,) one focal per camera
+        focal_length = focal_length[:, None]
+    _check_inputs(
+        [("R", R), ("T", T), ("focal_length", focal_length), ("principal_point", principal_point)]
+    )
+    height, width = _image_size(image_size)
+    K = K_from_pytorch3d(focal_length, principal_point, height=height, width=width, in_ndc=in_ndc)
+    cam_from_world = pytorch3d_to_cam_from_world(R, T).reshape(-1, 4, 4)
+    K = K.reshape(-1, 3, 3).expand(len(cam_from_world), 3, 3)
+    PinholeCamera, _, _ = _camera_classes()
+    return PinholeCamera(
+        K=K.contiguous(), cam_from_world=cam_from_world, height=height, width=width, **camera_kwargs
+    )
+
+
+# ----------------------------------------------------------------------------- kornia
+
+
+def to_kornia(cam):
+    """``kornia.geometry.camera.PinholeCamera`` of an undistorted pinhole camera batch.
+
+    kornia puts integer coordinates at pixel centres like OpenCV, so its intrinsics are
+    ``K_to_opencv(cam.K)`` embedded in a 4x4; its extrinsics are ``cam_from_world``.
+
+    Raises:
+        ValueError: if the camera has non-zero distortion (kornia's camera has none).
+    """
+    from kornia.geometry.camera import PinholeCamera as KorniaPinhole
+
+    PinholeCamera, _, _ = _camera_classes()
+    if type(cam) is not PinholeCamera:
+        raise TypeError(f"to_kornia needs a PinholeCamera, got {type(cam).__name__}")
+    if cam.distortion is not None and bool((cam.distortion != 0).any()):
+        raise ValueError("kornia's PinholeCamera has no lens distortion; camera has some")
+    T = cam.cam_from_world
+    intrinsics = torch.eye(4, dtype=T.dtype, device=T.device).repeat(len(T), 1, 1)
+    intrinsics[:, :3, :3] = K_to_opencv(cam.K)
+    size = torch.ones(len(T), dtype=T.dtype, device=T.device)
+    return KorniaPinhole(intrinsics, T.clone(), size * cam.height, size * cam.width)
+
+
+def from_kornia(kcam, **camera_kwargs: Any):
+    """torchcam3d :class:`PinholeCamera` from a ``kornia.geometry.camera.PinholeCamera``.
+
+    Raises:
+        ValueError: if the batch does not share one image size or the 4x4 intrinsics are not
+            of the form ``[[K, 0], [0, 1]]``.
+    """
+    intrinsics, extrinsics = kcam.intrinsics, kcam.extrinsics
+    check_shape(intrinsics, ("N", 4, 4), "kcam.intrinsics")
+    check_shape(extrinsics, ("N", 4, 4), "kcam.extrinsics")
+    embed = torch.eye(4, dtype=intrinsics.dtype, device=intrinsics.device)
+    if not bool((intrinsics[:, :3, 3] == 0).all() & (intrinsics[:, 3] == embed[3]).all()):
+        raise ValueError("kcam.intrinsics must be [[K, 0], [0, 1]]")
+    heights, widths = kcam.height.reshape(-1), kcam.width.reshape(-1)
+    if not bool((heights == heights[0]).all() & (widths == widths[0]).all()):
+        raise ValueError(
+            "all cameras of a torchcam3d batch share one image size; kcam has "
+            f"heights {heights.tolist()} and widths {widths.tolist()}"
+        )
+    height, width = float(heights[0]), float(widths[0])
+    if height != int(height) or width != int(width):
+        raise ValueError(f"kcam image size must be integral, got {height} x {width}")
+    PinholeCamera, _, _ = _camera_classes()
+    return PinholeCamera(
+        K=K_from_opencv(intrinsics[:, :3, :3]).contiguous(),
+        cam_from_world=extrinsics.contiguous(),
+        height=int(height),
+        width=int(width),
+        **camera_kwargs,
+    )
