@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import operator
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch import nn
@@ -38,7 +38,7 @@ from .._checks import (
 )
 from ..lie import se3_exp, se3_inverse
 
-__all__ = ["CameraBase", "concat_cameras"]
+__all__ = ["CameraBase", "CameraJacobians", "concat_cameras"]
 
 _ROTATION_TOL = 1e-4
 
@@ -584,6 +584,21 @@ class CameraBase(nn.Module):
 
     def _rays_cam(self, pixels: torch.Tensor):  # pragma: no cover
         raise NotImplementedError
+
+    def _jacobians_cam(self, points_cam: torch.Tensor):  # pragma: no cover
+        raise NotImplementedError
+
+
+class CameraJacobians(NamedTuple):
+    """Result of :meth:`CameraBase.project_jacobians` (shapes there)."""
+
+    pixels: torch.Tensor
+    depth: torch.Tensor
+    valid: torch.Tensor
+    d_pose: torch.Tensor
+    d_points_world: torch.Tensor
+    d_intrinsics: torch.Tensor
+    d_distortion: torch.Tensor | None
 
 
 def concat_cameras(cameras: Sequence[CameraBase]) -> CameraBase:

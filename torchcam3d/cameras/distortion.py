@@ -189,9 +189,11 @@ def brown_conrady_max_radius2(
     The radial map ``g(r) = r radial(r^2)`` is invertible on ``[0, r_max)`` where ``g'(r) > 0``
     (and the rational denominator stays positive).  ``r2_max`` is found on a geometric grid of
     ``samples`` values of ``r2`` in ``[1e-6, r2_limit]`` and is the last grid value before the
-    first failure (so it is conservative by at most one grid step, about 2 %); ``inf`` if the
-    profile is monotonic on the whole grid.  Tangential terms are not part of this test; the
-    Jacobian determinant check at each solution covers them.
+    first failure (so it is conservative by at most one grid step, about 2 %), and
+    ``r2_limit`` if the profile is monotonic on the whole grid (``r2 = 1e4`` is 89.4 degrees
+    off-axis; beyond it the polynomial is not trusted and would overflow in float32).
+    Tangential terms are not part of this test; the Jacobian determinant check at each solution
+    covers them.
 
     Args:
         coeffs: ``(..., D)`` Brown-Conrady coefficients.
@@ -223,7 +225,7 @@ def brown_conrady_max_radius2(
     first_bad = torch.where(~ok, torch.arange(samples, device=coeffs.device), samples).amin(-1)
     prev = (first_bad - 1).clamp(min=0)
     r2max = torch.where(first_bad == 0, torch.zeros_like(grid[0]), grid[prev])
-    return torch.where(first_bad >= samples, torch.full_like(r2max, float("inf")), r2max)
+    return torch.where(first_bad >= samples, grid[-1], r2max)
 
 
 def _tolerances(x: torch.Tensor) -> tuple[float, float]:

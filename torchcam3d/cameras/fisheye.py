@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from .base import CameraBase
+from .jacobians import fisheye_project_jacobians
 from .projection import fisheye_project, fisheye_ray_directions, fisheye_unproject
 
 __all__ = ["FisheyeCamera"]
@@ -39,6 +40,10 @@ class FisheyeCamera(CameraBase):
     def _unproject_cam(self, pixels, depth):
         intr, dist = self._params()
         return fisheye_unproject(pixels, depth, intr, dist)
+
+    def _jacobians_cam(self, points_cam):
+        intr, dist = self._params()
+        return fisheye_project_jacobians(points_cam, intr, dist)
 
     def _rays_cam(self, pixels):
         intr, dist = self._params()

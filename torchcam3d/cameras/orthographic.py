@@ -6,6 +6,7 @@ import torch
 
 from .._checks import check_positive
 from .base import CameraBase, _check_image_size
+from .jacobians import orthographic_project_jacobians
 from .pinhole import _as_scalar_or_vector, _K_from_focal
 from .projection import orthographic_project, orthographic_unproject
 
@@ -34,6 +35,9 @@ class OrthographicCamera(CameraBase):
     def _unproject_cam(self, pixels, depth):
         points = orthographic_unproject(pixels, depth, self.intrinsics.unsqueeze(1))
         return points, torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
+
+    def _jacobians_cam(self, points_cam):
+        return orthographic_project_jacobians(points_cam, self.intrinsics.unsqueeze(1))
 
     def _rays_cam(self, pixels):
         origins = orthographic_unproject(

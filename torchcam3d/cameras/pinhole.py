@@ -7,6 +7,7 @@ import torch
 from .._checks import ShapeError, check_finite
 from .base import CameraBase, _check_image_size
 from .distortion import BROWN_CONRADY_SIZES
+from .jacobians import pinhole_project_jacobians
 from .projection import pinhole_project, pinhole_ray_directions, pinhole_unproject
 from .transforms import as_vectors, look_at_cam_from_world
 
@@ -85,6 +86,10 @@ class PinholeCamera(CameraBase):
     def _unproject_cam(self, pixels, depth):
         intr, dist = self._params()
         return pinhole_unproject(pixels, depth, intr, dist)
+
+    def _jacobians_cam(self, points_cam):
+        intr, dist = self._params()
+        return pinhole_project_jacobians(points_cam, intr, dist)
 
     def _rays_cam(self, pixels):
         intr, dist = self._params()
