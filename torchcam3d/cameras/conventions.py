@@ -40,7 +40,7 @@ from typing import Any
 import torch
 
 from .._checks import ShapeError, check_finite, check_floating, check_shape
-from ..lie import se3_from_rt, se3_inverse, so3_exp, so3_log
+from ..lie import se3_from_rt, so3_exp, so3_log
 
 __all__ = [
     "K_from_opencv",
@@ -155,6 +155,13 @@ def _flip_columns(T: torch.Tensor, signs: tuple[float, float, float]) -> torch.T
     return T * scale
 
 
+def _inverse(T: torch.Tensor) -> torch.Tensor:
+    """Exact inverse of ``[[A, t], [0, 1]]`` (``A`` near-orthonormal); bottom row exactly kept."""
+    A_inv = torch.linalg.inv(T[..., :3, :3])
+    t = -(A_inv @ T[..., :3, 3:])[..., 0]
+    return se3_from_rt(A_inv, t)
+
+
 def _check_rigid(T: torch.Tensor, name: str, tol: float) -> None:
     check_shape(T, ("...", 4, 4), name)
     R = T[..., :3, :3]
@@ -175,7 +182,11 @@ def blender_to_cam_from_world(world_from_cam_blender: torch.Tensor) -> torch.Ten
 
     Blender's camera looks along its -z with +y up; the OpenCV camera frame has +y down and +z
     forward, so ``world_from_cam = world_from_cam_blender @ diag(1, -1, -1, 1)`` (an exact
-    sign flip of two columns) and ``cam_from_world`` is its rigid inverse.
+    sign flip of two columns) and ``cam_from_world`` is its inverse. The inverse is the exact
+    matrix inverse, not the rigid shortcut ``(R^T, -R^T t)``: files store rotations rounded to
+    float32 (orthonormal only to ~1e-7), and the rigid shortcut would move translations by
+    ~1e-7 x their size on a round trip, while the matrix inverse round-trips to float64
+    rounding.
 
     Args:
         world_from_cam_blender: ``(..., 4, 4)`` rigid transforms (``transform_matrix`` of a
@@ -191,20 +202,20 @@ def blender_to_cam_from_world(world_from_cam_blender: torch.Tensor) -> torch.Ten
     check_floating(world_from_cam_blender, "world_from_cam_blender")
     check_finite(world_from_cam_blender, "world_from_cam_blender")
     _check_rigid(world_from_cam_blender, "world_from_cam_blender", 1e-4)
-    return se3_inverse(_flip_columns(world_from_cam_blender, _OPENCV_FROM_OPENGL))
+    return _inverse(_flip_columns(world_from_cam_blender, _OPENCV_FROM_OPENGL))
 
 
 def cam_from_world_to_blender(cam_from_world: torch.Tensor) -> torch.Tensor:
     """Blender/NeRF camera-to-world ``(..., 4, 4)`` from an OpenCV ``cam_from_world``.
 
-    Inverse of :func:`blender_to_cam_from_world`.
+    Inverse of :func:`blender_to_cam_from_world` (exact matrix inverse, see there).
 
     Example:
         >>> cam_from_world_to_blender(torch.eye(4)).diagonal()
         tensor([ 1., -1., -1.,  1.])
     """
     check_shape(cam_from_world, ("...", 4, 4), "cam_from_world")
-    return _flip_columns(se3_inverse(cam_from_world), _OPENCV_FROM_OPENGL)
+    return _flip_columns(_inverse(cam_from_world), _OPENCV_FROM_OPENGL)
 
 
 def focal_from_fov(fov: torch.Tensor | float, size: int | float) -> torch.Tensor:

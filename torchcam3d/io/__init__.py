@@ -1,1 +1,58 @@
-"""torchcam3d.io (under construction)."""
+"""torchcam3d.io: camera files of other tools, parsed without evaluating anything.
+
+* :mod:`~torchcam3d.io.blender`: NeRF / nerfstudio ``transforms.json``
+  (:func:`read_transforms_json`, :func:`write_transforms_json`);
+* :mod:`~torchcam3d.io.colmap`: COLMAP text models (``cameras.txt``, ``images.txt``;
+  :func:`read_colmap_model`, :func:`write_colmap_model` and the per-file readers/writers);
+* :mod:`~torchcam3d.io.opencv_yaml`: OpenCV ``FileStorage`` YAML (:func:`read_opencv_yaml`,
+  :func:`write_opencv_yaml`, :func:`read_opencv_calibration`, :func:`write_opencv_calibration`).
+
+Axis flips and pixel-origin shifts all live in :mod:`torchcam3d.cameras.conventions`; see
+``docs/conventions.md``. Malformed files raise ``ValueError`` naming the file and the line or key.
+"""
+
+from . import blender, colmap, opencv_yaml
+from .blender import TransformsJson, read_transforms_json, write_transforms_json
+from .colmap import (
+    ColmapCamera,
+    ColmapImage,
+    ColmapModel,
+    camera_to_colmap,
+    colmap_to_camera,
+    read_cameras_txt,
+    read_colmap_model,
+    read_images_txt,
+    write_cameras_txt,
+    write_colmap_model,
+    write_images_txt,
+)
+from .opencv_yaml import (
+    read_opencv_calibration,
+    read_opencv_yaml,
+    write_opencv_calibration,
+    write_opencv_yaml,
+)
+
+__all__ = [
+    "blender",
+    "colmap",
+    "opencv_yaml",
+    "TransformsJson",
+    "read_transforms_json",
+    "write_transforms_json",
+    "ColmapCamera",
+    "ColmapImage",
+    "ColmapModel",
+    "camera_to_colmap",
+    "colmap_to_camera",
+    "read_cameras_txt",
+    "read_images_txt",
+    "read_colmap_model",
+    "write_cameras_txt",
+    "write_images_txt",
+    "write_colmap_model",
+    "read_opencv_yaml",
+    "write_opencv_yaml",
+    "read_opencv_calibration",
+    "write_opencv_calibration",
+]
