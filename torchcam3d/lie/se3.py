@@ -9,9 +9,18 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_floating, check_shape
-from .._numerics import safe_where_small
-from .so3 import so3_coefficients, so3_exp, so3_hat, so3_log, so3_vee
+from .._checks import as_tensor_like, check_floating, check_same_device_dtype, check_shape
+from ._coefficients import coefficients
+from ._fast import se3_exp_fused
+from .so3 import (
+    so3_exp,
+    so3_hat,
+    so3_left_jacobian,
+    so3_left_jacobian_inverse,
+    so3_log,
+    so3_vee,
+    use_fused,
+)
 
 __all__ = [
     "se3_hat",
@@ -23,6 +32,12 @@ __all__ = [
     "se3_apply",
     "se3_from_rt",
     "se3_to_rt",
+    "se3_adjoint",
+    "se3_left_jacobian",
+    "se3_right_jacobian",
+    "se3_left_jacobian_inverse",
+    "se3_right_jacobian_inverse",
+    "se3_interpolate",
 ]
 
 
@@ -90,25 +105,18 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
     """
     check_shape(xi, ("...", 6), "xi")
     check_floating(xi, "xi")
+    if use_fused(xi):
+        return se3_exp_fused(xi)
+    return _se3_exp_reference(xi)
+
+
+def _se3_exp_reference(xi: torch.Tensor) -> torch.Tensor:
+    """Composable (plain autograd, ``torch.func``-friendly) SE(3) exponential."""
     rho, omega = xi[..., :3], xi[..., 3:]
-    theta2 = (omega * omega).sum(-1)
-    _, B, C = so3_coefficients(theta2, order=3)
+    B, C = coefficients("B C", (omega * omega).sum(-1))
     w_x_rho = torch.linalg.cross(omega, rho)
     t = rho + B.unsqueeze(-1) * w_x_rho + C.unsqueeze(-1) * torch.linalg.cross(omega, w_x_rho)
     return se3_from_rt(so3_exp(omega), t)
-
-
-def _v_inverse_coefficient(theta2: torch.Tensor) -> torch.Tensor:
-    """``D = (1 - (t/2) cot(t/2)) / t^2`` of ``V^{-1} = I - hat/2 + D hat^2``.
-
-    Series ``1/12 + t^2/720 + t^4/30240`` below the threshold (omitted term ``t^6/1209600``).
-    Valid for ``t`` in ``[0, pi]`` (the range of :func:`so3_log`).
-    """
-    small, t2 = safe_where_small(theta2)
-    half = 0.5 * t2.sqrt()
-    closed = (1 - half * torch.cos(half) / torch.sin(half)) / t2
-    series = 1.0 / 12 + theta2 / 720 * (1 + theta2 / 42)
-    return torch.where(small, series, closed)
 
 
 def se3_log(T: torch.Tensor) -> torch.Tensor:
@@ -129,7 +137,8 @@ def se3_log(T: torch.Tensor) -> torch.Tensor:
     check_floating(T, "T")
     R, t = T[..., :3, :3], T[..., :3, 3]
     omega = so3_log(R)
-    D = _v_inverse_coefficient((omega * omega).sum(-1)).unsqueeze(-1)
+    # V^{-1} = J_l(omega)^{-1} = I - hat/2 + D hat^2 (Barfoot 2017, eq. 7.77b)
+    D = coefficients("D", (omega * omega).sum(-1))[0].unsqueeze(-1)
     w_x_t = torch.linalg.cross(omega, t)
     rho = t - 0.5 * w_x_t + D * torch.linalg.cross(omega, w_x_t)
     return torch.cat((rho, omega), dim=-1)
@@ -179,3 +188,162 @@ def se3_apply(b_from_a: torch.Tensor, points_a: torch.Tensor) -> torch.Tensor:
     check_shape(points_a, ("...", 3), "points_a")
     R, t = b_from_a[..., :3, :3], b_from_a[..., :3, 3]
     return points_a @ R.transpose(-1, -2) + t.unsqueeze(-2)
+
+
+def se3_adjoint(T: torch.Tensor) -> torch.Tensor:
+    """Adjoint ``Ad_T = [[R, hat(t) R], [0, R]]`` for tangent order ``(rho, omega)``.
+
+    ``T exp(xi) T^{-1} = exp(Ad_T xi)``.
+
+    Args:
+        T: transforms ``(..., 4, 4)``.
+
+    Returns:
+        ``(..., 6, 6)``.
+
+    Example:
+        >>> se3_adjoint(torch.eye(4)).shape
+        torch.Size([6, 6])
+    """
+    check_shape(T, ("...", 4, 4), "T")
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    top = torch.cat((R, so3_hat(t) @ R), dim=-1)
+    bottom = torch.cat((torch.zeros_like(R), R), dim=-1)
+    return torch.cat((top, bottom), dim=-2)
+
+
+def _q_matrix(rho: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
+    """Barfoot's ``Q(rho, omega)`` (2017, eq. 7.86b), the off-diagonal block of ``J_l``.
+
+    Coefficients ``C = (t - sin t) / t^3``, ``E = (t^2 + 2 cos t - 2) / (2 t^4)`` and
+    ``F = (2 t - 3 sin t + t cos t) / (2 t^5) = -dC/d(t^2)``, all with series near 0.
+    """
+    W, P = so3_hat(omega), so3_hat(rho)
+    C, E, dC = coefficients("C E dC", (omega * omega).sum(-1))
+    C, E, F = C[..., None, None], E[..., None, None], -dC[..., None, None]
+    WP, PW = W @ P, P @ W
+    WPW = WP @ W
+    return (
+        0.5 * P
+        + C * (WP + PW + WPW)
+        + E * (W @ WP + PW @ W - 3 * WPW)
+        + F * (WPW @ W + W @ WPW)
+    )
+
+
+def _block_upper(Jw: torch.Tensor, Q: torch.Tensor) -> torch.Tensor:
+    top = torch.cat((Jw, Q), dim=-1)
+    bottom = torch.cat((torch.zeros_like(Jw), Jw), dim=-1)
+    return torch.cat((top, bottom), dim=-2)
+
+
+def se3_left_jacobian(xi: torch.Tensor) -> torch.Tensor:
+    """Left Jacobian of SE(3), ``[[J_l(omega), Q(rho, omega)], [0, J_l(omega)]]``.
+
+    ``exp(xi + d) = exp(J_l(xi) d) exp(xi)`` to first order (Barfoot 2017, eq. 7.85).
+
+    Args:
+        xi: twists ``(..., 6)`` ordered ``(rho, omega)``.
+
+    Returns:
+        ``(..., 6, 6)``.
+
+    Example:
+        >>> torch.equal(se3_left_jacobian(torch.zeros(6)), torch.eye(6))
+        True
+    """
+    check_shape(xi, ("...", 6), "xi")
+    check_floating(xi, "xi")
+    rho, omega = xi[..., :3], xi[..., 3:]
+    return _block_upper(so3_left_jacobian(omega), _q_matrix(rho, omega))
+
+
+def se3_right_jacobian(xi: torch.Tensor) -> torch.Tensor:
+    """Right Jacobian of SE(3), ``J_r(xi) = J_l(-xi)``: ``exp(xi + d) = exp(xi) exp(J_r d)``.
+
+    Args:
+        xi: twists ``(..., 6)`` ordered ``(rho, omega)``.
+
+    Returns:
+        ``(..., 6, 6)``.
+
+    Example:
+        >>> xi = torch.tensor([0.1, 0.2, 0.3, 0.3, -0.2, 0.1], dtype=torch.float64)
+        >>> lhs = se3_left_jacobian(xi)
+        >>> torch.allclose(lhs, se3_adjoint(se3_exp(xi)) @ se3_right_jacobian(xi))
+        True
+    """
+    check_shape(xi, ("...", 6), "xi")
+    return se3_left_jacobian(-xi)
+
+
+def se3_left_jacobian_inverse(xi: torch.Tensor) -> torch.Tensor:
+    """``J_l(xi)^{-1} = [[J^{-1}, -J^{-1} Q J^{-1}], [0, J^{-1}]]``, ``J = J_l(omega)``.
+
+    Closed form (Barfoot 2017, eq. 7.95), no 6x6 inverse; needs ``|omega| < 2 pi``.
+
+    Args:
+        xi: twists ``(..., 6)`` ordered ``(rho, omega)``.
+
+    Returns:
+        ``(..., 6, 6)``.
+
+    Example:
+        >>> xi = torch.tensor([0.1, 0.2, 0.3, 0.3, -0.2, 0.1], dtype=torch.float64)
+        >>> eye = torch.eye(6, dtype=torch.float64)
+        >>> torch.allclose(se3_left_jacobian_inverse(xi) @ se3_left_jacobian(xi), eye)
+        True
+    """
+    check_shape(xi, ("...", 6), "xi")
+    check_floating(xi, "xi")
+    rho, omega = xi[..., :3], xi[..., 3:]
+    Jinv = so3_left_jacobian_inverse(omega)
+    return _block_upper(Jinv, -Jinv @ _q_matrix(rho, omega) @ Jinv)
+
+
+def se3_right_jacobian_inverse(xi: torch.Tensor) -> torch.Tensor:
+    """``J_r(xi)^{-1} = J_l(-xi)^{-1}``.
+
+    Args:
+        xi: twists ``(..., 6)`` ordered ``(rho, omega)``.
+
+    Returns:
+        ``(..., 6, 6)``.
+
+    Example:
+        >>> xi = torch.tensor([0.1, 0.2, 0.3, 0.3, -0.2, 0.1], dtype=torch.float64)
+        >>> eye = torch.eye(6, dtype=torch.float64)
+        >>> torch.allclose(se3_right_jacobian(xi) @ se3_right_jacobian_inverse(xi), eye)
+        True
+    """
+    check_shape(xi, ("...", 6), "xi")
+    return se3_left_jacobian_inverse(-xi)
+
+
+def se3_interpolate(T0: torch.Tensor, T1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
+    """Geodesic interpolation ``T0 exp(t log(T0^{-1} T1))`` (constant body-frame twist).
+
+    ``t = 0`` gives ``T0``, ``t = 1`` gives ``T1``; values outside ``[0, 1]`` extrapolate.
+    Rotation and translation move together along the screw motion (not a separate slerp and
+    lerp); if the relative rotation is exactly ``pi`` the axis chosen by :func:`se3_log` is used.
+
+    Args:
+        T0: ``(..., 4, 4)`` start transforms.
+        T1: ``(..., 4, 4)`` end transforms.
+        t: interpolation parameter, a float or a tensor ``(...)`` broadcasting with the batch.
+
+    Returns:
+        ``(..., 4, 4)``.
+
+    Example:
+        >>> T1 = se3_exp(torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.5], dtype=torch.float64))
+        >>> T = se3_interpolate(torch.eye(4, dtype=torch.float64), T1, 0.5)
+        >>> torch.allclose(T @ T, T1)
+        True
+    """
+    check_shape(T0, ("...", 4, 4), "T0")
+    check_shape(T1, ("...", 4, 4), "T1")
+    check_same_device_dtype(("T0", T0), ("T1", T1))
+    t = as_tensor_like(t, T0, "t")
+    xi = se3_log(se3_inverse(T0) @ T1)
+    return T0 @ se3_exp(t.unsqueeze(-1) * xi)

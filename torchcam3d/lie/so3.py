@@ -8,9 +8,12 @@ threshold of :mod:`torchcam3d._numerics`, with safe inputs in the unused branch.
 from __future__ import annotations
 
 import torch
+import torch.autograd.forward_ad as fwAD
 
 from .._checks import check_floating, check_shape
-from .._numerics import safe_where_small
+from ._coefficients import coefficients
+from ._fast import functorch_active, so3_exp_fused
+from .quaternion import matrix_to_quaternion, quaternion_to_rotvec
 
 __all__ = [
     "so3_hat",
@@ -18,6 +21,10 @@ __all__ = [
     "so3_exp",
     "so3_log",
     "so3_coefficients",
+    "so3_left_jacobian",
+    "so3_right_jacobian",
+    "so3_left_jacobian_inverse",
+    "so3_right_jacobian_inverse",
 ]
 
 
@@ -72,21 +79,39 @@ def so3_coefficients(theta2: torch.Tensor, order: int = 2) -> tuple[torch.Tensor
 
     Returns:
         ``(A, B[, C])`` each ``(...)``, finite with finite gradients for every ``theta2 >= 0``.
+
+    Example:
+        >>> [c.item() for c in so3_coefficients(torch.tensor(0.0), order=3)]
+        [1.0, 0.5, 0.1666666716337204]
     """
-    small, t2 = safe_where_small(theta2)
-    t = t2.sqrt()
-    # Closed forms evaluated on the safe input; B uses the half-angle identity
-    # 1 - cos t = 2 sin^2(t/2), which has no cancellation.
-    s = torch.sin(t)
-    A = torch.where(small, 1 - theta2 / 6 * (1 - theta2 / 20), s / t)
-    half = torch.sin(0.5 * t)
-    B = torch.where(small, 0.5 - theta2 / 24 * (1 - theta2 / 30), 2 * half * half / t2)
-    if order == 1:
-        return (A,)
-    if order == 2:
-        return A, B
-    C = torch.where(small, 1.0 / 6 - theta2 / 120 * (1 - theta2 / 42), (t - s) / (t2 * t))
-    return A, B, C
+    if order not in (1, 2, 3):
+        raise ValueError(f"order must be 1, 2 or 3, got {order}")
+    return tuple(coefficients(" ".join("ABC"[:order]), theta2))
+
+
+def _so3_exp_reference(omega: torch.Tensor) -> torch.Tensor:
+    """Composable (plain autograd, ``torch.func``-friendly) Rodrigues' formula."""
+    x, y, z = omega.unbind(-1)
+    xx, yy, zz = x * x, y * y, z * z
+    A, B = coefficients("A B", xx + yy + zz)
+    Bxy, Bxz, Byz = B * x * y, B * x * z, B * y * z
+    Ax, Ay, Az = A * x, A * y, A * z
+    R = torch.stack(
+        (
+            1 - B * (yy + zz), Bxy - Az, Bxz + Ay,
+            Bxy + Az, 1 - B * (xx + zz), Byz - Ax,
+            Bxz - Ay, Byz + Ax, 1 - B * (xx + yy),
+        ),
+        dim=-1,
+    )
+    return R.unflatten(-1, (3, 3))
+
+
+def use_fused(x: torch.Tensor) -> bool:
+    """Whether the fused autograd kernels may be used (not under torch.func or forward AD)."""
+    if functorch_active():
+        return False
+    return fwAD.unpack_dual(x).tangent is None
 
 
 def so3_exp(omega: torch.Tensor) -> torch.Tensor:
@@ -107,20 +132,9 @@ def so3_exp(omega: torch.Tensor) -> torch.Tensor:
     """
     check_shape(omega, ("...", 3), "omega")
     check_floating(omega, "omega")
-    x, y, z = omega.unbind(-1)
-    xx, yy, zz = x * x, y * y, z * z
-    A, B = so3_coefficients(xx + yy + zz)
-    Bxy, Bxz, Byz = B * x * y, B * x * z, B * y * z
-    Ax, Ay, Az = A * x, A * y, A * z
-    R = torch.stack(
-        (
-            1 - B * (yy + zz), Bxy - Az, Bxz + Ay,
-            Bxy + Az, 1 - B * (xx + zz), Byz - Ax,
-            Bxz - Ay, Byz + Ax, 1 - B * (xx + yy),
-        ),
-        dim=-1,
-    )
-    return R.unflatten(-1, (3, 3))
+    if use_fused(omega):
+        return so3_exp_fused(omega)
+    return _so3_exp_reference(omega)
 
 
 def so3_log(R: torch.Tensor) -> torch.Tensor:
@@ -128,9 +142,10 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
 
     Computed through the unit quaternion (Shepperd's branch selection, robust for every angle
     including exactly ``pi``, where a valid axis times ``pi`` is returned):
-    ``omega = 2 atan2(|v|, w) v / |v|`` with ``w >= 0``.  The factor ``2 atan2(s, w) / s`` is
-    replaced by its series ``(2/w) sum_k (-r)^k / (2k + 1)``, ``r = s^2 / w^2``, to ``k = 4`` (the omitted term
-    ``r^5 / 11`` is below the dtype's resolution at the switch) for small ``s^2``.
+    ``omega = 2 atan2(|v|, w) v / |v|`` with ``w >= 0``.  For small ``s^2 = |v|^2`` the factor
+    ``2 atan2(s, w) / s`` is replaced by its series ``(2/w) sum_k (-r)^k / (2k + 1)``,
+    ``r = s^2 / w^2``, to ``k = 4`` (the omitted term ``r^5 / 11`` is below the dtype's
+    resolution at the switch).
 
     Args:
         R: rotation matrices ``(..., 3, 3)``.
@@ -145,20 +160,105 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     """
     check_shape(R, ("...", 3, 3), "R")
     check_floating(R, "R")
-    from .conversions import matrix_to_quaternion  # local: conversions imports this module
+    return quaternion_to_rotvec(matrix_to_quaternion(R))
 
-    q = matrix_to_quaternion(R)
-    # Canonical hemisphere w >= 0 keeps the angle in [0, pi].
-    q = torch.where(q[..., :1] < 0, -q, q)
-    w, v = q[..., 0], q[..., 1:]
-    s2 = (v * v).sum(-1)
-    # Switch on the squared half-angle sine; the quaternion is unit so w ~ 1 there.
-    small, s2_safe = safe_where_small(s2)
-    s = s2_safe.sqrt()
-    # The series branch divides by w: feed it 1 where it is not used (w may be 0 at pi).
-    w_series = torch.where(small, w, torch.ones_like(w))
-    closed = 2 * torch.atan2(s, w) / s
-    r = s2 / (w_series * w_series)
-    series = 2 / w_series * (1 - r * (1 / 3 - r * (1 / 5 - r * (1 / 7 - r / 9))))
-    factor = torch.where(small, series, closed)
-    return factor.unsqueeze(-1) * v
+
+def _jacobian(omega: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
+    """``I + c1 hat(w) + c2 hat(w)^2`` with ``hat(w)^2 = w w^T - |w|^2 I``."""
+    K = so3_hat(omega)
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device)
+    theta2 = (omega * omega).sum(-1)
+    K2 = omega.unsqueeze(-1) * omega.unsqueeze(-2) - theta2[..., None, None] * eye
+    return eye + c1[..., None, None] * K + c2[..., None, None] * K2
+
+
+def so3_left_jacobian(omega: torch.Tensor) -> torch.Tensor:
+    """Left Jacobian ``J_l(w) = I + B hat(w) + C hat(w)^2`` of SO(3).
+
+    ``exp(w + d) = exp(J_l(w) d) exp(w)`` to first order in ``d``; ``J_l`` is also the ``V``
+    matrix of :func:`~torchcam3d.lie.se3_exp` (``t = J_l(omega) rho``).  Coefficients
+    ``B = (1 - cos t) / t^2``, ``C = (t - sin t) / t^3`` (Barfoot 2017, eq. 7.77a).
+
+    Args:
+        omega: rotation vectors ``(..., 3)`` (radians).
+
+    Returns:
+        ``(..., 3, 3)``.
+
+    Example:
+        >>> so3_left_jacobian(torch.zeros(3))
+        tensor([[1., 0., 0.],
+                [0., 1., 0.],
+                [0., 0., 1.]])
+    """
+    check_shape(omega, ("...", 3), "omega")
+    check_floating(omega, "omega")
+    B, C = coefficients("B C", (omega * omega).sum(-1))
+    return _jacobian(omega, B, C)
+
+
+def so3_right_jacobian(omega: torch.Tensor) -> torch.Tensor:
+    """Right Jacobian ``J_r(w) = J_l(-w) = I - B hat(w) + C hat(w)^2`` of SO(3).
+
+    ``exp(w + d) = exp(w) exp(J_r(w) d)`` to first order; ``J_l(w) = exp(w) J_r(w)``.
+
+    Args:
+        omega: rotation vectors ``(..., 3)``.
+
+    Returns:
+        ``(..., 3, 3)``.
+
+    Example:
+        >>> w = torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64)
+        >>> torch.allclose(so3_right_jacobian(w), so3_left_jacobian(-w))
+        True
+    """
+    check_shape(omega, ("...", 3), "omega")
+    check_floating(omega, "omega")
+    B, C = coefficients("B C", (omega * omega).sum(-1))
+    return _jacobian(omega, -B, C)
+
+
+def so3_left_jacobian_inverse(omega: torch.Tensor) -> torch.Tensor:
+    """``J_l(w)^{-1} = I - hat(w) / 2 + D hat(w)^2``, ``D = (1 - (t/2) cot(t/2)) / t^2``.
+
+    Closed form (Barfoot 2017, eq. 7.77b), no matrix inverse; singular only at
+    ``|w| = 2 pi k``, ``k >= 1`` (outside the range ``[0, pi]`` of :func:`so3_log`).
+
+    Args:
+        omega: rotation vectors ``(..., 3)`` with ``|omega| < 2 pi``.
+
+    Returns:
+        ``(..., 3, 3)``.
+
+    Example:
+        >>> w = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
+        >>> eye = torch.eye(3, dtype=torch.float64)
+        >>> torch.allclose(so3_left_jacobian_inverse(w) @ so3_left_jacobian(w), eye)
+        True
+    """
+    check_shape(omega, ("...", 3), "omega")
+    check_floating(omega, "omega")
+    D = coefficients("D", (omega * omega).sum(-1))[0]
+    return _jacobian(omega, torch.full_like(D, -0.5), D)
+
+
+def so3_right_jacobian_inverse(omega: torch.Tensor) -> torch.Tensor:
+    """``J_r(w)^{-1} = J_l(-w)^{-1} = I + hat(w) / 2 + D hat(w)^2``.
+
+    Args:
+        omega: rotation vectors ``(..., 3)`` with ``|omega| < 2 pi``.
+
+    Returns:
+        ``(..., 3, 3)``.
+
+    Example:
+        >>> w = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
+        >>> eye = torch.eye(3, dtype=torch.float64)
+        >>> torch.allclose(so3_right_jacobian(w) @ so3_right_jacobian_inverse(w), eye)
+        True
+    """
+    check_shape(omega, ("...", 3), "omega")
+    check_floating(omega, "omega")
+    D = coefficients("D", (omega * omega).sum(-1))[0]
+    return _jacobian(omega, torch.full_like(D, 0.5), D)
