@@ -352,3 +352,53 @@ def test_to_kornia_rejects_distortion():
                         distortion=torch.tensor([0.1, 0, 0, 0], dtype=torch.float64))
     with pytest.raises(ValueError, match="no lens distortion"):
         to_kornia(cam)
+
+
+def test_from_opencv_broadcasts_shared_pose_and_shared_K(generator):
+    K = K_to_opencv(torch.tensor([[[100.0, 0, 50], [0, 100, 40], [0, 0, 1]],
+                                  [[200.0, 0, 50], [0, 200, 40], [0, 0, 1]]], dtype=torch.float64))
+    cam = from_opencv(K, None, torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64),
+                      height=80, width=100)
+    assert len(cam) == 2 and cam.fx.tolist() == [100.0, 200.0]
+    rvecs = torch.randn(4, 3, generator=generator, dtype=torch.float64)
+    cam = from_opencv(_K_cv(), torch.zeros(5, dtype=torch.float64), rvecs,
+                      torch.zeros(4, 3, dtype=torch.float64), height=480, width=640)
+    assert len(cam) == 4 and cam.distortion.shape == (4, 5)
+
+
+def test_from_blender_per_camera_angle(generator):
+    T = cam_from_world_to_blender(_random_pose(2, generator))
+    cam = from_blender(T, camera_angle_x=torch.tensor([0.5, 1.0], dtype=torch.float64), height=10,
+                       width=20)
+    torch.testing.assert_close(cam.fx, 10.0 / torch.tan(torch.tensor([0.25, 0.5],
+                                                                      dtype=torch.float64)))
+
+
+def test_converters_follow_device_and_dtype(device, dtype):
+    K = torch.tensor([[520.0, 0, 319.5], [0, 515.0, 241.25], [0, 0, 1]], dtype=dtype, device=device)
+    R = torch.eye(3, dtype=dtype, device=device)
+    t = torch.tensor([0.0, 0.0, 1.0], dtype=dtype, device=device)
+    cam = from_opencv(K, None, R, t, height=480, width=640)
+    assert cam.device.type == device.type and cam.dtype == dtype
+    K_cv, dist, R2, t2 = to_opencv(cam)
+    assert K_cv.device.type == device.type and dist.dtype == dtype
+    T_gl, angle = to_blender(from_blender(torch.eye(4, dtype=dtype, device=device),
+                                          camera_angle_x=0.7, height=48, width=64))
+    assert T_gl.device.type == device.type and angle.dtype == dtype
+
+
+def test_to_opencv_is_differentiable():
+    cam = PinholeCamera(K=K_from_opencv(_K_cv()), height=480, width=640,
+                        distortion=torch.zeros(5, dtype=torch.float64), learn_intrinsics=True,
+                        learn_distortion=True)
+    K_cv, dist, R, t = to_opencv(cam)
+    (K_cv.sum() + dist.sum()).backward()
+    assert cam.dlog_focal.grad.abs().sum() > 0 and cam.ddistortion.grad.abs().sum() > 0
+
+
+def test_camera_method_delegates_to_converter():
+    cam = PinholeCamera(K=K_from_opencv(_K_cv()), height=480, width=640)
+    if not hasattr(cam, "to_opencv"):
+        pytest.skip("PinholeCamera.to_opencv not wired")
+    for a, b in zip(cam.to_opencv(), to_opencv(cam), strict=True):
+        assert torch.equal(a, b)

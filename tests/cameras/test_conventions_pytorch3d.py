@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from torchcam3d import ShapeError
 from torchcam3d.cameras import PinholeCamera
@@ -124,3 +126,57 @@ def test_to_pytorch3d_rejects_distortion():
                         distortion=torch.tensor([0.1, 0, 0, 0, 0], dtype=torch.float64))
     with pytest.raises(ValueError, match="no lens distortion"):
         to_pytorch3d(cam)
+
+
+def test_from_pytorch3d_1d_focal_is_per_camera(generator):
+    """PyTorch3D reads a 1-D focal_length as one focal length per camera, even for N = 2."""
+    p3d = to_pytorch3d(_camera(generator, n=2))
+    p3d["focal_length"] = torch.tensor([2.0, 3.0], dtype=torch.float64)
+    cam = from_pytorch3d(**p3d)
+    assert cam.fx.tolist() == [48.0, 72.0] and cam.fy.tolist() == [48.0, 72.0]
+
+
+def test_from_pytorch3d_shared_intrinsics_broadcast(generator):
+    p3d = to_pytorch3d(_camera(generator, n=3))
+    p3d["focal_length"], p3d["principal_point"] = p3d["focal_length"][:1], p3d["principal_point"][:1]
+    assert len(from_pytorch3d(**p3d)) == 3
+    p3d["focal_length"] = torch.ones(2, 2, dtype=torch.float64)
+    with pytest.raises(ShapeError, match="intrinsics have 2 cameras but R, T have 3"):
+        from_pytorch3d(**p3d)
+
+
+def test_to_pytorch3d_is_differentiable(generator):
+    cam = _camera(generator)
+    cam.set_learnable(pose=True, intrinsics=True)
+    p3d = to_pytorch3d(cam)
+    (p3d["focal_length"].sum() + p3d["T"].sum()).backward()
+    assert cam.dlog_focal.grad.abs().sum() > 0 and cam.delta.grad.abs().sum() > 0
+
+
+def test_pytorch3d_follows_device_and_dtype(device, dtype):
+    K = torch.tensor([[70.0, 0, 37.3], [0, 65.0, 26.1], [0, 0, 1]], dtype=dtype, device=device)
+    cam = PinholeCamera(K=K, height=48, width=80)
+    p3d = to_pytorch3d(cam)
+    assert p3d["R"].device.type == device.type and p3d["focal_length"].dtype == dtype
+    back = from_pytorch3d(**p3d)
+    assert back.device.type == device.type and back.dtype == dtype
+
+
+@settings(max_examples=30, deadline=None)
+@given(height=st.integers(1, 3000), width=st.integers(1, 3000), fx=st.floats(1, 5000),
+       aspect=st.floats(0.5, 2.0), u=st.floats(-0.5, 1.5), v=st.floats(-0.5, 1.5),
+       in_ndc=st.booleans(), seed=st.integers(0, 2**31 - 1))
+def test_property_pytorch3d_round_trip_and_projection(height, width, fx, aspect, u, v, in_ndc, seed):
+    g = torch.Generator().manual_seed(seed)
+    K = torch.tensor([[fx, 0, u * width], [0, fx * aspect, v * height], [0, 0, 1]],
+                     dtype=torch.float64)
+    omega = torch.randn(1, 3, generator=g, dtype=torch.float64)
+    T = se3_from_rt(so3_exp(omega), torch.tensor([[0.0, 0.0, 3.0]], dtype=torch.float64))
+    cam = PinholeCamera(K=K, cam_from_world=T, height=height, width=width)
+    p3d = to_pytorch3d(cam, in_ndc=in_ndc)
+    back = from_pytorch3d(**p3d, in_ndc=in_ndc)
+    torch.testing.assert_close(back.K, cam.K, rtol=1e-13, atol=1e-9)
+    points = torch.rand(8, 3, generator=g, dtype=torch.float64) - 0.5
+    ref = _p3d_pixels(points, p3d["R"], p3d["T"], p3d["focal_length"], p3d["principal_point"],
+                      (height, width), in_ndc)
+    torch.testing.assert_close(cam.project(points)[0], ref, rtol=1e-12, atol=1e-7)

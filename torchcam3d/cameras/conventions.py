@@ -6,18 +6,10 @@ back returns the same camera up to floating-point rounding (axis flips, transpos
 0.5 px shift are exact; only matrix inverses and the field-of-view <-> focal-length formulas
 round).
 
-========================  ===================  =====================  =====================
-convention                camera axes          pixel origin           pose stored
-========================  ===================  =====================  =====================
-torchcam3d, COLMAP        +x right, +y down,   top-left *corner*      ``cam_from_world``,
-                          +z forward                                  column vectors
-OpenCV, kornia            +x right, +y down,   top-left pixel         ``cam_from_world``
-                          +z forward           *centre* (-0.5 px)     (R, t) / 4x4
-Blender / NeRF / OpenGL   +x right, +y up,     top-left corner        ``world_from_cam``
-                          +z backward                                 4x4
-PyTorch3D                 +x left, +y up,      corner (screen), or    world->view, *row*
-                          +z forward           NDC (+1, +1 top left)  vectors ``X R + T``
-========================  ===================  =====================  =====================
+Pixel origins: torchcam3d, COLMAP, nerfstudio and PyTorch3D's screen space put ``(0, 0)`` at
+the top-left image *corner*; OpenCV and kornia at the centre of the top-left pixel. Camera
+axes: torchcam3d, OpenCV, COLMAP and kornia +x right, +y down, +z forward; Blender/OpenGL
++x right, +y up, +z backward; PyTorch3D +x left, +y up, +z forward (row vectors).
 
 Formulas (``F_gl = diag(1, -1, -1)``, ``F_p3d = diag(-1, -1, 1)``, ``s = min(H, W) / 2``):
 
@@ -402,15 +394,12 @@ def from_opencv(
         :class:`PinholeCamera` or :class:`FisheyeCamera` with N cameras.
     """
     K = _as_tensor(K, "K")
-    R = _as_tensor(R, "R", like=K)
-    t = _as_tensor(t, "t", like=K)
+    R, t = _as_tensor(R, "R", like=K), _as_tensor(t, "t", like=K)
     if t.shape[-1:] == (1,) and t.ndim >= 2:
         t = t[..., 0]
     check_shape(t, ("...", 3), "t")
     _check_inputs([("K", K), ("R", R), ("t", t)])
-    rot = _as_rotation(R)
-    K = K_from_opencv(K)
-    cam_from_world = se3_from_rt(rot, t)
+    K, cam_from_world = K_from_opencv(K), se3_from_rt(_as_rotation(R), t)
     if cam_from_world.ndim > 3 or K.ndim > 3:
         raise ShapeError(
             f"expected at most one batch dimension, got K {tuple(K.shape)}, "
@@ -418,41 +407,38 @@ def from_opencv(
         )
     if cam_from_world.ndim == 3 and K.ndim == 3 and len(K) not in (1, len(cam_from_world)):
         raise ShapeError(f"K has {len(K)} cameras but R, t have {len(cam_from_world)}")
-    distortion = None
-    if dist_coeffs is not None:
-        distortion = _as_tensor(dist_coeffs, "dist_coeffs", like=K)
-        if distortion.ndim == 2 and distortion.shape[1] == 1:  # OpenCV's (D, 1) column
-            distortion = distortion[:, 0]
-        _check_inputs([("K", K), ("dist_coeffs", distortion)])
-        if distortion.numel() == 0:
-            distortion = None
     n = max(len(x) if x.ndim == 3 else 1 for x in (K, cam_from_world))
-    K = K.expand(n, 3, 3) if K.ndim == 2 else K.expand(n, 3, 3)
-    cam_from_world = cam_from_world.expand(n, 4, 4)
-    if distortion is not None:
-        if distortion.ndim == 1:
-            distortion = distortion.expand(n, -1)
-        if distortion.ndim != 2 or len(distortion) not in (1, n):
-            raise ShapeError(
-                f"dist_coeffs must have shape (D,) or ({n}, D), got {tuple(distortion.shape)}"
-            )
-        distortion = distortion.expand(n, -1)
-        allowed = (4,) if fisheye else (4, 5, 8)
-        if distortion.shape[-1] not in allowed:
-            raise ShapeError(
-                f"dist_coeffs must have {' or '.join(map(str, allowed))} "
-                f"coefficients, got {distortion.shape[-1]}"
-            )
+    distortion = _opencv_distortion(dist_coeffs, K, n, fisheye)
     PinholeCamera, FisheyeCamera, _ = _camera_classes()
-    cls = FisheyeCamera if fisheye else PinholeCamera
-    return cls(
-        K=K.contiguous(),
-        cam_from_world=cam_from_world.contiguous(),
+    return (FisheyeCamera if fisheye else PinholeCamera)(
+        K=K.expand(n, 3, 3).contiguous(),
+        cam_from_world=cam_from_world.expand(n, 4, 4).contiguous(),
         height=height,
         width=width,
-        distortion=None if distortion is None else distortion.contiguous(),
+        distortion=distortion,
         **camera_kwargs,
     )
+
+
+def _opencv_distortion(dist_coeffs: Any, K: torch.Tensor, n: int, fisheye: bool):
+    """``(n, D)`` coefficients (or None) from OpenCV's ``None``/``(D,)``/``(D, 1)``/``(n, D)``."""
+    if dist_coeffs is None:
+        return None
+    dist = _as_tensor(dist_coeffs, "dist_coeffs", like=K)
+    if dist.ndim == 2 and dist.shape[1] == 1:  # OpenCV's (D, 1) column
+        dist = dist[:, 0]
+    _check_inputs([("K", K), ("dist_coeffs", dist)])
+    if dist.numel() == 0:
+        return None
+    if dist.ndim not in (1, 2) or (dist.ndim == 2 and len(dist) not in (1, n)):
+        raise ShapeError(f"dist_coeffs must have shape (D,) or ({n}, D), got {tuple(dist.shape)}")
+    allowed = (4,) if fisheye else (4, 5, 8)
+    if dist.shape[-1] not in allowed:
+        raise ShapeError(
+            f"dist_coeffs must have {' or '.join(map(str, allowed))} coefficients, "
+            f"got {dist.shape[-1]}"
+        )
+    return dist.expand(n, -1).contiguous()
 
 
 def to_opencv(cam, *, rodrigues: bool = False):
@@ -620,7 +606,8 @@ def from_pytorch3d(
     Args:
         R: ``(N, 3, 3)`` world-to-view rotation, row-vector convention.
         T: ``(N, 3)`` world-to-view translation.
-        focal_length: ``(N, 1)`` or ``(N, 2)``; NDC units if ``in_ndc`` else pixels.
+        focal_length: float, ``(N,)``, ``(N, 1)`` (one focal length per camera, as PyTorch3D
+            reads them) or ``(N, 2)``; NDC units if ``in_ndc`` else pixels.
         principal_point: ``(N, 2)``; NDC units if ``in_ndc`` else pixels.
         image_size: ``(height, width)`` or ``(N, 2)`` with one shared size.
         in_ndc: whether the intrinsics are in NDC (PyTorch3D's default) or screen space.
@@ -629,18 +616,25 @@ def from_pytorch3d(
     R, T = _as_tensor(R, "R"), _as_tensor(T, "T")
     focal_length = _as_tensor(focal_length, "focal_length", like=R)
     principal_point = _as_tensor(principal_point, "principal_point", like=R)
-    if focal_length.ndim == 1 and focal_length.shape[0] != 2:  # (N,) one focal per camera
-        focal_length = focal_length[:, None]
+    if focal_length.ndim <= 1:  # a float or (N,): one focal length per camera, as in PyTorch3D
+        focal_length = focal_length.reshape(-1, 1)
     _check_inputs(
         [("R", R), ("T", T), ("focal_length", focal_length), ("principal_point", principal_point)]
     )
     height, width = _image_size(image_size)
     K = K_from_pytorch3d(focal_length, principal_point, height=height, width=width, in_ndc=in_ndc)
     cam_from_world = pytorch3d_to_cam_from_world(R, T).reshape(-1, 4, 4)
-    K = K.reshape(-1, 3, 3).expand(len(cam_from_world), 3, 3)
+    K = K.reshape(-1, 3, 3)
+    n = max(len(K), len(cam_from_world))
+    if {len(K), len(cam_from_world)} - {1, n}:
+        raise ShapeError(f"intrinsics have {len(K)} cameras but R, T have {len(cam_from_world)}")
     PinholeCamera, _, _ = _camera_classes()
     return PinholeCamera(
-        K=K.contiguous(), cam_from_world=cam_from_world, height=height, width=width, **camera_kwargs
+        K=K.expand(n, 3, 3).contiguous(),
+        cam_from_world=cam_from_world.expand(n, 4, 4).contiguous(),
+        height=height,
+        width=width,
+        **camera_kwargs,
     )
 
 
