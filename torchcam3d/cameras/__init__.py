@@ -4,8 +4,18 @@ See ``docs/cameras.md`` for the conventions (OpenCV camera frame, pixel origin a
 top-left corner) and the learnable parameters.
 """
 
-from . import distortion, projection
-from .base import CameraBase, concat_cameras
+from . import conventions, distortion, jacobians, projection
+from .base import CameraBase, CameraJacobians, concat_cameras
+from .conventions import (
+    from_blender,
+    from_kornia,
+    from_opencv,
+    from_pytorch3d,
+    to_blender,
+    to_kornia,
+    to_opencv,
+    to_pytorch3d,
+)
 from .fisheye import FisheyeCamera
 from .orthographic import OrthographicCamera
 from .pinhole import K_from_fov, PinholeCamera
@@ -13,6 +23,7 @@ from .transforms import look_at_cam_from_world, look_at_view_transform
 
 __all__ = [
     "CameraBase",
+    "CameraJacobians",
     "PinholeCamera",
     "FisheyeCamera",
     "OrthographicCamera",
@@ -22,4 +33,14 @@ __all__ = [
     "look_at_view_transform",
     "distortion",
     "projection",
+    "jacobians",
+    "conventions",
+    "from_opencv",
+    "to_opencv",
+    "from_blender",
+    "to_blender",
+    "from_pytorch3d",
+    "to_pytorch3d",
+    "from_kornia",
+    "to_kornia",
 ]

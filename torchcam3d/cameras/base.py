@@ -399,6 +399,36 @@ class CameraBase(nn.Module):
         """Concatenate camera batches of one class and image size (see :func:`concat_cameras`)."""
         return concat_cameras(cameras)
 
+    # ------------------------------------------------------------------ other conventions
+
+    def to_opencv(self, **kwargs):
+        """OpenCV ``K`` (pixel-centre convention), distortion, ``R``, ``t``; see
+        :func:`torchcam3d.cameras.conventions.to_opencv`."""
+        from .conventions import to_opencv
+
+        return to_opencv(self, **kwargs)
+
+    def to_blender(self):
+        """Blender/NeRF ``world_from_cam`` (OpenGL axes) and ``camera_angle_x``; see
+        :func:`torchcam3d.cameras.conventions.to_blender`."""
+        from .conventions import to_blender
+
+        return to_blender(self)
+
+    def to_pytorch3d(self, **kwargs):
+        """PyTorch3D ``PerspectiveCameras`` arguments; see
+        :func:`torchcam3d.cameras.conventions.to_pytorch3d`."""
+        from .conventions import to_pytorch3d
+
+        return to_pytorch3d(self, **kwargs)
+
+    def to_kornia(self):
+        """A ``kornia.geometry.camera.PinholeCamera``; see
+        :func:`torchcam3d.cameras.conventions.to_kornia`."""
+        from .conventions import to_kornia
+
+        return to_kornia(self)
+
     # ------------------------------------------------------------------ state and printing
 
     def get_extra_state(self) -> dict[str, Any]:
@@ -493,6 +523,40 @@ class CameraBase(nn.Module):
             points_cam = points_cam.expand(len(self), *points_cam.shape)
         pixels, _, valid = self._project_cam(points_cam)
         return (pixels, valid) if return_valid else pixels
+
+    def project_jacobians(self, points_world: torch.Tensor) -> CameraJacobians:
+        """Pixels and analytic Jacobians for bundle adjustment / calibration.
+
+        Conventions of :mod:`torchcam3d.cameras.jacobians`: ``d_pose`` is w.r.t. a left
+        perturbation ``cam_from_world <- se3_exp(xi) @ cam_from_world`` at ``xi = 0`` (equal to
+        ``d/d delta`` when ``delta = 0``), ``d_intrinsics`` w.r.t. ``(fx, fy, cx, cy)`` (not the
+        log-focal residuals), ``d_distortion`` w.r.t. the coefficients; rows of invalid points
+        are zero.
+
+        Args:
+            points_world: ``(P, 3)`` or ``(N, P, 3)``.
+
+        Returns:
+            :class:`CameraJacobians` with ``pixels (N, P, 2)``, ``depth``/``valid`` ``(N, P)``,
+            ``d_pose (N, P, 2, 6)``, ``d_points_world (N, P, 2, 3)``, ``d_intrinsics
+            (N, P, 2, 4)``, ``d_distortion (N, P, 2, D)`` or ``None``.
+        """
+        from .jacobians import pose_jacobian_from_point_jacobian
+
+        points_world = self._check_points(points_world, "points_world", 3)
+        T = self.cam_from_world
+        R = T[:, :3, :3]
+        points_cam = points_world @ R.transpose(-1, -2) + T[:, None, :3, 3]
+        J = self._jacobians_cam(points_cam)
+        return CameraJacobians(
+            pixels=J.pixels,
+            depth=points_cam[..., 2],
+            valid=J.valid,
+            d_pose=pose_jacobian_from_point_jacobian(J.d_points_cam, points_cam),
+            d_points_world=J.d_points_cam @ R.unsqueeze(1),
+            d_intrinsics=J.d_intrinsics,
+            d_distortion=J.d_distortion,
+        )
 
     def _check_depth(
         self, pixels: torch.Tensor, depth: torch.Tensor
