@@ -238,3 +238,47 @@ def test_binary_model_hint(tmp_path):
     (tmp_path / "cameras.bin").write_bytes(b"\x00")
     with pytest.raises(FileNotFoundError, match="model_converter"):
         read_colmap_model(tmp_path)
+
+
+def test_read_points3d_and_model_links():
+    from torchcam3d.io.colmap import read_points3d_txt
+
+    pts = read_points3d_txt(DATA / "points3D.txt")
+    assert pts.point3d_ids.tolist() == [58396, 59027, 7]
+    assert pts.points_world.dtype == torch.float64 and pts.points_world[1, 1].item() == 2.5e-05
+    assert pts.colors.dtype == torch.uint8 and pts.colors[1].tolist() == [0, 0, 255]
+    assert pts.tracks[0].tolist() == [[1, 0]]
+    model = read_colmap_model(DATA)
+    assert model.points is not None and len(model.points.tracks) == 3
+
+
+def test_points3d_round_trip(tmp_path):
+    from torchcam3d.io.colmap import read_points3d_txt, write_points3d_txt
+
+    pts = read_points3d_txt(DATA / "points3D.txt")
+    write_points3d_txt(tmp_path / "points3D.txt", pts)
+    back = read_points3d_txt(tmp_path / "points3D.txt")
+    for name in ("point3d_ids", "points_world", "colors", "errors"):
+        assert torch.equal(getattr(back, name), getattr(pts, name))
+    assert all(torch.equal(a, b) for a, b in zip(back.tracks, pts.tracks, strict=True))
+
+
+@pytest.mark.parametrize("line, message", [
+    ("1 0 0 0 1 2 3", r"points3D\.txt:1: expected POINT3D_ID X Y Z R G B ERROR"),
+    ("1 0 0 0 1 2 3 0.5 4", r"points3D\.txt:1: expected POINT3D_ID"),
+    ("1 0 y 0 1 2 3 0.5", r"points3D\.txt:1: Y must be a number, got 'y'"),
+    ("1 0 0 0 1 2 300 0.5", r"points3D\.txt:1: colour \[1, 2, 300\] outside 0..255"),
+])
+def test_malformed_points3d(tmp_path, line, message):
+    from torchcam3d.io.colmap import read_points3d_txt
+
+    with pytest.raises(ValueError, match=message):
+        read_points3d_txt(_write(tmp_path, "points3D.txt", line + "\n"))
+
+
+def test_model_with_broken_track(tmp_path):
+    for name in ("cameras.txt", "images.txt"):
+        shutil.copy(DATA / name, tmp_path / name)
+    _write(tmp_path, "points3D.txt", "58396 0 0 0 1 2 3 0.5 1 1\n")
+    with pytest.raises(ValueError, match=r"point 58396 lists \(image 1, keypoint 1\)"):
+        read_colmap_model(tmp_path)

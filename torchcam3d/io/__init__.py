@@ -2,8 +2,9 @@
 
 * :mod:`~torchcam3d.io.blender`: NeRF / nerfstudio ``transforms.json``
   (:func:`read_transforms_json`, :func:`write_transforms_json`);
-* :mod:`~torchcam3d.io.colmap`: COLMAP text models (``cameras.txt``, ``images.txt``;
-  :func:`read_colmap_model`, :func:`write_colmap_model` and the per-file readers/writers);
+* :mod:`~torchcam3d.io.colmap`: COLMAP text models (``cameras.txt``, ``images.txt``,
+  ``points3D.txt``; :func:`read_colmap_model`, :func:`write_colmap_model` and per-file
+  readers/writers);
 * :mod:`~torchcam3d.io.opencv_yaml`: OpenCV ``FileStorage`` YAML (:func:`read_opencv_yaml`,
   :func:`write_opencv_yaml`, :func:`read_opencv_calibration`, :func:`write_opencv_calibration`).
 
@@ -17,14 +18,17 @@ from .colmap import (
     ColmapCamera,
     ColmapImage,
     ColmapModel,
+    ColmapPoints,
     camera_to_colmap,
     colmap_to_camera,
     read_cameras_txt,
     read_colmap_model,
     read_images_txt,
+    read_points3d_txt,
     write_cameras_txt,
     write_colmap_model,
     write_images_txt,
+    write_points3d_txt,
 )
 from .opencv_yaml import (
     read_opencv_calibration,
@@ -43,13 +47,16 @@ __all__ = [
     "ColmapCamera",
     "ColmapImage",
     "ColmapModel",
+    "ColmapPoints",
     "camera_to_colmap",
     "colmap_to_camera",
     "read_cameras_txt",
     "read_images_txt",
+    "read_points3d_txt",
     "read_colmap_model",
     "write_cameras_txt",
     "write_images_txt",
+    "write_points3d_txt",
     "write_colmap_model",
     "read_opencv_yaml",
     "write_opencv_yaml",

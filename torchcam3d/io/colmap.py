@@ -48,6 +48,9 @@ __all__ = [
     "camera_to_colmap",
     "read_colmap_model",
     "write_colmap_model",
+    "ColmapPoints",
+    "read_points3d_txt",
+    "write_points3d_txt",
 ]
 
 #: Number of parameters of each supported COLMAP camera model.
@@ -278,6 +281,75 @@ def write_images_txt(
     Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
 
 
+@dataclass
+class ColmapPoints:
+    """``points3D.txt``: ``POINT3D_ID X Y Z R G B ERROR TRACK[] as (IMAGE_ID, POINT2D_IDX)``.
+
+    Attributes:
+        point3d_ids: ``(P,)`` int64.
+        points_world: ``(P, 3)`` float64 world coordinates.
+        colors: ``(P, 3)`` uint8 RGB.
+        errors: ``(P,)`` float64 mean reprojection error, pixels.
+        tracks: P tensors ``(T_i, 2)`` int64 of ``(image_id, point2d_index)``.
+    """
+
+    point3d_ids: torch.Tensor
+    points_world: torch.Tensor
+    colors: torch.Tensor
+    errors: torch.Tensor
+    tracks: list[torch.Tensor]
+
+
+def read_points3d_txt(path: str | Path) -> ColmapPoints:
+    """Parse a COLMAP ``points3D.txt``.
+
+    Raises:
+        ValueError: ``"<path>:<line>: ..."`` for a wrong field count, a non-numeric value, a
+            colour outside 0..255, an odd track or a duplicate id.
+    """
+    path = Path(path)
+    ids, xyz, rgb, err, tracks = [], [], [], [], []
+    seen: set[int] = set()
+    for lineno, line in _data_lines(path):
+        tokens = line.split()
+        if not tokens or tokens[0].startswith("#"):
+            continue
+        where = f"{path}:{lineno}"
+        if len(tokens) < 8 or (len(tokens) - 8) % 2:
+            raise ValueError(f"{where}: expected POINT3D_ID X Y Z R G B ERROR and (IMAGE_ID, "
+                             f"POINT2D_IDX) pairs, got {len(tokens)} fields")
+        pid = _parse_int(tokens[0], "POINT3D_ID", where)
+        if pid in seen:
+            raise ValueError(f"{where}: duplicate POINT3D_ID {pid}")
+        seen.add(pid)
+        ids.append(pid)
+        xyz.append([_parse_float(t, n, where) for t, n in zip(tokens[1:4], "XYZ", strict=True)])
+        color = [_parse_int(t, n, where) for t, n in zip(tokens[4:7], "RGB", strict=True)]
+        if not all(0 <= c <= 255 for c in color):
+            raise ValueError(f"{where}: colour {color} outside 0..255")
+        rgb.append(color)
+        err.append(_parse_float(tokens[7], "ERROR", where))
+        track = [_parse_int(t, "TRACK entry", where) for t in tokens[8:]]
+        tracks.append(torch.tensor(track, dtype=torch.int64).reshape(-1, 2))
+    return ColmapPoints(torch.tensor(ids, dtype=torch.int64),
+                        torch.tensor(xyz, dtype=torch.float64).reshape(-1, 3),
+                        torch.tensor(rgb, dtype=torch.uint8).reshape(-1, 3),
+                        torch.tensor(err, dtype=torch.float64), tracks)
+
+
+def write_points3d_txt(path: str | Path, points: ColmapPoints) -> None:
+    """Write ``points3D.txt``; numbers round-trip exactly through :func:`read_points3d_txt`."""
+    out = ["# 3D point list with one line of data per point:",
+           "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+           f"# Number of points: {len(points.point3d_ids)}"]
+    rows = zip(points.point3d_ids.tolist(), points.points_world.tolist(), points.colors.tolist(),
+               points.errors.tolist(), points.tracks, strict=True)
+    for pid, xyz, rgb, e, track in rows:
+        out.append(" ".join([str(pid), *map(_fmt, xyz), *map(str, rgb), _fmt(e),
+                             *map(str, track.flatten().tolist())]))
+    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
+
+
 def _camera_classes():
     from ..cameras import FisheyeCamera, PinholeCamera
 
@@ -401,6 +473,7 @@ class ColmapModel:
         image_names: ``{camera_id: [name, ...]}`` matching the batch order.
         colmap_cameras: the parsed ``cameras.txt``.
         images: the parsed ``images.txt`` (keypoints included).
+        points: the parsed ``points3D.txt``, or None when the folder has none.
     """
 
     cameras: dict[int, Any]
@@ -408,11 +481,12 @@ class ColmapModel:
     image_names: dict[int, list[str]]
     colmap_cameras: dict[int, ColmapCamera]
     images: dict[int, ColmapImage]
+    points: ColmapPoints | None = None
 
 
 def read_colmap_model(folder: str | Path, *, dtype: torch.dtype = torch.float64,
                       **camera_kwargs: Any) -> ColmapModel:
-    """Read ``cameras.txt`` and ``images.txt`` of a COLMAP text model into camera batches.
+    """Read ``cameras.txt``, ``images.txt`` (and ``points3D.txt`` if present) into camera batches.
 
     Raises:
         FileNotFoundError: if a file is missing (binary models: convert them first with
@@ -435,13 +509,28 @@ def read_colmap_model(folder: str | Path, *, dtype: torch.dtype = torch.float64,
             raise ValueError(f"{folder / 'images.txt'}: image {image_id} refers to CAMERA_ID "
                              f"{im.camera_id}, which is not in cameras.txt")
         by_camera.setdefault(im.camera_id, []).append(im)
+    points_file = folder / "points3D.txt"
+    points = read_points3d_txt(points_file) if points_file.is_file() else None
+    if points is not None:
+        _check_tracks(points, images, points_file)
     cameras = {}
     for camera_id, ims in by_camera.items():
         poses = torch.stack([im.cam_from_world(dtype) for im in ims])
         cameras[camera_id] = colmap_to_camera(colmap_cameras[camera_id], poses, **camera_kwargs)
     return ColmapModel(cameras, {k: [im.image_id for im in v] for k, v in by_camera.items()},
                        {k: [im.name for im in v] for k, v in by_camera.items()},
-                       colmap_cameras, images)
+                       colmap_cameras, images, points)
+
+
+def _check_tracks(points: ColmapPoints, images: dict[int, ColmapImage], path: Path) -> None:
+    """Every track entry must name an image keypoint that refers back to the point."""
+    for pid, track in zip(points.point3d_ids.tolist(), points.tracks, strict=True):
+        for image_id, idx in track.tolist():
+            im = images.get(image_id)
+            ok = im is not None and 0 <= idx < len(im.point3d_ids)
+            if not ok or int(im.point3d_ids[idx]) != pid:
+                raise ValueError(f"{path}: point {pid} lists (image {image_id}, keypoint {idx}), "
+                                 "which images.txt does not link to it")
 
 
 def _pose_to_colmap(cam_from_world: torch.Tensor) -> tuple[tuple[float, ...], tuple[float, ...]]:
