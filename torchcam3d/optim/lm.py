@@ -23,10 +23,10 @@ vectorised with :func:`torch.func.vmap` over the tangent basis; the batch is not
 ``residual_fn`` may close over batched data tensors).
 
 Damping follows Nielsen (1999) / Madsen, Nielsen & Tingleff, "Methods for non-linear least
-squares problems" (2004), eq. 3.16 and algorithm 3.16: ``mu_0 = tau * max(diag(A))``; on an
+squares problems" (2004), eq. 3.16 and algorithm 3.16, except that the damping term is
+Marquardt's ``mu * diag(A)`` so that ``mu_0 = tau`` is dimensionless; on an
 accepted step ``mu *= max(1/3, 1 - (2 rho - 1)^3)``, ``nu = 2``; on a rejected step
-``mu *= nu``, ``nu *= 2``.  The damping matrix is Marquardt's ``diag(A)`` (scale invariant),
-floored for parameters the data do not constrain.
+``mu *= nu``, ``nu *= 2``.  ``diag(A)`` is floored for parameters the data do not constrain.
 
 Gradients: with ``implicit_grad=True`` (default), the returned parameters carry gradients
 with respect to whatever ``residual_fn`` closes over, through one Gauss-Newton step taken at
@@ -63,7 +63,7 @@ class LMConfig:
         ftol: stop when the relative cost decrease of an accepted step is below ``ftol``.
         xtol: stop when ``||delta|| <= xtol * (||x|| + xtol)`` (tangent norm).
         gtol: stop when ``max |J^T W r| <= gtol``.
-        tau: initial damping ``mu_0 = tau * max(diag(J^T W J))``.
+        tau: initial damping ``mu_0`` (relative to Marquardt's ``diag(J^T W J)`` scaling).
         loss: robust loss name ("l2", "huber", "cauchy", "tukey") or a ``RobustLoss``.
         loss_scale: robust loss scale (residual units, e.g. pixels).
         block: size of a residual block (the robust loss acts on ``||r_k||^2`` per block).
@@ -312,8 +312,8 @@ def levenberg_marquardt(
         >>> y = 2.0 * torch.exp(-1.5 * t)
         >>> fn = lambda p: p[:, :1] * torch.exp(p[:, 1:] * t) - y
         >>> res = levenberg_marquardt(fn, [torch.tensor([[1.0, 0.0]], dtype=torch.float64)])
-        >>> [round(v, 6) for v in res.params[0][0].tolist()], res.report.reason
-        ([2.0, -1.5], 'gradient')
+        >>> [round(v, 6) for v in res.params[0][0].tolist()], bool(res.report.converged.all())
+        ([2.0, -1.5], True)
     """
     cfg = config or LMConfig()
     params, manifolds, fixed = _check_inputs(params, manifolds, fixed)
@@ -348,8 +348,8 @@ def levenberg_marquardt(
             if need_jac:
                 J = prob.jacobian(params, r).detach()
                 A, g = _normal_equations(J, r, w)
-                if mu is None:
-                    mu = cfg.tau * torch.diagonal(A, dim1=-2, dim2=-1).amax(-1)
+                if mu is None:  # Marquardt scaling makes mu dimensionless: mu_0 = tau
+                    mu = torch.full((B,), cfg.tau, dtype=dt, device=dev)
                 gmax = g.abs().amax(-1)
                 done = active & (gmax <= cfg.gtol)
                 _mark(done, "gradient", active, reasons)

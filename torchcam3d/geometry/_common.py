@@ -1,0 +1,228 @@
+"""Helpers shared by the estimators: validation, homogeneous coordinates, Hartley
+normalisation, and a vectorised RANSAC / LMedS engine."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from .._checks import ShapeError, check_finite, check_same_device_dtype, check_shape
+
+__all__ = [
+    "to_homogeneous",
+    "from_homogeneous",
+    "hartley_normalisation",
+    "check_correspondences",
+    "ransac",
+    "RansacOutcome",
+    "ROBUST_METHODS",
+]
+
+ROBUST_METHODS = ("ransac", "lmeds")
+
+
+def to_homogeneous(x: torch.Tensor) -> torch.Tensor:
+    """Append a one: ``(..., D) -> (..., D + 1)``.
+
+    Example:
+        >>> to_homogeneous(torch.tensor([2.0, 3.0])).tolist()
+        [2.0, 3.0, 1.0]
+    """
+    return torch.cat([x, torch.ones_like(x[..., :1])], dim=-1)
+
+
+def from_homogeneous(x: torch.Tensor) -> torch.Tensor:
+    """Divide by the last coordinate: ``(..., D + 1) -> (..., D)``.
+
+    Points at infinity (last coordinate exactly zero) give inf/NaN; callers that can meet them
+    mask them first.
+
+    Example:
+        >>> from_homogeneous(torch.tensor([4.0, 6.0, 2.0])).tolist()
+        [2.0, 3.0]
+    """
+    return x[..., :-1] / x[..., -1:]
+
+
+def hartley_normalisation(points: torch.Tensor) -> torch.Tensor:
+    """Similarity ``T (..., 3, 3)`` moving ``points (..., N, 2)`` to zero mean, mean norm sqrt(2).
+
+    Hartley, "In defense of the eight-point algorithm", PAMI 1997.  The transform is
+    differentiable in the points.
+
+    Raises:
+        ValueError: if all points coincide.
+    """
+    mean = points.mean(-2)  # (..., 2)
+    dist = (points - mean.unsqueeze(-2)).norm(dim=-1).mean(-1)  # (...)
+    if bool((dist <= 0).any()):
+        raise ValueError("all points coincide; cannot normalise them")
+    s = math.sqrt(2.0) / dist
+    z, o = torch.zeros_like(s), torch.ones_like(s)
+    rows = [s, z, -s * mean[..., 0], z, s, -s * mean[..., 1], z, z, o]
+    return torch.stack(rows, dim=-1).unflatten(-1, (3, 3))
+
+
+def _collinear(points: torch.Tensor, rtol: float) -> torch.Tensor:
+    centred = points - points.mean(-2, keepdim=True)
+    sv = torch.linalg.svdvals(centred)  # (..., 2)
+    return sv[..., 1] <= rtol * sv[..., 0]
+
+
+def check_correspondences(
+    points1: torch.Tensor,
+    points2: torch.Tensor,
+    minimum: int,
+    names: tuple[str, str] = ("points1", "points2"),
+    *,
+    check_collinear: bool = True,
+    batched: bool = True,
+) -> int:
+    """Validate two ``(..., N, 2)`` point sets; return ``N``.
+
+    Raises:
+        ShapeError: wrong or mismatched shapes.
+        ValueError: fewer than ``minimum`` points, non-finite values, all points collinear.
+    """
+    spec = ("...", "N", 2) if batched else ("N", 2)
+    n1 = check_shape(points1, spec, names[0])["N"]
+    n2 = check_shape(points2, spec, names[1])["N"]
+    if points1.shape != points2.shape:
+        raise ShapeError(
+            f"{names[0]} and {names[1]} must have the same shape, got "
+            f"{tuple(points1.shape)} and {tuple(points2.shape)}"
+        )
+    check_same_device_dtype((names[0], points1), (names[1], points2))
+    if not points1.is_floating_point():
+        raise TypeError(f"{names[0]} must have a floating-point dtype, got {points1.dtype}")
+    if n1 < minimum or n2 < minimum:
+        raise ValueError(f"need at least {minimum} correspondences, got {n1}")
+    check_finite(points1, names[0])
+    check_finite(points2, names[1])
+    if check_collinear:
+        rtol = 1e3 * torch.finfo(points1.dtype).eps
+        for p, nm in ((points1, names[0]), (points2, names[1])):
+            if bool(_collinear(p, rtol).any()):
+                raise ValueError(f"all points of {nm} are collinear (degenerate configuration)")
+    return n1
+
+
+@dataclass
+class RansacOutcome:
+    """Best model of a robust search, its inlier mask ``(N,)`` and the number of hypotheses."""
+
+    model: torch.Tensor
+    inliers: torch.Tensor
+    errors: torch.Tensor
+    iterations: int
+
+
+def _sample(
+    n: int, s: int, k: int, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    if n <= 256:
+        idx = torch.rand(k, n, generator=generator).argsort(-1)[:, :s]
+        return idx, torch.ones(k, dtype=torch.bool)
+    idx = torch.randint(0, n, (k, s), generator=generator)
+    srt = idx.sort(-1).values
+    ok = (srt[:, 1:] != srt[:, :-1]).all(-1)
+    return idx, ok
+
+
+def _required_iterations(inlier_ratio: float, s: int, confidence: float, cap: int) -> int:
+    # Fischler & Bolles 1981: k = log(1 - p) / log(1 - w^s).
+    w_s = inlier_ratio**s
+    if w_s <= 0.0:
+        return cap
+    if w_s >= 1.0:
+        return 1
+    return min(cap, max(1, math.ceil(math.log(1.0 - confidence) / math.log1p(-w_s))))
+
+
+def ransac(
+    solver: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    error_fn: Callable[[torch.Tensor], torch.Tensor],
+    n: int,
+    sample_size: int,
+    *,
+    method: str,
+    threshold: float,
+    confidence: float,
+    max_iterations: int,
+    generator: torch.Generator | None,
+    chunk: int = 64,
+) -> RansacOutcome:
+    """Vectorised hypothesise-and-verify.
+
+    Args:
+        solver: ``solver(idx (K, s)) -> (models (K', ...), valid (K',))``; may return several
+            models per sample (the solver flattens them).
+        error_fn: ``error_fn(models (K', ...)) -> (K', N)`` squared errors (pixels^2).
+        n: number of correspondences; sample_size: minimal sample size ``s``.
+        method: "ransac" (maximise the inlier count, ties broken by the inlier error) or
+            "lmeds" (minimise the median squared error).
+        threshold: inlier threshold in pixels (RANSAC).
+        confidence: probability that one all-inlier sample is drawn (adaptive stop).
+        max_iterations: cap on the number of samples.
+        generator: CPU ``torch.Generator`` for reproducible samples.
+
+    Returns:
+        :class:`RansacOutcome`.  LMedS inliers use OpenCV's robust threshold
+        ``2.5 * 1.4826 * (1 + 5 / (N - s)) * sqrt(median)``.
+    """
+    if method not in ROBUST_METHODS:
+        raise ValueError(f"robust method must be one of {ROBUST_METHODS}, got {method!r}")
+    if not (0.0 < confidence < 1.0):
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    if max_iterations < 1:
+        raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+    if method == "ransac" and not threshold > 0:
+        raise ValueError(f"threshold must be positive (pixels), got {threshold}")
+    thr2 = float(threshold) ** 2
+    required = max_iterations
+    if method == "lmeds":  # OpenCV assumes at most 50 % outliers for LMedS
+        required = _required_iterations(0.5, sample_size, confidence, max_iterations)
+    best = None  # (score tuple, model, errors)
+    done = 0
+    while done < required:
+        k = min(chunk if done else max(chunk // 2, 16), required - done)
+        idx, ok = _sample(n, sample_size, k, generator)
+        models, valid = solver(idx)
+        per = models.shape[0] // k
+        valid = valid & ok.to(valid.device).repeat_interleave(per)
+        done += k
+        if not bool(valid.any()):
+            continue
+        models, err = models[valid], error_fn(models[valid])
+        err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
+        if method == "ransac":
+            inl = err <= thr2
+            count = inl.sum(-1)
+            tie = torch.where(inl, err, torch.zeros_like(err)).sum(-1)
+            key = count.to(err.dtype) * (1 + thr2 * n) - tie  # lexicographic: count, then error
+            j = int(key.argmax())
+            score = float(key[j])
+        else:
+            med = err.median(-1).values
+            j = int(med.argmin())
+            score = -float(med[j])
+        if best is None or score > best[0]:
+            best = (score, models[j], err[j])
+            if method == "ransac":
+                ratio = float((err[j] <= thr2).sum()) / n
+                required = min(
+                    required, _required_iterations(ratio, sample_size, confidence, max_iterations)
+                )
+    if best is None:
+        raise ValueError("every minimal sample was degenerate; the data do not determine a model")
+    _, model, err = best
+    if method == "ransac":
+        inliers = err <= thr2
+    else:
+        med = float(err.median())
+        sigma = 2.5 * 1.4826 * (1 + 5.0 / max(n - sample_size, 1)) * math.sqrt(med)
+        inliers = err <= sigma * sigma
+    return RansacOutcome(model=model, inliers=inliers, errors=err, iterations=done)

@@ -1,0 +1,456 @@
+"""Plane homographies: estimation (normalised DLT, RANSAC, LMedS, LM refinement), construction
+from a plane and a relative motion, decomposition into (R, t/d, n), and image warping.
+
+Pixels are in torchcam3d's convention (origin at the top-left *corner* of the image).  A
+homography ``H (3, 3)`` maps pixels of image 1 to image 2: ``x2 ~ H @ x1`` in homogeneous
+coordinates; returned matrices are scaled so that ``H[2, 2] == 1`` where possible.  Pure
+point-to-point estimation does not depend on the pixel convention; warping does and is handled
+by :func:`warp_image`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .._checks import check_finite, check_shape
+from ..optim import LMConfig, levenberg_marquardt
+from ._common import (
+    ROBUST_METHODS,
+    check_correspondences,
+    from_homogeneous,
+    hartley_normalisation,
+    ransac,
+    to_homogeneous,
+)
+
+__all__ = [
+    "HomographyResult",
+    "HomographyDecomposition",
+    "find_homography",
+    "homography_dlt",
+    "homography_transfer_error",
+    "homography_from_plane",
+    "decompose_homography",
+    "warp_image",
+    "apply_homography",
+]
+
+
+@dataclass
+class HomographyResult:
+    """Result of :func:`find_homography`.
+
+    Attributes:
+        H: ``(..., 3, 3)`` homography mapping pixels of image 1 to image 2, ``H[2, 2] = 1``.
+        inliers: ``(..., N)`` bool mask (all True for the non-robust method).
+        errors: ``(..., N)`` transfer errors ``||x2 - H x1||`` in pixels.
+        rms: ``(...)`` RMS transfer error over the inliers, pixels.
+        iterations: number of RANSAC/LMedS hypotheses drawn (0 for plain DLT).
+    """
+
+    H: torch.Tensor
+    inliers: torch.Tensor
+    errors: torch.Tensor
+    rms: torch.Tensor
+    iterations: int = 0
+
+
+def apply_homography(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Map pixels through a homography: ``H (..., 3, 3)``, ``points (..., N, 2) -> (..., N, 2)``.
+
+    Example:
+        >>> H = torch.tensor([[2.0, 0, 1], [0, 2, 0], [0, 0, 1]])
+        >>> apply_homography(H, torch.tensor([[1.0, 1.0]])).tolist()
+        [[3.0, 2.0]]
+    """
+    return from_homogeneous(to_homogeneous(points) @ H.transpose(-1, -2))
+
+
+def homography_transfer_error(
+    H: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor
+) -> torch.Tensor:
+    """Squared forward transfer errors ``||x2 - H x1||^2`` (pixels^2).
+
+    ``H (..., 3, 3)`` broadcasts against ``points (N, 2)``: the result is ``(..., N)``.
+    """
+    x, y = points1[..., 0], points1[..., 1]
+    h = H.flatten(-2).unsqueeze(-2)  # (..., 1, 9)
+    w = h[..., 6] * x + h[..., 7] * y + h[..., 8]
+    du = (h[..., 0] * x + h[..., 1] * y + h[..., 2]) / w - points2[..., 0]
+    dv = (h[..., 3] * x + h[..., 4] * y + h[..., 5]) / w - points2[..., 1]
+    return du * du + dv * dv
+
+
+def _scale_h(H: torch.Tensor) -> torch.Tensor:
+    """Scale to ``H[2, 2] = 1`` (OpenCV's normalisation); Frobenius norm where ``H[2,2] ~ 0``."""
+    h22 = H[..., 2:3, 2:3]
+    fro = H.flatten(-2).norm(dim=-1)[..., None, None]
+    ok = h22.abs() > 1e-12 * fro
+    denom = torch.where(ok, h22, fro)
+    return H / denom
+
+
+def _dlt_normalised(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    """DLT on already normalised points ``(..., N, 2)`` -> ``(..., 3, 3)`` (unit Frobenius)."""
+    u, v = x1[..., 0], x1[..., 1]
+    up, vp = x2[..., 0], x2[..., 1]
+    o, z = torch.ones_like(u), torch.zeros_like(u)
+    r1 = torch.stack([-u, -v, -o, z, z, z, up * u, up * v, up], dim=-1)
+    r2 = torch.stack([z, z, z, -u, -v, -o, vp * u, vp * v, vp], dim=-1)
+    A = torch.cat([r1, r2], dim=-2)  # (..., 2N, 9)
+    if A.shape[-2] < 9:  # pad to a square system so the null vector is the last row of V^T
+        A = torch.cat(
+            [A, torch.zeros(*A.shape[:-2], 9 - A.shape[-2], 9, dtype=A.dtype, device=A.device)], -2
+        )
+    h = torch.linalg.svd(A, full_matrices=False).Vh[..., -1, :]
+    return h.unflatten(-1, (3, 3))
+
+
+def homography_dlt(points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
+    """Normalised direct linear transform (Hartley & Zisserman, algorithm 4.2).
+
+    Args:
+        points1: ``(..., N, 2)`` pixels in image 1, ``N >= 4``.
+        points2: ``(..., N, 2)`` corresponding pixels in image 2.
+
+    Returns:
+        ``(..., 3, 3)`` homography with ``H[2, 2] = 1``; differentiable in the points.
+
+    Example:
+        >>> x1 = torch.tensor([[0.0, 0], [1, 0], [1, 1], [0, 1]], dtype=torch.float64)
+        >>> (homography_dlt(x1, 2 * x1 + 1).round(decimals=6) + 0.0).tolist()
+        [[2.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]]
+    """
+    check_correspondences(points1, points2, 4)
+    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
+    x1 = apply_homography(T1, points1)
+    x2 = apply_homography(T2, points2)
+    Hn = _dlt_normalised(x1, x2)
+    return _scale_h(torch.linalg.solve(T2, Hn @ T1))
+
+
+def _refine(
+    H: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor, iters: int
+) -> torch.Tensor:
+    """LM on the forward transfer error with ``H[2,2] = 1`` held fixed (OpenCV's refinement)."""
+    x, y = points1[..., 0], points1[..., 1]
+    o, z = torch.ones_like(x), torch.zeros_like(x)
+
+    def project(h):
+        a = h[:, 0:1] * x + h[:, 1:2] * y + h[:, 2:3]
+        b = h[:, 3:4] * x + h[:, 4:5] * y + h[:, 5:6]
+        w = h[:, 6:7] * x + h[:, 7:8] * y + 1.0
+        return a / w, b / w, w
+
+    def residual(h):
+        u, v, _ = project(h)
+        return torch.stack([u - points2[:, 0], v - points2[:, 1]], -1).reshape(1, -1)
+
+    def jacobian(h):
+        u, v, w = project(h)
+        u, v, w = u[0], v[0], w[0]
+        ju = torch.stack([x, y, o, z, z, z, -u * x, -u * y], -1) / w.unsqueeze(-1)
+        jv = torch.stack([z, z, z, x, y, o, -v * x, -v * y], -1) / w.unsqueeze(-1)
+        return [torch.stack([ju, jv], -2).reshape(1, -1, 8)]
+
+    h0 = _scale_h(H).reshape(1, 9)[:, :8]
+    res = levenberg_marquardt(
+        residual, [h0], jacobian_fn=jacobian, config=LMConfig(max_iterations=iters, ftol=1e-14)
+    )
+    h = res.params[0]
+    return torch.cat([h, torch.ones_like(h[:, :1])], -1).reshape(3, 3)
+
+
+def find_homography(
+    points1: torch.Tensor,
+    points2: torch.Tensor,
+    *,
+    method: str | None = None,
+    threshold: float = 3.0,
+    confidence: float = 0.995,
+    max_iterations: int = 2000,
+    refine: bool = True,
+    generator: torch.Generator | None = None,
+) -> HomographyResult:
+    """Estimate the homography mapping ``points1`` to ``points2``.
+
+    Args:
+        points1: ``(..., N, 2)`` pixels of image 1 (batch dims only for ``method=None``).
+        points2: ``(..., N, 2)`` pixels of image 2.
+        method: ``None`` (normalised DLT on all points, then LM if ``refine``), ``"ransac"``
+            or ``"lmeds"`` (robust, ``(N, 2)`` only).
+        threshold: RANSAC inlier threshold on the transfer error, pixels.
+        confidence: RANSAC/LMedS confidence for the adaptive number of samples.
+        max_iterations: cap on the number of minimal samples.
+        refine: polish with Levenberg-Marquardt on the (inlier) transfer error.
+        generator: CPU ``torch.Generator`` for reproducible sampling.
+
+    Returns:
+        :class:`HomographyResult`.
+
+    Raises:
+        ShapeError / ValueError: mismatched shapes, fewer than 4 points, collinear points,
+            non-finite values, unknown method.
+
+    Example:
+        >>> x1 = torch.tensor([[0.0, 0], [4, 0], [4, 3], [0, 3], [2, 1]], dtype=torch.float64)
+        >>> H = torch.tensor([[1.0, 0.1, 2], [0, 1.2, -1], [1e-3, 0, 1]], dtype=torch.float64)
+        >>> res = find_homography(x1, apply_homography(H, x1))
+        >>> bool(torch.allclose(res.H, H))
+        True
+    """
+    if method is not None and method not in ROBUST_METHODS:
+        raise ValueError(f"method must be None, 'ransac' or 'lmeds', got {method!r}")
+    if method is None:
+        H = homography_dlt(points1, points2)
+        if refine and points1.dim() == 2 and points1.shape[0] > 4:
+            H = _refine(H, points1, points2, 30)
+        err = homography_transfer_error(H, points1, points2)
+        inl = torch.ones(err.shape, dtype=torch.bool, device=err.device)
+        return HomographyResult(H, inl, err.sqrt(), err.mean(-1).sqrt(), 0)
+    n = check_correspondences(points1, points2, 4, batched=False)
+    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
+    x1n, x2n = apply_homography(T1, points1), apply_homography(T2, points2)
+    T2inv = torch.linalg.inv(T2)
+
+    def solver(idx):
+        idx = idx.to(points1.device)
+        Hn = _dlt_normalised(x1n[idx], x2n[idx])  # (K, 3, 3)
+        Hp = T2inv @ Hn @ T1
+        det = torch.linalg.det(Hn)
+        return Hp, torch.isfinite(Hp).flatten(-2).all(-1) & (det.abs() > 1e-10)
+
+    def errors(Hs):
+        return homography_transfer_error(Hs, points1, points2)
+
+    with torch.no_grad():
+        out = ransac(
+            solver,
+            errors,
+            n,
+            4,
+            method=method,
+            threshold=threshold,
+            confidence=confidence,
+            max_iterations=max_iterations,
+            generator=generator,
+        )
+        inl = out.inliers
+        thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
+        for _ in range(3):  # local optimisation: refit on the inliers until the set is stable
+            if int(inl.sum()) < 4:
+                break
+            H = homography_dlt(points1[inl], points2[inl])
+            new = homography_transfer_error(H, points1, points2) <= thr2
+            if torch.equal(new, inl):
+                break
+            inl = new
+    if int(inl.sum()) < 4:
+        raise ValueError("fewer than 4 inliers; no homography is supported by the data")
+    H = homography_dlt(points1[inl], points2[inl])
+    if refine and int(inl.sum()) > 4:
+        H = _refine(H, points1[inl], points2[inl], 30)
+    err = homography_transfer_error(H, points1, points2)
+    rms = err[inl].mean().sqrt()
+    return HomographyResult(H, inl, err.sqrt(), rms, out.iterations)
+
+
+def homography_from_plane(
+    K1: torch.Tensor,
+    cam2_from_cam1: torch.Tensor,
+    normal: torch.Tensor,
+    distance: torch.Tensor | float,
+    K2: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Homography induced by a plane between two views: ``H = K2 (R + t n^T / d) K1^-1``.
+
+    The plane is ``{X : n . X = d}`` in camera-1 coordinates (``n`` need not be unit; it is
+    normalised, and ``d`` is scaled with it), and ``x_cam2 = R x_cam1 + t``.
+
+    Args:
+        K1: ``(..., 3, 3)`` intrinsics of view 1 (torchcam3d pixels); ``K2`` defaults to ``K1``.
+        cam2_from_cam1: ``(..., 4, 4)`` relative motion.
+        normal: ``(..., 3)`` plane normal in camera-1 coordinates.
+        distance: plane offset ``d`` (same length unit as ``t``), nonzero.
+
+    Returns:
+        ``(..., 3, 3)`` with ``H[2, 2] = 1``.
+
+    Example:
+        >>> K = torch.tensor([[800.0, 0, 500], [0, 800, 500], [0, 0, 1]], dtype=torch.float64)
+        >>> T = torch.eye(4, dtype=torch.float64)
+        >>> n = torch.tensor([0.0, 0, 1], dtype=torch.float64)
+        >>> homography_from_plane(K, T, n, 5.0)[0, 0].item()
+        1.0
+    """
+    check_shape(K1, ("...", 3, 3), "K1")
+    check_shape(cam2_from_cam1, ("...", 4, 4), "cam2_from_cam1")
+    check_shape(normal, ("...", 3), "normal")
+    K2 = K1 if K2 is None else K2
+    d = torch.as_tensor(distance, dtype=K1.dtype, device=K1.device)
+    nn = normal.norm(dim=-1)
+    if bool((nn <= 0).any()) or bool((d == 0).any()):
+        raise ValueError("plane normal must be nonzero and the plane distance nonzero")
+    n, d = normal / nn.unsqueeze(-1), d / nn
+    R, t = cam2_from_cam1[..., :3, :3], cam2_from_cam1[..., :3, 3]
+    He = R + t.unsqueeze(-1) * n.unsqueeze(-2) / d[..., None, None]
+    return _scale_h(K2 @ He @ torch.linalg.inv(K1))
+
+
+@dataclass
+class HomographyDecomposition:
+    """The four motion/plane solutions of a calibrated homography ``K2^-1 H K1 = R + t n^T``.
+
+    Attributes:
+        rotations: ``(..., 4, 3, 3)`` candidate ``R`` of ``cam2_from_cam1``.
+        translations: ``(..., 4, 3)`` candidate ``t / d`` (translation over plane distance).
+        normals: ``(..., 4, 3)`` unit plane normals in camera-1 coordinates.
+    """
+
+    rotations: torch.Tensor
+    translations: torch.Tensor
+    normals: torch.Tensor
+
+
+def decompose_homography(
+    H: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor | None = None
+) -> HomographyDecomposition:
+    """Decompose a homography into its four (R, t/d, n) solutions.
+
+    Uses the SVD construction of Ma, Soatto, Kosecka & Sastry, "An Invitation to 3-D Vision"
+    (2004), section 5.3.3 (the same four solutions as OpenCV's ``decomposeHomographyMat``; two
+    of them are physically valid, see :func:`filter_homography_solutions`).  The scale of ``H``
+    is fixed by its middle singular value and its sign by ``det > 0``.
+
+    Args:
+        H: ``(..., 3, 3)`` homography between pixels of views 1 and 2.
+        K1: ``(..., 3, 3)`` intrinsics of view 1; ``K2`` defaults to ``K1``.
+
+    Returns:
+        :class:`HomographyDecomposition`.  For a pure rotation (``sigma1 == sigma3``) all four
+        solutions equal ``(H, 0, n)`` with an arbitrary ``n``.
+
+    Example:
+        >>> K = torch.eye(3, dtype=torch.float64)
+        >>> dec = decompose_homography(torch.eye(3, dtype=torch.float64) * 2, K)
+        >>> dec.rotations.shape, float(dec.translations.abs().max())
+        (torch.Size([4, 3, 3]), 0.0)
+    """
+    check_shape(H, ("...", 3, 3), "H")
+    check_shape(K1, ("...", 3, 3), "K1")
+    check_finite(H, "H")
+    K2 = K1 if K2 is None else K2
+    Hc = torch.linalg.inv(K2) @ H @ K1
+    sv = torch.linalg.svdvals(Hc)
+    Hc = Hc / sv[..., 1, None, None]
+    Hc = Hc * torch.sign(torch.linalg.det(Hc))[..., None, None]
+    evals, V = torch.linalg.eigh(Hc.transpose(-1, -2) @ Hc)  # ascending: s3^2, 1, s1^2
+    s3sq, s1sq = evals[..., 0].clamp(max=1.0), evals[..., 2].clamp(min=1.0)
+    v1, v2, v3 = V[..., :, 2], V[..., :, 1], V[..., :, 0]
+    denom = (s1sq - s3sq).clamp_min(torch.finfo(H.dtype).tiny).sqrt()
+    pure_rot = (s1sq - s3sq) <= 1e-12
+    a = (1.0 - s3sq).sqrt().unsqueeze(-1)
+    b = (s1sq - 1.0).sqrt().unsqueeze(-1)
+    u1 = (a * v1 + b * v3) / denom.unsqueeze(-1)
+    u2 = (a * v1 - b * v3) / denom.unsqueeze(-1)
+    sols = []
+    for u in (u1, u2):
+        U = torch.stack([v2, u, torch.linalg.cross(v2, u)], -1)
+        Hv2, Hu = (Hc @ v2.unsqueeze(-1)).squeeze(-1), (Hc @ u.unsqueeze(-1)).squeeze(-1)
+        W = torch.stack([Hv2, Hu, torch.linalg.cross(Hv2, Hu)], -1)
+        R = W @ U.transpose(-1, -2)
+        nrm = torch.linalg.cross(v2, u)
+        t = ((Hc - R) @ nrm.unsqueeze(-1)).squeeze(-1)
+        sols.append((R, t, nrm))
+    (R1, t1, n1), (R2, t2, n2) = sols
+    Rs = torch.stack([R1, R1, R2, R2], -3)
+    ts = torch.stack([t1, -t1, t2, -t2], -2)
+    ns = torch.stack([n1, -n1, n2, -n2], -2)
+    if bool(pure_rot.any()):
+        eye_n = torch.zeros_like(ns)
+        eye_n[..., 2] = 1
+        m = pure_rot[..., None, None]
+        Rs = torch.where(m[..., None], Hc.unsqueeze(-3).expand_as(Rs), Rs)
+        ts = torch.where(m, torch.zeros_like(ts), ts)
+        ns = torch.where(m, eye_n, ns)
+    return HomographyDecomposition(Rs, ts, ns)
+
+
+def filter_homography_solutions(
+    decomposition: HomographyDecomposition,
+    points1: torch.Tensor,
+    K1: torch.Tensor,
+    points2: torch.Tensor | None = None,
+    K2: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Mask ``(4,)`` of the solutions for which all plane points are visible in both views.
+
+    As OpenCV's ``filterHomographyDecompByVisibleRefpoints``: solution ``(R, t, n)`` is kept
+    when ``n . m1 > 0`` for every normalised point ``m1 = K1^-1 x1`` and, if ``points2`` is
+    given, ``(R n) . m2 > 0`` for every ``m2 = K2^-1 x2``.
+
+    Args:
+        decomposition: from :func:`decompose_homography`.
+        points1: ``(N, 2)`` pixels of the plane points in view 1; ``points2`` likewise in view 2.
+        K1, K2: intrinsics (``K2`` defaults to ``K1``).
+    """
+    check_shape(points1, ("N", 2), "points1")
+    m1 = to_homogeneous(points1) @ torch.linalg.inv(K1).transpose(-1, -2)  # (N, 3)
+    ok = ((decomposition.normals @ m1.transpose(-1, -2)) > 0).all(-1)
+    if points2 is not None:
+        check_shape(points2, (points1.shape[0], 2), "points2")
+        K2 = K1 if K2 is None else K2
+        m2 = to_homogeneous(points2) @ torch.linalg.inv(K2).transpose(-1, -2)
+        n2 = (decomposition.rotations @ decomposition.normals.unsqueeze(-1)).squeeze(-1)  # (4, 3)
+        ok = ok & ((n2 @ m2.transpose(-1, -2)) > 0).all(-1)
+    return ok
+
+
+__all__.append("filter_homography_solutions")
+
+
+def warp_image(
+    image: torch.Tensor,
+    H: torch.Tensor,
+    *,
+    height: int,
+    width: int,
+    mode: str = "bilinear",
+    padding_mode: str = "zeros",
+) -> torch.Tensor:
+    """Warp ``image (B, C, h, w)`` by ``H (B, 3, 3)`` (source pixels -> destination pixels).
+
+    Uses :func:`kornia.geometry.transform.warp_perspective`; ``H`` is in torchcam3d pixels and
+    is conjugated by the half-pixel shift into kornia's convention (integer coordinates at pixel
+    centres): ``H_kornia = S^-1 H S`` with ``S = [[1, 0, .5], [0, 1, .5], [0, 0, 1]]``.
+
+    Returns:
+        ``(B, C, height, width)``.
+
+    Example:
+        >>> img = torch.rand(1, 1, 8, 8, dtype=torch.float64)
+        >>> out = warp_image(img, torch.eye(3, dtype=torch.float64)[None], height=8, width=8)
+        >>> bool(torch.allclose(out, img))
+        True
+    """
+    from kornia.geometry.transform import warp_perspective
+
+    check_shape(image, ("B", None, None, None), "image")
+    if H.dim() == 2:
+        H = H.expand(image.shape[0], 3, 3)
+    check_shape(H, (image.shape[0], 3, 3), "H")
+    if image.dtype != H.dtype:
+        raise ValueError(f"image has dtype {image.dtype} but H has {H.dtype}; convert explicitly")
+    S = torch.eye(3, dtype=H.dtype, device=H.device)
+    S[0, 2] = S[1, 2] = 0.5
+    Hk = torch.linalg.inv(S) @ H @ S
+    return warp_perspective(
+        image,
+        Hk,
+        (int(height), int(width)),
+        mode=mode,
+        padding_mode=padding_mode,
+        align_corners=True,
+    )
