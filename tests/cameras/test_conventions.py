@@ -402,3 +402,14 @@ def test_camera_method_delegates_to_converter():
         pytest.skip("PinholeCamera.to_opencv not wired")
     for a, b in zip(cam.to_opencv(), to_opencv(cam), strict=True):
         assert torch.equal(a, b)
+
+
+def test_from_blender_rejects_mixed_dtype_angle():
+    with pytest.raises(ValueError, match="camera_angle_x has dtype torch.float32"):
+        from_blender(torch.eye(4, dtype=torch.float64), camera_angle_x=torch.tensor(0.5),
+                     height=4, width=4)
+
+
+def test_from_blender_rejects_batched_batch():
+    with pytest.raises(ShapeError, match=r"\(4, 4\) or \(N, 4, 4\)"):
+        from_blender(torch.eye(4).expand(2, 3, 4, 4), camera_angle_x=0.5, height=4, width=4)

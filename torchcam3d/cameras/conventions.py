@@ -505,6 +505,8 @@ def from_blender(
             f"world_from_cam_blender must be (4, 4) or (N, 4, 4), got {tuple(T.shape)}"
         )
     cam_from_world = blender_to_cam_from_world(T.reshape(-1, 4, 4))
+    if isinstance(camera_angle_x, torch.Tensor):
+        _check_inputs([("world_from_cam_blender", T), ("camera_angle_x", camera_angle_x)])
     angle = torch.as_tensor(camera_angle_x, dtype=T.dtype, device=T.device)
     f = focal_from_fov(angle, width).expand(len(cam_from_world))
     K = torch.zeros_like(cam_from_world[:, :3, :3])
@@ -534,7 +536,7 @@ def to_blender(cam) -> tuple[torch.Tensor, torch.Tensor]:
             :func:`torchcam3d.io.blender.write_transforms_json` (``fl_x``/``fl_y``/``cx``/``cy``).
     """
     PinholeCamera, _, _ = _camera_classes()
-    if type(cam) is not PinholeCamera:
+    if not isinstance(cam, PinholeCamera):
         raise TypeError(f"to_blender needs a PinholeCamera, got {type(cam).__name__}")
     K = cam.K
     W, H = cam.width, cam.height
@@ -572,7 +574,7 @@ def to_pytorch3d(cam, *, in_ndc: bool = True) -> dict[str, torch.Tensor]:
         ValueError: if the camera has non-zero distortion or skew.
     """
     PinholeCamera, _, _ = _camera_classes()
-    if type(cam) is not PinholeCamera:
+    if not isinstance(cam, PinholeCamera):
         raise TypeError(f"to_pytorch3d needs a PinholeCamera, got {type(cam).__name__}")
     if cam.distortion is not None and bool((cam.distortion != 0).any()):
         raise ValueError("PyTorch3D PerspectiveCameras has no lens distortion; camera has some")
@@ -653,7 +655,7 @@ def to_kornia(cam):
     from kornia.geometry.camera import PinholeCamera as KorniaPinhole
 
     PinholeCamera, _, _ = _camera_classes()
-    if type(cam) is not PinholeCamera:
+    if not isinstance(cam, PinholeCamera):
         raise TypeError(f"to_kornia needs a PinholeCamera, got {type(cam).__name__}")
     if cam.distortion is not None and bool((cam.distortion != 0).any()):
         raise ValueError("kornia's PinholeCamera has no lens distortion; camera has some")
