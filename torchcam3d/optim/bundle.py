@@ -1,0 +1,402 @@
+"""Sparse bundle adjustment of torchcam3d cameras: Levenberg-Marquardt on the Schur complement.
+
+:func:`bundle_adjust` refines camera poses, 3-D points and optionally intrinsics and distortion
+(shared across groups of cameras) by minimising the reprojection error
+
+    cost = sum_k rho(|| project(camera[c_k], point[p_k]) - pixels[k] ||^2)
+
+over the observations ``k`` (``rho`` a robust loss of :mod:`torchcam3d.optim.robust` applied to
+the squared norm of each observation's 2-D residual; ``rho(s) = s`` for ``loss="l2"``).
+
+* Jacobians are analytic (:mod:`torchcam3d.optim._ba_model`), in the camera modules'
+  parameterisation: pose ``cam_from_world <- se3_exp(delta) @ cam_from_world`` with
+  ``delta = (rho, omega)``; log-focal; additive principal point and distortion.
+* Each iteration solves the damped normal equations by eliminating the 3x3 point blocks
+  (:mod:`torchcam3d.optim._schur`): the reduced camera system is factorised densely (Cholesky)
+  when small, or solved by block-Jacobi preconditioned conjugate gradients with matrix-free
+  products when large.
+* Robust losses by iteratively reweighted least squares (each observation's rows of ``J`` and
+  ``r`` scaled by ``sqrt(rho'(s))``; Triggs et al. 2000 section 6.8, which for losses with
+  ``rho'' <= 0`` such as Huber, Cauchy and Tukey is also the Triggs/Ceres correction).
+* Gauge: the poses in ``fix_cameras`` are never touched (bitwise fixed); ``fix_scale=True``
+  also fixes one coordinate of the centre of another camera (the first camera not in
+  ``fix_cameras``, its coordinate of largest baseline to the fixed camera), which removes the
+  remaining scale freedom; that camera is then parameterised by its centre and a left rotation.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import torch
+
+from ..lie import se3_exp, so3_exp
+from ._ba_model import DISTORTION_NAMES, reprojection_jacobians
+from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
+from ._schur import Linearization, point_pairs, solve_damped
+from .robust import RobustLoss, get_loss
+
+__all__ = ["BundleAdjustOptions", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
+
+
+@dataclass(frozen=True)
+class BundleAdjustOptions:
+    """Solver settings of :func:`bundle_adjust` (the defaults suit most problems).
+
+    Attributes:
+        function_tolerance: stop when an accepted step lowers the cost by less than this
+            fraction of the cost.
+        gradient_tolerance: stop when ``max |J^T r|`` falls below this fraction of its
+            initial value.
+        parameter_tolerance: stop when ``|step| <= tol * (|x| + tol)``.
+        initial_damping: initial Levenberg-Marquardt ``lambda`` (Marquardt scaling by the
+            clamped diagonal of ``J^T J``).
+        linear_solver: ``"auto"``, ``"dense"`` or ``"cg"`` for the reduced camera system.
+        dense_max_size: ``"auto"`` factorises densely up to this many camera-side parameters.
+        cg_tolerance: relative residual at which conjugate gradients stop.
+        cg_max_iterations: conjugate-gradient iteration cap per LM iteration.
+        verbose: print one line per iteration.
+    """
+
+    function_tolerance: float = 1e-6
+    gradient_tolerance: float = 1e-10
+    parameter_tolerance: float = 1e-8
+    initial_damping: float = 1e-4
+    linear_solver: str = "auto"
+    dense_max_size: int = 2000
+    cg_tolerance: float = 1e-3
+    cg_max_iterations: int = 200
+    verbose: bool = False
+
+
+@dataclass
+class BundleAdjustReport:
+    """How the solve went.
+
+    Attributes:
+        costs: cost after initialisation and after every iteration (a rejected step repeats
+            the previous cost); robustified when ``loss`` is not ``"l2"``.
+        iterations: LM iterations run (accepted and rejected steps).
+        successful_iterations: accepted steps.
+        termination: ``"function_tolerance"``, ``"gradient_tolerance"``,
+            ``"parameter_tolerance"``, ``"max_iterations"`` or ``"damping_exceeded"``.
+        time_s: wall time of the solve in seconds.
+        linear_solver: ``"dense"`` or ``"cg"``.
+        cg_iterations: total conjugate-gradient iterations (0 for the dense solver).
+        num_parameters: free parameters (camera side plus ``3 P``).
+        loss: the loss name and scale.
+    """
+
+    costs: list[float] = field(default_factory=list)
+    iterations: int = 0
+    successful_iterations: int = 0
+    termination: str = ""
+    time_s: float = 0.0
+    linear_solver: str = ""
+    cg_iterations: int = 0
+    num_parameters: int = 0
+    loss: str = ""
+
+
+@dataclass
+class BundleAdjustResult:
+    """Refined cameras and points.
+
+    Attributes:
+        cameras: a new camera module of the input's class with the refined
+            ``cam_from_world``, ``K`` and ``distortion`` as its initial values (zero residual
+            parameters).
+        points_world: ``(P, 3)`` refined points (world frame).
+        cost: final ``sum_k rho(|r_k|^2)`` in squared pixels; the plain sum of squared
+            residuals when ``loss="l2"``, robustified otherwise.
+        squared_error: final plain ``sum_k |r_k|^2`` (never robustified), squared pixels.
+        rms: ``sqrt(squared_error / (2 M))``, the RMS of the residual coordinates in pixels.
+        residuals: ``(M, 2)`` final residuals ``projected - pixels`` in pixels.
+        iterations: LM iterations run.
+        report: :class:`BundleAdjustReport`.
+    """
+
+    cameras: object
+    points_world: torch.Tensor
+    cost: float
+    squared_error: float
+    rms: float
+    residuals: torch.Tensor
+    iterations: int
+    report: BundleAdjustReport
+
+
+@dataclass
+class _State:
+    T: torch.Tensor  # (N, 4, 4) cam_from_world
+    points: torch.Tensor  # (P, 3)
+    delta: torch.Tensor  # (G, q) intrinsic residuals
+    centre: torch.Tensor | None  # (3,) centre of the scale camera
+
+
+class _Problem:
+    """Observations, base intrinsics and the layout; evaluates residuals and Jacobians."""
+
+    def __init__(self, K, dist, camera_index, point_index, pixels, layout: Layout, loss):
+        self.fx0, self.fy0 = K[:, 0, 0], K[:, 1, 1]
+        self.cx0, self.cy0 = K[:, 0, 2], K[:, 1, 2]
+        self.dist0 = dist
+        self.camera_index, self.point_index, self.pixels = camera_index, point_index, pixels
+        self.layout = layout
+        self.loss: RobustLoss = loss
+        self.cidx = layout.observation_indices(camera_index)
+        self.free_obs = layout.free[self.cidx].to(pixels.dtype).unsqueeze(-2)  # (M, 1, m)
+
+    def intrinsics(self, delta: torch.Tensor):
+        """Current ``(N, 4)`` ``(fx, fy, cx, cy)`` and ``(N, D)`` distortion (or None)."""
+        names = self.layout.names
+        d = delta[self.layout.group]  # (N, q)
+        col = {n: d[:, j] for j, n in enumerate(names)}
+        zero = torch.zeros_like(self.fx0)
+        fx = self.fx0 * torch.exp(col.get("focal", zero) + col.get("fx", zero))
+        fy = self.fy0 * torch.exp(col.get("focal", zero) + col.get("fy", zero))
+        cx = self.cx0 + col.get("cx", zero)
+        cy = self.cy0 + col.get("cy", zero)
+        dist = self.dist0
+        if dist is not None and any(n in DISTORTION_NAMES for n in names):
+            dist = dist.clone()
+            for j, n in enumerate(DISTORTION_NAMES[: dist.shape[-1]]):
+                if n in col:
+                    dist[:, j] = dist[:, j] + col[n]
+        return torch.stack((fx, fy, cx, cy), dim=-1), dist
+
+    def evaluate(self, state: _State, with_jacobians: bool):
+        intr, dist = self.intrinsics(state.delta)
+        ci = self.camera_index
+        out = reprojection_jacobians(
+            state.T[ci, :3, :3], state.T[ci, :3, 3], state.points[self.point_index],
+            intr[ci], None if dist is None else dist[ci], self.layout.names, with_jacobians,
+        )
+        r = out["pixels"] - self.pixels
+        s = (r * r).sum(-1)
+        cost = float(self.loss.rho(s).sum())
+        if not with_jacobians:
+            return r, cost
+        Jc = out["pose"]
+        sc = self.layout.scale_camera
+        if sc is not None:  # centre parameterisation: d points_cam / d centre = -R
+            sel = ci == sc
+            R = state.T[sc, :3, :3]
+            Jc = Jc.clone()
+            Jc[sel, :, :3] = -(Jc[sel, :, :3] @ R)
+        if self.layout.names:
+            Jc = torch.cat((Jc, out["intrinsics"]), dim=-1)
+        Jc = Jc * self.free_obs
+        Jp = out["point"]
+        w = self.loss.weight(s).sqrt().unsqueeze(-1)  # IRLS: sqrt(rho'(s))
+        lin = Linearization(
+            r * w, Jc * w.unsqueeze(-1), Jp * w.unsqueeze(-1), self.cidx, self.point_index,
+            self.layout.size, state.points.shape[0], self.layout.free,
+        )
+        return r, cost, lin
+
+    def step(self, state: _State, dc: torch.Tensor, dp: torch.Tensor) -> _State:
+        lay = self.layout
+        N, q = lay.num_cameras, len(lay.names)
+        xi = dc[: 6 * N].reshape(N, 6)
+        T_new = se3_exp(xi) @ state.T
+        centre = state.centre
+        if lay.scale_camera is not None:
+            s = lay.scale_camera
+            R = so3_exp(xi[s, 3:]) @ state.T[s, :3, :3]
+            centre = state.centre + xi[s, :3]
+            T_new[s, :3, :3] = R
+            T_new[s, :3, 3] = -(R @ centre)
+        if lay.fixed_cameras:
+            keep = torch.zeros(N, dtype=torch.bool, device=dc.device)
+            keep[list(lay.fixed_cameras)] = True
+            T_new = torch.where(keep[:, None, None], state.T, T_new)
+        delta = state.delta + dc[6 * N :].reshape(lay.num_groups, q) if q else state.delta
+        return _State(T_new, state.points + dp, delta, centre)
+
+
+def bundle_adjust(
+    cameras,
+    points_world: torch.Tensor,
+    camera_index: torch.Tensor,
+    point_index: torch.Tensor,
+    pixels: torch.Tensor,
+    *,
+    loss: str | RobustLoss = "l2",
+    loss_scale: float = 1.0,
+    optimize_intrinsics: bool | str | Sequence[str] = False,
+    intrinsics_groups: torch.Tensor | str | None = None,
+    fix_cameras: Sequence[int] = (0,),
+    fix_scale: bool = False,
+    max_iterations: int = 100,
+    options: BundleAdjustOptions | None = None,
+) -> BundleAdjustResult:
+    """Sparse bundle adjustment of a batch of pinhole cameras and 3-D points.
+
+    Args:
+        cameras: a :class:`~torchcam3d.cameras.PinholeCamera` with ``N`` cameras (Brown-Conrady
+            distortion with up to 8 coefficients, or none; zero skew). Its current
+            ``cam_from_world``, ``K`` and ``distortion`` are the initial values.
+        points_world: ``(P, 3)`` initial points, world frame.
+        camera_index: ``(M,)`` integer, the camera of each observation, in ``[0, N)``.
+        point_index: ``(M,)`` integer, the point of each observation, in ``[0, P)``.
+        pixels: ``(M, 2)`` observed pixels (torchcam3d convention, origin at the image's
+            top-left corner).
+        loss: ``"l2"`` (alias ``"linear"``), ``"huber"``, ``"cauchy"``, ``"tukey"`` or a
+            :class:`~torchcam3d.optim.robust.RobustLoss`, applied to each observation's squared
+            residual norm.
+        loss_scale: residual norm in pixels where the robust loss starts discounting.
+        optimize_intrinsics: False, True (``"focal"``, ``"cx"``, ``"cy"`` and every distortion
+            coefficient) or names among ``"focal"`` (one log scale for fx and fy), ``"fx"``,
+            ``"fy"``, ``"cx"``, ``"cy"``, ``"principal_point"``, ``"distortion"``, ``"k1"`` ..
+            ``"k6"``, ``"p1"``, ``"p2"`` (coefficients the cameras have).
+        intrinsics_groups: None (each camera its own intrinsics), ``"all"`` (one set shared
+            by all cameras) or ``(N,)`` integer group ids; a group shares one residual on top
+            of each camera's initial values.
+        fix_cameras: cameras whose pose stays fixed (bitwise); ``()`` leaves the gauge to the
+            damping. Their intrinsics follow ``optimize_intrinsics``.
+        fix_scale: also fix one centre coordinate of a second camera (needs exactly one camera
+            in ``fix_cameras``), making the solution unique.
+        max_iterations: LM iteration cap (accepted plus rejected steps).
+        options: :class:`BundleAdjustOptions`.
+
+    Returns:
+        :class:`BundleAdjustResult`.
+
+    Raises:
+        ShapeError: inputs of the wrong shape or mismatched lengths.
+        ValueError: indices out of range, non-finite input, a camera that is not fixed and has
+            no observations, a point with fewer than 2 observations, bad gauge options.
+
+    Example:
+        >>> from torchcam3d.optim.ba_problems import make_ba_problem, BAProblemConfig
+        >>> prob = make_ba_problem(BAProblemConfig(num_cameras=4, num_points=60),
+        ...                        generator=torch.Generator().manual_seed(0))
+        >>> res = bundle_adjust(prob.initial_cameras(), prob.initial_points,
+        ...     prob.camera_index, prob.point_index, prob.pixels, fix_scale=True)
+        >>> res.report.termination in ("function_tolerance", "gradient_tolerance",
+        ...     "parameter_tolerance")
+        True
+    """
+    options = options or BundleAdjustOptions()
+    t0 = time.perf_counter()
+    K, T, dist = camera_tensors(cameras)
+    validate(K, T, dist, points_world, camera_index, point_index, pixels)
+    if bool((K[:, 0, 1] != 0).any()):
+        raise ValueError("bundle_adjust supports zero-skew K only (cameras.K[:, 0, 1] != 0)")
+    loss_obj = get_loss("l2" if loss == "linear" else loss, loss_scale)
+    names = resolve_intrinsic_names(optimize_intrinsics, 0 if dist is None else dist.shape[-1])
+    camera_index, point_index = camera_index.long(), point_index.long()
+    P = points_world.shape[0]
+    layout = make_layout(
+        T, camera_index, point_index, P, names, intrinsics_groups, fix_cameras, fix_scale
+    )
+    if max_iterations < 0:
+        raise ValueError(f"max_iterations must be >= 0, got {max_iterations}")
+    solver = options.linear_solver
+    if solver == "auto":
+        solver = "dense" if int(layout.free.sum()) <= options.dense_max_size else "cg"
+    if solver not in ("dense", "cg"):
+        raise ValueError(f"linear_solver must be 'auto', 'dense' or 'cg', got {solver!r}")
+    problem = _Problem(K, dist, camera_index, point_index, pixels, layout, loss_obj)
+    centre = None
+    if layout.scale_camera is not None:
+        Ts = T[layout.scale_camera]
+        centre = -(Ts[:3, :3].T @ Ts[:3, 3])
+    state = _State(T.clone(), points_world.detach().clone(),
+                   T.new_zeros(layout.num_groups, len(names)), centre)
+    report = BundleAdjustReport(
+        linear_solver=solver, num_parameters=int(layout.free.sum()) + 3 * P,
+        loss=f"{type(loss_obj).__name__}(scale={loss_obj.scale})",
+    )
+    state, r, cost = _levenberg_marquardt(problem, state, solver, max_iterations, options, report)
+    report.time_s = time.perf_counter() - t0
+    return _result(cameras, problem, state, r, cost, report)
+
+
+def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iterations: int,
+                         options: BundleAdjustOptions, report: BundleAdjustReport):
+    """The LM loop (Nielsen's damping update); returns ``(state, residuals, cost)``."""
+    pairs = point_pairs(problem.point_index, state.points.shape[0]) if solver == "dense" else None
+    r, cost, lin = problem.evaluate(state, True)
+    if not math.isfinite(cost):
+        raise ValueError(
+            "initial residuals are not finite (a point lies in a camera's z = 0 plane?)"
+        )
+    report.costs.append(cost)
+    g0 = _max_abs_gradient(lin)
+    lam, nu = options.initial_damping, 2.0
+    report.termination = "max_iterations"
+    for it in range(1, max_iterations + 1):
+        report.iterations = it
+        if _max_abs_gradient(lin) <= options.gradient_tolerance * g0:
+            report.iterations = it - 1
+            report.termination = "gradient_tolerance"
+            break
+        sol = solve_damped(lin, lam, num_cameras=problem.layout.num_cameras, solver=solver,
+                           pairs=pairs, cg_tolerance=options.cg_tolerance,
+                           cg_max_iterations=options.cg_max_iterations)
+        accepted = False
+        if sol is not None:
+            dc, dp, n_cg = sol
+            report.cg_iterations += n_cg
+            step_norm = math.sqrt(float((dc * dc).sum() + (dp * dp).sum()))
+            x_norm = math.sqrt(float((state.points * state.points).sum()
+                                     + (state.T[:, :3, 3] ** 2).sum()))
+            if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance):
+                report.termination = "parameter_tolerance"
+                report.costs.append(cost)
+                break
+            new_state = problem.step(state, dc, dp)
+            new_r, new_cost = problem.evaluate(new_state, False)
+            lin_r = lin.linearized_residuals(dc, dp)
+            predicted = float((lin.r * lin.r).sum() - (lin_r * lin_r).sum())
+            actual = cost - new_cost
+            if math.isfinite(new_cost) and predicted > 0 and actual > 1e-3 * predicted:
+                accepted = True
+                rho = actual / predicted
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                state, old_cost = new_state, cost
+                r, cost, lin = problem.evaluate(state, True)
+                report.successful_iterations += 1
+        if not accepted:
+            lam *= nu
+            nu *= 2.0
+        report.costs.append(cost)
+        if options.verbose:
+            print(f"iter {it:3d}  cost {cost:.6e}  lambda {lam:.2e}  "
+                  f"{'accepted' if accepted else 'rejected'}")
+        if accepted and old_cost - cost <= options.function_tolerance * old_cost:
+            report.termination = "function_tolerance"
+            break
+        if lam > 1e16:
+            report.termination = "damping_exceeded"
+            break
+    return state, r, cost
+
+
+def _max_abs_gradient(lin: Linearization) -> float:
+    gc, gp = lin.gradient
+    return max(float(gc.abs().max()), float(gp.abs().max()))
+
+
+def _result(cameras, problem: _Problem, state: _State, r, cost, report) -> BundleAdjustResult:
+    K0, _, dist0 = camera_tensors(cameras)
+    intr, dist = problem.intrinsics(state.delta)
+    K = K0.clone()
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2] = intr.unbind(-1)
+    new_cameras = type(cameras)(
+        K=K, cam_from_world=state.T, height=cameras.height, width=cameras.width,
+        distortion=dist, shared_focal=getattr(cameras, "shared_focal", False),
+    )
+    squared_error = float((r * r).sum())
+    M = r.shape[0]
+    return BundleAdjustResult(
+        cameras=new_cameras, points_world=state.points, cost=cost, squared_error=squared_error,
+        rms=math.sqrt(squared_error / (2 * M)), residuals=r.detach(),
+        iterations=report.iterations, report=report,
+    )
