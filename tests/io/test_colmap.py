@@ -8,9 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from torchcam3d.cameras import FisheyeCamera, PinholeCamera
 from torchcam3d.io.colmap import (
+    COLMAP_MODELS,
     ColmapCamera,
     camera_to_colmap,
     colmap_to_camera,
@@ -282,3 +285,22 @@ def test_model_with_broken_track(tmp_path):
     _write(tmp_path, "points3D.txt", "58396 0 0 0 1 2 3 0.5 1 1\n")
     with pytest.raises(ValueError, match=r"point 58396 lists \(image 1, keypoint 1\)"):
         read_colmap_model(tmp_path)
+
+
+_finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=40, deadline=None)
+@given(model=st.sampled_from(sorted(COLMAP_MODELS)), data=st.data())
+def test_property_text_camera_text_exact(tmp_path_factory, model, data):
+    n = COLMAP_MODELS[model]
+    focal = st.floats(1e-3, 1e6, allow_nan=False)
+    params = [data.draw(focal if i < (1 if model.startswith(("SIMPLE", "RADIAL")) else 2)
+                        else _finite) for i in range(n)]
+    width, height = data.draw(st.integers(1, 10000)), data.draw(st.integers(1, 10000))
+    path = tmp_path_factory.mktemp("colmap") / "cameras.txt"
+    write_cameras_txt(path, [ColmapCamera(3, model, width, height, tuple(params))])
+    parsed = read_cameras_txt(path)[3]
+    assert parsed.params == tuple(params)
+    back = camera_to_colmap(colmap_to_camera(parsed), model=model, camera_id=3)
+    assert back == parsed

@@ -238,12 +238,15 @@ def read_transforms_json(
         raise ValueError(f"{path}: frames mix fisheye and perspective camera_model values")
     fisheye = models.pop()
     world_from_cam = torch.tensor(poses, dtype=dtype)
-    for i in range(len(frames)):
-        try:
-            blender_to_cam_from_world(world_from_cam[i])
-        except ValueError as err:
-            raise ValueError(f"{path}: frames[{i}].transform_matrix: {err}") from None
-    cam_from_world = blender_to_cam_from_world(world_from_cam)
+    try:
+        cam_from_world = blender_to_cam_from_world(world_from_cam)
+    except ValueError:
+        for i in range(len(frames)):  # find the offending frame for the message
+            try:
+                blender_to_cam_from_world(world_from_cam[i])
+            except ValueError as err:
+                raise ValueError(f"{path}: frames[{i}].transform_matrix: {err}") from None
+        raise
     p = torch.tensor([x for x, _, _ in intr], dtype=dtype)
     K = torch.zeros(len(frames), 3, 3, dtype=dtype)
     K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2] = p.unbind(-1)
