@@ -413,3 +413,23 @@ def test_from_blender_rejects_mixed_dtype_angle():
 def test_from_blender_rejects_batched_batch():
     with pytest.raises(ShapeError, match=r"\(4, 4\) or \(N, 4, 4\)"):
         from_blender(torch.eye(4).expand(2, 3, 4, 4), camera_angle_x=0.5, height=4, width=4)
+
+
+def _frozen_cases():
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "data" / "cameras" / "opencv_reference.json"
+    doc = json.loads(path.read_text())
+    return doc, doc["cases"]
+
+
+@pytest.mark.parametrize("case", _frozen_cases()[1], ids=lambda c: c["name"])
+def test_from_opencv_matches_frozen_opencv_reference(case):
+    """OpenCV's projections frozen by tests/data/cameras/make_opencv_reference.py (no cv2 needed)."""
+    doc, _ = _frozen_cases()
+    as64 = lambda x: torch.tensor(x, dtype=torch.float64)
+    cam = from_opencv(as64(case["K"]), as64(case["dist"]), as64(case["rvec"]), as64(case["tvec"]),
+                      height=doc["height"], width=doc["width"], fisheye=case["fisheye"])
+    pixels, _ = cam.project(as64(case["points"]))
+    torch.testing.assert_close(pixels[0] - 0.5, as64(case["pixels"]), rtol=0, atol=1e-9)
