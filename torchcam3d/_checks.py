@@ -27,7 +27,8 @@ class ShapeError(ValueError):
 
 
 def _format(spec: Sequence[int | str | None]) -> str:
-    return "(" + ", ".join("..." if s == "..." else ("*" if s is None else str(s)) for s in spec) + ")"
+    parts = ("..." if s == "..." else ("*" if s is None else str(s)) for s in spec)
+    return "(" + ", ".join(parts) + ")"
 
 
 def check_shape(x: torch.Tensor, spec: Sequence[int | str | None], name: str) -> dict[str, int]:
@@ -53,7 +54,9 @@ def check_shape(x: torch.Tensor, spec: Sequence[int | str | None], name: str) ->
         {'N': 4}
     """
     if not isinstance(x, torch.Tensor):
-        raise ShapeError(f"{name} must be a torch.Tensor of shape {_format(spec)}, got {type(x).__name__}")
+        raise ShapeError(
+            f"{name} must be a torch.Tensor of shape {_format(spec)}, got {type(x).__name__}"
+        )
     spec = list(spec)
     shape = tuple(x.shape)
     if spec and spec[0] == "...":
@@ -96,7 +99,8 @@ def check_positive(x: torch.Tensor | float, name: str) -> None:
     """Raise ``ValueError`` unless every element of ``x`` is strictly positive and finite."""
     t = torch.as_tensor(x)
     if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
-        raise ValueError(f"{name} must be positive and finite, got {t.tolist() if t.numel() < 8 else 'a tensor with non-positive entries'}")
+        shown = t.tolist() if t.numel() < 8 else "a tensor with non-positive entries"
+        raise ValueError(f"{name} must be positive and finite, got {shown}")
 
 
 def check_same_device_dtype(*named: tuple[str, torch.Tensor]) -> None:
@@ -109,7 +113,8 @@ def check_same_device_dtype(*named: tuple[str, torch.Tensor]) -> None:
     for name, t in named[1:]:
         if t.device != first.device:
             raise ValueError(
-                f"{name} is on {t.device} but {first_name} is on {first.device}; move them to one device"
+                f"{name} is on {t.device} but {first_name} is on {first.device}; "
+                "move them to one device"
             )
         if t.dtype != first.dtype:
             raise ValueError(
