@@ -1,0 +1,438 @@
+"""Differentiable triangle-mesh rasterisation: exact z-buffer and SoftRas-style soft mode.
+
+Conventions (see ``docs/render.md``):
+
+* Pixels follow torchcam3d's convention: the centre of pixel (row i, col j) is the continuous
+  point (j + 0.5, i + 0.5); faces are rasterised in pixel space after the camera's projection
+  (distortion included: edges are straight between the projected vertices).
+* ``depth`` is the camera-frame z (OpenCV: +z forward) of the surface point seen through the
+  pixel centre, interpolated perspective-correctly (``1/z`` is affine in screen space).
+* ``dist`` is the signed Euclidean distance in pixels from the pixel centre to the face's
+  boundary, **negative inside** the face (PyTorch3D's sign); ``dist2`` is ``dist * |dist|``.
+* ``blur_sigma`` is in **squared pixels**. PyTorch3D's tutorials use ``sigma = 1e-4`` in
+  squared NDC units (NDC spans 2 across the shorter image side): convert with
+  :func:`sigma_from_ndc`.
+
+Algorithm. Every face's screen bounding box (expanded by the blur radius in soft mode) is
+enumerated into (face, pixel-centre) pairs with ``repeat_interleave``, in chunks of at most
+``chunk_size`` pairs so memory stays bounded; the edge functions and the depth key are evaluated
+per pair, and the ``faces_per_pixel`` nearest candidates per pixel are kept with a
+``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged across chunks. Small
+triangles (the common case for scanned meshes) cost a handful of pairs each, so this beats
+screen tiles on a CPU. This selection runs without autograd; the barycentrics, depth and
+distances of the selected (pixel, face) pairs are then recomputed differentiably from the
+projected vertices, so the backward pass costs O(N H W K) and gradients reach the vertices and,
+through the camera's projection, its pose, intrinsics and distortion.
+
+Near plane: a face with any vertex at ``z <= znear`` is culled (not clipped).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .._checks import ShapeError, check_finite, check_floating, check_shape
+
+__all__ = ["Fragments", "rasterize_mesh", "rasterize_mesh_screen", "sigma_from_ndc"]
+
+# Faces whose probability sigmoid(-d^2 / sigma) is below this are not candidates (SoftRas).
+_SOFT_CUTOFF_PROB = 1e-4
+_CHUNK = 1 << 22  # default number of (face, pixel) pairs evaluated at once
+
+
+@dataclass
+class Fragments:
+    """Per-pixel rasterisation result, ``K`` faces per pixel sorted front to back.
+
+    Attributes:
+        face_index: ``(N, H, W, K)`` int64 index into ``faces`` (``-1`` where empty).
+        bary: ``(N, H, W, K, 3)`` perspective-correct barycentric coordinates (0 where empty;
+            for pixels outside a face, in soft mode, those of the screen-space barycentrics
+            clamped to >= 0 and renormalised).
+        depth: ``(N, H, W, K)`` camera-frame z of the surface point (0 where empty).
+        dist: ``(N, H, W, K)`` signed distance in pixels from the pixel centre to the face's
+            boundary, negative inside (0 where empty).
+        dist2: ``(N, H, W, K)`` ``dist * |dist|``, the signed squared distance (px^2) used by
+            the soft shaders; free of the square root's infinite slope at the edge.
+    """
+
+    face_index: torch.Tensor
+    bary: torch.Tensor
+    depth: torch.Tensor
+    dist: torch.Tensor
+    dist2: torch.Tensor
+
+    @property
+    def mask(self) -> torch.Tensor:
+        """``(N, H, W, K)`` bool, True where a face was found."""
+        return self.face_index >= 0
+
+
+def sigma_from_ndc(sigma_ndc2: float, height: int, width: int) -> float:
+    """Convert a SoftRas/PyTorch3D blur sigma from squared NDC units to squared pixels.
+
+    PyTorch3D's NDC spans 2 units across the image's shorter side, so one NDC unit is
+    ``min(height, width) / 2`` pixels.
+
+    Example:
+        >>> sigma_from_ndc(1e-4, 256, 256)
+        1.6384
+    """
+    s = min(height, width) / 2.0
+    return float(sigma_ndc2) * s * s
+
+
+def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _face_tables(pix, z, faces, *, znear, perspective_correct):
+    """Per (camera, face) screen data and a validity mask, without autograd.
+
+    Returns ``tri (N,F,3,2)``, ``key_z (N,F,3)`` (1/z, or -z for orthographic cameras: a
+    quantity affine in screen space that grows towards the camera), ``area2 (N,F)``,
+    ``valid (N,F)``.
+    """
+    tri = pix[:, faces]  # (N, F, 3, 2)
+    tz = z[:, faces]  # (N, F, 3)
+    e = tri.roll(-1, dims=2) - tri  # edge i: v_i -> v_{i+1}
+    area2 = _cross2(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
+    edge2 = (e * e).sum(-1).amax(-1)
+    # Slivers whose height is below the dtype's resolution have no usable barycentrics.
+    tol = 16.0 * torch.finfo(pix.dtype).eps
+    valid = (area2.abs() > tol * edge2) & (tz > znear).all(-1)
+    valid &= torch.isfinite(tri).all(-1).all(-1)
+    tz = torch.where(valid.unsqueeze(-1), tz, torch.ones_like(tz))
+    return tri, (tz.reciprocal() if perspective_correct else -tz), area2, valid
+
+
+def _face_bounds(tri, valid, radius, height, width):
+    """Pixel-centre index ranges ``[j0, j1]`` (x, y) covered by each face's bounding box."""
+    lo = tri.amin(2) - radius  # (N, F, 2)
+    hi = tri.amax(2) + radius
+    # pixel centres j + 0.5 in [lo, hi]  <=>  j in [ceil(lo - 0.5), floor(hi - 0.5)]
+    j0 = torch.ceil(lo - 0.5).clamp(min=0)
+    j1 = torch.minimum(torch.floor(hi - 0.5), tri.new_tensor([width - 1.0, height - 1.0]))
+    ok = valid & (j0 <= j1).all(-1)
+    j0 = torch.where(ok.unsqueeze(-1), j0, torch.zeros_like(j0)).long()
+    j1 = torch.where(ok.unsqueeze(-1), j1, torch.zeros_like(j1)).long()
+    n = (j1 - j0 + 1) * ok.unsqueeze(-1)  # (N, F, 2)
+    return j0.reshape(-1, 2), n.reshape(-1, 2)
+
+
+def _face_table(tri, key_z, area2):
+    """Per-face data gathered per (pixel, face) pair: ``(N*F, 14)``.
+
+    Columns: vertices (6), 1/|e_i| of the edge opposite vertex i (3), key_z (3), sign(area2),
+    |area2|.
+    """
+    e = tri.roll(-2, dims=2) - tri.roll(-1, dims=2)  # edge opposite vertex i
+    inv_len = torch.where(area2.unsqueeze(-1) != 0, (e * e).sum(-1), torch.ones_like(key_z))
+    cols = (tri.flatten(2), inv_len.rsqrt(), key_z, area2.sign().unsqueeze(-1),
+            area2.abs().unsqueeze(-1))
+    return torch.cat(cols, dim=-1).reshape(-1, 14)
+
+
+def _pair_candidates(g, px, py, radius, soft):
+    """Evaluate (face, pixel) pairs given the face rows ``g (M, 14)`` of :func:`_face_table`.
+
+    Returns the candidates' mask and depth key (larger is closer).
+    """
+    p = torch.stack((px, py), -1).to(g.dtype) + 0.5
+    d = g[:, :6].view(-1, 3, 2) - p[:, None]  # vertices relative to the pixel centre
+    da, db = d.roll(-1, dims=1), d.roll(-2, dims=1)
+    sw = (da[..., 0] * db[..., 1] - da[..., 1] * db[..., 0]) * g[:, 12:13]  # (M, 3), >=0 inside
+    kz = g[:, 9:12]
+    if soft:
+        cand = (-sw * g[:, 6:9]).amax(-1) < radius  # distance to the farthest edge line
+        bc = sw.clamp(min=0)
+        key = (bc * kz).sum(-1) / bc.sum(-1)
+    else:
+        cand = sw.amin(-1) >= 0
+        key = (sw * kz).sum(-1) / g[:, 13]
+    return cand, key
+
+
+def _descending_code(key: torch.Tensor) -> torch.Tensor:
+    """int64 in [0, 2^32) that orders like ``-key`` (float32 resolution of the key)."""
+    bits = key.to(torch.float32).view(torch.int32).long()
+    mono = torch.where(bits < 0, bits ^ 0x7FFFFFFF, bits)  # signed order == float order
+    return 0x7FFFFFFF - mono  # >= 0, smaller for larger keys
+
+
+def _topk_by_pixel(pid, key, face, k, best_key, best_face):
+    """Write the k largest keys per pixel (sorted, descending) into ``best_*`` (in place).
+
+    One int64 sort of ``pid * 2^32 + code(key)``; keys closer than float32 resolution keep an
+    arbitrary order.
+    """
+    order = torch.argsort((pid << 32) | _descending_code(key))
+    ps = pid[order]
+    idx = torch.arange(ps.numel())
+    new_group = torch.ones_like(ps, dtype=torch.bool)
+    new_group[1:] = ps[1:] != ps[:-1]
+    start = torch.cummax(torch.where(new_group, idx, torch.zeros_like(idx)), 0).values
+    rank = idx - start
+    keep = rank < k
+    sel = order[keep]
+    best_key.fill_(-math.inf)
+    best_face.fill_(-1)
+    best_key[ps[keep], rank[keep]] = key[sel]
+    best_face[ps[keep], rank[keep]] = face[sel]
+
+
+def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk):
+    """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids."""
+    N, F = valid.shape
+    dtype = tri.dtype
+    npix = N * height * width
+    j0, nb = _face_bounds(tri, valid, radius, height, width)
+    counts = nb[:, 0] * nb[:, 1]
+    cum = torch.cumsum(counts, 0)
+    total = int(cum[-1]) if cum.numel() else 0
+    table = _face_table(tri, key_z, area2)
+    best_key = torch.full((npix, k), -math.inf, dtype=dtype)
+    best_face = torch.full((npix, k), -1, dtype=torch.long)
+    for a in range(0, total, chunk):
+        b = min(total, a + chunk)
+        if a == 0 and b == total:  # one chunk: contiguous copies instead of gathers
+            face = torch.repeat_interleave(torch.arange(N * F), counts)
+            rows = torch.repeat_interleave(table, counts, dim=0)
+        else:
+            face = torch.searchsorted(cum, torch.arange(a, b), right=True)
+            rows = table[face]
+        local = torch.arange(a, b) - (cum[face] - counts[face])
+        nx = nb[face, 0]
+        px = j0[face, 0] + local % nx
+        py = j0[face, 1] + local // nx
+        cand, key = _pair_candidates(rows, px, py, radius, soft)
+        face, key = face[cand], key[cand]
+        pid = ((face // F) * height + py[cand]) * width + px[cand]
+        if k == 1:
+            cur = best_key[:, 0]
+            new = cur.scatter_reduce(0, pid, key, "amax", include_self=True)
+            changed = new > cur
+            win = changed[pid] & (key == new[pid])
+            wf = torch.full_like(best_face[:, 0], N * F)
+            wf = wf.scatter_reduce(0, pid[win], face[win], "amin", include_self=True)
+            best_face[:, 0] = torch.where(changed, wf, best_face[:, 0])
+            best_key[:, 0] = new
+        else:
+            old = best_face >= 0
+            old_pid = torch.nonzero(old)[:, 0]
+            pid = torch.cat((old_pid, pid))
+            key = torch.cat((best_key[old], key))
+            face = torch.cat((best_face[old], face))
+            _topk_by_pixel(pid, key, face, k, best_key, best_face)
+    return best_face
+
+
+def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_correct):
+    """Differentiable barycentrics, depth and distances of the selected (pixel, face) pairs."""
+    N, V, _ = pix.shape
+    F = faces.shape[0]
+    k = face_g.shape[-1]
+    shape = (N, height, width, k)
+    sel = torch.nonzero(face_g.reshape(-1) >= 0).squeeze(-1)
+    fg = face_g.reshape(-1)[sel]
+    n = fg // F
+    pix_id = sel // k
+    px = (pix_id % width).to(pix.dtype) + 0.5
+    py = ((pix_id // width) % height).to(pix.dtype) + 0.5
+    p = torch.stack((px, py), -1)  # (M, 2)
+    vid = faces[fg % F] + (n * V)[:, None]  # (M, 3)
+    v = pix.reshape(-1, 2)[vid]  # (M, 3, 2)
+    vz = z.reshape(-1)[vid]  # (M, 3)
+    va, vb = v.roll(-1, dims=1), v.roll(-2, dims=1)
+    w = _cross2(vb - va, p[:, None] - va)  # (M, 3), w_i opposite vertex i
+    area2 = _cross2(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    b = w / area2[:, None]
+    inside = (b >= 0).all(-1)
+    e = vb - va
+    t = ((p[:, None] - va) * e).sum(-1) / (e * e).sum(-1)
+    q = va + t.clamp(0, 1).unsqueeze(-1) * e - p[:, None]
+    d2 = (q * q).sum(-1).amin(-1)  # (M,) squared distance to the boundary
+    pos = d2 > 0
+    d = torch.where(pos, torch.where(pos, d2, torch.ones_like(d2)).sqrt(), torch.zeros_like(d2))
+    dist = torch.where(inside, -d, d)
+    dist2 = torch.where(inside, -d2, d2)
+    bc = b.clamp(min=0)
+    bc = bc / bc.sum(-1, keepdim=True)
+    if perspective_correct:
+        qz = bc / vz
+        depth = qz.sum(-1).reciprocal()
+        bary = qz * depth.unsqueeze(-1)
+    else:
+        bary = bc
+        depth = (bc * vz).sum(-1)
+    total = N * height * width * k
+    out = []
+    for val, extra in ((bary, (3,)), (depth, ()), (dist, ()), (dist2, ())):
+        buf = val.new_zeros((total, *extra))
+        out.append(buf.index_put((sel,), val).reshape(*shape, *extra))
+    face_local = torch.where(face_g >= 0, face_g % F, face_g).reshape(shape)
+    return Fragments(face_local, *out)
+
+
+def rasterize_mesh_screen(
+    pixels: torch.Tensor,
+    depth: torch.Tensor,
+    faces: torch.Tensor,
+    *,
+    height: int,
+    width: int,
+    faces_per_pixel: int = 1,
+    blur_sigma: float = 0.0,
+    znear: float = 1e-4,
+    perspective_correct: bool = True,
+    chunk_size: int = _CHUNK,
+    valid_faces: torch.Tensor | None = None,
+) -> Fragments:
+    """Rasterise triangles given their projected vertices (the functional core).
+
+    Args:
+        pixels: ``(N, V, 2)`` projected vertices in pixels (torchcam3d convention).
+        depth: ``(N, V)`` camera-frame z of the vertices.
+        faces: ``(F, 3)`` int64 vertex indices.
+        height, width: image size in pixels.
+        faces_per_pixel: ``K``, the number of nearest faces kept per pixel.
+        blur_sigma: SoftRas sigma in squared pixels; 0 gives the exact hard rasteriser.
+        znear: faces with a vertex at ``z <= znear`` are culled.
+        perspective_correct: interpolate in ``1/z`` (pinhole); False for orthographic cameras.
+        chunk_size: (face, pixel) pairs evaluated at once; bounds the memory.
+        valid_faces: optional ``(N, F)`` bool mask of faces to consider (e.g. backface culling).
+
+    Returns:
+        :class:`Fragments`.
+
+    Example:
+        >>> pix = torch.tensor([[[1.0, 1.0], [7.0, 1.0], [1.0, 7.0]]])
+        >>> frags = rasterize_mesh_screen(pix, torch.ones(1, 3), torch.tensor([[0, 1, 2]]),
+        ...                               height=8, width=8)
+        >>> int(frags.mask.sum())
+        21
+    """
+    check_shape(pixels, ("N", "V", 2), "pixels")
+    check_shape(depth, ("N", "V"), "depth")
+    check_shape(faces, ("F", 3), "faces")
+    check_floating(pixels, "pixels")
+    if faces.dtype not in (torch.int32, torch.int64):
+        raise TypeError(f"faces must be an integer tensor, got {faces.dtype}")
+    faces = faces.long()
+    V = pixels.shape[1]
+    if faces.numel() and (int(faces.min()) < 0 or int(faces.max()) >= V):
+        raise ValueError(f"faces index vertices outside [0, {V}) ")
+    if faces_per_pixel < 1:
+        raise ValueError(f"faces_per_pixel must be >= 1, got {faces_per_pixel}")
+    if not (blur_sigma >= 0 and math.isfinite(blur_sigma)):
+        raise ValueError(f"blur_sigma must be finite and >= 0, got {blur_sigma}")
+    if height < 1 or width < 1:
+        raise ValueError(f"height and width must be positive, got {height}x{width}")
+    soft = blur_sigma > 0
+    radius = math.sqrt(blur_sigma * math.log(1 / _SOFT_CUTOFF_PROB - 1)) if soft else 0.0
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    device = pixels.device
+    with torch.no_grad():
+        tri, key_z, area2, valid = _face_tables(
+            pixels.detach(), depth.detach(), faces, znear=znear,
+            perspective_correct=perspective_correct,
+        )
+        if valid_faces is not None:
+            valid &= valid_faces
+        with torch.device(device):  # index tensors follow the inputs' device
+            face_g = _select_faces(
+                tri, key_z, area2, valid, height, width, faces_per_pixel, radius, soft,
+                chunk_size,
+            )
+    return _fragments_from_faces(pixels, depth, faces, face_g, height, width, perspective_correct)
+
+
+def _expand_verts(verts: torch.Tensor, n: int) -> torch.Tensor:
+    """``(V, 3)`` or ``(n, V, 3)`` -> ``(n, V, 3)``, raising :class:`ShapeError` otherwise."""
+    ok = isinstance(verts, torch.Tensor) and verts.shape[-1:] == (3,)
+    ok = ok and (verts.dim() == 2 or (verts.dim() == 3 and verts.shape[0] == n))
+    if not ok:
+        got = tuple(verts.shape) if isinstance(verts, torch.Tensor) else type(verts).__name__
+        raise ShapeError(f"verts must have shape (V, 3) or ({n}, V, 3), got {got}")
+    return verts.expand(n, -1, -1) if verts.dim() == 2 else verts
+
+
+def _is_orthographic(cameras) -> bool:
+    from ..cameras import OrthographicCamera
+
+    return isinstance(cameras, OrthographicCamera)
+
+
+def rasterize_mesh(
+    cameras,
+    verts: torch.Tensor,
+    faces: torch.Tensor,
+    *,
+    height: int | None = None,
+    width: int | None = None,
+    faces_per_pixel: int = 1,
+    blur_sigma: float = 0.0,
+    cull_backfaces: bool = False,
+    znear: float = 1e-4,
+    perspective_correct: bool | None = None,
+    chunk_size: int = _CHUNK,
+) -> Fragments:
+    """Rasterise a triangle mesh seen by a batch of cameras.
+
+    Args:
+        cameras: a camera module (``PinholeCamera``, ...) with ``N`` cameras; its
+            ``cam_from_world`` and ``project_cam`` are used, so gradients reach its learnable
+            pose, intrinsics and distortion.
+        verts: ``(V, 3)`` world-frame vertices shared by all cameras, or ``(N, V, 3)``.
+        faces: ``(F, 3)`` int64 vertex indices, counter-clockwise seen from the outside.
+        height, width: image size (default: the cameras' size).
+        faces_per_pixel: ``K`` nearest faces kept per pixel.
+        blur_sigma: SoftRas sigma in squared pixels (0: exact hard z-buffer). PyTorch3D's
+            ``1e-4`` NDC^2 is ``sigma_from_ndc(1e-4, height, width)``.
+        cull_backfaces: drop faces whose normal points away from the camera.
+        znear: faces with a vertex at camera z <= znear are culled.
+        perspective_correct: default True, False for orthographic cameras.
+        chunk_size: (face, pixel) pairs evaluated at once; bounds the memory.
+
+    Returns:
+        :class:`Fragments` with ``(N, height, width, K)`` buffers.
+
+    Example:
+        >>> from torchcam3d.cameras import PinholeCamera
+        >>> K = torch.tensor([[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]])
+        >>> T = torch.eye(4); T[2, 3] = 3.0
+        >>> cam = PinholeCamera(K=K, cam_from_world=T, height=16, width=16)
+        >>> verts = torch.tensor([[-1.0, -1, 0], [1, -1, 0], [0, 1, 0]])
+        >>> frags = rasterize_mesh(cam, verts, torch.tensor([[0, 1, 2]]))
+        >>> frags.face_index.shape, float(frags.depth[0, 8, 8, 0])
+        (torch.Size([1, 16, 16, 1]), 3.0)
+    """
+    T = cameras.cam_from_world  # (N, 4, 4)
+    N = T.shape[0]
+    check_floating(verts, "verts")
+    verts = _expand_verts(verts, N)
+    check_finite(verts, "verts")
+    height = cameras.height if height is None else height
+    width = cameras.width if width is None else width
+    verts_cam = verts @ T[:, :3, :3].transpose(-1, -2) + T[:, None, :3, 3]  # (N, V, 3)
+    pixels = cameras.project_cam(verts_cam)
+    if perspective_correct is None:
+        perspective_correct = not _is_orthographic(cameras)
+    valid = None
+    if cull_backfaces:
+        with torch.no_grad():
+            vc = verts_cam.detach()[:, faces.long()]
+            normal = torch.linalg.cross(vc[:, :, 1] - vc[:, :, 0], vc[:, :, 2] - vc[:, :, 0])
+            if perspective_correct:
+                valid = (normal * vc[:, :, 0]).sum(-1) < 0
+            else:
+                valid = normal[..., 2] < 0
+    return rasterize_mesh_screen(
+        pixels, verts_cam[..., 2], faces, height=height, width=width,
+        faces_per_pixel=faces_per_pixel, blur_sigma=blur_sigma, znear=znear,
+        perspective_correct=perspective_correct, chunk_size=chunk_size, valid_faces=valid,
+    )
