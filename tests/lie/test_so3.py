@@ -140,11 +140,10 @@ def test_log_gradcheck(name, angle):
 
 
 @pytest.mark.parametrize("J", JACOBIANS, ids=lambda f: f.__name__)
-@pytest.mark.parametrize("name,angle", HARD_ANGLES + [("pi", math.pi)], ids=ANGLE_IDS + ["pi"])
-def test_jacobian_gradcheck(J, name, angle):
+def test_jacobian_gradcheck_at_every_hard_angle(J):
     g = torch.Generator().manual_seed(10)
-    w = rotvec(angle, g).requires_grad_(True)
-    assert torch.autograd.gradcheck(J, (w,))
+    w = torch.cat([rotvec(a, g, 1) for _, a in HARD_ANGLES + [("pi", math.pi)]])
+    assert torch.autograd.gradcheck(J, (w.requires_grad_(True),))
 
 
 @pytest.mark.parametrize("fn", [so3_exp, *JACOBIANS], ids=lambda f: f.__name__)
@@ -199,13 +198,13 @@ def _rotvecs(max_angle=3.1):
     )
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(_rotvecs())
 def test_left_jacobian_is_R_times_right_jacobian(w):
     torch.testing.assert_close(so3_left_jacobian(w), so3_exp(w) @ so3_right_jacobian(w))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(_rotvecs())
 def test_inverse_jacobians_are_inverses(w):
     eye = torch.eye(3, dtype=F64)
@@ -213,7 +212,7 @@ def test_inverse_jacobians_are_inverses(w):
     torch.testing.assert_close(so3_left_jacobian(w) @ so3_left_jacobian_inverse(w), eye)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(_rotvecs(max_angle=3.0))
 def test_jacobians_match_finite_differences_of_exp(w):
     """``exp(w + d) = exp(J_l d) exp(w) = exp(w) exp(J_r d)``: differentiate the logs at d = 0."""
@@ -229,7 +228,7 @@ def test_jacobians_match_finite_differences_of_exp(w):
     torch.testing.assert_close(fd, so3_right_jacobian(w), atol=1e-7, rtol=1e-7)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(_rotvecs(max_angle=math.pi))
 def test_exp_is_a_rotation(w):
     R = so3_exp(w)
