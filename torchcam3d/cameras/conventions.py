@@ -392,6 +392,13 @@ def from_opencv(
 
     Returns:
         :class:`PinholeCamera` or :class:`FisheyeCamera` with N cameras.
+
+    Example:
+        >>> K_cv = torch.tensor([[500.0, 0, 319.5], [0, 500, 239.5], [0, 0, 1]])
+        >>> cam = from_opencv(K_cv, None, torch.zeros(3), torch.tensor([0.0, 0, 2]),
+        ...                   height=480, width=640)
+        >>> cam.cx, cam.cam_from_world[0, 2, 3]
+        (tensor([320.]), tensor(2.))
     """
     K = _as_tensor(K, "K")
     R, t = _as_tensor(R, "R", like=K), _as_tensor(t, "t", like=K)
@@ -453,6 +460,12 @@ def to_opencv(cam, *, rodrigues: bool = False):
         (N, D)`` (``D = 0`` for an undistorted camera; OpenCV accepts an empty array), ``R``
         and ``t (N, 3)`` of ``cam_from_world``. Pass ``cam.to_opencv()`` pieces for camera
         ``i`` to ``cv2.projectPoints(points, R[i], t[i], K[i], dist[i])`` (as numpy).
+
+    Example:
+        >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
+        >>> K_cv, dist, R, t = to_opencv(cam)
+        >>> K_cv[0, 0, 2], dist.shape, R.diagonal(dim1=-2, dim2=-1)
+        (tensor(19.5000), torch.Size([1, 0]), tensor([[ 1., -1., -1.]]))
     """
     PinholeCamera, FisheyeCamera, _ = _camera_classes()
     if not isinstance(cam, (PinholeCamera, FisheyeCamera)):
@@ -534,6 +547,12 @@ def to_blender(cam) -> tuple[torch.Tensor, torch.Tensor]:
             conversion would lose information): distortion, skew, ``fx != fy`` or a principal
             point off the image centre. Write such cameras with
             :func:`torchcam3d.io.blender.write_transforms_json` (``fl_x``/``fl_y``/``cx``/``cy``).
+
+    Example:
+        >>> cam = from_blender(torch.eye(4), camera_angle_x=0.5, height=30, width=40)
+        >>> world_from_cam_blender, angle = to_blender(cam)
+        >>> world_from_cam_blender.diagonal(dim1=-2, dim2=-1), angle
+        (tensor([[1., 1., 1., 1.]]), tensor([0.5000]))
     """
     PinholeCamera, _, _ = _camera_classes()
     if not isinstance(cam, PinholeCamera):
@@ -572,6 +591,12 @@ def to_pytorch3d(cam, *, in_ndc: bool = True) -> dict[str, torch.Tensor]:
 
     Raises:
         ValueError: if the camera has non-zero distortion or skew.
+
+    Example:
+        >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
+        >>> kwargs = to_pytorch3d(cam)
+        >>> kwargs["focal_length"], kwargs["principal_point"], kwargs["image_size"]
+        (tensor([[1.3333, 1.3333]]), tensor([[0., 0.]]), tensor([[30, 40]]))
     """
     PinholeCamera, _, _ = _camera_classes()
     if not isinstance(cam, PinholeCamera):
@@ -614,6 +639,16 @@ def from_pytorch3d(
         image_size: ``(height, width)`` or ``(N, 2)`` with one shared size.
         in_ndc: whether the intrinsics are in NDC (PyTorch3D's default) or screen space.
         **camera_kwargs: forwarded to :class:`PinholeCamera`.
+
+    Example:
+        >>> cam = from_pytorch3d(torch.eye(3)[None], torch.tensor([[0.0, 0, 2]]),
+        ...                      torch.tensor([[2.0, 2.0]]), torch.zeros(1, 2), image_size=(30, 40))
+        >>> cam.K[0]
+        tensor([[30.,  0., 20.],
+                [ 0., 30., 15.],
+                [ 0.,  0.,  1.]])
+        >>> cam.cam_from_world[0].diagonal()  # PyTorch3D's identity view: OpenCV x, y flipped
+        tensor([-1., -1.,  1.,  1.])
     """
     R, T = _as_tensor(R, "R"), _as_tensor(T, "T")
     focal_length = _as_tensor(focal_length, "focal_length", like=R)
@@ -651,6 +686,11 @@ def to_kornia(cam):
 
     Raises:
         ValueError: if the camera has non-zero distortion (kornia's camera has none).
+
+    Example:
+        >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
+        >>> to_kornia(cam).intrinsics[0, :2, 2]  # pixel-centre convention
+        tensor([19.5000, 14.5000])
     """
     from kornia.geometry.camera import PinholeCamera as KorniaPinhole
 
@@ -672,6 +712,11 @@ def from_kornia(kcam, **camera_kwargs: Any):
     Raises:
         ValueError: if the batch does not share one image size or the 4x4 intrinsics are not
             of the form ``[[K, 0], [0, 1]]``.
+
+    Example:
+        >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
+        >>> from_kornia(to_kornia(cam)).cx
+        tensor([20.])
     """
     intrinsics, extrinsics = kcam.intrinsics, kcam.extrinsics
     check_shape(intrinsics, ("N", 4, 4), "kcam.intrinsics")

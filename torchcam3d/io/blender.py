@@ -192,6 +192,18 @@ def read_transforms_json(
         ValueError: naming the file and key for invalid JSON, a missing ``frames`` /
             ``transform_matrix`` / ``file_path`` / ``camera_angle_x``, non-numeric values,
             non-rigid poses, or frames with different image sizes or camera models.
+
+    Example:
+        >>> import json, tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "transforms.json"
+        >>> eye = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 4], [0, 0, 0, 1]]
+        >>> _ = path.write_text(json.dumps({"camera_angle_x": 1.0, "w": 64, "h": 48,
+        ...     "frames": [{"file_path": "./train/r_0", "transform_matrix": eye}]}))
+        >>> scene = read_transforms_json(path)
+        >>> len(scene.cameras), scene.cameras.height, float(scene.cameras.centers[0, 2])
+        (1, 48, 4.0)
+        >>> scene.image_paths[0].name
+        'r_0.png'
     """
     from ..cameras import FisheyeCamera, PinholeCamera
 

@@ -154,6 +154,16 @@ def read_cameras_txt(path: str | Path) -> dict[int, ColmapCamera]:
     Returns:
         ``{camera_id: ColmapCamera}`` in file order.
 
+    Example:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "cameras.txt"
+        >>> _ = path.write_text("# comment\\n1 SIMPLE_RADIAL 640 480 500.5 320 240 -0.01\\n")
+        >>> cam = read_cameras_txt(path)[1]
+        >>> cam.model, cam.params
+        ('SIMPLE_RADIAL', (500.5, 320.0, 240.0, -0.01))
+        >>> colmap_to_camera(cam).distortion
+        tensor([[-0.0100,  0.0000,  0.0000,  0.0000,  0.0000]], dtype=torch.float64)
+
     Raises:
         ValueError: ``"<path>:<line>: ..."`` for an unknown model, a wrong number of
             parameters, a non-numeric value, a non-positive size or a duplicate id.

@@ -160,6 +160,14 @@ def read_opencv_yaml(path: str | Path) -> dict[str, Any]:
         ValueError: ``"<file>:<line>: <key>: ..."`` for YAML syntax errors, unknown tags,
             duplicate keys, a rows*cols mismatch with the data length, non-numeric data or
             an unknown ``dt``.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "calib.yml"
+        >>> write_opencv_yaml(path, {"image_width": 640, "K": torch.eye(3, dtype=torch.float64)})
+        >>> data = read_opencv_yaml(path)
+        >>> data["image_width"], data["K"].dtype, data["K"].shape
+        (640, torch.float64, torch.Size([3, 3]))
     """
     path = Path(path)
     text = path.read_text(encoding="utf-8")
