@@ -22,7 +22,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torchcam3d import ShapeError
-from torchcam3d.cameras import PinholeCamera
+from torchcam3d.cameras import OrthographicCamera, PinholeCamera
 from torchcam3d.cameras.conventions import (
     K_from_pytorch3d,
     K_to_pytorch3d,
@@ -34,15 +34,19 @@ from torchcam3d.cameras.conventions import (
 from torchcam3d.lie import se3_from_rt, so3_exp
 
 
-def _p3d_pixels(points_world, R, T, focal, principal, image_size, in_ndc):
-    """Screen coordinates of PyTorch3D's documented projection (see the module docstring)."""
+def _p3d_pixels(points_world, R, T, focal, principal, image_size, in_ndc, orthographic=False):
+    """Screen coordinates of PyTorch3D's documented projection (see the module docstring).
+
+    ``OrthographicCameras`` drop the perspective divide: ``x_ndc = fx * X + px``.
+    """
     H, W = (float(v) for v in image_size)
     s = min(H, W)
     X = points_world @ R + T[:, None, :]  # (N, P, 3) view coordinates, row vectors
     if not in_ndc:
         focal = focal * 2.0 / s
         principal = -(principal - torch.tensor([W / 2.0, H / 2.0], dtype=principal.dtype)) * 2.0 / s
-    ndc = focal[:, None, :] * X[..., :2] / X[..., 2:] + principal[:, None, :]
+    xy = X[..., :2] if orthographic else X[..., :2] / X[..., 2:]
+    ndc = focal[:, None, :] * xy + principal[:, None, :]
     # NDC -> screen: x_ndc = +1 at the left edge (shorter side), -1 at the right; same for y.
     u = W / 2.0 - ndc[..., 0] * s / 2.0
     v = H / 2.0 - ndc[..., 1] * s / 2.0
@@ -180,3 +184,19 @@ def test_property_pytorch3d_round_trip_and_projection(height, width, fx, aspect,
     ref = _p3d_pixels(points, p3d["R"], p3d["T"], p3d["focal_length"], p3d["principal_point"],
                       (height, width), in_ndc)
     torch.testing.assert_close(cam.project(points)[0], ref, rtol=1e-12, atol=1e-7)
+
+
+@pytest.mark.parametrize("in_ndc", [True, False])
+def test_orthographic_to_pytorch3d(in_ndc, generator):
+    omega = torch.randn(2, 3, generator=generator, dtype=torch.float64)
+    T = se3_from_rt(so3_exp(omega), torch.tensor([[0.1, 0.2, 5.0]] * 2, dtype=torch.float64))
+    K = torch.tensor([[12.0, 0, 37.3], [0, 11.0, 26.1], [0, 0, 1]], dtype=torch.float64)
+    cam = OrthographicCamera(K=K, cam_from_world=T, height=48, width=80)
+    p3d = to_pytorch3d(cam, in_ndc=in_ndc)
+    points = torch.rand(10, 3, generator=generator, dtype=torch.float64) - 0.5
+    ref = _p3d_pixels(points, p3d["R"], p3d["T"], p3d["focal_length"], p3d["principal_point"],
+                      (48, 80), in_ndc, orthographic=True)
+    torch.testing.assert_close(cam.project(points)[0], ref, rtol=0, atol=1e-9)
+    back = from_pytorch3d(**p3d, in_ndc=in_ndc, orthographic=True)
+    assert isinstance(back, OrthographicCamera)
+    torch.testing.assert_close(back.K, cam.K, rtol=0, atol=1e-12)

@@ -580,6 +580,9 @@ def to_blender(cam) -> tuple[torch.Tensor, torch.Tensor]:
 def to_pytorch3d(cam, *, in_ndc: bool = True) -> dict[str, torch.Tensor]:
     """Keyword arguments for ``pytorch3d.renderer.PerspectiveCameras`` of a pinhole camera.
 
+    An :class:`OrthographicCamera` gives the arguments of PyTorch3D's ``OrthographicCameras``
+    (same formulas without the perspective divide: ``x_ndc = fx X_view + px``).
+
     ``PerspectiveCameras(**to_pytorch3d(cam), in_ndc=True)`` projects every world point to
     the same place as ``cam`` (see :func:`K_to_pytorch3d`, :func:`cam_from_world_to_pytorch3d`).
     Note that PyTorch3D's own ``cameras_from_opencv_projection`` does not shift OpenCV's
@@ -598,9 +601,11 @@ def to_pytorch3d(cam, *, in_ndc: bool = True) -> dict[str, torch.Tensor]:
         >>> kwargs["focal_length"], kwargs["principal_point"], kwargs["image_size"]
         (tensor([[1.3333, 1.3333]]), tensor([[0., 0.]]), tensor([[30, 40]]))
     """
-    PinholeCamera, _, _ = _camera_classes()
-    if not isinstance(cam, PinholeCamera):
-        raise TypeError(f"to_pytorch3d needs a PinholeCamera, got {type(cam).__name__}")
+    PinholeCamera, _, OrthographicCamera = _camera_classes()
+    if not isinstance(cam, (PinholeCamera, OrthographicCamera)):
+        raise TypeError(
+            f"to_pytorch3d needs a PinholeCamera or OrthographicCamera, got {type(cam).__name__}"
+        )
     if cam.distortion is not None and bool((cam.distortion != 0).any()):
         raise ValueError("PyTorch3D PerspectiveCameras has no lens distortion; camera has some")
     R, T = cam_from_world_to_pytorch3d(cam.cam_from_world)
@@ -626,9 +631,13 @@ def from_pytorch3d(
     *,
     image_size: Any,
     in_ndc: bool = True,
+    orthographic: bool = False,
     **camera_kwargs: Any,
 ):
     """Pinhole camera batch from PyTorch3D ``PerspectiveCameras`` parameters.
+
+    With ``orthographic=True`` the parameters are those of ``OrthographicCameras`` and an
+    :class:`OrthographicCamera` is returned.
 
     Args:
         R: ``(N, 3, 3)`` world-to-view rotation, row-vector convention.
@@ -638,7 +647,8 @@ def from_pytorch3d(
         principal_point: ``(N, 2)``; NDC units if ``in_ndc`` else pixels.
         image_size: ``(height, width)`` or ``(N, 2)`` with one shared size.
         in_ndc: whether the intrinsics are in NDC (PyTorch3D's default) or screen space.
-        **camera_kwargs: forwarded to :class:`PinholeCamera`.
+        orthographic: read ``OrthographicCameras`` parameters.
+        **camera_kwargs: forwarded to the camera.
 
     Example:
         >>> cam = from_pytorch3d(torch.eye(3)[None], torch.tensor([[0.0, 0, 2]]),
@@ -665,8 +675,8 @@ def from_pytorch3d(
     n = max(len(K), len(cam_from_world))
     if {len(K), len(cam_from_world)} - {1, n}:
         raise ShapeError(f"intrinsics have {len(K)} cameras but R, T have {len(cam_from_world)}")
-    PinholeCamera, _, _ = _camera_classes()
-    return PinholeCamera(
+    PinholeCamera, _, OrthographicCamera = _camera_classes()
+    return (OrthographicCamera if orthographic else PinholeCamera)(
         K=K.expand(n, 3, 3).contiguous(),
         cam_from_world=cam_from_world.expand(n, 4, 4).contiguous(),
         height=height,
