@@ -142,6 +142,38 @@ def _required_iterations(inlier_ratio: float, s: int, confidence: float, cap: in
     return min(cap, max(1, math.ceil(math.log(1.0 - confidence) / math.log1p(-w_s))))
 
 
+def _score(err: torch.Tensor, method: str, thr2: float, n: int) -> float:
+    if method == "ransac":
+        inl = err <= thr2
+        return float(inl.sum()) * (1 + thr2 * n) - float(
+            torch.where(inl, err, torch.zeros_like(err)).sum()
+        )
+    return -float(err.median())
+
+
+def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers):
+    score, model, err = best
+    for _ in range(4):
+        if method == "ransac":
+            mask = err <= thr2
+        else:
+            med = float(err.median())
+            sigma = 2.5 * 1.4826 * (1 + 5.0 / max(n - min_inliers + 1, 1)) * math.sqrt(med)
+            mask = err <= sigma * sigma
+        if int(mask.sum()) < min_inliers:
+            break
+        cand = local_fit(mask)
+        if not bool(torch.isfinite(cand).all()):
+            break
+        cerr = error_fn(cand[None])[0]
+        cerr = torch.where(torch.isfinite(cerr), cerr, torch.full_like(cerr, float("inf")))
+        cscore = _score(cerr, method, thr2, n)
+        if cscore <= score:
+            break
+        score, model, err = cscore, cand, cerr
+    return score, model, err
+
+
 def ransac(
     solver: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
     error_fn: Callable[[torch.Tensor], torch.Tensor],
@@ -153,6 +185,8 @@ def ransac(
     confidence: float,
     max_iterations: int,
     generator: torch.Generator | None,
+    local_fit: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    min_inliers: int | None = None,
     chunk: int = 64,
 ) -> RansacOutcome:
     """Vectorised hypothesise-and-verify.
@@ -168,6 +202,10 @@ def ransac(
         confidence: probability that one all-inlier sample is drawn (adaptive stop).
         max_iterations: cap on the number of samples.
         generator: CPU ``torch.Generator`` for reproducible samples.
+        local_fit: optional ``local_fit(inlier_mask (N,)) -> model``, a non-minimal fit run
+            whenever a new best hypothesis appears (LO-RANSAC, Chum, Matas & Kittler 2003):
+            the refit model replaces the hypothesis when it scores better, repeatedly.
+        min_inliers: smallest inlier set ``local_fit`` accepts (default: ``sample_size + 1``).
 
     Returns:
         :class:`RansacOutcome`.  LMedS inliers use OpenCV's robust threshold
@@ -211,8 +249,12 @@ def ransac(
             score = -float(med[j])
         if best is None or score > best[0]:
             best = (score, models[j], err[j])
+            if local_fit is not None:
+                best = _local_optimisation(
+                    best, local_fit, error_fn, method, thr2, n, min_inliers or sample_size + 1
+                )
             if method == "ransac":
-                ratio = float((err[j] <= thr2).sum()) / n
+                ratio = float((best[2] <= thr2).sum()) / n
                 required = min(
                     required, _required_iterations(ratio, sample_size, confidence, max_iterations)
                 )

@@ -1,0 +1,700 @@
+"""Two-view epipolar geometry: fundamental and essential matrices, pose recovery, distances.
+
+Conventions: ``x2^T F x1 = 0`` for corresponding torchcam3d pixels ``x1`` (image 1) and ``x2``
+(image 2), homogeneous; ``E = [t]_x R`` with ``cam2_from_cam1 = [R | t]`` and
+``F = K2^-T E K1^-1``.  Matrices from point data are scaled to unit Frobenius norm (OpenCV
+scales ``F[2, 2] = 1`` instead; compare up to scale).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .._checks import check_finite, check_shape
+from ..lie import so3_hat
+from ..optim import LMConfig, levenberg_marquardt
+from ._common import (
+    ROBUST_METHODS,
+    check_correspondences,
+    hartley_normalisation,
+    ransac,
+    to_homogeneous,
+)
+from ._five_point import essential_five_point
+
+__all__ = [
+    "FundamentalResult",
+    "EssentialResult",
+    "RecoverPoseResult",
+    "fundamental_8point",
+    "fundamental_7point",
+    "find_fundamental",
+    "find_essential",
+    "fundamental_from_cameras",
+    "essential_from_cameras",
+    "essential_from_fundamental",
+    "fundamental_from_essential",
+    "decompose_essential",
+    "recover_pose",
+    "epipolar_lines",
+    "epidist",
+    "sampson_distance",
+    "symmetric_epipolar_distance",
+    "epipoles",
+]
+
+
+def _unit(F: torch.Tensor) -> torch.Tensor:
+    return F / F.flatten(-2).norm(dim=-1)[..., None, None]
+
+
+def _apply(T: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return x @ T[..., :2, :2].transpose(-1, -2) + T[..., :2, 2].unsqueeze(-2)
+
+
+def _design(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    """Rows ``kron(x2, x1)`` of the epipolar constraint ``(..., N, 9)``."""
+    h1, h2 = to_homogeneous(x1), to_homogeneous(x2)
+    return (h2.unsqueeze(-1) * h1.unsqueeze(-2)).flatten(-2)
+
+
+def _rank2(F: torch.Tensor) -> torch.Tensor:
+    U, s, Vh = torch.linalg.svd(F)
+    s = torch.cat([s[..., :2], torch.zeros_like(s[..., 2:])], -1)
+    return U @ torch.diag_embed(s) @ Vh
+
+
+def _null_vector(A: torch.Tensor) -> torch.Tensor:
+    if A.shape[-2] < A.shape[-1]:
+        pad = torch.zeros(
+            *A.shape[:-2], A.shape[-1] - A.shape[-2], A.shape[-1], dtype=A.dtype, device=A.device
+        )
+        A = torch.cat([A, pad], -2)
+    return torch.linalg.svd(A, full_matrices=False).Vh[..., -1, :]
+
+
+def fundamental_8point(points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
+    """Normalised 8-point algorithm with rank-2 enforcement (Hartley 1997).
+
+    Args:
+        points1, points2: ``(..., N, 2)`` corresponding pixels, ``N >= 8``.
+
+    Returns:
+        ``(..., 3, 3)`` rank-2 fundamental matrix of unit Frobenius norm; differentiable.
+
+    Example:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> X = torch.rand(12, 3, generator=g, dtype=torch.float64) + torch.tensor([0, 0, 4.0])
+        >>> x1 = X[:, :2] / X[:, 2:]
+        >>> X2 = X + torch.tensor([0.5, 0.0, 0.0])
+        >>> x2 = X2[:, :2] / X2[:, 2:]
+        >>> F = fundamental_8point(x1, x2)
+        >>> bool(sampson_distance(F, x1, x2).abs().max() < 1e-9)
+        True
+    """
+    check_correspondences(points1, points2, 8)
+    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
+    f = _null_vector(_design(_apply(T1, points1), _apply(T2, points2)))
+    Fn = _rank2(f.unflatten(-1, (3, 3)))
+    return _unit(T2.transpose(-1, -2) @ Fn @ T1)
+
+
+def _cubic_real_roots(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Real roots of ``c0 l^3 + c1 l^2 + c2 l + c3`` (rows of ``c (K, 4)``) -> (K, 3), mask."""
+    lead = c[:, 0:1]
+    ok_lead = lead.abs() > 1e-12 * c.abs().amax(-1, keepdim=True)
+    safe = torch.where(ok_lead, lead, torch.ones_like(lead))
+    a = c[:, 1:] / safe  # monic coefficients
+    K = c.shape[0]
+    comp = torch.zeros(K, 3, 3, dtype=c.dtype, device=c.device)
+    comp[:, 0, :] = -a
+    comp[:, 1, 0] = 1
+    comp[:, 2, 1] = 1
+    roots = torch.linalg.eigvals(comp)
+    real = roots.imag.abs() <= 1e-8 * (1 + roots.real.abs())
+    return roots.real, real & ok_lead
+
+
+def fundamental_7point(
+    points1: torch.Tensor, points2: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Seven-point algorithm: up to three fundamental matrices per sample.
+
+    Args:
+        points1, points2: ``(K, 7, 2)`` (or ``(7, 2)``) pixel correspondences.
+
+    Returns:
+        ``F (K, 3, 3, 3)`` (three candidates per sample, unit Frobenius norm) and a ``(K, 3)``
+        mask of the real solutions.
+    """
+    squeeze = points1.dim() == 2
+    if squeeze:
+        points1, points2 = points1[None], points2[None]
+    check_correspondences(points1, points2, 7, check_collinear=False)
+    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
+    A = _design(_apply(T1, points1), _apply(T2, points2))  # (K, 7, 9)
+    Vh = torch.linalg.svd(torch.cat([A, torch.zeros_like(A[:, :2])], -2)).Vh
+    F1, F2 = Vh[:, -1].unflatten(-1, (3, 3)), Vh[:, -2].unflatten(-1, (3, 3))
+    # det(l F1 + (1 - l) F2) = c0 l^3 + c1 l^2 + c2 l + c3: fit by four evaluations (exact)
+    ls = torch.tensor([0.0, 1.0, -1.0, 2.0], dtype=A.dtype, device=A.device)
+    dets = torch.linalg.det(
+        ls[:, None, None, None] * F1 + (1 - ls)[:, None, None, None] * F2
+    ).T  # (K, 4)
+    V = torch.stack([ls**3, ls**2, ls, torch.ones_like(ls)], -1)  # (4, 4)
+    coeffs = torch.linalg.solve(V, dets.T).T  # (K, 4)
+    roots, real = _cubic_real_roots(coeffs)
+    Fs = (
+        roots[..., None, None] * F1[:, None] + (1 - roots)[..., None, None] * F2[:, None]
+    )  # (K, 3, 3, 3)
+    Fs = T2.transpose(-1, -2)[:, None] @ Fs @ T1[:, None]
+    Fs = _unit(Fs)
+    if squeeze:
+        return Fs[0], real[0]
+    return Fs, real
+
+
+def sampson_distance(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
+    """Signed Sampson distance (pixels), first-order geometric error of ``x2^T F x1 = 0``.
+
+    ``F (..., 3, 3)`` broadcasts against ``points (N, 2)``; returns ``(..., N)``.  Square it for
+    the usual squared Sampson error (Hartley & Zisserman eq. 11.9).
+    """
+    h1, h2 = to_homogeneous(points1), to_homogeneous(points2)
+    Fx1 = h1 @ F.transpose(-1, -2)  # (..., N, 3)
+    Ftx2 = h2 @ F  # (..., N, 3)
+    num = (h2 * Fx1).sum(-1)
+    den = Fx1[..., 0] ** 2 + Fx1[..., 1] ** 2 + Ftx2[..., 0] ** 2 + Ftx2[..., 1] ** 2
+    return num / den.sqrt()
+
+
+def symmetric_epipolar_distance(
+    F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor
+) -> torch.Tensor:
+    """Squared symmetric epipolar distance ``d(x2, F x1)^2 + d(x1, F^T x2)^2`` (pixels^2)."""
+    h1, h2 = to_homogeneous(points1), to_homogeneous(points2)
+    Fx1 = h1 @ F.transpose(-1, -2)
+    Ftx2 = h2 @ F
+    num = (h2 * Fx1).sum(-1) ** 2
+    return num / (Fx1[..., 0] ** 2 + Fx1[..., 1] ** 2) + num / (
+        Ftx2[..., 0] ** 2 + Ftx2[..., 1] ** 2
+    )
+
+
+def _max_line_distance2(F, points1, points2):
+    # OpenCV's RANSAC error for F: max of the two squared point-to-epipolar-line distances.
+    h1, h2 = to_homogeneous(points1), to_homogeneous(points2)
+    Fx1 = h1 @ F.transpose(-1, -2)
+    Ftx2 = h2 @ F
+    num = (h2 * Fx1).sum(-1) ** 2
+    return torch.maximum(
+        num / (Fx1[..., 0] ** 2 + Fx1[..., 1] ** 2), num / (Ftx2[..., 0] ** 2 + Ftx2[..., 1] ** 2)
+    )
+
+
+def epipolar_lines(F: torch.Tensor, points: torch.Tensor, *, image: int = 1) -> torch.Tensor:
+    """Epipolar lines ``(..., N, 3)`` (a, b, c) with ``a u + b v + c = 0``, ``a^2 + b^2 = 1``.
+
+    Args:
+        F: ``(..., 3, 3)``.
+        points: ``(..., N, 2)`` pixels in image ``image``.
+        image: 1: points of image 1, lines ``F x1`` in image 2; 2: points of image 2, lines
+            ``F^T x2`` in image 1.
+    """
+    check_shape(F, ("...", 3, 3), "F")
+    check_shape(points, ("...", 2), "points")
+    if image not in (1, 2):
+        raise ValueError(f"image must be 1 or 2, got {image}")
+    M = F if image == 1 else F.transpose(-1, -2)
+    lines = to_homogeneous(points) @ M.transpose(-1, -2)
+    return lines / lines[..., :2].norm(dim=-1, keepdim=True)
+
+
+def epidist(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
+    """Distance matrix ``D (N, M)``: ``D[i, j]`` is the distance (pixels) of ``points2[j]`` from
+    the epipolar line of ``points1[i]`` (machinevisiontoolbox's ``epidist``)."""
+    check_shape(points1, ("N", 2), "points1")
+    check_shape(points2, ("M", 2), "points2")
+    lines = epipolar_lines(F, points1)  # (N, 3)
+    return (lines @ to_homogeneous(points2).T).abs()
+
+
+def epipoles(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Epipoles ``(e1, e2)``, homogeneous ``(..., 3)`` with ``F e1 = 0`` and ``F^T e2 = 0``."""
+    U, _, Vh = torch.linalg.svd(F)
+    return Vh[..., -1, :], U[..., :, -1]
+
+
+def essential_from_cameras(
+    cam1_from_world: torch.Tensor, cam2_from_world: torch.Tensor
+) -> torch.Tensor:
+    """``E = [t]_x R`` of ``cam2_from_cam1 = cam2_from_world @ inverse(cam1_from_world)``."""
+    check_shape(cam1_from_world, ("...", 4, 4), "cam1_from_world")
+    check_shape(cam2_from_world, ("...", 4, 4), "cam2_from_world")
+    T = cam2_from_world @ torch.linalg.inv(cam1_from_world)
+    return so3_hat(T[..., :3, 3]) @ T[..., :3, :3]
+
+
+def fundamental_from_cameras(
+    K1: torch.Tensor, cam1_from_world: torch.Tensor, K2: torch.Tensor, cam2_from_world: torch.Tensor
+) -> torch.Tensor:
+    """``F = K2^-T [t]_x R K1^-1`` (not normalised: the scale follows ``t``).
+
+    Example:
+        >>> K = torch.eye(3, dtype=torch.float64)
+        >>> T2 = torch.eye(4, dtype=torch.float64); T2[0, 3] = -1.0
+        >>> F = fundamental_from_cameras(K, torch.eye(4, dtype=torch.float64), K, T2)
+        >>> F[1:, 1:].tolist()
+        [[0.0, 1.0], [-1.0, 0.0]]
+    """
+    E = essential_from_cameras(cam1_from_world, cam2_from_world)
+    return torch.linalg.inv(K2).transpose(-1, -2) @ E @ torch.linalg.inv(K1)
+
+
+def essential_from_fundamental(
+    F: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``E = K2^T F K1``."""
+    K2 = K1 if K2 is None else K2
+    return K2.transpose(-1, -2) @ F @ K1
+
+
+def fundamental_from_essential(
+    E: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``F = K2^-T E K1^-1``."""
+    K2 = K1 if K2 is None else K2
+    return torch.linalg.inv(K2).transpose(-1, -2) @ E @ torch.linalg.inv(K1)
+
+
+@dataclass
+class FundamentalResult:
+    """Result of :func:`find_fundamental`.
+
+    Attributes:
+        F: ``(3, 3)`` rank-2, unit Frobenius norm.
+        inliers: ``(N,)`` bool.
+        errors: ``(N,)`` absolute Sampson distances, pixels.
+        rms: RMS Sampson distance over the inliers, pixels.
+        iterations: hypotheses drawn (0 for the direct methods).
+    """
+
+    F: torch.Tensor
+    inliers: torch.Tensor
+    errors: torch.Tensor
+    rms: torch.Tensor
+    iterations: int = 0
+
+
+def _svd_so3(F: torch.Tensor):
+    U, s, Vh = torch.linalg.svd(F)
+    V = Vh.transpose(-1, -2)
+    U = torch.cat([U[..., :2], U[..., 2:] * torch.sign(torch.linalg.det(U))[..., None, None]], -1)
+    V = torch.cat([V[..., :2], V[..., 2:] * torch.sign(torch.linalg.det(V))[..., None, None]], -1)
+    return U, s, V
+
+
+def _sampson_and_jacobian(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor):
+    """Signed Sampson distances ``(N,)`` and their derivative w.r.t. the entries of F ``(N, 9)``."""
+    h1, h2 = to_homogeneous(points1), to_homogeneous(points2)
+    Fx1, Ftx2 = h1 @ F.T, h2 @ F  # (N, 3)
+    num = (h2 * Fx1).sum(-1)
+    den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+    sq = den.sqrt()
+    dnum = h2.unsqueeze(-1) * h1.unsqueeze(-2)  # (N, 3, 3): x2_i x1_j
+    a = torch.cat([Fx1[:, :2], torch.zeros_like(Fx1[:, 2:])], -1)  # (Fx1)_i for i < 2
+    b = torch.cat([Ftx2[:, :2], torch.zeros_like(Ftx2[:, 2:])], -1)  # (F^T x2)_j for j < 2
+    dden = 2 * (a.unsqueeze(-1) * h1.unsqueeze(-2) + h2.unsqueeze(-1) * b.unsqueeze(-2))
+    J = dnum / sq[:, None, None] - 0.5 * (num / (sq * den))[:, None, None] * dden
+    return num / sq, J.flatten(-2)
+
+
+def _generators(dtype, device):
+    return so3_hat(torch.eye(3, dtype=dtype, device=device))  # (3, 3, 3): [e_k]_x
+
+
+def _refine_fundamental(F, points1, points2, iters=30):
+    """LM on the Sampson distance over the rank-2 manifold ``F = U diag(1, s, 0) V^T``.
+
+    Left updates ``U <- exp(a) U``, ``V <- exp(b) V`` give ``dF = [a]_x F - F [b]_x``.
+    """
+    U, s, V = _svd_so3(F)
+    ratio = (s[1] / s[0]).reshape(1, 1)
+    G = _generators(F.dtype, F.device)
+    e1 = torch.diag(torch.tensor([0.0, 1.0, 0.0], dtype=F.dtype, device=F.device))
+
+    def build(U_, r_, V_):
+        z = torch.zeros_like(r_[:, 0])
+        D = torch.diag_embed(torch.stack([torch.ones_like(z), r_[:, 0], z], -1))
+        return U_ @ D @ V_.transpose(-1, -2)
+
+    def residual(U_, r_, V_):
+        return sampson_distance(build(U_, r_, V_), points1, points2)
+
+    def jacobian(U_, r_, V_):
+        Fm = build(U_, r_, V_)[0]
+        _, JF = _sampson_and_jacobian(Fm, points1, points2)  # (N, 9)
+        dU = (G @ Fm).flatten(-2).T  # (9, 3)
+        dV = -(Fm @ G).flatten(-2).T
+        dr = (U_[0] @ e1 @ V_[0].T).reshape(9, 1)
+        return [(JF @ dU)[None], (JF @ dr)[None], (JF @ dV)[None]]
+
+    res = levenberg_marquardt(
+        residual,
+        [U[None], ratio, V[None]],
+        manifolds=["so3", "euclidean", "so3"],
+        jacobian_fn=jacobian,
+        config=LMConfig(max_iterations=iters, ftol=1e-14),
+    )
+    return _unit(build(*res.params)[0])
+
+
+def find_fundamental(
+    points1: torch.Tensor,
+    points2: torch.Tensor,
+    *,
+    method: str = "8point",
+    threshold: float = 3.0,
+    confidence: float = 0.99,
+    max_iterations: int = 2000,
+    refine: bool = True,
+    generator: torch.Generator | None = None,
+) -> FundamentalResult:
+    """Estimate the fundamental matrix ``x2^T F x1 = 0``.
+
+    Args:
+        points1, points2: ``(N, 2)`` corresponding pixels.
+        method: "8point" (normalised, N >= 8), "7point" (exactly 7 points: the real solution
+            with the smallest Sampson error), "ransac" / "lmeds" (7-point hypotheses; inliers
+            by the larger of the two point-to-epipolar-line distances, as OpenCV).
+        threshold: RANSAC threshold, pixels.
+        refine: after the linear estimate on the (inlier) points, minimise the Sampson
+            distance with LM on the rank-2 manifold.
+
+    Returns:
+        :class:`FundamentalResult`.
+
+    Raises:
+        ValueError: too few points, non-finite or collinear input, unknown method.
+    """
+    methods = ("8point", "7point") + ROBUST_METHODS
+    if method not in methods:
+        raise ValueError(f"method must be one of {methods}, got {method!r}")
+    n = check_correspondences(points1, points2, 7 if method == "7point" else 8, batched=False)
+    iters = 0
+    if method == "7point":
+        if n != 7:
+            raise ValueError(f"method='7point' needs exactly 7 correspondences, got {n}")
+        Fs, real = fundamental_7point(points1, points2)
+        err = (sampson_distance(Fs, points1, points2) ** 2).sum(-1)
+        err = torch.where(real, err, torch.full_like(err, float("inf")))
+        F = Fs[int(err.argmin())]
+        inl = torch.ones(n, dtype=torch.bool, device=points1.device)
+    elif method == "8point":
+        F = fundamental_8point(points1, points2)
+        inl = torch.ones(n, dtype=torch.bool, device=points1.device)
+        if refine:
+            F = _refine_fundamental(F, points1, points2)
+    else:
+        F, inl, iters = _robust_fundamental(
+            points1, points2, method, threshold, confidence, max_iterations, generator, refine
+        )
+    err = sampson_distance(F, points1, points2).abs()
+    return FundamentalResult(F, inl, err, err[inl].pow(2).mean().sqrt(), iters)
+
+
+def _robust_fundamental(
+    points1, points2, method, threshold, confidence, max_iterations, generator, refine
+):
+    n = points1.shape[0]
+
+    def solver(idx):
+        idx = idx.to(points1.device)
+        Fs, real = fundamental_7point(points1[idx], points2[idx])
+        Fs = Fs.flatten(0, 1)
+        return Fs, real.flatten() & torch.isfinite(Fs).flatten(1).all(-1)
+
+    def errors(Fs):
+        return _max_line_distance2(Fs, points1, points2)
+
+    def local_fit(mask):
+        F0 = fundamental_8point(points1[mask], points2[mask])
+        return _refine_fundamental(F0, points1[mask], points2[mask], iters=5)
+
+    with torch.no_grad():
+        out = ransac(
+            solver,
+            errors,
+            n,
+            7,
+            method=method,
+            threshold=threshold,
+            confidence=confidence,
+            max_iterations=max_iterations,
+            generator=generator,
+            local_fit=local_fit,
+            min_inliers=8,
+        )
+    inl = out.inliers
+    thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
+    if int(inl.sum()) < 8:
+        raise ValueError("fewer than 8 inliers; no fundamental matrix is supported by the data")
+    F = fundamental_8point(points1[inl], points2[inl])
+    with torch.no_grad():
+        inl2 = _max_line_distance2(F, points1, points2) <= thr2
+    if int(inl2.sum()) >= int(inl.sum()):
+        inl = inl2
+        F = fundamental_8point(points1[inl], points2[inl])
+    if refine:
+        F = _refine_fundamental(F, points1[inl], points2[inl])
+    return F, inl, out.iterations
+
+
+def decompose_essential(E: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The two rotations and the unit translation of ``E`` (as ``cv2.decomposeEssentialMat``).
+
+    Returns:
+        ``R1, R2 (..., 3, 3)`` and ``t (..., 3)``; the four motions are ``(R1, t), (R2, t),
+        (R1, -t), (R2, -t)``.
+    """
+    check_shape(E, ("...", 3, 3), "E")
+    check_finite(E, "E")
+    U, _, Vh = torch.linalg.svd(E)
+    U = U * torch.sign(torch.linalg.det(U))[..., None, None]
+    Vh = Vh * torch.sign(torch.linalg.det(Vh))[..., None, None]
+    W = torch.tensor(
+        [[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]], dtype=E.dtype, device=E.device
+    )  # OpenCV's W
+    return U @ W @ Vh, U @ W.T @ Vh, U[..., :, 2]
+
+
+@dataclass
+class EssentialResult:
+    """Result of :func:`find_essential`.
+
+    Attributes:
+        E: ``(3, 3)`` essential matrix (singular values ``(1, 1, 0)``).
+        inliers: ``(N,)`` bool.
+        errors: ``(N,)`` absolute Sampson distances of ``F = K2^-T E K1^-1``, pixels.
+        rms: RMS Sampson distance over the inliers, pixels.
+        iterations: hypotheses drawn.
+    """
+
+    E: torch.Tensor
+    inliers: torch.Tensor
+    errors: torch.Tensor
+    rms: torch.Tensor
+    iterations: int = 0
+
+
+def _project_essential(E):
+    U, _, V = _svd_so3(E)
+    D = torch.diag(torch.tensor([1.0, 1.0, 0.0], dtype=E.dtype, device=E.device))
+    return U @ D @ V.transpose(-1, -2)
+
+
+def _refine_essential(E, points1, points2, K1, K2, iters=30):
+    """LM on the pixel Sampson distance over ``E = U diag(1, 1, 0) V^T``, ``U, V`` in SO(3)."""
+    U, _, V = _svd_so3(E)
+    D = torch.diag(torch.tensor([1.0, 1.0, 0.0], dtype=E.dtype, device=E.device))
+    K1i, K2it = torch.linalg.inv(K1), torch.linalg.inv(K2).T
+    G = _generators(E.dtype, E.device)
+
+    def residual(U_, V_):
+        F = K2it @ (U_ @ D @ V_.transpose(-1, -2)) @ K1i
+        return sampson_distance(F, points1, points2)
+
+    def jacobian(U_, V_):
+        Em = U_[0] @ D @ V_[0].T
+        _, JF = _sampson_and_jacobian(K2it @ Em @ K1i, points1, points2)
+        dU = (K2it @ (G @ Em) @ K1i).flatten(-2).T
+        dV = -(K2it @ (Em @ G) @ K1i).flatten(-2).T
+        return [(JF @ dU)[None], (JF @ dV)[None]]
+
+    res = levenberg_marquardt(
+        residual,
+        [U[None], V[None]],
+        manifolds=["so3", "so3"],
+        jacobian_fn=jacobian,
+        config=LMConfig(max_iterations=iters, ftol=1e-14),
+    )
+    U_, V_ = res.params
+    return (U_ @ D @ V_.transpose(-1, -2))[0]
+
+
+def find_essential(
+    points1: torch.Tensor,
+    points2: torch.Tensor,
+    K1: torch.Tensor,
+    K2: torch.Tensor | None = None,
+    *,
+    method: str | None = "ransac",
+    threshold: float = 1.0,
+    confidence: float = 0.999,
+    max_iterations: int = 2000,
+    refine: bool = True,
+    generator: torch.Generator | None = None,
+) -> EssentialResult:
+    """Estimate the essential matrix from pixel correspondences and intrinsics.
+
+    Robust hypotheses come from the five-point solver (Nister 2004 in the action-matrix form of
+    Stewenius et al. 2006, :mod:`._five_point`), which also handles planar scenes; every new
+    best hypothesis is locally optimised (LO-RANSAC) and the final estimate is refined with LM
+    on the pixel Sampson distance over ``E = U diag(1,1,0) V^T`` (``U, V`` in SO(3)).
+    ``method=None`` uses the normalised 8-point algorithm on calibrated coordinates (projected
+    onto the essential manifold) on all points, then LM.
+
+    Args:
+        points1, points2: ``(N, 2)`` pixels; K1, K2: ``(3, 3)`` intrinsics (``K2 = K1``).
+        method: ``None`` (all points), "ransac" or "lmeds".
+        threshold: inlier threshold on the Sampson distance, pixels.
+
+    Returns:
+        :class:`EssentialResult`.
+    """
+    if method is not None and method not in ROBUST_METHODS:
+        raise ValueError(f"method must be None, 'ransac' or 'lmeds', got {method!r}")
+    n = check_correspondences(points1, points2, 8, batched=False)
+    check_shape(K1, (3, 3), "K1")
+    K2 = K1 if K2 is None else K2
+    check_shape(K2, (3, 3), "K2")
+    m1 = _apply(torch.linalg.inv(K1), points1)
+    m2 = _apply(torch.linalg.inv(K2), points2)
+    K1i, K2it = torch.linalg.inv(K1), torch.linalg.inv(K2).T
+
+    def fit(mask):
+        return _project_essential(fundamental_8point(m1[mask], m2[mask]))
+
+    def local_fit(mask):
+        E0 = fit(mask)
+        return _refine_essential(E0, points1[mask], points2[mask], K1, K2, iters=5)
+
+    iters = 0
+    if method is None:
+        inl = torch.ones(n, dtype=torch.bool, device=points1.device)
+    else:
+
+        def solver(idx):
+            idx = idx.to(points1.device)
+            Es, good = essential_five_point(m1[idx], m2[idx])
+            Es = Es.flatten(0, 1)
+            return Es, good.flatten() & torch.isfinite(Es).flatten(1).all(-1)
+
+        def errors(Es):
+            return sampson_distance(K2it @ Es @ K1i, points1, points2) ** 2
+
+        with torch.no_grad():
+            out = ransac(
+                solver,
+                errors,
+                n,
+                5,
+                method=method,
+                threshold=threshold,
+                confidence=confidence,
+                max_iterations=max_iterations,
+                generator=generator,
+                local_fit=local_fit,
+                min_inliers=9,
+            )
+        inl, iters = out.inliers, out.iterations
+        thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
+        if int(inl.sum()) < 8:
+            raise ValueError("fewer than 8 inliers; no essential matrix is supported by the data")
+        with torch.no_grad():
+            inl2 = errors(fit(inl)[None])[0] <= thr2
+        if int(inl2.sum()) >= int(inl.sum()):
+            inl = inl2
+    E = fit(inl)
+    if refine:
+        E = _refine_essential(E, points1[inl], points2[inl], K1, K2)
+    E = _unit(E) * 2**0.5
+    err = sampson_distance(K2it @ E @ K1i, points1, points2).abs()
+    return EssentialResult(E, inl, err, err[inl].pow(2).mean().sqrt(), iters)
+
+
+@dataclass
+class RecoverPoseResult:
+    """Result of :func:`recover_pose`.
+
+    Attributes:
+        cam2_from_cam1: ``(4, 4)`` relative motion, unit-norm translation.
+        inliers: ``(N,)`` points that pass the cheirality test (in front of both cameras and
+            closer than ``distance_threshold``) among the input ``mask``.
+        points_cam1: ``(N, 3)`` triangulated points in camera-1 coordinates (unit baseline).
+        num_good: number of inliers.
+    """
+
+    cam2_from_cam1: torch.Tensor
+    inliers: torch.Tensor
+    points_cam1: torch.Tensor
+    num_good: int
+
+
+def _triangulate_pair(P1, P2, m1, m2):
+    r = torch.stack(
+        [
+            m1[:, 0:1] * P1[2] - P1[0],
+            m1[:, 1:2] * P1[2] - P1[1],
+            m2[:, 0:1] * P2[2] - P2[0],
+            m2[:, 1:2] * P2[2] - P2[1],
+        ],
+        -2,
+    )  # (N, 4, 4)
+    X = torch.linalg.svd(r).Vh[..., -1, :]
+    return X  # homogeneous (N, 4)
+
+
+def recover_pose(
+    E: torch.Tensor,
+    points1: torch.Tensor,
+    points2: torch.Tensor,
+    K1: torch.Tensor,
+    K2: torch.Tensor | None = None,
+    *,
+    mask: torch.Tensor | None = None,
+    distance_threshold: float = 50.0,
+) -> RecoverPoseResult:
+    """Choose among the four motions of :func:`decompose_essential` by cheirality.
+
+    Follows ``cv2.recoverPose``: each candidate triangulates the (masked) points; a point counts
+    when its depth is positive and below ``distance_threshold`` (units of the unit baseline) in
+    both cameras; the candidate with the most such points wins.
+
+    Raises:
+        ValueError: no candidate has a point in front of both cameras.
+    """
+    n = check_correspondences(points1, points2, 5, batched=False, check_collinear=False)
+    K2 = K1 if K2 is None else K2
+    m1 = _apply(torch.linalg.inv(K1), points1)
+    m2 = _apply(torch.linalg.inv(K2), points2)
+    mask = torch.ones(n, dtype=torch.bool, device=points1.device) if mask is None else mask.bool()
+    R1, R2, t = decompose_essential(E)
+    P1 = torch.eye(3, 4, dtype=E.dtype, device=E.device)
+    best = None
+    for R, tt in ((R1, t), (R2, t), (R1, -t), (R2, -t)):
+        P2 = torch.cat([R, tt[:, None]], -1)
+        Xh = _triangulate_pair(P1, P2, m1, m2)
+        # cv2.recoverPose: Q = X / w, keep w != 0 and the sign test on w * z
+        w = Xh[:, 3]
+        X = Xh[:, :3] / torch.where(w == 0, torch.ones_like(w), w).unsqueeze(-1)
+        z1 = X[:, 2]
+        z2 = (X @ R.T + tt)[:, 2]
+        good = (
+            mask
+            & (w != 0)
+            & (z1 > 0)
+            & (z1 < distance_threshold)
+            & (z2 > 0)
+            & (z2 < distance_threshold)
+        )
+        count = int(good.sum())
+        if best is None or count > best[0]:
+            best = (count, R, tt, good, X)
+    count, R, tt, good, X = best
+    if count == 0:
+        raise ValueError("no motion candidate puts any point in front of both cameras")
+    T = torch.eye(4, dtype=E.dtype, device=E.device)
+    T[:3, :3], T[:3, 3] = R, tt
+    return RecoverPoseResult(T, good, X, count)
