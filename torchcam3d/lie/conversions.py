@@ -120,7 +120,8 @@ def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
         ``(..., 3, 3)``.
 
     Raises:
-        ValueError: if ``a1`` is zero or ``a2`` is parallel to ``a1`` (no rotation defined).
+        ValueError: if ``a1`` is zero or ``a2`` is parallel to ``a1`` to within rounding (no
+            rotation is defined).
 
     Example:
         >>> rotation_6d_to_matrix(torch.tensor([2.0, 0.0, 0.0, 1.0, 3.0, 0.0]))
@@ -138,7 +139,9 @@ def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
     b1 = a1 / n1
     u2 = a2 - (b1 * a2).sum(-1, keepdim=True) * b1
     n2 = torch.linalg.vector_norm(u2, dim=-1, keepdim=True)
-    if bool((n2 <= tiny * torch.linalg.vector_norm(a2, dim=-1, keepdim=True)).any()):
+    # parallel to within rounding: the residual of a2 is then a few ulps of |a2|
+    rounding = 64 * torch.finfo(d6.dtype).eps * torch.linalg.vector_norm(a2, dim=-1, keepdim=True)
+    if bool((n2 <= torch.clamp(rounding, min=tiny)).any()):
         raise ValueError("d6: the two 3-vectors are parallel (or the second is zero)")
     b2 = u2 / n2
     b3 = torch.linalg.cross(b1, b2)

@@ -143,7 +143,7 @@ def sl3_log(H: torch.Tensor) -> torch.Tensor:
     positive determinant is accepted (homographies are defined up to scale).  The principal log
     exists when ``H`` has no eigenvalue on the closed negative real axis.  Gradients use the
     implicit function theorem (inverse of the Fréchet derivative of ``expm``), not the
-    unrolled iterations.
+    unrolled iterations.  Internally computed in float64 and returned in ``H``'s dtype.
 
     Args:
         H: ``(..., 3, 3)`` with ``det(H) > 0``.
@@ -166,4 +166,7 @@ def sl3_log(H: torch.Tensor) -> torch.Tensor:
     if bool((det <= 0).any()):
         raise ValueError("H must have a positive determinant (scale it by -1 if it is negative)")
     M = H / det.pow(1.0 / 3)[..., None, None]
-    return sl3_vee(_SL3Log.apply(M))
+    # The iterations run in float64 (the result is cast back to H's dtype): in float32 the
+    # square roots and the series lose about a decimal digit to rounding otherwise.
+    X = _SL3Log.apply(M.to(torch.float64)).to(H.dtype)
+    return sl3_vee(X)
