@@ -92,6 +92,22 @@ def _validate_pose(T: torch.Tensor) -> None:
         )
 
 
+def _check_finite_fast(x: torch.Tensor, name: str) -> None:
+    """``check_finite`` in one reduction pass: NaN propagates through min/max, inf shows there."""
+    if x.numel() == 0:
+        return
+    lo, hi = torch.aminmax(x.detach())
+    if not bool(torch.isfinite(lo) & torch.isfinite(hi)):
+        raise ValueError(f"{name} contains non-finite values (NaN or inf)")
+
+
+def _to_cam(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """``(N, 4, 4)`` and ``(P, 3)`` / ``(N, P, 3)`` -> ``(N, P, 3)`` in one batched GEMM."""
+    n = T.shape[0]
+    points = points.expand(n, *points.shape[-2:]) if points.dim() == 2 else points
+    return torch.baddbmm(T[:, None, :3, 3], points, T[:, :3, :3].transpose(-1, -2))
+
+
 class CameraBase(nn.Module):
     """Batch of ``N`` cameras with one image size; learnable residuals as in the module docstring.
 
@@ -486,7 +502,7 @@ class CameraBase(nn.Module):
                 f"got {tuple(points.shape)}"
             )
         check_same_device_dtype(("camera", self.init_focal), (name, points))
-        check_finite(points, name)
+        _check_finite_fast(points, name)
         return points
 
     def _params(self) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -508,8 +524,7 @@ class CameraBase(nn.Module):
             and finite gradients.
         """
         points_world = self._check_points(points_world, "points_world", 3)
-        T = self.cam_from_world
-        points_cam = points_world @ T[:, :3, :3].transpose(-1, -2) + T[:, None, :3, 3]  # (N, P, 3)
+        points_cam = _to_cam(self.cam_from_world, points_world)  # (N, P, 3)
         pixels, depth, valid = self._project_cam(points_cam)
         return (pixels, depth, valid) if return_valid else (pixels, depth)
 
@@ -564,7 +579,7 @@ class CameraBase(nn.Module):
         pixels = self._check_points(pixels, "pixels", 2)
         check_shape(depth, pixels.shape[:-1], "depth")
         check_same_device_dtype(("pixels", pixels), ("depth", depth))
-        check_finite(depth, "depth")
+        _check_finite_fast(depth, "depth")
         if pixels.dim() == 2:
             pixels, depth = (
                 pixels.expand(len(self), *pixels.shape),

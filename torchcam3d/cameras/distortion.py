@@ -37,6 +37,7 @@ import torch
 
 from .._checks import ShapeError, check_floating, check_shape
 from .._numerics import safe_where_small
+from ._kernels import bc_newton
 
 __all__ = [
     "brown_conrady_distort",
@@ -233,37 +234,16 @@ def _tolerances(x: torch.Tensor) -> tuple[float, float]:
     return 64 * eps, 256 * eps
 
 
-def _bc_newton(xd, yd, c, max_iterations: int):
-    """Newton iterations for ``distort(x, y) = (xd, yd)``; returns ``x, y, residual, det``."""
-    tol, _ = _tolerances(xd)
-    scale = 1 + torch.maximum(xd.abs(), yd.abs())
-    x, y = xd.clone(), yd.clone()
-    for _ in range(max_iterations):
-        fx, fy, a, b, d = _bc_forward(x, y, c, with_jacobian=True)
-        ex, ey = fx - xd, fy - yd
-        if not bool((torch.maximum(ex.abs(), ey.abs()) > tol * scale).any()):
-            break
-        det = a * d - b * b
-        x = x - (d * ex - b * ey) / det
-        y = y - (a * ey - b * ex) / det
-    fx, fy, a, b, d = _bc_forward(x, y, c, with_jacobian=True)
-    residual = torch.maximum((fx - xd).abs(), (fy - yd).abs()) / scale
-    return x, y, residual, a * d - b * b
-
-
 class _BrownConradyUndistort(torch.autograd.Function):
     """Newton solve with implicit-function-theorem backward (see module docstring)."""
 
     @staticmethod
     def forward(ctx, xd, yd, coeffs, max_iterations):
         c = _bc_coeffs(coeffs)
-        x, y, residual, det = _bc_newton(xd, yd, c, max_iterations)
-        _, tol_valid = _tolerances(xd)
+        tol, tol_valid = _tolerances(xd)
         r2max = brown_conrady_max_radius2(coeffs)
-        finite = torch.isfinite(x) & torch.isfinite(y)
-        valid = finite & (residual <= tol_valid) & (det > 0) & (x * x + y * y < r2max)
-        x = torch.where(valid, x, xd)
-        y = torch.where(valid, y, yd)
+        xd, yd = xd.contiguous(), yd.contiguous()
+        x, y, valid = bc_newton(xd, yd, c, r2max, max_iterations, tol, tol_valid)
         ctx.save_for_backward(x, y, coeffs, valid)
         ctx.mark_non_differentiable(valid)
         return x, y, valid

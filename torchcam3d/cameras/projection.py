@@ -7,7 +7,9 @@ pixel convention (origin at the image's top-left *corner*, the centre of pixel `
 
 Points with ``z <= 0`` cannot be projected: they come back with their depth, ``valid = False``,
 and pixels computed as if ``z = 1`` -- finite values with finite gradients (double ``where``:
-the division only ever sees a safe denominator).
+the division only ever sees a safe denominator).  The pinhole projection uses the fused kernel
+of :mod:`torchcam3d.cameras._fused` (analytic backward); there, invalid points receive exactly
+zero gradient.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from __future__ import annotations
 import torch
 
 from .._checks import ShapeError, check_shape
+from ._fused import fused_pinhole_project
 from .distortion import (
-    brown_conrady_distort,
+    _bc_coeffs,
     brown_conrady_max_radius2,
     brown_conrady_undistort,
     kannala_brandt_distort,
@@ -79,14 +82,12 @@ def pinhole_project(
         tensor([[60., 60.]])
     """
     _check(points_cam, intrinsics, "points_cam", 3)
-    xy, depth, valid = _safe_normalise(points_cam)
+    r2max = None
     if distortion is not None:
-        r2 = (xy.detach() ** 2).sum(-1)
-        in_range = r2 < brown_conrady_max_radius2(distortion)
-        valid = valid & in_range
-        xy_safe = torch.where(in_range.unsqueeze(-1), xy, torch.zeros_like(xy))
-        xy = torch.where(in_range.unsqueeze(-1), brown_conrady_distort(xy_safe, distortion), xy)
-    return _to_pixels(xy, intrinsics), depth, valid
+        _bc_coeffs(distortion)
+        r2max = brown_conrady_max_radius2(distortion)
+    pixels, valid = fused_pinhole_project(points_cam, intrinsics, distortion, r2max)
+    return pixels, points_cam[..., 2], valid
 
 
 def pinhole_unproject(

@@ -1,0 +1,182 @@
+"""Fused pinhole + Brown-Conrady projection with an analytic backward (the hot path).
+
+Same maths as :func:`torchcam3d.cameras.distortion.brown_conrady_distort` applied to
+``(x/z, y/z)``, written with few full-size passes (``addcmul`` chains, no ``(..., 2, 2)``
+Jacobians, no stacking of intermediate vectors) and a hand-written backward that reuses the
+forward's intermediates.  The backward is the exact derivative of the returned pixels at valid
+points; invalid points (``z <= 0`` or ``r^2 >= r2_max``) receive zero gradient.  Double
+backward is not supported (``once_differentiable``); second-order users should use
+:mod:`torchcam3d.cameras.jacobians`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .distortion import _sum_to_shape
+
+__all__ = ["fused_pinhole_project"]
+
+
+def _radial(r2, k):
+    """Radial factor and (for the backward) its pieces; ``k`` is the list of ``(..., 1)``."""
+    D = len(k)
+    if D >= 5:
+        num = torch.addcmul(k[1], r2, k[4])
+        num = torch.addcmul(k[0], r2, num)
+    else:
+        num = torch.addcmul(k[0], r2, k[1])
+    num = num.mul_(r2).add_(1)
+    if D < 8:
+        return num, None
+    den = torch.addcmul(k[6], r2, k[7])
+    den = torch.addcmul(k[5], r2, den).mul_(r2).add_(1)
+    return num / den, den
+
+
+class _FusedPinhole(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, points_cam, intrinsics, coeffs, r2max):
+        x, y, z = points_cam.unbind(-1)
+        valid = z > 0
+        inv_z = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device)).reciprocal_()
+        xn, yn = x * inv_z, y * inv_z
+        fx, fy, cx, cy = intrinsics.unbind(-1)
+        if coeffs is None:
+            xd, yd = xn, yn
+            r2 = radial = den = in_range = None
+        else:
+            k = list(coeffs.unbind(-1))
+            p1, p2 = k[2], k[3]
+            xs, ys = xn, yn
+            xx, yy = xs * xs, ys * ys
+            r2 = xx + yy
+            in_range = r2 < r2max
+            valid = valid & in_range
+            all_in = bool(in_range.all())
+            if not all_in:  # safe inputs where the polynomial is not used (may overflow there)
+                zero = torch.zeros((), dtype=xn.dtype, device=xn.device)
+                xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
+                xx, yy = xs * xs, ys * ys
+                r2 = xx + yy
+            radial, den = _radial(r2, k)
+            xy2 = (xs * ys).mul_(2)
+            xd = xs * radial
+            xd.addcmul_(xy2, p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
+            yd = ys * radial
+            yd.addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy2, p2)
+            if not all_in:
+                xd = torch.where(in_range, xd, xn)
+                yd = torch.where(in_range, yd, yn)
+            xn, yn = xs, ys
+        u = torch.addcmul(cx, xd, fx)
+        v = torch.addcmul(cy, yd, fy)
+        pixels = torch.stack((u, v), dim=-1)
+        if any(ctx.needs_input_grad):
+            ctx.save_for_backward(
+                points_cam, intrinsics, coeffs, inv_z, xn, yn, r2, radial, den, xd, yd, valid
+            )
+        ctx.mark_non_differentiable(valid)
+        return pixels, valid
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, g_pixels, _g_valid):
+        saved = ctx.saved_tensors
+        points_cam, intrinsics, coeffs, inv_z, xn, yn, r2, radial, den, xd, yd, valid = saved
+        need_p, need_i, need_k = ctx.needs_input_grad[:3]
+        gu, gv = g_pixels.unbind(-1)
+        if not bool(valid.all()):  # zero gradient and safe intermediates at invalid points
+            zero = torch.zeros((), dtype=gu.dtype, device=gu.device)
+            gu, gv = torch.where(valid, gu, zero), torch.where(valid, gv, zero)
+            xn, yn = torch.where(valid, xn, zero), torch.where(valid, yn, zero)
+            inv_z = torch.where(valid, inv_z, zero)
+            xd, yd = torch.where(valid, xd, zero), torch.where(valid, yd, zero)
+        fx, fy, _, _ = intrinsics.unbind(-1)
+        g_intr = g_points = g_coeffs = None
+        if need_i:
+            shape = intrinsics.shape[:-1]
+            g_intr = torch.stack(
+                (
+                    _sum_to_shape(gu * xd, shape),
+                    _sum_to_shape(gv * yd, shape),
+                    _sum_to_shape(gu, shape),
+                    _sum_to_shape(gv, shape),
+                ),
+                dim=-1,
+            )
+        if not (need_p or need_k):
+            return g_points, g_intr, g_coeffs, None
+        gxd, gyd = gu * fx, gv * fy
+        if coeffs is None:
+            gxn, gyn = gxd, gyd
+        else:
+            gxn, gyn, g_coeffs = _distortion_backward(
+                gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k
+            )
+        if need_p:
+            gz = (gxn * xn).addcmul_(gyn, yn).mul_(inv_z).neg_()
+            g_points = torch.stack((gxn * inv_z, gyn * inv_z, gz), dim=-1)
+            g_points = _sum_to_shape(g_points, points_cam.shape)
+        return g_points, g_intr, g_coeffs, None
+
+
+def _distortion_backward(gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k):
+    """Pull ``(g x_d, g y_d)`` back to ``(g x_n, g y_n)`` and the coefficients."""
+    k = list(coeffs.unbind(-1))
+    D = len(k)
+    p1, p2 = k[2], k[3]
+    # d radial / d r2 (times 2, the factor of d r2 / d x = 2 x)
+    if D >= 5:
+        dnum = torch.addcmul(2 * k[1], r2, 3 * k[4]).mul_(r2).add_(k[0])
+    else:
+        dnum = (2 * k[1] * r2).add_(k[0])
+    if D == 8:
+        dden = torch.addcmul(2 * k[6], r2, 3 * k[7]).mul_(r2).add_(k[5])
+        dradial = (dnum - radial * dden).div_(den)
+    else:
+        dradial = dnum
+    s = (gxd * xn).addcmul_(gyd, yn)  # g . (x, y)
+    c = (gxd * yn).addcmul_(gyd, xn)
+    w = (2 * dradial).mul_(s)
+    # J^T g with J = [[radial + 2xx dr + 2p1 y + 6p2 x, 2xy dr + 2p1 x + 2p2 y],
+    #                 [2xy dr + 2p1 x + 2p2 y, radial + 2yy dr + 6p1 y + 2p2 x]]
+    gxn = (gxd * radial).addcmul_(xn, w).addcmul_(c, 2 * p1)
+    gxn.addcmul_(torch.add(2 * s, gxd * xn, alpha=4), p2)
+    gyn = (gyd * radial).addcmul_(yn, w).addcmul_(c, 2 * p2)
+    gyn.addcmul_(torch.add(2 * s, gyd * yn, alpha=4), p1)
+    g_coeffs = None
+    if need_k:
+        shape = coeffs.shape[:-1]
+        s_den = s if den is None else s / den
+        sr = s_den * r2
+        cols = [_sum_to_shape(sr, shape)]
+        sr2 = sr * r2
+        cols.append(_sum_to_shape(sr2, shape))
+        # p1: g . (2xy, r2 + 2yy) = 2 y s + r2 g_y ; p2: g . (r2 + 2xx, 2xy) = 2 x s + r2 g_x
+        cols.append(_sum_to_shape((2 * yn * s).addcmul_(r2, gyd), shape))
+        cols.append(_sum_to_shape((2 * xn * s).addcmul_(r2, gxd), shape))
+        if D >= 5:
+            cols.append(_sum_to_shape(sr2 * r2, shape))
+        if D == 8:
+            t = -(sr * radial)
+            cols.append(_sum_to_shape(t, shape))
+            t = t * r2
+            cols.append(_sum_to_shape(t, shape))
+            cols.append(_sum_to_shape(t * r2, shape))
+        g_coeffs = torch.stack(cols, dim=-1)
+    return gxn, gyn, g_coeffs
+
+
+def fused_pinhole_project(
+    points_cam: torch.Tensor,
+    intrinsics: torch.Tensor,
+    coeffs: torch.Tensor | None,
+    r2max: torch.Tensor | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixels ``(..., 2)`` and ``valid`` ``(...)``; see the module docstring.
+
+    ``intrinsics (..., 4)``, ``coeffs (..., D)`` and ``r2max (...)`` broadcast with the points'
+    batch dims (pass them with singleton point dims, e.g. ``(N, 1, 4)``).
+    """
+    return _FusedPinhole.apply(points_cam, intrinsics, coeffs, r2max)

@@ -1,0 +1,133 @@
+"""Elementwise kernels of the hot paths, written for few memory passes, optionally compiled.
+
+The kernels are plain functions of tensors (no Python branches on data), so the same code runs
+eagerly (``addcmul`` chains, in-place updates of fresh temporaries) or through
+:func:`torch.compile`, which fuses each kernel into one loop over the points.  Compilation is
+*opt-in* (:func:`use_compiled_kernels` or the environment variable ``TORCHCAM3D_COMPILE=1``):
+it needs a C++ compiler and costs tens of seconds on first use (cached on disk by PyTorch
+afterwards); results agree with the eager kernels to rounding.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+
+__all__ = ["use_compiled_kernels", "compiled_kernels_enabled", "bc_newton", "bc_distort_jacobian"]
+
+_STATE = {"enabled": os.environ.get("TORCHCAM3D_COMPILE", "0") == "1", "cache": {}}
+
+
+def use_compiled_kernels(enabled: bool = True) -> None:
+    """Route undistortion (and the fused projection's forward) through ``torch.compile``.
+
+    Example:
+        >>> use_compiled_kernels(False)
+        >>> compiled_kernels_enabled()
+        False
+    """
+    _STATE["enabled"] = bool(enabled)
+
+
+def compiled_kernels_enabled() -> bool:
+    """Whether :func:`use_compiled_kernels` is on."""
+    return _STATE["enabled"]
+
+
+def maybe_compiled(fn):
+    """``torch.compile(fn, dynamic=True)`` when enabled (cached per function), else ``fn``."""
+    if not _STATE["enabled"]:
+        return fn
+    cache = _STATE["cache"]
+    if fn not in cache:
+        cache[fn] = torch.compile(fn, dynamic=True)
+    return cache[fn]
+
+
+def _radial_and_slope(r2, k1, k2, k3, k4, k5, k6):
+    """``radial(r2)`` and ``2 d radial / d r2`` (``k3..k6`` may be ``None``)."""
+    if k3 is None:
+        num = torch.addcmul(k1, r2, k2).mul_(r2).add_(1)
+        dnum2 = torch.addcmul(2 * k1, r2, 4 * k2)
+    else:
+        num = torch.addcmul(k1, r2, torch.addcmul(k2, r2, k3)).mul_(r2).add_(1)
+        dnum2 = torch.addcmul(2 * k1, r2, torch.addcmul(4 * k2, r2, 6 * k3))
+    if k4 is None:
+        return num, dnum2
+    den = torch.addcmul(k4, r2, torch.addcmul(k5, r2, k6)).mul_(r2).add_(1)
+    dden2 = torch.addcmul(2 * k4, r2, torch.addcmul(4 * k5, r2, 6 * k6))
+    radial = num / den
+    return radial, (dnum2 - radial * dden2).div_(den)
+
+
+def bc_distort_jacobian(x, y, xd, yd, c):
+    """Residuals ``distort(x, y) - (xd, yd)`` and the symmetric Jacobian ``(a, b, d)``.
+
+    ``c = (k1, k2, p1, p2, k3, k4, k5, k6)`` with ``None`` for absent coefficients; all
+    broadcast with ``x``.
+    """
+    k1, k2, p1, p2, k3, k4, k5, k6 = c
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
+    radial, dr2 = _radial_and_slope(r2, k1, k2, k3, k4, k5, k6)
+    ex = torch.addcmul(-xd, x, radial).addcmul_(xy, 2 * p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
+    ey = torch.addcmul(-yd, y, radial).addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy, 2 * p2)
+    a = torch.addcmul(radial, xx, dr2).addcmul_(y, 2 * p1).addcmul_(x, 6 * p2)
+    b = (xy * dr2).addcmul_(x, 2 * p1).addcmul_(y, 2 * p2)
+    d = torch.addcmul(radial, yy, dr2).addcmul_(y, 6 * p1).addcmul_(x, 2 * p2)
+    return ex, ey, a, b, d
+
+
+def _newton_step(x, y, ex, ey, a, b, d):
+    det = (a * d).addcmul_(b, b, value=-1)
+    x = x - (d * ex).addcmul_(b, ey, value=-1).div_(det)
+    y = y - (a * ey).addcmul_(b, ex, value=-1).div_(det)
+    return x, y
+
+
+def _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid: float):
+    """Validity (converged, det > 0, inside the monotonic radius) and safe outputs."""
+    scale = torch.maximum(xd.abs(), yd.abs()).add_(1).mul_(tol_valid)
+    converged = torch.maximum(ex.abs(), ey.abs()) <= scale  # false for NaN / inf residuals
+    det = (a * d).addcmul_(b, b, value=-1)
+    valid = converged & (det > 0) & ((x * x).addcmul_(y, y) < r2max)
+    return torch.where(valid, x, xd), torch.where(valid, y, yd), valid
+
+
+def _newton_fixed(xd, yd, k1, k2, p1, p2, k3, k4, k5, k6, r2max, iterations: int, tol_valid: float):
+    """``iterations`` Newton steps from ``(xd, yd)`` then :func:`_finish` (compile-friendly)."""
+    c = (k1, k2, p1, p2, k3, k4, k5, k6)
+    x, y = xd, yd
+    for _ in range(iterations):
+        ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
+        x, y = _newton_step(x, y, ex, ey, a, b, d)
+    ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
+    return _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid)
+
+
+def bc_newton(xd, yd, c, r2max, max_iterations: int, tol: float, tol_valid: float):
+    """Solve ``distort(x, y) = (xd, yd)`` by Newton's method; returns ``x, y, valid``.
+
+    Eager: stops as soon as every residual is below ``tol (1 + max |x_d|)``.  Compiled
+    (:func:`use_compiled_kernels`): a fixed ``min(max_iterations, 8)`` steps in one fused loop
+    (quadratic convergence from the distorted point reaches float64 resolution in fewer steps
+    inside the invertible region; the validity test catches the rest).  ``valid``: residual
+    below ``tol_valid (1 + |x_d|)``, positive Jacobian determinant and ``r^2 < r2max``; invalid
+    entries hold ``(xd, yd)``.
+    """
+    if _STATE["enabled"]:
+        fn = maybe_compiled(_newton_fixed)
+        return fn(xd, yd, *c, r2max, min(max_iterations, 8), tol_valid)
+    if xd.numel() == 0:
+        return xd, yd, torch.ones_like(xd, dtype=torch.bool)
+    scale = 1 + max(float(xd.abs().amax()), float(yd.abs().amax()))
+    x, y = xd, yd
+    for _ in range(max_iterations + 1):
+        ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
+        if max(float(ex.abs().amax()), float(ey.abs().amax())) <= tol * scale:
+            break
+        if _ == max_iterations:
+            break
+        x, y = _newton_step(x, y, ex, ey, a, b, d)
+    return _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid)
