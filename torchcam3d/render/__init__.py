@@ -4,5 +4,36 @@ Volume rendering along rays lives in :mod:`torchcam3d.render.volume`.
 """
 
 from .mesh import Fragments, rasterize_mesh, rasterize_mesh_screen, sigma_from_ndc
+from .shading import (
+    DirectionalLights,
+    MeshRender,
+    PointLights,
+    face_normals,
+    hard_blend,
+    interpolate_face_attributes,
+    phong_shading,
+    render_mesh,
+    sample_texture,
+    soft_silhouette,
+    softmax_blend,
+    vertex_normals,
+)
 
-__all__ = ["Fragments", "rasterize_mesh", "rasterize_mesh_screen", "sigma_from_ndc"]
+__all__ = [
+    "Fragments",
+    "rasterize_mesh",
+    "rasterize_mesh_screen",
+    "sigma_from_ndc",
+    "DirectionalLights",
+    "MeshRender",
+    "PointLights",
+    "face_normals",
+    "hard_blend",
+    "interpolate_face_attributes",
+    "phong_shading",
+    "render_mesh",
+    "sample_texture",
+    "soft_silhouette",
+    "softmax_blend",
+    "vertex_normals",
+]

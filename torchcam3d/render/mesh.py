@@ -24,7 +24,15 @@ distances of the selected (pixel, face) pairs are then recomputed differentiably
 projected vertices, so the backward pass costs O(N H W K) and gradients reach the vertices and,
 through the camera's projection, its pose, intrinsics and distortion.
 
-Near plane: a face with any vertex at ``z <= znear`` is culled (not clipped).
+Soft mode keeps, per pixel, the ``K`` faces nearest in depth among the faces that contain the
+pixel centre or lie within the blur radius ``r = sqrt(sigma * ln(1/1e-4 - 1))`` (where
+``sigmoid(-d^2/sigma)`` drops below 1e-4) of it, measured by two lower bounds of the true
+distance: the distance to every edge *line* and to the face's bounding box. The depth of a
+pixel outside a face is that of the face point with the clamped, renormalised barycentrics
+(PyTorch3D's ``clip_barycentric_coords``).
+
+Near plane: a face with any vertex at ``z <= znear`` is culled (not clipped), as are slivers
+whose doubled area is below ``16 eps`` times their longest squared edge.
 """
 
 from __future__ import annotations
@@ -315,8 +323,8 @@ def rasterize_mesh_screen(
         >>> int(frags.mask.sum())
         21
     """
-    check_shape(pixels, ("N", "V", 2), "pixels")
-    check_shape(depth, ("N", "V"), "depth")
+    dims = check_shape(pixels, ("N", "V", 2), "pixels")
+    check_shape(depth, (dims["N"], dims["V"]), "depth")
     check_shape(faces, ("F", 3), "faces")
     check_floating(pixels, "pixels")
     if faces.dtype not in (torch.int32, torch.int64):

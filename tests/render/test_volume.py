@@ -1,0 +1,91 @@
+import math
+
+import pytest
+import torch
+
+from torchcam3d import ShapeError
+from torchcam3d.render.volume import composite, render_rays, sample_along_rays
+
+
+def _slab_field(z0, z1, sigma, color):
+    """Density ``sigma`` and constant colour for z in [z0, z1], empty elsewhere."""
+    def field(points, directions):
+        inside = (points[..., 2] >= z0) & (points[..., 2] <= z1)
+        density = torch.where(inside, torch.full_like(points[..., 2], sigma),
+                              torch.zeros_like(points[..., 2]))
+        rgb = torch.tensor(color, dtype=points.dtype).expand(*points.shape[:-1], 3)
+        return rgb, density
+    return field
+
+
+def test_render_rays_matches_hand_computed_quadrature(dtype):
+    # 4 bins of width 1 on [0, 4]; centres 0.5, 1.5, 2.5, 3.5. Density 2 only in bin 2.
+    field = _slab_field(2.0, 3.0, 2.0, [0.2, 0.4, 0.6])
+    o = torch.zeros(1, 3, dtype=dtype)
+    d = torch.tensor([[0.0, 0.0, 1.0]], dtype=dtype)
+    out = render_rays(field, o, d, near=0.0, far=4.0, num_samples=4, stratified=False,
+                      background=1.0)
+    alpha = 1 - math.exp(-2.0)
+    torch.testing.assert_close(out.weights[0], torch.tensor([0, 0, alpha, 0], dtype=dtype))
+    torch.testing.assert_close(out.opacity[0], torch.tensor(alpha, dtype=dtype))
+    expected = alpha * torch.tensor([0.2, 0.4, 0.6], dtype=dtype) + (1 - alpha)
+    torch.testing.assert_close(out.color[0], expected)
+    torch.testing.assert_close(out.depth[0], torch.tensor(2.5 * alpha, dtype=dtype))
+
+
+def test_composite_transmittance_two_bins():
+    t = torch.tensor([[0.5, 1.5]])
+    density = torch.tensor([[1.0, 3.0]])
+    rgb = torch.tensor([[[1.0, 0, 0], [0, 1.0, 0]]])
+    out = composite(rgb, density, t, 0.0, 2.0, None)
+    a0, a1 = 1 - math.exp(-1.0), 1 - math.exp(-3.0)
+    torch.testing.assert_close(out.weights, torch.tensor([[a0, (1 - a0) * a1]]))
+    torch.testing.assert_close(out.color, torch.tensor([[a0, (1 - a0) * a1, 0.0]]))
+
+
+def test_stratified_samples_stay_in_their_bins():
+    g = torch.Generator().manual_seed(0)
+    t = sample_along_rays((100,), 2.0, 6.0, 8, stratified=True, dtype=torch.float64,
+                          device=torch.device("cpu"), generator=g)
+    bins = ((t - 2.0) / 0.5).floor()
+    assert torch.equal(bins, torch.arange(8, dtype=torch.float64).expand(100, 8))
+
+
+def test_importance_samples_are_sorted_and_concentrate_on_the_surface():
+    field = _slab_field(3.0, 3.5, 50.0, [1.0, 1.0, 1.0])
+    g = torch.Generator().manual_seed(0)
+    o, d = torch.zeros(16, 3), torch.tensor([[0.0, 0.0, 1.0]]).expand(16, 3)
+    out = render_rays(field, o, d, near=2.0, far=6.0, num_samples=16, importance_samples=32,
+                      generator=g)
+    assert out.t.shape == (16, 48) and torch.all(out.t[:, 1:] >= out.t[:, :-1])
+    fine = ((out.t > 2.75) & (out.t < 3.75)).sum(-1)
+    assert torch.all(fine >= 20)
+
+
+def test_render_rays_gradients_reach_origins():
+    field = _slab_field(2.0, 3.0, 2.0, [0.2, 0.4, 0.6])
+
+    def smooth(points, directions):
+        rgb, _ = field(points, directions)
+        return rgb, torch.exp(-(points[..., 2] - 2.5).square() * 4) * 3
+    o = torch.zeros(2, 3, dtype=torch.float64, requires_grad=True)
+    d = torch.tensor([[0.0, 0.0, 1.0]] * 2, dtype=torch.float64)
+    out = render_rays(smooth, o, d, near=0.0, far=4.0, num_samples=64, stratified=False)
+    out.depth.sum().backward()
+    assert torch.all(torch.isfinite(o.grad)) and o.grad[:, 2].abs().min() > 0
+
+
+@pytest.mark.parametrize("kwargs, err, match", [
+    (dict(near=3.0, far=2.0), ValueError, "near < far"),
+    (dict(num_samples=0), ValueError, "num_samples"),
+])
+def test_render_rays_rejects_bad_ranges(kwargs, err, match):
+    args = dict(near=2.0, far=6.0, num_samples=4) | kwargs
+    with pytest.raises(err, match=match):
+        render_rays(_slab_field(0, 1, 1, [1, 1, 1]), torch.zeros(1, 3), torch.ones(1, 3), **args)
+
+
+def test_render_rays_rejects_mismatched_rays():
+    with pytest.raises(ShapeError, match="same shape"):
+        render_rays(_slab_field(0, 1, 1, [1, 1, 1]), torch.zeros(2, 3), torch.ones(1, 3),
+                    near=0.0, far=1.0, num_samples=2)
