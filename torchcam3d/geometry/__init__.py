@@ -5,6 +5,13 @@ lines and quadrics, visual-servo Jacobians and point primitives.  Pixels use tor
 convention (origin at the image's top-left corner); see ``docs/geometry.md``.
 """
 
+from .calibration import (
+    CalibrationConfig,
+    CalibrationResult,
+    calibrate_camera,
+    init_intrinsics_zhang,
+    pose_from_homography,
+)
 from .camera_matrix import (
     CameraMatrixResult,
     camera_matrix,
@@ -46,8 +53,23 @@ from .homography import (
     warp_image,
 )
 from .primitives import chessboard_points, cube_edges, mkcube, mkgrid
+from .undistort import (
+    find_chessboard_corners,
+    optimal_new_camera_matrix,
+    undistort_image,
+    undistort_maps,
+)
 
 __all__ = [
+    "CalibrationConfig",
+    "CalibrationResult",
+    "calibrate_camera",
+    "init_intrinsics_zhang",
+    "pose_from_homography",
+    "find_chessboard_corners",
+    "optimal_new_camera_matrix",
+    "undistort_image",
+    "undistort_maps",
     "CameraMatrixResult",
     "camera_matrix",
     "decompose_camera_matrix",

@@ -13,9 +13,10 @@ Parameters are a sequence of *blocks*, each a tensor with the batch as its first
 Every block lives on a manifold:
 
 * ``"euclidean"``: any shape ``(B, *shape)``, update ``x <- x + delta``;
-* ``"so3"``: rotations ``(B, 3, 3)``, left-multiplicative update ``R <- so3_exp(delta) @ R``;
-* ``"se3"``: transforms ``(B, 4, 4)``, update ``T <- se3_exp(delta) @ T`` with
-  ``delta = (rho, omega)``.
+* ``"so3"``: rotations ``(B, ..., 3, 3)``, left-multiplicative update
+  ``R <- so3_exp(delta) @ R`` (tangent coordinates in the block's row-major order);
+* ``"se3"``: transforms ``(B, ..., 4, 4)``, update ``T <- se3_exp(delta) @ T`` with
+  ``delta = (rho, omega)`` per transform.
 
 Jacobians are taken with respect to the tangent increments ``delta`` at zero: either supplied
 analytically (``jacobian_fn``) or computed by forward-mode autodiff (:func:`torch.func.jvp`,
@@ -124,11 +125,15 @@ class LMResult:
 
 
 def tangent_dim(block: torch.Tensor, manifold: str) -> int:
-    """Tangent dimension of one parameter block ``(B, *shape)`` on ``manifold``."""
+    """Tangent dimension of one parameter block ``(B, *shape)`` on ``manifold``.
+
+    ``so3`` blocks ``(B, *, 3, 3)`` have ``3 * prod(*)`` tangent coordinates, ``se3`` blocks
+    ``(B, *, 4, 4)`` have ``6 * prod(*)`` (several rotations / poses in one block).
+    """
     if manifold == "so3":
-        return 3
+        return 3 * int(math.prod(block.shape[1:-2]))
     if manifold == "se3":
-        return 6
+        return 6 * int(math.prod(block.shape[1:-2]))
     return int(math.prod(block.shape[1:]))
 
 
@@ -141,9 +146,9 @@ def retract(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Te
         torch.Size([1, 3, 3])
     """
     if manifold == "so3":
-        return so3_exp(delta) @ block
+        return so3_exp(delta.reshape(block.shape[:-2] + (3,))) @ block
     if manifold == "se3":
-        return se3_exp(delta) @ block
+        return se3_exp(delta.reshape(block.shape[:-2] + (6,))) @ block
     return block + delta.reshape(block.shape)
 
 
@@ -176,13 +181,13 @@ def _check_inputs(params, manifolds, fixed):
     for i, (p, m) in enumerate(zip(params, manifolds, strict=True)):
         if m not in MANIFOLDS:
             raise ValueError(f"manifolds[{i}] = {m!r}; expected one of {MANIFOLDS}")
-        if m == "so3" and tuple(p.shape[1:]) != (3, 3):
+        if m == "so3" and (p.dim() < 3 or tuple(p.shape[-2:]) != (3, 3)):
             raise ValueError(
-                f"params[{i}] on 'so3' must have shape (B, 3, 3), got {tuple(p.shape)}"
+                f"params[{i}] on 'so3' must have shape (B, ..., 3, 3), got {tuple(p.shape)}"
             )
-        if m == "se3" and tuple(p.shape[1:]) != (4, 4):
+        if m == "se3" and (p.dim() < 3 or tuple(p.shape[-2:]) != (4, 4)):
             raise ValueError(
-                f"params[{i}] on 'se3' must have shape (B, 4, 4), got {tuple(p.shape)}"
+                f"params[{i}] on 'se3' must have shape (B, ..., 4, 4), got {tuple(p.shape)}"
             )
     fixed = set(int(i) for i in fixed)
     bad = [i for i in fixed if not 0 <= i < len(params)]
