@@ -53,6 +53,7 @@ from .homography import (
     warp_image,
 )
 from .primitives import chessboard_points, cube_edges, mkcube, mkgrid
+from .triangulation import TriangulationResult, projection_matrices, triangulate
 from .undistort import (
     find_chessboard_corners,
     optimal_new_camera_matrix,
@@ -61,6 +62,9 @@ from .undistort import (
 )
 
 __all__ = [
+    "TriangulationResult",
+    "projection_matrices",
+    "triangulate",
     "CalibrationConfig",
     "CalibrationResult",
     "calibrate_camera",
