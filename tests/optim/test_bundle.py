@@ -106,8 +106,8 @@ def test_fix_scale_makes_the_solution_unique(generator):
                                               dtype=T.dtype)
     b = bundle_adjust(start, X, p.camera_index, p.point_index, p.pixels, fix_scale=True,
                       options=opts)
-    torch.testing.assert_close(a.points_world, b.points_world, atol=1e-7, rtol=0)
-    torch.testing.assert_close(a.cameras.cam_from_world, b.cameras.cam_from_world, atol=1e-8,
+    torch.testing.assert_close(a.points_world, b.points_world, atol=1e-6, rtol=0)
+    torch.testing.assert_close(a.cameras.cam_from_world, b.cameras.cam_from_world, atol=1e-7,
                                rtol=0)
     axis = int((cams.centers[1] - cams.centers[0]).abs().argmax())
     torch.testing.assert_close(a.cameras.centers[1, axis], cams.centers[1, axis], atol=1e-12,

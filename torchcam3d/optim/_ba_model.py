@@ -28,6 +28,14 @@ __all__ = ["DISTORTION_NAMES", "intrinsic_columns", "reprojection_jacobians"]
 DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 
 
+def _small_matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """``A @ B`` for ``(M, i, 3) @ (M, 3, j)`` as three outer products (faster than CPU bmm)."""
+    out = A[..., :, 0, None] * B[..., None, 0, :]
+    for k in range(1, A.shape[-1]):
+        out = out.addcmul_(A[..., :, k, None], B[..., None, k, :])
+    return out
+
+
 def _pad_distortion(distortion: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
     """``(M, D)`` coefficients -> ``(M, 8)`` with zeros for the missing ones."""
     M = like.shape[0]
@@ -125,8 +133,8 @@ def reprojection_jacobians(
         ),
         dim=-2,
     )
-    out["pose"] = torch.cat((J_cam, -(J_cam @ hat_P)), dim=-1)
-    out["point"] = J_cam @ R
+    out["pose"] = torch.cat((J_cam, -_small_matmul(J_cam, hat_P)), dim=-1)
+    out["point"] = _small_matmul(J_cam, R)
     if intrinsic_names:
         cols = intrinsic_columns(
             intrinsic_names, x, y, r2, r4, r6, xd, yd, fx, fy, num, den

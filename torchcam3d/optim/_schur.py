@@ -28,7 +28,27 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Linearization", "point_pairs", "solve_damped"]
+__all__ = ["DensePlan", "Linearization", "small_matmul", "small_matvec", "solve_damped"]
+
+def small_matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """``A @ B`` for batches of tiny matrices ``(..., i, k) @ (..., k, j)``, as a sum of ``k``
+    outer products (much faster than ``bmm`` on CPU for ``k <= 3`` and tiny ``i``, ``j``).
+
+    Example:
+        >>> A, B = torch.randn(5, 4, 2), torch.randn(5, 2, 3)
+        >>> torch.allclose(small_matmul(A, B), A @ B, atol=1e-6)
+        True
+    """
+    out = A[..., :, 0, None] * B[..., None, 0, :]
+    for k in range(1, A.shape[-1]):
+        out = out.addcmul_(A[..., :, k, None], B[..., None, k, :])
+    return out
+
+
+def small_matvec(A: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``(A @ x[..., None])[..., 0]`` for batches of tiny matrices ``(..., i, k)``, ``(..., k)``."""
+    return (A * x.unsqueeze(-2)).sum(-1)
+
 
 # Marquardt's scaling of the damping uses diag(J^T J), clamped like Ceres' LM strategy.
 _MIN_DIAGONAL = 1e-6
@@ -62,12 +82,12 @@ class Linearization:
     def __post_init__(self) -> None:
         M, _, m = self.Jc.shape
         Jct = self.Jc.transpose(-1, -2)
-        self.W = Jct @ self.Jp  # (M, m, 3)
-        self.U_obs = Jct @ self.Jc  # (M, m, m)
-        self.V = self._scatter_points((self.Jp.transpose(-1, -2) @ self.Jp).reshape(M, 9))
-        self.V = self.V.reshape(-1, 3, 3)
-        self.gp = self._scatter_points((self.Jp.transpose(-1, -2) @ self.r.unsqueeze(-1))[..., 0])
-        self.gc = self.scatter_cameras((Jct @ self.r.unsqueeze(-1))[..., 0])
+        Jpt = self.Jp.transpose(-1, -2)
+        self.W = small_matmul(Jct, self.Jp)  # (M, m, 3)
+        self.U_obs = small_matmul(Jct, self.Jc)  # (M, m, m)
+        self.V = self._scatter_points(small_matmul(Jpt, self.Jp).reshape(M, 9)).reshape(-1, 3, 3)
+        self.gp = self._scatter_points(small_matvec(Jpt, self.r))
+        self.gc = self.scatter_cameras(small_matvec(Jct, self.r))
         diag_u = self.scatter_cameras(torch.diagonal(self.U_obs, dim1=-2, dim2=-1))
         self.Dc = diag_u.clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
         self.Dp = torch.diagonal(self.V, dim1=-2, dim2=-1).clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
@@ -91,33 +111,79 @@ class Linearization:
         """``r + Jc dc + Jp dp`` ``(M, 2)``."""
         return (
             self.r
-            + (self.Jc @ dc[self.cidx].unsqueeze(-1))[..., 0]
-            + (self.Jp @ dp[self.point_index].unsqueeze(-1))[..., 0]
+            + small_matvec(self.Jc, dc[self.cidx])
+            + small_matvec(self.Jp, dp[self.point_index])
         )
 
 
-def point_pairs(point_index: torch.Tensor, num_points: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """All ordered pairs ``(a, b)`` of observations of one point (``a == b`` included).
-
-    Returns:
-        ``(a, b)`` long tensors of length ``sum_p count_p ** 2``.
-
-    Example:
-        >>> a, b = point_pairs(torch.tensor([0, 1, 0]), 2)
-        >>> sorted(zip(a.tolist(), b.tolist()))
-        [(0, 0), (0, 2), (1, 1), (2, 0), (2, 2)]
-    """
+def _observation_pairs(point_index: torch.Tensor, num_points: int):
+    """All ordered pairs ``(a, b)`` of observations of one point (``a == b`` included)."""
     order = torch.argsort(point_index, stable=True)
     counts = torch.bincount(point_index, minlength=num_points)
     starts = torch.cumsum(counts, 0) - counts
     sorted_points = point_index[order]
-    k = counts[sorted_points]  # (M,) observations of each observation's point
+    k = counts[sorted_points]  # (M,) track length of each observation's point
     a = torch.repeat_interleave(order, k)
     p_rep = torch.repeat_interleave(sorted_points, k)
     first = torch.cumsum(k, 0) - k
     j = torch.arange(a.numel(), device=a.device) - torch.repeat_interleave(first, k)
-    b = order[starts[p_rep] + j]
-    return a, b
+    return a, order[starts[p_rep] + j]
+
+
+class DensePlan:
+    """Observation structure for assembling the dense reduced camera system, built once.
+
+    ``S = U - sum_p W_p V_p^-1 W_p^T``: the block of cameras ``(i, j)`` sums, over the points
+    both see, ``Y_a W_b^T`` (``Y = W V^-1`` per observation, ``a``, ``b`` the observations of
+    one point by ``i`` and ``j``). The observation pairs are sorted by camera pair here, once;
+    each camera pair's block is then one matrix product ``(m, 3 L) @ (3 L, m)`` over its ``L``
+    pairs, batched over camera pairs with similar ``L`` (padded by at most 25 % with a zero
+    observation), so no per-pair ``m x m`` block is ever materialised.
+
+    Example:
+        >>> plan = DensePlan(torch.tensor([0, 1, 1, 0]), torch.tensor([0, 0, 1, 1]),
+        ...                  torch.tensor([0, 0]), num_points=2, num_cameras=2, num_groups=1,
+        ...                  num_intrinsics=0)
+        >>> sorted(k for keys, _, _ in plan.buckets for k in keys.tolist())
+        [0, 1, 2, 3]
+    """
+
+    _CHUNK = 1 << 21  # padded pairs per batched product (bounds the gathered memory)
+
+    def __init__(self, camera_index, point_index, group, *, num_points, num_cameras,
+                 num_groups, num_intrinsics):
+        N, q = num_cameras, num_intrinsics
+        m = 6 + q
+        self.num_cameras, self.num_groups, self.m = N, num_groups, m
+        M = camera_index.numel()
+        dev = camera_index.device
+        a, b = _observation_pairs(point_index, num_points)
+        key = camera_index[a] * N + camera_index[b]
+        order = torch.argsort(key, stable=True)
+        a, b, key = a[order], b[order], key[order]
+        keys, lengths = torch.unique_consecutive(key, return_counts=True)
+        starts = torch.cumsum(lengths, 0) - lengths
+        # pad lengths up to 4 steps per octave (<= 25 % padding, few distinct batch shapes)
+        step = (2 ** (torch.floor(torch.log2(lengths.double())).long() - 2)).clamp_min(1)
+        padded = (lengths + step - 1) // step * step
+        self.buckets = []
+        for L in torch.unique(padded).tolist():
+            sel = torch.nonzero(padded == L).flatten()
+            per_chunk = max(1, self._CHUNK // L)
+            for c in range(0, sel.numel(), per_chunk):
+                s = sel[c : c + per_chunk]
+                slot = torch.arange(L, device=dev)
+                valid = slot < lengths[s, None]
+                idx = (starts[s, None] + slot).clamp_max(a.numel() - 1)
+                a_idx = torch.where(valid, a[idx], M)  # M: the appended zero observation
+                b_idx = torch.where(valid, b[idx], M)
+                self.buckets.append((keys[s], a_idx, b_idx))
+        cams = torch.arange(N, device=dev)
+        pose = 6 * cams[:, None] + torch.arange(6, device=dev)
+        intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
+        self.to_layout = torch.cat((pose, intr), dim=1).reshape(-1)  # (N m,) camera-major
+        self.obs_key = camera_index * N + camera_index
+        self.size = 6 * N + q * num_groups
 
 
 def _inverse_point_blocks(lin: Linearization, lam: float) -> torch.Tensor | None:
@@ -130,22 +196,26 @@ def _inverse_point_blocks(lin: Linearization, lam: float) -> torch.Tensor | None
     return torch.cholesky_solve(eye, L)
 
 
-def _dense_reduced_system(lin: Linearization, Y: torch.Tensor, pairs, lam: float) -> torch.Tensor:
+def _dense_reduced_system(lin: Linearization, Y: torch.Tensor, plan: DensePlan, lam: float):
     """Dense ``S + lam Dc`` ``(n, n)`` with identity rows for the fixed parameters."""
-    n = lin.num_camera_params
-    M, m, _ = lin.W.shape
-    cidx = lin.cidx
-    S = lin.U_obs.new_zeros(n * n)
-    flat_obs = (cidx.unsqueeze(-1) * n + cidx.unsqueeze(-2)).reshape(-1)
-    S.index_add_(0, flat_obs, lin.U_obs.reshape(-1))
-    a, b = pairs
-    chunk = max(1, (1 << 22) // (m * m))
-    for start in range(0, a.numel(), chunk):
-        aa, bb = a[start : start + chunk], b[start : start + chunk]
-        blocks = Y[aa] @ lin.W[bb].transpose(-1, -2)  # (chunk, m, m)
-        flat = (cidx[aa].unsqueeze(-1) * n + cidx[bb].unsqueeze(-2)).reshape(-1)
-        S.index_add_(0, flat, blocks.reshape(-1), alpha=-1)
-    S = S.reshape(n, n)
+    N, m = plan.num_cameras, plan.m
+    pair = lin.W.new_zeros(N * N, m, m)  # m x m blocks per ordered camera pair
+    pair.index_add_(0, plan.obs_key, lin.U_obs)
+    zero = Y.new_zeros(1, 3, m)
+    Yt = torch.cat((Y.transpose(1, 2), zero))  # (M + 1, 3, m), last row the zero observation
+    Wt = torch.cat((lin.W.transpose(1, 2), zero))
+    for keys, a_idx, b_idx in plan.buckets:
+        K, L = a_idx.shape
+        Ya = Yt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)  # row gathers
+        Wb = Wt.index_select(0, b_idx.reshape(-1)).reshape(K, 3 * L, m)
+        pair.index_add_(0, keys, torch.bmm(Ya.transpose(1, 2), Wb), alpha=-1)
+    major = pair.reshape(N, N, m, m).permute(0, 2, 1, 3).reshape(N * m, N * m)
+    n = plan.size
+    if n == N * m and bool((plan.to_layout[:-1] < plan.to_layout[1:]).all()):
+        S = major  # layouts coincide (no intrinsics)
+    else:  # map camera-major onto the layout, summing the cameras of an intrinsics group
+        S = major.new_zeros(n, N * m).index_add_(0, plan.to_layout, major)
+        S = major.new_zeros(n, n).index_add_(1, plan.to_layout, S)
     free = lin.free
     S = S * (free.unsqueeze(0) & free.unsqueeze(1))
     S.diagonal().add_(torch.where(free, lam * lin.Dc, torch.ones_like(lin.Dc)))
@@ -160,7 +230,7 @@ def _block_jacobi(lin: Linearization, Y: torch.Tensor, lam: float, num_cameras: 
     """
     m = lin.W.shape[1]
     q = m - 6
-    per_obs = lin.U_obs - Y @ lin.W.transpose(-1, -2)  # (M, m, m)
+    per_obs = lin.U_obs - small_matmul(Y, lin.W.transpose(-1, -2))  # (M, m, m)
     cam = torch.div(lin.cidx[:, 0], 6, rounding_mode="floor")
     pose = per_obs.new_zeros(num_cameras, 36).index_add_(0, cam, per_obs[:, :6, :6].reshape(-1, 36))
     blocks = [pose.reshape(num_cameras, 6, 6)]
@@ -194,21 +264,21 @@ def _apply_block_jacobi(inverses, x: torch.Tensor) -> torch.Tensor:
     parts, offset = [], 0
     for Binv in inverses:
         k, s, _ = Binv.shape
-        xi = x[offset : offset + k * s].reshape(k, s, 1)
-        parts.append((Binv @ xi).reshape(-1))
+        parts.append(small_matvec(Binv, x[offset : offset + k * s].reshape(k, s)).reshape(-1))
         offset += k * s
     return torch.cat(parts)
 
 
 def _reduced_matvec(lin: Linearization, Vinv: torch.Tensor, lam: float, x: torch.Tensor):
     """``(S + lam Dc) x`` without forming ``S`` (fixed entries of ``x`` are zero)."""
-    xo = x[lin.cidx].unsqueeze(-1)  # (M, m, 1)
-    Ux = lin.scatter_cameras((lin.U_obs @ xo)[..., 0])
+    xo = x[lin.cidx]  # (M, m)
+    Jx = small_matvec(lin.Jc, xo)  # (M, 2)
     Wtx = lin.W.new_zeros(lin.num_points, 3)
-    Wtx.index_add_(0, lin.point_index, (lin.W.transpose(-1, -2) @ xo)[..., 0])
-    z = (Vinv @ Wtx.unsqueeze(-1))[..., 0]  # (P, 3)
-    Wz = lin.scatter_cameras((lin.W @ z[lin.point_index].unsqueeze(-1))[..., 0])
-    return Ux - Wz + lam * lin.Dc * x
+    Wtx.index_add_(0, lin.point_index, (lin.W * xo.unsqueeze(-1)).sum(-2))
+    z = small_matvec(Vinv, Wtx)[lin.point_index]  # (M, 3)
+    # per observation Jc^T Jc x - W V^-1 W^T x, scattered once
+    per_obs = (lin.Jc * Jx.unsqueeze(-1)).sum(-2) - small_matvec(lin.W, z)
+    return lin.scatter_cameras(per_obs) + lam * lin.Dc * x
 
 
 def _pcg(matvec, precond, b: torch.Tensor, tol: float, max_iter: int):
@@ -245,7 +315,7 @@ def solve_damped(
     *,
     num_cameras: int,
     solver: str,
-    pairs: tuple[torch.Tensor, torch.Tensor] | None,
+    plan: DensePlan | None,
     cg_tolerance: float,
     cg_max_iterations: int,
 ):
@@ -256,7 +326,7 @@ def solve_damped(
         lam: damping ``lambda`` (Marquardt scaling by the clamped diagonal).
         num_cameras: ``N`` (the pose blocks come first on the camera side).
         solver: ``"dense"`` (Cholesky of ``S``) or ``"cg"`` (block-Jacobi PCG).
-        pairs: :func:`point_pairs` of the observations (dense solver only).
+        plan: :class:`DensePlan` of the observations (dense solver only).
         cg_tolerance: relative residual at which PCG stops.
         cg_max_iterations: PCG iteration cap.
 
@@ -268,11 +338,11 @@ def solve_damped(
     if Vinv is None:
         return None
     Vinv_obs = Vinv[lin.point_index]  # (M, 3, 3)
-    Y = lin.W @ Vinv_obs  # (M, m, 3) = W V^-1 per observation
-    rhs = -lin.gc + lin.scatter_cameras((Y @ lin.gp[lin.point_index].unsqueeze(-1))[..., 0])
+    Y = small_matmul(lin.W, Vinv_obs)  # (M, m, 3) = W V^-1 per observation
+    rhs = -lin.gc + lin.scatter_cameras(small_matvec(Y, lin.gp[lin.point_index]))
     cg_iterations = 0
     if solver == "dense":
-        S = _dense_reduced_system(lin, Y, pairs, lam)
+        S = _dense_reduced_system(lin, Y, plan, lam)
         L, info = torch.linalg.cholesky_ex(S)
         if int(info) != 0:
             return None
@@ -288,7 +358,6 @@ def solve_damped(
         )
     dc = dc * lin.free
     Wtdc = lin.W.new_zeros(lin.num_points, 3)
-    Wt_dc = (lin.W.transpose(-1, -2) @ dc[lin.cidx].unsqueeze(-1))[..., 0]  # (M, 3)
-    Wtdc.index_add_(0, lin.point_index, Wt_dc)
-    dp = -(Vinv @ (lin.gp + Wtdc).unsqueeze(-1))[..., 0]
+    Wtdc.index_add_(0, lin.point_index, (lin.W * dc[lin.cidx].unsqueeze(-1)).sum(-2))
+    dp = -small_matvec(Vinv, lin.gp + Wtdc)
     return dc, dp, cg_iterations

@@ -56,7 +56,8 @@ class BAProblemConfig:
         translation_noise: std of the initial translation error per axis (world units).
         point_noise: std of the initial point error per axis (world units).
         focal_noise: relative std of the initial focal error (log scale).
-        distortion_noise: std of the initial error of each distortion coefficient.
+        distortion_noise: std of the initial error of each non-zero distortion coefficient
+            (coefficients that are zero in the truth stay zero).
     """
 
     num_cameras: int = 10
@@ -226,7 +227,7 @@ def _observe(cfg, T, K, dist, g, dtype):
     if kmin < 2 or kmax < kmin:
         raise ValueError(f"need 2 <= min_observations_per_point <= max_observations_per_point "
                          f"<= num_cameras, got {kmin}, {cfg.max_observations_per_point}, {N}")
-    chunk = min(max(256, (1 << 21) // N), max(256, 4 * cfg.num_points))
+    chunk = min(max(256, (1 << 19) // N), max(256, 4 * cfg.num_points))
     kept_points, kept_cams = [], []
     total, attempts = 0, 0
     while total < cfg.num_points:
@@ -332,7 +333,8 @@ def make_ba_problem(
     K0[:, 1, 1] = K[:, 1, 1] * scale
     dist0 = None
     if dist is not None:
-        dist0 = dist + cfg.distortion_noise * torch.randn(dist.shape, generator=g, dtype=dtype)
+        noise = cfg.distortion_noise * torch.randn(dist.shape, generator=g, dtype=dtype)
+        dist0 = dist + noise * (dist != 0)  # only the coefficients the model uses
     X0 = points + cfg.point_noise * torch.randn(points.shape, generator=g, dtype=dtype)
     dev = torch.device(device) if device is not None else torch.device("cpu")
 

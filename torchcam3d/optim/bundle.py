@@ -36,7 +36,7 @@ import torch
 from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, reprojection_jacobians
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
-from ._schur import Linearization, point_pairs, solve_damped
+from ._schur import DensePlan, Linearization, solve_damped
 from .robust import RobustLoss, get_loss
 
 __all__ = ["BundleAdjustOptions", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
@@ -320,7 +320,12 @@ def bundle_adjust(
 def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iterations: int,
                          options: BundleAdjustOptions, report: BundleAdjustReport):
     """The LM loop (Nielsen's damping update); returns ``(state, residuals, cost)``."""
-    pairs = point_pairs(problem.point_index, state.points.shape[0]) if solver == "dense" else None
+    plan = None
+    if solver == "dense":
+        lay = problem.layout
+        plan = DensePlan(problem.camera_index, problem.point_index, lay.group,
+                         num_points=state.points.shape[0], num_cameras=lay.num_cameras,
+                         num_groups=lay.num_groups, num_intrinsics=len(lay.names))
     r, cost, lin = problem.evaluate(state, True)
     if not math.isfinite(cost):
         raise ValueError(
@@ -337,7 +342,7 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
             report.termination = "gradient_tolerance"
             break
         sol = solve_damped(lin, lam, num_cameras=problem.layout.num_cameras, solver=solver,
-                           pairs=pairs, cg_tolerance=options.cg_tolerance,
+                           plan=plan, cg_tolerance=options.cg_tolerance,
                            cg_max_iterations=options.cg_max_iterations)
         accepted = False
         if sol is not None:
