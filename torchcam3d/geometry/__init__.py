@@ -52,6 +52,7 @@ from .homography import (
     homography_transfer_error,
     warp_image,
 )
+from .pnp import PnPResult, epnp, reprojection_errors, solve_pnp
 from .primitives import chessboard_points, cube_edges, mkcube, mkgrid
 from .triangulation import TriangulationResult, projection_matrices, triangulate
 from .undistort import (
@@ -62,6 +63,10 @@ from .undistort import (
 )
 
 __all__ = [
+    "PnPResult",
+    "epnp",
+    "reprojection_errors",
+    "solve_pnp",
     "TriangulationResult",
     "projection_matrices",
     "triangulate",

@@ -1,0 +1,367 @@
+"""Perspective-n-point: camera pose from 3D-2D correspondences and known intrinsics.
+
+Initialisations: EPnP (Lepetit, Moreno-Noguer & Fua, IJCV 2009; the N = 1, 2, 3 and 4
+null-space cases with Gauss-Newton on the betas), DLT (camera matrix, then the nearest
+rotation) and, for planar targets, a plane homography.  Any of them is polished by LM on the
+reprojection error over SE(3) (left perturbation, analytic Jacobian).  ``method="ransac"`` draws
+minimal EPnP samples (planar: homography) with LO-RANSAC.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .._checks import check_finite, check_shape
+from ..lie import so3_hat
+from ..optim import LMConfig, levenberg_marquardt
+from ._common import ransac
+from .calibration import pose_from_homography
+from .camera_matrix import estimate_camera_matrix
+from .homography import homography_dlt
+
+__all__ = ["PnPResult", "solve_pnp", "epnp", "reprojection_errors"]
+
+
+@dataclass
+class PnPResult:
+    """Result of :func:`solve_pnp`.
+
+    Attributes:
+        cam_from_world: ``(4, 4)`` estimated pose.
+        inliers: ``(N,)`` bool (all True without RANSAC).
+        errors: ``(N,)`` reprojection error norms, pixels.
+        rms: RMS reprojection error over the inliers, pixels.
+        iterations: RANSAC hypotheses drawn.
+    """
+
+    cam_from_world: torch.Tensor
+    inliers: torch.Tensor
+    errors: torch.Tensor
+    rms: torch.Tensor
+    iterations: int = 0
+
+
+def _project(K, T, X):
+    Xc = X @ T[..., :3, :3].transpose(-1, -2) + T[..., None, :3, 3]
+    uv = Xc[..., :2] / Xc[..., 2:]
+    return uv * torch.stack([K[0, 0], K[1, 1]]) + K[:2, 2], Xc[..., 2]
+
+
+def reprojection_errors(
+    K: torch.Tensor, cam_from_world: torch.Tensor, points_world: torch.Tensor, pixels: torch.Tensor
+) -> torch.Tensor:
+    """Squared reprojection errors ``(..., N)`` (pixels^2) of poses ``(..., 4, 4)``; points behind
+    the camera get ``inf``."""
+    uv, z = _project(K, cam_from_world, points_world)
+    e = ((uv - pixels) ** 2).sum(-1)
+    return torch.where(z > 0, e, torch.full_like(e, float("inf")))
+
+
+def _rigid_fit(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """Least-squares ``T`` with ``B ~ R A + t`` for ``(..., n, 3)`` point sets (Kabsch/Umeyama)."""
+    ca, cb = A.mean(-2, keepdim=True), B.mean(-2, keepdim=True)
+    Hm = (A - ca).transpose(-1, -2) @ (B - cb)
+    U, _, Vh = torch.linalg.svd(Hm)
+    d = torch.sign(torch.linalg.det(Vh.transpose(-1, -2) @ U.transpose(-1, -2)))
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    R = Vh.transpose(-1, -2) @ D @ U.transpose(-1, -2)
+    t = cb.squeeze(-2) - (R @ ca.squeeze(-2).unsqueeze(-1)).squeeze(-1)
+    T = torch.zeros(A.shape[:-2] + (4, 4), dtype=A.dtype, device=A.device)
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, t, 1.0
+    return T
+
+
+_PAIRS = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
+
+
+def epnp(points_world: torch.Tensor, pixels: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """EPnP pose ``(..., 4, 4)`` from ``(..., N, 3)`` points and ``(..., N, 2)`` pixels, ``N >= 4``.
+
+    Batched over leading dims (used for RANSAC samples).  Control points from PCA; the four
+    null-space cases are solved and the one with the smallest reprojection error is kept.
+    Planar points are handled by the degenerate (zero-variance) PCA direction, as in the paper.
+    """
+    X, x = points_world, pixels
+    dt = X.dtype
+    c0 = X.mean(-2, keepdim=True)  # (..., 1, 3)
+    Xc = X - c0
+    cov = Xc.transpose(-1, -2) @ Xc / X.shape[-2]
+    evals, evecs = torch.linalg.eigh(cov)
+    scale = evals.clamp_min(1e-12 * evals[..., -1:]).sqrt()
+    axes = evecs * scale.unsqueeze(-2)  # columns: control directions
+    ctrl = torch.cat([c0, c0 + axes.transpose(-1, -2)], -2)  # (..., 4, 3)
+    alphas3 = torch.linalg.solve(axes, Xc.transpose(-1, -2)).transpose(-1, -2)  # (..., N, 3)
+    alphas = torch.cat([1 - alphas3.sum(-1, keepdim=True), alphas3], -1)  # (..., N, 4)
+    fu, fv, uc, vc = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    u, v = x[..., 0:1], x[..., 1:2]
+    z = torch.zeros_like(alphas)
+    Mu = torch.stack([alphas * fu, z, alphas * (uc - u)], -1).flatten(-2)  # (..., N, 12)
+    Mv = torch.stack([z, alphas * fv, alphas * (vc - v)], -1).flatten(-2)
+    M = torch.cat([Mu, Mv], -2)
+    _, V = torch.linalg.eigh(M.transpose(-1, -2) @ M)
+    null = V[..., :, :4]  # (..., 12, 4): eigh is ascending, v1 = smallest eigenvalue
+    vs = null.transpose(-1, -2).reshape(null.shape[:-2] + (4, 4, 3))  # (..., k, ctrl, xyz)
+    rho = torch.stack(
+        [((ctrl[..., i, :] - ctrl[..., j, :]) ** 2).sum(-1) for i, j in _PAIRS], -1
+    )  # (..., 6)
+    dv = torch.stack([vs[..., :, i, :] - vs[..., :, j, :] for i, j in _PAIRS], -3)  # (..., 6, 4, 3)
+    dots = dv @ dv.transpose(-1, -2)  # (..., 6, 4, 4)
+    iu = torch.triu_indices(4, 4)
+    L = dots[..., iu[0], iu[1]] * torch.where(iu[0] == iu[1], 1.0, 2.0).to(dt)  # (..., 6, 10)
+    cands = []
+    for nb in (1, 2, 3, 4):
+        beta = _initial_betas(L, rho, nb)
+        beta = _gauss_newton_betas(L, rho, beta, nb)
+        cc = (beta[..., :, None, None] * vs).sum(-3)  # (..., 4, 3) camera control points
+        Xcam = alphas @ cc
+        sgn = torch.sign(Xcam[..., 2].mean(-1))
+        sgn = torch.where(sgn == 0, torch.ones_like(sgn), sgn)
+        Xcam = Xcam * sgn[..., None, None]
+        cands.append(_rigid_fit(X, Xcam))
+    Ts = torch.stack(cands, -3)  # (..., 4, 4, 4)
+    err = reprojection_errors(K, Ts, X.unsqueeze(-3), x.unsqueeze(-3)).mean(-1)
+    err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
+    best = err.argmin(-1)
+    return torch.take_along_dim(Ts, best[..., None, None, None], dim=-3).squeeze(-3)
+
+
+# indices into the 10 products b11, b12, b22, b13, b23, b33, b14, b24, b34, b44 (triu order)
+_TRIU = {
+    (0, 0): 0,
+    (0, 1): 1,
+    (0, 2): 2,
+    (0, 3): 3,
+    (1, 1): 4,
+    (1, 2): 5,
+    (1, 3): 6,
+    (2, 2): 7,
+    (2, 3): 8,
+    (3, 3): 9,
+}
+
+
+def _initial_betas(L, rho, nb):
+    """Linearised betas for ``nb`` null vectors (EPnP section 3.3), others zero."""
+    sol = lambda cols: torch.linalg.lstsq(L[..., cols], rho.unsqueeze(-1)).solution.squeeze(-1)  # noqa: E731
+    zeros = torch.zeros(L.shape[:-2] + (4,), dtype=L.dtype, device=L.device)
+    if nb == 1:
+        b = sol([_TRIU[(0, 0)]])
+        return torch.cat([b.clamp_min(0).sqrt(), zeros[..., 1:]], -1)
+    if nb == 2:
+        b = sol([_TRIU[(0, 0)], _TRIU[(0, 1)], _TRIU[(1, 1)]])
+        b1 = b[..., 0].abs().sqrt()
+        b2 = b[..., 2].abs().sqrt() * torch.sign(b[..., 1]) * torch.sign(b[..., 0])
+        return torch.stack([b1, b2, zeros[..., 0], zeros[..., 0]], -1)
+    if nb == 3:
+        b = sol([_TRIU[(0, 0)], _TRIU[(0, 1)], _TRIU[(1, 1)], _TRIU[(0, 2)], _TRIU[(1, 2)]])
+        b1 = b[..., 0].abs().sqrt()
+        b2 = b[..., 2].abs().sqrt() * torch.sign(b[..., 1]) * torch.sign(b[..., 0])
+        b3 = b[..., 3] / torch.where(b1 == 0, torch.ones_like(b1), b1)
+        return torch.stack([b1, b2, b3, zeros[..., 0]], -1)
+    b = sol([_TRIU[(0, 0)], _TRIU[(0, 1)], _TRIU[(0, 2)], _TRIU[(0, 3)]])
+    b1 = b[..., 0].abs().sqrt()
+    safe = torch.where(b1 == 0, torch.ones_like(b1), b1)
+    return torch.stack([b1, b[..., 1] / safe, b[..., 2] / safe, b[..., 3] / safe], -1)
+
+
+def _gauss_newton_betas(L, rho, beta, nb, iters=5):
+    """Minimise ``||L (beta x beta) - rho||`` over the first ``nb`` betas (EPnP eq. 15)."""
+    iu = torch.triu_indices(4, 4)
+    for _ in range(iters):
+        bb = beta[..., iu[0]] * beta[..., iu[1]]
+        r = (L * bb.unsqueeze(-2)).sum(-1) - rho  # (..., 6)
+        # d(b_i b_j)/d b_k = b_j [i=k] + b_i [j=k]
+        eye = torch.eye(4, dtype=L.dtype, device=L.device)
+        dbb = (
+            beta[..., iu[1], None] * eye[iu[0]] + beta[..., iu[0], None] * eye[iu[1]]
+        )  # (..., 10, 4)
+        J = (L @ dbb)[..., :nb]  # (..., 6, nb)
+        A = J.transpose(-1, -2) @ J + 1e-12 * torch.eye(nb, dtype=L.dtype, device=L.device)
+        step = torch.linalg.solve(A, -(J.transpose(-1, -2) @ r.unsqueeze(-1))).squeeze(-1)
+        step = torch.where(torch.isfinite(step), step, torch.zeros_like(step))
+        beta = beta + torch.cat([step, torch.zeros_like(beta[..., nb:])], -1)
+    return beta
+
+
+def _is_planar(X: torch.Tensor) -> bool:
+    sv = torch.linalg.svdvals(X - X.mean(0))
+    return bool(sv[2] <= 1e-6 * sv[0])
+
+
+def _planar_pose(X, x, K):
+    c = X.mean(0)
+    _, _, Vh = torch.linalg.svd(X - c)
+    board_from_world = torch.eye(4, dtype=X.dtype, device=X.device)
+    R = (
+        Vh
+        if bool(torch.linalg.det(Vh) > 0)
+        else Vh * torch.tensor([1.0, 1.0, -1.0], dtype=X.dtype)[:, None]
+    )
+    board_from_world[:3, :3], board_from_world[:3, 3] = R, -(R @ c)
+    Xb = (X - c) @ R.T
+    H = homography_dlt(Xb[:, :2], x)
+    return pose_from_homography(K, H) @ board_from_world
+
+
+def _dlt_pose(X, x, K):
+    # K^-1 C = s [R | t]: remove the scale and sign, then take the nearest rotation
+    C = estimate_camera_matrix(X, x).C
+    M = torch.linalg.inv(K) @ C
+    s = torch.linalg.det(M[:, :3]).abs() ** (1.0 / 3.0)
+    M = M / s * torch.sign(torch.linalg.det(M[:, :3]))
+    U, _, Vh = torch.linalg.svd(M[:, :3])
+    T = torch.eye(4, dtype=X.dtype, device=X.device)
+    T[:3, :3], T[:3, 3] = U @ Vh, M[:, 3]
+    return T
+
+
+def _refine_pose(T, X, x, K, iters):
+    f = torch.stack([K[0, 0], K[1, 1]])
+
+    def residual(Tb):
+        uv, _ = _project(K, Tb, X)
+        return (uv - x).reshape(Tb.shape[0], -1)
+
+    def jacobian(Tb):
+        Xc = X @ Tb[:, :3, :3].transpose(-1, -2) + Tb[:, None, :3, 3]  # (B, N, 3)
+        z = Xc[..., 2]
+        xy = Xc[..., :2] / z.unsqueeze(-1)
+        dpi = torch.zeros(Xc.shape[:-1] + (2, 3), dtype=X.dtype, device=X.device)
+        dpi[..., 0, 0] = f[0] / z
+        dpi[..., 1, 1] = f[1] / z
+        dpi[..., 0, 2] = -f[0] * xy[..., 0] / z
+        dpi[..., 1, 2] = -f[1] * xy[..., 1] / z
+        dX = torch.cat(
+            [
+                torch.eye(3, dtype=X.dtype, device=X.device).expand(Xc.shape[:-1] + (3, 3)),
+                -so3_hat(Xc),
+            ],
+            -1,
+        )
+        return [(dpi @ dX).reshape(Tb.shape[0], -1, 6)]
+
+    res = levenberg_marquardt(
+        residual,
+        [T[None]],
+        manifolds=["se3"],
+        jacobian_fn=jacobian,
+        config=LMConfig(max_iterations=iters, ftol=1e-14),
+    )
+    return res.params[0][0]
+
+
+def solve_pnp(
+    points_world: torch.Tensor,
+    pixels: torch.Tensor,
+    K: torch.Tensor,
+    *,
+    distortion: torch.Tensor | None = None,
+    init: str = "auto",
+    method: str | None = None,
+    threshold: float = 8.0,
+    confidence: float = 0.99,
+    max_iterations: int = 1000,
+    refine: bool = True,
+    generator: torch.Generator | None = None,
+) -> PnPResult:
+    """Estimate ``cam_from_world`` from ``N`` 3D-2D correspondences.
+
+    Args:
+        points_world: ``(N, 3)``; pixels: ``(N, 2)`` torchcam3d pixels; K: ``(3, 3)``.
+        distortion: optional Brown-Conrady coefficients ``(D,)``; the pixels are undistorted
+            first (Newton with implicit gradients, from :mod:`torchcam3d.cameras.distortion`).
+        init: "auto" (homography for planar points, else EPnP), "epnp", "dlt" (>= 6
+            non-coplanar points) or "homography" (planar, >= 4).
+        method: ``None`` (all points) or "ransac" (minimal EPnP / homography samples).
+        threshold: RANSAC inlier threshold on the reprojection error, pixels (OpenCV's 8 px).
+        refine: polish with LM on the reprojection error (inliers).
+
+    Returns:
+        :class:`PnPResult`.
+
+    Raises:
+        ShapeError / ValueError: shapes, too few points, non-finite values, unknown options.
+
+    Example:
+        >>> K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=torch.float64)
+        >>> g = torch.Generator().manual_seed(0)
+        >>> X = torch.rand(10, 3, generator=g, dtype=torch.float64) + torch.tensor([0, 0, 4.0])
+        >>> uv = X[:, :2] / X[:, 2:] * 500 + torch.tensor([320.0, 240.0])
+        >>> T = solve_pnp(X, uv.double(), K).cam_from_world
+        >>> bool(torch.allclose(T, torch.eye(4, dtype=torch.float64), atol=1e-9))
+        True
+    """
+    n = check_shape(points_world, ("N", 3), "points_world")["N"]
+    check_shape(pixels, (n, 2), "pixels")
+    check_shape(K, (3, 3), "K")
+    if init not in ("auto", "epnp", "dlt", "homography"):
+        raise ValueError(f"init must be 'auto', 'epnp', 'dlt' or 'homography', got {init!r}")
+    if method not in (None, "ransac"):
+        raise ValueError(f"method must be None or 'ransac', got {method!r}")
+    check_finite(points_world, "points_world")
+    check_finite(pixels, "pixels")
+    if n < 4:
+        raise ValueError(f"need at least 4 correspondences for PnP, got {n}")
+    if distortion is not None:
+        from ..cameras.distortion import brown_conrady_undistort
+
+        f = torch.stack([K[0, 0], K[1, 1]])
+        xu, _ = brown_conrady_undistort((pixels - K[:2, 2]) / f, distortion)
+        pixels = xu * f + K[:2, 2]
+    planar = _is_planar(points_world)
+    if init == "auto":
+        init = "homography" if planar else "epnp"
+    if init == "dlt" and (planar or n < 6):
+        raise ValueError("init='dlt' needs >= 6 non-coplanar points")
+    if init == "homography" and not planar:
+        raise ValueError("init='homography' needs coplanar points")
+    fit = {"epnp": epnp, "dlt": _dlt_pose, "homography": _planar_pose}[init]
+    X, x = points_world, pixels
+    inl = torch.ones(n, dtype=torch.bool, device=X.device)
+    iters = 0
+    if method == "ransac":
+        s = 4 if init == "homography" else (6 if init == "dlt" else 5)
+
+        def solver(idx):
+            idx = idx.to(X.device)
+            if init == "epnp":
+                Ts = epnp(X[idx], x[idx], K)
+            else:
+                Ts = torch.stack([fit(X[i], x[i], K) for i in idx])
+            return Ts, torch.isfinite(Ts).flatten(1).all(-1)
+
+        def errors(Ts):
+            return reprojection_errors(K, Ts, X, x)
+
+        def local_fit(mask):
+            return _refine_pose(fit(X[mask], x[mask], K), X[mask], x[mask], K, 5)
+
+        with torch.no_grad():
+            out = ransac(
+                solver,
+                errors,
+                n,
+                s,
+                method="ransac",
+                threshold=threshold,
+                confidence=confidence,
+                max_iterations=max_iterations,
+                generator=generator,
+                local_fit=local_fit,
+                min_inliers=s + 1,
+            )
+        inl, iters = out.inliers, out.iterations
+        if int(inl.sum()) < 4:
+            raise ValueError("fewer than 4 inliers; no pose is supported by the data")
+    T = fit(X[inl], x[inl], K)
+    if refine:
+        T = _refine_pose(T, X[inl], x[inl], K, 30)
+        if method == "ransac":
+            new = reprojection_errors(K, T, X, x) <= float(threshold) ** 2
+            if int(new.sum()) >= int(inl.sum()):
+                inl = new
+                T = _refine_pose(T, X[inl], x[inl], K, 30)
+    err = reprojection_errors(K, T, X, x).sqrt()
+    return PnPResult(T, inl, err, err[inl].pow(2).mean().sqrt(), iters)
