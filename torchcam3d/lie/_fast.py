@@ -1,39 +1,59 @@
 """Fused forward / analytic backward kernels for ``so3_exp`` and ``se3_exp``.
 
 Plain autograd through Rodrigues' formula stores a dozen ``(N,)`` intermediates and replays as
-many small kernels backwards.  Here the forward computes the matrix entries in cache-sized
-chunks into one preallocated output, and the backward evaluates the closed-form vector-Jacobian
-product (derived below) in the same chunked way.  The backward is written with differentiable
-torch operations and runs unchunked when ``create_graph=True``, so double backward works.
+many small kernels backwards.  Here the forward writes the matrix entries straight into one
+preallocated output, and the backward evaluates the closed-form vector-Jacobian product
+(derived below), both in chunks of ``_CPU_CHUNK < 32768`` rows on CPU (one chunk on
+accelerators, where kernel launches dominate).  That size keeps the working set in cache and
+keeps each elementwise kernel below ATen's parallel grain size, so a chunk never waits on a
+thread pool (on a loaded machine every parallel region can cost a scheduler time slice).  The
+few transcendental functions (``sqrt``, ``sin``, ``cos`` of the half angle) run once over the
+whole batch, multi-threaded.
 
 Derivation (``K = hat(w)``, ``t2 = |w|^2``, ``R = I + A K + B K^2``, ``K^2 = w w^T - t2 I``):
 for an upstream gradient ``G = dL/dR``,
-``dL/dw = 2 dA (w . g) w + A g + 2 dB (w^T G w - t2 tr G) w + B ((G + G^T) w - 2 tr G w)``
-with ``g = (G21 - G12, G02 - G20, G10 - G01)`` (so ``<G, hat(v)> = v . g``).
+``dL/dw = 2 dA (w . v) w + A v + 2 dB (w^T G w - t2 tr G) w + B ((G + G^T) w - 2 tr G w)``
+with ``v = (G21 - G12, G02 - G20, G10 - G01)`` (so ``<G, hat(u)> = u . v``).
 For SE(3), ``t = rho + B (w x rho) + C w x (w x rho)`` and ``h = dL/dt``:
 ``dL/drho = h - B (w x h) + C w x (w x h)`` and
 ``dL/dw += B (rho x h) + 2 dB (h . (w x rho)) w
 + C (h (w . rho) + rho (w . h) - 2 (rho . h) w) + 2 dC (h . (w x (w x rho))) w``.
+
+Coefficients (notation of :mod:`._coefficients`) use the short per-dtype series threshold and
+plain closed forms: the closed forms of ``C, dA, dB, dC`` lose digits to cancellation just
+above the threshold, but each multiplies a power of ``|w|`` that restores full absolute
+accuracy of the outputs (e.g. ``dB``'s error ``eps / t2`` multiplies a term of size ``t2^{3/2}``).
+The backward is replayed with differentiable, safe-``where`` operations when
+``create_graph=True``, so double backward works.
 """
 
 from __future__ import annotations
 
 import torch
 
-from ._coefficients import coefficients
+from .._numerics import series_threshold
+from ._coefficients import _SERIES, coefficients
 
 __all__ = ["so3_exp_fused", "se3_exp_fused", "functorch_active"]
 
-_CHUNK = 1 << 15
+_CPU_CHUNK = 30_000  # rows: elementwise kernels below ATen's GRAIN_SIZE (32768) run serially
+
+
+def _chunk(x: torch.Tensor) -> int:
+    """Chunk length: cache-sized on CPU; one chunk on accelerators (kernel launches dominate)."""
+    return _CPU_CHUNK if x.device.type == "cpu" else max(1, x.shape[0])
 
 
 def functorch_active() -> bool:
     """True inside ``torch.func`` transforms (vmap, grad, jacrev...): use composable code there."""
     probe = getattr(torch._C, "_are_functorch_transforms_active", None)
-    if probe is None:  # older torch: assume active, which selects the always-correct path
+    if probe is None:  # unknown torch: assume active, which selects the always-correct path
         return True
     return bool(probe())
 
+
+# ------------------------------------------------------------------------------------------
+# shared formulas (work on plain tensors; used by the fast and the differentiable paths)
 
 def _rot_entries(x, y, z, A, B):
     """The nine entries of ``R = cos(t) I + A K + B w w^T`` in row-major order."""
@@ -48,22 +68,17 @@ def _rot_entries(x, y, z, A, B):
     )
 
 
-def _so3_values(w: torch.Tensor, out: torch.Tensor) -> None:
-    """``w (c, 3) -> out (c, 9)`` rotation entries."""
-    x, y, z = w.unbind(-1)
-    A, B = coefficients("A B", x * x + y * y + z * z)
-    torch.stack(_rot_entries(x, y, z, A, B), dim=-1, out=out)
+def _cross(ax, ay, az, bx, by, bz):
+    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-def _so3_vjp_parts(x, y, z, t2, G):
-    """Shared pieces of the SO(3) VJP: returns ``(gx, gy, gz)`` for upstream ``G (c, 9)``."""
-    g00, g01, g02, g10, g11, g12, g20, g21, g22 = G.unbind(-1)
-    A, B, dA, dB = coefficients("A B dA dB", t2)
+def _so3_vjp_terms(x, y, z, t2, G9, A, B, dA, dB):
+    """``dL/dw`` components for the upstream rotation gradient ``G9`` (9 row-major entries)."""
+    g00, g01, g02, g10, g11, g12, g20, g21, g22 = G9
     vx, vy, vz = g21 - g12, g02 - g20, g10 - g01
     s01, s02, s12 = g01 + g10, g02 + g20, g12 + g21
     tr = g00 + g11 + g22
-    # (G + G^T) w
-    sx = 2 * g00 * x + s01 * y + s02 * z
+    sx = 2 * g00 * x + s01 * y + s02 * z  # (G + G^T) w
     sy = s01 * x + 2 * g11 * y + s12 * z
     sz = s02 * x + s12 * y + 2 * g22 * z
     wGw = 0.5 * (x * sx + y * sy + z * sz)
@@ -72,46 +87,16 @@ def _so3_vjp_parts(x, y, z, t2, G):
     return k * x + A * vx + B * sx, k * y + A * vy + B * sy, k * z + A * vz + B * sz
 
 
-def _so3_vjp(w: torch.Tensor, G: torch.Tensor) -> torch.Tensor:
-    x, y, z = w.unbind(-1)
-    gx, gy, gz = _so3_vjp_parts(x, y, z, x * x + y * y + z * z, G)
-    return torch.stack((gx, gy, gz), dim=-1)
-
-
-def _cross(ax, ay, az, bx, by, bz):
-    return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-
-
-def _se3_values(xi: torch.Tensor, out: torch.Tensor) -> None:
-    """``xi (c, 6) -> out (c, 16)`` transform entries (row-major 4x4)."""
-    px, py, pz, x, y, z = xi.unbind(-1)
-    A, B, C = coefficients("A B C", x * x + y * y + z * z)
-    r = _rot_entries(x, y, z, A, B)
-    ux, uy, uz = _cross(x, y, z, px, py, pz)  # w x rho
-    vx, vy, vz = _cross(x, y, z, ux, uy, uz)  # w x (w x rho)
-    tx, ty, tz = px + B * ux + C * vx, py + B * uy + C * vy, pz + B * uz + C * vz
-    zero = torch.zeros_like(x)
-    one = torch.ones_like(x)
-    torch.stack(
-        (r[0], r[1], r[2], tx, r[3], r[4], r[5], ty, r[6], r[7], r[8], tz, zero, zero, zero, one),
-        dim=-1,
-        out=out,
-    )
-
-
-def _se3_vjp(xi: torch.Tensor, G: torch.Tensor) -> torch.Tensor:
-    px, py, pz, x, y, z = xi.unbind(-1)
-    t2 = x * x + y * y + z * z
-    G = G.unflatten(-1, (4, 4))
-    GR = G[..., :3, :3].flatten(-2)
-    hx, hy, hz = G[..., :3, 3].unbind(-1)
-    gx, gy, gz = _so3_vjp_parts(x, y, z, t2, GR)
-    B, C, dB, dC = coefficients("B C dB dC", t2)
-    # d/drho = V^T h = h - B (w x h) + C w x (w x h)
-    ax, ay, az = _cross(x, y, z, hx, hy, hz)
-    bx, by, bz = _cross(x, y, z, ax, ay, az)
+def _se3_vjp_terms(p, w, t2, G16, A, B, C, dA, dB, dC):
+    """``(dL/drho, dL/dw)`` components for the upstream gradient ``G16`` (row-major 4x4)."""
+    px, py, pz = p
+    x, y, z = w
+    G9 = (G16[0], G16[1], G16[2], G16[4], G16[5], G16[6], G16[8], G16[9], G16[10])
+    hx, hy, hz = G16[3], G16[7], G16[11]
+    gx, gy, gz = _so3_vjp_terms(x, y, z, t2, G9, A, B, dA, dB)
+    ax, ay, az = _cross(x, y, z, hx, hy, hz)  # w x h
+    bx, by, bz = _cross(x, y, z, ax, ay, az)  # w x (w x h)
     drho = (hx - B * ax + C * bx, hy - B * ay + C * by, hz - B * az + C * bz)
-    # d/dw of h . t
     ux, uy, uz = _cross(x, y, z, px, py, pz)  # w x rho
     vx, vy, vz = _cross(x, y, z, ux, uy, uz)  # w x (w x rho)
     qx, qy, qz = _cross(px, py, pz, hx, hy, hz)  # rho x h
@@ -126,64 +111,162 @@ def _se3_vjp(xi: torch.Tensor, G: torch.Tensor) -> torch.Tensor:
         gy + B * qy + C * (hy * w_rho + py * w_h) + k * y,
         gz + B * qz + C * (hz * w_rho + pz * w_h) + k * z,
     )
-    return torch.stack((*drho, *dw), dim=-1)
+    return drho, dw
 
 
-def _chunked(fn, x: torch.Tensor, width: int) -> torch.Tensor:
-    out = x.new_empty(x.shape[0], width)
-    for i in range(0, x.shape[0], _CHUNK):
-        fn(x[i:i + _CHUNK], out[i:i + _CHUNK])
-    return out
+# ------------------------------------------------------------------------------------------
+# fast path helpers: values only (no autograd), chunked
+
+def _horner4(x: torch.Tensor, name: str) -> torch.Tensor:
+    c0, c1, c2, c3 = _SERIES[name][:4]
+    return ((c3 * x + c2) * x + c1) * x + c0
 
 
-def _chunked_vjp(fn, x: torch.Tensor, G: torch.Tensor) -> torch.Tensor:
-    if torch.is_grad_enabled():  # create_graph=True: differentiable, unchunked
-        return fn(x, G)
-    out = torch.empty_like(x)
-    for i in range(0, x.shape[0], _CHUNK):
-        out[i:i + _CHUNK] = fn(x[i:i + _CHUNK], G[i:i + _CHUNK])
+def _half_angle_trig(w: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """``t2 = |w|^2`` and ``th = t / 2``, ``sin(th)``, ``cos(th)`` on the safe input (full)."""
+    thr = series_threshold(w.dtype)
+    M = w.shape[0]
+    t2 = w.new_empty(M)
+    q = w.new_empty(M)
+    n = _chunk(w)
+    for i in range(0, M, n):
+        x, y, z = w[i:i + n].unbind(-1)
+        tt = torch.mul(x, x, out=t2[i:i + n])
+        tt.addcmul_(y, y).addcmul_(z, z)
+        torch.mul(tt, 0.25, out=q[i:i + n]).masked_fill_(tt < thr, 0.25)
+    th = q.sqrt_()
+    return t2, th, torch.sin(th), torch.cos(th)
+
+
+def _coeffs_fast(t2, th, sh, ch, names: str) -> dict[str, torch.Tensor]:
+    """Coefficient values for one chunk from the precomputed half-angle trigonometry."""
+    small = t2 < series_threshold(t2.dtype)
+    t2s = torch.where(small, 1.0, t2)
+    A = sh * ch / th  # sin t / t with sin t = 2 sin(t/2) cos(t/2), t = 2 th
+    B = 2 * sh * sh / t2s
+    out = {}
+    closed = {"A": A, "B": B}
+    if any(n in names for n in ("C", "dA", "dC")):
+        closed["C"] = (th - sh * ch) / (t2s * th)
+    for n in names.split():
+        if n == "dA":
+            val = 0.5 * (closed["C"] - B)
+        elif n == "dB":
+            val = (A - 2 * B) / (2 * t2s)
+        elif n == "dC":
+            val = (B - 3 * closed["C"]) / (2 * t2s)
+        else:
+            val = closed[n]
+        out[n] = torch.where(small, _horner4(t2, n), val)
     return out
 
 
 class _SO3Exp(torch.autograd.Function):
     @staticmethod
-    def forward(w: torch.Tensor) -> torch.Tensor:  # (M, 3) -> (M, 9)
-        return _chunked(_so3_values, w, 9)
+    def forward(w: torch.Tensor):  # (M, 3) -> (M, 9)
+        t2, th, sh, ch = _half_angle_trig(w)
+        out = w.new_empty(w.shape[0], 9)
+        n = _chunk(w)
+        for i in range(0, w.shape[0], n):
+            sl = slice(i, i + n)
+            x, y, z = w[sl].unbind(-1)
+            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B")
+            for k, e in enumerate(_rot_entries(x, y, z, c["A"], c["B"])):
+                out[sl, k] = e
+        return out, t2, th, sh, ch
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        ctx.save_for_backward(inputs[0])
+        _, t2, th, sh, ch = output
+        ctx.save_for_backward(inputs[0], t2, th, sh, ch)
+        ctx.mark_non_differentiable(t2, th, sh, ch)
 
     @staticmethod
-    def backward(ctx, grad):
-        (w,) = ctx.saved_tensors
-        return _chunked_vjp(_so3_vjp, w, grad.contiguous())
+    def backward(ctx, grad, *_):
+        w, t2, th, sh, ch = ctx.saved_tensors
+        grad = grad.contiguous()
+        if torch.is_grad_enabled():  # create_graph=True: differentiable, safe-where version
+            x, y, z = w.unbind(-1)
+            tt = x * x + y * y + z * z
+            A, B, dA, dB = coefficients("A B dA dB", tt)
+            return torch.stack(_so3_vjp_terms(x, y, z, tt, grad.unbind(-1), A, B, dA, dB), -1)
+        out = torch.empty_like(w)
+        n = _chunk(w)
+        for i in range(0, w.shape[0], n):
+            sl = slice(i, i + n)
+            x, y, z = w[sl].unbind(-1)
+            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B dA dB")
+            terms = _so3_vjp_terms(
+                x, y, z, t2[sl], grad[sl].unbind(-1), c["A"], c["B"], c["dA"], c["dB"]
+            )
+            for k, e in enumerate(terms):
+                out[sl, k] = e
+        return out
 
 
 class _SE3Exp(torch.autograd.Function):
     @staticmethod
-    def forward(xi: torch.Tensor) -> torch.Tensor:  # (M, 6) -> (M, 16)
-        return _chunked(_se3_values, xi, 16)
+    def forward(xi: torch.Tensor):  # (M, 6) -> (M, 16)
+        w = xi[:, 3:]
+        t2, th, sh, ch = _half_angle_trig(w)
+        out = xi.new_empty(xi.shape[0], 16)
+        out[:, 12:15] = 0
+        out[:, 15] = 1
+        n = _chunk(xi)
+        for i in range(0, xi.shape[0], n):
+            sl = slice(i, i + n)
+            px, py, pz, x, y, z = xi[sl].unbind(-1)
+            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B C")
+            B, C = c["B"], c["C"]
+            r = _rot_entries(x, y, z, c["A"], B)
+            ux, uy, uz = _cross(x, y, z, px, py, pz)  # w x rho
+            vx, vy, vz = _cross(x, y, z, ux, uy, uz)  # w x (w x rho)
+            cols = (r[0], r[1], r[2], px + B * ux + C * vx, r[3], r[4], r[5], py + B * uy + C * vy,
+                    r[6], r[7], r[8], pz + B * uz + C * vz)
+            for k, e in enumerate(cols):
+                out[sl, k] = e
+        return out, t2, th, sh, ch
 
     @staticmethod
     def setup_context(ctx, inputs, output):
-        ctx.save_for_backward(inputs[0])
+        _, t2, th, sh, ch = output
+        ctx.save_for_backward(inputs[0], t2, th, sh, ch)
+        ctx.mark_non_differentiable(t2, th, sh, ch)
 
     @staticmethod
-    def backward(ctx, grad):
-        (xi,) = ctx.saved_tensors
-        return _chunked_vjp(_se3_vjp, xi, grad.contiguous())
+    def backward(ctx, grad, *_):
+        xi, t2, th, sh, ch = ctx.saved_tensors
+        grad = grad.contiguous()
+        if torch.is_grad_enabled():  # create_graph=True: differentiable, safe-where version
+            px, py, pz, x, y, z = xi.unbind(-1)
+            tt = x * x + y * y + z * z
+            co = coefficients("A B C dA dB dC", tt)
+            drho, dw = _se3_vjp_terms((px, py, pz), (x, y, z), tt, grad.unbind(-1), *co)
+            return torch.stack((*drho, *dw), -1)
+        out = torch.empty_like(xi)
+        n = _chunk(xi)
+        for i in range(0, xi.shape[0], n):
+            sl = slice(i, i + n)
+            px, py, pz, x, y, z = xi[sl].unbind(-1)
+            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B C dA dB dC")
+            drho, dw = _se3_vjp_terms(
+                (px, py, pz), (x, y, z), t2[sl], grad[sl].unbind(-1),
+                c["A"], c["B"], c["C"], c["dA"], c["dB"], c["dC"],
+            )
+            for k, e in enumerate((*drho, *dw)):
+                out[sl, k] = e
+        return out
 
 
 def so3_exp_fused(omega: torch.Tensor) -> torch.Tensor:
     """``(..., 3) -> (..., 3, 3)`` Rodrigues with the fused kernels (validated by the caller)."""
     batch = omega.shape[:-1]
     flat = omega.reshape(-1, 3).contiguous()
-    return _SO3Exp.apply(flat).reshape(*batch, 3, 3)
+    return _SO3Exp.apply(flat)[0].reshape(*batch, 3, 3)
 
 
 def se3_exp_fused(xi: torch.Tensor) -> torch.Tensor:
     """``(..., 6) -> (..., 4, 4)`` SE(3) exponential with the fused kernels."""
     batch = xi.shape[:-1]
     flat = xi.reshape(-1, 6).contiguous()
-    return _SE3Exp.apply(flat).reshape(*batch, 4, 4)
+    return _SE3Exp.apply(flat)[0].reshape(*batch, 4, 4)
