@@ -52,6 +52,18 @@ from .homography import (
     homography_transfer_error,
     warp_image,
 )
+from .lines import (
+    adjugate,
+    pixel_rays_plucker,
+    plucker_closest_points,
+    plucker_from_point_direction,
+    plucker_intersection,
+    plucker_join,
+    plucker_matrix,
+    plucker_point_nearest_origin,
+    project_line,
+    project_quadric,
+)
 from .pnp import PnPResult, epnp, reprojection_errors, solve_pnp
 from .primitives import chessboard_points, cube_edges, mkcube, mkgrid
 from .triangulation import TriangulationResult, projection_matrices, triangulate
@@ -61,8 +73,25 @@ from .undistort import (
     undistort_image,
     undistort_maps,
 )
+from .visjac import flowfield, visjac_e, visjac_l, visjac_p, visjac_p_normalised, visjac_p_polar
 
 __all__ = [
+    "adjugate",
+    "pixel_rays_plucker",
+    "plucker_closest_points",
+    "plucker_from_point_direction",
+    "plucker_intersection",
+    "plucker_join",
+    "plucker_matrix",
+    "plucker_point_nearest_origin",
+    "project_line",
+    "project_quadric",
+    "flowfield",
+    "visjac_e",
+    "visjac_l",
+    "visjac_p",
+    "visjac_p_normalised",
+    "visjac_p_polar",
     "PnPResult",
     "epnp",
     "reprojection_errors",
