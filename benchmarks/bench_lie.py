@@ -77,8 +77,19 @@ def run(
     ``seconds`` (best of ``repeats``), ``ratio`` (peer time / torchcam3d time, > 1 means
     torchcam3d is faster) and ``max_abs_diff`` (largest deviation from torchcam3d's matrices).
     """
+    previous_threads = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(threads)
+    try:
+        results = _run(n, repeats, dtype)
+    finally:
+        torch.set_num_threads(previous_threads)
+    if verbose:
+        _print(results, n, dtype, threads or previous_threads)
+    return results
+
+
+def _run(n: int, repeats: int, dtype: torch.dtype) -> list[dict]:
     g = torch.Generator().manual_seed(0)
     inputs = {
         "so3_exp": torch.randn(n, 3, generator=g, dtype=dtype),
@@ -106,14 +117,12 @@ def run(
                 "ratio": sec / base if mode != "reference" else base / sec,
                 "max_abs_diff": diffs.get(name, 0.0),
             })
-    if verbose:
-        _print(results, n, dtype)
     return results
 
 
-def _print(results: list[dict], n: int, dtype: torch.dtype) -> None:
+def _print(results: list[dict], n: int, dtype: torch.dtype, threads: int) -> None:
     print(f"bench_lie: n={n:,}, dtype={dtype}, torch {torch.__version__}, "
-          f"threads={torch.get_num_threads()} (best of repeats; ratio = peer / torchcam3d)")
+          f"threads={threads} (best of repeats; ratio = peer / torchcam3d)")
     for op in ("so3_exp", "se3_exp"):
         print(f"\n{op}")
         print(f"  {'implementation':<38} {'mode':<17} {'ms':>9} {'ratio':>8} {'max|diff|':>10}")
