@@ -1,0 +1,18 @@
+# Fast default 3D refinement (the README demo): lego at 100x100, 90 training views,
+# BARF's se(3) perturbation (std 0.15), multi-resolution feature grids with coarse-to-fine
+# over levels [0.1, 0.5], empty-space skipping, white background.
+data: lego_100
+noise: se3
+noise_std: 0.15
+field: grid
+coarse_to_fine: [0.1, 0.5]
+grid_resolutions: [16, 32, 64]
+grid_features: 4
+iterations: 3000
+rays_per_batch: 512
+num_samples: 48
+near: 2.5
+far: 5.5
+lr_grid: [0.02, 0.002]
+lr_scene: [0.005, 0.0005]
+lr_pose: [0.003, 0.00001]

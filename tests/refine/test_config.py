@@ -1,0 +1,60 @@
+import pytest
+
+from torchcam3d.refine.config import ConfigError, load_config
+from torchcam3d.refine.multiview import RefineConfig
+from torchcam3d.refine.planar import PlanarConfig
+
+
+def test_yaml_and_overrides_set_fields(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("iterations: 10\ngrid_resolutions: [4, 8]\ncoarse_to_fine: null\n")
+    cfg = load_config(RefineConfig, path, ["seed=3", "lr_pose=[0.01, 0.001]"])
+    assert cfg.iterations == 10 and cfg.grid_resolutions == (4, 8)
+    assert cfg.coarse_to_fine is None and cfg.seed == 3 and cfg.lr_pose == (0.01, 0.001)
+
+
+def test_unknown_key_is_an_error_naming_it(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("iterashuns: 10\n")
+    with pytest.raises(ConfigError, match="unknown config key 'iterashuns'"):
+        load_config(RefineConfig, path)
+    with pytest.raises(ConfigError, match="unknown config key 'bogus'"):
+        load_config(PlanarConfig, None, ["bogus=1"])
+
+
+@pytest.mark.parametrize("override, match", [
+    ("iterations=1.5", "'iterations': expected int"),
+    ("iterations=true", "'iterations': expected int"),
+    ("learn_poses=1", "'learn_poses': expected bool"),
+    ("lr_pose=[0.1]", "'lr_pose': expected 2 values"),
+    ("field=hash", "'field': expected one of"),
+    ("data=3", "'data': expected str"),
+])
+def test_wrong_types_are_errors_naming_the_key(override, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(RefineConfig, None, [override])
+
+
+def test_malformed_override_and_non_mapping_file(tmp_path):
+    with pytest.raises(ConfigError, match="key=value"):
+        load_config(RefineConfig, None, ["iterations"])
+    path = tmp_path / "c.yaml"
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config(RefineConfig, path)
+
+
+def test_configs_are_frozen():
+    cfg = load_config(PlanarConfig)
+    with pytest.raises(AttributeError):
+        cfg.seed = 2
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "configs"
+    for name, cls in [("barf_planar", PlanarConfig), ("barf_planar_paper", PlanarConfig),
+                      ("barf_lego", RefineConfig), ("barf_lego_full", RefineConfig),
+                      ("barf_lego_paper", RefineConfig)]:
+        load_config(cls, root / f"{name}.yaml")

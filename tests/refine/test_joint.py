@@ -1,0 +1,119 @@
+import json
+import math
+
+import pytest
+import torch
+from torch import nn
+
+from torchcam3d.refine.config import load_config
+from torchcam3d.refine.joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection
+from torchcam3d.refine.metrics import pose_errors
+from torchcam3d.refine.multiview import RefineConfig, run_refinement
+from torchcam3d.refine.perturb import perturb_rotation_translation, perturb_se3
+
+
+class BlobField(nn.Module):
+    """A known, smooth, colourful blob; ``offset`` is a learnable colour residual (starts exact)."""
+
+    def __init__(self):
+        super().__init__()
+        self.offset = nn.Parameter(torch.zeros(3))
+
+    def set_progress(self, progress):
+        pass
+
+    def forward(self, points, directions):
+        r2 = points.square().sum(-1)
+        density = 8 * torch.exp(-r2 / 0.5)
+        rgb = torch.sigmoid(torch.stack((4 * points[..., 0], 4 * points[..., 1],
+                                         4 * points[..., 2]), -1) + self.offset)
+        return rgb, density
+
+
+def _look_at_origin(n, radius=3.0):
+    cams = []
+    for i in range(n):
+        a = 2 * math.pi * i / n
+        c = torch.tensor([radius * math.cos(a), radius * math.sin(a), 1.0 + 0.3 * (i % 3)])
+        z = -c / c.norm()
+        x = torch.linalg.cross(z, torch.tensor([0.0, 0.0, 1.0]))
+        x = x / x.norm()
+        y = torch.linalg.cross(z, x)
+        R = torch.stack((x, y, z))
+        T = torch.eye(4)
+        T[:3, :3], T[:3, 3] = R, -R @ c
+        cams.append(T)
+    return torch.stack(cams)
+
+
+def _optimizer(cams, images, iterations, generator):
+    cfg = OptimConfig(iterations=iterations, rays_per_batch=128, num_samples=16,
+                      importance_samples=0, near=1.5, far=4.5, background=1.0,
+                      lr_scene=(1e-3, 1e-4), lr_grid=(1e-2, 1e-3), lr_pose=(2e-2, 1e-3))
+    poses = PoseCorrection(cams, 15.0)
+    return JointOptimizer(BlobField(), poses, images, cfg, generator)
+
+
+def _render_truth(cams, size=12):
+    opt = _optimizer(cams, torch.zeros(len(cams), 3, size, size), 1, torch.Generator())
+    rows, cols = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+    pix = torch.stack((cols, rows), -1).reshape(-1, 2).float() + 0.5
+    with torch.no_grad():
+        imgs = [opt.render(c.expand(pix.shape[0], 4, 4), pix, stratified=False).color
+                for c in cams]
+    return torch.stack(imgs).reshape(len(cams), size, size, 3).permute(0, 3, 1, 2)
+
+
+def test_tiny_joint_refinement_reduces_pose_error():
+    true = _look_at_origin(8)
+    images = _render_truth(true)
+    init = perturb_rotation_translation(true, 2.0, 0.03, torch.Generator().manual_seed(1))
+    opt = _optimizer(init, images, 100, torch.Generator().manual_seed(0))
+    before = pose_errors(init, true)["rotation_deg"].mean()
+    for _ in range(100):
+        opt.step()
+    after = pose_errors(opt.poses.cam_from_world().detach(), true)["rotation_deg"].mean()
+    assert after < 0.5 * before
+
+
+def test_nan_loss_stops_with_a_clear_message():
+    true = _look_at_origin(4)
+    opt = _optimizer(true, torch.full((4, 3, 8, 8), float("nan")), 5, torch.Generator())
+    with pytest.raises(NonFiniteLossError, match="loss is nan at iteration 0"):
+        opt.step()
+
+
+def test_se3_perturbation_matches_barf_scale():
+    cams = torch.eye(4).expand(2000, 4, 4)
+    noisy = perturb_se3(cams, 0.15, torch.Generator().manual_seed(0))
+    rot = pose_errors(noisy, cams, align=False)["rotation_deg"]
+    # |omega| ~ 0.15 * chi(3): mean 0.15 * 1.596 rad = 13.7 degrees.
+    assert float(rot.mean()) == pytest.approx(13.7, abs=0.5)
+    again = perturb_se3(cams, 0.15, torch.Generator().manual_seed(0))
+    assert torch.equal(noisy, again)
+
+
+def _tiny(tmp_path, name, **kw):
+    cfg = load_config(RefineConfig, None, [
+        "grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
+        "iterations=6", "holdout_every=0", "log_every=2", "checkpoint_every=100",
+        "occupancy_warmup=2", "occupancy_every=2", "threads=1"])
+    return run_refinement(cfg, tmp_path / name, progress=False, **kw)
+
+
+def test_resume_matches_an_uninterrupted_run(tmp_path):
+    full = _tiny(tmp_path, "full")
+    part = _tiny(tmp_path, "resumed", stop_after=3)
+    assert part["iterations_done"] == 3
+    resumed = _tiny(tmp_path, "resumed", resume=True)
+    assert resumed["iterations_done"] == 6
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["optimizer"]
+    b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["optimizer"]
+    for key, value in a["field"].items():
+        torch.testing.assert_close(b["field"][key], value, rtol=0, atol=0)
+    torch.testing.assert_close(b["poses"]["delta"], a["poses"]["delta"], rtol=0, atol=0)
+    assert resumed["rotation_error_deg"] == full["rotation_error_deg"]
+    metrics = json.loads((tmp_path / "resumed" / "metrics.json").read_text())
+    by_iteration = {h["iteration"]: h for h in metrics["history"]}
+    for h in full["history"]:  # the resumed history also holds the stop point (iteration 3)
+        assert by_iteration[h["iteration"]] == h

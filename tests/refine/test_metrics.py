@@ -1,0 +1,95 @@
+import math
+
+import pytest
+import torch
+
+from torchcam3d import ShapeError
+from torchcam3d.lie import se3_exp, so3_exp
+from torchcam3d.refine.metrics import (
+    align_cameras,
+    pose_errors,
+    psnr,
+    rotation_error_deg,
+    ssim,
+    umeyama_sim3,
+)
+
+
+def _random_cameras(n, generator, dtype=torch.float64):
+    xi = torch.randn(n, 6, dtype=dtype, generator=generator)
+    return se3_exp(xi)
+
+
+def test_umeyama_recovers_known_sim3_exactly(generator):
+    src = torch.randn(20, 3, dtype=torch.float64, generator=generator)
+    R = so3_exp(torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64))
+    s, t = 2.7, torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+    sim = umeyama_sim3(src, s * src @ R.t() + t)
+    torch.testing.assert_close(sim.R, R, atol=1e-12, rtol=0)
+    torch.testing.assert_close(sim.scale, torch.tensor(s, dtype=torch.float64))
+    torch.testing.assert_close(sim.t, t)
+
+
+def test_umeyama_never_returns_a_reflection(generator):
+    src = torch.randn(10, 3, dtype=torch.float64, generator=generator)
+    dst = src * torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64)  # a mirror image
+    sim = umeyama_sim3(src, dst)
+    assert torch.linalg.det(sim.R) == pytest.approx(1.0)
+
+
+def test_umeyama_rejects_degenerate_points():
+    with pytest.raises(ValueError, match="at least 3"):
+        umeyama_sim3(torch.zeros(2, 3), torch.zeros(2, 3))
+    line = torch.linspace(0, 1, 5)[:, None] * torch.tensor([[1.0, 2.0, 3.0]])
+    with pytest.raises(ValueError, match="collinear"):
+        umeyama_sim3(line, line)
+    with pytest.raises(ShapeError, match="points_dst"):
+        umeyama_sim3(torch.zeros(4, 3), torch.zeros(5, 3))
+
+
+def test_pose_errors_are_zero_for_identical_cameras(generator):
+    cams = _random_cameras(8, generator)
+    errs = pose_errors(cams, cams)
+    assert errs["rotation_deg"].abs().max() < 1e-5
+    assert errs["translation"].abs().max() < 1e-10
+
+
+def test_alignment_removes_a_global_similarity(generator):
+    cams = _random_cameras(8, generator)
+    # The same cameras seen in a world frame moved by a similarity x' = s R x + t.
+    s, R = 0.5, so3_exp(torch.tensor([0.1, 0.7, -0.4], dtype=torch.float64))
+    t = torch.tensor([3.0, 0.0, -1.0], dtype=torch.float64)
+    world_from_new = torch.eye(4, dtype=torch.float64)
+    world_from_new[:3, :3] = R.t() / s
+    world_from_new[:3, 3] = -R.t() @ t / s
+    moved = cams @ world_from_new  # maps new-frame points to camera (up to scale)
+    moved[:, :3, :3] = moved[:, :3, :3] * s
+    moved[:, :3, 3] = moved[:, :3, 3] * s
+    errs = pose_errors(moved, cams)
+    assert errs["rotation_deg"].max() < 1e-5 and errs["translation"].max() < 1e-9
+    unaligned = pose_errors(moved, cams, align=False)
+    assert unaligned["rotation_deg"].min() > 1.0
+
+
+def test_rotation_error_known_angle(dtype):
+    R = so3_exp(torch.tensor([0.0, 0.0, math.radians(30.0)], dtype=dtype))
+    err = rotation_error_deg(R, torch.eye(3, dtype=dtype))
+    assert float(err) == pytest.approx(30.0, abs=1e-4)
+    near_pi = so3_exp(torch.tensor([0.0, math.pi - 1e-6, 0.0], dtype=torch.float64))
+    assert float(rotation_error_deg(near_pi, torch.eye(3, dtype=torch.float64))) == \
+        pytest.approx(180.0, abs=1e-3)
+
+
+def test_align_cameras_returns_the_similarity(generator):
+    cams = _random_cameras(6, generator)
+    aligned, sim = align_cameras(cams, cams)
+    torch.testing.assert_close(aligned, cams)
+    assert float(sim.scale) == pytest.approx(1.0)
+
+
+def test_psnr_and_ssim():
+    a = torch.full((1, 3, 16, 16), 0.5)
+    assert float(psnr(a, a + 0.1)) == pytest.approx(20.0, abs=1e-4)
+    assert float(ssim(a, a)) == pytest.approx(1.0, abs=1e-5)
+    with pytest.raises(ShapeError, match="same shape"):
+        psnr(a, a[0])

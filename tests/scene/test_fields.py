@@ -1,0 +1,78 @@
+import pytest
+import torch
+
+from torchcam3d import ShapeError
+from torchcam3d.scene.fields import (
+    FeatureGrid,
+    GridField,
+    ImageGridField,
+    ImageMLP,
+    NeuralField,
+)
+
+
+def test_feature_grid_reproduces_linear_functions(dtype):
+    # Trilinear interpolation is exact for affine functions of the coordinates.
+    grid = FeatureGrid(3, [5], features=1, bounds=(-1.0, 1.0), coarse_to_fine=None).to(dtype)
+    r = torch.linspace(-1, 1, 5, dtype=dtype)
+    Z, Y, X = torch.meshgrid(r, r, r, indexing="ij")  # grid_sample: depth=z, height=y, width=x
+    with torch.no_grad():
+        grid.grids[0].copy_((2 * X + 3 * Y - Z + 0.5)[None, None])
+    x = torch.rand(50, 3, dtype=dtype) * 2 - 1
+    expected = 2 * x[:, 0] + 3 * x[:, 1] - x[:, 2] + 0.5
+    torch.testing.assert_close(grid(x)[:, 0], expected)
+
+
+def test_feature_grid_levels_follow_c2f_schedule():
+    grid = FeatureGrid(2, [4, 8, 16], features=2, bounds=(-1.0, 1.0), coarse_to_fine=(0.0, 0.4))
+    grid.set_progress(0.0)
+    torch.testing.assert_close(grid.level_weights(), torch.tensor([1.0, 0.0, 0.0]))
+    x = torch.rand(10, 2, requires_grad=True)
+    feats = grid(x)
+    assert torch.all(feats[:, 2:] == 0)
+    feats.sum().backward()
+    assert grid.grids[1].grad is None or torch.all(grid.grids[1].grad == 0)
+    grid.set_progress(1.0)
+    torch.testing.assert_close(grid.level_weights(), torch.ones(3))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(dim=4, resolutions=[4]), "dim"),
+    (dict(dim=3, resolutions=[]), "resolutions"),
+    (dict(dim=3, resolutions=[4], bounds=(1.0, -1.0)), "bounds"),
+])
+def test_feature_grid_rejects_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FeatureGrid(**kwargs)
+
+
+def test_feature_grid_rejects_wrong_input():
+    with pytest.raises(ShapeError, match="x must have shape"):
+        FeatureGrid(3, [4])(torch.zeros(3, 2))
+
+
+def test_neural_field_barf_architecture():
+    field = NeuralField()
+    assert len(field.layers) == 8
+    assert field.layers[0].in_features == 63 and field.layers[4].in_features == 256 + 63
+    assert field.layers[-1].out_features == 257
+    assert field.rgb_head[0].in_features == 256 + 27
+    rgb, density = field(torch.randn(4, 3), torch.nn.functional.normalize(torch.randn(4, 3)))
+    assert rgb.shape == (4, 3) and density.shape == (4,) and torch.all(density >= 0)
+
+
+def test_image_fields_shapes():
+    assert ImageMLP().mlp[0].in_features == 34
+    assert ImageGridField(resolutions=[4, 8])(torch.zeros(2, 7, 2)).shape == (2, 7, 3)
+
+
+def test_grid_field_skips_empty_space_and_outside_points():
+    field = GridField(resolutions=[4, 8], features=2, hidden=8, bounds=(-1.0, 1.0),
+                      occupancy_resolution=4, occupancy_threshold=1e9)
+    assert field.update_occupancy() == 0.0
+    pts = torch.randn(20, 3)
+    rgb, density = field(pts, torch.zeros_like(pts))
+    assert torch.all(density == 0)
+    field.occupancy.fill_(True)
+    _, density = field(torch.tensor([[0.0, 0, 0], [5.0, 0, 0]]), torch.zeros(2, 3))
+    assert density[0] > 0 and density[1] == 0

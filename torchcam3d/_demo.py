@@ -1,0 +1,33 @@
+"""``torchcam3d demo``: the README quick start.
+
+Runs the default 3D BARF refinement (the fields of :class:`~torchcam3d.refine.multiview.
+RefineConfig`, which ``configs/barf_lego.yaml`` restates) on the bundled 100x100 lego views:
+the training cameras are perturbed with BARF's se(3) noise, scene and poses are optimised
+jointly, and the run ends with a table of the aligned pose errors and the held-out PSNR.
+``--baselines`` adds the no-refinement and no-coarse-to-fine baselines on the same draw.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``torchcam3d demo``."""
+    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="YAML overriding the defaults (default: the built-in fast config)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override one config field (repeatable)")
+    parser.add_argument("--baselines", action="store_true",
+                        help="also run the baselines on the same perturbation draw")
+    parser.add_argument("--resume", action="store_true", help="resume from OUT/checkpoint.pt")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo; returns the exit status."""
+    from .refine.cli import run_refine
+
+    return run_refine(args)

@@ -1,0 +1,182 @@
+"""Command-line front ends of the refinement experiments.
+
+``torchcam3d planar --config configs/barf_planar.yaml --out DIR [--set key=value ...]``
+(:func:`add_planar_arguments` / :func:`run_planar`) and
+``torchcam3d refine --config configs/barf_lego.yaml --out DIR [--baselines] [--set ...]``
+(:func:`add_refine_arguments` / :func:`run_refine`). Each run shows tqdm progress, writes
+``DIR/metrics.json`` and PNG figures, and ends with a table of results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
+           "format_table"]
+
+
+def _common(parser: argparse.ArgumentParser, default_out: str) -> None:
+    parser.add_argument("--config", type=Path, default=None, help="YAML file overriding fields")
+    parser.add_argument("--out", type=Path, default=Path(default_out), help="output folder")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override one config field (repeatable)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def format_table(rows: list[tuple[str, dict]], keys: list[str]) -> str:
+    """A plain-text table: one row per (name, metrics), one column per key."""
+    head = ["run"] + keys
+    body = [[name] + [f"{m[k]:.4f}" if isinstance(m.get(k), float) else str(m.get(k, "-"))
+                      for k in keys] for name, m in rows]
+    widths = [max(len(r[i]) for r in [head] + body) for i in range(len(head))]
+    line = "  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))
+    sep = "  ".join("-" * w for w in widths)
+    rest = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in body]
+    return "\n".join([line, sep, *rest])
+
+
+def add_planar_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``torchcam3d planar``."""
+    _common(parser, "runs/planar")
+    parser.add_argument("--baseline", action="store_true",
+                        help="also run the full-positional-encoding baseline on the same draw")
+
+
+def _planar_one(cfg, out: Path, progress: bool) -> dict:
+    from .planar import _crop_grid, run_planar, warp_points
+    from .plots import plot_history, plot_planar
+
+    m = run_planar(cfg, out, progress=progress)
+    image, pred, truth = m.pop("_images")
+    if m["history"]:
+        plot_history(m["history"], ["warp_error", "loss"], out / "warp_error.png", "planar")
+    import torch
+
+    h, w = image.shape[-2:]
+    grid = _crop_grid(h, w, cfg.crop, torch.float64).reshape(cfg.crop, cfg.crop, 2)
+    corners = grid[[0, 0, -1, -1], [0, -1, -1, 0]]
+    scale = max(h, w)
+
+    def to_pix(warps):
+        pts = warp_points(corners.expand(len(warps), -1, -1), torch.tensor(warps).double())
+        return [[((x / w * scale + 1) / 2 * w, (y / h * scale + 1) / 2 * h) for x, y in p]
+                for p in pts.tolist()]
+
+    plot_planar(image, to_pix(m["warps_true"]), to_pix(m["warps_estimated"]), pred, truth,
+                out / "patches.png")
+    return m
+
+
+def run_planar(args: argparse.Namespace) -> int:
+    """Run ``torchcam3d planar``; returns the exit status."""
+    from .config import ConfigError, config_to_dict, load_config
+    from .joint import NonFiniteLossError
+    from .planar import PlanarConfig
+
+    try:
+        cfg = load_config(PlanarConfig, args.config, args.overrides)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+    rows = []
+    try:
+        main = _planar_one(cfg, out, not args.no_progress)
+        rows.append(("barf", main))
+        if getattr(args, "baseline", False):
+            import dataclasses
+
+            base_cfg = dataclasses.replace(cfg, coarse_to_fine=None)
+            base = _planar_one(base_cfg, out / "full_pe", not args.no_progress)
+            rows.append(("full_pe", base))
+            main["baselines"] = {"full_pe": {k: base[k] for k in ("warp_error", "psnr",
+                                                                  "seconds")}}
+            (out / "metrics.json").write_text(json.dumps(main, indent=2))
+    except NonFiniteLossError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(format_table(rows, ["warp_error", "psnr", "initial_warp_error", "seconds"]))
+    print(f"results in {out}")
+    return 0
+
+
+def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``torchcam3d refine``."""
+    _common(parser, "runs/refine")
+    parser.add_argument("--baselines", action="store_true",
+                        help="also run the baselines (no refinement, no coarse-to-fine) on the "
+                             "same perturbation draw")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/checkpoint.pt when it exists")
+
+
+_KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_heldout",
+         "seconds"]
+
+
+def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
+    from .metrics import pose_errors
+    from .plots import plot_cameras, plot_history, plot_views
+
+    m = run_refinement_cached(cfg, out, resume, progress)
+    renders = m.pop("_renders", None)
+    data, opt, true_train, true_test, test_images = m.pop("_context")
+    if m["history"]:
+        plot_history(m["history"], ["rotation_error_deg", "translation_error_x100"],
+                     out / "pose_error.png", "pose error after Sim(3) alignment")
+    before = pose_errors(opt.poses.init_cam_from_world, true_train)["aligned"]
+    after = pose_errors(opt.poses.cam_from_world().detach(), true_train)["aligned"]
+    plot_cameras(true_train, before, after, out / "cameras.png")
+    if renders is not None:
+        plot_views(renders, test_images, out / "views.png")
+    return m
+
+
+def run_refinement_cached(cfg, out, resume, progress):
+    from .multiview import run_refinement
+
+    return run_refinement(cfg, out, resume=resume, progress=progress)
+
+
+def run_refine(args: argparse.Namespace) -> int:
+    """Run ``torchcam3d refine``; returns the exit status."""
+    import dataclasses
+
+    from .config import ConfigError, config_to_dict, load_config
+    from .joint import NonFiniteLossError
+    from .multiview import BASELINES, RefineConfig
+
+    try:
+        cfg = load_config(RefineConfig, args.config, args.overrides)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+    rows = []
+    try:
+        main = _refine_one(cfg, out, args.resume, not args.no_progress)
+        rows.append(("barf", main))
+        if getattr(args, "baselines", False) and not main["interrupted"]:
+            main["baselines"] = {}
+            for name, change in BASELINES.items():
+                m = _refine_one(dataclasses.replace(cfg, **change), out / name, args.resume,
+                                not args.no_progress)
+                rows.append((name, m))
+                main["baselines"][name] = {k: m.get(k) for k in _KEYS}
+            (out / "metrics.json").write_text(json.dumps(main, indent=2))
+    except NonFiniteLossError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(format_table(rows, _KEYS + ["initial_rotation_error_deg"]))
+    if main["interrupted"]:
+        print(f"interrupted: checkpoint and metrics so far in {out} (rerun with --resume)")
+    else:
+        print(f"results in {out}")
+    return 0

@@ -1,0 +1,205 @@
+"""The joint pose + scene optimiser (BARF's training loop, without global state).
+
+:class:`PoseCorrection` holds zero-initialised se(3) corrections (and optionally a shared
+log-focal residual) of the training cameras; by default the correction multiplies on the
+right, in the world frame, as in BARF.
+
+:class:`JointOptimizer` draws ``rays_per_batch`` random pixels across all training views per
+iteration, renders them through the scene with :func:`~torchcam3d.render.volume.render_rays`,
+and steps two Adam optimisers (scene and poses) whose learning rates decay exponentially from
+their start to their end value over the run (BARF: scene 5e-4 -> 1e-4, poses 1e-3 -> 1e-5).
+All randomness comes from one ``torch.Generator`` whose state is checkpointed, so a resumed run
+continues bit for bit like an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import nn
+
+from ..lie import se3_exp
+from ..render.volume import render_rays
+from .data import intrinsics, pixel_rays
+
+__all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "OptimConfig", "lr_gamma"]
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or infinite: the run stops instead of corrupting the scene."""
+
+
+class PoseCorrection(nn.Module):
+    """Learnable corrections of N cameras and a shared focal ``f0 exp(dlog_f)``.
+
+    ``frame="world"`` (BARF's choice, the default) gives ``init @ se3_exp(delta)``: the
+    correction moves the world about its origin, so one rotation undoes BARF's perturbation
+    (which orbits the camera about the scene). ``frame="camera"`` gives the camera modules'
+    ``se3_exp(delta) @ init`` (rotation about the camera centre). Both span the same cameras;
+    the world frame is far better conditioned for object-centred captures.
+
+    Args:
+        init_cam_from_world: ``(N, 4, 4)`` initial cameras (a buffer).
+        focal: initial focal length in pixels.
+        learn_pose: learn ``delta (N, 6)``.
+        learn_focal: learn one log-focal residual shared by all cameras.
+        frame: where the correction acts, ``"world"`` or ``"camera"``.
+
+    Example:
+        >>> corr = PoseCorrection(torch.eye(4).expand(2, 4, 4), 50.0)
+        >>> torch.equal(corr.cam_from_world(), torch.eye(4).expand(2, 4, 4))
+        True
+    """
+
+    def __init__(self, init_cam_from_world: torch.Tensor, focal: float, learn_pose: bool = True,
+                 learn_focal: bool = False, frame: Literal["world", "camera"] = "world"):
+        super().__init__()
+        if frame not in ("world", "camera"):
+            raise ValueError(f"frame must be 'world' or 'camera', got {frame!r}")
+        self.frame = frame
+        self.register_buffer("init_cam_from_world", init_cam_from_world.clone())
+        self.register_buffer("init_focal", torch.tensor(float(focal),
+                                                        dtype=init_cam_from_world.dtype))
+        n = init_cam_from_world.shape[0]
+        self.delta = nn.Parameter(init_cam_from_world.new_zeros(n, 6), requires_grad=learn_pose)
+        self.dlog_focal = nn.Parameter(init_cam_from_world.new_zeros(()),
+                                       requires_grad=learn_focal)
+
+    def cam_from_world(self, index: torch.Tensor | None = None) -> torch.Tensor:
+        """``(N, 4, 4)`` current cameras, or ``(len(index), 4, 4)`` for a subset."""
+        if self.frame == "world":
+            cams = self.init_cam_from_world @ se3_exp(self.delta)  # (N, 4, 4): N << rays
+        else:
+            cams = se3_exp(self.delta) @ self.init_cam_from_world
+        return cams if index is None else cams[index]
+
+    def focal(self) -> torch.Tensor:
+        """Current focal length in pixels (0-dim)."""
+        return self.init_focal * torch.exp(self.dlog_focal)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Settings of :class:`JointOptimizer` (a subset of the experiment config)."""
+
+    iterations: int
+    rays_per_batch: int
+    num_samples: int
+    importance_samples: int
+    near: float
+    far: float
+    background: float
+    lr_scene: tuple[float, float]
+    lr_grid: tuple[float, float]
+    lr_pose: tuple[float, float]
+    occupancy_every: int = 100
+    occupancy_warmup: int = 200
+
+
+def lr_gamma(start: float, end: float, iterations: int) -> float:
+    """Per-iteration factor of an exponential decay from ``start`` to ``end``."""
+    return (end / start) ** (1.0 / max(iterations, 1))
+
+
+class JointOptimizer:
+    """Jointly optimise a radiance field and camera corrections on ray batches.
+
+    Args:
+        field: radiance field (``set_progress`` for coarse-to-fine; grids are parameters whose
+            name contains ``"grid"`` and get ``lr_grid``).
+        poses: :class:`PoseCorrection` for the training views.
+        images: ``(N, 3, H, W)`` training images.
+        config: :class:`OptimConfig`.
+        generator: source of every random draw (rays, stratified samples).
+    """
+
+    def __init__(self, field: nn.Module, poses: PoseCorrection, images: torch.Tensor,
+                 config: OptimConfig, generator: torch.Generator):
+        self.field, self.poses, self.config, self.generator = field, poses, config, generator
+        self.colors = images.permute(0, 2, 3, 1).contiguous()  # (N, H, W, 3)
+        self.iteration = 0
+        grid = [p for n, p in field.named_parameters() if "grid" in n]
+        other = [p for n, p in field.named_parameters() if "grid" not in n]
+        groups = [{"params": other, "lr": config.lr_scene[0], "name": "scene"}]
+        self.gammas = [lr_gamma(*config.lr_scene, config.iterations)]
+        if grid:
+            groups.append({"params": grid, "lr": config.lr_grid[0], "name": "grid"})
+            self.gammas.append(lr_gamma(*config.lr_grid, config.iterations))
+        self.scene_optimizer = torch.optim.Adam(groups)
+        pose_params = [p for p in poses.parameters() if p.requires_grad]
+        self.pose_optimizer = torch.optim.Adam(pose_params or [poses.delta], lr=config.lr_pose[0])
+        self.pose_gamma = lr_gamma(*config.lr_pose, config.iterations)
+        self.learn_any_pose = bool(pose_params)
+
+    def sample_batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Random ``(view, pixel (B, 2), target colour (B, 3))`` drawn across all views."""
+        n, h, w, _ = self.colors.shape
+        b, g = self.config.rays_per_batch, self.generator
+        view = torch.randint(0, n, (b,), generator=g)
+        row = torch.randint(0, h, (b,), generator=g)
+        col = torch.randint(0, w, (b,), generator=g)
+        pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype) + 0.5
+        view, row, col = (x.to(self.colors.device) for x in (view, row, col))
+        return view, pixels.to(self.colors.device), self.colors[view, row, col]
+
+    def render(self, cam_from_world: torch.Tensor, pixels: torch.Tensor, *, stratified: bool):
+        """Render rays through ``pixels (..., 2)`` of cameras ``(..., 4, 4)``."""
+        c = self.config
+        K = intrinsics(self.poses.focal(), self.colors.shape[1], self.colors.shape[2],
+                       cam_from_world)
+        origins, directions = pixel_rays(cam_from_world, K, pixels)
+        return render_rays(self.field, origins, directions, near=c.near, far=c.far,
+                           num_samples=c.num_samples, stratified=stratified,
+                           background=c.background, importance_samples=c.importance_samples,
+                           generator=self.generator)
+
+    def step(self) -> float:
+        """One iteration: set progress, render a batch, step both optimisers; returns the MSE."""
+        c = self.config
+        self.field.set_progress(self.iteration / c.iterations)
+        if (hasattr(self.field, "update_occupancy") and c.occupancy_every > 0
+                and self.iteration >= c.occupancy_warmup
+                and (self.iteration - c.occupancy_warmup) % c.occupancy_every == 0):
+            self.field.update_occupancy()
+        view, pixels, target = self.sample_batch()
+        cam_from_world = self.poses.cam_from_world(view)  # (B, 4, 4)
+        out = self.render(cam_from_world, pixels, stratified=True)
+        loss = (out.color - target).square().mean()
+        if not torch.isfinite(loss):
+            raise NonFiniteLossError(
+                f"loss is {float(loss)} at iteration {self.iteration}: stopping before the scene "
+                "is corrupted (lower the learning rates or check the data)")
+        self.scene_optimizer.zero_grad(set_to_none=True)
+        self.pose_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.scene_optimizer.step()
+        if self.learn_any_pose:
+            self.pose_optimizer.step()
+        for group, gamma in zip(self.scene_optimizer.param_groups, self.gammas, strict=True):
+            group["lr"] *= gamma
+        for group in self.pose_optimizer.param_groups:
+            group["lr"] *= self.pose_gamma
+        self.iteration += 1
+        return float(loss.detach())
+
+    def state_dict(self) -> dict:
+        """Everything needed to resume: modules, optimisers, iteration, generator state."""
+        return {
+            "field": self.field.state_dict(),
+            "poses": self.poses.state_dict(),
+            "scene_optimizer": self.scene_optimizer.state_dict(),
+            "pose_optimizer": self.pose_optimizer.state_dict(),
+            "iteration": self.iteration,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a :meth:`state_dict`."""
+        self.field.load_state_dict(state["field"])
+        self.poses.load_state_dict(state["poses"])
+        self.scene_optimizer.load_state_dict(state["scene_optimizer"])
+        self.pose_optimizer.load_state_dict(state["pose_optimizer"])
+        self.iteration = int(state["iteration"])
+        self.generator.set_state(state["generator"])

@@ -1,0 +1,187 @@
+"""Pose alignment and error metrics used to evaluate joint pose refinement.
+
+Evaluation protocol of BARF (``model/barf.py``, ``prealign_cameras`` /
+``evaluate_camera_alignment``): a Sim(3) similarity is fitted from the estimated camera centres
+to the true ones (Umeyama 1991), the estimated cameras are mapped into the true world frame,
+then the geodesic rotation error (degrees) and the error of the ``cam_from_world`` translations
+(scene units; papers print it x100) are averaged over the cameras.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from .._checks import ShapeError, check_shape
+from ..lie import se3_from_rt, se3_inverse
+
+__all__ = [
+    "Sim3",
+    "umeyama_sim3",
+    "apply_sim3_to_cameras",
+    "align_cameras",
+    "rotation_error_deg",
+    "translation_error",
+    "pose_errors",
+    "psnr",
+    "ssim",
+]
+
+
+class Sim3(NamedTuple):
+    """Similarity ``x_dst = scale * R @ x_src + t``: ``scale ()``, ``R (3, 3)``, ``t (3,)``."""
+
+    scale: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+
+
+def umeyama_sim3(points_src: torch.Tensor, points_dst: torch.Tensor) -> Sim3:
+    """Least-squares similarity mapping ``points_src`` onto ``points_dst`` (Umeyama 1991).
+
+    Minimises ``sum_i |dst_i - (s R src_i + t)|^2`` over ``s > 0``, ``R`` in SO(3), ``t``;
+    the reflection case is handled by the sign correction of Umeyama's eq. 39.
+
+    Args:
+        points_src: ``(N, 3)`` points, N >= 3, not all collinear.
+        points_dst: ``(N, 3)`` corresponding points.
+
+    Returns:
+        :class:`Sim3`.
+
+    Raises:
+        ShapeError: for mismatched shapes.
+        ValueError: for fewer than 3 points or (near-)collinear source points.
+
+    Example:
+        >>> src = torch.tensor([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+        >>> sim = umeyama_sim3(src, 2 * src + 1)
+        >>> round(float(sim.scale), 4), sim.t.round(decimals=4)
+        (2.0, tensor([1., 1., 1.]))
+    """
+    n = check_shape(points_src, ("N", 3), "points_src")["N"]
+    check_shape(points_dst, (n, 3), "points_dst")
+    if n < 3:
+        raise ValueError(f"umeyama_sim3 needs at least 3 points, got {n}")
+    mu_s, mu_d = points_src.mean(0), points_dst.mean(0)
+    xs, xd = points_src - mu_s, points_dst - mu_d
+    var_s = xs.square().sum() / n
+    cov = xd.t() @ xs / n  # (3, 3)
+    U, S, Vh = torch.linalg.svd(cov)
+    if S[1] <= S[0] * torch.finfo(S.dtype).eps * 100:
+        raise ValueError("umeyama_sim3: the points are collinear or coincident")
+    d = torch.ones(3, dtype=cov.dtype, device=cov.device)
+    d[2] = torch.sign(torch.linalg.det(U) * torch.linalg.det(Vh))
+    R = U @ torch.diag(d) @ Vh
+    scale = (S * d).sum() / var_s
+    t = mu_d - scale * R @ mu_s
+    return Sim3(scale, R, t)
+
+
+def apply_sim3_to_cameras(cam_from_world: torch.Tensor, sim: Sim3) -> torch.Tensor:
+    """Express cameras given in a source world frame in the frame ``x_dst = s R x_src + t``.
+
+    Rotations become ``R_cam @ R^T``, centres ``s R c + t`` (BARF's ``prealign_cameras``).
+
+    Args:
+        cam_from_world: ``(N, 4, 4)`` cameras in the source frame.
+        sim: the similarity from source to destination frame.
+
+    Returns:
+        ``(N, 4, 4)`` cameras in the destination frame.
+    """
+    check_shape(cam_from_world, ("...", 4, 4), "cam_from_world")
+    centers = se3_inverse(cam_from_world)[..., :3, 3]
+    R_new = cam_from_world[..., :3, :3] @ sim.R.t()
+    c_new = sim.scale * centers @ sim.R.t() + sim.t
+    t_new = -(R_new @ c_new.unsqueeze(-1)).squeeze(-1)
+    return se3_from_rt(R_new, t_new)
+
+
+def align_cameras(cam_from_world_est: torch.Tensor,
+                  cam_from_world_true: torch.Tensor) -> tuple[torch.Tensor, Sim3]:
+    """Align estimated cameras to the true ones by Sim(3) on their centres.
+
+    Returns:
+        ``(cam_from_world_aligned (N, 4, 4), sim)`` with ``sim`` mapping the estimated world
+        frame to the true one.
+    """
+    c_est = se3_inverse(cam_from_world_est)[..., :3, 3]
+    c_true = se3_inverse(cam_from_world_true)[..., :3, 3]
+    sim = umeyama_sim3(c_est, c_true)
+    return apply_sim3_to_cameras(cam_from_world_est, sim), sim
+
+
+def rotation_error_deg(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
+    """Geodesic angle between rotations, degrees, ``(..., 3, 3) -> (...)``.
+
+    Uses ``atan2(|vee(D - D^T)| / 2, (tr D - 1) / 2)`` with ``D = R_a R_b^T``, accurate near 0
+    and near 180 degrees (unlike ``acos``).
+
+    Example:
+        >>> rotation_error_deg(torch.eye(3), torch.eye(3))
+        tensor(0.)
+    """
+    check_shape(R_a, ("...", 3, 3), "R_a")
+    check_shape(R_b, ("...", 3, 3), "R_b")
+    D = R_a @ R_b.transpose(-1, -2)
+    skew = torch.stack((D[..., 2, 1] - D[..., 1, 2], D[..., 0, 2] - D[..., 2, 0],
+                        D[..., 1, 0] - D[..., 0, 1]), dim=-1)
+    cos = (D.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return torch.rad2deg(torch.atan2(skew.norm(dim=-1) / 2, cos))
+
+
+def translation_error(cam_from_world_a: torch.Tensor, cam_from_world_b: torch.Tensor):
+    """``|t_a - t_b|`` of the ``cam_from_world`` translations, scene units, ``(...)``."""
+    return (cam_from_world_a[..., :3, 3] - cam_from_world_b[..., :3, 3]).norm(dim=-1)
+
+
+def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Tensor,
+                align: bool = True) -> dict[str, torch.Tensor]:
+    """Per-camera rotation (degrees) and translation (scene units) errors after alignment.
+
+    Returns:
+        dict with ``rotation_deg (N,)``, ``translation (N,)`` and ``aligned (N, 4, 4)``.
+
+    Example:
+        >>> T = torch.eye(4).expand(4, 4, 4).clone(); T[:, :3, 3] = torch.randn(4, 3)
+        >>> errs = pose_errors(T, T)
+        >>> bool(errs["rotation_deg"].abs().max() < 1e-3)
+        True
+    """
+    if cam_from_world_est.shape != cam_from_world_true.shape:
+        raise ShapeError(f"cam_from_world_est {tuple(cam_from_world_est.shape)} and "
+                         f"cam_from_world_true {tuple(cam_from_world_true.shape)} differ")
+    aligned = align_cameras(cam_from_world_est, cam_from_world_true)[0] if align \
+        else cam_from_world_est
+    return {
+        "rotation_deg": rotation_error_deg(aligned[..., :3, :3], cam_from_world_true[..., :3, :3]),
+        "translation": translation_error(aligned, cam_from_world_true),
+        "aligned": aligned,
+    }
+
+
+def psnr(image: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Peak signal-to-noise ratio in dB for images in ``[0, 1]`` over all elements.
+
+    Example:
+        >>> round(float(psnr(torch.full((3, 4, 4), 0.5), torch.full((3, 4, 4), 0.6))), 3)
+        20.0
+    """
+    if image.shape != reference.shape:
+        raise ShapeError(f"image {tuple(image.shape)} and reference {tuple(reference.shape)} "
+                         "must have the same shape")
+    mse = (image - reference).square().mean()
+    return -10 * torch.log10(mse)
+
+
+def ssim(image: torch.Tensor, reference: torch.Tensor, window_size: int = 11) -> torch.Tensor:
+    """Mean structural similarity of ``(B, C, H, W)`` images in ``[0, 1]`` (kornia's SSIM)."""
+    import kornia
+
+    check_shape(image, (None, None, None, None), "image")
+    if image.shape != reference.shape:
+        raise ShapeError(f"image {tuple(image.shape)} and reference {tuple(reference.shape)} "
+                         "must have the same shape")
+    return kornia.metrics.ssim(image, reference, window_size).mean()

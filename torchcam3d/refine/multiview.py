@@ -1,0 +1,336 @@
+"""The 3D BARF experiment: perturbed Blender cameras, joint refinement, aligned evaluation.
+
+Protocol (BARF, ``options/barf_blender.yaml`` and ``model/barf.py``): every tenth view is held
+out; the training cameras are perturbed with ``P = P_gt @ exp(xi)``, ``xi ~ N(0, 0.15^2 I)``;
+the scene and the pose corrections are optimised jointly with coarse-to-fine scheduling;
+evaluation aligns the estimated camera centres to the true ones by Sim(3) and reports the mean
+rotation error (degrees) and translation error (x100), then maps each held-out true camera into
+the learned frame, refines it photometrically (100 Adam steps, scene frozen) and reports PSNR
+and SSIM of its rendering.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import torch
+
+from ..scene.fields import GridField, NeuralField
+from .config import config_to_dict
+from .data import load_blender
+from .joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection
+from .metrics import Sim3, align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
+from .perturb import perturb_rotation_translation, perturb_se3
+
+__all__ = ["RefineConfig", "run_refinement", "BASELINES"]
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Config of the 3D joint pose + scene refinement (``torchcam3d refine``)."""
+
+    data: str = "lego_100"
+    """Bundled scene name (``lego_100``, ``lego_200``) or a Blender ``transforms.json`` folder."""
+    split: str = "train"
+    """Which ``transforms_<split>.json`` to read."""
+    holdout_every: int = 10
+    """Every n-th view (index 0, n, 2n, ...) is held out for novel-view evaluation."""
+    seed: int = 0
+    """Seed of the perturbation draw and of every other random choice of the run."""
+    noise: Literal["se3", "rotation_translation"] = "se3"
+    """Perturbation protocol: BARF's se(3) noise, or independent rotation/translation noise."""
+    noise_std: float = 0.15
+    """Standard deviation of each se(3) noise component (BARF: 0.15)."""
+    noise_rotation_deg: float = 5.0
+    """Per-axis rotation noise in degrees (``rotation_translation`` protocol)."""
+    noise_translation: float = 0.1
+    """Per-axis translation noise in scene units (``rotation_translation`` protocol)."""
+    learn_poses: bool = True
+    """Optimise the camera poses (False gives the no-refinement baseline)."""
+    pose_frame: Literal["world", "camera"] = "world"
+    """Pose corrections act in the world frame (BARF, ``P0 @ exp(d)``) or the camera frame."""
+    learn_focal: bool = False
+    """Also optimise one shared focal length (log-space residual)."""
+    focal_init_error: float = 0.0
+    """Relative error of the initial focal length (0.05 starts 5% too long)."""
+    field: Literal["grid", "mlp"] = "grid"
+    """Scene representation: multi-resolution feature grids (fast) or BARF's MLP."""
+    coarse_to_fine: tuple[float, float] | None = (0.1, 0.5)
+    """Progress range ``[start, end]`` of the coarse-to-fine schedule; null disables it."""
+    grid_resolutions: tuple[int, ...] = (16, 32, 64, 96)
+    """Grid sizes per level, coarse to fine."""
+    grid_features: int = 4
+    """Feature channels per grid level."""
+    grid_bounds: tuple[float, float] = (-1.5, 1.5)
+    """The grid covers the cube ``[lo, hi]^3`` in scene units."""
+    grid_hidden: int = 64
+    """Hidden width of the grid field's colour decoder."""
+    view_freqs: int | None = None
+    """Bands of the view-direction encoding (MLP: BARF uses 4; null: no view dependence)."""
+    mlp_width: int = 256
+    """Hidden width of BARF's MLP."""
+    mlp_depth: int = 8
+    """Number of point layers of BARF's MLP."""
+    xyz_freqs: int = 10
+    """Positional-encoding bands of points (BARF: 10)."""
+    iterations: int = 4000
+    """Number of joint iterations."""
+    rays_per_batch: int = 1024
+    """Rays per iteration, drawn across all training views (BARF: 1024)."""
+    num_samples: int = 64
+    """Stratified samples per ray (BARF: 128)."""
+    importance_samples: int = 0
+    """Extra samples per ray from importance resampling."""
+    near: float = 2.0
+    """Near bound of the samples along each ray (BARF's Blender depth range [2, 6])."""
+    far: float = 6.0
+    """Far bound of the samples along each ray."""
+    background: float = 1.0
+    """Background grey level (BARF: white)."""
+    lr_scene: tuple[float, float] = (5e-4, 1e-4)
+    """Start and end learning rate of the MLP weights (BARF: 5e-4 -> 1e-4)."""
+    lr_grid: tuple[float, float] = (2e-2, 2e-3)
+    """Start and end learning rate of the feature grids."""
+    lr_pose: tuple[float, float] = (1e-3, 1e-5)
+    """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5)."""
+    occupancy_every: int = 100
+    """Iterations between updates of the grid field's empty-space mask (0: never)."""
+    occupancy_warmup: int = 200
+    """First iteration at which the empty-space mask is computed."""
+    test_iterations: int = 100
+    """Test-time photometric pose-optimisation steps per held-out view (BARF: 100)."""
+    test_lr: float = 1e-3
+    """Adam learning rate of the test-time pose optimisation."""
+    test_rays: int = 1024
+    """Rays per test-time step (drawn across the held-out views)."""
+    log_every: int = 100
+    """Iterations between pose-error evaluations (the error curve)."""
+    checkpoint_every: int = 500
+    """Iterations between checkpoints (also written on Ctrl-C)."""
+    eval_chunk: int = 4096
+    """Rays per chunk when rendering full images."""
+    threads: int = 2
+    """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
+    dtype: Literal["float32", "float64"] = "float32"
+    """Floating-point type of the run."""
+
+
+BASELINES: dict[str, dict] = {
+    "no_refine": {"learn_poses": False},
+    "no_c2f": {"coarse_to_fine": None},
+}
+"""Baselines on the same perturbation draws: field overrides of the main config."""
+
+
+def build_field(cfg: RefineConfig) -> torch.nn.Module:
+    """The scene representation named by ``cfg.field``."""
+    if cfg.field == "grid":
+        return GridField(cfg.grid_resolutions, cfg.grid_features, cfg.grid_bounds,
+                         cfg.coarse_to_fine, cfg.grid_hidden, cfg.view_freqs)
+    return NeuralField(cfg.xyz_freqs, cfg.view_freqs, cfg.mlp_width, cfg.mlp_depth, 4,
+                       cfg.coarse_to_fine)
+
+
+def _optim_config(cfg: RefineConfig) -> OptimConfig:
+    names = {f.name for f in dataclasses.fields(OptimConfig)}
+    return OptimConfig(**{k: getattr(cfg, k) for k in names})
+
+
+def split_views(n: int, holdout_every: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices of training and held-out views (every ``holdout_every``-th is held out)."""
+    idx = torch.arange(n)
+    test = idx % holdout_every == 0 if holdout_every > 0 else torch.zeros(n, dtype=torch.bool)
+    return idx[~test], idx[test]
+
+
+def perturb(cfg: RefineConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
+    """Initial (perturbed) training cameras for ``cfg.seed``."""
+    g = torch.Generator().manual_seed(cfg.seed)
+    if cfg.noise == "se3":
+        return perturb_se3(cam_from_world, cfg.noise_std, g)
+    return perturb_rotation_translation(cam_from_world, cfg.noise_rotation_deg,
+                                        cfg.noise_translation, g)
+
+
+def _invert_sim3(sim: Sim3) -> Sim3:
+    R_inv = sim.R.t()
+    return Sim3(1 / sim.scale, R_inv, -(R_inv @ sim.t) / sim.scale)
+
+
+def render_images(opt: JointOptimizer, cam_from_world: torch.Tensor, chunk: int) -> torch.Tensor:
+    """Render full images ``(V, 3, H, W)`` for cameras ``(V, 4, 4)`` (no gradients)."""
+    _, h, w, _ = opt.colors.shape
+    v = cam_from_world.shape[0]
+    rows, cols = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    pix = torch.stack((cols, rows), -1).reshape(-1, 2).to(cam_from_world) + 0.5
+    out = []
+    with torch.no_grad():
+        for i in range(v):
+            colors = [opt.render(cam_from_world[i], pix[s:s + chunk], stratified=False).color
+                      for s in range(0, h * w, chunk)]
+            out.append(torch.cat(colors).reshape(h, w, 3).permute(2, 0, 1))
+    return torch.stack(out)
+
+
+def test_time_optimize(opt: JointOptimizer, init: torch.Tensor, images: torch.Tensor,
+                       cfg: RefineConfig, generator: torch.Generator) -> torch.Tensor:
+    """Photometric refinement of held-out cameras ``(V, 4, 4)``, scene frozen."""
+    delta = torch.zeros(init.shape[0], 6, dtype=init.dtype, requires_grad=True)
+    adam = torch.optim.Adam([delta], lr=cfg.test_lr)
+    colors = images.permute(0, 2, 3, 1)
+    v, h, w, _ = colors.shape
+    from ..lie import se3_exp
+    for p in opt.field.parameters():
+        p.requires_grad_(False)
+    for _ in range(cfg.test_iterations):
+        view = torch.randint(0, v, (cfg.test_rays,), generator=generator)
+        row = torch.randint(0, h, (cfg.test_rays,), generator=generator)
+        col = torch.randint(0, w, (cfg.test_rays,), generator=generator)
+        pix = torch.stack((col, row), -1).to(init) + 0.5
+        cams = se3_exp(delta[view]) @ init[view]
+        loss = (opt.render(cams, pix, stratified=True).color - colors[view, row, col]).square()
+        adam.zero_grad()
+        loss.mean().backward()
+        adam.step()
+    for p in opt.field.parameters():
+        p.requires_grad_(True)
+    return (se3_exp(delta) @ init).detach()
+
+
+def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Tensor,
+             test_images: torch.Tensor, cfg: RefineConfig) -> dict:
+    """Aligned pose errors of the training cameras and held-out novel-view metrics."""
+    est = opt.poses.cam_from_world().detach()
+    errs = pose_errors(est, true_train)
+    _, sim = align_cameras(est, true_train)
+    result = {
+        "rotation_error_deg": float(errs["rotation_deg"].mean()),
+        "translation_error_x100": float(100 * errs["translation"].mean()),
+        "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
+                       "translation_x100": (100 * errs["translation"]).tolist()},
+        "focal": float(opt.poses.focal()),
+    }
+    if true_test.shape[0] > 0:
+        init = apply_sim3_to_cameras(true_test, _invert_sim3(sim))
+        g = torch.Generator().manual_seed(cfg.seed + 1)
+        cams = test_time_optimize(opt, init, test_images, cfg, g) \
+            if cfg.test_iterations > 0 else init
+        renders = render_images(opt, cams, cfg.eval_chunk).clamp(0, 1)
+        result["psnr_heldout"] = float(torch.stack(
+            [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
+        result["ssim_heldout"] = float(ssim(renders, test_images))
+        result["_renders"] = renders
+    return result
+
+
+def _history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -> dict:
+    errs = pose_errors(opt.poses.cam_from_world().detach(), true_train)
+    return {"iteration": opt.iteration, "loss": loss,
+            "rotation_error_deg": float(errs["rotation_deg"].mean()),
+            "translation_error_x100": float(100 * errs["translation"].mean())}
+
+
+def _setup(cfg: RefineConfig):
+    dtype = getattr(torch, cfg.dtype)
+    data = load_blender(cfg.data, cfg.split, cfg.background, dtype=dtype)
+    train_idx, test_idx = split_views(len(data.names), cfg.holdout_every)
+    true_train = data.cam_from_world[train_idx]
+    init = perturb(cfg, true_train)
+    torch.manual_seed(cfg.seed)  # field initialisation
+    field = build_field(cfg).to(dtype)
+    poses = PoseCorrection(init, data.focal * (1 + cfg.focal_init_error), cfg.learn_poses,
+                           cfg.learn_focal, cfg.pose_frame)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    opt = JointOptimizer(field, poses, data.images[train_idx], _optim_config(cfg), generator)
+    return data, opt, true_train, data.cam_from_world[test_idx], data.images[test_idx]
+
+
+def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = False,
+                   progress: bool = True, stop_after: int | None = None) -> dict:
+    """Run one refinement and its evaluation; write ``metrics.json`` and a checkpoint.
+
+    Args:
+        cfg: the experiment config.
+        out_dir: output folder (``checkpoint.pt``, ``metrics.json``, ``history.json``).
+        resume: continue from ``out_dir/checkpoint.pt`` when it exists.
+        progress: show a tqdm bar.
+        stop_after: stop (with a checkpoint, no evaluation) after this iteration: for tests.
+
+    Returns:
+        The metrics dict (``rotation_error_deg``, ``translation_error_x100``, ``psnr_heldout``,
+        ``ssim_heldout``, ``seconds``, ``initial_*`` errors, ``per_camera``, ``history``;
+        ``interrupted`` is true after Ctrl-C).
+
+    Raises:
+        NonFiniteLossError: when the loss becomes NaN/inf (a checkpoint of the last good state
+            is not overwritten).
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    data, opt, true_train, true_test, test_images = _setup(cfg)
+    ckpt = out / "checkpoint.pt"
+    history: list[dict] = []
+    seconds = 0.0
+    if resume and ckpt.is_file():
+        state = torch.load(ckpt, weights_only=True)
+        opt.load_state_dict(state["optimizer"])
+        history, seconds = list(state["history"]), float(state["seconds"])
+    initial = pose_errors(opt.poses.init_cam_from_world, true_train)
+
+    def save() -> None:
+        torch.save({"optimizer": opt.state_dict(), "history": history, "seconds": seconds,
+                    "config": json.dumps(config_to_dict(cfg))}, ckpt)
+
+    interrupted = False
+    end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
+    bar = tqdm(total=end, initial=opt.iteration, disable=not progress, desc="refine",
+               dynamic_ncols=True)
+    t0 = time.perf_counter()
+    try:
+        while opt.iteration < end:
+            loss = opt.step()
+            bar.update(1)
+            if opt.iteration % cfg.log_every == 0 or opt.iteration == end:
+                history.append(_history_entry(opt, true_train, loss))
+                bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
+            if opt.iteration % cfg.checkpoint_every == 0:
+                seconds_now = seconds + time.perf_counter() - t0
+                seconds, t0 = seconds_now, time.perf_counter()
+                save()
+    except KeyboardInterrupt:
+        interrupted = True
+    except NonFiniteLossError:
+        bar.close()
+        raise
+    finally:
+        bar.close()
+    seconds += time.perf_counter() - t0
+    save()
+    metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
+                     "initial_translation_error_x100": float(100 * initial["translation"].mean()),
+                     "iterations_done": opt.iteration, "interrupted": interrupted}
+    if interrupted or opt.iteration < cfg.iterations:
+        if history:
+            metrics.update({k: history[-1][k] for k in
+                            ("rotation_error_deg", "translation_error_x100")})
+        metrics["seconds"] = seconds
+    else:
+        t1 = time.perf_counter()
+        metrics.update(evaluate(opt, true_train, true_test, test_images, cfg))
+        metrics["seconds_eval"] = time.perf_counter() - t1
+        metrics["seconds"] = seconds
+    metrics["history"] = history
+    renders = metrics.pop("_renders", None)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    metrics["_renders"] = renders
+    metrics["_context"] = (data, opt, true_train, true_test, test_images)
+    return metrics

@@ -1,0 +1,268 @@
+"""BARF's planar image-alignment experiment (Lin et al. 2021, sec. 4.1; ``model/planar.py``).
+
+Five ``crop x crop`` patches of one image are cut out through 8-dof homographies
+``H = expm(A(h))`` (sl(3) generators in BARF's order, :func:`sl3_matrix`), with
+``h ~ N(0, 0.1^2 I_8)`` plus the translations (0, 0), (+-0.2, +-0.2) on ``h_1, h_2``, redrawn
+until the warped crop corners stay inside the image; patch 0 is fixed at the identity. A 2D
+field is fitted to the patches while the warps are recovered from zero; the warp error is the
+mean ``|h_est - h_true|`` in sl(3) coordinates and the PSNR is that of the reconstructed
+patches.
+
+Coordinates are BARF's normalised image coordinates: pixel centre ``(j + 0.5, i + 0.5)`` maps
+to ``x = ((j + 0.5) / W * 2 - 1) * W / max(H, W)``, ``y`` likewise with ``H``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+from .._checks import check_shape
+from ..scene.fields import ImageGridField, ImageMLP
+from .joint import NonFiniteLossError
+from .metrics import psnr
+
+__all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "run_planar"]
+
+_DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
+
+
+@dataclass(frozen=True)
+class PlanarConfig:
+    """Config of the planar homography-alignment experiment (``torchcam3d planar``)."""
+
+    image: str = "cat.jpg"
+    """Image file (a bundled name or a path)."""
+    num_patches: int = 5
+    """Number of patches (BARF: 5; the translation offsets cycle over 5 values)."""
+    crop: int = 180
+    """Patch size in pixels (BARF: 180)."""
+    noise_h: float = 0.1
+    """Standard deviation of the sl(3) perturbation (BARF: 0.1)."""
+    noise_t: float = 0.2
+    """Translation offsets +-noise_t of patches 1..4 (BARF: 0.2)."""
+    seed: int = 0
+    """Seed of the warp draw and of every other random choice."""
+    field: Literal["grid", "mlp"] = "grid"
+    """Image representation: multi-resolution 2D grids (fast) or BARF's MLP."""
+    coarse_to_fine: tuple[float, float] | None = (0.0, 0.4)
+    """Progress range of the coarse-to-fine schedule (BARF: [0, 0.4]); null: full encoding."""
+    num_freqs: int = 8
+    """Positional-encoding bands of the MLP (BARF: 8)."""
+    mlp_width: int = 256
+    """Hidden width of the MLP (BARF: 256)."""
+    mlp_depth: int = 4
+    """Hidden layers of the MLP (BARF: 4)."""
+    grid_resolutions: tuple[int, ...] = (8, 16, 32, 64, 128, 256, 512)
+    """Grid sizes per level over the normalised square [-1, 1]^2."""
+    grid_features: int = 4
+    """Feature channels per grid level."""
+    grid_hidden: int = 64
+    """Hidden width of the grid decoder."""
+    iterations: int = 5000
+    """Optimisation steps (BARF: 5000)."""
+    pixels_per_batch: int = 0
+    """Random pixels per step across all patches; 0 uses every pixel (BARF: full batch)."""
+    lr_field: tuple[float, float] = (1e-3, 1e-3)
+    """Start and end learning rate of the MLP weights (BARF: 1e-3 constant)."""
+    lr_grid: tuple[float, float] = (1e-2, 1e-3)
+    """Start and end learning rate of the grid features."""
+    lr_warp: tuple[float, float] = (1e-3, 1e-3)
+    """Start and end learning rate of the warp parameters (BARF: 1e-3 constant)."""
+    log_every: int = 100
+    """Steps between warp-error evaluations (the error curve)."""
+    threads: int = 2
+    """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
+
+
+def sl3_matrix(h: torch.Tensor) -> torch.Tensor:
+    """Homography ``expm(A(h))`` from 8 sl(3) coordinates in BARF's generator order.
+
+    ``A = [[h5, h3, h1], [h4, -h5 - h6, h2], [h7, h8, h6]]`` (1-based), traceless, so
+    ``det H = 1``; ``h1, h2`` translate, ``h7, h8`` are the projective part.
+
+    Args:
+        h: ``(..., 8)``.
+
+    Returns:
+        ``(..., 3, 3)`` homographies.
+
+    Example:
+        >>> sl3_matrix(torch.tensor([0.5, 0, 0, 0, 0, 0, 0, 0]))[0, 2]
+        tensor(0.5000)
+    """
+    check_shape(h, ("...", 8), "h")
+    h1, h2, h3, h4, h5, h6, h7, h8 = h.unbind(-1)
+    A = torch.stack((h5, h3, h1, h4, -h5 - h6, h2, h7, h8, h6), dim=-1).unflatten(-1, (3, 3))
+    return torch.linalg.matrix_exp(A)
+
+
+def warp_points(xy: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """Apply ``sl3_matrix(h) (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
+    H = sl3_matrix(h)
+    xyz = torch.cat((xy, torch.ones_like(xy[..., :1])), dim=-1) @ H.transpose(-1, -2)
+    return xyz[..., :2] / xyz[..., 2:]
+
+
+def _crop_grid(height: int, width: int, crop: int, dtype) -> torch.Tensor:
+    """``(crop * crop, 2)`` normalised coordinates of the centre crop's pixel centres."""
+    m = max(height, width)
+    rows = torch.arange(height // 2 - crop // 2, height // 2 + crop // 2, dtype=dtype)
+    cols = torch.arange(width // 2 - crop // 2, width // 2 + crop // 2, dtype=dtype)
+    y = ((rows + 0.5) / height * 2 - 1) * height / m
+    x = ((cols + 0.5) / width * 2 - 1) * width / m
+    Y, X = torch.meshgrid(y, x, indexing="ij")
+    return torch.stack((X, Y), dim=-1).reshape(-1, 2)
+
+
+def _corners_inside(h: torch.Tensor, height: int, width: int, crop: int) -> bool:
+    m = max(height, width)
+    grid = _crop_grid(height, width, crop, h.dtype).reshape(crop, crop, 2)
+    corners = grid[[0, 0, -1, -1], [0, -1, -1, 0]]  # (4, 2) pixel-centre corners
+    warped = warp_points(corners[None], h[None])[0]
+    X = (warped[:, 0] / width * m + 1) / 2 * width - 0.5
+    Y = (warped[:, 1] / height * m + 1) / 2 * height - 0.5
+    return bool(((X >= 0) & (X < width) & (Y >= 0) & (Y < height)).all())
+
+
+def draw_warps(cfg: PlanarConfig, height: int, width: int) -> torch.Tensor:
+    """``(num_patches, 8)`` true warps for ``cfg.seed`` (float64), patch 0 the identity."""
+    g = torch.Generator().manual_seed(cfg.seed)
+    t = cfg.noise_t
+    offsets = [(0.0, 0.0), (-t, -t), (-t, t), (t, -t), (t, t)]
+    warps = torch.zeros(cfg.num_patches, 8, dtype=torch.float64)
+    for i in range(1, cfg.num_patches):
+        for _ in range(1000):
+            h = torch.randn(8, dtype=torch.float64, generator=g) * cfg.noise_h
+            h[0] += offsets[i % 5][0]
+            h[1] += offsets[i % 5][1]
+            if _corners_inside(h, height, width, cfg.crop):
+                break
+        else:
+            raise ValueError("could not draw a warp keeping the patch inside the image")
+        warps[i] = h
+    return warps
+
+
+def sample_image(image: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
+    """Bilinear colours ``(B, P, 3)`` of ``image (3, H, W)`` at normalised ``xy (B, P, 2)``."""
+    height, width = image.shape[-2:]
+    m = max(height, width)
+    scale = xy.new_tensor([m / width, m / height])
+    grid = (xy * scale).unsqueeze(1)  # (B, 1, P, 2) in grid_sample's [-1, 1]
+    out = F.grid_sample(image.expand(xy.shape[0], -1, -1, -1), grid, mode="bilinear",
+                        align_corners=False)
+    return out[:, :, 0].transpose(1, 2)
+
+
+def load_image(name: str) -> torch.Tensor:
+    """``(3, H, W)`` float image in [0, 1] from a path or a bundled file name."""
+    import numpy as np
+    from PIL import Image
+
+    path = Path(name) if Path(name).is_file() else _DATA_ROOT / name
+    if not path.is_file():
+        raise FileNotFoundError(f"no image {name!r} (neither a file nor bundled in {_DATA_ROOT})")
+    arr = np.asarray(Image.open(path).convert("RGB"), dtype=np.float32) / 255.0
+    return torch.from_numpy(arr).permute(2, 0, 1).contiguous()
+
+
+def _build(cfg: PlanarConfig):
+    torch.manual_seed(cfg.seed)
+    if cfg.field == "mlp":
+        field = ImageMLP(cfg.num_freqs, cfg.mlp_width, cfg.mlp_depth, cfg.coarse_to_fine)
+    else:
+        field = ImageGridField(cfg.grid_resolutions, cfg.grid_features, (-1.0, 1.0),
+                               cfg.coarse_to_fine, cfg.grid_hidden)
+    grid = [p for n, p in field.named_parameters() if "grid" in n]
+    other = [p for n, p in field.named_parameters() if "grid" not in n]
+    warp = torch.zeros(cfg.num_patches, 8, requires_grad=True)
+    n = max(cfg.iterations, 1)
+    groups = [(other, cfg.lr_field), (grid, cfg.lr_grid), ([warp], cfg.lr_warp)]
+    params = [{"params": p, "lr": lr[0], "gamma": (lr[1] / lr[0]) ** (1 / n)}
+              for p, lr in groups if p]
+    return field, warp, torch.optim.Adam(params)
+
+
+def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
+    field.set_progress(it / cfg.iterations)
+    b, p = targets.shape[:2]
+    if 0 < cfg.pixels_per_batch < b * p:
+        idx = torch.randint(0, b * p, (cfg.pixels_per_batch,), generator=g)
+        patch, pix = idx // p, idx % p
+        pred = field(warp_points(xy[pix].unsqueeze(1), warp[patch])[:, 0])
+        loss = (pred - targets[patch, pix]).square().mean()
+    else:
+        pred = field(warp_points(xy.expand(b, -1, -1), warp))
+        loss = (pred - targets).square().mean()
+    if not torch.isfinite(loss):
+        raise NonFiniteLossError(f"loss is {float(loss)} at step {it}: stopping")
+    adam.zero_grad(set_to_none=True)
+    loss.backward()
+    adam.step()
+    with torch.no_grad():
+        warp[0].zero_()  # patch 0 is the fixed reference frame (BARF: warp.fix_first)
+    for group in adam.param_groups:
+        group["lr"] *= group["gamma"]
+    return float(loss.detach())
+
+
+def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) -> dict:
+    """Run the planar experiment; write ``metrics.json`` and return the metrics.
+
+    Returns:
+        dict with ``warp_error``, ``psnr``, ``initial_warp_error``, ``seconds``,
+        ``per_patch_warp_error``, ``history``, ``interrupted`` (and private ``_images``).
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    image = load_image(cfg.image)
+    _, height, width = image.shape
+    true = draw_warps(cfg, height, width)
+    xy = _crop_grid(height, width, cfg.crop, torch.float32)
+    targets = sample_image(image, warp_points(xy.double().expand(cfg.num_patches, -1, -1),
+                                              true).float())
+    field, warp, adam = _build(cfg)
+    g = torch.Generator().manual_seed(cfg.seed)
+    history, interrupted, it = [], False, 0
+    t0 = time.perf_counter()
+    try:
+        for it in tqdm(range(cfg.iterations), disable=not progress, desc="planar",
+                       dynamic_ncols=True):
+            loss = _step(field, warp, adam, xy, targets, it, cfg, g)
+            if (it + 1) % cfg.log_every == 0:
+                err = float((warp.detach().double() - true).norm(dim=-1).mean())
+                history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
+    except KeyboardInterrupt:
+        interrupted = True
+    seconds = time.perf_counter() - t0
+    with torch.no_grad():
+        field.set_progress(1.0)
+        pred = field(warp_points(xy.expand(cfg.num_patches, -1, -1), warp)).clamp(0, 1)
+    per_patch = (warp.detach().double() - true).norm(dim=-1)
+    metrics = {
+        "warp_error": float(per_patch.mean()),
+        "psnr": float(psnr(pred, targets)),
+        "initial_warp_error": float(true.norm(dim=-1).mean()),
+        "seconds": seconds,
+        "iterations_done": it + 1 if not interrupted else it,
+        "interrupted": interrupted,
+        "per_patch_warp_error": per_patch.tolist(),
+        "warps_estimated": warp.detach().tolist(),
+        "warps_true": true.tolist(),
+        "history": history,
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    shape = (cfg.num_patches, cfg.crop, cfg.crop, 3)
+    metrics["_images"] = (image, pred.reshape(shape), targets.reshape(shape))
+    return metrics
