@@ -84,3 +84,23 @@ def ray_cast(camera, verts, faces):
     best = best.scatter_reduce(0, ray[win], face[win], "amin")
     best = torch.where(best == faces.shape[0], -1, best)
     return depth.reshape(H, W), best.reshape(H, W)
+
+
+def decimate(verts, faces, cell):
+    """Vertex-clustering decimation: merge vertices in cubes of side ``cell`` (mean position),
+    drop faces that collapse and duplicates. Deterministic; for fast optimisation tests."""
+    key = torch.floor(verts / cell).long()
+    uniq, inverse = torch.unique(key, dim=0, return_inverse=True)
+    counts = torch.bincount(inverse, minlength=uniq.shape[0]).to(verts.dtype)
+    new_verts = torch.zeros(uniq.shape[0], 3, dtype=verts.dtype).index_add(0, inverse, verts)
+    new_verts = new_verts / counts[:, None]
+    f = inverse[faces]
+    ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    f = f[ok]
+    canon = torch.sort(f, dim=1).values
+    _, first = torch.unique(canon, dim=0, return_inverse=True)
+    keep = torch.zeros(f.shape[0], dtype=torch.bool)
+    seen = torch.full((int(first.max()) + 1,), f.shape[0], dtype=torch.long)
+    seen = seen.scatter_reduce(0, first, torch.arange(f.shape[0]), "amin")
+    keep[seen] = True
+    return new_verts, f[keep]

@@ -4,6 +4,7 @@ Volume rendering along rays lives in :mod:`torchcam3d.render.volume`.
 """
 
 from .mesh import Fragments, rasterize_mesh, rasterize_mesh_screen, sigma_from_ndc
+from .points import PointsRender, ProjectedGaussians, project_gaussians, render_points
 from .shading import (
     DirectionalLights,
     MeshRender,
@@ -24,6 +25,10 @@ __all__ = [
     "rasterize_mesh",
     "rasterize_mesh_screen",
     "sigma_from_ndc",
+    "PointsRender",
+    "ProjectedGaussians",
+    "project_gaussians",
+    "render_points",
     "DirectionalLights",
     "MeshRender",
     "PointLights",

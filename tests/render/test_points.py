@@ -1,0 +1,157 @@
+"""render_points: EWA projection, compositing against the reference, gradients, edge cases."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchcam3d import ShapeError
+from torchcam3d.cameras import PinholeCamera
+from torchcam3d.render import ProjectedGaussians, project_gaussians, render_points
+from torchcam3d.render._reference import composite_gaussians_reference
+from torchcam3d.render.points import _rasterize_gaussians
+
+H, W = 7, 8
+
+
+def _splats(dtype, n=1, p=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    m = torch.rand(n, p, 2, generator=g, dtype=dtype) * torch.tensor([W, H], dtype=dtype)
+    A = torch.randn(n, p, 2, 2, generator=g, dtype=dtype)
+    cov = A @ A.transpose(-1, -2) + 0.8 * torch.eye(2, dtype=dtype)
+    inv = torch.linalg.inv(cov)
+    conics = torch.stack((inv[..., 0, 0], inv[..., 0, 1], inv[..., 1, 1]), -1)
+    depth = torch.rand(n, p, generator=g, dtype=dtype) + 1
+    valid = torch.ones(n, p, dtype=torch.bool)
+    valid[0, 1] = False
+    radii = torch.where(valid, 3 * torch.linalg.eigvalsh(cov)[..., -1].sqrt(), 0.0)
+    colors = torch.rand(n, p, 3, generator=g, dtype=dtype)
+    opac = torch.rand(n, p, generator=g, dtype=dtype) * 0.9 + 0.1
+    leaves = [t.requires_grad_() for t in (m, conics, depth, colors, opac)]
+    return leaves, valid, radii
+
+
+@pytest.mark.parametrize("chunk", [1 << 22, 9])
+def test_compositing_matches_reference(dtype, chunk):
+    (m, con, dep, col, op), valid, radii = _splats(dtype)
+    proj = ProjectedGaussians(m, con, radii, dep, valid)
+    fast = _rasterize_gaussians(proj, col, op, H, W, 0.25, 1 / 255, 0.99, chunk)
+    ref = composite_gaussians_reference(m, con, dep, valid, col, op, height=H, width=W, background=0.25)
+    tol = 1e-5 if dtype == torch.float64 else 1e-4
+    for a, b in zip(fast, ref, strict=True):
+        assert torch.allclose(a, b, atol=tol, rtol=tol)
+    assert float(ref[1].detach().max()) > 0.5
+    g = torch.Generator().manual_seed(2)
+    cot = [torch.randn(r.shape, generator=g, dtype=dtype) for r in ref]
+    leaves = (m, con, dep, col, op)
+    ga = torch.autograd.grad(sum((a * c).sum() for a, c in zip(fast, cot, strict=True)), leaves)
+    gb = torch.autograd.grad(sum((b * c).sum() for b, c in zip(ref, cot, strict=True)), leaves)
+    for a, b in zip(ga, gb, strict=True):
+        rel = float((a - b).abs().max() / b.abs().max())
+        assert rel < (1e-4 if dtype == torch.float64 else 1e-3)
+
+
+def _cam(dtype=torch.float64, **kw):
+    return PinholeCamera.look_at([0.0, 0.0, -3.0], [0.0, 0.0, 0.0], [0.0, -1.0, 0.0], fov=40.0,
+                                 height=12, width=14, dtype=dtype, **kw)
+
+
+def test_ewa_covariance_uses_the_projection_jacobian():
+    cam = _cam(distortion=torch.tensor([0.1, -0.05, 0.01, 0.02, 0.0], dtype=torch.float64))
+    g = torch.Generator().manual_seed(0)
+    pts = torch.randn(1, 4, 3, generator=g, dtype=torch.float64) * 0.3 + torch.tensor([0, 0, 3.0], dtype=torch.float64)
+    A = torch.randn(1, 4, 3, 3, generator=g, dtype=torch.float64)
+    cov = A @ A.transpose(-1, -2)
+    proj = project_gaussians(cam, pts, cov, znear=0.01, dilation=0.3)
+    for i in range(4):
+        J = torch.autograd.functional.jacobian(lambda x: cam.project_cam(x[None, None])[0, 0], pts[0, i])
+        c2 = J @ cov[0, i] @ J.T + 0.3 * torch.eye(2, dtype=torch.float64)
+        inv = torch.linalg.inv(c2)
+        assert torch.allclose(proj.conics[0, i], torch.stack((inv[0, 0], inv[0, 1], inv[1, 1])), rtol=1e-9)
+        assert torch.allclose(proj.means2d[0, i], cam.project_cam(pts[:, i:i + 1])[0, 0])
+
+
+def _gaussians(dtype, p=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pts = (torch.randn(p, 3, generator=g, dtype=dtype) * 0.4).requires_grad_()
+    col = torch.rand(p, 3, generator=g, dtype=dtype).requires_grad_()
+    scales = (torch.rand(p, 3, generator=g, dtype=dtype) * 0.2 + 0.1).requires_grad_()
+    rot = torch.randn(p, 4, generator=g, dtype=dtype).requires_grad_()
+    op = (torch.rand(p, generator=g, dtype=dtype) * 0.8 + 0.1).requires_grad_()
+    return pts, col, scales, rot, op
+
+
+def test_gradcheck_float64_through_projection():
+    cam = _cam()
+    leaves = _gaussians(torch.float64)
+
+    def f(pts, col, scales, rot, op):
+        out = render_points(cam, pts, col, scales=scales, rotations=rot, opacities=op, background=0.1)
+        return out.image, out.alpha, out.depth
+
+    assert torch.autograd.gradcheck(f, leaves, eps=1e-6, atol=1e-5)
+
+
+def test_gradients_reach_camera_parameters():
+    cam = _cam(learn_pose=True, learn_intrinsics=True, learn_distortion=True,
+               distortion=torch.zeros(5, dtype=torch.float64))
+    pts, col, *_ = _gaussians(torch.float64)
+    out = render_points(cam, pts, col, radius=0.15)
+    (out.image.sum() + out.depth.sum()).backward()
+    for p in cam.parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all()
+    assert cam.delta.grad.abs().sum() > 0 and cam.dlog_focal.grad.abs().sum() > 0
+
+
+def test_points_behind_camera_are_dropped_with_finite_gradients():
+    cam = _cam()
+    pts = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, -3.0], [0.1, 0.0, -5.0]], dtype=torch.float64,
+                       requires_grad=True)  # in front, at the camera centre, behind
+    col = torch.ones(3, 3, dtype=torch.float64, requires_grad=True)
+    out = render_points(cam, pts, col, radius=0.2)
+    only_first = render_points(cam, pts[:1], col[:1], radius=0.2)
+    assert torch.allclose(out.image, only_first.image)
+    (out.image.sum() + out.alpha.sum() + out.depth.sum()).backward()
+    assert torch.isfinite(pts.grad).all() and torch.isfinite(col.grad).all()
+    assert pts.grad[1:].abs().sum() == 0
+
+
+def test_point_exactly_on_a_pixel_centre_has_finite_gradients():
+    K = torch.tensor([[10.0, 0, 5.5], [0, 10.0, 5.5], [0, 0, 1]], dtype=torch.float64)
+    cam = PinholeCamera(K=K, cam_from_world=torch.eye(4, dtype=torch.float64), height=11, width=11)
+    pts = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 2.0]], dtype=torch.float64, requires_grad=True)
+    out = render_points(cam, pts, torch.ones(2, 1, dtype=torch.float64), radius=0.05)
+    assert float(out.alpha[0, 5, 5]) > 0.9  # the projection (5.5, 5.5) is the pixel centre
+    (out.image.sum() + out.alpha.sum() + out.depth.sum()).backward()
+    assert torch.isfinite(pts.grad).all()
+
+
+def test_isotropic_radius_equals_scales_with_identity_rotation():
+    cam = _cam()
+    pts, col, *_ = _gaussians(torch.float64)
+    a = render_points(cam, pts, col, radius=0.2)
+    b = render_points(cam, pts, col, scales=torch.full((4, 3), 0.2, dtype=torch.float64),
+                      rotations=torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64).expand(4, 4))
+    for x, y in zip(a, b, strict=True):
+        assert torch.allclose(x, y, atol=1e-12)
+
+
+def test_validation_errors():
+    cam = _cam()
+    pts, col, scales, rot, op = (t.detach() for t in _gaussians(torch.float64))
+    with pytest.raises(ShapeError, match="points"):
+        render_points(cam, pts[:, :2], col, radius=0.1)
+    with pytest.raises(ShapeError, match="colors"):
+        render_points(cam, pts, col[:2], radius=0.1)
+    with pytest.raises(ValueError, match="exactly one"):
+        render_points(cam, pts, col)
+    with pytest.raises(ValueError, match="rotations"):
+        render_points(cam, pts, col, scales=scales)
+    with pytest.raises(ShapeError, match="opacities"):
+        render_points(cam, pts, col, radius=0.1, opacities=op[:2])
+    with pytest.raises(ValueError, match="radius"):
+        render_points(cam, pts, col, radius=-1.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        render_points(cam, pts * float("nan"), col, radius=0.1)
+    with pytest.raises(ValueError, match="chunk_size"):
+        render_points(cam, pts, col, radius=0.1, chunk_size=0)
