@@ -257,3 +257,24 @@ def test_integer_input_raises():
         so3_exp(torch.zeros(3, dtype=torch.int64))
     with pytest.raises(TypeError, match="R must have a floating-point dtype"):
         so3_log(torch.eye(3, dtype=torch.int64))
+
+
+def test_fused_exp_handles_empty_and_non_contiguous_batches():
+    assert so3_exp(torch.zeros(0, 3)).shape == (0, 3, 3)
+    w = torch.randn(3, 8, dtype=F64, generator=torch.Generator().manual_seed(12)).T  # (8, 3) strided
+    torch.testing.assert_close(so3_exp(w), _so3_exp_reference(w), rtol=0, atol=1e-15)
+    from torchcam3d.lie import se3_exp
+
+    assert se3_exp(torch.zeros(2, 0, 6)).shape == (2, 0, 4, 4)
+
+
+def test_fused_exp_spans_several_chunks():
+    from torchcam3d.lie._fast import _CPU_CHUNK
+
+    w = torch.randn(_CPU_CHUNK * 2 + 7, 3, dtype=F64, generator=torch.Generator().manual_seed(13))
+    w.requires_grad_(True)
+    R = so3_exp(w)
+    torch.testing.assert_close(R, _so3_exp_reference(w), rtol=0, atol=1e-15)
+    (g1,) = torch.autograd.grad(R.sum(), w)
+    (g2,) = torch.autograd.grad(_so3_exp_reference(w).sum(), w)
+    torch.testing.assert_close(g1, g2, rtol=1e-12, atol=1e-12)

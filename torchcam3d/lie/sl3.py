@@ -92,26 +92,35 @@ def _frechet_exp(X: torch.Tensor) -> torch.Tensor:
     return L.flatten(-2).transpose(-1, -2)
 
 
-def _logm_near(M: torch.Tensor, iters: int = 16) -> torch.Tensor:
+def _sqrtm(M: torch.Tensor, max_iters: int = 30) -> torch.Tensor:
+    """Principal square root by the Denman-Beavers iteration (quadratic convergence)."""
+    Y, Z = M, torch.eye(3, dtype=M.dtype, device=M.device).expand_as(M)
+    tol = 4 * torch.finfo(M.dtype).eps
+    for _ in range(max_iters):
+        Y_next, Z = 0.5 * (Y + torch.linalg.inv(Z)), 0.5 * (Z + torch.linalg.inv(Y))
+        done = bool(((Y_next - Y).abs().amax() <= tol * Y_next.abs().amax()).all())
+        Y = Y_next
+        if done:
+            break
+    return Y
+
+
+def _logm_near(M: torch.Tensor) -> torch.Tensor:
     """Principal matrix log by inverse scaling and squaring (Higham 2008, sec. 11.5).
 
-    Square roots by the Denman-Beavers iteration until ``|M - I| < 0.05``, then the series
-    ``log(I + Y) = 2 atanh(Z) = 2 (Z + Z^3/3 + ...)``, ``Z = Y (2I + Y)^{-1}``, |Z| < 0.026,
-    to 13 terms (remainder below 1e-20).
+    Square roots until ``|M - I|_F < 0.25``, then ``log(M) = 2 atanh(Z)``,
+    ``Z = (M - I)(M + I)^{-1}`` (``|Z| < 0.15``), summed to ``Z^27 / 27`` (remainder < 1e-22).
     """
     eye = torch.eye(3, dtype=M.dtype, device=M.device).expand_as(M)
     k = 0
-    while k < 60 and bool((torch.linalg.matrix_norm(M - eye) >= 0.05).any()):
-        Y, Z = M, eye
-        for _ in range(iters):
-            Y, Z = 0.5 * (Y + torch.linalg.inv(Z)), 0.5 * (Z + torch.linalg.inv(Y))
-        M = Y
+    while k < 64 and bool((torch.linalg.matrix_norm(M - eye) >= 0.25).any()):
+        M = _sqrtm(M)
         k += 1
-    Zm = torch.linalg.solve(M + eye, M - eye)  # (M - I)(M + I)^{-1}; M commutes, order moot
+    Zm = torch.linalg.solve(M + eye, M - eye)  # commutes with M: the order does not matter
     Z2 = Zm @ Zm
     acc = torch.zeros_like(Zm)
     term = Zm
-    for j in range(13):
+    for j in range(14):
         acc = acc + term / (2 * j + 1)
         term = term @ Z2
     return 2 * acc * (2.0**k)
