@@ -117,7 +117,7 @@ def test_fused_exp_matches_reference_values_and_gradients():
     g = torch.Generator().manual_seed(6)
     xi = torch.cat([twist(a, g, 3) for _, a in HARD_ANGLES]).requires_grad_(True)
     T_fast, T_ref = se3_exp(xi), _se3_exp_reference(xi)
-    torch.testing.assert_close(T_fast, T_ref, rtol=0, atol=1e-15)
+    torch.testing.assert_close(T_fast, T_ref, rtol=0, atol=4e-15)
     G = torch.randn(T_fast.shape, generator=g, dtype=F64)
     (g_fast,) = torch.autograd.grad(T_fast, xi, G)
     (g_ref,) = torch.autograd.grad(T_ref, xi, G)

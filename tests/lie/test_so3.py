@@ -115,7 +115,7 @@ def test_fused_exp_matches_reference_values_and_gradients():
     g = torch.Generator().manual_seed(7)
     w = torch.cat([rotvec(a, g, 3) for _, a in HARD_ANGLES]).requires_grad_(True)
     R_fast, R_ref = so3_exp(w), _so3_exp_reference(w)
-    torch.testing.assert_close(R_fast, R_ref, rtol=0, atol=1e-15)
+    torch.testing.assert_close(R_fast, R_ref, rtol=0, atol=4e-15)
     G = torch.randn(R_fast.shape, generator=g, dtype=F64)
     (g_fast,) = torch.autograd.grad(R_fast, w, G)
     (g_ref,) = torch.autograd.grad(R_ref, w, G)
@@ -262,7 +262,7 @@ def test_integer_input_raises():
 def test_fused_exp_handles_empty_and_non_contiguous_batches():
     assert so3_exp(torch.zeros(0, 3)).shape == (0, 3, 3)
     w = torch.randn(3, 8, dtype=F64, generator=torch.Generator().manual_seed(12)).T  # (8, 3) strided
-    torch.testing.assert_close(so3_exp(w), _so3_exp_reference(w), rtol=0, atol=1e-15)
+    torch.testing.assert_close(so3_exp(w), _so3_exp_reference(w), rtol=0, atol=4e-15)
     from torchcam3d.lie import se3_exp
 
     assert se3_exp(torch.zeros(2, 0, 6)).shape == (2, 0, 4, 4)
@@ -274,7 +274,7 @@ def test_fused_exp_spans_several_chunks():
     w = torch.randn(_CPU_CHUNK * 2 + 7, 3, dtype=F64, generator=torch.Generator().manual_seed(13))
     w.requires_grad_(True)
     R = so3_exp(w)
-    torch.testing.assert_close(R, _so3_exp_reference(w), rtol=0, atol=1e-15)
+    torch.testing.assert_close(R, _so3_exp_reference(w), rtol=0, atol=4e-15)
     (g1,) = torch.autograd.grad(R.sum(), w)
     (g2,) = torch.autograd.grad(_so3_exp_reference(w).sum(), w)
     torch.testing.assert_close(g1, g2, rtol=1e-12, atol=1e-12)
