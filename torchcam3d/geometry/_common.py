@@ -22,6 +22,7 @@ __all__ = [
 ]
 
 ROBUST_METHODS = ("ransac", "lmeds")
+_PRE = 100  # points of the bail-out pre-test
 
 
 def to_homogeneous(x: torch.Tensor) -> torch.Tensor:
@@ -165,7 +166,7 @@ def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers)
         cand = local_fit(mask)
         if not bool(torch.isfinite(cand).all()):
             break
-        cerr = error_fn(cand[None])[0]
+        cerr = error_fn(cand[None], None)[0]
         cerr = torch.where(torch.isfinite(cerr), cerr, torch.full_like(cerr, float("inf")))
         cscore = _score(cerr, method, thr2, n)
         if cscore <= score:
@@ -176,7 +177,7 @@ def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers)
 
 def ransac(
     solver: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
-    error_fn: Callable[[torch.Tensor], torch.Tensor],
+    error_fn: Callable[[torch.Tensor, torch.Tensor | None], torch.Tensor],
     n: int,
     sample_size: int,
     *,
@@ -194,7 +195,8 @@ def ransac(
     Args:
         solver: ``solver(idx (K, s)) -> (models (K', ...), valid (K',))``; may return several
             models per sample (the solver flattens them).
-        error_fn: ``error_fn(models (K', ...)) -> (K', N)`` squared errors (pixels^2).
+        error_fn: ``error_fn(models (K', ...), sel) -> (K', N')`` squared errors (pixels^2) on
+            the points indexed by ``sel`` (an index tensor, or ``None`` for all ``N``).
         n: number of correspondences; sample_size: minimal sample size ``s``.
         method: "ransac" (maximise the inlier count, ties broken by the inlier error) or
             "lmeds" (minimise the median squared error).
@@ -224,6 +226,7 @@ def ransac(
     if method == "lmeds":  # OpenCV assumes at most 50 % outliers for LMedS
         required = _required_iterations(0.5, sample_size, confidence, max_iterations)
     best = None  # (score tuple, model, errors)
+    best_ratio = 0.0
     done = 0
     while done < required:
         k = min(chunk if done else max(chunk // 2, 16), required - done)
@@ -234,7 +237,18 @@ def ransac(
         done += k
         if not bool(valid.any()):
             continue
-        models, err = models[valid], error_fn(models[valid])
+        models = models[valid]
+        if method == "ransac" and best is not None and n >= 4 * _PRE:
+            # bail-out pre-test (Capel, BMVC 2005): score on a random subset first and fully
+            # evaluate only hypotheses whose subset inlier count is within 3 sigma of the best
+            sub = torch.randint(0, n, (_PRE,), generator=generator).to(models.device)
+            cnt = (error_fn(models, sub) <= thr2).sum(-1).to(torch.float64)
+            w = best_ratio
+            keep = cnt >= w * _PRE - 3.0 * math.sqrt(_PRE * w * (1 - w)) - 1
+            if not bool(keep.any()):
+                continue
+            models = models[keep]
+        err = error_fn(models, None)
         err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
         if method == "ransac":
             inl = err <= thr2
@@ -255,6 +269,7 @@ def ransac(
                 )
             if method == "ransac":
                 ratio = float((best[2] <= thr2).sum()) / n
+                best_ratio = ratio
                 required = min(
                     required, _required_iterations(ratio, sample_size, confidence, max_iterations)
                 )

@@ -161,12 +161,10 @@ def sampson_distance(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tens
     ``F (..., 3, 3)`` broadcasts against ``points (N, 2)``; returns ``(..., N)``.  Square it for
     the usual squared Sampson error (Hartley & Zisserman eq. 11.9).
     """
-    h1, h2 = to_homogeneous(points1), to_homogeneous(points2)
-    Fx1 = h1 @ F.transpose(-1, -2)  # (..., N, 3)
-    Ftx2 = h2 @ F  # (..., N, 3)
-    num = (h2 * Fx1).sum(-1)
-    den = Fx1[..., 0] ** 2 + Fx1[..., 1] ** 2 + Ftx2[..., 0] ** 2 + Ftx2[..., 1] ** 2
-    return num / den.sqrt()
+    check_shape(points1, ("N", 2), "points1")
+    check_shape(points2, ("N", 2), "points2")
+    num, n2, n1 = _epipolar_terms(F, points1, points2)
+    return num / (n1 + n2).sqrt()
 
 
 def symmetric_epipolar_distance(
@@ -182,15 +180,27 @@ def symmetric_epipolar_distance(
     )
 
 
+def _epipolar_terms(F, points1, points2):
+    """Elementwise pieces of ``x2^T F x1``: ``num, |(F x1)_ab|^2, |(F^T x2)_ab|^2`` ``(..., N)``.
+
+    ``F (..., 3, 3)`` broadcasts against ``points (N, 2)``; written out per component because
+    reductions over a size-3 last dimension are slow on CPU.
+    """
+    f = F.flatten(-2).unsqueeze(-2)  # (..., 1, 9)
+    x1, y1, x2, y2 = points1[:, 0], points1[:, 1], points2[:, 0], points2[:, 1]
+    a2 = f[..., 0] * x1 + f[..., 1] * y1 + f[..., 2]
+    b2 = f[..., 3] * x1 + f[..., 4] * y1 + f[..., 5]
+    c2 = f[..., 6] * x1 + f[..., 7] * y1 + f[..., 8]
+    a1 = f[..., 0] * x2 + f[..., 3] * y2 + f[..., 6]
+    b1 = f[..., 1] * x2 + f[..., 4] * y2 + f[..., 7]
+    num = x2 * a2 + y2 * b2 + c2
+    return num, a2 * a2 + b2 * b2, a1 * a1 + b1 * b1
+
+
 def _max_line_distance2(F, points1, points2):
     # OpenCV's RANSAC error for F: max of the two squared point-to-epipolar-line distances.
-    h1, h2 = to_homogeneous(points1), to_homogeneous(points2)
-    Fx1 = h1 @ F.transpose(-1, -2)
-    Ftx2 = h2 @ F
-    num = (h2 * Fx1).sum(-1) ** 2
-    return torch.maximum(
-        num / (Fx1[..., 0] ** 2 + Fx1[..., 1] ** 2), num / (Ftx2[..., 0] ** 2 + Ftx2[..., 1] ** 2)
-    )
+    num, n2, n1 = _epipolar_terms(F, points1, points2)
+    return num * num / torch.minimum(n1, n2)
 
 
 def epipolar_lines(F: torch.Tensor, points: torch.Tensor, *, image: int = 1) -> torch.Tensor:
@@ -415,12 +425,13 @@ def _robust_fundamental(
         Fs = Fs.flatten(0, 1)
         return Fs, real.flatten() & torch.isfinite(Fs).flatten(1).all(-1)
 
-    def errors(Fs):
-        return _max_line_distance2(Fs, points1, points2)
+    def errors(Fs, sel=None):
+        if sel is None:
+            return _max_line_distance2(Fs, points1, points2)
+        return _max_line_distance2(Fs, points1[sel], points2[sel])
 
     def local_fit(mask):
-        F0 = fundamental_8point(points1[mask], points2[mask])
-        return _refine_fundamental(F0, points1[mask], points2[mask], iters=5)
+        return fundamental_8point(points1[mask], points2[mask])
 
     with torch.no_grad():
         out = ransac(
@@ -581,8 +592,9 @@ def find_essential(
             Es = Es.flatten(0, 1)
             return Es, good.flatten() & torch.isfinite(Es).flatten(1).all(-1)
 
-        def errors(Es):
-            return sampson_distance(K2it @ Es @ K1i, points1, points2) ** 2
+        def errors(Es, sel=None):
+            p1, p2 = (points1, points2) if sel is None else (points1[sel], points2[sel])
+            return sampson_distance(K2it @ Es @ K1i, p1, p2) ** 2
 
         with torch.no_grad():
             out = ransac(
@@ -603,7 +615,7 @@ def find_essential(
         if int(inl.sum()) < 8:
             raise ValueError("fewer than 8 inliers; no essential matrix is supported by the data")
         with torch.no_grad():
-            inl2 = errors(fit(inl)[None])[0] <= thr2
+            inl2 = errors(fit(inl)[None])[0] <= thr2  # all points
         if int(inl2.sum()) >= int(inl.sum()):
             inl = inl2
     E = fit(inl)

@@ -222,8 +222,10 @@ def find_homography(
         det = torch.linalg.det(Hn)
         return Hp, torch.isfinite(Hp).flatten(-2).all(-1) & (det.abs() > 1e-10)
 
-    def errors(Hs):
-        return homography_transfer_error(Hs, points1, points2)
+    def errors(Hs, sel=None):
+        if sel is None:
+            return homography_transfer_error(Hs, points1, points2)
+        return homography_transfer_error(Hs, points1[sel], points2[sel])
 
     with torch.no_grad():
         out = ransac(

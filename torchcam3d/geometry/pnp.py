@@ -4,7 +4,8 @@ Initialisations: EPnP (Lepetit, Moreno-Noguer & Fua, IJCV 2009; the N = 1, 2, 3 
 null-space cases with Gauss-Newton on the betas), DLT (camera matrix, then the nearest
 rotation) and, for planar targets, a plane homography.  Any of them is polished by LM on the
 reprojection error over SE(3) (left perturbation, analytic Jacobian).  ``method="ransac"`` draws
-minimal EPnP samples (planar: homography) with LO-RANSAC.
+minimal EPnP samples (planar: homography); the inliers of the best hypothesis are refit and
+re-estimated once after LM refinement.
 """
 
 from __future__ import annotations
@@ -332,11 +333,10 @@ def solve_pnp(
                 Ts = torch.stack([fit(X[i], x[i], K) for i in idx])
             return Ts, torch.isfinite(Ts).flatten(1).all(-1)
 
-        def errors(Ts):
-            return reprojection_errors(K, Ts, X, x)
-
-        def local_fit(mask):
-            return _refine_pose(fit(X[mask], x[mask], K), X[mask], x[mask], K, 5)
+        def errors(Ts, sel=None):
+            if sel is None:
+                return reprojection_errors(K, Ts, X, x)
+            return reprojection_errors(K, Ts, X[sel], x[sel])
 
         with torch.no_grad():
             out = ransac(
@@ -349,8 +349,6 @@ def solve_pnp(
                 confidence=confidence,
                 max_iterations=max_iterations,
                 generator=generator,
-                local_fit=local_fit,
-                min_inliers=s + 1,
             )
         inl, iters = out.inliers, out.iterations
         if int(inl.sum()) < 4:
