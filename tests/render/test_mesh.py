@@ -27,10 +27,11 @@ def _rel(a, b):
     return float((a - b).abs().max() / b.abs().max().clamp(min=1e-30))
 
 
-@pytest.mark.parametrize("k,sigma", [(1, 0.0), (3, 0.0), (1, 0.7), (3, 0.7)])
-def test_matches_reference_values_and_vjp(dtype, k, sigma):
+@pytest.mark.parametrize("k,sigma,order", [(1, 0.0, "depth"), (3, 0.0, "depth"), (1, 0.7, "depth"),
+                                           (3, 0.7, "depth"), (2, 0.7, "distance")])
+def test_matches_reference_values_and_vjp(dtype, k, sigma, order):
     pix, z, faces = _scene(dtype)
-    kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=sigma)
+    kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=sigma, order=order)
     fast = rasterize_mesh_screen(pix, z, faces, **kw)
     ref = rasterize_reference(pix, z, faces, **kw)
     assert torch.equal(fast.face_index, ref.face_index)
@@ -193,6 +194,8 @@ def test_validation_errors():
         rasterize_mesh_screen(pix, z, faces, height=0, width=W)
     with pytest.raises(ValueError, match="chunk_size"):
         rasterize_mesh_screen(pix, z, faces, height=H, width=W, chunk_size=0)
+    with pytest.raises(ValueError, match="order"):
+        rasterize_mesh_screen(pix, z, faces, height=H, width=W, order="random")
     cam = _cam(2)
     with pytest.raises(ShapeError, match="verts"):
         rasterize_mesh(cam, torch.zeros(3, 3, 3, dtype=torch.float64), faces[:1])

@@ -59,7 +59,7 @@ def _fragment(p, v, z, perspective_correct):
 
 
 def rasterize_reference(pixels, depth, faces, *, height, width, faces_per_pixel=1,
-                        blur_sigma=0.0, znear=1e-4, perspective_correct=True):
+                        blur_sigma=0.0, znear=1e-4, perspective_correct=True, order="depth"):
     """Reference for :func:`~torchcam3d.render.mesh.rasterize_mesh_screen` (same arguments)."""
     N = pixels.shape[0]
     K = faces_per_pixel
@@ -85,7 +85,8 @@ def rasterize_reference(pixels, depth, faces, *, height, width, faces_per_pixel=
                     # soft candidates: within the blur radius of every edge line and of the
                     # face's bounding box (both lower bounds of the distance to the face)
                     if inside or (blur_sigma > 0 and line[0] < radius and line[1] <= radius):
-                        cands.append((float(z.detach()), f, b, z, d, d2))
+                        key = line[0] if order == "distance" else float(z.detach())
+                        cands.append((key, f, b, z, d, d2))
                 cands.sort(key=lambda c: c[0])
                 for k, (_, f, b, z, d, d2) in enumerate(cands[:K]):
                     fi[n, i, j, k] = f

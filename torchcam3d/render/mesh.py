@@ -144,7 +144,7 @@ def _face_table(tri, key_z, area2):
     return torch.cat(cols, dim=-1).reshape(-1, 14)
 
 
-def _pair_candidates(g, px, py, radius, soft):
+def _pair_candidates(g, px, py, radius, soft, by_distance=False):
     """Evaluate (face, pixel) pairs given the face rows ``g (M, 14)`` of :func:`_face_table`.
 
     Returns the candidates' mask and depth key (larger is closer).
@@ -155,9 +155,13 @@ def _pair_candidates(g, px, py, radius, soft):
     sw = (da[..., 0] * db[..., 1] - da[..., 1] * db[..., 0]) * g[:, 12:13]  # (M, 3), >=0 inside
     kz = g[:, 9:12]
     if soft:
-        cand = (-sw * g[:, 6:9]).amax(-1) < radius  # distance to the farthest edge line
-        bc = sw.clamp(min=0)
-        key = (bc * kz).sum(-1) / bc.sum(-1)
+        line = (-sw * g[:, 6:9]).amax(-1)  # distance to the farthest edge line
+        cand = line < radius
+        if by_distance:
+            key = -line
+        else:
+            bc = sw.clamp(min=0)
+            key = (bc * kz).sum(-1) / bc.sum(-1)
     else:
         cand = sw.amin(-1) >= 0
         key = (sw * kz).sum(-1) / g[:, 13]
@@ -192,7 +196,7 @@ def _topk_by_pixel(pid, key, face, k, best_key, best_face):
     best_face[ps[keep], rank[keep]] = face[sel]
 
 
-def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk):
+def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
     """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids."""
     N, F = valid.shape
     dtype = tri.dtype
@@ -216,7 +220,7 @@ def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chun
         nx = nb[face, 0]
         px = j0[face, 0] + local % nx
         py = j0[face, 1] + local // nx
-        cand, key = _pair_candidates(rows, px, py, radius, soft)
+        cand, key = _pair_candidates(rows, px, py, radius, soft, by_distance)
         face, key = face[cand], key[cand]
         pid = ((face // F) * height + py[cand]) * width + px[cand]
         if k == 1:
@@ -298,6 +302,7 @@ def rasterize_mesh_screen(
     perspective_correct: bool = True,
     chunk_size: int = _CHUNK,
     valid_faces: torch.Tensor | None = None,
+    order: str = "depth",
 ) -> Fragments:
     """Rasterise triangles given their projected vertices (the functional core).
 
@@ -312,6 +317,10 @@ def rasterize_mesh_screen(
         perspective_correct: interpolate in ``1/z`` (pinhole); False for orthographic cameras.
         chunk_size: (face, pixel) pairs evaluated at once; bounds the memory.
         valid_faces: optional ``(N, F)`` bool mask of faces to consider (e.g. backface culling).
+        order: which ``K`` candidates a pixel keeps: ``"depth"`` (nearest first, for colour
+            blending) or ``"distance"`` (soft mode only: those whose edge lines are farthest
+            inside / nearest outside, i.e. the largest SoftRas probabilities, for silhouettes
+            with a small ``K``); the kept faces are listed in that order.
 
     Returns:
         :class:`Fragments`.
@@ -343,6 +352,8 @@ def rasterize_mesh_screen(
     radius = math.sqrt(blur_sigma * math.log(1 / _SOFT_CUTOFF_PROB - 1)) if soft else 0.0
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    if order not in ("depth", "distance"):
+        raise ValueError(f"order must be 'depth' or 'distance', got {order!r}")
     device = pixels.device
     with torch.no_grad():
         tri, key_z, area2, valid = _face_tables(
@@ -354,7 +365,7 @@ def rasterize_mesh_screen(
         with torch.device(device):  # index tensors follow the inputs' device
             face_g = _select_faces(
                 tri, key_z, area2, valid, height, width, faces_per_pixel, radius, soft,
-                chunk_size,
+                chunk_size, order == "distance",
             )
     return _fragments_from_faces(pixels, depth, faces, face_g, height, width, perspective_correct)
 
@@ -388,6 +399,7 @@ def rasterize_mesh(
     znear: float = 1e-4,
     perspective_correct: bool | None = None,
     chunk_size: int = _CHUNK,
+    order: str = "depth",
 ) -> Fragments:
     """Rasterise a triangle mesh seen by a batch of cameras.
 
@@ -405,6 +417,7 @@ def rasterize_mesh(
         znear: faces with a vertex at camera z <= znear are culled.
         perspective_correct: default True, False for orthographic cameras.
         chunk_size: (face, pixel) pairs evaluated at once; bounds the memory.
+        order: ``"depth"`` or ``"distance"`` (see :func:`rasterize_mesh_screen`).
 
     Returns:
         :class:`Fragments` with ``(N, height, width, K)`` buffers.
@@ -443,4 +456,5 @@ def rasterize_mesh(
         pixels, verts_cam[..., 2], faces, height=height, width=width,
         faces_per_pixel=faces_per_pixel, blur_sigma=blur_sigma, znear=znear,
         perspective_correct=perspective_correct, chunk_size=chunk_size, valid_faces=valid,
+        order=order,
     )

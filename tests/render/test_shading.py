@@ -1,0 +1,152 @@
+"""Shaders and blending: silhouette, softmax blend, Phong/Lambert, textures, render_mesh."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchcam3d import ShapeError
+from torchcam3d.cameras import PinholeCamera
+from torchcam3d.render import (
+    DirectionalLights,
+    Fragments,
+    PointLights,
+    face_normals,
+    interpolate_face_attributes,
+    phong_shading,
+    rasterize_mesh,
+    rasterize_mesh_screen,
+    render_mesh,
+    sample_texture,
+    soft_silhouette,
+    softmax_blend,
+    vertex_normals,
+)
+
+DT = torch.float64
+
+
+def _quad_cam(**kw):
+    K = torch.tensor([[8.0, 0, 8], [0, 8.0, 8], [0, 0, 1]], dtype=DT)
+    T = torch.eye(4, dtype=DT)
+    T[2, 3] = 2.0
+    return PinholeCamera(K=K, cam_from_world=T, height=16, width=16, **kw)
+
+
+QUAD = torch.tensor([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=DT)
+QUAD_FACES = torch.tensor([[0, 2, 1], [0, 3, 2]])  # normals towards -z (the camera)
+
+
+def _frags(k=3, sigma=0.8):
+    g = torch.Generator().manual_seed(0)
+    pix = (torch.rand(1, 9, 2, generator=g, dtype=DT) * 10 - 1).requires_grad_()
+    z = torch.rand(1, 9, generator=g, dtype=DT) + 1
+    return rasterize_mesh_screen(pix, z, torch.arange(9).reshape(3, 3), height=8, width=8,
+                                 faces_per_pixel=k, blur_sigma=sigma), pix
+
+
+def test_soft_silhouette_formula():
+    fr, _ = _frags()
+    sil = soft_silhouette(fr, sigma=0.8)
+    p = torch.sigmoid(-fr.dist2 / 0.8) * fr.mask
+    expect = 1 - (1 - p[..., 0]) * (1 - p[..., 1]) * (1 - p[..., 2])
+    assert torch.allclose(sil, expect)
+    assert float(sil.detach().max()) > 0.7 and float(sil.detach().min()) < 0.01
+
+
+def test_softmax_blend_matches_softras_formula():
+    fr, pix = _frags()
+    colors = torch.rand(*fr.face_index.shape, 3, dtype=DT)
+    bg = torch.tensor([0.1, 0.2, 0.3], dtype=DT)
+    sigma, gamma, znear, zfar = 0.8, 0.05, 0.5, 10.0
+    img = softmax_blend(colors, fr, sigma=sigma, gamma=gamma, background=bg, znear=znear, zfar=zfar)
+    # direct transcription of SoftRas eq. 6 (exponentials are safe at this gamma)
+    prob = torch.sigmoid(-fr.dist2 / sigma) * fr.mask
+    zi = (zfar - fr.depth) / (zfar - znear)
+    zmax = torch.where(fr.mask, zi, torch.zeros_like(zi)).amax(-1, keepdim=True).clamp(min=1e-10)
+    w = prob * torch.exp((zi - zmax) / gamma) * fr.mask
+    wb = torch.exp((1e-10 - zmax) / gamma)
+    expect = ((w[..., None] * colors).sum(-2) + wb * bg) / (w.sum(-1, keepdim=True) + wb)
+    assert torch.allclose(img, expect.permute(0, 3, 1, 2), atol=1e-12)
+    img.sum().backward()
+    assert torch.isfinite(pix.grad).all()
+
+
+def test_softmax_blend_tiny_gamma_stays_finite():
+    fr, pix = _frags()
+    img = softmax_blend(torch.ones(*fr.face_index.shape, 1, dtype=DT), fr, sigma=0.8, gamma=1e-6)
+    img.sum().backward()
+    assert torch.isfinite(img).all() and torch.isfinite(pix.grad).all()
+
+
+def test_interpolation_reproduces_linear_attributes():
+    cam = _quad_cam()
+    fr = rasterize_mesh(cam, QUAD, QUAD_FACES)
+    pts = interpolate_face_attributes(fr, QUAD_FACES, QUAD)[0, ..., 0, :]  # world points
+    _, d = cam.rays()
+    hit = d[0] * (2.0 / d[0, ..., 2:3]) + torch.tensor([0, 0, -2.0], dtype=DT)
+    m = fr.mask[0, ..., 0]
+    assert torch.allclose(pts[m], hit[m], atol=1e-12)
+
+
+def test_normals():
+    n = face_normals(QUAD, QUAD_FACES)
+    assert torch.allclose(n, torch.tensor([[0, 0, -1.0]] * 2, dtype=DT))
+    assert torch.allclose(vertex_normals(QUAD, QUAD_FACES), torch.tensor([[0, 0, -1.0]] * 4, dtype=DT))
+
+
+def test_lambert_and_phong_values():
+    pts = torch.zeros(1, 1, 1, 1, 3, dtype=DT)
+    normal = torch.tensor([0.0, 0, -1], dtype=DT).expand_as(pts)
+    albedo = torch.full_like(pts, 0.5)
+    centre = torch.tensor([[0.0, 0, -2]], dtype=DT)
+    angle = math.radians(60)
+    light = DirectionalLights(torch.tensor([math.sin(angle), 0, -math.cos(angle)], dtype=DT),
+                              ambient=(0.1,) * 3, diffuse=(1.0,) * 3, specular=(0.0,) * 3)
+    out = phong_shading(pts, normal, albedo, light, centre)
+    assert torch.allclose(out, torch.full_like(out, 0.5 * (0.1 + math.cos(angle))))
+    # specular: light straight along the normal, viewer on the normal: full highlight
+    light = PointLights(torch.tensor([0.0, 0, -5], dtype=DT), ambient=(0.0,) * 3, diffuse=(0.0,) * 3,
+                        specular=(0.7,) * 3)
+    out = phong_shading(pts, normal, albedo, light, centre)
+    assert torch.allclose(out, torch.full_like(out, 0.7))
+
+
+def test_texture_sampling_orientation():
+    cam = _quad_cam()
+    fr = rasterize_mesh(cam, QUAD, QUAD_FACES)
+    uv = torch.tensor([[0.0, 1], [1, 1], [1, 0], [0, 0]], dtype=DT)  # world y down = image down
+    tex = torch.zeros(3, 2, 2, dtype=DT)
+    tex[0, 0, :] = 1.0  # top row red
+    tex[2, 1, :] = 1.0  # bottom row blue
+    col = sample_texture(fr, QUAD_FACES, uv, tex)[0, ..., 0, :]
+    assert torch.allclose(col[5, 8], torch.tensor([1.0, 0, 0], dtype=DT))  # upper image half
+    assert torch.allclose(col[10, 8], torch.tensor([0.0, 0, 1], dtype=DT))
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.5])
+def test_render_mesh_gradients_reach_camera_and_colours(sigma):
+    cam = _quad_cam(learn_pose=True, learn_intrinsics=True)
+    colors = torch.rand(4, 3, dtype=DT, requires_grad=True)
+    light = PointLights(torch.tensor([0.5, -0.5, -3.0], dtype=DT))
+    out = render_mesh(cam, QUAD, QUAD_FACES, colors=colors, lights=light, background=(0.0, 0.5, 1.0),
+                      blur_sigma=sigma, faces_per_pixel=2)
+    assert out.image.shape == (1, 3, 16, 16) and out.alpha.shape == (1, 16, 16)
+    assert torch.allclose(out.image[0, :, 0, 0], torch.tensor([0.0, 0.5, 1.0], dtype=DT), atol=1e-6)
+    (out.image.sum() + out.alpha.sum()).backward()
+    assert colors.grad.abs().sum() > 0
+    if sigma > 0:  # only soft edges move with the camera
+        assert cam.delta.grad.abs().sum() > 0 and torch.isfinite(cam.delta.grad).all()
+
+
+def test_validation():
+    fr, _ = _frags()
+    with pytest.raises(ValueError, match="sigma"):
+        soft_silhouette(fr, sigma=0.0)
+    with pytest.raises(ShapeError, match="attributes"):
+        interpolate_face_attributes(fr, torch.arange(9).reshape(3, 3), torch.zeros(2, 9, 3, 3))
+    with pytest.raises(ShapeError, match="background"):
+        softmax_blend(torch.zeros(*fr.face_index.shape, 3, dtype=DT), fr, sigma=1.0, background=(0.0, 1.0))
+    assert isinstance(fr, Fragments)
