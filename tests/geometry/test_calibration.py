@@ -47,6 +47,12 @@ def chessboard_views():
     return obj, ours, theirs, size
 
 
+@pytest.fixture(scope="module")
+def default_calibration(chessboard_views):
+    obj, ours, _, (H, W) = chessboard_views
+    return calibrate_camera(obj, ours, height=H, width=W)
+
+
 def test_corners_match_opencv_convention(chessboard_views):
     obj, ours, theirs, _ = chessboard_views
     assert len(ours) == 14
@@ -69,9 +75,13 @@ def test_corners_match_opencv_convention(chessboard_views):
     ],
     ids=["default", "fix_aspect_ratio"],
 )
-def test_real_images_match_opencv(chessboard_views, flags, config):
+def test_real_images_match_opencv(chessboard_views, default_calibration, flags, config):
     obj, ours, theirs, (H, W) = chessboard_views
-    res = calibrate_camera(obj, ours, height=H, width=W, config=config)
+    res = (
+        default_calibration
+        if flags == 0
+        else calibrate_camera(obj, ours, height=H, width=W, config=config)
+    )
     cv_flags = 0 if flags == 0 else getattr(cv2, flags)
     rms, K, d, _, _, sd_int, _, per_view = cv2.calibrateCameraExtended(
         [o.numpy().astype(np.float32) for o in obj], theirs, (W, H), None, None, flags=cv_flags
@@ -172,9 +182,9 @@ def test_zhang_initialisation_and_pose():
     assert float(Kc[0, 2]) == 320.0 and abs(float(Kc[0, 0]) - 820) < 40
 
 
-def test_undistort_image_matches_opencv(chessboard_views):
+def test_undistort_image_matches_opencv(chessboard_views, default_calibration):
     obj, ours, _, (H, W) = chessboard_views
-    res = calibrate_camera(obj, ours, height=H, width=W)
+    res = default_calibration
     img = cv2.imread(str(DATA / "left12.jpg"), cv2.IMREAD_GRAYSCALE)
     K_cv = res.K.clone()
     K_cv[:2, 2] -= 0.5
