@@ -1,0 +1,178 @@
+"""Renderer speed on a CPU, against Open3D's Embree ray caster measured in the same run.
+
+Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick]``
+
+Prints absolute times, the thread count, ratios to Open3D's ray casting of the same bunny view
+(when ``open3d`` is installed) and times in units of one 2048^3 float32 matmul timed in this
+run, so numbers compare across machines. Reference figures quoted from issue 3 (PyTorch3D
+0.7.9 built from source for CPU on the project's machines; not run here): hard bunny
+rasterisation 6.9 s at 128x128 and 22 s at 256x256; point rasteriser 1.1 s for 10k points and
+12 s (~170 matmul units) for 100k points at 256x256.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from torchcam3d.cameras import PinholeCamera  # noqa: E402
+from torchcam3d.io.mesh import load_mesh  # noqa: E402
+from torchcam3d.render import (  # noqa: E402
+    interpolate_face_attributes,
+    rasterize_mesh,
+    render_points,
+    sigma_from_ndc,
+    soft_silhouette,
+    softmax_blend,
+)
+
+
+def best_of(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def matmul_unit(repeats=3):
+    a = torch.randn(2048, 2048)
+    b = torch.randn(2048, 2048)
+    a @ b
+    return best_of(lambda: a @ b, repeats)
+
+
+def bunny():
+    mesh = load_mesh(ROOT / "torchcam3d" / "data" / "bunny.ply", dtype=torch.float32)
+    v = mesh.verts
+    return (v - v.mean(0)) / 0.16, mesh.faces
+
+
+def camera(size):
+    return PinholeCamera.look_at([0.0, 0.1, 2.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0], fov=40.0,
+                                 height=size, width=size)
+
+
+def decimate(verts, faces, cell):
+    key = torch.floor(verts / cell).long()
+    uniq, inv = torch.unique(key, dim=0, return_inverse=True)
+    cnt = torch.bincount(inv, minlength=uniq.shape[0]).to(verts.dtype)
+    nv = torch.zeros(uniq.shape[0], 3).index_add(0, inv, verts) / cnt[:, None]
+    f = inv[faces]
+    ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    return nv, f[ok]
+
+
+def open3d_time(verts, faces, cam, repeats):
+    try:
+        import open3d as o3d
+    except ImportError:
+        return None
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(verts.numpy()), o3d.core.Tensor(faces.numpy().astype(np.uint32)))
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        intrinsic_matrix=o3d.core.Tensor(cam.K[0].double().numpy()),
+        extrinsic_matrix=o3d.core.Tensor(cam.cam_from_world[0].detach().double().numpy()),
+        width_px=cam.width, height_px=cam.height)
+    scene.cast_rays(rays)
+    return best_of(lambda: scene.cast_rays(rays)["t_hit"].numpy(), repeats)
+
+
+def hard(verts, faces, size, repeats):
+    cam = camera(size)
+    return best_of(lambda: rasterize_mesh(cam, verts, faces), repeats)
+
+
+def soft(verts, faces, size, repeats):
+    cam = camera(size)
+    sigma = sigma_from_ndc(1e-4, size, size)
+    colors = torch.rand(verts.shape[0], 3)
+
+    def run():
+        v = verts.clone().requires_grad_()
+        fr = rasterize_mesh(cam, v, faces, faces_per_pixel=8, blur_sigma=sigma)
+        rgb = softmax_blend(interpolate_face_attributes(fr, faces, colors), fr, sigma=sigma)
+        (rgb.sum() + soft_silhouette(fr, sigma=sigma).sum()).backward()
+
+    return best_of(run, repeats)
+
+
+def gaussians(n, seed=0):
+    """n Gaussians on the bunny's surface, ~1 px standard deviation at 256x256."""
+    verts, faces = bunny()
+    g = torch.Generator().manual_seed(seed)
+    f = faces[torch.randint(0, faces.shape[0], (n,), generator=g)]
+    w = torch.rand(n, 3, generator=g)
+    w = w / w.sum(-1, keepdim=True)
+    pts = (verts[f] * w[..., None]).sum(1)
+    return dict(points=pts, colors=torch.rand(n, 3, generator=g),
+                scales=torch.rand(n, 3, generator=g) * 0.006 + 0.002,
+                rotations=torch.randn(n, 4, generator=g), opacities=torch.rand(n, generator=g) * 0.6 + 0.3)
+
+
+def splat(n, size, repeats):
+    cam = camera(size)
+    params = gaussians(n)
+
+    def run():
+        leaves = {k: v.clone().requires_grad_() for k, v in params.items()}
+        out = render_points(cam, leaves.pop("points"), leaves.pop("colors"), **leaves)
+        (out.image.sum() + out.alpha.sum()).backward()
+
+    return best_of(run, repeats)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="skip the scaling tables")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()} "
+          "(shared CPU: absolute times are noisy, ratios are taken in this run)")
+    unit = matmul_unit()
+    print(f"unit: one 2048^3 float32 matmul = {unit * 1e3:.1f} ms")
+    verts, faces = bunny()
+    o3d = open3d_time(verts, faces, camera(256), 5)
+    rows = []
+    t_hard = hard(verts, faces, 256, 3)
+    t_soft = soft(verts, faces, 256, 2)
+    t_gs = splat(100_000, 256, 2)
+    ref = f"{o3d * 1e3:.1f} ms" if o3d else "open3d not installed"
+    print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
+    for name, t, target in (("bunny 256 hard K=1 forward", t_hard, "<= 10x Open3D"),
+                            ("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", t_soft, "<= 50x Open3D"),
+                            ("100k Gaussians 256 fwd+bwd", t_gs, "<= 0.6 s")):
+        ratio = f"{t / o3d:6.1f}x Open3D" if o3d else ""
+        rows.append((name, t))
+        print(f"{name:46s} {t * 1e3:9.1f} ms  {t / unit:7.1f} matmuls  {ratio}  (target {target})")
+    print("PyTorch3D CPU (issue 3, not run): hard 256 = 22 s; 100k points = 12 s = ~170 matmuls")
+    if args.quick:
+        return
+    print("\nimage size (bunny, 69,451 faces; 100k Gaussians):")
+    print(f"{'size':>6s} {'hard fwd ms':>12s} {'soft fwd+bwd ms':>16s} {'gauss fwd+bwd ms':>17s}")
+    for size in (128, 256, 512):
+        print(f"{size:6d} {hard(verts, faces, size, 2) * 1e3:12.1f} "
+              f"{soft(verts, faces, size, 1) * 1e3:16.1f} {splat(100_000, size, 1) * 1e3:17.1f}")
+    print("\nface count (256x256, vertex-clustering decimation of the bunny):")
+    print(f"{'faces':>8s} {'hard fwd ms':>12s} {'soft fwd+bwd ms':>16s}")
+    for cell in (0.08, 0.04, 0.02, None):
+        v, f = (verts, faces) if cell is None else decimate(verts, faces, cell)
+        print(f"{f.shape[0]:8d} {hard(v, f, 256, 2) * 1e3:12.1f} {soft(v, f, 256, 1) * 1e3:16.1f}")
+    print("\nGaussian count (256x256, fwd+bwd):")
+    for n in (10_000, 30_000, 100_000, 300_000):
+        t = splat(n, 256, 1)
+        print(f"{n:8d} {t * 1e3:10.1f} ms {t / unit:7.1f} matmuls")
+
+
+if __name__ == "__main__":
+    main()
