@@ -244,3 +244,49 @@ def test_validation():
         undistort_image(
             torch.zeros(1, 4, 4, dtype=F64), torch.eye(3, dtype=F64), torch.zeros(3, dtype=F64)
         )
+
+
+def test_fisheye_calibration_recovers_truth_and_matches_opencv():
+    # synthetic views generated with the cameras module's FisheyeCamera (independent model code)
+    from torchcam3d.cameras import FisheyeCamera
+
+    g = torch.Generator().manual_seed(0)
+    K = torch.tensor([[300.0, 0, 322.0], [0, 302.0, 241.0], [0, 0, 1]], dtype=F64)
+    k = torch.tensor([0.05, -0.02, 0.004, -0.001], dtype=F64)
+    board = chessboard_points(9, 6, 0.03) - torch.tensor([0.12, 0.075, 0.0], dtype=F64)
+    obj, img, poses = [], [], []
+    for _ in range(8):
+        rot = 0.4 * torch.randn(3, generator=g, dtype=F64)
+        T = se3_exp(torch.cat([torch.zeros(3, dtype=F64), rot]))
+        T[:3, 3] = torch.cat(
+            [0.05 * torch.randn(2, generator=g, dtype=F64), torch.tensor([0.35], dtype=F64)]
+        )
+        pix, _ = FisheyeCamera(K=K, cam_from_world=T, height=480, width=640, distortion=k).project(
+            board
+        )
+        obj.append(board)
+        img.append(pix[0])
+        poses.append(T)
+    res = calibrate_camera(
+        obj, img, height=480, width=640, config=CalibrationConfig(model="fisheye")
+    )
+    torch.testing.assert_close(res.K, K, atol=1e-6, rtol=0)
+    torch.testing.assert_close(res.distortion, k, atol=1e-8, rtol=0)
+    torch.testing.assert_close(res.cam_from_board, torch.stack(poses), atol=1e-8, rtol=0)
+    assert type(res.camera).__name__ == "FisheyeCamera" and float(res.rms) < 1e-8
+    _, Kc, Dc, _, _ = cv2.fisheye.calibrate(
+        [o.numpy().reshape(-1, 1, 3) for o in obj],
+        [(i - 0.5).numpy().reshape(-1, 1, 2) for i in img],
+        (640, 480),
+        None,
+        None,
+        flags=cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC,
+    )
+    Kc = torch.from_numpy(Kc)
+    torch.testing.assert_close(res.K[:2, :2], Kc[:2, :2], atol=1e-6, rtol=0)
+    torch.testing.assert_close(res.K[:2, 2], Kc[:2, 2] + 0.5, atol=1e-6, rtol=0)
+    torch.testing.assert_close(res.distortion, torch.from_numpy(Dc).flatten(), atol=1e-8, rtol=0)
+    with pytest.raises(ValueError, match="k1..k4"):
+        CalibrationConfig(model="fisheye", fix_k=(5,))
+    with pytest.raises(ValueError, match="model must be"):
+        CalibrationConfig(model="omnidir")

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 
 from .._checks import check_finite, check_shape
-from ..cameras import PinholeCamera
+from ..cameras import FisheyeCamera, PinholeCamera
 from ..cameras.distortion import brown_conrady_distort, brown_conrady_jacobian
 from ..lie import so3_hat
 from ..optim import LMConfig, LMReport, levenberg_marquardt
@@ -46,6 +46,9 @@ class CalibrationConfig:
         fix_k: indices (1-based: 1..6) of radial coefficients held at zero / their initial value
             (``CALIB_FIX_K1`` ...).
         max_iterations: LM iterations (OpenCV uses 30 by default; we converge to 1e-12).
+        model: "pinhole" (Brown-Conrady) or "fisheye" (Kannala-Brandt ``k1..k4`` as
+            ``cv2.fisheye``; ``num_coefficients`` and ``zero_tangent`` are then ignored, ``fix_k``
+            indexes ``k1..k4``; the result's camera is a :class:`FisheyeCamera`).
     """
 
     num_coefficients: int = 5
@@ -54,8 +57,18 @@ class CalibrationConfig:
     zero_tangent: bool = False
     fix_k: tuple[int, ...] = ()
     max_iterations: int = 100
+    model: str = "pinhole"
 
     def __post_init__(self) -> None:
+        if self.model not in ("pinhole", "fisheye"):
+            raise ValueError(f"model must be 'pinhole' or 'fisheye', got {self.model!r}")
+        if self.model == "fisheye":
+            bad = [k for k in self.fix_k if k not in range(1, 5)]
+            if bad:
+                raise ValueError(
+                    f"fix_k entries {bad} are not coefficients k1..k4 of the fisheye model"
+                )
+            return
         if self.num_coefficients not in (4, 5, 8):
             raise ValueError(f"num_coefficients must be 4, 5 or 8, got {self.num_coefficients}")
         bad = [
@@ -235,6 +248,19 @@ def pose_from_homography(K: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
     return T
 
 
+def _kannala_brandt(Xc: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """Distorted normalised coordinates ``theta_d (x, y) / r`` of camera points ``(..., 3)``."""
+    x, y, z = Xc.unbind(-1)
+    r2 = x * x + y * y
+    on_axis = r2 <= torch.finfo(Xc.dtype).tiny
+    r = torch.sqrt(torch.where(on_axis, torch.ones_like(r2), r2))  # double where: safe sqrt
+    theta = torch.atan2(r, z)
+    t2 = theta * theta
+    theta_d = theta * (1 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3]))))
+    scale = torch.where(on_axis, 1.0 / z, theta_d / r)  # theta_d / r -> 1 / z on the axis
+    return torch.stack([x * scale, y * scale], -1)
+
+
 class _Model:
     """Maps the free parameters to (fx, fy, cx, cy, coeffs) and evaluates residuals/Jacobians."""
 
@@ -242,12 +268,14 @@ class _Model:
         self.cfg, self.X, self.x, self.mask = cfg, X, x, mask  # (V, M, 3), (V, M, 2), (V, M)
         self.ratio = float(K0[1, 1] / K0[0, 0])
         self.pp0 = K0[:2, 2].clone()
-        D = cfg.num_coefficients
+        self.fisheye = cfg.model == "fisheye"
+        D = 4 if self.fisheye else cfg.num_coefficients
+        self.D = D
         free = torch.ones(D, dtype=X.dtype, device=X.device)
-        if cfg.zero_tangent:
+        if cfg.zero_tangent and not self.fisheye:
             free[2:4] = 0
         for k in cfg.fix_k:
-            free[{1: 0, 2: 1}.get(k, k + 1)] = 0
+            free[k - 1 if self.fisheye else {1: 0, 2: 1}.get(k, k + 1)] = 0
         self.dist_free = free
 
     def intrinsics(self, intr):
@@ -274,7 +302,10 @@ class _Model:
         Xc = self.X @ R.transpose(-1, -2) + t.unsqueeze(-2)  # (V, M, 3)
         z = Xc[..., 2]
         xy = Xc[..., :2] / z.unsqueeze(-1)
-        xyd = brown_conrady_distort(xy, dist[0])
+        if self.fisheye:
+            xyd = _kannala_brandt(Xc, dist[0] * self.dist_free)
+        else:
+            xyd = brown_conrady_distort(xy, dist[0])
         fx, fy, cx, cy = self.intrinsics(intr)
         u = fx * xyd[..., 0] + cx
         v = fy * xyd[..., 1] + cy
@@ -284,7 +315,22 @@ class _Model:
         uv, *_ = self._project(intr, dist, poses)
         return ((uv - self.x) * self.mask.unsqueeze(-1)).reshape(1, -1)
 
+    def jacobian_autograd(self, intr, dist, poses):
+        from torch.func import jacfwd
+
+        from ..optim import retract
+
+        def f(di, dd, dp):
+            return self.residual(intr + di, dist + dd, retract(poses, dp, "se3"))
+
+        zi, zd = torch.zeros_like(intr), torch.zeros_like(dist)
+        zp = torch.zeros(1, 6 * poses.shape[1], dtype=intr.dtype, device=intr.device)
+        Ji, Jd, Jp = jacfwd(f, argnums=(0, 1, 2))(zi, zd, zp)
+        return [Ji[:, :, 0], Jd[:, :, 0], Jp[:, :, 0]]
+
     def jacobian(self, intr, dist, poses):
+        if self.fisheye:
+            return self.jacobian_autograd(intr, dist, poses)
         uv, Xc, xy, xyd = self._project(intr, dist, poses)
         V, M = self.X.shape[:2]
         fx, fy, cx, cy = self.intrinsics(intr)
@@ -374,12 +420,12 @@ def calibrate_camera(
             K0[0, 2], K0[1, 2] = width / 2, height / 2
     poses = pose_from_homography(K0, Hs)  # (V, 4, 4)
     model = _Model(cfg, K0, X, x, mask)
-    dist0 = torch.zeros(1, cfg.num_coefficients, dtype=dt, device=dev)
+    dist0 = torch.zeros(1, model.D, dtype=dt, device=dev)
     res = levenberg_marquardt(
         model.residual,
         [model.pack(K0), dist0, poses[None]],
         manifolds=["euclidean", "euclidean", "se3"],
-        jacobian_fn=model.jacobian,
+        jacobian_fn=None if model.fisheye else model.jacobian,
         config=LMConfig(max_iterations=cfg.max_iterations, ftol=1e-15, xtol=1e-15, gtol=1e-12),
     )
     intr, dist, poses = res.params
@@ -392,7 +438,7 @@ def calibrate_camera(
     rms = (sq.sum() / mask.sum()).sqrt()
     errors = [r[v, : Ms[v]] for v in range(V)]
     std = _std_intrinsics(model, intr, dist, poses, r, mask)
-    camera = PinholeCamera(
+    camera = (FisheyeCamera if model.fisheye else PinholeCamera)(
         K=K,
         cam_from_world=torch.eye(4, dtype=dt, device=dev),
         height=height,
