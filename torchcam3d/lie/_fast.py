@@ -123,8 +123,7 @@ def _horner4(x: torch.Tensor, name: str) -> torch.Tensor:
 
 
 def _half_angle_trig(w: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """``t2 = |w|^2`` and ``th = t / 2``, ``sin(th)``, ``cos(th)`` on the safe input (full)."""
-    thr = series_threshold(w.dtype)
+    """``t2 = |w|^2``, ``th = t / 2``, ``sin(th)`` and ``cos(th)`` over the whole batch."""
     M = w.shape[0]
     t2 = w.new_empty(M)
     q = w.new_empty(M)
@@ -133,32 +132,34 @@ def _half_angle_trig(w: torch.Tensor) -> tuple[torch.Tensor, ...]:
         x, y, z = w[i:i + n].unbind(-1)
         tt = torch.mul(x, x, out=t2[i:i + n])
         tt.addcmul_(y, y).addcmul_(z, z)
-        torch.mul(tt, 0.25, out=q[i:i + n]).masked_fill_(tt < thr, 0.25)
+        torch.mul(tt, 0.25, out=q[i:i + n])
     th = q.sqrt_()
     return t2, th, torch.sin(th), torch.cos(th)
 
 
 def _coeffs_fast(t2, th, sh, ch, names: str) -> dict[str, torch.Tensor]:
-    """Coefficient values for one chunk from the precomputed half-angle trigonometry."""
-    small = t2 < series_threshold(t2.dtype)
-    t2s = torch.where(small, 1.0, t2)
-    A = sh * ch / th  # sin t / t with sin t = 2 sin(t/2) cos(t/2), t = 2 th
-    B = 2 * sh * sh / t2s
-    out = {}
-    closed = {"A": A, "B": B}
+    """Coefficient values for one chunk from the precomputed half-angle trigonometry.
+
+    Values only (no autograd runs through this): the closed forms are evaluated on clamped,
+    finite inputs and ``torch.lerp`` with a 0/1 weight selects the series exactly (``lerp``
+    returns ``end`` exactly for weight 1 and ``start`` for weight 0), several times faster than
+    ``torch.where`` on CPU.
+    """
+    thr = series_threshold(t2.dtype)
+    m = torch.sign(thr - t2).clamp_min_(0)  # 1 where t2 < thr (0 at equality: closed is fine)
+    t2s = t2.clamp_min(thr)  # unchanged wherever the closed form is selected
+    ths = th.clamp_min(0.5 * thr**0.5)
+    shch = sh * ch
+    closed = {"A": shch / ths, "B": 2 * sh * sh / t2s}  # sin t = 2 sin(t/2) cos(t/2), t = 2 th
     if any(n in names for n in ("C", "dA", "dC")):
-        closed["C"] = (th - sh * ch) / (t2s * th)
-    for n in names.split():
-        if n == "dA":
-            val = 0.5 * (closed["C"] - B)
-        elif n == "dB":
-            val = (A - 2 * B) / (2 * t2s)
-        elif n == "dC":
-            val = (B - 3 * closed["C"]) / (2 * t2s)
-        else:
-            val = closed[n]
-        out[n] = torch.where(small, _horner4(t2, n), val)
-    return out
+        closed["C"] = (th - shch) / (t2s * ths)
+    if "dA" in names:
+        closed["dA"] = 0.5 * (closed["C"] - closed["B"])
+    if "dB" in names:
+        closed["dB"] = (closed["A"] - 2 * closed["B"]) / (2 * t2s)
+    if "dC" in names:
+        closed["dC"] = (closed["B"] - 3 * closed["C"]) / (2 * t2s)
+    return {n: torch.lerp(closed[n], _horner4(t2, n), m) for n in names.split()}
 
 
 class _SO3Exp(torch.autograd.Function):
