@@ -22,8 +22,8 @@ from pathlib import Path
 import torch
 
 from torchcam3d.cameras import PinholeCamera, _kernels
-from torchcam3d.cameras.distortion import brown_conrady_distort, brown_conrady_undistort
-from torchcam3d.cameras.projection import pinhole_project
+from torchcam3d.cameras.distortion import brown_conrady_distort
+from torchcam3d.cameras.projection import pinhole_project, undistort_pixels
 
 K_LIST = [[500.0, 0.0, 320.5], [0.0, 500.0, 240.5], [0.0, 0.0, 1.0]]
 DIST = [0.1, -0.05, 0.001, 0.002, 0.01]
@@ -103,9 +103,10 @@ def bench_undistortion(n: int, repeat: int, rows: list, label: str) -> None:
     K, d = K64.float(), d64.float()
     f, c = K.diagonal()[:2], K[:2, 2]
 
+    intr = torch.stack((f[0], f[1], c[0], c[1]))  # the 0.5 px shift cancels in undistortion
+
     def ours():
-        xy_u, _ = brown_conrady_undistort((uv - c) / f, d)
-        return xy_u * f + c
+        return undistort_pixels(uv, intr, d)[0]
 
     def kornia():
         return undistort_points(uv, K, d)
@@ -124,7 +125,7 @@ def bench_undistortion(n: int, repeat: int, rows: list, label: str) -> None:
     t_o = timeit(ours, repeat)
     rows.append(("cv2.undistortPoints (default: 5 fixed-point iterations)", t_cv, 1.0, f"max err {error(opencv()):.1e} px"))
     rows.append(("kornia undistort_points (5 iterations)", t_k, t_cv / t_k, f"max err {error(kornia()):.1e} px"))
-    rows.append((f"ours brown_conrady_undistort ({label})", t_o, t_cv / t_o, f"max err {error(ours()):.1e} px; {t_k / t_o:.2f}x kornia"))
+    rows.append((f"ours undistort_pixels ({label})", t_o, t_cv / t_o, f"max err {error(ours()):.1e} px; {t_k / t_o:.2f}x kornia"))
 
 
 def print_rows(title: str, rows: list) -> None:
@@ -172,9 +173,10 @@ def main(argv=None) -> None:
     if args.compiled:
         _kernels.use_compiled_kernels(True)
         start = time.perf_counter()
-        brown_conrady_undistort(torch.zeros(8, 2), torch.tensor(DIST))  # compile once
-        print(f"\n(torch.compile of the Newton kernel took {time.perf_counter() - start:.1f} s, excluded)")
-        bench_undistortion(args.n, args.repeat, rows, "torch.compile'd, 8 Newton steps")
+        undistort_pixels(torch.zeros(8, 2), torch.tensor([500.0, 500, 320, 240]), torch.tensor(DIST))
+        print(f"\n(torch.compile of the undistortion kernel took {time.perf_counter() - start:.1f} s, excluded)")
+        steps = _kernels.COMPILED_NEWTON_STEPS
+        bench_undistortion(args.n, args.repeat, rows, f"torch.compile'd, 1 fixed-point + {steps} Newton")
         _kernels.use_compiled_kernels(False)
     print_rows("Undistortion of pixels (ratio = cv2 time / this)", rows)
     if not args.skip_lie:

@@ -127,3 +127,16 @@ def test_float32_undistort_accuracy(generator):
     xy_u, valid = brown_conrady_undistort(brown_conrady_distort(xy, k), k)
     assert valid.all()
     assert (xy_u - xy).abs().max() < 1e-6
+
+
+def test_undistort_pixels_inverts_projection(generator):
+    from torchcam3d.cameras.projection import pinhole_project, undistort_pixels
+
+    intr = torch.tensor([500.0, 480.0, 320.5, 240.5], dtype=F64)
+    k = torch.tensor(BC8, dtype=F64)
+    pts = torch.cat((0.5 * (2 * torch.rand(50, 2, generator=generator, dtype=F64) - 1), torch.ones(50, 1, dtype=F64)), -1)
+    distorted, _, _ = pinhole_project(pts, intr, k)
+    ideal, _, _ = pinhole_project(pts, intr, None)
+    out, valid = undistort_pixels(distorted, intr, k)
+    assert valid.all()
+    torch.testing.assert_close(out, ideal, atol=1e-10, rtol=0)

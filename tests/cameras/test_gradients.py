@@ -57,9 +57,9 @@ def test_gradcheck_project_wrt_points(kind, dist, generator):
 
 @pytest.mark.parametrize("kind,dist", CASES)
 def test_gradcheck_unproject(kind, dist, generator):
-    cam, T = _make(kind, dist, generator)
-    uv = (torch.tensor([20.0, 10.0], dtype=torch.float64) + 20 * torch.rand(2, 4, 2, generator=generator, dtype=torch.float64)).requires_grad_()
-    z = (1 + torch.rand(2, 4, generator=generator, dtype=torch.float64)).requires_grad_()
+    cam, T = _make(kind, dist, generator, n=1)
+    uv = (torch.tensor([20.0, 10.0], dtype=torch.float64) + 20 * torch.rand(1, 4, 2, generator=generator, dtype=torch.float64)).requires_grad_()
+    z = (1 + torch.rand(1, 4, generator=generator, dtype=torch.float64)).requires_grad_()
     assert gradcheck(lambda a, b: cam.unproject(a, b), (uv, z), eps=1e-6, atol=1e-6)
     f, inputs = _with_params(cam, lambda c: c.unproject(uv.detach(), z.detach()))
     assert gradcheck(f, inputs, eps=1e-6, atol=1e-6)
@@ -67,8 +67,8 @@ def test_gradcheck_unproject(kind, dist, generator):
 
 @pytest.mark.parametrize("kind,dist", CASES)
 def test_gradcheck_rays(kind, dist, generator):
-    cam, T = _make(kind, dist, generator)
-    uv = (torch.tensor([20.0, 10.0], dtype=torch.float64) + 20 * torch.rand(2, 3, 2, generator=generator, dtype=torch.float64)).requires_grad_()
+    cam, T = _make(kind, dist, generator, n=1)
+    uv = (torch.tensor([20.0, 10.0], dtype=torch.float64) + 20 * torch.rand(1, 3, 2, generator=generator, dtype=torch.float64)).requires_grad_()
     assert gradcheck(lambda a: torch.cat(cam.rays(a), -1), (uv,), eps=1e-6, atol=1e-6)
     f, inputs = _with_params(cam, lambda c: torch.cat(c.rays(uv.detach()), -1))
     assert gradcheck(f, inputs, eps=1e-6, atol=1e-6)

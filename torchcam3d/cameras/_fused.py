@@ -6,16 +6,32 @@ Jacobians, no stacking of intermediate vectors) and a hand-written backward that
 forward's intermediates.  The backward is the exact derivative of the returned pixels at valid
 points; invalid points (``z <= 0`` or ``r^2 >= r2_max``) receive zero gradient.  Double
 backward is not supported (``once_differentiable``); second-order users should use
-:mod:`torchcam3d.cameras.jacobians`.
+:mod:`torchcam3d.cameras.jacobians`.  With
+:func:`~torchcam3d.cameras._kernels.use_compiled_kernels` the same forward and backward code is
+compiled (branch-free), and the backward recomputes the intermediates instead of storing them.
 """
 
 from __future__ import annotations
 
 import torch
 
+from ._kernels import compiled_kernels_enabled, maybe_compiled
 from .distortion import _sum_to_shape
 
 __all__ = ["fused_pinhole_project"]
+
+
+def _dot_to_shape(a: torch.Tensor, b: torch.Tensor | None, shape: torch.Size) -> torch.Tensor:
+    """``sum(a * b)`` reduced to ``shape`` (``b=None``: ``sum(a)``), one pass when possible.
+
+    For ``(..., P)`` operands reduced to ``(..., 1)`` this is a batched dot product (BLAS),
+    which avoids materialising ``a * b``.
+    """
+    if b is None:
+        return _sum_to_shape(a, shape)
+    if a.shape == b.shape and a.dim() >= 1 and tuple(shape) == tuple(a.shape[:-1]) + (1,):
+        return torch.einsum("...p,...p->...", a, b).unsqueeze(-1)
+    return _sum_to_shape(a * b, shape)
 
 
 def _radial(r2, k):
@@ -34,91 +50,136 @@ def _radial(r2, k):
     return num / den, den
 
 
+def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
+    """Pixels, validity and the intermediates the backward needs.
+
+    ``branchless=True`` (for ``torch.compile``) always takes the masked path instead of testing
+    ``in_range.all()`` on the data.
+    """
+    x, y, z = points_cam.unbind(-1)
+    valid = z > 0
+    inv_z = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device)).reciprocal_()
+    xn, yn = x * inv_z, y * inv_z
+    fx, fy, cx, cy = intrinsics.unbind(-1)
+    if coeffs is None:
+        xd, yd = xn, yn
+        r2 = radial = den = None
+    else:
+        k = list(coeffs.unbind(-1))
+        p1, p2 = k[2], k[3]
+        xs, ys = xn, yn
+        xx, yy = xs * xs, ys * ys
+        r2 = xx + yy
+        in_range = r2 < r2max
+        valid = valid & in_range
+        all_in = False if branchless else bool(in_range.all())
+        if not all_in:  # safe inputs where the polynomial is not used (may overflow there)
+            zero = torch.zeros((), dtype=xn.dtype, device=xn.device)
+            xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
+            xx, yy = xs * xs, ys * ys
+            r2 = xx + yy
+        radial, den = _radial(r2, k)
+        xy2 = (xs * ys).mul_(2)
+        xd = xs * radial
+        xd.addcmul_(xy2, p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
+        yd = ys * radial
+        yd.addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy2, p2)
+        if not all_in:
+            xd = torch.where(in_range, xd, xn)
+            yd = torch.where(in_range, yd, yn)
+        xn, yn = xs, ys
+    u = torch.addcmul(cx, xd, fx)
+    v = torch.addcmul(cy, yd, fy)
+    return torch.stack((u, v), dim=-1), valid, (inv_z, xn, yn, r2, radial, den, xd, yd)
+
+
+def _compiled_forward(points_cam, intrinsics, coeffs, r2max):
+    pixels, valid, _ = _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless=True)
+    return pixels, valid
+
+
+def _backward_impl(points_cam, intrinsics, coeffs, inter, valid, g_pixels, needs, branchless):
+    """Gradients w.r.t. ``(points_cam, intrinsics, coeffs)`` (``None`` where not needed)."""
+    inv_z, xn, yn, r2, radial, den, xd, yd = inter
+    need_p, need_i, need_k = needs
+    gu, gv = g_pixels.unbind(-1)
+    if branchless or not bool(valid.all()):  # zero gradient, safe intermediates where invalid
+        zero = torch.zeros((), dtype=gu.dtype, device=gu.device)
+        gu, gv = torch.where(valid, gu, zero), torch.where(valid, gv, zero)
+        xn, yn = torch.where(valid, xn, zero), torch.where(valid, yn, zero)
+        inv_z = torch.where(valid, inv_z, zero)
+        xd, yd = torch.where(valid, xd, zero), torch.where(valid, yd, zero)
+    fx, fy, _, _ = intrinsics.unbind(-1)
+    g_intr = g_points = g_coeffs = None
+    if need_i:
+        shape = intrinsics.shape[:-1]
+        g_intr = torch.stack(
+            (
+                _dot_to_shape(gu.contiguous(), xd, shape),
+                _dot_to_shape(gv.contiguous(), yd, shape),
+                _sum_to_shape(gu, shape),
+                _sum_to_shape(gv, shape),
+            ),
+            dim=-1,
+        )
+    if not (need_p or need_k):
+        return g_points, g_intr, g_coeffs
+    gxd, gyd = gu * fx, gv * fy
+    if coeffs is None:
+        gxn, gyn = gxd, gyd
+    else:
+        gxn, gyn, g_coeffs = _distortion_backward(gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k)
+    if need_p:
+        gz = (gxn * xn).addcmul_(gyn, yn).mul_(inv_z).neg_()
+        g_points = torch.stack((gxn * inv_z, gyn * inv_z, gz), dim=-1)
+        g_points = _sum_to_shape(g_points, points_cam.shape)
+    return g_points, g_intr, g_coeffs
+
+
+def _compiled_backward(points_cam, intrinsics, coeffs, r2max, g_pixels, needs):
+    """Recompute the intermediates inside the fused kernel instead of storing them."""
+    _, valid, inter = _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless=True)
+    return _backward_impl(points_cam, intrinsics, coeffs, inter, valid, g_pixels, needs, True)
+
+
 class _FusedPinhole(torch.autograd.Function):
     @staticmethod
     def forward(ctx, points_cam, intrinsics, coeffs, r2max):
-        x, y, z = points_cam.unbind(-1)
-        valid = z > 0
-        inv_z = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device)).reciprocal_()
-        xn, yn = x * inv_z, y * inv_z
-        fx, fy, cx, cy = intrinsics.unbind(-1)
-        if coeffs is None:
-            xd, yd = xn, yn
-            r2 = radial = den = in_range = None
+        ctx.compiled = compiled_kernels_enabled() and _compilable(points_cam, intrinsics, coeffs)
+        if ctx.compiled:
+            pixels, valid = maybe_compiled(_compiled_forward)(points_cam, intrinsics, coeffs, r2max)
+            if any(ctx.needs_input_grad):
+                ctx.save_for_backward(points_cam, intrinsics, coeffs, r2max)
         else:
-            k = list(coeffs.unbind(-1))
-            p1, p2 = k[2], k[3]
-            xs, ys = xn, yn
-            xx, yy = xs * xs, ys * ys
-            r2 = xx + yy
-            in_range = r2 < r2max
-            valid = valid & in_range
-            all_in = bool(in_range.all())
-            if not all_in:  # safe inputs where the polynomial is not used (may overflow there)
-                zero = torch.zeros((), dtype=xn.dtype, device=xn.device)
-                xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
-                xx, yy = xs * xs, ys * ys
-                r2 = xx + yy
-            radial, den = _radial(r2, k)
-            xy2 = (xs * ys).mul_(2)
-            xd = xs * radial
-            xd.addcmul_(xy2, p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
-            yd = ys * radial
-            yd.addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy2, p2)
-            if not all_in:
-                xd = torch.where(in_range, xd, xn)
-                yd = torch.where(in_range, yd, yn)
-            xn, yn = xs, ys
-        u = torch.addcmul(cx, xd, fx)
-        v = torch.addcmul(cy, yd, fy)
-        pixels = torch.stack((u, v), dim=-1)
-        if any(ctx.needs_input_grad):
-            ctx.save_for_backward(
-                points_cam, intrinsics, coeffs, inv_z, xn, yn, r2, radial, den, xd, yd, valid
-            )
+            pixels, valid, inter = _forward_impl(points_cam, intrinsics, coeffs, r2max, False)
+            if any(ctx.needs_input_grad):
+                ctx.save_for_backward(points_cam, intrinsics, coeffs, valid, *inter)
         ctx.mark_non_differentiable(valid)
         return pixels, valid
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, g_pixels, _g_valid):
-        saved = ctx.saved_tensors
-        points_cam, intrinsics, coeffs, inv_z, xn, yn, r2, radial, den, xd, yd, valid = saved
-        need_p, need_i, need_k = ctx.needs_input_grad[:3]
-        gu, gv = g_pixels.unbind(-1)
-        if not bool(valid.all()):  # zero gradient and safe intermediates at invalid points
-            zero = torch.zeros((), dtype=gu.dtype, device=gu.device)
-            gu, gv = torch.where(valid, gu, zero), torch.where(valid, gv, zero)
-            xn, yn = torch.where(valid, xn, zero), torch.where(valid, yn, zero)
-            inv_z = torch.where(valid, inv_z, zero)
-            xd, yd = torch.where(valid, xd, zero), torch.where(valid, yd, zero)
-        fx, fy, _, _ = intrinsics.unbind(-1)
-        g_intr = g_points = g_coeffs = None
-        if need_i:
-            shape = intrinsics.shape[:-1]
-            g_intr = torch.stack(
-                (
-                    _sum_to_shape(gu * xd, shape),
-                    _sum_to_shape(gv * yd, shape),
-                    _sum_to_shape(gu, shape),
-                    _sum_to_shape(gv, shape),
-                ),
-                dim=-1,
+        needs = tuple(ctx.needs_input_grad[:3])
+        if ctx.compiled:
+            points_cam, intrinsics, coeffs, r2max = ctx.saved_tensors
+            grads = maybe_compiled(_compiled_backward)(
+                points_cam, intrinsics, coeffs, r2max, g_pixels.contiguous(), needs
             )
-        if not (need_p or need_k):
-            return g_points, g_intr, g_coeffs, None
-        gxd, gyd = gu * fx, gv * fy
-        if coeffs is None:
-            gxn, gyn = gxd, gyd
         else:
-            gxn, gyn, g_coeffs = _distortion_backward(
-                gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k
+            points_cam, intrinsics, coeffs, valid, *inter = ctx.saved_tensors
+            grads = _backward_impl(
+                points_cam, intrinsics, coeffs, inter, valid, g_pixels, needs, False
             )
-        if need_p:
-            gz = (gxn * xn).addcmul_(gyn, yn).mul_(inv_z).neg_()
-            g_points = torch.stack((gxn * inv_z, gyn * inv_z, gz), dim=-1)
-            g_points = _sum_to_shape(g_points, points_cam.shape)
-        return g_points, g_intr, g_coeffs, None
+        return (*grads, None)
+
+
+def _compilable(points_cam, intrinsics, coeffs) -> bool:
+    """The compiled kernels reduce parameter gradients over the last point dim only."""
+    for t in (intrinsics, coeffs):
+        if t is not None and t.dim() > 1 and t.shape[-2] != 1:
+            return False
+    return points_cam.dim() >= 2
 
 
 def _distortion_backward(gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k):
@@ -149,21 +210,20 @@ def _distortion_backward(gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k):
     if need_k:
         shape = coeffs.shape[:-1]
         s_den = s if den is None else s / den
+        cols = [_dot_to_shape(s_den, r2, shape)]
         sr = s_den * r2
-        cols = [_sum_to_shape(sr, shape)]
-        sr2 = sr * r2
-        cols.append(_sum_to_shape(sr2, shape))
+        cols.append(_dot_to_shape(sr, r2, shape))
         # p1: g . (2xy, r2 + 2yy) = 2 y s + r2 g_y ; p2: g . (r2 + 2xx, 2xy) = 2 x s + r2 g_x
-        cols.append(_sum_to_shape((2 * yn * s).addcmul_(r2, gyd), shape))
-        cols.append(_sum_to_shape((2 * xn * s).addcmul_(r2, gxd), shape))
+        cols.append(2 * _dot_to_shape(yn, s, shape) + _dot_to_shape(r2, gyd, shape))
+        cols.append(2 * _dot_to_shape(xn, s, shape) + _dot_to_shape(r2, gxd, shape))
+        sr2 = sr * r2 if D >= 5 else None
         if D >= 5:
-            cols.append(_sum_to_shape(sr2 * r2, shape))
+            cols.append(_dot_to_shape(sr2, r2, shape))
         if D == 8:
             t = -(sr * radial)
             cols.append(_sum_to_shape(t, shape))
-            t = t * r2
-            cols.append(_sum_to_shape(t, shape))
-            cols.append(_sum_to_shape(t * r2, shape))
+            cols.append(_dot_to_shape(t, r2, shape))
+            cols.append(_dot_to_shape(t * r2, r2, shape))
         g_coeffs = torch.stack(cols, dim=-1)
     return gxn, gyn, g_coeffs
 

@@ -14,7 +14,16 @@ import os
 
 import torch
 
-__all__ = ["use_compiled_kernels", "compiled_kernels_enabled", "bc_newton", "bc_distort_jacobian"]
+__all__ = [
+    "use_compiled_kernels",
+    "compiled_kernels_enabled",
+    "bc_newton",
+    "bc_undistort",
+    "bc_distort_jacobian",
+]
+
+#: Newton steps of the compiled kernels (after one fixed-point step from the distorted point).
+COMPILED_NEWTON_STEPS = 5
 
 _STATE = {"enabled": os.environ.get("TORCHCAM3D_COMPILE", "0") == "1", "cache": {}}
 
@@ -95,30 +104,14 @@ def _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid: float):
     return torch.where(valid, x, xd), torch.where(valid, y, yd), valid
 
 
-def _newton_fixed(xd, yd, k1, k2, p1, p2, k3, k4, k5, k6, r2max, iterations: int, tol_valid: float):
-    """``iterations`` Newton steps from ``(xd, yd)`` then :func:`_finish` (compile-friendly)."""
-    c = (k1, k2, p1, p2, k3, k4, k5, k6)
-    x, y = xd, yd
-    for _ in range(iterations):
-        ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
-        x, y = _newton_step(x, y, ex, ey, a, b, d)
-    ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
-    return _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid)
-
-
 def bc_newton(xd, yd, c, r2max, max_iterations: int, tol: float, tol_valid: float):
     """Solve ``distort(x, y) = (xd, yd)`` by Newton's method; returns ``x, y, valid``.
 
-    Eager: stops as soon as every residual is below ``tol (1 + max |x_d|)``.  Compiled
-    (:func:`use_compiled_kernels`): a fixed ``min(max_iterations, 8)`` steps in one fused loop
-    (quadratic convergence from the distorted point reaches float64 resolution in fewer steps
-    inside the invertible region; the validity test catches the rest).  ``valid``: residual
+    Eager, from the distorted point; stops as soon as every residual is below
+    ``tol (1 + max |x_d|)`` (the compiled path is :func:`bc_undistort`).  ``valid``: residual
     below ``tol_valid (1 + |x_d|)``, positive Jacobian determinant and ``r^2 < r2max``; invalid
     entries hold ``(xd, yd)``.
     """
-    if _STATE["enabled"]:
-        fn = maybe_compiled(_newton_fixed)
-        return fn(xd, yd, *c, r2max, min(max_iterations, 8), tol_valid)
     if xd.numel() == 0:
         return xd, yd, torch.ones_like(xd, dtype=torch.bool)
     scale = 1 + max(float(xd.abs().amax()), float(yd.abs().amax()))
@@ -131,3 +124,69 @@ def bc_newton(xd, yd, c, r2max, max_iterations: int, tol: float, tol_valid: floa
             break
         x, y = _newton_step(x, y, ex, ey, a, b, d)
     return _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid)
+
+
+def _fixed_point_start(xd, yd, c):
+    """One fixed-point step ``x = (x_d - tangential(x_d)) / radial(x_d)`` (cheap, close start)."""
+    k1, k2, p1, p2, k3, k4, k5, k6 = c
+    xx, yy, xy = xd * xd, yd * yd, xd * yd
+    r2 = xx + yy
+    radial, _ = _radial_and_slope(r2, k1, k2, k3, k4, k5, k6)
+    tx = (2 * p1) * xy + p2 * (r2 + 2 * xx)
+    ty = p1 * (r2 + 2 * yy) + (2 * p2) * xy
+    return (xd - tx) / radial, (yd - ty) / radial
+
+
+def _undistort_fused(xy, k1, k2, p1, p2, k3, k4, k5, k6, r2max, iterations: int, tol_valid: float):
+    """Compiled path: ``(..., 2)`` in, ``(..., 2)`` out, float64 arithmetic inside (registers)."""
+    return _undistort_pixels_fused(
+        xy, None, None, None, None, k1, k2, p1, p2, k3, k4, k5, k6, r2max, iterations, tol_valid
+    )
+
+
+def _undistort_pixels_fused(
+    uv, fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6, r2max, iterations: int, tol_valid: float
+):
+    """Fused undistortion; with intrinsics, pixels in and pixels out (ideal pinhole)."""
+    wide = torch.float64 if uv.dtype in (torch.float32, torch.float16, torch.bfloat16) else uv.dtype
+
+    def up(t):
+        return None if t is None else t.to(wide)
+
+    c = tuple(up(k) for k in (k1, k2, p1, p2, k3, k4, k5, k6))
+    xd, yd = uv[..., 0].to(wide), uv[..., 1].to(wide)
+    if fx is not None:
+        xd, yd = (xd - up(cx)) / up(fx), (yd - up(cy)) / up(fy)
+    x, y = _fixed_point_start(xd, yd, c)
+    for _ in range(iterations):
+        ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
+        x, y = _newton_step(x, y, ex, ey, a, b, d)
+    ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
+    x, y, valid = _finish(x, y, xd, yd, ex, ey, a, b, d, up(r2max), tol_valid)
+    if fx is not None:
+        x, y = x * up(fx) + up(cx), y * up(fy) + up(cy)
+    return torch.stack((x, y), dim=-1).to(uv.dtype), valid
+
+
+def undistort_pixels_compiled(uv, intrinsics, c, r2max, iterations: int, tol_valid: float):
+    """Compiled pixel -> ideal-pixel undistortion (no autograd; see :func:`bc_undistort`)."""
+    fn = maybe_compiled(_undistort_pixels_fused)
+    fx, fy, cx, cy = intrinsics.unbind(-1)
+    return fn(uv, fx, fy, cx, cy, *c, r2max, iterations, tol_valid)
+
+
+def bc_undistort(xy, c, r2max, max_iterations: int, tol: float, tol_valid: float):
+    """``(..., 2)`` distorted -> ``(..., 2)`` undistorted and ``valid`` (see :func:`bc_newton`).
+
+    The compiled path (:func:`use_compiled_kernels`) runs one fixed-point step and then
+    ``COMPILED_NEWTON_STEPS`` Newton steps in one fused loop, in float64 internally for lower
+    precision inputs (nearly free inside the loop), rounding once at the end; points that have
+    not converged by then fail the validity test (they are flagged, never returned silently).
+    """
+    if _STATE["enabled"]:
+        fn = maybe_compiled(_undistort_fused)
+        return fn(xy, *c, r2max, min(max_iterations, COMPILED_NEWTON_STEPS), tol_valid)
+    x, y, valid = bc_newton(
+        xy[..., 0].contiguous(), xy[..., 1].contiguous(), c, r2max, max_iterations, tol, tol_valid
+    )
+    return torch.stack((x, y), dim=-1), valid

@@ -37,7 +37,7 @@ import torch
 
 from .._checks import ShapeError, check_floating, check_shape
 from .._numerics import safe_where_small
-from ._kernels import bc_newton
+from ._kernels import bc_undistort
 
 __all__ = [
     "brown_conrady_distort",
@@ -238,36 +238,35 @@ class _BrownConradyUndistort(torch.autograd.Function):
     """Newton solve with implicit-function-theorem backward (see module docstring)."""
 
     @staticmethod
-    def forward(ctx, xd, yd, coeffs, max_iterations):
+    def forward(ctx, xy_distorted, coeffs, max_iterations):
         c = _bc_coeffs(coeffs)
-        tol, tol_valid = _tolerances(xd)
+        tol, tol_valid = _tolerances(xy_distorted)
         r2max = brown_conrady_max_radius2(coeffs)
-        xd, yd = xd.contiguous(), yd.contiguous()
-        x, y, valid = bc_newton(xd, yd, c, r2max, max_iterations, tol, tol_valid)
-        ctx.save_for_backward(x, y, coeffs, valid)
+        xy, valid = bc_undistort(xy_distorted, c, r2max, max_iterations, tol, tol_valid)
+        ctx.save_for_backward(xy, coeffs, valid)
         ctx.mark_non_differentiable(valid)
-        return x, y, valid
+        return xy, valid
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, gx, gy, _gvalid):
-        x, y, coeffs, valid = ctx.saved_tensors
+    def backward(ctx, g_xy, _gvalid):
+        xy, coeffs, valid = ctx.saved_tensors
+        x, y = xy.unbind(-1)
         c = _bc_coeffs(coeffs)
         _, _, a, b, d = _bc_forward(x, y, c, with_jacobian=True)
         det = torch.where(valid, a * d - b * b, torch.ones_like(a))
-        zero = torch.zeros_like(gx)
-        gx = torch.where(valid, gx, zero)
-        gy = torch.where(valid, gy, zero)
+        zero = torch.zeros((), dtype=g_xy.dtype, device=g_xy.device)
+        gx = torch.where(valid, g_xy[..., 0], zero)
+        gy = torch.where(valid, g_xy[..., 1], zero)
         # w = J^-T g  (J symmetric off-diagonal: J^T has the same b).
         wx = (d * gx - b * gy) / det
         wy = (a * gy - b * gx) / det
-        g_xd, g_yd = wx, wy
         g_coeffs = None
-        if ctx.needs_input_grad[2]:
+        if ctx.needs_input_grad[1]:
             Jk = _bc_coeff_jacobian(x, y, c, coeffs.shape[-1])  # (..., 2, D)
             g_full = -(Jk[..., 0, :] * wx.unsqueeze(-1) + Jk[..., 1, :] * wy.unsqueeze(-1))
             g_coeffs = _sum_to_shape(g_full, coeffs.shape)
-        return g_xd, g_yd, g_coeffs, None
+        return torch.stack((wx, wy), dim=-1), g_coeffs, None
 
 
 def _sum_to_shape(g: torch.Tensor, shape: torch.Size) -> torch.Tensor:
@@ -311,10 +310,7 @@ def brown_conrady_undistort(
     _bc_coeffs(coeffs)
     batch = torch.broadcast_shapes(xy_distorted.shape[:-1], coeffs.shape[:-1])
     xy_distorted = xy_distorted.expand(*batch, 2)
-    x, y, valid = _BrownConradyUndistort.apply(
-        xy_distorted[..., 0], xy_distorted[..., 1], coeffs, max_iterations
-    )
-    return torch.stack((x, y), dim=-1), valid
+    return _BrownConradyUndistort.apply(xy_distorted, coeffs, max_iterations)
 
 
 # --------------------------------------------------------------------------- Kannala-Brandt

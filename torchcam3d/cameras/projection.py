@@ -18,6 +18,7 @@ import torch
 
 from .._checks import ShapeError, check_shape
 from ._fused import fused_pinhole_project
+from ._kernels import COMPILED_NEWTON_STEPS, compiled_kernels_enabled, undistort_pixels_compiled
 from .distortion import (
     _bc_coeffs,
     brown_conrady_max_radius2,
@@ -31,6 +32,7 @@ __all__ = [
     "pinhole_project",
     "pinhole_unproject",
     "pinhole_ray_directions",
+    "undistort_pixels",
     "fisheye_project",
     "fisheye_unproject",
     "fisheye_ray_directions",
@@ -143,6 +145,54 @@ def pinhole_ray_directions(
     xy, valid = _undistort(_to_normalised(pixels, intrinsics), distortion)
     d = torch.cat((xy, torch.ones_like(xy[..., :1])), dim=-1)
     return d / torch.linalg.vector_norm(d, dim=-1, keepdim=True), valid
+
+
+def undistort_pixels(
+    pixels: torch.Tensor,
+    intrinsics: torch.Tensor,
+    distortion: torch.Tensor,
+    *,
+    max_iterations: int = 20,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Distorted pixels to the pixels of the ideal (distortion-free) camera with the same K.
+
+    Args:
+        pixels: ``(..., 2)`` observed pixels.
+        intrinsics: ``(..., 4)`` ``(fx, fy, cx, cy)``.
+        distortion: ``(..., D)`` Brown-Conrady coefficients.
+
+    Returns:
+        ``(pixels_ideal (..., 2), valid (...))`` (see
+        :func:`~torchcam3d.cameras.distortion.brown_conrady_undistort`; invalid entries hold the
+        input pixels).  With :func:`~torchcam3d.cameras._kernels.use_compiled_kernels` and no
+        gradient required, one fused compiled kernel does the whole conversion.
+
+    Example:
+        >>> K = torch.tensor([100.0, 100.0, 50.0, 50.0], dtype=torch.float64)
+        >>> k = torch.tensor([0.1, 0.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+        >>> uv = pinhole_project(torch.tensor([[0.2, 0.1, 1.0]], dtype=torch.float64), K, k)[0]
+        >>> undistort_pixels(uv, K, k)[0].round(decimals=9)
+        tensor([[70., 60.]], dtype=torch.float64)
+    """
+    _check(pixels, intrinsics, "pixels", 2)
+    c = _bc_coeffs(distortion)
+    needs_grad = torch.is_grad_enabled() and any(
+        t.requires_grad for t in (pixels, intrinsics, distortion)
+    )
+    if compiled_kernels_enabled() and not needs_grad:
+        from .distortion import _tolerances
+
+        r2max = brown_conrady_max_radius2(distortion)
+        batch = torch.broadcast_shapes(
+            pixels.shape[:-1], intrinsics.shape[:-1], distortion.shape[:-1]
+        )
+        uv = pixels.expand(*batch, 2)
+        steps = min(max_iterations, COMPILED_NEWTON_STEPS)
+        return undistort_pixels_compiled(uv, intrinsics, c, r2max, steps, _tolerances(pixels)[1])
+    xy, valid = brown_conrady_undistort(
+        _to_normalised(pixels, intrinsics), distortion, max_iterations=max_iterations
+    )
+    return _to_pixels(xy, intrinsics), valid
 
 
 def _check_fisheye(distortion: torch.Tensor | None) -> torch.Tensor:
