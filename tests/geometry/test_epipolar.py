@@ -242,6 +242,17 @@ def test_gradcheck_8point_and_refined(two_view_scene):
     assert torch.autograd.gradcheck(lambda q: _unit(find_fundamental(y1, q).F), (y2,), atol=1e-5)
 
 
+def test_gradcheck_essential_refined(two_view_scene):
+    # zero-residual data: the implicit Gauss-Newton gradient of the LM solution is exact
+    x1, x2, _, K, *_ = _views(two_view_scene)
+    Kn = K / 100
+    Kn[2, 2] = 1
+    y1, y2 = x1[:12] / 100, (x2[:12] / 100).requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda q: _unit(find_essential(y1, q, Kn, method=None).E), (y2,), atol=1e-5
+    )
+
+
 def test_validation(two_view_scene):
     x1, x2, *_ = _views(two_view_scene)
     K = torch.eye(3, dtype=F64)

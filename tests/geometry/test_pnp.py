@@ -138,5 +138,8 @@ def test_validation():
     Xp, xp, _, _ = _scene(n=10, planar=True)
     with pytest.raises(ValueError, match="non-coplanar"):
         solve_pnp(Xp, xp, K, init="dlt")
+    line = torch.linspace(0, 1, 10, dtype=F64)[:, None] * torch.tensor([1.0, 2.0, 3.0], dtype=F64)
+    with pytest.raises(ValueError, match="collinear"):
+        solve_pnp(line, x, K)
     with pytest.raises(ValueError, match="needs coplanar"):
         solve_pnp(X, x, K, init="homography")

@@ -311,6 +311,9 @@ def solve_pnp(
         f = torch.stack([K[0, 0], K[1, 1]])
         xu, _ = brown_conrady_undistort((pixels - K[:2, 2]) / f, distortion)
         pixels = xu * f + K[:2, 2]
+    sv = torch.linalg.svdvals(points_world - points_world.mean(0))
+    if bool(sv[1] <= 1e-9 * sv[0]):
+        raise ValueError("the 3D points are collinear; the pose is not determined")
     planar = _is_planar(points_world)
     if init == "auto":
         init = "homography" if planar else "epnp"
@@ -350,10 +353,10 @@ def solve_pnp(
                 max_iterations=max_iterations,
                 generator=generator,
             )
-        inl, iters = out.inliers, out.iterations
+        inl, iters, T_best = out.inliers, out.iterations, out.model
         if int(inl.sum()) < 4:
             raise ValueError("fewer than 4 inliers; no pose is supported by the data")
-    T = fit(X[inl], x[inl], K)
+    T = T_best if method == "ransac" and refine else fit(X[inl], x[inl], K)
     if refine:
         T = _refine_pose(T, X[inl], x[inl], K, 30)
         if method == "ransac":
