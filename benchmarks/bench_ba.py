@@ -100,6 +100,12 @@ def make_problem(scale: int, seed: int, path: str) -> dict:
             "observations": int(bal.observations.shape[0])}
 
 
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process: robust to a shared, loaded machine."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def _load(path):
     d = np.load(path)
     return {k: d[k] for k in d.files}
@@ -117,14 +123,15 @@ def run_torchcam3d(path: str) -> dict:
                      t(d["point_index"]), t(d["observations"]))
     cams = bal.cameras()
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    c0 = _cpu_s()
     t0 = time.perf_counter()
     res = bundle_adjust(cams, bal.points_world, bal.camera_index, bal.point_index, bal.pixels,
                         optimize_intrinsics=("focal", "k1", "k2"))
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, _cpu_s() - c0
     out = BALProblem.from_cameras(res.cameras, res.points_world, bal.camera_index,
                                   bal.point_index, bal.pixels)
     x = np.concatenate((out.camera_params.numpy().ravel(), out.points_world.numpy().ravel()))
-    return {"time_s": elapsed, "x": x.tolist(), "iterations": res.iterations,
+    return {"time_s": elapsed, "cpu_s": cpu, "x": x.tolist(), "iterations": res.iterations,
             "termination": res.report.termination, "solver": res.report.linear_solver,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "rss_before_mb": rss0 / 1024, "threads": torch.get_num_threads()}
@@ -138,12 +145,13 @@ def run_scipy(path: str, ftol: float) -> dict:
     x0 = np.concatenate((d["camera_params"].ravel(), d["points"].ravel()))
     args = (nc, npts, d["camera_index"], d["point_index"], d["observations"])
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    c0 = _cpu_s()
     t0 = time.perf_counter()
     A = bal_sparsity(nc, npts, d["camera_index"], d["point_index"])
     res = least_squares(bal_residuals, x0, jac_sparsity=A, x_scale="jac", ftol=ftol,
                         method="trf", args=args)
-    elapsed = time.perf_counter() - t0
-    return {"time_s": elapsed, "x": res.x.tolist(), "iterations": int(res.nfev),
+    elapsed, cpu = time.perf_counter() - t0, _cpu_s() - c0
+    return {"time_s": elapsed, "cpu_s": cpu, "x": res.x.tolist(), "iterations": int(res.nfev),
             "termination": res.message, "solver": "trf/lsmr",
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "rss_before_mb": rss0 / 1024, "threads": os.environ.get("OMP_NUM_THREADS", "?")}
@@ -207,7 +215,8 @@ def main() -> None:
                 x = np.asarray(r.pop("x"))
                 r["cost"] = float(np.sum(bal_residuals(x, *resid_args) ** 2))
                 results[kind] = r
-                print(f"  {kind:10s} {r['time_s']:9.2f} s  sum of squares {r['cost']:.8g}  "
+                print(f"  {kind:10s} {r['time_s']:9.2f} s wall {r['cpu_s']:9.2f} s CPU  "
+                      f"sum of squares {r['cost']:.8g}  "
                       f"iterations/evals {r['iterations']}  peak RSS {r['peak_rss_mb']:.0f} MB "
                       f"(before solve {r['rss_before_mb']:.0f} MB)  [{r['solver']}; "
                       f"{r['termination']}]")
@@ -215,17 +224,20 @@ def main() -> None:
                 a, b = results["torchcam3d"], results["scipy"]
                 rel = (a["cost"] - b["cost"]) / b["cost"]
                 ratio = b["time_s"] / a["time_s"]
+                cpu_ratio = b["cpu_s"] / a["cpu_s"]
                 print(f"  final cost torchcam3d vs scipy: {100 * rel:+.4f} %;  speed-up "
-                      f"{ratio:.1f}x")
-                rows.append((scale, a["time_s"], b["time_s"], ratio, rel))
+                      f"{ratio:.1f}x wall, {cpu_ratio:.1f}x CPU time")
+                rows.append((scale, a["time_s"], b["time_s"], ratio, cpu_ratio, rel))
             else:
-                rows.append((scale, results["torchcam3d"]["time_s"], None, None, None))
-    print("\nscale | torchcam3d s | scipy s | speed-up | cost difference")
-    for scale, ta, tb, ratio, rel in rows:
+                rows.append((scale, results["torchcam3d"]["time_s"], None, None, None, None))
+    print("\nscale | torchcam3d s | scipy s | speed-up wall | speed-up CPU | cost difference")
+    for scale, ta, tb, ratio, cpu_ratio, rel in rows:
         if tb is None:
-            print(f"{scale:5d} | {ta:12.2f} |       - |        - |               -")
+            print(f"{scale:5d} | {ta:12.2f} |       - |             - |            - |"
+                  "               -")
         else:
-            print(f"{scale:5d} | {ta:12.2f} | {tb:7.2f} | {ratio:7.1f}x | {100 * rel:+13.4f} %")
+            print(f"{scale:5d} | {ta:12.2f} | {tb:7.2f} | {ratio:12.1f}x | {cpu_ratio:11.1f}x |"
+                  f" {100 * rel:+13.4f} %")
 
 
 if __name__ == "__main__":

@@ -155,13 +155,21 @@ def test_per_camera_intrinsic_groups():
 
 
 def test_float32_and_device(dtype, device):
-    p = make_ba_problem(BAProblemConfig(num_cameras=5, num_points=80),
-                        generator=torch.Generator().manual_seed(7), dtype=dtype, device=device)
-    res = _solve(p)
+    """dtype and device follow the inputs; float32 reaches the float64 optimum's RMS."""
+    p = _problem(seed=7)  # float64 on the CPU: the reference
+    ref = _solve(p)
+    cams = p.initial_cameras()
+    like = dict(dtype=dtype, device=device)
+    start = PinholeCamera(K=cams.K.to(**like), cam_from_world=cams.cam_from_world.to(**like),
+                          height=p.height, width=p.width)
+    res = bundle_adjust(start, p.initial_points.to(**like), p.camera_index.to(device),
+                        p.point_index.to(device), p.pixels.to(**like))
     assert res.points_world.dtype == dtype and res.points_world.device.type == device.type
     assert res.cameras.cam_from_world.dtype == dtype
+    assert res.cameras.cam_from_world.device.type == device.type
+    assert abs(res.rms - ref.rms) <= 0.01 * ref.rms
     expected = p.expected_rms(_effective_parameters(p))
-    assert abs(res.rms - expected) <= 0.05 * expected
+    assert abs(ref.rms - expected) <= 0.05 * expected
 
 
 def test_report_fields():
@@ -262,3 +270,13 @@ def test_error_wrong_types(small):
         _call(small, pixels=small.pixels.float())
     with pytest.raises(ValueError, match="points_world must have shape"):
         _call(small, points_world=small.initial_points[:, :2])
+
+
+def test_result_cameras_reproduce_the_residuals():
+    """The returned camera module projects the returned points onto pixels + residuals."""
+    p = _problem(seed=10, num_cameras=5, num_points=60, distortion=(-0.05, 0.01, 0, 0, 0))
+    res = _solve(p, optimize_intrinsics=("focal", "k1"))
+    pix, _ = res.cameras.project(res.points_world)  # (N, P, 2)
+    pred = pix[p.camera_index, p.point_index]
+    torch.testing.assert_close(pred - p.pixels, res.residuals, atol=1e-9, rtol=0)
+    assert res.squared_error == pytest.approx(float(res.residuals.pow(2).sum()))

@@ -70,4 +70,6 @@ def test_jacobians_keep_dtype(dtype, device, generator):
     args = [a.to(dtype=dtype, device=device) for a in (T[None, :3, :3], T[None, :3, 3], X[None],
                                                         intr[None], dist[None])]
     out = reprojection_jacobians(*args, ("focal", "k1"))
-    assert all(v.dtype == dtype and v.device.type == device.type for v in out.values())
+    assert out["valid"].dtype == torch.bool
+    assert all(v.dtype == dtype and v.device.type == device.type
+               for k, v in out.items() if k != "valid")

@@ -2,18 +2,20 @@
 
 The camera model is the one of :class:`torchcam3d.cameras.PinholeCamera`: OpenCV camera frame,
 ``points_cam = R @ points_world + t``, normalised ``(x, y) = (X / Z, Y / Z)``, Brown-Conrady
-distortion in OpenCV's order ``(k1, k2, p1, p2, k3, k4, k5, k6)`` (shorter vectors mean the
-missing coefficients are zero), pixels ``u = fx * xd + cx``, ``v = fy * yd + cy`` (origin at the
-image's top-left corner; the principal point carries that convention, nothing is shifted here).
-
-Parameterisation of the Jacobians (the one of the camera modules, DESIGN.md section 3):
+distortion in OpenCV's order ``(k1, k2, p1, p2, k3[, k4, k5, k6])``, pixels
+``u = fx * xd + cx``, ``v = fy * yd + cy`` (origin at the image's top-left corner). The
+projection and its Jacobians w.r.t. the camera-frame point, ``(fx, fy, cx, cy)`` and the
+distortion coefficients come from the camera modules' analytic kernels
+(:func:`torchcam3d.cameras.jacobians.pinhole_project_jacobians`); this module chains them to
+the bundle-adjustment parameters (the parameterisation of the camera modules, DESIGN.md
+section 3):
 
 * pose: left perturbation ``cam_from_world <- se3_exp(delta) @ cam_from_world`` with
   ``delta = (rho, omega)``, so ``d points_cam / d delta = [I, -hat(points_cam)]`` at ``delta = 0``;
 * point: ``d points_cam / d points_world = R``;
-* focal lengths in log space (``fx = fx0 * exp(d)``, so ``d u / d d = fx * xd``); ``"focal"``
-  is one log scale shared by ``fx`` and ``fy``; principal point and distortion coefficients
-  additive.
+* focal lengths in log space (``fx = fx0 * exp(d)``, so ``d u / d d = fx * du/dfx``);
+  ``"focal"`` is one log scale shared by ``fx`` and ``fy``; principal point and distortion
+  coefficients additive.
 
 Everything is vectorised over observations ``M``; nothing loops in Python over observations.
 """
@@ -22,7 +24,10 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["DISTORTION_NAMES", "intrinsic_columns", "reprojection_jacobians"]
+from ..cameras.jacobians import pinhole_project_jacobians
+from ..cameras.projection import pinhole_project
+
+__all__ = ["DISTORTION_NAMES", "reprojection_jacobians"]
 
 #: OpenCV's order of the Brown-Conrady (rational) coefficients.
 DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
@@ -33,15 +38,6 @@ def _small_matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
     out = A[..., :, 0, None] * B[..., None, 0, :]
     for k in range(1, A.shape[-1]):
         out = out.addcmul_(A[..., :, k, None], B[..., None, k, :])
-    return out
-
-
-def _pad_distortion(distortion: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
-    """``(M, D)`` coefficients -> ``(M, 8)`` with zeros for the missing ones."""
-    M = like.shape[0]
-    out = like.new_zeros(M, 8)
-    if distortion is not None and distortion.shape[-1] > 0:
-        out[:, : distortion.shape[-1]] = distortion
     return out
 
 
@@ -61,15 +57,18 @@ def reprojection_jacobians(
         t: translations ``(M, 3)`` (OpenCV camera frame, world units).
         points_world: ``(M, 3)`` world points.
         intrinsics: ``(M, 4)`` as ``(fx, fy, cx, cy)`` in pixels.
-        distortion: ``(M, D)`` Brown-Conrady coefficients in OpenCV order, ``D <= 8``, or None.
+        distortion: ``(M, D)`` Brown-Conrady coefficients in OpenCV order, ``D`` in
+            ``(4, 5, 8)``, or None.
         intrinsic_names: names of the intrinsic parameters to differentiate, among ``"focal"``,
             ``"fx"``, ``"fy"``, ``"cx"``, ``"cy"`` and :data:`DISTORTION_NAMES`.
-        with_jacobians: False returns only ``"pixels"`` and ``"depth"``.
+        with_jacobians: False returns only ``"pixels"``, ``"depth"`` and ``"valid"``.
 
     Returns:
-        ``"pixels"`` ``(M, 2)``, ``"depth"`` ``(M,)`` (camera-frame z), and with Jacobians
-        ``"pose"`` ``(M, 2, 6)`` (tangent ``(rho, omega)``, left perturbation), ``"point"``
-        ``(M, 2, 3)`` and ``"intrinsics"`` ``(M, 2, len(intrinsic_names))``.
+        ``"pixels"`` ``(M, 2)``, ``"depth"`` ``(M,)`` (camera-frame z), ``"valid"`` ``(M,)``
+        (in front of the camera and inside the distortion's monotonic range; the Jacobian rows
+        of invalid observations are zero), and with Jacobians ``"pose"`` ``(M, 2, 6)``
+        (tangent ``(rho, omega)``, left perturbation), ``"point"`` ``(M, 2, 3)`` and
+        ``"intrinsics"`` ``(M, 2, len(intrinsic_names))``.
 
     Example:
         >>> M = 2
@@ -82,49 +81,13 @@ def reprojection_jacobians(
         >>> out["pose"].shape, out["point"].shape
         (torch.Size([2, 2, 6]), torch.Size([2, 2, 3]))
     """
-    P = (R @ points_world.unsqueeze(-1)).squeeze(-1) + t  # (M, 3) camera frame
-    X, Y, Z = P.unbind(-1)
-    iz = 1.0 / Z
-    x, y = X * iz, Y * iz
-    fx, fy, cx, cy = intrinsics.unbind(-1)
-    rational = distortion is not None and distortion.shape[-1] > 5
-    d = _pad_distortion(distortion, x)
-    k1, k2, p1, p2, k3, k4, k5, k6 = d.unbind(-1)
-    r2 = x * x + y * y
-    r4 = r2 * r2
-    r6 = r4 * r2
-    num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    if rational:
-        den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-        radial = num / den
-    else:
-        den = None
-        radial = num
-    xy2 = 2 * x * y
-    xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
-    pixels = torch.stack((fx * xd + cx, fy * yd + cy), dim=-1)
-    out = {"pixels": pixels, "depth": Z}
+    P = _small_matmul(R, points_world.unsqueeze(-1))[..., 0] + t  # (M, 3) camera frame
     if not with_jacobians:
-        return out
-
-    # d radial / d r2
-    dnum = k1 + r2 * (2 * k2 + 3 * k3 * r2)
-    if den is not None:
-        dden = k4 + r2 * (2 * k5 + 3 * k6 * r2)
-        dradial = (dnum * den - num * dden) / (den * den)
-    else:
-        dradial = dnum
-    # d (xd, yd) / d (x, y)
-    a_xx = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-    a_xy = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-    a_yy = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-    # d (u, v) / d (X, Y, Z) = diag(fx, fy) A [[1/Z, 0, -x/Z], [0, 1/Z, -y/Z]]
-    zeros = torch.zeros_like(x)
-    du = torch.stack((fx * a_xx * iz, fx * a_xy * iz, -fx * (a_xx * x + a_xy * y) * iz), -1)
-    dv = torch.stack((fy * a_xy * iz, fy * a_yy * iz, -fy * (a_xy * x + a_yy * y) * iz), -1)
-    J_cam = torch.stack((du, dv), dim=-2)  # (M, 2, 3)
-    # d points_cam / d omega = -hat(P)
+        pixels, depth, valid = pinhole_project(P, intrinsics, distortion)
+        return {"pixels": pixels, "depth": depth, "valid": valid}
+    J = pinhole_project_jacobians(P, intrinsics, distortion)
+    X, Y, Z = P.unbind(-1)
+    zeros = torch.zeros_like(X)
     hat_P = torch.stack(
         (
             torch.stack((zeros, -Z, Y), -1),
@@ -133,46 +96,26 @@ def reprojection_jacobians(
         ),
         dim=-2,
     )
+    J_cam = J.d_points_cam  # (M, 2, 3)
+    out = {"pixels": J.pixels, "depth": Z, "valid": J.valid}
     out["pose"] = torch.cat((J_cam, -_small_matmul(J_cam, hat_P)), dim=-1)
     out["point"] = _small_matmul(J_cam, R)
     if intrinsic_names:
-        cols = intrinsic_columns(
-            intrinsic_names, x, y, r2, r4, r6, xd, yd, fx, fy, num, den
-        )
+        cols = [_intrinsic_column(n, J.d_intrinsics, J.d_distortion, intrinsics)
+                for n in intrinsic_names]
         out["intrinsics"] = torch.stack(cols, dim=-1)  # (M, 2, q)
     return out
 
 
-def intrinsic_columns(names, x, y, r2, r4, r6, xd, yd, fx, fy, num, den) -> list[torch.Tensor]:
-    """Columns ``(M, 2)`` of ``d (u, v) / d theta`` for each intrinsic parameter name."""
-    zeros = torch.zeros_like(x)
-    ones = torch.ones_like(x)
-    inv_den = None if den is None else 1.0 / den
-    cols = []
-    for name in names:
-        if name == "focal":
-            c = (fx * xd, fy * yd)
-        elif name == "fx":
-            c = (fx * xd, zeros)
-        elif name == "fy":
-            c = (zeros, fy * yd)
-        elif name == "cx":
-            c = (ones, zeros)
-        elif name == "cy":
-            c = (zeros, ones)
-        elif name in ("k1", "k2", "k3"):
-            power = {"k1": r2, "k2": r4, "k3": r6}[name]
-            g = power if inv_den is None else power * inv_den  # d radial / d k
-            c = (fx * x * g, fy * y * g)
-        elif name in ("k4", "k5", "k6"):
-            power = {"k4": r2, "k5": r4, "k6": r6}[name]
-            g = -num * power * inv_den * inv_den
-            c = (fx * x * g, fy * y * g)
-        elif name == "p1":
-            c = (fx * 2 * x * y, fy * (r2 + 2 * y * y))
-        elif name == "p2":
-            c = (fx * (r2 + 2 * x * x), fy * 2 * x * y)
-        else:  # validated by the caller
-            raise ValueError(f"unknown intrinsic parameter {name!r}")
-        cols.append(torch.stack(c, dim=-1))
-    return cols
+def _intrinsic_column(name, d_intrinsics, d_distortion, intrinsics) -> torch.Tensor:
+    """``(M, 2)`` column of ``d (u, v) / d theta`` in the BA parameterisation (log focal)."""
+    fx, fy = intrinsics[:, :1], intrinsics[:, 1:2]
+    if name == "focal":
+        return d_intrinsics[..., 0] * fx + d_intrinsics[..., 1] * fy
+    if name == "fx":
+        return d_intrinsics[..., 0] * fx
+    if name == "fy":
+        return d_intrinsics[..., 1] * fy
+    if name in ("cx", "cy"):
+        return d_intrinsics[..., 2 if name == "cx" else 3]
+    return d_distortion[..., DISTORTION_NAMES.index(name)]

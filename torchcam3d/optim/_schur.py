@@ -148,7 +148,7 @@ class DensePlan:
         [0, 1, 2, 3]
     """
 
-    _CHUNK = 1 << 21  # padded pairs per batched product (bounds the gathered memory)
+    _CHUNK = 1 << 17  # padded pairs per batched product (bounds the gathered memory)
 
     def __init__(self, camera_index, point_index, group, *, num_points, num_cameras,
                  num_groups, num_intrinsics):

@@ -190,7 +190,8 @@ def _camera_poses(cfg: BAProblemConfig, g: torch.Generator, dtype) -> torch.Tens
 
 
 def _project_all(T, K, dist, points):
-    """Pixels ``(N, C, 2)`` and depths ``(N, C)`` of ``C`` points in all ``N`` cameras."""
+    """Pixels ``(N, C, 2)`` and depths ``(N, C)`` of ``C`` points in all ``N`` cameras (depth 0
+    where the projection is invalid: behind the camera or outside the distortion's range)."""
     N, C = T.shape[0], points.shape[0]
     R = T[:, None, :3, :3].expand(N, C, 3, 3).reshape(-1, 3, 3)
     t = T[:, None, :3, 3].expand(N, C, 3).reshape(-1, 3)
@@ -199,7 +200,8 @@ def _project_all(T, K, dist, points):
     intr = intr[:, None].expand(N, C, 4).reshape(-1, 4)
     d = None if dist is None else dist[:, None].expand(N, C, -1).reshape(N * C, -1)
     out = reprojection_jacobians(R, t, X, intr, d, with_jacobians=False)
-    return out["pixels"].reshape(N, C, 2), out["depth"].reshape(N, C)
+    depth = torch.where(out["valid"], out["depth"], torch.zeros_like(out["depth"]))
+    return out["pixels"].reshape(N, C, 2), depth.reshape(N, C)
 
 
 def _sample_candidates(cfg, T, K, g, count, dtype) -> torch.Tensor:

@@ -66,7 +66,7 @@ class BundleAdjustOptions:
     parameter_tolerance: float = 1e-8
     initial_damping: float = 1e-4
     linear_solver: str = "auto"
-    dense_max_size: int = 2000
+    dense_max_size: int = 5000
     cg_tolerance: float = 1e-3
     cg_max_iterations: int = 200
     verbose: bool = False
