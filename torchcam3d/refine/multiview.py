@@ -62,11 +62,11 @@ class RefineConfig:
     """Scene representation: multi-resolution feature grids (fast) or BARF's MLP."""
     coarse_to_fine: tuple[float, float] | None = (0.1, 0.5)
     """Progress range ``[start, end]`` of the coarse-to-fine schedule; null disables it."""
-    grid_resolutions: tuple[int, ...] = (16, 32, 64, 96)
+    grid_resolutions: tuple[int, ...] = (16, 32, 64)
     """Grid sizes per level, coarse to fine."""
     grid_features: int = 4
     """Feature channels per grid level."""
-    grid_bounds: tuple[float, float] = (-1.5, 1.5)
+    grid_bounds: tuple[float, float] = (-1.3, 1.3)
     """The grid covers the cube ``[lo, hi]^3`` in scene units."""
     grid_hidden: int = 64
     """Hidden width of the grid field's colour decoder."""
@@ -78,30 +78,32 @@ class RefineConfig:
     """Number of point layers of BARF's MLP."""
     xyz_freqs: int = 10
     """Positional-encoding bands of points (BARF: 10)."""
-    iterations: int = 4000
+    iterations: int = 2000
     """Number of joint iterations."""
-    rays_per_batch: int = 1024
+    rays_per_batch: int = 512
     """Rays per iteration, drawn across all training views (BARF: 1024)."""
-    num_samples: int = 64
+    num_samples: int = 48
     """Stratified samples per ray (BARF: 128)."""
     importance_samples: int = 0
     """Extra samples per ray from importance resampling."""
-    near: float = 2.0
+    near: float = 2.5
     """Near bound of the samples along each ray (BARF's Blender depth range [2, 6])."""
-    far: float = 6.0
+    far: float = 5.5
     """Far bound of the samples along each ray."""
     background: float = 1.0
     """Background grey level (BARF: white)."""
-    lr_scene: tuple[float, float] = (5e-4, 1e-4)
-    """Start and end learning rate of the MLP weights (BARF: 5e-4 -> 1e-4)."""
+    lr_scene: tuple[float, float] = (5e-3, 5e-4)
+    """Start and end learning rate of the MLP weights (BARF's MLP: 5e-4 -> 1e-4)."""
     lr_grid: tuple[float, float] = (2e-2, 2e-3)
     """Start and end learning rate of the feature grids."""
-    lr_pose: tuple[float, float] = (1e-3, 1e-5)
-    """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5)."""
+    lr_pose: tuple[float, float] = (1e-2, 1e-4)
+    """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5 over 200k)."""
     occupancy_every: int = 100
     """Iterations between updates of the grid field's empty-space mask (0: never)."""
     occupancy_warmup: int = 200
     """First iteration at which the empty-space mask is computed."""
+    occupancy_threshold: float = 0.5
+    """Density (per scene unit) below which a grid cell counts as empty."""
     test_iterations: int = 100
     """Test-time photometric pose-optimisation steps per held-out view (BARF: 100)."""
     test_lr: float = 1e-3
@@ -114,8 +116,9 @@ class RefineConfig:
     """Iterations between checkpoints (also written on Ctrl-C)."""
     eval_chunk: int = 4096
     """Rays per chunk when rendering full images."""
-    threads: int = 2
-    """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
+    threads: int = 1
+    """``torch.set_num_threads`` for the run (0 leaves torch's default; 1 is fastest on a
+    shared CPU, where threads of one process wait for each other)."""
     dtype: Literal["float32", "float64"] = "float32"
     """Floating-point type of the run."""
 
@@ -131,7 +134,8 @@ def build_field(cfg: RefineConfig) -> torch.nn.Module:
     """The scene representation named by ``cfg.field``."""
     if cfg.field == "grid":
         return GridField(cfg.grid_resolutions, cfg.grid_features, cfg.grid_bounds,
-                         cfg.coarse_to_fine, cfg.grid_hidden, cfg.view_freqs)
+                         cfg.coarse_to_fine, cfg.grid_hidden, cfg.view_freqs,
+                         occupancy_threshold=cfg.occupancy_threshold)
     return NeuralField(cfg.xyz_freqs, cfg.view_freqs, cfg.mlp_width, cfg.mlp_depth, 4,
                        cfg.coarse_to_fine)
 
