@@ -275,3 +275,31 @@ def test_validation(two_view_scene):
     line = torch.stack([torch.arange(10, dtype=F64), torch.arange(10, dtype=F64)], -1)
     with pytest.raises(ValueError, match="collinear"):
         find_fundamental(line, x2[:10])
+
+
+def test_mvtb_points2F_example():
+    # MVTB points2F on the 3x3 planar grid prints one F (residual 2.26e-6).  Coplanar points do
+    # not determine F (the 8-point design matrix has a 3-dimensional null space), so the
+    # printed matrix is one arbitrary member of the family; we check the property it shows:
+    # the estimate explains the correspondences at least as well as MVTB's residual.
+    K = K_mvtb(0.002, 10e-6, (500, 500))
+    T1 = trans(-0.1) @ se3(roty(0.4))
+    T2 = trans(0.1) @ se3(roty(-0.4))
+    P = mkgrid(3, 1.0, world_from_object=trans(z=1) @ se3(rotx(0.1)) @ se3(roty(0.2)))
+    p1, p2 = project(K, T1, P), project(K, T2, P)
+    res = find_fundamental(p1, p2, method="8point", refine=False)
+    h1 = torch.cat([p1, torch.ones(9, 1, dtype=F64)], -1)
+    h2 = torch.cat([p2, torch.ones(9, 1, dtype=F64)], -1)
+    algebraic = ((h2 @ (res.F / res.F[2, 2])) * h1).sum(-1).abs().max()
+    assert float(algebraic) < 2.2567392544778285e-06
+    assert int(torch.linalg.matrix_rank(res.F)) == 2
+
+
+def test_mvtb_camera_centre_example():
+    # MVTB: CentralCamera.Default(pose=SE3.Trans(1, 2, 3)).centre == (1, 2, 3)
+    from torchcam3d.cameras import PinholeCamera
+
+    cam = PinholeCamera(
+        K=K_default(), cam_from_world=torch.linalg.inv(trans(1, 2, 3)), height=1000, width=1000
+    )
+    torch.testing.assert_close(cam.centers[0], torch.tensor([1.0, 2, 3], dtype=F64))

@@ -355,7 +355,7 @@ def _refine_fundamental(F, points1, points2, iters=30):
         [U[None], ratio, V[None]],
         manifolds=["so3", "euclidean", "so3"],
         jacobian_fn=jacobian,
-        config=LMConfig(max_iterations=iters, ftol=1e-14),
+        config=LMConfig(max_iterations=iters, ftol=1e-10),
     )
     return _unit(build(*res.params)[0])
 
@@ -528,7 +528,7 @@ def _refine_essential(E, points1, points2, K1, K2, iters=30):
         [U[None], V[None]],
         manifolds=["so3", "so3"],
         jacobian_fn=jacobian,
-        config=LMConfig(max_iterations=iters, ftol=1e-14),
+        config=LMConfig(max_iterations=iters, ftol=1e-10),
     )
     U_, V_ = res.params
     return (U_ @ D @ V_.transpose(-1, -2))[0]

@@ -157,7 +157,7 @@ def _refine(
 
     h0 = _scale_h(H).reshape(1, 9)[:, :8]
     res = levenberg_marquardt(
-        residual, [h0], jacobian_fn=jacobian, config=LMConfig(max_iterations=iters, ftol=1e-14)
+        residual, [h0], jacobian_fn=jacobian, config=LMConfig(max_iterations=iters, ftol=1e-10)
     )
     h = res.params[0]
     return torch.cat([h, torch.ones_like(h[:, :1])], -1).reshape(3, 3)

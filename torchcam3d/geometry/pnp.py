@@ -248,7 +248,7 @@ def _refine_pose(T, X, x, K, iters):
         [T[None]],
         manifolds=["se3"],
         jacobian_fn=jacobian,
-        config=LMConfig(max_iterations=iters, ftol=1e-14),
+        config=LMConfig(max_iterations=iters, ftol=1e-10),
     )
     return res.params[0][0]
 
