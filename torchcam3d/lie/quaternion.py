@@ -196,7 +196,11 @@ def quaternion_to_rotvec(q_wxyz: torch.Tensor) -> torch.Tensor:
         tensor([0.0000, 0.0000, 3.1416], dtype=torch.float64)
     """
     _check_quaternion(q_wxyz, "q_wxyz")
-    q = _normalize(q_wxyz, "q_wxyz")
+    return unit_quaternion_to_rotvec(_normalize(q_wxyz, "q_wxyz"))
+
+
+def unit_quaternion_to_rotvec(q: torch.Tensor) -> torch.Tensor:
+    """:func:`quaternion_to_rotvec` for already normalised input (no check, no sync)."""
     q = torch.where(q[..., :1] < 0, -q, q)
     w, v = q[..., 0], q[..., 1:]
     s2 = (v * v).sum(-1)

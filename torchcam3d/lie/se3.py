@@ -90,7 +90,9 @@ def se3_to_rt(T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def se3_exp(xi: torch.Tensor) -> torch.Tensor:
-    """Exponential map se(3) -> SE(3).
+    """Exponential map se(3) -> SE(3), ``[[so3_exp(omega), J_l(omega) rho], [0, 1]]``.
+
+    Uses the fused kernel of :mod:`torchcam3d.lie._fast` like :func:`so3_exp`.
 
     Args:
         xi: twists ``(..., 6)`` ordered ``(rho, omega)``.

@@ -13,7 +13,7 @@ import torch.autograd.forward_ad as fwAD
 from .._checks import check_floating, check_shape
 from ._coefficients import coefficients
 from ._fast import functorch_active, so3_exp_fused
-from .quaternion import matrix_to_quaternion, quaternion_to_rotvec
+from .quaternion import matrix_to_quaternion, unit_quaternion_to_rotvec
 
 __all__ = [
     "so3_hat",
@@ -117,6 +117,10 @@ def use_fused(x: torch.Tensor) -> bool:
 def so3_exp(omega: torch.Tensor) -> torch.Tensor:
     """Exponential map so(3) -> SO(3) (Rodrigues' formula).
 
+    Runs the fused kernel of :mod:`torchcam3d.lie._fast` (forward chunked on CPU,
+    closed-form backward, double backward supported); under ``torch.func`` transforms or
+    forward-mode AD the plain composable implementation is used.
+
     Args:
         omega: rotation vectors ``(..., 3)`` (axis times angle, radians).
 
@@ -160,7 +164,7 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     """
     check_shape(R, ("...", 3, 3), "R")
     check_floating(R, "R")
-    return quaternion_to_rotvec(matrix_to_quaternion(R))
+    return unit_quaternion_to_rotvec(matrix_to_quaternion(R))
 
 
 def _jacobian(omega: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor) -> torch.Tensor:
