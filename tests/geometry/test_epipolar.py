@@ -188,9 +188,9 @@ def test_mvtb_epiline_example():
 def test_mvtb_points2E_example():
     # MVTB points2E on a 3x3 planar grid prints E = [[0, .2754, 0], [.2754, 0, -.6513],
     # [0, .6513, 0]] (unit norm): that is the true E of the two cameras (checked here through
-    # essential_from_cameras).  Coplanar points do not determine E uniquely; find_essential
-    # returns an essential matrix that explains every point exactly (not necessarily the true
-    # one: our five-point solver does not reproduce the true solution on coplanar samples).
+    # essential_from_cameras), and it is among the five-point solutions of a coplanar sample.
+    # Coplanar points leave a two-fold ambiguity: find_essential returns an essential matrix
+    # that explains every point exactly (the true one or its twin).
     K = K_mvtb(0.002, 10e-6, (500, 500))
     T1 = trans(-0.1) @ se3(roty(0.4))
     T2 = trans(0.1) @ se3(roty(-0.4))
@@ -199,6 +199,13 @@ def test_mvtb_points2E_example():
     torch.testing.assert_close(_unit(E), _unit(mv), atol=1e-4, rtol=0)
     P = mkgrid(3, 1.0, world_from_object=trans(z=1) @ se3(rotx(0.1)) @ se3(roty(0.2)))
     p1, p2 = project(K, T1, P), project(K, T2, P)
+    Ki = torch.linalg.inv(K)
+    m1, m2 = p1 @ Ki[:2, :2].T + Ki[:2, 2], p2 @ Ki[:2, :2].T + Ki[:2, 2]
+    for pick in ([0, 1, 3, 5, 8], [0, 2, 4, 6, 7], [1, 3, 5, 7, 8]):  # no three collinear
+        Es, good = essential_five_point(m1[None, pick], m2[None, pick])
+        assert (
+            min(float((_unit(Es[0, i]) - _unit(E)).norm()) for i in range(10) if good[0, i]) < 1e-8
+        )
     res = find_essential(p1, p2, K, generator=torch.Generator().manual_seed(0))
     assert bool(res.inliers.all()) and float(res.errors.max()) < 1e-6
     sv = torch.linalg.svdvals(res.E)

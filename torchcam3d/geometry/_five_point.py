@@ -42,6 +42,8 @@ _BASIS = [
 _MONOS = _CUBIC + _BASIS
 _INDEX = {m: i for i, m in enumerate(_MONOS)}
 _TABLES: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+_v = torch.tensor([1.0, -2.0, 3.0, 1.5], dtype=torch.float64)
+_MIX = torch.eye(4, dtype=torch.float64) - 2 * torch.outer(_v, _v) / (_v @ _v)  # Householder
 
 
 def _mul_table(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
@@ -77,7 +79,11 @@ def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tens
     Q = (h2.unsqueeze(-1) * h1.unsqueeze(-2)).flatten(-2)  # (K, 5, 9)
     Q = torch.cat([Q, torch.zeros(K, 4, 9, dtype=dt, device=dev)], -2)
     Vh = torch.linalg.svd(Q).Vh  # (K, 9, 9)
-    X, Y, Z, W = Vh[:, 5], Vh[:, 6], Vh[:, 7], Vh[:, 8]  # (K, 9)
+    # Mix the null-space basis with a fixed orthogonal matrix: the parametrisation
+    # E = xX + yY + zZ + W misses solutions with a zero W coefficient, which happens with the
+    # raw SVD basis for coplanar points (the true E is orthogonal to the last singular vector).
+    N = _MIX.to(dt).to(dev) @ Vh[:, 5:9]  # (K, 4, 9)
+    X, Y, Z, W = N[:, 0], N[:, 1], N[:, 2], N[:, 3]  # (K, 9)
     # E entries as polynomials in the 20-monomial representation
     Ep = torch.zeros(K, 9, 20, dtype=dt, device=dev)
     Ep[..., _INDEX[(1, 0, 0)]] = X
