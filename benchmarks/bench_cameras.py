@@ -48,7 +48,7 @@ def _data(n: int):
     return points64
 
 
-def bench_projection(n: int, repeat: int, rows: list) -> None:
+def bench_projection(n: int, repeat: int, rows: list, label: str) -> None:
     from kornia.geometry.calibration import distort_points
     from kornia.geometry.camera import project_points
 
@@ -67,8 +67,8 @@ def bench_projection(n: int, repeat: int, rows: list) -> None:
     ref = distort_points(project_points(points, K), K, d) + 0.5
     err = float((pinhole_project(points, intr, d)[0] - ref).abs().max())
     rows.append(("kornia project_points + distort_points (fwd)", kornia_fwd, 1.0, ""))
-    rows.append(("ours pinhole_project (fwd, camera-frame points)", ours_fwd, kornia_fwd / ours_fwd, f"max |ours - kornia| = {err:.1e} px"))
-    rows.append(("ours PinholeCamera.project (fwd, world points + pose)", cam_fwd, kornia_fwd / cam_fwd, ""))
+    rows.append((f"ours pinhole_project (fwd, camera-frame points; {label})", ours_fwd, kornia_fwd / ours_fwd, f"max |ours - kornia| = {err:.1e} px"))
+    rows.append((f"ours PinholeCamera.project (fwd, world points + pose; {label})", cam_fwd, kornia_fwd / cam_fwd, ""))
 
     pts_g = points.clone().requires_grad_()
     k_g = K.clone().requires_grad_()
@@ -85,7 +85,7 @@ def bench_projection(n: int, repeat: int, rows: list) -> None:
     kornia_fb_t = timeit(kornia_fb, repeat)
     ours_fb_t = timeit(ours_fb, repeat)
     rows.append(("kornia fwd+bwd (points, K, dist)", kornia_fb_t, kornia_fwd / kornia_fb_t, ""))
-    rows.append(("ours PinholeCamera.project fwd+bwd (points, pose, K, dist)", ours_fb_t, kornia_fwd / ours_fb_t, "ratio vs kornia *forward*"))
+    rows.append((f"ours PinholeCamera.project fwd+bwd (pts, pose, K, dist; {label})", ours_fb_t, kornia_fwd / ours_fb_t, "ratio vs kornia *forward*"))
 
 
 def bench_undistortion(n: int, repeat: int, rows: list, label: str) -> None:
@@ -130,10 +130,10 @@ def bench_undistortion(n: int, repeat: int, rows: list, label: str) -> None:
 
 def print_rows(title: str, rows: list) -> None:
     print(f"\n{title}")
-    print(f"{'what':<66} {'time [ms]':>10} {'ratio':>7}  note")
+    print(f"{'what':<76} {'time [ms]':>10} {'ratio':>7}  note")
     for name, t, ratio, note in rows:
         r = "" if ratio is None else f"{ratio:.2f}x"
-        print(f"{name:<66} {1e3 * t:>10.2f} {r:>7}  {note}")
+        print(f"{name:<76} {1e3 * t:>10.2f} {r:>7}  {note}")
 
 
 def run_lie_benchmark(n: int) -> None:
@@ -166,7 +166,17 @@ def main(argv=None) -> None:
     print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, n={args.n}, float32, repeat={args.repeat} (min)")
     _kernels.use_compiled_kernels(False)
     rows: list = []
-    bench_projection(args.n, args.repeat, rows)
+    bench_projection(args.n, args.repeat, rows, "eager")
+    if args.compiled:
+        _kernels.use_compiled_kernels(True)
+        start = time.perf_counter()
+        warm = PinholeCamera(K=torch.tensor(K_LIST), height=480, width=640, distortion=torch.tensor(DIST), learn_pose=True, learn_intrinsics=True, learn_distortion=True)
+        pts = torch.rand(16, 3).add_(torch.tensor([0.0, 0.0, 1.0])).requires_grad_()
+        warm.project(pts)[0].sum().backward()
+        pinhole_project(pts.detach(), torch.tensor([500.0, 500, 320, 240]), torch.tensor(DIST))
+        print(f"(torch.compile of the projection kernels took {time.perf_counter() - start:.1f} s, excluded)")
+        bench_projection(args.n, args.repeat, rows, "torch.compile'd")
+        _kernels.use_compiled_kernels(False)
     print_rows("Projection, 5-coefficient Brown-Conrady (ratio = kornia forward time / this)", rows)
     rows = []
     bench_undistortion(args.n, args.repeat, rows, "eager, Newton to convergence")
@@ -174,7 +184,7 @@ def main(argv=None) -> None:
         _kernels.use_compiled_kernels(True)
         start = time.perf_counter()
         undistort_pixels(torch.zeros(8, 2), torch.tensor([500.0, 500, 320, 240]), torch.tensor(DIST))
-        print(f"\n(torch.compile of the undistortion kernel took {time.perf_counter() - start:.1f} s, excluded)")
+        print(f"(torch.compile of the undistortion kernel took {time.perf_counter() - start:.1f} s, excluded)")
         steps = _kernels.COMPILED_NEWTON_STEPS
         bench_undistortion(args.n, args.repeat, rows, f"torch.compile'd, 1 fixed-point + {steps} Newton")
         _kernels.use_compiled_kernels(False)

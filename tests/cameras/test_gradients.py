@@ -98,3 +98,17 @@ def test_no_nan_behind_camera_or_at_zero_depth(kind, dist, generator):
     for p in cam.parameters():
         if p.grad is not None:
             assert torch.isfinite(p.grad).all()
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (3, 1, 2, 1)])
+def test_functional_projection_broadcasts_over_batch_shapes(batch, generator):
+    from torchcam3d.cameras.projection import fisheye_project, pinhole_project
+
+    pts = torch.cat((0.3 * torch.randn(*batch, 2, generator=generator, dtype=torch.float64), 2 + torch.rand(*batch, 1, generator=generator, dtype=torch.float64)), -1)
+    pts.requires_grad_()
+    intr = torch.tensor([100.0, 90.0, 30.0, 20.0], dtype=torch.float64, requires_grad=True)
+    k = torch.tensor(BC8, dtype=torch.float64, requires_grad=True)
+    assert pinhole_project(pts, intr, k)[0].shape == (*batch, 2)
+    assert gradcheck(lambda p, i, c: pinhole_project(p, i, c)[0], (pts, intr, k), eps=1e-6, atol=1e-6)
+    kb = torch.tensor(KB4, dtype=torch.float64, requires_grad=True)
+    assert gradcheck(lambda p, i, c: fisheye_project(p, i, c)[0], (pts, intr, kb), eps=1e-6, atol=1e-6)
