@@ -203,9 +203,13 @@ def test_mvtb_points2E_example():
     m1, m2 = p1 @ Ki[:2, :2].T + Ki[:2, 2], p2 @ Ki[:2, :2].T + Ki[:2, 2]
     for pick in ([0, 1, 3, 5, 8], [0, 2, 4, 6, 7], [1, 3, 5, 7, 8]):  # no three collinear
         Es, good = essential_five_point(m1[None, pick], m2[None, pick])
-        assert (
-            min(float((_unit(Es[0, i]) - _unit(E)).norm()) for i in range(10) if good[0, i]) < 1e-8
-        )
+        En = E / E.norm()  # sign-invariant distance (E has two entries of equal magnitude)
+        d = [
+            min(float((Es[0, i] - En).norm()), float((Es[0, i] + En).norm()))
+            for i in range(10)
+            if good[0, i]
+        ]
+        assert min(d) < 1e-8
     res = find_essential(p1, p2, K, generator=torch.Generator().manual_seed(0))
     assert bool(res.inliers.all()) and float(res.errors.max()) < 1e-6
     sv = torch.linalg.svdvals(res.E)
