@@ -41,3 +41,6 @@ def twist(angle: float, generator: torch.Generator, n: int = 2, dtype=torch.floa
     """``n`` twists ``(rho, omega)`` with ``|omega| = angle``."""
     rho = torch.randn(n, 3, generator=generator, dtype=dtype)
     return torch.cat((rho, rotvec(angle, generator, n, dtype)), dim=-1)
+
+#: The angles that matter for exp and the Jacobians (the log thresholds do not apply to them).
+EXP_HARD_ANGLES = [(n, a) for n, a in HARD_ANGLES if "log" not in n]

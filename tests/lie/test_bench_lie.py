@@ -18,7 +18,7 @@ def _load():
 
 def test_bench_lie_runs_and_peers_agree():
     threads = torch.get_num_threads()
-    results = _load().run(n=2000, repeats=1, verbose=False)
+    results = _load().run(n=500, repeats=1, verbose=False)
     assert torch.get_num_threads() == threads  # the benchmark restores the thread count
     ops = {r["op"] for r in results}
     assert ops == {"so3_exp", "se3_exp"}

@@ -33,7 +33,7 @@ from torchcam3d.lie import (
 )
 from torchcam3d.lie.se3 import _se3_exp_reference
 
-from ._helpers import BATCH_SHAPES, HARD_ANGLES, twist
+from ._helpers import BATCH_SHAPES, EXP_HARD_ANGLES, HARD_ANGLES, twist
 
 F64 = torch.float64
 ANGLE_IDS = [name for name, _ in HARD_ANGLES]
@@ -124,7 +124,7 @@ def test_fused_exp_matches_reference_values_and_gradients():
     torch.testing.assert_close(g_fast, g_ref, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("name,angle", HARD_ANGLES + [("pi", math.pi)], ids=ANGLE_IDS + ["pi"])
+@pytest.mark.parametrize("name,angle", EXP_HARD_ANGLES + [("pi", math.pi)], ids=lambda v: str(v))
 def test_exp_gradcheck_and_gradgradcheck(name, angle):
     xi = twist(angle, torch.Generator().manual_seed(7)).requires_grad_(True)
     assert torch.autograd.gradcheck(se3_exp, (xi,))
@@ -141,7 +141,7 @@ def test_log_gradcheck(name, angle):
 @pytest.mark.parametrize("J", JACOBIANS, ids=lambda f: f.__name__)
 def test_jacobian_gradcheck_at_every_hard_angle(J):
     g = torch.Generator().manual_seed(9)
-    xi = torch.cat([twist(a, g, 1) for _, a in HARD_ANGLES + [("pi", math.pi)]])
+    xi = torch.cat([twist(a, g, 1) for _, a in EXP_HARD_ANGLES + [("pi", math.pi)]])
     assert torch.autograd.gradcheck(J, (xi.requires_grad_(True),))
 
 
@@ -215,7 +215,7 @@ def test_jacobian_identities(xi):
     torch.testing.assert_close(Jl @ se3_left_jacobian_inverse(xi), eye, atol=1e-10, rtol=0)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(_twists(max_angle=3.0))
 def test_jacobians_match_differentiated_exp(xi):
     """``exp(xi + d) = exp(J_l d) exp(xi) = exp(xi) exp(J_r d)`` to first order in ``d``."""

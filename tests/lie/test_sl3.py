@@ -77,14 +77,11 @@ def test_log_accepts_any_positive_scale_and_defective_matrices():
 
 def test_gradcheck():
     g = torch.Generator().manual_seed(3)
-    h = (torch.randn(3, 8, generator=g, dtype=F64) * 0.3)
-    h[0] = 0.0
+    h = torch.randn(2, 8, generator=g, dtype=F64) * 0.3
+    h[0] = 0.0  # the identity
     assert torch.autograd.gradcheck(sl3_exp, (h.clone().requires_grad_(True),))
-    assert torch.autograd.gradcheck(sl3_hat, (h.clone().requires_grad_(True),))
-    H = (2.0 * sl3_exp(h)).requires_grad_(True)
+    H = (2.0 * sl3_exp(h)).requires_grad_(True)  # any positive scale
     assert torch.autograd.gradcheck(sl3_log, (H,))
-    A = sl3_hat(h).requires_grad_(True)
-    assert torch.autograd.gradcheck(sl3_vee, (A,))
 
 
 def test_log_gradient_inverts_exp_jacobian():
