@@ -147,7 +147,7 @@ def test_float32_matches_float64():
     assert (rotation_6d_to_matrix(d6.float()).double() - rotation_6d_to_matrix(d6)).abs().max() < 1e-6
     R2 = random_rotation(200, generator=g, dtype=F64)
     err = rotation_angle_between(R.float(), R2.float()).double() - rotation_angle_between(R, R2)
-    assert err.abs().max() < 2e-6
+    assert err.abs().max() < 1e-6
 
 
 def test_random_rotation_is_reproducible_uniform_and_orthonormal():

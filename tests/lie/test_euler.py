@@ -69,7 +69,7 @@ def test_round_trip_and_float32(seq):
     # well away from gimbal lock, float32 agrees to float32 resolution
     middle = e[:, 1] if seq[0].lower() == seq[2].lower() else e[:, 1] + math.pi / 2
     far = (torch.sin(middle).abs() > 0.1)
-    assert diff[far].abs().max() < 1e-5
+    assert diff[far].abs().max() < 1e-6
     assert (euler_to_matrix(e.float(), seq).double() - R).abs().max() < 1e-6
 
 

@@ -137,7 +137,7 @@ def test_float32_matches_float64(scipy_rotations):
     R = quaternion_to_matrix(q)
     assert (quaternion_to_matrix(q.float()).double() - R).abs().max() < 1e-6
     assert _same_rotation(matrix_to_quaternion(R.float()).double(), matrix_to_quaternion(R), 1e-6)
-    assert (quaternion_to_rotvec(q.float()).double() - quaternion_to_rotvec(q)).abs().max() < 2e-6
+    assert (quaternion_to_rotvec(q.float()).double() - quaternion_to_rotvec(q)).abs().max() < 1e-6
 
 
 def test_random_quaternion_is_uniform_and_reproducible():

@@ -106,11 +106,11 @@ def test_log_at_pi_is_valid():
 def test_float32_matches_float64():
     g = torch.Generator().manual_seed(5)
     xi = torch.randn(300, 6, generator=g, dtype=F64)
-    assert (se3_exp(xi.float()).double() - se3_exp(xi)).abs().max() < 1e-6 * 5
+    assert (se3_exp(xi.float()).double() - se3_exp(xi)).abs().max() < 1e-6
     T = se3_exp(xi)
-    assert (se3_log(T.float()).double() - se3_log(T)).abs().max() < 1e-5
+    assert (se3_log(T.float()).double() - se3_log(T)).abs().max() < 1e-6
     for J in JACOBIANS:
-        assert (J(xi.float()).double() - J(xi)).abs().max() < 1e-5
+        assert (J(xi.float()).double() - J(xi)).abs().max() < 1e-6
 
 
 def test_fused_exp_matches_reference_values_and_gradients():

@@ -106,7 +106,7 @@ def test_float32_matches_float64():
     R64 = so3_exp(w)
     assert (so3_exp(w.float()).double() - R64).abs().max() < 1e-6
     w_back = so3_log(R64.float()).double()
-    assert (w_back - so3_log(R64)).abs().max() < 2e-6
+    assert (w_back - so3_log(R64)).abs().max() < 1e-6
     for J in JACOBIANS:
         assert (J(w.float()).double() - J(w)).abs().max() < 1e-6
 
