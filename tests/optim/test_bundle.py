@@ -280,3 +280,16 @@ def test_result_cameras_reproduce_the_residuals():
     pred = pix[p.camera_index, p.point_index]
     torch.testing.assert_close(pred - p.pixels, res.residuals, atol=1e-9, rtol=0)
     assert res.squared_error == pytest.approx(float(res.residuals.pow(2).sum()))
+
+
+@pytest.mark.slow
+def test_ladybug_sized_problem_with_intrinsics_reaches_the_noise_floor():
+    """49 cameras, 7,776 points, ~31,000 observations, per-camera focal + k1, k2 (BAL's model)."""
+    from torchcam3d.optim.ba_problems import ladybug_like_config
+
+    p = make_ba_problem(ladybug_like_config(1, focal_noise=0.01, distortion_noise=0.005),
+                        generator=torch.Generator().manual_seed(0))
+    res = _solve(p, optimize_intrinsics=("focal", "k1", "k2"))
+    expected = p.expected_rms(_effective_parameters(p, 3, 49))
+    assert abs(res.rms - expected) <= 0.05 * expected
+    assert res.report.linear_solver == "dense"

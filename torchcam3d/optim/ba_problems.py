@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..cameras.distortion import brown_conrady_max_radius2
 from ..lie import se3_exp, se3_from_rt
 from ._ba_model import reprojection_jacobians
 
@@ -198,8 +199,11 @@ def _project_all(T, K, dist, points):
     X = points.expand(N, C, 3).reshape(-1, 3)
     intr = torch.stack((K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]), -1)
     intr = intr[:, None].expand(N, C, 4).reshape(-1, 4)
-    d = None if dist is None else dist[:, None].expand(N, C, -1).reshape(N * C, -1)
-    out = reprojection_jacobians(R, t, X, intr, d, with_jacobians=False)
+    d = r2 = None
+    if dist is not None:
+        d = dist[:, None].expand(N, C, -1).reshape(N * C, -1)
+        r2 = brown_conrady_max_radius2(dist)[:, None].expand(N, C).reshape(-1)  # per camera
+    out = reprojection_jacobians(R, t, X, intr, d, with_jacobians=False, r2_max=r2)
     depth = torch.where(out["valid"], out["depth"], torch.zeros_like(out["depth"]))
     return out["pixels"].reshape(N, C, 2), depth.reshape(N, C)
 
