@@ -1,8 +1,8 @@
-"""The ``torchcam3d`` command.
+"""The ``torchcam3d`` command: one subcommand per task.
 
-Subcommands are registered in :data:`SUBCOMMANDS` as ``name -> (module, help)``; each module
-exposes ``add_arguments(parser)`` and ``run(args) -> int``.  Each module keeps its heavy imports
-inside ``run`` so that building the parser stays fast.
+Subcommands are registered in :data:`SUBCOMMANDS` as
+``name -> (module, add_arguments function, run function, help)``.  Each module keeps its heavy
+imports inside the run function so that building the parser stays fast.
 """
 
 from __future__ import annotations
@@ -11,27 +11,42 @@ import argparse
 import importlib
 import sys
 
-SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("torchcam3d._demo", "the main job: the README quick-start demo"),
+SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
+    "demo": (
+        "torchcam3d._demo", "add_arguments", "run",
+        "the main job: BARF-style pose + scene refinement on the bundled lego views",
+    ),
+    "refine": (
+        "torchcam3d.refine.cli", "add_refine_arguments", "run_refine",
+        "3D joint pose + scene refinement (BARF) from a YAML config",
+    ),
+    "planar": (
+        "torchcam3d.refine.cli", "add_planar_arguments", "run_planar",
+        "2D planar image alignment with sl(3) homographies (BARF's planar experiment)",
+    ),
+    "calibrate": (
+        "torchcam3d.geometry.calibrate_cli", "add_arguments", "run",
+        "calibrate a camera from chessboard images (Zhang's method + Levenberg-Marquardt)",
+    ),
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand."""
     parser = argparse.ArgumentParser(prog="torchcam3d", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, (module, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text)
-        p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+    for name, (module, add_fn, run_fn, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module, _run=run_fn)
+        getattr(importlib.import_module(module), add_fn)(p)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``torchcam3d`` console script."""
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    return int(importlib.import_module(args._module).run(args) or 0)
+    args = build_parser().parse_args(argv)
+    return int(getattr(importlib.import_module(args._module), args._run)(args) or 0)
 
 
 if __name__ == "__main__":  # pragma: no cover
