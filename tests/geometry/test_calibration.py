@@ -290,3 +290,20 @@ def test_fisheye_calibration_recovers_truth_and_matches_opencv():
         CalibrationConfig(model="fisheye", fix_k=(5,))
     with pytest.raises(ValueError, match="model must be"):
         CalibrationConfig(model="omnidir")
+
+
+def test_gradcheck_refined_calibration():
+    # implicit (Gauss-Newton) gradients of the LM solution, exact for zero-residual data; the
+    # input is a small perturbation direction of the corners of view 0
+    obj, img, *_ = _synthetic(0.0, views=4, coeffs=(-0.1, 0.01, 0.0, 0.0, 0.0))
+    direction = torch.randn(img[0].shape, generator=torch.Generator().manual_seed(3), dtype=F64)
+
+    def fk(s):
+        pts = [img[0] + s * direction] + img[1:]
+        res = calibrate_camera(
+            obj, pts, height=480, width=640, config=CalibrationConfig(num_coefficients=4)
+        )
+        return torch.cat([res.K[0, :], res.K[1, 1:], res.distortion])
+
+    s = torch.zeros((), dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(fk, (s,), atol=1e-5, rtol=1e-4)

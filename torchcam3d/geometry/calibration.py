@@ -173,7 +173,7 @@ def init_intrinsics_zhang(
         den = B11 * B22 - B12 * B12
         v0 = (B12 * B13 - B11 * B23) / den
         lam = B33 - (B13 * B13 + v0 * (B12 * B13 - B11 * B23)) / B11
-        if float(lam / B11) > 0 and float(lam * B11 / den) > 0:
+        if float((lam / B11).detach()) > 0 and float((lam * B11 / den).detach()) > 0:
             fx = torch.sqrt(lam / B11)
             fy = torch.sqrt(lam * B11 / den)
             u0 = -B13 * fx * fx / lam
@@ -190,7 +190,7 @@ def init_intrinsics_zhang(
                     torch.ones_like(fx),
                 ]
             ).reshape(3, 3)
-            if 0 < float(u0) < width and 0 < float(v0) < height:
+            if 0 < float(u0.detach()) < width and 0 < float(v0.detach()) < height:
                 return K
     # principal point at the centre; solve a = 1/fx^2, b = 1/fy^2 from h1.h2 = 0, |h1| = |h2|
     c = torch.tensor([[1.0, 0, -width / 2], [0, 1, -height / 2], [0, 0, 1]], dtype=dt, device=dev)
@@ -217,7 +217,11 @@ def init_intrinsics_zhang(
         )
     f = 1.0 / ab.sqrt()
     return torch.tensor(
-        [[float(f[0]), 0.0, width / 2], [0.0, float(f[1]), height / 2], [0.0, 0.0, 1.0]],
+        [
+            [float(f[0].detach()), 0.0, width / 2],
+            [0.0, float(f[1].detach()), height / 2],
+            [0.0, 0.0, 1.0],
+        ],
         dtype=dt,
         device=dev,
     )
@@ -266,7 +270,7 @@ class _Model:
 
     def __init__(self, cfg: CalibrationConfig, K0, X, x, mask):
         self.cfg, self.X, self.x, self.mask = cfg, X, x, mask  # (V, M, 3), (V, M, 2), (V, M)
-        self.ratio = float(K0[1, 1] / K0[0, 0])
+        self.ratio = float((K0[1, 1] / K0[0, 0]).detach())
         self.pp0 = K0[:2, 2].clone()
         self.fisheye = cfg.model == "fisheye"
         D = 4 if self.fisheye else cfg.num_coefficients

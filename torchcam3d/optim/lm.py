@@ -444,10 +444,13 @@ def _attach_gradients(prob, params, loss, block, cost):
             _, w = _robust_cost_weights(r.detach(), loss, block)
         A, _ = _normal_equations(J, r.detach(), w)
         g = ((J * w.unsqueeze(-1)).transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)
+        # Jacobi-scaled solve: parameters of very different scales (pixels vs radians) make
+        # A badly scaled; an absolute ridge would bias the weakly constrained directions.
         diag = torch.diagonal(A, dim1=-2, dim2=-1)
-        tiny = diag.amax(-1, keepdim=True) * 1e-12
-        A = A + torch.diag_embed(tiny.expand_as(diag))
-        step = -torch.linalg.solve(A, g)
+        floor = diag.amax(-1, keepdim=True) * torch.finfo(A.dtype).eps
+        d = torch.maximum(diag, floor).rsqrt()  # (B, D)
+        As = A * d.unsqueeze(-1) * d.unsqueeze(-2)
+        step = -d * torch.linalg.solve(As, d * g)
         step = step - step.detach()  # value zero, gradient of the implicit step
         out = prob.apply(params, step)
         out = [o if i in prob.free else params[i] for i, o in enumerate(out)]
