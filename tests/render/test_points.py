@@ -24,7 +24,8 @@ def _splats(dtype, n=1, p=5, seed=0):
     depth = torch.rand(n, p, generator=g, dtype=dtype) + 1
     valid = torch.ones(n, p, dtype=torch.bool)
     valid[0, 1] = False
-    radii = torch.where(valid, 3 * torch.linalg.eigvalsh(cov)[..., -1].sqrt(), 0.0)
+    ext = 3 * torch.stack((cov[..., 0, 0], cov[..., 1, 1]), -1).sqrt()
+    radii = torch.where(valid[..., None], ext, 0.0)
     colors = torch.rand(n, p, 3, generator=g, dtype=dtype)
     opac = torch.rand(n, p, generator=g, dtype=dtype) * 0.9 + 0.1
     leaves = [t.requires_grad_() for t in (m, conics, depth, colors, opac)]

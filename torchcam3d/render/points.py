@@ -49,7 +49,7 @@ class ProjectedGaussians(NamedTuple):
 
     means2d: torch.Tensor  #: ``(N, P, 2)`` pixels
     conics: torch.Tensor  #: ``(N, P, 3)`` ``(a, b, c)`` of ``Sigma_2d^-1 = [[a, b], [b, c]]``
-    radii: torch.Tensor  #: ``(N, P)`` 3-sigma radius in pixels (0 for culled splats)
+    radii: torch.Tensor  #: ``(N, P, 2)`` 3-sigma half extents (x, y) in pixels (0: culled)
     depth: torch.Tensor  #: ``(N, P)`` camera-frame z
     valid: torch.Tensor  #: ``(N, P)`` bool: in front of ``znear`` and projectable
 
@@ -96,45 +96,55 @@ def project_gaussians(
     valid = valid & (det > 0) & torch.isfinite(means2d).all(-1)
     det = torch.where(valid, det, torch.ones_like(det))
     conics = torch.stack((c / det, -b / det, a / det), dim=-1)
-    mid = 0.5 * (a + c)
-    disc = (mid * mid - det).clamp(min=0)
-    lam = mid + torch.where(disc > 0, torch.where(disc > 0, disc, 1.0).sqrt(), 0.0)
-    radii = torch.where(valid, 3.0 * torch.where(valid, lam, 1.0).clamp(min=0).sqrt(), 0.0)
-    return ProjectedGaussians(means2d, conics, radii.detach(), z, valid)
+    # the ellipse d^T Sigma_2d^-1 d <= 9 spans exactly 3 sqrt(Sigma_xx) in x, 3 sqrt(Sigma_yy) in y
+    with torch.no_grad():
+        ext = 3.0 * torch.stack((a, c), dim=-1).clamp(min=0).sqrt()
+        radii = torch.where(valid.unsqueeze(-1), ext, torch.zeros_like(ext))
+    return ProjectedGaussians(means2d, conics, radii, z, valid)
 
 
 def _pairs(mean, radii, order, height, width):
     """Enumerate (splat, pixel) pairs of the depth-sorted splats ``order`` (global ids)."""
     m, r = mean[order], radii[order]
-    j0 = torch.ceil(m - r[:, None] - 0.5).clamp(min=0)
-    j1 = torch.minimum(torch.floor(m + r[:, None] - 0.5),
-                       m.new_tensor([width - 1.0, height - 1.0]))
-    ok = (j0 <= j1).all(-1) & (r > 0)
+    j0 = torch.ceil(m - r - 0.5).clamp(min=0)
+    j1 = torch.minimum(torch.floor(m + r - 0.5), m.new_tensor([width - 1.0, height - 1.0]))
+    ok = (j0 <= j1).all(-1) & (r > 0).all(-1)
     j0 = torch.where(ok[:, None], j0, 0.0).long()
     n = torch.where(ok[:, None], j1 - j0 + 1, 0.0).long()
     return j0, n
 
 
-def _composite_chunk(table, colors, s, px, py, pid, log_t, alpha_threshold, max_alpha):
-    """Weights of one depth-ordered chunk of pairs; returns (pid, weight, splat) and totals."""
-    g = table[s]  # (M, 5): mean x, mean y, conic a, b, c
-    dx = px.to(g.dtype) + 0.5 - g[:, 0]
-    dy = py.to(g.dtype) + 0.5 - g[:, 1]
+def _take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``x[idx]`` along dim 0 for a 1-D int64 index (index_select is much faster on CPU)."""
+    return torch.index_select(x, 0, idx)
+
+
+def _composite_chunk(table, attrs, s, px, py, pid, log_t, alpha_threshold, max_alpha):
+    """Weights of one depth-ordered chunk of pairs, sorted by pixel.
+
+    Returns ``pid`` (sorted), weights ``w``, splat ids and the chunk's per-pixel
+    ``sum log(1 - alpha)``. Pairs outside the 3-sigma ellipse or below the threshold get
+    ``alpha = 0``, which leaves every sum and product unchanged.
+    """
+    pid_sorted, order = torch.sort(pid.to(torch.int32), stable=True)
+    pid = pid_sorted.long()
+    s = _take(s, order)
+    g = _take(table, s)  # (M, 5): mean x, mean y, conic a, b, c
+    dx = _take(px, order).to(g.dtype) + 0.5 - g[:, 0]
+    dy = _take(py, order).to(g.dtype) + 0.5 - g[:, 1]
     maha = g[:, 2] * dx * dx + 2 * g[:, 3] * dx * dy + g[:, 4] * dy * dy
-    alpha = (colors[1][s] * torch.exp(-0.5 * maha)).clamp(max=max_alpha)
+    alpha = (_take(attrs[1], s) * torch.exp(-0.5 * maha)).clamp(max=max_alpha)
     keep = (maha <= _SIGMA_CUTOFF2) & (alpha >= alpha_threshold)
-    s, pid, alpha = s[keep], pid[keep], alpha[keep]
-    order = torch.sort(pid.to(torch.int32) if pid.numel() < 2**31 else pid, stable=True)[1]
-    s, pid, alpha = s[order], pid[order], alpha[order]
-    la = torch.log1p(-alpha).double()
-    cs = torch.cumsum(la, 0)
+    alpha = torch.where(keep, alpha, torch.zeros_like(alpha))
+    la = torch.log1p(-alpha)
+    cs = torch.cumsum(la.double(), 0)
     new = torch.ones_like(pid, dtype=torch.bool)
     new[1:] = pid[1:] != pid[:-1]
-    idx = torch.arange(pid.numel(), device=pid.device)
-    start = torch.cummax(torch.where(new, idx, torch.zeros_like(idx)), 0).values
-    excl = cs - la - (cs[start] - la[start])  # sum of log(1 - alpha) in front, this chunk
-    w = torch.exp(excl.to(alpha.dtype) + log_t[pid]) * alpha
-    seg_total = torch.zeros_like(log_t).index_add(0, pid, la.to(alpha.dtype))
+    seg = torch.cumsum(new, 0) - 1  # segment (pixel) number of every pair
+    start_cs = (cs - la.double())[new]  # cumulative sum before each segment
+    excl = cs - la.double() - _take(start_cs, seg)  # log T in front, within this chunk
+    w = torch.exp(excl.to(alpha.dtype) + _take(log_t, pid)) * alpha
+    seg_total = torch.zeros_like(log_t).index_add(0, pid, la)
     return pid, w, s, seg_total
 
 
@@ -230,7 +240,7 @@ def _rasterize_gaussians(proj, col, op, height, width, background, alpha_thresho
         zkey = torch.where(proj.valid, proj.depth, torch.full_like(proj.depth, torch.inf))
         order = (torch.argsort(zkey.detach(), dim=1) + torch.arange(N, device=device)[:, None] * P)
         order = order.reshape(-1)
-        radii = proj.radii.reshape(-1)
+        radii = proj.radii.reshape(-1, 2)
         j0, n = _pairs(proj.means2d.detach().reshape(-1, 2), radii, order, height, width)
         counts = n[:, 0] * n[:, 1]
         cum = torch.cumsum(counts, 0)
@@ -252,15 +262,17 @@ def _rasterize_gaussians(proj, col, op, height, width, background, alpha_thresho
         with torch.no_grad():
             rng = torch.arange(a_splat, b_splat, device=device)
             k = torch.repeat_interleave(rng, counts[a_splat:b_splat])
-            local = torch.arange(a, b, device=device) - (cum[k] - counts[k])
-            px = j0[k, 0] + local % n[k, 0]
-            py = j0[k, 1] + local // n[k, 0]
-            s = order[k]
-            pid = ((s // P) * height + py) * width + px
+            local = torch.arange(a, b, device=device) - _take(cum - counts, k)
+            nx = _take(n[:, 0], k)
+            py = torch.div(local, nx, rounding_mode="floor")
+            px = _take(j0[:, 0], k) + (local - py * nx)
+            py = py + _take(j0[:, 1], k)
+            s = _take(order, k)
+            pid = (torch.div(s, P, rounding_mode="floor") * height + py) * width + px
         pid, w, s, seg = _composite_chunk(table, attrs, s, px, py, pid, log_t, alpha_threshold,
                                           max_alpha)
-        img = img.index_add(0, pid, w.unsqueeze(-1) * attrs[0][s])
-        dep = dep.index_add(0, pid, w * depth_flat[s])
+        img = img.index_add(0, pid, w.unsqueeze(-1) * _take(attrs[0], s))
+        dep = dep.index_add(0, pid, w * _take(depth_flat, s))
         log_t = log_t + seg
         a = b
     t_final = torch.exp(log_t)
