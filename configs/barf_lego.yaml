@@ -17,4 +17,5 @@ near: 2.5
 far: 5.5
 lr_grid: [0.02, 0.002]
 lr_scene: [0.005, 0.0005]
-lr_pose: [0.01, 0.0001]
+lr_pose: [0.005, 0.00005]
+background_ray_weight: 0.1

@@ -3,7 +3,7 @@
 A Blender folder holds ``transforms_<split>.json`` (``camera_angle_x`` and, per frame, a
 ``file_path`` and an OpenGL ``transform_matrix``: world-from-camera, camera looking along
 ``-z`` with ``+y`` up) and the RGBA PNG files. Images are composited over the background
-(the bundled lego images store premultiplied colour, see ``shared/data/README``); cameras are
+(straight alpha, ``rgb * alpha + background * (1 - alpha)``, as in BARF); cameras are
 converted to torchcam3d's OpenCV frame by flipping the camera's y and z axes
 (``world_from_cam_cv = world_from_cam_gl @ diag(1, -1, -1, 1)``).
 """
@@ -59,15 +59,16 @@ def resolve_data_path(name: str | Path) -> Path:
 
 
 def load_blender(folder: str | Path, split: str = "train", background: float = 1.0,
-                 premultiplied: bool = True, dtype: torch.dtype = torch.float32) -> MultiViewData:
+                 premultiplied: bool = False, dtype: torch.dtype = torch.float32) -> MultiViewData:
     """Read a Blender/NeRF-synthetic folder.
 
     Args:
         folder: folder (or bundled name) holding ``transforms_<split>.json``.
         split: which transforms file.
         background: grey level composited behind transparent pixels (BARF: white, 1).
-        premultiplied: the PNG colour is premultiplied by alpha (true for the bundled
-            downsampled lego); otherwise ``rgb * alpha + background * (1 - alpha)``.
+        premultiplied: the PNG colour is premultiplied by alpha (``rgb + background *
+            (1 - alpha)``); by default PNG's straight alpha, ``rgb * alpha + background *
+            (1 - alpha)`` (the bundled lego PNGs are straight: their edge colours exceed alpha).
         dtype: dtype of images and cameras.
 
     Returns:

@@ -96,6 +96,7 @@ class OptimConfig:
     lr_pose: tuple[float, float]
     occupancy_every: int = 100
     occupancy_warmup: int = 200
+    background_ray_weight: float = 1.0
 
 
 def lr_gamma(start: float, end: float, iterations: int) -> float:
@@ -120,6 +121,7 @@ class JointOptimizer:
         self.field, self.poses, self.config, self.generator = field, poses, config, generator
         self.colors = images.permute(0, 2, 3, 1).contiguous()  # (N, H, W, 3)
         self.iteration = 0
+        self.ray_cdf = self._ray_cdf(images, config.background, config.background_ray_weight)
         grid = [p for n, p in field.named_parameters() if "grid" in n]
         other = [p for n, p in field.named_parameters() if "grid" not in n]
         groups = [{"params": other, "lr": config.lr_scene[0], "name": "scene"}]
@@ -133,13 +135,35 @@ class JointOptimizer:
         self.pose_gamma = lr_gamma(*config.lr_pose, config.iterations)
         self.learn_any_pose = bool(pose_params)
 
+    @staticmethod
+    def _ray_cdf(images: torch.Tensor, background: float, weight: float) -> torch.Tensor | None:
+        """CDF over all pixels: weight 1 near the object, ``weight`` on plain background."""
+        if weight >= 1.0:
+            return None
+        if weight <= 0.0:
+            raise ValueError(f"background_ray_weight must be in (0, 1], got {weight}")
+        fg = ((images - background).abs().amax(1, keepdim=True) > 2 / 255).to(images.dtype)
+        fg = torch.nn.functional.max_pool2d(fg, 5, 1, 2)[:, 0]  # (N, H, W): object + 2 px
+        pdf = (fg + weight * (1 - fg)).reshape(-1).double()
+        cdf = torch.cumsum(pdf, 0)
+        return (cdf / cdf[-1]).cpu()
+
     def sample_batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Random ``(view, pixel (B, 2), target colour (B, 3))`` drawn across all views."""
+        """Random ``(view, pixel (B, 2), target colour (B, 3))`` drawn across all views.
+
+        Uniform over all pixels, or (``background_ray_weight < 1``) with plain-background
+        pixels down-weighted: most lego pixels are white background that carry no pose signal.
+        """
         n, h, w, _ = self.colors.shape
         b, g = self.config.rays_per_batch, self.generator
-        view = torch.randint(0, n, (b,), generator=g)
-        row = torch.randint(0, h, (b,), generator=g)
-        col = torch.randint(0, w, (b,), generator=g)
+        if self.ray_cdf is None:
+            view = torch.randint(0, n, (b,), generator=g)
+            row = torch.randint(0, h, (b,), generator=g)
+            col = torch.randint(0, w, (b,), generator=g)
+        else:
+            u = torch.rand(b, dtype=torch.float64, generator=g)
+            flat = torch.searchsorted(self.ray_cdf, u).clamp_max(n * h * w - 1)
+            view, row, col = flat // (h * w), (flat // w) % h, flat % w
         pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype) + 0.5
         view, row, col = (x.to(self.colors.device) for x in (view, row, col))
         return view, pixels.to(self.colors.device), self.colors[view, row, col]

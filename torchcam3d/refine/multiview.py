@@ -82,6 +82,8 @@ class RefineConfig:
     """Number of joint iterations."""
     rays_per_batch: int = 512
     """Rays per iteration, drawn across all training views (BARF: 1024)."""
+    background_ray_weight: float = 0.1
+    """Relative probability of drawing a ray through plain background (1: uniform rays)."""
     num_samples: int = 48
     """Stratified samples per ray (BARF: 128)."""
     importance_samples: int = 0
@@ -96,7 +98,7 @@ class RefineConfig:
     """Start and end learning rate of the MLP weights (BARF's MLP: 5e-4 -> 1e-4)."""
     lr_grid: tuple[float, float] = (2e-2, 2e-3)
     """Start and end learning rate of the feature grids."""
-    lr_pose: tuple[float, float] = (1e-2, 1e-4)
+    lr_pose: tuple[float, float] = (5e-3, 5e-5)
     """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5 over 200k)."""
     occupancy_every: int = 100
     """Iterations between updates of the grid field's empty-space mask (0: never)."""

@@ -236,13 +236,14 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) ->
     g = torch.Generator().manual_seed(cfg.seed)
     history, interrupted, it = [], False, 0
     t0 = time.perf_counter()
+    bar = tqdm(range(cfg.iterations), disable=not progress, desc="planar", dynamic_ncols=True)
     try:
-        for it in tqdm(range(cfg.iterations), disable=not progress, desc="planar",
-                       dynamic_ncols=True):
+        for it in bar:
             loss = _step(field, warp, adam, xy, targets, it, cfg, g)
             if (it + 1) % cfg.log_every == 0:
                 err = float((warp.detach().double() - true).norm(dim=-1).mean())
                 history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
+                bar.set_postfix(loss=f"{loss:.4f}", warp_error=f"{err:.4f}")
     except KeyboardInterrupt:
         interrupted = True
     seconds = time.perf_counter() - t0
