@@ -184,7 +184,8 @@ def find_homography(
         threshold: RANSAC inlier threshold on the transfer error, pixels.
         confidence: RANSAC/LMedS confidence for the adaptive number of samples.
         max_iterations: cap on the number of minimal samples.
-        refine: polish with Levenberg-Marquardt on the (inlier) transfer error.
+        refine: polish with Levenberg-Marquardt on the (inlier) transfer error (unbatched
+            input with more than 4 points; batched DLT results are returned unrefined).
         generator: CPU ``torch.Generator`` for reproducible sampling.
 
     Returns:
