@@ -7,7 +7,7 @@ with the thread count.  The memory-bandwidth reference is the time to ``clone`` 
 
 Usage::
 
-    python benchmarks/bench_lie.py [--n 1000000] [--threads 2] [--repeats 5]
+    python benchmarks/bench_lie.py [--n 1000000] [--threads 2] [--repeats 3]
 
 ``run(n=...)`` returns the results as a list of dicts (used by ``bench_cameras.py``).
 """
@@ -67,7 +67,7 @@ def run(
     n: int = 1_000_000,
     *,
     threads: int | None = 2,
-    repeats: int = 5,
+    repeats: int = 3,
     dtype: torch.dtype = torch.float32,
     verbose: bool = True,
 ) -> list[dict]:
@@ -141,7 +141,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1_000_000)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     run(args.n, threads=args.threads, repeats=args.repeats)
 
