@@ -151,8 +151,11 @@ def _pair_candidates(g, px, py, radius, soft, by_distance=False):
     """
     p = torch.stack((px, py), -1).to(g.dtype) + 0.5
     d = g[:, :6].view(-1, 3, 2) - p[:, None]  # vertices relative to the pixel centre
-    da, db = d.roll(-1, dims=1), d.roll(-2, dims=1)
-    sw = (da[..., 0] * db[..., 1] - da[..., 1] * db[..., 0]) * g[:, 12:13]  # (M, 3), >=0 inside
+    x, y = d[..., 0], d[..., 1]  # (M, 3) each
+    # w_i = cross(d_{i+1}, d_{i+2}) for i = 0, 1, 2 (edge functions, no roll copies)
+    sw = torch.stack((x[:, 1] * y[:, 2] - y[:, 1] * x[:, 2],
+                      x[:, 2] * y[:, 0] - y[:, 2] * x[:, 0],
+                      x[:, 0] * y[:, 1] - y[:, 0] * x[:, 1]), dim=-1) * g[:, 12:13]
     kz = g[:, 9:12]
     if soft:
         line = (-sw * g[:, 6:9]).amax(-1)  # distance to the farthest edge line
@@ -181,19 +184,20 @@ def _topk_by_pixel(pid, key, face, k, best_key, best_face):
     One int64 sort of ``pid * 2^32 + code(key)``; keys closer than float32 resolution keep an
     arbitrary order.
     """
-    order = torch.argsort((pid << 32) | _descending_code(key))
-    ps = pid[order]
+    packed, order = torch.sort((pid << 32) | _descending_code(key))
+    ps = packed >> 32
     idx = torch.arange(ps.numel())
     new_group = torch.ones_like(ps, dtype=torch.bool)
     new_group[1:] = ps[1:] != ps[:-1]
     start = torch.cummax(torch.where(new_group, idx, torch.zeros_like(idx)), 0).values
     rank = idx - start
-    keep = rank < k
-    sel = order[keep]
+    keep = torch.nonzero(rank < k).squeeze(-1)
+    sel = order.index_select(0, keep)
+    slot = ps.index_select(0, keep) * k + rank.index_select(0, keep)
     best_key.fill_(-math.inf)
     best_face.fill_(-1)
-    best_key[ps[keep], rank[keep]] = key[sel]
-    best_face[ps[keep], rank[keep]] = face[sel]
+    best_key.view(-1).index_copy_(0, slot, key.index_select(0, sel))
+    best_face.view(-1).index_copy_(0, slot, face.index_select(0, sel))
 
 
 def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
@@ -208,21 +212,26 @@ def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chun
     table = _face_table(tri, key_z, area2)
     best_key = torch.full((npix, k), -math.inf, dtype=dtype)
     best_face = torch.full((npix, k), -1, dtype=torch.long)
-    for a in range(0, total, chunk):
-        b = min(total, a + chunk)
-        if a == 0 and b == total:  # one chunk: contiguous copies instead of gathers
-            face = torch.repeat_interleave(torch.arange(N * F), counts)
-            rows = torch.repeat_interleave(table, counts, dim=0)
-        else:
-            face = torch.searchsorted(cum, torch.arange(a, b), right=True)
-            rows = table[face]
-        local = torch.arange(a, b) - (cum[face] - counts[face])
-        nx = nb[face, 0]
-        px = j0[face, 0] + local % nx
-        py = j0[face, 1] + local // nx
+    # per-face integer data expanded per pair: pair offset, bbox width, bbox origin (x, y)
+    ints = torch.stack((cum - counts, nb[:, 0], j0[:, 0], j0[:, 1]), dim=-1)
+    fa = 0
+    while fa < N * F and total > 0:
+        # chunks of whole faces (at least one) with at most ``chunk`` pairs
+        fb = int(torch.searchsorted(cum, cum[fa] - counts[fa] + chunk, right=True))
+        fb = max(fb, fa + 1)
+        cnt = counts[fa:fb]
+        face = torch.repeat_interleave(torch.arange(fa, fb), cnt)
+        rows = torch.repeat_interleave(table[fa:fb], cnt, dim=0)  # contiguous copies
+        off, nx, x0, y0 = torch.repeat_interleave(ints[fa:fb], cnt, dim=0).unbind(-1)
+        local = torch.arange(int(cum[fa] - counts[fa]), int(cum[fb - 1])) - off
+        py = torch.div(local, nx, rounding_mode="floor")
+        px = x0 + local - py * nx
+        py = py + y0
+        fa = fb
         cand, key = _pair_candidates(rows, px, py, radius, soft, by_distance)
-        face, key = face[cand], key[cand]
-        pid = ((face // F) * height + py[cand]) * width + px[cand]
+        sel = torch.nonzero(cand).squeeze(-1)
+        face, key = face.index_select(0, sel), key.index_select(0, sel)
+        pid = ((face // F) * height + py.index_select(0, sel)) * width + px.index_select(0, sel)
         if k == 1:
             cur = best_key[:, 0]
             new = cur.scatter_reduce(0, pid, key, "amax", include_self=True)
