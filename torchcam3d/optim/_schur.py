@@ -25,6 +25,7 @@ All products are per-observation batched matrix products followed by ``index_add
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
@@ -61,7 +62,8 @@ class Linearization:
 
     Attributes:
         r: ``(M, 2)`` residuals (predicted minus observed, possibly robustified).
-        Jc: ``(M, 2, m)`` camera-side Jacobian per observation.
+        Jc: ``(M, 2, m)`` camera-side Jacobian per observation (columns of fixed parameters
+            may be non-zero: every reduction masks them with ``free``).
         Jp: ``(M, 2, 3)`` point Jacobian per observation.
         cidx: ``(M, m)`` camera-side parameter indices per observation.
         point_index: ``(M,)``.
@@ -84,13 +86,17 @@ class Linearization:
         Jct = self.Jc.transpose(-1, -2)
         Jpt = self.Jp.transpose(-1, -2)
         self.W = small_matmul(Jct, self.Jp)  # (M, m, 3)
-        self.U_obs = small_matmul(Jct, self.Jc)  # (M, m, m)
         self.V = self._scatter_points(small_matmul(Jpt, self.Jp).reshape(M, 9)).reshape(-1, 3, 3)
         self.gp = self._scatter_points(small_matvec(Jpt, self.r))
         self.gc = self.scatter_cameras(small_matvec(Jct, self.r))
-        diag_u = self.scatter_cameras(torch.diagonal(self.U_obs, dim1=-2, dim2=-1))
+        diag_u = self.scatter_cameras((self.Jc * self.Jc).sum(-2))  # diag(U)
         self.Dc = diag_u.clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
         self.Dp = torch.diagonal(self.V, dim1=-2, dim2=-1).clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
+
+    @cached_property
+    def U_obs(self) -> torch.Tensor:
+        """``(M, m, m)`` per-observation ``Jc^T Jc`` (conjugate-gradient path only)."""
+        return small_matmul(self.Jc.transpose(-1, -2), self.Jc)
 
     def _scatter_points(self, values: torch.Tensor) -> torch.Tensor:
         out = values.new_zeros(self.num_points, values.shape[-1])
@@ -178,11 +184,23 @@ class DensePlan:
                 a_idx = torch.where(valid, a[idx], M)  # M: the appended zero observation
                 b_idx = torch.where(valid, b[idx], M)
                 self.buckets.append((keys[s], a_idx, b_idx))
+        # observations grouped by camera, for U_ii = Jc_i^T Jc_i as one product per camera
+        by_cam = torch.argsort(camera_index, stable=True)
+        per_cam = torch.bincount(camera_index, minlength=N)
+        cam_start = torch.cumsum(per_cam, 0) - per_cam
+        step = (2 ** (torch.floor(torch.log2(per_cam.clamp_min(1).double())).long() - 2))
+        cam_padded = (per_cam + step.clamp_min(1) - 1) // step.clamp_min(1) * step.clamp_min(1)
+        self.camera_buckets = []
+        for L in torch.unique(cam_padded[per_cam > 0]).tolist():
+            sel = torch.nonzero((cam_padded == L) & (per_cam > 0)).flatten()
+            slot = torch.arange(L, device=dev)
+            idx = (cam_start[sel, None] + slot).clamp_max(M - 1)
+            obs = torch.where(slot < per_cam[sel, None], by_cam[idx], M)
+            self.camera_buckets.append((sel * N + sel, obs))
         cams = torch.arange(N, device=dev)
         pose = 6 * cams[:, None] + torch.arange(6, device=dev)
         intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
         self.to_layout = torch.cat((pose, intr), dim=1).reshape(-1)  # (N m,) camera-major
-        self.obs_key = camera_index * N + camera_index
         self.size = 6 * N + q * num_groups
 
 
@@ -200,7 +218,11 @@ def _dense_reduced_system(lin: Linearization, Y: torch.Tensor, plan: DensePlan, 
     """Dense ``S + lam Dc`` ``(n, n)`` with identity rows for the fixed parameters."""
     N, m = plan.num_cameras, plan.m
     pair = lin.W.new_zeros(N * N, m, m)  # m x m blocks per ordered camera pair
-    pair.index_add_(0, plan.obs_key, lin.U_obs)
+    Jz = torch.cat((lin.Jc, lin.Jc.new_zeros(1, 2, m)))  # (M + 1, 2, m)
+    for keys, obs in plan.camera_buckets:  # U_ii = Jc_i^T Jc_i
+        K, L = obs.shape
+        Jg = Jz.index_select(0, obs.reshape(-1)).reshape(K, 2 * L, m)
+        pair.index_add_(0, keys, torch.bmm(Jg.transpose(1, 2), Jg))
     zero = Y.new_zeros(1, 3, m)
     Yt = torch.cat((Y.transpose(1, 2), zero))  # (M + 1, 3, m), last row the zero observation
     Wt = torch.cat((lin.W.transpose(1, 2), zero))

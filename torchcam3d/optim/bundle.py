@@ -37,7 +37,7 @@ from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, reprojection_jacobians
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
 from ._schur import DensePlan, Linearization, solve_damped
-from .robust import RobustLoss, get_loss
+from .robust import L2Loss, RobustLoss, get_loss
 
 __all__ = ["BundleAdjustOptions", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
 
@@ -148,7 +148,6 @@ class _Problem:
         self.layout = layout
         self.loss: RobustLoss = loss
         self.cidx = layout.observation_indices(camera_index)
-        self.free_obs = layout.free[self.cidx].to(pixels.dtype).unsqueeze(-2)  # (M, 1, m)
 
     def intrinsics(self, delta: torch.Tensor):
         """Current ``(N, 4)`` ``(fx, fy, cx, cy)`` and ``(N, D)`` distortion (or None)."""
@@ -189,12 +188,14 @@ class _Problem:
             Jc[sel, :, :3] = -(Jc[sel, :, :3] @ R)
         if self.layout.names:
             Jc = torch.cat((Jc, out["intrinsics"]), dim=-1)
-        Jc = Jc * self.free_obs
         Jp = out["point"]
-        w = self.loss.weight(s).sqrt().unsqueeze(-1)  # IRLS: sqrt(rho'(s))
+        rw = r
+        if not isinstance(self.loss, L2Loss):
+            w = self.loss.weight(s).sqrt().unsqueeze(-1)  # IRLS: sqrt(rho'(s))
+            rw, Jc, Jp = r * w, Jc * w.unsqueeze(-1), Jp * w.unsqueeze(-1)
         lin = Linearization(
-            r * w, Jc * w.unsqueeze(-1), Jp * w.unsqueeze(-1), self.cidx, self.point_index,
-            self.layout.size, state.points.shape[0], self.layout.free,
+            rw, Jc, Jp, self.cidx, self.point_index, self.layout.size, state.points.shape[0],
+            self.layout.free,
         )
         return r, cost, lin
 
@@ -356,7 +357,8 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
                 report.costs.append(cost)
                 break
             new_state = problem.step(state, dc, dp)
-            new_r, new_cost = problem.evaluate(new_state, False)
+            # linearise the trial point at once: accepted steps (the common case) need it
+            new_r, new_cost, new_lin = problem.evaluate(new_state, True)
             lin_r = lin.linearized_residuals(dc, dp)
             predicted = float((lin.r * lin.r).sum() - (lin_r * lin_r).sum())
             actual = cost - new_cost
@@ -366,7 +368,7 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
                 state, old_cost = new_state, cost
-                r, cost, lin = problem.evaluate(state, True)
+                r, cost, lin = new_r, new_cost, new_lin
                 report.successful_iterations += 1
         if not accepted:
             lam *= nu
