@@ -1,0 +1,67 @@
+import pytest
+import torch
+
+from torchcam3d.lie import se3_exp
+from torchcam3d.refine.data import intrinsics, load_blender, pixel_rays, resolve_data_path
+from torchcam3d.refine.joint import JointOptimizer, OptimConfig, PoseCorrection
+
+
+def test_bundled_lego_loads_with_opencv_cameras_looking_at_the_scene():
+    data = load_blender("lego_100")
+    assert data.images.shape == (100, 3, 100, 100) and data.height == data.width == 100
+    assert 0 <= float(data.images.min()) and float(data.images.max()) <= 1
+    assert data.focal == pytest.approx(50 / torch.tan(torch.tensor(0.6911112070083618 / 2)).item())
+    R, t = data.cam_from_world[:, :3, :3], data.cam_from_world[:, :3, 3]
+    centers = -(R.transpose(1, 2) @ t[..., None])[..., 0]
+    # The lego cameras sit on a sphere of radius ~4 and their +z (OpenCV forward) axis looks
+    # at the origin.
+    torch.testing.assert_close(centers.norm(dim=-1), torch.full((100,), 4.0311), atol=1e-3,
+                               rtol=0)
+    forward = R[:, 2, :]
+    assert torch.all((forward * -centers / centers.norm(dim=-1, keepdim=True)).sum(-1) > 0.99)
+    # The background (corner pixel) is composited to white.
+    torch.testing.assert_close(data.images[:, :, 0, 0], torch.ones(100, 3))
+
+
+def test_missing_scene_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no Blender scene folder"):
+        resolve_data_path("no_such_scene")
+    with pytest.raises(FileNotFoundError, match="transforms_val.json"):
+        load_blender("lego_100", split="val")
+
+
+def test_pixel_rays_pass_through_the_projected_point(dtype):
+    g = torch.Generator().manual_seed(0)
+    T = se3_exp(torch.randn(6, dtype=torch.float64, generator=g) * 0.3).to(dtype)
+    K = intrinsics(120.0, 80, 100, T)
+    point = torch.tensor([0.2, -0.1, 3.0], dtype=dtype)
+    x_cam = T[:3, :3] @ point + T[:3, 3]
+    pix = (K @ x_cam)[:2] / x_cam[2]
+    origin, direction = pixel_rays(T, K, pix)
+    s = ((point - origin) * direction).sum()
+    torch.testing.assert_close(origin + s * direction, point, atol=1e-4, rtol=0)
+
+
+def test_foreground_weighted_ray_sampling_prefers_the_object():
+    images = torch.ones(2, 3, 20, 20)
+    images[:, :, 8:12, 8:12] = 0.2  # a small dark object on white
+    cfg = OptimConfig(iterations=1, rays_per_batch=4000, num_samples=4, importance_samples=0,
+                      near=1.0, far=2.0, background=1.0, lr_scene=(1e-3, 1e-3),
+                      lr_grid=(1e-3, 1e-3), lr_pose=(1e-3, 1e-3), background_ray_weight=0.05)
+    poses = PoseCorrection(torch.eye(4).expand(2, 4, 4), 10.0)
+    opt = JointOptimizer(torch.nn.Linear(1, 1), poses, images, cfg, torch.Generator())
+    _, pixels, colors = opt.sample_batch()
+    near_object = ((pixels - 10).abs() < 4.5).all(-1).float().mean()
+    assert near_object > 0.5  # 64 of 400 pixels (16%) lie in the dilated object box
+    with pytest.raises(ValueError, match="background_ray_weight"):
+        JointOptimizer(torch.nn.Linear(1, 1), poses, images,
+                       OptimConfig(**{**cfg.__dict__, "background_ray_weight": 0.0}),
+                       torch.Generator())
+
+
+def test_focal_residual_receives_gradients():
+    poses = PoseCorrection(torch.eye(4).expand(3, 4, 4), 50.0, learn_focal=True)
+    (poses.focal() * 2).backward()
+    assert poses.dlog_focal.grad is not None and float(poses.dlog_focal.grad) == pytest.approx(100)
+    with pytest.raises(ValueError, match="frame"):
+        PoseCorrection(torch.eye(4).expand(3, 4, 4), 50.0, frame="body")
