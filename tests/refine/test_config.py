@@ -58,3 +58,10 @@ def test_shipped_configs_load():
                       ("barf_lego", RefineConfig), ("barf_lego_full", RefineConfig),
                       ("barf_lego_paper", RefineConfig)]:
         load_config(cls, root / f"{name}.yaml")
+
+
+def test_fast_lego_yaml_restates_the_defaults_the_demo_runs():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "configs"
+    assert load_config(RefineConfig, root / "barf_lego.yaml") == RefineConfig()
