@@ -46,7 +46,7 @@ import torch
 from torch.func import jvp, vmap
 
 from ..lie import se3_exp, so3_exp
-from .robust import RobustLoss, get_loss
+from .robust import L2Loss, RobustLoss, get_loss
 
 __all__ = ["LMConfig", "LMReport", "LMResult", "levenberg_marquardt", "retract", "tangent_dim"]
 
@@ -248,6 +248,8 @@ def _robust_cost_weights(r, loss, block):
         raise ValueError(
             f"residual length {M} is not a multiple of the residual block size {block}"
         )
+    if isinstance(loss, L2Loss):  # plain least squares: unit weights, kept as a (B, 1) column
+        return 0.5 * (r * r).sum(-1), torch.ones(B, 1, dtype=r.dtype, device=r.device)
     s = (r * r).reshape(B, M // block, block).sum(-1)
     cost = 0.5 * loss.rho(s).sum(-1)
     w = loss.weight(s).repeat_interleave(block, dim=-1)  # (B, M)
@@ -255,7 +257,7 @@ def _robust_cost_weights(r, loss, block):
 
 
 def _normal_equations(J, r, w):
-    Jw = J * w.unsqueeze(-1)
+    Jw = J if w.shape[-1] == 1 else J * w.unsqueeze(-1)
     A = Jw.transpose(-1, -2) @ J  # (B, D, D)
     g = (Jw.transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)  # (B, D)
     return A, g
