@@ -6,13 +6,17 @@
   ``points3D.txt``; :func:`read_colmap_model`, :func:`write_colmap_model` and per-file
   readers/writers);
 * :mod:`~torchcam3d.io.opencv_yaml`: OpenCV ``FileStorage`` YAML (:func:`read_opencv_yaml`,
-  :func:`write_opencv_yaml`, :func:`read_opencv_calibration`, :func:`write_opencv_calibration`).
+  :func:`write_opencv_yaml`, :func:`read_opencv_calibration`, :func:`write_opencv_calibration`);
+* :mod:`~torchcam3d.io.bal`: Bundle Adjustment in the Large problems (:func:`read_bal`,
+  :func:`write_bal`);
+* :mod:`~torchcam3d.io.mesh`: meshes through trimesh (:func:`load_mesh`).
 
 Axis flips and pixel-origin shifts all live in :mod:`torchcam3d.cameras.conventions`; see
 ``docs/conventions.md``. Malformed files raise ``ValueError`` naming the file and the line or key.
 """
 
-from . import blender, colmap, opencv_yaml
+from . import bal, blender, colmap, mesh, opencv_yaml
+from .bal import BALProblem, read_bal, write_bal
 from .blender import TransformsJson, read_transforms_json, write_transforms_json
 from .colmap import (
     ColmapCamera,
@@ -30,6 +34,7 @@ from .colmap import (
     write_images_txt,
     write_points3d_txt,
 )
+from .mesh import Mesh, load_mesh
 from .opencv_yaml import (
     read_opencv_calibration,
     read_opencv_yaml,
@@ -38,9 +43,16 @@ from .opencv_yaml import (
 )
 
 __all__ = [
+    "bal",
     "blender",
     "colmap",
+    "mesh",
     "opencv_yaml",
+    "BALProblem",
+    "read_bal",
+    "write_bal",
+    "Mesh",
+    "load_mesh",
     "TransformsJson",
     "read_transforms_json",
     "write_transforms_json",
