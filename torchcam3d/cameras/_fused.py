@@ -35,30 +35,40 @@ def _dot_to_shape(a: torch.Tensor, b: torch.Tensor | None, shape: torch.Size) ->
 
 
 def _radial(r2, k):
-    """Radial factor and (for the backward) its pieces; ``k`` is the list of ``(..., 1)``."""
+    """Radial factor ``num / den`` (``den`` is ``None`` without the rational terms)."""
     D = len(k)
-    if D >= 5:
-        num = torch.addcmul(k[1], r2, k[4])
-        num = torch.addcmul(k[0], r2, num)
-    else:
-        num = torch.addcmul(k[0], r2, k[1])
-    num = num.mul_(r2).add_(1)
+    one = torch.ones((), dtype=r2.dtype, device=r2.device)
+    inner = torch.addcmul(k[0], r2, torch.addcmul(k[1], r2, k[4])) if D >= 5 else None
+    if inner is None:
+        inner = torch.addcmul(k[0], r2, k[1])
+    num = torch.addcmul(one, r2, inner)
     if D < 8:
         return num, None
-    den = torch.addcmul(k[6], r2, k[7])
-    den = torch.addcmul(k[5], r2, den).mul_(r2).add_(1)
+    den = torch.addcmul(one, r2, torch.addcmul(k[5], r2, torch.addcmul(k[6], r2, k[7])))
     return num / den, den
+
+
+def _all_in_range(r2: torch.Tensor, r2max: torch.Tensor) -> bool:
+    """``(r2 < r2max).all()`` in one reduction when ``r2max`` is per camera (last dim 1)."""
+    if r2max.dim() == 0 or (r2max.shape[-1] == 1 and r2.dim() == r2max.dim()):
+        return bool((r2.amax(-1, keepdim=True) < r2max).all())
+    return bool((r2 < r2max).all())
 
 
 def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
     """Pixels, validity and the intermediates the backward needs.
 
-    ``branchless=True`` (for ``torch.compile``) always takes the masked path instead of testing
-    ``in_range.all()`` on the data.
+    Eager (``branchless=False``): one reduction tests whether every point is in front / in
+    range, and the masking passes are skipped when they are (the common case).
+    ``branchless=True`` (for ``torch.compile``) always takes the masked path.
     """
     x, y, z = points_cam.unbind(-1)
     valid = z > 0
-    inv_z = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device)).reciprocal_()
+    if branchless or not bool(valid.all()):
+        inv_z = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device))
+        inv_z = inv_z.reciprocal_()
+    else:
+        inv_z = z.reciprocal()
     xn, yn = x * inv_z, y * inv_z
     fx, fy, cx, cy = intrinsics.unbind(-1)
     if coeffs is None:
@@ -68,29 +78,33 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
         k = list(coeffs.unbind(-1))
         p1, p2 = k[2], k[3]
         xs, ys = xn, yn
-        xx, yy = xs * xs, ys * ys
-        r2 = xx + yy
-        in_range = r2 < r2max
-        valid = valid & in_range
-        all_in = False if branchless else bool(in_range.all())
+        xx = xs * xs
+        r2 = torch.addcmul(xx, ys, ys)
+        all_in = False if branchless else _all_in_range(r2, r2max)
         if not all_in:  # safe inputs where the polynomial is not used (may overflow there)
+            in_range = r2 < r2max
+            valid = valid & in_range
             zero = torch.zeros((), dtype=xn.dtype, device=xn.device)
             xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
-            xx, yy = xs * xs, ys * ys
-            r2 = xx + yy
+            xx = xs * xs
+            r2 = torch.addcmul(xx, ys, ys)
         radial, den = _radial(r2, k)
-        xy2 = (xs * ys).mul_(2)
+        xy = xs * ys
         xd = xs * radial
-        xd.addcmul_(xy2, p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
+        xd.addcmul_(xy, p1, value=2).addcmul_(torch.add(r2, xx, alpha=2), p2)
         yd = ys * radial
-        yd.addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy2, p2)
+        yd.addcmul_(torch.addcmul(r2, ys, ys, value=2), p1).addcmul_(xy, p2, value=2)
         if not all_in:
             xd = torch.where(in_range, xd, xn)
             yd = torch.where(in_range, yd, yn)
         xn, yn = xs, ys
-    u = torch.addcmul(cx, xd, fx)
-    v = torch.addcmul(cy, yd, fy)
-    return torch.stack((u, v), dim=-1), valid, (inv_z, xn, yn, r2, radial, den, xd, yd)
+    if branchless:
+        pixels = torch.stack((torch.addcmul(cx, xd, fx), torch.addcmul(cy, yd, fy)), dim=-1)
+    else:  # write both channels in place: no stacking pass
+        pixels = torch.empty(*xd.shape, 2, dtype=xd.dtype, device=xd.device)
+        torch.addcmul(cx, xd, fx, out=pixels[..., 0])
+        torch.addcmul(cy, yd, fy, out=pixels[..., 1])
+    return pixels, valid, (inv_z, xn, yn, r2, radial, den, xd, yd)
 
 
 def _compiled_forward(points_cam, intrinsics, coeffs, r2max):

@@ -23,7 +23,7 @@ __all__ = [
 ]
 
 #: Newton steps of the compiled kernels (after one fixed-point step from the distorted point).
-COMPILED_NEWTON_STEPS = 5
+COMPILED_NEWTON_STEPS = 4
 
 _STATE = {"enabled": os.environ.get("TORCHCAM3D_COMPILE", "0") == "1", "cache": {}}
 
@@ -153,15 +153,22 @@ def _undistort_pixels_fused(
     def up(t):
         return None if t is None else t.to(wide)
 
-    c = tuple(up(k) for k in (k1, k2, p1, p2, k3, k4, k5, k6))
+    narrow = uv.dtype
+    cw = tuple(up(k) for k in (k1, k2, p1, p2, k3, k4, k5, k6))
+    cn = tuple(None if k is None else k.to(narrow) for k in cw)
     xd, yd = uv[..., 0].to(wide), uv[..., 1].to(wide)
     if fx is not None:
         xd, yd = (xd - up(cx)) / up(fx), (yd - up(cy)) / up(fy)
-    x, y = _fixed_point_start(xd, yd, c)
-    for _ in range(iterations):
-        ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
+    # cheap steps in the input precision, the last Newton step and the test in float64
+    xdn, ydn = xd.to(narrow), yd.to(narrow)
+    x, y = _fixed_point_start(xdn, ydn, cn)
+    for _ in range(iterations - 1):
+        ex, ey, a, b, d = bc_distort_jacobian(x, y, xdn, ydn, cn)
         x, y = _newton_step(x, y, ex, ey, a, b, d)
-    ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
+    x, y = x.to(wide), y.to(wide)
+    ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, cw)
+    x, y = _newton_step(x, y, ex, ey, a, b, d)
+    ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, cw)
     x, y, valid = _finish(x, y, xd, yd, ex, ey, a, b, d, up(r2max), tol_valid)
     if fx is not None:
         x, y = x * up(fx) + up(cx), y * up(fy) + up(cy)
@@ -179,8 +186,9 @@ def bc_undistort(xy, c, r2max, max_iterations: int, tol: float, tol_valid: float
     """``(..., 2)`` distorted -> ``(..., 2)`` undistorted and ``valid`` (see :func:`bc_newton`).
 
     The compiled path (:func:`use_compiled_kernels`) runs one fixed-point step and then
-    ``COMPILED_NEWTON_STEPS`` Newton steps in one fused loop, in float64 internally for lower
-    precision inputs (nearly free inside the loop), rounding once at the end; points that have
+    ``COMPILED_NEWTON_STEPS`` Newton steps in one fused loop: all but the last in the input
+    precision, the last one and the validity test in float64 (for lower precision inputs),
+    rounding once at the end; points that have
     not converged by then fail the validity test (they are flagged, never returned silently).
     """
     if _STATE["enabled"]:
