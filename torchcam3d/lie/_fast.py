@@ -117,6 +117,12 @@ def _se3_vjp_terms(p, w, t2, G16, A, B, C, dA, dB, dC):
 # ------------------------------------------------------------------------------------------
 # fast path helpers: values only (no autograd), chunked
 
+def _columns(a: torch.Tensor) -> list[torch.Tensor]:
+    """Contiguous copies of the columns of a chunk: strided operands are ~3x slower to read,
+    and every column is used several times."""
+    return [c.contiguous() for c in a.unbind(-1)]
+
+
 def _horner4(x: torch.Tensor, name: str) -> torch.Tensor:
     c0, c1, c2, c3 = _SERIES[name][:4]
     return ((c3 * x + c2) * x + c1) * x + c0
@@ -170,7 +176,7 @@ class _SO3Exp(torch.autograd.Function):
         n = _chunk(w)
         for i in range(0, w.shape[0], n):
             sl = slice(i, i + n)
-            x, y, z = w[sl].unbind(-1)
+            x, y, z = _columns(w[sl])
             c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B")
             for k, e in enumerate(_rot_entries(x, y, z, c["A"], c["B"])):
                 out[sl, k] = e
@@ -195,10 +201,10 @@ class _SO3Exp(torch.autograd.Function):
         n = _chunk(w)
         for i in range(0, w.shape[0], n):
             sl = slice(i, i + n)
-            x, y, z = w[sl].unbind(-1)
+            x, y, z = _columns(w[sl])
             c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B dA dB")
             terms = _so3_vjp_terms(
-                x, y, z, t2[sl], grad[sl].unbind(-1), c["A"], c["B"], c["dA"], c["dB"]
+                x, y, z, t2[sl], _columns(grad[sl]), c["A"], c["B"], c["dA"], c["dB"]
             )
             for k, e in enumerate(terms):
                 out[sl, k] = e
@@ -216,7 +222,7 @@ class _SE3Exp(torch.autograd.Function):
         n = _chunk(xi)
         for i in range(0, xi.shape[0], n):
             sl = slice(i, i + n)
-            px, py, pz, x, y, z = xi[sl].unbind(-1)
+            px, py, pz, x, y, z = _columns(xi[sl])
             c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B C")
             B, C = c["B"], c["C"]
             r = _rot_entries(x, y, z, c["A"], B)
@@ -248,10 +254,10 @@ class _SE3Exp(torch.autograd.Function):
         n = _chunk(xi)
         for i in range(0, xi.shape[0], n):
             sl = slice(i, i + n)
-            px, py, pz, x, y, z = xi[sl].unbind(-1)
+            px, py, pz, x, y, z = _columns(xi[sl])
             c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B C dA dB dC")
             drho, dw = _se3_vjp_terms(
-                (px, py, pz), (x, y, z), t2[sl], grad[sl].unbind(-1),
+                (px, py, pz), (x, y, z), t2[sl], _columns(grad[sl]),
                 c["A"], c["B"], c["C"], c["dA"], c["dB"], c["dC"],
             )
             for k, e in enumerate((*drho, *dw)):
