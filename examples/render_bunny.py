@@ -31,6 +31,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--out", type=Path, default=Path("docs/images/render_bunny.png"))
+    ap.add_argument("--splats", type=int, default=30_000)
     args = ap.parse_args(argv)
     mesh = load_mesh(Path(torchcam3d.__file__).parent / "data" / "bunny.ply")
     verts = (mesh.verts - mesh.verts.mean(0)) / 0.16  # about unit size, +y up
@@ -48,17 +49,18 @@ def main(argv=None):
     silhouette = soft_silhouette(frags, sigma=sigma)
     depth = shaded.depth[0].masked_fill(shaded.alpha[0] == 0, float("nan"))
     g = torch.Generator().manual_seed(0)
-    f = faces[torch.randint(0, faces.shape[0], (30_000,), generator=g)]
-    w = torch.rand(30_000, 3, generator=g)
+    n = args.splats
+    f = faces[torch.randint(0, faces.shape[0], (n,), generator=g)]
+    w = torch.rand(n, 3, generator=g)
     pts = (verts[f] * (w / w.sum(-1, keepdim=True))[..., None]).sum(1)
     rgb = (pts - pts.min(0).values) / (pts.max(0).values - pts.min(0).values)
-    splats = render_points(cam, pts, rgb, radius=0.008, opacities=torch.full((30_000,), 0.8),
+    splats = render_points(cam, pts, rgb, radius=0.008, opacities=torch.full((n,), 0.8),
                            background=1.0)
     panels = [
         ("Phong shaded (hard)", shaded.image[0].permute(1, 2, 0).clamp(0, 1), None),
         ("soft silhouette, sigma = 1e-4 NDC$^2$", silhouette[0], "gray"),
         ("depth (camera z)", depth, "viridis"),
-        ("30k Gaussian splats", splats.image[0].permute(1, 2, 0).clamp(0, 1), None),
+        (f"{n} Gaussian splats", splats.image[0].permute(1, 2, 0).clamp(0, 1), None),
     ]
     fig, axes = plt.subplots(1, 4, figsize=(16, 4.4))
     for ax, (title, img, cmap) in zip(axes, panels, strict=True):

@@ -27,8 +27,14 @@ def _rel(a, b):
     return float((a - b).abs().max() / b.abs().max().clamp(min=1e-30))
 
 
-@pytest.mark.parametrize("k,sigma,order", [(1, 0.0, "depth"), (3, 0.0, "depth"), (1, 0.7, "depth"),
-                                           (3, 0.7, "depth"), (2, 0.7, "distance")])
+_F32, _F64 = torch.float32, torch.float64
+
+
+@pytest.mark.parametrize("dtype,k,sigma,order", [
+    (_F64, 1, 0.0, "depth"), (_F64, 3, 0.0, "depth"), (_F64, 1, 0.7, "depth"),
+    (_F64, 3, 0.7, "depth"), (_F64, 2, 0.7, "distance"), (_F32, 3, 0.0, "depth"),
+    (_F32, 3, 0.7, "depth"),
+])
 def test_matches_reference_values_and_vjp(dtype, k, sigma, order):
     pix, z, faces = _scene(dtype)
     kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=sigma, order=order)

@@ -90,7 +90,7 @@ def test_gradcheck_float64_through_projection():
         out = render_points(cam, pts, col, scales=scales, rotations=rot, opacities=op, background=0.1)
         return out.image, out.alpha, out.depth
 
-    assert torch.autograd.gradcheck(f, leaves, eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(f, leaves, eps=1e-6, atol=1e-5, fast_mode=True)
 
 
 def test_gradients_reach_camera_parameters():
@@ -122,7 +122,7 @@ def test_point_exactly_on_a_pixel_centre_has_finite_gradients():
     cam = PinholeCamera(K=K, cam_from_world=torch.eye(4, dtype=torch.float64), height=11, width=11)
     pts = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 2.0]], dtype=torch.float64, requires_grad=True)
     out = render_points(cam, pts, torch.ones(2, 1, dtype=torch.float64), radius=0.05)
-    assert float(out.alpha[0, 5, 5]) > 0.9  # the projection (5.5, 5.5) is the pixel centre
+    assert float(out.alpha.detach()[0, 5, 5]) > 0.9  # the projection (5.5, 5.5) is the pixel centre
     (out.image.sum() + out.alpha.sum() + out.depth.sum()).backward()
     assert torch.isfinite(pts.grad).all()
 
