@@ -5,7 +5,8 @@ top-left corner) and the learnable parameters.
 """
 
 from . import conventions, distortion, jacobians, projection
-from .base import CameraBase, CameraJacobians, concat_cameras
+from .base import CameraBase, CameraJacobians
+from .batching import concat_cameras
 from .conventions import (
     from_blender,
     from_kornia,

@@ -21,7 +21,6 @@ identity and ``exp(0) = 1``, so a fresh module reproduces its inputs bit for bit
 
 from __future__ import annotations
 
-import operator
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -31,82 +30,20 @@ from torch import nn
 from .._checks import (
     ShapeError,
     check_finite,
-    check_floating,
-    check_positive,
     check_same_device_dtype,
     check_shape,
 )
 from ..lie import se3_exp, se3_inverse
+from ._validate import (
+    _batched,
+    _check_finite_fast,
+    _check_image_size,
+    _to_cam,
+    _validate_K,
+    _validate_pose,
+)
 
-__all__ = ["CameraBase", "CameraJacobians", "concat_cameras"]
-
-_ROTATION_TOL = 1e-4
-
-
-def _batched(x: torch.Tensor, core: tuple[int, ...], name: str) -> tuple[torch.Tensor, int | None]:
-    """Accept ``core`` or ``(N, *core)``; return ``(N, *core)`` and N (None when unbatched)."""
-    if x.dim() == len(core):
-        check_shape(x, core, name)
-        return x.unsqueeze(0), None
-    check_shape(x, ("N", *core), name)
-    return x, x.shape[0]
-
-
-def _check_image_size(value: Any, name: str) -> int:
-    try:
-        if isinstance(value, bool):
-            raise TypeError
-        value = operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name} must be a positive int (pixels), got {value!r}") from None
-    if value <= 0:
-        raise ValueError(f"{name} must be a positive int (pixels), got {value}")
-    return value
-
-
-def _validate_K(K: torch.Tensor) -> None:
-    check_floating(K, "K")
-    check_finite(K, "K")
-    check_positive(K[..., 0, 0], "focal length fx = K[..., 0, 0]")
-    check_positive(K[..., 1, 1], "focal length fy = K[..., 1, 1]")
-    if bool((K[..., 0, 1] != 0).any()):
-        raise ValueError("K has a non-zero skew K[..., 0, 1]; skewed pixels are not supported")
-    bottom = torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype, device=K.device)
-    if bool((K[..., 1, 0] != 0).any()) or not bool((K[..., 2, :] == bottom).all()):
-        raise ValueError("K must have the form [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
-
-
-def _validate_pose(T: torch.Tensor) -> None:
-    check_finite(T, "cam_from_world")
-    bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
-    if not bool((T[..., 3, :] == bottom).all()):
-        raise ValueError("cam_from_world must have the last row [0, 0, 0, 1]")
-    R = T[..., :3, :3].detach()
-    eye = torch.eye(3, dtype=T.dtype, device=T.device)
-    err = (R @ R.transpose(-1, -2) - eye).abs().amax()
-    if float(err) > _ROTATION_TOL or bool((torch.linalg.det(R) <= 0).any()):
-        raise ValueError(
-            "cam_from_world[..., :3, :3] must be a rotation (orthonormal, det +1) to "
-            f"{_ROTATION_TOL}; "
-            f"max |R R^T - I| = {float(err):.3g}"
-        )
-
-
-def _check_finite_fast(x: torch.Tensor, name: str) -> None:
-    """``check_finite`` in one reduction pass: NaN propagates through min/max, inf shows there."""
-    if x.numel() == 0:
-        return
-    lo, hi = torch.aminmax(x.detach())
-    if not bool(torch.isfinite(lo) & torch.isfinite(hi)):
-        raise ValueError(f"{name} contains non-finite values (NaN or inf)")
-
-
-def _to_cam(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """``(N, 4, 4)`` and ``(P, 3)`` / ``(N, P, 3)`` -> ``(N, P, 3)`` in one batched GEMM."""
-    n = T.shape[0]
-    points = points.expand(n, *points.shape[-2:]) if points.dim() == 2 else points
-    return torch.baddbmm(T[:, None, :3, 3], points, T[:, :3, :3].transpose(-1, -2))
-
+__all__ = ["CameraBase", "CameraJacobians"]
 
 class CameraBase(nn.Module):
     """Batch of ``N`` cameras with one image size; learnable residuals as in the module docstring.
@@ -413,6 +350,8 @@ class CameraBase(nn.Module):
     @classmethod
     def cat(cls, cameras: Sequence[CameraBase]) -> CameraBase:
         """Concatenate camera batches of one class and image size (see :func:`concat_cameras`)."""
+        from .batching import concat_cameras
+
         return concat_cameras(cameras)
 
     # ------------------------------------------------------------------ other conventions
@@ -678,34 +617,3 @@ class CameraJacobians(NamedTuple):
     d_points_world: torch.Tensor
     d_intrinsics: torch.Tensor
     d_distortion: torch.Tensor | None
-
-
-def concat_cameras(cameras: Sequence[CameraBase]) -> CameraBase:
-    """Concatenate camera batches of one class, image size, dtype, device and distortion size.
-
-    Like :meth:`CameraBase.__getitem__`, the result's initial values are the inputs' current
-    values (attached to the autograd graph) and its residuals are zero and frozen.
-
-    Raises:
-        ValueError: empty list, or cameras that differ in class, image size, dtype, device,
-            focal sharing or distortion size.
-    """
-    cameras = list(cameras)
-    if not cameras:
-        raise ValueError("concat_cameras needs at least one camera")
-    first = cameras[0]
-    for i, c in enumerate(cameras[1:], start=1):
-        if type(c) is not type(first) or (c.height, c.width) != (first.height, first.width):
-            raise ValueError(
-                f"camera {i} is a {type(c).__name__} of {c.height}x{c.width}, camera 0 a "
-                f"{type(first).__name__} of {first.height}x{first.width}; they must match"
-            )
-        check_same_device_dtype(("cameras[0]", first.init_focal), (f"cameras[{i}]", c.init_focal))
-        d0 = None if first.init_distortion is None else first.init_distortion.shape[-1]
-        di = None if c.init_distortion is None else c.init_distortion.shape[-1]
-        if d0 != di or c.shared_focal != first.shared_focal:
-            raise ValueError(f"camera {i} differs from camera 0 in distortion size or shared_focal")
-    K = torch.cat([c.K for c in cameras])
-    T = torch.cat([c.cam_from_world for c in cameras])
-    dist = None if first.init_distortion is None else torch.cat([c.distortion for c in cameras])
-    return first._like(K, T, dist)
