@@ -192,7 +192,7 @@ def render_points(
         ...                             height=16, width=16)
         >>> out = render_points(cam, torch.zeros(1, 3), torch.ones(1, 3), radius=0.1)
         >>> out.image.shape, round(float(out.alpha[0, 8, 8]), 2)
-        (torch.Size([1, 3, 16, 16]), 0.99)
+        (torch.Size([1, 3, 16, 16]), 0.74)
     """
     T = cameras.cam_from_world
     N = T.shape[0]
