@@ -63,13 +63,14 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
     ``branchless=True`` (for ``torch.compile``) always takes the masked path.
     """
     x, y, z = points_cam.unbind(-1)
-    valid = z > 0
-    if branchless or not bool(valid.all()):
-        inv_z = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device))
-        inv_z = inv_z.reciprocal_()
-    else:
-        inv_z = z.reciprocal()
-    xn, yn = x * inv_z, y * inv_z
+    in_front = True if branchless else bool(z.amin() > 0) if z.numel() else True
+    if branchless or not in_front:
+        valid = z > 0
+        z_safe = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device))
+    else:  # every point in front: a memset instead of a comparison pass
+        valid = torch.ones(z.shape, dtype=torch.bool, device=z.device)
+        z_safe = z
+    xn, yn = x / z_safe, y / z_safe
     fx, fy, cx, cy = intrinsics.unbind(-1)
     if coeffs is None:
         xd, yd = xn, yn
@@ -78,22 +79,20 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
         k = list(coeffs.unbind(-1))
         p1, p2 = k[2], k[3]
         xs, ys = xn, yn
-        xx = xs * xs
-        r2 = torch.addcmul(xx, ys, ys)
+        r2 = (xs * xs).addcmul_(ys, ys)
         all_in = False if branchless else _all_in_range(r2, r2max)
         if not all_in:  # safe inputs where the polynomial is not used (may overflow there)
             in_range = r2 < r2max
             valid = valid & in_range
             zero = torch.zeros((), dtype=xn.dtype, device=xn.device)
             xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
-            xx = xs * xs
-            r2 = torch.addcmul(xx, ys, ys)
+            r2 = (xs * xs).addcmul_(ys, ys)
         radial, den = _radial(r2, k)
-        xy = xs * ys
-        xd = xs * radial
-        xd.addcmul_(xy, p1, value=2).addcmul_(torch.add(r2, xx, alpha=2), p2)
-        yd = ys * radial
-        yd.addcmul_(torch.addcmul(r2, ys, ys, value=2), p1).addcmul_(xy, p2, value=2)
+        # x_d = x (radial + 2 p1 y + 2 p2 x) + p2 r2,  y_d = y (radial + 2 p2 x + 2 p1 y) + p1 r2
+        xd = torch.addcmul(radial, ys, p1, value=2).addcmul_(xs, p2, value=2).mul_(xs)
+        xd.addcmul_(r2, p2)
+        yd = torch.addcmul(radial, xs, p2, value=2).addcmul_(ys, p1, value=2).mul_(ys)
+        yd.addcmul_(r2, p1)
         if not all_in:
             xd = torch.where(in_range, xd, xn)
             yd = torch.where(in_range, yd, yn)
@@ -104,7 +103,7 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
         pixels = torch.empty(*xd.shape, 2, dtype=xd.dtype, device=xd.device)
         torch.addcmul(cx, xd, fx, out=pixels[..., 0])
         torch.addcmul(cy, yd, fy, out=pixels[..., 1])
-    return pixels, valid, (inv_z, xn, yn, r2, radial, den, xd, yd)
+    return pixels, valid, (z_safe, xn, yn, r2, radial, den, xd, yd)
 
 
 def _compiled_forward(points_cam, intrinsics, coeffs, r2max):
@@ -114,14 +113,14 @@ def _compiled_forward(points_cam, intrinsics, coeffs, r2max):
 
 def _backward_impl(points_cam, intrinsics, coeffs, inter, valid, g_pixels, needs, branchless):
     """Gradients w.r.t. ``(points_cam, intrinsics, coeffs)`` (``None`` where not needed)."""
-    inv_z, xn, yn, r2, radial, den, xd, yd = inter
+    z_safe, xn, yn, r2, radial, den, xd, yd = inter
     need_p, need_i, need_k = needs
     gu, gv = g_pixels.unbind(-1)
-    if branchless or not bool(valid.all()):  # zero gradient, safe intermediates where invalid
-        zero = torch.zeros((), dtype=gu.dtype, device=gu.device)
+    masked = branchless or not bool(valid.all())
+    zero = torch.zeros((), dtype=gu.dtype, device=gu.device)
+    if masked:  # zero gradient, safe intermediates where invalid
         gu, gv = torch.where(valid, gu, zero), torch.where(valid, gv, zero)
         xn, yn = torch.where(valid, xn, zero), torch.where(valid, yn, zero)
-        inv_z = torch.where(valid, inv_z, zero)
         xd, yd = torch.where(valid, xd, zero), torch.where(valid, yd, zero)
     fx, fy, _, _ = intrinsics.unbind(-1)
     g_intr = g_points = g_coeffs = None
@@ -144,6 +143,9 @@ def _backward_impl(points_cam, intrinsics, coeffs, inter, valid, g_pixels, needs
     else:
         gxn, gyn, g_coeffs = _distortion_backward(gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k)
     if need_p:
+        inv_z = z_safe.reciprocal()
+        if masked:
+            inv_z = torch.where(valid, inv_z, zero)
         gz = (gxn * xn).addcmul_(gyn, yn).mul_(inv_z).neg_()
         g_points = torch.stack((gxn * inv_z, gyn * inv_z, gz), dim=-1)
         g_points = _sum_to_shape(g_points, points_cam.shape)
