@@ -150,3 +150,18 @@ def test_validation():
     with pytest.raises(ShapeError, match="background"):
         softmax_blend(torch.zeros(*fr.face_index.shape, 3, dtype=DT), fr, sigma=1.0, background=(0.0, 1.0))
     assert isinstance(fr, Fragments)
+
+
+def test_render_mesh_with_texture_and_soft_blend():
+    cam = _quad_cam()
+    uv = torch.tensor([[0.0, 1], [1, 1], [1, 0], [0, 0]], dtype=DT)
+    tex = torch.zeros(3, 2, 2, dtype=DT)
+    tex[1] = 1.0  # green
+    tex = tex.requires_grad_()
+    out = render_mesh(cam, QUAD, QUAD_FACES, texture=(QUAD_FACES, uv, tex), background=0.0,
+                      blur_sigma=0.3, faces_per_pixel=2)
+    # pixel (row 6, col 9) is 2 px inside one face; the diagonal is an internal SoftRas edge
+    assert torch.allclose(out.image[0, :, 6, 9], torch.tensor([0.0, 1.0, 0.0], dtype=DT), atol=1e-4)
+    assert float(out.alpha.detach()[0, 6, 9]) > 0.99 and float(out.alpha.detach()[0, 0, 0]) < 1e-3
+    out.image.sum().backward()
+    assert tex.grad[1].sum() > 0
