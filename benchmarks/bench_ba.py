@@ -10,7 +10,7 @@ image centre). Both solvers start from the same perturbed BAL parameters and opt
   PinholeCamera converted by :mod:`torchcam3d.io.bal` (camera 0's pose fixed: the gauge; the
   minimum cost is the same);
 * SciPy: the SciPy Cookbook "Large-scale bundle adjustment" recipe, ``least_squares(fun, x0,
-  jac_sparsity=A, x_scale="jac", method="trf")`` with finite-difference Jacobians over the
+  jac_sparsity=A, x_scale="jac", method="trf", ftol=...)`` with finite-difference Jacobians over the
   observation sparsity pattern ``A`` (written here from the recipe's description).
 
 Each solve runs in its own child process (so its peak memory, ``ru_maxrss``, is its own) with
@@ -111,11 +111,11 @@ def _load(path):
     return {k: d[k] for k in d.files}
 
 
-def run_torchcam3d(path: str) -> dict:
+def run_torchcam3d(path: str, ftol: float) -> dict:
     import torch
 
     from torchcam3d.io.bal import BALProblem
-    from torchcam3d.optim.bundle import bundle_adjust
+    from torchcam3d.optim.bundle import BundleAdjustOptions, bundle_adjust
 
     d = _load(path)
     t = lambda a: torch.from_numpy(a)  # noqa: E731
@@ -126,7 +126,8 @@ def run_torchcam3d(path: str) -> dict:
     c0 = _cpu_s()
     t0 = time.perf_counter()
     res = bundle_adjust(cams, bal.points_world, bal.camera_index, bal.point_index, bal.pixels,
-                        optimize_intrinsics=("focal", "k1", "k2"))
+                        optimize_intrinsics=("focal", "k1", "k2"),
+                        options=BundleAdjustOptions(function_tolerance=ftol))
     elapsed, cpu = time.perf_counter() - t0, _cpu_s() - c0
     out = BALProblem.from_cameras(res.cameras, res.points_world, bal.camera_index,
                                   bal.point_index, bal.pixels)
@@ -175,7 +176,9 @@ def main() -> None:
     ap.add_argument("--scales", type=int, nargs="+", default=[1, 10])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--ftol", type=float, default=1e-8, help="scipy's ftol (cookbook: 1e-4)")
+    ap.add_argument("--ftol", type=float, default=1e-6,
+                    help="relative cost-decrease tolerance of both solvers (scipy's ftol, "
+                    "bundle_adjust's function_tolerance; the SciPy cookbook uses 1e-4)")
     ap.add_argument("--skip-scipy-above", type=int, default=100, help="skip scipy for larger scales")
     ap.add_argument("--worker", choices=["make", "torchcam3d", "scipy"], help=argparse.SUPPRESS)
     ap.add_argument("--data", help=argparse.SUPPRESS)
@@ -187,13 +190,13 @@ def main() -> None:
         if args.worker == "make":
             result = make_problem(args.scales[0], args.seed, args.data)
         elif args.worker == "torchcam3d":
-            result = run_torchcam3d(args.data)
+            result = run_torchcam3d(args.data, args.ftol)
         else:
             result = run_scipy(args.data, args.ftol)
         print(json.dumps(result))
         return
     print(f"bench_ba: {os.cpu_count()} CPUs visible, {args.threads} thread(s) per solver "
-          f"(OMP/BLAS/torch), load average {os.getloadavg()[0]:.1f}")
+          f"(OMP/BLAS/torch), load average {os.getloadavg()[0]:.1f}, ftol {args.ftol:g} for both")
     rows = []
     for scale in args.scales:
         with tempfile.TemporaryDirectory() as tmp:

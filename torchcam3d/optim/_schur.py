@@ -47,8 +47,25 @@ def small_matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
 
 
 def small_matvec(A: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """``(A @ x[..., None])[..., 0]`` for batches of tiny matrices ``(..., i, k)``, ``(..., k)``."""
-    return (A * x.unsqueeze(-2)).sum(-1)
+    """``(A @ x[..., None])[..., 0]`` for batches of tiny matrices ``(..., i, k)``, ``(..., k)``.
+
+    A sum of ``k`` scaled columns for ``k <= 3``, ``bmm`` otherwise (both beat a broadcast
+    product followed by a reduction over a tiny axis on CPU).
+
+    Example:
+        >>> A, x = torch.randn(5, 2, 9), torch.randn(5, 9)
+        >>> torch.allclose(small_matvec(A, x), (A @ x[..., None])[..., 0], atol=1e-6)
+        True
+    """
+    k = A.shape[-1]
+    if k > 3:
+        return torch.bmm(A.reshape(-1, A.shape[-2], k), x.reshape(-1, k, 1)).reshape(
+            A.shape[:-1]
+        )
+    out = A[..., :, 0] * x[..., 0:1]
+    for j in range(1, k):
+        out = out.addcmul_(A[..., :, j], x[..., j : j + 1])
+    return out
 
 
 # Marquardt's scaling of the damping uses diag(J^T J), clamped like Ceres' LM strategy.
@@ -89,7 +106,7 @@ class Linearization:
         self.V = self._scatter_points(small_matmul(Jpt, self.Jp).reshape(M, 9)).reshape(-1, 3, 3)
         self.gp = self._scatter_points(small_matvec(Jpt, self.r))
         self.gc = self.scatter_cameras(small_matvec(Jct, self.r))
-        diag_u = self.scatter_cameras((self.Jc * self.Jc).sum(-2))  # diag(U)
+        diag_u = self.scatter_cameras(self.Jc[:, 0] ** 2 + self.Jc[:, 1] ** 2)  # diag(U)
         self.Dc = diag_u.clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
         self.Dp = torch.diagonal(self.V, dim1=-2, dim2=-1).clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
 
@@ -296,10 +313,10 @@ def _reduced_matvec(lin: Linearization, Vinv: torch.Tensor, lam: float, x: torch
     xo = x[lin.cidx]  # (M, m)
     Jx = small_matvec(lin.Jc, xo)  # (M, 2)
     Wtx = lin.W.new_zeros(lin.num_points, 3)
-    Wtx.index_add_(0, lin.point_index, (lin.W * xo.unsqueeze(-1)).sum(-2))
+    Wtx.index_add_(0, lin.point_index, small_matvec(lin.W.transpose(-1, -2), xo))
     z = small_matvec(Vinv, Wtx)[lin.point_index]  # (M, 3)
     # per observation Jc^T Jc x - W V^-1 W^T x, scattered once
-    per_obs = (lin.Jc * Jx.unsqueeze(-1)).sum(-2) - small_matvec(lin.W, z)
+    per_obs = small_matvec(lin.Jc.transpose(-1, -2), Jx) - small_matvec(lin.W, z)
     return lin.scatter_cameras(per_obs) + lam * lin.Dc * x
 
 
@@ -380,6 +397,6 @@ def solve_damped(
         )
     dc = dc * lin.free
     Wtdc = lin.W.new_zeros(lin.num_points, 3)
-    Wtdc.index_add_(0, lin.point_index, (lin.W * dc[lin.cidx].unsqueeze(-1)).sum(-2))
+    Wtdc.index_add_(0, lin.point_index, small_matvec(lin.W.transpose(-1, -2), dc[lin.cidx]))
     dp = -small_matvec(Vinv, lin.gp + Wtdc)
     return dc, dp, cg_iterations

@@ -175,7 +175,7 @@ class _Problem:
             intr[ci], None if dist is None else dist[ci], self.layout.names, with_jacobians,
         )
         r = out["pixels"] - self.pixels
-        s = (r * r).sum(-1)
+        s = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
         cost = float(self.loss.rho(s).sum())
         if not with_jacobians:
             return r, cost
