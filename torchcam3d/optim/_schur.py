@@ -158,7 +158,8 @@ class DensePlan:
 
     ``S = U - sum_p W_p V_p^-1 W_p^T``: the block of cameras ``(i, j)`` sums, over the points
     both see, ``Y_a W_b^T`` (``Y = W V^-1`` per observation, ``a``, ``b`` the observations of
-    one point by ``i`` and ``j``). The observation pairs are sorted by camera pair here, once;
+    one point by ``i`` and ``j``); only ``i <= j`` is computed, ``(j, i)`` is its transpose.
+    The observation pairs are sorted by camera pair here, once;
     each camera pair's block is then one matrix product ``(m, 3 L) @ (3 L, m)`` over its ``L``
     pairs, batched over camera pairs with similar ``L`` (padded by at most 25 % with a zero
     observation), so no per-pair ``m x m`` block is ever materialised.
@@ -167,8 +168,8 @@ class DensePlan:
         >>> plan = DensePlan(torch.tensor([0, 1, 1, 0]), torch.tensor([0, 0, 1, 1]),
         ...                  torch.tensor([0, 0]), num_points=2, num_cameras=2, num_groups=1,
         ...                  num_intrinsics=0)
-        >>> sorted(k for keys, _, _ in plan.buckets for k in keys.tolist())
-        [0, 1, 2, 3]
+        >>> sorted(k for keys, *_ in plan.buckets for k in keys.tolist())  # i <= j only
+        [0, 1, 3]
     """
 
     _CHUNK = 1 << 17  # padded pairs per batched product (bounds the gathered memory)
@@ -181,7 +182,10 @@ class DensePlan:
         M = camera_index.numel()
         dev = camera_index.device
         a, b = _observation_pairs(point_index, num_points)
-        key = camera_index[a] * N + camera_index[b]
+        ca, cb = camera_index[a], camera_index[b]
+        upper = ca <= cb  # S is symmetric: blocks (j, i) are the transposes of (i, j)
+        a, b = a[upper], b[upper]
+        key = ca[upper] * N + cb[upper]
         order = torch.argsort(key, stable=True)
         a, b, key = a[order], b[order], key[order]
         keys, lengths = torch.unique_consecutive(key, return_counts=True)
@@ -200,7 +204,9 @@ class DensePlan:
                 idx = (starts[s, None] + slot).clamp_max(a.numel() - 1)
                 a_idx = torch.where(valid, a[idx], M)  # M: the appended zero observation
                 b_idx = torch.where(valid, b[idx], M)
-                self.buckets.append((keys[s], a_idx, b_idx))
+                ki, kj = torch.div(keys[s], N, rounding_mode="floor"), keys[s] % N
+                off = torch.nonzero(ki != kj).flatten()
+                self.buckets.append((keys[s], a_idx, b_idx, off, kj[off] * N + ki[off]))
         # observations grouped by camera, for U_ii = Jc_i^T Jc_i as one product per camera
         by_cam = torch.argsort(camera_index, stable=True)
         per_cam = torch.bincount(camera_index, minlength=N)
@@ -243,11 +249,14 @@ def _dense_reduced_system(lin: Linearization, Y: torch.Tensor, plan: DensePlan, 
     zero = Y.new_zeros(1, 3, m)
     Yt = torch.cat((Y.transpose(1, 2), zero))  # (M + 1, 3, m), last row the zero observation
     Wt = torch.cat((lin.W.transpose(1, 2), zero))
-    for keys, a_idx, b_idx in plan.buckets:
+    for keys, a_idx, b_idx, off, keys_t in plan.buckets:
         K, L = a_idx.shape
         Ya = Yt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)  # row gathers
         Wb = Wt.index_select(0, b_idx.reshape(-1)).reshape(K, 3 * L, m)
-        pair.index_add_(0, keys, torch.bmm(Ya.transpose(1, 2), Wb), alpha=-1)
+        blocks = torch.bmm(Ya.transpose(1, 2), Wb)  # (K, m, m) blocks (i, j), i <= j
+        pair.index_add_(0, keys, blocks, alpha=-1)
+        if off.numel():
+            pair.index_add_(0, keys_t, blocks[off].transpose(1, 2), alpha=-1)
     major = pair.reshape(N, N, m, m).permute(0, 2, 1, 3).reshape(N * m, N * m)
     n = plan.size
     if n == N * m and bool((plan.to_layout[:-1] < plan.to_layout[1:]).all()):
