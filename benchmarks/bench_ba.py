@@ -14,7 +14,7 @@ image centre). Both solvers start from the same perturbed BAL parameters and opt
   observation sparsity pattern ``A`` (written here from the recipe's description).
 
 Each solve runs in its own child process (so its peak memory, ``ru_maxrss``, is its own) with
-the same thread count. The final costs are re-evaluated for both solutions by one numpy BAL
+the same thread count, after one tiny warm-up solve of the same solver. The final costs are re-evaluated for both solutions by one numpy BAL
 model. Timings on a shared machine are noisy: compare the ratios of one run.
 
 Usage::
@@ -122,6 +122,7 @@ def run_torchcam3d(path: str, ftol: float) -> dict:
     bal = BALProblem(t(d["camera_params"]), t(d["points"]), t(d["camera_index"]),
                      t(d["point_index"]), t(d["observations"]))
     cams = bal.cameras()
+    _warm_up_torchcam3d()
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     c0 = _cpu_s()
     t0 = time.perf_counter()
@@ -138,6 +139,32 @@ def run_torchcam3d(path: str, ftol: float) -> dict:
             "rss_before_mb": rss0 / 1024, "threads": torch.get_num_threads()}
 
 
+def _warm_up_torchcam3d() -> None:
+    """One tiny solve first, so that one-off library initialisation is not timed."""
+    import torch
+
+    from torchcam3d.optim.ba_problems import BAProblemConfig, make_ba_problem
+    from torchcam3d.optim.bundle import bundle_adjust
+
+    p = make_ba_problem(BAProblemConfig(num_cameras=4, num_points=40, distortion=(0.0,) * 5),
+                        generator=torch.Generator().manual_seed(0))
+    bundle_adjust(p.initial_cameras(), p.initial_points, p.camera_index, p.point_index,
+                  p.pixels, optimize_intrinsics=("focal", "k1", "k2"))
+
+
+def _warm_up_scipy(d: dict) -> None:
+    """One tiny solve first (the first 50 observations), as for torchcam3d."""
+    from scipy.optimize import least_squares
+
+    ci, pi = d["camera_index"][:50], d["point_index"][:50]
+    cams, ci = np.unique(ci, return_inverse=True)
+    pts, pi = np.unique(pi, return_inverse=True)
+    x0 = np.concatenate((d["camera_params"][cams].ravel(), d["points"][pts].ravel()))
+    args = (cams.size, pts.size, ci, pi, d["observations"][:50])
+    least_squares(bal_residuals, x0, jac_sparsity=bal_sparsity(*args[:4]), x_scale="jac",
+                  method="trf", args=args, max_nfev=3)
+
+
 def run_scipy(path: str, ftol: float) -> dict:
     from scipy.optimize import least_squares
 
@@ -145,6 +172,7 @@ def run_scipy(path: str, ftol: float) -> dict:
     nc, npts = d["camera_params"].shape[0], d["points"].shape[0]
     x0 = np.concatenate((d["camera_params"].ravel(), d["points"].ravel()))
     args = (nc, npts, d["camera_index"], d["point_index"], d["observations"])
+    _warm_up_scipy(d)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     c0 = _cpu_s()
     t0 = time.perf_counter()
