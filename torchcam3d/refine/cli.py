@@ -45,12 +45,24 @@ def add_planar_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also run the full-positional-encoding baseline on the same draw")
 
 
+def _have_matplotlib() -> bool:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        print("matplotlib is not installed: skipping the figures "
+              "(pip install torchcam3d[viz])", file=sys.stderr)
+        return False
+    return True
+
+
 def _planar_one(cfg, out: Path, progress: bool) -> dict:
     from .planar import _crop_grid, run_planar, warp_points
     from .plots import plot_history, plot_planar
 
     m = run_planar(cfg, out, progress=progress)
     image, pred, truth = m.pop("_images")
+    if not _have_matplotlib():
+        return m
     if m["history"]:
         plot_history(m["history"], ["warp_error", "loss"], out / "warp_error.png", "planar")
     import torch
@@ -126,6 +138,8 @@ def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
     m = run_refinement_cached(cfg, out, resume, progress)
     renders = m.pop("_renders", None)
     data, opt, true_train, true_test, test_images = m.pop("_context")
+    if not _have_matplotlib():
+        return m
     if m["history"]:
         plot_history(m["history"], ["rotation_error_deg", "translation_error_x100"],
                      out / "pose_error.png", "pose error after Sim(3) alignment")

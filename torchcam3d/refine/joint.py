@@ -193,8 +193,8 @@ class JointOptimizer:
         loss = (out.color - target).square().mean()
         if not torch.isfinite(loss):
             raise NonFiniteLossError(
-                f"loss is {float(loss)} at iteration {self.iteration}: stopping before the scene "
-                "is corrupted (lower the learning rates or check the data)")
+                f"loss is {float(loss.detach())} at iteration {self.iteration}: stopping before "
+                "the scene is corrupted (lower the learning rates or check the data)")
         self.scene_optimizer.zero_grad(set_to_none=True)
         self.pose_optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -202,7 +202,7 @@ def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
         pred = field(warp_points(xy.expand(b, -1, -1), warp))
         loss = (pred - targets).square().mean()
     if not torch.isfinite(loss):
-        raise NonFiniteLossError(f"loss is {float(loss)} at step {it}: stopping")
+        raise NonFiniteLossError(f"loss is {float(loss.detach())} at step {it}: stopping")
     adam.zero_grad(set_to_none=True)
     loss.backward()
     adam.step()
