@@ -13,11 +13,14 @@ Conventions (see ``docs/render.md``):
   squared NDC units (NDC spans 2 across the shorter image side): convert with
   :func:`sigma_from_ndc`.
 
-Algorithm. Every face's screen bounding box (expanded by the blur radius in soft mode) is
-enumerated into (face, pixel-centre) pairs with ``repeat_interleave``, in chunks of at most
-``chunk_size`` pairs so memory stays bounded; the edge functions and the depth key are evaluated
-per pair, and the ``faces_per_pixel`` nearest candidates per pixel are kept with a
-``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged across chunks. Small
+Algorithm. Faces are grouped by the size of their screen bounding box (expanded by the blur
+radius in soft mode; sizes above 12 px are padded up to a multiple of 8), and each group is
+evaluated on a dense ``(faces, ny, nx)`` grid of pixel centres with broadcasting, in pieces of
+at most ``chunk_size`` pairs so memory stays bounded; the edge functions and the depth key are
+evaluated per (face, pixel-centre) pair, and the ``faces_per_pixel`` nearest candidates per
+pixel are kept with a ``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged
+across pieces; candidates behind the current K-th best of their pixel are dropped before the
+sort, and equal keys (to float32 resolution) are ordered by face id. Small
 triangles (the common case for scanned meshes) cost a handful of pairs each, so this beats
 screen tiles on a CPU. This selection runs without autograd; the barycentrics, depth and
 distances of the selected (pixel, face) pairs are then recomputed differentiably from the
@@ -131,46 +134,6 @@ def _face_bounds(tri, valid, radius, height, width):
     return j0.reshape(-1, 2), n.reshape(-1, 2)
 
 
-def _face_table(tri, key_z, area2):
-    """Per-face data gathered per (pixel, face) pair: ``(N*F, 14)``.
-
-    Columns: vertices (6), 1/|e_i| of the edge opposite vertex i (3), key_z (3), sign(area2),
-    |area2|.
-    """
-    e = tri.roll(-2, dims=2) - tri.roll(-1, dims=2)  # edge opposite vertex i
-    inv_len = torch.where(area2.unsqueeze(-1) != 0, (e * e).sum(-1), torch.ones_like(key_z))
-    cols = (tri.flatten(2), inv_len.rsqrt(), key_z, area2.sign().unsqueeze(-1),
-            area2.abs().unsqueeze(-1))
-    return torch.cat(cols, dim=-1).reshape(-1, 14)
-
-
-def _pair_candidates(g, px, py, radius, soft, by_distance=False):
-    """Evaluate (face, pixel) pairs given the face rows ``g (M, 14)`` of :func:`_face_table`.
-
-    Returns the candidates' mask and depth key (larger is closer).
-    """
-    p = torch.stack((px, py), -1).to(g.dtype) + 0.5
-    d = g[:, :6].view(-1, 3, 2) - p[:, None]  # vertices relative to the pixel centre
-    x, y = d[..., 0], d[..., 1]  # (M, 3) each
-    # w_i = cross(d_{i+1}, d_{i+2}) for i = 0, 1, 2 (edge functions, no roll copies)
-    sw = torch.stack((x[:, 1] * y[:, 2] - y[:, 1] * x[:, 2],
-                      x[:, 2] * y[:, 0] - y[:, 2] * x[:, 0],
-                      x[:, 0] * y[:, 1] - y[:, 0] * x[:, 1]), dim=-1) * g[:, 12:13]
-    kz = g[:, 9:12]
-    if soft:
-        line = (-sw * g[:, 6:9]).amax(-1)  # distance to the farthest edge line
-        cand = line < radius
-        if by_distance:
-            key = -line
-        else:
-            bc = sw.clamp(min=0)
-            key = (bc * kz).sum(-1) / bc.sum(-1)
-    else:
-        cand = sw.amin(-1) >= 0
-        key = (sw * kz).sum(-1) / g[:, 13]
-    return cand, key
-
-
 def _descending_code(key: torch.Tensor) -> torch.Tensor:
     """int64 in [0, 2^32) that orders like ``-key`` (float32 resolution of the key)."""
     bits = key.to(torch.float32).view(torch.int32).long()
@@ -181,8 +144,8 @@ def _descending_code(key: torch.Tensor) -> torch.Tensor:
 def _topk_by_pixel(pid, key, face, k, best_key, best_face):
     """Write the k largest keys per pixel (sorted, descending) into ``best_*`` (in place).
 
-    One int64 sort of ``pid * 2^32 + code(key)``; keys closer than float32 resolution keep an
-    arbitrary order.
+    One int64 sort of ``pid * 2^32 + code(key)``; keys equal to float32 resolution are ordered
+    by face id (only the runs of such ties that reach into the top k are re-sorted).
     """
     packed, order = torch.sort((pid << 32) | _descending_code(key))
     ps = packed >> 32
@@ -191,6 +154,16 @@ def _topk_by_pixel(pid, key, face, k, best_key, best_face):
     new_group[1:] = ps[1:] != ps[:-1]
     start = torch.cummax(torch.where(new_group, idx, torch.zeros_like(idx)), 0).values
     rank = idx - start
+    tie = torch.zeros_like(new_group)
+    tie[1:] = packed[1:] == packed[:-1]
+    if bool(tie.any()):
+        run = torch.cummax(torch.where(tie, torch.zeros_like(idx), idx), 0).values
+        tie[:-1] |= tie[1:].clone()  # every member of a run of ties, its first one included
+        sub = torch.nonzero(tie & (rank.index_select(0, run) < k)).squeeze(-1)
+        fs = face.index_select(0, order.index_select(0, sub))
+        bits = max(int(fs.max()).bit_length(), 1) if fs.numel() else 1
+        perm = torch.sort((run.index_select(0, sub) << bits) | fs).indices
+        order[sub] = order.index_select(0, sub.index_select(0, perm))
     keep = torch.nonzero(rank < k).squeeze(-1)
     sel = order.index_select(0, keep)
     slot = ps.index_select(0, keep) * k + rank.index_select(0, keep)
@@ -200,54 +173,132 @@ def _topk_by_pixel(pid, key, face, k, best_key, best_face):
     best_face.view(-1).index_copy_(0, slot, face.index_select(0, sel))
 
 
+def _bucket(n: torch.Tensor) -> torch.Tensor:
+    """Round bounding-box sizes up so that few distinct grid shapes remain (exact up to 12)."""
+    return torch.where(n <= 12, n, (n + 7) // 8 * 8)
+
+
+def _grid_candidates(tri, key_z, area2, sel, j0, nb, radius, soft, by_distance):
+    """Evaluate the faces ``sel`` (all with the same padded grid shape) on their pixel grids.
+
+    The edge functions are formed from the vertices relative to the pixel centres exactly as
+    a per-pair evaluation would (``v - p`` then cross products), but on broadcast
+    ``(G, 1, nx)`` / ``(G, ny, 1)`` differences. Returns the flat indices of the candidates
+    into the ``(G, ny, nx)`` grid, their depth keys (larger is closer) and the grid shape.
+    """
+    n = nb[sel]  # (G, 2) true sizes
+    nx, ny = int(n[:, 0].max()), int(n[:, 1].max())
+    v = tri[sel]  # (G, 3, 2)
+    o = j0[sel].to(tri.dtype)
+    px = (o[:, 0, None] + torch.arange(nx, dtype=tri.dtype)) + 0.5  # (G, nx)
+    py = (o[:, 1, None] + torch.arange(ny, dtype=tri.dtype)) + 0.5  # (G, ny)
+    x = [(v[:, i, 0, None] - px)[:, None, :] for i in range(3)]  # (G, 1, nx)
+    y = [(v[:, i, 1, None] - py)[:, :, None] for i in range(3)]  # (G, ny, 1)
+    s = area2[sel].sign()[:, None, None]
+    sw = [(x[1] * y[2] - y[1] * x[2]) * s, (x[2] * y[0] - y[2] * x[0]) * s,
+          (x[0] * y[1] - y[0] * x[1]) * s]
+    inside_box = ((torch.arange(nx) < n[:, 0, None])[:, None, :]
+                  & (torch.arange(ny) < n[:, 1, None])[:, :, None])
+    kz = key_z[sel]
+    if soft:
+        e = tri[sel].roll(-2, dims=1) - tri[sel].roll(-1, dims=1)
+        inv = torch.where(area2[sel, None] != 0, (e * e).sum(-1), torch.ones_like(kz)).rsqrt()
+        line = torch.maximum(torch.maximum(sw[0] * -inv[:, 0, None, None],
+                                           sw[1] * -inv[:, 1, None, None]),
+                             sw[2] * -inv[:, 2, None, None])
+        cand = (line < radius) & inside_box
+        idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
+        if by_distance:
+            return idx, -line.reshape(-1).index_select(0, idx), (ny, nx)
+        bc = [w.reshape(-1).index_select(0, idx).clamp(min=0) for w in sw]
+        g = torch.div(idx, ny * nx, rounding_mode="floor")
+        kzg = kz.index_select(0, g)
+        num = bc[0] * kzg[:, 0] + bc[1] * kzg[:, 1] + bc[2] * kzg[:, 2]
+        return idx, num / (bc[0] + bc[1] + bc[2]), (ny, nx)
+    cand = (torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0) & inside_box
+    idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
+    g = torch.div(idx, ny * nx, rounding_mode="floor")
+    kzg = kz.index_select(0, g)
+    w = [t.reshape(-1).index_select(0, idx) for t in sw]
+    num = w[0] * kzg[:, 0] + w[1] * kzg[:, 1] + w[2] * kzg[:, 2]
+    return idx, num / area2[sel].abs().index_select(0, g), (ny, nx)
+
+
+def _merge_k1(pid, key, face, best_key, best_face, nf):
+    """z-buffer update for K = 1: larger key wins, ties go to the smaller face id."""
+    cur = best_key[:, 0]
+    new = cur.scatter_reduce(0, pid, key, "amax", include_self=True)
+    changed = new > cur
+    win = changed[pid] & (key == new[pid])
+    wf = torch.full_like(best_face[:, 0], nf)
+    wf = wf.scatter_reduce(0, pid[win], face[win], "amin", include_self=True)
+    best_face[:, 0] = torch.where(changed, wf, best_face[:, 0])
+    best_key[:, 0] = new
+
+
+def _merge_topk(parts, k, best_key, best_face):
+    """Merge candidate lists ``[(pid, key, face)]`` into the per-pixel top-k (in place)."""
+    pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
+    # a candidate behind the current k-th best of its pixel can never enter the top k
+    # (compared in float32, the resolution of the sort code, so code ties are all kept)
+    kth = best_key[:, -1].index_select(0, pid).to(torch.float32)
+    keep = torch.nonzero(key.to(torch.float32) >= kth).squeeze(-1)
+    pid, key, face = (t.index_select(0, keep) for t in (pid, key, face))
+    old = best_face >= 0
+    old_pid = torch.nonzero(old)[:, 0]
+    _topk_by_pixel(torch.cat((old_pid, pid)), torch.cat((best_key[old], key)),
+                   torch.cat((best_face[old], face)), k, best_key, best_face)
+
+
 def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
-    """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids."""
+    """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids.
+
+    Faces are grouped by the (padded) size of their pixel bounding box, so each group is
+    evaluated on a dense ``(faces, ny, nx)`` grid with broadcasting instead of gathered
+    per-pair rows; groups are cut into pieces of at most ``chunk`` pairs.
+    """
     N, F = valid.shape
     dtype = tri.dtype
     npix = N * height * width
-    j0, nb = _face_bounds(tri, valid, radius, height, width)
-    counts = nb[:, 0] * nb[:, 1]
-    cum = torch.cumsum(counts, 0)
-    total = int(cum[-1]) if cum.numel() else 0
-    table = _face_table(tri, key_z, area2)
+    tri, key_z, area2 = tri.reshape(-1, 3, 2), key_z.reshape(-1, 3), area2.reshape(-1)
+    j0, nb = _face_bounds(tri.view(N, F, 3, 2), valid, radius, height, width)
     best_key = torch.full((npix, k), -math.inf, dtype=dtype)
     best_face = torch.full((npix, k), -1, dtype=torch.long)
-    # per-face integer data expanded per pair: pair offset, bbox width, bbox origin (x, y)
-    ints = torch.stack((cum - counts, nb[:, 0], j0[:, 0], j0[:, 1]), dim=-1)
-    fa = 0
-    while fa < N * F and total > 0:
-        # chunks of whole faces (at least one) with at most ``chunk`` pairs
-        fb = int(torch.searchsorted(cum, cum[fa] - counts[fa] + chunk, right=True))
-        fb = max(fb, fa + 1)
-        cnt = counts[fa:fb]
-        face = torch.repeat_interleave(torch.arange(fa, fb), cnt)
-        rows = torch.repeat_interleave(table[fa:fb], cnt, dim=0)  # contiguous copies
-        off, nx, x0, y0 = torch.repeat_interleave(ints[fa:fb], cnt, dim=0).unbind(-1)
-        local = torch.arange(int(cum[fa] - counts[fa]), int(cum[fb - 1])) - off
-        py = torch.div(local, nx, rounding_mode="floor")
-        px = x0 + local - py * nx
-        py = py + y0
-        fa = fb
-        cand, key = _pair_candidates(rows, px, py, radius, soft, by_distance)
-        sel = torch.nonzero(cand).squeeze(-1)
-        face, key = face.index_select(0, sel), key.index_select(0, sel)
-        pid = ((face // F) * height + py.index_select(0, sel)) * width + px.index_select(0, sel)
-        if k == 1:
-            cur = best_key[:, 0]
-            new = cur.scatter_reduce(0, pid, key, "amax", include_self=True)
-            changed = new > cur
-            win = changed[pid] & (key == new[pid])
-            wf = torch.full_like(best_face[:, 0], N * F)
-            wf = wf.scatter_reduce(0, pid[win], face[win], "amin", include_self=True)
-            best_face[:, 0] = torch.where(changed, wf, best_face[:, 0])
-            best_key[:, 0] = new
-        else:
-            old = best_face >= 0
-            old_pid = torch.nonzero(old)[:, 0]
-            pid = torch.cat((old_pid, pid))
-            key = torch.cat((best_key[old], key))
-            face = torch.cat((best_face[old], face))
-            _topk_by_pixel(pid, key, face, k, best_key, best_face)
+    live = torch.nonzero(nb.prod(-1) > 0).squeeze(-1)
+    if live.numel() == 0:
+        return best_face
+    pad = _bucket(nb.index_select(0, live))
+    code = pad[:, 1] * (int(pad[:, 0].max()) + 1) + pad[:, 0]
+    code, order = torch.sort(code, stable=True)
+    live, pad = live.index_select(0, order), pad.index_select(0, order)
+    shapes, counts = torch.unique_consecutive(code, return_counts=True)
+    parts, pending = [], 0
+    start = 0
+    for c in counts.tolist():
+        faces_g = live[start:start + c]
+        per = int(pad[start, 0] * pad[start, 1])
+        start += c
+        step = max(1, chunk // per)
+        for a in range(0, c, step):
+            sel = faces_g[a:a + step]
+            idx, key, (ny, nx) = _grid_candidates(tri, key_z, area2, sel, j0, nb, radius,
+                                                  soft, by_distance)
+            g = torch.div(idx, ny * nx, rounding_mode="floor")
+            r = idx - g * (ny * nx)
+            jy = torch.div(r, nx, rounding_mode="floor")
+            face = sel.index_select(0, g)
+            o = j0.index_select(0, face)
+            pid = ((face // F) * height + o[:, 1] + jy) * width + o[:, 0] + (r - jy * nx)
+            if k == 1:
+                _merge_k1(pid, key, face, best_key, best_face, N * F)
+                continue
+            parts.append((pid, key, face))
+            pending += idx.numel()
+            if pending >= chunk:
+                _merge_topk(parts, k, best_key, best_face)
+                parts, pending = [], 0
+    if parts:
+        _merge_topk(parts, k, best_key, best_face)
     return best_face
 
 
