@@ -141,13 +141,14 @@ def _descending_code(key: torch.Tensor) -> torch.Tensor:
     return 0x7FFFFFFF - mono  # >= 0, smaller for larger keys
 
 
-def _topk_by_pixel(pid, key, face, k, best_key, best_face):
+def _topk_by_pixel(pid, key, face, k, best_key, best_face, code=None):
     """Write the k largest keys per pixel (sorted, descending) into ``best_*`` (in place).
 
     One int64 sort of ``pid * 2^32 + code(key)``; keys equal to float32 resolution are ordered
     by face id (only the runs of such ties that reach into the top k are re-sorted).
     """
-    packed, order = torch.sort((pid << 32) | _descending_code(key))
+    code = _descending_code(key) if code is None else code
+    packed, order = torch.sort((pid << 32) | code)
     ps = packed >> 32
     idx = torch.arange(ps.numel())
     new_group = torch.ones_like(ps, dtype=torch.bool)
@@ -236,18 +237,38 @@ def _merge_k1(pid, key, face, best_key, best_face, nf):
     best_key[:, 0] = new
 
 
+def _prune_topk(pid, code, k, npix, shifts=(18, 12, 6), bins=64):
+    """Indices of a superset of each pixel's ``k`` smallest codes (ties at the cut all kept).
+
+    Radix-select on the code relative to the pixel's best one: per level, count the candidates
+    per (pixel, bin of width ``2^shift``) and drop those in bins above the first bin where a
+    pixel's running count reaches ``k`` (the last bin gathers everything beyond it). Costs a
+    few passes over the candidates, so the exact sort only sees the survivors.
+    """
+    best = torch.full((npix,), 1 << 32, dtype=code.dtype)
+    best = best.scatter_reduce(0, pid, code, "amin", include_self=True)
+    keep = torch.arange(pid.numel())
+    rel = code - best.index_select(0, pid)
+    for s in shifts:
+        if keep.numel() <= 2 * k * int(torch.count_nonzero(best < (1 << 32))):
+            break
+        b = (rel >> s).clamp_(max=bins - 1)
+        count = torch.bincount(pid * bins + b, minlength=npix * bins).view(npix, bins)
+        cut = (count.cumsum_(1) < k).sum(1)  # first bin whose running count reaches k
+        ok = torch.nonzero(b <= cut.index_select(0, pid)).squeeze(-1)
+        keep, pid, rel = keep.index_select(0, ok), pid.index_select(0, ok), rel.index_select(0, ok)
+    return keep
+
+
 def _merge_topk(parts, k, best_key, best_face):
     """Merge candidate lists ``[(pid, key, face)]`` into the per-pixel top-k (in place)."""
-    pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
-    # a candidate behind the current k-th best of its pixel can never enter the top k
-    # (compared in float32, the resolution of the sort code, so code ties are all kept)
-    kth = best_key[:, -1].index_select(0, pid).to(torch.float32)
-    keep = torch.nonzero(key.to(torch.float32) >= kth).squeeze(-1)
-    pid, key, face = (t.index_select(0, keep) for t in (pid, key, face))
     old = best_face >= 0
-    old_pid = torch.nonzero(old)[:, 0]
-    _topk_by_pixel(torch.cat((old_pid, pid)), torch.cat((best_key[old], key)),
-                   torch.cat((best_face[old], face)), k, best_key, best_face)
+    parts.append((torch.nonzero(old)[:, 0], best_key[old], best_face[old]))
+    pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
+    code = _descending_code(key)
+    keep = _prune_topk(pid, code, k, best_key.shape[0])
+    pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
+    _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code)
 
 
 def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
