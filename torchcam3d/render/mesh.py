@@ -52,6 +52,7 @@ __all__ = ["Fragments", "rasterize_mesh", "rasterize_mesh_screen", "sigma_from_n
 # Faces whose probability sigmoid(-d^2 / sigma) is below this are not candidates (SoftRas).
 _SOFT_CUTOFF_PROB = 1e-4
 _CHUNK = 1 << 22  # default number of (face, pixel) pairs evaluated at once
+_TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
 
 
 @dataclass
@@ -229,11 +230,12 @@ def _merge_k1(pid, key, face, best_key, best_face, nf):
     """z-buffer update for K = 1: larger key wins, ties go to the smaller face id."""
     cur = best_key[:, 0]
     new = cur.scatter_reduce(0, pid, key, "amax", include_self=True)
-    changed = new > cur
-    win = changed[pid] & (key == new[pid])
+    win = key == new.index_select(0, pid)
     wf = torch.full_like(best_face[:, 0], nf)
     wf = wf.scatter_reduce(0, pid[win], face[win], "amin", include_self=True)
-    best_face[:, 0] = torch.where(changed, wf, best_face[:, 0])
+    old = best_face[:, 0]
+    wf = torch.where(cur == new, torch.minimum(wf, torch.where(old >= 0, old, nf)), wf)
+    best_face[:, 0] = torch.where(wf < nf, wf, old)
     best_key[:, 0] = new
 
 
@@ -271,28 +273,18 @@ def _merge_topk(parts, k, best_key, best_face):
     _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code)
 
 
-def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
-    """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids.
-
-    Faces are grouped by the (padded) size of their pixel bounding box, so each group is
-    evaluated on a dense ``(faces, ny, nx)`` grid with broadcasting instead of gathered
-    per-pair rows; groups are cut into pieces of at most ``chunk`` pairs.
-    """
-    N, F = valid.shape
-    dtype = tri.dtype
-    npix = N * height * width
-    tri, key_z, area2 = tri.reshape(-1, 3, 2), key_z.reshape(-1, 3), area2.reshape(-1)
-    j0, nb = _face_bounds(tri.view(N, F, 3, 2), valid, radius, height, width)
-    best_key = torch.full((npix, k), -math.inf, dtype=dtype)
-    best_face = torch.full((npix, k), -1, dtype=torch.long)
-    live = torch.nonzero(nb.prod(-1) > 0).squeeze(-1)
+def _evaluate_faces(live, tri, key_z, area2, j0, nb, best, dims, radius, soft, chunk,
+                    by_distance):
+    """Rasterise the faces ``live`` into the running top-k ``best = (key, face)`` (in place)."""
+    N, F, height, width = dims
+    best_key, best_face = best
     if live.numel() == 0:
-        return best_face
+        return
     pad = _bucket(nb.index_select(0, live))
     code = pad[:, 1] * (int(pad[:, 0].max()) + 1) + pad[:, 0]
     code, order = torch.sort(code, stable=True)
     live, pad = live.index_select(0, order), pad.index_select(0, order)
-    shapes, counts = torch.unique_consecutive(code, return_counts=True)
+    _, counts = torch.unique_consecutive(code, return_counts=True)
     parts, pending = [], 0
     start = 0
     for c in counts.tolist():
@@ -310,17 +302,89 @@ def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chun
             face = sel.index_select(0, g)
             o = j0.index_select(0, face)
             pid = ((face // F) * height + o[:, 1] + jy) * width + o[:, 0] + (r - jy * nx)
-            if k == 1:
-                _merge_k1(pid, key, face, best_key, best_face, N * F)
-                continue
             parts.append((pid, key, face))
             pending += idx.numel()
             if pending >= chunk:
-                _merge_topk(parts, k, best_key, best_face)
+                _merge(parts, best_key, best_face, N * F)
                 parts, pending = [], 0
     if parts:
-        _merge_topk(parts, k, best_key, best_face)
-    return best_face
+        _merge(parts, best_key, best_face, N * F)
+
+
+def _merge(parts, best_key, best_face, nf):
+    if best_key.shape[1] == 1:
+        pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
+        _merge_k1(pid, key, face, best_key, best_face, nf)
+    else:
+        _merge_topk(parts, best_key.shape[1], best_key, best_face)
+
+
+def _hidden_faces(faces, tri, key_z, area2, j0, nb, kth, dims, soft, tile=8):
+    """Mask of ``faces`` that cannot enter any pixel's top-k given the k-th best keys ``kth``.
+
+    A face's depth key at any pixel is a convex combination of its vertex keys, so it is at
+    most their maximum (plus a rounding margin); the face is hidden when that bound is below
+    the smallest k-th best key (compared in float32, the code's resolution) over the 8x8
+    tiles its bounding box touches. Hard-mode keys divide by the face's area, so there only
+    well-shaped faces (area >= longest edge^2 / 64) are tested.
+    """
+    N, F, height, width = dims
+    thr = kth.reshape(N, 1, height, width).to(torch.float32)
+    tmin = -torch.nn.functional.max_pool2d(-thr, tile, tile, ceil_mode=True)[:, 0]
+    ht, wt = tmin.shape[1:]
+    t0 = torch.div(j0.index_select(0, faces), tile, rounding_mode="floor")
+    t1 = torch.div(j0.index_select(0, faces) + nb.index_select(0, faces) - 1, tile,
+                   rounding_mode="floor")
+    base = (faces // F) * ht
+    bound = torch.full(faces.shape, math.inf, dtype=torch.float32)
+    flat = tmin.reshape(-1)
+    for dy in range(3):
+        ty = torch.minimum(t0[:, 1] + dy, t1[:, 1])
+        for dx in range(3):
+            tx = torch.minimum(t0[:, 0] + dx, t1[:, 0])
+            bound = torch.minimum(bound, flat.index_select(0, (base + ty) * wt + tx))
+    small = ((t1 - t0) <= 2).all(-1)
+    kz = key_z.index_select(0, faces)
+    eps = torch.finfo(kz.dtype).eps
+    upper = (kz.amax(-1) + 1024 * eps * kz.abs().amax(-1)).to(torch.float32)
+    hidden = small & (upper < bound)
+    if not soft:
+        t = tri.index_select(0, faces)
+        e = t.roll(-1, dims=1) - t
+        hidden &= 64 * area2.index_select(0, faces).abs() >= (e * e).sum(-1).amax(-1)
+    return hidden
+
+
+def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
+    """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids.
+
+    Faces are grouped by the (padded) size of their pixel bounding box, so each group is
+    evaluated on a dense ``(faces, ny, nx)`` grid with broadcasting instead of gathered
+    per-pair rows; groups are cut into pieces of at most ``chunk`` pairs. In soft mode, depth
+    order, the faces of the orientation nearer the camera on average go first; the others
+    are then skipped where :func:`_hidden_faces` proves them behind every pixel's k-th best
+    (the hard rasteriser's few pairs per face make that pass cost more than it saves).
+    """
+    N, F = valid.shape
+    dims = (N, F, height, width)
+    npix = N * height * width
+    tri, key_z, area2 = tri.reshape(-1, 3, 2), key_z.reshape(-1, 3), area2.reshape(-1)
+    j0, nb = _face_bounds(tri.view(N, F, 3, 2), valid, radius, height, width)
+    best = (torch.full((npix, k), -math.inf, dtype=tri.dtype),
+            torch.full((npix, k), -1, dtype=torch.long))
+    live = torch.nonzero(nb.prod(-1) > 0).squeeze(-1)
+    args = (tri, key_z, area2, j0, nb, best, dims, radius, soft, chunk, by_distance)
+    if by_distance or not soft or live.numel() < _TWO_PASS_MIN_FACES:
+        _evaluate_faces(live, *args)
+        return best[1]
+    pos = area2.index_select(0, live) > 0
+    near = key_z.index_select(0, live).amax(-1)
+    first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
+    _evaluate_faces(live[first], *args)
+    rest = live[~first]
+    rest = rest[~_hidden_faces(rest, tri, key_z, area2, j0, nb, best[0][:, -1], dims, soft)]
+    _evaluate_faces(rest, *args)
+    return best[1]
 
 
 def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_correct):

@@ -1,0 +1,71 @@
+"""The rasteriser's speed paths (hidden-face culling, candidate pruning, tie order) change nothing."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import torchcam3d.render.mesh as mesh_mod
+from torchcam3d.render import rasterize_mesh, rasterize_mesh_screen, sigma_from_ndc
+from torchcam3d.render._reference import rasterize_reference
+
+from ._scenes import bunny, bunny_camera
+
+H, W = 7, 8
+
+
+def _layers(dtype, f=24, seed=0):
+    """Random triangles of both orientations, many overlapping per pixel, at random depths."""
+    g = torch.Generator().manual_seed(seed)
+    centre = torch.rand(f, 1, 2, generator=g, dtype=dtype) * torch.tensor([W, H], dtype=dtype)
+    pix = (centre + 2.5 * torch.randn(f, 3, 2, generator=g, dtype=dtype)).reshape(1, 3 * f, 2)
+    z = (torch.rand(f, 1, generator=g, dtype=dtype) * 3 + 1 + 0.2 * torch.rand(f, 3, generator=g,
+                                                                               dtype=dtype))
+    return pix, z.reshape(1, 3 * f), torch.arange(3 * f).reshape(f, 3)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("k", [1, 4])
+def test_hidden_face_culling_matches_reference(monkeypatch, dtype, k):
+    pix, z, faces = _layers(dtype)
+    kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=0.8)
+    ref = rasterize_reference(pix, z, faces, **kw)
+    one_pass = rasterize_mesh_screen(pix, z, faces, **kw)
+    monkeypatch.setattr(mesh_mod, "_TWO_PASS_MIN_FACES", 1)
+    two_pass = rasterize_mesh_screen(pix, z, faces, **kw)
+    small = rasterize_mesh_screen(pix, z, faces, chunk_size=5, **kw)
+    assert int((ref.face_index >= 0).sum()) > H * W * k // 2
+    for fr in (one_pass, two_pass, small):
+        assert torch.equal(fr.face_index, ref.face_index)
+        assert torch.allclose(fr.depth, ref.depth, atol=1e-5, rtol=1e-5)
+
+
+def test_equal_depths_are_ordered_by_face_id():
+    # a fan around one vertex, all at the same depth: outside the fan the clamped barycentrics
+    # of every face give exactly that vertex's depth, so the keys tie exactly
+    ang = torch.linspace(0, 2 * torch.pi, 9, dtype=torch.float64)[:-1]
+    ring = torch.stack((5 + 2 * ang.cos(), 4.5 + 2 * ang.sin()), -1)
+    pix = torch.cat((torch.tensor([[5.0, 4.5]], dtype=torch.float64), ring))[None]
+    faces = torch.tensor([[0, 1 + i, 1 + (i + 1) % 8] for i in range(8)])
+    z = torch.full((1, 9), 2.0, dtype=torch.float64)
+    for chunk in (1 << 22, 3):
+        fr = rasterize_mesh_screen(pix, z, faces, height=H, width=W, faces_per_pixel=3,
+                                   blur_sigma=2.0, chunk_size=chunk)
+        fi = fr.face_index
+        tie = (fr.depth[..., 1:] == fr.depth[..., :-1]) & (fi[..., 1:] >= 0)
+        assert int(tie.sum()) > 10
+        assert bool((fi[..., 1:][tie] > fi[..., :-1][tie]).all())
+        k1 = rasterize_mesh_screen(pix, z, faces, height=H, width=W, blur_sigma=2.0,
+                                   chunk_size=chunk)
+        assert torch.equal(k1.face_index[..., 0], fi[..., 0])
+
+
+def test_bunny_two_pass_equals_one_pass(monkeypatch):
+    verts, faces = bunny(torch.float32)
+    cam = bunny_camera(32, dtype=torch.float32)
+    kw = dict(faces_per_pixel=4, blur_sigma=sigma_from_ndc(1e-4, 32, 32))
+    two = rasterize_mesh(cam, verts, faces, **kw)
+    monkeypatch.setattr(mesh_mod, "_TWO_PASS_MIN_FACES", 1 << 62)
+    one = rasterize_mesh(cam, verts, faces, **kw)
+    assert torch.equal(two.face_index, one.face_index)
+    assert torch.equal(two.depth, one.depth)
