@@ -296,12 +296,11 @@ def _evaluate_faces(live, tri, key_z, area2, j0, nb, best, dims, radius, soft, c
             sel = faces_g[a:a + step]
             idx, key, (ny, nx) = _grid_candidates(tri, key_z, area2, sel, j0, nb, radius,
                                                   soft, by_distance)
-            g = torch.div(idx, ny * nx, rounding_mode="floor")
-            r = idx - g * (ny * nx)
-            jy = torch.div(r, nx, rounding_mode="floor")
-            face = sel.index_select(0, g)
-            o = j0.index_select(0, face)
-            pid = ((face // F) * height + o[:, 1] + jy) * width + o[:, 0] + (r - jy * nx)
+            o = j0.index_select(0, sel)
+            base = ((sel // F) * height + o[:, 1]) * width + o[:, 0]
+            grid = base[:, None, None] + (torch.arange(ny) * width)[:, None] + torch.arange(nx)
+            pid = grid.reshape(-1).index_select(0, idx)
+            face = sel.index_select(0, torch.div(idx, ny * nx, rounding_mode="floor"))
             parts.append((pid, key, face))
             pending += idx.numel()
             if pending >= chunk:
