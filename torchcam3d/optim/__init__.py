@@ -1,5 +1,8 @@
-"""torchcam3d.optim: robust losses and a batched Levenberg-Marquardt / Gauss-Newton solver."""
+"""torchcam3d.optim: robust losses, a batched Levenberg-Marquardt / Gauss-Newton solver and
+sparse bundle adjustment (Schur complement on the point blocks)."""
 
+from .ba_problems import BAProblem, BAProblemConfig, ladybug_like_config, make_ba_problem
+from .bundle import BundleAdjustOptions, BundleAdjustReport, BundleAdjustResult, bundle_adjust
 from .lm import LMConfig, LMReport, LMResult, levenberg_marquardt, retract, tangent_dim
 from .robust import (
     ROBUST_KINDS,
@@ -14,6 +17,14 @@ from .robust import (
 )
 
 __all__ = [
+    "bundle_adjust",
+    "BundleAdjustOptions",
+    "BundleAdjustReport",
+    "BundleAdjustResult",
+    "make_ba_problem",
+    "BAProblem",
+    "BAProblemConfig",
+    "ladybug_like_config",
     "LMConfig",
     "LMReport",
     "LMResult",
