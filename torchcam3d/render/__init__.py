@@ -1,6 +1,5 @@
-"""Differentiable renderers: mesh rasterisation (hard and soft), shading, point splatting.
-
-Volume rendering along rays lives in :mod:`torchcam3d.render.volume`.
+"""Differentiable renderers: mesh rasterisation (hard and soft), shading, point splatting and
+volume rendering along rays (:mod:`torchcam3d.render.volume`, NeRF's quadrature).
 """
 
 from .mesh import Fragments, rasterize_mesh, rasterize_mesh_screen, sigma_from_ndc
@@ -19,6 +18,7 @@ from .shading import (
     softmax_blend,
     vertex_normals,
 )
+from .volume import VolumeRender, composite, render_rays, sample_along_rays
 
 __all__ = [
     "Fragments",
@@ -41,4 +41,8 @@ __all__ = [
     "soft_silhouette",
     "softmax_blend",
     "vertex_normals",
+    "VolumeRender",
+    "render_rays",
+    "sample_along_rays",
+    "composite",
 ]
