@@ -1,1 +1,38 @@
-"""torchcam3d.refine (under construction)."""
+"""Joint pose + scene refinement (BARF): perturbations, optimiser, alignment, metrics, experiments.
+
+The experiment modules (``multiview``, ``planar``, ``cli``) are imported on demand.
+"""
+
+from .config import ConfigError, load_config
+from .joint import JointOptimizer, NonFiniteLossError, PoseCorrection
+from .metrics import (
+    Sim3,
+    align_cameras,
+    apply_sim3_to_cameras,
+    pose_errors,
+    psnr,
+    rotation_error_deg,
+    ssim,
+    translation_error,
+    umeyama_sim3,
+)
+from .perturb import perturb_rotation_translation, perturb_se3
+
+__all__ = [
+    "ConfigError",
+    "load_config",
+    "JointOptimizer",
+    "NonFiniteLossError",
+    "PoseCorrection",
+    "Sim3",
+    "umeyama_sim3",
+    "align_cameras",
+    "apply_sim3_to_cameras",
+    "pose_errors",
+    "rotation_error_deg",
+    "translation_error",
+    "psnr",
+    "ssim",
+    "perturb_se3",
+    "perturb_rotation_translation",
+]
