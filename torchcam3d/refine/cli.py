@@ -82,20 +82,33 @@ def _planar_one(cfg, out: Path, progress: bool) -> dict:
     return m
 
 
-def run_planar(args: argparse.Namespace) -> int:
-    """Run ``torchcam3d planar``; returns the exit status."""
+def _prepare(config_class, args: argparse.Namespace):
+    """Load the config (YAML + ``--set``), create the output folder and write ``config.json``.
+
+    Returns ``(config, out)``, or ``None`` after printing the error for a bad config.
+    """
     from .config import ConfigError, config_to_dict, load_config
-    from .joint import NonFiniteLossError
-    from .planar import PlanarConfig
 
     try:
-        cfg = load_config(PlanarConfig, args.config, args.overrides)
+        cfg = load_config(config_class, args.config, args.overrides)
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+    return cfg, out
+
+
+def run_planar(args: argparse.Namespace) -> int:
+    """Run ``torchcam3d planar``; returns the exit status."""
+    from .joint import NonFiniteLossError
+    from .planar import PlanarConfig
+
+    prepared = _prepare(PlanarConfig, args)
+    if prepared is None:
+        return 2
+    cfg, out = prepared
     rows = []
     try:
         main = _planar_one(cfg, out, not args.no_progress)
@@ -161,18 +174,13 @@ def run_refine(args: argparse.Namespace) -> int:
     """Run ``torchcam3d refine``; returns the exit status."""
     import dataclasses
 
-    from .config import ConfigError, config_to_dict, load_config
     from .joint import NonFiniteLossError
     from .multiview import BASELINES, RefineConfig
 
-    try:
-        cfg = load_config(RefineConfig, args.config, args.overrides)
-    except (ConfigError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
+    prepared = _prepare(RefineConfig, args)
+    if prepared is None:
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
+    cfg, out = prepared
     rows = []
     try:
         main = _refine_one(cfg, out, args.resume, not args.no_progress)
