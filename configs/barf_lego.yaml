@@ -1,4 +1,5 @@
-# Fast default 3D refinement (the README demo): lego at 100x100, 90 training views,
+# Default 3D refinement (the README demo; 8000 iterations, about 3.5 minutes of training on an
+# idle 2-core machine): lego at 100x100, 90 training views,
 # BARF's se(3) perturbation (std 0.15), multi-resolution feature grids with coarse-to-fine
 # over levels [0.1, 0.5], empty-space skipping, white background.
 data: lego_100
@@ -10,7 +11,7 @@ grid_resolutions: [16, 32, 64]
 grid_features: 4
 grid_bounds: [-1.3, 1.3]
 threads: 1
-iterations: 2000
+iterations: 8000
 rays_per_batch: 512
 num_samples: 48
 near: 2.5

@@ -56,7 +56,7 @@ def test_shipped_configs_load():
     root = Path(__file__).resolve().parents[2] / "configs"
     for name, cls in [("barf_planar", PlanarConfig), ("barf_planar_paper", PlanarConfig),
                       ("barf_lego", RefineConfig), ("barf_lego_full", RefineConfig),
-                      ("barf_lego_long", RefineConfig),
+                      ("barf_lego_short", RefineConfig),
                       ("barf_lego_paper", RefineConfig)]:
         load_config(cls, root / f"{name}.yaml")
 

@@ -78,7 +78,7 @@ class RefineConfig:
     """Number of point layers of BARF's MLP."""
     xyz_freqs: int = 10
     """Positional-encoding bands of points (BARF: 10)."""
-    iterations: int = 2000
+    iterations: int = 8000
     """Number of joint iterations."""
     rays_per_batch: int = 512
     """Rays per iteration, drawn across all training views (BARF: 1024)."""

@@ -1,5 +1,6 @@
-# The fast lego config with a 4x longer schedule (8000 iterations; the learning-rate decays
-# and the coarse-to-fine range stretch with it). Several minutes on an idle 2-core machine.
+# The default lego config with a 4x shorter schedule (2000 iterations; the learning-rate
+# decays and the coarse-to-fine range shrink with it): about one minute of training on an idle
+# 2-core machine, for quick checks. The results in docs/barf.md ("2000 iterations") used it.
 data: lego_100
 noise: se3
 noise_std: 0.15
@@ -9,7 +10,7 @@ grid_resolutions: [16, 32, 64]
 grid_features: 4
 grid_bounds: [-1.3, 1.3]
 threads: 1
-iterations: 8000
+iterations: 2000
 rays_per_batch: 512
 num_samples: 48
 near: 2.5
