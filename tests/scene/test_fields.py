@@ -2,13 +2,8 @@ import pytest
 import torch
 
 from torchcam3d import ShapeError
-from torchcam3d.scene.fields import (
-    FeatureGrid,
-    GridField,
-    ImageGridField,
-    ImageMLP,
-    NeuralField,
-)
+from torchcam3d.scene.fields import FeatureGrid, GridField, NeuralField
+from torchcam3d.scene.image_fields import ImageGridField, ImageMLP
 
 
 def test_feature_grid_reproduces_linear_functions(dtype):

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 
 from .._checks import check_shape
-from ..scene.fields import ImageGridField, ImageMLP
+from ..scene.image_fields import ImageGridField, ImageMLP
 from .joint import NonFiniteLossError
 from .metrics import psnr
 

@@ -2,9 +2,9 @@
 
 Every 3D field maps world points ``(..., 3)`` and unit view directions ``(..., 3)`` to
 ``(rgb (..., 3) in [0, 1], density (..., ) >= 0)`` in inverse scene units, the interface that
-:func:`torchcam3d.render.volume.render_rays` expects. Every 2D field (planar image alignment)
-maps normalised image coordinates ``(..., 2)`` to ``rgb (..., 3)``. All fields expose
-``set_progress(p)`` for the coarse-to-fine schedule.
+:func:`torchcam3d.render.volume.render_rays` expects. All fields expose ``set_progress(p)``
+for the coarse-to-fine schedule; the 2D fields of planar alignment are in
+:mod:`torchcam3d.scene.image_fields`.
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ from torch import nn
 from .._checks import ShapeError
 from .encoding import CoarseToFineEncoding, c2f_weights
 
-__all__ = ["NeuralField", "ImageMLP", "FeatureGrid", "GridField", "ImageGridField"]
+__all__ = ["NeuralField", "FeatureGrid", "GridField", "mlp"]
 
 
-def _mlp(sizes: Sequence[int], final: nn.Module | None = None) -> nn.Sequential:
+def mlp(sizes: Sequence[int], final: nn.Module | None = None) -> nn.Sequential:
+    """ReLU MLP with layer widths ``sizes`` and an optional final activation."""
     layers: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         layers.append(nn.Linear(a, b))
@@ -77,7 +78,7 @@ class NeuralField(nn.Module):
             b = width + 1 if i == depth - 1 else width
             self.layers.append(nn.Linear(a, b))
         d_view = 0 if self.view_encoding is None else self.view_encoding.out_dim
-        self.rgb_head = _mlp([width + d_view, width // 2, 3], nn.Sigmoid())
+        self.rgb_head = mlp([width + d_view, width // 2, 3], nn.Sigmoid())
 
     def set_progress(self, progress: float) -> None:
         """Set training progress for the coarse-to-fine schedule."""
@@ -100,37 +101,6 @@ class NeuralField(nn.Module):
         if self.view_encoding is not None:
             feat = torch.cat((feat, self.view_encoding(directions)), dim=-1)
         return self.rgb_head(feat), density
-
-
-class ImageMLP(nn.Module):
-    """BARF's planar image field: encoded 2D point -> ReLU MLP -> sigmoid RGB.
-
-    BARF's planar experiment uses ``L = 8`` (input 34), four hidden layers of 256 and the
-    coarse-to-fine range ``(0, 0.4)``.
-
-    Example:
-        >>> ImageMLP(width=16)(torch.zeros(4, 2)).shape
-        torch.Size([4, 3])
-    """
-
-    def __init__(
-        self,
-        num_freqs: int = 8,
-        width: int = 256,
-        depth: int = 4,
-        coarse_to_fine: tuple[float, float] | None = (0.0, 0.4),
-    ):
-        super().__init__()
-        self.encoding = CoarseToFineEncoding(2, num_freqs, coarse_to_fine)
-        self.mlp = _mlp([self.encoding.out_dim] + [width] * depth + [3], nn.Sigmoid())
-
-    def set_progress(self, progress: float) -> None:
-        """Set training progress for the coarse-to-fine schedule."""
-        self.encoding.set_progress(progress)
-
-    def forward(self, xy: torch.Tensor) -> torch.Tensor:
-        """``xy (..., 2)`` normalised image coordinates -> ``rgb (..., 3)``."""
-        return self.mlp(self.encoding(xy))
 
 
 class FeatureGrid(nn.Module):
@@ -264,7 +234,7 @@ class GridField(nn.Module):
         d_view = 0 if self.view_encoding is None else self.view_encoding.out_dim
         self.density_head = nn.Linear(self.grid.out_dim, 1)
         nn.init.constant_(self.density_head.bias, density_bias)
-        self.rgb_head = _mlp([self.grid.out_dim + d_view, hidden, 3], nn.Sigmoid())
+        self.rgb_head = mlp([self.grid.out_dim + d_view, hidden, 3], nn.Sigmoid())
 
     def set_progress(self, progress: float) -> None:
         """Set training progress for the coarse-to-fine schedule."""
@@ -318,32 +288,3 @@ class GridField(nn.Module):
         rgb = flat.new_zeros(flat.shape[0], 3).index_put((keep,), rgb_k.to(flat.dtype))
         density = flat.new_zeros(flat.shape[0]).index_put((keep,), density_k.to(flat.dtype))
         return rgb.reshape(*batch, 3), density.reshape(batch)
-
-
-class ImageGridField(nn.Module):
-    """Fast planar image field: :class:`FeatureGrid` (2D) followed by a tiny MLP to RGB.
-
-    Example:
-        >>> ImageGridField(resolutions=[4, 8], features=2, hidden=8)(torch.zeros(3, 2)).shape
-        torch.Size([3, 3])
-    """
-
-    def __init__(
-        self,
-        resolutions: Sequence[int] = (8, 16, 32, 64, 128, 256, 512),
-        features: int = 4,
-        bounds: tuple[float, float] = (-1.0, 1.0),
-        coarse_to_fine: tuple[float, float] | None = (0.0, 0.4),
-        hidden: int = 64,
-    ):
-        super().__init__()
-        self.grid = FeatureGrid(2, resolutions, features, bounds, coarse_to_fine)
-        self.mlp = _mlp([self.grid.out_dim, hidden, 3], nn.Sigmoid())
-
-    def set_progress(self, progress: float) -> None:
-        """Set training progress for the coarse-to-fine schedule."""
-        self.grid.set_progress(progress)
-
-    def forward(self, xy: torch.Tensor) -> torch.Tensor:
-        """``xy (..., 2)`` normalised image coordinates -> ``rgb (..., 3)``."""
-        return self.mlp(self.grid(xy))
