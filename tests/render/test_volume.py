@@ -89,3 +89,23 @@ def test_render_rays_rejects_mismatched_rays():
     with pytest.raises(ShapeError, match="same shape"):
         render_rays(_slab_field(0, 1, 1, [1, 1, 1]), torch.zeros(2, 3), torch.ones(1, 3),
                     near=0.0, far=1.0, num_samples=2)
+
+
+def test_given_uniform_numbers_reproduce_the_generator_draws():
+    # Pre-drawn numbers in render_rays' order give the same rendering as drawing inside.
+    field = lambda p, d: (torch.sigmoid(p), 2.0 * torch.exp(-p.square().sum(-1)))  # noqa: E731
+    origins = torch.tensor([[0.0, 0.0, -3.0]]).repeat(5, 1).double()
+    dirs = torch.nn.functional.normalize(torch.randn(5, 3, dtype=torch.float64) * 0.1
+                                         + torch.tensor([0.0, 0.0, 1.0]), dim=-1)
+    kw = dict(near=1.0, far=5.0, num_samples=8, importance_samples=4)
+    a = render_rays(field, origins, dirs, generator=torch.Generator().manual_seed(1), **kw)
+    g = torch.Generator().manual_seed(1)
+    strat = torch.rand(5, 8, dtype=torch.float64, generator=g)
+    imp = torch.rand(5, 4, dtype=torch.float64, generator=g)
+    b = render_rays(field, origins, dirs, stratified_uniform=strat, importance_uniform=imp, **kw)
+    assert torch.equal(a.t, b.t) and torch.equal(a.color, b.color)
+    with pytest.raises(ShapeError, match="uniform has shape"):
+        render_rays(field, origins, dirs, stratified_uniform=strat[:, :3], **kw)
+    with pytest.raises(ShapeError, match="importance_uniform has shape"):
+        render_rays(field, origins, dirs, stratified_uniform=strat, importance_uniform=imp[:2],
+                    **kw)

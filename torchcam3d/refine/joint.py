@@ -9,7 +9,9 @@ iteration, renders them through the scene with :func:`~torchcam3d.render.volume.
 and steps two Adam optimisers (scene and poses) whose learning rates decay exponentially from
 their start to their end value over the run (BARF: scene 5e-4 -> 1e-4, poses 1e-3 -> 1e-5).
 All randomness comes from one ``torch.Generator`` whose state is checkpointed, so a resumed run
-continues bit for bit like an uninterrupted one.
+continues bit for bit like an uninterrupted one. Under an initialised ``torch.distributed``
+process group the optimiser is data-parallel (:mod:`torchcam3d.refine.distributed`): every
+process draws the same full batch, renders its shard and the gradients are averaged.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from torch import nn
 
 from ..lie import se3_exp
 from ..render.volume import render_rays
+from . import distributed
 from .data import intrinsics, pixel_rays
 
 __all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "OptimConfig", "lr_gamma"]
@@ -113,7 +116,8 @@ class JointOptimizer:
         poses: :class:`PoseCorrection` for the training views.
         images: ``(N, 3, H, W)`` training images.
         config: :class:`OptimConfig`.
-        generator: source of every random draw (rays, stratified samples).
+        generator: source of every random draw (rays, stratified samples); under
+            ``torch.distributed`` it must be seeded identically on every process.
     """
 
     def __init__(self, field: nn.Module, poses: PoseCorrection, images: torch.Tensor,
@@ -168,16 +172,35 @@ class JointOptimizer:
         view, row, col = (x.to(self.colors.device) for x in (view, row, col))
         return view, pixels.to(self.colors.device), self.colors[view, row, col]
 
-    def render(self, cam_from_world: torch.Tensor, pixels: torch.Tensor, *, stratified: bool):
-        """Render rays through ``pixels (..., 2)`` of cameras ``(..., 4, 4)``."""
+    def sample_uniform(self, batch: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The batch's stratified ``(B, S)`` and importance ``(B, I)`` uniform numbers.
+
+        Drawn in the order :func:`~torchcam3d.render.volume.render_rays` would draw them, so
+        pre-drawing does not change a single-process run.
+        """
+        c, dtype = self.config, self.colors.dtype
+        strat = torch.rand(batch, c.num_samples, dtype=dtype, generator=self.generator)
+        imp = (torch.rand(batch, c.importance_samples, dtype=dtype, generator=self.generator)
+               if c.importance_samples > 0 else None)
+        return strat, imp
+
+    def render(self, cam_from_world: torch.Tensor, pixels: torch.Tensor, *, stratified: bool,
+               uniform: tuple[torch.Tensor, torch.Tensor | None] | None = None):
+        """Render rays through ``pixels (..., 2)`` of cameras ``(..., 4, 4)``.
+
+        ``uniform`` optionally gives the stratified and importance numbers
+        (:meth:`sample_uniform`) instead of drawing them from the generator.
+        """
         c = self.config
         K = intrinsics(self.poses.focal(), self.colors.shape[1], self.colors.shape[2],
                        cam_from_world)
         origins, directions = pixel_rays(cam_from_world, K, pixels)
+        strat, imp = uniform if uniform is not None else (None, None)
         return render_rays(self.field, origins, directions, near=c.near, far=c.far,
                            num_samples=c.num_samples, stratified=stratified,
                            background=c.background, importance_samples=c.importance_samples,
-                           generator=self.generator)
+                           generator=self.generator, stratified_uniform=strat,
+                           importance_uniform=imp)
 
     def step(self) -> float:
         """One iteration: set progress, render a batch, step both optimisers; returns the MSE."""
@@ -188,16 +211,24 @@ class JointOptimizer:
                 and (self.iteration - c.occupancy_warmup) % c.occupancy_every == 0):
             self.field.update_occupancy()
         view, pixels, target = self.sample_batch()
+        strat, imp = self.sample_uniform(view.shape[0])
+        rows = distributed.shard(view.shape[0])  # all rows with one process
+        view, pixels, target, strat = view[rows], pixels[rows], target[rows], strat[rows]
+        imp = imp[rows] if imp is not None else None
         cam_from_world = self.poses.cam_from_world(view)  # (B, 4, 4)
-        out = self.render(cam_from_world, pixels, stratified=True)
+        out = self.render(cam_from_world, pixels, stratified=True, uniform=(strat, imp))
         loss = (out.color - target).square().mean()
-        if not torch.isfinite(loss):
+        loss_all = distributed.all_reduce_mean(loss.detach())  # every process stops together
+        if not torch.isfinite(loss_all):
             raise NonFiniteLossError(
-                f"loss is {float(loss.detach())} at iteration {self.iteration}: stopping before "
+                f"loss is {float(loss_all)} at iteration {self.iteration}: stopping before "
                 "the scene is corrupted (lower the learning rates or check the data)")
         self.scene_optimizer.zero_grad(set_to_none=True)
         self.pose_optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        distributed.all_reduce_gradients(
+            [p for g in self.scene_optimizer.param_groups + self.pose_optimizer.param_groups
+             for p in g["params"]])
         self.scene_optimizer.step()
         if self.learn_any_pose:
             self.pose_optimizer.step()
@@ -206,7 +237,7 @@ class JointOptimizer:
         for group in self.pose_optimizer.param_groups:
             group["lr"] *= self.pose_gamma
         self.iteration += 1
-        return float(loss.detach())
+        return float(loss_all)
 
     def state_dict(self) -> dict:
         """Everything needed to resume: modules, optimisers, iteration, generator state."""

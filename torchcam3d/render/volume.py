@@ -54,8 +54,12 @@ def sample_along_rays(
     dtype: torch.dtype,
     device: torch.device,
     generator: torch.Generator | None = None,
+    uniform: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """``(*shape, num_samples)`` distances: bin centres, or one uniform draw per bin.
+
+    ``uniform`` ``(*shape, num_samples)`` in ``[0, 1)`` replaces the stratified draw (callers
+    that shard a batch across processes draw the whole batch's numbers once).
 
     Example:
         >>> sample_along_rays((1,), 2.0, 6.0, 4, stratified=False, dtype=torch.float32,
@@ -64,7 +68,12 @@ def sample_along_rays(
     """
     step = (far - near) / num_samples
     idx = torch.arange(num_samples, dtype=dtype, device=device)
-    if stratified:
+    if stratified and uniform is not None:
+        if tuple(uniform.shape) != (*shape, num_samples):
+            raise ShapeError(f"uniform has shape {tuple(uniform.shape)}, expected "
+                             f"{(*shape, num_samples)}")
+        u = uniform.to(device=device, dtype=dtype)
+    elif stratified:
         u = torch.rand(*shape, num_samples, dtype=dtype, generator=generator)
         u = u.to(device)
     else:
@@ -118,7 +127,8 @@ def composite(
 
 
 def _importance(t: torch.Tensor, weights: torch.Tensor, near: float, far: float, n: int,
-                generator: torch.Generator | None) -> torch.Tensor:
+                generator: torch.Generator | None,
+                uniform: torch.Tensor | None = None) -> torch.Tensor:
     """Inverse-CDF samples from the piecewise-constant pdf of ``weights`` over the bins."""
     mid = (t[..., 1:] + t[..., :-1]) / 2
     edges = torch.cat((torch.full_like(t[..., :1], near), mid,
@@ -127,7 +137,13 @@ def _importance(t: torch.Tensor, weights: torch.Tensor, near: float, far: float,
     pdf = weights.detach() + 1e-5 * weights.sum(-1, keepdim=True).detach().clamp_min(1.0)
     cdf = torch.cumsum(pdf, dim=-1)
     cdf = torch.cat((torch.zeros_like(cdf[..., :1]), cdf / cdf[..., -1:]), dim=-1)
-    u = torch.rand(*t.shape[:-1], n, dtype=t.dtype, generator=generator).to(t.device)
+    if uniform is None:
+        u = torch.rand(*t.shape[:-1], n, dtype=t.dtype, generator=generator).to(t.device)
+    elif tuple(uniform.shape) != (*t.shape[:-1], n):
+        raise ShapeError(f"importance_uniform has shape {tuple(uniform.shape)}, expected "
+                         f"{(*t.shape[:-1], n)}")
+    else:
+        u = uniform.to(device=t.device, dtype=t.dtype)
     idx = torch.searchsorted(cdf.contiguous(), u.contiguous(), right=True).clamp(1, t.shape[-1])
     c0, c1 = cdf.gather(-1, idx - 1), cdf.gather(-1, idx)
     e0, e1 = edges.gather(-1, idx - 1), edges.gather(-1, idx)
@@ -147,6 +163,8 @@ def render_rays(
     background: torch.Tensor | float | None = 1.0,
     importance_samples: int = 0,
     generator: torch.Generator | None = None,
+    stratified_uniform: torch.Tensor | None = None,
+    importance_uniform: torch.Tensor | None = None,
 ) -> VolumeRender:
     """Render rays through a radiance field.
 
@@ -162,6 +180,10 @@ def render_rays(
         importance_samples: extra samples per ray drawn from the first pass's weights; the
             first pass then runs without gradients and all samples are rendered together.
         generator: random generator for stratified and importance samples.
+        stratified_uniform: optional ``(..., num_samples)`` numbers in ``[0, 1)`` used for the
+            stratified draw instead of ``generator`` (a data-parallel run draws a whole batch's
+            numbers once and gives each process its rows, so it matches one process exactly).
+        importance_uniform: likewise ``(..., importance_samples)`` for importance sampling.
 
     Returns:
         :class:`VolumeRender` with ``color (..., 3)``, ``depth (...)``, ``opacity (...)``,
@@ -190,7 +212,8 @@ def render_rays(
                          f"{num_samples}, {importance_samples}")
     batch = origins.shape[:-1]
     t = sample_along_rays(batch, near, far, num_samples, stratified=stratified,
-                          dtype=origins.dtype, device=origins.device, generator=generator)
+                          dtype=origins.dtype, device=origins.device, generator=generator,
+                          uniform=stratified_uniform)
 
     def evaluate(t_: torch.Tensor) -> VolumeRender:
         points = origins.unsqueeze(-2) + t_.unsqueeze(-1) * directions.unsqueeze(-2)
@@ -202,6 +225,7 @@ def render_rays(
         return evaluate(t)
     with torch.no_grad():
         first = evaluate(t)
-    t_fine = _importance(t, first.weights, near, far, importance_samples, generator)
+    t_fine = _importance(t, first.weights, near, far, importance_samples, generator,
+                         importance_uniform)
     t_all, _ = torch.sort(torch.cat((t, t_fine), dim=-1), dim=-1)
     return evaluate(t_all.detach())
