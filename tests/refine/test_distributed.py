@@ -2,6 +2,7 @@
 
 import math
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -98,3 +99,26 @@ def test_shard_needs_a_multiple_of_the_world_size(monkeypatch):
     assert distributed.shard(9) == slice(3, 6)
     with pytest.raises(ValueError, match="multiple of the number of processes"):
         distributed.shard(8)
+
+
+@pytest.mark.slow
+def test_torchrun_cli_matches_single_process(tmp_path):
+    # End to end: `torchrun --nproc_per_node=2 -m torchcam3d refine` equals one process.
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
+    common = ["refine", "--no-progress", "--set", "iterations=30", "--set", "rays_per_batch=64",
+              "--set", "test_iterations=0", "--set", "log_every=10"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, "-m", "torchcam3d", *common, "--out", str(tmp_path / "one")],
+                   check=True, env=env, capture_output=True)
+    subprocess.run([torchrun, "--nproc_per_node=2", "-m", "torchcam3d", *common, "--out",
+                    str(tmp_path / "two")], check=True, env=env, capture_output=True)
+    one, two = (json.loads((tmp_path / n / "metrics.json").read_text()) for n in ("one", "two"))
+    assert two["rotation_error_deg"] == pytest.approx(one["rotation_error_deg"], rel=1e-4)
+    assert [h["loss"] for h in two["history"]] == pytest.approx(
+        [h["loss"] for h in one["history"]], rel=1e-4)
+    assert not list(tmp_path.glob("two/**/torchcam3d-rank*"))

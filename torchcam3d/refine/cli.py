@@ -5,13 +5,19 @@
 ``torchcam3d refine --config configs/barf_lego.yaml --out DIR [--baselines] [--set ...]``
 (:func:`add_refine_arguments` / :func:`run_refine`). Each run shows tqdm progress, writes
 ``DIR/metrics.json`` and PNG figures, and ends with a table of results.
+
+Launched by ``torchrun`` (``torchrun --nproc_per_node=2 -m torchcam3d refine ...``), the 3D
+refinement is data-parallel (:mod:`torchcam3d.refine.distributed`): rank 0 writes the outputs
+and shows the progress; the other ranks compute the same run in a scratch folder.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 __all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
@@ -145,13 +151,14 @@ _KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_h
 
 
 def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
+    from .distributed import is_main_process
     from .metrics import pose_errors
     from .plots import plot_cameras, plot_history, plot_views
 
     m = run_refinement_cached(cfg, out, resume, progress)
     renders = m.pop("_renders", None)
     data, opt, true_train, true_test, test_images = m.pop("_context")
-    if not _have_matplotlib():
+    if not is_main_process() or not _have_matplotlib():
         return m
     if m["history"]:
         plot_history(m["history"], ["rotation_error_deg", "translation_error_x100"],
@@ -170,8 +177,30 @@ def run_refinement_cached(cfg, out, resume, progress):
     return run_refinement(cfg, out, resume=resume, progress=progress)
 
 
+def _scratch_output(args: argparse.Namespace) -> tempfile.TemporaryDirectory:
+    """Point a non-zero rank's outputs at a scratch folder (with the checkpoint to resume)."""
+    scratch = tempfile.TemporaryDirectory(prefix="torchcam3d-rank")
+    real = Path(args.out)
+    for ckpt in real.glob("**/checkpoint.pt") if args.resume and real.is_dir() else []:
+        target = Path(scratch.name) / ckpt.relative_to(real)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ckpt, target)
+    args.out, args.no_progress = Path(scratch.name), True
+    return scratch
+
+
 def run_refine(args: argparse.Namespace) -> int:
     """Run ``torchcam3d refine``; returns the exit status."""
+    from . import distributed
+
+    distributed.init_from_env()
+    if distributed.is_main_process():
+        return _run_refine(args, main_process=True)
+    with _scratch_output(args):
+        return _run_refine(args, main_process=False)
+
+
+def _run_refine(args: argparse.Namespace, *, main_process: bool) -> int:
     import dataclasses
 
     from .joint import NonFiniteLossError
@@ -196,6 +225,8 @@ def run_refine(args: argparse.Namespace) -> int:
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    if not main_process:
+        return 0
     print(format_table(rows, _KEYS + ["initial_rotation_error_deg"]))
     if main["interrupted"]:
         print(f"interrupted: checkpoint and metrics so far in {out} (rerun with --resume)")
