@@ -152,6 +152,38 @@ def retract(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Te
     return block + delta.reshape(block.shape)
 
 
+_GENERATORS: dict = {}
+
+
+def _hat_basis(n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``(n, n*n)`` matrix mapping tangent coordinates to flattened hat matrices
+    (``n = 3``: so(3) with ``omega``; ``n = 6``: se(3) with ``(rho, omega)``, 4x4)."""
+    key = (n, dtype, device)
+    G = _GENERATORS.get(key)
+    if G is None:
+        m = 3 if n == 3 else 4
+        G = torch.zeros(n, m, m, dtype=dtype, device=device)
+        w0 = 0 if n == 3 else 3
+        for k, (i, j) in enumerate(((2, 1), (0, 2), (1, 0))):  # [w]_x entries (+) and (-)
+            G[w0 + k, i, j], G[w0 + k, j, i] = 1.0, -1.0
+        if n == 6:
+            G[0, 0, 3] = G[1, 1, 3] = G[2, 2, 3] = 1.0
+        G = G.reshape(n, m * m)
+        _GENERATORS[key] = G
+    return G
+
+
+def _retract_values(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Tensor:
+    """:func:`retract` for values only (no autograd): one batched ``matrix_exp`` of the hat
+    matrices instead of the per-entry closed form, whose dozens of tiny kernels dominate the
+    iteration time of small problems.  Equal to :func:`retract` to rounding."""
+    if manifold == "euclidean":
+        return block + delta.reshape(block.shape)
+    n, m = (3, 3) if manifold == "so3" else (6, 4)
+    hat = (delta.reshape(-1, n) @ _hat_basis(n, delta.dtype, delta.device)).reshape(-1, m, m)
+    return (torch.linalg.matrix_exp(hat).reshape(block.shape)) @ block
+
+
 def _check_inputs(params, manifolds, fixed):
     if isinstance(params, torch.Tensor):
         raise TypeError("params must be a sequence of tensors (parameter blocks), e.g. [x]")
@@ -206,11 +238,12 @@ class _Problem:
         self.dims = [tangent_dim(params[i], manifolds[i]) for i in self.free]
         self.D = sum(self.dims)
 
-    def apply(self, params, delta):
+    def apply(self, params, delta, values_only=False):
         out = list(params)
         off = 0
+        fn = _retract_values if values_only else retract
         for i, d in zip(self.free, self.dims, strict=True):
-            out[i] = retract(params[i], delta[:, off : off + d], self.manifolds[i])
+            out[i] = fn(params[i], delta[:, off : off + d], self.manifolds[i])
             off += d
         return out
 
@@ -263,17 +296,21 @@ def _normal_equations(J, r, w):
     return A, g
 
 
-def _solve_damped(A, g, mu):
+def _damping_scale(A):
+    """Marquardt's ``diag(A)``, floored for parameters the data do not constrain."""
     diag = torch.diagonal(A, dim1=-2, dim2=-1)
     floor = diag.amax(-1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny) * 1e-9
-    scale = torch.maximum(diag, floor)
-    Ad = A + torch.diag_embed(mu.unsqueeze(-1) * scale)
+    return torch.maximum(diag, floor)
+
+
+def _solve_damped(A, g, mu, scale):
+    Ad = A.clone()
+    Ad.diagonal(dim1=-2, dim2=-1).add_(mu.unsqueeze(-1) * scale)
     L, info = torch.linalg.cholesky_ex(Ad)
-    ok = info == 0
     step = torch.cholesky_solve(-g.unsqueeze(-1), L).squeeze(-1)
-    if not bool(ok.all()):
+    if bool(info.any()):
         alt = torch.linalg.lstsq(Ad, -g.unsqueeze(-1)).solution.squeeze(-1)
-        step = torch.where(ok.unsqueeze(-1), step, alt)
+        step = torch.where((info == 0).unsqueeze(-1), step, alt)
     return step
 
 
@@ -344,10 +381,12 @@ def levenberg_marquardt(
         )
         report.reasons, report.final_cost = ["no_parameters"] * B, cost
         return LMResult(params, report)
-    active = torch.ones(B, dtype=torch.bool, device=dev)
-    reasons = ["max_iterations"] * B
+    # per-problem stop codes (index into _REASONS; 0 = still running), kept on the device so
+    # that an iteration synchronises with the host once
+    code = torch.zeros(B, dtype=torch.int8, device=dev)
     nu = torch.full((B,), 2.0, dtype=dt, device=dev)
-    mu = None
+    mu = torch.full((B,), cfg.tau, dtype=dt, device=dev)  # Marquardt scaling: mu_0 = tau
+    tiny = torch.finfo(dt).tiny
     need_jac = True
     it = 0
     for it in range(1, cfg.max_iterations + 1):  # noqa: B007 - ``it`` is reported
@@ -355,31 +394,28 @@ def levenberg_marquardt(
             if need_jac:
                 J = prob.jacobian(params, r).detach()
                 A, g = _normal_equations(J, r, w)
-                if mu is None:  # Marquardt scaling makes mu dimensionless: mu_0 = tau
-                    mu = torch.full((B,), cfg.tau, dtype=dt, device=dev)
-                gmax = g.abs().amax(-1)
-                done = active & (gmax <= cfg.gtol)
-                _mark(done, "gradient", active, reasons)
-                if not bool(active.any()):
+                scale = _damping_scale(A)
+                code = _stop(code, g.abs().amax(-1) <= cfg.gtol, 1)
+                if not bool((code == 0).any()):
                     it -= 1
                     break
+            active = code == 0
             lam = mu if cfg.method == "lm" else torch.zeros_like(mu)
-            step = _solve_damped(A, g, lam)
+            step = _solve_damped(A, g, lam, scale)
             step = torch.where(active.unsqueeze(-1), step, torch.zeros_like(step))
-            new_params = prob.apply(params, step)
+            new_params = prob.apply(params, step, values_only=True)
             r_new = prob.residuals(new_params)
             finite = torch.isfinite(r_new).all(-1)
             r_new = torch.where(finite.unsqueeze(-1), r_new, r)
             cost_new, w_new = _robust_cost_weights(r_new, loss, cfg.block)
-            predicted = -(step * g).sum(-1) - 0.5 * (
-                step * (A @ step.unsqueeze(-1)).squeeze(-1)
-            ).sum(-1)
-            gain = (cost - cost_new) / torch.where(
-                predicted > 0, predicted, torch.ones_like(predicted)
-            )
-            accept = active & finite & (cost_new <= cost) & ((predicted > 0) | (cost_new < cost))
+            # predicted decrease of the quadratic model: -g.s - s.A.s / 2
+            predicted = -(step * (g + 0.5 * (A @ step.unsqueeze(-1)).squeeze(-1))).sum(-1)
+            decrease = cost - cost_new
+            gain = decrease / torch.where(predicted > 0, predicted, torch.ones_like(predicted))
             if cfg.method == "gn":
                 accept = active & finite
+            else:
+                accept = active & finite & (decrease >= 0) & ((predicted > 0) | (decrease > 0))
             # Nielsen damping update
             factor = torch.clamp(1.0 - (2.0 * gain - 1.0) ** 3, min=1.0 / 3.0)
             mu = torch.where(accept, mu * factor, torch.where(active, mu * nu, mu))
@@ -388,23 +424,21 @@ def levenberg_marquardt(
                 torch.where(_bmask(accept, p), np_, p)
                 for p, np_ in zip(params, new_params, strict=True)
             ]
-            rel_dec = (cost - cost_new) / cost.clamp_min(torch.finfo(dt).tiny)
-            r = torch.where(accept.unsqueeze(-1), r_new, r)
-            w = torch.where(accept.unsqueeze(-1), w_new, w)
+            rel_dec = decrease / cost.clamp_min(tiny)
+            acc = accept.unsqueeze(-1)
+            r = torch.where(acc, r_new, r)
+            w = w_new if w_new.shape[-1] == 1 else torch.where(acc, w_new, w)
             cost = torch.where(accept, cost_new, cost)
-            report.cost_history.append(cost.clone())
+            report.cost_history.append(cost)
             xnorm = _tangent_norm(params, prob)
-            small_step = active & (step.norm(dim=-1) <= cfg.xtol * (xnorm + cfg.xtol))
-            _mark(small_step, "step", active, reasons)
-            small_cost = active & accept & (rel_dec.abs() <= cfg.ftol)
-            _mark(small_cost, "cost", active, reasons)
-            zero_cost = active & (cost <= torch.finfo(dt).tiny)
-            _mark(zero_cost, "cost", active, reasons)
-            need_jac = bool(accept.any())
-            if not bool(active.any()):
+            code = _stop(code, step.norm(dim=-1) <= cfg.xtol * (xnorm + cfg.xtol), 2)
+            code = _stop(code, accept & (rel_dec.abs() <= cfg.ftol) | (cost <= tiny), 3)
+            running, need_jac = torch.stack([(code == 0).any(), accept.any()]).tolist()
+            if not running:
                 break
+    reasons = [_REASONS[c] for c in code.tolist()]
     report.iterations = it
-    report.converged = torch.tensor([x != "max_iterations" for x in reasons], device=dev)
+    report.converged = code != 0
     report.reasons = reasons
     report.reason = _summary(reasons)
     if cfg.implicit_grad:
@@ -413,15 +447,16 @@ def levenberg_marquardt(
     return LMResult(params, report)
 
 
+_REASONS = ("max_iterations", "gradient", "step", "cost")
+
+
+def _stop(code, mask, value):
+    """Set stop code ``value`` where ``mask`` holds for a problem that is still running."""
+    return torch.where((code == 0) & mask, torch.full_like(code, value), code)
+
+
 def _bmask(mask, p):
     return mask.reshape((-1,) + (1,) * (p.dim() - 1))
-
-
-def _mark(mask, why, active, reasons):
-    if bool(mask.any()):
-        for b in torch.nonzero(mask).flatten().tolist():
-            reasons[b] = why
-        active &= ~mask
 
 
 def _summary(reasons):
