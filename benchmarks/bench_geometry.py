@@ -158,17 +158,21 @@ def bench_calibration(repeats):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument(
+        "--only", default="HFPC", help="cases to run: H(omography) F(undamental) P(nP) C(alib.)"
+    )
     args = ap.parse_args()
     print(
         f"torch {torch.__version__}, OpenCV {cv2.__version__}, torch threads {torch.get_num_threads()}, "
         f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, cv2 threads {cv2.getNumThreads()}"
     )
-    rows = [
-        bench_homography(args.repeats),
-        bench_fundamental(args.repeats),
-        bench_pnp(args.repeats),
-        bench_calibration(max(1, args.repeats // 2)),
-    ]
+    cases = {
+        "H": lambda: bench_homography(args.repeats),
+        "F": lambda: bench_fundamental(args.repeats),
+        "P": lambda: bench_pnp(args.repeats),
+        "C": lambda: bench_calibration(max(1, args.repeats // 2)),
+    }
+    rows = [cases[c]() for c in args.only.upper() if c in cases]
     print(
         f"\n{'case':<36}{'ours ms':>10}{'cv2 ms':>10}{'ratio':>8}   {'accuracy (ours / cv2)':<34}"
     )

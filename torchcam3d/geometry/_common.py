@@ -152,6 +152,39 @@ def _score(err: torch.Tensor, method: str, thr2: float, n: int) -> float:
     return -float(err.median())
 
 
+def _finite_errors(err: torch.Tensor) -> torch.Tensor:
+    return torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
+
+
+def _score_all(models, error_fn, method, thr2, n, budget=1 << 16):
+    """Scores ``(K,)`` (higher is better) of all models on all points, in groups of models
+    whose ``(k, N)`` error matrices stay cache-sized (the large temporaries of one
+    ``(K, N)`` evaluation cost more in memory traffic than in arithmetic)."""
+    step = max(1, budget // max(n, 1))
+    keys = []
+    for i in range(0, models.shape[0], step):
+        err = error_fn(models[i : i + step], None)
+        if method == "ransac":  # lexicographic: inlier count, then the inliers' total error
+            inl = err <= thr2  # NaN and inf are never inliers
+            tie = torch.where(inl, err, torch.zeros_like(err)).sum(-1)
+            keys.append(inl.sum(-1).to(err.dtype) * (1 + thr2 * n) - tie)
+        else:
+            keys.append(-_finite_errors(err).median(-1).values)
+    return torch.cat(keys)
+
+
+def _pretest(models, error_fn, n, thr2, ratio, generator):
+    """Bail-out pre-test (Capel, BMVC 2005): score the models on a random subset of the
+    points and keep those whose subset inlier count is within 3 sigma of the expected count of
+    the best model so far (inlier ratio ``ratio``), or, before any best model exists, of the
+    best subset count among these models."""
+    sub = torch.randint(0, n, (_PRE,), generator=generator).to(models.device)
+    cnt = (error_fn(models, sub) <= thr2).sum(-1).to(torch.float64)
+    w = float(cnt.max()) / _PRE if ratio is None else ratio
+    keep = cnt >= w * _PRE - 3.0 * math.sqrt(_PRE * w * (1 - w)) - 1
+    return models[keep]
+
+
 def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers):
     score, model, err = best
     for _ in range(4):
@@ -225,7 +258,7 @@ def ransac(
     required = max_iterations
     if method == "lmeds":  # OpenCV assumes at most 50 % outliers for LMedS
         required = _required_iterations(0.5, sample_size, confidence, max_iterations)
-    best = None  # (score tuple, model, errors)
+    best = None  # (score, model, errors)
     best_ratio = 0.0
     done = 0
     while done < required:
@@ -238,31 +271,16 @@ def ransac(
         if not bool(valid.any()):
             continue
         models = models[valid]
-        if method == "ransac" and best is not None and n >= 4 * _PRE:
-            # bail-out pre-test (Capel, BMVC 2005): score on a random subset first and fully
-            # evaluate only hypotheses whose subset inlier count is within 3 sigma of the best
-            sub = torch.randint(0, n, (_PRE,), generator=generator).to(models.device)
-            cnt = (error_fn(models, sub) <= thr2).sum(-1).to(torch.float64)
-            w = best_ratio
-            keep = cnt >= w * _PRE - 3.0 * math.sqrt(_PRE * w * (1 - w)) - 1
-            if not bool(keep.any()):
+        if method == "ransac" and n >= 4 * _PRE and models.shape[0] > 1:
+            models = _pretest(models, error_fn, n, thr2, best_ratio if best else None, generator)
+            if models.shape[0] == 0:
                 continue
-            models = models[keep]
-        err = error_fn(models, None)
-        err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
-        if method == "ransac":
-            inl = err <= thr2
-            count = inl.sum(-1)
-            tie = torch.where(inl, err, torch.zeros_like(err)).sum(-1)
-            key = count.to(err.dtype) * (1 + thr2 * n) - tie  # lexicographic: count, then error
-            j = int(key.argmax())
-            score = float(key[j])
-        else:
-            med = err.median(-1).values
-            j = int(med.argmin())
-            score = -float(med[j])
+        key = _score_all(models, error_fn, method, thr2, n)
+        j = int(key.argmax())
+        score = float(key[j])
         if best is None or score > best[0]:
-            best = (score, models[j], err[j])
+            err = _finite_errors(error_fn(models[j : j + 1], None))[0]
+            best = (score, models[j], err)
             if local_fit is not None:
                 best = _local_optimisation(
                     best, local_fit, error_fn, method, thr2, n, min_inliers or sample_size + 1

@@ -117,6 +117,24 @@ def _cubic_real_roots(c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return roots.real, real & ok_lead
 
 
+def _null_space_7x9(A: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two vectors spanning the null space of each ``(K, 7, 9)`` system, as ``(K, 3, 3)`` each.
+
+    Solves ``A[:, :7] X = -A[:, 7:]`` by batched LU (``f = [X; I]``), much cheaper than
+    batched SVDs; samples whose leading 7x7 block is singular (rare on Hartley-normalised
+    points) fall back to the SVD.
+    """
+    X, info = torch.linalg.solve_ex(A[..., :7], -A[..., 7:])  # (K, 7, 2)
+    eye = torch.eye(2, dtype=A.dtype, device=A.device).expand(A.shape[:-2] + (2, 2))
+    N = torch.cat([X, eye], -2)  # (K, 9, 2)
+    bad = (info != 0) | ~torch.isfinite(N).flatten(-2).all(-1)
+    if bool(bad.any()):
+        Vh = torch.linalg.svd(torch.cat([A[bad], torch.zeros_like(A[bad][:, :2])], -2)).Vh
+        N = N.clone()
+        N[bad] = Vh[:, -2:].transpose(-1, -2)
+    return N[..., 0].unflatten(-1, (3, 3)), N[..., 1].unflatten(-1, (3, 3))
+
+
 def fundamental_7point(
     points1: torch.Tensor, points2: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -135,8 +153,7 @@ def fundamental_7point(
     check_correspondences(points1, points2, 7, check_collinear=False)
     T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
     A = _design(_apply(T1, points1), _apply(T2, points2))  # (K, 7, 9)
-    Vh = torch.linalg.svd(torch.cat([A, torch.zeros_like(A[:, :2])], -2)).Vh
-    F1, F2 = Vh[:, -1].unflatten(-1, (3, 3)), Vh[:, -2].unflatten(-1, (3, 3))
+    F1, F2 = _null_space_7x9(A)
     # det(l F1 + (1 - l) F2) = c0 l^3 + c1 l^2 + c2 l + c3: fit by four evaluations (exact)
     ls = torch.tensor([0.0, 1.0, -1.0, 2.0], dtype=A.dtype, device=A.device)
     dets = torch.linalg.det(
@@ -195,6 +212,17 @@ def _epipolar_terms(F, points1, points2):
     b1 = f[..., 1] * x2 + f[..., 4] * y2 + f[..., 7]
     num = x2 * a2 + y2 * b2 + c2
     return num, a2 * a2 + b2 * b2, a1 * a1 + b1 * b1
+
+
+def _max_line_distance2_cols(F, hom1, hom2):
+    """:func:`_max_line_distance2` of ``F (K, 3, 3)`` for homogeneous points given as columns
+    ``hom1, hom2 (3, N)`` -> ``(K, N)``: two batched matmuls and a few in-place passes."""
+    Fx1 = F @ hom1  # (K, 3, N): epipolar lines in image 2
+    Ftx2 = F.transpose(-1, -2) @ hom2  # lines in image 1
+    num = (Fx1 * hom2).sum(-2)
+    n2 = Fx1[:, :2].square_().sum(-2)
+    n1 = Ftx2[:, :2].square_().sum(-2)
+    return num.square_().div_(torch.minimum(n1, n2))
 
 
 def _max_line_distance2(F, points1, points2):
@@ -425,10 +453,13 @@ def _robust_fundamental(
         Fs = Fs.flatten(0, 1)
         return Fs, real.flatten() & torch.isfinite(Fs).flatten(1).all(-1)
 
+    hom1 = to_homogeneous(points1).T.contiguous()  # (3, N)
+    hom2 = to_homogeneous(points2).T.contiguous()
+
     def errors(Fs, sel=None):
         if sel is None:
-            return _max_line_distance2(Fs, points1, points2)
-        return _max_line_distance2(Fs, points1[sel], points2[sel])
+            return _max_line_distance2_cols(Fs, hom1, hom2)
+        return _max_line_distance2_cols(Fs, hom1[:, sel], hom2[:, sel])
 
     def local_fit(mask):
         return fundamental_8point(points1[mask], points2[mask])

@@ -83,6 +83,18 @@ def homography_transfer_error(
     return du * du + dv * dv
 
 
+def _transfer_error_batch(H: torch.Tensor, hom1: torch.Tensor, p2t: torch.Tensor) -> torch.Tensor:
+    """Squared transfer errors ``(K, N)`` of ``H (K, 3, 3)`` for points given as columns:
+    ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of image 2.  One
+    batched matmul and a few in-place passes (the hypothesis scoring of RANSAC)."""
+    P = H @ hom1  # (K, 3, N)
+    uv = P[:, :2]
+    uv /= P[:, 2:]
+    uv -= p2t
+    uv.square_()
+    return uv[:, 0] + uv[:, 1]
+
+
 def _scale_h(H: torch.Tensor) -> torch.Tensor:
     """Scale to ``H[2, 2] = 1`` (OpenCV's normalisation); Frobenius norm where ``H[2,2] ~ 0``."""
     h22 = H[..., 2:3, 2:3]
@@ -92,14 +104,20 @@ def _scale_h(H: torch.Tensor) -> torch.Tensor:
     return H / denom
 
 
-def _dlt_normalised(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
-    """DLT on already normalised points ``(..., N, 2)`` -> ``(..., 3, 3)`` (unit Frobenius)."""
+def _dlt_normalised(x1: torch.Tensor, x2: torch.Tensor, fast: bool = False) -> torch.Tensor:
+    """DLT on already normalised points ``(..., N, 2)`` -> ``(..., 3, 3)`` (unit Frobenius).
+
+    ``fast``: null vector from the eigenvectors of the 9x9 normal matrix ``A^T A`` instead of
+    the SVD of ``A`` (squares the condition number; used inside RANSAC's local optimisation,
+    whose result is refined afterwards)."""
     u, v = x1[..., 0], x1[..., 1]
     up, vp = x2[..., 0], x2[..., 1]
     o, z = torch.ones_like(u), torch.zeros_like(u)
     r1 = torch.stack([-u, -v, -o, z, z, z, up * u, up * v, up], dim=-1)
     r2 = torch.stack([z, z, z, -u, -v, -o, vp * u, vp * v, vp], dim=-1)
     A = torch.cat([r1, r2], dim=-2)  # (..., 2N, 9)
+    if fast:
+        return torch.linalg.eigh(A.transpose(-1, -2) @ A).eigenvectors[..., 0].unflatten(-1, (3, 3))
     if A.shape[-2] < 9:  # pad to a square system so the null vector is the last row of V^T
         A = torch.cat(
             [A, torch.zeros(*A.shape[:-2], 9 - A.shape[-2], 9, dtype=A.dtype, device=A.device)], -2
@@ -124,11 +142,52 @@ def homography_dlt(points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor
         [[2.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]]
     """
     check_correspondences(points1, points2, 4)
+    return _dlt(points1, points2)
+
+
+def _dlt(points1: torch.Tensor, points2: torch.Tensor, fast: bool = False) -> torch.Tensor:
+    """:func:`homography_dlt` without the input checks (callers validated the points)."""
     T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
     x1 = apply_homography(T1, points1)
     x2 = apply_homography(T2, points2)
-    Hn = _dlt_normalised(x1, x2)
+    Hn = _dlt_normalised(x1, x2, fast)
     return _scale_h(torch.linalg.solve(T2, Hn @ T1))
+
+
+def _minimal_4point(x1: torch.Tensor, x2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Homographies ``(K, 3, 3)`` of ``K`` 4-point samples ``(K, 4, 2)`` of normalised points.
+
+    With ``h33 = 1`` the 8 DLT equations are a square system, solved by one batched LU
+    (an order of magnitude cheaper than batched SVDs of the 8x9 systems).  ``h33 = 0`` would
+    map the centroid of the normalised points to infinity; such samples come out singular and
+    are flagged invalid, as are samples whose four points are not in the same cyclic order in
+    both images up to a global flip (a homography between views of points in front of both
+    cameras preserves or mirrors the orientation of every triangle: OpenCV's ``checkSubset``).
+    """
+    u, v = x1[..., 0], x1[..., 1]
+    up, vp = x2[..., 0], x2[..., 1]
+    o, z = torch.ones_like(u), torch.zeros_like(u)
+    r1 = torch.stack([u, v, o, z, z, z, -up * u, -up * v], dim=-1)
+    r2 = torch.stack([z, z, z, u, v, o, -vp * u, -vp * v], dim=-1)
+    A = torch.cat([r1, r2], dim=-2)  # (K, 8, 8)
+    b = torch.cat([up, vp], dim=-1).unsqueeze(-1)
+    h, info = torch.linalg.solve_ex(A, b)
+    H = torch.cat([h.squeeze(-1), o[..., :1]], -1).unflatten(-1, (3, 3))
+    return H, (info == 0) & _same_orientation(x1, x2)
+
+
+def _same_orientation(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    """``(K,)``: the signed areas of the four triangles of each sample keep their signs, or all
+    flip (a mirroring homography)."""
+    def areas(x):
+        a = []
+        for i, j, k in ((0, 1, 2), (1, 2, 3), (2, 3, 0), (3, 0, 1)):
+            d1, d2 = x[..., j, :] - x[..., i, :], x[..., k, :] - x[..., i, :]
+            a.append(d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])
+        return torch.stack(a, -1)
+
+    prod = areas(x1) * areas(x2)
+    return (prod > 0).all(-1) | (prod < 0).all(-1)
 
 
 def _refine(
@@ -216,17 +275,19 @@ def find_homography(
     x1n, x2n = apply_homography(T1, points1), apply_homography(T2, points2)
     T2inv = torch.linalg.inv(T2)
 
+    hom1 = to_homogeneous(points1).T.contiguous()  # (3, N)
+    p2t = points2.T.contiguous()  # (2, N)
+
     def solver(idx):
         idx = idx.to(points1.device)
-        Hn = _dlt_normalised(x1n[idx], x2n[idx])  # (K, 3, 3)
+        Hn, ok = _minimal_4point(x1n[idx], x2n[idx])  # (K, 3, 3)
         Hp = T2inv @ Hn @ T1
-        det = torch.linalg.det(Hn)
-        return Hp, torch.isfinite(Hp).flatten(-2).all(-1) & (det.abs() > 1e-10)
+        return Hp, ok & torch.isfinite(Hp).flatten(-2).all(-1)
 
     def errors(Hs, sel=None):
         if sel is None:
-            return homography_transfer_error(Hs, points1, points2)
-        return homography_transfer_error(Hs, points1[sel], points2[sel])
+            return _transfer_error_batch(Hs, hom1, p2t)
+        return _transfer_error_batch(Hs, hom1[:, sel], p2t[:, sel])
 
     with torch.no_grad():
         out = ransac(
@@ -245,14 +306,14 @@ def find_homography(
         for _ in range(3):  # local optimisation: refit on the inliers until the set is stable
             if int(inl.sum()) < 4:
                 break
-            H = homography_dlt(points1[inl], points2[inl])
+            H = _dlt(points1[inl], points2[inl], fast=True)
             new = homography_transfer_error(H, points1, points2) <= thr2
             if torch.equal(new, inl):
                 break
             inl = new
     if int(inl.sum()) < 4:
         raise ValueError("fewer than 4 inliers; no homography is supported by the data")
-    H = homography_dlt(points1[inl], points2[inl])
+    H = _dlt(points1[inl], points2[inl])
     if refine and int(inl.sum()) > 4:
         H = _refine(H, points1[inl], points2[inl], 30)
     err = homography_transfer_error(H, points1, points2)
