@@ -15,40 +15,170 @@ Parameterisation of the Jacobians (the one of the camera modules, DESIGN.md sect
   is one log scale shared by ``fx`` and ``fy``; principal point and distortion coefficients
   additive.
 
-Everything is vectorised over observations ``M``; nothing loops in Python over observations.
+The kernel, :func:`project_observations`, works on *component-major* tensors (``(C, M)``: one
+contiguous row of ``M`` observations per scalar), so that every operation is one vectorised
+pass over ``M`` values; :func:`reprojection_jacobians` is the same kernel on the usual
+observation-major shapes. Nothing loops in Python over observations.
 
 Why not :func:`torchcam3d.cameras.jacobians.pinhole_project_jacobians`: it gives the same
 values (both are tested against autograd) but evaluates the distortion's monotonic range
 (:func:`~torchcam3d.cameras.distortion.brown_conrady_max_radius2`, a 1024-sample search) for
 every point, i.e. per observation here: ``O(1024 M)`` memory and time, gigabytes for BAL-sized
-problems. Bundle adjustment needs that range once per camera (``r2_max`` below).
+problems; it also returns observation-major ``(M, 2, k)`` blocks, which bundle adjustment would
+transpose (see ``docs/bundle_adjustment.md``). Bundle adjustment needs that range once per
+camera (``r2_max`` below).
 """
 
 from __future__ import annotations
 
 import torch
 
-__all__ = ["DISTORTION_NAMES", "intrinsic_columns", "reprojection_jacobians"]
+__all__ = ["DISTORTION_NAMES", "project_observations", "reprojection_jacobians"]
 
 #: OpenCV's order of the Brown-Conrady (rational) coefficients.
 DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 
 
-def _small_matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
-    """``A @ B`` for ``(M, i, 3) @ (M, 3, j)`` as three outer products (faster than CPU bmm)."""
-    out = A[..., :, 0, None] * B[..., None, 0, :]
-    for k in range(1, A.shape[-1]):
-        out = out.addcmul_(A[..., :, k, None], B[..., None, k, :])
+def _poly(r2: torch.Tensor, coefficients) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``1 + c1 r2 + c2 r2^2 + c3 r2^3`` and its derivative in ``r2`` (None: identically 0);
+    ``coefficients`` are rows or None (absent)."""
+    c1, c2, c3 = coefficients
+    if c1 is None and c2 is None and c3 is None:
+        return torch.ones_like(r2), None
+    zero = torch.zeros_like(r2)
+    c1 = zero if c1 is None else c1
+    c2 = zero if c2 is None else c2
+    c3 = zero if c3 is None else c3
+    value = 1 + r2 * (c1 + r2 * (c2 + r2 * c3))
+    slope = c1 + r2 * (2 * c2 + 3 * r2 * c3)
+    return value, slope
+
+
+def project_observations(
+    R: torch.Tensor,
+    t: torch.Tensor,
+    points_world: torch.Tensor,
+    intrinsics: torch.Tensor,
+    distortion: torch.Tensor | None,
+    intrinsic_names: tuple[str, ...] = (),
+    with_jacobians: bool = True,
+) -> dict[str, torch.Tensor]:
+    """Component-major projection of one point per observation, with analytic Jacobians.
+
+    Args:
+        R: ``(9, M)`` rotations ``cam_from_world``, row-major entries ``R00, R01, .., R22``.
+        t: ``(3, M)`` translations (OpenCV camera frame, world units).
+        points_world: ``(3, M)`` world points.
+        intrinsics: ``(4, M)`` rows ``fx, fy, cx, cy`` in pixels.
+        distortion: ``(D, M)`` Brown-Conrady coefficients in OpenCV order, ``D <= 8``, or None.
+        intrinsic_names: intrinsic parameters to differentiate, among ``"focal"``, ``"fx"``,
+            ``"fy"``, ``"cx"``, ``"cy"`` and :data:`DISTORTION_NAMES`.
+        with_jacobians: False returns only ``"pixels"`` and ``"depth"``.
+
+    Returns:
+        ``"pixels"`` ``(2, M)``, ``"depth"`` ``(M,)`` (camera-frame z), ``"r2"`` ``(M,)``
+        (squared normalised radius before distortion) and, with Jacobians,
+        ``"camera"`` ``(2, 6 + q, M)`` (pose tangent ``(rho, omega)`` then the ``q`` intrinsic
+        names, per pixel coordinate) and ``"point"`` ``(2, 3, M)``.
+
+    Example:
+        >>> R = torch.eye(3).reshape(9, 1).expand(9, 2)
+        >>> X = torch.tensor([[0.0, 1.0], [0.0, 1.0], [2.0, 4.0]])
+        >>> K = torch.tensor([[100.0], [100.0], [50.0], [40.0]]).expand(4, 2)
+        >>> out = project_observations(R, torch.zeros(3, 2), X, K, None)
+        >>> out["pixels"]
+        tensor([[50., 75.],
+                [40., 65.]])
+        >>> out["camera"].shape, out["point"].shape
+        (torch.Size([2, 6, 2]), torch.Size([2, 3, 2]))
+    """
+    R00, R01, R02, R10, R11, R12, R20, R21, R22 = R.unbind(0)
+    X, Y, Z = points_world.unbind(0)
+    PX = torch.addcmul(torch.addcmul(torch.addcmul(t[0], R00, X), R01, Y), R02, Z)
+    PY = torch.addcmul(torch.addcmul(torch.addcmul(t[1], R10, X), R11, Y), R12, Z)
+    PZ = torch.addcmul(torch.addcmul(torch.addcmul(t[2], R20, X), R21, Y), R22, Z)
+    iz = 1.0 / PZ
+    x, y = PX * iz, PY * iz
+    fx, fy, cx, cy = intrinsics.unbind(0)
+    D = 0 if distortion is None else distortion.shape[0]
+    k = [distortion[j] if j < D else None for j in range(8)]
+    k1, k2, p1, p2, k3, k4, k5, k6 = k
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
+    num, dnum = _poly(r2, (k1, k2, k3))
+    if D > 5:
+        den, dden = _poly(r2, (k4, k5, k6))
+        radial = num / den
+        dradial = (dnum * den - num * dden) / (den * den)
+    else:
+        den, radial, dradial = None, num, dnum
+    xd, yd = x * radial, y * radial
+    tangential = p1 is not None or p2 is not None
+    if tangential:
+        p1 = torch.zeros_like(x) if p1 is None else p1
+        p2 = torch.zeros_like(x) if p2 is None else p2
+        xd = xd + p1 * (2 * xy) + p2 * (r2 + 2 * xx)
+        yd = yd + p1 * (r2 + 2 * yy) + p2 * (2 * xy)
+    pixels = torch.stack((torch.addcmul(cx, fx, xd), torch.addcmul(cy, fy, yd)))
+    out = {"pixels": pixels, "depth": PZ, "r2": r2}
+    if not with_jacobians:
+        return out
+    # A = d (xd, yd) / d (x, y) (symmetric off-diagonal)
+    if dradial is None:
+        a_xx, a_xy, a_yy = radial, torch.zeros_like(x), radial
+    else:
+        t2 = 2 * dradial
+        a_xx, a_xy, a_yy = radial + t2 * xx, t2 * xy, radial + t2 * yy
+    if tangential:
+        a_xx = a_xx + 2 * p1 * y + 6 * p2 * x
+        a_xy = a_xy + 2 * p1 * x + 2 * p2 * y
+        a_yy = a_yy + 6 * p1 * y + 2 * p2 * x
+    # d (u, v) / d (X, Y, Z) = diag(fx, fy) A [[1/Z, 0, -x/Z], [0, 1/Z, -y/Z]]
+    fxz, fyz = fx * iz, fy * iz
+    u0, u1 = fxz * a_xx, fxz * a_xy
+    v0, v1 = fyz * a_xy, fyz * a_yy
+    u2 = -(u0 * x + u1 * y)
+    v2 = -(v0 * x + v1 * y)
+    rows = []
+    for a0, a1, a2 in ((u0, u1, u2), (v0, v1, v2)):
+        # pose: [a, P x a]  (d P / d omega = -hat(P), and -a hat(P) = P x a)
+        rows += [a0, a1, a2, PY * a2 - PZ * a1, PZ * a0 - PX * a2, PX * a1 - PY * a0]
+        rows += _intrinsic_rows(intrinsic_names, a0 is u0, x, y, r2, xd, yd, fx, fy, num, den)
+    m = 6 + len(intrinsic_names)
+    out["camera"] = torch.stack(rows).reshape(2, m, -1)
+    point = []
+    for a0, a1, a2 in ((u0, u1, u2), (v0, v1, v2)):  # a @ R
+        point += [a0 * R00 + a1 * R10 + a2 * R20, a0 * R01 + a1 * R11 + a2 * R21,
+                  a0 * R02 + a1 * R12 + a2 * R22]
+    out["point"] = torch.stack(point).reshape(2, 3, -1)
     return out
 
 
-def _pad_distortion(distortion: torch.Tensor | None, like: torch.Tensor) -> torch.Tensor:
-    """``(M, D)`` coefficients -> ``(M, 8)`` with zeros for the missing ones."""
-    M = like.shape[0]
-    out = like.new_zeros(M, 8)
-    if distortion is not None and distortion.shape[-1] > 0:
-        out[:, : distortion.shape[-1]] = distortion
-    return out
+def _intrinsic_rows(names, is_u, x, y, r2, xd, yd, fx, fy, num, den) -> list[torch.Tensor]:
+    """Rows ``(M,)`` of ``d u / d theta`` (``is_u``) or ``d v / d theta`` per intrinsic name."""
+    f, c, cd = (fx, x, xd) if is_u else (fy, y, yd)
+    rows = []
+    for name in names:
+        if name == "focal":
+            rows.append(f * cd)
+        elif name in ("fx", "fy"):
+            rows.append(f * cd if (name == "fx") == is_u else torch.zeros_like(x))
+        elif name in ("cx", "cy"):
+            rows.append(torch.full_like(x, 1.0 if (name == "cx") == is_u else 0.0))
+        elif name in ("k1", "k2", "k3", "k4", "k5", "k6"):
+            power = r2 ** {"1": 1, "2": 2, "3": 3, "4": 1, "5": 2, "6": 3}[name[1]]
+            if name in ("k1", "k2", "k3"):  # d radial / d k
+                g = power if den is None else power / den
+            else:
+                g = -num * power / (den * den)
+            rows.append(f * c * g)
+        elif name == "p1":
+            rows.append(f * (2 * x * y if is_u else r2 + 2 * y * y))
+        elif name == "p2":
+            rows.append(f * (r2 + 2 * x * x if is_u else 2 * x * y))
+        else:  # validated by the caller
+            raise ValueError(f"unknown intrinsic parameter {name!r}")
+    return rows
 
 
 def reprojection_jacobians(
@@ -62,6 +192,8 @@ def reprojection_jacobians(
     r2_max: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Projected pixels of one point per observation, and the Jacobians of the pixels.
+
+    :func:`project_observations` on observation-major shapes.
 
     Args:
         R: rotations ``cam_from_world`` ``(M, 3, 3)``.
@@ -93,100 +225,19 @@ def reprojection_jacobians(
         >>> out["pose"].shape, out["point"].shape
         (torch.Size([2, 2, 6]), torch.Size([2, 2, 3]))
     """
-    P = _small_matmul(R, points_world.unsqueeze(-1))[..., 0] + t  # (M, 3) camera frame
-    X, Y, Z = P.unbind(-1)
-    iz = 1.0 / Z
-    x, y = X * iz, Y * iz
-    fx, fy, cx, cy = intrinsics.unbind(-1)
-    rational = distortion is not None and distortion.shape[-1] > 5
-    d = _pad_distortion(distortion, x)
-    k1, k2, p1, p2, k3, k4, k5, k6 = d.unbind(-1)
-    r2 = x * x + y * y
-    r4 = r2 * r2
-    r6 = r4 * r2
-    num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    if rational:
-        den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-        radial = num / den
-    else:
-        den = None
-        radial = num
-    xy2 = 2 * x * y
-    xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + p2 * xy2
-    pixels = torch.stack((fx * xd + cx, fy * yd + cy), dim=-1)
+    M = points_world.shape[0]
+    soa = project_observations(
+        R.reshape(M, 9).T, t.T, points_world.T, intrinsics.T,
+        None if distortion is None else distortion.T, intrinsic_names, with_jacobians,
+    )
+    Z = soa["depth"]
     valid = Z > 0
     if r2_max is not None:
-        valid = valid & (r2 < r2_max)
-    out = {"pixels": pixels, "depth": Z, "valid": valid}
-    if not with_jacobians:
-        return out
-
-    # d radial / d r2
-    dnum = k1 + r2 * (2 * k2 + 3 * k3 * r2)
-    if den is not None:
-        dden = k4 + r2 * (2 * k5 + 3 * k6 * r2)
-        dradial = (dnum * den - num * dden) / (den * den)
-    else:
-        dradial = dnum
-    # d (xd, yd) / d (x, y)
-    a_xx = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-    a_xy = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-    a_yy = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-    # d (u, v) / d (X, Y, Z) = diag(fx, fy) A [[1/Z, 0, -x/Z], [0, 1/Z, -y/Z]]
-    zeros = torch.zeros_like(x)
-    du = torch.stack((fx * a_xx * iz, fx * a_xy * iz, -fx * (a_xx * x + a_xy * y) * iz), -1)
-    dv = torch.stack((fy * a_xy * iz, fy * a_yy * iz, -fy * (a_xy * x + a_yy * y) * iz), -1)
-    J_cam = torch.stack((du, dv), dim=-2)  # (M, 2, 3)
-    # d points_cam / d omega = -hat(P)
-    hat_P = torch.stack(
-        (
-            torch.stack((zeros, -Z, Y), -1),
-            torch.stack((Z, zeros, -X), -1),
-            torch.stack((-Y, X, zeros), -1),
-        ),
-        dim=-2,
-    )
-    out["pose"] = torch.cat((J_cam, -_small_matmul(J_cam, hat_P)), dim=-1)
-    out["point"] = _small_matmul(J_cam, R)
-    if intrinsic_names:
-        cols = intrinsic_columns(
-            intrinsic_names, x, y, r2, r4, r6, xd, yd, fx, fy, num, den
-        )
-        out["intrinsics"] = torch.stack(cols, dim=-1)  # (M, 2, q)
+        valid = valid & (soa["r2"] < r2_max)
+    out = {"pixels": soa["pixels"].T, "depth": Z, "valid": valid}
+    if with_jacobians:
+        cam = soa["camera"].permute(2, 0, 1)  # (M, 2, m)
+        out["pose"] = cam[..., :6]
+        out["point"] = soa["point"].permute(2, 0, 1)
+        out["intrinsics"] = cam[..., 6:]
     return out
-
-
-def intrinsic_columns(names, x, y, r2, r4, r6, xd, yd, fx, fy, num, den) -> list[torch.Tensor]:
-    """Columns ``(M, 2)`` of ``d (u, v) / d theta`` for each intrinsic parameter name."""
-    zeros = torch.zeros_like(x)
-    ones = torch.ones_like(x)
-    inv_den = None if den is None else 1.0 / den
-    cols = []
-    for name in names:
-        if name == "focal":
-            c = (fx * xd, fy * yd)
-        elif name == "fx":
-            c = (fx * xd, zeros)
-        elif name == "fy":
-            c = (zeros, fy * yd)
-        elif name == "cx":
-            c = (ones, zeros)
-        elif name == "cy":
-            c = (zeros, ones)
-        elif name in ("k1", "k2", "k3"):
-            power = {"k1": r2, "k2": r4, "k3": r6}[name]
-            g = power if inv_den is None else power * inv_den  # d radial / d k
-            c = (fx * x * g, fy * y * g)
-        elif name in ("k4", "k5", "k6"):
-            power = {"k4": r2, "k5": r4, "k6": r6}[name]
-            g = -num * power * inv_den * inv_den
-            c = (fx * x * g, fy * y * g)
-        elif name == "p1":
-            c = (fx * 2 * x * y, fy * (r2 + 2 * y * y))
-        elif name == "p2":
-            c = (fx * (r2 + 2 * x * x), fy * 2 * x * y)
-        else:  # validated by the caller
-            raise ValueError(f"unknown intrinsic parameter {name!r}")
-        cols.append(torch.stack(c, dim=-1))
-    return cols

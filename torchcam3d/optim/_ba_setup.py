@@ -148,16 +148,13 @@ class Layout:
     def size(self) -> int:
         return 6 * self.num_cameras + len(self.names) * self.num_groups
 
-    def observation_indices(self, camera_index: torch.Tensor) -> torch.Tensor:
-        """``(M, 6 + q)`` camera-side indices of each observation's parameters."""
-        q = len(self.names)
-        dev = camera_index.device
-        pose = 6 * camera_index.unsqueeze(-1) + torch.arange(6, device=dev)
-        if not q:
-            return pose
-        start = 6 * self.num_cameras + q * self.group[camera_index]
-        intr = start.unsqueeze(-1) + torch.arange(q, device=dev)
-        return torch.cat((pose, intr), dim=-1)
+    def camera_layout(self) -> torch.Tensor:
+        """``(N, 6 + q)`` camera-side index of each camera's parameters (pose, intrinsics)."""
+        q, N = len(self.names), self.num_cameras
+        dev = self.group.device
+        pose = 6 * torch.arange(N, device=dev)[:, None] + torch.arange(6, device=dev)
+        intr = 6 * N + q * self.group[:, None] + torch.arange(q, device=dev)
+        return torch.cat((pose, intr), dim=1)
 
 
 def make_layout(

@@ -2,75 +2,48 @@
 
 Layout. The *camera side* holds every parameter that is not a point: the poses (6 per camera,
 at ``[6 i, 6 i + 6)``) followed by the intrinsics of each group (``q`` per group). Observation
-``k`` depends on ``m = 6 + q`` camera-side parameters whose indices are ``cidx[k]`` ``(m,)`` and
-on the 3 coordinates of point ``point_index[k]``. Fixed parameters keep their slots; their
-Jacobian columns are zero and the solvers return exactly zero for them.
+``k`` depends on the ``m = 6 + q`` camera-side parameters of its camera (their indices: that
+camera's row of the ``(N, m)`` layout) and on the 3 coordinates of point ``point_index[k]``.
+Fixed parameters keep their slots; their Jacobian columns are zero and the solvers return
+exactly zero for them.
+
+Storage is *component-major*: residuals ``(2, M)``, camera Jacobians ``(2, m, M)``, point
+Jacobians ``(2, 3, M)``, point quantities ``(k, P)``, so that every per-observation product is
+one vectorised pass over ``M`` contiguous values. The observations are sorted by camera (the
+caller does it once), so each camera's observations are one contiguous slice.
 
 With ``J = [Jc, Jp]`` and residuals ``r`` the damped normal equations are
 
     [U + lam Dc   W          ] [dc]     [gc]
     [W^T          V + lam Dp ] [dp] = - [gp]
 
-with ``U = Jc^T Jc`` (camera side), ``V = blockdiag(Jp^T Jp)`` (3x3 per point),
-``W = Jc^T Jp``. Eliminating the points gives the reduced camera system
+with ``U = Jc^T Jc``, ``V = blockdiag(Jp^T Jp)`` (3x3 per point), ``W = Jc^T Jp``. With the
+Cholesky factor ``V_p + lam Dp_p = L_p L_p^T`` of each point block and, per observation,
+``Q = Jp L^-T`` (2x3) and ``Z = Jc^T Q`` (m x 3, i.e. ``W L^-T``), eliminating the points gives
+the reduced camera system
 
-    S dc = -gc + W V^-1 gp,   S = U - W V^-1 W^T,    dp = -V^-1 (gp + W^T dc),
+    S dc = -gc + Z L^-1 gp,   S = U - sum_p Z_p Z_p^T,   dp = -L^-T L^-1 (gp + W^T dc),
 
-which is solved densely (Cholesky) or by conjugate gradients with a block-Jacobi preconditioner
-and matrix-free products with ``W`` (Triggs et al. 2000, "Bundle adjustment - a modern
-synthesis", section 6.1; Agarwal et al. 2010, "Bundle adjustment in the large").
-All products are per-observation batched matrix products followed by ``index_add_``.
+solved densely (Cholesky) or by conjugate gradients with a block-Jacobi preconditioner and
+matrix-free products (Triggs et al. 2000, "Bundle adjustment - a modern synthesis", section
+6.1; Agarwal et al. 2010, "Bundle adjustment in the large"). ``S``'s camera-diagonal blocks are
+one matrix product per camera over its slice; its off-diagonal blocks one batched product per
+group of camera pairs over the observation pairs of their shared points (:class:`SchurPlan`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import torch
 
-__all__ = ["DensePlan", "Linearization", "small_matmul", "small_matvec", "solve_damped"]
-
-def small_matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
-    """``A @ B`` for batches of tiny matrices ``(..., i, k) @ (..., k, j)``, as a sum of ``k``
-    outer products (much faster than ``bmm`` on CPU for ``k <= 3`` and tiny ``i``, ``j``).
-
-    Example:
-        >>> A, B = torch.randn(5, 4, 2), torch.randn(5, 2, 3)
-        >>> torch.allclose(small_matmul(A, B), A @ B, atol=1e-6)
-        True
-    """
-    out = A[..., :, 0, None] * B[..., None, 0, :]
-    for k in range(1, A.shape[-1]):
-        out = out.addcmul_(A[..., :, k, None], B[..., None, k, :])
-    return out
-
-
-def small_matvec(A: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """``(A @ x[..., None])[..., 0]`` for batches of tiny matrices ``(..., i, k)``, ``(..., k)``.
-
-    A sum of ``k`` scaled columns for ``k <= 3``, ``bmm`` otherwise (both beat a broadcast
-    product followed by a reduction over a tiny axis on CPU).
-
-    Example:
-        >>> A, x = torch.randn(5, 2, 9), torch.randn(5, 9)
-        >>> torch.allclose(small_matvec(A, x), (A @ x[..., None])[..., 0], atol=1e-6)
-        True
-    """
-    k = A.shape[-1]
-    if k > 3:
-        return torch.bmm(A.reshape(-1, A.shape[-2], k), x.reshape(-1, k, 1)).reshape(
-            A.shape[:-1]
-        )
-    out = A[..., :, 0] * x[..., 0:1]
-    for j in range(1, k):
-        out = out.addcmul_(A[..., :, j], x[..., j : j + 1])
-    return out
-
+__all__ = ["Linearization", "SchurPlan", "solve_damped"]
 
 # Marquardt's scaling of the damping uses diag(J^T J), clamped like Ceres' LM strategy.
 _MIN_DIAGONAL = 1e-6
 _MAX_DIAGONAL = 1e32
+# lower triangle of a symmetric 3x3 block, row-major: 00, 10, 11, 20, 21, 22
+_TRI = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
 
 
 @dataclass
@@ -78,65 +51,80 @@ class Linearization:
     """Residuals and Jacobians at the current estimate, plus their point-side reductions.
 
     Attributes:
-        r: ``(M, 2)`` residuals (predicted minus observed, possibly robustified).
-        Jc: ``(M, 2, m)`` camera-side Jacobian per observation (columns of fixed parameters
-            may be non-zero: every reduction masks them with ``free``).
-        Jp: ``(M, 2, 3)`` point Jacobian per observation.
-        cidx: ``(M, m)`` camera-side parameter indices per observation.
+        r: ``(2, M)`` residuals (predicted minus observed, possibly robustified).
+        Jc: ``(2, m, M)`` camera-side Jacobian (columns of fixed parameters zero).
+        Jp: ``(2, 3, M)`` point Jacobian.
+        camera_index: ``(M,)`` camera of each observation (sorted).
+        layout: ``(N, m)`` camera-side index of each camera's ``m`` parameters.
         point_index: ``(M,)``.
         num_camera_params: size ``n`` of the camera side.
         num_points: ``P``.
         free: ``(n,)`` bool, False for fixed camera-side parameters.
+
+    Derived: ``V`` ``(6, P)`` (lower triangles of ``Jp^T Jp`` per point), ``gp`` ``(3, P)``,
+    ``gc`` ``(n,)``, ``Dc`` ``(n,)`` and ``Dp`` ``(3, P)`` (clamped diagonals).
     """
 
     r: torch.Tensor
     Jc: torch.Tensor
     Jp: torch.Tensor
-    cidx: torch.Tensor
+    camera_index: torch.Tensor
+    layout: torch.Tensor
     point_index: torch.Tensor
     num_camera_params: int
     num_points: int
     free: torch.Tensor
 
     def __post_init__(self) -> None:
-        M, _, m = self.Jc.shape
-        Jct = self.Jc.transpose(-1, -2)
-        Jpt = self.Jp.transpose(-1, -2)
-        self.W = small_matmul(Jct, self.Jp)  # (M, m, 3)
-        self.V = self._scatter_points(small_matmul(Jpt, self.Jp).reshape(M, 9)).reshape(-1, 3, 3)
-        self.gp = self._scatter_points(small_matvec(Jpt, self.r))
-        self.gc = self.scatter_cameras(small_matvec(Jct, self.r))
-        diag_u = self.scatter_cameras(self.Jc[:, 0] ** 2 + self.Jc[:, 1] ** 2)  # diag(U)
+        Jc, Jp, r = self.Jc, self.Jp, self.r
+        self._layout_t = self.layout.T.reshape(-1)  # (m N,) rows of (m, N) -> camera side
+        V = torch.stack([torch.addcmul(Jp[0, i] * Jp[0, j], Jp[1, i], Jp[1, j]) for i, j in _TRI])
+        self.V = self.scatter_points(V)
+        self.gp = self.scatter_points(torch.addcmul(Jp[0] * r[0], Jp[1], r[1]))
+        self.gc = self.scatter_cameras(torch.addcmul(Jc[0] * r[0], Jc[1], r[1]))
+        diag_u = self.scatter_cameras(torch.addcmul(Jc[0] * Jc[0], Jc[1], Jc[1]))
         self.Dc = diag_u.clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
-        self.Dp = torch.diagonal(self.V, dim1=-2, dim2=-1).clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
+        self.Dp = self.V[[0, 2, 5]].clamp(_MIN_DIAGONAL, _MAX_DIAGONAL)
 
-    @cached_property
-    def U_obs(self) -> torch.Tensor:
-        """``(M, m, m)`` per-observation ``Jc^T Jc`` (conjugate-gradient path only)."""
-        return small_matmul(self.Jc.transpose(-1, -2), self.Jc)
-
-    def _scatter_points(self, values: torch.Tensor) -> torch.Tensor:
-        out = values.new_zeros(self.num_points, values.shape[-1])
-        return out.index_add_(0, self.point_index, values)
+    def scatter_points(self, values: torch.Tensor) -> torch.Tensor:
+        """``(k, M)`` per-observation values -> ``(k, P)`` summed per point."""
+        out = values.new_zeros(values.shape[0], self.num_points)
+        return out.index_add_(1, self.point_index, values)
 
     def scatter_cameras(self, values: torch.Tensor) -> torch.Tensor:
-        """``(M, m)`` per-observation values -> ``(n,)`` summed into the camera side."""
+        """``(m, M)`` per-observation values -> ``(n,)`` summed into the camera side."""
+        N = self.layout.shape[0]
+        per_camera = values.new_zeros(values.shape[0], N).index_add_(1, self.camera_index, values)
         out = values.new_zeros(self.num_camera_params)
-        out.index_add_(0, self.cidx.reshape(-1), values.reshape(-1))
+        out.index_add_(0, self._layout_t, per_camera.reshape(-1))
         return out * self.free
+
+    def gather_cameras(self, x: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` camera-side vector -> ``(m, M)`` per observation."""
+        return x[self.layout].T.contiguous().index_select(1, self.camera_index)
 
     @property
     def gradient(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(J^T r)`` as camera side ``(n,)`` and points ``(P, 3)``."""
+        """``J^T r`` as camera side ``(n,)`` and points ``(3, P)``."""
         return self.gc, self.gp
 
-    def linearized_residuals(self, dc: torch.Tensor, dp: torch.Tensor) -> torch.Tensor:
-        """``r + Jc dc + Jp dp`` ``(M, 2)``."""
-        return (
-            self.r
-            + small_matvec(self.Jc, dc[self.cidx])
-            + small_matvec(self.Jp, dp[self.point_index])
-        )
+    def camera_products(self, dc: torch.Tensor) -> torch.Tensor:
+        """``Jc dc`` ``(2, M)``."""
+        return _columns_times(self.Jc, self.gather_cameras(dc))
+
+    def point_products(self, dp: torch.Tensor) -> torch.Tensor:
+        """``Jp dp`` ``(2, M)`` for ``dp`` ``(3, P)``."""
+        d = dp.index_select(1, self.point_index)
+        Jp = self.Jp
+        return torch.addcmul(torch.addcmul(Jp[:, 0] * d[0], Jp[:, 1], d[1]), Jp[:, 2], d[2])
+
+
+def _columns_times(J: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``sum_j J[:, j] * x[j]`` ``(k, M)`` for ``J`` ``(k, m, M)`` and ``x`` ``(m, M)``."""
+    out = J[:, 0] * x[0]
+    for j in range(1, J.shape[1]):
+        out.addcmul_(J[:, j], x[j])
+    return out
 
 
 def _observation_pairs(point_index: torch.Tensor, num_points: int):
@@ -153,47 +141,70 @@ def _observation_pairs(point_index: torch.Tensor, num_points: int):
     return a, order[starts[p_rep] + j]
 
 
-class DensePlan:
-    """Observation structure for assembling the dense reduced camera system, built once.
+def _padded_lengths(lengths: torch.Tensor) -> torch.Tensor:
+    """Round up to 4 steps per octave (<= 25 % padding, few distinct batch shapes)."""
+    step = (2 ** (torch.floor(torch.log2(lengths.double())).long() - 2)).clamp_min(1)
+    return (lengths + step - 1) // step * step
 
-    ``S = U - sum_p W_p V_p^-1 W_p^T``: the block of cameras ``(i, j)`` sums, over the points
-    both see, ``Y_a W_b^T`` (``Y = W V^-1`` per observation, ``a``, ``b`` the observations of
-    one point by ``i`` and ``j``); only ``i <= j`` is computed, ``(j, i)`` is its transpose.
-    The observation pairs are sorted by camera pair here, once;
-    each camera pair's block is then one matrix product ``(m, 3 L) @ (3 L, m)`` over its ``L``
-    pairs, batched over camera pairs with similar ``L`` (padded by at most 25 % with a zero
-    observation), so no per-pair ``m x m`` block is ever materialised.
+
+class SchurPlan:
+    """Observation structure of the reduced camera system, built once per solve.
+
+    Observations must be sorted by camera. Holds each camera's slice of observations, the
+    camera-side position of every camera's ``m`` parameters and, for the dense solver, the
+    off-diagonal structure of ``S``: the block of cameras ``(i, j)`` sums, over the points both
+    see, ``Z_a Z_b^T`` (``a``, ``b`` the observations of one point by ``i`` and ``j``). Those
+    pairs (``i <= j``, ``a != b``) are sorted by camera pair here, once; each camera pair's
+    block is then one matrix product ``(m, 3 L) @ (3 L, m)`` over its ``L`` pairs, batched
+    over camera pairs of similar ``L`` (padded by at most 25 % with a zero observation).
 
     Example:
-        >>> plan = DensePlan(torch.tensor([0, 1, 1, 0]), torch.tensor([0, 0, 1, 1]),
-        ...                  torch.tensor([0, 0]), num_points=2, num_cameras=2, num_groups=1,
-        ...                  num_intrinsics=0)
-        >>> sorted(k for keys, *_ in plan.buckets for k in keys.tolist())  # i <= j only
-        [0, 1, 3]
+        >>> plan = SchurPlan(torch.tensor([0, 0, 1, 1]), torch.tensor([0, 1, 0, 1]),
+        ...                  torch.tensor([0, 0]), num_points=2, num_groups=1,
+        ...                  num_intrinsics=0, dense=True)
+        >>> plan.slices, [tuple(b[0].shape) for b in plan.buckets]
+        ([(0, 2), (2, 4)], [(1, 2)])
     """
 
     _CHUNK = 1 << 17  # padded pairs per batched product (bounds the gathered memory)
 
-    def __init__(self, camera_index, point_index, group, *, num_points, num_cameras,
-                 num_groups, num_intrinsics):
-        N, q = num_cameras, num_intrinsics
+    def __init__(self, camera_index, point_index, group, *, num_points, num_groups,
+                 num_intrinsics, dense):
+        N, q = group.numel(), num_intrinsics
         m = 6 + q
         self.num_cameras, self.num_groups, self.m = N, num_groups, m
-        M = camera_index.numel()
+        self.size = n = 6 * N + q * num_groups
         dev = camera_index.device
+        counts = torch.bincount(camera_index, minlength=N)
+        if bool((camera_index[1:] < camera_index[:-1]).any()):
+            raise ValueError("SchurPlan: observations must be sorted by camera")
+        ends = torch.cumsum(counts, 0).tolist()
+        self.slices = [(e - c, e) for e, c in zip(ends, counts.tolist(), strict=True)]
+        cams = torch.arange(N, device=dev)
+        pose = 6 * cams[:, None] + torch.arange(6, device=dev)
+        intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
+        self.layout = torch.cat((pose, intr), dim=1)  # (N, m) camera-side index per parameter
+        self.group = group
+        lay = self.layout
+        self.diag_index = (lay[:, :, None] * n + lay[:, None, :]).reshape(-1)
+        self.buckets = []
+        if dense:
+            self._pair_buckets(camera_index, point_index, num_points, n)
+
+    def _pair_buckets(self, camera_index, point_index, num_points, n):
+        M, N, lay, dev = camera_index.numel(), self.num_cameras, self.layout, camera_index.device
         a, b = _observation_pairs(point_index, num_points)
         ca, cb = camera_index[a], camera_index[b]
-        upper = ca <= cb  # S is symmetric: blocks (j, i) are the transposes of (i, j)
-        a, b = a[upper], b[upper]
-        key = ca[upper] * N + cb[upper]
+        keep = (ca <= cb) & (a != b)  # S is symmetric: blocks (j, i) are transposes of (i, j)
+        a, b = a[keep], b[keep]
+        if a.numel() == 0:
+            return
+        key = ca[keep] * N + cb[keep]
         order = torch.argsort(key, stable=True)
         a, b, key = a[order], b[order], key[order]
         keys, lengths = torch.unique_consecutive(key, return_counts=True)
         starts = torch.cumsum(lengths, 0) - lengths
-        # pad lengths up to 4 steps per octave (<= 25 % padding, few distinct batch shapes)
-        step = (2 ** (torch.floor(torch.log2(lengths.double())).long() - 2)).clamp_min(1)
-        padded = (lengths + step - 1) // step * step
-        self.buckets = []
+        padded = _padded_lengths(lengths)
         for L in torch.unique(padded).tolist():
             sel = torch.nonzero(padded == L).flatten()
             per_chunk = max(1, self._CHUNK // L)
@@ -205,92 +216,90 @@ class DensePlan:
                 a_idx = torch.where(valid, a[idx], M)  # M: the appended zero observation
                 b_idx = torch.where(valid, b[idx], M)
                 ki, kj = torch.div(keys[s], N, rounding_mode="floor"), keys[s] % N
-                off = torch.nonzero(ki != kj).flatten()
-                self.buckets.append((keys[s], a_idx, b_idx, off, kj[off] * N + ki[off]))
-        # observations grouped by camera, for U_ii = Jc_i^T Jc_i as one product per camera
-        by_cam = torch.argsort(camera_index, stable=True)
-        per_cam = torch.bincount(camera_index, minlength=N)
-        cam_start = torch.cumsum(per_cam, 0) - per_cam
-        step = (2 ** (torch.floor(torch.log2(per_cam.clamp_min(1).double())).long() - 2))
-        cam_padded = (per_cam + step.clamp_min(1) - 1) // step.clamp_min(1) * step.clamp_min(1)
-        self.camera_buckets = []
-        for L in torch.unique(cam_padded[per_cam > 0]).tolist():
-            sel = torch.nonzero((cam_padded == L) & (per_cam > 0)).flatten()
-            slot = torch.arange(L, device=dev)
-            idx = (cam_start[sel, None] + slot).clamp_max(M - 1)
-            obs = torch.where(slot < per_cam[sel, None], by_cam[idx], M)
-            self.camera_buckets.append((sel * N + sel, obs))
-        cams = torch.arange(N, device=dev)
-        pose = 6 * cams[:, None] + torch.arange(6, device=dev)
-        intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
-        self.to_layout = torch.cat((pose, intr), dim=1).reshape(-1)  # (N m,) camera-major
-        self.size = 6 * N + q * num_groups
+                rows, cols = lay[ki], lay[kj]  # (K, m)
+                target = (rows[:, :, None] * n + cols[:, None, :]).reshape(-1)
+                off = ki != kj  # (j, i) also gets the transpose; i == j has both orders already
+                target_t = (cols[off][:, None, :] * n + rows[off][:, :, None]).reshape(-1)
+                self.buckets.append((a_idx, b_idx, target, torch.nonzero(off).flatten(), target_t))
 
 
-def _inverse_point_blocks(lin: Linearization, lam: float) -> torch.Tensor | None:
-    """``(V + lam Dp)^-1`` ``(P, 3, 3)``; None if a block is not positive definite."""
-    Vd = lin.V + torch.diag_embed(lam * lin.Dp)
-    L, info = torch.linalg.cholesky_ex(Vd)
-    if bool((info != 0).any()):
+def _point_factor(lin: Linearization, lam: float) -> torch.Tensor | None:
+    """``L^-1`` ``(6, P)`` (lower triangles) of ``V + lam Dp = L L^T`` per point (closed-form
+    3x3 Cholesky); None if a block is not positive definite."""
+    a00, a10, a11, a20, a21, a22 = lin.V.unbind(0)
+    d0, d1, d2 = (lin.Dp * lam).unbind(0)
+    a00, a11, a22 = a00 + d0, a11 + d1, a22 + d2
+    l00 = torch.sqrt(a00)
+    l10, l20 = a10 / l00, a20 / l00
+    e1 = a11 - l10 * l10
+    l11 = torch.sqrt(e1)
+    l21 = (a21 - l20 * l10) / l11
+    e2 = a22 - l20 * l20 - l21 * l21
+    if not bool(((a00 > 0) & (e1 > 0) & (e2 > 0)).all()):
         return None
-    eye = torch.eye(3, dtype=Vd.dtype, device=Vd.device).expand_as(Vd)
-    return torch.cholesky_solve(eye, L)
+    i00, i11, i22 = 1.0 / l00, 1.0 / l11, 1.0 / torch.sqrt(e2)
+    i10 = -l10 * i00 * i11
+    i21 = -l21 * i11 * i22
+    i20 = -(l20 * i00 + l21 * i10) * i22
+    return torch.stack((i00, i10, i11, i20, i21, i22))
 
 
-def _dense_reduced_system(lin: Linearization, Y: torch.Tensor, plan: DensePlan, lam: float):
+def _apply_lower(Li: torch.Tensor, y: torch.Tensor, transpose: bool = False) -> torch.Tensor:
+    """``Li @ y`` (or ``Li^T @ y``) per column; ``Li`` ``(6, K)`` lower triangles, ``y``
+    ``(3, K)``."""
+    i00, i10, i11, i20, i21, i22 = Li.unbind(0)
+    y0, y1, y2 = y.unbind(0)
+    if transpose:
+        return torch.stack((i00 * y0 + i10 * y1 + i20 * y2, i11 * y1 + i21 * y2, i22 * y2))
+    return torch.stack((i00 * y0, i10 * y0 + i11 * y1, i20 * y0 + i21 * y1 + i22 * y2))
+
+
+def _camera_blocks(lin: Linearization, Z: torch.Tensor, plan: SchurPlan) -> torch.Tensor:
+    """``(N, m, m)`` per camera: ``sum over its observations of Jc^T Jc - Z Z^T``."""
+    blocks = Z.new_zeros(plan.num_cameras, plan.m, plan.m)
+    for c, (s, e) in enumerate(plan.slices):
+        if e > s:
+            J, Zc = lin.Jc[:, :, s:e], Z[:, :, s:e]
+            U = torch.bmm(J, J.transpose(1, 2)).sum(0)
+            blocks[c] = U.sub_(torch.bmm(Zc, Zc.transpose(1, 2)).sum(0))
+    return blocks
+
+
+def _dense_reduced_system(lin, Z, blocks, plan: SchurPlan, lam: float) -> torch.Tensor:
     """Dense ``S + lam Dc`` ``(n, n)`` with identity rows for the fixed parameters."""
-    N, m = plan.num_cameras, plan.m
-    pair = lin.W.new_zeros(N * N, m, m)  # m x m blocks per ordered camera pair
-    Jz = torch.cat((lin.Jc, lin.Jc.new_zeros(1, 2, m)))  # (M + 1, 2, m)
-    for keys, obs in plan.camera_buckets:  # U_ii = Jc_i^T Jc_i
-        K, L = obs.shape
-        Jg = Jz.index_select(0, obs.reshape(-1)).reshape(K, 2 * L, m)
-        pair.index_add_(0, keys, torch.bmm(Jg.transpose(1, 2), Jg))
-    zero = Y.new_zeros(1, 3, m)
-    Yt = torch.cat((Y.transpose(1, 2), zero))  # (M + 1, 3, m), last row the zero observation
-    Wt = torch.cat((lin.W.transpose(1, 2), zero))
-    for keys, a_idx, b_idx, off, keys_t in plan.buckets:
-        K, L = a_idx.shape
-        Ya = Yt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)  # row gathers
-        Wb = Wt.index_select(0, b_idx.reshape(-1)).reshape(K, 3 * L, m)
-        blocks = torch.bmm(Ya.transpose(1, 2), Wb)  # (K, m, m) blocks (i, j), i <= j
-        pair.index_add_(0, keys, blocks, alpha=-1)
-        if off.numel():
-            pair.index_add_(0, keys_t, blocks[off].transpose(1, 2), alpha=-1)
-    major = pair.reshape(N, N, m, m).permute(0, 2, 1, 3).reshape(N * m, N * m)
-    n = plan.size
-    if n == N * m and bool((plan.to_layout[:-1] < plan.to_layout[1:]).all()):
-        S = major  # layouts coincide (no intrinsics)
-    else:  # map camera-major onto the layout, summing the cameras of an intrinsics group
-        S = major.new_zeros(n, N * m).index_add_(0, plan.to_layout, major)
-        S = major.new_zeros(n, n).index_add_(1, plan.to_layout, S)
-    free = lin.free
-    S = S * (free.unsqueeze(0) & free.unsqueeze(1))
-    S.diagonal().add_(torch.where(free, lam * lin.Dc, torch.ones_like(lin.Dc)))
+    n, m, M = plan.size, plan.m, Z.shape[-1]
+    S = Z.new_zeros(n * n)
+    S.index_add_(0, plan.diag_index, blocks.reshape(-1))
+    if plan.buckets:
+        Zt = Z.new_zeros(M + 1, 3, m)  # observation-major rows, the last one the zero pad
+        Zt[:M] = Z.permute(2, 0, 1)
+        for a_idx, b_idx, target, off, target_t in plan.buckets:
+            K, L = a_idx.shape
+            Za = Zt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)
+            Zb = Zt.index_select(0, b_idx.reshape(-1)).reshape(K, 3 * L, m)
+            pair = torch.bmm(Za.transpose(1, 2), Zb)  # (K, m, m) blocks (i, j), i <= j
+            S.index_add_(0, target, pair.reshape(-1), alpha=-1)
+            if off.numel():
+                S.index_add_(0, target_t, pair.index_select(0, off).reshape(-1), alpha=-1)
+    S = S.reshape(n, n)
+    S.diagonal().add_(torch.where(lin.free, lam * lin.Dc, torch.ones_like(lin.Dc)))
     return S
 
 
-def _block_jacobi(lin: Linearization, Y: torch.Tensor, lam: float, num_cameras: int):
+def _block_jacobi(lin: Linearization, blocks: torch.Tensor, plan: SchurPlan, lam: float):
     """Inverse diagonal blocks of ``S + lam Dc``: ``(N, 6, 6)`` poses and ``(G, q, q)`` groups.
 
-    Uses the same-observation terms of ``W V^-1 W^T`` (exact for the pose blocks when a camera
+    Uses the same-observation terms of ``Z Z^T`` (exact for the pose blocks when a camera
     sees each point once; an approximation for the intrinsics blocks of shared groups).
     """
-    m = lin.W.shape[1]
-    q = m - 6
-    per_obs = lin.U_obs - small_matmul(Y, lin.W.transpose(-1, -2))  # (M, m, m)
-    cam = torch.div(lin.cidx[:, 0], 6, rounding_mode="floor")
-    pose = per_obs.new_zeros(num_cameras, 36).index_add_(0, cam, per_obs[:, :6, :6].reshape(-1, 36))
-    blocks = [pose.reshape(num_cameras, 6, 6)]
+    q = plan.m - 6
+    parts = [blocks[:, :6, :6]]
     if q:
-        num_groups = (lin.num_camera_params - 6 * num_cameras) // q
-        grp = torch.div(lin.cidx[:, 6] - 6 * num_cameras, q, rounding_mode="floor")
-        intr = per_obs.new_zeros(num_groups, q * q)
-        intr.index_add_(0, grp, per_obs[:, 6:, 6:].reshape(-1, q * q))
-        blocks.append(intr.reshape(num_groups, q, q))
+        intr = blocks.new_zeros(plan.num_groups, q, q)
+        parts.append(intr.index_add_(0, plan.group, blocks[:, 6:, 6:]))
     inverses = []
     offset = 0
-    for B in blocks:
+    for B in parts:
         k, s, _ = B.shape
         free = lin.free[offset : offset + k * s].reshape(k, s)
         diag = lin.Dc[offset : offset + k * s].reshape(k, s)
@@ -300,8 +309,7 @@ def _block_jacobi(lin: Linearization, Y: torch.Tensor, lam: float, num_cameras: 
         bad = info != 0
         if bool(bad.any()):  # fall back to the diagonal for indefinite blocks
             diag_b = torch.diagonal(B, dim1=-2, dim2=-1).abs().clamp_min(_MIN_DIAGONAL)
-            Bd = torch.diag_embed(diag_b)
-            L = torch.where(bad[:, None, None], torch.linalg.cholesky(Bd), L)
+            L = torch.where(bad[:, None, None], torch.diag_embed(diag_b.sqrt()), L)
         eye = torch.eye(s, dtype=B.dtype, device=B.device).expand_as(B)
         inverses.append(torch.cholesky_solve(eye, L))
         offset += k * s
@@ -312,20 +320,18 @@ def _apply_block_jacobi(inverses, x: torch.Tensor) -> torch.Tensor:
     parts, offset = [], 0
     for Binv in inverses:
         k, s, _ = Binv.shape
-        parts.append(small_matvec(Binv, x[offset : offset + k * s].reshape(k, s)).reshape(-1))
+        parts.append((Binv @ x[offset : offset + k * s].reshape(k, s, 1)).reshape(-1))
         offset += k * s
     return torch.cat(parts)
 
 
-def _reduced_matvec(lin: Linearization, Vinv: torch.Tensor, lam: float, x: torch.Tensor):
+def _reduced_matvec(lin: Linearization, Z: torch.Tensor, lam: float, x: torch.Tensor):
     """``(S + lam Dc) x`` without forming ``S`` (fixed entries of ``x`` are zero)."""
-    xo = x[lin.cidx]  # (M, m)
-    Jx = small_matvec(lin.Jc, xo)  # (M, 2)
-    Wtx = lin.W.new_zeros(lin.num_points, 3)
-    Wtx.index_add_(0, lin.point_index, small_matvec(lin.W.transpose(-1, -2), xo))
-    z = small_matvec(Vinv, Wtx)[lin.point_index]  # (M, 3)
-    # per observation Jc^T Jc x - W V^-1 W^T x, scattered once
-    per_obs = small_matvec(lin.Jc.transpose(-1, -2), Jx) - small_matvec(lin.W, z)
+    xo = lin.gather_cameras(x)  # (m, M)
+    Jx = _columns_times(lin.Jc, xo)  # (2, M)
+    per_obs = torch.addcmul(lin.Jc[0] * Jx[0], lin.Jc[1], Jx[1])  # Jc^T Jc x
+    s = lin.scatter_points(_columns_times(Z, xo)).index_select(1, lin.point_index)  # sum Z^T x
+    per_obs -= (Z * s.unsqueeze(1)).sum(0)
     return lin.scatter_cameras(per_obs) + lam * lin.Dc * x
 
 
@@ -361,9 +367,8 @@ def solve_damped(
     lin: Linearization,
     lam: float,
     *,
-    num_cameras: int,
     solver: str,
-    plan: DensePlan | None,
+    plan: SchurPlan,
     cg_tolerance: float,
     cg_max_iterations: int,
 ):
@@ -372,40 +377,47 @@ def solve_damped(
     Args:
         lin: the linearisation.
         lam: damping ``lambda`` (Marquardt scaling by the clamped diagonal).
-        num_cameras: ``N`` (the pose blocks come first on the camera side).
         solver: ``"dense"`` (Cholesky of ``S``) or ``"cg"`` (block-Jacobi PCG).
-        plan: :class:`DensePlan` of the observations (dense solver only).
+        plan: :class:`SchurPlan` of the observations (built with ``dense=True`` for the dense
+            solver).
         cg_tolerance: relative residual at which PCG stops.
         cg_max_iterations: PCG iteration cap.
 
     Returns:
-        ``(dc (n,), dp (P, 3), cg_iterations)``, or None when the damped system is not
-        positive definite (the caller then increases the damping).
+        ``(dc (n,), dp (3, P), cg_iterations, Jc dc (2, M))``, or None when the damped system
+        is not positive definite (the caller then increases the damping).
     """
-    Vinv = _inverse_point_blocks(lin, lam)
-    if Vinv is None:
+    Li = _point_factor(lin, lam)
+    if Li is None:
         return None
-    Vinv_obs = Vinv[lin.point_index]  # (M, 3, 3)
-    Y = small_matmul(lin.W, Vinv_obs)  # (M, m, 3) = W V^-1 per observation
-    rhs = -lin.gc + lin.scatter_cameras(small_matvec(Y, lin.gp[lin.point_index]))
+    Lo = Li.index_select(1, lin.point_index)  # (6, M)
+    j0, j1, j2 = lin.Jp[:, 0], lin.Jp[:, 1], lin.Jp[:, 2]  # (2, M) each
+    i00, i10, i11, i20, i21, i22 = Lo.unbind(0)
+    Q = torch.stack((j0 * i00, torch.addcmul(j0 * i10, j1, i11),
+                     torch.addcmul(torch.addcmul(j0 * i20, j1, i21), j2, i22)), dim=1)  # (2,3,M)
+    Z = torch.addcmul(Q[0].unsqueeze(1) * lin.Jc[0], Q[1].unsqueeze(1), lin.Jc[1])  # (3, m, M)
+    w = _apply_lower(Li, lin.gp).index_select(1, lin.point_index)  # L^-1 gp per observation
+    Qw = torch.addcmul(torch.addcmul(Q[:, 0] * w[0], Q[:, 1], w[1]), Q[:, 2], w[2])  # (2, M)
+    rhs = lin.scatter_cameras(torch.addcmul(lin.Jc[0] * Qw[0], lin.Jc[1], Qw[1])) - lin.gc
+    blocks = _camera_blocks(lin, Z, plan)
     cg_iterations = 0
     if solver == "dense":
-        S = _dense_reduced_system(lin, Y, plan, lam)
+        S = _dense_reduced_system(lin, Z, blocks, plan, lam)
         L, info = torch.linalg.cholesky_ex(S)
         if int(info) != 0:
             return None
         dc = torch.cholesky_solve(rhs.unsqueeze(-1), L)[..., 0]
     else:
-        inverses = _block_jacobi(lin, Y, lam, num_cameras)
+        inverses = _block_jacobi(lin, blocks, plan, lam)
         dc, cg_iterations = _pcg(
-            lambda v: _reduced_matvec(lin, Vinv, lam, v) * lin.free,
+            lambda v: _reduced_matvec(lin, Z, lam, v) * lin.free,
             lambda v: _apply_block_jacobi(inverses, v) * lin.free,
             rhs,
             cg_tolerance,
             cg_max_iterations,
         )
     dc = dc * lin.free
-    Wtdc = lin.W.new_zeros(lin.num_points, 3)
-    Wtdc.index_add_(0, lin.point_index, small_matvec(lin.W.transpose(-1, -2), dc[lin.cidx]))
-    dp = -small_matvec(Vinv, lin.gp + Wtdc)
-    return dc, dp, cg_iterations
+    Jdc = lin.camera_products(dc)  # (2, M)
+    Wtdc = lin.scatter_points(torch.addcmul(lin.Jp[0] * Jdc[0], lin.Jp[1], Jdc[1]))
+    dp = -_apply_lower(Li, _apply_lower(Li, lin.gp + Wtdc), transpose=True)
+    return dc, dp, cg_iterations, Jdc

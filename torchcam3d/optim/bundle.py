@@ -34,9 +34,9 @@ from dataclasses import dataclass, field
 import torch
 
 from ..lie import se3_exp, so3_exp
-from ._ba_model import DISTORTION_NAMES, reprojection_jacobians
+from ._ba_model import DISTORTION_NAMES, project_observations
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
-from ._schur import DensePlan, Linearization, solve_damped
+from ._schur import Linearization, SchurPlan, solve_damped
 from .robust import L2Loss, RobustLoss, get_loss
 
 __all__ = ["BundleAdjustOptions", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
@@ -138,16 +138,33 @@ class _State:
 
 
 class _Problem:
-    """Observations, base intrinsics and the layout; evaluates residuals and Jacobians."""
+    """Observations (sorted by camera), base intrinsics and the layout; evaluates residuals
+    and Jacobians in the component-major storage of :mod:`torchcam3d.optim._schur`."""
 
     def __init__(self, K, dist, camera_index, point_index, pixels, layout: Layout, loss):
         self.fx0, self.fy0 = K[:, 0, 0], K[:, 1, 1]
         self.cx0, self.cy0 = K[:, 0, 2], K[:, 1, 2]
         self.dist0 = dist
-        self.camera_index, self.point_index, self.pixels = camera_index, point_index, pixels
+        self.order = None  # observation order -> sorted by camera (None: already sorted)
+        if bool((camera_index[1:] < camera_index[:-1]).any()):
+            self.order = torch.argsort(camera_index, stable=True)
+            camera_index, point_index = camera_index[self.order], point_index[self.order]
+            pixels = pixels[self.order]
+        self.camera_index, self.point_index = camera_index, point_index
+        self.pixels = pixels.T.contiguous()  # (2, M)
         self.layout = layout
         self.loss: RobustLoss = loss
-        self.cidx = layout.observation_indices(camera_index)
+        self.camera_layout = layout.camera_layout()  # (N, m)
+        ends = torch.cumsum(torch.bincount(camera_index, minlength=layout.num_cameras), 0)
+        ends = ends.tolist()
+        starts = [0, *ends[:-1]]
+        # Jacobian columns that stay zero (fixed poses, the scale camera's fixed coordinate)
+        self.zero_columns = [(starts[i], ends[i], slice(0, 6)) for i in layout.fixed_cameras]
+        sc = layout.scale_camera
+        self.scale_slice = None if sc is None else (starts[sc], ends[sc])
+        if sc is not None:
+            a = layout.scale_axis
+            self.zero_columns.append((starts[sc], ends[sc], slice(a, a + 1)))
 
     def intrinsics(self, delta: torch.Tensor):
         """Current ``(N, 4)`` ``(fx, fy, cx, cy)`` and ``(N, D)`` distortion (or None)."""
@@ -168,36 +185,46 @@ class _Problem:
         return torch.stack((fx, fy, cx, cy), dim=-1), dist
 
     def evaluate(self, state: _State, with_jacobians: bool):
+        """``(r (2, M), cost)`` or, with Jacobians, ``(r, cost, Linearization)``."""
         intr, dist = self.intrinsics(state.delta)
-        ci = self.camera_index
-        out = reprojection_jacobians(
-            state.T[ci, :3, :3], state.T[ci, :3, 3], state.points[self.point_index],
-            intr[ci], None if dist is None else dist[ci], self.layout.names, with_jacobians,
-        )
+        N = state.T.shape[0]
+        per_camera = [state.T[:, :3, :3].reshape(N, 9), state.T[:, :3, 3], intr]
+        if dist is not None:
+            per_camera.append(dist)
+        table = torch.cat(per_camera, dim=1).T.contiguous().index_select(1, self.camera_index)
+        R, t, intr_o = table[:9], table[9:12], table[12:16]
+        X = state.points.T.contiguous().index_select(1, self.point_index)
+        out = project_observations(R, t, X, intr_o, None if dist is None else table[16:],
+                                   self.layout.names, with_jacobians)
         r = out["pixels"] - self.pixels
-        s = r[:, 0] * r[:, 0] + r[:, 1] * r[:, 1]
+        s = torch.addcmul(r[0] * r[0], r[1], r[1])
         cost = float(self.loss.rho(s).sum())
         if not with_jacobians:
             return r, cost
-        Jc = out["pose"]
-        sc = self.layout.scale_camera
-        if sc is not None:  # centre parameterisation: d points_cam / d centre = -R
-            sel = ci == sc
-            R = state.T[sc, :3, :3]
-            Jc = Jc.clone()
-            Jc[sel, :, :3] = -(Jc[sel, :, :3] @ R)
-        if self.layout.names:
-            Jc = torch.cat((Jc, out["intrinsics"]), dim=-1)
-        Jp = out["point"]
+        Jc, Jp = out["camera"], out["point"]
+        if self.scale_slice is not None:  # centre parameterisation: d pix / d centre = -Jp
+            a, b = self.scale_slice
+            Jc[:, :3, a:b] = -Jp[:, :, a:b]
+        for a, b, cols in self.zero_columns:
+            Jc[:, cols, a:b] = 0
         rw = r
         if not isinstance(self.loss, L2Loss):
-            w = self.loss.weight(s).sqrt().unsqueeze(-1)  # IRLS: sqrt(rho'(s))
-            rw, Jc, Jp = r * w, Jc * w.unsqueeze(-1), Jp * w.unsqueeze(-1)
+            w = self.loss.weight(s).sqrt()  # IRLS: sqrt(rho'(s))
+            rw, Jc, Jp = r * w, Jc.mul_(w), Jp.mul_(w)
         lin = Linearization(
-            rw, Jc, Jp, self.cidx, self.point_index, self.layout.size, state.points.shape[0],
-            self.layout.free,
+            rw, Jc, Jp, self.camera_index, self.camera_layout, self.point_index, self.layout.size,
+            state.points.shape[0], self.layout.free,
         )
         return r, cost, lin
+
+    def residuals_in_input_order(self, r: torch.Tensor) -> torch.Tensor:
+        """``(2, M)`` sorted residuals -> ``(M, 2)`` in the caller's observation order."""
+        r = r.T
+        if self.order is None:
+            return r.contiguous()
+        out = torch.empty_like(r)
+        out[self.order] = r
+        return out
 
     def step(self, state: _State, dc: torch.Tensor, dp: torch.Tensor) -> _State:
         lay = self.layout
@@ -320,13 +347,15 @@ def bundle_adjust(
 
 def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iterations: int,
                          options: BundleAdjustOptions, report: BundleAdjustReport):
-    """The LM loop (Nielsen's damping update); returns ``(state, residuals, cost)``."""
-    plan = None
-    if solver == "dense":
-        lay = problem.layout
-        plan = DensePlan(problem.camera_index, problem.point_index, lay.group,
-                         num_points=state.points.shape[0], num_cameras=lay.num_cameras,
-                         num_groups=lay.num_groups, num_intrinsics=len(lay.names))
+    """The LM loop (Nielsen's damping update); returns ``(state, residuals (2, M), cost)``.
+
+    A trial step is evaluated without Jacobians; the Jacobians are computed only at accepted
+    points from which the solve goes on.
+    """
+    lay = problem.layout
+    plan = SchurPlan(problem.camera_index, problem.point_index, lay.group,
+                     num_points=state.points.shape[0], num_groups=lay.num_groups,
+                     num_intrinsics=len(lay.names), dense=solver == "dense")
     r, cost, lin = problem.evaluate(state, True)
     if not math.isfinite(cost):
         raise ValueError(
@@ -338,16 +367,17 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
     report.termination = "max_iterations"
     for it in range(1, max_iterations + 1):
         report.iterations = it
+        if lin is None:
+            r, cost, lin = problem.evaluate(state, True)
         if _max_abs_gradient(lin) <= options.gradient_tolerance * g0:
             report.iterations = it - 1
             report.termination = "gradient_tolerance"
             break
-        sol = solve_damped(lin, lam, num_cameras=problem.layout.num_cameras, solver=solver,
-                           plan=plan, cg_tolerance=options.cg_tolerance,
+        sol = solve_damped(lin, lam, solver=solver, plan=plan, cg_tolerance=options.cg_tolerance,
                            cg_max_iterations=options.cg_max_iterations)
         accepted = False
         if sol is not None:
-            dc, dp, n_cg = sol
+            dc, dp, n_cg, Jdc = sol
             report.cg_iterations += n_cg
             step_norm = math.sqrt(float((dc * dc).sum() + (dp * dp).sum()))
             x_norm = math.sqrt(float((state.points * state.points).sum()
@@ -356,10 +386,9 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
                 report.termination = "parameter_tolerance"
                 report.costs.append(cost)
                 break
-            new_state = problem.step(state, dc, dp)
-            # linearise the trial point at once: accepted steps (the common case) need it
-            new_r, new_cost, new_lin = problem.evaluate(new_state, True)
-            lin_r = lin.linearized_residuals(dc, dp)
+            new_state = problem.step(state, dc, dp.T)
+            new_r, new_cost = problem.evaluate(new_state, False)
+            lin_r = lin.r + Jdc + lin.point_products(dp)
             predicted = float((lin.r * lin.r).sum() - (lin_r * lin_r).sum())
             actual = cost - new_cost
             if math.isfinite(new_cost) and predicted > 0 and actual > 1e-3 * predicted:
@@ -368,7 +397,7 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
                 lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
                 nu = 2.0
                 state, old_cost = new_state, cost
-                r, cost, lin = new_r, new_cost, new_lin
+                r, cost, lin = new_r, new_cost, None
                 report.successful_iterations += 1
         if not accepted:
             lam *= nu
@@ -401,7 +430,8 @@ def _result(cameras, problem: _Problem, state: _State, r, cost, report) -> Bundl
         distortion=dist, shared_focal=getattr(cameras, "shared_focal", False),
     )
     squared_error = float((r * r).sum())
-    M = r.shape[0]
+    M = r.shape[1]
+    r = problem.residuals_in_input_order(r)
     return BundleAdjustResult(
         cameras=new_cameras, points_world=state.points, cost=cost, squared_error=squared_error,
         rms=math.sqrt(squared_error / (2 * M)), residuals=r.detach(),
