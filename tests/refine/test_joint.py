@@ -6,7 +6,13 @@ import torch
 from torch import nn
 
 from torchcam3d.refine.config import load_config
-from torchcam3d.refine.joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection
+from torchcam3d.refine.joint import (
+    JointOptimizer,
+    NonFiniteLossError,
+    OptimConfig,
+    PoseCorrection,
+    pose_lr,
+)
 from torchcam3d.refine.metrics import pose_errors
 from torchcam3d.refine.multiview import RefineConfig, run_refinement
 from torchcam3d.refine.perturb import perturb_rotation_translation, perturb_se3
@@ -76,6 +82,33 @@ def test_tiny_joint_refinement_reduces_pose_error():
     assert after < 0.5 * before
 
 
+def test_pose_learning_rate_ramps_then_decays_exponentially():
+    cfg = OptimConfig(iterations=200, rays_per_batch=8, num_samples=4, importance_samples=0,
+                      near=1.0, far=2.0, background=1.0, lr_scene=(1e-3, 1e-4),
+                      lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=20)
+    decay = [1e-2 * (1e-2) ** (i / 200) for i in range(200)]
+    lrs = [pose_lr(cfg, i) for i in range(200)]
+    for i in range(200):
+        ramp = min(1.0, (i + 1) / 20)
+        assert lrs[i] == pytest.approx(decay[i] * ramp, rel=1e-12)
+    no_warmup = OptimConfig(**{**cfg.__dict__, "pose_warmup": 0})
+    assert pose_lr(no_warmup, 0) == 1e-2
+
+
+def test_pose_warmup_damps_the_first_pose_steps():
+    true = _look_at_origin(8)
+    images = _render_truth(true)
+    init = perturb_rotation_translation(true, 2.0, 0.03, torch.Generator().manual_seed(1))
+    moved = []
+    for warmup in (0, 50):
+        opt = _optimizer(init, images, 100, torch.Generator().manual_seed(0))
+        opt.config = OptimConfig(**{**opt.config.__dict__, "pose_warmup": warmup})
+        opt.step()
+        moved.append(float(opt.poses.delta.detach().abs().max()))
+    # Adam's first step moves every parameter by about its learning rate: 1/50 of it here.
+    assert moved[1] == pytest.approx(moved[0] / 50, rel=1e-3)
+
+
 def test_nan_loss_stops_with_a_clear_message():
     true = _look_at_origin(4)
     opt = _optimizer(true, torch.full((4, 3, 8, 8), float("nan")), 5, torch.Generator())
@@ -97,7 +130,7 @@ def _tiny(tmp_path, name, **kw):
     cfg = load_config(RefineConfig, None, [
         "grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
         "iterations=6", "holdout_every=0", "log_every=2", "checkpoint_every=100",
-        "occupancy_warmup=2", "occupancy_every=2", "threads=1"])
+        "occupancy_warmup=2", "occupancy_every=2", "pose_warmup=4", "threads=1"])
     return run_refinement(cfg, tmp_path / name, progress=False, **kw)
 
 

@@ -27,7 +27,8 @@ from ..render.volume import render_rays
 from . import distributed
 from .data import intrinsics, pixel_rays
 
-__all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "OptimConfig", "lr_gamma"]
+__all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "OptimConfig", "lr_gamma",
+           "pose_lr"]
 
 
 class NonFiniteLossError(RuntimeError):
@@ -100,6 +101,29 @@ class OptimConfig:
     occupancy_every: int = 100
     occupancy_warmup: int = 200
     background_ray_weight: float = 1.0
+    pose_warmup: int = 0
+
+
+def pose_lr(config: OptimConfig, iteration: int) -> float:
+    """Learning rate of the pose corrections at ``iteration``.
+
+    Exponential decay from ``lr_pose[0]`` to ``lr_pose[1]`` over the run, multiplied during the
+    first ``pose_warmup`` iterations by the linear ramp ``(iteration + 1) / pose_warmup``. Adam
+    moves every parameter by about its learning rate per step whatever the gradient's size, so
+    while the scene is still blank the poses would otherwise take full-size steps along
+    meaningless gradients (a camera can leave its basin before the scene can pull it back).
+
+    Example:
+        >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
+        ...                   (1e-2, 1e-4), pose_warmup=10)
+        >>> round(pose_lr(cfg, 0), 6), round(pose_lr(cfg, 100), 6)  # ramp 1/10; end value
+        (0.001, 0.0001)
+    """
+    start, end = config.lr_pose
+    lr = start * lr_gamma(start, end, config.iterations) ** iteration
+    if config.pose_warmup > 0:
+        lr *= min(1.0, (iteration + 1) / config.pose_warmup)
+    return lr
 
 
 def lr_gamma(start: float, end: float, iterations: int) -> float:
@@ -136,7 +160,6 @@ class JointOptimizer:
         self.scene_optimizer = torch.optim.Adam(groups)
         pose_params = [p for p in poses.parameters() if p.requires_grad]
         self.pose_optimizer = torch.optim.Adam(pose_params or [poses.delta], lr=config.lr_pose[0])
-        self.pose_gamma = lr_gamma(*config.lr_pose, config.iterations)
         self.learn_any_pose = bool(pose_params)
 
     @staticmethod
@@ -231,11 +254,11 @@ class JointOptimizer:
              for p in g["params"]])
         self.scene_optimizer.step()
         if self.learn_any_pose:
+            for group in self.pose_optimizer.param_groups:
+                group["lr"] = pose_lr(c, self.iteration)
             self.pose_optimizer.step()
         for group, gamma in zip(self.scene_optimizer.param_groups, self.gammas, strict=True):
             group["lr"] *= gamma
-        for group in self.pose_optimizer.param_groups:
-            group["lr"] *= self.pose_gamma
         self.iteration += 1
         return float(loss_all)
 

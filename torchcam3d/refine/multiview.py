@@ -100,6 +100,9 @@ class RefineConfig:
     """Start and end learning rate of the feature grids."""
     lr_pose: tuple[float, float] = (5e-3, 5e-5)
     """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5 over 200k)."""
+    pose_warmup: int = 0
+    """Iterations of a linear ramp of the pose learning rate from 0 (0: none): the scene forms
+    before Adam's unit-size steps can push a camera out of its basin."""
     occupancy_every: int = 100
     """Iterations between updates of the grid field's empty-space mask (0: never)."""
     occupancy_warmup: int = 200
