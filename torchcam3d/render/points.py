@@ -32,7 +32,6 @@ from ..lie import quaternion_to_matrix
 
 __all__ = ["PointsRender", "render_points", "project_gaussians", "ProjectedGaussians"]
 
-_CHUNK = 1 << 22
 _SIGMA_CUTOFF2 = 9.0  # 3-sigma ellipse
 
 
@@ -103,49 +102,145 @@ def project_gaussians(
     return ProjectedGaussians(means2d, conics, radii, z, valid)
 
 
-def _pairs(mean, radii, order, height, width):
-    """Enumerate (splat, pixel) pairs of the depth-sorted splats ``order`` (global ids)."""
-    m, r = mean[order], radii[order]
-    j0 = torch.ceil(m - r - 0.5).clamp(min=0)
-    j1 = torch.minimum(torch.floor(m + r - 0.5), m.new_tensor([width - 1.0, height - 1.0]))
-    ok = (j0 <= j1).all(-1) & (r > 0).all(-1)
-    j0 = torch.where(ok[:, None], j0, 0.0).long()
-    n = torch.where(ok[:, None], j1 - j0 + 1, 0.0).long()
-    return j0, n
-
-
 def _take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``x[idx]`` along dim 0 for a 1-D int64 index (index_select is much faster on CPU)."""
     return torch.index_select(x, 0, idx)
 
 
-def _composite_chunk(table, attrs, s, px, py, pid, log_t, alpha_threshold, max_alpha):
-    """Weights of one depth-ordered chunk of pairs, sorted by pixel.
+_TILE = 4  # tile side in pixels
+_CHUNK = 1 << 18  # (tile slot, pixel) elements per compositing chunk (fits the L2 cache)
 
-    Returns ``pid`` (sorted), weights ``w``, splat ids and the chunk's per-pixel
-    ``sum log(1 - alpha)``. Pairs outside the 3-sigma ellipse or below the threshold get
-    ``alpha = 0``, which leaves every sum and product unchanged.
+
+def _tile_basis(dtype, device):
+    """``(6, TILE^2)`` monomials ``(1, qx, qy, qx^2, qx qy, qy^2)`` of the in-tile offsets."""
+    q = torch.arange(_TILE * _TILE, device=device)
+    qx, qy = (q % _TILE).to(dtype), torch.div(q, _TILE, rounding_mode="floor").to(dtype)
+    return torch.stack((torch.ones_like(qx), qx, qy, qx * qx, qx * qy, qy * qy))
+
+
+def _quadratic(rows, origin):
+    """``-maha / 2`` as a quadratic in the in-tile pixel offsets: ``(Tc, L, 6)`` coefficients.
+
+    ``rows (Tc, L, >=5)`` hold ``(mean x, mean y, a, b, c)``; ``origin (Tc, 2)`` is the centre
+    of each tile's first pixel. With ``(u, v) = origin - mean`` and offsets ``(qx, qy)``,
+    ``maha = a (u+qx)^2 + 2 b (u+qx)(v+qy) + c (v+qy)^2``.
     """
-    pid_sorted, order = torch.sort(pid.to(torch.int32), stable=True)
-    pid = pid_sorted.long()
-    s = _take(s, order)
-    g = _take(table, s)  # (M, 5): mean x, mean y, conic a, b, c
-    dx = _take(px, order).to(g.dtype) + 0.5 - g[:, 0]
-    dy = _take(py, order).to(g.dtype) + 0.5 - g[:, 1]
-    maha = g[:, 2] * dx * dx + 2 * g[:, 3] * dx * dy + g[:, 4] * dy * dy
-    alpha = (_take(attrs[1], s) * torch.exp(-0.5 * maha)).clamp(max=max_alpha)
-    keep = (maha <= _SIGMA_CUTOFF2) & (alpha >= alpha_threshold)
-    alpha = torch.where(keep, alpha, torch.zeros_like(alpha))
-    la = torch.log1p(-alpha)
-    cs = torch.cumsum(la.double(), 0)
-    new = torch.ones_like(pid, dtype=torch.bool)
-    new[1:] = pid[1:] != pid[:-1]
-    seg = torch.cumsum(new, 0) - 1  # segment (pixel) number of every pair
-    start_cs = (cs - la.double())[new]  # cumulative sum before each segment
-    excl = cs - la.double() - _take(start_cs, seg)  # log T in front, within this chunk
-    w = torch.exp(excl.to(alpha.dtype) + _take(log_t, pid)) * alpha
-    seg_total = torch.zeros_like(log_t).index_add(0, pid, la)
-    return pid, w, s, seg_total
+    u = origin[:, None, 0] - rows[..., 0]
+    v = origin[:, None, 1] - rows[..., 1]
+    a, b, c = rows[..., 2], rows[..., 3], rows[..., 4]
+    au_bv, bu_cv = a * u + b * v, b * u + c * v
+    coef = torch.stack((u * au_bv + v * bu_cv, 2 * au_bv, 2 * bu_cv, a, 2 * b, c), -1)
+    return coef.mul_(-0.5), u, v, au_bv, bu_cv
+
+
+def _alphas(m, op, alpha_threshold, max_alpha):
+    """Alphas ``(Tc, L, TILE^2)`` from ``m = -maha/2`` (overwritten); also ``exp(m)`` of kept."""
+    # kept: inside the 3-sigma ellipse and op * exp(m) >= threshold (a per-row bound on m)
+    with torch.no_grad():
+        lo = (torch.log(alpha_threshold / op) if alpha_threshold > 0
+              else torch.full_like(op, -torch.inf))
+        lo = torch.clamp(lo, min=-0.5 * _SIGMA_CUTOFF2)
+    m.masked_fill_(m < lo.unsqueeze(-1), -torch.inf)
+    e = torch.exp_(m)
+    ar = e * op.unsqueeze(-1)
+    alpha = ar.clamp(max=max_alpha) if bool((op > max_alpha).any()) else ar
+    return e, ar, alpha
+
+
+class _TileComposite(torch.autograd.Function):
+    """Front-to-back compositing of depth-ordered splat lists of ``Tc`` tiles, padded to ``L``.
+
+    Inputs: ``rows (Tc, L, 6 + F)`` = ``(mean x, mean y, conic a, b, c, opacity, features)``
+    (opacity 0 on padding) with ``F`` composited features (colour channels and depth), and
+    ``origin (Tc, 2)``, the centre of each tile's first pixel. Outputs ``sum_i w_i feat_i`` per
+    pixel ``(Tc, TILE^2, F)`` and ``log T_final`` ``(Tc, TILE^2)``. ``-maha/2`` is one matmul of
+    per-row quadratic coefficients with the offset monomials. The backward is analytic
+    (recomputing the alphas), with the suffix sums ``sum_{j > i} w_j g_j`` from one cumulative
+    sum per pixel list and the chain rule to the means and conics through the same monomials.
+    """
+
+    @staticmethod
+    def forward(ctx, rows, origin, basis, alpha_threshold, max_alpha):
+        Tc, L, _ = rows.shape
+        coef = _quadratic(rows, origin)[0]
+        m = (coef.reshape(-1, 6) @ basis).reshape(Tc, L, -1)
+        _, _, alpha = _alphas(m, rows[..., 5], alpha_threshold, max_alpha)
+        la = torch.log1p(alpha.neg())
+        incl = torch.cumsum(la, 1)
+        w = torch.exp_(incl - la).mul_(alpha)
+        out = torch.bmm(w.transpose(1, 2), rows[..., 6:])
+        ctx.save_for_backward(rows, origin, basis)
+        ctx.params = (alpha_threshold, max_alpha)
+        return out, incl[:, -1]
+
+    @staticmethod
+    def backward(ctx, g_out, g_logt):
+        rows, origin, basis = ctx.saved_tensors
+        alpha_threshold, max_alpha = ctx.params
+        Tc, L, _ = rows.shape
+        op, feat = rows[..., 5], rows[..., 6:]
+        coef, u, v, au_bv, bu_cv = _quadratic(rows, origin)
+        m = (coef.reshape(-1, 6) @ basis).reshape(Tc, L, -1)
+        e, ar, alpha = _alphas(m, op, alpha_threshold, max_alpha)
+        la = torch.log1p(alpha.neg())
+        incl = torch.cumsum(la, 1)
+        T = torch.exp(incl - la)
+        w = T * alpha
+        g_rows = torch.empty_like(rows)
+        g_rows[..., 6:] = torch.bmm(w, g_out)
+        gw = torch.bmm(feat, g_out.transpose(1, 2))  # dL/dw (Tc, L, TILE^2)
+        cum = torch.cumsum(w.mul_(gw), 1)
+        after = torch.sub(cum[:, -1:] + g_logt.unsqueeze(1), cum)  # sum_{j>i} w_j g_j + dL/dlog T
+        g_alpha = gw.mul_(T).sub_(after.mul_(torch.exp_(la.neg_())))
+        if alpha is not ar:  # clamped alphas pass no gradient
+            e = torch.where(ar <= max_alpha, e, 0.0)
+        g_rows[..., 5] = (g_alpha * e).sum(-1)
+        g_m = g_alpha.mul_(e).mul_(op.unsqueeze(-1))
+        G = (g_m.reshape(-1, g_m.shape[-1]) @ basis.T).reshape(Tc, L, 6).mul_(-0.5)
+        G0, G1, G2, G3, G4, G5 = G.unbind(-1)
+        g_rows[..., 2] = G0 * u * u + 2 * G1 * u + G3
+        g_rows[..., 3] = 2 * (G0 * u * v + G1 * v + G2 * u + G4)
+        g_rows[..., 4] = G0 * v * v + 2 * G2 * v + G5
+        a, b, c = rows[..., 2], rows[..., 3], rows[..., 4]
+        g_u = 2 * (G0 * au_bv + G1 * a + G2 * b)
+        g_v = 2 * (G0 * bu_cv + G1 * b + G2 * c)
+        g_rows[..., 0] = -g_u
+        g_rows[..., 1] = -g_v
+        return g_rows, None, None, None, None
+
+
+def _tile_entries(proj, height, width):
+    """Depth-sorted (splat, tile) entries grouped by tile: ``(splat ids, tile ids)``."""
+    N, P = proj.depth.shape
+    device = proj.depth.device
+    zkey = torch.where(proj.valid, proj.depth, torch.full_like(proj.depth, torch.inf))
+    order = (torch.argsort(zkey.detach(), dim=1) + torch.arange(N, device=device)[:, None] * P)
+    order = order.reshape(-1)
+    m = proj.means2d.detach().reshape(-1, 2)[order]
+    r = proj.radii.reshape(-1, 2)[order]
+    j0 = torch.ceil(m - r - 0.5).clamp(min=0)
+    j1 = torch.minimum(torch.floor(m + r - 0.5), m.new_tensor([width - 1.0, height - 1.0]))
+    ok = (j0 <= j1).all(-1) & (r > 0).all(-1)
+    order, j0, j1 = order[ok], j0[ok].long(), j1[ok].long()
+    t0 = torch.div(j0, _TILE, rounding_mode="floor")
+    nt = torch.div(j1, _TILE, rounding_mode="floor") - t0 + 1
+    counts = nt[:, 0] * nt[:, 1]
+    k = torch.repeat_interleave(torch.arange(order.numel(), device=device), counts)
+    local = torch.arange(k.numel(), device=device) - _take(torch.cumsum(counts, 0) - counts, k)
+    ntx = _take(nt[:, 0], k)
+    oy = torch.div(local, ntx, rounding_mode="floor")
+    tiles_y, tiles_x = -(-height // _TILE), -(-width // _TILE)
+    cam = torch.div(_take(order, k), P, rounding_mode="floor")
+    tile = ((cam * tiles_y + _take(t0[:, 1], k) + oy) * tiles_x + _take(t0[:, 0], k)
+            + (local - oy * ntx))
+    tile, perm = torch.sort(tile.to(torch.int32), stable=True)
+    return _take(order, _take(k, perm)), tile.long(), N * tiles_y * tiles_x
+
+
+def _bucket(L):
+    """Padded list length: exact up to 8, then rounded up to 1/8 of the power of two below."""
+    step = torch.where(L <= 8, torch.ones_like(L), 2 ** (torch.log2(L.double()).floor().long() - 3))
+    return -(-L // step) * step
 
 
 def render_points(
@@ -231,55 +326,81 @@ def render_points(
                                 max_alpha, chunk_size)
 
 
+def _chunks(Lb, chunk_size):
+    """``(first, end, padded length)`` runs of tiles (sorted by padded length) per chunk."""
+    out, i = [], 0
+    values, counts = torch.unique_consecutive(Lb, return_counts=True)
+    for lb, cnt in zip(values.tolist(), counts.tolist(), strict=True):
+        per = max(1, chunk_size // (lb * _TILE * _TILE))
+        for a in range(i, i + cnt, per):
+            out.append((a, min(a + per, i + cnt), lb))
+        i += cnt
+    return out
+
+
+def _composite_tiles(proj, col, op, splat, L, slots, tiles_x, tiles_y, alpha_threshold,
+                     max_alpha):
+    """Composite every chunk of tiles; returns per-chunk outputs of :class:`_TileComposite`."""
+    N, P, C = col.shape
+    dtype, device = col.dtype, col.device
+    start = torch.cumsum(L, 0) - L
+    with torch.no_grad():
+        idx = torch.cat([(start[tl].unsqueeze(1) + torch.arange(lb, device=device)).reshape(-1)
+                         for tl, lb in slots])
+        pad = torch.cat([(torch.arange(lb, device=device) >= L[tl].unsqueeze(1)).reshape(-1)
+                         for tl, lb in slots])
+        idx = torch.where(pad, N * P, _take(splat, idx.clamp(max=max(splat.numel() - 1, 0))))
+        rem = torch.cat([tl for tl, _ in slots]) % (tiles_y * tiles_x)
+        ty = torch.div(rem, tiles_x, rounding_mode="floor")
+        origin = torch.stack(((rem - ty * tiles_x) * _TILE, ty * _TILE), -1).to(dtype) + 0.5
+    table = torch.cat((proj.means2d.reshape(-1, 2), proj.conics.reshape(-1, 3), op.reshape(-1, 1),
+                       col.reshape(-1, C), proj.depth.reshape(-1, 1)), 1)
+    table = torch.cat((table, table.new_zeros(1, table.shape[1])))  # padding row, opacity 0
+    rows = _take(table, idx)
+    basis = _tile_basis(dtype, device)
+    outs, logts = [], []
+    sizes = [len(tl) * lb for tl, lb in slots]
+    for (tl, lb), r, o in zip(slots, rows.split(sizes), origin.split([len(tl) for tl, _ in slots]),
+                              strict=True):
+        out, logt = _TileComposite.apply(r.reshape(len(tl), lb, -1), o, basis, alpha_threshold,
+                                         max_alpha)
+        outs.append(out)
+        logts.append(logt)
+    return outs, logts
+
+
 def _rasterize_gaussians(proj, col, op, height, width, background, alpha_threshold, max_alpha,
                          chunk_size):
     N, P, C = col.shape
     dtype, device = col.dtype, col.device
-    npix = N * height * width
     with torch.no_grad():
-        zkey = torch.where(proj.valid, proj.depth, torch.full_like(proj.depth, torch.inf))
-        order = (torch.argsort(zkey.detach(), dim=1) + torch.arange(N, device=device)[:, None] * P)
-        order = order.reshape(-1)
-        radii = proj.radii.reshape(-1, 2)
-        j0, n = _pairs(proj.means2d.detach().reshape(-1, 2), radii, order, height, width)
-        counts = n[:, 0] * n[:, 1]
-        cum = torch.cumsum(counts, 0)
-    total = int(cum[-1]) if cum.numel() else 0
-    table = torch.cat((proj.means2d, proj.conics), -1).reshape(-1, 5)
-    attrs = (col.reshape(-1, C), op.reshape(-1))
-    depth_flat = proj.depth.reshape(-1)
-    log_t = torch.zeros(npix, dtype=dtype, device=device)
-    img = torch.zeros(npix, C, dtype=dtype, device=device)
-    dep = torch.zeros(npix, dtype=dtype, device=device)
-    a = 0
-    while a < total:
-        # chunk boundaries on whole splats so that the depth order is kept across chunks
-        b_splat = int(torch.searchsorted(cum, torch.tensor(a + chunk_size, device=device),
-                                         right=True))
-        a_splat = int(torch.searchsorted(cum, torch.tensor(a, device=device), right=True))
-        b_splat = max(b_splat, a_splat + 1)
-        b = int(cum[b_splat - 1])
-        with torch.no_grad():
-            rng = torch.arange(a_splat, b_splat, device=device)
-            k = torch.repeat_interleave(rng, counts[a_splat:b_splat])
-            local = torch.arange(a, b, device=device) - _take(cum - counts, k)
-            nx = _take(n[:, 0], k)
-            py = torch.div(local, nx, rounding_mode="floor")
-            px = _take(j0[:, 0], k) + (local - py * nx)
-            py = py + _take(j0[:, 1], k)
-            s = _take(order, k)
-            pid = (torch.div(s, P, rounding_mode="floor") * height + py) * width + px
-        pid, w, s, seg = _composite_chunk(table, attrs, s, px, py, pid, log_t, alpha_threshold,
-                                          max_alpha)
-        img = img.index_add(0, pid, w.unsqueeze(-1) * _take(attrs[0], s))
-        dep = dep.index_add(0, pid, w * _take(depth_flat, s))
-        log_t = log_t + seg
-        a = b
+        splat, tile, ntiles = _tile_entries(proj, height, width)
+        L = torch.bincount(tile, minlength=ntiles)
+        nonempty = torch.nonzero(L).squeeze(1)
+        Lb = _bucket(L[nonempty])
+        Lb, o = torch.sort(Lb, stable=True)
+        tiles = nonempty[o]
+    tiles_y, tiles_x = -(-height // _TILE), -(-width // _TILE)
+    slots = [(tiles[i:j], lb) for i, j, lb in _chunks(Lb, chunk_size)]
+    outs, logts = _composite_tiles(proj, col, op, splat, L, slots, tiles_x, tiles_y,
+                                   alpha_threshold, max_alpha) if slots else ([], [])
+    npix_t = _TILE * _TILE
+    feat = torch.zeros(ntiles, npix_t, C + 1, dtype=dtype, device=device)
+    log_t = torch.zeros(ntiles, npix_t, dtype=dtype, device=device)
+    if outs:
+        done = torch.cat([tl for tl, _ in slots])
+        feat = feat.index_copy(0, done, torch.cat(outs))
+        log_t = log_t.index_copy(0, done, torch.cat(logts))
+
+    def image(x):  # (ntiles, TILE^2, ...) -> (N, H, W, ...)
+        x = x.reshape(N, tiles_y, tiles_x, _TILE, _TILE, *x.shape[2:]).transpose(2, 3)
+        return x.reshape(N, tiles_y * _TILE, tiles_x * _TILE, *x.shape[5:])[:, :height, :width]
+
+    feat, log_t = image(feat), image(log_t)
     t_final = torch.exp(log_t)
     alpha = 1 - t_final
     bg = torch.as_tensor(background, dtype=dtype, device=device).expand(C)
-    img = img + t_final.unsqueeze(-1) * bg
+    img = feat[..., :C] + t_final.unsqueeze(-1) * bg
     has = alpha > 0
-    depth = torch.where(has, dep / torch.where(has, alpha, torch.ones_like(alpha)), 0.0)
-    image = img.reshape(N, height, width, C).permute(0, 3, 1, 2)
-    return PointsRender(image, alpha.reshape(N, height, width), depth.reshape(N, height, width))
+    depth = torch.where(has, feat[..., C] / torch.where(has, alpha, torch.ones_like(alpha)), 0.0)
+    return PointsRender(img.permute(0, 3, 1, 2), alpha, depth)
