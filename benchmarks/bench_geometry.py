@@ -5,7 +5,10 @@ Cases: RANSAC homography and fundamental matrix on 2000 correspondences with 50 
 calibration (corners detected once, then both calibrators).  Prints absolute median times,
 the time ratio torchcam3d / OpenCV and the accuracy of each on the true inliers.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_geometry.py [--repeats 5]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_geometry.py [--repeats 5] [--threads 1]
+
+``--threads`` sets both torch's and OpenCV's thread count (default 1: same resources for
+both).  Wall and process-CPU times are printed; their ratios are torchcam3d / OpenCV.
 """
 
 from __future__ import annotations
@@ -38,12 +41,20 @@ F64 = torch.float64
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "calibration"
 
 
+CPU_TIMES: list[float] = []  # process CPU time of every timeit call, in call order
+
+
 def timeit(fn, repeats):
-    out, times = None, []
+    """Median wall time of ``repeats`` calls; the median process CPU time goes to CPU_TIMES
+    (on a shared, loaded machine CPU time is the steadier measure: waiting for a core is not
+    counted)."""
+    out, times, cpu = None, [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU_TIMES.append(statistics.median(cpu))
     return out, statistics.median(times)
 
 
@@ -161,7 +172,11 @@ def main() -> None:
     ap.add_argument(
         "--only", default="HFPC", help="cases to run: H(omography) F(undamental) P(nP) C(alib.)"
     )
+    ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads")
     args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(
         f"torch {torch.__version__}, OpenCV {cv2.__version__}, torch threads {torch.get_num_threads()}, "
         f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, cv2 threads {cv2.getNumThreads()}"
@@ -174,12 +189,17 @@ def main() -> None:
     }
     rows = [cases[c]() for c in args.only.upper() if c in cases]
     print(
-        f"\n{'case':<36}{'ours ms':>10}{'cv2 ms':>10}{'ratio':>8}   {'accuracy (ours / cv2)':<34}"
+        f"\n{'case':<36}{'ours ms':>9}{'cv2 ms':>9}{'ratio':>7}{'ours cpu':>10}{'cv2 cpu':>9}"
+        f"{'ratio':>7}   accuracy (ours / cv2)"
     )
+    cpu = iter(CPU_TIMES)
     for name, t_o, t_c, e_o, e_c, unit in rows:
+        c_o, c_c = next(cpu), next(cpu)
         print(
-            f"{name:<36}{1e3 * t_o:>10.1f}{1e3 * t_c:>10.1f}{t_o / t_c:>8.1f}   {e_o:.4f} / {e_c:.4f} {unit}"
+            f"{name:<36}{1e3 * t_o:>9.1f}{1e3 * t_c:>9.1f}{t_o / t_c:>7.1f}{1e3 * c_o:>10.1f}"
+            f"{1e3 * c_c:>9.1f}{c_o / c_c:>7.1f}   {e_o:.4f} / {e_c:.4f} {unit}"
         )
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

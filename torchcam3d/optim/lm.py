@@ -231,8 +231,8 @@ def _check_inputs(params, manifolds, fixed):
 class _Problem:
     """Holds the free blocks and evaluates residuals / Jacobians in tangent coordinates."""
 
-    def __init__(self, residual_fn, jacobian_fn, params, manifolds, fixed):
-        self.residual_fn, self.jacobian_fn = residual_fn, jacobian_fn
+    def __init__(self, residual_fn, jacobian_fn, params, manifolds, fixed, normal_fn=None):
+        self.residual_fn, self.jacobian_fn, self.normal_fn = residual_fn, jacobian_fn, normal_fn
         self.manifolds = manifolds
         self.free = [i for i in range(len(params)) if i not in fixed]
         self.dims = [tangent_dim(params[i], manifolds[i]) for i in self.free]
@@ -246,6 +246,12 @@ class _Problem:
             out[i] = fn(params[i], delta[:, off : off + d], self.manifolds[i])
             off += d
         return out
+
+    def normal_equations(self, params, r, w):
+        """``(A, g)`` of the weighted normal equations at ``params``."""
+        if self.normal_fn is not None:
+            return self.normal_fn(*params, r, w)
+        return _normal_equations(self.jacobian(params, r).detach(), r, w)
 
     def residuals(self, params):
         r = self.residual_fn(*params)
@@ -305,7 +311,7 @@ def _damping_scale(A):
 
 def _solve_damped(A, g, mu, scale):
     Ad = A.clone()
-    Ad.diagonal(dim1=-2, dim2=-1).add_(mu.unsqueeze(-1) * scale)
+    Ad.diagonal(dim1=-2, dim2=-1).add_(scale * (mu if isinstance(mu, float) else mu.unsqueeze(-1)))
     L, info = torch.linalg.cholesky_ex(Ad)
     step = torch.cholesky_solve(-g.unsqueeze(-1), L).squeeze(-1)
     if bool(info.any()):
@@ -328,6 +334,7 @@ def levenberg_marquardt(
     manifolds: Sequence[str] | None = None,
     fixed: Sequence[int] = (),
     jacobian_fn: Callable[..., Sequence[torch.Tensor]] | None = None,
+    normal_equations_fn: Callable[..., tuple[torch.Tensor, torch.Tensor]] | None = None,
     config: LMConfig | None = None,
 ) -> LMResult:
     """Minimise ``0.5 * sum rho(||r||^2)`` for a batch of small problems.
@@ -343,6 +350,14 @@ def levenberg_marquardt(
         jacobian_fn: optional analytic Jacobian ``jacobian_fn(*blocks) -> list`` with one
             ``(B, M, d_i)`` tensor per block (tangent coordinates, left perturbation for
             so3/se3); entries of fixed blocks are ignored (may be ``None``).
+        normal_equations_fn: optional ``normal_equations_fn(*blocks, r, w) -> (A, g)``, the
+            weighted normal equations ``A = J^T W J (B, D, D)`` and ``g = J^T W r (B, D)`` over
+            the free blocks' tangent coordinates, given the residuals ``r (B, M)`` and the
+            robust weights ``w`` (``(B, M)``, or ``(B, 1)`` of ones for plain least squares).
+            For problems whose Jacobian is sparse with a known structure (e.g. per-view pose
+            blocks) this avoids the dense ``J^T J``; the iterations use it instead of the
+            Jacobian, which is still needed (``jacobian_fn`` or autodiff) for the implicit
+            gradients.
         config: :class:`LMConfig` (defaults if ``None``).
 
     Returns:
@@ -362,10 +377,10 @@ def levenberg_marquardt(
     cfg = config or LMConfig()
     params, manifolds, fixed = _check_inputs(params, manifolds, fixed)
     params = [p.detach() for p in params]
-    prob = _Problem(residual_fn, jacobian_fn, params, manifolds, fixed)
+    prob = _Problem(residual_fn, jacobian_fn, params, manifolds, fixed, normal_equations_fn)
     loss = get_loss(cfg.loss, cfg.loss_scale)
     B = params[0].shape[0]
-    dev, dt = params[0].device, params[0].dtype
+    dev = params[0].device
     report = LMReport()
     with torch.no_grad():
         r = prob.residuals(params)
@@ -381,6 +396,22 @@ def levenberg_marquardt(
         )
         report.reasons, report.final_cost = ["no_parameters"] * B, cost
         return LMResult(params, report)
+    iterate = _iterate_single if B == 1 else _iterate_batched
+    params, cost, code, it = iterate(prob, params, r, w, cost, loss, cfg, report)
+    reasons = [_REASONS[c] for c in code.tolist()]
+    report.iterations = it
+    report.converged = code != 0
+    report.reasons = reasons
+    report.reason = _summary(reasons)
+    if cfg.implicit_grad:
+        params, cost = _attach_gradients(prob, params, loss, cfg.block, cost)
+    report.final_cost = cost.detach()
+    return LMResult(params, report)
+
+
+def _iterate_batched(prob, params, r, w, cost, loss, cfg, report):
+    """The LM loop for ``B > 1`` problems, all bookkeeping in ``(B,)`` tensors."""
+    B, dev, dt = r.shape[0], r.device, r.dtype
     # per-problem stop codes (index into _REASONS; 0 = still running), kept on the device so
     # that an iteration synchronises with the host once
     code = torch.zeros(B, dtype=torch.int8, device=dev)
@@ -392,8 +423,7 @@ def levenberg_marquardt(
     for it in range(1, cfg.max_iterations + 1):  # noqa: B007 - ``it`` is reported
         with torch.no_grad():
             if need_jac:
-                J = prob.jacobian(params, r).detach()
-                A, g = _normal_equations(J, r, w)
+                A, g = prob.normal_equations(params, r, w)
                 scale = _damping_scale(A)
                 code = _stop(code, g.abs().amax(-1) <= cfg.gtol, 1)
                 if not bool((code == 0).any()):
@@ -436,15 +466,58 @@ def levenberg_marquardt(
             running, need_jac = torch.stack([(code == 0).any(), accept.any()]).tolist()
             if not running:
                 break
-    reasons = [_REASONS[c] for c in code.tolist()]
-    report.iterations = it
-    report.converged = code != 0
-    report.reasons = reasons
-    report.reason = _summary(reasons)
-    if cfg.implicit_grad:
-        params, cost = _attach_gradients(prob, params, loss, cfg.block, cost)
-    report.final_cost = cost.detach()
-    return LMResult(params, report)
+    return params, cost, code, it
+
+
+def _iterate_single(prob, params, r, w, cost, loss, cfg, report):
+    """The LM loop for one problem: the scalar bookkeeping (damping, acceptance, stopping
+    tests) runs on the host from one ``tolist()`` per iteration, so an iteration costs a few
+    tensor operations besides the residual and Jacobian."""
+    tiny = torch.finfo(r.dtype).tiny
+    mu, nu = (cfg.tau if cfg.method == "lm" else 0.0), 2.0
+    c = float(cost[0])
+    xn = float(_tangent_norm(params, prob)[0])
+    need_jac, code, it = True, 0, 0
+    for it in range(1, cfg.max_iterations + 1):  # noqa: B007 - ``it`` is reported
+        with torch.no_grad():
+            if need_jac:
+                A, g = prob.normal_equations(params, r, w)
+                scale = _damping_scale(A)
+                if float(g.abs().amax()) <= cfg.gtol:
+                    code, it = 1, it - 1
+                    break
+            step = _solve_damped(A, g, mu, scale)
+            new_params = prob.apply(params, step, values_only=True)
+            r_new = prob.residuals(new_params)
+            cost_new, w_new = _robust_cost_weights(r_new, loss, cfg.block)
+            predicted = -(step * (g + 0.5 * (A @ step.unsqueeze(-1)).squeeze(-1))).sum()
+            vals = torch.stack([
+                cost_new[0], predicted, torch.isfinite(r_new).all().to(r.dtype),
+                step.norm(), _tangent_norm(new_params, prob)[0],
+            ]).tolist()
+        cn, pred, finite, step_norm, xn_new = vals
+        dec = c - cn
+        if cfg.method == "gn":
+            accept = finite > 0
+        else:
+            accept = finite > 0 and dec >= 0 and (pred > 0 or dec > 0)
+        if accept:
+            gain = dec / (pred if pred > 0 else 1.0)
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+            nu = 2.0
+            rel_dec = dec / max(c, tiny)
+            params, r, w, cost, c, xn = new_params, r_new, w_new, cost_new, cn, xn_new
+        else:
+            mu, nu = mu * nu, nu * 2.0
+        report.cost_history.append(cost)
+        if step_norm <= cfg.xtol * (xn + cfg.xtol):
+            code = 2
+        elif (accept and abs(rel_dec) <= cfg.ftol) or c <= tiny:
+            code = 3
+        if code:
+            break
+        need_jac = accept
+    return params, cost, torch.tensor([code], dtype=torch.int8, device=r.device), it
 
 
 _REASONS = ("max_iterations", "gradient", "step", "cost")
