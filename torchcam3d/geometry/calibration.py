@@ -45,7 +45,8 @@ class CalibrationConfig:
         zero_tangent: ``p1 = p2 = 0`` (``CALIB_ZERO_TANGENT_DIST``).
         fix_k: indices (1-based: 1..6) of radial coefficients held at zero / their initial value
             (``CALIB_FIX_K1`` ...).
-        max_iterations: LM iterations (OpenCV uses 30 by default; we converge to 1e-12).
+        max_iterations: LM iterations (OpenCV uses 30 by default; we stop when an accepted
+            step lowers the cost by less than 1e-12 relative, usually after 8-10).
         model: "pinhole" (Brown-Conrady) or "fisheye" (Kannala-Brandt ``k1..k4`` as
             ``cv2.fisheye``; ``num_coefficients`` and ``zero_tangent`` are then ignored, ``fix_k``
             indexes ``k1..k4``; the result's camera is a :class:`FisheyeCamera`).
@@ -332,9 +333,9 @@ class _Model:
         Ji, Jd, Jp = jacfwd(f, argnums=(0, 1, 2))(zi, zd, zp)
         return [Ji[:, :, 0], Jd[:, :, 0], Jp[:, :, 0]]
 
-    def jacobian(self, intr, dist, poses):
-        if self.fisheye:
-            return self.jacobian_autograd(intr, dist, poses)
+    def _blocks(self, intr, dist, poses):
+        """Per-view Jacobian blocks: intrinsics + distortion ``(V, M, 2, P + D)`` and the
+        view's own pose ``(V, M, 2, 6)`` (left se(3) perturbation); padded points are zero."""
         uv, Xc, xy, xyd = self._project(intr, dist, poses)
         V, M = self.X.shape[:2]
         fx, fy, cx, cy = self.intrinsics(intr)
@@ -347,10 +348,10 @@ class _Model:
             cols += [torch.stack([xyd[..., 0], zr], -1), torch.stack([zr, xyd[..., 1]], -1)]
         if not self.cfg.fix_principal_point:
             cols += [torch.stack([o, zr], -1), torch.stack([zr, o], -1)]
-        J_int = torch.stack(cols, -1) * m  # (V, M, 2, P)
+        J_int = torch.stack(cols, -1)  # (V, M, 2, P)
         J_xy, J_k = brown_conrady_jacobian(xy, dist[0])
         F = torch.stack([fx, fy]).reshape(1, 1, 2, 1)
-        J_dist = F * J_k * self.dist_free * m  # (V, M, 2, D)
+        J_dist = F * J_k * self.dist_free  # (V, M, 2, D)
         z = Xc[..., 2]
         dpi = torch.zeros(V, M, 2, 3, dtype=Xc.dtype, device=Xc.device)
         dpi[..., 0, 0] = 1 / z
@@ -360,12 +361,46 @@ class _Model:
         dX = torch.cat(
             [torch.eye(3, dtype=Xc.dtype, device=Xc.device).expand(V, M, 3, 3), -so3_hat(Xc)], -1
         )
-        J_pose_v = (F * J_xy) @ dpi @ dX * m  # (V, M, 2, 6)
-        J_pose = torch.zeros(V, M, 2, V, 6, dtype=Xc.dtype, device=Xc.device)
-        idx = torch.arange(V, device=Xc.device)
+        J_pose = (F * J_xy) @ dpi @ dX * m  # (V, M, 2, 6)
+        return torch.cat([J_int, J_dist], -1) * m, J_pose
+
+    def jacobian(self, intr, dist, poses):
+        if self.fisheye:
+            return self.jacobian_autograd(intr, dist, poses)
+        J_c, J_pose_v = self._blocks(intr, dist, poses)
+        V, M = self.X.shape[:2]
+        J_pose = torch.zeros(V, M, 2, V, 6, dtype=J_c.dtype, device=J_c.device)
+        idx = torch.arange(V, device=J_c.device)
         J_pose[idx, :, :, idx] = J_pose_v
-        R = 2 * V * M
-        return [J_int.reshape(1, R, -1), J_dist.reshape(1, R, -1), J_pose.reshape(1, R, 6 * V)]
+        R, P = 2 * V * M, intr.shape[1]
+        J_c = J_c.reshape(1, R, -1)
+        return [J_c[..., :P], J_c[..., P:], J_pose.reshape(1, R, 6 * V)]
+
+    def normal_equations(self, intr, dist, poses, r, w):
+        """``J^T W J`` and ``J^T W r`` from the per-view blocks: the pose-pose part is block
+        diagonal, so no dense ``(2 V M, 6 V)`` Jacobian is formed."""
+        J_c, J_p = self._blocks(intr, dist, poses)
+        V, M = self.X.shape[:2]
+        C = J_c.shape[-1]
+        J_c, J_p = J_c.reshape(V, 2 * M, C), J_p.reshape(V, 2 * M, 6)
+        rv = r.reshape(V, 2 * M, 1)
+        if w.shape[-1] != 1:
+            wv = w.reshape(V, 2 * M, 1)
+            Wc, Wp = J_c * wv, J_p * wv
+        else:
+            Wc, Wp = J_c, J_p
+        WcT = Wc.transpose(-1, -2)
+        D = C + 6 * V
+        A = torch.zeros(D, D, dtype=r.dtype, device=r.device)
+        A[:C, :C] = (WcT @ J_c).sum(0)
+        A_cp = (WcT @ J_p).transpose(0, 1).reshape(C, 6 * V)  # (C, V * 6)
+        A[:C, C:] = A_cp
+        A[C:, :C] = A_cp.T
+        blocks = A[C:, C:].view(V, 6, V, 6)
+        idx = torch.arange(V, device=r.device)
+        blocks[idx, :, idx] = Wp.transpose(-1, -2) @ J_p
+        g = torch.cat([(WcT @ rv).sum(0).flatten(), (Wp.transpose(-1, -2) @ rv).flatten()])
+        return A[None], g[None]
 
 
 def calibrate_camera(
@@ -411,7 +446,12 @@ def calibrate_camera(
         X[v, : Ms[v]], x[v, : Ms[v]], mask[v, : Ms[v]] = object_points[v], image_points[v], 1.0
         x[v, Ms[v] :] = image_points[v][:1]
         X[v, Ms[v] :] = object_points[v][:1]
-    Hs = torch.stack([homography_dlt(object_points[v][:, :2], image_points[v]) for v in range(V)])
+    if all(m == Mmax for m in Ms):  # one batched DLT (the usual case: one board, all corners)
+        Hs = homography_dlt(X[..., :2], x)
+    else:
+        Hs = torch.stack(
+            [homography_dlt(object_points[v][:, :2], image_points[v]) for v in range(V)]
+        )
     if K_init is not None:
         check_shape(K_init, (3, 3), "K_init")
         K0 = K_init.to(dt)
@@ -430,7 +470,8 @@ def calibrate_camera(
         [model.pack(K0), dist0, poses[None]],
         manifolds=["euclidean", "euclidean", "se3"],
         jacobian_fn=None if model.fisheye else model.jacobian,
-        config=LMConfig(max_iterations=cfg.max_iterations, ftol=1e-15, xtol=1e-15, gtol=1e-12),
+        normal_equations_fn=None if model.fisheye else model.normal_equations,
+        config=LMConfig(max_iterations=cfg.max_iterations, ftol=1e-12, xtol=1e-15, gtol=1e-12),
     )
     intr, dist, poses = res.params
     fx, fy, cx, cy = model.intrinsics(intr)
