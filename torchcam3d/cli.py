@@ -20,6 +20,10 @@ SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
         "torchcam3d.refine.cli", "add_refine_arguments", "run_refine",
         "3D joint pose + scene refinement (BARF) from a YAML config",
     ),
+    "splat": (
+        "torchcam3d.refine.cli_splat", "add_arguments", "run",
+        "3D joint pose + Gaussian-splatting scene refinement (BARF protocol) from a YAML config",
+    ),
     "planar": (
         "torchcam3d.refine.cli", "add_planar_arguments", "run_planar",
         "2D planar image alignment with sl(3) homographies (BARF's planar experiment)",

@@ -1,0 +1,490 @@
+"""The splatting variant of the 3D BARF experiment: a Gaussian cloud refined with the poses.
+
+Same protocol as :mod:`torchcam3d.refine.multiview` (held-out views, BARF's se(3)
+perturbation, Sim(3)-aligned pose errors, held-out PSNR after test-time pose optimisation), but
+the scene is a :class:`~torchcam3d.scene.gaussians.GaussianCloud` rendered by EWA splatting
+(:func:`~torchcam3d.render.render_points`) and every iteration renders whole images of a few
+training views. Coarse-to-fine runs over an image pyramid: early iterations render and compare
+at ``1/f`` of the resolution (targets area-averaged, the splats' screen-space dilation widened
+to match), optionally with an extra Gaussian blur of both images that fades out, so the
+photometric loss is smooth over the large initial pose errors; later levels sharpen it.
+
+The cloud is initialised without the true geometry: by a visual hull voted from the
+foreground masks with the *perturbed* cameras (the inputs only), or uniformly in a box.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+from ..cameras import PinholeCamera
+from ..lie import se3_exp
+from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
+from .config import ConfigError, config_to_dict
+from .data import intrinsics, load_blender
+from .joint import NonFiniteLossError, PoseCorrection, lr_gamma
+from .metrics import Sim3, align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
+from .multiview import perturb, split_views
+
+__all__ = ["SplatConfig", "SplatTrainer", "run_splat", "BASELINES", "baseline_configs",
+           "render_cloud"]
+
+
+@dataclass(frozen=True)
+class SplatConfig:
+    """Config of the splatting joint pose + scene refinement (``torchcam3d splat``)."""
+
+    data: str = "lego_100"
+    """Bundled scene name (``lego_100``, ``lego_200``) or a Blender ``transforms.json`` folder."""
+    split: str = "train"
+    """Which ``transforms_<split>.json`` to read."""
+    holdout_every: int = 10
+    """Every n-th view (index 0, n, 2n, ...) is held out for novel-view evaluation."""
+    seed: int = 0
+    """Seed of the perturbation draw and of every other random choice of the run."""
+    noise: Literal["se3", "rotation_translation"] = "se3"
+    """Perturbation protocol: BARF's se(3) noise, or independent rotation/translation noise."""
+    noise_std: float = 0.15
+    """Standard deviation of each se(3) noise component (BARF: 0.15)."""
+    noise_rotation_deg: float = 5.0
+    """Per-axis rotation noise in degrees (``rotation_translation`` protocol)."""
+    noise_translation: float = 0.1
+    """Per-axis translation noise in scene units (``rotation_translation`` protocol)."""
+    learn_poses: bool = True
+    """Optimise the camera poses (False gives the no-refinement baseline)."""
+    pose_frame: Literal["world", "camera"] = "world"
+    """Pose corrections act in the world frame (BARF, ``P0 @ exp(d)``) or the camera frame."""
+    init: Literal["hull", "random"] = "hull"
+    """Scene initialisation: visual hull of the masks seen by the perturbed cameras, or a box."""
+    num_gaussians: int = 1000
+    """Initial number of Gaussians (drawn from the hull voxels, or uniform in the box)."""
+    split_progress: tuple[float, ...] = (0.3, 0.6)
+    """Progress at which every Gaussian splits into two smaller ones (coarse-to-fine growth)."""
+    bounds: tuple[float, float] = (-1.3, 1.3)
+    """The hull is carved (or the random cloud drawn) in the cube ``[lo, hi]^3``."""
+    hull_resolution: int = 48
+    """Voxels per axis of the visual hull."""
+    hull_fraction: float = 0.8
+    """Fraction of the training cameras that must see a voxel as foreground."""
+    init_scale: float = 0.03
+    """Initial standard deviation of every Gaussian, scene units."""
+    init_opacity: float = 0.3
+    """Initial opacity of every Gaussian."""
+    iterations: int = 2000
+    """Number of joint iterations."""
+    pyramid: tuple[int, ...] = (4, 2, 1)
+    """Downsampling factor of each coarse-to-fine level, coarse to fine (``[1]``: no c2f)."""
+    pyramid_progress: tuple[float, ...] = (0.3, 0.6)
+    """Progress (fraction of the iterations) at which each next level starts."""
+    views_per_step: tuple[int, ...] = (16, 8, 4)
+    """Training views rendered per iteration at each level."""
+    blur_sigma: float = 0.0
+    """Extra Gaussian blur of rendering and target at the start, full-resolution pixels."""
+    blur_end: float = 0.3
+    """Progress at which the extra blur has faded (linearly) to zero."""
+    background: float = 1.0
+    """Background grey level (BARF: white)."""
+    lr_means: tuple[float, float] = (2e-3, 2e-5)
+    """Start and end learning rate of the Gaussian means (scene units)."""
+    lr_scales: tuple[float, float] = (5e-3, 5e-3)
+    """Start and end learning rate of the log-scales."""
+    lr_quaternions: tuple[float, float] = (1e-3, 1e-3)
+    """Start and end learning rate of the quaternions."""
+    lr_opacity: tuple[float, float] = (5e-2, 5e-2)
+    """Start and end learning rate of the opacity logits."""
+    lr_colors: tuple[float, float] = (2e-2, 2e-3)
+    """Start and end learning rate of the colour logits."""
+    lr_pose: tuple[float, float] = (5e-3, 5e-5)
+    """Start and end learning rate of the pose corrections."""
+    pose_warmup: float = 0.0
+    """Progress over which the pose learning rate ramps up linearly from 0 (the scene first
+    settles on the initial cameras)."""
+    test_iterations: int = 100
+    """Test-time photometric pose-optimisation steps of the held-out views (BARF: 100)."""
+    test_lr: float = 1e-3
+    """Adam learning rate of the test-time pose optimisation."""
+    log_every: int = 100
+    """Iterations between pose-error evaluations (the error curve)."""
+    checkpoint_every: int = 500
+    """Iterations between checkpoints (also written on Ctrl-C)."""
+    threads: int = 1
+    """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
+    dtype: Literal["float32", "float64"] = "float32"
+    """Floating-point type of the run."""
+
+    def __post_init__(self):
+        levels = len(self.pyramid)
+        if levels == 0 or any(f < 1 for f in self.pyramid):
+            raise ConfigError(f"pyramid must hold factors >= 1, got {self.pyramid}")
+        if len(self.pyramid_progress) != levels - 1:
+            raise ConfigError(f"pyramid_progress needs {levels - 1} values for {levels} levels, "
+                             f"got {self.pyramid_progress}")
+        if len(self.views_per_step) != levels or any(v < 1 for v in self.views_per_step):
+            raise ConfigError(f"views_per_step needs {levels} values >= 1, "
+                             f"got {self.views_per_step}")
+
+
+BASELINES: dict[str, dict] = {
+    "no_refine": {"learn_poses": False},
+}
+"""Baselines on the same perturbation draws: field overrides of the main config (see also
+:func:`baseline_configs`, which adds the one without coarse-to-fine)."""
+
+
+def baseline_configs(cfg: SplatConfig) -> dict[str, SplatConfig]:
+    """The baselines of ``cfg`` on the same draw: no refinement, and no coarse-to-fine.
+
+    Without coarse-to-fine every iteration renders at full resolution (``views_per_step`` of
+    the finest level) the final number of Gaussians from the start, without the extra blur.
+    """
+    import dataclasses
+
+    out = {name: dataclasses.replace(cfg, **change) for name, change in BASELINES.items()}
+    out["no_c2f"] = dataclasses.replace(
+        cfg, pyramid=(1,), pyramid_progress=(), views_per_step=cfg.views_per_step[-1:],
+        blur_sigma=0.0, split_progress=(),
+        num_gaussians=cfg.num_gaussians * 2 ** len(cfg.split_progress))
+    return out
+
+
+def render_cloud(cloud: GaussianCloud, cam_from_world: torch.Tensor, focal: torch.Tensor,
+                 height: int, width: int, factor: int = 1, background: float = 1.0):
+    """Render ``cloud`` into cameras ``(V, 4, 4)`` at ``1/factor`` of ``height x width``.
+
+    The intrinsics are scaled by ``1/factor`` (principal point at the centre) and the splats'
+    screen-space dilation grows to ``0.3 + (factor^2 - 1) / 12`` px^2 at the coarse size, the
+    variance of the box filter that averages ``factor^2`` pixels into one.
+
+    Returns:
+        ``(V, 3, height // factor, width // factor)`` images.
+    """
+    h, w = height // factor, width // factor
+    K = intrinsics(focal / factor, h, w, cam_from_world)
+    cams = PinholeCamera(K=K, cam_from_world=cam_from_world, height=h, width=w)
+    dilation = 0.3 + (factor * factor - 1) / 12.0
+    return cloud(cams, background=background, dilation=dilation).image
+
+
+def _blur(images: torch.Tensor, sigma: float) -> torch.Tensor:
+    if sigma < 0.3:
+        return images
+    import kornia
+
+    k = 2 * math.ceil(3 * sigma) + 1
+    return kornia.filters.gaussian_blur2d(images, (k, k), (sigma, sigma), border_type="replicate")
+
+
+def _init_cloud(cfg: SplatConfig, images: torch.Tensor, init: torch.Tensor, focal: float,
+                generator: torch.Generator) -> GaussianCloud:
+    dtype = images.dtype
+    if cfg.init == "random":
+        return GaussianCloud.random(cfg.num_gaussians, cfg.bounds, scale=cfg.init_scale,
+                                    opacity=cfg.init_opacity, generator=generator, dtype=dtype)
+    h, w = images.shape[-2:]
+    cams = PinholeCamera(K=intrinsics(focal, h, w, init), cam_from_world=init, height=h, width=w)
+    masks = foreground_masks(images, cfg.background)
+    points, colors = carve_visual_hull(cams, masks, images, bounds=cfg.bounds,
+                                       resolution=cfg.hull_resolution,
+                                       min_fraction=cfg.hull_fraction)
+    pick = torch.randint(0, points.shape[0], (cfg.num_gaussians,), generator=generator)
+    voxel = (cfg.bounds[1] - cfg.bounds[0]) / cfg.hull_resolution
+    return GaussianCloud.from_points(points[pick], colors[pick], scale=cfg.init_scale,
+                                     opacity=cfg.init_opacity, jitter=voxel / 2,
+                                     generator=generator)
+
+
+class SplatTrainer:
+    """Joint optimisation of a Gaussian cloud and the training cameras on whole images.
+
+    Every step renders ``views_per_step`` training views (cycling through random
+    permutations so every view is seen equally often) at the current pyramid level, compares
+    them with the area-downsampled targets by MSE, and steps two Adam optimisers (Gaussians,
+    poses) whose learning rates decay exponentially. All randomness comes from ``generator``,
+    checkpointed with the rest of the state.
+
+    Args:
+        cloud: the scene.
+        poses: :class:`~torchcam3d.refine.joint.PoseCorrection` of the training views.
+        images: ``(N, 3, H, W)`` training images.
+        cfg: the experiment config.
+        generator: random source (view order).
+    """
+
+    def __init__(self, cloud: GaussianCloud, poses: PoseCorrection, images: torch.Tensor,
+                 cfg: SplatConfig, generator: torch.Generator):
+        self.cloud, self.poses, self.cfg, self.generator = cloud, poses, cfg, generator
+        self.images = images
+        self.height, self.width = images.shape[-2:]
+        self.targets = [images if f == 1 else F.avg_pool2d(images, f) for f in cfg.pyramid]
+        self.iteration = 0
+        self._queue = torch.empty(0, dtype=torch.long)
+        self._splits_done = 0
+        self._spec = [("means", cfg.lr_means), ("log_scales", cfg.lr_scales),
+                      ("quaternions", cfg.lr_quaternions), ("opacity_logits", cfg.lr_opacity),
+                      ("color_logits", cfg.lr_colors)]
+        self.gammas = [lr_gamma(*lr, cfg.iterations) for _, lr in self._spec]
+        self._scene_optimizer()
+        pose_params = [p for p in poses.parameters() if p.requires_grad]
+        lr0 = 0.0 if cfg.pose_warmup > 0 else cfg.lr_pose[0]
+        self.pose_optimizer = torch.optim.Adam(pose_params or [poses.delta], lr=lr0)
+        self.pose_gamma = lr_gamma(*cfg.lr_pose, cfg.iterations)
+        self.learn_any_pose = bool(pose_params)
+
+    def _scene_optimizer(self) -> None:
+        """(Re)build the Gaussians' Adam at the scheduled learning rates of this iteration."""
+        self.scene_optimizer = torch.optim.Adam(
+            [{"params": [getattr(self.cloud, n)], "lr": lr[0] * g ** self.iteration, "name": n}
+             for (n, lr), g in zip(self._spec, self.gammas, strict=True)])
+
+    def _splits_due(self) -> int:
+        """Number of splits scheduled up to the current iteration."""
+        return sum(self.iteration >= round(p * self.cfg.iterations)
+                   for p in self.cfg.split_progress)
+
+    def level(self) -> int:
+        """Index of the current pyramid level."""
+        progress = self.iteration / self.cfg.iterations
+        return sum(progress >= p for p in self.cfg.pyramid_progress)
+
+    def blur_sigma(self) -> float:
+        """Extra blur at the current iteration, full-resolution pixels."""
+        c = self.cfg
+        if c.blur_sigma <= 0 or c.blur_end <= 0:
+            return 0.0
+        return c.blur_sigma * max(0.0, 1.0 - self.iteration / c.iterations / c.blur_end)
+
+    def _views(self, k: int) -> torch.Tensor:
+        n = self.images.shape[0]
+        k = min(k, n)
+        if self._queue.numel() < k:
+            self._queue = torch.cat((self._queue, torch.randperm(n, generator=self.generator)))
+        views, self._queue = self._queue[:k], self._queue[k:]
+        return views
+
+    def step(self) -> float:
+        """One iteration; returns the MSE at the current level."""
+        c, lvl = self.cfg, self.level()
+        if self._splits_done < self._splits_due():
+            self.cloud = self.cloud.split(self.generator)
+            self._splits_done += 1
+            self._scene_optimizer()
+        f = c.pyramid[lvl]
+        views = self._views(c.views_per_step[lvl])
+        image = render_cloud(self.cloud, self.poses.cam_from_world(views), self.poses.focal(),
+                             self.height, self.width, f, c.background)
+        target = self.targets[lvl][views]
+        sigma = self.blur_sigma() / f
+        loss = (_blur(image, sigma) - _blur(target, sigma)).square().mean()
+        if not torch.isfinite(loss):
+            raise NonFiniteLossError(
+                f"loss is {float(loss.detach())} at iteration {self.iteration}: stopping before "
+                "the scene is corrupted (lower the learning rates or check the data)")
+        self.scene_optimizer.zero_grad(set_to_none=True)
+        self.pose_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.scene_optimizer.step()
+        if self.learn_any_pose:
+            self.pose_optimizer.step()
+        for group, gamma in zip(self.scene_optimizer.param_groups, self.gammas, strict=True):
+            group["lr"] *= gamma
+        self.iteration += 1
+        ramp = min(1.0, self.iteration / (c.pose_warmup * c.iterations)) \
+            if c.pose_warmup > 0 else 1.0
+        for group in self.pose_optimizer.param_groups:
+            group["lr"] = c.lr_pose[0] * self.pose_gamma ** self.iteration * ramp
+        return float(loss.detach())
+
+    def state_dict(self) -> dict:
+        """Everything needed to resume: modules, optimisers, iteration, view queue, generator."""
+        return {"cloud": self.cloud.state_dict(), "poses": self.poses.state_dict(),
+                "scene_optimizer": self.scene_optimizer.state_dict(),
+                "pose_optimizer": self.pose_optimizer.state_dict(),
+                "iteration": self.iteration, "queue": self._queue.clone(),
+                "splits_done": self._splits_done,
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a :meth:`state_dict`."""
+        self.cloud = GaussianCloud.from_state_dict(state["cloud"])
+        self.poses.load_state_dict(state["poses"])
+        self.iteration = int(state["iteration"])
+        self._splits_done = int(state["splits_done"])
+        self._scene_optimizer()
+        self.scene_optimizer.load_state_dict(state["scene_optimizer"])
+        self.pose_optimizer.load_state_dict(state["pose_optimizer"])
+        self._queue = state["queue"].clone()
+        self.generator.set_state(state["generator"])
+
+
+def _invert_sim3(sim: Sim3) -> Sim3:
+    R_inv = sim.R.t()
+    return Sim3(1 / sim.scale, R_inv, -(R_inv @ sim.t) / sim.scale)
+
+
+def optimize_heldout_poses(trainer: SplatTrainer, init: torch.Tensor, images: torch.Tensor
+                       ) -> torch.Tensor:
+    """Photometric refinement of held-out cameras ``(V, 4, 4)`` (full images, scene frozen)."""
+    c = trainer.cfg
+    delta = torch.zeros(init.shape[0], 6, dtype=init.dtype, requires_grad=True)
+    adam = torch.optim.Adam([delta], lr=c.test_lr)
+    focal = trainer.poses.focal().detach()
+    params = list(trainer.cloud.parameters())
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        for _ in range(c.test_iterations):
+            image = render_cloud(trainer.cloud, se3_exp(delta) @ init, focal, trainer.height,
+                                 trainer.width, 1, c.background)
+            loss = (image - images).square().mean()
+            adam.zero_grad()
+            loss.backward()
+            adam.step()
+    finally:
+        for p in params:
+            p.requires_grad_(True)
+    return (se3_exp(delta) @ init).detach()
+
+
+def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.Tensor,
+             test_images: torch.Tensor) -> dict:
+    """Aligned pose errors of the training cameras and held-out novel-view metrics."""
+    est = trainer.poses.cam_from_world().detach()
+    errs = pose_errors(est, true_train)
+    _, sim = align_cameras(est, true_train)
+    result = {
+        "rotation_error_deg": float(errs["rotation_deg"].mean()),
+        "translation_error_x100": float(100 * errs["translation"].mean()),
+        "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
+                       "translation_x100": (100 * errs["translation"]).tolist()},
+        "focal": float(trainer.poses.focal()),
+        "num_gaussians": len(trainer.cloud),
+    }
+    if true_test.shape[0] > 0:
+        init = apply_sim3_to_cameras(true_test, _invert_sim3(sim))
+        cams = optimize_heldout_poses(trainer, init, test_images) \
+            if trainer.cfg.test_iterations > 0 else init
+        with torch.no_grad():
+            renders = render_cloud(trainer.cloud, cams, trainer.poses.focal(), trainer.height,
+                                   trainer.width, 1, trainer.cfg.background).clamp(0, 1)
+        result["psnr_heldout"] = float(torch.stack(
+            [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
+        result["ssim_heldout"] = float(ssim(renders, test_images))
+        result["_renders"] = renders
+    return result
+
+
+def _setup(cfg: SplatConfig):
+    dtype = getattr(torch, cfg.dtype)
+    data = load_blender(cfg.data, cfg.split, cfg.background, dtype=dtype)
+    train_idx, test_idx = split_views(len(data.names), cfg.holdout_every)
+    true_train = data.cam_from_world[train_idx]
+    init = perturb(cfg, true_train)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    images = data.images[train_idx]
+    cloud = _init_cloud(cfg, images, init, data.focal, generator)
+    poses = PoseCorrection(init, data.focal, cfg.learn_poses, False, cfg.pose_frame)
+    trainer = SplatTrainer(cloud, poses, images, cfg, generator)
+    return data, trainer, true_train, data.cam_from_world[test_idx], data.images[test_idx]
+
+
+def _history_entry(trainer: SplatTrainer, true_train: torch.Tensor, loss: float) -> dict:
+    errs = pose_errors(trainer.poses.cam_from_world().detach(), true_train)
+    return {"iteration": trainer.iteration, "loss": loss,
+            "rotation_error_deg": float(errs["rotation_deg"].mean()),
+            "translation_error_x100": float(100 * errs["translation"].mean())}
+
+
+def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
+              progress: bool = True, stop_after: int | None = None) -> dict:
+    """Run one splatting refinement and its evaluation; write ``metrics.json`` and a checkpoint.
+
+    Args:
+        cfg: the experiment config.
+        out_dir: output folder (``checkpoint.pt``, ``metrics.json``).
+        resume: continue from ``out_dir/checkpoint.pt`` when it exists.
+        progress: show a tqdm bar.
+        stop_after: stop (with a checkpoint, no evaluation) after this iteration: for tests.
+
+    Returns:
+        The metrics dict (``rotation_error_deg``, ``translation_error_x100``, ``psnr_heldout``,
+        ``ssim_heldout``, ``seconds`` (training), ``seconds_eval``, ``initial_*`` errors,
+        ``per_camera``, ``history``; ``interrupted`` is true after Ctrl-C), plus the private
+        ``_renders`` and ``_context`` entries for the figures (not written to the JSON).
+
+    Raises:
+        NonFiniteLossError: when the loss becomes NaN/inf.
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    data, trainer, true_train, true_test, test_images = _setup(cfg)
+    ckpt = out / "checkpoint.pt"
+    history: list[dict] = []
+    clock = {"seconds": 0.0, "cpu_seconds": 0.0}  # wall and process CPU time of training
+    if resume and ckpt.is_file():
+        state = torch.load(ckpt, weights_only=True)
+        trainer.load_state_dict(state["trainer"])
+        history = list(state["history"])
+        clock = {k: float(state[k]) for k in clock}
+    initial = pose_errors(trainer.poses.init_cam_from_world, true_train)
+    marks = [time.perf_counter(), time.process_time()]
+
+    def tick() -> None:
+        now = [time.perf_counter(), time.process_time()]
+        clock["seconds"] += now[0] - marks[0]
+        clock["cpu_seconds"] += now[1] - marks[1]
+        marks[:] = now
+
+    def save() -> None:
+        torch.save({"trainer": trainer.state_dict(), "history": history, **clock,
+                    "config": json.dumps(config_to_dict(cfg))}, ckpt)
+
+    interrupted = False
+    end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
+    bar = tqdm(total=end, initial=trainer.iteration, disable=not progress, desc="splat",
+               dynamic_ncols=True)
+    try:
+        while trainer.iteration < end:
+            loss = trainer.step()
+            bar.update(1)
+            if trainer.iteration % cfg.log_every == 0 or trainer.iteration == end:
+                history.append(_history_entry(trainer, true_train, loss))
+                bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
+            if trainer.iteration % cfg.checkpoint_every == 0:
+                tick()
+                save()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    tick()
+    save()
+    metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
+                     "initial_translation_error_x100": float(100 * initial["translation"].mean()),
+                     "iterations_done": trainer.iteration, "interrupted": interrupted}
+    if interrupted or trainer.iteration < cfg.iterations:
+        if history:
+            metrics.update({k: history[-1][k] for k in
+                            ("rotation_error_deg", "translation_error_x100")})
+    else:
+        t1 = time.perf_counter()
+        metrics.update(evaluate(trainer, true_train, true_test, test_images))
+        metrics["seconds_eval"] = time.perf_counter() - t1
+    metrics.update(clock)
+    metrics["history"] = history
+    renders = metrics.pop("_renders", None)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    metrics["_renders"] = renders
+    metrics["_context"] = (data, trainer, true_train, true_test, test_images)
+    return metrics
