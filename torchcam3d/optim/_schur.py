@@ -42,6 +42,8 @@ __all__ = ["Linearization", "SchurPlan", "solve_damped"]
 # Marquardt's scaling of the damping uses diag(J^T J), clamped like Ceres' LM strategy.
 _MIN_DIAGONAL = 1e-6
 _MAX_DIAGONAL = 1e32
+# the envelope Cholesky replaces LAPACK's dense one when its work is below this fraction
+_ENVELOPE_FRACTION = 0.25
 # lower triangle of a symmetric 3x3 block, row-major: 00, 10, 11, 20, 21, 22
 _TRI = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
 
@@ -185,26 +187,34 @@ class SchurPlan:
         intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
         self.layout = torch.cat((pose, intr), dim=1)  # (N, m) camera-side index per parameter
         self.group = group
-        lay = self.layout
-        self.diag_index = (lay[:, :, None] * n + lay[:, None, :]).reshape(-1)
         self.buckets = []
+        self.perm = self.last_row = None
         if dense:
-            self._pair_buckets(camera_index, point_index, num_points, n)
+            self._dense_structure(camera_index, point_index, num_points, n)
 
-    def _pair_buckets(self, camera_index, point_index, num_points, n):
-        M, N, lay, dev = camera_index.numel(), self.num_cameras, self.layout, camera_index.device
+    def _dense_structure(self, camera_index, point_index, num_points, n):
+        """Pair buckets, the factorisation order of the camera side and the envelope of S."""
+        M, N, dev = camera_index.numel(), self.num_cameras, camera_index.device
         a, b = _observation_pairs(point_index, num_points)
         ca, cb = camera_index[a], camera_index[b]
         keep = (ca <= cb) & (a != b)  # S is symmetric: blocks (j, i) are transposes of (i, j)
         a, b = a[keep], b[keep]
-        if a.numel() == 0:
-            return
         key = ca[keep] * N + cb[keep]
         order = torch.argsort(key, stable=True)
         a, b, key = a[order], b[order], key[order]
         keys, lengths = torch.unique_consecutive(key, return_counts=True)
+        # S is factorised in an order of small envelope: cameras by reverse Cuthill-McKee on
+        # the camera graph (or as given, whichever is smaller), each camera's pose followed by
+        # its own intrinsics; intrinsics shared by several cameras last
+        ki_all, kj_all = torch.div(keys, N, rounding_mode="floor"), keys % N
+        self.perm = self._solve_order(ki_all, kj_all)
+        inv = torch.empty_like(self.perm)
+        inv[self.perm] = torch.arange(n, device=dev)
+        lay = inv[self.layout]  # (N, m) position of each parameter in the factorisation order
+        self.diag_index = (lay[:, :, None] * n + lay[:, None, :]).reshape(-1)
+        targets = [self.diag_index]
         starts = torch.cumsum(lengths, 0) - lengths
-        padded = _padded_lengths(lengths)
+        padded = _padded_lengths(lengths) if keys.numel() else lengths
         for L in torch.unique(padded).tolist():
             sel = torch.nonzero(padded == L).flatten()
             per_chunk = max(1, self._CHUNK // L)
@@ -215,12 +225,95 @@ class SchurPlan:
                 idx = (starts[s, None] + slot).clamp_max(a.numel() - 1)
                 a_idx = torch.where(valid, a[idx], M)  # M: the appended zero observation
                 b_idx = torch.where(valid, b[idx], M)
-                ki, kj = torch.div(keys[s], N, rounding_mode="floor"), keys[s] % N
-                rows, cols = lay[ki], lay[kj]  # (K, m)
+                rows, cols = lay[ki_all[s]], lay[kj_all[s]]  # (K, m)
                 target = (rows[:, :, None] * n + cols[:, None, :]).reshape(-1)
-                off = ki != kj  # (j, i) also gets the transpose; i == j has both orders already
+                off = ki_all[s] != kj_all[s]  # (j, i) also gets the transpose (i == j has both)
                 target_t = (cols[off][:, None, :] * n + rows[off][:, :, None]).reshape(-1)
                 self.buckets.append((a_idx, b_idx, target, torch.nonzero(off).flatten(), target_t))
+                targets += [target, target_t]
+        # envelope: first structurally non-zero column of each row (the fill stays inside it)
+        flat = torch.cat(targets)
+        first = torch.arange(n, device=dev).scatter_reduce_(0, flat // n, flat % n, "amin")
+        last = torch.full((n,), -1, dtype=torch.long, device=dev)
+        last.scatter_reduce_(0, first, torch.arange(n, device=dev), "amax")
+        self.last_row = torch.cummax(last, 0).values.tolist()  # max row reaching column c
+        self.envelope_work = float(((torch.arange(n, device=dev) - first + 1.0) ** 2).sum())
+
+    def _solve_order(self, ki: torch.Tensor, kj: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` layout index at each position of the factorisation order."""
+        N, q, G = self.num_cameras, self.m - 6, self.num_groups
+        off = ki != kj
+        i, j = ki[off].tolist(), kj[off].tolist()
+        neighbours: list[list[int]] = [[] for _ in range(N)]
+        for u, v in zip(i, j, strict=True):
+            neighbours[u].append(v)
+            neighbours[v].append(u)
+        given = list(range(N))
+        rcm = _reverse_cuthill_mckee(neighbours)
+        cameras = min((given, rcm), key=lambda o: _profile(o, neighbours))
+        shared = torch.bincount(self.group, minlength=G) > 1
+        own = (~shared[self.group]).tolist()
+        lay = self.layout.tolist()
+        perm = []
+        for c in cameras:
+            perm += lay[c][:6] + (lay[c][6:] if q and own[c] else [])
+        for g in torch.nonzero(shared).flatten().tolist():
+            perm += list(range(6 * N + q * g, 6 * N + q * g + q))
+        return torch.tensor(perm, dtype=torch.long, device=self.layout.device)
+
+
+def _reverse_cuthill_mckee(neighbours: list[list[int]]) -> list[int]:
+    """Reverse Cuthill-McKee order of a graph given by adjacency lists (every component)."""
+    N = len(neighbours)
+    degree = [len(set(a)) for a in neighbours]
+    seen = [False] * N
+    order: list[int] = []
+    for start in sorted(range(N), key=degree.__getitem__):
+        if seen[start]:
+            continue
+        seen[start] = True
+        queue, head = [start], 0
+        while head < len(queue):
+            u = queue[head]
+            head += 1
+            nxt = sorted({v for v in neighbours[u] if not seen[v]}, key=degree.__getitem__)
+            for v in nxt:
+                seen[v] = True
+            queue += nxt
+        order += queue
+    return order[::-1]
+
+
+def _profile(order: list[int], neighbours: list[list[int]]) -> int:
+    """Sum over cameras of the squared distance to the earliest neighbour in ``order``."""
+    pos = [0] * len(order)
+    for k, c in enumerate(order):
+        pos[c] = k
+    total = 0
+    for c in order:
+        first = min([pos[v] for v in neighbours[c]] + [pos[c]])
+        total += (pos[c] - first + 1) ** 2
+    return total
+
+
+def _envelope_cholesky(S: torch.Tensor, last_row: list[int], block: int = 128):
+    """In-place blocked Cholesky ``S = L L^T`` of a symmetric matrix whose row ``i`` is zero
+    left of its envelope; ``last_row[c]`` is the last row whose envelope reaches column
+    ``c``. Only the lower triangle of the result is ``L``. Returns None if not positive
+    definite."""
+    n = S.shape[0]
+    for k0 in range(0, n, block):
+        k1 = min(k0 + block, n)
+        L11, info = torch.linalg.cholesky_ex(S[k0:k1, k0:k1])
+        if int(info) != 0:
+            return None
+        S[k0:k1, k0:k1] = L11
+        r1 = max(last_row[k1 - 1] + 1, k1)
+        if r1 > k1:
+            L21 = torch.linalg.solve_triangular(L11.T, S[k1:r1, k0:k1], upper=True, left=False)
+            S[k1:r1, k0:k1] = L21
+            S[k1:r1, k1:r1].addmm_(L21, L21.T, alpha=-1)
+    return S
 
 
 def _point_factor(lin: Linearization, lam: float) -> torch.Tensor | None:
@@ -266,7 +359,8 @@ def _camera_blocks(lin: Linearization, Z: torch.Tensor, plan: SchurPlan) -> torc
 
 
 def _dense_reduced_system(lin, Z, blocks, plan: SchurPlan, lam: float) -> torch.Tensor:
-    """Dense ``S + lam Dc`` ``(n, n)`` with identity rows for the fixed parameters."""
+    """Dense ``S + lam Dc`` ``(n, n)`` in the factorisation order ``plan.perm``, with identity
+    rows for the fixed parameters."""
     n, m, M = plan.size, plan.m, Z.shape[-1]
     S = Z.new_zeros(n * n)
     S.index_add_(0, plan.diag_index, blocks.reshape(-1))
@@ -282,7 +376,8 @@ def _dense_reduced_system(lin, Z, blocks, plan: SchurPlan, lam: float) -> torch.
             if off.numel():
                 S.index_add_(0, target_t, pair.index_select(0, off).reshape(-1), alpha=-1)
     S = S.reshape(n, n)
-    S.diagonal().add_(torch.where(lin.free, lam * lin.Dc, torch.ones_like(lin.Dc)))
+    free, Dc = lin.free[plan.perm], lin.Dc[plan.perm]
+    S.diagonal().add_(torch.where(free, lam * Dc, torch.ones_like(Dc)))
     return S
 
 
@@ -403,10 +498,16 @@ def solve_damped(
     cg_iterations = 0
     if solver == "dense":
         S = _dense_reduced_system(lin, Z, blocks, plan, lam)
-        L, info = torch.linalg.cholesky_ex(S)
-        if int(info) != 0:
+        n = S.shape[0]
+        if plan.envelope_work < _ENVELOPE_FRACTION * n**3 / 3:  # e.g. a camera sequence
+            L = _envelope_cholesky(S, plan.last_row)
+        else:
+            L, info = torch.linalg.cholesky_ex(S)
+            L = None if int(info) != 0 else L
+        if L is None:
             return None
-        dc = torch.cholesky_solve(rhs.unsqueeze(-1), L)[..., 0]
+        dc = torch.empty_like(rhs)
+        dc[plan.perm] = torch.cholesky_solve(rhs[plan.perm].unsqueeze(-1), L)[..., 0]
     else:
         inverses = _block_jacobi(lin, blocks, plan, lam)
         dc, cg_iterations = _pcg(
