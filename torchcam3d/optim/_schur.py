@@ -506,8 +506,10 @@ def solve_damped(
             L = None if int(info) != 0 else L
         if L is None:
             return None
+        # two triangular solves read L in place (cholesky_solve copies the whole matrix)
+        y = torch.linalg.solve_triangular(L, rhs[plan.perm].unsqueeze(-1), upper=False)
         dc = torch.empty_like(rhs)
-        dc[plan.perm] = torch.cholesky_solve(rhs[plan.perm].unsqueeze(-1), L)[..., 0]
+        dc[plan.perm] = torch.linalg.solve_triangular(L.T, y, upper=True)[..., 0]
     else:
         inverses = _block_jacobi(lin, blocks, plan, lam)
         dc, cg_iterations = _pcg(
