@@ -32,16 +32,27 @@ def _splats(dtype, n=1, p=5, seed=0):
     return leaves, valid, radii
 
 
-@pytest.mark.parametrize("chunk", [1 << 22, 9])
-def test_compositing_matches_reference(dtype, chunk):
-    (m, con, dep, col, op), valid, radii = _splats(dtype)
+@pytest.mark.parametrize(("chunk", "p", "n", "threshold", "max_alpha"), [
+    (1 << 22, 5, 1, 1 / 255, 0.99),
+    (9, 5, 1, 1 / 255, 0.99),  # one tile per chunk
+    (300, 24, 2, 1 / 255, 0.99),  # two cameras, lists of different lengths, several buckets
+    (1 << 22, 12, 1, 1 / 255, 0.5),  # clamped alphas pass no gradient
+    (1 << 22, 12, 1, 0.0, 0.99),  # no threshold: zero opacities count as kept
+])
+def test_compositing_matches_reference(dtype, chunk, p, n, threshold, max_alpha):
+    (m, con, dep, col, op), valid, radii = _splats(dtype, n=n, p=p)
+    if threshold == 0:
+        with torch.no_grad():
+            op[0, :3] = 0.0
     proj = ProjectedGaussians(m, con, radii, dep, valid)
-    fast = _rasterize_gaussians(proj, col, op, H, W, 0.25, 1 / 255, 0.99, chunk)
-    ref = composite_gaussians_reference(m, con, dep, valid, col, op, height=H, width=W, background=0.25)
+    fast = _rasterize_gaussians(proj, col, op, H, W, 0.25, threshold, max_alpha, chunk)
+    ref = composite_gaussians_reference(m, con, dep, valid, col, op, height=H, width=W,
+                                        background=0.25, alpha_threshold=threshold,
+                                        max_alpha=max_alpha)
     tol = 1e-5 if dtype == torch.float64 else 1e-4
     for a, b in zip(fast, ref, strict=True):
         assert torch.allclose(a, b, atol=tol, rtol=tol)
-    assert float(ref[1].detach().max()) > 0.5
+    assert float(ref[1].detach().max()) > min(0.5, max_alpha)
     g = torch.Generator().manual_seed(2)
     cot = [torch.randn(r.shape, generator=g, dtype=dtype) for r in ref]
     leaves = (m, con, dep, col, op)

@@ -12,13 +12,16 @@ pixel lies within the splat's 3-sigma ellipse (``d^T Sigma_2d^-1 d <= 9``) and
 order of camera-frame depth: ``C = sum_i c_i alpha_i T_i + T_final * background`` with
 ``T_i = prod_{j<i} (1 - alpha_j)``.
 
-Implementation: splats are sorted by depth (no autograd), every splat's 3-sigma bounding box
-is enumerated into (splat, pixel) pairs, a stable sort by pixel turns them into per-pixel
-front-to-back lists, and the transmittances are a segmented cumulative sum of
-``log(1 - alpha)``. Splats are processed in depth-ordered chunks of at most ``chunk_size``
-pairs, carrying each pixel's transmittance from chunk to chunk, so memory stays bounded.
-Backward is autograd through this vectorised code; gradients reach positions, colours,
-opacities, scales, rotations and the camera (pose, intrinsics, distortion).
+Implementation (tile binning as in 3DGS/gsplat, vectorised for a CPU): splats are sorted by
+depth, every splat's 3-sigma bounding box is enumerated into the 4x4-pixel tiles it touches,
+and a stable sort by tile gives per-tile front-to-back lists. Tiles are grouped by list length
+(padded up to at most 1/8 more slots) and composited in chunks of at most ``chunk_size``
+(slot, pixel) elements by an ``autograd.Function``: ``-maha/2`` over a tile is one matmul of
+per-slot quadratic coefficients with the 16 pixel-offset monomials, transmittances are a
+cumulative sum of ``log(1 - alpha)`` along each pixel's list, and the backward is analytic
+(suffix sums from one more cumulative sum), so no per-pair autograd graph is built.
+Gradients reach positions, colours, opacities, scales, rotations and the camera (pose,
+intrinsics, distortion).
 """
 
 from __future__ import annotations
@@ -155,8 +158,9 @@ class _TileComposite(torch.autograd.Function):
     ``origin (Tc, 2)``, the centre of each tile's first pixel. Outputs ``sum_i w_i feat_i`` per
     pixel ``(Tc, TILE^2, F)`` and ``log T_final`` ``(Tc, TILE^2)``. ``-maha/2`` is one matmul of
     per-row quadratic coefficients with the offset monomials. The backward is analytic
-    (recomputing the alphas), with the suffix sums ``sum_{j > i} w_j g_j`` from one cumulative
-    sum per pixel list and the chain rule to the means and conics through the same monomials.
+    (from the saved alphas and log-transmittances), with the suffix sums
+    ``sum_{j > i} w_j g_j`` from one cumulative sum per pixel list and the chain rule to the
+    means and conics through the same monomials.
     """
 
     @staticmethod
@@ -169,21 +173,24 @@ class _TileComposite(torch.autograd.Function):
         incl = torch.cumsum(la, 1)
         w = torch.exp_(incl - la).mul_(alpha)
         out = torch.bmm(w.transpose(1, 2), rows[..., 6:])
-        ctx.save_for_backward(rows, origin, basis)
+        ctx.save_for_backward(rows, origin, basis, alpha, incl)
         ctx.params = (alpha_threshold, max_alpha)
         return out, incl[:, -1]
 
     @staticmethod
     def backward(ctx, g_out, g_logt):
-        rows, origin, basis = ctx.saved_tensors
+        rows, origin, basis, alpha, incl = ctx.saved_tensors
         alpha_threshold, max_alpha = ctx.params
         Tc, L, _ = rows.shape
         op, feat = rows[..., 5], rows[..., 6:]
         coef, u, v, au_bv, bu_cv = _quadratic(rows, origin)
-        m = (coef.reshape(-1, 6) @ basis).reshape(Tc, L, -1)
-        e, ar, alpha = _alphas(m, op, alpha_threshold, max_alpha)
         la = torch.log1p(alpha.neg())
-        incl = torch.cumsum(la, 1)
+        if alpha_threshold > 0 and not bool((op > max_alpha).any()):
+            ar = alpha  # nothing clamped, every kept opacity > 0: exp(m) = alpha / opacity
+            e = alpha / torch.where(op > 0, op, 1.0).unsqueeze(-1)
+        else:  # recompute exp(m) (clamped alphas, or zero opacities that count as kept)
+            m = (coef.reshape(-1, 6) @ basis).reshape(Tc, L, -1)
+            e, ar, _ = _alphas(m, op, alpha_threshold, max_alpha)
         T = torch.exp(incl - la)
         w = T * alpha
         g_rows = torch.empty_like(rows)
