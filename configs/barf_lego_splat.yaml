@@ -8,13 +8,16 @@ noise: se3
 noise_std: 0.15
 init: hull
 num_gaussians: 1000
-split_progress: [0.3, 0.6]
+split_progress: [0.4, 0.7]
 hull_resolution: 48
 hull_fraction: 0.8
 init_scale: 0.06
-iterations: 2000
+iterations: 1500
 pyramid: [4, 2, 1]
-pyramid_progress: [0.3, 0.6]
+pyramid_progress: [0.4, 0.7]
 views_per_step: [24, 8, 4]
 lr_pose: [0.01, 0.0001]
+pose_warmup: 0.05
+checkpoint_every: 100
+log_every: 50
 threads: 1

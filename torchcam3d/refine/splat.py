@@ -66,7 +66,7 @@ class SplatConfig:
     """Scene initialisation: visual hull of the masks seen by the perturbed cameras, or a box."""
     num_gaussians: int = 1000
     """Initial number of Gaussians (drawn from the hull voxels, or uniform in the box)."""
-    split_progress: tuple[float, ...] = (0.3, 0.6)
+    split_progress: tuple[float, ...] = (0.4, 0.7)
     """Progress at which every Gaussian splits into two smaller ones (coarse-to-fine growth)."""
     bounds: tuple[float, float] = (-1.3, 1.3)
     """The hull is carved (or the random cloud drawn) in the cube ``[lo, hi]^3``."""
@@ -74,17 +74,17 @@ class SplatConfig:
     """Voxels per axis of the visual hull."""
     hull_fraction: float = 0.8
     """Fraction of the training cameras that must see a voxel as foreground."""
-    init_scale: float = 0.03
+    init_scale: float = 0.06
     """Initial standard deviation of every Gaussian, scene units."""
     init_opacity: float = 0.3
     """Initial opacity of every Gaussian."""
-    iterations: int = 2000
+    iterations: int = 1500
     """Number of joint iterations."""
     pyramid: tuple[int, ...] = (4, 2, 1)
     """Downsampling factor of each coarse-to-fine level, coarse to fine (``[1]``: no c2f)."""
-    pyramid_progress: tuple[float, ...] = (0.3, 0.6)
+    pyramid_progress: tuple[float, ...] = (0.4, 0.7)
     """Progress (fraction of the iterations) at which each next level starts."""
-    views_per_step: tuple[int, ...] = (16, 8, 4)
+    views_per_step: tuple[int, ...] = (24, 8, 4)
     """Training views rendered per iteration at each level."""
     blur_sigma: float = 0.0
     """Extra Gaussian blur of rendering and target at the start, full-resolution pixels."""
@@ -102,18 +102,18 @@ class SplatConfig:
     """Start and end learning rate of the opacity logits."""
     lr_colors: tuple[float, float] = (2e-2, 2e-3)
     """Start and end learning rate of the colour logits."""
-    lr_pose: tuple[float, float] = (5e-3, 5e-5)
+    lr_pose: tuple[float, float] = (1e-2, 1e-4)
     """Start and end learning rate of the pose corrections."""
-    pose_warmup: float = 0.0
+    pose_warmup: float = 0.05
     """Progress over which the pose learning rate ramps up linearly from 0 (the scene first
     settles on the initial cameras)."""
     test_iterations: int = 100
     """Test-time photometric pose-optimisation steps of the held-out views (BARF: 100)."""
     test_lr: float = 1e-3
     """Adam learning rate of the test-time pose optimisation."""
-    log_every: int = 100
+    log_every: int = 50
     """Iterations between pose-error evaluations (the error curve)."""
-    checkpoint_every: int = 500
+    checkpoint_every: int = 100
     """Iterations between checkpoints (also written on Ctrl-C)."""
     threads: int = 1
     """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
@@ -165,6 +165,12 @@ def render_cloud(cloud: GaussianCloud, cam_from_world: torch.Tensor, focal: torc
 
     Returns:
         ``(V, 3, height // factor, width // factor)`` images.
+
+    Example:
+        >>> cloud = GaussianCloud(torch.zeros(1, 3), 0.1, torch.full((1, 3), 0.2), 0.9)
+        >>> T = torch.eye(4).unsqueeze(0); T[0, 2, 3] = 3.0  # camera 3 units before the origin
+        >>> render_cloud(cloud, T, torch.tensor(40.0), 16, 16, factor=2).shape
+        torch.Size([1, 3, 8, 8])
     """
     h, w = height // factor, width // factor
     K = intrinsics(focal / factor, h, w, cam_from_world)
