@@ -63,6 +63,42 @@ def test_compositing_matches_reference(dtype, chunk, p, n, threshold, max_alpha)
         assert rel < (1e-4 if dtype == torch.float64 else 1e-3)
 
 
+def test_disks_match_reference(dtype):
+    (m, con, dep, col, op), valid, radii = _splats(dtype, p=12)
+    proj = ProjectedGaussians(m, con, radii, dep, valid)
+    fast = _rasterize_gaussians(proj, col, op, H, W, 0.25, 1 / 255, 0.99, 1 << 22, kernel="disk")
+    ref = composite_gaussians_reference(m, con, dep, valid, col, op, height=H, width=W,
+                                        background=0.25, kernel="disk")
+    for a, b in zip(fast, ref, strict=True):
+        assert torch.allclose(a, b, atol=1e-5, rtol=1e-5)
+    # hard edges: alpha takes only values of the form 1 - prod(1 - opacity)
+    assert float(ref[1].detach().max()) > 0.5
+    g = torch.Generator().manual_seed(3)
+    cot = [torch.randn(r.shape, generator=g, dtype=dtype) for r in ref]
+    leaves = (m, con, dep, col, op)
+    ga = torch.autograd.grad(sum((a * c).sum() for a, c in zip(fast, cot, strict=True)), leaves,
+                             allow_unused=True)
+    gb = torch.autograd.grad(sum((b * c).sum() for b, c in zip(ref, cot, strict=True)), leaves,
+                             allow_unused=True)
+    for a, b in zip(ga[2:], gb[2:], strict=True):  # depth, colours, opacities
+        assert float((a - b).abs().max() / b.abs().max()) < 1e-4
+    assert float(ga[0].abs().max()) == 0 and float(ga[1].abs().max()) == 0
+
+
+def test_disk_kernel_covers_exactly_the_projected_disk():
+    K = torch.tensor([[20.0, 0, 8.0], [0, 20.0, 8.0], [0, 0, 1]], dtype=torch.float64)
+    cam = PinholeCamera(K=K, cam_from_world=torch.eye(4, dtype=torch.float64), height=16, width=16)
+    pts = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64)
+    out = render_points(cam, pts, torch.ones(1, 1, dtype=torch.float64), radius=0.5,
+                        opacities=torch.full((1,), 0.8, dtype=torch.float64), kernel="disk",
+                        dilation=0.0)
+    # screen radius 20 * 0.5 / 2 = 5 px around (8, 8): pixel centres within 5 px are covered
+    j = torch.arange(16, dtype=torch.float64) + 0.5
+    inside = (j[None, :] - 8) ** 2 + (j[:, None] - 8) ** 2 <= 25
+    assert torch.equal(out.alpha[0] > 0, inside)
+    assert torch.allclose(out.alpha[0][inside], torch.tensor(0.8, dtype=torch.float64))
+
+
 def _cam(dtype=torch.float64, **kw):
     return PinholeCamera.look_at([0.0, 0.0, -3.0], [0.0, 0.0, 0.0], [0.0, -1.0, 0.0], fov=40.0,
                                  height=12, width=14, dtype=dtype, **kw)
@@ -165,5 +201,7 @@ def test_validation_errors():
         render_points(cam, pts, col, radius=-1.0)
     with pytest.raises(ValueError, match="non-finite"):
         render_points(cam, pts * float("nan"), col, radius=0.1)
+    with pytest.raises(ValueError, match="kernel"):
+        render_points(cam, pts, col, radius=0.1, kernel="square")
     with pytest.raises(ValueError, match="chunk_size"):
         render_points(cam, pts, col, radius=0.1, chunk_size=0)

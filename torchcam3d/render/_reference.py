@@ -102,11 +102,12 @@ def rasterize_reference(pixels, depth, faces, *, height, width, faces_per_pixel=
 
 def composite_gaussians_reference(means2d, conics, depth, valid, colors, opacities, *, height,
                                   width, background=0.0, alpha_threshold=1 / 255,
-                                  max_alpha=0.99):
+                                  max_alpha=0.99, kernel="gaussian"):
     """Reference front-to-back compositing of projected splats (see render/points.py).
 
     Args are ``(N, P, ...)`` as in :class:`~torchcam3d.render.points.ProjectedGaussians`, plus
-    colours ``(N, P, C)`` and opacities ``(N, P)``. Returns image ``(N, C, H, W)``, alpha and
+    colours ``(N, P, C)`` and opacities ``(N, P)``; ``kernel="disk"``: alpha = opacity inside
+    the 1-sigma ellipse. Returns image ``(N, C, H, W)``, alpha and
     expected depth ``(N, H, W)``.
     """
     N, P, C = colors.shape
@@ -125,8 +126,14 @@ def composite_gaussians_reference(means2d, conics, depth, valid, colors, opaciti
                     d = torch.stack((j + 0.5 - means2d[n, s, 0], i + 0.5 - means2d[n, s, 1]))
                     a, b, cc = conics[n, s]
                     maha = a * d[0] ** 2 + 2 * b * d[0] * d[1] + cc * d[1] ** 2
-                    alpha = torch.clamp(opacities[n, s] * torch.exp(-0.5 * maha), max=max_alpha)
-                    if float(maha.detach()) > 9.0 or float(alpha.detach()) < alpha_threshold:
+                    if kernel == "disk":
+                        alpha = torch.clamp(opacities[n, s], max=max_alpha)
+                        cutoff = 1.0
+                    else:
+                        alpha = torch.clamp(opacities[n, s] * torch.exp(-0.5 * maha),
+                                            max=max_alpha)
+                        cutoff = 9.0
+                    if float(maha.detach()) > cutoff or float(alpha.detach()) < alpha_threshold:
                         continue
                     c = c + T * alpha * colors[n, s]
                     zsum = zsum + T * alpha * depth[n, s]

@@ -36,6 +36,7 @@ from ..lie import quaternion_to_matrix
 __all__ = ["PointsRender", "render_points", "project_gaussians", "ProjectedGaussians"]
 
 _SIGMA_CUTOFF2 = 9.0  # 3-sigma ellipse
+_DISK_CUTOFF2 = 1.0  # hard disks: the 1-sigma ellipse
 
 
 class PointsRender(NamedTuple):
@@ -136,15 +137,22 @@ def _quadratic(rows, origin):
     return coef.mul_(-0.5), u, v, au_bv, bu_cv
 
 
-def _alphas(m, op, alpha_threshold, max_alpha):
-    """Alphas ``(Tc, L, TILE^2)`` from ``m = -maha/2`` (overwritten); also ``exp(m)`` of kept."""
-    # kept: inside the 3-sigma ellipse and op * exp(m) >= threshold (a per-row bound on m)
+def _alphas(m, op, alpha_threshold, max_alpha, disk):
+    """Alphas ``(Tc, L, TILE^2)`` from ``m = -maha/2`` (overwritten), the kernel ``e`` of the
+    kept pixels (``exp(m)``, or 1 inside a disk) and ``op * e`` before the clamp."""
+    # kept: inside the cut-off ellipse and op * e >= threshold (a per-row bound on m)
     with torch.no_grad():
-        lo = (torch.log(alpha_threshold / op) if alpha_threshold > 0
-              else torch.full_like(op, -torch.inf))
-        lo = torch.clamp(lo, min=-0.5 * _SIGMA_CUTOFF2)
-    m.masked_fill_(m < lo.unsqueeze(-1), -torch.inf)
-    e = torch.exp_(m)
+        if disk:
+            lo = torch.where(op >= alpha_threshold, -0.5 * _DISK_CUTOFF2, torch.inf)
+        else:
+            lo = (torch.log(alpha_threshold / op) if alpha_threshold > 0
+                  else torch.full_like(op, -torch.inf))
+            lo = torch.clamp(lo, min=-0.5 * _SIGMA_CUTOFF2)
+    if disk:
+        e = (m >= lo.unsqueeze(-1)).to(m.dtype)
+    else:
+        m.masked_fill_(m < lo.unsqueeze(-1), -torch.inf)
+        e = torch.exp_(m)
     ar = e * op.unsqueeze(-1)
     alpha = ar.clamp(max=max_alpha) if bool((op > max_alpha).any()) else ar
     return e, ar, alpha
@@ -164,23 +172,23 @@ class _TileComposite(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, rows, origin, basis, alpha_threshold, max_alpha):
+    def forward(ctx, rows, origin, basis, alpha_threshold, max_alpha, disk):
         Tc, L, _ = rows.shape
         coef = _quadratic(rows, origin)[0]
         m = (coef.reshape(-1, 6) @ basis).reshape(Tc, L, -1)
-        _, _, alpha = _alphas(m, rows[..., 5], alpha_threshold, max_alpha)
+        _, _, alpha = _alphas(m, rows[..., 5], alpha_threshold, max_alpha, disk)
         la = torch.log1p(alpha.neg())
         incl = torch.cumsum(la, 1)
         w = torch.exp_(incl - la).mul_(alpha)
         out = torch.bmm(w.transpose(1, 2), rows[..., 6:])
         ctx.save_for_backward(rows, origin, basis, alpha, incl)
-        ctx.params = (alpha_threshold, max_alpha)
+        ctx.params = (alpha_threshold, max_alpha, disk)
         return out, incl[:, -1]
 
     @staticmethod
     def backward(ctx, g_out, g_logt):
         rows, origin, basis, alpha, incl = ctx.saved_tensors
-        alpha_threshold, max_alpha = ctx.params
+        alpha_threshold, max_alpha, disk = ctx.params
         Tc, L, _ = rows.shape
         op, feat = rows[..., 5], rows[..., 6:]
         coef, u, v, au_bv, bu_cv = _quadratic(rows, origin)
@@ -190,7 +198,7 @@ class _TileComposite(torch.autograd.Function):
             e = alpha / torch.where(op > 0, op, 1.0).unsqueeze(-1)
         else:  # recompute exp(m) (clamped alphas, or zero opacities that count as kept)
             m = (coef.reshape(-1, 6) @ basis).reshape(Tc, L, -1)
-            e, ar, _ = _alphas(m, op, alpha_threshold, max_alpha)
+            e, ar, _ = _alphas(m, op, alpha_threshold, max_alpha, disk)
         T = torch.exp(incl - la)
         w = T * alpha
         g_rows = torch.empty_like(rows)
@@ -202,6 +210,9 @@ class _TileComposite(torch.autograd.Function):
         if alpha is not ar:  # clamped alphas pass no gradient
             e = torch.where(ar <= max_alpha, e, 0.0)
         g_rows[..., 5] = (g_alpha * e).sum(-1)
+        if disk:  # hard edges: no gradient to the means and conics
+            g_rows[..., :5] = 0.0
+            return g_rows, None, None, None, None, None
         g_m = g_alpha.mul_(e).mul_(op.unsqueeze(-1))
         G = (g_m.reshape(-1, g_m.shape[-1]) @ basis.T).reshape(Tc, L, 6).mul_(-0.5)
         G0, G1, G2, G3, G4, G5 = G.unbind(-1)
@@ -213,18 +224,20 @@ class _TileComposite(torch.autograd.Function):
         g_v = 2 * (G0 * bu_cv + G1 * b + G2 * c)
         g_rows[..., 0] = -g_u
         g_rows[..., 1] = -g_v
-        return g_rows, None, None, None, None
+        return g_rows, None, None, None, None, None
 
 
-def _tile_entries(proj, height, width):
-    """Depth-sorted (splat, tile) entries grouped by tile: ``(splat ids, tile ids)``."""
+def _tile_entries(proj, height, width, extent=1.0):
+    """Depth-sorted (splat, tile) entries grouped by tile: ``(splat ids, tile ids)``.
+
+    ``extent`` scales the 3-sigma half extents ``proj.radii`` (1/3 for 1-sigma disks)."""
     N, P = proj.depth.shape
     device = proj.depth.device
     zkey = torch.where(proj.valid, proj.depth, torch.full_like(proj.depth, torch.inf))
     order = (torch.argsort(zkey.detach(), dim=1) + torch.arange(N, device=device)[:, None] * P)
     order = order.reshape(-1)
     m = proj.means2d.detach().reshape(-1, 2)[order]
-    r = proj.radii.reshape(-1, 2)[order]
+    r = proj.radii.reshape(-1, 2)[order] * extent
     j0 = torch.ceil(m - r - 0.5).clamp(min=0)
     j1 = torch.minimum(torch.floor(m + r - 0.5), m.new_tensor([width - 1.0, height - 1.0]))
     ok = (j0 <= j1).all(-1) & (r > 0).all(-1)
@@ -267,6 +280,7 @@ def render_points(
     alpha_threshold: float = 1.0 / 255.0,
     max_alpha: float = 0.99,
     chunk_size: int = _CHUNK,
+    kernel: str = "gaussian",
 ) -> PointsRender:
     """Splat 3D Gaussians (isotropic with ``radius``, or ``scales`` + ``rotations``).
 
@@ -283,7 +297,11 @@ def render_points(
         znear: splats with camera z <= znear are dropped (no NaN gradients).
         dilation: added to the 2D covariance (px^2), 0.3 as in 3DGS/gsplat.
         alpha_threshold, max_alpha: 3DGS's 1/255 skip threshold and 0.99 clamp.
-        chunk_size: (splat, pixel) pairs processed at once; bounds the memory.
+        chunk_size: (list slot, pixel) elements composited at once; bounds the memory.
+        kernel: ``"gaussian"`` (default) or ``"disk"``: hard-edged disks/ellipses, alpha =
+            ``opacity`` inside the 1-sigma ellipse of ``Sigma_2d`` (for ``radius=r``: a disk of
+            world radius ``r``, plus the dilation) and 0 outside. Disks pass gradients to
+            colours, opacities and depth only (their edges are hard).
 
     Returns:
         :class:`PointsRender` ``(image (N, C, H, W), alpha (N, H, W), depth (N, H, W))``.
@@ -324,13 +342,15 @@ def render_points(
     width = cameras.width if width is None else width
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    if kernel not in ("gaussian", "disk"):
+        raise ValueError(f"kernel must be 'gaussian' or 'disk', got {kernel!r}")
     R, t = T[:, :3, :3], T[:, None, :3, 3]
     points_cam = pts @ R.transpose(-1, -2) + t
     cov = _covariances(sc, rot, radius, pts.shape[:-1], pts)
     cov_cam = R.unsqueeze(1) @ cov @ R.transpose(-1, -2).unsqueeze(1)
     proj = project_gaussians(cameras, points_cam, cov_cam, znear=znear, dilation=dilation)
     return _rasterize_gaussians(proj, col, op, height, width, background, alpha_threshold,
-                                max_alpha, chunk_size)
+                                max_alpha, chunk_size, kernel)
 
 
 def _chunks(Lb, chunk_size):
@@ -346,7 +366,7 @@ def _chunks(Lb, chunk_size):
 
 
 def _composite_tiles(proj, col, op, splat, L, slots, tiles_x, tiles_y, alpha_threshold,
-                     max_alpha):
+                     max_alpha, disk):
     """Composite every chunk of tiles; returns per-chunk outputs of :class:`_TileComposite`."""
     N, P, C = col.shape
     dtype, device = col.dtype, col.device
@@ -370,18 +390,20 @@ def _composite_tiles(proj, col, op, splat, L, slots, tiles_x, tiles_y, alpha_thr
     for (tl, lb), r, o in zip(slots, rows.split(sizes), origin.split([len(tl) for tl, _ in slots]),
                               strict=True):
         out, logt = _TileComposite.apply(r.reshape(len(tl), lb, -1), o, basis, alpha_threshold,
-                                         max_alpha)
+                                         max_alpha, disk)
         outs.append(out)
         logts.append(logt)
     return outs, logts
 
 
 def _rasterize_gaussians(proj, col, op, height, width, background, alpha_threshold, max_alpha,
-                         chunk_size):
+                         chunk_size, kernel="gaussian"):
     N, P, C = col.shape
     dtype, device = col.dtype, col.device
     with torch.no_grad():
-        splat, tile, ntiles = _tile_entries(proj, height, width)
+        disk = kernel == "disk"
+        extent = (_DISK_CUTOFF2 / _SIGMA_CUTOFF2) ** 0.5 if disk else 1.0
+        splat, tile, ntiles = _tile_entries(proj, height, width, extent)
         L = torch.bincount(tile, minlength=ntiles)
         nonempty = torch.nonzero(L).squeeze(1)
         Lb = _bucket(L[nonempty])
@@ -390,7 +412,7 @@ def _rasterize_gaussians(proj, col, op, height, width, background, alpha_thresho
     tiles_y, tiles_x = -(-height // _TILE), -(-width // _TILE)
     slots = [(tiles[i:j], lb) for i, j, lb in _chunks(Lb, chunk_size)]
     outs, logts = _composite_tiles(proj, col, op, splat, L, slots, tiles_x, tiles_y,
-                                   alpha_threshold, max_alpha) if slots else ([], [])
+                                   alpha_threshold, max_alpha, disk) if slots else ([], [])
     npix_t = _TILE * _TILE
     feat = torch.zeros(ntiles, npix_t, C + 1, dtype=dtype, device=device)
     log_t = torch.zeros(ntiles, npix_t, dtype=dtype, device=device)
