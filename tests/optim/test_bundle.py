@@ -78,6 +78,28 @@ def test_robust_loss_with_outliers(scale):
     assert rms_l2 > 1.2 * expected
 
 
+def test_tukey_with_cauchy_warm_start_reaches_the_inlier_noise_floor():
+    """The redescending Tukey loss from the perturbed start: within 10 % after a Cauchy warm
+    start (the default); without it, observations that start beyond the scale are lost."""
+    p = _problem(seed=1, num_points=200, outlier_fraction=0.05)
+    inl = p.inlier
+    expected = p.expected_rms(_effective_parameters(p), inliers_only=True)
+
+    def inlier_rms(res):
+        return res.residuals[inl].pow(2).sum().div(2 * int(inl.sum())).sqrt().item()
+
+    res = _solve(p, loss="tukey", loss_scale=5.0)
+    assert abs(inlier_rms(res) - expected) <= 0.10 * expected
+    r = res.report
+    assert r.warm_start_loss == "CauchyLoss(scale=5.0)" and r.warm_start_iterations > 0
+    assert r.iterations == r.warm_start_iterations + len(r.costs) - 1
+    assert r.loss.startswith("TukeyLoss")
+    cold = _solve(p, loss="tukey", loss_scale=5.0,
+                  options=BundleAdjustOptions(redescending_warm_start=False))
+    assert cold.report.warm_start_iterations == 0
+    assert inlier_rms(cold) > 1.5 * expected
+
+
 def test_fixed_camera_is_bitwise_fixed():
     p = _problem(seed=2)
     cams = p.initial_cameras()

@@ -37,7 +37,7 @@ from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, project_observations
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
 from ._schur import Linearization, SchurPlan, solve_damped
-from .robust import L2Loss, RobustLoss, get_loss
+from .robust import CauchyLoss, L2Loss, RobustLoss, get_loss
 
 __all__ = ["BundleAdjustOptions", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
 
@@ -58,6 +58,11 @@ class BundleAdjustOptions:
         dense_max_size: ``"auto"`` factorises densely up to this many camera-side parameters.
         cg_tolerance: relative residual at which conjugate gradients stop.
         cg_max_iterations: conjugate-gradient iteration cap per LM iteration.
+        redescending_warm_start: for a redescending loss (``"tukey"``, whose weight is zero
+            beyond its scale), first converge with the Cauchy loss of the same scale and then
+            refine with the redescending loss (each stage up to ``max_iterations``). Without
+            it, observations whose initial residuals exceed the scale are ignored from the
+            start and never come back.
         verbose: print one line per iteration.
     """
 
@@ -69,6 +74,7 @@ class BundleAdjustOptions:
     dense_max_size: int = 5000
     cg_tolerance: float = 1e-3
     cg_max_iterations: int = 200
+    redescending_warm_start: bool = True
     verbose: bool = False
 
 
@@ -78,8 +84,9 @@ class BundleAdjustReport:
 
     Attributes:
         costs: cost after initialisation and after every iteration (a rejected step repeats
-            the previous cost); robustified when ``loss`` is not ``"l2"``.
-        iterations: LM iterations run (accepted and rejected steps).
+            the previous cost); robustified when ``loss`` is not ``"l2"``; of the final loss
+            only (not of a warm start).
+        iterations: LM iterations run (accepted and rejected steps), warm start included.
         successful_iterations: accepted steps.
         termination: ``"function_tolerance"``, ``"gradient_tolerance"``,
             ``"parameter_tolerance"``, ``"max_iterations"`` or ``"damping_exceeded"``.
@@ -88,6 +95,8 @@ class BundleAdjustReport:
         cg_iterations: total conjugate-gradient iterations (0 for the dense solver).
         num_parameters: free parameters (camera side plus ``3 P``).
         loss: the loss name and scale.
+        warm_start_loss: the loss of the warm-start stage (``""`` without one).
+        warm_start_iterations: LM iterations of the warm-start stage.
     """
 
     costs: list[float] = field(default_factory=list)
@@ -99,6 +108,8 @@ class BundleAdjustReport:
     cg_iterations: int = 0
     num_parameters: int = 0
     loss: str = ""
+    warm_start_loss: str = ""
+    warm_start_iterations: int = 0
 
 
 @dataclass
@@ -340,7 +351,16 @@ def bundle_adjust(
         linear_solver=solver, num_parameters=int(layout.free.sum()) + 3 * P,
         loss=f"{type(loss_obj).__name__}(scale={loss_obj.scale})",
     )
+    if loss_obj.redescending and options.redescending_warm_start:
+        warm = BundleAdjustReport()
+        problem.loss = CauchyLoss(loss_obj.scale)
+        state, _, _ = _levenberg_marquardt(problem, state, solver, max_iterations, options, warm)
+        problem.loss = loss_obj
+        report.warm_start_loss = f"CauchyLoss(scale={loss_obj.scale})"
+        report.warm_start_iterations = warm.iterations
+        report.cg_iterations = warm.cg_iterations
     state, r, cost = _levenberg_marquardt(problem, state, solver, max_iterations, options, report)
+    report.iterations += report.warm_start_iterations
     report.time_s = time.perf_counter() - t0
     return _result(cameras, problem, state, r, cost, report)
 

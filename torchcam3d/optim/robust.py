@@ -45,6 +45,7 @@ Example:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 
@@ -83,9 +84,12 @@ class RobustLoss:
     Attributes:
         scale: residual norm ``c`` (units of the residual, e.g. pixels) where the loss starts
             discounting; ignored by :class:`L2Loss`.
+        redescending: class attribute, True when the weight falls to zero for large residuals
+            (the loss is then not convex and needs a start near the solution).
     """
 
     scale: float = 1.0
+    redescending: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         _check_scale(self.scale)
@@ -169,6 +173,8 @@ class TukeyLoss(RobustLoss):
         >>> TukeyLoss(2.0).weight(torch.tensor([0.0, 2.0, 5.0])).tolist()
         [1.0, 0.25, 0.0]
     """
+
+    redescending: ClassVar[bool] = True
 
     def rho(self, s: torch.Tensor) -> torch.Tensor:
         s = _check_s(s)
