@@ -9,22 +9,20 @@ import torch
 from torchcam3d._checks import ShapeError
 from torchcam3d.geometry._five_point import essential_five_point
 from torchcam3d.geometry.epipolar import (
-    decompose_essential,
     epidist,
     epipolar_lines,
     epipoles,
     essential_from_cameras,
     essential_from_fundamental,
-    find_essential,
     find_fundamental,
     fundamental_7point,
     fundamental_8point,
     fundamental_from_cameras,
     fundamental_from_essential,
-    recover_pose,
     sampson_distance,
     symmetric_epipolar_distance,
 )
+from torchcam3d.geometry.essential import decompose_essential, find_essential, recover_pose
 from torchcam3d.geometry.primitives import mkgrid
 
 from ._mvtb import F64, K_default, K_mvtb, S, project, rotx, roty, se3, trans
@@ -314,3 +312,13 @@ def test_mvtb_camera_centre_example():
         K=K_default(), cam_from_world=torch.linalg.inv(trans(1, 2, 3)), height=1000, width=1000
     )
     torch.testing.assert_close(cam.centers[0], torch.tensor([1.0, 2, 3], dtype=F64))
+
+
+def test_essential_names_still_reachable_from_epipolar():
+    import torchcam3d.geometry.epipolar as ep
+    import torchcam3d.geometry.essential as es
+
+    for name in ("find_essential", "recover_pose", "decompose_essential", "EssentialResult"):
+        assert getattr(ep, name) is getattr(es, name)
+    with pytest.raises(AttributeError, match="no attribute"):
+        ep.not_a_name  # noqa: B018

@@ -21,24 +21,26 @@ from .camera_matrix import (
     rq3,
 )
 from .epipolar import (
-    EssentialResult,
     FundamentalResult,
-    RecoverPoseResult,
-    decompose_essential,
     epidist,
     epipolar_lines,
     epipoles,
     essential_from_cameras,
     essential_from_fundamental,
-    find_essential,
     find_fundamental,
     fundamental_7point,
     fundamental_8point,
     fundamental_from_cameras,
     fundamental_from_essential,
-    recover_pose,
     sampson_distance,
     symmetric_epipolar_distance,
+)
+from .essential import (
+    EssentialResult,
+    RecoverPoseResult,
+    decompose_essential,
+    find_essential,
+    recover_pose,
 )
 from .homography import (
     HomographyDecomposition,

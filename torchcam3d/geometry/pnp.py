@@ -60,6 +60,21 @@ def reprojection_errors(
     return torch.where(z > 0, e, torch.full_like(e, float("inf")))
 
 
+def _reprojection_errors_cols(C: torch.Tensor, Xh: torch.Tensor, xt: torch.Tensor) -> torch.Tensor:
+    """Squared reprojection errors ``(K, N)`` of camera matrices ``C = K [R | t] (K, 3, 4)``
+    (zero skew, ``K[2] = (0, 0, 1)``) for points as columns, ``Xh (4, N)`` homogeneous and
+    ``xt (2, N)`` pixels; ``inf`` behind the camera.  One batched matmul and in-place passes
+    (RANSAC scoring)."""
+    P = C @ Xh  # (K, 3, N)
+    z = P[:, 2]
+    uv = P[:, :2]
+    uv /= P[:, 2:]
+    uv -= xt
+    uv.square_()
+    e = uv[:, 0] + uv[:, 1]
+    return e.masked_fill_(z <= 0, float("inf"))
+
+
 def _rigid_fit(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
     """Least-squares ``T`` with ``B ~ R A + t`` for ``(..., n, 3)`` point sets (Kabsch/Umeyama)."""
     ca, cb = A.mean(-2, keepdim=True), B.mean(-2, keepdim=True)
@@ -111,17 +126,14 @@ def epnp(points_world: torch.Tensor, pixels: torch.Tensor, K: torch.Tensor) -> t
     dots = dv @ dv.transpose(-1, -2)  # (..., 6, 4, 4)
     iu = torch.triu_indices(4, 4)
     L = dots[..., iu[0], iu[1]] * torch.where(iu[0] == iu[1], 1.0, 2.0).to(dt)  # (..., 6, 10)
-    cands = []
-    for nb in (1, 2, 3, 4):
-        beta = _initial_betas(L, rho, nb)
-        beta = _gauss_newton_betas(L, rho, beta, nb)
-        cc = (beta[..., :, None, None] * vs).sum(-3)  # (..., 4, 3) camera control points
-        Xcam = alphas @ cc
-        sgn = torch.sign(Xcam[..., 2].mean(-1))
-        sgn = torch.where(sgn == 0, torch.ones_like(sgn), sgn)
-        Xcam = Xcam * sgn[..., None, None]
-        cands.append(_rigid_fit(X, Xcam))
-    Ts = torch.stack(cands, -3)  # (..., 4, 4, 4)
+    # the four null-space dimensions nb = 1..4 as one extra batch dimension (..., 4 cases, ...)
+    beta = torch.stack([_initial_betas(L, rho, nb) for nb in (1, 2, 3, 4)], -2)  # (..., 4, 4)
+    beta = _gauss_newton_betas(L.unsqueeze(-3), rho.unsqueeze(-2), beta)
+    cc = (beta[..., :, :, None, None] * vs.unsqueeze(-4)).sum(-3)  # (..., 4, 4, 3)
+    Xcam = alphas.unsqueeze(-3) @ cc  # (..., 4, N, 3)
+    sgn = torch.sign(Xcam[..., 2].mean(-1))
+    sgn = torch.where(sgn == 0, torch.ones_like(sgn), sgn)
+    Ts = _rigid_fit(X.unsqueeze(-3).expand_as(Xcam), Xcam * sgn[..., None, None])  # (..., 4, 4, 4)
     err = reprojection_errors(K, Ts, X.unsqueeze(-3), x.unsqueeze(-3)).mean(-1)
     err = torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
     best = err.argmin(-1)
@@ -167,22 +179,25 @@ def _initial_betas(L, rho, nb):
     return torch.stack([b1, b[..., 1] / safe, b[..., 2] / safe, b[..., 3] / safe], -1)
 
 
-def _gauss_newton_betas(L, rho, beta, nb, iters=5):
-    """Minimise ``||L (beta x beta) - rho||`` over the first ``nb`` betas (EPnP eq. 15)."""
-    iu = torch.triu_indices(4, 4)
+def _gauss_newton_betas(L, rho, beta, iters=5):
+    """Minimise ``||L (beta x beta) - rho||`` (EPnP eq. 15) for the four cases at once:
+    ``beta (..., 4, 4)`` holds case ``nb = 1..4`` in row ``nb - 1``, whose betas beyond the
+    first ``nb`` stay zero (their Jacobian columns are masked out and their diagonal set to 1).
+    """
+    dt, dev = L.dtype, L.device
+    iu = torch.triu_indices(4, 4, device=dev)
+    eye = torch.eye(4, dtype=dt, device=dev)
+    free = torch.tril(torch.ones(4, 4, dtype=dt, device=dev))  # row nb-1: first nb betas free
+    ridge = torch.diag_embed(1e-12 * free + (1 - free))  # (4, 4, 4)
     for _ in range(iters):
-        bb = beta[..., iu[0]] * beta[..., iu[1]]
-        r = (L * bb.unsqueeze(-2)).sum(-1) - rho  # (..., 6)
+        bb = beta[..., iu[0]] * beta[..., iu[1]]  # (..., 4, 10)
+        r = (L * bb.unsqueeze(-2)).sum(-1) - rho  # (..., 4, 6)
         # d(b_i b_j)/d b_k = b_j [i=k] + b_i [j=k]
-        eye = torch.eye(4, dtype=L.dtype, device=L.device)
-        dbb = (
-            beta[..., iu[1], None] * eye[iu[0]] + beta[..., iu[0], None] * eye[iu[1]]
-        )  # (..., 10, 4)
-        J = (L @ dbb)[..., :nb]  # (..., 6, nb)
-        A = J.transpose(-1, -2) @ J + 1e-12 * torch.eye(nb, dtype=L.dtype, device=L.device)
-        step = torch.linalg.solve(A, -(J.transpose(-1, -2) @ r.unsqueeze(-1))).squeeze(-1)
-        step = torch.where(torch.isfinite(step), step, torch.zeros_like(step))
-        beta = beta + torch.cat([step, torch.zeros_like(beta[..., nb:])], -1)
+        dbb = beta[..., iu[1], None] * eye[iu[0]] + beta[..., iu[0], None] * eye[iu[1]]
+        J = (L @ dbb) * free.unsqueeze(-2)  # (..., 4, 6, 4)
+        Jt = J.transpose(-1, -2)
+        step = torch.linalg.solve(Jt @ J + ridge, -(Jt @ r.unsqueeze(-1))).squeeze(-1)
+        beta = beta + torch.where(torch.isfinite(step), step, torch.zeros_like(step))
     return beta
 
 
@@ -336,10 +351,13 @@ def solve_pnp(
                 Ts = torch.stack([fit(X[i], x[i], K) for i in idx])
             return Ts, torch.isfinite(Ts).flatten(1).all(-1)
 
+        Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T.contiguous()  # (4, N)
+        xt = x.T.contiguous()  # (2, N)
+
         def errors(Ts, sel=None):
             if sel is None:
-                return reprojection_errors(K, Ts, X, x)
-            return reprojection_errors(K, Ts, X[sel], x[sel])
+                return _reprojection_errors_cols(K @ Ts[:, :3], Xh, xt)
+            return _reprojection_errors_cols(K @ Ts[:, :3], Xh[:, sel], xt[:, sel])
 
         with torch.no_grad():
             out = ransac(
