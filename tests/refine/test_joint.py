@@ -85,7 +85,7 @@ def test_tiny_joint_refinement_reduces_pose_error():
 def test_pose_learning_rate_ramps_then_decays_exponentially():
     cfg = OptimConfig(iterations=200, rays_per_batch=8, num_samples=4, importance_samples=0,
                       near=1.0, far=2.0, background=1.0, lr_scene=(1e-3, 1e-4),
-                      lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=20)
+                      lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=0.1)
     decay = [1e-2 * (1e-2) ** (i / 200) for i in range(200)]
     lrs = [pose_lr(cfg, i) for i in range(200)]
     for i in range(200):
@@ -100,7 +100,7 @@ def test_pose_warmup_damps_the_first_pose_steps():
     images = _render_truth(true)
     init = perturb_rotation_translation(true, 2.0, 0.03, torch.Generator().manual_seed(1))
     moved = []
-    for warmup in (0, 50):
+    for warmup in (0.0, 0.5):
         opt = _optimizer(init, images, 100, torch.Generator().manual_seed(0))
         opt.config = OptimConfig(**{**opt.config.__dict__, "pose_warmup": warmup})
         opt.step()
@@ -130,7 +130,7 @@ def _tiny(tmp_path, name, **kw):
     cfg = load_config(RefineConfig, None, [
         "grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
         "iterations=6", "holdout_every=0", "log_every=2", "checkpoint_every=100",
-        "occupancy_warmup=2", "occupancy_every=2", "pose_warmup=4", "threads=1"])
+        "occupancy_warmup=2", "occupancy_every=2", "pose_warmup=0.6", "threads=1"])
     return run_refinement(cfg, tmp_path / name, progress=False, **kw)
 
 

@@ -101,28 +101,31 @@ class OptimConfig:
     occupancy_every: int = 100
     occupancy_warmup: int = 200
     background_ray_weight: float = 1.0
-    pose_warmup: int = 0
+    pose_warmup: float = 0.0
+    pixel_jitter: bool = False
 
 
 def pose_lr(config: OptimConfig, iteration: int) -> float:
     """Learning rate of the pose corrections at ``iteration``.
 
     Exponential decay from ``lr_pose[0]`` to ``lr_pose[1]`` over the run, multiplied during the
-    first ``pose_warmup`` iterations by the linear ramp ``(iteration + 1) / pose_warmup``. Adam
+    first ``n = pose_warmup * iterations`` iterations (``pose_warmup`` is a fraction of the run,
+    like the coarse-to-fine range) by the linear ramp ``(iteration + 1) / n``. Adam
     moves every parameter by about its learning rate per step whatever the gradient's size, so
     while the scene is still blank the poses would otherwise take full-size steps along
     meaningless gradients (a camera can leave its basin before the scene can pull it back).
 
     Example:
         >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
-        ...                   (1e-2, 1e-4), pose_warmup=10)
+        ...                   (1e-2, 1e-4), pose_warmup=0.1)
         >>> round(pose_lr(cfg, 0), 6), round(pose_lr(cfg, 100), 6)  # ramp 1/10; end value
         (0.001, 0.0001)
     """
     start, end = config.lr_pose
     lr = start * lr_gamma(start, end, config.iterations) ** iteration
-    if config.pose_warmup > 0:
-        lr *= min(1.0, (iteration + 1) / config.pose_warmup)
+    warmup = config.pose_warmup * config.iterations
+    if warmup > 0:
+        lr *= min(1.0, (iteration + 1) / warmup)
     return lr
 
 
@@ -180,6 +183,10 @@ class JointOptimizer:
 
         Uniform over all pixels, or (``background_ray_weight < 1``) with plain-background
         pixels down-weighted: most lego pixels are white background that carry no pose signal.
+        The ray goes through the pixel centre, or (``pixel_jitter``) through a uniformly random
+        point of the pixel's square: then the expected rendering is the pixel's area average,
+        the forward model of images downsampled with a box filter (the bundled lego views),
+        instead of a point sample that aliases differently in every view.
         """
         n, h, w, _ = self.colors.shape
         b, g = self.config.rays_per_batch, self.generator
@@ -191,7 +198,11 @@ class JointOptimizer:
             u = torch.rand(b, dtype=torch.float64, generator=g)
             flat = torch.searchsorted(self.ray_cdf, u).clamp_max(n * h * w - 1)
             view, row, col = flat // (h * w), (flat // w) % h, flat % w
-        pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype) + 0.5
+        pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype)
+        if self.config.pixel_jitter:
+            pixels = pixels + torch.rand(b, 2, dtype=self.colors.dtype, generator=g)
+        else:
+            pixels = pixels + 0.5
         view, row, col = (x.to(self.colors.device) for x in (view, row, col))
         return view, pixels.to(self.colors.device), self.colors[view, row, col]
 

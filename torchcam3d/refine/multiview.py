@@ -84,6 +84,9 @@ class RefineConfig:
     """Rays per iteration, drawn across all training views (BARF: 1024)."""
     background_ray_weight: float = 0.1
     """Relative probability of drawing a ray through plain background (1: uniform rays)."""
+    pixel_jitter: bool = False
+    """Rays through a uniformly random point of their pixel instead of its centre (training and
+    test-time pose optimisation): the expected rendering is then the pixel's area average."""
     num_samples: int = 48
     """Stratified samples per ray (BARF: 128)."""
     importance_samples: int = 0
@@ -100,9 +103,9 @@ class RefineConfig:
     """Start and end learning rate of the feature grids."""
     lr_pose: tuple[float, float] = (5e-3, 5e-5)
     """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5 over 200k)."""
-    pose_warmup: int = 0
-    """Iterations of a linear ramp of the pose learning rate from 0 (0: none): the scene forms
-    before Adam's unit-size steps can push a camera out of its basin."""
+    pose_warmup: float = 0.0
+    """Fraction of the run over which the pose learning rate ramps up linearly from 0 (0: no
+    ramp): the scene forms before Adam's unit-size steps can push a camera out of its basin."""
     occupancy_every: int = 100
     """Iterations between updates of the grid field's empty-space mask (0: never)."""
     occupancy_warmup: int = 200
@@ -200,7 +203,9 @@ def test_time_optimize(opt: JointOptimizer, init: torch.Tensor, images: torch.Te
         view = torch.randint(0, v, (cfg.test_rays,), generator=generator)
         row = torch.randint(0, h, (cfg.test_rays,), generator=generator)
         col = torch.randint(0, w, (cfg.test_rays,), generator=generator)
-        pix = torch.stack((col, row), -1).to(init) + 0.5
+        pix = torch.stack((col, row), -1).to(init)
+        pix = pix + (torch.rand(cfg.test_rays, 2, dtype=init.dtype, generator=generator)
+                     if cfg.pixel_jitter else 0.5)
         cams = se3_exp(delta[view]) @ init[view]
         loss = (opt.render(cams, pix, stratified=True).color - colors[view, row, col]).square()
         adam.zero_grad()
