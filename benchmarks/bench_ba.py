@@ -193,7 +193,12 @@ def _child(args) -> dict:
     cmd = [sys.executable, __file__, "--worker", args.worker_kind, "--data", args.data,
            "--threads", str(args.threads), "--ftol", str(args.ftol), "--seed", str(args.seed),
            "--scales", str(args.scale)]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    timeout = args.scipy_timeout if args.worker_kind == "scipy" else None
+    try:
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False,
+                             timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None
     if out.returncode != 0:
         raise RuntimeError(f"{args.worker_kind} worker failed:\n{out.stderr[-4000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -208,6 +213,8 @@ def main() -> None:
                     help="relative cost-decrease tolerance of both solvers (scipy's ftol, "
                     "bundle_adjust's function_tolerance; the SciPy cookbook uses 1e-4)")
     ap.add_argument("--skip-scipy-above", type=int, default=100, help="skip scipy for larger scales")
+    ap.add_argument("--scipy-timeout", type=float, default=None,
+                    help="stop the SciPy solve after this many wall seconds (a lower bound)")
     ap.add_argument("--worker", choices=["make", "torchcam3d", "scipy"], help=argparse.SUPPRESS)
     ap.add_argument("--data", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -224,7 +231,8 @@ def main() -> None:
         print(json.dumps(result))
         return
     print(f"bench_ba: {os.cpu_count()} CPUs visible, {args.threads} thread(s) per solver "
-          f"(OMP/BLAS/torch), load average {os.getloadavg()[0]:.1f}, ftol {args.ftol:g} for both")
+          f"(OMP/BLAS/torch), load average {os.getloadavg()[0]:.1f}, ftol {args.ftol:g} for both; "
+          "peak RSS = ru_maxrss of each solver's own child process")
     rows = []
     for scale in args.scales:
         with tempfile.TemporaryDirectory() as tmp:
@@ -243,6 +251,10 @@ def main() -> None:
             for kind in kinds:
                 args.worker_kind = kind
                 r = _child(args)
+                if r is None:
+                    print(f"  {kind:10s} stopped after {args.scipy_timeout:.0f} s wall "
+                          "(--scipy-timeout): not converged; speed-up is a lower bound")
+                    continue
                 x = np.asarray(r.pop("x"))
                 r["cost"] = float(np.sum(bal_residuals(x, *resid_args) ** 2))
                 results[kind] = r
@@ -250,7 +262,7 @@ def main() -> None:
                       f"sum of squares {r['cost']:.8g}  "
                       f"iterations/evals {r['iterations']}  peak RSS {r['peak_rss_mb']:.0f} MB "
                       f"(before solve {r['rss_before_mb']:.0f} MB)  [{r['solver']}; "
-                      f"{r['termination']}]")
+                      f"{r['termination']}]  load average {os.getloadavg()[0]:.1f}")
             if "scipy" in results:
                 a, b = results["torchcam3d"], results["scipy"]
                 rel = (a["cost"] - b["cost"]) / b["cost"]
@@ -259,6 +271,10 @@ def main() -> None:
                 print(f"  final cost torchcam3d vs scipy: {100 * rel:+.4f} %;  speed-up "
                       f"{ratio:.1f}x wall, {cpu_ratio:.1f}x CPU time")
                 rows.append((scale, a["time_s"], b["time_s"], ratio, cpu_ratio, rel))
+            elif "scipy" in kinds:
+                ta = results["torchcam3d"]["time_s"]
+                print(f"  speed-up > {args.scipy_timeout / ta:.1f}x wall (SciPy stopped)")
+                rows.append((scale, ta, None, None, None, None))
             else:
                 rows.append((scale, results["torchcam3d"]["time_s"], None, None, None, None))
     print("\nscale | torchcam3d s | scipy s | speed-up wall | speed-up CPU | cost difference")

@@ -315,3 +315,15 @@ def test_ladybug_sized_problem_with_intrinsics_reaches_the_noise_floor():
     expected = p.expected_rms(_effective_parameters(p, 3, 49))
     assert abs(res.rms - expected) <= 0.05 * expected
     assert res.report.linear_solver == "dense"
+
+
+def test_observation_order_does_not_matter():
+    """Observations are sorted by camera internally; results come back in the input order."""
+    p = _problem(seed=10, num_cameras=5, num_points=60)
+    perm = torch.randperm(p.camera_index.numel(), generator=torch.Generator().manual_seed(1))
+    a = _solve(p)
+    b = bundle_adjust(p.initial_cameras(), p.initial_points, p.camera_index[perm],
+                      p.point_index[perm], p.pixels[perm])
+    assert abs(a.cost - b.cost) <= 1e-10 * a.cost
+    torch.testing.assert_close(b.residuals, a.residuals[perm], atol=1e-9, rtol=0)
+    torch.testing.assert_close(b.points_world, a.points_world, atol=1e-9, rtol=0)
