@@ -474,6 +474,7 @@ def _robust_fundamental(
             generator=generator,
             local_fit=local_fit,
             min_inliers=8,
+            chunk=128,  # 7-point RANSAC needs ~10^3 samples at 50 % outliers: fewer, larger chunks
         )
     inl = out.inliers
     thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())

@@ -15,7 +15,6 @@ from dataclasses import dataclass
 import torch
 
 from .._checks import check_finite, check_shape
-from ..lie import so3_hat
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import ransac
 from .calibration import pose_from_homography
@@ -241,22 +240,16 @@ def _refine_pose(T, X, x, K, iters):
         return (uv - x).reshape(Tb.shape[0], -1)
 
     def jacobian(Tb):
+        # d(u, v) / d(rho, omega) of the left perturbation, written out per entry with
+        # x = X/Z, y = Y/Z: u-row f_u (1/Z, 0, -x/Z, -x y, 1 + x^2, -y),
+        # v-row f_v (0, 1/Z, -y/Z, -(1 + y^2), x y, x)
         Xc = X @ Tb[:, :3, :3].transpose(-1, -2) + Tb[:, None, :3, 3]  # (B, N, 3)
-        z = Xc[..., 2]
-        xy = Xc[..., :2] / z.unsqueeze(-1)
-        dpi = torch.zeros(Xc.shape[:-1] + (2, 3), dtype=X.dtype, device=X.device)
-        dpi[..., 0, 0] = f[0] / z
-        dpi[..., 1, 1] = f[1] / z
-        dpi[..., 0, 2] = -f[0] * xy[..., 0] / z
-        dpi[..., 1, 2] = -f[1] * xy[..., 1] / z
-        dX = torch.cat(
-            [
-                torch.eye(3, dtype=X.dtype, device=X.device).expand(Xc.shape[:-1] + (3, 3)),
-                -so3_hat(Xc),
-            ],
-            -1,
-        )
-        return [(dpi @ dX).reshape(Tb.shape[0], -1, 6)]
+        iz = 1.0 / Xc[..., 2]
+        u, v = Xc[..., 0] * iz, Xc[..., 1] * iz
+        uv, zr = u * v, torch.zeros_like(iz)
+        ju = torch.stack([iz, zr, -u * iz, -uv, 1 + u * u, -v], -1) * f[0]
+        jv = torch.stack([zr, iz, -v * iz, -1 - v * v, uv, u], -1) * f[1]
+        return [torch.stack([ju, jv], -2).reshape(Tb.shape[0], -1, 6)]
 
     res = levenberg_marquardt(
         residual,
