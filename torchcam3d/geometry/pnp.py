@@ -369,11 +369,13 @@ def solve_pnp(
             raise ValueError("fewer than 4 inliers; no pose is supported by the data")
     T = T_best if method == "ransac" and refine else fit(X[inl], x[inl], K)
     if refine:
-        T = _refine_pose(T, X[inl], x[inl], K, 30)
         if method == "ransac":
+            # two LM steps from the minimal-sample pose suffice to re-select the inliers
+            # (quadratic convergence); the full refinement runs once, on the final set
+            T = _refine_pose(T, X[inl], x[inl], K, 2)
             new = reprojection_errors(K, T, X, x) <= float(threshold) ** 2
             if int(new.sum()) >= int(inl.sum()):
                 inl = new
-                T = _refine_pose(T, X[inl], x[inl], K, 30)
+        T = _refine_pose(T, X[inl], x[inl], K, 30)
     err = reprojection_errors(K, T, X, x).sqrt()
     return PnPResult(T, inl, err, err[inl].pow(2).mean().sqrt(), iters)
