@@ -9,13 +9,15 @@ coarse_to_fine: [0.1, 0.5]
 grid_resolutions: [16, 32, 64]
 grid_features: 4
 grid_bounds: [-1.3, 1.3]
+view_freqs: 4
 threads: 1
 iterations: 2000
 rays_per_batch: 512
-num_samples: 48
+num_samples: 96
 near: 2.5
 far: 5.5
 lr_grid: [0.02, 0.002]
 lr_scene: [0.005, 0.0005]
 lr_pose: [0.005, 0.00005]
+pose_warmup: 0.05
 background_ray_weight: 0.1

@@ -11,6 +11,7 @@ from torchcam3d.refine.joint import (
     NonFiniteLossError,
     OptimConfig,
     PoseCorrection,
+    focal_lr,
     pose_lr,
 )
 from torchcam3d.refine.metrics import pose_errors
@@ -93,6 +94,27 @@ def test_pose_learning_rate_ramps_then_decays_exponentially():
         assert lrs[i] == pytest.approx(decay[i] * ramp, rel=1e-12)
     no_warmup = OptimConfig(**{**cfg.__dict__, "pose_warmup": 0})
     assert pose_lr(no_warmup, 0) == 1e-2
+
+
+def test_focal_has_its_own_schedule_and_parameter_group():
+    cfg = OptimConfig(iterations=100, rays_per_batch=8, num_samples=4, importance_samples=0,
+                      near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                      lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=0.1,
+                      lr_focal=(1e-3, 1e-5), focal_warmup=0.5)
+    for i in (0, 10, 49, 50, 99):
+        assert focal_lr(cfg, i) == pytest.approx(
+            1e-3 * (1e-2) ** (i / 100) * min(1.0, (i + 1) / 50), rel=1e-12)
+    # Unset, the focal follows the pose schedule.
+    same = OptimConfig(**{**cfg.__dict__, "lr_focal": None, "focal_warmup": None})
+    assert [focal_lr(same, i) for i in range(100)] == [pose_lr(same, i) for i in range(100)]
+    true = _look_at_origin(8)
+    images = _render_truth(true)
+    poses = PoseCorrection(true, 15.0, learn_focal=True)
+    opt = JointOptimizer(BlobField(), poses, images, cfg, torch.Generator().manual_seed(0))
+    opt.step()
+    opt.step()
+    lrs = {g["name"]: g["lr"] for g in opt.pose_optimizer.param_groups}
+    assert lrs == {"pose": pose_lr(cfg, 1), "focal": focal_lr(cfg, 1)}
 
 
 def test_pose_warmup_damps_the_first_pose_steps():

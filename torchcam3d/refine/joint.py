@@ -28,7 +28,7 @@ from . import distributed
 from .data import intrinsics, pixel_rays
 
 __all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "OptimConfig", "lr_gamma",
-           "pose_lr"]
+           "pose_lr", "focal_lr"]
 
 
 class NonFiniteLossError(RuntimeError):
@@ -103,6 +103,21 @@ class OptimConfig:
     background_ray_weight: float = 1.0
     pose_warmup: float = 0.0
     pixel_jitter: bool = False
+    lr_focal: tuple[float, float] | None = None
+    focal_warmup: float | None = None
+
+
+def lr_gamma(start: float, end: float, iterations: int) -> float:
+    """Per-iteration factor of an exponential decay from ``start`` to ``end``."""
+    return (end / start) ** (1.0 / max(iterations, 1))
+
+
+def _ramped_decay(lr: tuple[float, float], warmup: float, iterations: int,
+                  iteration: int) -> float:
+    start, end = lr
+    value = start * lr_gamma(start, end, iterations) ** iteration
+    n = warmup * iterations
+    return value * min(1.0, (iteration + 1) / n) if n > 0 else value
 
 
 def pose_lr(config: OptimConfig, iteration: int) -> float:
@@ -110,10 +125,10 @@ def pose_lr(config: OptimConfig, iteration: int) -> float:
 
     Exponential decay from ``lr_pose[0]`` to ``lr_pose[1]`` over the run, multiplied during the
     first ``n = pose_warmup * iterations`` iterations (``pose_warmup`` is a fraction of the run,
-    like the coarse-to-fine range) by the linear ramp ``(iteration + 1) / n``. Adam
-    moves every parameter by about its learning rate per step whatever the gradient's size, so
-    while the scene is still blank the poses would otherwise take full-size steps along
-    meaningless gradients (a camera can leave its basin before the scene can pull it back).
+    like the coarse-to-fine range) by the linear ramp ``(iteration + 1) / n``. Adam moves every
+    parameter by about its learning rate per step whatever the gradient's size, so while the
+    scene is still blank the poses would otherwise take full-size steps along meaningless
+    gradients (a camera can leave its basin before the scene can pull it back).
 
     Example:
         >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
@@ -121,17 +136,25 @@ def pose_lr(config: OptimConfig, iteration: int) -> float:
         >>> round(pose_lr(cfg, 0), 6), round(pose_lr(cfg, 100), 6)  # ramp 1/10; end value
         (0.001, 0.0001)
     """
-    start, end = config.lr_pose
-    lr = start * lr_gamma(start, end, config.iterations) ** iteration
-    warmup = config.pose_warmup * config.iterations
-    if warmup > 0:
-        lr *= min(1.0, (iteration + 1) / warmup)
-    return lr
+    return _ramped_decay(config.lr_pose, config.pose_warmup, config.iterations, iteration)
 
 
-def lr_gamma(start: float, end: float, iterations: int) -> float:
-    """Per-iteration factor of an exponential decay from ``start`` to ``end``."""
-    return (end / start) ** (1.0 / max(iterations, 1))
+def focal_lr(config: OptimConfig, iteration: int) -> float:
+    """Learning rate of the shared log-focal residual: like :func:`pose_lr` with ``lr_focal``
+    and ``focal_warmup`` (each defaults to the pose value when ``None``).
+
+    One global parameter with a consistent gradient moves by about its learning rate every
+    step under Adam, so it needs a far smaller rate than the per-camera poses.
+
+    Example:
+        >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
+        ...                   (1e-2, 1e-4), lr_focal=(1e-3, 1e-5), focal_warmup=0.5)
+        >>> round(focal_lr(cfg, 24), 6), round(focal_lr(cfg, 100), 6)
+        (0.000166, 1e-05)
+    """
+    lr = config.lr_pose if config.lr_focal is None else config.lr_focal
+    warmup = config.pose_warmup if config.focal_warmup is None else config.focal_warmup
+    return _ramped_decay(lr, warmup, config.iterations, iteration)
 
 
 class JointOptimizer:
@@ -161,9 +184,12 @@ class JointOptimizer:
             groups.append({"params": grid, "lr": config.lr_grid[0], "name": "grid"})
             self.gammas.append(lr_gamma(*config.lr_grid, config.iterations))
         self.scene_optimizer = torch.optim.Adam(groups)
-        pose_params = [p for p in poses.parameters() if p.requires_grad]
-        self.pose_optimizer = torch.optim.Adam(pose_params or [poses.delta], lr=config.lr_pose[0])
-        self.learn_any_pose = bool(pose_params)
+        pose_groups = [{"params": [p], "lr": 0.0, "name": name}
+                       for name, p in (("pose", poses.delta), ("focal", poses.dlog_focal))
+                       if p.requires_grad]
+        self.pose_optimizer = torch.optim.Adam(
+            pose_groups or [{"params": [poses.delta], "lr": 0.0, "name": "pose"}])
+        self.learn_any_pose = bool(pose_groups)
 
     @staticmethod
     def _ray_cdf(images: torch.Tensor, background: float, weight: float) -> torch.Tensor | None:
@@ -266,7 +292,8 @@ class JointOptimizer:
         self.scene_optimizer.step()
         if self.learn_any_pose:
             for group in self.pose_optimizer.param_groups:
-                group["lr"] = pose_lr(c, self.iteration)
+                schedule = focal_lr if group["name"] == "focal" else pose_lr
+                group["lr"] = schedule(c, self.iteration)
             self.pose_optimizer.step()
         for group, gamma in zip(self.scene_optimizer.param_groups, self.gammas, strict=True):
             group["lr"] *= gamma

@@ -58,6 +58,10 @@ class RefineConfig:
     """Also optimise one shared focal length (log-space residual)."""
     focal_init_error: float = 0.0
     """Relative error of the initial focal length (0.05 starts 5% too long)."""
+    lr_focal: tuple[float, float] | None = None
+    """Start and end learning rate of the log-focal residual (null: ``lr_pose``)."""
+    focal_warmup: float | None = None
+    """Fraction of the run over which the focal learning rate ramps up (null: ``pose_warmup``)."""
     field: Literal["grid", "mlp"] = "grid"
     """Scene representation: multi-resolution feature grids (fast) or BARF's MLP."""
     coarse_to_fine: tuple[float, float] | None = (0.1, 0.5)
@@ -70,8 +74,8 @@ class RefineConfig:
     """The grid covers the cube ``[lo, hi]^3`` in scene units."""
     grid_hidden: int = 64
     """Hidden width of the grid field's colour decoder."""
-    view_freqs: int | None = None
-    """Bands of the view-direction encoding (MLP: BARF uses 4; null: no view dependence)."""
+    view_freqs: int | None = 4
+    """Bands of the view-direction encoding (BARF: 4; null: view-independent colour)."""
     mlp_width: int = 256
     """Hidden width of BARF's MLP."""
     mlp_depth: int = 8
@@ -87,7 +91,7 @@ class RefineConfig:
     pixel_jitter: bool = False
     """Rays through a uniformly random point of their pixel instead of its centre (training and
     test-time pose optimisation): the expected rendering is then the pixel's area average."""
-    num_samples: int = 48
+    num_samples: int = 96
     """Stratified samples per ray (BARF: 128)."""
     importance_samples: int = 0
     """Extra samples per ray from importance resampling."""
@@ -103,7 +107,7 @@ class RefineConfig:
     """Start and end learning rate of the feature grids."""
     lr_pose: tuple[float, float] = (5e-3, 5e-5)
     """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5 over 200k)."""
-    pose_warmup: float = 0.0
+    pose_warmup: float = 0.05
     """Fraction of the run over which the pose learning rate ramps up linearly from 0 (0: no
     ramp): the scene forms before Adam's unit-size steps can push a camera out of its basin."""
     occupancy_every: int = 100
@@ -277,8 +281,9 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
 
     Returns:
         The metrics dict (``rotation_error_deg``, ``translation_error_x100``, ``psnr_heldout``,
-        ``ssim_heldout``, ``seconds``, ``initial_*`` errors, ``per_camera``, ``history``;
-        ``interrupted`` is true after Ctrl-C).
+        ``ssim_heldout``, ``seconds`` (wall clock of training), ``cpu_seconds`` (CPU time of
+        training: on a shared machine, what an idle one needs), ``initial_*`` errors,
+        ``per_camera``, ``history``; ``interrupted`` is true after Ctrl-C).
 
     Raises:
         NonFiniteLossError: when the loss becomes NaN/inf (a checkpoint of the last good state
@@ -293,22 +298,23 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
     data, opt, true_train, true_test, test_images = _setup(cfg)
     ckpt = out / "checkpoint.pt"
     history: list[dict] = []
-    seconds = 0.0
+    seconds = cpu_seconds = 0.0
     if resume and ckpt.is_file():
         state = torch.load(ckpt, weights_only=True)
         opt.load_state_dict(state["optimizer"])
         history, seconds = list(state["history"]), float(state["seconds"])
+        cpu_seconds = float(state.get("cpu_seconds", 0.0))
     initial = pose_errors(opt.poses.init_cam_from_world, true_train)
 
     def save() -> None:
         torch.save({"optimizer": opt.state_dict(), "history": history, "seconds": seconds,
-                    "config": json.dumps(config_to_dict(cfg))}, ckpt)
+                    "cpu_seconds": cpu_seconds, "config": json.dumps(config_to_dict(cfg))}, ckpt)
 
     interrupted = False
     end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
     bar = tqdm(total=end, initial=opt.iteration, disable=not progress, desc="refine",
                dynamic_ncols=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         while opt.iteration < end:
             loss = opt.step()
@@ -317,8 +323,9 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
                 history.append(_history_entry(opt, true_train, loss))
                 bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
             if opt.iteration % cfg.checkpoint_every == 0:
-                seconds_now = seconds + time.perf_counter() - t0
-                seconds, t0 = seconds_now, time.perf_counter()
+                seconds += time.perf_counter() - t0
+                cpu_seconds += time.process_time() - c0
+                t0, c0 = time.perf_counter(), time.process_time()
                 save()
     except KeyboardInterrupt:
         interrupted = True
@@ -328,6 +335,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
     finally:
         bar.close()
     seconds += time.perf_counter() - t0
+    cpu_seconds += time.process_time() - c0
     save()
     metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
                      "initial_translation_error_x100": float(100 * initial["translation"].mean()),
@@ -336,12 +344,12 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         if history:
             metrics.update({k: history[-1][k] for k in
                             ("rotation_error_deg", "translation_error_x100")})
-        metrics["seconds"] = seconds
+        metrics["seconds"], metrics["cpu_seconds"] = seconds, cpu_seconds
     else:
         t1 = time.perf_counter()
         metrics.update(evaluate(opt, true_train, true_test, test_images, cfg))
         metrics["seconds_eval"] = time.perf_counter() - t1
-        metrics["seconds"] = seconds
+        metrics["seconds"], metrics["cpu_seconds"] = seconds, cpu_seconds
     metrics["history"] = history
     renders = metrics.pop("_renders", None)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
