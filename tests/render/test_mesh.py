@@ -137,16 +137,19 @@ def test_backface_culling():
     assert int(rasterize_mesh(cam, ccw_seen_from_camera, faces.flip(-1)).mask.sum()) > 0
 
 
-def test_faces_crossing_near_plane_are_culled_without_nan_gradients():
+@pytest.mark.parametrize("clip", [False, True])
+def test_faces_crossing_near_plane_without_nan_gradients(clip):
     cam = _cam(learn_pose=True)
     verts = torch.tensor([[-1.0, -1, 0], [1, -1, 0], [0, 1, -3.5],  # crosses z_cam = 0
                           [-1.0, -1, 1], [1, -1, 1], [0, 1, 1]], dtype=torch.float64, requires_grad=True)
     faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
-    fr = rasterize_mesh(cam, verts, faces, blur_sigma=0.5, faces_per_pixel=2)
-    assert set(fr.face_index.unique().tolist()) == {-1, 1}
+    fr = rasterize_mesh(cam, verts, faces, blur_sigma=0.5, faces_per_pixel=2, clip_near=clip,
+                        znear=0.05)
+    # culled without clipping; clipped to its visible part (and still face 0) with it
+    assert set(fr.face_index.unique().tolist()) == ({-1, 0, 1} if clip else {-1, 1})
     (fr.dist2.sum() + fr.depth.sum() + fr.bary.sum()).backward()
     assert torch.isfinite(verts.grad).all() and torch.isfinite(cam.delta.grad).all()
-    assert verts.grad[:3].abs().sum() == 0
+    assert (verts.grad[:3].abs().sum() > 0) == clip
 
 
 def test_degenerate_triangles_and_pixel_centre_vertices_have_finite_gradients():

@@ -34,8 +34,11 @@ distance: the distance to every edge *line* and to the face's bounding box. The 
 pixel outside a face is that of the face point with the clamped, renormalised barycentrics
 (PyTorch3D's ``clip_barycentric_coords``).
 
-Near plane: a face with any vertex at ``z <= znear`` is culled (not clipped), as are slivers
-whose doubled area is below ``16 eps`` times their longest squared edge.
+Near plane: :func:`rasterize_mesh` clips faces that cross ``z = znear`` to their part in
+front (:mod:`torchcam3d.render.clip`; fragments refer to the original face, with its
+barycentrics) and culls faces wholly behind it; :func:`rasterize_mesh_screen` culls every face
+with a vertex at ``z <= znear``. Slivers whose doubled area is below ``16 eps`` times their
+longest squared edge are culled.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from dataclasses import dataclass
 import torch
 
 from .._checks import ShapeError, check_finite, check_floating, check_shape
+from .clip import clip_near_plane, unclip_fragments
 
 __all__ = ["Fragments", "rasterize_mesh", "rasterize_mesh_screen", "sigma_from_ndc"]
 
@@ -541,6 +545,7 @@ def rasterize_mesh(
     blur_sigma: float = 0.0,
     cull_backfaces: bool = False,
     znear: float = 1e-4,
+    clip_near: bool = True,
     perspective_correct: bool | None = None,
     chunk_size: int = _CHUNK,
     order: str = "depth",
@@ -558,7 +563,10 @@ def rasterize_mesh(
         blur_sigma: SoftRas sigma in squared pixels (0: exact hard z-buffer). PyTorch3D's
             ``1e-4`` NDC^2 is ``sigma_from_ndc(1e-4, height, width)``.
         cull_backfaces: drop faces whose normal points away from the camera.
-        znear: faces with a vertex at camera z <= znear are culled.
+        znear: the near plane (camera z): faces wholly behind it are culled.
+        clip_near: clip faces that cross the near plane to their part in front (else they
+            are culled). Clipped vertices project far outside the image when ``znear`` is
+            tiny: set ``znear`` on the scene's scale for float32 accuracy along such edges.
         perspective_correct: default True, False for orthographic cameras.
         chunk_size: (face, pixel) pairs evaluated at once; bounds the memory.
         order: ``"depth"`` or ``"distance"`` (see :func:`rasterize_mesh_screen`).
@@ -584,6 +592,12 @@ def rasterize_mesh(
     height = cameras.height if height is None else height
     width = cameras.width if width is None else width
     verts_cam = verts @ T[:, :3, :3].transpose(-1, -2) + T[:, None, :3, 3]  # (N, V, 3)
+    if clip_near and not znear > 0:
+        raise ValueError(f"clip_near needs znear > 0, got {znear}")
+    clipped = clip_near_plane(verts_cam, faces.long(), znear) if clip_near else None
+    num_faces = faces.shape[0]
+    if clipped is not None:  # sub-triangles lie on the plane: test them at znear / 2
+        verts_cam, faces, znear = clipped.verts_cam, clipped.faces, 0.5 * znear
     pixels = cameras.project_cam(verts_cam)
     if perspective_correct is None:
         perspective_correct = not _is_orthographic(cameras)
@@ -596,9 +610,12 @@ def rasterize_mesh(
                 valid = (normal * vc[:, :, 0]).sum(-1) < 0
             else:
                 valid = normal[..., 2] < 0
-    return rasterize_mesh_screen(
+    if clipped is not None:
+        valid = clipped.valid if valid is None else valid & clipped.valid
+    frags = rasterize_mesh_screen(
         pixels, verts_cam[..., 2], faces, height=height, width=width,
         faces_per_pixel=faces_per_pixel, blur_sigma=blur_sigma, znear=znear,
         perspective_correct=perspective_correct, chunk_size=chunk_size, valid_faces=valid,
         order=order,
     )
+    return frags if clipped is None else unclip_fragments(frags, num_faces, clipped)
