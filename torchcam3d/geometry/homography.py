@@ -194,25 +194,27 @@ def _refine(
     H: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor, iters: int
 ) -> torch.Tensor:
     """LM on the forward transfer error with ``H[2,2] = 1`` held fixed (OpenCV's refinement)."""
-    x, y = points1[..., 0], points1[..., 1]
-    o, z = torch.ones_like(x), torch.zeros_like(x)
+    hom1 = to_homogeneous(points1)  # (N, 3)
+    n = hom1.shape[0]
 
     def project(h):
-        a = h[:, 0:1] * x + h[:, 1:2] * y + h[:, 2:3]
-        b = h[:, 3:4] * x + h[:, 4:5] * y + h[:, 5:6]
-        w = h[:, 6:7] * x + h[:, 7:8] * y + 1.0
-        return a / w, b / w, w
+        P = hom1 @ torch.cat([h[0], torch.ones_like(h[0, :1])]).reshape(3, 3).T  # (N, 3)
+        w = P[:, 2:]
+        return P[:, :2] / w, w
 
     def residual(h):
-        u, v, _ = project(h)
-        return torch.stack([u - points2[:, 0], v - points2[:, 1]], -1).reshape(1, -1)
+        uv, _ = project(h)
+        return (uv - points2).reshape(1, -1)
 
     def jacobian(h):
-        u, v, w = project(h)
-        u, v, w = u[0], v[0], w[0]
-        ju = torch.stack([x, y, o, z, z, z, -u * x, -u * y], -1) / w.unsqueeze(-1)
-        jv = torch.stack([z, z, z, x, y, o, -v * x, -v * y], -1) / w.unsqueeze(-1)
-        return [torch.stack([ju, jv], -2).reshape(1, -1, 8)]
+        # du/dh = (x, y, 1, 0, 0, 0, -u x, -u y) / w, dv/dh = (0, 0, 0, x, y, 1, -v x, -v y) / w
+        uv, w = project(h)
+        g = hom1 / w
+        J = torch.zeros(n, 2, 8, dtype=g.dtype, device=g.device)
+        J[:, 0, 0:3] = g
+        J[:, 1, 3:6] = g
+        J[:, :, 6:8] = -uv.unsqueeze(-1) * g[:, None, :2]
+        return [J.reshape(1, -1, 8)]
 
     h0 = _scale_h(H).reshape(1, 9)[:, :8]
     res = levenberg_marquardt(
@@ -303,19 +305,25 @@ def find_homography(
         )
         inl = out.inliers
         thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
+        H_fit = None  # DLT of the final inlier set, if the loop found a stable set
         for _ in range(3):  # local optimisation: refit on the inliers until the set is stable
             if int(inl.sum()) < 4:
                 break
             H = _dlt(points1[inl], points2[inl], fast=True)
             new = homography_transfer_error(H, points1, points2) <= thr2
             if torch.equal(new, inl):
+                H_fit = H
                 break
             inl = new
     if int(inl.sum()) < 4:
         raise ValueError("fewer than 4 inliers; no homography is supported by the data")
-    H = _dlt(points1[inl], points2[inl])
     if refine and int(inl.sum()) > 4:
-        H = _refine(H, points1[inl], points2[inl], 30)
+        # LM starts from detached parameters and attaches implicit gradients at its solution,
+        # so the stable refit serves as its start as well as the SVD-based DLT would
+        H0 = H_fit if H_fit is not None else _dlt(points1[inl], points2[inl])
+        H = _refine(H0, points1[inl], points2[inl], 30)
+    else:
+        H = _dlt(points1[inl], points2[inl])
     err = homography_transfer_error(H, points1, points2)
     rms = err[inl].mean().sqrt()
     return HomographyResult(H, inl, err.sqrt(), rms, out.iterations)
