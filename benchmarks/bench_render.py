@@ -13,6 +13,7 @@ rasterisation 6.9 s at 128x128 and 22 s at 256x256; point rasteriser 1.1 s for 1
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -72,7 +73,7 @@ def decimate(verts, faces, cell):
     return nv, f[ok]
 
 
-def open3d_time(verts, faces, cam, repeats):
+def open3d_time(verts, faces, cam, repeats, nthreads=0):
     try:
         import open3d as o3d
     except ImportError:
@@ -83,8 +84,8 @@ def open3d_time(verts, faces, cam, repeats):
         intrinsic_matrix=o3d.core.Tensor(cam.K[0].double().numpy()),
         extrinsic_matrix=o3d.core.Tensor(cam.cam_from_world[0].detach().double().numpy()),
         width_px=cam.width, height_px=cam.height)
-    scene.cast_rays(rays)
-    return best_of(lambda: scene.cast_rays(rays)["t_hit"].numpy(), repeats)
+    scene.cast_rays(rays, nthreads=nthreads)
+    return best_of(lambda: scene.cast_rays(rays, nthreads=nthreads)["t_hit"].numpy(), repeats)
 
 
 def hard(verts, faces, size, repeats):
@@ -137,22 +138,27 @@ def main():
     ap.add_argument("--quick", action="store_true", help="skip the scaling tables")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()} "
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, load average {load} "
           "(shared CPU: absolute times are noisy, ratios are taken in this run)")
     unit = matmul_unit()
     print(f"unit: one 2048^3 float32 matmul = {unit * 1e3:.1f} ms")
     verts, faces = bunny()
-    o3d = open3d_time(verts, faces, camera(256), 5)
+    # Open3D with the same number of threads as torch (the fair same-run reference), and with
+    # its automatic thread count (all cores) for information
+    o3d = open3d_time(verts, faces, camera(256), 5, args.threads)
+    o3d_auto = open3d_time(verts, faces, camera(256), 5)
     rows = []
     t_hard = hard(verts, faces, 256, 3)
     t_soft = soft(verts, faces, 256, 2)
     t_gs = splat(100_000, 256, 2)
-    ref = f"{o3d * 1e3:.1f} ms" if o3d else "open3d not installed"
+    ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s), {o3d_auto * 1e3:.1f} ms with "
+           "automatic threads" if o3d else "open3d not installed")
     print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
     for name, t, target in (("bunny 256 hard K=1 forward", t_hard, "<= 10x Open3D"),
                             ("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", t_soft, "<= 50x Open3D"),
                             ("100k Gaussians 256 fwd+bwd", t_gs, "<= 0.6 s")):
-        ratio = f"{t / o3d:6.1f}x Open3D" if o3d else ""
+        ratio = f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded)" if o3d else ""
         rows.append((name, t))
         print(f"{name:46s} {t * 1e3:9.1f} ms  {t / unit:7.1f} matmuls  {ratio}  (target {target})")
     print("PyTorch3D CPU (issue 3, not run): hard 256 = 22 s; 100k points = 12 s = ~170 matmuls")
@@ -172,6 +178,7 @@ def main():
     for n in (10_000, 30_000, 100_000, 300_000):
         t = splat(n, 256, 1)
         print(f"{n:8d} {t * 1e3:10.1f} ms {t / unit:7.1f} matmuls")
+    print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+from torch.autograd.function import once_differentiable
 
 from .._checks import ShapeError, check_finite, check_floating, check_positive
 from ..lie import quaternion_to_matrix
@@ -186,6 +187,7 @@ class _TileComposite(torch.autograd.Function):
         return out, incl[:, -1]
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, g_out, g_logt):
         rows, origin, basis, alpha, incl = ctx.saved_tensors
         alpha_threshold, max_alpha, disk = ctx.params
