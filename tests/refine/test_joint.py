@@ -172,3 +172,14 @@ def test_resume_matches_an_uninterrupted_run(tmp_path):
     by_iteration = {h["iteration"]: h for h in metrics["history"]}
     for h in full["history"]:  # the resumed history also holds the stop point (iteration 3)
         assert by_iteration[h["iteration"]] == h
+
+
+def test_focal_config_is_the_default_plus_the_focal_keys():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "configs"
+    focal = load_config(RefineConfig, root / "barf_lego_focal.yaml")
+    default = load_config(RefineConfig, root / "barf_lego.yaml")
+    differ = {k for k in default.__dataclass_fields__ if getattr(focal, k) != getattr(default, k)}
+    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"}
+    assert focal.learn_focal and focal.focal_init_error == 0.05
