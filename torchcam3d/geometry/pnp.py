@@ -118,10 +118,10 @@ def epnp(points_world: torch.Tensor, pixels: torch.Tensor, K: torch.Tensor) -> t
     _, V = torch.linalg.eigh(M.transpose(-1, -2) @ M)
     null = V[..., :, :4]  # (..., 12, 4): eigh is ascending, v1 = smallest eigenvalue
     vs = null.transpose(-1, -2).reshape(null.shape[:-2] + (4, 4, 3))  # (..., k, ctrl, xyz)
-    rho = torch.stack(
-        [((ctrl[..., i, :] - ctrl[..., j, :]) ** 2).sum(-1) for i, j in _PAIRS], -1
-    )  # (..., 6)
-    dv = torch.stack([vs[..., :, i, :] - vs[..., :, j, :] for i, j in _PAIRS], -3)  # (..., 6, 4, 3)
+    pi = torch.tensor([i for i, _ in _PAIRS], device=X.device)
+    pj = torch.tensor([j for _, j in _PAIRS], device=X.device)
+    rho = (ctrl[..., pi, :] - ctrl[..., pj, :]).square().sum(-1)  # (..., 6)
+    dv = (vs[..., :, pi, :] - vs[..., :, pj, :]).transpose(-3, -2)  # (..., 6, 4, 3)
     dots = dv @ dv.transpose(-1, -2)  # (..., 6, 4, 4)
     iu = torch.triu_indices(4, 4)
     L = dots[..., iu[0], iu[1]] * torch.where(iu[0] == iu[1], 1.0, 2.0).to(dt)  # (..., 6, 10)
