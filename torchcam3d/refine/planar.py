@@ -23,12 +23,13 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
-from .._checks import check_shape
+from ..lie.sl3 import sl3_exp, sl3_log
 from ..scene.image_fields import ImageGridField, ImageMLP
 from .joint import NonFiniteLossError
 from .metrics import psnr
 
-__all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "run_planar"]
+__all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "apply_homography", "draw_warps",
+           "relative_warps", "run_planar"]
 
 _DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
 
@@ -65,6 +66,8 @@ class PlanarConfig:
     """Feature channels per grid level."""
     grid_hidden: int = 64
     """Hidden width of the grid decoder."""
+    grid_init: float = 1e-1
+    """Half-width of the uniform initialisation of the grid features (0: a constant field)."""
     iterations: int = 5000
     """Optimisation steps (BARF: 5000)."""
     pixels_per_batch: int = 0
@@ -75,6 +78,9 @@ class PlanarConfig:
     """Start and end learning rate of the grid features."""
     lr_warp: tuple[float, float] = (1e-3, 1e-3)
     """Start and end learning rate of the warp parameters (BARF: 1e-3 constant)."""
+    gauge: Literal["first", "free"] = "first"
+    """``first``: patch 0 held at the identity while optimising (BARF); ``free``: all warps
+    are optimised and re-expressed relative to patch 0 (``log(H_0^-1 H_i)``) for evaluation."""
     log_every: int = 100
     """Steps between warp-error evaluations (the error curve)."""
     threads: int = 2
@@ -97,15 +103,16 @@ def sl3_matrix(h: torch.Tensor) -> torch.Tensor:
         >>> sl3_matrix(torch.tensor([0.5, 0, 0, 0, 0, 0, 0, 0]))[0, 2]
         tensor(0.5000)
     """
-    check_shape(h, ("...", 8), "h")
-    h1, h2, h3, h4, h5, h6, h7, h8 = h.unbind(-1)
-    A = torch.stack((h5, h3, h1, h4, -h5 - h6, h2, h7, h8, h6), dim=-1).unflatten(-1, (3, 3))
-    return torch.linalg.matrix_exp(A)
+    return sl3_exp(h)
 
 
 def warp_points(xy: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     """Apply ``sl3_matrix(h) (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
-    H = sl3_matrix(h)
+    return apply_homography(xy, sl3_matrix(h))
+
+
+def apply_homography(xy: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
+    """Apply ``H (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
     xyz = torch.cat((xy, torch.ones_like(xy[..., :1])), dim=-1) @ H.transpose(-1, -2)
     return xyz[..., :2] / xyz[..., 2:]
 
@@ -179,7 +186,7 @@ def _build(cfg: PlanarConfig):
         field = ImageMLP(cfg.num_freqs, cfg.mlp_width, cfg.mlp_depth, cfg.coarse_to_fine)
     else:
         field = ImageGridField(cfg.grid_resolutions, cfg.grid_features, (-1.0, 1.0),
-                               cfg.coarse_to_fine, cfg.grid_hidden)
+                               cfg.coarse_to_fine, cfg.grid_hidden, cfg.grid_init)
     grid = [p for n, p in field.named_parameters() if "grid" in n]
     other = [p for n, p in field.named_parameters() if "grid" not in n]
     warp = torch.zeros(cfg.num_patches, 8, requires_grad=True)
@@ -196,7 +203,8 @@ def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
     if 0 < cfg.pixels_per_batch < b * p:
         idx = torch.randint(0, b * p, (cfg.pixels_per_batch,), generator=g)
         patch, pix = idx // p, idx % p
-        pred = field(warp_points(xy[pix].unsqueeze(1), warp[patch])[:, 0])
+        H = sl3_matrix(warp)[patch]  # one matrix exponential per patch, not per pixel
+        pred = field(apply_homography(xy[pix].unsqueeze(1), H)[:, 0])
         loss = (pred - targets[patch, pix]).square().mean()
     else:
         pred = field(warp_points(xy.expand(b, -1, -1), warp))
@@ -206,11 +214,18 @@ def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
     adam.zero_grad(set_to_none=True)
     loss.backward()
     adam.step()
-    with torch.no_grad():
-        warp[0].zero_()  # patch 0 is the fixed reference frame (BARF: warp.fix_first)
+    if cfg.gauge == "first":
+        with torch.no_grad():
+            warp[0].zero_()  # patch 0 is the fixed reference frame (BARF: warp.fix_first)
     for group in adam.param_groups:
         group["lr"] *= group["gamma"]
     return float(loss.detach())
+
+
+def relative_warps(warp: torch.Tensor) -> torch.Tensor:
+    """Warps ``(N, 8)`` re-expressed in patch 0's frame: ``log(H_0^{-1} H_i)`` (row 0 is 0)."""
+    H = sl3_exp(warp.detach().double())
+    return sl3_log(torch.linalg.solve(H[:1], H))
 
 
 def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) -> dict:
@@ -241,7 +256,7 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) ->
         for it in bar:
             loss = _step(field, warp, adam, xy, targets, it, cfg, g)
             if (it + 1) % cfg.log_every == 0:
-                err = float((warp.detach().double() - true).norm(dim=-1).mean())
+                err = float((relative_warps(warp) - true).norm(dim=-1).mean())
                 history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
                 bar.set_postfix(loss=f"{loss:.4f}", warp_error=f"{err:.4f}")
     except KeyboardInterrupt:
@@ -250,7 +265,7 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) ->
     with torch.no_grad():
         field.set_progress(1.0)
         pred = field(warp_points(xy.expand(cfg.num_patches, -1, -1), warp)).clamp(0, 1)
-    per_patch = (warp.detach().double() - true).norm(dim=-1)
+    per_patch = (relative_warps(warp) - true).norm(dim=-1)
     metrics = {
         "warp_error": float(per_patch.mean()),
         "psnr": float(psnr(pred, targets)),
@@ -259,7 +274,7 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) ->
         "iterations_done": it + 1 if not interrupted else it,
         "interrupted": interrupted,
         "per_patch_warp_error": per_patch.tolist(),
-        "warps_estimated": warp.detach().tolist(),
+        "warps_estimated": relative_warps(warp).tolist(),
         "warps_true": true.tolist(),
         "history": history,
     }

@@ -63,9 +63,10 @@ class ImageGridField(nn.Module):
         bounds: tuple[float, float] = (-1.0, 1.0),
         coarse_to_fine: tuple[float, float] | None = (0.0, 0.4),
         hidden: int = 64,
+        init_scale: float = 1e-1,
     ):
         super().__init__()
-        self.grid = FeatureGrid(2, resolutions, features, bounds, coarse_to_fine)
+        self.grid = FeatureGrid(2, resolutions, features, bounds, coarse_to_fine, init_scale)
         self.mlp = mlp([self.grid.out_dim, hidden, 3], nn.Sigmoid())
 
     def set_progress(self, progress: float) -> None:

@@ -1,0 +1,221 @@
+"""Planar alignment: conventions (BARF's sl(3) basis, warp direction, coordinates, GT draw,
+warp error) and tiny end-to-end runs."""
+
+import json
+
+import pytest
+import torch
+
+from torchcam3d.lie.sl3 import sl3_exp
+from torchcam3d.refine.planar import (
+    PlanarConfig,
+    _corners_inside,
+    _crop_grid,
+    apply_homography,
+    draw_warps,
+    relative_warps,
+    run_planar,
+    sample_image,
+    sl3_matrix,
+    warp_points,
+)
+
+
+def _smooth_image(height=60, width=80, dtype=torch.float64):
+    """A band-limited RGB test image (bilinear interpolation is nearly exact on it)."""
+    y = torch.linspace(-1, 1, height, dtype=dtype)[:, None]
+    x = torch.linspace(-1, 1, width, dtype=dtype)[None, :]
+    return torch.stack((0.5 + 0.4 * torch.sin(2.1 * x + 1.3 * y),
+                        0.5 + 0.4 * torch.cos(1.7 * x - 2.3 * y),
+                        0.5 + 0.3 * torch.sin(1.1 * x * y + 0.7 * x)))
+
+
+def test_sl3_matrix_uses_barf_generator_order(generator):
+    # BARF warp.py: A = [[h5, h3, h1], [h4, -h5 - h6, h2], [h7, h8, h6]], H = expm(A).
+    h = torch.randn(6, 8, generator=generator, dtype=torch.float64) * 0.3
+    h1, h2, h3, h4, h5, h6, h7, h8 = h.unbind(-1)
+    A = torch.stack([torch.stack([h5, h3, h1], -1), torch.stack([h4, -h5 - h6, h2], -1),
+                     torch.stack([h7, h8, h6], -1)], -2)
+    torch.testing.assert_close(sl3_matrix(h), torch.linalg.matrix_exp(A))
+    torch.testing.assert_close(sl3_matrix(h), sl3_exp(h))
+
+
+def test_warp_maps_patch_coordinates_to_image_coordinates():
+    # h1 = 2 k / max(H, W) moves the patch's footprint k whole pixels to the right (and h2
+    # down): the warped patch is exactly the image crop shifted by k pixels. An inverted warp
+    # direction, a swapped x/y or an aspect-ratio error in the normalisation breaks this.
+    image = torch.rand(3, 36, 48, generator=torch.Generator().manual_seed(0),
+                       dtype=torch.float64)
+    height, width, crop = 36, 48, 12
+    xy = _crop_grid(height, width, crop, torch.float64)
+    r0, c0 = height // 2 - crop // 2, width // 2 - crop // 2
+    for dx, dy in [(0, 0), (3, 0), (0, -2), (-5, 4)]:
+        h = torch.zeros(1, 8, dtype=torch.float64)
+        h[0, 0], h[0, 1] = 2 * dx / max(height, width), 2 * dy / max(height, width)
+        patch = sample_image(image, warp_points(xy[None], h))[0].reshape(crop, crop, 3)
+        expected = image[:, r0 + dy:r0 + dy + crop, c0 + dx:c0 + dx + crop].permute(1, 2, 0)
+        torch.testing.assert_close(patch, expected)
+
+
+def test_crop_grid_matches_barf_normalisation():
+    # BARF: x = ((j + 0.5) / W * 2 - 1) * W / max(H, W), crop rows H//2 - c//2 .. H//2 + c//2.
+    grid = _crop_grid(360, 480, 180, torch.float64).reshape(180, 180, 2)
+    torch.testing.assert_close(grid[0, 0], torch.tensor([(150.5 / 480 * 2 - 1),
+                                                         (90.5 / 360 * 2 - 1) * 0.75],
+                                                        dtype=torch.float64))
+    assert torch.allclose(grid[-1, -1], -grid[0, 0])  # centred crop
+
+
+def test_draw_warps_offsets_identity_first_and_corners_inside():
+    t = 0.2
+    exact = draw_warps(PlanarConfig(noise_h=0.0, noise_t=t), 360, 480)
+    expected = torch.zeros(5, 8, dtype=torch.float64)
+    expected[:, :2] = torch.tensor([(0, 0), (-t, -t), (-t, t), (t, -t), (t, t)])
+    torch.testing.assert_close(exact, expected)
+    for seed in range(4):
+        warps = draw_warps(PlanarConfig(seed=seed), 360, 480)
+        assert torch.equal(warps, draw_warps(PlanarConfig(seed=seed), 360, 480))
+        assert torch.equal(warps[0], torch.zeros(8, dtype=torch.float64))
+        assert all(_corners_inside(w, 360, 480, 180) for w in warps)
+        noise = warps[1:] - expected[1:]
+        assert noise.abs().max() < 0.6 and noise.std() > 0.03  # N(0, 0.1^2) draws
+    assert not torch.equal(draw_warps(PlanarConfig(seed=0), 360, 480),
+                           draw_warps(PlanarConfig(seed=1), 360, 480))
+
+
+def test_corner_check_rejects_a_patch_leaving_the_image():
+    h = torch.zeros(8, dtype=torch.float64)
+    assert _corners_inside(h, 360, 480, 180)
+    h[0] = 0.7  # 0.7 * 240 px = 168 px to the right: the right edge leaves the image
+    assert not _corners_inside(h, 360, 480, 180)
+
+
+def test_gt_warps_reproduce_the_patches_and_are_the_minimum(generator):
+    # The patches are the image sampled through the GT warps, so the image as the field gives
+    # zero loss at the GT warps, a zero warp gradient there, and a larger loss anywhere near.
+    image = _smooth_image()
+    height, width = image.shape[-2:]
+    cfg = PlanarConfig(crop=24, noise_h=0.05, noise_t=0.1)
+    true = draw_warps(cfg, height, width)
+    xy = _crop_grid(height, width, cfg.crop, torch.float64).expand(5, -1, -1)
+    targets = sample_image(image, warp_points(xy, true))
+    h = true.clone().requires_grad_(True)
+    loss = (sample_image(image, warp_points(xy, h)) - targets).square().mean()
+    loss.backward()
+    assert float(loss.detach()) == 0.0
+    assert h.grad.abs().max() < 1e-12
+    for _ in range(5):
+        delta = torch.randn(5, 8, generator=generator, dtype=torch.float64) * 0.02
+        delta[0] = 0
+        near = (sample_image(image, warp_points(xy, true + delta)) - targets).square().mean()
+        assert near > 1e-7
+
+
+def test_patches_warped_back_with_gt_warps_reproduce_the_image():
+    # Invert the GT warps: image pixels x inside patch i's footprint read patch i at
+    # H_i^-1 x and must give back the image (up to the two bilinear interpolations).
+    image = _smooth_image(120, 160)
+    height, width = image.shape[-2:]
+    cfg = PlanarConfig(crop=60, noise_h=0.05, noise_t=0.1)
+    true = draw_warps(cfg, height, width)
+    xy = _crop_grid(height, width, cfg.crop, torch.float64).expand(5, -1, -1)
+    patches = sample_image(image, warp_points(xy, true)).reshape(5, 60, 60, 3)
+    m = max(height, width)
+    ys = (torch.arange(height, dtype=torch.float64) + 0.5) / height * 2 - 1
+    xs = (torch.arange(width, dtype=torch.float64) + 0.5) / width * 2 - 1
+    Y, X = torch.meshgrid(ys * height / m, xs * width / m, indexing="ij")
+    pix = torch.stack((X, Y), -1).reshape(1, -1, 2).expand(5, -1, -1)
+    back = apply_homography(pix, torch.linalg.inv(sl3_matrix(true)))  # patch coordinates
+    half = xy[0, -1]  # crop's last pixel centre: inside the patch when |back| <= half
+    inside = (back.abs() <= half).all(-1)
+    # Read the patch at `back`: its pixel centres span [-half, half] in x and y.
+    grid = back / (half * 60 / 59)
+    patch_img = patches.permute(0, 3, 1, 2)
+    read = torch.nn.functional.grid_sample(patch_img, grid.unsqueeze(1), align_corners=False)
+    read = read[:, :, 0].transpose(1, 2)  # (5, H*W, 3)
+    truth = image.reshape(3, -1).t().expand(5, -1, -1)
+    assert inside.sum(1).min() > 1000
+    err = (read - truth).abs()[inside]
+    assert err.max() < 2e-3
+
+
+def test_alignment_with_the_exact_image_as_a_frozen_field_recovers_the_warps():
+    # Photometric gradient descent on the warps alone (the field is the true, smooth image)
+    # converges to the GT: the warp direction, gradients and fixed first patch are consistent.
+    image = _smooth_image(120, 160)
+    height, width = image.shape[-2:]
+    cfg = PlanarConfig(crop=60, noise_h=0.03, noise_t=0.08)
+    true = draw_warps(cfg, height, width)
+    xy = _crop_grid(height, width, cfg.crop, torch.float64).expand(5, -1, -1)
+    targets = sample_image(image, warp_points(xy, true))
+    warp = torch.zeros(5, 8, dtype=torch.float64, requires_grad=True)
+    adam = torch.optim.Adam([warp], lr=1e-2)
+    for _ in range(150):
+        loss = (sample_image(image, warp_points(xy, warp)) - targets).square().mean()
+        adam.zero_grad()
+        loss.backward()
+        adam.step()
+        with torch.no_grad():
+            warp[0].zero_()
+    err = (warp.detach() - true).norm(dim=-1)
+    assert err[1:].max() < 0.2 * true.norm(dim=-1)[1:].min()
+    translation_err = (warp.detach()[:, :2] - true[:, :2]).abs().max()
+    assert translation_err < 5e-3
+
+
+def test_relative_warps_express_every_patch_in_patch_0s_frame(generator):
+    h = torch.randn(5, 8, generator=generator, dtype=torch.float64) * 0.1
+    rel = relative_warps(h)
+    assert rel[0].abs().max() < 1e-12
+    torch.testing.assert_close(sl3_exp(rel), torch.linalg.solve(sl3_exp(h[:1]), sl3_exp(h)))
+    h[0] = 0
+    torch.testing.assert_close(relative_warps(h), h)
+
+
+_TINY = dict(crop=32, grid_resolutions=(4, 8), iterations=3, log_every=1, threads=1,
+             pixels_per_batch=512)
+
+
+def test_run_planar_metrics_are_the_sl3_warp_error(tmp_path):
+    m = run_planar(PlanarConfig(**_TINY), tmp_path, progress=False)
+    est, true = torch.tensor(m["warps_estimated"]), torch.tensor(m["warps_true"])
+    per_patch = (est.double() - true).norm(dim=-1)
+    assert m["per_patch_warp_error"][0] == 0.0
+    assert m["warp_error"] == pytest.approx(float(per_patch.mean()), rel=1e-6)
+    assert m["initial_warp_error"] == pytest.approx(float(true.norm(dim=-1).mean()))
+    assert json.loads((tmp_path / "metrics.json").read_text())["warp_error"] == m["warp_error"]
+    assert len(m["history"]) == 3
+
+
+def test_free_gauge_reports_warps_relative_to_patch_0(tmp_path):
+    m = run_planar(PlanarConfig(**_TINY, gauge="free"), tmp_path, progress=False)
+    assert max(abs(v) for v in m["warps_estimated"][0]) < 1e-9
+    assert m["per_patch_warp_error"][0] < 1e-9
+
+
+def test_run_planar_is_deterministic_per_seed(tmp_path):
+    a = run_planar(PlanarConfig(**_TINY), tmp_path / "a", progress=False)
+    b = run_planar(PlanarConfig(**_TINY), tmp_path / "b", progress=False)
+    assert a["warps_estimated"] == b["warps_estimated"]
+
+
+@pytest.mark.xfail(strict=True, reason="known shortfall (docs/barf.md, Planar alignment): the "
+                   "joint field + warp optimisation drifts away from the GT warps")
+def test_tiny_end_to_end_run_reduces_the_warp_error(tmp_path):
+    cfg = PlanarConfig(crop=96, noise_h=0.0, noise_t=0.1, grid_resolutions=(4, 8, 16, 32),
+                       iterations=150, pixels_per_batch=2048, lr_warp=(1e-3, 1e-3),
+                       log_every=150, threads=1)
+    m = run_planar(cfg, tmp_path, progress=False)
+    assert m["warp_error"] < 0.7 * m["initial_warp_error"]
+
+
+def test_bad_warp_shape_and_gauge_are_rejected(tmp_path):
+    from torchcam3d._checks import ShapeError
+    from torchcam3d.refine.config import ConfigError, load_config
+
+    with pytest.raises(ShapeError, match="h"):
+        sl3_matrix(torch.zeros(5, 7))
+    config = tmp_path / "c.yaml"
+    config.write_text("gauge: loose\n")
+    with pytest.raises(ConfigError, match="gauge"):
+        load_config(PlanarConfig, config, [])
