@@ -206,3 +206,55 @@ def test_validation_errors():
         levenberg_marquardt(fn, [truth], config=LMConfig(block=2, loss="huber"))
     with pytest.raises(ValueError, match="non-finite residuals"):
         levenberg_marquardt(lambda p: p * float("inf"), [truth])
+
+
+def test_single_problem_path_matches_batched_path():
+    # B = 1 runs the host-bookkeeping loop, B > 1 the tensor loop: same iterates
+    fn, truth, t, y = _exp_problem(B=2, seed=3)
+    x0 = torch.tensor([[1.0, 0.0], [1.0, 0.0]], dtype=F64)
+    both = levenberg_marquardt(fn, [x0], config=LMConfig(max_iterations=6, ftol=0, xtol=0))
+
+    def fn0(p):
+        return p[:, :1] * torch.exp(p[:, 1:] * t) - y[:1]
+
+    one = levenberg_marquardt(fn0, [x0[:1]], config=LMConfig(max_iterations=6, ftol=0, xtol=0))
+    torch.testing.assert_close(one.params[0][0], both.params[0][0], rtol=1e-12, atol=1e-12)
+    hist_one = torch.stack(one.report.cost_history)[:, 0]
+    hist_both = torch.stack(both.report.cost_history)[:, 0]
+    torch.testing.assert_close(hist_one, hist_both, rtol=1e-12, atol=1e-30)
+    assert one.report.iterations == both.report.iterations
+
+
+def test_normal_equations_fn_gives_the_jacobian_solution():
+    fn, truth, t, _ = _exp_problem(B=3, seed=4)
+
+    def jac(p):
+        e = torch.exp(p[:, 1:] * t)
+        return [torch.stack([e, p[:, :1] * t * e], -1)]
+
+    calls = []
+
+    def normal(p, r, w):
+        calls.append(1)
+        J = jac(p)[0]
+        return J.transpose(-1, -2) @ J, (J.transpose(-1, -2) @ r.unsqueeze(-1)).squeeze(-1)
+
+    x0 = torch.tensor([[1.0, 0.0]], dtype=F64).expand(3, 2).clone()
+    ref = levenberg_marquardt(fn, [x0], jacobian_fn=jac)
+    res = levenberg_marquardt(fn, [x0], jacobian_fn=jac, normal_equations_fn=normal)
+    assert calls
+    torch.testing.assert_close(res.params[0], ref.params[0], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(res.params[0], truth, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("manifold", ["so3", "se3"])
+def test_values_only_retraction_matches_retract(manifold):
+    from torchcam3d.optim.lm import _retract_values, retract
+
+    g = torch.Generator().manual_seed(5)
+    n = 3 if manifold == "so3" else 6
+    base = (so3_exp if manifold == "so3" else se3_exp)(torch.randn(4, 2, n, generator=g, dtype=F64))
+    delta = torch.randn(4, 2 * n, generator=g, dtype=F64)
+    torch.testing.assert_close(
+        _retract_values(base, delta, manifold), retract(base, delta, manifold), rtol=0, atol=1e-13
+    )
