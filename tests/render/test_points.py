@@ -164,6 +164,16 @@ def test_points_behind_camera_are_dropped_with_finite_gradients():
     assert pts.grad[1:].abs().sum() == 0
 
 
+def test_nothing_visible_gives_background_and_a_graph():
+    cam = _cam()
+    pts = torch.tensor([[0.0, 0.0, -5.0]], dtype=torch.float64, requires_grad=True)  # behind
+    col = torch.ones(1, 3, dtype=torch.float64, requires_grad=True)
+    out = render_points(cam, pts, col, radius=0.1, background=0.5)
+    assert torch.equal(out.image, torch.full_like(out.image, 0.5)) and out.alpha.sum() == 0
+    (out.image.sum() + out.alpha.sum()).backward()  # a training step on an empty view works
+    assert col.grad is not None and col.grad.abs().sum() == 0
+
+
 def test_point_exactly_on_a_pixel_centre_has_finite_gradients():
     K = torch.tensor([[10.0, 0, 5.5], [0, 10.0, 5.5], [0, 0, 1]], dtype=torch.float64)
     cam = PinholeCamera(K=K, cam_from_world=torch.eye(4, dtype=torch.float64), height=11, width=11)

@@ -422,6 +422,8 @@ def _rasterize_gaussians(proj, col, op, height, width, background, alpha_thresho
         done = torch.cat([tl for tl, _ in slots])
         feat = feat.index_copy(0, done, torch.cat(outs))
         log_t = log_t.index_copy(0, done, torch.cat(logts))
+    else:  # nothing visible: keep the outputs in the autograd graph (zero gradients)
+        feat = feat + 0.0 * (col.sum() + op.sum())
 
     def image(x):  # (ntiles, TILE^2, ...) -> (N, H, W, ...)
         x = x.reshape(N, tiles_y, tiles_x, _TILE, _TILE, *x.shape[2:]).transpose(2, 3)
