@@ -1,10 +1,18 @@
 """Joint pose + scene refinement (BARF): perturbations, optimiser, alignment, metrics, experiments.
 
-The experiment modules (``multiview``, ``planar``, ``cli``) are imported on demand.
+The experiment modules (``multiview``, ``planar``, ``splat``, ``cli``) are imported on demand;
+``distributed`` holds the data-parallel helpers.
 """
 
 from .config import ConfigError, load_config
-from .joint import JointOptimizer, NonFiniteLossError, PoseCorrection
+from .joint import (
+    JointOptimizer,
+    NonFiniteLossError,
+    OptimConfig,
+    PoseCorrection,
+    focal_lr,
+    pose_lr,
+)
 from .metrics import (
     Sim3,
     align_cameras,
@@ -24,6 +32,9 @@ __all__ = [
     "JointOptimizer",
     "NonFiniteLossError",
     "PoseCorrection",
+    "OptimConfig",
+    "pose_lr",
+    "focal_lr",
     "Sim3",
     "umeyama_sim3",
     "align_cameras",

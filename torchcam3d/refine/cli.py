@@ -21,10 +21,11 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
-           "format_table"]
+           "format_table", "add_common_arguments", "prepare_run", "have_matplotlib"]
 
 
-def _common(parser: argparse.ArgumentParser, default_out: str) -> None:
+def add_common_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
+    """``--config``, ``--out``, ``--set KEY=VALUE`` and ``--no-progress`` of every experiment."""
     parser.add_argument("--config", type=Path, default=None, help="YAML file overriding fields")
     parser.add_argument("--out", type=Path, default=Path(default_out), help="output folder")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
@@ -46,12 +47,13 @@ def format_table(rows: list[tuple[str, dict]], keys: list[str]) -> str:
 
 def add_planar_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``torchcam3d planar``."""
-    _common(parser, "runs/planar")
+    add_common_arguments(parser, "runs/planar")
     parser.add_argument("--baseline", action="store_true",
                         help="also run the full-positional-encoding baseline on the same draw")
 
 
-def _have_matplotlib() -> bool:
+def have_matplotlib() -> bool:
+    """Whether matplotlib is importable (figures are skipped, with a note, when it is not)."""
     try:
         import matplotlib  # noqa: F401
     except ImportError:
@@ -67,7 +69,7 @@ def _planar_one(cfg, out: Path, progress: bool) -> dict:
 
     m = run_planar(cfg, out, progress=progress)
     image, pred, truth = m.pop("_images")
-    if not _have_matplotlib():
+    if not have_matplotlib():
         return m
     if m["history"]:
         plot_history(m["history"], ["warp_error", "loss"], out / "warp_error.png", "planar")
@@ -88,7 +90,7 @@ def _planar_one(cfg, out: Path, progress: bool) -> dict:
     return m
 
 
-def _prepare(config_class, args: argparse.Namespace):
+def prepare_run(config_class, args: argparse.Namespace):
     """Load the config (YAML + ``--set``), create the output folder and write ``config.json``.
 
     Returns ``(config, out)``, or ``None`` after printing the error for a bad config.
@@ -111,7 +113,7 @@ def run_planar(args: argparse.Namespace) -> int:
     from .joint import NonFiniteLossError
     from .planar import PlanarConfig
 
-    prepared = _prepare(PlanarConfig, args)
+    prepared = prepare_run(PlanarConfig, args)
     if prepared is None:
         return 2
     cfg, out = prepared
@@ -138,7 +140,7 @@ def run_planar(args: argparse.Namespace) -> int:
 
 def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``torchcam3d refine``."""
-    _common(parser, "runs/refine")
+    add_common_arguments(parser, "runs/refine")
     parser.add_argument("--baselines", action="store_true",
                         help="also run the baselines (no refinement, no coarse-to-fine) on the "
                              "same perturbation draw")
@@ -158,7 +160,7 @@ def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
     m = run_refinement_cached(cfg, out, resume, progress)
     renders = m.pop("_renders", None)
     data, opt, true_train, true_test, test_images = m.pop("_context")
-    if not is_main_process() or not _have_matplotlib():
+    if not is_main_process() or not have_matplotlib():
         return m
     if m["history"]:
         plot_history(m["history"], ["rotation_error_deg", "translation_error_x100"],
@@ -206,7 +208,7 @@ def _run_refine(args: argparse.Namespace, *, main_process: bool) -> int:
     from .joint import NonFiniteLossError
     from .multiview import BASELINES, RefineConfig
 
-    prepared = _prepare(RefineConfig, args)
+    prepared = prepare_run(RefineConfig, args)
     if prepared is None:
         return 2
     cfg, out = prepared

@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from .cli import _common, _have_matplotlib, _prepare, format_table
+from .cli import add_common_arguments, format_table, have_matplotlib, prepare_run
 
 __all__ = ["add_arguments", "run"]
 
@@ -25,7 +25,7 @@ _KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_h
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``torchcam3d splat``."""
-    _common(parser, "runs/splat")
+    add_common_arguments(parser, "runs/splat")
     parser.add_argument("--baselines", action="store_true",
                         help="also run the baselines (no refinement, no coarse-to-fine) on the "
                              "same perturbation draw")
@@ -41,7 +41,7 @@ def _one(cfg, out: Path, resume: bool, progress: bool) -> dict:
     m = run_splat(cfg, out, resume=resume, progress=progress)
     renders = m.pop("_renders", None)
     _, trainer, true_train, _, test_images = m.pop("_context")
-    if not _have_matplotlib():
+    if not have_matplotlib():
         return m
     if m["history"]:
         plot_history(m["history"], ["rotation_error_deg", "translation_error_x100"],
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from .joint import NonFiniteLossError
     from .splat import BASELINES, SplatConfig
 
-    prepared = _prepare(SplatConfig, args)
+    prepared = prepare_run(SplatConfig, args)
     if prepared is None:
         return 2
     cfg, out = prepared

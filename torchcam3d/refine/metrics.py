@@ -36,6 +36,18 @@ class Sim3(NamedTuple):
     R: torch.Tensor
     t: torch.Tensor
 
+    def inverse(self) -> Sim3:
+        """The inverse similarity ``x_src = R^T (x_dst - t) / scale``.
+
+        Example:
+            >>> sim = Sim3(torch.tensor(2.0), torch.eye(3), torch.ones(3))
+            >>> inv = sim.inverse()
+            >>> float(inv.scale), inv.t
+            (0.5, tensor([-0.5000, -0.5000, -0.5000]))
+        """
+        R_inv = self.R.transpose(-1, -2)
+        return Sim3(1 / self.scale, R_inv, -(R_inv @ self.t) / self.scale)
+
 
 def umeyama_sim3(points_src: torch.Tensor, points_dst: torch.Tensor) -> Sim3:
     """Least-squares similarity mapping ``points_src`` onto ``points_dst`` (Umeyama 1991).

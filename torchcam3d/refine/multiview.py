@@ -24,7 +24,7 @@ from ..scene.fields import GridField, NeuralField
 from .config import config_to_dict
 from .data import load_blender
 from .joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection
-from .metrics import Sim3, align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
+from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .perturb import perturb_rotation_translation, perturb_se3
 
 __all__ = ["RefineConfig", "run_refinement", "BASELINES"]
@@ -173,11 +173,6 @@ def perturb(cfg: RefineConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
                                         cfg.noise_translation, g)
 
 
-def _invert_sim3(sim: Sim3) -> Sim3:
-    R_inv = sim.R.t()
-    return Sim3(1 / sim.scale, R_inv, -(R_inv @ sim.t) / sim.scale)
-
-
 def render_images(opt: JointOptimizer, cam_from_world: torch.Tensor, chunk: int) -> torch.Tensor:
     """Render full images ``(V, 3, H, W)`` for cameras ``(V, 4, 4)`` (no gradients)."""
     _, h, w, _ = opt.colors.shape
@@ -234,7 +229,7 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
         "focal": float(opt.poses.focal()),
     }
     if true_test.shape[0] > 0:
-        init = apply_sim3_to_cameras(true_test, _invert_sim3(sim))
+        init = apply_sim3_to_cameras(true_test, sim.inverse())
         g = torch.Generator().manual_seed(cfg.seed + 1)
         cams = test_time_optimize(opt, init, test_images, cfg, g) \
             if cfg.test_iterations > 0 else init

@@ -31,7 +31,7 @@ from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from .config import ConfigError, config_to_dict
 from .data import intrinsics, load_blender
 from .joint import NonFiniteLossError, PoseCorrection, lr_gamma
-from .metrics import Sim3, align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
+from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
 
 __all__ = ["SplatConfig", "SplatTrainer", "run_splat", "BASELINES", "baseline_configs",
@@ -330,11 +330,6 @@ class SplatTrainer:
         self.generator.set_state(state["generator"])
 
 
-def _invert_sim3(sim: Sim3) -> Sim3:
-    R_inv = sim.R.t()
-    return Sim3(1 / sim.scale, R_inv, -(R_inv @ sim.t) / sim.scale)
-
-
 def optimize_heldout_poses(trainer: SplatTrainer, init: torch.Tensor, images: torch.Tensor
                        ) -> torch.Tensor:
     """Photometric refinement of held-out cameras ``(V, 4, 4)`` (full images, scene frozen)."""
@@ -374,7 +369,7 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
         "num_gaussians": len(trainer.cloud),
     }
     if true_test.shape[0] > 0:
-        init = apply_sim3_to_cameras(true_test, _invert_sim3(sim))
+        init = apply_sim3_to_cameras(true_test, sim.inverse())
         cams = optimize_heldout_poses(trainer, init, test_images) \
             if trainer.cfg.test_iterations > 0 else init
         with torch.no_grad():

@@ -1,7 +1,9 @@
-"""Learnable scene representations: BARF's coarse-to-fine encoding, MLP fields, feature grids."""
+"""Learnable scene representations: BARF's coarse-to-fine encoding, MLP fields, feature grids,
+Gaussian clouds."""
 
 from .encoding import CoarseToFineEncoding, c2f_weights, positional_encoding
 from .fields import FeatureGrid, GridField, NeuralField
+from .gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from .image_fields import ImageGridField, ImageMLP
 
 __all__ = [
@@ -13,4 +15,7 @@ __all__ = [
     "FeatureGrid",
     "GridField",
     "ImageGridField",
+    "GaussianCloud",
+    "carve_visual_hull",
+    "foreground_masks",
 ]
