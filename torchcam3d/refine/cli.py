@@ -21,7 +21,8 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
-           "format_table", "add_common_arguments", "prepare_run", "have_matplotlib"]
+           "format_table", "add_common_arguments", "prepare_run", "have_matplotlib",
+           "run_experiment", "save_refinement_figures"]
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
@@ -152,24 +153,41 @@ _KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_h
          "seconds"]
 
 
-def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
-    from .distributed import is_main_process
+def save_refinement_figures(metrics: dict, out: Path, poses, true_train, renders,
+                            test_images) -> None:
+    """``pose_error.png``, ``cameras.png`` and ``views.png`` of a 3D run (needs matplotlib).
+
+    Args:
+        metrics: the run's metrics (its ``history`` is plotted).
+        out: output folder.
+        poses: the :class:`~torchcam3d.refine.PoseCorrection` of the training views.
+        true_train: ``(N, 4, 4)`` true training cameras.
+        renders: ``(V, 3, H, W)`` held-out renders, or None.
+        test_images: ``(V, 3, H, W)`` held-out images.
+    """
     from .metrics import pose_errors
     from .plots import plot_cameras, plot_history, plot_views
 
-    m = run_refinement_cached(cfg, out, resume, progress)
-    renders = m.pop("_renders", None)
-    data, opt, true_train, true_test, test_images = m.pop("_context")
-    if not is_main_process() or not have_matplotlib():
-        return m
-    if m["history"]:
-        plot_history(m["history"], ["rotation_error_deg", "translation_error_x100"],
+    if not have_matplotlib():
+        return
+    if metrics["history"]:
+        plot_history(metrics["history"], ["rotation_error_deg", "translation_error_x100"],
                      out / "pose_error.png", "pose error after Sim(3) alignment")
-    before = pose_errors(opt.poses.init_cam_from_world, true_train)["aligned"]
-    after = pose_errors(opt.poses.cam_from_world().detach(), true_train)["aligned"]
+    before = pose_errors(poses.init_cam_from_world, true_train)["aligned"]
+    after = pose_errors(poses.cam_from_world().detach(), true_train)["aligned"]
     plot_cameras(true_train, before, after, out / "cameras.png")
     if renders is not None:
         plot_views(renders, test_images, out / "views.png")
+
+
+def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
+    from .distributed import is_main_process
+
+    m = run_refinement_cached(cfg, out, resume, progress)
+    renders = m.pop("_renders", None)
+    _, opt, true_train, _, test_images = m.pop("_context")
+    if is_main_process():
+        save_refinement_figures(m, out, opt.poses, true_train, renders, test_images)
     return m
 
 
@@ -203,26 +221,47 @@ def run_refine(args: argparse.Namespace) -> int:
 
 
 def _run_refine(args: argparse.Namespace, *, main_process: bool) -> int:
+    from .multiview import BASELINES, RefineConfig
+
+    return run_experiment(args, RefineConfig, BASELINES, _refine_one, "barf",
+                          main_process=main_process)
+
+
+def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_one, name: str,
+                   *, main_process: bool = True) -> int:
+    """Shared driver of the 3D experiments: the run, its baselines on the same draw, the table.
+
+    Args:
+        args: parsed arguments (``config``, ``out``, ``overrides``, ``no_progress``, ``resume``,
+            ``baselines``).
+        config_class: the experiment's config dataclass.
+        baselines: baseline name -> config fields to replace.
+        run_one: ``run_one(cfg, out, resume, progress) -> metrics``.
+        name: the run's row name in the table.
+        main_process: print the table (False on non-zero data-parallel ranks).
+
+    Returns:
+        The exit status: 0, 1 after a non-finite loss, 2 for a bad config.
+    """
     import dataclasses
 
     from .joint import NonFiniteLossError
-    from .multiview import BASELINES, RefineConfig
 
-    prepared = prepare_run(RefineConfig, args)
+    prepared = prepare_run(config_class, args)
     if prepared is None:
         return 2
     cfg, out = prepared
     rows = []
     try:
-        main = _refine_one(cfg, out, args.resume, not args.no_progress)
-        rows.append(("barf", main))
+        main = run_one(cfg, out, args.resume, not args.no_progress)
+        rows.append((name, main))
         if getattr(args, "baselines", False) and not main["interrupted"]:
             main["baselines"] = {}
-            for name, change in BASELINES.items():
-                m = _refine_one(dataclasses.replace(cfg, **change), out / name, args.resume,
-                                not args.no_progress)
-                rows.append((name, m))
-                main["baselines"][name] = {k: m.get(k) for k in _KEYS}
+            for base, change in baselines.items():
+                m = run_one(dataclasses.replace(cfg, **change), out / base, args.resume,
+                            not args.no_progress)
+                rows.append((base, m))
+                main["baselines"][base] = {k: m.get(k) for k in _KEYS}
             (out / "metrics.json").write_text(json.dumps(main, indent=2))
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
