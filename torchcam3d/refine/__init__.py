@@ -24,7 +24,7 @@ from .metrics import (
     translation_error,
     umeyama_sim3,
 )
-from .perturb import perturb_rotation_translation, perturb_se3
+from .perturb import ProtocolConfig, perturb_rotation_translation, perturb_se3
 
 __all__ = [
     "ConfigError",
@@ -44,6 +44,7 @@ __all__ = [
     "translation_error",
     "psnr",
     "ssim",
+    "ProtocolConfig",
     "perturb_se3",
     "perturb_rotation_translation",
 ]

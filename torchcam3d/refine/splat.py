@@ -33,35 +33,19 @@ from .data import intrinsics, load_blender
 from .joint import NonFiniteLossError, PoseCorrection, lr_gamma
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
+from .perturb import ProtocolConfig
 
 __all__ = ["SplatConfig", "SplatTrainer", "run_splat", "BASELINES", "baseline_configs",
            "render_cloud"]
 
 
 @dataclass(frozen=True)
-class SplatConfig:
-    """Config of the splatting joint pose + scene refinement (``torchcam3d splat``)."""
+class SplatConfig(ProtocolConfig):
+    """Config of the splatting joint pose + scene refinement (``torchcam3d splat``).
 
-    data: str = "lego_100"
-    """Bundled scene name (``lego_100``, ``lego_200``) or a Blender ``transforms.json`` folder."""
-    split: str = "train"
-    """Which ``transforms_<split>.json`` to read."""
-    holdout_every: int = 10
-    """Every n-th view (index 0, n, 2n, ...) is held out for novel-view evaluation."""
-    seed: int = 0
-    """Seed of the perturbation draw and of every other random choice of the run."""
-    noise: Literal["se3", "rotation_translation"] = "se3"
-    """Perturbation protocol: BARF's se(3) noise, or independent rotation/translation noise."""
-    noise_std: float = 0.15
-    """Standard deviation of each se(3) noise component (BARF: 0.15)."""
-    noise_rotation_deg: float = 5.0
-    """Per-axis rotation noise in degrees (``rotation_translation`` protocol)."""
-    noise_translation: float = 0.1
-    """Per-axis translation noise in scene units (``rotation_translation`` protocol)."""
-    learn_poses: bool = True
-    """Optimise the camera poses (False gives the no-refinement baseline)."""
-    pose_frame: Literal["world", "camera"] = "world"
-    """Pose corrections act in the world frame (BARF, ``P0 @ exp(d)``) or the camera frame."""
+    The data, hold-out and perturbation fields come from :class:`ProtocolConfig`.
+    """
+
     init: Literal["hull", "random"] = "hull"
     """Scene initialisation: visual hull of the masks seen by the perturbed cameras, or a box."""
     num_gaussians: int = 1000
