@@ -8,13 +8,13 @@ noise: se3
 noise_std: 0.15
 init: hull
 num_gaussians: 1000
-split_progress: [0.4, 0.7]
+split_progress: [0.15, 0.4]
 hull_resolution: 48
 hull_fraction: 0.8
 init_scale: 0.06
-iterations: 1500
+iterations: 2500
 pyramid: [4, 2, 1]
-pyramid_progress: [0.4, 0.7]
+pyramid_progress: [0.15, 0.4]
 views_per_step: [24, 8, 4]
 lr_pose: [0.01, 0.0001]
 pose_warmup: 0.05

@@ -50,7 +50,7 @@ class SplatConfig(ProtocolConfig):
     """Scene initialisation: visual hull of the masks seen by the perturbed cameras, or a box."""
     num_gaussians: int = 1000
     """Initial number of Gaussians (drawn from the hull voxels, or uniform in the box)."""
-    split_progress: tuple[float, ...] = (0.4, 0.7)
+    split_progress: tuple[float, ...] = (0.15, 0.4)
     """Progress at which every Gaussian splits into two smaller ones (coarse-to-fine growth)."""
     bounds: tuple[float, float] = (-1.3, 1.3)
     """The hull is carved (or the random cloud drawn) in the cube ``[lo, hi]^3``."""
@@ -62,11 +62,11 @@ class SplatConfig(ProtocolConfig):
     """Initial standard deviation of every Gaussian, scene units."""
     init_opacity: float = 0.3
     """Initial opacity of every Gaussian."""
-    iterations: int = 1500
+    iterations: int = 2500
     """Number of joint iterations."""
     pyramid: tuple[int, ...] = (4, 2, 1)
     """Downsampling factor of each coarse-to-fine level, coarse to fine (``[1]``: no c2f)."""
-    pyramid_progress: tuple[float, ...] = (0.4, 0.7)
+    pyramid_progress: tuple[float, ...] = (0.15, 0.4)
     """Progress (fraction of the iterations) at which each next level starts."""
     views_per_step: tuple[int, ...] = (24, 8, 4)
     """Training views rendered per iteration at each level."""
