@@ -183,3 +183,11 @@ def test_focal_config_is_the_default_plus_the_focal_keys():
     differ = {k for k in default.__dataclass_fields__ if getattr(focal, k) != getattr(default, k)}
     assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"}
     assert focal.learn_focal and focal.focal_init_error == 0.05
+
+
+def test_check_finite_loss_names_the_value_and_iteration():
+    from torchcam3d.refine.joint import check_finite_loss
+
+    check_finite_loss(torch.tensor(1.0), 0)
+    with pytest.raises(NonFiniteLossError, match="loss is inf at iteration 7: stopping"):
+        check_finite_loss(torch.tensor(float("inf")), 7)

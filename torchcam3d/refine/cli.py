@@ -22,7 +22,7 @@ from pathlib import Path
 
 __all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
            "format_table", "add_common_arguments", "prepare_run", "have_matplotlib",
-           "run_experiment", "save_refinement_figures"]
+           "run_experiment", "save_refinement_figures", "add_experiment_arguments"]
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
@@ -141,7 +141,12 @@ def run_planar(args: argparse.Namespace) -> int:
 
 def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``torchcam3d refine``."""
-    add_common_arguments(parser, "runs/refine")
+    add_experiment_arguments(parser, "runs/refine")
+
+
+def add_experiment_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
+    """The common arguments plus ``--baselines`` and ``--resume`` of the 3D experiments."""
+    add_common_arguments(parser, default_out)
     parser.add_argument("--baselines", action="store_true",
                         help="also run the baselines (no refinement, no coarse-to-fine) on the "
                              "same perturbation draw")

@@ -13,18 +13,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli import add_common_arguments, run_experiment, save_refinement_figures
+from .cli import add_experiment_arguments, run_experiment, save_refinement_figures
 
 __all__ = ["add_arguments", "run"]
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``torchcam3d splat``."""
-    add_common_arguments(parser, "runs/splat")
-    parser.add_argument("--baselines", action="store_true",
-                        help="also run the baselines (no refinement, no coarse-to-fine) on the "
-                             "same perturbation draw")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue from OUT/checkpoint.pt when it exists")
+    add_experiment_arguments(parser, "runs/splat")
 
 
 def _one(cfg, out: Path, resume: bool, progress: bool) -> dict:

@@ -27,12 +27,28 @@ from ..render.volume import render_rays
 from . import distributed
 from .data import intrinsics, pixel_rays
 
-__all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "OptimConfig", "lr_gamma",
-           "pose_lr", "focal_lr"]
+__all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "check_finite_loss",
+           "OptimConfig", "lr_gamma", "pose_lr", "focal_lr"]
 
 
 class NonFiniteLossError(RuntimeError):
     """The loss became NaN or infinite: the run stops instead of corrupting the scene."""
+
+
+def check_finite_loss(loss: torch.Tensor, iteration: int) -> None:
+    """Raise :class:`NonFiniteLossError` if the 0-dim ``loss`` is NaN or infinite.
+
+    Example:
+        >>> check_finite_loss(torch.tensor(0.5), 3)
+        >>> check_finite_loss(torch.tensor(float("nan")), 3)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        torchcam3d.refine.joint.NonFiniteLossError: loss is nan at iteration 3: stopping ...
+    """
+    if not torch.isfinite(loss):
+        raise NonFiniteLossError(
+            f"loss is {float(loss.detach())} at iteration {iteration}: stopping before the "
+            "scene is corrupted (lower the learning rates or check the data)")
 
 
 class PoseCorrection(nn.Module):
@@ -279,10 +295,7 @@ class JointOptimizer:
         out = self.render(cam_from_world, pixels, stratified=True, uniform=(strat, imp))
         loss = (out.color - target).square().mean()
         loss_all = distributed.all_reduce_mean(loss.detach())  # every process stops together
-        if not torch.isfinite(loss_all):
-            raise NonFiniteLossError(
-                f"loss is {float(loss_all)} at iteration {self.iteration}: stopping before "
-                "the scene is corrupted (lower the learning rates or check the data)")
+        check_finite_loss(loss_all, self.iteration)
         self.scene_optimizer.zero_grad(set_to_none=True)
         self.pose_optimizer.zero_grad(set_to_none=True)
         loss.backward()

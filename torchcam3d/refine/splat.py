@@ -30,7 +30,7 @@ from ..lie import se3_exp
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from .config import ConfigError, config_to_dict
 from .data import intrinsics, load_blender
-from .joint import NonFiniteLossError, PoseCorrection, lr_gamma
+from .joint import PoseCorrection, check_finite_loss, lr_gamma
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
 from .perturb import ProtocolConfig
@@ -273,10 +273,7 @@ class SplatTrainer:
         target = self.targets[lvl][views]
         sigma = self.blur_sigma() / f
         loss = (_blur(image, sigma) - _blur(target, sigma)).square().mean()
-        if not torch.isfinite(loss):
-            raise NonFiniteLossError(
-                f"loss is {float(loss.detach())} at iteration {self.iteration}: stopping before "
-                "the scene is corrupted (lower the learning rates or check the data)")
+        check_finite_loss(loss, self.iteration)
         self.scene_optimizer.zero_grad(set_to_none=True)
         self.pose_optimizer.zero_grad(set_to_none=True)
         loss.backward()
