@@ -93,3 +93,16 @@ def test_psnr_and_ssim():
     assert float(ssim(a, a)) == pytest.approx(1.0, abs=1e-5)
     with pytest.raises(ShapeError, match="same shape"):
         psnr(a, a[0])
+
+
+def test_sim3_inverse_undoes_the_similarity():
+    g = torch.Generator().manual_seed(5)
+    src = torch.randn(10, 3, generator=g, dtype=torch.float64)
+    R = so3_exp(torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64))
+    t = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+    sim = umeyama_sim3(src, 2.5 * src @ R.t() + t)
+    inv = sim.inverse()
+    dst = sim.scale * src @ sim.R.t() + sim.t
+    back = inv.scale * dst @ inv.R.t() + inv.t
+    torch.testing.assert_close(back, src, rtol=0, atol=1e-12)
+    torch.testing.assert_close(float(inv.scale), 1 / 2.5, rtol=1e-12, atol=0)
