@@ -1,6 +1,6 @@
 """Renderer speed on a CPU, against Open3D's Embree ray caster measured in the same run.
 
-Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick]``
+Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick] [--only mesh|points|all]``
 
 Prints absolute times, the thread count, ratios to Open3D's ray casting of the same bunny view
 (when ``open3d`` is installed) and times in units of one 2048^3 float32 matmul timed in this
@@ -136,7 +136,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="skip the scaling tables")
+    ap.add_argument("--only", choices=("mesh", "points", "all"), default="all",
+                    help="run only the mesh rows (with Open3D) or only the Gaussian rows")
     args = ap.parse_args()
+    do_mesh = args.only in ("mesh", "all")
+    do_points = args.only in ("points", "all")
     torch.set_num_threads(args.threads)
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, load average {load} "
@@ -146,38 +150,45 @@ def main():
     verts, faces = bunny()
     # Open3D with the same number of threads as torch (the fair same-run reference), and with
     # its automatic thread count (all cores) for information
-    o3d = open3d_time(verts, faces, camera(256), 5, args.threads)
-    o3d_auto = open3d_time(verts, faces, camera(256), 5)
+    o3d = o3d_auto = None
     rows = []
-    t_hard = hard(verts, faces, 256, 3)
-    t_soft = soft(verts, faces, 256, 2)
-    t_gs = splat(100_000, 256, 2)
-    ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s), {o3d_auto * 1e3:.1f} ms with "
-           "automatic threads" if o3d else "open3d not installed")
-    print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
-    for name, t, target in (("bunny 256 hard K=1 forward", t_hard, "<= 10x Open3D"),
-                            ("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", t_soft, "<= 50x Open3D"),
-                            ("100k Gaussians 256 fwd+bwd", t_gs, "<= 0.6 s")):
-        ratio = f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded)" if o3d else ""
-        rows.append((name, t))
+    if do_mesh:
+        o3d = open3d_time(verts, faces, camera(256), 5, args.threads)
+        o3d_auto = open3d_time(verts, faces, camera(256), 5)
+        rows.append(("bunny 256 hard K=1 forward", hard(verts, faces, 256, 3), "<= 10x Open3D"))
+        rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", soft(verts, faces, 256, 2),
+                     "<= 50x Open3D"))
+        ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s), {o3d_auto * 1e3:.1f} ms with "
+               "automatic threads" if o3d else "open3d not installed")
+        print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
+    if do_points:
+        rows.append(("100k Gaussians 256 fwd+bwd", splat(100_000, 256, 2), "<= 0.6 s"))
+    for name, t, target in rows:
+        ratio = (f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded)"
+                 if o3d and "bunny" in name else "")
         print(f"{name:46s} {t * 1e3:9.1f} ms  {t / unit:7.1f} matmuls  {ratio}  (target {target})")
     print("PyTorch3D CPU (issue 3, not run): hard 256 = 22 s; 100k points = 12 s = ~170 matmuls")
     if args.quick:
         return
-    print("\nimage size (bunny, 69,451 faces; 100k Gaussians):")
-    print(f"{'size':>6s} {'hard fwd ms':>12s} {'soft fwd+bwd ms':>16s} {'gauss fwd+bwd ms':>17s}")
-    for size in (128, 256, 512):
-        print(f"{size:6d} {hard(verts, faces, size, 2) * 1e3:12.1f} "
-              f"{soft(verts, faces, size, 1) * 1e3:16.1f} {splat(100_000, size, 1) * 1e3:17.1f}")
-    print("\nface count (256x256, vertex-clustering decimation of the bunny):")
-    print(f"{'faces':>8s} {'hard fwd ms':>12s} {'soft fwd+bwd ms':>16s}")
-    for cell in (0.08, 0.04, 0.02, None):
-        v, f = (verts, faces) if cell is None else decimate(verts, faces, cell)
-        print(f"{f.shape[0]:8d} {hard(v, f, 256, 2) * 1e3:12.1f} {soft(v, f, 256, 1) * 1e3:16.1f}")
-    print("\nGaussian count (256x256, fwd+bwd):")
-    for n in (10_000, 30_000, 100_000, 300_000):
-        t = splat(n, 256, 1)
-        print(f"{n:8d} {t * 1e3:10.1f} ms {t / unit:7.1f} matmuls")
+    if do_mesh:
+        print("\nimage size (bunny, 69,451 faces):")
+        print(f"{'size':>6s} {'hard fwd ms':>12s} {'soft fwd+bwd ms':>16s}")
+        for size in (128, 256, 512):
+            print(f"{size:6d} {hard(verts, faces, size, 2) * 1e3:12.1f} "
+                  f"{soft(verts, faces, size, 1) * 1e3:16.1f}")
+        print("\nface count (256x256, vertex-clustering decimation of the bunny):")
+        print(f"{'faces':>8s} {'hard fwd ms':>12s} {'soft fwd+bwd ms':>16s}")
+        for cell in (0.08, 0.04, 0.02, None):
+            v, f = (verts, faces) if cell is None else decimate(verts, faces, cell)
+            print(f"{f.shape[0]:8d} {hard(v, f, 256, 2) * 1e3:12.1f} {soft(v, f, 256, 1) * 1e3:16.1f}")
+    if do_points:
+        print("\nimage size (100k Gaussians, fwd+bwd):")
+        for size in (128, 256, 512):
+            print(f"{size:6d} {splat(100_000, size, 1) * 1e3:10.1f} ms")
+        print("\nGaussian count (256x256, fwd+bwd):")
+        for n in (10_000, 30_000, 100_000, 300_000):
+            t = splat(n, 256, 1)
+            print(f"{n:8d} {t * 1e3:10.1f} ms {t / unit:7.1f} matmuls")
     print(f"\nload average at the end: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 
