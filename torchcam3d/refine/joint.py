@@ -121,6 +121,7 @@ class OptimConfig:
     pixel_jitter: bool = False
     lr_focal: tuple[float, float] | None = None
     focal_warmup: float | None = None
+    fused_adam: bool = False
 
 
 def lr_gamma(start: float, end: float, iterations: int) -> float:
@@ -199,7 +200,9 @@ class JointOptimizer:
         if grid:
             groups.append({"params": grid, "lr": config.lr_grid[0], "name": "grid"})
             self.gammas.append(lr_gamma(*config.lr_grid, config.iterations))
-        self.scene_optimizer = torch.optim.Adam(groups)
+        # fused Adam: one kernel per tensor, ~10x faster on large CPU grids (same update rule,
+        # different rounding order); opt-in so existing configs stay bit-identical
+        self.scene_optimizer = torch.optim.Adam(groups, fused=True if config.fused_adam else None)
         pose_groups = [{"params": [p], "lr": 0.0, "name": name}
                        for name, p in (("pose", poses.delta), ("focal", poses.dlog_focal))
                        if p.requires_grad]

@@ -78,6 +78,9 @@ class RefineConfig(ProtocolConfig):
     """Stratified samples per ray (BARF: 128)."""
     importance_samples: int = 0
     """Extra samples per ray from importance resampling."""
+    fused_adam: bool = False
+    """Step the scene parameters with PyTorch's fused Adam (the same update, far faster for
+    large grids on a CPU; rounding differs from the default implementation)."""
     near: float = 2.5
     """Near bound of the samples along each ray (BARF's Blender depth range [2, 6])."""
     far: float = 5.5
