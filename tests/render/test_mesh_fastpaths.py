@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-import torchcam3d.render.mesh as mesh_mod
+import torchcam3d.render._mesh_kernels as mesh_mod
 from torchcam3d.render import rasterize_mesh, rasterize_mesh_screen, sigma_from_ndc
 from torchcam3d.render._reference import rasterize_reference
 

@@ -1,0 +1,308 @@
+"""No-autograd kernels of the mesh rasteriser: which faces each pixel keeps.
+
+Faces are grouped by the size of their screen bounding box (expanded by the blur radius in
+soft mode; sizes above 12 px are padded up to a multiple of 8), and each group is evaluated on
+a dense ``(faces, ny, nx)`` grid of pixel centres with broadcasting, in pieces of at most
+``chunk`` pairs so memory stays bounded; the edge functions and the depth key are evaluated
+per (face, pixel-centre) pair, and the ``K`` nearest candidates per pixel are kept with a
+``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged across pieces;
+candidates behind the current K-th best of their pixel are dropped before the sort, and equal
+keys (to float32 resolution) are ordered by face id. The differentiable part (barycentrics,
+depth and distances of the kept pairs) is in :mod:`torchcam3d.render.mesh`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+_TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
+
+def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _face_tables(pix, z, faces, *, znear, perspective_correct):
+    """Per (camera, face) screen data and a validity mask, without autograd.
+
+    Returns ``tri (N,F,3,2)``, ``key_z (N,F,3)`` (1/z, or -z for orthographic cameras: a
+    quantity affine in screen space that grows towards the camera), ``area2 (N,F)``,
+    ``valid (N,F)``.
+    """
+    tri = pix[:, faces]  # (N, F, 3, 2)
+    tz = z[:, faces]  # (N, F, 3)
+    e = tri.roll(-1, dims=2) - tri  # edge i: v_i -> v_{i+1}
+    area2 = _cross2(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
+    edge2 = (e * e).sum(-1).amax(-1)
+    # Slivers whose height is below the dtype's resolution have no usable barycentrics.
+    tol = 16.0 * torch.finfo(pix.dtype).eps
+    valid = (area2.abs() > tol * edge2) & (tz > znear).all(-1)
+    valid &= torch.isfinite(tri).all(-1).all(-1)
+    tz = torch.where(valid.unsqueeze(-1), tz, torch.ones_like(tz))
+    return tri, (tz.reciprocal() if perspective_correct else -tz), area2, valid
+
+
+def _face_bounds(tri, valid, radius, height, width):
+    """Pixel-centre index ranges ``[j0, j1]`` (x, y) covered by each face's bounding box."""
+    lo = tri.amin(2) - radius  # (N, F, 2)
+    hi = tri.amax(2) + radius
+    # pixel centres j + 0.5 in [lo, hi]  <=>  j in [ceil(lo - 0.5), floor(hi - 0.5)]
+    j0 = torch.ceil(lo - 0.5).clamp(min=0)
+    j1 = torch.minimum(torch.floor(hi - 0.5), tri.new_tensor([width - 1.0, height - 1.0]))
+    ok = valid & (j0 <= j1).all(-1)
+    j0 = torch.where(ok.unsqueeze(-1), j0, torch.zeros_like(j0)).long()
+    j1 = torch.where(ok.unsqueeze(-1), j1, torch.zeros_like(j1)).long()
+    n = (j1 - j0 + 1) * ok.unsqueeze(-1)  # (N, F, 2)
+    return j0.reshape(-1, 2), n.reshape(-1, 2)
+
+
+def _descending_code(key: torch.Tensor) -> torch.Tensor:
+    """int64 in [0, 2^32) that orders like ``-key`` (float32 resolution of the key)."""
+    bits = key.to(torch.float32).view(torch.int32).long()
+    mono = torch.where(bits < 0, bits ^ 0x7FFFFFFF, bits)  # signed order == float order
+    return 0x7FFFFFFF - mono  # >= 0, smaller for larger keys
+
+
+def _topk_by_pixel(pid, key, face, k, best_key, best_face, code=None):
+    """Write the k largest keys per pixel (sorted, descending) into ``best_*`` (in place).
+
+    One int64 sort of ``pid * 2^32 + code(key)``; keys equal to float32 resolution are ordered
+    by face id (only the runs of such ties that reach into the top k are re-sorted).
+    """
+    code = _descending_code(key) if code is None else code
+    packed, order = torch.sort((pid << 32) | code)
+    ps = packed >> 32
+    idx = torch.arange(ps.numel())
+    new_group = torch.ones_like(ps, dtype=torch.bool)
+    new_group[1:] = ps[1:] != ps[:-1]
+    start = torch.cummax(torch.where(new_group, idx, torch.zeros_like(idx)), 0).values
+    rank = idx - start
+    tie = torch.zeros_like(new_group)
+    tie[1:] = packed[1:] == packed[:-1]
+    if bool(tie.any()):
+        run = torch.cummax(torch.where(tie, torch.zeros_like(idx), idx), 0).values
+        tie[:-1] |= tie[1:].clone()  # every member of a run of ties, its first one included
+        sub = torch.nonzero(tie & (rank.index_select(0, run) < k)).squeeze(-1)
+        fs = face.index_select(0, order.index_select(0, sub))
+        bits = max(int(fs.max()).bit_length(), 1) if fs.numel() else 1
+        perm = torch.sort((run.index_select(0, sub) << bits) | fs).indices
+        order[sub] = order.index_select(0, sub.index_select(0, perm))
+    keep = torch.nonzero(rank < k).squeeze(-1)
+    sel = order.index_select(0, keep)
+    slot = ps.index_select(0, keep) * k + rank.index_select(0, keep)
+    best_key.fill_(-math.inf)
+    best_face.fill_(-1)
+    best_key.view(-1).index_copy_(0, slot, key.index_select(0, sel))
+    best_face.view(-1).index_copy_(0, slot, face.index_select(0, sel))
+
+
+def _bucket(n: torch.Tensor) -> torch.Tensor:
+    """Round bounding-box sizes up so that few distinct grid shapes remain (exact up to 12)."""
+    return torch.where(n <= 12, n, (n + 7) // 8 * 8)
+
+
+def _grid_candidates(tri, key_z, area2, sel, j0, nb, radius, soft, by_distance):
+    """Evaluate the faces ``sel`` (all with the same padded grid shape) on their pixel grids.
+
+    The edge functions are formed from the vertices relative to the pixel centres exactly as
+    a per-pair evaluation would (``v - p`` then cross products), but on broadcast
+    ``(G, 1, nx)`` / ``(G, ny, 1)`` differences. Returns the flat indices of the candidates
+    into the ``(G, ny, nx)`` grid, their depth keys (larger is closer) and the grid shape.
+    """
+    n = nb[sel]  # (G, 2) true sizes
+    nx, ny = int(n[:, 0].max()), int(n[:, 1].max())
+    v = tri[sel]  # (G, 3, 2)
+    o = j0[sel].to(tri.dtype)
+    px = (o[:, 0, None] + torch.arange(nx, dtype=tri.dtype)) + 0.5  # (G, nx)
+    py = (o[:, 1, None] + torch.arange(ny, dtype=tri.dtype)) + 0.5  # (G, ny)
+    x = [(v[:, i, 0, None] - px)[:, None, :] for i in range(3)]  # (G, 1, nx)
+    y = [(v[:, i, 1, None] - py)[:, :, None] for i in range(3)]  # (G, ny, 1)
+    s = area2[sel].sign()[:, None, None]
+    sw = [(x[1] * y[2] - y[1] * x[2]) * s, (x[2] * y[0] - y[2] * x[0]) * s,
+          (x[0] * y[1] - y[0] * x[1]) * s]
+    inside_box = ((torch.arange(nx) < n[:, 0, None])[:, None, :]
+                  & (torch.arange(ny) < n[:, 1, None])[:, :, None])
+    kz = key_z[sel]
+    if soft:
+        e = tri[sel].roll(-2, dims=1) - tri[sel].roll(-1, dims=1)
+        inv = torch.where(area2[sel, None] != 0, (e * e).sum(-1), torch.ones_like(kz)).rsqrt()
+        line = torch.maximum(torch.maximum(sw[0] * -inv[:, 0, None, None],
+                                           sw[1] * -inv[:, 1, None, None]),
+                             sw[2] * -inv[:, 2, None, None])
+        cand = (line < radius) & inside_box
+        idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
+        if by_distance:
+            return idx, -line.reshape(-1).index_select(0, idx), (ny, nx)
+        bc = [w.reshape(-1).index_select(0, idx).clamp(min=0) for w in sw]
+        g = torch.div(idx, ny * nx, rounding_mode="floor")
+        kzg = kz.index_select(0, g)
+        num = bc[0] * kzg[:, 0] + bc[1] * kzg[:, 1] + bc[2] * kzg[:, 2]
+        return idx, num / (bc[0] + bc[1] + bc[2]), (ny, nx)
+    cand = (torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0) & inside_box
+    idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
+    g = torch.div(idx, ny * nx, rounding_mode="floor")
+    kzg = kz.index_select(0, g)
+    w = [t.reshape(-1).index_select(0, idx) for t in sw]
+    num = w[0] * kzg[:, 0] + w[1] * kzg[:, 1] + w[2] * kzg[:, 2]
+    return idx, num / area2[sel].abs().index_select(0, g), (ny, nx)
+
+
+def _merge_k1(pid, key, face, best_key, best_face, nf):
+    """z-buffer update for K = 1: larger key wins, ties go to the smaller face id."""
+    cur = best_key[:, 0]
+    new = cur.scatter_reduce(0, pid, key, "amax", include_self=True)
+    win = key == new.index_select(0, pid)
+    wf = torch.full_like(best_face[:, 0], nf)
+    wf = wf.scatter_reduce(0, pid[win], face[win], "amin", include_self=True)
+    old = best_face[:, 0]
+    wf = torch.where(cur == new, torch.minimum(wf, torch.where(old >= 0, old, nf)), wf)
+    best_face[:, 0] = torch.where(wf < nf, wf, old)
+    best_key[:, 0] = new
+
+
+def _prune_topk(pid, code, k, npix, shifts=(18, 12, 6), bins=64):
+    """Indices of a superset of each pixel's ``k`` smallest codes (ties at the cut all kept).
+
+    Radix-select on the code relative to the pixel's best one: per level, count the candidates
+    per (pixel, bin of width ``2^shift``) and drop those in bins above the first bin where a
+    pixel's running count reaches ``k`` (the last bin gathers everything beyond it). Costs a
+    few passes over the candidates, so the exact sort only sees the survivors.
+    """
+    best = torch.full((npix,), 1 << 32, dtype=code.dtype)
+    best = best.scatter_reduce(0, pid, code, "amin", include_self=True)
+    keep = torch.arange(pid.numel())
+    rel = code - best.index_select(0, pid)
+    for s in shifts:
+        if keep.numel() <= 2 * k * int(torch.count_nonzero(best < (1 << 32))):
+            break
+        b = (rel >> s).clamp_(max=bins - 1)
+        count = torch.bincount(pid * bins + b, minlength=npix * bins).view(npix, bins)
+        cut = (count.cumsum_(1) < k).sum(1)  # first bin whose running count reaches k
+        ok = torch.nonzero(b <= cut.index_select(0, pid)).squeeze(-1)
+        keep, pid, rel = keep.index_select(0, ok), pid.index_select(0, ok), rel.index_select(0, ok)
+    return keep
+
+
+def _merge_topk(parts, k, best_key, best_face):
+    """Merge candidate lists ``[(pid, key, face)]`` into the per-pixel top-k (in place)."""
+    old = best_face >= 0
+    parts.append((torch.nonzero(old)[:, 0], best_key[old], best_face[old]))
+    pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
+    code = _descending_code(key)
+    keep = _prune_topk(pid, code, k, best_key.shape[0])
+    pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
+    _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code)
+
+
+def _evaluate_faces(live, tri, key_z, area2, j0, nb, best, dims, radius, soft, chunk,
+                    by_distance):
+    """Rasterise the faces ``live`` into the running top-k ``best = (key, face)`` (in place)."""
+    N, F, height, width = dims
+    best_key, best_face = best
+    if live.numel() == 0:
+        return
+    pad = _bucket(nb.index_select(0, live))
+    code = pad[:, 1] * (int(pad[:, 0].max()) + 1) + pad[:, 0]
+    code, order = torch.sort(code, stable=True)
+    live, pad = live.index_select(0, order), pad.index_select(0, order)
+    _, counts = torch.unique_consecutive(code, return_counts=True)
+    parts, pending = [], 0
+    start = 0
+    for c in counts.tolist():
+        faces_g = live[start:start + c]
+        per = int(pad[start, 0] * pad[start, 1])
+        start += c
+        step = max(1, chunk // per)
+        for a in range(0, c, step):
+            sel = faces_g[a:a + step]
+            idx, key, (ny, nx) = _grid_candidates(tri, key_z, area2, sel, j0, nb, radius,
+                                                  soft, by_distance)
+            o = j0.index_select(0, sel)
+            base = ((sel // F) * height + o[:, 1]) * width + o[:, 0]
+            grid = base[:, None, None] + (torch.arange(ny) * width)[:, None] + torch.arange(nx)
+            pid = grid.reshape(-1).index_select(0, idx)
+            face = sel.index_select(0, torch.div(idx, ny * nx, rounding_mode="floor"))
+            parts.append((pid, key, face))
+            pending += idx.numel()
+            if pending >= chunk:
+                _merge(parts, best_key, best_face, N * F)
+                parts, pending = [], 0
+    if parts:
+        _merge(parts, best_key, best_face, N * F)
+
+
+def _merge(parts, best_key, best_face, nf):
+    if best_key.shape[1] == 1:
+        pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
+        _merge_k1(pid, key, face, best_key, best_face, nf)
+    else:
+        _merge_topk(parts, best_key.shape[1], best_key, best_face)
+
+
+def _hidden_faces(faces, tri, key_z, area2, j0, nb, kth, dims, soft, tile=8):
+    """Mask of ``faces`` that cannot enter any pixel's top-k given the k-th best keys ``kth``.
+
+    A face's depth key at any pixel is a convex combination of its vertex keys, so it is at
+    most their maximum (plus a rounding margin); the face is hidden when that bound is below
+    the smallest k-th best key (compared in float32, the code's resolution) over the 8x8
+    tiles its bounding box touches. Hard-mode keys divide by the face's area, so there only
+    well-shaped faces (area >= longest edge^2 / 64) are tested.
+    """
+    N, F, height, width = dims
+    thr = kth.reshape(N, 1, height, width).to(torch.float32)
+    tmin = -torch.nn.functional.max_pool2d(-thr, tile, tile, ceil_mode=True)[:, 0]
+    ht, wt = tmin.shape[1:]
+    t0 = torch.div(j0.index_select(0, faces), tile, rounding_mode="floor")
+    t1 = torch.div(j0.index_select(0, faces) + nb.index_select(0, faces) - 1, tile,
+                   rounding_mode="floor")
+    base = (faces // F) * ht
+    bound = torch.full(faces.shape, math.inf, dtype=torch.float32)
+    flat = tmin.reshape(-1)
+    for dy in range(3):
+        ty = torch.minimum(t0[:, 1] + dy, t1[:, 1])
+        for dx in range(3):
+            tx = torch.minimum(t0[:, 0] + dx, t1[:, 0])
+            bound = torch.minimum(bound, flat.index_select(0, (base + ty) * wt + tx))
+    small = ((t1 - t0) <= 2).all(-1)
+    kz = key_z.index_select(0, faces)
+    eps = torch.finfo(kz.dtype).eps
+    upper = (kz.amax(-1) + 1024 * eps * kz.abs().amax(-1)).to(torch.float32)
+    hidden = small & (upper < bound)
+    if not soft:
+        t = tri.index_select(0, faces)
+        e = t.roll(-1, dims=1) - t
+        hidden &= 64 * area2.index_select(0, faces).abs() >= (e * e).sum(-1).amax(-1)
+    return hidden
+
+
+def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
+    """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids.
+
+    Faces are grouped by the (padded) size of their pixel bounding box, so each group is
+    evaluated on a dense ``(faces, ny, nx)`` grid with broadcasting instead of gathered
+    per-pair rows; groups are cut into pieces of at most ``chunk`` pairs. In soft mode, depth
+    order, the faces of the orientation nearer the camera on average go first; the others
+    are then skipped where :func:`_hidden_faces` proves them behind every pixel's k-th best
+    (the hard rasteriser's few pairs per face make that pass cost more than it saves).
+    """
+    N, F = valid.shape
+    dims = (N, F, height, width)
+    npix = N * height * width
+    tri, key_z, area2 = tri.reshape(-1, 3, 2), key_z.reshape(-1, 3), area2.reshape(-1)
+    j0, nb = _face_bounds(tri.view(N, F, 3, 2), valid, radius, height, width)
+    best = (torch.full((npix, k), -math.inf, dtype=tri.dtype),
+            torch.full((npix, k), -1, dtype=torch.long))
+    live = torch.nonzero(nb.prod(-1) > 0).squeeze(-1)
+    args = (tri, key_z, area2, j0, nb, best, dims, radius, soft, chunk, by_distance)
+    if by_distance or not soft or live.numel() < _TWO_PASS_MIN_FACES:
+        _evaluate_faces(live, *args)
+        return best[1]
+    pos = area2.index_select(0, live) > 0
+    near = key_z.index_select(0, live).amax(-1)
+    first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
+    _evaluate_faces(live[first], *args)
+    rest = live[~first]
+    rest = rest[~_hidden_faces(rest, tri, key_z, area2, j0, nb, best[0][:, -1], dims, soft)]
+    _evaluate_faces(rest, *args)
+    return best[1]
