@@ -66,6 +66,7 @@ from .lines import (
     project_line,
     project_quadric,
 )
+from .p3p import p3p
 from .pnp import PnPResult, epnp, reprojection_errors, solve_pnp
 from .primitives import chessboard_points, cube_edges, mkcube, mkgrid
 from .triangulation import TriangulationResult, projection_matrices, triangulate
@@ -96,6 +97,7 @@ __all__ = [
     "visjac_p_polar",
     "PnPResult",
     "epnp",
+    "p3p",
     "reprojection_errors",
     "solve_pnp",
     "TriangulationResult",

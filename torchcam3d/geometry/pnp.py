@@ -10,6 +10,7 @@ re-estimated once after LM refinement.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -20,6 +21,7 @@ from ._common import ransac
 from .calibration import pose_from_homography
 from .camera_matrix import estimate_camera_matrix
 from .homography import homography_dlt
+from .p3p import p3p
 
 __all__ = ["PnPResult", "solve_pnp", "epnp", "reprojection_errors"]
 
@@ -200,11 +202,6 @@ def _gauss_newton_betas(L, rho, beta, iters=5):
     return beta
 
 
-def _is_planar(X: torch.Tensor) -> bool:
-    sv = torch.linalg.svdvals(X - X.mean(0))
-    return bool(sv[2] <= 1e-6 * sv[0])
-
-
 def _planar_pose(X, x, K):
     c = X.mean(0)
     _, _, Vh = torch.linalg.svd(X - c)
@@ -232,7 +229,9 @@ def _dlt_pose(X, x, K):
     return T
 
 
-def _refine_pose(T, X, x, K, iters):
+def _refine_pose_lm(T, X, x, K, iters):
+    """LM on the reprojection error over SE(3) (:func:`levenberg_marquardt`, left perturbation,
+    analytic Jacobian); with ``iters=0`` it only attaches the implicit-function gradients."""
     f = torch.stack([K[0, 0], K[1, 1]])
 
     def residual(Tb):
@@ -259,6 +258,137 @@ def _refine_pose(T, X, x, K, iters):
         config=LMConfig(max_iterations=iters, ftol=1e-10),
     )
     return res.params[0][0]
+
+
+def _cholesky_solve(A: list, b: list) -> list | None:
+    """``A^-1 b`` for a small symmetric positive-definite ``A`` (nested lists, host floats);
+    ``None`` when ``A`` is not positive definite."""
+    n = len(b)
+    L = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))
+            if i == j:
+                if not s > 0.0:
+                    return None
+                L[i][i] = math.sqrt(s)
+            else:
+                L[i][j] = s / L[j][j]
+    y = [0.0] * n
+    for i in range(n):
+        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    for i in reversed(range(n)):
+        y[i] = (y[i] - sum(L[k][i] * y[k] for k in range(i + 1, n))) / L[i][i]
+    return y
+
+
+def _rotation_exp(w: list) -> list:
+    """Rodrigues' ``exp(hat(w))`` as nested lists (host floats)."""
+    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    if t2 < 1e-16:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        th = math.sqrt(t2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
+    x, y, z = w
+    return [
+        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+    ]
+
+
+# per-point Jacobian rows as columns of the ``atoms`` of _gauss_newton_pose
+# (0, -x/z, -y/z, 1/z, x, y, -x, -y, x y, -x y, 1 + x^2, -(1 + y^2), r_u, r_v):
+# u-row f_u (1/z, 0, -x/z, -x y, 1 + x^2, -y) | r_u,
+# v-row f_v (0, 1/z, -y/z, -(1 + y^2), x y, x) | r_v
+_ATOMS_UV = [3, 0, 1, 9, 10, 7, 12, 0, 3, 2, 11, 8, 4, 13]
+
+
+def _gauss_newton_pose(T, X, x, K, max_iterations, ftol=1e-10):
+    """Minimise the squared reprojection error of ``cam_from_world T (4, 4)`` on ``X (N, 3)``,
+    ``x (N, 2)`` by Gauss-Newton steps, damped (Levenberg-Marquardt) only when a step fails to
+    decrease the cost; values only.
+
+    A dedicated loop for the one-pose problem, bound by the number of tensor operations: the
+    normal equations, gradient and cost come from one ``(7, 7)`` Gram matrix of ``[J | r]``
+    (one matmul); the 6x6 solve, the update ``(R, t) <- (exp(w) R, exp(w) t + rho)`` (the left
+    perturbation of :func:`_refine_pose_lm` to first order) and the stopping tests run on the
+    host in float64, so an iteration is ~25 tensor operations and two synchronisations.  Stops
+    when an accepted step lowers the cost by less than ``ftol`` (relative), when no damped step
+    lowers it, or after ``max_iterations`` steps."""
+    with torch.no_grad():
+        dt, dev = X.dtype, X.device
+        Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1)
+        fx, fy = K[0, 0].item(), K[1, 1].item()
+        f, cx = K.diagonal()[:2], K[:2, 2] - x
+        scale = torch.tensor([fx] * 6 + [1.0] + [fy] * 6 + [1.0], dtype=dt, device=dev)
+        cols = torch.tensor(_ATOMS_UV, device=dev)
+        sign = torch.tensor([-1.0, -1.0, 1.0], dtype=dt, device=dev)
+        pm = torch.tensor([1.0, -1.0], dtype=dt, device=dev)
+
+        def project(R, t):  # normalised coordinates, 1/z, pixel residuals, cost
+            P = torch.tensor([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]]], dtype=dt, device=dev)
+            Xc = Xh @ P.T
+            iz = Xc[:, 2:].reciprocal()
+            n = Xc * iz
+            r = torch.addcmul(cx, n[:, :2], f)
+            rf = r.reshape(-1)
+            return n, iz, r, float(rf @ rf)
+
+        rows = T.tolist()
+        R, t = [row[:3] for row in rows[:3]], [row[3] for row in rows[:3]]
+        n, iz, r, cost = project(R, t)
+        mu, it = 0.0, 0
+        while it < max_iterations:
+            xy = n[:, :2]
+            nxy = xy[:, :1] * xy[:, 1:]
+            parts = [iz.new_zeros(iz.shape), n * iz * sign, xy, xy.neg(), nxy, nxy.neg()]
+            atoms = torch.cat(parts + [(1 + xy.square()) * pm, r], -1)
+            Jr = (atoms[:, cols] * scale).reshape(-1, 7)  # (2N, 7): [J | r]
+            M = (Jr.T @ Jr).tolist()
+            A, g = [row[:6] for row in M[:6]], [-row[6] for row in M[:6]]
+            accepted = False
+            while it < max_iterations and mu <= 1e8:
+                it += 1
+                damped = [
+                    [a * (1.0 + mu) if i == j else a for j, a in enumerate(row)]
+                    for i, row in enumerate(A)
+                ]
+                delta = _cholesky_solve(damped, g)
+                if delta is None:
+                    mu = 1e-3 if mu == 0 else 10 * mu
+                    continue
+                dR = _rotation_exp(delta[3:])
+                R1 = [
+                    [sum(dR[i][k] * R[k][j] for k in range(3)) for j in range(3)] for i in range(3)
+                ]
+                t1 = [sum(dR[i][k] * t[k] for k in range(3)) + delta[i] for i in range(3)]
+                n1, iz1, r1, cost1 = project(R1, t1)
+                if cost1 <= cost:
+                    accepted = True
+                    break
+                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
+                    break
+                mu = 1e-3 if mu == 0 else 10 * mu
+            if not accepted:
+                break
+            decrease = cost - cost1
+            R, t, n, iz, r, cost = R1, t1, n1, iz1, r1, cost1
+            mu = mu / 10 if mu > 1e-3 else 0.0
+            if decrease <= ftol * cost or max(abs(v) for v in delta) <= 1e-15:
+                break
+        rows = [[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]]
+        return torch.tensor(rows, dtype=dt, device=dev)
+
+
+def _refine_pose(T, X, x, K, iters):
+    """Least-squares pose on the given correspondences: :func:`_gauss_newton_pose`, then (only
+    when a gradient is being recorded) the implicit-function gradient step of the LM solver."""
+    T1 = _gauss_newton_pose(T.detach(), X.detach(), x.detach(), K.detach(), iters)
+    if torch.is_grad_enabled() and any(a.requires_grad for a in (T, X, x, K)):
+        return _refine_pose_lm(T1, X, x, K, 0)
+    return T1
 
 
 def solve_pnp(
@@ -319,10 +449,11 @@ def solve_pnp(
         f = torch.stack([K[0, 0], K[1, 1]])
         xu, _ = brown_conrady_undistort((pixels - K[:2, 2]) / f, distortion)
         pixels = xu * f + K[:2, 2]
-    sv = torch.linalg.svdvals(points_world - points_world.mean(0))
-    if bool(sv[1] <= 1e-9 * sv[0]):
+    sv = torch.linalg.svdvals(points_world - points_world.mean(0)).tolist()
+    if sv[1] <= 1e-9 * sv[0]:
         raise ValueError("the 3D points are collinear; the pose is not determined")
-    planar = _is_planar(points_world)
+    planar = sv[2] <= 1e-6 * sv[0]
+    minimal = "p3p" if init == "auto" and not planar else None
     if init == "auto":
         init = "homography" if planar else "epnp"
     if init == "dlt" and (planar or n < 6):
@@ -334,48 +465,64 @@ def solve_pnp(
     inl = torch.ones(n, dtype=torch.bool, device=X.device)
     iters = 0
     if method == "ransac":
-        s = 4 if init == "homography" else (6 if init == "dlt" else 5)
-
-        def solver(idx):
-            idx = idx.to(X.device)
-            if init == "epnp":
-                Ts = epnp(X[idx], x[idx], K)
-            else:
-                Ts = torch.stack([fit(X[i], x[i], K) for i in idx])
-            return Ts, torch.isfinite(Ts).flatten(1).all(-1)
-
-        Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T.contiguous()  # (4, N)
-        xt = x.T.contiguous()  # (2, N)
-
-        def errors(Ts, sel=None):
-            if sel is None:
-                return _reprojection_errors_cols(K @ Ts[:, :3], Xh, xt)
-            return _reprojection_errors_cols(K @ Ts[:, :3], Xh[:, sel], xt[:, sel])
-
-        with torch.no_grad():
-            out = ransac(
-                solver,
-                errors,
-                n,
-                s,
-                method="ransac",
-                threshold=threshold,
-                confidence=confidence,
-                max_iterations=max_iterations,
-                generator=generator,
-            )
-        inl, iters, T_best = out.inliers, out.iterations, out.model
-        if int(inl.sum()) < 4:
-            raise ValueError("fewer than 4 inliers; no pose is supported by the data")
+        T_best, inl, iters = _ransac_pose(
+            X, x, K, init, minimal, fit, threshold, confidence, max_iterations, generator
+        )
     T = T_best if method == "ransac" and refine else fit(X[inl], x[inl], K)
     if refine:
         if method == "ransac":
-            # two LM steps from the minimal-sample pose suffice to re-select the inliers
-            # (quadratic convergence); the full refinement runs once, on the final set
-            T = _refine_pose(T, X[inl], x[inl], K, 2)
-            new = reprojection_errors(K, T, X, x) <= float(threshold) ** 2
-            if int(new.sum()) >= int(inl.sum()):
+            # a few Gauss-Newton steps from the minimal-sample pose suffice to re-select the
+            # inliers (quadratic convergence); the full refinement runs on the final set
+            thr2 = float(threshold) ** 2
+            for _ in range(3):
+                T = _refine_pose(T, X[inl], x[inl], K, 3)
+                new = reprojection_errors(K, T, X, x) <= thr2
+                if int(new.sum()) < int(inl.sum()) or bool((new == inl).all()):
+                    break
                 inl = new
         T = _refine_pose(T, X[inl], x[inl], K, 30)
     err = reprojection_errors(K, T, X, x).sqrt()
     return PnPResult(T, inl, err, err[inl].pow(2).mean().sqrt(), iters)
+
+
+def _ransac_pose(X, x, K, init, minimal, fit, threshold, confidence, max_iterations, generator):
+    """RANSAC over minimal samples: P3P (3 points, up to 4 poses each, all scored), EPnP (5),
+    DLT (6) or the plane homography (4).  Returns the best pose, its inliers and the number
+    of samples drawn."""
+    n = X.shape[0]
+    s = 3 if minimal == "p3p" else (4 if init == "homography" else (6 if init == "dlt" else 5))
+
+    def solver(idx):
+        idx = idx.to(X.device)
+        if minimal == "p3p":
+            Ts, ok = p3p(X[idx], x[idx], K)
+            return Ts.flatten(0, 1), ok.flatten()
+        if init == "epnp":
+            Ts = epnp(X[idx], x[idx], K)
+        else:
+            Ts = torch.stack([fit(X[i], x[i], K) for i in idx])
+        return Ts, torch.isfinite(Ts).flatten(1).all(-1)
+
+    Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T.contiguous()  # (4, N)
+    xt = x.T.contiguous()  # (2, N)
+
+    def errors(Ts, sel=None):
+        if sel is None:
+            return _reprojection_errors_cols(K @ Ts[:, :3], Xh, xt)
+        return _reprojection_errors_cols(K @ Ts[:, :3], Xh[:, sel], xt[:, sel])
+
+    with torch.no_grad():
+        out = ransac(
+            solver,
+            errors,
+            n,
+            s,
+            method="ransac",
+            threshold=threshold,
+            confidence=confidence,
+            max_iterations=max_iterations,
+            generator=generator,
+        )
+    if int(out.inliers.sum()) < 4:
+        raise ValueError("fewer than 4 inliers; no pose is supported by the data")
+    return out.model, out.inliers, out.iterations
