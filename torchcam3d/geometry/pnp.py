@@ -260,28 +260,6 @@ def _refine_pose_lm(T, X, x, K, iters):
     return res.params[0][0]
 
 
-def _cholesky_solve(A: list, b: list) -> list | None:
-    """``A^-1 b`` for a small symmetric positive-definite ``A`` (nested lists, host floats);
-    ``None`` when ``A`` is not positive definite."""
-    n = len(b)
-    L = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            s = A[i][j] - sum(L[i][k] * L[j][k] for k in range(j))
-            if i == j:
-                if not s > 0.0:
-                    return None
-                L[i][i] = math.sqrt(s)
-            else:
-                L[i][j] = s / L[j][j]
-    y = [0.0] * n
-    for i in range(n):
-        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
-    for i in reversed(range(n)):
-        y[i] = (y[i] - sum(L[k][i] * y[k] for k in range(i + 1, n))) / L[i][i]
-    return y
-
-
 def _rotation_exp(w: list) -> list:
     """Rodrigues' ``exp(hat(w))`` as nested lists (host floats)."""
     t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
@@ -298,73 +276,66 @@ def _rotation_exp(w: list) -> list:
     ]
 
 
-# per-point Jacobian rows as columns of the ``atoms`` of _gauss_newton_pose
-# (0, -x/z, -y/z, 1/z, x, y, -x, -y, x y, -x y, 1 + x^2, -(1 + y^2), r_u, r_v):
-# u-row f_u (1/z, 0, -x/z, -x y, 1 + x^2, -y) | r_u,
-# v-row f_v (0, 1/z, -y/z, -(1 + y^2), x y, x) | r_v
-_ATOMS_UV = [3, 0, 1, 9, 10, 7, 12, 0, 3, 2, 11, 8, 4, 13]
+# the Jacobian of the pixel residuals w.r.t. the left perturbation (rho, omega), with
+# x = X/Z, y = Y/Z: u-row f_u (1/Z, 0, -x/Z, -x y, 1 + x^2, -y), v-row f_v (0, 1/Z, -y/Z,
+# -(1 + y^2), x y, x).  _gauss_newton_pose stacks the per-point "atoms" (x/Z, y/Z, 1/Z, x, y,
+# x y, 1 + x^2, 1 + y^2, r_u, r_v) as rows; [J | r]^T is their gather by _JT_ROWS times the
+# signs of _JT_SIGNS (and f_u, f_v on the Jacobian rows).
+_JT_ROWS = [[2, 2], [2, 2], [0, 1], [5, 7], [6, 5], [4, 3], [8, 9]]
+_JT_SIGNS = [[1, 0], [0, 1], [-1, -1], [-1, -1], [1, 1], [-1, 1], [1, 1]]
 
 
-def _gauss_newton_pose(T, X, x, K, max_iterations, ftol=1e-10):
-    """Minimise the squared reprojection error of ``cam_from_world T (4, 4)`` on ``X (N, 3)``,
-    ``x (N, 2)`` by Gauss-Newton steps, damped (Levenberg-Marquardt) only when a step fails to
-    decrease the cost; values only.
+def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
+    """Minimise the squared reprojection error of ``cam_from_world T (4, 4)`` on points given
+    as columns, ``Xh (4, N)`` homogeneous and ``xt (2, N)`` pixels, by Gauss-Newton steps,
+    damped (Levenberg-Marquardt) only when a step fails to decrease the cost; values only.
+    Returns the pose and the number of steps.
 
     A dedicated loop for the one-pose problem, bound by the number of tensor operations: the
     normal equations, gradient and cost come from one ``(7, 7)`` Gram matrix of ``[J | r]``
-    (one matmul); the 6x6 solve, the update ``(R, t) <- (exp(w) R, exp(w) t + rho)`` (the left
-    perturbation of :func:`_refine_pose_lm` to first order) and the stopping tests run on the
-    host in float64, so an iteration is ~25 tensor operations and two synchronisations.  Stops
-    when an accepted step lowers the cost by less than ``ftol`` (relative), when no damped step
-    lowers it, or after ``max_iterations`` steps."""
+    (one matmul), the update is ``T <- [exp(w) | rho] T`` (the left perturbation of
+    :func:`_refine_pose_lm`) with Rodrigues' formula evaluated on the host, and a step is ~20
+    tensor operations and two synchronisations.  Stops when an accepted step lowers the cost by
+    less than ``ftol`` (relative), when no damped step lowers it, or after ``max_iterations``
+    steps."""
     with torch.no_grad():
-        dt, dev = X.dtype, X.device
-        Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1)
+        dt, dev = Xh.dtype, Xh.device
         fx, fy = K[0, 0].item(), K[1, 1].item()
-        f, cx = K.diagonal()[:2], K[:2, 2] - x
-        scale = torch.tensor([fx] * 6 + [1.0] + [fy] * 6 + [1.0], dtype=dt, device=dev)
-        cols = torch.tensor(_ATOMS_UV, device=dev)
-        sign = torch.tensor([-1.0, -1.0, 1.0], dtype=dt, device=dev)
-        pm = torch.tensor([1.0, -1.0], dtype=dt, device=dev)
+        f, cx = K.diagonal()[:2, None], K[:2, 2:] - xt
+        rows = torch.tensor(_JT_ROWS, device=dev)
+        scale = torch.tensor(_JT_SIGNS, dtype=dt, device=dev)
+        scale = (scale * torch.tensor([[fx, fy]] * 6 + [[1.0, 1.0]], dtype=dt, device=dev))[
+            ..., None
+        ]
 
-        def project(R, t):  # normalised coordinates, 1/z, pixel residuals, cost
-            P = torch.tensor([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]]], dtype=dt, device=dev)
-            Xc = Xh @ P.T
-            iz = Xc[:, 2:].reciprocal()
+        def project(T):  # atoms 0-4 (x/z, y/z, 1/z, x, y), pixel residuals, cost
+            Xc = T[:3] @ Xh
+            iz = Xc[2:].reciprocal()
             n = Xc * iz
-            r = torch.addcmul(cx, n[:, :2], f)
+            r = torch.addcmul(cx, n[:2], f)
             rf = r.reshape(-1)
-            return n, iz, r, float(rf @ rf)
+            return torch.cat([n[:2] * iz, iz, n[:2]]), r, float(rf @ rf)
 
-        rows = T.tolist()
-        R, t = [row[:3] for row in rows[:3]], [row[3] for row in rows[:3]]
-        n, iz, r, cost = project(R, t)
+        a, r, cost = project(T)
         mu, it = 0.0, 0
         while it < max_iterations:
-            xy = n[:, :2]
-            nxy = xy[:, :1] * xy[:, 1:]
-            parts = [iz.new_zeros(iz.shape), n * iz * sign, xy, xy.neg(), nxy, nxy.neg()]
-            atoms = torch.cat(parts + [(1 + xy.square()) * pm, r], -1)
-            Jr = (atoms[:, cols] * scale).reshape(-1, 7)  # (2N, 7): [J | r]
-            M = (Jr.T @ Jr).tolist()
-            A, g = [row[:6] for row in M[:6]], [-row[6] for row in M[:6]]
+            xy = a[3:]
+            atoms = torch.cat([a, xy[:1] * xy[1:], 1 + xy.square(), r])  # (10, N)
+            Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
+            M = Jt @ Jt.T
+            A, g = M[:6, :6], M[:6, 6].neg()
             accepted = False
             while it < max_iterations and mu <= 1e8:
                 it += 1
-                damped = [
-                    [a * (1.0 + mu) if i == j else a for j, a in enumerate(row)]
-                    for i, row in enumerate(A)
-                ]
-                delta = _cholesky_solve(damped, g)
-                if delta is None:
+                Ad = A + torch.diag_embed(mu * A.diagonal()) if mu else A
+                d = torch.linalg.solve_ex(Ad, g)[0].tolist()
+                if not all(math.isfinite(v) for v in d):
                     mu = 1e-3 if mu == 0 else 10 * mu
                     continue
-                dR = _rotation_exp(delta[3:])
-                R1 = [
-                    [sum(dR[i][k] * R[k][j] for k in range(3)) for j in range(3)] for i in range(3)
-                ]
-                t1 = [sum(dR[i][k] * t[k] for k in range(3)) + delta[i] for i in range(3)]
-                n1, iz1, r1, cost1 = project(R1, t1)
+                dR = _rotation_exp(d[3:])
+                G = [[*dR[0], d[0]], [*dR[1], d[1]], [*dR[2], d[2]], [0.0, 0.0, 0.0, 1.0]]
+                T1 = torch.tensor(G, dtype=dt, device=dev) @ T
+                a1, r1, cost1 = project(T1)
                 if cost1 <= cost:
                     accepted = True
                     break
@@ -374,18 +345,22 @@ def _gauss_newton_pose(T, X, x, K, max_iterations, ftol=1e-10):
             if not accepted:
                 break
             decrease = cost - cost1
-            R, t, n, iz, r, cost = R1, t1, n1, iz1, r1, cost1
+            T, a, r, cost = T1, a1, r1, cost1
             mu = mu / 10 if mu > 1e-3 else 0.0
-            if decrease <= ftol * cost or max(abs(v) for v in delta) <= 1e-15:
+            if decrease <= ftol * cost or max(abs(v) for v in d) <= 1e-15:
                 break
-        rows = [[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]]
-        return torch.tensor(rows, dtype=dt, device=dev)
+        return T, it
 
 
 def _refine_pose(T, X, x, K, iters):
-    """Least-squares pose on the given correspondences: :func:`_gauss_newton_pose`, then (only
-    when a gradient is being recorded) the implicit-function gradient step of the LM solver."""
-    T1 = _gauss_newton_pose(T.detach(), X.detach(), x.detach(), K.detach(), iters)
+    """Least-squares pose on the given correspondences: :func:`_gauss_newton_pose`, then the
+    implicit-function gradients of :func:`_refine_pose_lm` when a gradient is recorded."""
+    Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T.detach()
+    T1, _ = _gauss_newton_pose(T.detach(), Xh, x.T.detach(), K.detach(), iters)
+    return _attach_pose_gradients(T1, T, X, x, K)
+
+
+def _attach_pose_gradients(T1, T, X, x, K):
     if torch.is_grad_enabled() and any(a.requires_grad for a in (T, X, x, K)):
         return _refine_pose_lm(T1, X, x, K, 0)
     return T1
@@ -465,27 +440,43 @@ def solve_pnp(
     inl = torch.ones(n, dtype=torch.bool, device=X.device)
     iters = 0
     if method == "ransac":
-        T_best, inl, iters = _ransac_pose(
-            X, x, K, init, minimal, fit, threshold, confidence, max_iterations, generator
+        with torch.no_grad():  # points as columns for the batched scoring
+            Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T.contiguous()  # (4, N)
+            xt = x.T.contiguous()  # (2, N)
+        T, inl, iters = _ransac_pose(
+            X, x, Xh, xt, K, init, minimal, fit, threshold, confidence, max_iterations, generator
         )
-    T = T_best if method == "ransac" and refine else fit(X[inl], x[inl], K)
-    if refine:
-        if method == "ransac":
-            # a few Gauss-Newton steps from the minimal-sample pose suffice to re-select the
-            # inliers (quadratic convergence); the full refinement runs on the final set
-            thr2 = float(threshold) ** 2
-            for _ in range(3):
-                T = _refine_pose(T, X[inl], x[inl], K, 3)
-                new = reprojection_errors(K, T, X, x) <= thr2
-                if int(new.sum()) < int(inl.sum()) or bool((new == inl).all()):
-                    break
-                inl = new
-        T = _refine_pose(T, X[inl], x[inl], K, 30)
+        if refine:
+            T, inl = _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold)
+        else:
+            T = fit(X[inl], x[inl], K)
+    else:
+        T = fit(X, x, K)
+        if refine:
+            T = _refine_pose(T, X, x, K, 30)
     err = reprojection_errors(K, T, X, x).sqrt()
     return PnPResult(T, inl, err, err[inl].pow(2).mean().sqrt(), iters)
 
 
-def _ransac_pose(X, x, K, init, minimal, fit, threshold, confidence, max_iterations, generator):
+def _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold):
+    """Gauss-Newton on the RANSAC inliers, then re-select the inliers at the refined pose and
+    refine again while the set changes (at most three times; a set that would shrink is not
+    taken).  Returns the pose (with implicit gradients when recorded) and the final inliers."""
+    thr2 = float(threshold) ** 2
+    with torch.no_grad():
+        T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
+        for _ in range(3):
+            new = _reprojection_errors_cols((K @ T[:3])[None], Xh, xt)[0] <= thr2
+            if int(new.sum()) < int(inl.sum()) or bool((new == inl).all()):
+                break
+            inl = new
+            T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
+    return _attach_pose_gradients(T, T, X[inl], x[inl], K), inl
+
+
+def _ransac_pose(
+    X, x, Xh, xt, K, init, minimal, fit, threshold, confidence, max_iterations, generator
+):
     """RANSAC over minimal samples: P3P (3 points, up to 4 poses each, all scored), EPnP (5),
     DLT (6) or the plane homography (4).  Returns the best pose, its inliers and the number
     of samples drawn."""
@@ -502,9 +493,6 @@ def _ransac_pose(X, x, K, init, minimal, fit, threshold, confidence, max_iterati
         else:
             Ts = torch.stack([fit(X[i], x[i], K) for i in idx])
         return Ts, torch.isfinite(Ts).flatten(1).all(-1)
-
-    Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T.contiguous()  # (4, N)
-    xt = x.T.contiguous()  # (2, N)
 
     def errors(Ts, sel=None):
         if sel is None:
