@@ -181,7 +181,8 @@ def test_focal_config_is_the_default_plus_the_focal_keys():
     focal = load_config(RefineConfig, root / "barf_lego_focal.yaml")
     default = load_config(RefineConfig, root / "barf_lego.yaml")
     differ = {k for k in default.__dataclass_fields__ if getattr(focal, k) != getattr(default, k)}
-    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"}
+    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup",
+                      "focal_dolly"}
     assert focal.learn_focal and focal.focal_init_error == 0.05
 
 
@@ -191,3 +192,50 @@ def test_check_finite_loss_names_the_value_and_iteration():
     check_finite_loss(torch.tensor(1.0), 0)
     with pytest.raises(NonFiniteLossError, match="loss is inf at iteration 7: stopping"):
         check_finite_loss(torch.tensor(float("inf")), 7)
+
+
+def test_focal_dolly_scales_the_camera_centres_and_is_a_dolly_zoom():
+    from torchcam3d.refine.data import intrinsics
+
+    init = _look_at_origin(3).double()
+    plain = PoseCorrection(init, 20.0, learn_focal=True)
+    dolly = PoseCorrection(init, 20.0, learn_focal=True, focal_dolly=True)
+    assert torch.equal(dolly.cam_from_world(), plain.cam_from_world())  # identical at zero
+    with torch.no_grad():
+        for p in (plain, dolly):
+            p.dlog_focal.fill_(0.05)
+            p.delta.normal_(0, 0.01, generator=torch.Generator().manual_seed(0))
+    cams_p, cams_d = plain.cam_from_world(), dolly.cam_from_world()
+    centres = lambda c: -(c[:, :3, :3].transpose(-1, -2) @ c[:, :3, 3:]).squeeze(-1)  # noqa: E731
+    torch.testing.assert_close(centres(cams_d), centres(cams_p) * math.exp(0.05))
+    torch.testing.assert_close(cams_d[:, :3, :3], cams_p[:, :3, :3])
+    torch.testing.assert_close(dolly.cam_from_world(torch.tensor([2, 0])), cams_d[[2, 0]])
+
+    def project(poses, offset):
+        # Camera i looks at the world origin; the point sits at ``offset`` in its camera axes
+        # from the origin (offset[2] is the depth offset).
+        with torch.no_grad():
+            poses.delta.zero_()
+        cam = poses.cam_from_world()
+        point = init[:, :3, :3].transpose(-1, -2) @ offset  # (N, 3) world points
+        x = (cam[:, :3, :3] @ point.unsqueeze(-1)).squeeze(-1) + cam[:, :3, 3]
+        K = intrinsics(poses.focal(), 32, 32, cam)
+        return (K @ x.unsqueeze(-1)).squeeze(-1)[:, :2] / x[:, 2:]
+
+    def focal_gradient(poses, offset):
+        g, = torch.autograd.grad(project(poses, torch.tensor(offset, dtype=init.dtype)).sum(),
+                                 poses.dlog_focal)
+        return abs(float(g))
+
+    # A dolly zoom: points at the origin's depth keep their image whatever the focal...
+    assert focal_gradient(dolly, [0.3, -0.2, 0.0]) < 1e-4  # float32 look-at cameras
+    assert focal_gradient(plain, [0.3, -0.2, 0.0]) > 1.0
+    # ...points nearer or farther move (perspective), far less than without the coupling.
+    assert 0 < focal_gradient(dolly, [0.3, -0.2, 0.4]) < 0.3 * focal_gradient(plain,
+                                                                               [0.3, -0.2, 0.4])
+
+
+def test_focal_dolly_is_off_by_default_and_not_in_the_state_dict():
+    corr = PoseCorrection(_look_at_origin(2), 20.0, learn_focal=True)
+    assert not corr.focal_dolly
+    assert set(corr.state_dict()) == {"init_cam_from_world", "init_focal", "delta", "dlog_focal"}

@@ -60,12 +60,24 @@ class PoseCorrection(nn.Module):
     ``se3_exp(delta) @ init`` (rotation about the camera centre). Both span the same cameras;
     the world frame is far better conditioned for object-centred captures.
 
+    ``focal_dolly=True`` couples the focal to the camera distances: every camera's
+    ``cam_from_world`` translation is multiplied by ``exp(dlog_f)`` (its centre moves away from
+    the world origin by the factor the focal grows by). A longer focal with cameras farther
+    away by the same factor leaves the image of an object at the origin unchanged up to
+    perspective (a dolly zoom), so the focal parameter then moves only along that nearly flat
+    valley, driven by the perspective signal, while the per-camera corrections take the
+    well-observed image-size signal. Without it, the focal and the 90 camera distances have to
+    move together along the valley, which Adam's per-coordinate steps do not do (measured in
+    docs/barf.md: the focal overshoots the truth while the scene is coarse and stays there).
+    The coupling is a reparametrisation: the same cameras and focal are reachable either way.
+
     Args:
         init_cam_from_world: ``(N, 4, 4)`` initial cameras (a buffer).
         focal: initial focal length in pixels.
         learn_pose: learn ``delta (N, 6)``.
         learn_focal: learn one log-focal residual shared by all cameras.
         frame: where the correction acts, ``"world"`` or ``"camera"``.
+        focal_dolly: scale the camera translations with the focal (see above).
 
     Example:
         >>> corr = PoseCorrection(torch.eye(4).expand(2, 4, 4), 50.0)
@@ -74,11 +86,13 @@ class PoseCorrection(nn.Module):
     """
 
     def __init__(self, init_cam_from_world: torch.Tensor, focal: float, learn_pose: bool = True,
-                 learn_focal: bool = False, frame: Literal["world", "camera"] = "world"):
+                 learn_focal: bool = False, frame: Literal["world", "camera"] = "world",
+                 focal_dolly: bool = False):
         super().__init__()
         if frame not in ("world", "camera"):
             raise ValueError(f"frame must be 'world' or 'camera', got {frame!r}")
         self.frame = frame
+        self.focal_dolly = bool(focal_dolly)
         self.register_buffer("init_cam_from_world", init_cam_from_world.clone())
         self.register_buffer("init_focal", torch.tensor(float(focal),
                                                         dtype=init_cam_from_world.dtype))
@@ -93,11 +107,19 @@ class PoseCorrection(nn.Module):
             cams = self.init_cam_from_world @ se3_exp(self.delta)  # (N, 4, 4): N << rays
         else:
             cams = se3_exp(self.delta) @ self.init_cam_from_world
+        if self.focal_dolly:
+            cams = _scale_translation(cams, torch.exp(self.dlog_focal))
         return cams if index is None else cams[index]
 
     def focal(self) -> torch.Tensor:
         """Current focal length in pixels (0-dim)."""
         return self.init_focal * torch.exp(self.dlog_focal)
+
+
+def _scale_translation(cam_from_world: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    """``(N, 4, 4)`` cameras with their translations (so their centres) scaled by ``factor``."""
+    top = torch.cat((cam_from_world[..., :3, :3], cam_from_world[..., :3, 3:] * factor), -1)
+    return torch.cat((top, cam_from_world[..., 3:, :]), -2)
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,10 @@ class RefineConfig(ProtocolConfig):
     """Start and end learning rate of the log-focal residual (null: ``lr_pose``)."""
     focal_warmup: float | None = None
     """Fraction of the run over which the focal learning rate ramps up (null: ``pose_warmup``)."""
+    focal_dolly: bool = False
+    """Scale the camera translations with the learned focal (a dolly-zoom reparametrisation,
+    :class:`~torchcam3d.refine.joint.PoseCorrection`): the focal parameter then follows only
+    the perspective signal, the per-camera corrections the image-size signal."""
     field: Literal["grid", "mlp"] = "grid"
     """Scene representation: multi-resolution feature grids (fast) or BARF's MLP."""
     coarse_to_fine: tuple[float, float] | None = (0.1, 0.5)
@@ -229,9 +233,12 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
 
 def _history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -> dict:
     errs = pose_errors(opt.poses.cam_from_world().detach(), true_train)
-    return {"iteration": opt.iteration, "loss": loss,
-            "rotation_error_deg": float(errs["rotation_deg"].mean()),
-            "translation_error_x100": float(100 * errs["translation"].mean())}
+    entry = {"iteration": opt.iteration, "loss": loss,
+             "rotation_error_deg": float(errs["rotation_deg"].mean()),
+             "translation_error_x100": float(100 * errs["translation"].mean())}
+    if opt.poses.dlog_focal.requires_grad:  # learned focal: its trajectory (pixels)
+        entry["focal"] = float(opt.poses.focal().detach())
+    return entry
 
 
 def _setup(cfg: RefineConfig):
@@ -243,7 +250,7 @@ def _setup(cfg: RefineConfig):
     torch.manual_seed(cfg.seed)  # field initialisation
     field = build_field(cfg).to(dtype)
     poses = PoseCorrection(init, data.focal * (1 + cfg.focal_init_error), cfg.learn_poses,
-                           cfg.learn_focal, cfg.pose_frame)
+                           cfg.learn_focal, cfg.pose_frame, cfg.focal_dolly and cfg.learn_focal)
     generator = torch.Generator().manual_seed(cfg.seed)
     opt = JointOptimizer(field, poses, data.images[train_idx], _optim_config(cfg), generator)
     return data, opt, true_train, data.cam_from_world[test_idx], data.images[test_idx]
