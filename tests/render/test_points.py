@@ -7,7 +7,12 @@ import torch
 
 from torchcam3d import ShapeError
 from torchcam3d.cameras import PinholeCamera
-from torchcam3d.render import ProjectedGaussians, project_gaussians, render_points
+from torchcam3d.render import (
+    ProjectedGaussians,
+    _points_composite,
+    project_gaussians,
+    render_points,
+)
 from torchcam3d.render._reference import composite_gaussians_reference
 from torchcam3d.render.points import _rasterize_gaussians
 
@@ -32,14 +37,18 @@ def _splats(dtype, n=1, p=5, seed=0):
     return leaves, valid, radii
 
 
-@pytest.mark.parametrize(("chunk", "p", "n", "threshold", "max_alpha"), [
-    (1 << 22, 5, 1, 1 / 255, 0.99),
-    (9, 5, 1, 1 / 255, 0.99),  # one tile per chunk
-    (300, 24, 2, 1 / 255, 0.99),  # two cameras, lists of different lengths, several buckets
-    (1 << 22, 12, 1, 1 / 255, 0.5),  # clamped alphas pass no gradient
-    (1 << 22, 12, 1, 0.0, 0.99),  # no threshold: zero opacities count as kept
+@pytest.mark.parametrize(("chunk", "p", "n", "threshold", "max_alpha", "slab"), [
+    (1 << 22, 5, 1, 1 / 255, 0.99, 32),
+    (9, 5, 1, 1 / 255, 0.99, 32),  # one tile per step
+    (300, 24, 2, 1 / 255, 0.99, 32),  # two cameras, lists of different lengths
+    (1 << 22, 12, 1, 1 / 255, 0.5, 32),  # clamped alphas pass no gradient
+    (1 << 22, 12, 1, 0.0, 0.99, 32),  # no threshold: zero opacities count as kept
+    (70, 16, 2, 1 / 255, 0.99, 4),  # lists in several slabs, one tile per step, two cameras
+    (1 << 22, 12, 1, 1 / 255, 0.5, 4),  # several slabs with clamped alphas
 ])
-def test_compositing_matches_reference(dtype, chunk, p, n, threshold, max_alpha):
+def test_compositing_matches_reference(dtype, chunk, p, n, threshold, max_alpha, slab,
+                                       monkeypatch):
+    monkeypatch.setattr(_points_composite, "SLAB", slab)
     (m, con, dep, col, op), valid, radii = _splats(dtype, n=n, p=p)
     if threshold == 0:
         with torch.no_grad():
@@ -61,6 +70,59 @@ def test_compositing_matches_reference(dtype, chunk, p, n, threshold, max_alpha)
     for a, b in zip(ga, gb, strict=True):
         rel = float((a - b).abs().max() / b.abs().max())
         assert rel < (1e-4 if dtype == torch.float64 else 1e-3)
+
+
+def _terminated_reference(m, con, dep, valid, col, op, t_min, background):
+    """Loop reference of 3DGS's early termination: a pixel's list ends at the first splat
+    that would bring its transmittance below ``t_min`` (that splat is not composited)."""
+    N, P, C = col.shape
+    imgs, alphas, depths = [], [], []
+    for n in range(N):
+        order = sorted((float(dep[n, s].detach()), s) for s in range(P) if bool(valid[n, s]))
+        for i in range(H):
+            for j in range(W):
+                T, c, z = col.new_ones(()), col.new_zeros(C), col.new_zeros(())
+                for _, s in order:
+                    d = torch.stack((j + 0.5 - m[n, s, 0], i + 0.5 - m[n, s, 1]))
+                    a, b, cc = con[n, s]
+                    maha = a * d[0] ** 2 + 2 * b * d[0] * d[1] + cc * d[1] ** 2
+                    alpha = torch.clamp(op[n, s] * torch.exp(-0.5 * maha), max=0.99)
+                    if float(maha.detach()) > 9.0 or float(alpha.detach()) < 1 / 255:
+                        continue
+                    if float((T * (1 - alpha)).detach()) < t_min:
+                        break
+                    c, z, T = c + T * alpha * col[n, s], z + T * alpha * dep[n, s], T * (1 - alpha)
+                imgs.append(c + T * background)
+                alphas.append(1 - T)
+                depths.append(z / (1 - T) if float(T.detach()) < 1 else 0 * z)
+    img = torch.stack(imgs).reshape(N, H, W, C).permute(0, 3, 1, 2)
+    return img, torch.stack(alphas).reshape(N, H, W), torch.stack(depths).reshape(N, H, W)
+
+
+def test_early_termination_matches_reference(dtype, monkeypatch):
+    monkeypatch.setattr(_points_composite, "SLAB", 4)  # several slabs
+    chunk = 70  # one tile per step
+    (m, con, dep, col, op), valid, radii = _splats(dtype, n=1, p=16, seed=4)
+    proj = ProjectedGaussians(m, con, radii, dep, valid)
+    t_min = 0.05
+    fast = _rasterize_gaussians(proj, col, op, H, W, 0.25, 1 / 255, 0.99, chunk,
+                                min_transmittance=t_min)
+    ref = _terminated_reference(m, con, dep, valid, col, op, t_min, 0.25)
+    full = _rasterize_gaussians(proj, col, op, H, W, 0.25, 1 / 255, 0.99, chunk)
+    tol = 1e-5 if dtype == torch.float64 else 1e-4
+    for a, b in zip(fast, ref, strict=True):
+        assert torch.allclose(a, b, atol=tol, rtol=tol)
+    # the lists did end early: T_final >= t_min everywhere, and some pixels changed
+    assert float(ref[1].detach().max()) <= 1 - t_min + tol
+    assert float((fast[1] - full[1]).detach().abs().max()) > 1e-3
+    g = torch.Generator().manual_seed(5)
+    cot = [torch.randn(r.shape, generator=g, dtype=dtype) for r in ref]
+    leaves = (m, con, dep, col, op)
+    ga = torch.autograd.grad(sum((a * c).sum() for a, c in zip(fast, cot, strict=True)), leaves)
+    gb = torch.autograd.grad(sum((b * c).sum() for b, c in zip(ref, cot, strict=True)), leaves)
+    for a, b in zip(ga, gb, strict=True):
+        assert float((a - b).abs().max() / b.abs().max()) < (1e-4 if dtype == torch.float64
+                                                               else 1e-3)
 
 
 def test_disks_match_reference(dtype):
@@ -215,3 +277,5 @@ def test_validation_errors():
         render_points(cam, pts, col, radius=0.1, kernel="square")
     with pytest.raises(ValueError, match="chunk_size"):
         render_points(cam, pts, col, radius=0.1, chunk_size=0)
+    with pytest.raises(ValueError, match="min_transmittance"):
+        render_points(cam, pts, col, radius=0.1, min_transmittance=1.0)
