@@ -179,6 +179,7 @@ def _minimal_4point(x1: torch.Tensor, x2: torch.Tensor) -> tuple[torch.Tensor, t
 def _same_orientation(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
     """``(K,)``: the signed areas of the four triangles of each sample keep their signs, or all
     flip (a mirroring homography)."""
+
     def areas(x):
         a = []
         for i, j, k in ((0, 1, 2), (1, 2, 3), (2, 3, 0), (3, 0, 1)):
@@ -193,7 +194,25 @@ def _same_orientation(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
 def _refine(
     H: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor, iters: int
 ) -> torch.Tensor:
-    """LM on the forward transfer error with ``H[2,2] = 1`` held fixed (OpenCV's refinement)."""
+    """Least squares on the forward transfer error with ``H[2,2] = 1`` held fixed (OpenCV's
+    refinement): :func:`_gauss_newton_h`, then the implicit-function gradients of
+    :func:`_refine_lm` when a gradient is recorded."""
+    hom1 = to_homogeneous(points1.detach()).T
+    H1 = _gauss_newton_h(H.detach(), hom1, points2.detach().T, iters)
+    return _attach_h_gradients(H1, H, points1, points2)
+
+
+def _attach_h_gradients(H1, H, points1, points2):
+    if torch.is_grad_enabled() and any(a.requires_grad for a in (H, points1, points2)):
+        return _refine_lm(H1, points1, points2, 0)
+    return H1
+
+
+def _refine_lm(
+    H: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor, iters: int
+) -> torch.Tensor:
+    """LM (:func:`levenberg_marquardt`) on the forward transfer error with ``H[2,2] = 1`` held
+    fixed; with ``iters=0`` it only attaches the implicit-function gradients."""
     hom1 = to_homogeneous(points1)  # (N, 3)
     n = hom1.shape[0]
 
@@ -222,6 +241,97 @@ def _refine(
     )
     h = res.params[0]
     return torch.cat([h, torch.ones_like(h[:, :1])], -1).reshape(3, 3)
+
+
+def _normal_equations_h(G: list, mu: float) -> list:
+    """``[A + mu diag(A) | -J^T r]`` (8 x 9 nested lists) of the transfer error w.r.t. h11..h32
+    from the Gram matrix ``G = F F^T`` of the per-point rows ``F = (g, u g_xy, v g_xy, r_u,
+    r_v)`` with ``g = (x, y, 1) / w``: the Jacobian rows are ``(g, 0, -u g_xy)`` and
+    ``(0, g, -v g_xy)``, so every entry of ``J^T J`` and ``J^T r`` is a (sum of) entry of ``G``."""
+    A = [[0.0] * 9 for _ in range(8)]
+    for i in range(3):
+        for j in range(3):
+            A[i][j] = A[3 + i][3 + j] = G[i][j]
+        for k in range(2):
+            A[i][6 + k] = A[6 + k][i] = -G[i][3 + k]
+            A[3 + i][6 + k] = A[6 + k][3 + i] = -G[i][5 + k]
+        A[i][8], A[3 + i][8] = -G[i][7], -G[i][8]
+    for k in range(2):
+        for m in range(2):
+            A[6 + k][6 + m] = G[3 + k][3 + m] + G[5 + k][5 + m]
+        A[6 + k][8] = G[3 + k][7] + G[5 + k][8]
+    if mu:
+        for i in range(8):
+            A[i][i] *= 1.0 + mu
+    return A
+
+
+def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
+    """Minimise the forward transfer error ``sum ||x2 - H x1||^2`` over the eight entries of
+    ``H`` with ``H[2, 2] = 1`` (OpenCV's refinement) by Gauss-Newton steps, damped
+    (Levenberg-Marquardt) only when a step fails to decrease the cost; values only.  Points as
+    columns: ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of image 2.
+
+    The dedicated loop of :func:`_refine`: the normal equations come from one ``(9, 9)``
+    Gram matrix of per-point rows (one matmul, :func:`_normal_equations_h`); a step is ~12
+    tensor operations and two synchronisations.  Stops when an accepted step lowers the cost
+    by less than ``ftol`` (relative), when no damped step lowers it, or after
+    ``max_iterations`` steps."""
+    with torch.no_grad():
+        dt, dev = hom1.dtype, hom1.device
+
+        def project(H):  # 1/w, transferred pixels, residuals, cost
+            P = H @ hom1
+            iw = P[2:].reciprocal()
+            uv = P[:2] * iw
+            r = uv - p2t
+            rf = r.reshape(-1)
+            return iw, uv, r, float(rf @ rf)
+
+        H = _scale_h(H).clone()
+        H[2, 2] = 1.0
+        iw, uv, r, cost = project(H)
+        mu, it = 0.0, 0
+        while it < max_iterations:
+            g = hom1 * iw
+            F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), r])  # (9, N)
+            G = (F @ F.T).tolist()
+            accepted = False
+            while it < max_iterations and mu <= 1e8:
+                it += 1
+                Ab = torch.tensor(_normal_equations_h(G, mu), dtype=dt, device=dev)
+                delta = torch.linalg.solve_ex(Ab[:, :8], Ab[:, 8])[0]
+                H1 = H + torch.nn.functional.pad(delta, (0, 1)).reshape(3, 3)
+                iw1, uv1, r1, cost1 = project(H1)
+                if cost1 <= cost:  # NaN (a singular system) is never accepted
+                    accepted = True
+                    break
+                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
+                    break
+                mu = 1e-3 if mu == 0 else 10 * mu
+            if not accepted:
+                break
+            decrease = cost - cost1
+            H, iw, uv, r, cost = H1, iw1, uv1, r1, cost1
+            mu = mu / 10 if mu > 1e-3 else 0.0
+            if decrease <= ftol * cost:
+                break
+        return H
+
+
+def _refine_with_reselection(H, hom1, p2t, inl, thr2):
+    """Gauss-Newton on the inliers of the robust search, then re-select the inliers at the
+    refined homography and refine again while the set changes (at most three times, as the
+    local optimisation of LO-RANSAC).  Returns the homography and the final inliers."""
+    with torch.no_grad():
+        H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
+        for _ in range(3):
+            new = _transfer_error_batch(H[None], hom1, p2t)[0] <= thr2
+            if int(new.sum()) <= 4 or torch.equal(new, inl):
+                break
+            inl = new
+            H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
+    return H, inl
 
 
 def find_homography(
@@ -305,24 +415,19 @@ def find_homography(
         )
         inl = out.inliers
         thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
-        H_fit = None  # DLT of the final inlier set, if the loop found a stable set
-        for _ in range(3):  # local optimisation: refit on the inliers until the set is stable
-            if int(inl.sum()) < 4:
-                break
-            H = _dlt(points1[inl], points2[inl], fast=True)
-            new = homography_transfer_error(H, points1, points2) <= thr2
-            if torch.equal(new, inl):
-                H_fit = H
-                break
-            inl = new
     if int(inl.sum()) < 4:
         raise ValueError("fewer than 4 inliers; no homography is supported by the data")
     if refine and int(inl.sum()) > 4:
-        # LM starts from detached parameters and attaches implicit gradients at its solution,
-        # so the stable refit serves as its start as well as the SVD-based DLT would
-        H0 = H_fit if H_fit is not None else _dlt(points1[inl], points2[inl])
-        H = _refine(H0, points1[inl], points2[inl], 30)
+        H, inl = _refine_with_reselection(out.model, hom1, p2t, inl, thr2)
+        H = _attach_h_gradients(H, H, points1[inl], points2[inl])
     else:
+        with torch.no_grad():
+            for _ in range(3):  # local optimisation: refit on the inliers until the set is stable
+                H = _dlt(points1[inl], points2[inl], fast=True)
+                new = homography_transfer_error(H, points1, points2) <= thr2
+                if torch.equal(new, inl) or int(new.sum()) < 4:
+                    break
+                inl = new
         H = _dlt(points1[inl], points2[inl])
     err = homography_transfer_error(H, points1, points2)
     rms = err[inl].mean().sqrt()
