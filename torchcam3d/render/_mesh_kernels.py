@@ -14,6 +14,7 @@ depth and distances of the kept pairs) is in :mod:`torchcam3d.render.mesh`.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
@@ -23,38 +24,67 @@ def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _face_tables(pix, z, faces, *, znear, perspective_correct):
-    """Per (camera, face) screen data and a validity mask, without autograd.
+@dataclass
+class _FaceTable:
+    """Screen data of the faces that can cover a pixel, one column per (camera, face).
 
-    Returns ``tri (N,F,3,2)``, ``key_z (N,F,3)`` (1/z, or -z for orthographic cameras: a
-    quantity affine in screen space that grows towards the camera), ``area2 (N,F)``,
-    ``valid (N,F)``.
+    Structure of arrays (``x[i]`` is a contiguous row), so per-face arithmetic runs on
+    contiguous ``(M,)`` tensors: ``gid`` global face id ``n * F + f``; ``x, y (3, M)``
+    projected vertices; ``kz (3, M)`` depth keys (1/z, or -z for orthographic cameras: affine
+    in screen space, larger towards the camera); ``area2 (M,)`` doubled signed area; ``j0
+    (2, M)`` first pixel-centre index (x, y) and ``nb (2, M)`` number of pixel centres of the
+    (blur-expanded) bounding box; ``base (M,)`` flat pixel id of ``j0``.
     """
-    tri = pix[:, faces]  # (N, F, 3, 2)
-    tz = z[:, faces]  # (N, F, 3)
-    e = tri.roll(-1, dims=2) - tri  # edge i: v_i -> v_{i+1}
-    area2 = _cross2(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
-    edge2 = (e * e).sum(-1).amax(-1)
+
+    gid: torch.Tensor
+    x: torch.Tensor
+    y: torch.Tensor
+    kz: torch.Tensor
+    area2: torch.Tensor
+    j0: torch.Tensor
+    nb: torch.Tensor
+    base: torch.Tensor
+
+
+def _face_tables(pix, z, faces, *, znear, perspective_correct, radius, height, width,
+                 valid_faces=None):
+    """The :class:`_FaceTable` of the valid faces whose bounding box holds a pixel centre.
+
+    Culled: faces with a vertex at ``z <= znear``, non-finite vertices, slivers whose doubled
+    area is below ``16 eps`` times their longest squared edge, faces outside the image and
+    those masked out by ``valid_faces (N, F)``.
+    """
+    N, V, _ = pix.shape
+    F = faces.shape[0]
+    vid = faces.t().reshape(3, 1, F) + (torch.arange(N) * V).reshape(1, N, 1)
+    flat = vid.reshape(-1)
+    x = pix[..., 0].reshape(-1).index_select(0, flat).view(3, -1)
+    y = pix[..., 1].reshape(-1).index_select(0, flat).view(3, -1)
+    tz = z.reshape(-1).index_select(0, flat).view(3, -1)
+    ex, ey = x.roll(-1, 0) - x, y.roll(-1, 0) - y  # edge i: v_i -> v_{i+1}
+    area2 = ex[0] * (y[2] - y[0]) - ey[0] * (x[2] - x[0])
+    edge2 = (ex * ex + ey * ey).amax(0)
     # Slivers whose height is below the dtype's resolution have no usable barycentrics.
     tol = 16.0 * torch.finfo(pix.dtype).eps
-    valid = (area2.abs() > tol * edge2) & (tz > znear).all(-1)
-    valid &= torch.isfinite(tri).all(-1).all(-1)
-    tz = torch.where(valid.unsqueeze(-1), tz, torch.ones_like(tz))
-    return tri, (tz.reciprocal() if perspective_correct else -tz), area2, valid
-
-
-def _face_bounds(tri, valid, radius, height, width):
-    """Pixel-centre index ranges ``[j0, j1]`` (x, y) covered by each face's bounding box."""
-    lo = tri.amin(2) - radius  # (N, F, 2)
-    hi = tri.amax(2) + radius
+    valid = (area2.abs() > tol * edge2) & (tz.amin(0) > znear)
+    valid &= torch.isfinite(x.sum(0) + y.sum(0))
+    if valid_faces is not None:
+        valid &= valid_faces.reshape(-1)
     # pixel centres j + 0.5 in [lo, hi]  <=>  j in [ceil(lo - 0.5), floor(hi - 0.5)]
-    j0 = torch.ceil(lo - 0.5).clamp(min=0)
-    j1 = torch.minimum(torch.floor(hi - 0.5), tri.new_tensor([width - 1.0, height - 1.0]))
-    ok = valid & (j0 <= j1).all(-1)
-    j0 = torch.where(ok.unsqueeze(-1), j0, torch.zeros_like(j0)).long()
-    j1 = torch.where(ok.unsqueeze(-1), j1, torch.zeros_like(j1)).long()
-    n = (j1 - j0 + 1) * ok.unsqueeze(-1)  # (N, F, 2)
-    return j0.reshape(-1, 2), n.reshape(-1, 2)
+    j0x = torch.ceil(x.amin(0) - radius - 0.5).clamp_(min=0)
+    j0y = torch.ceil(y.amin(0) - radius - 0.5).clamp_(min=0)
+    j1x = torch.floor(x.amax(0) + radius - 0.5).clamp_(max=width - 1.0)
+    j1y = torch.floor(y.amax(0) + radius - 0.5).clamp_(max=height - 1.0)
+    live = torch.nonzero(valid & (j0x <= j1x) & (j0y <= j1y)).squeeze(-1)
+    j0 = torch.stack((j0x, j0y)).index_select(1, live)
+    nb = (torch.stack((j1x, j1y)).index_select(1, live) - j0 + 1).long()
+    j0 = j0.long()
+    kz = tz.index_select(1, live)
+    kz = kz.reciprocal() if perspective_correct else -kz
+    cam = torch.div(live, F, rounding_mode="floor")
+    base = (cam * height + j0[1]) * width + j0[0]
+    return _FaceTable(live, x.index_select(1, live), y.index_select(1, live), kz,
+                      area2.index_select(0, live), j0, nb, base)
 
 
 def _descending_code(key: torch.Tensor) -> torch.Tensor:
@@ -102,50 +132,53 @@ def _bucket(n: torch.Tensor) -> torch.Tensor:
     return torch.where(n <= 12, n, (n + 7) // 8 * 8)
 
 
-def _grid_candidates(tri, key_z, area2, sel, j0, nb, radius, soft, by_distance):
-    """Evaluate the faces ``sel`` (all with the same padded grid shape) on their pixel grids.
+def _grid_candidates(ft, sel, radius, soft, by_distance):
+    """Evaluate the table columns ``sel`` (all with the same padded grid shape) on their
+    pixel grids.
 
     The edge functions are formed from the vertices relative to the pixel centres exactly as
     a per-pair evaluation would (``v - p`` then cross products), but on broadcast
     ``(G, 1, nx)`` / ``(G, ny, 1)`` differences. Returns the flat indices of the candidates
-    into the ``(G, ny, nx)`` grid, their depth keys (larger is closer) and the grid shape.
+    into the ``(G, ny, nx)`` grid, their keys (larger is better) and the grid shape.
     """
-    n = nb[sel]  # (G, 2) true sizes
-    nx, ny = int(n[:, 0].max()), int(n[:, 1].max())
-    v = tri[sel]  # (G, 3, 2)
-    o = j0[sel].to(tri.dtype)
-    px = (o[:, 0, None] + torch.arange(nx, dtype=tri.dtype)) + 0.5  # (G, nx)
-    py = (o[:, 1, None] + torch.arange(ny, dtype=tri.dtype)) + 0.5  # (G, ny)
-    x = [(v[:, i, 0, None] - px)[:, None, :] for i in range(3)]  # (G, 1, nx)
-    y = [(v[:, i, 1, None] - py)[:, :, None] for i in range(3)]  # (G, ny, 1)
-    s = area2[sel].sign()[:, None, None]
+    n = ft.nb.index_select(1, sel)  # (2, G) true sizes
+    nx, ny = int(n[0].max()), int(n[1].max())
+    dt = ft.x.dtype
+    o = ft.j0.index_select(1, sel).to(dt)
+    px = (o[0, :, None] + torch.arange(nx, dtype=dt)) + 0.5  # (G, nx)
+    py = (o[1, :, None] + torch.arange(ny, dtype=dt)) + 0.5  # (G, ny)
+    vx, vy = ft.x.index_select(1, sel), ft.y.index_select(1, sel)  # (3, G)
+    x = [(vx[i, :, None] - px)[:, None, :] for i in range(3)]  # (G, 1, nx)
+    y = [(vy[i, :, None] - py)[:, :, None] for i in range(3)]  # (G, ny, 1)
+    area2 = ft.area2.index_select(0, sel)
+    s = area2.sign()[:, None, None]
     sw = [(x[1] * y[2] - y[1] * x[2]) * s, (x[2] * y[0] - y[2] * x[0]) * s,
           (x[0] * y[1] - y[0] * x[1]) * s]
-    inside_box = ((torch.arange(nx) < n[:, 0, None])[:, None, :]
-                  & (torch.arange(ny) < n[:, 1, None])[:, :, None])
-    kz = key_z[sel]
+    inside_box = ((torch.arange(nx) < n[0, :, None])[:, None, :]
+                  & (torch.arange(ny) < n[1, :, None])[:, :, None])
+    kz = ft.kz.index_select(1, sel)  # (3, G)
     if soft:
-        e = tri[sel].roll(-2, dims=1) - tri[sel].roll(-1, dims=1)
-        inv = torch.where(area2[sel, None] != 0, (e * e).sum(-1), torch.ones_like(kz)).rsqrt()
-        line = torch.maximum(torch.maximum(sw[0] * -inv[:, 0, None, None],
-                                           sw[1] * -inv[:, 1, None, None]),
-                             sw[2] * -inv[:, 2, None, None])
+        ex, ey = vx.roll(-2, 0) - vx.roll(-1, 0), vy.roll(-2, 0) - vy.roll(-1, 0)  # opposite v_i
+        inv = torch.where(area2 != 0, ex * ex + ey * ey, torch.ones_like(ex)).rsqrt()
+        line = torch.maximum(torch.maximum(sw[0] * -inv[0, :, None, None],
+                                           sw[1] * -inv[1, :, None, None]),
+                             sw[2] * -inv[2, :, None, None])
         cand = (line < radius) & inside_box
         idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
         if by_distance:
             return idx, -line.reshape(-1).index_select(0, idx), (ny, nx)
         bc = [w.reshape(-1).index_select(0, idx).clamp(min=0) for w in sw]
         g = torch.div(idx, ny * nx, rounding_mode="floor")
-        kzg = kz.index_select(0, g)
-        num = bc[0] * kzg[:, 0] + bc[1] * kzg[:, 1] + bc[2] * kzg[:, 2]
+        kzg = [kz[i].index_select(0, g) for i in range(3)]
+        num = bc[0] * kzg[0] + bc[1] * kzg[1] + bc[2] * kzg[2]
         return idx, num / (bc[0] + bc[1] + bc[2]), (ny, nx)
     cand = (torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0) & inside_box
     idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
     g = torch.div(idx, ny * nx, rounding_mode="floor")
-    kzg = kz.index_select(0, g)
     w = [t.reshape(-1).index_select(0, idx) for t in sw]
-    num = w[0] * kzg[:, 0] + w[1] * kzg[:, 1] + w[2] * kzg[:, 2]
-    return idx, num / area2[sel].abs().index_select(0, g), (ny, nx)
+    num = w[0] * kz[0].index_select(0, g) + w[1] * kz[1].index_select(0, g)
+    num = num + w[2] * kz[2].index_select(0, g)
+    return idx, num / area2.abs().index_select(0, g), (ny, nx)
 
 
 def _merge_k1(pid, key, face, best_key, best_face, nf):
@@ -195,35 +228,32 @@ def _merge_topk(parts, k, best_key, best_face):
     _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code)
 
 
-def _evaluate_faces(live, tri, key_z, area2, j0, nb, best, dims, radius, soft, chunk,
-                    by_distance):
-    """Rasterise the faces ``live`` into the running top-k ``best = (key, face)`` (in place)."""
+def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance):
+    """Rasterise the table columns ``live`` into the running top-k ``best = (key, face)``."""
     N, F, height, width = dims
     best_key, best_face = best
     if live.numel() == 0:
         return
-    pad = _bucket(nb.index_select(0, live))
-    code = pad[:, 1] * (int(pad[:, 0].max()) + 1) + pad[:, 0]
+    pad = _bucket(ft.nb.index_select(1, live))  # (2, L)
+    code = pad[1] * (int(pad[0].max()) + 1) + pad[0]
     code, order = torch.sort(code, stable=True)
-    live, pad = live.index_select(0, order), pad.index_select(0, order)
+    live, pad = live.index_select(0, order), pad.index_select(1, order)
     _, counts = torch.unique_consecutive(code, return_counts=True)
     parts, pending = [], 0
     start = 0
     for c in counts.tolist():
         faces_g = live[start:start + c]
-        per = int(pad[start, 0] * pad[start, 1])
+        per = int(pad[0, start] * pad[1, start])
         start += c
         step = max(1, chunk // per)
         for a in range(0, c, step):
             sel = faces_g[a:a + step]
-            idx, key, (ny, nx) = _grid_candidates(tri, key_z, area2, sel, j0, nb, radius,
-                                                  soft, by_distance)
-            o = j0.index_select(0, sel)
-            base = ((sel // F) * height + o[:, 1]) * width + o[:, 0]
+            idx, key, (ny, nx) = _grid_candidates(ft, sel, radius, soft, by_distance)
+            base = ft.base.index_select(0, sel)
             grid = base[:, None, None] + (torch.arange(ny) * width)[:, None] + torch.arange(nx)
             pid = grid.reshape(-1).index_select(0, idx)
-            face = sel.index_select(0, torch.div(idx, ny * nx, rounding_mode="floor"))
-            parts.append((pid, key, face))
+            g = torch.div(idx, ny * nx, rounding_mode="floor")
+            parts.append((pid, key, ft.gid.index_select(0, sel).index_select(0, g)))
             pending += idx.numel()
             if pending >= chunk:
                 _merge(parts, best_key, best_face, N * F)
@@ -240,8 +270,9 @@ def _merge(parts, best_key, best_face, nf):
         _merge_topk(parts, best_key.shape[1], best_key, best_face)
 
 
-def _hidden_faces(faces, tri, key_z, area2, j0, nb, kth, dims, soft, tile=8):
-    """Mask of ``faces`` that cannot enter any pixel's top-k given the k-th best keys ``kth``.
+def _hidden_faces(ft, cols, kth, dims, soft, tile=8):
+    """Mask of the table columns ``cols`` that cannot enter any pixel's top-k given the k-th
+    best keys ``kth``.
 
     A face's depth key at any pixel is a convex combination of its vertex keys, so it is at
     most their maximum (plus a rounding margin); the face is hidden when that bound is below
@@ -253,30 +284,30 @@ def _hidden_faces(faces, tri, key_z, area2, j0, nb, kth, dims, soft, tile=8):
     thr = kth.reshape(N, 1, height, width).to(torch.float32)
     tmin = -torch.nn.functional.max_pool2d(-thr, tile, tile, ceil_mode=True)[:, 0]
     ht, wt = tmin.shape[1:]
-    t0 = torch.div(j0.index_select(0, faces), tile, rounding_mode="floor")
-    t1 = torch.div(j0.index_select(0, faces) + nb.index_select(0, faces) - 1, tile,
-                   rounding_mode="floor")
-    base = (faces // F) * ht
-    bound = torch.full(faces.shape, math.inf, dtype=torch.float32)
+    j0 = ft.j0.index_select(1, cols)
+    t0 = torch.div(j0, tile, rounding_mode="floor")
+    t1 = torch.div(j0 + ft.nb.index_select(1, cols) - 1, tile, rounding_mode="floor")
+    base = torch.div(ft.gid.index_select(0, cols), F, rounding_mode="floor") * ht
+    bound = torch.full(cols.shape, math.inf, dtype=torch.float32)
     flat = tmin.reshape(-1)
     for dy in range(3):
-        ty = torch.minimum(t0[:, 1] + dy, t1[:, 1])
+        ty = torch.minimum(t0[1] + dy, t1[1])
         for dx in range(3):
-            tx = torch.minimum(t0[:, 0] + dx, t1[:, 0])
+            tx = torch.minimum(t0[0] + dx, t1[0])
             bound = torch.minimum(bound, flat.index_select(0, (base + ty) * wt + tx))
-    small = ((t1 - t0) <= 2).all(-1)
-    kz = key_z.index_select(0, faces)
+    small = ((t1 - t0) <= 2).all(0)
+    kz = ft.kz.index_select(1, cols)
     eps = torch.finfo(kz.dtype).eps
-    upper = (kz.amax(-1) + 1024 * eps * kz.abs().amax(-1)).to(torch.float32)
+    upper = (kz.amax(0) + 1024 * eps * kz.abs().amax(0)).to(torch.float32)
     hidden = small & (upper < bound)
     if not soft:
-        t = tri.index_select(0, faces)
-        e = t.roll(-1, dims=1) - t
-        hidden &= 64 * area2.index_select(0, faces).abs() >= (e * e).sum(-1).amax(-1)
+        x, y = ft.x.index_select(1, cols), ft.y.index_select(1, cols)
+        ex, ey = x.roll(-1, 0) - x, y.roll(-1, 0) - y
+        hidden &= 64 * ft.area2.index_select(0, cols).abs() >= (ex * ex + ey * ey).amax(0)
     return hidden
 
 
-def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chunk, by_distance):
+def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids.
 
     Faces are grouped by the (padded) size of their pixel bounding box, so each group is
@@ -286,23 +317,20 @@ def _select_faces(tri, key_z, area2, valid, height, width, k, radius, soft, chun
     are then skipped where :func:`_hidden_faces` proves them behind every pixel's k-th best
     (the hard rasteriser's few pairs per face make that pass cost more than it saves).
     """
-    N, F = valid.shape
-    dims = (N, F, height, width)
+    N, F, height, width = dims
     npix = N * height * width
-    tri, key_z, area2 = tri.reshape(-1, 3, 2), key_z.reshape(-1, 3), area2.reshape(-1)
-    j0, nb = _face_bounds(tri.view(N, F, 3, 2), valid, radius, height, width)
-    best = (torch.full((npix, k), -math.inf, dtype=tri.dtype),
+    best = (torch.full((npix, k), -math.inf, dtype=ft.x.dtype),
             torch.full((npix, k), -1, dtype=torch.long))
-    live = torch.nonzero(nb.prod(-1) > 0).squeeze(-1)
-    args = (tri, key_z, area2, j0, nb, best, dims, radius, soft, chunk, by_distance)
+    live = torch.arange(ft.gid.numel())
+    args = (best, dims, radius, soft, chunk, by_distance)
     if by_distance or not soft or live.numel() < _TWO_PASS_MIN_FACES:
-        _evaluate_faces(live, *args)
+        _evaluate_faces(ft, live, *args)
         return best[1]
-    pos = area2.index_select(0, live) > 0
-    near = key_z.index_select(0, live).amax(-1)
+    pos = ft.area2 > 0
+    near = ft.kz.amax(0)
     first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
-    _evaluate_faces(live[first], *args)
+    _evaluate_faces(ft, live[first], *args)
     rest = live[~first]
-    rest = rest[~_hidden_faces(rest, tri, key_z, area2, j0, nb, best[0][:, -1], dims, soft)]
-    _evaluate_faces(rest, *args)
+    rest = rest[~_hidden_faces(ft, rest, best[0][:, -1], dims, soft)]
+    _evaluate_faces(ft, rest, *args)
     return best[1]

@@ -215,18 +215,15 @@ def rasterize_mesh_screen(
     if order not in ("depth", "distance"):
         raise ValueError(f"order must be 'depth' or 'distance', got {order!r}")
     device = pixels.device
-    with torch.no_grad():
-        tri, key_z, area2, valid = _face_tables(
+    N, F = pixels.shape[0], faces.shape[0]
+    with torch.no_grad(), torch.device(device):  # index tensors follow the inputs' device
+        table = _face_tables(
             pixels.detach(), depth.detach(), faces, znear=znear,
-            perspective_correct=perspective_correct,
+            perspective_correct=perspective_correct, radius=radius, height=height, width=width,
+            valid_faces=valid_faces,
         )
-        if valid_faces is not None:
-            valid &= valid_faces
-        with torch.device(device):  # index tensors follow the inputs' device
-            face_g = _select_faces(
-                tri, key_z, area2, valid, height, width, faces_per_pixel, radius, soft,
-                chunk_size, order == "distance",
-            )
+        face_g = _select_faces(table, (N, F, height, width), faces_per_pixel, radius, soft,
+                               chunk_size, order == "distance")
     return _fragments_from_faces(pixels, depth, faces, face_g, height, width, perspective_correct)
 
 
