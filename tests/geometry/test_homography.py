@@ -6,7 +6,10 @@ import pytest
 import torch
 
 from torchcam3d._checks import ShapeError
+from torchcam3d.geometry._common import to_homogeneous
 from torchcam3d.geometry.homography import (
+    _gauss_newton_h,
+    _refine_lm,
     apply_homography,
     decompose_homography,
     filter_homography_solutions,
@@ -60,6 +63,16 @@ def test_robust_with_noise_and_outliers_vs_opencv(method, cv_method):
     theirs = homography_transfer_error(torch.from_numpy(Hcv), x1[inl], x2[inl]).mean()
     assert float(ours) <= float(theirs) * (1 + 1e-6)
     assert res.iterations > 0 and res.H[2, 2] == 1
+
+
+def test_gauss_newton_matches_general_lm():
+    x1, x2, _ = _scene(60, 0.0, 1.0, seed=5)
+    H0 = H_TRUE * (1 + 1e-3 * torch.randn(3, 3, generator=torch.Generator().manual_seed(0)))
+    fast = _gauss_newton_h(H0, to_homogeneous(x1).T, x2.T, 30)
+    ref = _refine_lm(H0, x1, x2, 100)
+    assert float((fast - ref).norm() / ref.norm()) < 1e-8 and fast[2, 2] == 1
+    cost = homography_transfer_error(fast, x1, x2).sum()
+    assert float(cost) <= float(homography_transfer_error(ref, x1, x2).sum()) * (1 + 1e-12)
 
 
 def test_ransac_is_reproducible_with_generator():

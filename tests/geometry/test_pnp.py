@@ -7,7 +7,13 @@ import torch
 
 from torchcam3d._checks import ShapeError
 from torchcam3d.cameras.distortion import brown_conrady_distort
-from torchcam3d.geometry.pnp import epnp, reprojection_errors, solve_pnp
+from torchcam3d.geometry.pnp import (
+    _gauss_newton_pose,
+    _refine_pose_lm,
+    epnp,
+    reprojection_errors,
+    solve_pnp,
+)
 
 from .conftest import random_rotation
 
@@ -70,8 +76,9 @@ def test_epnp_batched():
         assert _rel(T[i], s[2]) < 1e-8
 
 
-def test_ransac_vs_opencv():
-    X, x, T, inl = _scene(n=500, noise=1.0, outliers=0.3)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ransac_vs_opencv(seed):
+    X, x, T, inl = _scene(n=500, noise=1.0, outliers=0.3, seed=seed)
     res = solve_pnp(
         X, x, K, method="ransac", threshold=4.0, generator=torch.Generator().manual_seed(0)
     )
@@ -92,6 +99,34 @@ def test_ransac_vs_opencv():
         X, x, K, method="ransac", threshold=4.0, generator=torch.Generator().manual_seed(0)
     )
     assert torch.equal(again.cam_from_world, res.cam_from_world)
+
+
+def test_ransac_float32_and_explicit_epnp_samples():
+    X, x, T, inl = _scene(n=300, noise=1.0, outliers=0.3, seed=4)
+    r32 = solve_pnp(
+        X.float(), x.float(), K.float(), method="ransac", generator=torch.Generator().manual_seed(0)
+    )
+    assert r32.cam_from_world.dtype == torch.float32
+    assert float((r32.inliers & inl).sum() / inl.sum()) >= 0.99
+    assert float((r32.cam_from_world.double() - T).abs().max()) < 0.05
+    # init="epnp" keeps 5-point EPnP samples; both end at the same refined pose
+    r64 = solve_pnp(X, x, K, method="ransac", generator=torch.Generator().manual_seed(0))
+    re = solve_pnp(
+        X, x, K, method="ransac", init="epnp", generator=torch.Generator().manual_seed(0)
+    )
+    assert torch.equal(re.inliers, r64.inliers)
+    assert _rel(re.cam_from_world, r64.cam_from_world) < 1e-9
+
+
+def test_gauss_newton_matches_general_lm():
+    X, x, T, _ = _scene(n=80, noise=1.0, seed=7)
+    T0 = T.clone()
+    T0[:3, 3] += torch.tensor([0.05, -0.03, 0.2], dtype=F64)  # a start LM must walk from
+    Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T
+    fast, steps = _gauss_newton_pose(T0, Xh, x.T, K, 30)
+    ref = _refine_pose_lm(T0, X, x, K, 100)
+    assert 1 < steps < 30
+    assert _rel(fast, ref) < 1e-9
 
 
 def test_refinement_matches_opencv_iterative_with_noise():

@@ -164,30 +164,25 @@ def _minimal_4point(x1: torch.Tensor, x2: torch.Tensor) -> tuple[torch.Tensor, t
     both images up to a global flip (a homography between views of points in front of both
     cameras preserves or mirrors the orientation of every triangle: OpenCV's ``checkSubset``).
     """
-    u, v = x1[..., 0], x1[..., 1]
-    up, vp = x2[..., 0], x2[..., 1]
-    o, z = torch.ones_like(u), torch.zeros_like(u)
-    r1 = torch.stack([u, v, o, z, z, z, -up * u, -up * v], dim=-1)
-    r2 = torch.stack([z, z, z, u, v, o, -vp * u, -vp * v], dim=-1)
-    A = torch.cat([r1, r2], dim=-2)  # (K, 8, 8)
-    b = torch.cat([up, vp], dim=-1).unsqueeze(-1)
+    h1 = to_homogeneous(x1)  # (K, 4, 3)
+    z = torch.zeros_like(h1)
+    top = torch.cat([h1, z, x2[..., :1] * x1.neg()], -1)  # u, v, 1, 0, 0, 0, -u' u, -u' v
+    bottom = torch.cat([z, h1, x2[..., 1:] * x1.neg()], -1)
+    A = torch.cat([top, bottom], -2)  # (K, 8, 8)
+    b = x2.transpose(-1, -2).reshape(*x2.shape[:-2], 8, 1)  # u'_1..4, v'_1..4
     h, info = torch.linalg.solve_ex(A, b)
-    H = torch.cat([h.squeeze(-1), o[..., :1]], -1).unflatten(-1, (3, 3))
+    H = torch.cat([h.squeeze(-1), h1[..., :1, 2]], -1).unflatten(-1, (3, 3))
     return H, (info == 0) & _same_orientation(x1, x2)
 
 
 def _same_orientation(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
-    """``(K,)``: the signed areas of the four triangles of each sample keep their signs, or all
-    flip (a mirroring homography)."""
-
-    def areas(x):
-        a = []
-        for i, j, k in ((0, 1, 2), (1, 2, 3), (2, 3, 0), (3, 0, 1)):
-            d1, d2 = x[..., j, :] - x[..., i, :], x[..., k, :] - x[..., i, :]
-            a.append(d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0])
-        return torch.stack(a, -1)
-
-    prod = areas(x1) * areas(x2)
+    """``(K,)``: the signed areas of the four triangles ``(i, i+1, i+2)`` of each sample keep
+    their signs, or all flip (a mirroring homography)."""
+    x = torch.stack([x1, x2])  # (2, K, 4, 2)
+    d1 = x.roll(-1, -2) - x
+    d2 = x.roll(-2, -2) - x
+    area = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]  # (2, K, 4)
+    prod = area[0] * area[1]
     return (prod > 0).all(-1) | (prod < 0).all(-1)
 
 

@@ -4,10 +4,11 @@ Grunert's formulation (1841, as reviewed by Haralick, Lee, Ottenberg & Noelle, I
 with unit bearings ``f_i`` and unknown depths ``s_i`` the camera-frame points ``s_i f_i`` must
 keep the three pairwise world distances.  Writing ``s2 = u s1``, ``s3 = v s1`` and eliminating
 ``u`` (linear in the difference of two of the law-of-cosines equations) leaves a quartic in
-``v``.  Its roots are the eigenvalues of the companion matrix, polished by one Newton step;
-each real positive root gives the three camera points, and the pose follows in closed form
-from the two triangle frames.  Everything is vectorised over the samples: one call solves
-all the RANSAC samples of a round with a fixed number of tensor operations (~130).
+``v``.  Its roots are the eigenvalues of the companion matrix (polishing them by a Newton
+step did not change the measured accuracy); each real positive root gives the three camera
+points, and the pose follows in closed form from the two triangle frames.  Everything is
+vectorised over the samples: one call solves all the RANSAC samples of a round with a fixed
+number of tensor operations (~120 kernels besides views), whatever their number.
 """
 
 from __future__ import annotations
@@ -115,16 +116,9 @@ def _p3p(P: torch.Tensor, x: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tenso
     roots = torch.linalg.eigvals(companion)
     v = roots.real
     real = roots.imag.abs() <= 1e-3 * v.abs()
-    # one Newton step on the quartic polishes the eigenvalue
-    powers = v.unsqueeze(-1) ** torch.arange(5, dtype=dt, device=dev)  # (..., 4, 5)
-    slope = quartic[..., 1:] * torch.arange(1, 5, dtype=dt, device=dev)
-    value = (powers * quartic.unsqueeze(-2)).sum(-1)
-    deriv = (powers[..., :4] * slope.unsqueeze(-2)).sum(-1)
-    v = v - torch.where(deriv != 0, value / deriv, torch.zeros_like(v))
-    powers = v.unsqueeze(-1) ** torch.arange(3, dtype=dt, device=dev)  # (..., 4, 3)
-    polys = torch.stack([n, torch.nn.functional.pad(e, (0, 1)), q], -2)  # (..., 3, 3)
-    nv, ev, qv = (powers @ polys.transpose(-1, -2)).unbind(-1)  # (..., 4) each
-    u = nv / ev
+    v2 = v * v
+    qv = 1 + v2 - 2 * c13.unsqueeze(-1) * v
+    u = (k.unsqueeze(-1) * qv + 1 - v2) / (2 * (c12.unsqueeze(-1) - c23.unsqueeze(-1) * v))
     s1 = (d2[..., 1:2] / qv).sqrt()
     s = torch.stack([s1, u * s1, v * s1], -1)  # depths (..., 4, 3)
     Q = s.unsqueeze(-1) * f.unsqueeze(-3)  # camera-frame points (..., 4, 3, 3)
