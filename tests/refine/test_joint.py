@@ -239,3 +239,20 @@ def test_focal_dolly_is_off_by_default_and_not_in_the_state_dict():
     corr = PoseCorrection(_look_at_origin(2), 20.0, learn_focal=True)
     assert not corr.focal_dolly
     assert set(corr.state_dict()) == {"init_cam_from_world", "init_focal", "delta", "dlog_focal"}
+
+
+def test_focal_start_freezes_the_focal_then_ramps_and_decays_over_the_rest():
+    base = OptimConfig(iterations=100, rays_per_batch=8, num_samples=4, importance_samples=0,
+                       near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                       lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=0.1,
+                       lr_focal=(1e-3, 1e-5), focal_warmup=0.1)
+    late = OptimConfig(**{**base.__dict__, "focal_start": 0.6})
+    assert [focal_lr(late, i) for i in range(60)] == [0.0] * 60
+    for i in (60, 65, 69, 70, 99):  # ramp over 10 steps from 60, decay over the last 40
+        expected = 1e-3 * (1e-2) ** ((i - 60) / 40) * min(1.0, (i - 59) / 10)
+        assert focal_lr(late, i) == pytest.approx(expected, rel=1e-12)
+    assert focal_lr(late, 100) == pytest.approx(1e-5, rel=1e-12)
+    # focal_start = 0 is the plain schedule, and the pose schedule ignores focal_start.
+    assert [focal_lr(OptimConfig(**{**base.__dict__, "focal_start": 0.0}), i)
+            for i in range(100)] == [focal_lr(base, i) for i in range(100)]
+    assert [pose_lr(late, i) for i in range(100)] == [pose_lr(base, i) for i in range(100)]

@@ -143,6 +143,7 @@ class OptimConfig:
     pixel_jitter: bool = False
     lr_focal: tuple[float, float] | None = None
     focal_warmup: float | None = None
+    focal_start: float = 0.0
     fused_adam: bool = False
 
 
@@ -183,7 +184,9 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     and ``focal_warmup`` (each defaults to the pose value when ``None``).
 
     One global parameter with a consistent gradient moves by about its learning rate every
-    step under Adam, so it needs a far smaller rate than the per-camera poses.
+    step under Adam, so it needs a far smaller rate than the per-camera poses. With
+    ``focal_start > 0`` the rate is 0 for the first ``focal_start * iterations`` iterations and
+    the ramp and decay run over the rest of the run.
 
     Example:
         >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
@@ -193,7 +196,15 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     """
     lr = config.lr_pose if config.lr_focal is None else config.lr_focal
     warmup = config.pose_warmup if config.focal_warmup is None else config.focal_warmup
-    return _ramped_decay(lr, warmup, config.iterations, iteration)
+    if config.focal_start <= 0:
+        return _ramped_decay(lr, warmup, config.iterations, iteration)
+    # Frozen until n0 = focal_start * iterations; then the same ramp (warmup * iterations
+    # steps) and the decay from lr[0] to lr[1] over the remaining iterations.
+    n0 = round(config.focal_start * config.iterations)
+    span = config.iterations - n0
+    if iteration < n0 or span <= 0:
+        return 0.0
+    return _ramped_decay(lr, warmup * config.iterations / span, span, iteration - n0)
 
 
 class JointOptimizer:

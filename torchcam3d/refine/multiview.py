@@ -45,6 +45,9 @@ class RefineConfig(ProtocolConfig):
     """Start and end learning rate of the log-focal residual (null: ``lr_pose``)."""
     focal_warmup: float | None = None
     """Fraction of the run over which the focal learning rate ramps up (null: ``pose_warmup``)."""
+    focal_start: float = 0.0
+    """Fraction of the run during which the focal stays frozen (0: it learns from the start);
+    its ramp and decay then run over the rest of the run."""
     focal_dolly: bool = False
     """Scale the camera translations with the learned focal (a dolly-zoom reparametrisation,
     :class:`~torchcam3d.refine.joint.PoseCorrection`): the focal parameter then follows only
