@@ -350,8 +350,11 @@ def find_homography(
         threshold: RANSAC inlier threshold on the transfer error, pixels.
         confidence: RANSAC/LMedS confidence for the adaptive number of samples.
         max_iterations: cap on the number of minimal samples.
-        refine: polish with Levenberg-Marquardt on the (inlier) transfer error (unbatched
-            input with more than 4 points; batched DLT results are returned unrefined).
+        refine: polish by Gauss-Newton / Levenberg-Marquardt on the (inlier) transfer error
+            (unbatched input with more than 4 points; batched DLT results are returned
+            unrefined).  Robust methods refine the best minimal-sample model on its inliers,
+            re-select the inliers at the refined model and repeat while the set changes
+            (at most three times).
         generator: CPU ``torch.Generator`` for reproducible sampling.
 
     Returns:

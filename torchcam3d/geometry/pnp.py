@@ -2,10 +2,13 @@
 
 Initialisations: EPnP (Lepetit, Moreno-Noguer & Fua, IJCV 2009; the N = 1, 2, 3 and 4
 null-space cases with Gauss-Newton on the betas), DLT (camera matrix, then the nearest
-rotation) and, for planar targets, a plane homography.  Any of them is polished by LM on the
-reprojection error over SE(3) (left perturbation, analytic Jacobian).  ``method="ransac"`` draws
-minimal EPnP samples (planar: homography); the inliers of the best hypothesis are refit and
-re-estimated once after LM refinement.
+rotation) and, for planar targets, a plane homography.  Any of them is polished by
+Gauss-Newton / LM on the reprojection error over SE(3) (left perturbation, analytic Jacobian;
+a dedicated one-pose loop, with the implicit gradients of :func:`levenberg_marquardt`).
+``method="ransac"`` draws minimal P3P samples (:func:`~torchcam3d.geometry.p3p.p3p`, all
+roots of all samples scored at once; ``init="epnp"``: 5-point EPnP samples, planar targets:
+4-point homographies); the pose is refined on the best hypothesis' inliers, the inliers are
+re-selected at the refined pose and the refinement repeated while the set changes.
 """
 
 from __future__ import annotations
@@ -388,9 +391,10 @@ def solve_pnp(
             first (Newton with implicit gradients, from :mod:`torchcam3d.cameras.distortion`).
         init: "auto" (homography for planar points, else EPnP), "epnp", "dlt" (>= 6
             non-coplanar points) or "homography" (planar, >= 4).
-        method: ``None`` (all points) or "ransac" (minimal EPnP / homography samples).
+        method: ``None`` (all points) or "ransac" (minimal samples: P3P for ``init="auto"``
+            on non-planar points, else EPnP / DLT / homography samples as ``init`` says).
         threshold: RANSAC inlier threshold on the reprojection error, pixels (OpenCV's 8 px).
-        refine: polish with LM on the reprojection error (inliers).
+        refine: polish by Gauss-Newton / LM on the reprojection error (inliers).
 
     Returns:
         :class:`PnPResult`.
