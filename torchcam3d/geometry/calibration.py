@@ -495,23 +495,26 @@ def calibrate_camera(
 
 def _std_intrinsics(model, intr, dist, poses, r, mask):
     with torch.no_grad():
-        J = torch.cat(model.jacobian(intr, dist, poses), -1)[0]  # (R, P)
-        P = J.shape[1]
-        nonzero = J.abs().amax(0) > 0
+        if model.fisheye:
+            J = torch.cat(model.jacobian(intr, dist, poses), -1)[0]  # (R, P)
+            JtJ = J.T @ J
+        else:  # J^T J from the per-view blocks (no dense Jacobian)
+            rr = r.reshape(1, -1)
+            JtJ = model.normal_equations(intr, dist, poses, rr, torch.ones_like(rr[:, :1]))[0][0]
+        nonzero = JtJ.diagonal() > 0  # parameters the data constrain (held-fixed ones are not)
         dof = 2 * float(mask.sum()) - int(nonzero.sum())
         s2 = float((r * r).sum()) / max(dof, 1)
-        cov = torch.linalg.pinv(J.T @ J) * s2
+        cov = torch.linalg.pinv(JtJ) * s2
         sd = cov.diagonal().clamp_min(0).sqrt()
         ni = intr.shape[1]
         cfg = model.cfg
         names = (["fx"] if cfg.fix_aspect_ratio else ["fx", "fy"]) + (
             [] if cfg.fix_principal_point else ["cx", "cy"]
         )
-        full = torch.zeros(4 + dist.shape[1], dtype=J.dtype, device=J.device)
+        full = torch.zeros(4 + dist.shape[1], dtype=JtJ.dtype, device=JtJ.device)
         for i, nm in enumerate(names):
             full[["fx", "fy", "cx", "cy"].index(nm)] = sd[i]
         if cfg.fix_aspect_ratio:
             full[1] = sd[0] * model.ratio
         full[4:] = sd[ni : ni + dist.shape[1]]
-        del P
         return full
