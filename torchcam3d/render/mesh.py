@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import torch
 
 from .._checks import ShapeError, check_finite, check_floating, check_shape
-from ._mesh_kernels import _cross2, _face_tables, _select_faces
+from ._mesh_kernels import _face_tables, _select_faces
 from .clip import clip_near_plane, unclip_fragments
 
 __all__ = ["Fragments", "rasterize_mesh", "rasterize_mesh_screen", "sigma_from_ndc"]
@@ -103,43 +103,53 @@ def sigma_from_ndc(sigma_ndc2: float, height: int, width: int) -> float:
 
 
 def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_correct):
-    """Differentiable barycentrics, depth and distances of the selected (pixel, face) pairs."""
+    """Differentiable barycentrics, depth and distances of the selected (pixel, face) pairs.
+
+    Evaluated on contiguous ``(M,)`` rows per vertex (structure of arrays), so the forward and
+    its autograd graph are a few dozen passes over the ``M`` selected pairs.
+    """
     N, V, _ = pix.shape
     F = faces.shape[0]
     k = face_g.shape[-1]
     shape = (N, height, width, k)
-    sel = torch.nonzero(face_g.reshape(-1) >= 0).squeeze(-1)
-    fg = face_g.reshape(-1)[sel]
-    n = fg // F
-    pix_id = sel // k
+    flat_g = face_g.reshape(-1)
+    sel = torch.nonzero(flat_g >= 0).squeeze(-1)
+    fg = flat_g.index_select(0, sel)
+    n = torch.div(fg, F, rounding_mode="floor")
+    pix_id = torch.div(sel, k, rounding_mode="floor")
     px = (pix_id % width).to(pix.dtype) + 0.5
-    py = ((pix_id // width) % height).to(pix.dtype) + 0.5
-    p = torch.stack((px, py), -1)  # (M, 2)
-    vid = faces[fg % F] + (n * V)[:, None]  # (M, 3)
-    v = pix.reshape(-1, 2)[vid]  # (M, 3, 2)
-    vz = z.reshape(-1)[vid]  # (M, 3)
-    va, vb = v.roll(-1, dims=1), v.roll(-2, dims=1)
-    w = _cross2(vb - va, p[:, None] - va)  # (M, 3), w_i opposite vertex i
-    area2 = _cross2(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-    b = w / area2[:, None]
-    inside = (b >= 0).all(-1)
-    e = vb - va
-    t = ((p[:, None] - va) * e).sum(-1) / (e * e).sum(-1)
-    q = va + t.clamp(0, 1).unsqueeze(-1) * e - p[:, None]
-    d2 = (q * q).sum(-1).amin(-1)  # (M,) squared distance to the boundary
+    py = (torch.div(pix_id, width, rounding_mode="floor") % height).to(pix.dtype) + 0.5
+    vid = (faces.index_select(0, fg - n * F) + (n * V)[:, None]).t().reshape(-1)  # (3 M,)
+    M = sel.numel()
+    vx = pix[..., 0].reshape(-1).index_select(0, vid).view(3, M)
+    vy = pix[..., 1].reshape(-1).index_select(0, vid).view(3, M)
+    vz = z.reshape(-1).index_select(0, vid).view(3, M)
+    area2 = (vx[1] - vx[0]) * (vy[2] - vy[0]) - (vy[1] - vy[0]) * (vx[2] - vx[0])
+    b, d2 = [], None
+    for i in range(3):  # w_i: edge opposite vertex i, from a = v_{i+1} to c = v_{i+2}
+        ax, ay, cx, cy = vx[(i + 1) % 3], vy[(i + 1) % 3], vx[(i + 2) % 3], vy[(i + 2) % 3]
+        ex, ey = cx - ax, cy - ay
+        rx, ry = px - ax, py - ay
+        b.append((ex * ry - ey * rx) / area2)
+        t = ((rx * ex + ry * ey) / (ex * ex + ey * ey)).clamp(0, 1)
+        qx, qy = ax + t * ex - px, ay + t * ey - py
+        di = qx * qx + qy * qy  # squared distance to the edge segment
+        d2 = di if d2 is None else torch.minimum(d2, di)
+    inside = (b[0] >= 0) & (b[1] >= 0) & (b[2] >= 0)
     pos = d2 > 0
     d = torch.where(pos, torch.where(pos, d2, torch.ones_like(d2)).sqrt(), torch.zeros_like(d2))
     dist = torch.where(inside, -d, d)
     dist2 = torch.where(inside, -d2, d2)
-    bc = b.clamp(min=0)
-    bc = bc / bc.sum(-1, keepdim=True)
+    bc = [t.clamp(min=0) for t in b]
+    total_b = bc[0] + bc[1] + bc[2]
+    bc = [t / total_b for t in bc]
     if perspective_correct:
-        qz = bc / vz
-        depth = qz.sum(-1).reciprocal()
-        bary = qz * depth.unsqueeze(-1)
+        qz = [bc[i] / vz[i] for i in range(3)]
+        depth = (qz[0] + qz[1] + qz[2]).reciprocal()
+        bary = torch.stack([q * depth for q in qz], -1)
     else:
-        bary = bc
-        depth = (bc * vz).sum(-1)
+        bary = torch.stack(bc, -1)
+        depth = bc[0] * vz[0] + bc[1] * vz[1] + bc[2] * vz[2]
     total = N * height * width * k
     out = []
     for val, extra in ((bary, (3,)), (depth, ()), (dist, ()), (dist2, ())):
