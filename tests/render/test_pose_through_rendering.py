@@ -77,6 +77,8 @@ def _fit(cam, true, verts, faces, *, steps, lr, decay, sigmas):
 
 
 def _pose_run(size, cell, degrees, fraction, steps, focal_error=0.0):
+    # the blur schedule is fixed in NDC units (2.0 ... 0.5 px^2 at 64x64), so it scales with
+    # the squared image size
     verts, faces = decimate(*bunny(torch.float32), cell)
     true = bunny_camera(size, torch.float32)
     T_true = true.cam_from_world.detach()[0]
@@ -88,8 +90,9 @@ def _pose_run(size, cell, degrees, fraction, steps, focal_error=0.0):
                         learn_intrinsics=joint, shared_focal=joint)
     assert _pose_errors(T0, T_true, dist)[0] == pytest.approx(degrees, rel=1e-4)
     lr = dict(delta=0.05, dlog_focal=0.01, dprincipal=0.1) if joint else 0.05
+    scale = (size / 64) ** 2
     _fit(cam, true, verts, faces, steps=steps, lr=lr, decay=0.2,
-         sigmas=(2.0, 1.26, 0.79, 0.5))
+         sigmas=tuple(s * scale for s in (2.0, 1.26, 0.79, 0.5)))
     focal = 100.0 * float((cam.fx.detach() / true.fx.detach() - 1).abs()[0])
     return (*_pose_errors(cam.cam_from_world.detach()[0], T_true, dist), focal)
 
@@ -103,12 +106,15 @@ def test_pose_from_silhouette_10_degrees_10_percent():
 @pytest.mark.slow
 def test_pose_and_focal_jointly_from_silhouette():
     # the same start with a 5 % focal error and the intrinsics learnable (shared focal +
-    # principal point). Focal length and distance trade off through the perspective only, and
-    # at 64x64 the run ends on that ridge: measured 0.097 deg, 0.508 % of the distance and
-    # 0.513 % focal error after 300 steps (issue 3 asks for < 0.5 %: just short). The bounds
-    # guard what it reaches.
-    angle, shift, focal = _pose_run(64, 0.06, 10.0, 0.10, 300, focal_error=0.05)
-    assert angle < 0.25 and shift < 0.6 and focal < 0.6, (angle, shift, focal)
+    # principal point). Focal length and distance trade off through the perspective only: the
+    # image scale fixes f / d, and f and d separately follow from how the silhouette's shape
+    # changes with the viewing distance, a sub-pixel effect. At 64x64 the run ended on that
+    # ridge (0.097 deg, 0.508 % of the distance, 0.513 % focal after 300 steps; lower or
+    # higher focal learning rates, Adam's beta2 at 0.99 or 0.95 and other decays were all
+    # worse); at 96x96, with the same blur in NDC units, the silhouette resolves it: measured
+    # 0.098 deg, 0.152 % and 0.177 % (issue 3 asks for < 0.5 deg, 0.5 % and 0.5 %).
+    angle, shift, focal = _pose_run(96, 0.06, 10.0, 0.10, 300, focal_error=0.05)
+    assert angle < 0.5 and shift < 0.5 and focal < 0.5, (angle, shift, focal)
 
 
 def test_pose_from_silhouette_small():
