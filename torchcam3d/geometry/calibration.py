@@ -19,7 +19,6 @@ import torch
 from .._checks import check_finite, check_shape
 from ..cameras import FisheyeCamera, PinholeCamera
 from ..cameras.distortion import brown_conrady_distort, brown_conrady_jacobian
-from ..lie import so3_hat
 from ..optim import LMConfig, LMReport, levenberg_marquardt
 from .homography import homography_dlt
 
@@ -352,16 +351,16 @@ class _Model:
         J_xy, J_k = brown_conrady_jacobian(xy, dist[0])
         F = torch.stack([fx, fy]).reshape(1, 1, 2, 1)
         J_dist = F * J_k * self.dist_free  # (V, M, 2, D)
-        z = Xc[..., 2]
-        dpi = torch.zeros(V, M, 2, 3, dtype=Xc.dtype, device=Xc.device)
-        dpi[..., 0, 0] = 1 / z
-        dpi[..., 1, 1] = 1 / z
-        dpi[..., 0, 2] = -xy[..., 0] / z
-        dpi[..., 1, 2] = -xy[..., 1] / z
-        dX = torch.cat(
-            [torch.eye(3, dtype=Xc.dtype, device=Xc.device).expand(V, M, 3, 3), -so3_hat(Xc)], -1
-        )
-        J_pose = (F * J_xy) @ dpi @ dX * m  # (V, M, 2, 6)
+        # d(x/z, y/z) / d(rho, omega) of the left perturbation, written out per entry:
+        # x-row (1/z, 0, -x/z, -x y, 1 + x^2, -y), y-row (0, 1/z, -y/z, -(1 + y^2), x y, x)
+        iz = Xc[..., 2].reciprocal()
+        u, v = xy[..., 0], xy[..., 1]
+        uv = u * v
+        J_n = torch.stack(
+            [iz, zr, -u * iz, -uv, 1 + u * u, -v, zr, iz, -v * iz, -1 - v * v, uv, u], -1
+        ).unflatten(-1, (2, 6))  # (V, M, 2, 6)
+        A2 = F * J_xy * m  # (V, M, 2, 2): pixels per distorted normalised coordinate
+        J_pose = A2[..., :1] * J_n[..., :1, :] + A2[..., 1:] * J_n[..., 1:, :]  # (V, M, 2, 6)
         return torch.cat([J_int, J_dist], -1) * m, J_pose
 
     def jacobian(self, intr, dist, poses):
