@@ -69,3 +69,21 @@ def test_bunny_two_pass_equals_one_pass(monkeypatch):
     one = rasterize_mesh(cam, verts, faces, **kw)
     assert torch.equal(two.face_index, one.face_index)
     assert torch.equal(two.depth, one.depth)
+
+
+@pytest.mark.parametrize("spread", [1 << 8, 1 << 20, 1 << 31])
+def test_prune_keeps_every_pixels_top_k(spread):
+    # codes clustered near each pixel's best (ties included) and far behind it: the radix
+    # pre-selection keeps a superset of every pixel's k smallest codes, ties at the cut too
+    g = torch.Generator().manual_seed(0)
+    npix, n, k = 50, 20000, 8
+    pid = torch.randint(0, npix, (n,), generator=g)
+    code = torch.randint(0, spread, (n,), generator=g) + torch.randint(0, 2, (n,), generator=g) * (1 << 31)
+    code = code.clamp(max=(1 << 32) - 1)
+    keep = mesh_mod._prune_topk(pid, code, k, npix)
+    assert keep.numel() < n or spread > 1 << 24  # wide spreads fall into the last bin
+    for p in range(npix):
+        c = code[pid == p]
+        kth = c.sort().values[k - 1]
+        kept = code[keep][pid[keep] == p]
+        assert int((kept <= kth).sum()) == int((c <= kth).sum())

@@ -89,9 +89,9 @@ def _face_tables(pix, z, faces, *, znear, perspective_correct, radius, height, w
 
 def _descending_code(key: torch.Tensor) -> torch.Tensor:
     """int64 in [0, 2^32) that orders like ``-key`` (float32 resolution of the key)."""
-    bits = key.to(torch.float32).view(torch.int32).long()
+    bits = key.to(torch.float32).view(torch.int32)
     mono = torch.where(bits < 0, bits ^ 0x7FFFFFFF, bits)  # signed order == float order
-    return 0x7FFFFFFF - mono  # >= 0, smaller for larger keys
+    return 0x7FFFFFFF - mono.long()  # >= 0, smaller for larger keys
 
 
 def _topk_by_pixel(pid, key, face, k, best_key, best_face, code=None):
@@ -199,22 +199,28 @@ def _prune_topk(pid, code, k, npix, shifts=(18, 12, 6), bins=64):
 
     Radix-select on the code relative to the pixel's best one: per level, count the candidates
     per (pixel, bin of width ``2^shift``) and drop those in bins above the first bin where a
-    pixel's running count reaches ``k`` (the last bin gathers everything beyond it). Costs a
-    few passes over the candidates, so the exact sort only sees the survivors.
+    pixel's running count reaches ``k`` (the last bin gathers everything beyond it). The bins
+    are ``floor(code / 2^shift) - floor(best / 2^shift)``, monotone in the code for each
+    pixel, computed in int32 on ``code >> 6`` (the finest level's resolution). Costs a few
+    passes over the candidates, so the exact sort only sees the survivors.
     """
-    best = torch.full((npix,), 1 << 32, dtype=code.dtype)
-    best = best.scatter_reduce(0, pid, code, "amin", include_self=True)
-    keep = torch.arange(pid.numel())
-    rel = code - best.index_select(0, pid)
+    c = (code >> 6).to(torch.int32)
+    best = torch.full((npix,), 1 << 30, dtype=torch.int32)
+    best = best.scatter_reduce(0, pid, c, "amin", include_self=True)
+    nlive = int(torch.count_nonzero(best < (1 << 30)))
+    bestg = best.index_select(0, pid)
+    p32 = pid.to(torch.int32)
+    keep = None
     for s in shifts:
-        if keep.numel() <= 2 * k * int(torch.count_nonzero(best < (1 << 32))):
+        if c.numel() <= 2 * k * nlive:
             break
-        b = (rel >> s).clamp_(max=bins - 1)
-        count = torch.bincount(pid * bins + b, minlength=npix * bins).view(npix, bins)
-        cut = (count.cumsum_(1) < k).sum(1)  # first bin whose running count reaches k
+        b = ((c >> (s - 6)) - (bestg >> (s - 6))).clamp_(max=bins - 1)
+        count = torch.bincount(p32 * bins + b, minlength=npix * bins).view(npix, bins)
+        cut = (count.cumsum_(1) < k).sum(1, dtype=torch.int32)  # first bin reaching k
         ok = torch.nonzero(b <= cut.index_select(0, pid)).squeeze(-1)
-        keep, pid, rel = keep.index_select(0, ok), pid.index_select(0, ok), rel.index_select(0, ok)
-    return keep
+        keep = ok if keep is None else keep.index_select(0, ok)
+        pid, p32, c, bestg = (t.index_select(0, ok) for t in (pid, p32, c, bestg))
+    return torch.arange(code.numel()) if keep is None else keep
 
 
 def _merge_topk(parts, k, best_key, best_face):
