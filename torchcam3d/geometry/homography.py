@@ -268,8 +268,8 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
     columns: ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of image 2.
 
     The dedicated loop of :func:`_refine`: the normal equations come from one ``(9, 9)``
-    Gram matrix of per-point rows (one matmul, :func:`_normal_equations_h`); a step is ~12
-    tensor operations and two synchronisations.  Stops when an accepted step lowers the cost
+    Gram matrix of per-point rows (one matmul, :func:`_normal_equations_h`); a step is ~15
+    tensor calls and two synchronisations.  Stops when an accepted step lowers the cost
     by less than ``ftol`` (relative), when no damped step lowers it, or after
     ``max_iterations`` steps."""
     with torch.no_grad():

@@ -8,7 +8,7 @@ keep the three pairwise world distances.  Writing ``s2 = u s1``, ``s3 = v s1`` a
 step did not change the measured accuracy); each real positive root gives the three camera
 points, and the pose follows in closed form from the two triangle frames.  Everything is
 vectorised over the samples: one call solves all the RANSAC samples of a round with a fixed
-number of tensor operations (~120 kernels besides views), whatever their number.
+number of tensor operations (~300 besides views), whatever their number.
 """
 
 from __future__ import annotations

@@ -298,7 +298,8 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
     normal equations, gradient and cost come from one ``(7, 7)`` Gram matrix of ``[J | r]``
     (one matmul), the update is ``T <- [exp(w) | rho] T`` (the left perturbation of
     :func:`_refine_pose_lm`) with Rodrigues' formula evaluated on the host, and a step is ~20
-    tensor operations and two synchronisations.  Stops when an accepted step lowers the cost by
+    tensor calls (62 aten operations besides views, against 240 for a step of the general LM)
+    and two synchronisations.  Stops when an accepted step lowers the cost by
     less than ``ftol`` (relative), when no damped step lowers it, or after ``max_iterations``
     steps."""
     with torch.no_grad():
