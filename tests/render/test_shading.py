@@ -165,3 +165,28 @@ def test_render_mesh_with_texture_and_soft_blend():
     assert float(out.alpha.detach()[0, 6, 9]) > 0.99 and float(out.alpha.detach()[0, 0, 0]) < 1e-3
     out.image.sum().backward()
     assert tex.grad[1].sum() > 0
+
+
+@pytest.mark.parametrize("per_camera", [False, True])
+def test_interpolate_face_attributes_matches_a_dense_gather(per_camera):
+    # two cameras, K = 3 soft fragments (many empty entries), shared or per-camera attributes;
+    # values and gradients (to the attributes and the barycentrics) against a plain gather
+    g = torch.Generator().manual_seed(0)
+    pix = torch.rand(2, 9, 2, generator=g, dtype=DT) * 6
+    faces = torch.arange(9).reshape(3, 3)
+    fr = rasterize_mesh_screen(pix.requires_grad_(), torch.ones(2, 9, dtype=DT), faces,
+                               height=6, width=6, faces_per_pixel=3, blur_sigma=0.5)
+    shape = (2, 9, 4) if per_camera else (9, 4)
+    att = torch.randn(shape, generator=g, dtype=DT, requires_grad=True)
+    out = interpolate_face_attributes(fr, faces, att)
+    a = att if per_camera else att.expand(2, -1, -1)
+    vid = faces[fr.face_index.clamp(min=0)]  # (N, H, W, K, 3)
+    vals = torch.stack([a[n][vid[n]] for n in range(2)])  # (N, H, W, K, 3, C)
+    ref = (fr.bary.unsqueeze(-1) * vals).sum(-2) * fr.mask.unsqueeze(-1)
+    assert 0 < int(fr.mask.sum()) < fr.mask.numel()
+    assert torch.allclose(out, ref, atol=1e-12)
+    cot = torch.randn(out.shape, generator=g, dtype=DT)
+    ga = torch.autograd.grad((out * cot).sum(), (att, pix), retain_graph=True)
+    gb = torch.autograd.grad((ref * cot).sum(), (att, pix))
+    for x, y in zip(ga, gb, strict=True):
+        assert torch.allclose(x, y, atol=1e-10)

@@ -94,21 +94,25 @@ def interpolate_face_attributes(
         >>> interpolate_face_attributes(frags, faces, torch.eye(3))[0, 0, 0, 0]
         tensor([0.8750, 0.0625, 0.0625])
     """
-    N = fragments.face_index.shape[0]
-    if attributes.dim() == 2:
-        attributes = attributes.unsqueeze(0).expand(N, -1, -1)
-    if attributes.dim() != 3 or attributes.shape[0] != N:
+    fi = fragments.face_index
+    N = fi.shape[0]
+    if attributes.dim() not in (2, 3) or (attributes.dim() == 3 and attributes.shape[0] != N):
         raise ShapeError(f"attributes must have shape (V, C) or ({N}, V, C), got "
                          f"{tuple(attributes.shape)}")
-    mask = fragments.mask
-    fi = fragments.face_index.clamp(min=0)
-    vid = faces.long()[fi]  # (N, H, W, K, 3)
-    C = attributes.shape[-1]
-    flat = vid.reshape(N, -1)
-    vals = torch.gather(attributes, 1, flat.unsqueeze(-1).expand(-1, -1, C))
-    vals = vals.reshape(*vid.shape, C)  # (N, H, W, K, 3, C)
-    out = (fragments.bary.unsqueeze(-1) * vals).sum(-2)
-    return out * mask.unsqueeze(-1)
+    # only the filled fragments are interpolated (gathers of contiguous per-vertex rows),
+    # then scattered into zeros
+    V, C = attributes.shape[-2:]
+    flat = fi.reshape(-1)
+    sel = torch.nonzero(flat >= 0).squeeze(-1)
+    vid = faces.long().index_select(0, flat.index_select(0, sel))  # (M, 3)
+    if attributes.dim() == 3:
+        cam = torch.div(sel, flat.numel() // N, rounding_mode="floor")
+        vid = vid + (cam * V)[:, None]
+    vals = attributes.reshape(-1, C).index_select(0, vid.t().reshape(-1)).view(3, -1, C)
+    b = fragments.bary.reshape(-1, 3).index_select(0, sel)
+    out = b[:, 0:1] * vals[0] + b[:, 1:2] * vals[1] + b[:, 2:3] * vals[2]
+    full = out.new_zeros((flat.numel(), C)).index_put((sel,), out)
+    return full.reshape(*fi.shape, C)
 
 
 def face_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
