@@ -9,6 +9,8 @@ import torch
 from torchcam3d._checks import ShapeError
 from torchcam3d.geometry._five_point import essential_five_point
 from torchcam3d.geometry.epipolar import (
+    _refine_fundamental,
+    _refine_fundamental_lm,
     epidist,
     epipolar_lines,
     epipoles,
@@ -89,6 +91,18 @@ def test_five_point_contains_truth(two_view_scene):
     for k in range(10):
         d = min(float((_unit(Es[k, i]) - E_true).norm()) for i in range(10) if good[k, i])
         assert d < 1e-8
+
+
+def test_dedicated_refinement_matches_general_lm(two_view_scene):
+    x1, x2, *_ = _views(two_view_scene, noise=1.0, seed=2)
+    F0 = fundamental_8point(x1, x2)
+    fast, ref = _refine_fundamental(F0, x1, x2), _refine_fundamental_lm(F0, x1, x2, 100)
+    ref = ref * torch.sign((fast * ref).sum())
+    assert float((fast - ref).norm()) < 1e-8
+    cost = sampson_distance(fast, x1, x2).pow(2).sum()
+    assert float(cost) <= float(sampson_distance(ref, x1, x2).pow(2).sum()) * (1 + 1e-12)
+    assert float(cost) < float(sampson_distance(F0, x1, x2).pow(2).sum())
+    assert float(torch.linalg.svdvals(fast)[2]) < 1e-12  # rank 2
 
 
 @pytest.mark.parametrize("method,cv_method", [("ransac", "FM_RANSAC"), ("lmeds", "FM_LMEDS")])

@@ -11,6 +11,7 @@ scales ``F[2, 2] = 1`` instead; compare up to scale).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -349,7 +350,89 @@ def _generators(dtype, device):
     return so3_hat(torch.eye(3, dtype=dtype, device=device))  # (3, 3, 3): [e_k]_x
 
 
+def _rodrigues(w: list) -> list:
+    """``exp(hat(w))`` as nested lists (host floats)."""
+    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    if t2 < 1e-16:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        th = math.sqrt(t2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
+    x, y, z = w
+    return [
+        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+    ]
+
+
+def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
+    """The minimisation of :func:`_refine_fundamental` as a dedicated Gauss-Newton loop
+    (values only; damped only when a step fails to decrease the cost): ``J^T J`` and ``J^T r``
+    from one ``(10, 10)`` Gram matrix of the Sampson distances' ``(N, 9)`` entry Jacobian and
+    the residuals, mapped to the seven manifold parameters by a ``(9, 7)`` matrix; the
+    rotation updates are evaluated on the host.  Returns ``(U, r, V)``."""
+    with torch.no_grad():
+        dt, dev = F.dtype, F.device
+        G = _generators(dt, dev)
+        e1 = torch.diag(torch.tensor([0.0, 1.0, 0.0], dtype=dt, device=dev))
+        U, s, V = _svd_so3(F)
+        r = float(s[1] / s[0])
+
+        def evaluate(U, r, V):
+            Fm = (U * torch.tensor([1.0, r, 0.0], dtype=dt, device=dev)) @ V.T
+            e, JF = _sampson_and_jacobian(Fm, points1, points2)
+            return Fm, e, JF, float(e @ e)
+
+        Fm, e, JF, cost = evaluate(U, r, V)
+        mu, it = 0.0, 0
+        while it < max_iterations:
+            P = torch.cat(
+                [(G @ Fm).flatten(-2).T, (U @ e1 @ V.T).reshape(9, 1), -(Fm @ G).flatten(-2).T], -1
+            )  # (9, 7): d F / d (a, r, b)
+            Je = torch.cat([JF, e.unsqueeze(-1)], -1)
+            M = Je.T @ Je
+            A = P.T @ M[:9, :9] @ P
+            g = -(P.T @ M[:9, 9])
+            accepted = False
+            while it < max_iterations and mu <= 1e8:
+                it += 1
+                Ad = A + torch.diag_embed(mu * A.diagonal()) if mu else A
+                d = torch.linalg.solve_ex(Ad, g)[0].tolist()
+                if not all(math.isfinite(v) for v in d):
+                    mu = 1e-3 if mu == 0 else 10 * mu
+                    continue
+                E = torch.tensor([_rodrigues(d[:3]), _rodrigues(d[4:])], dtype=dt, device=dev)
+                U1, r1, V1 = E[0] @ U, r + d[3], E[1] @ V
+                Fm1, e1_, JF1, cost1 = evaluate(U1, r1, V1)
+                if cost1 <= cost:
+                    accepted = True
+                    break
+                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
+                    break
+                mu = 1e-3 if mu == 0 else 10 * mu
+            if not accepted:
+                break
+            decrease = cost - cost1
+            U, r, V, Fm, e, JF, cost = U1, r1, V1, Fm1, e1_, JF1, cost1
+            mu = mu / 10 if mu > 1e-3 else 0.0
+            if decrease <= ftol * cost:
+                break
+        return U, r, V
+
+
 def _refine_fundamental(F, points1, points2, iters=30):
+    """Least squares on the Sampson distance over the rank-2 manifold
+    ``F = U diag(1, s, 0) V^T``: :func:`_gauss_newton_fundamental`, then the implicit-function
+    gradients of :func:`_refine_fundamental_lm` when a gradient is recorded."""
+    U, r, V = _gauss_newton_fundamental(F.detach(), points1.detach(), points2.detach(), iters)
+    F1 = _unit((U * torch.tensor([1.0, r, 0.0], dtype=U.dtype, device=U.device)) @ V.T)
+    if torch.is_grad_enabled() and any(a.requires_grad for a in (F, points1, points2)):
+        return _refine_fundamental_lm(F1, points1, points2, 0)
+    return F1
+
+
+def _refine_fundamental_lm(F, points1, points2, iters=30):
     """LM on the Sampson distance over the rank-2 manifold ``F = U diag(1, s, 0) V^T``.
 
     Left updates ``U <- exp(a) U``, ``V <- exp(b) V`` give ``dF = [a]_x F - F [b]_x``.
