@@ -1,9 +1,8 @@
 # Learnable intrinsics: the default 3D refinement (configs/barf_lego.yaml) with one shared focal
 # length learned as a log-space residual, initialised 5% too long. The focal has its own Adam
 # group: a slower rate than the poses (1e-3 -> 1e-4) that ramps up over the first 20% of the run,
-# so that it moves only once the scene has formed. focal_dolly couples the focal to the camera
-# distances (translations scaled by the focal's factor), so that the focal follows the
-# perspective signal and the per-camera corrections the image size (docs/barf.md).
+# so that it moves only once the scene has formed. (The opt-in focal_dolly / focal_start keys
+# were tried and measured worse or not better on seed 0: docs/barf.md, "Learnable intrinsics".)
 data: lego_100
 noise: se3
 noise_std: 0.15
@@ -28,4 +27,3 @@ learn_focal: true
 focal_init_error: 0.05
 lr_focal: [0.001, 0.0001]
 focal_warmup: 0.2
-focal_dolly: true

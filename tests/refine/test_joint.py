@@ -181,8 +181,7 @@ def test_focal_config_is_the_default_plus_the_focal_keys():
     focal = load_config(RefineConfig, root / "barf_lego_focal.yaml")
     default = load_config(RefineConfig, root / "barf_lego.yaml")
     differ = {k for k in default.__dataclass_fields__ if getattr(focal, k) != getattr(default, k)}
-    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup",
-                      "focal_dolly"}
+    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"}
     assert focal.learn_focal and focal.focal_init_error == 0.05
 
 
