@@ -19,6 +19,7 @@ __all__ = [
     "ransac",
     "RansacOutcome",
     "ROBUST_METHODS",
+    "rodrigues_host",
 ]
 
 ROBUST_METHODS = ("ransac", "lmeds")
@@ -301,3 +302,21 @@ def ransac(
         sigma = 2.5 * 1.4826 * (1 + 5.0 / max(n - sample_size, 1)) * math.sqrt(med)
         inliers = err <= sigma * sigma
     return RansacOutcome(model=model, inliers=inliers, errors=err, iterations=done)
+
+
+def rodrigues_host(w: list) -> list:
+    """Rodrigues' ``exp(hat(w))`` of a rotation vector given as a list, as nested lists (host
+    floats): the update of the dedicated Gauss-Newton loops, whose 3-vectors are on the host
+    already (one ``tolist`` per step)."""
+    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    if t2 < 1e-16:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        th = math.sqrt(t2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
+    x, y, z = w
+    return [
+        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+    ]

@@ -24,6 +24,7 @@ from ._common import (
     check_correspondences,
     hartley_normalisation,
     ransac,
+    rodrigues_host,
     to_homogeneous,
 )
 
@@ -350,22 +351,6 @@ def _generators(dtype, device):
     return so3_hat(torch.eye(3, dtype=dtype, device=device))  # (3, 3, 3): [e_k]_x
 
 
-def _rodrigues(w: list) -> list:
-    """``exp(hat(w))`` as nested lists (host floats)."""
-    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    if t2 < 1e-16:
-        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        th = math.sqrt(t2)
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
-    x, y, z = w
-    return [
-        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
-    ]
-
-
 def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
     """The minimisation of :func:`_refine_fundamental` as a dedicated Gauss-Newton loop
     (values only; damped only when a step fails to decrease the cost): ``J^T J`` and ``J^T r``
@@ -402,7 +387,9 @@ def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
                 if not all(math.isfinite(v) for v in d):
                     mu = 1e-3 if mu == 0 else 10 * mu
                     continue
-                E = torch.tensor([_rodrigues(d[:3]), _rodrigues(d[4:])], dtype=dt, device=dev)
+                E = torch.tensor(
+                    [rodrigues_host(d[:3]), rodrigues_host(d[4:])], dtype=dt, device=dev
+                )
                 U1, r1, V1 = E[0] @ U, r + d[3], E[1] @ V
                 Fm1, e1_, JF1, cost1 = evaluate(U1, r1, V1)
                 if cost1 <= cost:

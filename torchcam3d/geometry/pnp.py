@@ -20,7 +20,7 @@ import torch
 
 from .._checks import check_finite, check_shape
 from ..optim import LMConfig, levenberg_marquardt
-from ._common import ransac
+from ._common import ransac, rodrigues_host
 from .calibration import pose_from_homography
 from .camera_matrix import estimate_camera_matrix
 from .homography import homography_dlt
@@ -263,22 +263,6 @@ def _refine_pose_lm(T, X, x, K, iters):
     return res.params[0][0]
 
 
-def _rotation_exp(w: list) -> list:
-    """Rodrigues' ``exp(hat(w))`` as nested lists (host floats)."""
-    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    if t2 < 1e-16:
-        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        th = math.sqrt(t2)
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
-    x, y, z = w
-    return [
-        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
-    ]
-
-
 # the Jacobian of the pixel residuals w.r.t. the left perturbation (rho, omega), with
 # x = X/Z, y = Y/Z: u-row f_u (1/Z, 0, -x/Z, -x y, 1 + x^2, -y), v-row f_v (0, 1/Z, -y/Z,
 # -(1 + y^2), x y, x).  _gauss_newton_pose stacks the per-point "atoms" (x/Z, y/Z, 1/Z, x, y,
@@ -336,7 +320,7 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
                 if not all(math.isfinite(v) for v in d):
                     mu = 1e-3 if mu == 0 else 10 * mu
                     continue
-                dR = _rotation_exp(d[3:])
+                dR = rodrigues_host(d[3:])
                 G = [[*dR[0], d[0]], [*dR[1], d[1]], [*dR[2], d[2]], [0.0, 0.0, 0.0, 1.0]]
                 T1 = torch.tensor(G, dtype=dt, device=dev) @ T
                 a1, r1, cost1 = project(T1)
