@@ -234,8 +234,13 @@ def _merge_topk(parts, k, best_key, best_face):
     _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code)
 
 
-def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance):
-    """Rasterise the table columns ``live`` into the running top-k ``best = (key, face)``."""
+def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=None):
+    """Rasterise the table columns ``live`` into the running top-k ``best = (key, face)``.
+
+    ``kth`` (optional, ``(N*H*W,)`` float32): per-pixel k-th best keys of an earlier pass;
+    candidates below them (in float32, the resolution of the sort codes) are dropped before
+    the merge, since ``k`` better ones are already known.
+    """
     N, F, height, width = dims
     best_key, best_face = best
     if live.numel() == 0:
@@ -259,6 +264,9 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance):
             grid = base[:, None, None] + (torch.arange(ny) * width)[:, None] + torch.arange(nx)
             pid = grid.reshape(-1).index_select(0, idx)
             g = torch.div(idx, ny * nx, rounding_mode="floor")
+            if kth is not None:
+                ok = torch.nonzero(key.to(torch.float32) >= kth.index_select(0, pid)).squeeze(-1)
+                pid, key, g = (t.index_select(0, ok) for t in (pid, key, g))
             parts.append((pid, key, ft.gid.index_select(0, sel).index_select(0, g)))
             pending += idx.numel()
             if pending >= chunk:
@@ -337,6 +345,7 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
     _evaluate_faces(ft, live[first], *args)
     rest = live[~first]
-    rest = rest[~_hidden_faces(ft, rest, best[0][:, -1], dims, soft)]
-    _evaluate_faces(ft, rest, *args)
+    kth = best[0][:, -1].to(torch.float32)
+    rest = rest[~_hidden_faces(ft, rest, kth, dims, soft)]
+    _evaluate_faces(ft, rest, *args, kth=kth)
     return best[1]
