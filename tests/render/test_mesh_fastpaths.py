@@ -60,10 +60,12 @@ def test_equal_depths_are_ordered_by_face_id():
         assert torch.equal(k1.face_index[..., 0], fi[..., 0])
 
 
-def test_bunny_two_pass_equals_one_pass(monkeypatch):
+@pytest.mark.parametrize("size,k", [(32, 4), (64, 8)])
+def test_bunny_two_pass_equals_one_pass(monkeypatch, size, k):
+    # the multi-pass path (seed quarter, k-th best filters, hidden-face culling) is exact
     verts, faces = bunny(torch.float32)
-    cam = bunny_camera(32, dtype=torch.float32)
-    kw = dict(faces_per_pixel=4, blur_sigma=sigma_from_ndc(1e-4, 32, 32))
+    cam = bunny_camera(size, dtype=torch.float32)
+    kw = dict(faces_per_pixel=k, blur_sigma=sigma_from_ndc(1e-4, size, size))
     two = rasterize_mesh(cam, verts, faces, **kw)
     monkeypatch.setattr(mesh_mod, "_TWO_PASS_MIN_FACES", 1 << 62)
     one = rasterize_mesh(cam, verts, faces, **kw)

@@ -327,9 +327,11 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     Faces are grouped by the (padded) size of their pixel bounding box, so each group is
     evaluated on a dense ``(faces, ny, nx)`` grid with broadcasting instead of gathered
     per-pair rows; groups are cut into pieces of at most ``chunk`` pairs. In soft mode, depth
-    order, the faces of the orientation nearer the camera on average go first; the others
-    are then skipped where :func:`_hidden_faces` proves them behind every pixel's k-th best
-    (the hard rasteriser's few pairs per face make that pass cost more than it saves).
+    order, the faces of the orientation nearer the camera on average go first (a quarter of
+    them, then the others with their candidates below that quarter's per-pixel k-th best
+    dropped); the others are then skipped where :func:`_hidden_faces` proves them behind
+    every pixel's k-th best, and their remaining candidates are filtered the same way (the
+    hard rasteriser's few pairs per face make these passes cost more than they save).
     """
     N, F, height, width = dims
     npix = N * height * width
@@ -343,7 +345,12 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     pos = ft.area2 > 0
     near = ft.kz.amax(0)
     first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
-    _evaluate_faces(ft, live[first], *args)
+    front = live[first]
+    # a spread-out quarter of the front faces sets a per-pixel k-th best that most of the
+    # other front faces' candidates fall below (dense meshes have many faces per blur disk)
+    seed = (front % 4) == 0
+    _evaluate_faces(ft, front[seed], *args)
+    _evaluate_faces(ft, front[~seed], *args, kth=best[0][:, -1].to(torch.float32))
     rest = live[~first]
     kth = best[0][:, -1].to(torch.float32)
     rest = rest[~_hidden_faces(ft, rest, kth, dims, soft)]
