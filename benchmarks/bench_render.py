@@ -35,13 +35,19 @@ from torchcam3d.render import (  # noqa: E402
     softmax_blend,
 )
 
+LAST_CPU = [0.0]  # process CPU time of the best-CPU repeat of the last best_of call
+
 
 def best_of(fn, repeats):
-    times = []
+    """Shortest wall time of ``repeats`` calls; the shortest process CPU time goes to LAST_CPU
+    (on a shared machine the CPU time of a 1-thread run is the less noisy of the two)."""
+    times, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    LAST_CPU[0] = min(cpu)
     return min(times)
 
 
@@ -154,18 +160,21 @@ def main():
     rows = []
     if do_mesh:
         o3d = open3d_time(verts, faces, camera(256), 5, args.threads)
+        o3d_cpu = LAST_CPU[0]
         o3d_auto = open3d_time(verts, faces, camera(256), 5)
-        rows.append(("bunny 256 hard K=1 forward", hard(verts, faces, 256, 3), "<= 10x Open3D"))
+        rows.append(("bunny 256 hard K=1 forward", hard(verts, faces, 256, 3), LAST_CPU[0],
+                     "<= 10x Open3D"))
         rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", soft(verts, faces, 256, 2),
-                     "<= 50x Open3D"))
-        ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s), {o3d_auto * 1e3:.1f} ms with "
-               "automatic threads" if o3d else "open3d not installed")
+                     LAST_CPU[0], "<= 50x Open3D"))
+        ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s) (CPU time {o3d_cpu * 1e3:.1f} ms), "
+               f"{o3d_auto * 1e3:.1f} ms with automatic threads" if o3d else "open3d not installed")
         print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
     if do_points:
-        rows.append(("100k Gaussians 256 fwd+bwd", splat(100_000, 256, 2), "<= 0.6 s"))
-    for name, t, target in rows:
-        ratio = (f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded)"
-                 if o3d and "bunny" in name else "")
+        rows.append(("100k Gaussians 256 fwd+bwd", splat(100_000, 256, 2), LAST_CPU[0], "<= 0.6 s"))
+    for name, t, cpu, target in rows:
+        ratio = (f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded; CPU time "
+                 f"{cpu * 1e3:.1f} ms = {cpu / o3d_cpu:.1f}x Open3D's)"
+                 if o3d and "bunny" in name else f"(CPU time {cpu * 1e3:.1f} ms)")
         print(f"{name:46s} {t * 1e3:9.1f} ms  {t / unit:7.1f} matmuls  {ratio}  (target {target})")
     print("PyTorch3D CPU (issue 3, not run): hard 256 = 22 s; 100k points = 12 s = ~170 matmuls")
     if args.quick:
