@@ -118,11 +118,15 @@ def test_early_termination_matches_reference(dtype, monkeypatch):
     g = torch.Generator().manual_seed(5)
     cot = [torch.randn(r.shape, generator=g, dtype=dtype) for r in ref]
     leaves = (m, con, dep, col, op)
-    ga = torch.autograd.grad(sum((a * c).sum() for a, c in zip(fast, cot, strict=True)), leaves)
+    loss = sum((a * c).sum() for a, c in zip(fast, cot, strict=True))
+    ga = torch.autograd.grad(loss, leaves, retain_graph=True)
     gb = torch.autograd.grad(sum((b * c).sum() for b, c in zip(ref, cot, strict=True)), leaves)
     for a, b in zip(ga, gb, strict=True):
         assert float((a - b).abs().max() / b.abs().max()) < (1e-4 if dtype == torch.float64
                                                                else 1e-3)
+    # the saved state survives a second backward through the same graph
+    for a, b in zip(torch.autograd.grad(loss, leaves), ga, strict=True):
+        assert torch.equal(a, b)
 
 
 def test_disks_match_reference(dtype):

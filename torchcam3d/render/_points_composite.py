@@ -108,7 +108,8 @@ class _Slab(NamedTuple):
     alpha: torch.Tensor  # (A, S, Q)
     t_before: torch.Tensor  # (A, S, Q) transmittance before the slot, 0 where skipped
     w: torch.Tensor  # (A, S, Q) compositing weights t_before * alpha
-    inv: torch.Tensor  # (A, S, Q) 1 / (1 - alpha), 0 where skipped
+    om: torch.Tensor  # (A, S, Q) 1 - alpha
+    keep: torch.Tensor | None  # (A, S, Q) bool, False where skipped (None: nothing skipped)
 
 
 def _gather(table, plan, tiles, first, slots):
@@ -134,12 +135,12 @@ def _slab_forward(rows, origin, t0, plan, basis, fast, clamp):
     t[:, 0] = t0
     om = torch.sub(1.0, alpha, out=t[:, 1:])
     t = torch.cumprod(t, 1)
-    t_before = t[:, :-1]
+    t_before, keep = t[:, :-1], None
     # 3DGS: skip the splat (and the rest of the list) where T would drop below the minimum
-    keep = t[:, 1:] >= plan.min_transmittance
-    t_before = t_before * keep
-    inv = torch.div(keep, om)
-    return alpha, t_before, t_before * alpha, inv, t[:, -1]
+    if bool((t[:, -1] < plan.min_transmittance).any()):  # T only decreases along the list
+        keep = t[:, 1:] >= plan.min_transmittance
+        t_before = torch.where(keep, t_before, 0.0)
+    return alpha, t_before, t_before * alpha, om, keep, t[:, -1]
 
 
 class SlabComposite(torch.autograd.Function):
@@ -172,11 +173,11 @@ class SlabComposite(torch.autograd.Function):
                 break
             for tiles in active.split(per):
                 idx, rows = _gather(table, plan, tiles, first, S)
-                alpha, t_before, w, inv, t_last = _slab_forward(
+                alpha, t_before, w, om, keep, t_last = _slab_forward(
                     rows, plan.origin[tiles], t_run[tiles], plan, basis, fast, clamp)
                 t_run[tiles] = t_last
                 out.index_add_(0, tiles, torch.bmm(w.transpose(1, 2), rows[..., 6:]))
-                slabs.append(_Slab(tiles, idx, rows, alpha, t_before, w, inv))
+                slabs.append(_Slab(tiles, idx, rows, alpha, t_before, w, om, keep))
             first += S
         # where a pixel's list ended early, T_final is 1 - sum w (the transmittance at its
         # last composited splat); elsewhere the product itself
@@ -213,8 +214,10 @@ def _slab_backward(sl, go, rem, plan, basis, fast, clamp):
     cum = torch.mul(w, g_w).cumsum_(1)
     r = rem[sl.tiles]
     rem[sl.tiles] = r - cum[:, -1]
-    after = torch.sub(r.unsqueeze(1), cum, out=cum).mul_(sl.inv)  # sum_{j>i} w_j g_j / (1-a_i)
+    after = torch.sub(r.unsqueeze(1), cum, out=cum).div_(sl.om)  # sum_{j>i} w_j g_j / (1-a_i)
     g_alpha = g_w.mul_(sl.t_before).sub_(after)
+    if sl.keep is not None:  # skipped splats pass no gradient
+        g_alpha = torch.where(sl.keep, g_alpha, 0.0)
     if fast:  # alpha = op exp(m): dalpha/dm = alpha, dalpha/dop = alpha / op
         g_m = g_alpha.mul_(alpha)
         g_rows[..., 5] = g_m.sum(-1) / torch.where(op > 0, op, 1.0)
