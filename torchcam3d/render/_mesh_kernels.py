@@ -194,7 +194,7 @@ def _merge_k1(pid, key, face, best_key, best_face, nf):
     best_key[:, 0] = new
 
 
-def _prune_topk(pid, code, k, npix, shifts=(18, 12, 6), bins=64):
+def _prune_topk(pid, code, k, npix, shifts=(20, 16, 12, 8), bins=16):
     """Indices of a superset of each pixel's ``k`` smallest codes (ties at the cut all kept).
 
     Radix-select on the code relative to the pixel's best one: per level, count the candidates
