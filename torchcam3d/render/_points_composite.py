@@ -5,10 +5,10 @@ Every non-empty 4x4-pixel tile owns a depth-ordered list of splats. The lists ar
 slab's splat rows, ``-maha/2`` over the tile's 16 pixels as one matmul of per-slot quadratic
 coefficients with the offset monomials, alphas, a cumulative product of ``1 - alpha`` seeded
 with the carried transmittance, and one batched matmul for the weighted colour/depth sums.
-Tiles leave the walk when their list ends or, with ``min_transmittance > 0``, when every pixel
-has terminated (3DGS's rule: a splat is skipped, and the pixel's list ends, where it would push
-the transmittance below ``min_transmittance``). The backward is analytic and walks the same
-slabs twice (per-pixel totals of ``w_i dL/dw_i``, then the suffix sums from a running prefix).
+Tiles leave the walk when their list ends or when every pixel has terminated (3DGS's rule: a
+splat is skipped, and the pixel's list ends, where it would push the transmittance below
+``min_transmittance``). The backward is analytic and walks the same slabs once: the suffix
+sums of ``w_i dL/dw_i`` come from a running prefix and the per-pixel totals ``out . dL/dout``.
 """
 
 from __future__ import annotations

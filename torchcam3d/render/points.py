@@ -14,12 +14,15 @@ order of camera-frame depth: ``C = sum_i c_i alpha_i T_i + T_final * background`
 
 Implementation (tile binning as in 3DGS/gsplat, vectorised for a CPU): splats are sorted by
 depth, every splat's 3-sigma bounding box is enumerated into the 4x4-pixel tiles it touches,
-and a stable sort by tile gives per-tile front-to-back lists. Tiles are grouped by list length
-(padded up to at most 1/8 more slots) and composited in chunks of at most ``chunk_size``
-(slot, pixel) elements by an ``autograd.Function``: ``-maha/2`` over a tile is one matmul of
-per-slot quadratic coefficients with the 16 pixel-offset monomials, transmittances are a
-cumulative sum of ``log(1 - alpha)`` along each pixel's list, and the backward is analytic
-(suffix sums from one more cumulative sum), so no per-pair autograd graph is built.
+and a stable sort by tile gives per-tile front-to-back lists. The lists are walked in slabs of
+32 slots for all still-active tiles at once by an ``autograd.Function``
+(:mod:`~torchcam3d.render._points_composite`): ``-maha/2`` over a tile is one matmul of
+per-slot quadratic coefficients with the 16 pixel-offset monomials, transmittances a
+cumulative product of ``1 - alpha`` carried from slab to slab, and the backward is analytic,
+so no per-pair autograd graph is built. A pixel's list ends where its transmittance would
+drop below ``min_transmittance`` (3DGS's early termination; 3DGS uses 1e-4), and always below
+``sqrt(tiny)`` of the dtype (1e-19 in float32, a change far below float noise that keeps the
+products out of the slow subnormal range); a tile leaves the walk once all its pixels ended.
 Gradients reach positions, colours, opacities, scales, rotations and the camera (pose,
 intrinsics, distortion).
 """
