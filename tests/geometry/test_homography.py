@@ -75,6 +75,16 @@ def test_gauss_newton_matches_general_lm():
     assert float(cost) <= float(homography_transfer_error(ref, x1, x2).sum()) * (1 + 1e-12)
 
 
+def test_ransac_homography_is_differentiable_in_the_inlier_pixels():
+    x1, x2, _ = _scene(100, 0.2, 0.5, seed=6)
+    x2g = x2.clone().requires_grad_(True)
+    res = find_homography(x1, x2g, method="ransac", generator=torch.Generator().manual_seed(0))
+    res.H[:2, 2].sum().backward()
+    g = x2g.grad.norm(dim=-1)
+    assert bool(torch.isfinite(g).all()) and float(g[res.inliers].max()) > 0
+    assert float(g[~res.inliers].abs().max()) == 0.0
+
+
 def test_ransac_is_reproducible_with_generator():
     x1, x2, _ = _scene(seed=3)
     a = find_homography(x1, x2, method="ransac", generator=torch.Generator().manual_seed(7))

@@ -118,6 +118,16 @@ def test_ransac_float32_and_explicit_epnp_samples():
     assert _rel(re.cam_from_world, r64.cam_from_world) < 1e-9
 
 
+def test_ransac_pose_is_differentiable_in_the_inlier_pixels():
+    X, x, T, inl = _scene(n=120, noise=0.5, outliers=0.2, seed=8)
+    xg = x.clone().requires_grad_(True)
+    res = solve_pnp(X, xg, K, method="ransac", generator=torch.Generator().manual_seed(0))
+    res.cam_from_world[:3, 3].sum().backward()
+    g = xg.grad.norm(dim=-1)
+    assert bool(torch.isfinite(g).all()) and float(g[res.inliers].max()) > 0
+    assert float(g[~res.inliers].abs().max()) == 0.0
+
+
 def test_gauss_newton_matches_general_lm():
     X, x, T, _ = _scene(n=80, noise=1.0, seed=7)
     T0 = T.clone()
