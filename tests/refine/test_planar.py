@@ -1,6 +1,7 @@
 """Planar alignment: conventions (BARF's sl(3) basis, warp direction, coordinates, GT draw,
 warp error) and tiny end-to-end runs."""
 
+import dataclasses
 import json
 
 import pytest
@@ -13,11 +14,18 @@ from torchcam3d.refine.planar import (
     _crop_grid,
     apply_homography,
     draw_warps,
+    mosaic_schedule,
     relative_warps,
     run_planar,
     sample_image,
     sl3_matrix,
     warp_points,
+)
+from torchcam3d.refine.planar_mosaic import (
+    MosaicAligner,
+    gaussian_lowpass,
+    homography_point_jacobian,
+    sl3_exp_jacobian,
 )
 
 
@@ -199,14 +207,104 @@ def test_run_planar_is_deterministic_per_seed(tmp_path):
     assert a["warps_estimated"] == b["warps_estimated"]
 
 
-@pytest.mark.xfail(strict=True, reason="known shortfall (docs/barf.md, Planar alignment): the "
-                   "joint field + warp optimisation drifts away from the GT warps")
-def test_tiny_end_to_end_run_reduces_the_warp_error(tmp_path):
-    cfg = PlanarConfig(crop=96, noise_h=0.0, noise_t=0.1, grid_resolutions=(4, 8, 16, 32),
-                       iterations=150, pixels_per_batch=2048, lr_warp=(1e-3, 1e-3),
-                       log_every=150, threads=1)
-    m = run_planar(cfg, tmp_path, progress=False)
-    assert m["warp_error"] < 0.7 * m["initial_warp_error"]
+def test_tiny_end_to_end_mosaic_run_recovers_the_warps_and_the_baseline_does_not(tmp_path):
+    # The fast method (field: mosaic, coarse-to-fine LM) on BARF's protocol at half scale:
+    # cat.jpg at 240x180, 90 px patches, the blur schedule halved. About 46x lower warp error
+    # in 30 steps; without coarse-to-fine the same draw fails.
+    from PIL import Image
+
+    from torchcam3d.refine.planar import _DATA_ROOT
+
+    small = tmp_path / "cat_small.png"
+    Image.open(_DATA_ROOT / "cat.jpg").resize((240, 180), Image.BILINEAR).save(small)
+    cfg = PlanarConfig(image=str(small), crop=90, field="mosaic", coarse_to_fine=(0.0, 0.7),
+                       blur=(12.0, 0.5), dof_blur=(6.0, 4.0, 2.0), window_ramp=4.0,
+                       iterations=30, log_every=30, threads=1)
+    m = run_planar(cfg, tmp_path / "c2f", progress=False)
+    assert m["initial_warp_error"] > 0.25
+    assert m["warp_error"] < 0.05 * m["initial_warp_error"]
+    assert m["psnr"] > 33
+    base = run_planar(dataclasses.replace(cfg, coarse_to_fine=None), tmp_path / "base",
+                      progress=False)
+    assert base["warp_error"] > 10 * m["warp_error"]
+
+
+def test_mosaic_schedule_releases_parameters_as_the_blur_shrinks():
+    cfg = PlanarConfig(field="mosaic", coarse_to_fine=(0.0, 0.5), blur=(16.0, 1.0),
+                       dof_blur=(8.0, 5.0, 2.0), reference_ramp=(0.1, 0.3))
+    sigma, free, others = mosaic_schedule(cfg, 0.0)
+    assert sigma == 16.0 and free.tolist() == [True, True] + [False] * 6 and others == 0.0
+    sigma, free, others = mosaic_schedule(cfg, 0.25)  # geometric halfway: sqrt(16 * 1)
+    assert sigma == pytest.approx(4.0) and others == pytest.approx(0.75)
+    assert free.tolist() == [True] * 6 + [False, False]
+    sigma, free, _ = mosaic_schedule(cfg, 0.5)
+    assert sigma == 0.0 and free.all()
+    assert mosaic_schedule(cfg, 0.2)[2] == pytest.approx(0.5)
+    sigma, free, others = mosaic_schedule(dataclasses.replace(cfg, coarse_to_fine=None), 0.0)
+    assert sigma == 0.0 and free.all() and others == 1.0
+
+
+def test_sl3_exp_jacobian_matches_autograd(generator):
+    h = torch.randn(3, 8, generator=generator, dtype=torch.float64) * 0.3
+    jac = sl3_exp_jacobian(h)
+    for i in range(3):
+        ref = torch.autograd.functional.jacobian(sl3_exp, h[i])  # (3, 3, 8)
+        torch.testing.assert_close(jac[i], ref)
+
+
+def test_homography_point_jacobian_matches_autograd(generator):
+    h = torch.randn(2, 8, generator=generator, dtype=torch.float64) * 0.2
+    xy = torch.rand(7, 2, generator=generator, dtype=torch.float64) - 0.5
+    warped, jac = homography_point_jacobian(xy, sl3_exp(h), sl3_exp_jacobian(h))
+    torch.testing.assert_close(warped, warp_points(xy.expand(2, -1, -1), h))
+    for i in range(2):
+        ref = torch.autograd.functional.jacobian(lambda v: warp_points(xy[None], v[None])[0],
+                                                 h[i])  # (7, 2, 8)
+        torch.testing.assert_close(jac[i], ref)
+
+
+def test_gaussian_lowpass_matches_scipy_and_pools_wide_blurs(generator):
+    from scipy.ndimage import gaussian_filter
+
+    x = torch.rand(2, 3, 40, 40, generator=generator, dtype=torch.float64)
+    # The pixel's own box counts for 1/12 of the variance: the kernel is sqrt(1.7^2 - 1/12);
+    # same support as ours (ceil(3 s) = 6 taps a side), zero padding.
+    s = (1.7**2 - 1 / 12) ** 0.5
+    ref = gaussian_filter(x.numpy(), sigma=(0, 0, s, s), mode="constant", truncate=6 / s)
+    torch.testing.assert_close(gaussian_lowpass(x, 1.7), torch.from_numpy(ref))
+    assert gaussian_lowpass(x, 0.2) is x
+    wide = gaussian_lowpass(torch.ones(1, 1, 128, 128, dtype=torch.float64), 12.0)
+    assert wide.shape == (1, 1, 16, 16)  # pooled by 8, then sigma ~1.5 cells (5 a side)
+    torch.testing.assert_close(wide[..., 5:11, 5:11], torch.ones(1, 1, 6, 6, dtype=torch.float64))
+    assert wide[0, 0, 0, 0] < 0.5  # zero padding outside
+
+
+def test_mosaic_residual_vanishes_at_the_true_warps(generator):
+    # Patches of a smooth image through known warps: the leave-one-out mosaic residual is ~0
+    # there, and an LM step from the true warps stays put.
+    image = _smooth_image(120, 160, torch.float32)
+    height, width = image.shape[-2:]
+    cfg = PlanarConfig(crop=60, noise_h=0.05, noise_t=0.1)
+    true = draw_warps(cfg, height, width).float()
+    xy = _crop_grid(height, width, cfg.crop, torch.float32)
+    patches = sample_image(image, warp_points(xy.expand(5, -1, -1), true))
+    patches = patches.reshape(5, 60, 60, 3).permute(0, 3, 1, 2).contiguous()
+    aligner = MosaicAligner(patches, xy, height, width, window_ramp=4.0)
+    free = torch.ones(8, dtype=torch.bool)
+    score = aligner.residual_score(true)
+    assert score[0] == 0 or score[0] < 1e-4
+    assert score[1:].max() < 1e-4
+    warp, _ = aligner.step(true, 0.0, free, 1.0)
+    assert (warp - true).abs().max() < 2e-3
+    near = true.clone()
+    near[1:, :2] += 0.02
+    assert (aligner.residual_score(near)[1:] > 10 * score[1:].max()).all()
+
+
+def test_mosaic_field_needs_the_fixed_first_patch(tmp_path):
+    cfg = PlanarConfig(crop=32, field="mosaic", gauge="free", iterations=1, threads=1)
+    with pytest.raises(ValueError, match="gauge"):
+        run_planar(cfg, tmp_path, progress=False)
 
 
 def test_bad_warp_shape_and_gauge_are_rejected(tmp_path):

@@ -8,6 +8,11 @@ field is fitted to the patches while the warps are recovered from zero; the warp
 mean ``|h_est - h_true|`` in sl(3) coordinates and the PSNR is that of the reconstructed
 patches.
 
+Fields (``PlanarConfig.field``): ``mlp`` is BARF's network trained jointly with the warps by
+Adam (the paper-faithful config); ``grid`` the multi-resolution grids trained the same way (it
+does not recover the warps, see ``docs/planar.md``); ``mosaic`` the fast default, a dense
+mosaic field with coarse-to-fine Levenberg-Marquardt warps (:mod:`.planar_mosaic`).
+
 Coordinates are BARF's normalised image coordinates: pixel centre ``(j + 0.5, i + 0.5)`` maps
 to ``x = ((j + 0.5) / W * 2 - 1) * W / max(H, W)``, ``y`` likewise with ``H``.
 """
@@ -15,6 +20,7 @@ to ``x = ((j + 0.5) / W * 2 - 1) * W / max(H, W)``, ``y`` likewise with ``H``.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +35,7 @@ from .joint import NonFiniteLossError
 from .metrics import psnr
 
 __all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "apply_homography", "draw_warps",
-           "relative_warps", "run_planar"]
+           "relative_warps", "mosaic_schedule", "run_planar"]
 
 _DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
 
@@ -50,8 +56,9 @@ class PlanarConfig:
     """Translation offsets +-noise_t of patches 1..4 (BARF: 0.2)."""
     seed: int = 0
     """Seed of the warp draw and of every other random choice."""
-    field: Literal["grid", "mlp"] = "grid"
-    """Image representation: multi-resolution 2D grids (fast) or BARF's MLP."""
+    field: Literal["grid", "mlp", "mosaic"] = "grid"
+    """Image representation: multi-resolution 2D grids, BARF's MLP, or the dense mosaic with
+    coarse-to-fine Levenberg-Marquardt warps (:mod:`torchcam3d.refine.planar_mosaic`, fast)."""
     coarse_to_fine: tuple[float, float] | None = (0.0, 0.4)
     """Progress range of the coarse-to-fine schedule (BARF: [0, 0.4]); null: full encoding."""
     num_freqs: int = 8
@@ -81,6 +88,18 @@ class PlanarConfig:
     gauge: Literal["first", "free"] = "first"
     """``first``: patch 0 held at the identity while optimising (BARF); ``free``: all warps
     are optimised and re-expressed relative to patch 0 (``log(H_0^-1 H_i)``) for evaluation."""
+    blur: tuple[float, float] = (24.0, 0.5)
+    """Mosaic: residual blur in pixels at the start and the end of ``coarse_to_fine`` (0 after)."""
+    dof_blur: tuple[float, float, float] = (12.0, 8.0, 4.0)
+    """Mosaic: blur (pixels) below which scale ``h5, h6``, shear ``h3, h4`` and the projective
+    ``h7, h8`` are estimated (translation always)."""
+    reference_ramp: tuple[float, float] = (0.0, 0.0)
+    """Mosaic: progress range over which patches 1.. fade into the mosaic (before it, patches
+    are aligned to patch 0 alone; ``(0, 0)``: only at the first step)."""
+    window_ramp: float = 8.0
+    """Mosaic: fall-off of the patch window at the patch border, in pixels."""
+    damping: float = 1.0
+    """Mosaic: initial Levenberg-Marquardt damping (relative to the diagonal)."""
     log_every: int = 100
     """Steps between warp-error evaluations (the error curve)."""
     threads: int = 2
@@ -228,6 +247,87 @@ def relative_warps(warp: torch.Tensor) -> torch.Tensor:
     return sl3_log(torch.linalg.solve(H[:1], H))
 
 
+def mosaic_schedule(cfg: PlanarConfig, progress: float) -> tuple[float, torch.Tensor, float]:
+    """Coarse-to-fine state of the mosaic method at ``progress`` in ``[0, 1]``.
+
+    Returns:
+        ``(sigma, free, others)``: the residual blur in pixels, the ``(8,)`` bool mask of the
+        estimated sl(3) parameters and the weight of patches ``1..N-1`` in the mosaic. Without
+        ``coarse_to_fine``: ``(0, all, 1)``.
+
+    Example:
+        >>> sigma, free, others = mosaic_schedule(PlanarConfig(field="mosaic"), 0.0)
+        >>> sigma, free.tolist(), others
+        (24.0, [True, True, False, False, False, False, False, False], 0.0)
+    """
+    free = torch.ones(8, dtype=torch.bool)
+    if cfg.coarse_to_fine is None:
+        return 0.0, free, 1.0
+    start, end = cfg.coarse_to_fine
+    if progress >= end:
+        sigma = 0.0
+    else:
+        t = min(max((progress - start) / (end - start), 0.0), 1.0)
+        sigma = cfg.blur[0] * (cfg.blur[1] / cfg.blur[0]) ** t
+    scale, shear, projective = cfg.dof_blur
+    free[4:6] = sigma < scale
+    free[2:4] = sigma < shear
+    free[6:8] = sigma < projective
+    lo, hi = cfg.reference_ramp
+    if hi > lo:
+        others = min(max((progress - lo) / (hi - lo), 0.0), 1.0)
+    else:
+        others = float(progress > lo)
+    return sigma, free, others
+
+
+def _train_gradient(cfg, xy, targets, true, bar, history, state) -> None:
+    """Joint Adam on a grid or MLP field and the warps (progress in ``state``)."""
+    field, warp, adam = _build(cfg)
+    g = torch.Generator().manual_seed(cfg.seed)
+
+    def render(w):
+        field.set_progress(1.0)
+        return field(warp_points(xy.expand(cfg.num_patches, -1, -1), w))
+
+    state.update(warp=warp, render=render)
+    for it in bar:
+        loss = _step(field, warp, adam, xy, targets, it, cfg, g)
+        state["done"] = it + 1
+        _log(history, bar, it, cfg, loss, warp, true)
+
+
+def _train_mosaic(cfg, xy, targets, true, bar, history, state, height, width) -> None:
+    """The mosaic method (:mod:`.planar_mosaic`; progress in ``state``)."""
+    from .planar_mosaic import MosaicAligner
+
+    if cfg.gauge != "first":
+        raise ValueError("field 'mosaic' keeps patch 0 fixed: it needs gauge 'first'")
+    c = cfg.crop
+    patches = targets.reshape(cfg.num_patches, c, c, 3).permute(0, 3, 1, 2).contiguous()
+    aligner = MosaicAligner(patches, xy, height, width, cfg.window_ramp, cfg.damping)
+
+    def render(w):
+        image = aligner.mosaic(sl3_matrix(w))
+        return sample_image(image, warp_points(xy.expand(cfg.num_patches, -1, -1), w))
+
+    state.update(warp=torch.zeros(cfg.num_patches, 8), render=render)
+    for it in bar:
+        sigma, free, others = mosaic_schedule(cfg, it / cfg.iterations)
+        warp, loss = aligner.step(state["warp"], sigma, free, others)
+        if not math.isfinite(loss):
+            raise NonFiniteLossError(f"loss is {loss} at step {it}: stopping")
+        state.update(warp=warp, done=it + 1)
+        _log(history, bar, it, cfg, loss, warp, true)
+
+
+def _log(history, bar, it, cfg, loss, warp, true) -> None:
+    if (it + 1) % cfg.log_every == 0:
+        err = float((relative_warps(warp) - true).norm(dim=-1).mean())
+        history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
+        bar.set_postfix(loss=f"{loss:.4g}", warp_error=f"{err:.4f}")
+
+
 def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) -> dict:
     """Run the planar experiment; write ``metrics.json`` and return the metrics.
 
@@ -247,31 +347,31 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) ->
     xy = _crop_grid(height, width, cfg.crop, torch.float32)
     targets = sample_image(image, warp_points(xy.double().expand(cfg.num_patches, -1, -1),
                                               true).float())
-    field, warp, adam = _build(cfg)
-    g = torch.Generator().manual_seed(cfg.seed)
-    history, interrupted, it = [], False, 0
+    history: list[dict] = []
+    state: dict = {"done": 0}
     t0 = time.perf_counter()
     bar = tqdm(range(cfg.iterations), disable=not progress, desc="planar", dynamic_ncols=True)
+    interrupted = False
     try:
-        for it in bar:
-            loss = _step(field, warp, adam, xy, targets, it, cfg, g)
-            if (it + 1) % cfg.log_every == 0:
-                err = float((relative_warps(warp) - true).norm(dim=-1).mean())
-                history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
-                bar.set_postfix(loss=f"{loss:.4f}", warp_error=f"{err:.4f}")
+        if cfg.field == "mosaic":
+            _train_mosaic(cfg, xy, targets, true, bar, history, state, height, width)
+        else:
+            _train_gradient(cfg, xy, targets, true, bar, history, state)
     except KeyboardInterrupt:
         interrupted = True
     seconds = time.perf_counter() - t0
+    if "warp" not in state:
+        raise KeyboardInterrupt
+    warp, done = state["warp"].detach(), state["done"]
     with torch.no_grad():
-        field.set_progress(1.0)
-        pred = field(warp_points(xy.expand(cfg.num_patches, -1, -1), warp)).clamp(0, 1)
+        pred = state["render"](warp).clamp(0, 1)
     per_patch = (relative_warps(warp) - true).norm(dim=-1)
     metrics = {
         "warp_error": float(per_patch.mean()),
         "psnr": float(psnr(pred, targets)),
         "initial_warp_error": float(true.norm(dim=-1).mean()),
         "seconds": seconds,
-        "iterations_done": it + 1 if not interrupted else it,
+        "iterations_done": done,
         "interrupted": interrupted,
         "per_patch_warp_error": per_patch.tolist(),
         "warps_estimated": relative_warps(warp).tolist(),
