@@ -126,13 +126,13 @@ def gaussians(n, seed=0):
                 rotations=torch.randn(n, 4, generator=g), opacities=torch.rand(n, generator=g) * 0.6 + 0.3)
 
 
-def splat(n, size, repeats):
+def splat(n, size, repeats, **options):
     cam = camera(size)
     params = gaussians(n)
 
     def run():
         leaves = {k: v.clone().requires_grad_() for k, v in params.items()}
-        out = render_points(cam, leaves.pop("points"), leaves.pop("colors"), **leaves)
+        out = render_points(cam, leaves.pop("points"), leaves.pop("colors"), **leaves, **options)
         (out.image.sum() + out.alpha.sum()).backward()
 
     return best_of(run, repeats)
@@ -171,6 +171,8 @@ def main():
         print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
     if do_points:
         rows.append(("100k Gaussians 256 fwd+bwd", splat(100_000, 256, 2), LAST_CPU[0], "<= 0.6 s"))
+        t = splat(100_000, 256, 2, min_transmittance=1e-4)  # 3DGS's early termination
+        rows.append(("  same, min_transmittance=1e-4 (3DGS)", t, LAST_CPU[0], "<= 0.6 s"))
     for name, t, cpu, target in rows:
         ratio = (f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded; CPU time "
                  f"{cpu * 1e3:.1f} ms = {cpu / o3d_cpu:.1f}x Open3D's)"
