@@ -219,7 +219,7 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
         "translation_error_x100": float(100 * errs["translation"].mean()),
         "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
                        "translation_x100": (100 * errs["translation"]).tolist()},
-        "focal": float(opt.poses.focal()),
+        "focal": float(opt.poses.focal().detach()),
     }
     if true_test.shape[0] > 0:
         init = apply_sim3_to_cameras(true_test, sim.inverse())
