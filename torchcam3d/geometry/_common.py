@@ -320,3 +320,51 @@ def rodrigues_host(w: list) -> list:
         [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
         [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
     ]
+
+
+def damped_gauss_newton(state, cost: float, linearize, solve, retract, max_iterations: int,
+                        ftol: float, tiny_step: float | None = None):
+    """The host-side loop shared by the dedicated refinements (PnP pose, homography,
+    fundamental matrix): Gauss-Newton steps, damped (Levenberg-Marquardt, ``mu`` times the
+    diagonal) only when a step fails to lower the cost.
+
+    ``linearize(state) -> system``; ``solve(system, mu) -> step`` (``None`` when the step is
+    not finite: the damping grows); ``retract(state, step) -> (state, cost)``. Stops when an
+    accepted step lowers the cost by less than ``ftol`` (relative), when its largest entry is at
+    most ``tiny_step``, when no damped step lowers the cost, or after ``max_iterations`` steps.
+    A NaN cost is never accepted. Returns the final state and the number of steps tried.
+    """
+    mu, it = 0.0, 0
+    while it < max_iterations:
+        system = linearize(state)
+        accepted = False
+        while it < max_iterations and mu <= 1e8:
+            it += 1
+            step = solve(system, mu)
+            if step is not None:
+                state1, cost1 = retract(state, step)
+                if cost1 <= cost:
+                    accepted = True
+                    break
+                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
+                    break
+            mu = 1e-3 if mu == 0 else 10 * mu
+        if not accepted:
+            break
+        decrease = cost - cost1
+        state, cost = state1, cost1
+        mu = mu / 10 if mu > 1e-3 else 0.0
+        if decrease <= ftol * cost or (
+            tiny_step is not None and max(abs(float(v)) for v in step) <= tiny_step
+        ):
+            break
+    return state, it
+
+
+def solve_damped(system, mu: float) -> list | None:
+    """``solve`` of :func:`damped_gauss_newton` for ``system = (A, g)``: the step of
+    ``(A + mu diag(A)) d = g`` as a host list, or ``None`` when it is not finite."""
+    A, g = system
+    Ad = A + torch.diag_embed(mu * A.diagonal()) if mu else A
+    d = torch.linalg.solve_ex(Ad, g)[0].tolist()
+    return d if all(math.isfinite(v) for v in d) else None

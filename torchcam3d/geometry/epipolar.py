@@ -11,7 +11,6 @@ scales ``F[2, 2] = 1`` instead; compare up to scale).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -22,9 +21,11 @@ from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
     ROBUST_METHODS,
     check_correspondences,
+    damped_gauss_newton,
     hartley_normalisation,
     ransac,
     rodrigues_host,
+    solve_damped,
     to_homogeneous,
 )
 
@@ -370,41 +371,25 @@ def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
             return Fm, e, JF, float(e @ e)
 
         Fm, e, JF, cost = evaluate(U, r, V)
-        mu, it = 0.0, 0
-        while it < max_iterations:
+
+        def linearize(state):
+            U, _, V, Fm, e, JF = state
             P = torch.cat(
                 [(G @ Fm).flatten(-2).T, (U @ e1 @ V.T).reshape(9, 1), -(Fm @ G).flatten(-2).T], -1
             )  # (9, 7): d F / d (a, r, b)
             Je = torch.cat([JF, e.unsqueeze(-1)], -1)
             M = Je.T @ Je
-            A = P.T @ M[:9, :9] @ P
-            g = -(P.T @ M[:9, 9])
-            accepted = False
-            while it < max_iterations and mu <= 1e8:
-                it += 1
-                Ad = A + torch.diag_embed(mu * A.diagonal()) if mu else A
-                d = torch.linalg.solve_ex(Ad, g)[0].tolist()
-                if not all(math.isfinite(v) for v in d):
-                    mu = 1e-3 if mu == 0 else 10 * mu
-                    continue
-                E = torch.tensor(
-                    [rodrigues_host(d[:3]), rodrigues_host(d[4:])], dtype=dt, device=dev
-                )
-                U1, r1, V1 = E[0] @ U, r + d[3], E[1] @ V
-                Fm1, e1_, JF1, cost1 = evaluate(U1, r1, V1)
-                if cost1 <= cost:
-                    accepted = True
-                    break
-                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
-                    break
-                mu = 1e-3 if mu == 0 else 10 * mu
-            if not accepted:
-                break
-            decrease = cost - cost1
-            U, r, V, Fm, e, JF, cost = U1, r1, V1, Fm1, e1_, JF1, cost1
-            mu = mu / 10 if mu > 1e-3 else 0.0
-            if decrease <= ftol * cost:
-                break
+            return P.T @ M[:9, :9] @ P, -(P.T @ M[:9, 9])
+
+        def retract(state, d):
+            U, r, V = state[:3]
+            E = torch.tensor([rodrigues_host(d[:3]), rodrigues_host(d[4:])], dtype=dt, device=dev)
+            U1, r1, V1 = E[0] @ U, r + d[3], E[1] @ V
+            *rest, cost1 = evaluate(U1, r1, V1)
+            return (U1, r1, V1, *rest), cost1
+
+        (U, r, V, *_), _ = damped_gauss_newton((U, r, V, Fm, e, JF), cost, linearize,
+                                               solve_damped, retract, max_iterations, ftol)
         return U, r, V
 
 

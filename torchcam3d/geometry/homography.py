@@ -19,6 +19,7 @@ from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
     ROBUST_METHODS,
     check_correspondences,
+    damped_gauss_newton,
     from_homogeneous,
     hartley_normalisation,
     ransac,
@@ -286,31 +287,24 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
         H = _scale_h(H).clone()
         H[2, 2] = 1.0
         iw, uv, r, cost = project(H)
-        mu, it = 0.0, 0
-        while it < max_iterations:
+
+        def linearize(state):
+            _, iw, uv, r = state
             g = hom1 * iw
             F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), r])  # (9, N)
-            G = (F @ F.T).tolist()
-            accepted = False
-            while it < max_iterations and mu <= 1e8:
-                it += 1
-                Ab = torch.tensor(_normal_equations_h(G, mu), dtype=dt, device=dev)
-                delta = torch.linalg.solve_ex(Ab[:, :8], Ab[:, 8])[0]
-                H1 = H + torch.nn.functional.pad(delta, (0, 1)).reshape(3, 3)
-                iw1, uv1, r1, cost1 = project(H1)
-                if cost1 <= cost:  # NaN (a singular system) is never accepted
-                    accepted = True
-                    break
-                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
-                    break
-                mu = 1e-3 if mu == 0 else 10 * mu
-            if not accepted:
-                break
-            decrease = cost - cost1
-            H, iw, uv, r, cost = H1, iw1, uv1, r1, cost1
-            mu = mu / 10 if mu > 1e-3 else 0.0
-            if decrease <= ftol * cost:
-                break
+            return (F @ F.T).tolist()
+
+        def solve(G, mu):  # a singular system gives NaN, whose cost is never accepted
+            Ab = torch.tensor(_normal_equations_h(G, mu), dtype=dt, device=dev)
+            return torch.linalg.solve_ex(Ab[:, :8], Ab[:, 8])[0]
+
+        def retract(state, delta):
+            H1 = state[0] + torch.nn.functional.pad(delta, (0, 1)).reshape(3, 3)
+            *rest, cost1 = project(H1)
+            return (H1, *rest), cost1
+
+        (H, *_), _ = damped_gauss_newton((H, iw, uv, r), cost, linearize, solve, retract,
+                                         max_iterations, ftol)
         return H
 
 

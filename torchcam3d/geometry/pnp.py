@@ -13,14 +13,13 @@ re-selected at the refined pose and the refinement repeated while the set change
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
 from .._checks import check_finite, check_shape
 from ..optim import LMConfig, levenberg_marquardt
-from ._common import ransac, rodrigues_host
+from ._common import damped_gauss_newton, ransac, rodrigues_host, solve_damped
 from .calibration import pose_from_homography
 from .camera_matrix import estimate_camera_matrix
 from .homography import homography_dlt
@@ -305,38 +304,24 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
             return torch.cat([n[:2] * iz, iz, n[:2]]), r, float(rf @ rf)
 
         a, r, cost = project(T)
-        mu, it = 0.0, 0
-        while it < max_iterations:
+
+        def linearize(state):
+            _, a, r = state
             xy = a[3:]
             atoms = torch.cat([a, xy[:1] * xy[1:], 1 + xy.square(), r])  # (10, N)
             Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
             M = Jt @ Jt.T
-            A, g = M[:6, :6], M[:6, 6].neg()
-            accepted = False
-            while it < max_iterations and mu <= 1e8:
-                it += 1
-                Ad = A + torch.diag_embed(mu * A.diagonal()) if mu else A
-                d = torch.linalg.solve_ex(Ad, g)[0].tolist()
-                if not all(math.isfinite(v) for v in d):
-                    mu = 1e-3 if mu == 0 else 10 * mu
-                    continue
-                dR = rodrigues_host(d[3:])
-                G = [[*dR[0], d[0]], [*dR[1], d[1]], [*dR[2], d[2]], [0.0, 0.0, 0.0, 1.0]]
-                T1 = torch.tensor(G, dtype=dt, device=dev) @ T
-                a1, r1, cost1 = project(T1)
-                if cost1 <= cost:
-                    accepted = True
-                    break
-                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
-                    break
-                mu = 1e-3 if mu == 0 else 10 * mu
-            if not accepted:
-                break
-            decrease = cost - cost1
-            T, a, r, cost = T1, a1, r1, cost1
-            mu = mu / 10 if mu > 1e-3 else 0.0
-            if decrease <= ftol * cost or max(abs(v) for v in d) <= 1e-15:
-                break
+            return M[:6, :6], M[:6, 6].neg()
+
+        def retract(state, d):
+            dR = rodrigues_host(d[3:])
+            G = [[*dR[0], d[0]], [*dR[1], d[1]], [*dR[2], d[2]], [0.0, 0.0, 0.0, 1.0]]
+            T1 = torch.tensor(G, dtype=dt, device=dev) @ state[0]
+            a1, r1, cost1 = project(T1)
+            return (T1, a1, r1), cost1
+
+        (T, _, _), it = damped_gauss_newton((T, a, r), cost, linearize, solve_damped, retract,
+                                            max_iterations, ftol, tiny_step=1e-15)
         return T, it
 
 
