@@ -208,6 +208,9 @@ def test_time_optimize(opt: JointOptimizer, init: torch.Tensor, images: torch.Te
     return (se3_exp(delta) @ init).detach()
 
 
+test_time_optimize.__test__ = False  # a library function, not a pytest test
+
+
 def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Tensor,
              test_images: torch.Tensor, cfg: RefineConfig) -> dict:
     """Aligned pose errors of the training cameras and held-out novel-view metrics."""
