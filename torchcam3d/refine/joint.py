@@ -16,6 +16,7 @@ process draws the same full batch, renders its shard and the gradients are avera
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -35,8 +36,8 @@ class NonFiniteLossError(RuntimeError):
     """The loss became NaN or infinite: the run stops instead of corrupting the scene."""
 
 
-def check_finite_loss(loss: torch.Tensor, iteration: int) -> None:
-    """Raise :class:`NonFiniteLossError` if the 0-dim ``loss`` is NaN or infinite.
+def check_finite_loss(loss: torch.Tensor | float, iteration: int) -> None:
+    """Raise :class:`NonFiniteLossError` if ``loss`` (0-dim tensor or float) is NaN or infinite.
 
     Example:
         >>> check_finite_loss(torch.tensor(0.5), 3)
@@ -45,9 +46,10 @@ def check_finite_loss(loss: torch.Tensor, iteration: int) -> None:
         ...
         torchcam3d.refine.joint.NonFiniteLossError: loss is nan at iteration 3: stopping ...
     """
-    if not torch.isfinite(loss):
+    value = float(loss.detach()) if isinstance(loss, torch.Tensor) else float(loss)
+    if not math.isfinite(value):
         raise NonFiniteLossError(
-            f"loss is {float(loss.detach())} at iteration {iteration}: stopping before the "
+            f"loss is {value} at iteration {iteration}: stopping before the "
             "scene is corrupted (lower the learning rates or check the data)")
 
 

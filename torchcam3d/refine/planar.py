@@ -20,7 +20,6 @@ to ``x = ((j + 0.5) / W * 2 - 1) * W / max(H, W)``, ``y`` likewise with ``H``.
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,7 @@ import torch.nn.functional as F
 
 from ..lie.sl3 import sl3_exp, sl3_log
 from ..scene.image_fields import ImageGridField, ImageMLP
-from .joint import NonFiniteLossError
+from .joint import check_finite_loss
 from .metrics import psnr
 
 __all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "apply_homography", "draw_warps",
@@ -228,8 +227,7 @@ def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
     else:
         pred = field(warp_points(xy.expand(b, -1, -1), warp))
         loss = (pred - targets).square().mean()
-    if not torch.isfinite(loss):
-        raise NonFiniteLossError(f"loss is {float(loss.detach())} at step {it}: stopping")
+    check_finite_loss(loss, it)
     adam.zero_grad(set_to_none=True)
     loss.backward()
     adam.step()
@@ -315,8 +313,7 @@ def _train_mosaic(cfg, xy, targets, true, bar, history, state, height, width) ->
     for it in bar:
         sigma, free, others = mosaic_schedule(cfg, it / cfg.iterations)
         warp, loss = aligner.step(state["warp"], sigma, free, others)
-        if not math.isfinite(loss):
-            raise NonFiniteLossError(f"loss is {loss} at step {it}: stopping")
+        check_finite_loss(loss, it)
         state.update(warp=warp, done=it + 1)
         _log(history, bar, it, cfg, loss, warp, true)
 
