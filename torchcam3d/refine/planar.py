@@ -33,7 +33,7 @@ from ..scene.image_fields import ImageGridField, ImageMLP
 from .joint import check_finite_loss
 from .metrics import psnr
 
-__all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "apply_homography", "draw_warps",
+__all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "draw_warps",
            "relative_warps", "mosaic_schedule", "run_planar"]
 
 _DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
@@ -126,11 +126,14 @@ def sl3_matrix(h: torch.Tensor) -> torch.Tensor:
 
 def warp_points(xy: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     """Apply ``sl3_matrix(h) (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
-    return apply_homography(xy, sl3_matrix(h))
+    return _apply_homography(xy, sl3_matrix(h))
 
 
-def apply_homography(xy: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
-    """Apply ``H (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
+def _apply_homography(xy: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
+    """Apply ``H (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``.
+
+    ``torchcam3d.geometry.apply_homography(H, points)`` does the same, but ``refine`` may not
+    import ``geometry`` (DESIGN.md's import direction), hence this private copy."""
     xyz = torch.cat((xy, torch.ones_like(xy[..., :1])), dim=-1) @ H.transpose(-1, -2)
     return xyz[..., :2] / xyz[..., 2:]
 
@@ -222,7 +225,7 @@ def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
         idx = torch.randint(0, b * p, (cfg.pixels_per_batch,), generator=g)
         patch, pix = idx // p, idx % p
         H = sl3_matrix(warp)[patch]  # one matrix exponential per patch, not per pixel
-        pred = field(apply_homography(xy[pix].unsqueeze(1), H)[:, 0])
+        pred = field(_apply_homography(xy[pix].unsqueeze(1), H)[:, 0])
         loss = (pred - targets[patch, pix]).square().mean()
     else:
         pred = field(warp_points(xy.expand(b, -1, -1), warp))

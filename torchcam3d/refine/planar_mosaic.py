@@ -147,9 +147,9 @@ class MosaicAligner:
 
     def back_warp(self, H: torch.Tensor) -> torch.Tensor:
         """``(N, 4, height, width)``: each patch's weighted colours and weight on the image."""
-        from .planar import apply_homography
+        from .planar import _apply_homography
 
-        q = apply_homography(self.pix.expand(self.n, -1, -1), torch.linalg.inv(H))
+        q = _apply_homography(self.pix.expand(self.n, -1, -1), torch.linalg.inv(H))
         grid = (q / self.half).unsqueeze(1)
         s = F.grid_sample(self.tw, grid, mode="bilinear", padding_mode="border",
                           align_corners=False)[:, :, 0]
@@ -183,9 +183,9 @@ class MosaicAligner:
         return out.reshape(maps.shape[0], maps.shape[1], self.c, self.c)
 
     def _score(self, M: torch.Tensor, H: torch.Tensor, sigma: float) -> torch.Tensor:
-        from .planar import apply_homography
+        from .planar import _apply_homography
 
-        sc = self._sample(M, apply_homography(self.xy.expand(self.n, -1, -1), H))
+        sc = self._sample(M, _apply_homography(self.xy.expand(self.n, -1, -1), H))
         r = gaussian_lowpass(sc[:, :3] - sc[:, 3:] * self.targets, sigma)
         cover = gaussian_lowpass(sc[:, 3:], sigma)
         return r.square().flatten(1).sum(1) / cover.square().flatten(1).sum(1).clamp_min(1e-12)
