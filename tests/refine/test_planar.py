@@ -38,6 +38,15 @@ def _smooth_image(height=60, width=80, dtype=torch.float64):
                         0.5 + 0.3 * torch.sin(1.1 * x * y + 0.7 * x)))
 
 
+def _gt_problem(image, crop, noise_h, noise_t):
+    """Config, GT warps ``(5, 8)`` and the crop grid ``(5, P, 2)`` of a draw on ``image``."""
+    height, width = image.shape[-2:]
+    cfg = PlanarConfig(crop=crop, noise_h=noise_h, noise_t=noise_t)
+    true = draw_warps(cfg, height, width)
+    xy = _crop_grid(height, width, cfg.crop, torch.float64).expand(5, -1, -1)
+    return cfg, true, xy
+
+
 def test_sl3_matrix_uses_barf_generator_order(generator):
     # BARF warp.py: A = [[h5, h3, h1], [h4, -h5 - h6, h2], [h7, h8, h6]], H = expm(A).
     h = torch.randn(6, 8, generator=generator, dtype=torch.float64) * 0.3
@@ -102,10 +111,7 @@ def test_gt_warps_reproduce_the_patches_and_are_the_minimum(generator):
     # The patches are the image sampled through the GT warps, so the image as the field gives
     # zero loss at the GT warps, a zero warp gradient there, and a larger loss anywhere near.
     image = _smooth_image()
-    height, width = image.shape[-2:]
-    cfg = PlanarConfig(crop=24, noise_h=0.05, noise_t=0.1)
-    true = draw_warps(cfg, height, width)
-    xy = _crop_grid(height, width, cfg.crop, torch.float64).expand(5, -1, -1)
+    cfg, true, xy = _gt_problem(image, 24, 0.05, 0.1)
     targets = sample_image(image, warp_points(xy, true))
     h = true.clone().requires_grad_(True)
     loss = (sample_image(image, warp_points(xy, h)) - targets).square().mean()
@@ -123,11 +129,9 @@ def test_patches_warped_back_with_gt_warps_reproduce_the_image():
     # Invert the GT warps: image pixels x inside patch i's footprint read patch i at
     # H_i^-1 x and must give back the image (up to the two bilinear interpolations).
     image = _smooth_image(120, 160)
-    height, width = image.shape[-2:]
-    cfg = PlanarConfig(crop=60, noise_h=0.05, noise_t=0.1)
-    true = draw_warps(cfg, height, width)
-    xy = _crop_grid(height, width, cfg.crop, torch.float64).expand(5, -1, -1)
+    cfg, true, xy = _gt_problem(image, 60, 0.05, 0.1)
     patches = sample_image(image, warp_points(xy, true)).reshape(5, 60, 60, 3)
+    height, width = image.shape[-2:]
     m = max(height, width)
     ys = (torch.arange(height, dtype=torch.float64) + 0.5) / height * 2 - 1
     xs = (torch.arange(width, dtype=torch.float64) + 0.5) / width * 2 - 1
@@ -151,10 +155,7 @@ def test_alignment_with_the_exact_image_as_a_frozen_field_recovers_the_warps():
     # Photometric gradient descent on the warps alone (the field is the true, smooth image)
     # converges to the GT: the warp direction, gradients and fixed first patch are consistent.
     image = _smooth_image(120, 160)
-    height, width = image.shape[-2:]
-    cfg = PlanarConfig(crop=60, noise_h=0.03, noise_t=0.08)
-    true = draw_warps(cfg, height, width)
-    xy = _crop_grid(height, width, cfg.crop, torch.float64).expand(5, -1, -1)
+    cfg, true, xy = _gt_problem(image, 60, 0.03, 0.08)
     targets = sample_image(image, warp_points(xy, true))
     warp = torch.zeros(5, 8, dtype=torch.float64, requires_grad=True)
     adam = torch.optim.Adam([warp], lr=1e-2)
