@@ -318,3 +318,23 @@ def test_bad_warp_shape_and_gauge_are_rejected(tmp_path):
     config.write_text("gauge: loose\n")
     with pytest.raises(ConfigError, match="gauge"):
         load_config(PlanarConfig, config, [])
+
+
+def test_mosaic_functions_reject_bad_shapes():
+    from torchcam3d._checks import ShapeError
+
+    with pytest.raises(ShapeError, match="x must have shape"):
+        gaussian_lowpass(torch.zeros(4, 4), 2.0)
+    with pytest.raises(ShapeError, match="h must have shape"):
+        sl3_exp_jacobian(torch.zeros(2, 7))
+    H, dH = torch.eye(3).expand(2, 3, 3), sl3_exp_jacobian(torch.zeros(2, 8))
+    with pytest.raises(ShapeError, match="xy must have shape"):
+        homography_point_jacobian(torch.zeros(5, 3), H, dH)
+    with pytest.raises(ShapeError, match="H must have shape"):
+        homography_point_jacobian(torch.zeros(5, 2), torch.eye(3), dH)
+    with pytest.raises(ShapeError, match="one derivative per homography"):
+        homography_point_jacobian(torch.zeros(5, 2), H, dH[:1])
+    with pytest.raises(ShapeError, match="targets must have shape"):
+        MosaicAligner(torch.zeros(5, 3, 4, 5), torch.zeros(20, 2), 30, 40)
+    with pytest.raises(ShapeError, match="c \\* c = 16"):
+        MosaicAligner(torch.zeros(5, 3, 4, 4), torch.zeros(15, 2), 30, 40)

@@ -29,6 +29,7 @@ import math
 import torch
 import torch.nn.functional as F
 
+from .._checks import ShapeError, check_shape
 from ..lie.sl3 import sl3_hat
 
 __all__ = ["gaussian_lowpass", "sl3_exp_jacobian", "homography_point_jacobian",
@@ -49,6 +50,7 @@ def gaussian_lowpass(x: torch.Tensor, sigma: float) -> torch.Tensor:
         >>> gaussian_lowpass(torch.ones(1, 1, 32, 32), 6.0).shape
         torch.Size([1, 1, 8, 8])
     """
+    check_shape(x, ("B", "C", "h", "w"), "x")
     if sigma <= 0.3:
         return x
     k = 1
@@ -77,7 +79,7 @@ def sl3_exp_jacobian(h: torch.Tensor) -> torch.Tensor:
         >>> sl3_exp_jacobian(torch.zeros(1, 8))[0, 0, 2, 0]  # d H_13 / d h1 at 0
         tensor(1.)
     """
-    n = h.shape[0]
+    n = check_shape(h, ("N", 8), "h")["N"]
     A = sl3_hat(h)  # (N, 3, 3)
     E = sl3_hat(torch.eye(8, dtype=h.dtype, device=h.device))  # (8, 3, 3)
     block = h.new_zeros(n, 8, 6, 6)
@@ -102,6 +104,11 @@ def homography_point_jacobian(xy: torch.Tensor, H: torch.Tensor,
         tensor([[1., 0.],
                 [0., 1.]])
     """
+    check_shape(xy, ("P", 2), "xy")
+    n = check_shape(H, ("N", 3, 3), "H")["N"]
+    if check_shape(dH, ("N", 3, 3, "K"), "dH")["N"] != n:
+        raise ShapeError(f"dH must have one derivative per homography: H has {n}, "
+                         f"dH has {dH.shape[0]}")
     ph = torch.cat((xy, torch.ones_like(xy[:, :1])), -1)  # (P, 3)
     u = torch.einsum("nbc,pc->npb", H, ph)  # (N, P, 3)
     v = torch.einsum("nbck,pc->npbk", dH, ph)  # (N, P, 3, K)
@@ -123,6 +130,10 @@ class MosaicAligner:
 
     def __init__(self, targets: torch.Tensor, xy: torch.Tensor, height: int, width: int,
                  window_ramp: float = 8.0, damping: float = 1.0):
+        c = check_shape(targets, ("N", 3, "c", "c"), "targets")["c"]
+        if check_shape(xy, ("P", 2), "xy")["P"] != c * c:
+            raise ShapeError(f"xy must hold the c * c = {c * c} patch pixel centres, "
+                             f"got {xy.shape[0]}")
         self.targets = targets
         self.n, _, self.c, _ = targets.shape
         self.xy = xy
