@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from torchcam3d import ShapeError
-from torchcam3d.lie import sl3_exp, sl3_hat, sl3_log, sl3_vee
+from torchcam3d.lie import sl3_act, sl3_exp, sl3_hat, sl3_log, sl3_vee
 
 from ._helpers import BATCH_SHAPES
 
@@ -102,6 +102,23 @@ def test_shapes_broadcast(shape, dtype):
     torch.testing.assert_close(back, sl3_log(H.double()).to(dtype), atol=tol, rtol=0)
 
 
+def test_act_matches_homogeneous_product_and_composes():
+    g = torch.Generator().manual_seed(3)
+    H1 = sl3_exp(torch.randn(4, 8, dtype=F64, generator=g) * 0.3)  # (4, 3, 3)
+    H2 = sl3_exp(torch.randn(4, 8, dtype=F64, generator=g) * 0.3)
+    x = torch.randn(4, 7, 2, dtype=F64, generator=g)
+    hom = torch.cat((x, torch.ones_like(x[..., :1])), -1) @ H1.transpose(-1, -2)
+    torch.testing.assert_close(sl3_act(H1, x), hom[..., :2] / hom[..., 2:], atol=1e-14, rtol=0)
+    # a group action: H2 (H1 x) = (H2 H1) x, and the matrix scale does not matter
+    torch.testing.assert_close(sl3_act(H2, sl3_act(H1, x)), sl3_act(H2 @ H1, x))
+    torch.testing.assert_close(sl3_act(2.5 * H1, x), sl3_act(H1, x))
+    # one matrix broadcasts over a batch of point sets
+    assert sl3_act(H1[0], x).shape == (4, 7, 2)
+    H = H1[:1].clone().requires_grad_(True)
+    xg = x[:1].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(sl3_act, (H, xg))
+
+
 def test_float32_matches_float64():
     h = torch.randn(50, 8, dtype=F64, generator=torch.Generator().manual_seed(5)) * 0.3
     assert (sl3_exp(h.float()).double() - sl3_exp(h)).abs().max() < 1e-6
@@ -114,6 +131,10 @@ def test_validation_errors():
         sl3_exp(torch.zeros(6))
     with pytest.raises(ShapeError, match=r"A must have shape"):
         sl3_vee(torch.zeros(4, 4))
+    with pytest.raises(ShapeError, match=r"H must have shape"):
+        sl3_act(torch.eye(2), torch.zeros(5, 2))
+    with pytest.raises(ShapeError, match=r"points must have shape"):
+        sl3_act(torch.eye(3), torch.zeros(5, 3))
     with pytest.raises(ValueError, match="positive determinant"):
         sl3_log(-torch.eye(3))
     with pytest.raises(ValueError, match="non-finite"):

@@ -7,10 +7,9 @@ import json
 import pytest
 import torch
 
-from torchcam3d.lie.sl3 import sl3_exp
+from torchcam3d.lie.sl3 import sl3_act, sl3_exp
 from torchcam3d.refine.planar import (
     PlanarConfig,
-    _apply_homography,
     _corners_inside,
     _crop_grid,
     draw_warps,
@@ -137,7 +136,7 @@ def test_patches_warped_back_with_gt_warps_reproduce_the_image():
     xs = (torch.arange(width, dtype=torch.float64) + 0.5) / width * 2 - 1
     Y, X = torch.meshgrid(ys * height / m, xs * width / m, indexing="ij")
     pix = torch.stack((X, Y), -1).reshape(1, -1, 2).expand(5, -1, -1)
-    back = _apply_homography(pix, torch.linalg.inv(sl3_matrix(true)))  # patch coordinates
+    back = sl3_act(torch.linalg.inv(sl3_matrix(true)), pix)  # patch coordinates
     half = xy[0, -1]  # crop's last pixel centre: inside the patch when |back| <= half
     inside = (back.abs() <= half).all(-1)
     # Read the patch at `back`: its pixel centres span [-half, half] in x and y.

@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import torch
 
 from .._checks import check_finite, check_shape
+from ..lie.sl3 import sl3_act
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
     ROBUST_METHODS,
     check_correspondences,
     damped_gauss_newton,
-    from_homogeneous,
     hartley_normalisation,
     ransac,
     to_homogeneous,
@@ -61,12 +61,14 @@ class HomographyResult:
 def apply_homography(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Map pixels through a homography: ``H (..., 3, 3)``, ``points (..., N, 2) -> (..., N, 2)``.
 
+    The same as :func:`torchcam3d.lie.sl3_act` (the shared implementation), named for this module.
+
     Example:
         >>> H = torch.tensor([[2.0, 0, 1], [0, 2, 0], [0, 0, 1]])
         >>> apply_homography(H, torch.tensor([[1.0, 1.0]])).tolist()
         [[3.0, 2.0]]
     """
-    return from_homogeneous(to_homogeneous(points) @ H.transpose(-1, -2))
+    return sl3_act(H, points)
 
 
 def homography_transfer_error(

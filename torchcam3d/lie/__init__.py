@@ -46,7 +46,7 @@ from .se3 import (
     se3_to_rt,
     se3_vee,
 )
-from .sl3 import sl3_exp, sl3_hat, sl3_log, sl3_vee
+from .sl3 import sl3_act, sl3_exp, sl3_hat, sl3_log, sl3_vee
 from .so3 import (
     so3_coefficients,
     so3_exp,
@@ -91,6 +91,7 @@ __all__ = [
     "sl3_vee",
     "sl3_exp",
     "sl3_log",
+    "sl3_act",
     # quaternions (w, x, y, z)
     "matrix_to_quaternion",
     "quaternion_to_matrix",

@@ -19,7 +19,7 @@ import torch
 
 from .._checks import check_finite, check_floating, check_shape
 
-__all__ = ["sl3_hat", "sl3_vee", "sl3_exp", "sl3_log"]
+__all__ = ["sl3_hat", "sl3_vee", "sl3_exp", "sl3_log", "sl3_act"]
 
 
 def sl3_hat(h: torch.Tensor) -> torch.Tensor:
@@ -179,3 +179,23 @@ def sl3_log(H: torch.Tensor) -> torch.Tensor:
     # square roots and the series lose about a decimal digit to rounding otherwise.
     X = _SL3Log.apply(M.to(torch.float64)).to(H.dtype)
     return sl3_vee(X)
+
+
+def sl3_act(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Homography action on 2D points: ``H (..., 3, 3)``, ``points (..., N, 2) -> (..., N, 2)``.
+
+    ``x' = (H [x, 1])[:2] / (H [x, 1])[2]``. ``H`` is any invertible 3x3 matrix (its scale does
+    not matter, so it need not have unit determinant); its batch dimensions broadcast against
+    those of ``points``. This is the one implementation that ``geometry.apply_homography`` and
+    the planar experiment in ``refine`` share (both may import ``lie``). Points mapped to the
+    line at infinity give ``inf``/``nan``, as the formula does.
+
+    Example:
+        >>> H = torch.tensor([[2.0, 0, 1], [0, 2, 0], [0, 0, 1]])
+        >>> sl3_act(H, torch.tensor([[1.0, 1.0]])).tolist()
+        [[3.0, 2.0]]
+    """
+    check_shape(H, ("...", 3, 3), "H")
+    check_shape(points, ("...", 2), "points")
+    xyw = points @ H[..., :2].transpose(-1, -2) + H[..., 2].unsqueeze(-2)
+    return xyw[..., :2] / xyw[..., 2:]

@@ -28,7 +28,7 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
-from ..lie.sl3 import sl3_exp, sl3_log
+from ..lie.sl3 import sl3_act, sl3_exp, sl3_log
 from ..scene.image_fields import ImageGridField, ImageMLP
 from .joint import check_finite_loss
 from .metrics import psnr
@@ -126,16 +126,7 @@ def sl3_matrix(h: torch.Tensor) -> torch.Tensor:
 
 def warp_points(xy: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     """Apply ``sl3_matrix(h) (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
-    return _apply_homography(xy, sl3_matrix(h))
-
-
-def _apply_homography(xy: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
-    """Apply ``H (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``.
-
-    ``torchcam3d.geometry.apply_homography(H, points)`` does the same, but ``refine`` may not
-    import ``geometry`` (DESIGN.md's import direction), hence this private copy."""
-    xyz = torch.cat((xy, torch.ones_like(xy[..., :1])), dim=-1) @ H.transpose(-1, -2)
-    return xyz[..., :2] / xyz[..., 2:]
+    return sl3_act(sl3_matrix(h), xy)
 
 
 def _crop_grid(height: int, width: int, crop: int, dtype) -> torch.Tensor:
@@ -225,7 +216,7 @@ def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
         idx = torch.randint(0, b * p, (cfg.pixels_per_batch,), generator=g)
         patch, pix = idx // p, idx % p
         H = sl3_matrix(warp)[patch]  # one matrix exponential per patch, not per pixel
-        pred = field(_apply_homography(xy[pix].unsqueeze(1), H)[:, 0])
+        pred = field(sl3_act(H, xy[pix].unsqueeze(1))[:, 0])
         loss = (pred - targets[patch, pix]).square().mean()
     else:
         pred = field(warp_points(xy.expand(b, -1, -1), warp))

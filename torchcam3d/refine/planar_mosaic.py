@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from .._checks import ShapeError, check_shape
-from ..lie.sl3 import sl3_hat
+from ..lie.sl3 import sl3_act, sl3_hat
 
 __all__ = ["gaussian_lowpass", "sl3_exp_jacobian", "homography_point_jacobian",
            "MosaicAligner"]
@@ -158,9 +158,8 @@ class MosaicAligner:
 
     def back_warp(self, H: torch.Tensor) -> torch.Tensor:
         """``(N, 4, height, width)``: each patch's weighted colours and weight on the image."""
-        from .planar import _apply_homography
 
-        q = _apply_homography(self.pix.expand(self.n, -1, -1), torch.linalg.inv(H))
+        q = sl3_act(torch.linalg.inv(H), self.pix.expand(self.n, -1, -1))
         grid = (q / self.half).unsqueeze(1)
         s = F.grid_sample(self.tw, grid, mode="bilinear", padding_mode="border",
                           align_corners=False)[:, :, 0]
@@ -194,9 +193,8 @@ class MosaicAligner:
         return out.reshape(maps.shape[0], maps.shape[1], self.c, self.c)
 
     def _score(self, M: torch.Tensor, H: torch.Tensor, sigma: float) -> torch.Tensor:
-        from .planar import _apply_homography
 
-        sc = self._sample(M, _apply_homography(self.xy.expand(self.n, -1, -1), H))
+        sc = self._sample(M, sl3_act(H, self.xy.expand(self.n, -1, -1)))
         r = gaussian_lowpass(sc[:, :3] - sc[:, 3:] * self.targets, sigma)
         cover = gaussian_lowpass(sc[:, 3:], sigma)
         return r.square().flatten(1).sum(1) / cover.square().flatten(1).sum(1).clamp_min(1e-12)
