@@ -433,3 +433,14 @@ def test_from_opencv_matches_frozen_opencv_reference(case):
                       height=doc["height"], width=doc["width"], fisheye=case["fisheye"])
     pixels, _ = cam.project(as64(case["points"]))
     torch.testing.assert_close(pixels[0] - 0.5, as64(case["pixels"]), rtol=0, atol=1e-9)
+
+
+def test_camera_converters_live_in_interop_and_stay_importable_from_conventions():
+    from torchcam3d import cameras
+    from torchcam3d.cameras import conventions, interop
+
+    for name in interop.__all__:
+        assert getattr(conventions, name) is getattr(interop, name)
+        assert getattr(cameras, name) is getattr(interop, name)
+    with pytest.raises(AttributeError, match="no attribute 'from_colmap'"):
+        conventions.from_colmap  # noqa: B018

@@ -4,10 +4,11 @@ See ``docs/cameras.md`` for the conventions (OpenCV camera frame, pixel origin a
 top-left corner) and the learnable parameters.
 """
 
-from . import conventions, distortion, jacobians, projection
+from . import conventions, distortion, interop, jacobians, projection
 from .base import CameraBase, CameraJacobians
 from .batching import concat_cameras
-from .conventions import (
+from .fisheye import FisheyeCamera
+from .interop import (
     from_blender,
     from_kornia,
     from_opencv,
@@ -17,7 +18,6 @@ from .conventions import (
     to_opencv,
     to_pytorch3d,
 )
-from .fisheye import FisheyeCamera
 from .orthographic import OrthographicCamera
 from .pinhole import K_from_fov, PinholeCamera
 from .transforms import look_at_cam_from_world, look_at_view_transform
@@ -36,6 +36,7 @@ __all__ = [
     "projection",
     "jacobians",
     "conventions",
+    "interop",
     "from_opencv",
     "to_opencv",
     "from_blender",

@@ -358,29 +358,29 @@ class CameraBase(nn.Module):
 
     def to_opencv(self, **kwargs):
         """OpenCV ``K`` (pixel-centre convention), distortion, ``R``, ``t``; see
-        :func:`torchcam3d.cameras.conventions.to_opencv`."""
-        from .conventions import to_opencv
+        :func:`torchcam3d.cameras.interop.to_opencv`."""
+        from .interop import to_opencv
 
         return to_opencv(self, **kwargs)
 
     def to_blender(self):
         """Blender/NeRF ``world_from_cam`` (OpenGL axes) and ``camera_angle_x``; see
-        :func:`torchcam3d.cameras.conventions.to_blender`."""
-        from .conventions import to_blender
+        :func:`torchcam3d.cameras.interop.to_blender`."""
+        from .interop import to_blender
 
         return to_blender(self)
 
     def to_pytorch3d(self, **kwargs):
         """PyTorch3D ``PerspectiveCameras`` arguments; see
-        :func:`torchcam3d.cameras.conventions.to_pytorch3d`."""
-        from .conventions import to_pytorch3d
+        :func:`torchcam3d.cameras.interop.to_pytorch3d`."""
+        from .interop import to_pytorch3d
 
         return to_pytorch3d(self, **kwargs)
 
     def to_kornia(self):
         """A ``kornia.geometry.camera.PinholeCamera``; see
-        :func:`torchcam3d.cameras.conventions.to_kornia`."""
-        from .conventions import to_kornia
+        :func:`torchcam3d.cameras.interop.to_kornia`."""
+        from .interop import to_kornia
 
         return to_kornia(self)
 

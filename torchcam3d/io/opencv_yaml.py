@@ -12,7 +12,7 @@ Malformed or inconsistent files raise ``ValueError("<file>:<line>: <key>: ...")`
 
 Remember that OpenCV's camera matrices put integer pixel coordinates at pixel *centres*;
 :func:`read_opencv_calibration` shifts the principal point by +0.5 px
-(:func:`torchcam3d.cameras.conventions.from_opencv`).
+(:func:`torchcam3d.cameras.interop.from_opencv`).
 """
 
 from __future__ import annotations
@@ -276,7 +276,7 @@ def read_opencv_calibration(
     Raises:
         ValueError: naming the file and key when a key is missing or has the wrong shape.
     """
-    from ..cameras.conventions import from_opencv
+    from ..cameras.interop import from_opencv
 
     path = Path(path)
     data = read_opencv_yaml(path)
@@ -312,7 +312,7 @@ def write_opencv_calibration(path: str | Path, cam, **extra: Any) -> None:
     The intrinsics must be shared by the batch; the poses go to ``extrinsic_parameters``.
     ``extra`` entries (e.g. ``avg_reprojection_error=0.4``) are written too.
     """
-    from ..cameras.conventions import to_opencv
+    from ..cameras.interop import to_opencv
 
     K, dist, rvec, tvec = to_opencv(cam, rodrigues=True)
     K, dist, rvec, tvec = (x.detach() for x in (K, dist, rvec, tvec))
