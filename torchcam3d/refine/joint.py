@@ -155,11 +155,16 @@ def lr_gamma(start: float, end: float, iterations: int) -> float:
 
 
 def _ramped_decay(lr: tuple[float, float], warmup: float, iterations: int,
-                  iteration: int) -> float:
+                  iteration: int, ramp_from: int = 1) -> float:
+    """``lr[0] * gamma ** iteration * min(1, (iteration + ramp_from) / (warmup * iterations))``.
+
+    ``gamma = lr_gamma(*lr, iterations)``; no ramp when ``warmup`` is 0. The joint optimiser
+    ramps from ``1 / n`` at iteration 0 (``ramp_from=1``); the splatting trainer from 0.
+    """
     start, end = lr
     value = start * lr_gamma(start, end, iterations) ** iteration
     n = warmup * iterations
-    return value * min(1.0, (iteration + 1) / n) if n > 0 else value
+    return value * min(1.0, (iteration + ramp_from) / n) if n > 0 else value
 
 
 def pose_lr(config: OptimConfig, iteration: int) -> float:

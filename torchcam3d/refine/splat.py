@@ -30,7 +30,7 @@ from ..lie import se3_exp
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from .config import ConfigError, config_to_dict
 from .data import intrinsics, load_blender
-from .joint import PoseCorrection, check_finite_loss, lr_gamma
+from .joint import PoseCorrection, _ramped_decay, check_finite_loss, lr_gamma
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
 from .perturb import ProtocolConfig
@@ -223,10 +223,13 @@ class SplatTrainer:
         self.gammas = [lr_gamma(*lr, cfg.iterations) for _, lr in self._spec]
         self._scene_optimizer()
         pose_params = [p for p in poses.parameters() if p.requires_grad]
-        lr0 = 0.0 if cfg.pose_warmup > 0 else cfg.lr_pose[0]
-        self.pose_optimizer = torch.optim.Adam(pose_params or [poses.delta], lr=lr0)
-        self.pose_gamma = lr_gamma(*cfg.lr_pose, cfg.iterations)
+        self.pose_optimizer = torch.optim.Adam(pose_params or [poses.delta], lr=self._pose_lr())
         self.learn_any_pose = bool(pose_params)
+
+    def _pose_lr(self) -> float:
+        """Pose learning rate of the current iteration: decay times a ramp from 0 (warm-up)."""
+        c = self.cfg
+        return _ramped_decay(c.lr_pose, c.pose_warmup, c.iterations, self.iteration, ramp_from=0)
 
     def _scene_optimizer(self) -> None:
         """(Re)build the Gaussians' Adam at the scheduled learning rates of this iteration."""
@@ -283,10 +286,8 @@ class SplatTrainer:
         for group, gamma in zip(self.scene_optimizer.param_groups, self.gammas, strict=True):
             group["lr"] *= gamma
         self.iteration += 1
-        ramp = min(1.0, self.iteration / (c.pose_warmup * c.iterations)) \
-            if c.pose_warmup > 0 else 1.0
         for group in self.pose_optimizer.param_groups:
-            group["lr"] = c.lr_pose[0] * self.pose_gamma ** self.iteration * ramp
+            group["lr"] = self._pose_lr()
         return float(loss.detach())
 
     def state_dict(self) -> dict:
