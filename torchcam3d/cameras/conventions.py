@@ -331,23 +331,11 @@ def K_from_pytorch3d(
     return K
 
 
-#: Camera-object converters, defined in :mod:`torchcam3d.cameras.interop` (which imports this
-#: module, so they are looked up lazily) and still importable from here.
-_INTEROP = (
-    "from_opencv",
-    "to_opencv",
-    "from_blender",
-    "to_blender",
-    "from_pytorch3d",
-    "to_pytorch3d",
-    "from_kornia",
-    "to_kornia",
-)
-
-
 def __getattr__(name: str):
-    if name in _INTEROP:
-        from . import interop
+    # The camera-object converters (``from_opencv``, ...) are defined in ``interop``, which
+    # imports this module; they stay importable from here, looked up lazily.
+    from . import interop
 
+    if name in interop.__all__:
         return getattr(interop, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
