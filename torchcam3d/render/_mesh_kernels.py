@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import torch
 
 _TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
+_FLAT_MAX_PAIRS = 32  # faces with at most this many pixel centres in their box: flat pairs
+
 
 def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
@@ -28,63 +30,78 @@ def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 class _FaceTable:
     """Screen data of the faces that can cover a pixel, one column per (camera, face).
 
-    Structure of arrays (``x[i]`` is a contiguous row), so per-face arithmetic runs on
-    contiguous ``(M,)`` tensors: ``gid`` global face id ``n * F + f``; ``x, y (3, M)``
-    projected vertices; ``kz (3, M)`` depth keys (1/z, or -z for orthographic cameras: affine
-    in screen space, larger towards the camera); ``area2 (M,)`` doubled signed area; ``j0
-    (2, M)`` first pixel-centre index (x, y) and ``nb (2, M)`` number of pixel centres of the
-    (blur-expanded) bounding box; ``base (M,)`` flat pixel id of ``j0``.
+    Structure of arrays, so per-face arithmetic runs on contiguous ``(M,)`` rows: ``gid``
+    global face id ``n * F + f``; ``rows (13, M)`` the float rows ``x (3)``, ``y (3)``
+    (projected vertices), ``area2`` (doubled signed area), ``c0 (2)`` (the first pixel centre
+    of the box, x and y), ``nbx`` (the box's width in pixel centres) and ``kz (3)`` (depth
+    keys: 1/z, or -z for orthographic cameras; affine in screen space, larger towards the
+    camera), of which ``x, y, area2, kz`` are views; ``j0 (2, M)`` the first pixel-centre
+    index (x, y) and ``nb (2, M)`` the number of pixel centres of the (blur-expanded)
+    bounding box; ``base (M,)`` flat pixel id of ``j0``.
     """
 
     gid: torch.Tensor
-    x: torch.Tensor
-    y: torch.Tensor
-    kz: torch.Tensor
-    area2: torch.Tensor
+    rows: torch.Tensor
     j0: torch.Tensor
     nb: torch.Tensor
     base: torch.Tensor
+
+    @property
+    def x(self) -> torch.Tensor:
+        return self.rows[0:3]
+
+    @property
+    def y(self) -> torch.Tensor:
+        return self.rows[3:6]
+
+    @property
+    def area2(self) -> torch.Tensor:
+        return self.rows[6]
+
+    @property
+    def kz(self) -> torch.Tensor:
+        return self.rows[10:13]
 
 
 def _face_tables(pix, z, faces, *, znear, perspective_correct, radius, height, width,
                  valid_faces=None):
     """The :class:`_FaceTable` of the valid faces whose bounding box holds a pixel centre.
 
-    Culled: faces with a vertex at ``z <= znear``, non-finite vertices, slivers whose doubled
-    area is below ``16 eps`` times their longest squared edge, faces outside the image and
-    those masked out by ``valid_faces (N, F)``.
+    Culled: faces with a vertex at ``z <= znear``, slivers whose doubled area is below
+    ``16 eps`` times their longest squared edge (this also culls every face with a
+    non-finite vertex: its longest edge is inf or NaN), faces outside the image and those
+    masked out by ``valid_faces (N, F)``.
     """
     N, V, _ = pix.shape
     F = faces.shape[0]
     vid = faces.t().reshape(3, 1, F) + (torch.arange(N) * V).reshape(1, N, 1)
-    flat = vid.reshape(-1)
-    x = pix[..., 0].reshape(-1).index_select(0, flat).view(3, -1)
-    y = pix[..., 1].reshape(-1).index_select(0, flat).view(3, -1)
-    tz = z.reshape(-1).index_select(0, flat).view(3, -1)
-    ex, ey = x.roll(-1, 0) - x, y.roll(-1, 0) - y  # edge i: v_i -> v_{i+1}
-    area2 = ex[0] * (y[2] - y[0]) - ey[0] * (x[2] - x[0])
-    edge2 = (ex * ex + ey * ey).amax(0)
+    soa = torch.stack((pix[..., 0], pix[..., 1], z)).reshape(3, N * V)
+    t = soa.index_select(1, vid.reshape(-1)).view(3, 3, N * F)  # (coordinate, vertex, face)
+    xy = t[:2]
+    e = xy.roll(-1, 1) - xy  # (2, 3, NF) edge i: v_i -> v_{i+1}
+    # = ex0 (y2 - y0) - ey0 (x2 - x0), bitwise (negation and products are exact)
+    area2 = e[1, 0] * e[0, 2] - e[0, 0] * e[1, 2]
+    edge2 = (e * e).sum(0).amax(0)
     # Slivers whose height is below the dtype's resolution have no usable barycentrics.
     tol = 16.0 * torch.finfo(pix.dtype).eps
-    valid = (area2.abs() > tol * edge2) & (tz.amin(0) > znear)
-    valid &= torch.isfinite(x.sum(0) + y.sum(0))
+    valid = (area2.abs() > tol * edge2) & (t[2].amin(0) > znear)
     if valid_faces is not None:
         valid &= valid_faces.reshape(-1)
     # pixel centres j + 0.5 in [lo, hi]  <=>  j in [ceil(lo - 0.5), floor(hi - 0.5)]
-    j0x = torch.ceil(x.amin(0) - radius - 0.5).clamp_(min=0)
-    j0y = torch.ceil(y.amin(0) - radius - 0.5).clamp_(min=0)
-    j1x = torch.floor(x.amax(0) + radius - 0.5).clamp_(max=width - 1.0)
-    j1y = torch.floor(y.amax(0) + radius - 0.5).clamp_(max=height - 1.0)
-    live = torch.nonzero(valid & (j0x <= j1x) & (j0y <= j1y)).squeeze(-1)
-    j0 = torch.stack((j0x, j0y)).index_select(1, live)
-    nb = (torch.stack((j1x, j1y)).index_select(1, live) - j0 + 1).long()
-    j0 = j0.long()
-    kz = tz.index_select(1, live)
-    kz = kz.reciprocal() if perspective_correct else -kz
-    cam = torch.div(live, F, rounding_mode="floor")
-    base = (cam * height + j0[1]) * width + j0[0]
-    return _FaceTable(live, x.index_select(1, live), y.index_select(1, live), kz,
-                      area2.index_select(0, live), j0, nb, base)
+    j0 = torch.ceil(xy.amin(1) - radius - 0.5).clamp_(min=0)  # (2, NF)
+    j1 = torch.floor(xy.amax(1) + radius - 0.5)
+    j1 = torch.minimum(j1, torch.tensor([[width - 1.0], [height - 1.0]], dtype=j1.dtype))
+    live = torch.nonzero(valid & (j0 <= j1).all(0)).squeeze(-1)
+    j0 = j0.index_select(1, live)
+    nb = j1.index_select(1, live) - j0 + 1
+    r9 = t.view(9, N * F).index_select(1, live)
+    kz = r9[6:9].reciprocal() if perspective_correct else -r9[6:9]
+    rows = torch.cat((r9[:6], area2.index_select(0, live)[None], j0 + 0.5, nb[:1], kz))
+    j0, nb = j0.long(), nb.long()
+    base = j0[1] * width + j0[0]
+    if N > 1:
+        base += torch.div(live, F, rounding_mode="floor") * (height * width)
+    return _FaceTable(live, rows, j0, nb, base)
 
 
 def _descending_code(key: torch.Tensor) -> torch.Tensor:
@@ -237,20 +254,47 @@ def _merge_topk(parts, k, best_key, best_face):
 def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=None):
     """Rasterise the table columns ``live`` into the running top-k ``best = (key, face)``.
 
-    ``kth`` (optional, ``(N*H*W,)`` float32): per-pixel k-th best keys of an earlier pass;
-    candidates below them (in float32, the resolution of the sort codes) are dropped before
-    the merge, since ``k`` better ones are already known.
+    Faces whose bounding box holds at most ``_FLAT_MAX_PAIRS`` pixel centres are evaluated
+    on one flat list of their (face, pixel) pairs (:func:`_flat_candidates`); larger ones by
+    groups of equal padded box size on dense grids (:func:`_grid_candidates`). ``kth``
+    (optional, ``(N*H*W,)`` float32): per-pixel k-th best keys of an earlier pass; candidates
+    below them (in float32, the resolution of the sort codes) are dropped before the merge,
+    since ``k`` better ones are already known.
     """
     N, F, height, width = dims
     best_key, best_face = best
     if live.numel() == 0:
+        return
+    parts, pending = [], 0
+
+    def add(pid, key, gid):
+        nonlocal parts, pending
+        if kth is not None:
+            ok = torch.nonzero(key.to(torch.float32) >= kth.index_select(0, pid)).squeeze(-1)
+            pid, key, gid = (t.index_select(0, ok) for t in (pid, key, gid))
+        parts.append((pid, key, gid))
+        pending += pid.numel()
+        if pending >= chunk:
+            _merge(parts, best_key, best_face, N * F)
+            parts, pending = [], 0
+
+    cnt = ft.nb[0].index_select(0, live) * ft.nb[1].index_select(0, live)
+    small = cnt <= _FLAT_MAX_PAIRS
+    every = bool(small.all())
+    flat, cnt_flat = (live, cnt) if every else (live[small], cnt[small])
+    if flat.numel():
+        for a, b in _pieces(cnt_flat, chunk):
+            add(*_flat_candidates(ft, flat[a:b], cnt_flat[a:b], radius, soft, by_distance, width))
+    live = live[:0] if every else live[~small]
+    if live.numel() == 0:
+        if parts:
+            _merge(parts, best_key, best_face, N * F)
         return
     pad = _bucket(ft.nb.index_select(1, live))  # (2, L)
     code = pad[1] * (int(pad[0].max()) + 1) + pad[0]
     code, order = torch.sort(code, stable=True)
     live, pad = live.index_select(0, order), pad.index_select(1, order)
     _, counts = torch.unique_consecutive(code, return_counts=True)
-    parts, pending = [], 0
     start = 0
     for c in counts.tolist():
         faces_g = live[start:start + c]
@@ -264,16 +308,74 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
             grid = base[:, None, None] + (torch.arange(ny) * width)[:, None] + torch.arange(nx)
             pid = grid.reshape(-1).index_select(0, idx)
             g = torch.div(idx, ny * nx, rounding_mode="floor")
-            if kth is not None:
-                ok = torch.nonzero(key.to(torch.float32) >= kth.index_select(0, pid)).squeeze(-1)
-                pid, key, g = (t.index_select(0, ok) for t in (pid, key, g))
-            parts.append((pid, key, ft.gid.index_select(0, sel).index_select(0, g)))
-            pending += idx.numel()
-            if pending >= chunk:
-                _merge(parts, best_key, best_face, N * F)
-                parts, pending = [], 0
+            add(pid, key, ft.gid.index_select(0, sel).index_select(0, g))
     if parts:
         _merge(parts, best_key, best_face, N * F)
+
+
+def _pieces(cnt, chunk):
+    """``[(a, b)]`` ranges of consecutive faces with at most ``chunk`` pairs each (at least
+    one face per range)."""
+    cs = cnt.cumsum(0)
+    n = cs.numel()
+    if int(cs[-1]) <= chunk:
+        return [(0, n)]
+    out, a = [], 0
+    while a < n:
+        done = int(cs[a - 1]) if a else 0
+        b = max(int(torch.searchsorted(cs, done + chunk, right=True)), a + 1)
+        out.append((a, b))
+        a = b
+    return out
+
+
+def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width):
+    """Evaluate the table columns ``sel`` (with ``cnt`` pixel centres in their boxes) on one
+    flat list of their (face, pixel-centre) pairs.
+
+    The same arithmetic as :func:`_grid_candidates` per pair (so the keys are bitwise the
+    same), with the face data gathered per pair in one ``index_select`` of the table's rows:
+    a fixed number of passes over all pairs instead of a few dozen small ops per box size.
+    The pixel of pair ``o`` of a face is ``(o mod nbx, o div nbx)`` from its box's corner,
+    computed in floating point (exact: the offsets are small integers). Returns the
+    candidates' flat pixel ids, keys (larger is better) and global face ids.
+    """
+    dt = ft.rows.dtype
+    g = torch.repeat_interleave(cnt)  # (P,) position in sel of each pair's face
+    cols = sel.index_select(0, g)
+    start = (cnt.cumsum(0) - cnt).to(dt)
+    off = torch.arange(g.numel(), dtype=dt) - start.index_select(0, g)
+    r = ft.rows[:10].index_select(1, cols)  # x (3), y (3), area2, c0 (2), nbx
+    ly = torch.floor((off + 0.5) / r[9])
+    lx = off - ly * r[9]
+    px, py = r[7] + lx, r[8] + ly  # = (j0 + l) + 0.5 exactly
+    x = [r[i] - px for i in range(3)]
+    y = [r[3 + i] - py for i in range(3)]
+    s = r[6].sign()
+    sw = [(x[1] * y[2] - y[1] * x[2]) * s, (x[2] * y[0] - y[2] * x[0]) * s,
+          (x[0] * y[1] - y[0] * x[1]) * s]
+    if soft:
+        line = None
+        for i in range(3):  # edge opposite v_i; every table face has area2 != 0
+            ex, ey = r[(i + 2) % 3] - r[(i + 1) % 3], r[3 + (i + 2) % 3] - r[3 + (i + 1) % 3]
+            li = sw[i] * -(ex * ex + ey * ey).rsqrt()
+            line = li if line is None else torch.maximum(line, li)
+        idx = torch.nonzero(line < radius).squeeze(-1)
+        c = cols.index_select(0, idx)
+        if by_distance:
+            key = -line.index_select(0, idx)
+        else:
+            bc = [w.index_select(0, idx).clamp(min=0) for w in sw]
+            kz = ft.kz.index_select(1, c)
+            key = (bc[0] * kz[0] + bc[1] * kz[1] + bc[2] * kz[2]) / (bc[0] + bc[1] + bc[2])
+    else:
+        idx = torch.nonzero(torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0).squeeze(-1)
+        c = cols.index_select(0, idx)
+        w = [t.index_select(0, idx) for t in sw]
+        kz = ft.kz.index_select(1, c)
+        key = (w[0] * kz[0] + w[1] * kz[1] + w[2] * kz[2]) / r[6].index_select(0, idx).abs()
+    loc = (ly.index_select(0, idx) * width + lx.index_select(0, idx)).long()
+    return ft.base.index_select(0, c) + loc, key, ft.gid.index_select(0, c)
 
 
 def _merge(parts, best_key, best_face, nf):

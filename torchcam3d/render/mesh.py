@@ -313,7 +313,10 @@ def rasterize_mesh(
     verts_cam = verts @ T[:, :3, :3].transpose(-1, -2) + T[:, None, :3, 3]  # (N, V, 3)
     if clip_near and not znear > 0:
         raise ValueError(f"clip_near needs znear > 0, got {znear}")
-    clipped = clip_near_plane(verts_cam, faces.long(), znear) if clip_near else None
+    # no face can cross the plane when every vertex is in front of it (clip_near_plane
+    # would return None): skip its per-face pass
+    crossing = clip_near and not bool(verts_cam.detach()[..., 2].amin() > znear)
+    clipped = clip_near_plane(verts_cam, faces.long(), znear) if crossing else None
     num_faces = faces.shape[0]
     if clipped is not None:  # sub-triangles lie on the plane: test them at znear / 2
         verts_cam, faces, znear = clipped.verts_cam, clipped.faces, 0.5 * znear
