@@ -255,3 +255,20 @@ def test_focal_start_freezes_the_focal_then_ramps_and_decays_over_the_rest():
     assert [focal_lr(OptimConfig(**{**base.__dict__, "focal_start": 0.0}), i)
             for i in range(100)] == [focal_lr(base, i) for i in range(100)]
     assert [pose_lr(late, i) for i in range(100)] == [pose_lr(base, i) for i in range(100)]
+
+
+def test_focal_end_freezes_the_focal_for_the_rest_of_the_run():
+    base = OptimConfig(iterations=100, rays_per_batch=8, num_samples=4, importance_samples=0,
+                       near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                       lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=0.1,
+                       lr_focal=(1e-3, 1e-5), focal_warmup=0.2)
+    early = OptimConfig(**{**base.__dict__, "focal_end": 0.1})
+    assert [focal_lr(early, i) for i in range(10)] == [focal_lr(base, i) for i in range(10)]
+    assert focal_lr(early, 9) > 0
+    assert [focal_lr(early, i) for i in range(10, 101)] == [0.0] * 91
+    both = OptimConfig(**{**base.__dict__, "focal_start": 0.3, "focal_end": 0.5})
+    rates = [focal_lr(both, i) for i in range(100)]
+    assert rates[:30] == [0.0] * 30 and rates[50:] == [0.0] * 50 and min(rates[30:50]) > 0
+    for start, end in ((0.5, 0.5), (0.0, 0.0), (0.0, 1.5), (-0.1, 1.0)):
+        with pytest.raises(ValueError, match="focal_start and focal_end must satisfy"):
+            OptimConfig(**{**base.__dict__, "focal_start": start, "focal_end": end})

@@ -146,7 +146,13 @@ class OptimConfig:
     lr_focal: tuple[float, float] | None = None
     focal_warmup: float | None = None
     focal_start: float = 0.0
+    focal_end: float = 1.0
     fused_adam: bool = False
+
+    def __post_init__(self):
+        if not 0.0 <= self.focal_start < self.focal_end <= 1.0:
+            raise ValueError("focal_start and focal_end must satisfy 0 <= focal_start < "
+                             f"focal_end <= 1, got {self.focal_start} and {self.focal_end}")
 
 
 def lr_gamma(start: float, end: float, iterations: int) -> float:
@@ -193,7 +199,9 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     One global parameter with a consistent gradient moves by about its learning rate every
     step under Adam, so it needs a far smaller rate than the per-camera poses. With
     ``focal_start > 0`` the rate is 0 for the first ``focal_start * iterations`` iterations and
-    the ramp and decay run over the rest of the run.
+    the ramp and decay run over the rest of the run. With ``focal_end < 1`` the rate is 0 from
+    iteration ``round(focal_end * iterations)`` on (the schedule is otherwise unchanged): the
+    focal is frozen for the rest of the run.
 
     Example:
         >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
@@ -203,6 +211,8 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     """
     lr = config.lr_pose if config.lr_focal is None else config.lr_focal
     warmup = config.pose_warmup if config.focal_warmup is None else config.focal_warmup
+    if config.focal_end < 1 and iteration >= round(config.focal_end * config.iterations):
+        return 0.0
     if config.focal_start <= 0:
         return _ramped_decay(lr, warmup, config.iterations, iteration)
     # Frozen until n0 = focal_start * iterations; then the same ramp (warmup * iterations

@@ -48,6 +48,10 @@ class RefineConfig(ProtocolConfig):
     focal_start: float = 0.0
     """Fraction of the run during which the focal stays frozen (0: it learns from the start);
     its ramp and decay then run over the rest of the run."""
+    focal_end: float = 1.0
+    """Fraction of the run after which the focal stays frozen (1: it learns to the end). The
+    learned-focal configs stop it where coarse-to-fine starts (docs/barf.md: the focal drifts
+    during coarse-to-fine and nothing pulls it back once the scene has formed)."""
     focal_dolly: bool = False
     """Scale the camera translations with the learned focal (a dolly-zoom reparametrisation,
     :class:`~torchcam3d.refine.joint.PoseCorrection`): the focal parameter then follows only
