@@ -89,3 +89,46 @@ def test_prune_keeps_every_pixels_top_k(spread):
         kth = c.sort().values[k - 1]
         kept = code[keep][pid[keep] == p]
         assert int((kept <= kth).sum()) == int((c <= kth).sum())
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("k,sigma,order", [(1, 0.0, "depth"), (3, 0.0, "depth"),
+                                           (3, 0.8, "depth"), (2, 0.8, "distance")])
+def test_flat_pairs_equal_grid_buckets(monkeypatch, dtype, k, sigma, order):
+    # small faces go through one flat (face, pixel) list, large ones through per-size grids:
+    # both give bitwise the same fragments, for two cameras and in small chunks too
+    g = torch.Generator().manual_seed(3)
+    pix0, z0, faces = _layers(dtype, f=30, seed=2)
+    small = pix0.reshape(30, 3, 2).mean(1, keepdim=True)
+    shrink = (small + 0.3 * (pix0.reshape(30, 3, 2) - small)).reshape(1, 90, 2)
+    pix = torch.cat((pix0, shrink + 0.1 * torch.randn(shrink.shape, generator=g, dtype=dtype)))
+    z = torch.cat((z0, z0.flip(-1)))
+    kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=sigma, order=order)
+    runs = []
+    for flat_max in (0, 1 << 30, mesh_mod._FLAT_MAX_PAIRS):
+        monkeypatch.setattr(mesh_mod, "_FLAT_MAX_PAIRS", flat_max)
+        runs += [rasterize_mesh_screen(pix, z, faces, **kw),
+                 rasterize_mesh_screen(pix, z, faces, chunk_size=7, **kw)]
+    assert int(runs[0].mask.sum()) > H * W // 2
+    for fr in runs[1:]:
+        assert torch.equal(fr.face_index, runs[0].face_index)
+        for name in ("bary", "depth", "dist", "dist2"):
+            assert torch.equal(getattr(fr, name), getattr(runs[0], name)), name
+
+
+def test_group_threshold_keeps_ties(monkeypatch):
+    # the fan's keys tie exactly outside it; the multi-pass path (face-group threshold,
+    # window-minimum hidden-face test) must keep every tie at its cuts
+    ang = torch.linspace(0, 2 * torch.pi, 13, dtype=torch.float64)[:-1]
+    ring = torch.stack((5 + 2 * ang.cos(), 4.5 + 2 * ang.sin()), -1)
+    pix = torch.cat((torch.tensor([[5.0, 4.5]], dtype=torch.float64), ring))[None]
+    faces = torch.tensor([[0, 1 + i, 1 + (i + 1) % 12] for i in range(12)])
+    faces = torch.cat((faces, faces.flip(-1)))  # both orientations: front and back passes
+    z = torch.full((1, 13), 2.0, dtype=torch.float64)
+    kw = dict(height=H, width=W, faces_per_pixel=4, blur_sigma=2.0)
+    one = rasterize_mesh_screen(pix, z, faces, **kw)
+    monkeypatch.setattr(mesh_mod, "_TWO_PASS_MIN_FACES", 1)
+    for chunk in (1 << 22, 5):
+        two = rasterize_mesh_screen(pix, z, faces, chunk_size=chunk, **kw)
+        assert torch.equal(two.face_index, one.face_index)
+        assert torch.equal(two.depth, one.depth)

@@ -1,14 +1,16 @@
 """No-autograd kernels of the mesh rasteriser: which faces each pixel keeps.
 
-Faces are grouped by the size of their screen bounding box (expanded by the blur radius in
-soft mode; sizes above 12 px are padded up to a multiple of 8), and each group is evaluated on
-a dense ``(faces, ny, nx)`` grid of pixel centres with broadcasting, in pieces of at most
-``chunk`` pairs so memory stays bounded; the edge functions and the depth key are evaluated
-per (face, pixel-centre) pair, and the ``K`` nearest candidates per pixel are kept with a
+Faces whose (blur-expanded) bounding box holds at most ``_FLAT_MAX_PAIRS`` pixel centres are
+evaluated on one flat list of all their (face, pixel-centre) pairs; larger ones are grouped by
+box size (sizes above 12 px padded up to a multiple of 8) and evaluated on dense
+``(faces, ny, nx)`` grids of pixel centres with broadcasting, in pieces of bounded size. The
+edge functions and the depth key are evaluated per (face, pixel-centre) pair with the same
+arithmetic in both layouts, and the ``K`` nearest candidates per pixel are kept with a
 ``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged across pieces;
-candidates behind the current K-th best of their pixel are dropped before the sort, and equal
-keys (to float32 resolution) are ordered by face id. The differentiable part (barycentrics,
-depth and distances of the kept pairs) is in :mod:`torchcam3d.render.mesh`.
+candidates that provably cannot reach a pixel's top K (behind a k-th best key of an earlier
+pass, or behind the k-th largest of per-pixel face-group maxima) are dropped before the sort,
+and equal keys (to float32 resolution) are ordered by face id. The differentiable part
+(barycentrics, depth and distances of the kept pairs) is in :mod:`torchcam3d.render.mesh`.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import torch
 
 _TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
 _FLAT_MAX_PAIRS = 32  # faces with at most this many pixel centres in their box: flat pairs
+_GRID_PIECE = 1 << 18  # pairs per dense-grid evaluation (its temporaries stay in cache)
+_GROUPS_PER_K = 2  # soft depth order: face groups per kept face for the first-pass filter
 
 
 def _cross2(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -149,30 +153,35 @@ def _bucket(n: torch.Tensor) -> torch.Tensor:
     return torch.where(n <= 12, n, (n + 7) // 8 * 8)
 
 
-def _grid_candidates(ft, sel, radius, soft, by_distance):
+def _grid_candidates(ft, sel, radius, soft, by_distance, width):
     """Evaluate the table columns ``sel`` (all with the same padded grid shape) on their
     pixel grids.
 
     The edge functions are formed from the vertices relative to the pixel centres exactly as
     a per-pair evaluation would (``v - p`` then cross products), but on broadcast
-    ``(G, 1, nx)`` / ``(G, ny, 1)`` differences. Returns the flat indices of the candidates
-    into the ``(G, ny, nx)`` grid, their keys (larger is better) and the grid shape.
+    ``(G, 1, nx)`` / ``(G, ny, 1)`` differences; the orientation sign ``s = +-1`` multiplies
+    the small ``(G, 1, nx)`` factors instead of the three full grids (the same values: the
+    products and differences commute with a sign; only the sign of an exact zero can change,
+    which no depth key or inside test sees, so the distance order keeps the old form).
+    Returns the candidates' flat pixel ids, keys (larger is better) and global face ids.
     """
     n = ft.nb.index_select(1, sel)  # (2, G) true sizes
     nx, ny = int(n[0].max()), int(n[1].max())
+    padded = not bool(((n[0] == nx) & (n[1] == ny)).all())
     dt = ft.x.dtype
     o = ft.j0.index_select(1, sel).to(dt)
     px = (o[0, :, None] + torch.arange(nx, dtype=dt)) + 0.5  # (G, nx)
     py = (o[1, :, None] + torch.arange(ny, dtype=dt)) + 0.5  # (G, ny)
     vx, vy = ft.x.index_select(1, sel), ft.y.index_select(1, sel)  # (3, G)
-    x = [(vx[i, :, None] - px)[:, None, :] for i in range(3)]  # (G, 1, nx)
-    y = [(vy[i, :, None] - py)[:, :, None] for i in range(3)]  # (G, ny, 1)
     area2 = ft.area2.index_select(0, sel)
     s = area2.sign()[:, None, None]
-    sw = [(x[1] * y[2] - y[1] * x[2]) * s, (x[2] * y[0] - y[2] * x[0]) * s,
-          (x[0] * y[1] - y[0] * x[1]) * s]
-    inside_box = ((torch.arange(nx) < n[0, :, None])[:, None, :]
-                  & (torch.arange(ny) < n[1, :, None])[:, :, None])
+    x = [(vx[i, :, None] - px)[:, None, :] for i in range(3)]  # (G, 1, nx)
+    if not by_distance:
+        x = [t * s for t in x]
+    y = [(vy[i, :, None] - py)[:, :, None] for i in range(3)]  # (G, ny, 1)
+    sw = [x[1] * y[2] - y[1] * x[2], x[2] * y[0] - y[2] * x[0], x[0] * y[1] - y[0] * x[1]]
+    if by_distance:
+        sw = [t * s for t in sw]
     kz = ft.kz.index_select(1, sel)  # (3, G)
     if soft:
         ex, ey = vx.roll(-2, 0) - vx.roll(-1, 0), vy.roll(-2, 0) - vy.roll(-1, 0)  # opposite v_i
@@ -180,22 +189,29 @@ def _grid_candidates(ft, sel, radius, soft, by_distance):
         line = torch.maximum(torch.maximum(sw[0] * -inv[0, :, None, None],
                                            sw[1] * -inv[1, :, None, None]),
                              sw[2] * -inv[2, :, None, None])
-        cand = (line < radius) & inside_box
-        idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
-        if by_distance:
-            return idx, -line.reshape(-1).index_select(0, idx), (ny, nx)
-        bc = [w.reshape(-1).index_select(0, idx).clamp(min=0) for w in sw]
-        g = torch.div(idx, ny * nx, rounding_mode="floor")
-        kzg = [kz[i].index_select(0, g) for i in range(3)]
-        num = bc[0] * kzg[0] + bc[1] * kzg[1] + bc[2] * kzg[2]
-        return idx, num / (bc[0] + bc[1] + bc[2]), (ny, nx)
-    cand = (torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0) & inside_box
+        cand = line < radius
+    else:
+        cand = torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0
+    if padded:
+        cand &= ((torch.arange(nx) < n[0, :, None])[:, None, :]
+                 & (torch.arange(ny) < n[1, :, None])[:, :, None])
     idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
     g = torch.div(idx, ny * nx, rounding_mode="floor")
+    local = ((torch.arange(ny) * width)[:, None] + torch.arange(nx)).reshape(-1)
+    pid = ft.base.index_select(0, sel).index_select(0, g)
+    pid += local.index_select(0, idx - g * (ny * nx))
+    gid = ft.gid.index_select(0, sel).index_select(0, g)
+    if soft and by_distance:
+        return pid, -line.reshape(-1).index_select(0, idx), gid
+    if soft:  # most of a blur-expanded box is candidates: form the key on the whole grid
+        bc = [t.clamp(min=0) for t in sw]
+        kzb = kz[:, :, None, None]
+        key = (bc[0] * kzb[0] + bc[1] * kzb[1] + bc[2] * kzb[2]) / (bc[0] + bc[1] + bc[2])
+        return pid, key.reshape(-1).index_select(0, idx), gid
     w = [t.reshape(-1).index_select(0, idx) for t in sw]
-    num = w[0] * kz[0].index_select(0, g) + w[1] * kz[1].index_select(0, g)
-    num = num + w[2] * kz[2].index_select(0, g)
-    return idx, num / area2.abs().index_select(0, g), (ny, nx)
+    kzg = [kz[i].index_select(0, g) for i in range(3)]
+    num = w[0] * kzg[0] + w[1] * kzg[1] + w[2] * kzg[2]
+    return pid, num / area2.abs().index_select(0, g), gid
 
 
 def _merge_k1(pid, key, face, best_key, best_face, nf):
@@ -241,42 +257,97 @@ def _prune_topk(pid, code, k, npix, shifts=(20, 16, 12, 8), bins=16):
 
 
 def _merge_topk(parts, k, best_key, best_face):
-    """Merge candidate lists ``[(pid, key, face)]`` into the per-pixel top-k (in place)."""
-    old = best_face >= 0
-    parts.append((torch.nonzero(old)[:, 0], best_key[old], best_face[old]))
+    """Merge candidate lists ``[(pid, key, face)]`` into the per-pixel top-k (in place).
+
+    Only the rows of the pixels that receive candidates are gathered, merged and written
+    back, so a late pass with few survivors does not re-sort every pixel's list.
+    """
     pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
+    if pid.numel() == 0:
+        return
+    touched = torch.zeros(best_key.shape[0], dtype=torch.bool)
+    touched[pid] = True
+    rows = torch.nonzero(touched).squeeze(-1)
+    local = torch.cumsum(touched, 0).sub_(1)
+    sub_key, sub_face = best_key.index_select(0, rows), best_face.index_select(0, rows)
+    old = sub_face >= 0
+    pid = torch.cat((local.index_select(0, pid), torch.nonzero(old)[:, 0]))
+    key = torch.cat((key, sub_key[old]))
+    face = torch.cat((face, sub_face[old]))
     code = _descending_code(key)
-    keep = _prune_topk(pid, code, k, best_key.shape[0])
+    keep = _prune_topk(pid, code, k, rows.numel())
     pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
-    _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code)
+    _topk_by_pixel(pid, key, face, k, sub_key, sub_face, code=code)
+    best_key.index_copy_(0, rows, sub_key)
+    best_face.index_copy_(0, rows, sub_face)
 
 
-def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=None):
+class _Sink:
+    """Collects candidate parts ``(pid, key, gid)`` and merges them into the running top-k
+    ``best = (key, face)`` whenever ``chunk`` candidates are pending (so memory stays bounded).
+
+    ``kth`` (optional, ``(N*H*W,)`` float32): per-pixel k-th best keys of an earlier pass;
+    candidates below them (in float32, the resolution of the sort codes) are dropped as they
+    come, since ``k`` better ones are already known. ``groups`` (a power of two, or 0): the
+    candidates' faces are dealt into that many groups by face id, the per-pixel maximum
+    float32 key of each group is kept, and before each merge the candidates below the k-th
+    largest of those group maxima (and below the current k-th best) are dropped: ``k``
+    distinct groups, hence ``k`` distinct faces, reach that key at the pixel, so such a
+    candidate cannot be in the top k (ties at the threshold are kept). This replaces a sorted
+    merge of many candidates by one ``scatter_reduce`` over them.
+    """
+
+    def __init__(self, best, nf, chunk, kth=None, groups=0):
+        self.best, self.nf, self.chunk, self.kth, self.groups = best, nf, chunk, kth, groups
+        self.parts, self.pending = [], 0
+        if groups:
+            npix = best[0].shape[0]
+            self.gmax = torch.full((npix * groups,), -math.inf, dtype=torch.float32)
+
+    def add(self, pid, key, gid):
+        if self.kth is not None:
+            ok = torch.nonzero(key.to(torch.float32) >= self.kth.index_select(0, pid)).squeeze(-1)
+            pid, key, gid = (t.index_select(0, ok) for t in (pid, key, gid))
+        if self.groups:
+            slot = pid * self.groups + (gid & (self.groups - 1))
+            self.gmax.scatter_reduce_(0, slot, key.to(torch.float32), "amax")
+        self.parts.append((pid, key, gid))
+        self.pending += pid.numel()
+        if self.pending >= self.chunk:
+            self.flush()
+
+    def flush(self):
+        if not self.parts:
+            return
+        best_key, best_face = self.best
+        parts = self.parts
+        k = best_key.shape[1]
+        if self.groups and k > 1:
+            gm = self.gmax.view(-1, self.groups)
+            thr = torch.maximum(gm.topk(k, 1).values[:, -1], best_key[:, -1].to(torch.float32))
+            kept = []
+            for pid, key, gid in parts:
+                ok = torch.nonzero(key.to(torch.float32) >= thr.index_select(0, pid)).squeeze(-1)
+                kept.append(tuple(t.index_select(0, ok) for t in (pid, key, gid)))
+            parts = kept
+        _merge(parts, best_key, best_face, self.nf)
+        self.parts, self.pending = [], 0
+
+
+def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=None,
+                    groups=0):
     """Rasterise the table columns ``live`` into the running top-k ``best = (key, face)``.
 
     Faces whose bounding box holds at most ``_FLAT_MAX_PAIRS`` pixel centres are evaluated
     on one flat list of their (face, pixel) pairs (:func:`_flat_candidates`); larger ones by
-    groups of equal padded box size on dense grids (:func:`_grid_candidates`). ``kth``
-    (optional, ``(N*H*W,)`` float32): per-pixel k-th best keys of an earlier pass; candidates
-    below them (in float32, the resolution of the sort codes) are dropped before the merge,
-    since ``k`` better ones are already known.
+    groups of equal padded box size on dense grids (:func:`_grid_candidates`). ``kth`` and
+    ``groups``: the candidate filters of :class:`_Sink`.
     """
     N, F, height, width = dims
-    best_key, best_face = best
     if live.numel() == 0:
         return
-    parts, pending = [], 0
-
-    def add(pid, key, gid):
-        nonlocal parts, pending
-        if kth is not None:
-            ok = torch.nonzero(key.to(torch.float32) >= kth.index_select(0, pid)).squeeze(-1)
-            pid, key, gid = (t.index_select(0, ok) for t in (pid, key, gid))
-        parts.append((pid, key, gid))
-        pending += pid.numel()
-        if pending >= chunk:
-            _merge(parts, best_key, best_face, N * F)
-            parts, pending = [], 0
+    sink = _Sink(best, N * F, chunk, kth, groups)
+    add = sink.add
 
     cnt = ft.nb[0].index_select(0, live) * ft.nb[1].index_select(0, live)
     small = cnt <= _FLAT_MAX_PAIRS
@@ -287,8 +358,7 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
             add(*_flat_candidates(ft, flat[a:b], cnt_flat[a:b], radius, soft, by_distance, width))
     live = live[:0] if every else live[~small]
     if live.numel() == 0:
-        if parts:
-            _merge(parts, best_key, best_face, N * F)
+        sink.flush()
         return
     pad = _bucket(ft.nb.index_select(1, live))  # (2, L)
     code = pad[1] * (int(pad[0].max()) + 1) + pad[0]
@@ -300,17 +370,11 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
         faces_g = live[start:start + c]
         per = int(pad[0, start] * pad[1, start])
         start += c
-        step = max(1, chunk // per)
+        step = max(1, min(chunk, _GRID_PIECE) // per)
         for a in range(0, c, step):
             sel = faces_g[a:a + step]
-            idx, key, (ny, nx) = _grid_candidates(ft, sel, radius, soft, by_distance)
-            base = ft.base.index_select(0, sel)
-            grid = base[:, None, None] + (torch.arange(ny) * width)[:, None] + torch.arange(nx)
-            pid = grid.reshape(-1).index_select(0, idx)
-            g = torch.div(idx, ny * nx, rounding_mode="floor")
-            add(pid, key, ft.gid.index_select(0, sel).index_select(0, g))
-    if parts:
-        _merge(parts, best_key, best_face, N * F)
+            add(*_grid_candidates(ft, sel, radius, soft, by_distance, width))
+    sink.flush()
 
 
 def _pieces(cnt, chunk):
@@ -386,36 +450,32 @@ def _merge(parts, best_key, best_face, nf):
         _merge_topk(parts, best_key.shape[1], best_key, best_face)
 
 
-def _hidden_faces(ft, cols, kth, dims, soft, tile=8):
+def _hidden_faces(ft, cols, kth, dims, soft, max_window=32):
     """Mask of the table columns ``cols`` that cannot enter any pixel's top-k given the k-th
     best keys ``kth``.
 
     A face's depth key at any pixel is a convex combination of its vertex keys, so it is at
     most their maximum (plus a rounding margin); the face is hidden when that bound is below
-    the smallest k-th best key (compared in float32, the code's resolution) over the 8x8
-    tiles its bounding box touches. Hard-mode keys divide by the face's area, so there only
-    well-shaped faces (area >= longest edge^2 / 64) are tested.
+    the smallest k-th best key (compared in float32, the code's resolution) over a ``B x B``
+    window from its box's first pixel, ``B`` the largest box size (at most ``max_window``;
+    larger boxes are never hidden), which holds the whole box: a separable sliding-window
+    minimum of ``kth``. Hard-mode keys divide by the face's area, so there only well-shaped
+    faces (area >= longest edge^2 / 64) are tested.
     """
     N, F, height, width = dims
-    thr = kth.reshape(N, 1, height, width).to(torch.float32)
-    tmin = -torch.nn.functional.max_pool2d(-thr, tile, tile, ceil_mode=True)[:, 0]
-    ht, wt = tmin.shape[1:]
-    j0 = ft.j0.index_select(1, cols)
-    t0 = torch.div(j0, tile, rounding_mode="floor")
-    t1 = torch.div(j0 + ft.nb.index_select(1, cols) - 1, tile, rounding_mode="floor")
-    base = torch.div(ft.gid.index_select(0, cols), F, rounding_mode="floor") * ht
-    bound = torch.full(cols.shape, math.inf, dtype=torch.float32)
-    flat = tmin.reshape(-1)
-    for dy in range(3):
-        ty = torch.minimum(t0[1] + dy, t1[1])
-        for dx in range(3):
-            tx = torch.minimum(t0[0] + dx, t1[0])
-            bound = torch.minimum(bound, flat.index_select(0, (base + ty) * wt + tx))
-    small = ((t1 - t0) <= 2).all(0)
+    if cols.numel() == 0:
+        return torch.zeros(0, dtype=torch.bool)
+    nb = ft.nb.index_select(1, cols)
+    B = min(int(nb.max()), max_window)
+    neg = -kth.reshape(N, 1, height, width).to(torch.float32)
+    neg = torch.nn.functional.pad(neg, (0, B - 1, 0, B - 1), value=-math.inf)
+    pool = torch.nn.functional.max_pool2d
+    wmin = -pool(pool(neg, (1, B), 1), (B, 1), 1)  # min over [y, y + B) x [x, x + B)
+    bound = wmin.reshape(-1).index_select(0, ft.base.index_select(0, cols))
     kz = ft.kz.index_select(1, cols)
     eps = torch.finfo(kz.dtype).eps
     upper = (kz.amax(0) + 1024 * eps * kz.abs().amax(0)).to(torch.float32)
-    hidden = small & (upper < bound)
+    hidden = (nb <= B).all(0) & (upper < bound)
     if not soft:
         x, y = ft.x.index_select(1, cols), ft.y.index_select(1, cols)
         ex, ey = x.roll(-1, 0) - x, y.roll(-1, 0) - y
@@ -426,14 +486,13 @@ def _hidden_faces(ft, cols, kth, dims, soft, tile=8):
 def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     """Front-to-back top-k faces per pixel without autograd: ``(N*H*W, K)`` global face ids.
 
-    Faces are grouped by the (padded) size of their pixel bounding box, so each group is
-    evaluated on a dense ``(faces, ny, nx)`` grid with broadcasting instead of gathered
-    per-pair rows; groups are cut into pieces of at most ``chunk`` pairs. In soft mode, depth
-    order, the faces of the orientation nearer the camera on average go first (a quarter of
-    them, then the others with their candidates below that quarter's per-pixel k-th best
-    dropped); the others are then skipped where :func:`_hidden_faces` proves them behind
-    every pixel's k-th best, and their remaining candidates are filtered the same way (the
-    hard rasteriser's few pairs per face make these passes cost more than they save).
+    See :func:`_evaluate_faces` for the evaluation. In soft mode, depth order, with at least
+    ``_TWO_PASS_MIN_FACES`` faces, the faces of the orientation nearer the camera on average
+    go first, all of them with the face-group filter of :class:`_Sink` (a blur disk of a dense
+    mesh holds many faces, of which only ``K`` are kept); the others are then skipped where
+    :func:`_hidden_faces` proves them behind every pixel's k-th best, and their remaining
+    candidates are filtered by it (the hard rasteriser's few pairs per face make these passes
+    cost more than they save).
     """
     N, F, height, width = dims
     npix = N * height * width
@@ -448,11 +507,8 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     near = ft.kz.amax(0)
     first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
     front = live[first]
-    # a spread-out quarter of the front faces sets a per-pixel k-th best that most of the
-    # other front faces' candidates fall below (dense meshes have many faces per blur disk)
-    seed = (front % 4) == 0
-    _evaluate_faces(ft, front[seed], *args)
-    _evaluate_faces(ft, front[~seed], *args, kth=best[0][:, -1].to(torch.float32))
+    groups = _GROUPS_PER_K << (k - 1).bit_length() if k > 1 else 0  # a power of two >= 2 k
+    _evaluate_faces(ft, front, *args, groups=groups)
     rest = live[~first]
     kth = best[0][:, -1].to(torch.float32)
     rest = rest[~_hidden_faces(ft, rest, kth, dims, soft)]

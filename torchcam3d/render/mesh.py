@@ -14,16 +14,17 @@ Conventions (see ``docs/render.md``):
   :func:`sigma_from_ndc`.
 
 Algorithm (the no-autograd selection lives in :mod:`torchcam3d.render._mesh_kernels`).
-Faces are grouped by the size of their screen bounding box (expanded by the blur
-radius in soft mode; sizes above 12 px are padded up to a multiple of 8), and each group is
-evaluated on a dense ``(faces, ny, nx)`` grid of pixel centres with broadcasting, in pieces of
-at most ``chunk_size`` pairs so memory stays bounded; the edge functions and the depth key are
-evaluated per (face, pixel-centre) pair, and the ``faces_per_pixel`` nearest candidates per
-pixel are kept with a ``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged
-across pieces; candidates behind the current K-th best of their pixel are dropped before the
-sort, and equal keys (to float32 resolution) are ordered by face id. Small
-triangles (the common case for scanned meshes) cost a handful of pairs each, so this beats
-screen tiles on a CPU. This selection runs without autograd; the barycentrics, depth and
+Faces whose screen bounding box (expanded by the blur radius in soft mode) holds at most 32
+pixel centres, the common case for scanned meshes, are evaluated on one flat list of all their
+(face, pixel-centre) pairs, so the hard rasteriser is a fixed number of large passes whatever
+the mesh; larger faces are grouped by box size (sizes above 12 px are padded up to a multiple
+of 8) and each group is evaluated on a dense ``(faces, ny, nx)`` grid of pixel centres with
+broadcasting, in pieces of at most ``chunk_size`` pairs so memory stays bounded. The edge
+functions and the depth key are evaluated per (face, pixel-centre) pair, and the
+``faces_per_pixel`` nearest candidates per pixel are kept with a ``scatter_reduce`` z-buffer
+(K = 1) or a segmented sort (K > 1), merged across pieces; candidates that provably cannot
+reach a pixel's top K are dropped before the sort, and equal keys (to float32 resolution) are
+ordered by face id. This selection runs without autograd; the barycentrics, depth and
 distances of the selected (pixel, face) pairs are then recomputed differentiably from the
 projected vertices, so the backward pass costs O(N H W K) and gradients reach the vertices and,
 through the camera's projection, its pose, intrinsics and distortion.
@@ -115,11 +116,18 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     flat_g = face_g.reshape(-1)
     sel = torch.nonzero(flat_g >= 0).squeeze(-1)
     fg = flat_g.index_select(0, sel)
-    n = torch.div(fg, F, rounding_mode="floor")
     pix_id = torch.div(sel, k, rounding_mode="floor")
-    px = (pix_id % width).to(pix.dtype) + 0.5
-    py = (torch.div(pix_id, width, rounding_mode="floor") % height).to(pix.dtype) + 0.5
-    vid = (faces.index_select(0, fg - n * F) + (n * V)[:, None]).t().reshape(-1)  # (3 M,)
+    row = torch.div(pix_id, width, rounding_mode="floor")
+    px = (pix_id - row * width).to(pix.dtype) + 0.5
+    if N > 1:  # global ids n * F + f and rows n * H + i
+        n = torch.div(fg, F, rounding_mode="floor")
+        fl = fg - n * F
+        vid = (faces.index_select(0, fl) + (n * V)[:, None]).t().reshape(-1)  # (3 M,)
+        row = row - torch.div(row, height, rounding_mode="floor") * height
+    else:
+        fl = fg
+        vid = faces.index_select(0, fg).t().reshape(-1)
+    py = row.to(pix.dtype) + 0.5
     M = sel.numel()
     vx = pix[..., 0].reshape(-1).index_select(0, vid).view(3, M)
     vy = pix[..., 1].reshape(-1).index_select(0, vid).view(3, M)
@@ -155,7 +163,9 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     for val, extra in ((bary, (3,)), (depth, ()), (dist, ()), (dist2, ())):
         buf = val.new_zeros((total, *extra))
         out.append(buf.index_put((sel,), val).reshape(*shape, *extra))
-    face_local = torch.where(face_g >= 0, face_g % F, face_g).reshape(shape)
+    face_local = face_g.reshape(shape)
+    if N > 1:
+        face_local = flat_g.new_full((total,), -1).index_put((sel,), fl).reshape(shape)
     return Fragments(face_local, *out)
 
 
