@@ -78,11 +78,15 @@ def _face_tables(pix, z, faces, *, znear, perspective_correct, radius, height, w
     """
     N, V, _ = pix.shape
     F = faces.shape[0]
-    vid = faces.t().reshape(3, 1, F) + (torch.arange(N) * V).reshape(1, N, 1)
+    vid = faces.t().reshape(-1)
+    if N > 1:
+        vid = (vid.view(3, 1, F) + (torch.arange(N) * V).reshape(1, N, 1)).reshape(-1)
     soa = torch.stack((pix[..., 0], pix[..., 1], z)).reshape(3, N * V)
-    t = soa.index_select(1, vid.reshape(-1)).view(3, 3, N * F)  # (coordinate, vertex, face)
+    t = soa.index_select(1, vid).view(3, 3, N * F)  # (coordinate, vertex, face)
     xy = t[:2]
-    e = xy.roll(-1, 1) - xy  # (2, 3, NF) edge i: v_i -> v_{i+1}
+    e = torch.empty_like(xy)  # (2, 3, NF) edge i: v_i -> v_{i+1}
+    torch.sub(xy[:, 1:], xy[:, :2], out=e[:, :2])
+    torch.sub(xy[:, 0], xy[:, 2], out=e[:, 2])
     # = ex0 (y2 - y0) - ey0 (x2 - x0), bitwise (negation and products are exact)
     area2 = e[1, 0] * e[0, 2] - e[0, 0] * e[1, 2]
     edge2 = (e * e).sum(0).amax(0)

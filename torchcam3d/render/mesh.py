@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import torch
 
 from .._checks import ShapeError, check_finite, check_floating, check_shape
+from ._mesh_frag import PairFragments
 from ._mesh_kernels import _face_tables, _select_faces
 from .clip import clip_near_plane, unclip_fragments
 
@@ -106,8 +107,8 @@ def sigma_from_ndc(sigma_ndc2: float, height: int, width: int) -> float:
 def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_correct):
     """Differentiable barycentrics, depth and distances of the selected (pixel, face) pairs.
 
-    Evaluated on contiguous ``(M,)`` rows per vertex (structure of arrays), so the forward and
-    its autograd graph are a few dozen passes over the ``M`` selected pairs.
+    Evaluated on contiguous ``(M,)`` rows per vertex (structure of arrays) by
+    :class:`~torchcam3d.render._mesh_frag.PairFragments`, whose backward is analytic.
     """
     N, V, _ = pix.shape
     F = faces.shape[0]
@@ -132,32 +133,7 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     vx = pix[..., 0].reshape(-1).index_select(0, vid).view(3, M)
     vy = pix[..., 1].reshape(-1).index_select(0, vid).view(3, M)
     vz = z.reshape(-1).index_select(0, vid).view(3, M)
-    area2 = (vx[1] - vx[0]) * (vy[2] - vy[0]) - (vy[1] - vy[0]) * (vx[2] - vx[0])
-    b, d2 = [], None
-    for i in range(3):  # w_i: edge opposite vertex i, from a = v_{i+1} to c = v_{i+2}
-        ax, ay, cx, cy = vx[(i + 1) % 3], vy[(i + 1) % 3], vx[(i + 2) % 3], vy[(i + 2) % 3]
-        ex, ey = cx - ax, cy - ay
-        rx, ry = px - ax, py - ay
-        b.append((ex * ry - ey * rx) / area2)
-        t = ((rx * ex + ry * ey) / (ex * ex + ey * ey)).clamp(0, 1)
-        qx, qy = ax + t * ex - px, ay + t * ey - py
-        di = qx * qx + qy * qy  # squared distance to the edge segment
-        d2 = di if d2 is None else torch.minimum(d2, di)
-    inside = (b[0] >= 0) & (b[1] >= 0) & (b[2] >= 0)
-    pos = d2 > 0
-    d = torch.where(pos, torch.where(pos, d2, torch.ones_like(d2)).sqrt(), torch.zeros_like(d2))
-    dist = torch.where(inside, -d, d)
-    dist2 = torch.where(inside, -d2, d2)
-    bc = [t.clamp(min=0) for t in b]
-    total_b = bc[0] + bc[1] + bc[2]
-    bc = [t / total_b for t in bc]
-    if perspective_correct:
-        qz = [bc[i] / vz[i] for i in range(3)]
-        depth = (qz[0] + qz[1] + qz[2]).reciprocal()
-        bary = torch.stack([q * depth for q in qz], -1)
-    else:
-        bary = torch.stack(bc, -1)
-        depth = bc[0] * vz[0] + bc[1] * vz[1] + bc[2] * vz[2]
+    bary, depth, dist, dist2 = PairFragments.apply(vx, vy, vz, px, py, perspective_correct)
     total = N * height * width * k
     out = []
     for val, extra in ((bary, (3,)), (depth, ()), (dist, ()), (dist2, ())):
@@ -220,7 +196,8 @@ def rasterize_mesh_screen(
         raise TypeError(f"faces must be an integer tensor, got {faces.dtype}")
     faces = faces.long()
     V = pixels.shape[1]
-    if faces.numel() and (int(faces.min()) < 0 or int(faces.max()) >= V):
+    lo, hi = torch.aminmax(faces) if faces.numel() else (0, 0)
+    if faces.numel() and (int(lo) < 0 or int(hi) >= V):
         raise ValueError(f"faces index vertices outside [0, {V}) ")
     if faces_per_pixel < 1:
         raise ValueError(f"faces_per_pixel must be >= 1, got {faces_per_pixel}")
