@@ -1,7 +1,8 @@
 # Full 3D refinement: lego at 200x200 (90 training views), BARF's se(3) perturbation (std 0.15),
 # the default recipe (coarse-to-fine over grid levels [0.1, 0.5], view-dependent colour,
 # pose learning-rate warm-up, empty-space skipping) with a fourth, 128^3 grid level, more rays
-# and samples per iteration and a longer schedule. Fused Adam keeps the 8.4M-value grid cheap.
+# and samples per iteration and a longer schedule (20000 iterations: 14000 ended at 0.104 deg).
+# Fused Adam keeps the 8.4M-value grid cheap.
 data: lego_200
 noise: se3
 noise_std: 0.15
@@ -12,7 +13,7 @@ grid_features: 4
 grid_bounds: [-1.3, 1.3]
 view_freqs: 4
 threads: 1
-iterations: 14000
+iterations: 20000
 rays_per_batch: 1024
 num_samples: 128
 near: 2.5
