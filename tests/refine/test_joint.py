@@ -240,11 +240,15 @@ def test_focal_dolly_is_off_by_default_and_not_in_the_state_dict():
     assert set(corr.state_dict()) == {"init_cam_from_world", "init_focal", "delta", "dlog_focal"}
 
 
-def test_focal_start_freezes_the_focal_then_ramps_and_decays_over_the_rest():
-    base = OptimConfig(iterations=100, rays_per_batch=8, num_samples=4, importance_samples=0,
+def _focal_schedule_config(focal_warmup: float) -> OptimConfig:
+    return OptimConfig(iterations=100, rays_per_batch=8, num_samples=4, importance_samples=0,
                        near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
                        lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=0.1,
-                       lr_focal=(1e-3, 1e-5), focal_warmup=0.1)
+                       lr_focal=(1e-3, 1e-5), focal_warmup=focal_warmup)
+
+
+def test_focal_start_freezes_the_focal_then_ramps_and_decays_over_the_rest():
+    base = _focal_schedule_config(0.1)
     late = OptimConfig(**{**base.__dict__, "focal_start": 0.6})
     assert [focal_lr(late, i) for i in range(60)] == [0.0] * 60
     for i in (60, 65, 69, 70, 99):  # ramp over 10 steps from 60, decay over the last 40
@@ -258,10 +262,7 @@ def test_focal_start_freezes_the_focal_then_ramps_and_decays_over_the_rest():
 
 
 def test_focal_end_freezes_the_focal_for_the_rest_of_the_run():
-    base = OptimConfig(iterations=100, rays_per_batch=8, num_samples=4, importance_samples=0,
-                       near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
-                       lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), pose_warmup=0.1,
-                       lr_focal=(1e-3, 1e-5), focal_warmup=0.2)
+    base = _focal_schedule_config(0.2)
     early = OptimConfig(**{**base.__dict__, "focal_end": 0.1})
     assert [focal_lr(early, i) for i in range(10)] == [focal_lr(base, i) for i in range(10)]
     assert focal_lr(early, 9) > 0
