@@ -158,7 +158,6 @@ class MosaicAligner:
 
     def back_warp(self, H: torch.Tensor) -> torch.Tensor:
         """``(N, 4, height, width)``: each patch's weighted colours and weight on the image."""
-
         q = sl3_act(torch.linalg.inv(H), self.pix.expand(self.n, -1, -1))
         grid = (q / self.half).unsqueeze(1)
         s = F.grid_sample(self.tw, grid, mode="bilinear", padding_mode="border",
@@ -193,7 +192,6 @@ class MosaicAligner:
         return out.reshape(maps.shape[0], maps.shape[1], self.c, self.c)
 
     def _score(self, M: torch.Tensor, H: torch.Tensor, sigma: float) -> torch.Tensor:
-
         sc = self._sample(M, sl3_act(H, self.xy.expand(self.n, -1, -1)))
         r = gaussian_lowpass(sc[:, :3] - sc[:, 3:] * self.targets, sigma)
         cover = gaussian_lowpass(sc[:, 3:], sigma)
