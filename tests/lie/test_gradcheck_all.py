@@ -64,6 +64,8 @@ CASES = {
     "sl3_vee": (L.sl3_vee, lambda: (torch.randn(2, 3, 3, generator=g, dtype=F64),)),
     "sl3_exp": (L.sl3_exp, lambda: (0.3 * torch.randn(2, 8, generator=g, dtype=F64),)),
     "sl3_log": (L.sl3_log, lambda: (L.sl3_exp(0.3 * torch.randn(2, 8, generator=g, dtype=F64)),)),
+    "sl3_act": (L.sl3_act, lambda: (L.sl3_exp(0.3 * torch.randn(2, 8, generator=g, dtype=F64)),
+                                    torch.randn(2, 5, 2, generator=g, dtype=F64))),
     "matrix_to_quaternion": (L.matrix_to_quaternion, lambda: (_R(),)),
     "quaternion_to_matrix": (L.quaternion_to_matrix, lambda: (_q(),)),
     "quaternion_multiply": (L.quaternion_multiply, lambda: (_q(), _q())),
