@@ -47,6 +47,17 @@ def _camera_classes():
     return PinholeCamera, FisheyeCamera, OrthographicCamera
 
 
+def _broadcast_camera(cls, K, cam_from_world, n: int, height: int, width: int, **camera_kwargs):
+    """``cls`` with ``n`` cameras from ``K (1 | n, 3, 3)`` and ``cam_from_world (1 | n, 4, 4)``."""
+    return cls(
+        K=K.expand(n, 3, 3).contiguous(),
+        cam_from_world=cam_from_world.expand(n, 4, 4).contiguous(),
+        height=height,
+        width=width,
+        **camera_kwargs,
+    )
+
+
 # ----------------------------------------------------------------------------- OpenCV
 
 
@@ -120,14 +131,8 @@ def from_opencv(
     n = max(len(x) if x.ndim == 3 else 1 for x in (K, cam_from_world))
     distortion = _opencv_distortion(dist_coeffs, K, n, fisheye)
     PinholeCamera, FisheyeCamera, _ = _camera_classes()
-    return (FisheyeCamera if fisheye else PinholeCamera)(
-        K=K.expand(n, 3, 3).contiguous(),
-        cam_from_world=cam_from_world.expand(n, 4, 4).contiguous(),
-        height=height,
-        width=width,
-        distortion=distortion,
-        **camera_kwargs,
-    )
+    return _broadcast_camera(FisheyeCamera if fisheye else PinholeCamera, K, cam_from_world, n,
+                             height, width, distortion=distortion, **camera_kwargs)
 
 
 def _opencv_distortion(dist_coeffs: Any, K: torch.Tensor, n: int, fisheye: bool):
@@ -379,13 +384,8 @@ def from_pytorch3d(
     if {len(K), len(cam_from_world)} - {1, n}:
         raise ShapeError(f"intrinsics have {len(K)} cameras but R, T have {len(cam_from_world)}")
     PinholeCamera, _, OrthographicCamera = _camera_classes()
-    return (OrthographicCamera if orthographic else PinholeCamera)(
-        K=K.expand(n, 3, 3).contiguous(),
-        cam_from_world=cam_from_world.expand(n, 4, 4).contiguous(),
-        height=height,
-        width=width,
-        **camera_kwargs,
-    )
+    return _broadcast_camera(OrthographicCamera if orthographic else PinholeCamera, K,
+                             cam_from_world, n, height, width, **camera_kwargs)
 
 
 # ----------------------------------------------------------------------------- kornia
