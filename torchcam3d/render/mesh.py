@@ -196,9 +196,10 @@ def rasterize_mesh_screen(
         raise TypeError(f"faces must be an integer tensor, got {faces.dtype}")
     faces = faces.long()
     V = pixels.shape[1]
-    lo, hi = torch.aminmax(faces) if faces.numel() else (0, 0)
-    if faces.numel() and (int(lo) < 0 or int(hi) >= V):
-        raise ValueError(f"faces index vertices outside [0, {V}) ")
+    if faces.numel():
+        lo, hi = torch.aminmax(faces)
+        if int(lo) < 0 or int(hi) >= V:
+            raise ValueError(f"faces index vertices outside [0, {V}) ")
     if faces_per_pixel < 1:
         raise ValueError(f"faces_per_pixel must be >= 1, got {faces_per_pixel}")
     if not (blur_sigma >= 0 and math.isfinite(blur_sigma)):
