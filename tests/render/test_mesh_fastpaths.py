@@ -132,3 +132,100 @@ def test_group_threshold_keeps_ties(monkeypatch):
         two = rasterize_mesh_screen(pix, z, faces, chunk_size=chunk, **kw)
         assert torch.equal(two.face_index, one.face_index)
         assert torch.equal(two.depth, one.depth)
+
+
+def _table(pix, z, faces, radius, height, width):
+    return mesh_mod._face_tables(pix, z, faces, znear=1e-4, perspective_correct=True,
+                                 radius=radius, height=height, width=width)
+
+
+def _final_kth(ft, dims, k, radius):
+    best = (torch.full((dims[0] * dims[2] * dims[3], k), -torch.inf, dtype=ft.x.dtype),
+            torch.full((dims[0] * dims[2] * dims[3], k), -1, dtype=torch.long))
+    mesh_mod._evaluate_faces(ft, torch.arange(ft.gid.numel()), best, dims, radius, True,
+                             1 << 22, False)
+    return best[0][:, -1].to(torch.float32)
+
+
+@pytest.mark.parametrize("k,groups", [(4, 4), (4, 8), (8, 16)])
+@pytest.mark.parametrize("sigma", [0.3, 0.8, 3.0])
+def test_kth_lower_bound_is_below_every_pixels_kth(k, groups, sigma):
+    # two cameras of overlapping layers: the bound never exceeds a pixel's final k-th best key
+    # (so the pair prefilter drops nothing that belongs to a top k) and is finite somewhere
+    # (it can prune); below a radius of half a pixel diagonal there is none
+    import math
+
+    pa, za, faces = _layers(torch.float32, f=60, seed=4)
+    pb, zb, _ = _layers(torch.float32, f=60, seed=5)
+    pix, z = torch.cat((pa, pb)), torch.cat((za, zb))
+    radius = math.sqrt(sigma * math.log(1 / 1e-4 - 1))
+    ft = _table(pix, z, faces, radius, H, W)
+    dims = (2, faces.shape[0], H, W)
+    lb = mesh_mod._kth_lower_bound(ft, torch.arange(ft.gid.numel()), k, radius, dims, groups)
+    kth = _final_kth(ft, dims, k, radius)
+    assert bool((lb <= kth).all())
+    assert int(torch.isfinite(lb).sum()) >= (1 if sigma < 0.5 else H * W // 4)
+    assert mesh_mod._kth_lower_bound(ft, torch.arange(ft.gid.numel()), k, 0.7, dims,
+                                     groups) is None
+
+
+def test_kth_lower_bound_prunes_most_bunny_pairs():
+    # on the dense bunny (K = 8, PyTorch3D's sigma; 64x64 here, where faces are larger in
+    # pixels than at 256x256) the bound proves over 30 % of the front faces' (face, pixel)
+    # pairs out of every top 8 before their keys are formed
+    import math
+
+    verts, faces = bunny(torch.float32)
+    cam = bunny_camera(64, dtype=torch.float32)
+    vc = verts @ cam.cam_from_world[0, :3, :3].T + cam.cam_from_world[0, :3, 3]
+    pix = cam.project_cam(vc[None]).detach()
+    radius = math.sqrt(sigma_from_ndc(1e-4, 64, 64) * math.log(1 / 1e-4 - 1))
+    ft = _table(pix, vc[None, :, 2].detach(), faces, radius, 64, 64)
+    dims = (1, faces.shape[0], 64, 64)
+    cols = torch.nonzero(ft.area2 > 0).squeeze(-1)  # the front orientation (faces away: < 0)
+    if float(ft.kz[:, cols].amax(0).mean()) < float(ft.kz[:, ft.area2 < 0].amax(0).mean()):
+        cols = torch.nonzero(ft.area2 < 0).squeeze(-1)
+    lb = mesh_mod._kth_lower_bound(ft, cols, 8, radius, dims, 16)
+    kth = _final_kth(ft, dims, 8, radius)
+    assert bool((lb <= kth).all())
+    upper = mesh_mod._key_bounds(ft, cols)[1]
+    dropped = total = 0
+    for c, u in zip(cols.tolist(), upper.tolist(), strict=True):
+        (x0, y0), (nx, ny) = ft.j0[:, c].tolist(), ft.nb[:, c].tolist()
+        box = lb.view(64, 64)[y0:y0 + ny, x0:x0 + nx]
+        dropped += int((box > u).sum())
+        total += nx * ny
+    assert dropped > 0.3 * total
+
+
+@pytest.mark.parametrize("k,sigma", [(3, 0.8), (4, 2.0), (2, 0.2)])
+def test_two_pass_with_prefilter_matches_reference_two_cameras(monkeypatch, k, sigma):
+    pa, za, faces = _layers(torch.float64, f=40, seed=6)
+    pb, zb, _ = _layers(torch.float64, f=40, seed=7)
+    pix, z = torch.cat((pa, pb)), torch.cat((za, zb))
+    kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=sigma)
+    ref = rasterize_reference(pix, z, faces, **kw)
+    monkeypatch.setattr(mesh_mod, "_TWO_PASS_MIN_FACES", 1)
+    for chunk in (1 << 22, 9):
+        fr = rasterize_mesh_screen(pix, z, faces, chunk_size=chunk, **kw)
+        assert torch.equal(fr.face_index, ref.face_index)
+        assert torch.allclose(fr.depth, ref.depth, atol=1e-9, rtol=1e-9)
+
+
+@pytest.mark.parametrize("groups", [1, 2, 4, 8, 16, 32])
+def test_kth_largest_network_equals_sort(groups):
+    g = torch.Generator().manual_seed(groups)
+    x = torch.randn(groups, 300, generator=g)
+    x[:, :20] = 0.5  # ties
+    x[0, 40:60] = -torch.inf
+    desc = x.sort(0, descending=True).values
+    for k in range(1, groups + 1):
+        assert torch.equal(mesh_mod._kth_largest(x, k), desc[k - 1])
+
+
+@pytest.mark.parametrize("a", [0, 1, 2, 3, 5])
+def test_max_filter_equals_max_pool(a):
+    x = torch.randn(2, 3, 11, 13, generator=torch.Generator().manual_seed(a))
+    pool = torch.nn.functional.max_pool2d
+    assert torch.equal(mesh_mod._max_filter(x, a, 3), pool(x, (1, 2 * a + 1), 1, (0, a)))
+    assert torch.equal(mesh_mod._max_filter(x, a, 2), pool(x, (2 * a + 1, 1), 1, (a, 0)))

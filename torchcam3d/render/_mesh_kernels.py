@@ -8,7 +8,8 @@ edge functions and the depth key are evaluated per (face, pixel-centre) pair wit
 arithmetic in both layouts, and the ``K`` nearest candidates per pixel are kept with a
 ``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged across pieces;
 candidates that provably cannot reach a pixel's top K (behind a k-th best key of an earlier
-pass, or behind the k-th largest of per-pixel face-group maxima) are dropped before the sort,
+pass, behind the k-th largest of per-pixel face-group maxima, or, before their keys are formed,
+behind a lower bound of it from the faces' centroids) are dropped before the sort,
 and equal keys (to float32 resolution) are ordered by face id. The differentiable part
 (barycentrics, depth and distances of the kept pairs) is in :mod:`torchcam3d.render.mesh`.
 """
@@ -157,7 +158,7 @@ def _bucket(n: torch.Tensor) -> torch.Tensor:
     return torch.where(n <= 12, n, (n + 7) // 8 * 8)
 
 
-def _grid_candidates(ft, sel, radius, soft, by_distance, width):
+def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None):
     """Evaluate the table columns ``sel`` (all with the same padded grid shape) on their
     pixel grids.
 
@@ -167,6 +168,9 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width):
     the small ``(G, 1, nx)`` factors instead of the three full grids (the same values: the
     products and differences commute with a sign; only the sign of an exact zero can change,
     which no depth key or inside test sees, so the distance order keeps the old form).
+    ``bound = (lb, upper)`` (soft depth order): pairs whose face's key bound ``upper[col]``
+    is below the pixel's k-th best lower bound ``lb[pid]`` are dropped before their keys are
+    formed (:func:`_kth_lower_bound`).
     Returns the candidates' flat pixel ids, keys (larger is better) and global face ids.
     """
     n = ft.nb.index_select(1, sel)  # (2, G) true sizes
@@ -199,19 +203,35 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width):
     if padded:
         cand &= ((torch.arange(nx) < n[0, :, None])[:, None, :]
                  & (torch.arange(ny) < n[1, :, None])[:, :, None])
-    idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
-    g = torch.div(idx, ny * nx, rounding_mode="floor")
-    local = ((torch.arange(ny) * width)[:, None] + torch.arange(nx)).reshape(-1)
-    pid = ft.base.index_select(0, sel).index_select(0, g)
-    pid += local.index_select(0, idx - g * (ny * nx))
+    local = (torch.arange(ny) * width)[:, None] + torch.arange(nx)  # (ny, nx)
+    if bound is not None:
+        lb, upper = bound
+        pid_grid = ft.base.index_select(0, sel)[:, None, None] + local
+        if padded:  # padding past the last pixel is masked out; keep its index in range
+            pid_grid.clamp_(max=lb.numel() - 1)
+        cand &= lb.index_select(0, pid_grid.view(-1)).view_as(cand) <= upper.index_select(
+            0, sel)[:, None, None]
+        idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
+        g = torch.div(idx, ny * nx, rounding_mode="floor")
+        pid = pid_grid.view(-1).index_select(0, idx)
+    else:
+        idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
+        g = torch.div(idx, ny * nx, rounding_mode="floor")
+        pid = ft.base.index_select(0, sel).index_select(0, g)
+        pid += local.view(-1).index_select(0, idx - g * (ny * nx))
     gid = ft.gid.index_select(0, sel).index_select(0, g)
     if soft and by_distance:
         return pid, -line.reshape(-1).index_select(0, idx), gid
-    if soft:  # most of a blur-expanded box is candidates: form the key on the whole grid
+    if soft and bound is None:  # most of a blur-expanded box is candidates: key on the grid
         bc = [t.clamp(min=0) for t in sw]
         kzb = kz[:, :, None, None]
         key = (bc[0] * kzb[0] + bc[1] * kzb[1] + bc[2] * kzb[2]) / (bc[0] + bc[1] + bc[2])
         return pid, key.reshape(-1).index_select(0, idx), gid
+    if soft:  # the same arithmetic on the surviving pairs only
+        bc = [t.expand_as(cand).reshape(-1).index_select(0, idx).clamp(min=0) for t in sw]
+        kzg = [kz[i].index_select(0, g) for i in range(3)]
+        key = (bc[0] * kzg[0] + bc[1] * kzg[1] + bc[2] * kzg[2]) / (bc[0] + bc[1] + bc[2])
+        return pid, key, gid
     w = [t.reshape(-1).index_select(0, idx) for t in sw]
     kzg = [kz[i].index_select(0, g) for i in range(3)]
     num = w[0] * kzg[0] + w[1] * kzg[1] + w[2] * kzg[2]
@@ -305,15 +325,15 @@ class _Sink:
         self.best, self.nf, self.chunk, self.kth, self.groups = best, nf, chunk, kth, groups
         self.parts, self.pending = [], 0
         if groups:
-            npix = best[0].shape[0]
-            self.gmax = torch.full((npix * groups,), -math.inf, dtype=torch.float32)
+            self.npix = best[0].shape[0]
+            self.gmax = torch.full((groups * self.npix,), -math.inf, dtype=torch.float32)
 
     def add(self, pid, key, gid):
         if self.kth is not None:
             ok = torch.nonzero(key.to(torch.float32) >= self.kth.index_select(0, pid)).squeeze(-1)
             pid, key, gid = (t.index_select(0, ok) for t in (pid, key, gid))
         if self.groups:
-            slot = pid * self.groups + (gid & (self.groups - 1))
+            slot = (gid & (self.groups - 1)) * self.npix + pid  # group-major
             self.gmax.scatter_reduce_(0, slot, key.to(torch.float32), "amax")
         self.parts.append((pid, key, gid))
         self.pending += pid.numel()
@@ -327,8 +347,8 @@ class _Sink:
         parts = self.parts
         k = best_key.shape[1]
         if self.groups and k > 1:
-            gm = self.gmax.view(-1, self.groups)
-            thr = torch.maximum(gm.topk(k, 1).values[:, -1], best_key[:, -1].to(torch.float32))
+            thr = torch.maximum(_kth_largest(self.gmax.view(self.groups, -1), k),
+                                best_key[:, -1].to(torch.float32))
             kept = []
             for pid, key, gid in parts:
                 ok = torch.nonzero(key.to(torch.float32) >= thr.index_select(0, pid)).squeeze(-1)
@@ -339,13 +359,14 @@ class _Sink:
 
 
 def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=None,
-                    groups=0):
+                    groups=0, bound=None):
     """Rasterise the table columns ``live`` into the running top-k ``best = (key, face)``.
 
     Faces whose bounding box holds at most ``_FLAT_MAX_PAIRS`` pixel centres are evaluated
     on one flat list of their (face, pixel) pairs (:func:`_flat_candidates`); larger ones by
     groups of equal padded box size on dense grids (:func:`_grid_candidates`). ``kth`` and
-    ``groups``: the candidate filters of :class:`_Sink`.
+    ``groups``: the candidate filters of :class:`_Sink`; ``bound``: the pair prefilter of
+    :func:`_grid_candidates`.
     """
     N, F, height, width = dims
     if live.numel() == 0:
@@ -359,7 +380,8 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
     flat, cnt_flat = (live, cnt) if every else (live[small], cnt[small])
     if flat.numel():
         for a, b in _pieces(cnt_flat, chunk):
-            add(*_flat_candidates(ft, flat[a:b], cnt_flat[a:b], radius, soft, by_distance, width))
+            add(*_flat_candidates(ft, flat[a:b], cnt_flat[a:b], radius, soft, by_distance, width,
+                                  bound))
     live = live[:0] if every else live[~small]
     if live.numel() == 0:
         sink.flush()
@@ -377,7 +399,7 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
         step = max(1, min(chunk, _GRID_PIECE) // per)
         for a in range(0, c, step):
             sel = faces_g[a:a + step]
-            add(*_grid_candidates(ft, sel, radius, soft, by_distance, width))
+            add(*_grid_candidates(ft, sel, radius, soft, by_distance, width, bound))
     sink.flush()
 
 
@@ -397,7 +419,7 @@ def _pieces(cnt, chunk):
     return out
 
 
-def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width):
+def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None):
     """Evaluate the table columns ``sel`` (with ``cnt`` pixel centres in their boxes) on one
     flat list of their (face, pixel-centre) pairs.
 
@@ -405,8 +427,9 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width):
     same), with the face data gathered per pair in one ``index_select`` of the table's rows:
     a fixed number of passes over all pairs instead of a few dozen small ops per box size.
     The pixel of pair ``o`` of a face is ``(o mod nbx, o div nbx)`` from its box's corner,
-    computed in floating point (exact: the offsets are small integers). Returns the
-    candidates' flat pixel ids, keys (larger is better) and global face ids.
+    computed in floating point (exact: the offsets are small integers). ``bound``: as for
+    :func:`_grid_candidates`. Returns the candidates' flat pixel ids, keys (larger is better)
+    and global face ids.
     """
     dt = ft.rows.dtype
     g = torch.repeat_interleave(cnt)  # (P,) position in sel of each pair's face
@@ -428,7 +451,12 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width):
             ex, ey = r[(i + 2) % 3] - r[(i + 1) % 3], r[3 + (i + 2) % 3] - r[3 + (i + 1) % 3]
             li = sw[i] * -(ex * ex + ey * ey).rsqrt()
             line = li if line is None else torch.maximum(line, li)
-        idx = torch.nonzero(line < radius).squeeze(-1)
+        cand = line < radius
+        if bound is not None:
+            lb, upper = bound
+            pid_all = ft.base.index_select(0, cols) + (ly * width + lx).long()
+            cand &= lb.index_select(0, pid_all) <= upper.index_select(0, cols)
+        idx = torch.nonzero(cand).squeeze(-1)
         c = cols.index_select(0, idx)
         if by_distance:
             key = -line.index_select(0, idx)
@@ -452,6 +480,115 @@ def _merge(parts, best_key, best_face, nf):
         _merge_k1(pid, key, face, best_key, best_face, nf)
     else:
         _merge_topk(parts, best_key.shape[1], best_key, best_face)
+
+
+def _key_bounds(ft, cols):
+    """float32 bounds ``(lower, upper)`` of the depth keys of the table columns ``cols`` at any
+    pixel: a face's key there is a convex combination of its vertex keys (clamped, normalised
+    barycentrics), so it lies between their minimum and maximum, widened by a rounding margin
+    of 1024 eps."""
+    kz = ft.kz.index_select(1, cols)
+    margin = 1024 * torch.finfo(kz.dtype).eps * kz.abs().amax(0)
+    return (kz.amin(0) - margin).to(torch.float32), (kz.amax(0) + margin).to(torch.float32)
+
+
+def _kth_lower_bound(ft, cols, k, radius, dims, groups):
+    """``(N*H*W,)`` float32 lower bounds of each pixel's k-th best soft depth key, or None.
+
+    Every face of ``cols`` whose centroid lies within ``radius`` of a pixel centre is a
+    candidate there (the centroid is inside the face, so each edge line is nearer than the
+    centroid), with a key of at least its vertex keys' minimum. The faces are dealt into
+    ``groups`` (a power of two >= k) by face id; per pixel cell and group the largest such
+    minimum among the faces whose centroid is in the cell is kept, spread by a max filter over
+    the cells that lie wholly within the radius, and the k-th largest of a pixel's group
+    maxima is the bound: ``k`` distinct faces reach it. None when no cell fits in the radius.
+    """
+    N, F, height, width = dims
+    r = radius * (1 - 1e-4)  # margin for the rounding of the centroid and of the edge test
+    # cell (dx, dy) from a pixel lies within r of its centre iff
+    # (|dx| + 1/2)^2 + (|dy| + 1/2)^2 <= r^2: a union of rectangles |dx| <= a, |dy| <= h(a)
+    half = []
+    a = 0
+    while (a + 0.5) ** 2 + 0.25 <= r * r:
+        h = math.floor(math.sqrt(r * r - (a + 0.5) ** 2) - 0.5)
+        if half and half[-1][1] == h:  # a wider rectangle of the same height contains it
+            half[-1] = (a, h)
+        else:
+            half.append((a, h))
+        a += 1
+    if not half:
+        return None
+    cx = ft.x.index_select(1, cols).sum(0) / 3
+    cy = ft.y.index_select(1, cols).sum(0) / 3
+    ix, iy = torch.floor(cx), torch.floor(cy)
+    ok = torch.nonzero((ix >= 0) & (ix < width) & (iy >= 0) & (iy < height)).squeeze(-1)
+    lb = torch.full((N, height, width), -math.inf, dtype=torch.float32)
+    if ok.numel() == 0:
+        return lb.view(-1)
+    ix, iy = ix.index_select(0, ok).long(), iy.index_select(0, ok).long()
+    # the filters run on the cells' bounding box (grown by the filter's reach) only
+    ax, ay = half[-1][0], half[0][1]
+    x0, x1 = max(int(ix.min()) - ax, 0), min(int(ix.max()) + ax + 1, width)
+    y0, y1 = max(int(iy.min()) - ay, 0), min(int(iy.max()) + ay + 1, height)
+    w, h = x1 - x0, y1 - y0
+    lower = _key_bounds(ft, cols)[0].index_select(0, ok)
+    gid = ft.gid.index_select(0, cols).index_select(0, ok)
+    cam = torch.div(gid, F, rounding_mode="floor")
+    slot = (((gid & (groups - 1)) * N + cam) * h + (iy - y0)) * w + (ix - x0)  # group-major
+    cells = torch.full((groups * N * h * w,), -math.inf, dtype=torch.float32)
+    cells.scatter_reduce_(0, slot, lower, "amax")
+    cells = cells.view(groups * N, 1, h, w)
+    spread = None
+    for a, b in half:  # the union of the rectangles: separable max filters
+        m = _max_filter(_max_filter(cells, a, 3), b, 2)
+        spread = m if spread is None else torch.maximum(spread, m)
+    lb[:, y0:y1, x0:x1] = _kth_largest(spread.view(groups, -1), k).view(N, h, w)
+    return lb.view(-1)
+
+
+def _sorting_network(n):
+    """Comparator pairs ``(i, j)``, ``i < j``, of Batcher's odd-even merge sort of ``n`` (a
+    power of two) wires."""
+    pairs, p = [], 1
+    while p < n:
+        k = p
+        while k >= 1:
+            for j in range(k % p, n - k, 2 * k):
+                for i in range(min(k, n - j - k)):
+                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
+                        pairs.append((i + j, i + j + k))
+            k //= 2
+        p *= 2
+    return pairs
+
+
+def _kth_largest(rows: torch.Tensor, k: int) -> torch.Tensor:
+    """The k-th largest along dim 0 of ``rows (G, P)``, G a power of two: a sorting network
+    of elementwise max / min over the ``G`` contiguous rows (several times faster on a CPU
+    than ``topk`` or ``sort`` along a short dimension)."""
+    G = rows.shape[0]
+    if k == G:
+        return rows.amin(0)
+    w = list(rows.unbind(0))
+    for i, j in _sorting_network(G):
+        w[i], w[j] = torch.maximum(w[i], w[j]), torch.minimum(w[i], w[j])
+    return w[k - 1]
+
+
+def _max_filter(x, a, dim):
+    """Maximum over the window ``[i - a, i + a]`` along ``dim`` (-inf beyond the ends), by
+    doubling spans of shifted maxima (max_pool2d is many times slower on a CPU)."""
+    if a == 0:
+        return x
+    pad = [0, 0] * (x.dim() - 1 - dim) + [a, a]
+    w = torch.nn.functional.pad(x, pad, value=-math.inf)
+    span, n = 1, 2 * a + 1
+    while span < n:
+        step = min(span, n - span)
+        length = w.shape[dim] - step
+        w = torch.maximum(w.narrow(dim, 0, length), w.narrow(dim, step, length))
+        span += step
+    return w
 
 
 def _hidden_faces(ft, cols, kth, dims, soft, max_window=32):
@@ -493,7 +630,9 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     See :func:`_evaluate_faces` for the evaluation. In soft mode, depth order, with at least
     ``_TWO_PASS_MIN_FACES`` faces, the faces of the orientation nearer the camera on average
     go first, all of them with the face-group filter of :class:`_Sink` (a blur disk of a dense
-    mesh holds many faces, of which only ``K`` are kept); the others are then skipped where
+    mesh holds many faces, of which only ``K`` are kept) and with the pair prefilter of
+    :func:`_kth_lower_bound` (pairs whose face lies wholly behind a proven lower bound of the
+    pixel's k-th best key get no key formed); the others are then skipped where
     :func:`_hidden_faces` proves them behind every pixel's k-th best, and their remaining
     candidates are filtered by it (the hard rasteriser's few pairs per face make these passes
     cost more than they save).
@@ -512,7 +651,9 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
     front = live[first]
     groups = _GROUPS_PER_K << (k - 1).bit_length() if k > 1 else 0  # a power of two >= 2 k
-    _evaluate_faces(ft, front, *args, groups=groups)
+    lb = _kth_lower_bound(ft, front, k, radius, dims, max(groups, 1))
+    bound = None if lb is None else (lb, _key_bounds(ft, live)[1])
+    _evaluate_faces(ft, front, *args, groups=groups, bound=bound)
     rest = live[~first]
     kth = best[0][:, -1].to(torch.float32)
     rest = rest[~_hidden_faces(ft, rest, kth, dims, soft)]

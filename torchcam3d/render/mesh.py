@@ -46,6 +46,7 @@ longest squared edge are culled.
 from __future__ import annotations
 
 import math
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import torch
@@ -214,7 +215,10 @@ def rasterize_mesh_screen(
         raise ValueError(f"order must be 'depth' or 'distance', got {order!r}")
     device = pixels.device
     N, F = pixels.shape[0], faces.shape[0]
-    with torch.no_grad(), torch.device(device):  # index tensors follow the inputs' device
+    # index tensors follow the inputs' device; the device mode costs a few microseconds per
+    # torch call, so it is only entered when that is not the default device already
+    on_device = torch.device(device) if device != torch.get_default_device() else nullcontext()
+    with torch.no_grad(), on_device:
         table = _face_tables(
             pixels.detach(), depth.detach(), faces, znear=znear,
             perspective_correct=perspective_correct, radius=radius, height=height, width=width,
