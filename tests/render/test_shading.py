@@ -74,6 +74,42 @@ def test_softmax_blend_matches_softras_formula():
     assert torch.isfinite(pix.grad).all()
 
 
+def _softras_formula(colors, fr, sigma, gamma, bg, znear, zfar):
+    prob = torch.sigmoid(-fr.dist2 / sigma) * fr.mask
+    zi = (zfar - fr.depth) / (zfar - znear)
+    zmax = torch.where(fr.mask, zi, torch.zeros_like(zi)).amax(-1, keepdim=True).clamp(min=1e-10)
+    w = prob * torch.exp((zi - zmax) / gamma) * fr.mask
+    wb = torch.exp((1e-10 - zmax) / gamma)
+    out = ((w[..., None] * colors).sum(-2) + wb * bg) / (w.sum(-1, keepdim=True) + wb)
+    return out.permute(0, 3, 1, 2)
+
+
+def test_softmax_blend_of_mostly_empty_image_matches_formula_and_gradients():
+    # under half of the pixels see a face: only those are blended, the rest take the
+    # background exactly; values and gradients (colours, learnable background, vertices)
+    # match the dense formula
+    pix = torch.tensor([[[1.0, 1.0], [6.0, 1.5], [2.0, 5.0]]], dtype=DT, requires_grad=True)
+    z = torch.tensor([[2.0, 2.5, 3.0]], dtype=DT)
+    fr = rasterize_mesh_screen(pix, z, torch.tensor([[0, 1, 2]]), height=16, width=16,
+                               faces_per_pixel=2, blur_sigma=0.5)
+    live = fr.mask.any(-1)
+    assert 0 < int(live.sum()) < live.numel() // 2
+    g = torch.Generator().manual_seed(1)
+    colors = torch.rand(*fr.face_index.shape, 3, generator=g, dtype=DT, requires_grad=True)
+    bg = torch.tensor([0.1, 0.2, 0.3], dtype=DT, requires_grad=True)
+    cot = torch.randn(1, 3, 16, 16, generator=g, dtype=DT)
+    args = dict(sigma=0.5, gamma=0.05, znear=0.5, zfar=10.0)
+    img = softmax_blend(colors, fr, background=bg, **args)
+    expect = _softras_formula(colors, fr, bg=bg, **args)
+    assert torch.allclose(img, expect, atol=1e-12)
+    empty = img.detach()[0, :, ~live[0]]
+    assert torch.equal(empty, bg.detach()[:, None].expand_as(empty))
+    grads = torch.autograd.grad((img * cot).sum(), (colors, bg, pix), retain_graph=True)
+    expect_grads = torch.autograd.grad((expect * cot).sum(), (colors, bg, pix))
+    for a, b in zip(grads, expect_grads, strict=True):
+        assert torch.allclose(a, b, atol=1e-10)
+
+
 def test_softmax_blend_tiny_gamma_stays_finite():
     fr, pix = _frags()
     img = softmax_blend(torch.ones(*fr.face_index.shape, 1, dtype=DT), fr, sigma=0.8, gamma=1e-6)

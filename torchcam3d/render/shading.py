@@ -205,15 +205,28 @@ def softmax_blend(
     check_positive(gamma, "gamma")
     C = colors.shape[-1]
     bg = _background(background, C, colors)
-    mask = fragments.mask
-    zi = (zfar - fragments.depth) / (zfar - znear)
+    mask, depth, dist2 = fragments.mask, fragments.depth, fragments.dist2
+    N, H, W, K = mask.shape
+    rows = None
+    live = mask.any(-1).reshape(-1)
+    if int(live.sum()) * 2 < live.numel():
+        # most pixels see no face (their colour is exactly the background): blend only the
+        # others, with the same per-pixel arithmetic
+        rows = torch.nonzero(live).squeeze(-1)
+        mask, depth, dist2 = (t.reshape(-1, K).index_select(0, rows)
+                              for t in (mask, depth, dist2))
+        colors = colors.reshape(-1, K, C).index_select(0, rows)
+    zi = (zfar - depth) / (zfar - znear)
     zi = torch.where(mask, zi, torch.full_like(zi, -torch.inf))
     zmax = zi.amax(-1, keepdim=True).clamp(min=1e-10).detach()  # shift: value-invariant
-    logw = F.logsigmoid(-fragments.dist2 / sigma) + (zi - zmax) / gamma
+    logw = F.logsigmoid(-dist2 / sigma) + (zi - zmax) / gamma
     logw = torch.where(mask, logw, torch.full_like(logw, -torch.inf))
     logb = (1e-10 - zmax) / gamma
-    w = torch.softmax(torch.cat((logw, logb), dim=-1), dim=-1)  # (N, H, W, K+1)
+    w = torch.softmax(torch.cat((logw, logb), dim=-1), dim=-1)  # (..., K+1)
     img = (w[..., :-1, None] * colors).sum(-2) + w[..., -1:] * bg
+    if rows is not None:
+        full = bg.to(img.dtype).expand(N * H * W, C)
+        img = full.index_put((rows,), img).view(N, H, W, C)
     return img.permute(0, 3, 1, 2)
 
 
