@@ -8,8 +8,11 @@ imports inside the run function so that building the parser stays fast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
+import threading
 
 SUBCOMMANDS: dict[str, tuple[str, str, str, str]] = {
     "demo": (
@@ -46,11 +49,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def terminate_as_interrupt():
+    """While active (in the main thread), SIGTERM raises :class:`KeyboardInterrupt`.
+
+    The training commands stop on Ctrl-C with a resumable checkpoint and the metrics so far;
+    this gives ``kill``, a batch scheduler's stop and the end of a background job (whose
+    SIGINT the shell ignores) the same outcome instead of losing the run since its last
+    checkpoint. The previous handler is restored on exit.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``torchcam3d`` console script."""
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
-    return int(getattr(importlib.import_module(args._module), args._run)(args) or 0)
+    with terminate_as_interrupt():
+        return int(getattr(importlib.import_module(args._module), args._run)(args) or 0)
 
 
 if __name__ == "__main__":  # pragma: no cover

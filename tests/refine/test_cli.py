@@ -1,6 +1,8 @@
 import argparse
 import json
 
+import pytest
+
 from torchcam3d.refine import cli_planar, cli_refine
 from torchcam3d.refine.cli import format_table
 
@@ -38,3 +40,53 @@ def test_planar_cli_writes_metrics_figures_and_table(tmp_path, capsys):
 def test_format_table():
     table = format_table([("a", {"x": 1.0, "y": "z"})], ["x", "y", "w"])
     assert table.splitlines()[2].split() == ["a", "1.0000", "z", "-"]
+
+
+def test_sigterm_stops_refine_with_checkpoint_and_metrics(tmp_path):
+    # `kill` (SIGTERM) during training: like Ctrl-C, the run stops with a whole checkpoint,
+    # the metrics so far (interrupted) and the hint to resume, instead of dying silently
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "torchcam3d", "refine", "--no-progress", "--out", str(out),
+           "--set", "iterations=100000", "--set", "rays_per_batch=32", "--set", "num_samples=16",
+           "--set", "log_every=5", "--set", "checkpoint_every=5", "--set", "test_iterations=0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "checkpoint.pt").is_file():
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no checkpoint within 120 s"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    assert "interrupted" in stdout and "--resume" in stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and 5 <= metrics["iterations_done"] < 100000
+    assert "rotation_error_deg" in metrics
+    import torch
+
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert len(state["history"]) >= 1
+    assert not list(out.glob("*.tmp"))
+
+
+def test_terminate_as_interrupt_restores_the_handler():
+    import signal
+
+    from torchcam3d.cli import terminate_as_interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    with terminate_as_interrupt():
+        assert signal.getsignal(signal.SIGTERM) is not before
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGTERM)
+    assert signal.getsignal(signal.SIGTERM) is before

@@ -17,7 +17,9 @@ process draws the same full batch, renders its shard and the gradients are avera
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import torch
@@ -29,7 +31,16 @@ from . import distributed
 from .data import intrinsics, pixel_rays
 
 __all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "check_finite_loss",
-           "OptimConfig", "lr_gamma", "pose_lr", "focal_lr"]
+           "OptimConfig", "lr_gamma", "pose_lr", "focal_lr", "save_checkpoint"]
+
+
+def save_checkpoint(state: dict, path: Path) -> None:
+    """``torch.save`` to a temporary file beside ``path``, then rename it over ``path``: an
+    interruption during the write (Ctrl-C, SIGTERM) leaves the previous checkpoint whole."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
 
 
 class NonFiniteLossError(RuntimeError):

@@ -23,7 +23,7 @@ import torch
 from ..scene.fields import GridField, NeuralField
 from .config import config_to_dict
 from .data import load_blender
-from .joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection
+from .joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection, save_checkpoint
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .perturb import ProtocolConfig, perturb_rotation_translation, perturb_se3
 
@@ -305,8 +305,9 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
     initial = pose_errors(opt.poses.init_cam_from_world, true_train)
 
     def save() -> None:
-        torch.save({"optimizer": opt.state_dict(), "history": history, "seconds": seconds,
-                    "cpu_seconds": cpu_seconds, "config": json.dumps(config_to_dict(cfg))}, ckpt)
+        save_checkpoint({"optimizer": opt.state_dict(), "history": history, "seconds": seconds,
+                         "cpu_seconds": cpu_seconds, "config": json.dumps(config_to_dict(cfg))},
+                        ckpt)
 
     interrupted = False
     end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)

@@ -30,7 +30,7 @@ from ..lie import se3_exp
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from .config import ConfigError, config_to_dict
 from .data import intrinsics, load_blender
-from .joint import PoseCorrection, _ramped_decay, check_finite_loss, lr_gamma
+from .joint import PoseCorrection, _ramped_decay, check_finite_loss, lr_gamma, save_checkpoint
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
 from .perturb import ProtocolConfig
@@ -430,8 +430,8 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
         marks[:] = now
 
     def save() -> None:
-        torch.save({"trainer": trainer.state_dict(), "history": history, **clock,
-                    "config": json.dumps(config_to_dict(cfg))}, ckpt)
+        save_checkpoint({"trainer": trainer.state_dict(), "history": history, **clock,
+                         "config": json.dumps(config_to_dict(cfg))}, ckpt)
 
     interrupted = False
     end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
