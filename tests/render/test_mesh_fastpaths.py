@@ -206,10 +206,12 @@ def test_two_pass_with_prefilter_matches_reference_two_cameras(monkeypatch, k, s
     kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=sigma)
     ref = rasterize_reference(pix, z, faces, **kw)
     monkeypatch.setattr(mesh_mod, "_TWO_PASS_MIN_FACES", 1)
-    for chunk in (1 << 22, 9):
-        fr = rasterize_mesh_screen(pix, z, faces, chunk_size=chunk, **kw)
-        assert torch.equal(fr.face_index, ref.face_index)
-        assert torch.allclose(fr.depth, ref.depth, atol=1e-9, rtol=1e-9)
+    for flat_max in (0, 1 << 30):  # every face on grids, every face on flat pair lists
+        monkeypatch.setattr(mesh_mod, "_FLAT_MAX_PAIRS", flat_max)
+        for chunk in (1 << 22, 9):
+            fr = rasterize_mesh_screen(pix, z, faces, chunk_size=chunk, **kw)
+            assert torch.equal(fr.face_index, ref.face_index)
+            assert torch.allclose(fr.depth, ref.depth, atol=1e-9, rtol=1e-9)
 
 
 @pytest.mark.parametrize("groups", [1, 2, 4, 8, 16, 32])
