@@ -174,6 +174,17 @@ def test_resume_matches_an_uninterrupted_run(tmp_path):
         assert by_iteration[h["iteration"]] == h
 
 
+def test_stopped_learned_focal_run_reports_the_focal_so_far(tmp_path):
+    cfg = load_config(RefineConfig, None, [
+        "grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
+        "iterations=6", "holdout_every=0", "log_every=2", "checkpoint_every=100",
+        "threads=1", "learn_focal=true", "focal_init_error=0.05"])
+    part = run_refinement(cfg, tmp_path / "f", progress=False, stop_after=4)
+    assert part["iterations_done"] == 4
+    assert part["focal"] == part["history"][-1]["focal"]
+    assert part["focal"] != pytest.approx(0.0)
+
+
 def test_focal_config_is_the_default_plus_the_focal_keys():
     from pathlib import Path
 

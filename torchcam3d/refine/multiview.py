@@ -340,9 +340,10 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
                      "initial_translation_error_x100": float(100 * initial["translation"].mean()),
                      "iterations_done": opt.iteration, "interrupted": interrupted}
     if interrupted or opt.iteration < cfg.iterations:
-        if history:
+        if history:  # the learned focal too, when there is one
             metrics.update({k: history[-1][k] for k in
-                            ("rotation_error_deg", "translation_error_x100")})
+                            ("rotation_error_deg", "translation_error_x100", "focal")
+                            if k in history[-1]})
         metrics["seconds"], metrics["cpu_seconds"] = seconds, cpu_seconds
     else:
         t1 = time.perf_counter()
