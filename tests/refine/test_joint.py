@@ -284,3 +284,20 @@ def test_focal_end_freezes_the_focal_for_the_rest_of_the_run():
     for start, end in ((0.5, 0.5), (0.0, 0.0), (0.0, 1.5), (-0.1, 1.0)):
         with pytest.raises(ValueError, match="focal_start and focal_end must satisfy"):
             OptimConfig(**{**base.__dict__, "focal_start": start, "focal_end": end})
+
+
+def test_focal_anneal_ends_the_decay_where_the_focal_is_frozen():
+    base = OptimConfig(**{**_focal_schedule_config(0.02).__dict__, "focal_end": 0.5})
+    ann = OptimConfig(**{**base.__dict__, "focal_anneal": True})
+    rates = [focal_lr(ann, i) for i in range(100)]
+    assert rates[50:] == [0.0] * 50
+    # ramp over 2 steps, then lr_focal[0] -> lr_focal[1] over the 50 learning iterations
+    assert rates[0] == pytest.approx(1e-3 / 2)
+    assert rates[49] == pytest.approx(1e-3 * (1e-2) ** (49 / 50))
+    assert rates[49] < 2e-5 < [focal_lr(base, i) for i in range(100)][49]
+    late = OptimConfig(**{**ann.__dict__, "focal_start": 0.2})
+    lr = [focal_lr(late, i) for i in range(100)]
+    assert lr[:20] == [0.0] * 20 and lr[50:] == [0.0] * 50
+    assert lr[49] == pytest.approx(1e-3 * (1e-2) ** (29 / 30))
+    with pytest.raises(ValueError, match="focal_anneal needs focal_end < 1"):
+        OptimConfig(**{**base.__dict__, "focal_end": 1.0, "focal_anneal": True})

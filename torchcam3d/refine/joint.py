@@ -158,12 +158,16 @@ class OptimConfig:
     focal_warmup: float | None = None
     focal_start: float = 0.0
     focal_end: float = 1.0
+    focal_anneal: bool = False
     fused_adam: bool = False
 
     def __post_init__(self):
         if not 0.0 <= self.focal_start < self.focal_end <= 1.0:
             raise ValueError("focal_start and focal_end must satisfy 0 <= focal_start < "
                              f"focal_end <= 1, got {self.focal_start} and {self.focal_end}")
+        if self.focal_anneal and self.focal_end >= 1.0:
+            raise ValueError("focal_anneal needs focal_end < 1 (the focal's decay then ends "
+                             "where it is frozen)")
 
 
 def lr_gamma(start: float, end: float, iterations: int) -> float:
@@ -212,7 +216,11 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     ``focal_start > 0`` the rate is 0 for the first ``focal_start * iterations`` iterations and
     the ramp and decay run over the rest of the run. With ``focal_end < 1`` the rate is 0 from
     iteration ``round(focal_end * iterations)`` on (the schedule is otherwise unchanged): the
-    focal is frozen for the rest of the run.
+    focal is frozen for the rest of the run. With ``focal_anneal`` as well, the decay from
+    ``lr_focal[0]`` to ``lr_focal[1]`` ends at that iteration instead of at the end of the run
+    (the ramp keeps its length), so the focal's steps have shrunk when it is frozen: under Adam
+    a parameter moves by about its learning rate per step, and at a constant rate the gradient
+    noise of the ray batches keeps the focal wandering.
 
     Example:
         >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
@@ -222,14 +230,16 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     """
     lr = config.lr_pose if config.lr_focal is None else config.lr_focal
     warmup = config.pose_warmup if config.focal_warmup is None else config.focal_warmup
-    if config.focal_end < 1 and iteration >= round(config.focal_end * config.iterations):
+    n_end = round(config.focal_end * config.iterations)
+    if config.focal_end < 1 and iteration >= n_end:
         return 0.0
-    if config.focal_start <= 0:
+    last = n_end if config.focal_anneal else config.iterations  # where the decay ends
+    if config.focal_start <= 0 and not config.focal_anneal:
         return _ramped_decay(lr, warmup, config.iterations, iteration)
     # Frozen until n0 = focal_start * iterations; then the same ramp (warmup * iterations
-    # steps) and the decay from lr[0] to lr[1] over the remaining iterations.
+    # steps) and the decay from lr[0] to lr[1] over the iterations up to `last`.
     n0 = round(config.focal_start * config.iterations)
-    span = config.iterations - n0
+    span = last - n0
     if iteration < n0 or span <= 0:
         return 0.0
     return _ramped_decay(lr, warmup * config.iterations / span, span, iteration - n0)

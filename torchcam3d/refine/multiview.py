@@ -52,6 +52,10 @@ class RefineConfig(ProtocolConfig):
     """Fraction of the run after which the focal stays frozen (1: it learns to the end). The
     learned-focal configs stop it where coarse-to-fine starts (docs/barf.md: the focal drifts
     during coarse-to-fine and nothing pulls it back once the scene has formed)."""
+    focal_anneal: bool = False
+    """With ``focal_end < 1``: the focal's learning rate decays from ``lr_focal[0]`` to
+    ``lr_focal[1]`` by ``focal_end`` instead of by the end of the run, so the focal is frozen
+    after its steps have shrunk rather than mid-wander (docs/barf.md)."""
     focal_dolly: bool = False
     """Scale the camera translations with the learned focal (a dolly-zoom reparametrisation,
     :class:`~torchcam3d.refine.joint.PoseCorrection`): the focal parameter then follows only
