@@ -56,25 +56,8 @@ def test_soft_silhouette_formula():
     assert float(sil.detach().max()) > 0.7 and float(sil.detach().min()) < 0.01
 
 
-def test_softmax_blend_matches_softras_formula():
-    fr, pix = _frags()
-    colors = torch.rand(*fr.face_index.shape, 3, dtype=DT)
-    bg = torch.tensor([0.1, 0.2, 0.3], dtype=DT)
-    sigma, gamma, znear, zfar = 0.8, 0.05, 0.5, 10.0
-    img = softmax_blend(colors, fr, sigma=sigma, gamma=gamma, background=bg, znear=znear, zfar=zfar)
-    # direct transcription of SoftRas eq. 6 (exponentials are safe at this gamma)
-    prob = torch.sigmoid(-fr.dist2 / sigma) * fr.mask
-    zi = (zfar - fr.depth) / (zfar - znear)
-    zmax = torch.where(fr.mask, zi, torch.zeros_like(zi)).amax(-1, keepdim=True).clamp(min=1e-10)
-    w = prob * torch.exp((zi - zmax) / gamma) * fr.mask
-    wb = torch.exp((1e-10 - zmax) / gamma)
-    expect = ((w[..., None] * colors).sum(-2) + wb * bg) / (w.sum(-1, keepdim=True) + wb)
-    assert torch.allclose(img, expect.permute(0, 3, 1, 2), atol=1e-12)
-    img.sum().backward()
-    assert torch.isfinite(pix.grad).all()
-
-
 def _softras_formula(colors, fr, sigma, gamma, bg, znear, zfar):
+    """Direct transcription of SoftRas eq. 6 (exponentials are safe at the gammas used)."""
     prob = torch.sigmoid(-fr.dist2 / sigma) * fr.mask
     zi = (zfar - fr.depth) / (zfar - znear)
     zmax = torch.where(fr.mask, zi, torch.zeros_like(zi)).amax(-1, keepdim=True).clamp(min=1e-10)
@@ -82,6 +65,17 @@ def _softras_formula(colors, fr, sigma, gamma, bg, znear, zfar):
     wb = torch.exp((1e-10 - zmax) / gamma)
     out = ((w[..., None] * colors).sum(-2) + wb * bg) / (w.sum(-1, keepdim=True) + wb)
     return out.permute(0, 3, 1, 2)
+
+
+def test_softmax_blend_matches_softras_formula():
+    fr, pix = _frags()
+    colors = torch.rand(*fr.face_index.shape, 3, dtype=DT)
+    bg = torch.tensor([0.1, 0.2, 0.3], dtype=DT)
+    args = dict(sigma=0.8, gamma=0.05, znear=0.5, zfar=10.0)
+    img = softmax_blend(colors, fr, background=bg, **args)
+    assert torch.allclose(img, _softras_formula(colors, fr, bg=bg, **args), atol=1e-12)
+    img.sum().backward()
+    assert torch.isfinite(pix.grad).all()
 
 
 def test_softmax_blend_of_mostly_empty_image_matches_formula_and_gradients():
