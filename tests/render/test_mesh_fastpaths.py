@@ -226,8 +226,13 @@ def test_kth_largest_network_equals_sort(groups):
 
 
 @pytest.mark.parametrize("a", [0, 1, 2, 3, 5])
-def test_max_filter_equals_max_pool(a):
+def test_window_max_equals_max_pool(a):
     x = torch.randn(2, 3, 11, 13, generator=torch.Generator().manual_seed(a))
     pool = torch.nn.functional.max_pool2d
-    assert torch.equal(mesh_mod._max_filter(x, a, 3), pool(x, (1, 2 * a + 1), 1, (0, a)))
-    assert torch.equal(mesh_mod._max_filter(x, a, 2), pool(x, (2 * a + 1, 1), 1, (a, 0)))
+    win = mesh_mod._window_max
+    assert torch.equal(win(x, a, a, 3), pool(x, (1, 2 * a + 1), 1, (0, a)))
+    assert torch.equal(win(x, a, a, 2), pool(x, (2 * a + 1, 1), 1, (a, 0)))
+    # one-sided windows [i, i + n) as the hidden-face test uses them
+    n = 2 * a + 1
+    padded = torch.nn.functional.pad(x, (0, n - 1, 0, n - 1), value=-torch.inf)
+    assert torch.equal(win(win(x, 0, n - 1, 3), 0, n - 1, 2), pool(pool(padded, (1, n), 1), (n, 1), 1))

@@ -504,7 +504,7 @@ def _kth_lower_bound(ft, cols, k, radius, dims, groups):
     maxima is the bound: ``k`` distinct faces reach it. None when no cell fits in the radius.
     """
     N, F, height, width = dims
-    r = radius * (1 - 1e-4)  # margin for the rounding of the centroid and of the edge test
+    r = radius * (1 - 1e-4) - 1e-3  # margin for the rounding of the centroid and edge test
     # cell (dx, dy) from a pixel lies within r of its centre iff
     # (|dx| + 1/2)^2 + (|dy| + 1/2)^2 <= r^2: a union of rectangles |dx| <= a, |dy| <= h(a)
     half = []
@@ -540,7 +540,7 @@ def _kth_lower_bound(ft, cols, k, radius, dims, groups):
     cells = cells.view(groups * N, 1, h, w)
     spread = None
     for a, b in half:  # the union of the rectangles: separable max filters
-        m = _max_filter(_max_filter(cells, a, 3), b, 2)
+        m = _window_max(_window_max(cells, a, a, 3), b, b, 2)
         spread = m if spread is None else torch.maximum(spread, m)
     lb[:, y0:y1, x0:x1] = _kth_largest(spread.view(groups, -1), k).view(N, h, w)
     return lb.view(-1)
@@ -575,14 +575,15 @@ def _kth_largest(rows: torch.Tensor, k: int) -> torch.Tensor:
     return w[k - 1]
 
 
-def _max_filter(x, a, dim):
-    """Maximum over the window ``[i - a, i + a]`` along ``dim`` (-inf beyond the ends), by
-    doubling spans of shifted maxima (max_pool2d is many times slower on a CPU)."""
-    if a == 0:
+def _window_max(x, before, after, dim):
+    """Maximum over the window ``[i - before, i + after]`` along ``dim`` (-inf beyond the
+    ends), by doubling spans of shifted maxima (max_pool2d is many times slower on a CPU)."""
+    n = before + after + 1
+    if n == 1:
         return x
-    pad = [0, 0] * (x.dim() - 1 - dim) + [a, a]
+    pad = [0, 0] * (x.dim() - 1 - dim) + [before, after]
     w = torch.nn.functional.pad(x, pad, value=-math.inf)
-    span, n = 1, 2 * a + 1
+    span = 1
     while span < n:
         step = min(span, n - span)
         length = w.shape[dim] - step
@@ -609,13 +610,10 @@ def _hidden_faces(ft, cols, kth, dims, soft, max_window=32):
     nb = ft.nb.index_select(1, cols)
     B = min(int(nb.max()), max_window)
     neg = -kth.reshape(N, 1, height, width).to(torch.float32)
-    neg = torch.nn.functional.pad(neg, (0, B - 1, 0, B - 1), value=-math.inf)
-    pool = torch.nn.functional.max_pool2d
-    wmin = -pool(pool(neg, (1, B), 1), (B, 1), 1)  # min over [y, y + B) x [x, x + B)
+    # min over [y, y + B) x [x, x + B)
+    wmin = -_window_max(_window_max(neg, 0, B - 1, 3), 0, B - 1, 2)
     bound = wmin.reshape(-1).index_select(0, ft.base.index_select(0, cols))
-    kz = ft.kz.index_select(1, cols)
-    eps = torch.finfo(kz.dtype).eps
-    upper = (kz.amax(0) + 1024 * eps * kz.abs().amax(0)).to(torch.float32)
+    upper = _key_bounds(ft, cols)[1]
     hidden = (nb <= B).all(0) & (upper < bound)
     if not soft:
         x, y = ft.x.index_select(1, cols), ft.y.index_select(1, cols)
