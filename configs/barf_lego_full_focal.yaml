@@ -1,10 +1,12 @@
-# Learnable intrinsics at full resolution: the full config (configs/barf_lego_full.yaml, lego at
-# 200x200) with one shared focal length learned as a log-space residual, initialised 5% too
-# long. The focal has its own Adam group (1e-3 -> 1e-4, ramping up over the first 20% of the
-# run) and is frozen from the start of coarse-to-fine on (focal_end = 0.1): measured on these
-# views, it drifts during coarse-to-fine (-1.3 to -1.4% on two of three seeds by iteration 3500
-# with the plain schedule) and nothing pulls it back once the scene has formed
-# (docs/barf.md, "Learnable intrinsics").
+# Learnable intrinsics at full resolution: the full config's scene and poses (lego at 200x200,
+# 14000 iterations; configs/barf_lego_full.yaml now runs 20000) with one shared focal length
+# learned as a log-space residual, initialised 5% too long. The focal has its own Adam group:
+# a ramp over the first 5% of the run, then a decay from 1e-3 to 1e-5 that ends where the
+# focal is frozen, at the start of coarse-to-fine (focal_end = 0.1, focal_anneal). Measured on
+# these views: the focal drifts during coarse-to-fine and nothing pulls it back once the scene
+# has formed, and at a constant rate it wanders by +-0.3-0.5% before coarse-to-fine (the
+# session-4 version of this file, lr_focal [1e-3, 1e-4] over the whole run with a 20% ramp,
+# froze seed 3 at +1.07%). docs/barf.md, "Learnable intrinsics at 200x200".
 data: lego_200
 noise: se3
 noise_std: 0.15
@@ -28,6 +30,7 @@ background_ray_weight: 0.1
 fused_adam: true
 learn_focal: true
 focal_init_error: 0.05
-lr_focal: [0.001, 0.0001]
-focal_warmup: 0.2
+lr_focal: [0.001, 0.00001]
+focal_warmup: 0.05
 focal_end: 0.1
+focal_anneal: true

@@ -196,6 +196,18 @@ def test_focal_config_is_the_default_plus_the_focal_keys():
     assert focal.learn_focal and focal.focal_init_error == 0.05
 
 
+def test_full_focal_config_is_the_full_config_plus_the_focal_keys():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "configs"
+    focal = load_config(RefineConfig, root / "barf_lego_full_focal.yaml")
+    full = load_config(RefineConfig, root / "barf_lego_full.yaml")
+    differ = {k for k in full.__dataclass_fields__ if getattr(focal, k) != getattr(full, k)}
+    assert differ == {"iterations", "learn_focal", "focal_init_error", "lr_focal",
+                      "focal_warmup", "focal_end", "focal_anneal"}
+    assert (focal.iterations, focal.focal_end, focal.focal_anneal) == (14000, 0.1, True)
+
+
 def test_check_finite_loss_names_the_value_and_iteration():
     from torchcam3d.refine.joint import check_finite_loss
 
