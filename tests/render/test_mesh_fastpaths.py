@@ -236,3 +236,15 @@ def test_window_max_equals_max_pool(a):
     n = 2 * a + 1
     padded = torch.nn.functional.pad(x, (0, n - 1, 0, n - 1), value=-torch.inf)
     assert torch.equal(win(win(x, 0, n - 1, 3), 0, n - 1, 2), pool(pool(padded, (1, n), 1), (n, 1), 1))
+
+
+def test_index_tensors_follow_the_inputs_not_the_default_device():
+    # under another default device (here "meta") the rasteriser still builds its index
+    # tensors on the inputs' device and gives the same fragments
+    pix, z, faces = _layers(torch.float64)
+    kw = dict(height=H, width=W, faces_per_pixel=2, blur_sigma=0.8)
+    ref = rasterize_mesh_screen(pix, z, faces, **kw)
+    with torch.device("meta"):
+        fr = rasterize_mesh_screen(pix, z, faces, **kw)
+    assert fr.face_index.device.type == "cpu"
+    assert torch.equal(fr.face_index, ref.face_index) and torch.equal(fr.depth, ref.depth)

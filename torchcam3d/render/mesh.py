@@ -217,7 +217,7 @@ def rasterize_mesh_screen(
     N, F = pixels.shape[0], faces.shape[0]
     # index tensors follow the inputs' device; the device mode costs a few microseconds per
     # torch call, so it is only entered when that is not the default device already
-    on_device = torch.device(device) if device != torch.get_default_device() else nullcontext()
+    on_device = torch.device(device) if device != _default_device() else nullcontext()
     with torch.no_grad(), on_device:
         table = _face_tables(
             pixels.detach(), depth.detach(), faces, znear=znear,
@@ -227,6 +227,12 @@ def rasterize_mesh_screen(
         face_g = _select_faces(table, (N, F, height, width), faces_per_pixel, radius, soft,
                                chunk_size, order == "distance")
     return _fragments_from_faces(pixels, depth, faces, face_g, height, width, perspective_correct)
+
+
+def _default_device() -> torch.device:
+    """torch's default device (``torch.get_default_device`` from torch 2.3 on)."""
+    get = getattr(torch, "get_default_device", None)
+    return get() if get is not None else torch.empty(0).device
 
 
 def _expand_verts(verts: torch.Tensor, n: int) -> torch.Tensor:
