@@ -161,12 +161,12 @@ def test_kth_lower_bound_is_below_every_pixels_kth(k, groups, sigma):
     radius = math.sqrt(sigma * math.log(1 / 1e-4 - 1))
     ft = _table(pix, z, faces, radius, H, W)
     dims = (2, faces.shape[0], H, W)
-    lb = mesh_mod._kth_lower_bound(ft, torch.arange(ft.gid.numel()), k, radius, dims, groups)
+    cols, lower = torch.arange(ft.gid.numel()), mesh_mod._key_bounds(ft)[0]
+    lb = mesh_mod._kth_lower_bound(ft, cols, lower, k, radius, dims, groups)
     kth = _final_kth(ft, dims, k, radius)
     assert bool((lb <= kth).all())
     assert int(torch.isfinite(lb).sum()) >= (1 if sigma < 0.5 else H * W // 4)
-    assert mesh_mod._kth_lower_bound(ft, torch.arange(ft.gid.numel()), k, 0.7, dims,
-                                     groups) is None
+    assert mesh_mod._kth_lower_bound(ft, cols, lower, k, 0.7, dims, groups) is None
 
 
 def test_kth_lower_bound_prunes_most_bunny_pairs():
@@ -185,10 +185,11 @@ def test_kth_lower_bound_prunes_most_bunny_pairs():
     cols = torch.nonzero(ft.area2 > 0).squeeze(-1)  # the front orientation (faces away: < 0)
     if float(ft.kz[:, cols].amax(0).mean()) < float(ft.kz[:, ft.area2 < 0].amax(0).mean()):
         cols = torch.nonzero(ft.area2 < 0).squeeze(-1)
-    lb = mesh_mod._kth_lower_bound(ft, cols, 8, radius, dims, 16)
+    lower, upper = mesh_mod._key_bounds(ft)
+    lb = mesh_mod._kth_lower_bound(ft, cols, lower, 8, radius, dims, 16)
     kth = _final_kth(ft, dims, 8, radius)
     assert bool((lb <= kth).all())
-    upper = mesh_mod._key_bounds(ft, cols)[1]
+    upper = upper.index_select(0, cols)
     dropped = total = 0
     for c, u in zip(cols.tolist(), upper.tolist(), strict=True):
         (x0, y0), (nx, ny) = ft.j0[:, c].tolist(), ft.nb[:, c].tolist()

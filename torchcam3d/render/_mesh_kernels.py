@@ -211,31 +211,36 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None):
             pid_grid.clamp_(max=lb.numel() - 1)
         cand &= lb.index_select(0, pid_grid.view(-1)).view_as(cand) <= upper.index_select(
             0, sel)[:, None, None]
-        idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
-        g = torch.div(idx, ny * nx, rounding_mode="floor")
+    idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
+    g = torch.div(idx, ny * nx, rounding_mode="floor")
+    if bound is not None:
         pid = pid_grid.view(-1).index_select(0, idx)
     else:
-        idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
-        g = torch.div(idx, ny * nx, rounding_mode="floor")
         pid = ft.base.index_select(0, sel).index_select(0, g)
         pid += local.view(-1).index_select(0, idx - g * (ny * nx))
     gid = ft.gid.index_select(0, sel).index_select(0, g)
     if soft and by_distance:
         return pid, -line.reshape(-1).index_select(0, idx), gid
     if soft and bound is None:  # most of a blur-expanded box is candidates: key on the grid
-        bc = [t.clamp(min=0) for t in sw]
-        kzb = kz[:, :, None, None]
-        key = (bc[0] * kzb[0] + bc[1] * kzb[1] + bc[2] * kzb[2]) / (bc[0] + bc[1] + bc[2])
+        key = _soft_key(sw, kz[:, :, None, None])
         return pid, key.reshape(-1).index_select(0, idx), gid
-    if soft:  # the same arithmetic on the surviving pairs only
-        bc = [t.expand_as(cand).reshape(-1).index_select(0, idx).clamp(min=0) for t in sw]
-        kzg = [kz[i].index_select(0, g) for i in range(3)]
-        key = (bc[0] * kzg[0] + bc[1] * kzg[1] + bc[2] * kzg[2]) / (bc[0] + bc[1] + bc[2])
-        return pid, key, gid
-    w = [t.reshape(-1).index_select(0, idx) for t in sw]
+    w = [t.expand_as(cand).reshape(-1).index_select(0, idx) for t in sw]
     kzg = [kz[i].index_select(0, g) for i in range(3)]
-    num = w[0] * kzg[0] + w[1] * kzg[1] + w[2] * kzg[2]
-    return pid, num / area2.abs().index_select(0, g), gid
+    if soft:  # the same arithmetic on the surviving pairs only
+        return pid, _soft_key(w, kzg), gid
+    return pid, _weighted_key(w, kzg, area2.abs().index_select(0, g)), gid
+
+
+def _weighted_key(w, kz, total):
+    """Depth key ``(w_0 kz_0 + w_1 kz_1 + w_2 kz_2) / total`` (the interpolated 1/z or -z)."""
+    return (w[0] * kz[0] + w[1] * kz[1] + w[2] * kz[2]) / total
+
+
+def _soft_key(w, kz):
+    """Soft-mode depth key: the vertex keys weighted by the clamped edge functions
+    ``max(w_i, 0)``, normalised (the key at the face's point nearest in barycentric terms)."""
+    bc = [t.clamp(min=0) for t in w]
+    return _weighted_key(bc, kz, bc[0] + bc[1] + bc[2])
 
 
 def _merge_k1(pid, key, face, best_key, best_face, nf):
@@ -306,6 +311,13 @@ def _merge_topk(parts, k, best_key, best_face):
     best_face.index_copy_(0, rows, sub_face)
 
 
+def _at_least(thr, pid, key, gid):
+    """The candidates whose key (in float32, the resolution of the sort codes) is at least
+    their pixel's threshold ``thr[pid]``."""
+    ok = torch.nonzero(key.to(torch.float32) >= thr.index_select(0, pid)).squeeze(-1)
+    return tuple(t.index_select(0, ok) for t in (pid, key, gid))
+
+
 class _Sink:
     """Collects candidate parts ``(pid, key, gid)`` and merges them into the running top-k
     ``best = (key, face)`` whenever ``chunk`` candidates are pending (so memory stays bounded).
@@ -330,8 +342,7 @@ class _Sink:
 
     def add(self, pid, key, gid):
         if self.kth is not None:
-            ok = torch.nonzero(key.to(torch.float32) >= self.kth.index_select(0, pid)).squeeze(-1)
-            pid, key, gid = (t.index_select(0, ok) for t in (pid, key, gid))
+            pid, key, gid = _at_least(self.kth, pid, key, gid)
         if self.groups:
             slot = (gid & (self.groups - 1)) * self.npix + pid  # group-major
             self.gmax.scatter_reduce_(0, slot, key.to(torch.float32), "amax")
@@ -349,11 +360,7 @@ class _Sink:
         if self.groups and k > 1:
             thr = torch.maximum(_kth_largest(self.gmax.view(self.groups, -1), k),
                                 best_key[:, -1].to(torch.float32))
-            kept = []
-            for pid, key, gid in parts:
-                ok = torch.nonzero(key.to(torch.float32) >= thr.index_select(0, pid)).squeeze(-1)
-                kept.append(tuple(t.index_select(0, ok) for t in (pid, key, gid)))
-            parts = kept
+            parts = [_at_least(thr, *part) for part in parts]
         _merge(parts, best_key, best_face, self.nf)
         self.parts, self.pending = [], 0
 
@@ -461,15 +468,12 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None)
         if by_distance:
             key = -line.index_select(0, idx)
         else:
-            bc = [w.index_select(0, idx).clamp(min=0) for w in sw]
-            kz = ft.kz.index_select(1, c)
-            key = (bc[0] * kz[0] + bc[1] * kz[1] + bc[2] * kz[2]) / (bc[0] + bc[1] + bc[2])
+            key = _soft_key([w.index_select(0, idx) for w in sw], ft.kz.index_select(1, c))
     else:
         idx = torch.nonzero(torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0).squeeze(-1)
         c = cols.index_select(0, idx)
-        w = [t.index_select(0, idx) for t in sw]
-        kz = ft.kz.index_select(1, c)
-        key = (w[0] * kz[0] + w[1] * kz[1] + w[2] * kz[2]) / r[6].index_select(0, idx).abs()
+        key = _weighted_key([t.index_select(0, idx) for t in sw], ft.kz.index_select(1, c),
+                            r[6].index_select(0, idx).abs())
     loc = (ly.index_select(0, idx) * width + lx.index_select(0, idx)).long()
     return ft.base.index_select(0, c) + loc, key, ft.gid.index_select(0, c)
 
@@ -482,22 +486,23 @@ def _merge(parts, best_key, best_face, nf):
         _merge_topk(parts, best_key.shape[1], best_key, best_face)
 
 
-def _key_bounds(ft, cols):
-    """float32 bounds ``(lower, upper)`` of the depth keys of the table columns ``cols`` at any
-    pixel: a face's key there is a convex combination of its vertex keys (clamped, normalised
+def _key_bounds(ft):
+    """float32 bounds ``(lower, upper)``, ``(M,)`` per table column, of a face's depth key at
+    any pixel: the key there is a convex combination of its vertex keys (clamped, normalised
     barycentrics), so it lies between their minimum and maximum, widened by a rounding margin
     of 1024 eps."""
-    kz = ft.kz.index_select(1, cols)
+    kz = ft.kz
     margin = 1024 * torch.finfo(kz.dtype).eps * kz.abs().amax(0)
     return (kz.amin(0) - margin).to(torch.float32), (kz.amax(0) + margin).to(torch.float32)
 
 
-def _kth_lower_bound(ft, cols, k, radius, dims, groups):
+def _kth_lower_bound(ft, cols, lower, k, radius, dims, groups):
     """``(N*H*W,)`` float32 lower bounds of each pixel's k-th best soft depth key, or None.
 
     Every face of ``cols`` whose centroid lies within ``radius`` of a pixel centre is a
     candidate there (the centroid is inside the face, so each edge line is nearer than the
-    centroid), with a key of at least its vertex keys' minimum. The faces are dealt into
+    centroid), with a key of at least its vertex keys' minimum (``lower``, per table column,
+    from :func:`_key_bounds`). The faces are dealt into
     ``groups`` (a power of two >= k) by face id; per pixel cell and group the largest such
     minimum among the faces whose centroid is in the cell is kept, spread by a max filter over
     the cells that lie wholly within the radius, and the k-th largest of a pixel's group
@@ -531,7 +536,7 @@ def _kth_lower_bound(ft, cols, k, radius, dims, groups):
     x0, x1 = max(int(ix.min()) - ax, 0), min(int(ix.max()) + ax + 1, width)
     y0, y1 = max(int(iy.min()) - ay, 0), min(int(iy.max()) + ay + 1, height)
     w, h = x1 - x0, y1 - y0
-    lower = _key_bounds(ft, cols)[0].index_select(0, ok)
+    lower = lower.index_select(0, cols).index_select(0, ok)
     gid = ft.gid.index_select(0, cols).index_select(0, ok)
     cam = torch.div(gid, F, rounding_mode="floor")
     slot = (((gid & (groups - 1)) * N + cam) * h + (iy - y0)) * w + (ix - x0)  # group-major
@@ -592,17 +597,17 @@ def _window_max(x, before, after, dim):
     return w
 
 
-def _hidden_faces(ft, cols, kth, dims, soft, max_window=32):
+def _hidden_faces(ft, cols, upper, kth, dims, soft, max_window=32):
     """Mask of the table columns ``cols`` that cannot enter any pixel's top-k given the k-th
     best keys ``kth``.
 
-    A face's depth key at any pixel is a convex combination of its vertex keys, so it is at
-    most their maximum (plus a rounding margin); the face is hidden when that bound is below
-    the smallest k-th best key (compared in float32, the code's resolution) over a ``B x B``
-    window from its box's first pixel, ``B`` the largest box size (at most ``max_window``;
-    larger boxes are never hidden), which holds the whole box: a separable sliding-window
-    minimum of ``kth``. Hard-mode keys divide by the face's area, so there only well-shaped
-    faces (area >= longest edge^2 / 64) are tested.
+    A face's depth key at any pixel is at most ``upper`` (per table column, from
+    :func:`_key_bounds`: its vertex keys' maximum plus a rounding margin); the face is hidden
+    when that bound is below the smallest k-th best key (compared in float32, the code's
+    resolution) over a ``B x B`` window from its box's first pixel, ``B`` the largest box size
+    (at most ``max_window``; larger boxes are never hidden), which holds the whole box: a
+    separable sliding-window minimum of ``kth``. Hard-mode keys divide by the face's area, so
+    there only well-shaped faces (area >= longest edge^2 / 64) are tested.
     """
     N, F, height, width = dims
     if cols.numel() == 0:
@@ -613,8 +618,7 @@ def _hidden_faces(ft, cols, kth, dims, soft, max_window=32):
     # min over [y, y + B) x [x, x + B)
     wmin = -_window_max(_window_max(neg, 0, B - 1, 3), 0, B - 1, 2)
     bound = wmin.reshape(-1).index_select(0, ft.base.index_select(0, cols))
-    upper = _key_bounds(ft, cols)[1]
-    hidden = (nb <= B).all(0) & (upper < bound)
+    hidden = (nb <= B).all(0) & (upper.index_select(0, cols) < bound)
     if not soft:
         x, y = ft.x.index_select(1, cols), ft.y.index_select(1, cols)
         ex, ey = x.roll(-1, 0) - x, y.roll(-1, 0) - y
@@ -649,11 +653,12 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     first = pos if bool(near[pos].mean() >= near[~pos].mean()) else ~pos
     front = live[first]
     groups = _GROUPS_PER_K << (k - 1).bit_length() if k > 1 else 0  # a power of two >= 2 k
-    lb = _kth_lower_bound(ft, front, k, radius, dims, max(groups, 1))
-    bound = None if lb is None else (lb, _key_bounds(ft, live)[1])
+    lower, upper = _key_bounds(ft)  # per table column (live is every column)
+    lb = _kth_lower_bound(ft, front, lower, k, radius, dims, max(groups, 1))
+    bound = None if lb is None else (lb, upper)
     _evaluate_faces(ft, front, *args, groups=groups, bound=bound)
     rest = live[~first]
     kth = best[0][:, -1].to(torch.float32)
-    rest = rest[~_hidden_faces(ft, rest, kth, dims, soft)]
+    rest = rest[~_hidden_faces(ft, rest, upper, kth, dims, soft)]
     _evaluate_faces(ft, rest, *args, kth=kth)
     return best[1]
