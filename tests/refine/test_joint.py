@@ -313,3 +313,17 @@ def test_focal_anneal_ends_the_decay_where_the_focal_is_frozen():
     assert lr[49] == pytest.approx(1e-3 * (1e-2) ** (29 / 30))
     with pytest.raises(ValueError, match="focal_anneal needs focal_end < 1"):
         OptimConfig(**{**base.__dict__, "focal_end": 1.0, "focal_anneal": True})
+
+
+def test_save_checkpoint_replaces_whole_and_leaves_no_temporary(tmp_path):
+    from torchcam3d.refine.joint import save_checkpoint
+
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint({"iteration": 1, "x": torch.arange(3)}, path)
+    save_checkpoint({"iteration": 2, "x": torch.arange(4)}, path)
+    state = torch.load(path, weights_only=True)
+    assert state["iteration"] == 2 and torch.equal(state["x"], torch.arange(4))
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+    with pytest.raises((RuntimeError, OSError)):
+        save_checkpoint({"iteration": 3}, tmp_path / "missing" / "checkpoint.pt")
+    assert torch.load(path, weights_only=True)["iteration"] == 2

@@ -36,7 +36,18 @@ __all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "check_fini
 
 def save_checkpoint(state: dict, path: Path) -> None:
     """``torch.save`` to a temporary file beside ``path``, then rename it over ``path``: an
-    interruption during the write (Ctrl-C, SIGTERM) leaves the previous checkpoint whole."""
+    interruption during the write (Ctrl-C, SIGTERM) leaves the previous checkpoint whole.
+
+    Raises whatever ``torch.save`` raises (e.g. for a missing folder), before ``path`` is
+    touched.
+
+    Example:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "checkpoint.pt"
+        >>> save_checkpoint({"iteration": 3}, path)
+        >>> torch.load(path, weights_only=True), sorted(p.name for p in path.parent.iterdir())
+        ({'iteration': 3}, ['checkpoint.pt'])
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(state, tmp)
@@ -235,6 +246,8 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
         return 0.0
     last = n_end if config.focal_anneal else config.iterations  # where the decay ends
     if config.focal_start <= 0 and not config.focal_anneal:
+        # the general form below with n0 = 0 and span = iterations, without the rounding of
+        # warmup * iterations / span, so these schedules stay bitwise those of earlier runs
         return _ramped_decay(lr, warmup, config.iterations, iteration)
     # Frozen until n0 = focal_start * iterations; then the same ramp (warmup * iterations
     # steps) and the decay from lr[0] to lr[1] over the iterations up to `last`.
