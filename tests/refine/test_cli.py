@@ -37,6 +37,28 @@ def test_planar_cli_writes_metrics_figures_and_table(tmp_path, capsys):
     assert "warp_error" in capsys.readouterr().out
 
 
+def test_planar_cli_resumes_and_refuses_a_checkpoint_of_another_config(tmp_path, capsys):
+    common = ["--out", str(tmp_path), "--no-progress", "--set", "crop=32", "--set",
+              "grid_resolutions=[4, 8]", "--set", "threads=1", "--set", "log_every=1"]
+    assert cli_planar.run(_parse(cli_planar, common + ["--set", "iterations=2"])) == 0
+    written = (tmp_path / "config.json").read_text()
+    args = _parse(cli_planar, common + ["--resume", "--set", "iterations=3"])
+    assert cli_planar.run(args) == 2
+    assert "iterations (2 there, 3 now)" in capsys.readouterr().err
+    assert (tmp_path / "config.json").read_text() == written  # left as it was
+    assert cli_planar.run(_parse(cli_planar, common + ["--resume", "--set", "iterations=2"])) == 0
+    assert json.loads((tmp_path / "metrics.json").read_text())["iterations_done"] == 2
+
+
+def test_refine_cli_refuses_a_checkpoint_of_another_seed(tmp_path, capsys):
+    common = ["--out", str(tmp_path), "--no-progress", "--set", "iterations=2", "--set",
+              "rays_per_batch=32", "--set", "num_samples=8", "--set", "test_iterations=0",
+              "--set", "threads=1"]
+    assert cli_refine.run(_parse(cli_refine, common)) == 0
+    assert cli_refine.run(_parse(cli_refine, common + ["--resume", "--set", "seed=1"])) == 2
+    assert "seed (0 there, 1 now)" in capsys.readouterr().err
+
+
 def test_format_table():
     table = format_table([("a", {"x": 1.0, "y": "z"})], ["x", "y", "w"])
     assert table.splitlines()[2].split() == ["a", "1.0000", "z", "-"]

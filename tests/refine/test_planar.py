@@ -337,3 +337,41 @@ def test_mosaic_functions_reject_bad_shapes():
         MosaicAligner(torch.zeros(5, 3, 4, 5), torch.zeros(20, 2), 30, 40)
     with pytest.raises(ShapeError, match="c \\* c = 16"):
         MosaicAligner(torch.zeros(5, 3, 4, 4), torch.zeros(15, 2), 30, 40)
+
+
+@pytest.mark.parametrize("field", ["mlp", "grid", "mosaic"])
+def test_resumed_planar_run_equals_an_uninterrupted_one(tmp_path, field):
+    # Stop after 2 of 5 steps (checkpoint), resume: the warps, the history and the iteration
+    # count are those of a straight run; the checkpoint loads with weights_only.
+    cfg = PlanarConfig(**{**_TINY, "iterations": 5, "checkpoint_every": 2}, field=field,
+                       mlp_width=16, mlp_depth=2)
+    if field == "mosaic":
+        cfg = dataclasses.replace(cfg, pixels_per_batch=0, blur=(4.0, 0.5),
+                                  dof_blur=(3.0, 2.0, 1.0), window_ramp=2.0)
+    straight = run_planar(cfg, tmp_path / "a", progress=False)
+    part = run_planar(cfg, tmp_path / "b", progress=False, stop_after=2)
+    assert part["iterations_done"] == 2 and len(part["history"]) == 2
+    state = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)
+    assert state["iteration"] == 2
+    resumed = run_planar(cfg, tmp_path / "b", progress=False, resume=True)
+    assert resumed["iterations_done"] == 5
+    assert resumed["warps_estimated"] == straight["warps_estimated"]
+    assert resumed["psnr"] == straight["psnr"]
+    assert [h["loss"] for h in resumed["history"]] == [h["loss"] for h in straight["history"]]
+    assert resumed["seconds"] >= part["seconds"] and resumed["cpu_seconds"] > 0
+    again = run_planar(cfg, tmp_path / "b", progress=False, resume=True)  # already finished
+    assert again["iterations_done"] == 5 and again["warps_estimated"] == straight["warps_estimated"]
+
+
+def test_resuming_with_another_config_names_the_keys(tmp_path):
+    from torchcam3d.refine.config import ConfigError
+
+    cfg = PlanarConfig(**_TINY)
+    run_planar(cfg, tmp_path, progress=False, stop_after=1)
+    with pytest.raises(ConfigError, match=r"crop \(32 there, 16 now\), seed \(0 there, 1 now\)"):
+        run_planar(dataclasses.replace(cfg, seed=1, crop=16), tmp_path, progress=False,
+                   resume=True)
+    # threads and the logging cadence may change
+    m = run_planar(dataclasses.replace(cfg, threads=2, log_every=3), tmp_path, progress=False,
+                   resume=True)
+    assert m["iterations_done"] == 3

@@ -22,7 +22,8 @@ from pathlib import Path
 
 __all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
            "format_table", "add_common_arguments", "prepare_run", "have_matplotlib",
-           "run_experiment", "save_refinement_figures", "add_experiment_arguments"]
+           "run_experiment", "save_refinement_figures", "add_experiment_arguments",
+           "add_resume_argument"]
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
@@ -51,6 +52,13 @@ def add_planar_arguments(parser: argparse.ArgumentParser) -> None:
     add_common_arguments(parser, "runs/planar")
     parser.add_argument("--baseline", action="store_true",
                         help="also run the full-positional-encoding baseline on the same draw")
+    add_resume_argument(parser)
+
+
+def add_resume_argument(parser: argparse.ArgumentParser) -> None:
+    """``--resume``: continue from ``OUT/checkpoint.pt`` (and the baselines' checkpoints)."""
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/checkpoint.pt when it exists")
 
 
 def have_matplotlib() -> bool:
@@ -64,11 +72,11 @@ def have_matplotlib() -> bool:
     return True
 
 
-def _planar_one(cfg, out: Path, progress: bool) -> dict:
+def _planar_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
     from .planar import _crop_grid, run_planar, warp_points
     from .plots import plot_history, plot_planar
 
-    m = run_planar(cfg, out, progress=progress)
+    m = run_planar(cfg, out, progress=progress, resume=resume)
     image, pred, truth = m.pop("_images")
     if not have_matplotlib():
         return m
@@ -94,16 +102,25 @@ def _planar_one(cfg, out: Path, progress: bool) -> dict:
 def prepare_run(config_class, args: argparse.Namespace):
     """Load the config (YAML + ``--set``), create the output folder and write ``config.json``.
 
+    With ``--resume`` and a checkpoint in the output folder, the checkpoint's config must
+    match (:func:`~torchcam3d.refine.config.check_resume_config`); ``config.json`` is then
+    left as it is on a mismatch.
+
     Returns ``(config, out)``, or ``None`` after printing the error for a bad config.
     """
-    from .config import ConfigError, config_to_dict, load_config
+    from .config import ConfigError, check_resume_config, config_to_dict, load_config
 
+    out = Path(args.out)
+    ckpt = out / "checkpoint.pt"
     try:
         cfg = load_config(config_class, args.config, args.overrides)
+        if getattr(args, "resume", False) and ckpt.is_file():
+            import torch
+
+            check_resume_config(torch.load(ckpt, weights_only=True)["config"], cfg, ckpt)
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return None
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
     return cfg, out
@@ -111,6 +128,7 @@ def prepare_run(config_class, args: argparse.Namespace):
 
 def run_planar(args: argparse.Namespace) -> int:
     """Run ``torchcam3d planar``; returns the exit status."""
+    from .config import ConfigError
     from .joint import NonFiniteLossError
     from .planar import PlanarConfig
 
@@ -119,14 +137,15 @@ def run_planar(args: argparse.Namespace) -> int:
         return 2
     cfg, out = prepared
     rows = []
+    resume, progress = getattr(args, "resume", False), not args.no_progress
     try:
-        main = _planar_one(cfg, out, not args.no_progress)
+        main = _planar_one(cfg, out, resume, progress)
         rows.append(("barf", main))
-        if getattr(args, "baseline", False):
+        if getattr(args, "baseline", False) and not main["interrupted"]:
             import dataclasses
 
             base_cfg = dataclasses.replace(cfg, coarse_to_fine=None)
-            base = _planar_one(base_cfg, out / "full_pe", not args.no_progress)
+            base = _planar_one(base_cfg, out / "full_pe", resume, progress)
             rows.append(("full_pe", base))
             main["baselines"] = {"full_pe": {k: base[k] for k in ("warp_error", "psnr",
                                                                   "seconds")}}
@@ -134,9 +153,19 @@ def run_planar(args: argparse.Namespace) -> int:
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except ConfigError as err:  # a baseline's checkpoint from another config
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     print(format_table(rows, ["warp_error", "psnr", "initial_warp_error", "seconds"]))
-    print(f"results in {out}")
+    _print_outcome(rows, out)
     return 0
+
+
+def _print_outcome(rows: list[tuple[str, dict]], out: Path) -> None:
+    if any(m["interrupted"] for _, m in rows):
+        print(f"interrupted: checkpoint and metrics so far in {out} (rerun with --resume)")
+    else:
+        print(f"results in {out}")
 
 
 def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
@@ -150,8 +179,7 @@ def add_experiment_arguments(parser: argparse.ArgumentParser, default_out: str) 
     parser.add_argument("--baselines", action="store_true",
                         help="also run the baselines (no refinement, no coarse-to-fine) on the "
                              "same perturbation draw")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue from OUT/checkpoint.pt when it exists")
+    add_resume_argument(parser)
 
 
 _KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_heldout",
@@ -250,6 +278,7 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
     """
     import dataclasses
 
+    from .config import ConfigError
     from .joint import NonFiniteLossError
 
     prepared = prepare_run(config_class, args)
@@ -271,11 +300,11 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except ConfigError as err:  # a baseline's checkpoint from another config
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if not main_process:
         return 0
     print(format_table(rows, _KEYS + ["initial_rotation_error_deg"]))
-    if main["interrupted"]:
-        print(f"interrupted: checkpoint and metrics so far in {out} (rerun with --resume)")
-    else:
-        print(f"results in {out}")
+    _print_outcome(rows, out)
     return 0

@@ -9,6 +9,7 @@ and then ``key=value`` overrides; unknown keys and values of the wrong type rais
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
 from collections.abc import Sequence
@@ -17,13 +18,15 @@ from typing import Any, TypeVar
 
 import yaml
 
-__all__ = ["ConfigError", "load_config", "config_to_dict", "coerce_field"]
+__all__ = ["ConfigError", "load_config", "config_to_dict", "coerce_field",
+           "check_resume_config"]
 
 T = TypeVar("T")
 
 
 class ConfigError(ValueError):
-    """A config file or override names an unknown key or gives a value of the wrong type."""
+    """A config file or override names an unknown key or gives a value of the wrong type, or a
+    checkpoint to resume was written with another config."""
 
 
 def _type_name(tp: Any) -> str:
@@ -143,3 +146,37 @@ def config_to_dict(config: Any) -> dict[str, Any]:
         v = getattr(config, f.name)
         out[f.name] = list(v) if isinstance(v, tuple) else v
     return out
+
+
+RESUME_FREE_KEYS = frozenset({"threads", "log_every", "checkpoint_every", "eval_chunk"})
+"""Config keys that may change between a run and its resumption (they do not change the
+result's numbers)."""
+
+
+def check_resume_config(saved: str | dict, config: Any, path: str | Path = "checkpoint") -> None:
+    """Raise :class:`ConfigError` naming every key (outside :data:`RESUME_FREE_KEYS`) whose
+    value differs between a checkpoint's config and the config of the run resuming it.
+
+    Keys that only one side knows (a checkpoint of an older version) are not compared.
+
+    Args:
+        saved: the checkpoint's config, as JSON text or a dict.
+        config: the config dataclass of the resuming run.
+        path: the checkpoint, for the message.
+
+    Example:
+        >>> from torchcam3d.refine.planar import PlanarConfig
+        >>> old = json.dumps(config_to_dict(PlanarConfig(seed=1)))
+        >>> check_resume_config(old, PlanarConfig(seed=1, threads=1))
+        >>> try:
+        ...     check_resume_config(old, PlanarConfig(seed=2))
+        ... except ConfigError as err:
+        ...     print(err)
+        cannot resume checkpoint: its config differs in seed (1 there, 2 now)
+    """
+    old = json.loads(saved) if isinstance(saved, str) else dict(saved)
+    new = json.loads(json.dumps(config_to_dict(config)))  # tuples -> lists, as when saved
+    diff = [f"{k} ({old[k]!r} there, {new[k]!r} now)" for k in sorted(old.keys() & new.keys())
+            if k not in RESUME_FREE_KEYS and old[k] != new[k]]
+    if diff:
+        raise ConfigError(f"cannot resume {path}: its config differs in " + ", ".join(diff))

@@ -21,7 +21,7 @@ from typing import Literal
 import torch
 
 from ..scene.fields import GridField, NeuralField
-from .config import config_to_dict
+from .config import check_resume_config, config_to_dict
 from .data import load_blender
 from .joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection, save_checkpoint
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
@@ -303,6 +303,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
     seconds = cpu_seconds = 0.0
     if resume and ckpt.is_file():
         state = torch.load(ckpt, weights_only=True)
+        check_resume_config(state["config"], cfg, ckpt)
         opt.load_state_dict(state["optimizer"])
         history, seconds = list(state["history"]), float(state["seconds"])
         cpu_seconds = float(state.get("cpu_seconds", 0.0))

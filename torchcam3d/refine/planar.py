@@ -30,7 +30,8 @@ import torch.nn.functional as F
 
 from ..lie.sl3 import sl3_act, sl3_exp, sl3_log
 from ..scene.image_fields import ImageGridField, ImageMLP
-from .joint import check_finite_loss
+from .config import check_resume_config, config_to_dict
+from .joint import check_finite_loss, save_checkpoint
 from .metrics import psnr
 
 __all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "draw_warps",
@@ -101,6 +102,8 @@ class PlanarConfig:
     """Mosaic: initial Levenberg-Marquardt damping (relative to the diagonal)."""
     log_every: int = 100
     """Steps between warp-error evaluations (the error curve)."""
+    checkpoint_every: int = 100
+    """Steps between checkpoints (also written at the end and on Ctrl-C)."""
     threads: int = 2
     """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
 
@@ -273,8 +276,8 @@ def mosaic_schedule(cfg: PlanarConfig, progress: float) -> tuple[float, torch.Te
     return sigma, free, others
 
 
-def _train_gradient(cfg, xy, targets, true, bar, history, state) -> None:
-    """Joint Adam on a grid or MLP field and the warps (progress in ``state``)."""
+def _train_gradient(cfg, xy, targets, run) -> None:
+    """Joint Adam on a grid or MLP field and the warps (progress in ``run``)."""
     field, warp, adam = _build(cfg)
     g = torch.Generator().manual_seed(cfg.seed)
 
@@ -282,15 +285,24 @@ def _train_gradient(cfg, xy, targets, true, bar, history, state) -> None:
         field.set_progress(1.0)
         return field(warp_points(xy.expand(cfg.num_patches, -1, -1), w))
 
-    state.update(warp=warp, render=render)
-    for it in bar:
+    def get_state() -> dict:
+        return {"field": field.state_dict(), "warp": warp.detach().clone(),
+                "adam": adam.state_dict(), "generator": g.get_state()}
+
+    def set_state(s: dict) -> None:
+        field.load_state_dict(s["field"])
+        with torch.no_grad():
+            warp.copy_(s["warp"])
+        adam.load_state_dict(s["adam"])
+        g.set_state(s["generator"])
+
+    for it in run.steps(warp, render, get_state, set_state):
         loss = _step(field, warp, adam, xy, targets, it, cfg, g)
-        state["done"] = it + 1
-        _log(history, bar, it, cfg, loss, warp, true)
+        run.done(it, loss, warp)
 
 
-def _train_mosaic(cfg, xy, targets, true, bar, history, state, height, width) -> None:
-    """The mosaic method (:mod:`.planar_mosaic`; progress in ``state``)."""
+def _train_mosaic(cfg, xy, targets, run, height, width) -> None:
+    """The mosaic method (:mod:`.planar_mosaic`; progress in ``run``)."""
     from .planar_mosaic import MosaicAligner
 
     if cfg.gauge != "first":
@@ -303,27 +315,95 @@ def _train_mosaic(cfg, xy, targets, true, bar, history, state, height, width) ->
         image = aligner.mosaic(sl3_matrix(w))
         return sample_image(image, warp_points(xy.expand(cfg.num_patches, -1, -1), w))
 
-    state.update(warp=torch.zeros(cfg.num_patches, 8), render=render)
-    for it in bar:
+    def get_state() -> dict:
+        return {"warp": run.warp, "damping": aligner.damping}
+
+    def set_state(s: dict) -> None:
+        run.warp, aligner.damping = s["warp"], s["damping"]
+
+    for it in run.steps(torch.zeros(cfg.num_patches, 8), render, get_state, set_state):
         sigma, free, others = mosaic_schedule(cfg, it / cfg.iterations)
-        warp, loss = aligner.step(state["warp"], sigma, free, others)
+        warp, loss = aligner.step(run.warp, sigma, free, others)
         check_finite_loss(loss, it)
-        state.update(warp=warp, done=it + 1)
-        _log(history, bar, it, cfg, loss, warp, true)
+        run.warp = warp
+        run.done(it, loss, warp)
 
 
-def _log(history, bar, it, cfg, loss, warp, true) -> None:
-    if (it + 1) % cfg.log_every == 0:
-        err = float((relative_warps(warp) - true).norm(dim=-1).mean())
-        history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
-        bar.set_postfix(loss=f"{loss:.4g}", warp_error=f"{err:.4f}")
+class _Run:
+    """Loop state of one planar run: the current warps and renderer of the method, the step
+    range, the history, the training clocks and the checkpoint (the method's ``get_state()``
+    plus these), written every ``checkpoint_every`` steps and on exit."""
+
+    def __init__(self, cfg: PlanarConfig, true: torch.Tensor, out: Path, resume: bool,
+                 end: int, bar) -> None:
+        self.cfg, self.true, self.end, self.bar = cfg, true, end, bar
+        self.warp = self.render = self.get_state = None
+        self.iteration = 0
+        self.ckpt = out / "checkpoint.pt"
+        self.saved = torch.load(self.ckpt, weights_only=True) if (
+            resume and self.ckpt.is_file()) else None
+        self.history: list[dict] = []
+        self.clock = {"seconds": 0.0, "cpu_seconds": 0.0}
+        self.marks = [time.perf_counter(), time.process_time()]
+
+    def steps(self, warp, render, get_state, set_state) -> range:
+        """Register the method's warps, renderer and state functions, restore the checkpoint
+        through ``set_state`` when resuming, and return the remaining step indices."""
+        self.warp, self.render, self.get_state = warp, render, get_state
+        if self.saved is not None:
+            check_resume_config(self.saved["config"], self.cfg, self.ckpt)
+            set_state(self.saved["method"])
+            self.iteration = int(self.saved["iteration"])
+            self.history = list(self.saved["history"])
+            self.clock = {k: float(self.saved[k]) for k in self.clock}
+            self.bar.update(self.iteration)
+        self.marks = [time.perf_counter(), time.process_time()]
+        return range(self.iteration, self.end)
+
+    def done(self, it: int, loss: float, warp: torch.Tensor) -> None:
+        """Book-keeping after step ``it``: history, progress bar and periodic checkpoint."""
+        self.iteration = it + 1
+        self.bar.update(1)
+        if (it + 1) % self.cfg.log_every == 0:
+            err = float((relative_warps(warp) - self.true).norm(dim=-1).mean())
+            self.history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
+            self.bar.set_postfix(loss=f"{loss:.4g}", warp_error=f"{err:.4f}")
+        if (it + 1) % self.cfg.checkpoint_every == 0:
+            self.save()
+
+    def tick(self) -> None:
+        now = [time.perf_counter(), time.process_time()]
+        self.clock["seconds"] += now[0] - self.marks[0]
+        self.clock["cpu_seconds"] += now[1] - self.marks[1]
+        self.marks = now
+
+    def save(self) -> None:
+        """Write the checkpoint (after updating the clocks); a no-op before training starts."""
+        self.tick()
+        if self.get_state is not None:
+            save_checkpoint({"method": self.get_state(), "iteration": self.iteration,
+                             "history": self.history, **self.clock,
+                             "config": json.dumps(config_to_dict(self.cfg))}, self.ckpt)
 
 
-def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) -> dict:
+def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True,
+               resume: bool = False, stop_after: int | None = None) -> dict:
     """Run the planar experiment; write ``metrics.json`` and return the metrics.
 
+    A checkpoint (``out_dir/checkpoint.pt``, loadable with ``weights_only=True``) is written
+    every ``cfg.checkpoint_every`` steps and when the run ends or is interrupted (Ctrl-C).
+
+    Args:
+        cfg: the experiment config.
+        out_dir: output folder.
+        progress: show a tqdm bar.
+        resume: continue from ``out_dir/checkpoint.pt`` when it exists (its config must match
+            ``cfg`` up to ``threads``, ``log_every`` and ``checkpoint_every``).
+        stop_after: stop after this step (with a checkpoint): for tests.
+
     Returns:
-        dict with ``warp_error``, ``psnr``, ``initial_warp_error``, ``seconds``,
+        dict with ``warp_error``, ``psnr``, ``initial_warp_error``, ``seconds`` (wall clock of
+        training, over all resumed parts), ``cpu_seconds``, ``iterations_done``,
         ``per_patch_warp_error``, ``history``, ``interrupted`` (and private ``_images``).
     """
     from tqdm import tqdm
@@ -338,36 +418,37 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True) ->
     xy = _crop_grid(height, width, cfg.crop, torch.float32)
     targets = sample_image(image, warp_points(xy.double().expand(cfg.num_patches, -1, -1),
                                               true).float())
-    history: list[dict] = []
-    state: dict = {"done": 0}
-    t0 = time.perf_counter()
-    bar = tqdm(range(cfg.iterations), disable=not progress, desc="planar", dynamic_ncols=True)
+    end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
+    bar = tqdm(total=end, disable=not progress, desc="planar", dynamic_ncols=True)
+    run = _Run(cfg, true, out, resume, end, bar)
     interrupted = False
     try:
         if cfg.field == "mosaic":
-            _train_mosaic(cfg, xy, targets, true, bar, history, state, height, width)
+            _train_mosaic(cfg, xy, targets, run, height, width)
         else:
-            _train_gradient(cfg, xy, targets, true, bar, history, state)
+            _train_gradient(cfg, xy, targets, run)
     except KeyboardInterrupt:
         interrupted = True
-    seconds = time.perf_counter() - t0
-    if "warp" not in state:
+    finally:
+        bar.close()
+    if run.warp is None:
         raise KeyboardInterrupt
-    warp, done = state["warp"].detach(), state["done"]
+    run.save()
+    warp = run.warp.detach()
     with torch.no_grad():
-        pred = state["render"](warp).clamp(0, 1)
+        pred = run.render(warp).clamp(0, 1)
     per_patch = (relative_warps(warp) - true).norm(dim=-1)
     metrics = {
         "warp_error": float(per_patch.mean()),
         "psnr": float(psnr(pred, targets)),
         "initial_warp_error": float(true.norm(dim=-1).mean()),
-        "seconds": seconds,
-        "iterations_done": done,
+        **run.clock,
+        "iterations_done": run.iteration,
         "interrupted": interrupted,
         "per_patch_warp_error": per_patch.tolist(),
         "warps_estimated": relative_warps(warp).tolist(),
         "warps_true": true.tolist(),
-        "history": history,
+        "history": run.history,
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     shape = (cfg.num_patches, cfg.crop, cfg.crop, 3)

@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from ..cameras import PinholeCamera
 from ..lie import se3_exp
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
-from .config import ConfigError, config_to_dict
+from .config import ConfigError, check_resume_config, config_to_dict
 from .data import intrinsics, load_blender
 from .joint import PoseCorrection, _ramped_decay, check_finite_loss, lr_gamma, save_checkpoint
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
@@ -417,6 +417,7 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
     clock = {"seconds": 0.0, "cpu_seconds": 0.0}  # wall and process CPU time of training
     if resume and ckpt.is_file():
         state = torch.load(ckpt, weights_only=True)
+        check_resume_config(state["config"], cfg, ckpt)
         trainer.load_state_dict(state["trainer"])
         history = list(state["history"])
         clock = {k: float(state[k]) for k in clock}
