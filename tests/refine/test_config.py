@@ -13,6 +13,26 @@ def test_yaml_and_overrides_set_fields(tmp_path):
     assert cfg.coarse_to_fine is None and cfg.seed == 3 and cfg.lr_pose == (0.01, 0.001)
 
 
+def test_exponent_floats_without_a_dot_are_floats(tmp_path):
+    # PyYAML reads 5e-5 as a string (YAML 1.1); config files, overrides and a run's own
+    # config.json (json writes 5e-05) must read it as the float it is
+    import json
+
+    import yaml
+
+    from torchcam3d.refine.config import config_to_dict
+
+    cfg = load_config(RefineConfig, None, ["lr_pose=[5e-3, 5e-5]", "lr_scene=[1E-3, .5e-4]",
+                                           "noise_std=2e-1", "data=1e5x"])
+    assert cfg.lr_pose == (0.005, 5e-05) and cfg.lr_scene == (0.001, 5e-05)
+    assert cfg.noise_std == 0.2 and cfg.data == "1e5x"
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(config_to_dict(cfg), indent=2))
+    assert "5e-05" in path.read_text()
+    assert load_config(RefineConfig, path) == cfg
+    assert yaml.safe_load("5e-5") == "5e-5"  # PyYAML's own loader is left as it is
+
+
 def test_unknown_key_is_an_error_naming_it(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text("iterashuns: 10\n")

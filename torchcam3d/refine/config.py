@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import types
 import typing
 from collections.abc import Sequence
@@ -107,13 +108,29 @@ def coerce_field(cls: type, key: str, value: Any) -> Any:
     return _coerce(value, hints[key], key)
 
 
+class _Loader(yaml.SafeLoader):
+    """Safe YAML loader that also reads ``5e-5`` and ``1E3`` as floats (YAML 1.2, JSON), which
+    PyYAML's YAML 1.1 rules read as strings: so ``--set lr=[1e-3,1e-5]`` and a run's own
+    ``config.json`` (whose floats ``json`` writes as ``5e-05``) load as written."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float",
+                              re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+                              list("-+0123456789."))
+
+
+def _parse(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
+
+
 def load_config(cls: type[T], path: str | Path | None = None,
                 overrides: Sequence[str] = ()) -> T:
     """Build a frozen config of type ``cls``: defaults, then a YAML file, then overrides.
 
     Args:
         cls: a dataclass type.
-        path: YAML file holding a mapping of field names to values, or ``None``.
+        path: YAML (or JSON, e.g. a run's ``config.json``) file holding a mapping of field
+            names to values, or ``None``.
         overrides: ``"key=value"`` strings; the value is parsed as YAML (``seed=3``,
             ``coarse_to_fine=null``, ``resolutions=[16,32]``).
 
@@ -126,7 +143,7 @@ def load_config(cls: type[T], path: str | Path | None = None,
     """
     values: dict[str, Any] = {}
     if path is not None:
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        data = _parse(Path(path).read_text()) or {}
         if not isinstance(data, dict):
             raise ConfigError(f"config file {path} must hold a mapping of keys to values")
         for key, value in data.items():
@@ -135,7 +152,7 @@ def load_config(cls: type[T], path: str | Path | None = None,
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"override {item!r} must look like key=value")
-        values[key.strip()] = coerce_field(cls, key.strip(), yaml.safe_load(text))
+        values[key.strip()] = coerce_field(cls, key.strip(), _parse(text))
     return cls(**values)
 
 
