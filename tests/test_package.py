@@ -46,3 +46,24 @@ def test_console_script_module_runs():
         [sys.executable, "-m", "torchcam3d.cli", "--help"], capture_output=True, text=True, check=True
     )
     assert "demo" in out.stdout and "calibrate" in out.stdout
+
+
+def test_readme_first_look_runs_and_does_what_its_comments_say():
+    # The README's python block is run as written; then its comments are checked.
+    import re
+    from pathlib import Path
+
+    import torch
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) == 1
+    scope: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), scope)  # noqa: S102
+    n = scope["points_world"].shape[0]
+    assert scope["pixels"].shape == (1, n, 2) and scope["depth"].shape == (1, n)
+    torch.testing.assert_close(scope["back"][0], scope["points_world"], atol=1e-5, rtol=0)
+    assert scope["origins"].shape == scope["directions"].shape == (1, 240, 320, 3)
+    cam = scope["cam"]
+    assert cam.delta.grad is not None and cam.delta.grad.abs().sum() > 0
+    assert cam.dlog_focal.grad is not None
