@@ -375,3 +375,23 @@ def test_resuming_with_another_config_names_the_keys(tmp_path):
     m = run_planar(dataclasses.replace(cfg, threads=2, log_every=3), tmp_path, progress=False,
                    resume=True)
     assert m["iterations_done"] == 3
+
+
+def test_interrupted_planar_run_reports_the_psnr_of_the_field_as_trained(tmp_path):
+    # Stopped at progress 0.2 of a coarse-to-fine [0, 0.8] run: the patches are rendered with
+    # the encoding at that progress (the field was trained with the upper bands off), not with
+    # the full encoding, whose untrained bands give noise.
+    from torchcam3d.scene.image_fields import ImageMLP
+
+    cfg = PlanarConfig(**{**_TINY, "iterations": 50}, field="mlp", mlp_width=32, mlp_depth=2,
+                       coarse_to_fine=(0.0, 0.8))
+    m = run_planar(cfg, tmp_path, progress=False, stop_after=10)
+    assert m["iterations_done"] == 10
+    seen = []
+    original = ImageMLP.set_progress
+    ImageMLP.set_progress = lambda self, p: (seen.append(p), original(self, p))[1]
+    try:
+        run_planar(cfg, tmp_path, progress=False, resume=True, stop_after=10)
+    finally:
+        ImageMLP.set_progress = original
+    assert seen == [pytest.approx(0.2)]

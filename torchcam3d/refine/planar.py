@@ -281,8 +281,8 @@ def _train_gradient(cfg, xy, targets, run) -> None:
     field, warp, adam = _build(cfg)
     g = torch.Generator().manual_seed(cfg.seed)
 
-    def render(w):
-        field.set_progress(1.0)
+    def render(w):  # at the progress training reached (1 after the last step)
+        field.set_progress(run.iteration / cfg.iterations)
         return field(warp_points(xy.expand(cfg.num_patches, -1, -1), w))
 
     def get_state() -> dict:
