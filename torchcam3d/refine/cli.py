@@ -117,7 +117,8 @@ def prepare_run(config_class, args: argparse.Namespace):
         if getattr(args, "resume", False) and ckpt.is_file():
             import torch
 
-            check_resume_config(torch.load(ckpt, weights_only=True)["config"], cfg, ckpt)
+            saved = torch.load(ckpt, weights_only=True, mmap=True)["config"]  # no tensor read
+            check_resume_config(saved, cfg, ckpt)
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return None
