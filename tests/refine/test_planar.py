@@ -377,7 +377,7 @@ def test_resuming_with_another_config_names_the_keys(tmp_path):
     assert m["iterations_done"] == 3
 
 
-def test_interrupted_planar_run_reports_the_psnr_of_the_field_as_trained(tmp_path):
+def test_interrupted_planar_run_reports_the_psnr_of_the_field_as_trained(tmp_path, monkeypatch):
     # Stopped at progress 0.2 of a coarse-to-fine [0, 0.8] run: the patches are rendered with
     # the encoding at that progress (the field was trained with the upper bands off), not with
     # the full encoding, whose untrained bands give noise.
@@ -389,9 +389,8 @@ def test_interrupted_planar_run_reports_the_psnr_of_the_field_as_trained(tmp_pat
     assert m["iterations_done"] == 10
     seen = []
     original = ImageMLP.set_progress
-    ImageMLP.set_progress = lambda self, p: (seen.append(p), original(self, p))[1]
-    try:
-        run_planar(cfg, tmp_path, progress=False, resume=True, stop_after=10)
-    finally:
-        ImageMLP.set_progress = original
+    monkeypatch.setattr(ImageMLP, "set_progress",
+                        lambda self, p: (seen.append(p), original(self, p))[1])
+    again = run_planar(cfg, tmp_path, progress=False, resume=True, stop_after=10)
     assert seen == [pytest.approx(0.2)]
+    assert again["psnr"] == m["psnr"]
