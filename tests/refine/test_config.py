@@ -86,3 +86,18 @@ def test_fast_lego_yaml_restates_the_defaults_the_demo_runs():
 
     root = Path(__file__).resolve().parents[2] / "configs"
     assert load_config(RefineConfig, root / "barf_lego.yaml") == RefineConfig()
+
+
+def test_check_resume_config_takes_text_or_a_dict_and_skips_unknown_keys():
+    import json
+
+    from torchcam3d.refine.config import check_resume_config, config_to_dict
+
+    saved = config_to_dict(PlanarConfig(seed=1, crop=64))
+    saved["retired_key"] = 3  # a key of an older version: not compared
+    check_resume_config(saved, PlanarConfig(seed=1, crop=64, log_every=7, checkpoint_every=9))
+    check_resume_config(json.dumps(saved), PlanarConfig(seed=1, crop=64))
+    with pytest.raises(ConfigError, match=r"cannot resume run/c.pt: .* crop \(64 there, 32 now\)"):
+        check_resume_config(saved, PlanarConfig(seed=1, crop=32), "run/c.pt")
+    with pytest.raises(ConfigError, match=r"coarse_to_fine \(\[0.0, 0.4\] there, None now\)"):
+        check_resume_config(json.dumps(saved), PlanarConfig(seed=1, crop=64, coarse_to_fine=None))

@@ -327,3 +327,42 @@ def test_save_checkpoint_replaces_whole_and_leaves_no_temporary(tmp_path):
     with pytest.raises((RuntimeError, OSError)):
         save_checkpoint({"iteration": 3}, tmp_path / "missing" / "checkpoint.pt")
     assert torch.load(path, weights_only=True)["iteration"] == 2
+
+
+def test_load_checkpoint_checks_the_config_and_the_file(tmp_path):
+    import json
+
+    from torchcam3d.refine.config import ConfigError, config_to_dict
+    from torchcam3d.refine.joint import load_checkpoint, save_checkpoint
+    from torchcam3d.refine.multiview import RefineConfig
+
+    path = tmp_path / "checkpoint.pt"
+    cfg = RefineConfig(seed=2, iterations=50)
+    save_checkpoint({"x": torch.arange(3), "config": json.dumps(config_to_dict(cfg))}, path)
+    for mmap in (False, True):
+        state = load_checkpoint(path, RefineConfig(seed=2, iterations=50, threads=2), mmap=mmap)
+        assert torch.equal(state["x"], torch.arange(3))
+    with pytest.raises(ConfigError, match=r"iterations \(50 there, 60 now\), seed \(2 there, 3"):
+        load_checkpoint(path, RefineConfig(seed=3, iterations=60))
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "none.pt", cfg)
+
+
+def test_training_clock_sums_ticks_and_skips_time_before_a_restart():
+    import time
+
+    from torchcam3d.refine.joint import _TrainingClock
+
+    clock = _TrainingClock.from_state({"seconds": 10.0})  # a checkpoint without cpu_seconds
+    assert clock.as_dict() == {"seconds": 10.0, "cpu_seconds": 0.0}
+    time.sleep(0.05)
+    clock.restart()  # the sleep is not training time
+    clock.tick()
+    assert 10.0 <= clock.seconds < 10.04
+    end = time.process_time() + 0.05
+    while time.process_time() < end:  # busy: counts as wall and CPU time
+        pass
+    clock.tick()
+    assert clock.seconds >= 10.05 and clock.cpu_seconds >= 0.05
+    again = _TrainingClock(**clock.as_dict())
+    assert again.as_dict() == clock.as_dict()

@@ -103,22 +103,20 @@ def prepare_run(config_class, args: argparse.Namespace):
     """Load the config (YAML + ``--set``), create the output folder and write ``config.json``.
 
     With ``--resume`` and a checkpoint in the output folder, the checkpoint's config must
-    match (:func:`~torchcam3d.refine.config.check_resume_config`); ``config.json`` is then
+    match (:func:`~torchcam3d.refine.joint.load_checkpoint`); ``config.json`` is then
     left as it is on a mismatch.
 
     Returns ``(config, out)``, or ``None`` after printing the error for a bad config.
     """
-    from .config import ConfigError, check_resume_config, config_to_dict, load_config
+    from .config import ConfigError, config_to_dict, load_config
+    from .joint import load_checkpoint
 
     out = Path(args.out)
     ckpt = out / "checkpoint.pt"
     try:
         cfg = load_config(config_class, args.config, args.overrides)
         if getattr(args, "resume", False) and ckpt.is_file():
-            import torch
-
-            saved = torch.load(ckpt, weights_only=True, mmap=True)["config"]  # no tensor read
-            check_resume_config(saved, cfg, ckpt)
+            load_checkpoint(ckpt, cfg, mmap=True)  # the config check only: no tensor read
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return None

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -28,10 +29,12 @@ from torch import nn
 from ..lie import se3_exp
 from ..render.volume import render_rays
 from . import distributed
+from .config import check_resume_config
 from .data import intrinsics, pixel_rays
 
 __all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "check_finite_loss",
-           "OptimConfig", "lr_gamma", "pose_lr", "focal_lr", "save_checkpoint"]
+           "OptimConfig", "lr_gamma", "pose_lr", "focal_lr", "save_checkpoint",
+           "load_checkpoint"]
 
 
 def save_checkpoint(state: dict, path: Path) -> None:
@@ -52,6 +55,69 @@ def save_checkpoint(state: dict, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(state, tmp)
     os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path, config, *, mmap: bool = False) -> dict:
+    """``torch.load(path, weights_only=True)`` of a checkpoint to resume under ``config``.
+
+    Args:
+        path: a checkpoint written with :func:`save_checkpoint`, holding the JSON text of its
+            run's config under ``"config"``.
+        config: the config dataclass of the resuming run.
+        mmap: map the file instead of reading it (to look at the config only).
+
+    Returns:
+        The checkpoint's dict.
+
+    Raises:
+        ConfigError: when the checkpoint's config differs from ``config`` outside
+            :data:`~torchcam3d.refine.config.RESUME_FREE_KEYS`, naming every such key
+            (:func:`~torchcam3d.refine.config.check_resume_config`).
+        FileNotFoundError: when there is no file at ``path``.
+
+    Example:
+        >>> import json, tempfile
+        >>> from torchcam3d.refine.config import config_to_dict
+        >>> from torchcam3d.refine.planar import PlanarConfig
+        >>> path = Path(tempfile.mkdtemp()) / "checkpoint.pt"
+        >>> save_checkpoint({"iteration": 3, "config": json.dumps(config_to_dict(
+        ...     PlanarConfig(threads=2)))}, path)
+        >>> load_checkpoint(path, PlanarConfig(threads=1))["iteration"]
+        3
+    """
+    state = torch.load(path, weights_only=True, mmap=mmap)
+    check_resume_config(state["config"], config, path)
+    return state
+
+
+class _TrainingClock:
+    """Wall-clock and process CPU seconds of training, summed over the resumed parts of a run.
+
+    :meth:`tick` adds the time since the previous :meth:`tick` or :meth:`restart` (or since
+    construction), so setup, evaluation or a pause between calls is left out by restarting.
+    """
+
+    def __init__(self, seconds: float = 0.0, cpu_seconds: float = 0.0) -> None:
+        self.seconds, self.cpu_seconds = float(seconds), float(cpu_seconds)
+        self.restart()
+
+    @classmethod
+    def from_state(cls, state: dict) -> _TrainingClock:
+        """The clock of a checkpoint (``cpu_seconds`` 0 in checkpoints written before it)."""
+        return cls(state["seconds"], state.get("cpu_seconds", 0.0))
+
+    def restart(self) -> None:
+        self._marks = (time.perf_counter(), time.process_time())
+
+    def tick(self) -> None:
+        wall, cpu = time.perf_counter(), time.process_time()
+        self.seconds += wall - self._marks[0]
+        self.cpu_seconds += cpu - self._marks[1]
+        self._marks = (wall, cpu)
+
+    def as_dict(self) -> dict:
+        """``{"seconds": ..., "cpu_seconds": ...}`` for checkpoints and metrics."""
+        return {"seconds": self.seconds, "cpu_seconds": self.cpu_seconds}
 
 
 class NonFiniteLossError(RuntimeError):

@@ -21,9 +21,17 @@ from typing import Literal
 import torch
 
 from ..scene.fields import GridField, NeuralField
-from .config import check_resume_config, config_to_dict
+from .config import config_to_dict
 from .data import load_blender
-from .joint import JointOptimizer, NonFiniteLossError, OptimConfig, PoseCorrection, save_checkpoint
+from .joint import (
+    JointOptimizer,
+    NonFiniteLossError,
+    OptimConfig,
+    PoseCorrection,
+    _TrainingClock,
+    load_checkpoint,
+    save_checkpoint,
+)
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .perturb import ProtocolConfig, perturb_rotation_translation, perturb_se3
 
@@ -300,25 +308,22 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
     data, opt, true_train, true_test, test_images = _setup(cfg)
     ckpt = out / "checkpoint.pt"
     history: list[dict] = []
-    seconds = cpu_seconds = 0.0
+    clock = _TrainingClock()  # wall and process CPU time of training
     if resume and ckpt.is_file():
-        state = torch.load(ckpt, weights_only=True)
-        check_resume_config(state["config"], cfg, ckpt)
+        state = load_checkpoint(ckpt, cfg)
         opt.load_state_dict(state["optimizer"])
-        history, seconds = list(state["history"]), float(state["seconds"])
-        cpu_seconds = float(state.get("cpu_seconds", 0.0))
+        history, clock = list(state["history"]), _TrainingClock.from_state(state)
     initial = pose_errors(opt.poses.init_cam_from_world, true_train)
 
     def save() -> None:
-        save_checkpoint({"optimizer": opt.state_dict(), "history": history, "seconds": seconds,
-                         "cpu_seconds": cpu_seconds, "config": json.dumps(config_to_dict(cfg))},
-                        ckpt)
+        save_checkpoint({"optimizer": opt.state_dict(), "history": history, **clock.as_dict(),
+                         "config": json.dumps(config_to_dict(cfg))}, ckpt)
 
     interrupted = False
     end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
     bar = tqdm(total=end, initial=opt.iteration, disable=not progress, desc="refine",
                dynamic_ncols=True)
-    t0, c0 = time.perf_counter(), time.process_time()
+    clock.restart()
     try:
         while opt.iteration < end:
             loss = opt.step()
@@ -327,9 +332,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
                 history.append(_history_entry(opt, true_train, loss))
                 bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
             if opt.iteration % cfg.checkpoint_every == 0:
-                seconds += time.perf_counter() - t0
-                cpu_seconds += time.process_time() - c0
-                t0, c0 = time.perf_counter(), time.process_time()
+                clock.tick()
                 save()
     except KeyboardInterrupt:
         interrupted = True
@@ -338,8 +341,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         raise
     finally:
         bar.close()
-    seconds += time.perf_counter() - t0
-    cpu_seconds += time.process_time() - c0
+    clock.tick()
     save()
     metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
                      "initial_translation_error_x100": float(100 * initial["translation"].mean()),
@@ -349,12 +351,12 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
             metrics.update({k: history[-1][k] for k in
                             ("rotation_error_deg", "translation_error_x100", "focal")
                             if k in history[-1]})
-        metrics["seconds"], metrics["cpu_seconds"] = seconds, cpu_seconds
+        metrics.update(clock.as_dict())
     else:
         t1 = time.perf_counter()
         metrics.update(evaluate(opt, true_train, true_test, test_images, cfg))
         metrics["seconds_eval"] = time.perf_counter() - t1
-        metrics["seconds"], metrics["cpu_seconds"] = seconds, cpu_seconds
+        metrics.update(clock.as_dict())
     metrics["history"] = history
     renders = metrics.pop("_renders", None)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))

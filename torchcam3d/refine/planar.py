@@ -20,7 +20,6 @@ to ``x = ((j + 0.5) / W * 2 - 1) * W / max(H, W)``, ``y`` likewise with ``H``.
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -30,8 +29,8 @@ import torch.nn.functional as F
 
 from ..lie.sl3 import sl3_act, sl3_exp, sl3_log
 from ..scene.image_fields import ImageGridField, ImageMLP
-from .config import check_resume_config, config_to_dict
-from .joint import check_finite_loss, save_checkpoint
+from .config import config_to_dict
+from .joint import _TrainingClock, check_finite_loss, load_checkpoint, save_checkpoint
 from .metrics import psnr
 
 __all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "draw_warps",
@@ -340,24 +339,21 @@ class _Run:
         self.warp = self.render = self.get_state = None
         self.iteration = 0
         self.ckpt = out / "checkpoint.pt"
-        self.saved = torch.load(self.ckpt, weights_only=True) if (
-            resume and self.ckpt.is_file()) else None
+        self.saved = load_checkpoint(self.ckpt, cfg) if resume and self.ckpt.is_file() else None
         self.history: list[dict] = []
-        self.clock = {"seconds": 0.0, "cpu_seconds": 0.0}
-        self.marks = [time.perf_counter(), time.process_time()]
+        self.clock = _TrainingClock()
 
     def steps(self, warp, render, get_state, set_state) -> range:
         """Register the method's warps, renderer and state functions, restore the checkpoint
         through ``set_state`` when resuming, and return the remaining step indices."""
         self.warp, self.render, self.get_state = warp, render, get_state
         if self.saved is not None:
-            check_resume_config(self.saved["config"], self.cfg, self.ckpt)
             set_state(self.saved["method"])
             self.iteration = int(self.saved["iteration"])
             self.history = list(self.saved["history"])
-            self.clock = {k: float(self.saved[k]) for k in self.clock}
+            self.clock = _TrainingClock.from_state(self.saved)
             self.bar.update(self.iteration)
-        self.marks = [time.perf_counter(), time.process_time()]
+        self.clock.restart()
         return range(self.iteration, self.end)
 
     def done(self, it: int, loss: float, warp: torch.Tensor) -> None:
@@ -371,18 +367,12 @@ class _Run:
         if (it + 1) % self.cfg.checkpoint_every == 0:
             self.save()
 
-    def tick(self) -> None:
-        now = [time.perf_counter(), time.process_time()]
-        self.clock["seconds"] += now[0] - self.marks[0]
-        self.clock["cpu_seconds"] += now[1] - self.marks[1]
-        self.marks = now
-
     def save(self) -> None:
         """Write the checkpoint (after updating the clocks); a no-op before training starts."""
-        self.tick()
+        self.clock.tick()
         if self.get_state is not None:
             save_checkpoint({"method": self.get_state(), "iteration": self.iteration,
-                             "history": self.history, **self.clock,
+                             "history": self.history, **self.clock.as_dict(),
                              "config": json.dumps(config_to_dict(self.cfg))}, self.ckpt)
 
 
@@ -442,7 +432,7 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True,
         "warp_error": float(per_patch.mean()),
         "psnr": float(psnr(pred, targets)),
         "initial_warp_error": float(true.norm(dim=-1).mean()),
-        **run.clock,
+        **run.clock.as_dict(),
         "iterations_done": run.iteration,
         "interrupted": interrupted,
         "per_patch_warp_error": per_patch.tolist(),

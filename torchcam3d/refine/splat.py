@@ -28,9 +28,17 @@ import torch.nn.functional as F
 from ..cameras import PinholeCamera
 from ..lie import se3_exp
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
-from .config import ConfigError, check_resume_config, config_to_dict
+from .config import ConfigError, config_to_dict
 from .data import intrinsics, load_blender
-from .joint import PoseCorrection, _ramped_decay, check_finite_loss, lr_gamma, save_checkpoint
+from .joint import (
+    PoseCorrection,
+    _ramped_decay,
+    _TrainingClock,
+    check_finite_loss,
+    load_checkpoint,
+    lr_gamma,
+    save_checkpoint,
+)
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
 from .perturb import ProtocolConfig
@@ -414,24 +422,16 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
     data, trainer, true_train, true_test, test_images = _setup(cfg)
     ckpt = out / "checkpoint.pt"
     history: list[dict] = []
-    clock = {"seconds": 0.0, "cpu_seconds": 0.0}  # wall and process CPU time of training
+    clock = _TrainingClock()  # wall and process CPU time of training
     if resume and ckpt.is_file():
-        state = torch.load(ckpt, weights_only=True)
-        check_resume_config(state["config"], cfg, ckpt)
+        state = load_checkpoint(ckpt, cfg)
         trainer.load_state_dict(state["trainer"])
-        history = list(state["history"])
-        clock = {k: float(state[k]) for k in clock}
+        history, clock = list(state["history"]), _TrainingClock.from_state(state)
     initial = pose_errors(trainer.poses.init_cam_from_world, true_train)
-    marks = [time.perf_counter(), time.process_time()]
-
-    def tick() -> None:
-        now = [time.perf_counter(), time.process_time()]
-        clock["seconds"] += now[0] - marks[0]
-        clock["cpu_seconds"] += now[1] - marks[1]
-        marks[:] = now
+    clock.restart()
 
     def save() -> None:
-        save_checkpoint({"trainer": trainer.state_dict(), "history": history, **clock,
+        save_checkpoint({"trainer": trainer.state_dict(), "history": history, **clock.as_dict(),
                          "config": json.dumps(config_to_dict(cfg))}, ckpt)
 
     interrupted = False
@@ -446,13 +446,13 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
                 history.append(_history_entry(trainer, true_train, loss))
                 bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
             if trainer.iteration % cfg.checkpoint_every == 0:
-                tick()
+                clock.tick()
                 save()
     except KeyboardInterrupt:
         interrupted = True
     finally:
         bar.close()
-    tick()
+    clock.tick()
     save()
     metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
                      "initial_translation_error_x100": float(100 * initial["translation"].mean()),
@@ -465,7 +465,7 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
         t1 = time.perf_counter()
         metrics.update(evaluate(trainer, true_train, true_test, test_images))
         metrics["seconds_eval"] = time.perf_counter() - t1
-    metrics.update(clock)
+    metrics.update(clock.as_dict())
     metrics["history"] = history
     renders = metrics.pop("_renders", None)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
