@@ -1,6 +1,8 @@
 """Renderer speed on a CPU, against Open3D's Embree ray caster measured in the same run.
 
-Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick] [--only mesh|points|all]``
+Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick] [--only mesh|points|all]
+[--compiled]`` (``--compiled``: also the soft case through the opt-in ``torch.compile``'d kernels;
+their compilation, tens of seconds on first use, is timed separately)
 
 Prints absolute times, the thread count, ratios to Open3D's ray casting of the same bunny view
 (when ``open3d`` is installed) and times in units of one 2048^3 float32 matmul timed in this
@@ -24,7 +26,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from torchcam3d.cameras import PinholeCamera  # noqa: E402
+from torchcam3d.cameras import PinholeCamera, _kernels  # noqa: E402
 from torchcam3d.io.mesh import load_mesh  # noqa: E402
 from torchcam3d.render import (  # noqa: E402
     interpolate_face_attributes,
@@ -99,7 +101,7 @@ def hard(verts, faces, size, repeats):
     return best_of(lambda: rasterize_mesh(cam, verts, faces), repeats)
 
 
-def soft(verts, faces, size, repeats):
+def soft(verts, faces, size, repeats, warmup=1):
     cam = camera(size)
     sigma = sigma_from_ndc(1e-4, size, size)
     colors = torch.rand(verts.shape[0], 3)
@@ -110,6 +112,8 @@ def soft(verts, faces, size, repeats):
         rgb = softmax_blend(interpolate_face_attributes(fr, faces, colors), fr, sigma=sigma)
         (rgb.sum() + soft_silhouette(fr, sigma=sigma).sum()).backward()
 
+    for _ in range(warmup):
+        run()
     return best_of(run, repeats)
 
 
@@ -144,6 +148,8 @@ def main():
     ap.add_argument("--quick", action="store_true", help="skip the scaling tables")
     ap.add_argument("--only", choices=("mesh", "points", "all"), default="all",
                     help="run only the mesh rows (with Open3D) or only the Gaussian rows")
+    ap.add_argument("--compiled", action="store_true",
+                    help="also time the soft case with the torch.compile'd kernels")
     args = ap.parse_args()
     do_mesh = args.only in ("mesh", "all")
     do_points = args.only in ("points", "all")
@@ -166,6 +172,15 @@ def main():
                      "<= 10x Open3D"))
         rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", soft(verts, faces, 256, 2),
                      LAST_CPU[0], "<= 50x Open3D"))
+        if args.compiled:
+            _kernels.use_compiled_kernels(True)
+            t0 = time.perf_counter()
+            soft(verts, faces, 256, 1, warmup=0)
+            first = time.perf_counter() - t0
+            rows.append(("  same, compiled kernels", soft(verts, faces, 256, 2), LAST_CPU[0],
+                         "<= 50x Open3D"))
+            _kernels.use_compiled_kernels(False)
+            print(f"compiled kernels: first call (compilation or disk cache) {first:.1f} s")
         ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s) (CPU time {o3d_cpu * 1e3:.1f} ms), "
                f"{o3d_auto * 1e3:.1f} ms with automatic threads" if o3d else "open3d not installed")
         print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
@@ -176,7 +191,8 @@ def main():
     for name, t, cpu, target in rows:
         ratio = (f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded; CPU time "
                  f"{cpu * 1e3:.1f} ms = {cpu / o3d_cpu:.1f}x Open3D's)"
-                 if o3d and "bunny" in name else f"(CPU time {cpu * 1e3:.1f} ms)")
+                 if o3d and ("bunny" in name or "compiled" in name)
+                 else f"(CPU time {cpu * 1e3:.1f} ms)")
         print(f"{name:46s} {t * 1e3:9.1f} ms  {t / unit:7.1f} matmuls  {ratio}  (target {target})")
     print("PyTorch3D CPU (issue 3, not run): hard 256 = 22 s; 100k points = 12 s = ~170 matmuls")
     if args.quick:

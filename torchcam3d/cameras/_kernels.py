@@ -44,13 +44,19 @@ def compiled_kernels_enabled() -> bool:
     return _STATE["enabled"]
 
 
-def maybe_compiled(fn):
-    """``torch.compile(fn, dynamic=True)`` when enabled (cached per function), else ``fn``."""
+def maybe_compiled(fn, parallel: bool = False):
+    """``torch.compile(fn, dynamic=True)`` when enabled (cached per function), else ``fn``.
+
+    ``parallel``: always emit an OpenMP loop over the outer dimension (Inductor's
+    ``cpp.dynamic_threads``). Without it, a kernel whose first sizes are small is compiled
+    single-threaded for every later size too; with it, the thread count is read at run time.
+    """
     if not _STATE["enabled"]:
         return fn
     cache = _STATE["cache"]
     if fn not in cache:
-        cache[fn] = torch.compile(fn, dynamic=True)
+        options = {"cpp.dynamic_threads": True} if parallel else None
+        cache[fn] = torch.compile(fn, dynamic=True, options=options)
     return cache[fn]
 
 

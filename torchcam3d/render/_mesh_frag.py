@@ -19,6 +19,8 @@ from __future__ import annotations
 import torch
 from torch.autograd.function import once_differentiable
 
+from ..cameras._kernels import compiled_kernels_enabled
+
 
 def _forward(vx, vy, vz, px, py, perspective_correct):
     area2 = (vx[1] - vx[0]) * (vy[2] - vy[0]) - (vy[1] - vy[0]) * (vx[2] - vx[0])
@@ -74,62 +76,85 @@ class PairFragments(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, vx, vy, vz, px, py, perspective_correct):
-        out, saved = _forward(vx, vy, vz, px, py, perspective_correct)
         ctx.perspective_correct = perspective_correct
+        ctx.compiled = compiled_kernels_enabled()
+        if ctx.compiled:  # one fused loop; the backward recomputes the intermediates
+            from ._mesh_fused import pair_forward
+
+            ctx.save_for_backward(vx, vy, vz, px, py)
+            return pair_forward(vx, vy, vz, px, py, perspective_correct)
+        out, saved = _forward(vx, vy, vz, px, py, perspective_correct)
         ctx.save_for_backward(vx, vy, vz, px, py, out[0], out[1], *saved)
         return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g_bary, g_depth, g_dist, g_dist2):
-        (vx, vy, vz, px, py, bary, depth, area2, b, total_b, bc, t, qx, qy, ds, d,
-         inside) = ctx.saved_tensors
-        zero = torch.zeros((), dtype=vx.dtype)
-        g_bary = g_bary if g_bary is not None else torch.zeros_like(bary)
-        g_depth = g_depth if g_depth is not None else torch.zeros_like(depth)
-        gx, gy, gz = torch.zeros_like(vx), torch.zeros_like(vy), torch.zeros_like(vz)
-        # barycentrics and depth -> normalised clamped barycentrics bc (and z)
-        gb = g_bary.t()  # (3, M)
-        if ctx.perspective_correct:
-            # bary_i = (bc_i / z_i) / S, depth = 1 / S, S = sum_j bc_j / z_j
-            gw = depth * (gb - (gb * bary.t()).sum(0) - g_depth * depth)  # dL / d(bc_i / z_i)
-            g_bc = gw / vz
-            gz -= gw * bc / (vz * vz)
+        if ctx.compiled:
+            from ._mesh_fused import pair_backward
+
+            gx, gy, gz = pair_backward(*ctx.saved_tensors, g_bary, g_depth, g_dist, g_dist2,
+                                       ctx.perspective_correct)
         else:
-            g_bc = gb + g_depth * vz
-            gz += g_depth * bc
-        # bc = clamp(b, 0) / total: the clamp passes where b >= 0
-        g_raw = (g_bc - (g_bc * bc).sum(0)) / total_b
-        g_b = torch.where(b >= 0, g_raw, zero)  # dL / db_i
-        # b_i = n_i / A, n_i = (c - a) x (p - a)
-        g_n = g_b / area2
-        g_area = -(g_b * b).sum(0) / area2
-        for i in range(3):
-            j, k = (i + 1) % 3, (i + 2) % 3  # a = v_j, c = v_k
-            ex, ey = vx[k] - vx[j], vy[k] - vy[j]
-            rx, ry = px - vx[j], py - vy[j]
-            gx[k] += g_n[i] * ry
-            gy[k] -= g_n[i] * rx
-            gx[j] += g_n[i] * (ey - ry)
-            gy[j] += g_n[i] * (rx - ex)
-        # A = (x1 - x0)(y2 - y0) - (y1 - y0)(x2 - x0)
-        gx[0] += g_area * (vy[1] - vy[2])
-        gx[1] += g_area * (vy[2] - vy[0])
-        gx[2] += g_area * (vy[0] - vy[1])
-        gy[0] += g_area * (vx[2] - vx[1])
-        gy[1] += g_area * (vx[0] - vx[2])
-        gy[2] += g_area * (vx[1] - vx[0])
-        # distances: dist = -+ sqrt(d2), dist2 = -+ d2 (minus inside), d2 = min_i |q_i|^2
-        sign = torch.where(inside, -torch.ones_like(d), torch.ones_like(d))
-        g_d2 = torch.zeros_like(d) if g_dist2 is None else g_dist2 * sign
-        if g_dist is not None:
-            pos = d > 0
-            g_d2 = g_d2 + torch.where(pos, g_dist * sign / torch.where(pos, 2 * d, 1.0), zero)
-        for i, w in enumerate(_min_weights(ds.unbind(0))):
-            j, k = (i + 1) % 3, (i + 2) % 3
-            gq = 2 * g_d2 * w  # dL / d|q|^2 times 2: q = (1 - t) a + t c - p
-            gx[j] += gq * qx[i] * (1 - t[i])
-            gy[j] += gq * qy[i] * (1 - t[i])
-            gx[k] += gq * qx[i] * t[i]
-            gy[k] += gq * qy[i] * t[i]
+            gx, gy, gz = _backward(*ctx.saved_tensors, g_bary, g_depth, g_dist, g_dist2,
+                                   ctx.perspective_correct)
         return gx, gy, gz, None, None, None
+
+
+def _backward(vx, vy, vz, px, py, bary, depth, area2, b, total_b, bc, t, qx, qy, ds, d, inside,
+              g_bary, g_depth, g_dist, g_dist2, perspective_correct):
+    """``(g_vx, g_vy, g_vz)`` from the forward's saved values and the outputs' cotangents
+    (``None`` where an output gets none)."""
+    zero = torch.zeros((), dtype=vx.dtype)
+    g_bary = g_bary if g_bary is not None else torch.zeros_like(bary)
+    g_depth = g_depth if g_depth is not None else torch.zeros_like(depth)
+    # per-vertex (M,) accumulators (lists, not in-place updates of (3, M) rows, so that a
+    # compiler can fuse the whole backward into one loop)
+    gx, gy = [0.0] * 3, [0.0] * 3
+    # barycentrics and depth -> normalised clamped barycentrics bc (and z)
+    gb = g_bary.t()  # (3, M)
+    if perspective_correct:
+        # bary_i = (bc_i / z_i) / S, depth = 1 / S, S = sum_j bc_j / z_j
+        gw = depth * (gb - (gb * bary.t()).sum(0) - g_depth * depth)  # dL / d(bc_i / z_i)
+        g_bc = gw / vz
+        gz = -gw * bc / (vz * vz)
+    else:
+        g_bc = gb + g_depth * vz
+        gz = g_depth * bc
+    # bc = clamp(b, 0) / total: the clamp passes where b >= 0
+    g_raw = (g_bc - (g_bc * bc).sum(0)) / total_b
+    g_b = torch.where(b >= 0, g_raw, zero)  # dL / db_i
+    # b_i = n_i / A, n_i = (c - a) x (p - a)
+    g_n = g_b / area2
+    g_area = -(g_b * b).sum(0) / area2
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3  # a = v_j, c = v_k
+        ex, ey = vx[k] - vx[j], vy[k] - vy[j]
+        rx, ry = px - vx[j], py - vy[j]
+        gx[k] = gx[k] + g_n[i] * ry
+        gy[k] = gy[k] - g_n[i] * rx
+        gx[j] = gx[j] + g_n[i] * (ey - ry)
+        gy[j] = gy[j] + g_n[i] * (rx - ex)
+    # A = (x1 - x0)(y2 - y0) - (y1 - y0)(x2 - x0)
+    gx[0] = gx[0] + g_area * (vy[1] - vy[2])
+    gx[1] = gx[1] + g_area * (vy[2] - vy[0])
+    gx[2] = gx[2] + g_area * (vy[0] - vy[1])
+    gy[0] = gy[0] + g_area * (vx[2] - vx[1])
+    gy[1] = gy[1] + g_area * (vx[0] - vx[2])
+    gy[2] = gy[2] + g_area * (vx[1] - vx[0])
+    # distances: dist = -+ sqrt(d2), dist2 = -+ d2 (minus inside), d2 = min_i |q_i|^2
+    sign = torch.where(inside, -torch.ones_like(d), torch.ones_like(d))
+    g_d2 = torch.zeros_like(d) if g_dist2 is None else g_dist2 * sign
+    if g_dist is not None:
+        pos = d > 0
+        g_d2 = g_d2 + torch.where(pos, g_dist * sign / torch.where(pos, 2 * d, 1.0), zero)
+    for i, w in enumerate(_min_weights(ds.unbind(0))):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        gq = 2 * g_d2 * w  # dL / d|q|^2 times 2: q = (1 - t) a + t c - p
+        gx[j] = gx[j] + gq * qx[i] * (1 - t[i])
+        gy[j] = gy[j] + gq * qy[i] * (1 - t[i])
+        gx[k] = gx[k] + gq * qx[i] * t[i]
+        gy[k] = gy[k] + gq * qy[i] * t[i]
+    # gz follows g_bary's (M, 3) layout: make it (3, M)-contiguous like gx, gy (fused when
+    # compiled; the same copy that reshaping it would do otherwise)
+    return torch.stack(gx), torch.stack(gy), gz.contiguous()

@@ -21,6 +21,9 @@ from dataclasses import dataclass
 
 import torch
 
+from ..cameras._kernels import compiled_kernels_enabled
+from . import _mesh_fused
+
 _TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
 _FLAT_MAX_PAIRS = 32  # faces with at most this many pixel centres in their box: flat pairs
 _GRID_PIECE = 1 << 18  # pairs per dense-grid evaluation (its temporaries stay in cache)
@@ -50,6 +53,7 @@ class _FaceTable:
     j0: torch.Tensor
     nb: torch.Tensor
     base: torch.Tensor
+    fused: torch.Tensor | None = None  # the fused soft kernel's rows, made on first use
 
     @property
     def x(self) -> torch.Tensor:
@@ -175,6 +179,8 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None):
     """
     n = ft.nb.index_select(1, sel)  # (2, G) true sizes
     nx, ny = int(n[0].max()), int(n[1].max())
+    if soft and compiled_kernels_enabled():
+        return _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, bound)
     padded = not bool(((n[0] == nx) & (n[1] == ny)).all())
     dt = ft.x.dtype
     o = ft.j0.index_select(1, sel).to(dt)
@@ -229,6 +235,28 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None):
     if soft:  # the same arithmetic on the surviving pairs only
         return pid, _soft_key(w, kzg), gid
     return pid, _weighted_key(w, kzg, area2.abs().index_select(0, g)), gid
+
+
+def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, bound):
+    """:func:`_grid_candidates` in soft mode through the fused kernel of
+    :mod:`torchcam3d.render._mesh_fused` (one loop over the grids), then the survivors."""
+    if ft.fused is None:  # per table column: rows, -1 / |edge opposite v_i| (3), sign(area2)
+        x, y, area2 = ft.x, ft.y, ft.area2
+        ex, ey = x.roll(-2, 0) - x.roll(-1, 0), y.roll(-2, 0) - y.roll(-1, 0)
+        inv = torch.where(area2 != 0, ex * ex + ey * ey, torch.ones_like(ex)).rsqrt()
+        ft.fused = torch.cat((ft.rows, inv, area2.sign()[None]))
+    r = ft.fused.index_select(1, sel)
+    vx, vy, c0, kz, inv, s = r[0:3], r[3:6], r[7:9], r[10:13], r[13:16], r[16]
+    base = ft.base.index_select(0, sel)
+    if bound is not None:
+        bound = (bound[0], bound[1].index_select(0, sel))
+    key = _mesh_fused.soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, bound,
+                                base, width)
+    g, j = torch.nonzero(key > -math.inf).unbind(1)
+    ly = torch.div(torch.arange(nx * ny), nx, rounding_mode="floor")
+    loc = ly * width + (torch.arange(nx * ny) - ly * nx)  # pixel offset of pair j of a box
+    pid = base.index_select(0, g) + loc.index_select(0, j)
+    return pid, key[g, j], ft.gid.index_select(0, sel).index_select(0, g)
 
 
 def _weighted_key(w, kz, total):

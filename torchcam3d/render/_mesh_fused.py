@@ -1,0 +1,105 @@
+"""Elementwise kernels of the soft mesh rasteriser in a form :func:`torch.compile` fuses.
+
+Used when :func:`torchcam3d.cameras._kernels.use_compiled_kernels` is on (or
+``TORCHCAM3D_COMPILE=1``); the eager rasteriser does the same arithmetic in a few dozen tensor
+passes per step, each kernel here is one loop:
+
+- :func:`soft_grid`: the soft depth (or distance) key of every (face, pixel-centre) pair of a
+  dense grid of equal-size boxes, ``-inf`` where the pair lies beyond the blur radius of the
+  face, outside its true box or (optionally) behind the lower-bound prefilter; the survivors
+  are then taken with one ``nonzero``;
+- :func:`pair_forward` / :func:`pair_backward`: the barycentrics, depth and edge distances of
+  the selected pairs (:mod:`torchcam3d.render._mesh_frag`) and their vector-Jacobian product,
+  which recomputes the intermediates inside the loop instead of storing them.
+
+The arithmetic is that of the eager kernels, op for op (``v - p``, then the cross products, the
+orientation sign, ``-1 / |e|``), so the two agree to the compiler's rounding (it may contract
+products and sums into fused multiply-adds). Scalars that change between calls (the blur
+radius, the image width) are 0-d tensors, so a new value does not trigger a recompilation.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..cameras._kernels import maybe_compiled
+from . import _mesh_frag
+
+
+def _soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx: int, ny: int, by_distance: bool, lb=None,
+               upper=None, base=None, width=None):
+    P = nx * ny
+    dt = vx.dtype
+    j = torch.arange(P, dtype=dt, device=vx.device)
+    ly = torch.floor((j + 0.5) / nx)  # pair j of a box: (j mod nx, j div nx) from its corner
+    lx = j - ly * nx
+    px = c0[0, :, None] + lx  # (G, P) pixel centres (exact: small integers plus 1/2)
+    py = c0[1, :, None] + ly
+    sc = s[:, None]
+    x = [vx[i, :, None] - px for i in range(3)]  # as _grid_candidates: v - p, cross products
+    if not by_distance:
+        x = [t * sc for t in x]
+    y = [vy[i, :, None] - py for i in range(3)]
+    sw = [x[1] * y[2] - y[1] * x[2], x[2] * y[0] - y[2] * x[0], x[0] * y[1] - y[0] * x[1]]
+    if by_distance:
+        sw = [t * sc for t in sw]
+    line = torch.maximum(torch.maximum(sw[0] * -inv[0, :, None], sw[1] * -inv[1, :, None]),
+                         sw[2] * -inv[2, :, None])  # signed distance to the nearest edge line
+    cand = (line < radius) & (lx < n[0, :, None]) & (ly < n[1, :, None])
+    if lb is not None:
+        pid = base[:, None] + (ly * width + lx).long()
+        cand = cand & (lb[pid.clamp(max=lb.numel() - 1)] <= upper[:, None])
+    if by_distance:
+        key = -line
+    else:
+        bc = [t.clamp(min=0) for t in sw]
+        key = (bc[0] * kz[0, :, None] + bc[1] * kz[1, :, None] + bc[2] * kz[2, :, None]) / (
+            bc[0] + bc[1] + bc[2])
+    return torch.where(cand, key, -torch.inf)
+
+
+def soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, bound=None, base=None,
+              width=None):
+    """``(G, nx ny)`` keys over the boxes' pixel centres (row-major from the
+    corner): the soft depth (or distance) key where the pair lies within ``radius`` of its
+    face, inside its true box and (with ``bound = (lb, upper)``) passes ``lb[pid] <=
+    upper[face]``; ``-inf`` elsewhere."""
+    fn = maybe_compiled(_soft_grid, parallel=True)
+    one = vx.shape[1] == 1  # a single face: padded to two, so that no size-1 variant compiles
+    if one:
+        c0, vx, vy, s, inv, kz, n = (t.repeat_interleave(2, -1) for t in (c0, vx, vy, s, inv, kz,
+                                                                           n))
+        if bound is not None:
+            bound, base = (bound[0], bound[1].repeat(2)), base.repeat(2)
+    args = (c0, vx, vy, s, inv, kz, n, torch.as_tensor(radius, dtype=vx.dtype), nx, ny,
+            by_distance)
+    out = fn(*args) if bound is None else fn(*args, *bound, base, torch.as_tensor(width))
+    return out[:1] if one else out
+
+
+def _pair_forward(vx, vy, vz, px, py, perspective_correct: bool):
+    return _mesh_frag._forward(vx, vy, vz, px, py, perspective_correct)[0]
+
+
+def _pair_backward(vx, vy, vz, px, py, g_bary, g_depth, g_dist, g_dist2,
+                   perspective_correct: bool):
+    (bary, depth, _, _), saved = _mesh_frag._forward(vx, vy, vz, px, py, perspective_correct)
+    return _mesh_frag._backward(vx, vy, vz, px, py, bary, depth, *saved, g_bary, g_depth,
+                                g_dist, g_dist2, perspective_correct)
+
+
+def pair_forward(vx, vy, vz, px, py, perspective_correct):
+    """``(bary, depth, dist, dist2)`` of the pairs, one fused loop."""
+    return maybe_compiled(_pair_forward, parallel=True)(vx, vy, vz, px, py, perspective_correct)
+
+
+def pair_backward(vx, vy, vz, px, py, g_bary, g_depth, g_dist, g_dist2, perspective_correct):
+    """``(g_vx, g_vy, g_vz)``, the forward's intermediates recomputed in the same loop (``None``
+    cotangents are passed as zeros, so one compiled variant serves every pattern)."""
+    z = torch.zeros_like(px)
+    g_bary = torch.zeros_like(vx.t()) if g_bary is None else g_bary
+    g_depth = z if g_depth is None else g_depth
+    g_dist = z if g_dist is None else g_dist
+    g_dist2 = z if g_dist2 is None else g_dist2
+    fn = maybe_compiled(_pair_backward, parallel=True)
+    return fn(vx, vy, vz, px, py, g_bary, g_depth, g_dist, g_dist2, perspective_correct)
