@@ -168,16 +168,17 @@ def main():
         o3d = open3d_time(verts, faces, camera(256), 5, args.threads)
         o3d_cpu = LAST_CPU[0]
         o3d_auto = open3d_time(verts, faces, camera(256), 5)
-        rows.append(("bunny 256 hard K=1 forward", hard(verts, faces, 256, 3), LAST_CPU[0],
+        # best of 5: the shared machines' speed varies by 1.5x within a minute
+        rows.append(("bunny 256 hard K=1 forward", hard(verts, faces, 256, 5), LAST_CPU[0],
                      "<= 10x Open3D"))
-        rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", soft(verts, faces, 256, 2),
+        rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", soft(verts, faces, 256, 5),
                      LAST_CPU[0], "<= 50x Open3D"))
         if args.compiled:
             _kernels.use_compiled_kernels(True)
             t0 = time.perf_counter()
             soft(verts, faces, 256, 1, warmup=0)
             first = time.perf_counter() - t0
-            rows.append(("  same, compiled kernels", soft(verts, faces, 256, 2), LAST_CPU[0],
+            rows.append(("  same, compiled kernels", soft(verts, faces, 256, 5), LAST_CPU[0],
                          "<= 50x Open3D"))
             _kernels.use_compiled_kernels(False)
             print(f"compiled kernels: first call (compilation or disk cache) {first:.1f} s")

@@ -220,3 +220,25 @@ def test_interpolate_face_attributes_matches_a_dense_gather(per_camera):
     gb = torch.autograd.grad((ref * cot).sum(), (att, pix))
     for x, y in zip(ga, gb, strict=True):
         assert torch.allclose(x, y, atol=1e-10)
+
+
+def test_interpolation_reads_the_fragments_it_is_given():
+    # the rasteriser's compact copy of the filled slots is used only while face_index and bary
+    # are its own tensors: a replaced bary (or a hand-made Fragments) takes the dense path
+    import dataclasses
+
+    fr, pix = _frags(k=2)
+    faces = torch.arange(9).reshape(3, 3)
+    att = torch.randn(9, 2, dtype=DT)
+    sel, b = fr.filled()
+    assert torch.equal(sel, torch.nonzero(fr.mask.reshape(-1)).squeeze(-1))
+    assert torch.equal(b, fr.bary.reshape(-1, 3)[sel])
+    flipped = dataclasses.replace(fr, bary=fr.bary.flip(-1))
+    out = interpolate_face_attributes(flipped, faces, att)
+    vid = faces[flipped.face_index.clamp(min=0)]
+    ref = (flipped.bary.unsqueeze(-1) * att[vid]).sum(-2) * flipped.mask.unsqueeze(-1)
+    assert torch.allclose(out, ref, atol=1e-12)
+    assert not torch.allclose(out, interpolate_face_attributes(fr, faces, att))
+    plain = Fragments(fr.face_index, fr.bary, fr.depth, fr.dist, fr.dist2)
+    assert torch.allclose(interpolate_face_attributes(plain, faces, att),
+                          interpolate_face_attributes(fr, faces, att), atol=0)

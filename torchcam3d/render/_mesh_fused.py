@@ -6,8 +6,9 @@ passes per step, each kernel here is one loop:
 
 - :func:`soft_grid`: the soft depth (or distance) key of every (face, pixel-centre) pair of a
   dense grid of equal-size boxes, ``-inf`` where the pair lies beyond the blur radius of the
-  face, outside its true box or (optionally) behind the lower-bound prefilter; the survivors
-  are then taken with one ``nonzero``;
+  face, outside its true box or (optionally) below the pixel's k-th best lower bound (the
+  pair's own key is formed anyway, so it is tested instead of the face's upper bound that the
+  eager prefilter uses); the survivors are then taken with one ``nonzero``;
 - :func:`pair_forward` / :func:`pair_backward`: the barycentrics, depth and edge distances of
   the selected pairs (:mod:`torchcam3d.render._mesh_frag`) and their vector-Jacobian product,
   which recomputes the intermediates inside the loop instead of storing them.
@@ -27,7 +28,7 @@ from . import _mesh_frag
 
 
 def _soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx: int, ny: int, by_distance: bool, lb=None,
-               upper=None, base=None, width=None):
+               base=None, width=None):
     P = nx * ny
     dt = vx.dtype
     j = torch.arange(P, dtype=dt, device=vx.device)
@@ -46,34 +47,35 @@ def _soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx: int, ny: int, by_distance:
     line = torch.maximum(torch.maximum(sw[0] * -inv[0, :, None], sw[1] * -inv[1, :, None]),
                          sw[2] * -inv[2, :, None])  # signed distance to the nearest edge line
     cand = (line < radius) & (lx < n[0, :, None]) & (ly < n[1, :, None])
-    if lb is not None:
-        pid = base[:, None] + (ly * width + lx).long()
-        cand = cand & (lb[pid.clamp(max=lb.numel() - 1)] <= upper[:, None])
     if by_distance:
         key = -line
     else:
         bc = [t.clamp(min=0) for t in sw]
         key = (bc[0] * kz[0, :, None] + bc[1] * kz[1, :, None] + bc[2] * kz[2, :, None]) / (
             bc[0] + bc[1] + bc[2])
+    if lb is not None:
+        # the pair's own key (at the float32 resolution the kept faces are ranked at) against
+        # the pixel's k-th best lower bound: tighter than the face's bound ``upper``
+        pid = base[:, None] + (ly * width + lx).long()
+        cand = cand & (lb[pid.clamp(max=lb.numel() - 1)] <= key.to(torch.float32))
     return torch.where(cand, key, -torch.inf)
 
 
-def soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, bound=None, base=None,
+def soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb=None, base=None,
               width=None):
-    """``(G, nx ny)`` keys over the boxes' pixel centres (row-major from the
-    corner): the soft depth (or distance) key where the pair lies within ``radius`` of its
-    face, inside its true box and (with ``bound = (lb, upper)``) passes ``lb[pid] <=
-    upper[face]``; ``-inf`` elsewhere."""
+    """``(G, nx ny)`` keys over the boxes' pixel centres (row-major from the corner): the
+    soft depth (or distance) key where the pair lies within ``radius`` of its face, inside its
+    true box and (with ``lb``, the pixels' k-th best lower bounds) has a float32 key of at
+    least ``lb[pixel]``; ``-inf`` elsewhere. ``c0`` are the boxes' first pixel centres."""
     fn = maybe_compiled(_soft_grid, parallel=True)
     one = vx.shape[1] == 1  # a single face: padded to two, so that no size-1 variant compiles
     if one:
-        c0, vx, vy, s, inv, kz, n = (t.repeat_interleave(2, -1) for t in (c0, vx, vy, s, inv, kz,
-                                                                           n))
-        if bound is not None:
-            bound, base = (bound[0], bound[1].repeat(2)), base.repeat(2)
+        c0, vx, vy, s, inv, kz, n = (t.repeat_interleave(2, -1)
+                                     for t in (c0, vx, vy, s, inv, kz, n))
+        base = None if base is None else base.repeat(2)
     args = (c0, vx, vy, s, inv, kz, n, torch.as_tensor(radius, dtype=vx.dtype), nx, ny,
             by_distance)
-    out = fn(*args) if bound is None else fn(*args, *bound, base, torch.as_tensor(width))
+    out = fn(*args) if lb is None else fn(*args, lb, base, torch.as_tensor(width))
     return out[:1] if one else out
 
 

@@ -248,10 +248,9 @@ def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, bound
     r = ft.fused.index_select(1, sel)
     vx, vy, c0, kz, inv, s = r[0:3], r[3:6], r[7:9], r[10:13], r[13:16], r[16]
     base = ft.base.index_select(0, sel)
-    if bound is not None:
-        bound = (bound[0], bound[1].index_select(0, sel))
-    key = _mesh_fused.soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, bound,
-                                base, width)
+    lb = None if bound is None else bound[0]
+    key = _mesh_fused.soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb, base,
+                                width)
     g, j = torch.nonzero(key > -math.inf).unbind(1)
     ly = torch.div(torch.arange(nx * ny), nx, rounding_mode="floor")
     loc = ly * width + (torch.arange(nx * ny) - ly * nx)  # pixel offset of pair j of a box

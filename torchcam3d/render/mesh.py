@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import math
 from contextlib import nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -84,6 +84,19 @@ class Fragments:
     depth: torch.Tensor
     dist: torch.Tensor
     dist2: torch.Tensor
+    # the rasteriser's filled slots ``(face_index, bary, sel (M,), bary (M, 3))``: lets the
+    # shaders read the barycentrics of the filled slots without the dense round trip; used
+    # only while ``face_index`` and ``bary`` are the very tensors it was made with
+    _pairs: tuple | None = field(default=None, repr=False, compare=False)
+
+    def filled(self):
+        """``(sel, bary)``: flat indices of the filled slots of ``face_index`` and their
+        barycentrics ``(M, 3)`` (differentiable like :attr:`bary`)."""
+        p = self._pairs
+        if p is not None and p[0] is self.face_index and p[1] is self.bary:
+            return p[2], p[3]
+        sel = torch.nonzero(self.face_index.reshape(-1) >= 0).squeeze(-1)
+        return sel, self.bary.reshape(-1, 3).index_select(0, sel)
 
     @property
     def mask(self) -> torch.Tensor:
@@ -143,7 +156,7 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     face_local = face_g.reshape(shape)
     if N > 1:
         face_local = flat_g.new_full((total,), -1).index_put((sel,), fl).reshape(shape)
-    return Fragments(face_local, *out)
+    return Fragments(face_local, *out, _pairs=(face_local, out[0], sel, bary))
 
 
 def rasterize_mesh_screen(

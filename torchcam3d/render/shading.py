@@ -103,13 +103,12 @@ def interpolate_face_attributes(
     # then scattered into zeros
     V, C = attributes.shape[-2:]
     flat = fi.reshape(-1)
-    sel = torch.nonzero(flat >= 0).squeeze(-1)
+    sel, b = fragments.filled()
     vid = faces.long().index_select(0, flat.index_select(0, sel))  # (M, 3)
     if attributes.dim() == 3:
         cam = torch.div(sel, flat.numel() // N, rounding_mode="floor")
         vid = vid + (cam * V)[:, None]
     vals = attributes.reshape(-1, C).index_select(0, vid.t().reshape(-1)).view(3, -1, C)
-    b = fragments.bary.reshape(-1, 3).index_select(0, sel)
     out = b[:, 0:1] * vals[0] + b[:, 1:2] * vals[1] + b[:, 2:3] * vals[2]
     full = out.new_zeros((flat.numel(), C)).index_put((sel,), out)
     return full.reshape(*fi.shape, C)
