@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..cameras._kernels import compiled_kernels_enabled
+from ..cameras._kernels import compiled_kernels_enabled, maybe_compiled
 from . import _mesh_fused
 
 _TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
@@ -162,7 +162,7 @@ def _bucket(n: torch.Tensor) -> torch.Tensor:
     return torch.where(n <= 12, n, (n + 7) // 8 * 8)
 
 
-def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None):
+def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=None):
     """Evaluate the table columns ``sel`` (all with the same padded grid shape) on their
     pixel grids.
 
@@ -174,13 +174,16 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None):
     which no depth key or inside test sees, so the distance order keeps the old form).
     ``bound = (lb, upper)`` (soft depth order): pairs whose face's key bound ``upper[col]``
     is below the pixel's k-th best lower bound ``lb[pid]`` are dropped before their keys are
-    formed (:func:`_kth_lower_bound`).
+    formed (:func:`_kth_lower_bound`). With the compiled kernels, soft mode goes through
+    :func:`_grid_candidates_fused`, which tests each pair's own key against ``bound``'s
+    ``lb`` or against ``kth`` (an earlier pass's k-th best keys, as :class:`_Sink` does).
     Returns the candidates' flat pixel ids, keys (larger is better) and global face ids.
     """
     n = ft.nb.index_select(1, sel)  # (2, G) true sizes
     nx, ny = int(n[0].max()), int(n[1].max())
     if soft and compiled_kernels_enabled():
-        return _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, bound)
+        lb = bound[0] if bound is not None else kth  # the fused kernel tests the pair's key
+        return _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, lb)
     padded = not bool(((n[0] == nx) & (n[1] == ny)).all())
     dt = ft.x.dtype
     o = ft.j0.index_select(1, sel).to(dt)
@@ -237,7 +240,7 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None):
     return pid, _weighted_key(w, kzg, area2.abs().index_select(0, g)), gid
 
 
-def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, bound):
+def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, lb):
     """:func:`_grid_candidates` in soft mode through the fused kernel of
     :mod:`torchcam3d.render._mesh_fused` (one loop over the grids), then the survivors."""
     if ft.fused is None:  # per table column: rows, -1 / |edge opposite v_i| (3), sign(area2)
@@ -248,7 +251,6 @@ def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, bound
     r = ft.fused.index_select(1, sel)
     vx, vy, c0, kz, inv, s = r[0:3], r[3:6], r[7:9], r[10:13], r[13:16], r[16]
     base = ft.base.index_select(0, sel)
-    lb = None if bound is None else bound[0]
     key = _mesh_fused.soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb, base,
                                 width)
     g, j = torch.nonzero(key > -math.inf).unbind(1)
@@ -433,7 +435,7 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
         step = max(1, min(chunk, _GRID_PIECE) // per)
         for a in range(0, c, step):
             sel = faces_g[a:a + step]
-            add(*_grid_candidates(ft, sel, radius, soft, by_distance, width, bound))
+            add(*_grid_candidates(ft, sel, radius, soft, by_distance, width, bound, kth))
     sink.flush()
 
 
@@ -601,8 +603,14 @@ def _kth_largest(rows: torch.Tensor, k: int) -> torch.Tensor:
     G = rows.shape[0]
     if k == G:
         return rows.amin(0)
+    if compiled_kernels_enabled():  # the whole network in one loop over P
+        return maybe_compiled(_network_kth, parallel=True)(rows, k)
+    return _network_kth(rows, k)
+
+
+def _network_kth(rows, k: int):
     w = list(rows.unbind(0))
-    for i, j in _sorting_network(G):
+    for i, j in _sorting_network(rows.shape[0]):
         w[i], w[j] = torch.maximum(w[i], w[j]), torch.minimum(w[i], w[j])
     return w[k - 1]
 

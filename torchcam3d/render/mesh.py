@@ -137,11 +137,11 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     if N > 1:  # global ids n * F + f and rows n * H + i
         n = torch.div(fg, F, rounding_mode="floor")
         fl = fg - n * F
-        vid = (faces.index_select(0, fl) + (n * V)[:, None]).t().reshape(-1)  # (3 M,)
+        vid = (faces.t().index_select(1, fl) + n * V).reshape(-1)  # (3 M,)
         row = row - torch.div(row, height, rounding_mode="floor") * height
     else:
         fl = fg
-        vid = faces.index_select(0, fg).t().reshape(-1)
+        vid = faces.t().index_select(1, fg).reshape(-1)  # (3, M) rows: no transposed copy
     py = row.to(pix.dtype) + 0.5
     M = sel.numel()
     vx = pix[..., 0].reshape(-1).index_select(0, vid).view(3, M)
@@ -151,8 +151,8 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     total = N * height * width * k
     out = []
     for val, extra in ((bary, (3,)), (depth, ()), (dist, ()), (dist2, ())):
-        buf = val.new_zeros((total, *extra))
-        out.append(buf.index_put((sel,), val).reshape(*shape, *extra))
+        buf = val.new_zeros((total, *extra))  # fresh: filled in place (no copy of it)
+        out.append(buf.index_put_((sel,), val).reshape(*shape, *extra))
     face_local = face_g.reshape(shape)
     if N > 1:
         face_local = flat_g.new_full((total,), -1).index_put((sel,), fl).reshape(shape)
