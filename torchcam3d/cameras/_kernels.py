@@ -29,7 +29,8 @@ _STATE = {"enabled": os.environ.get("TORCHCAM3D_COMPILE", "0") == "1", "cache": 
 
 
 def use_compiled_kernels(enabled: bool = True) -> None:
-    """Route undistortion (and the fused projection's forward) through ``torch.compile``.
+    """Route undistortion, the fused projection's forward and the soft mesh rasteriser's
+    elementwise kernels (:mod:`torchcam3d.render._mesh_fused`) through ``torch.compile``.
 
     Example:
         >>> use_compiled_kernels(False)
