@@ -136,3 +136,20 @@ def test_single_face_and_tiny_meshes():
         ref1 = rasterize_mesh_screen(pix, z, faces[:1], height=64, width=64, faces_per_pixel=2,
                                      blur_sigma=2.0, order=order)
         assert torch.equal(one.face_index, ref1.face_index) and int(one.mask.sum()) > 300
+
+
+def test_two_cameras_compiled_matches_eager():
+    # per-camera pixel ids and lower bounds (base offsets n H W) through the fused kernel
+    from torchcam3d.cameras import PinholeCamera
+
+    verts, faces = bunny(torch.float64)
+    cams = PinholeCamera.look_at([[0.0, 0.1, 2.0], [0.6, 0.3, 1.8]], [0.0, 0.0, 0.0],
+                                 [0.0, 1.0, 0.0], fov=40.0, height=48, width=48,
+                                 dtype=torch.float64)
+    sigma = sigma_from_ndc(1e-4, 48, 48)
+    fr0, g0 = _render(verts, faces, cams, sigma, "depth", 8)
+    with compiled():
+        fr1, g1 = _render(verts, faces, cams, sigma, "depth", 8)
+    assert fr0.face_index.shape[0] == 2 and bool(fr0.mask[1].any())
+    assert torch.equal(fr0.face_index, fr1.face_index)
+    assert torch.allclose(g1, g0, rtol=1e-7, atol=1e-9 * float(g0.abs().max()))
