@@ -242,3 +242,13 @@ def test_interpolation_reads_the_fragments_it_is_given():
     plain = Fragments(fr.face_index, fr.bary, fr.depth, fr.dist, fr.dist2)
     assert torch.allclose(interpolate_face_attributes(plain, faces, att),
                           interpolate_face_attributes(fr, faces, att), atol=0)
+
+
+def test_shader_sigma_may_be_a_tensor_with_a_gradient():
+    fr, _ = _frags(k=3)
+    sigma = torch.tensor(0.8, dtype=DT, requires_grad=True)
+    colors = torch.rand(*fr.face_index.shape, 3, dtype=DT)
+    loss = softmax_blend(colors, fr, sigma=sigma).sum() + soft_silhouette(fr, sigma=sigma).sum()
+    (g,) = torch.autograd.grad(loss, sigma)
+    assert torch.isfinite(g) and float(g.abs()) > 0
+    assert torch.allclose(soft_silhouette(fr, sigma=sigma), soft_silhouette(fr, sigma=0.8))
