@@ -2,7 +2,9 @@
 
 Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick] [--only mesh|points|all]
 [--compiled]`` (``--compiled``: also the soft case through the opt-in ``torch.compile``'d kernels;
-their compilation, tens of seconds on first use, is timed separately)
+their compilation, tens of seconds on first use, is timed separately). The mesh rows and Open3D
+are timed in interleaved rounds (minima over 7), so a drift of the shared machine's speed
+reaches the reference and ours alike.
 
 Prints absolute times, the thread count, ratios to Open3D's ray casting of the same bunny view
 (when ``open3d`` is installed) and times in units of one 2048^3 float32 matmul timed in this
@@ -81,7 +83,9 @@ def decimate(verts, faces, cell):
     return nv, f[ok]
 
 
-def open3d_time(verts, faces, cam, repeats, nthreads=0):
+def open3d_caster(verts, faces, cam, nthreads=0):
+    """A callable casting the camera's rays at the bunny with Open3D's Embree (None without
+    open3d)."""
     try:
         import open3d as o3d
     except ImportError:
@@ -93,15 +97,15 @@ def open3d_time(verts, faces, cam, repeats, nthreads=0):
         extrinsic_matrix=o3d.core.Tensor(cam.cam_from_world[0].detach().double().numpy()),
         width_px=cam.width, height_px=cam.height)
     scene.cast_rays(rays, nthreads=nthreads)
-    return best_of(lambda: scene.cast_rays(rays, nthreads=nthreads)["t_hit"].numpy(), repeats)
+    return lambda: scene.cast_rays(rays, nthreads=nthreads)["t_hit"].numpy()
 
 
-def hard(verts, faces, size, repeats):
+def hard_fn(verts, faces, size):
     cam = camera(size)
-    return best_of(lambda: rasterize_mesh(cam, verts, faces), repeats)
+    return lambda: rasterize_mesh(cam, verts, faces)
 
 
-def soft(verts, faces, size, repeats, warmup=1):
+def soft_fn(verts, faces, size):
     cam = camera(size)
     sigma = sigma_from_ndc(1e-4, size, size)
     colors = torch.rand(verts.shape[0], 3)
@@ -112,9 +116,43 @@ def soft(verts, faces, size, repeats, warmup=1):
         rgb = softmax_blend(interpolate_face_attributes(fr, faces, colors), fr, sigma=sigma)
         (rgb.sum() + soft_silhouette(fr, sigma=sigma).sum()).backward()
 
+    return run
+
+
+def hard(verts, faces, size, repeats):
+    return best_of(hard_fn(verts, faces, size), repeats)
+
+
+def soft(verts, faces, size, repeats, warmup=1):
+    run = soft_fn(verts, faces, size)
     for _ in range(warmup):
         run()
     return best_of(run, repeats)
+
+
+def with_compiled(fn):
+    """``fn`` run with the opt-in compiled kernels switched on."""
+    def run():
+        _kernels.use_compiled_kernels(True)
+        try:
+            fn()
+        finally:
+            _kernels.use_compiled_kernels(False)
+    return run
+
+
+def interleaved(cases, rounds):
+    """``{name: (min wall, min CPU time)}`` of one call of each case per round, the cases run
+    one after another within each round, so a drift of the shared machine's speed (1.5x within
+    a minute is common) reaches all of them alike and the ratios are taken over the same
+    minutes."""
+    times = {name: [] for name, _ in cases}
+    for _ in range(rounds):
+        for name, fn in cases:
+            t, c = time.perf_counter(), time.process_time()
+            fn()
+            times[name].append((time.perf_counter() - t, time.process_time() - c))
+    return {name: (min(w for w, _ in v), min(c for _, c in v)) for name, v in times.items()}
 
 
 def gaussians(n, seed=0):
@@ -165,26 +203,33 @@ def main():
     o3d = o3d_auto = None
     rows = []
     if do_mesh:
-        o3d = open3d_time(verts, faces, camera(256), 5, args.threads)
-        o3d_cpu = LAST_CPU[0]
-        o3d_auto = open3d_time(verts, faces, camera(256), 5)
-        # best of 5: the shared machines' speed varies by 1.5x within a minute
-        rows.append(("bunny 256 hard K=1 forward", hard(verts, faces, 256, 5), LAST_CPU[0],
-                     "<= 10x Open3D"))
-        rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", soft(verts, faces, 256, 5),
-                     LAST_CPU[0], "<= 50x Open3D"))
+        cast = open3d_caster(verts, faces, camera(256), args.threads)
+        cast_auto = open3d_caster(verts, faces, camera(256))
+        cases = [("hard", hard_fn(verts, faces, 256)), ("soft", soft_fn(verts, faces, 256))]
         if args.compiled:
-            _kernels.use_compiled_kernels(True)
             t0 = time.perf_counter()
-            soft(verts, faces, 256, 1, warmup=0)
-            first = time.perf_counter() - t0
-            rows.append(("  same, compiled kernels", soft(verts, faces, 256, 5), LAST_CPU[0],
-                         "<= 50x Open3D"))
-            _kernels.use_compiled_kernels(False)
-            print(f"compiled kernels: first call (compilation or disk cache) {first:.1f} s")
+            with_compiled(soft_fn(verts, faces, 256))()
+            print(f"compiled kernels: first call (compilation or disk cache) "
+                  f"{time.perf_counter() - t0:.1f} s")
+            cases.append(("soft compiled", with_compiled(soft_fn(verts, faces, 256))))
+        for _, fn in cases:  # warm-up
+            fn()
+        if cast:
+            # Open3D's call takes a few ms: three per round, so its minimum is as settled
+            cases += [(f"o3d{i}", cast) for i in range(3)] + [("o3d auto", cast_auto)]
+        t = interleaved(cases, 7)
+        if cast:
+            o3d = min(t[f"o3d{i}"][0] for i in range(3))
+            o3d_cpu = min(t[f"o3d{i}"][1] for i in range(3))
+            o3d_auto = t["o3d auto"][0]
+        rows.append(("bunny 256 hard K=1 forward", *t["hard"], "<= 10x Open3D"))
+        rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", *t["soft"], "<= 50x Open3D"))
+        if args.compiled:
+            rows.append(("  same, compiled kernels", *t["soft compiled"], "<= 50x Open3D"))
         ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s) (CPU time {o3d_cpu * 1e3:.1f} ms), "
                f"{o3d_auto * 1e3:.1f} ms with automatic threads" if o3d else "open3d not installed")
         print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
+        print("(7 rounds, each running every case once and Open3D three times; minima shown)")
     if do_points:
         rows.append(("100k Gaussians 256 fwd+bwd", splat(100_000, 256, 2), LAST_CPU[0], "<= 0.6 s"))
         t = splat(100_000, 256, 2, min_transmittance=1e-4)  # 3DGS's early termination
