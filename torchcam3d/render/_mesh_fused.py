@@ -73,9 +73,10 @@ def soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb=None, b
         c0, vx, vy, s, inv, kz, n = (t.repeat_interleave(2, -1)
                                      for t in (c0, vx, vy, s, inv, kz, n))
         base = None if base is None else base.repeat(2)
-    args = (c0, vx, vy, s, inv, kz, n, torch.as_tensor(radius, dtype=vx.dtype), nx, ny,
-            by_distance)
-    out = fn(*args) if lb is None else fn(*args, lb, base, torch.as_tensor(width))
+    args = (c0, vx, vy, s, inv, kz, n, torch.as_tensor(radius, dtype=vx.dtype, device=vx.device),
+            nx, ny, by_distance)
+    out = fn(*args) if lb is None else fn(*args, lb, base,
+                                          torch.as_tensor(width, device=vx.device))
     return out[:1] if one else out
 
 
