@@ -153,3 +153,19 @@ def test_two_cameras_compiled_matches_eager():
     assert fr0.face_index.shape[0] == 2 and bool(fr0.mask[1].any())
     assert torch.equal(fr0.face_index, fr1.face_index)
     assert torch.allclose(g1, g0, rtol=1e-7, atol=1e-9 * float(g0.abs().max()))
+
+
+def test_compiled_shaders_allow_retain_graph():
+    # AOTAutograd's donated buffers would forbid a second backward through the compiled blend
+    verts, faces = bunny(torch.float64)
+    cam = bunny_camera(32, torch.float64)
+    sigma = sigma_from_ndc(1e-4, 32, 32)
+    v = verts.clone().requires_grad_()
+    with compiled():
+        fr = rasterize_mesh(cam, v, faces, faces_per_pixel=4, blur_sigma=sigma)
+        colors = torch.ones(verts.shape[0], 3, dtype=torch.float64)
+        img = softmax_blend(interpolate_face_attributes(fr, faces, colors), fr, sigma=sigma)
+        loss = img.sum() + soft_silhouette(fr, sigma=sigma).sum()
+        (g1,) = torch.autograd.grad(loss, v, retain_graph=True)
+        (g2,) = torch.autograd.grad(loss, v)
+    assert torch.equal(g1, g2) and float(g1.abs().max()) > 0

@@ -22,7 +22,6 @@ import torch
 import torch.nn.functional as F
 
 from .._checks import ShapeError, check_positive, check_shape
-from ..cameras._kernels import maybe_compiled
 from .mesh import Fragments, _expand_verts, rasterize_mesh
 
 __all__ = [
@@ -153,14 +152,7 @@ def soft_silhouette(fragments: Fragments, *, sigma: float) -> torch.Tensor:
         (True, True)
     """
     check_positive(sigma, "sigma")
-    d2 = fragments.dist2
-    s = torch.as_tensor(sigma, dtype=d2.dtype, device=d2.device)
-    return maybe_compiled(_silhouette)(d2, fragments.mask, s)
-
-
-def _silhouette(dist2, mask, sigma):
-    """The arithmetic of :func:`soft_silhouette` (fused forward and backward when compiled)."""
-    prob = torch.sigmoid(-dist2 / sigma) * mask
+    prob = torch.sigmoid(-fragments.dist2 / sigma) * fragments.mask
     return 1 - torch.prod(1 - prob, dim=-1)
 
 
@@ -179,21 +171,6 @@ def hard_blend(colors: torch.Tensor, fragments: Fragments, background=0.0) -> to
     m = fragments.mask[..., 0].unsqueeze(-1)
     img = torch.where(m, colors[..., 0, :], bg)
     return img.permute(0, 3, 1, 2)
-
-
-def _softmax_blend_rows(mask, depth, dist2, colors, bg, consts):
-    """The per-pixel arithmetic of :func:`softmax_blend`; compiled (forward and backward
-    fused) with the opt-in kernels. ``consts = (sigma, gamma, znear, zfar)`` is a tensor, so
-    new values do not recompile it."""
-    sigma, gamma, znear, zfar = consts.unbind(0)
-    zi = (zfar - depth) / (zfar - znear)
-    zi = torch.where(mask, zi, torch.full_like(zi, -torch.inf))
-    zmax = zi.amax(-1, keepdim=True).clamp(min=1e-10).detach()  # shift: value-invariant
-    logw = F.logsigmoid(-dist2 / sigma) + (zi - zmax) / gamma
-    logw = torch.where(mask, logw, torch.full_like(logw, -torch.inf))
-    logb = (1e-10 - zmax) / gamma
-    w = torch.softmax(torch.cat((logw, logb), dim=-1), dim=-1)  # (..., K+1)
-    return (w[..., :-1, None] * colors).sum(-2) + w[..., -1:] * bg
 
 
 def softmax_blend(
@@ -238,9 +215,14 @@ def softmax_blend(
         mask, depth, dist2 = (t.reshape(-1, K).index_select(0, rows)
                               for t in (mask, depth, dist2))
         colors = colors.reshape(-1, K, C).index_select(0, rows)
-    consts = torch.stack([torch.as_tensor(v, dtype=depth.dtype, device=depth.device)
-                          for v in (sigma, gamma, znear, zfar)])  # a tensor sigma keeps its grad
-    img = maybe_compiled(_softmax_blend_rows)(mask, depth, dist2, colors, bg, consts)
+    zi = (zfar - depth) / (zfar - znear)
+    zi = torch.where(mask, zi, torch.full_like(zi, -torch.inf))
+    zmax = zi.amax(-1, keepdim=True).clamp(min=1e-10).detach()  # shift: value-invariant
+    logw = F.logsigmoid(-dist2 / sigma) + (zi - zmax) / gamma
+    logw = torch.where(mask, logw, torch.full_like(logw, -torch.inf))
+    logb = (1e-10 - zmax) / gamma
+    w = torch.softmax(torch.cat((logw, logb), dim=-1), dim=-1)  # (..., K+1)
+    img = (w[..., :-1, None] * colors).sum(-2) + w[..., -1:] * bg
     if rows is not None:
         full = bg.to(img.dtype).expand(N * H * W, C)
         img = full.index_put((rows,), img).view(N, H, W, C)
