@@ -131,13 +131,14 @@ def soft(verts, faces, size, repeats, warmup=1):
 
 
 def with_compiled(fn):
-    """``fn`` run with the opt-in compiled kernels switched on."""
+    """``fn`` run with the opt-in compiled kernels switched on (and the switch restored)."""
     def run():
+        before = _kernels.compiled_kernels_enabled()
         _kernels.use_compiled_kernels(True)
         try:
             fn()
         finally:
-            _kernels.use_compiled_kernels(False)
+            _kernels.use_compiled_kernels(before)
     return run
 
 
@@ -192,6 +193,7 @@ def main():
     do_mesh = args.only in ("mesh", "all")
     do_points = args.only in ("points", "all")
     torch.set_num_threads(args.threads)
+    _kernels.use_compiled_kernels(False)  # the default rows are eager even with TORCHCAM3D_COMPILE=1
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, load average {load} "
           "(shared CPU: absolute times are noisy, ratios are taken in this run)")

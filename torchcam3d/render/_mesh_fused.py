@@ -27,6 +27,30 @@ from ..cameras._kernels import maybe_compiled
 from . import _mesh_frag
 
 
+def edge_functions(x, y):
+    """The doubled signed areas ``w_i = (v_{i+1} - p) x (v_{i+2} - p)`` from ``x[i] = x_i - p_x``
+    and ``y[i] = y_i - p_y`` (any broadcastable shapes): the barycentric numerators."""
+    return [x[1] * y[2] - y[1] * x[2], x[2] * y[0] - y[2] * x[0], x[0] * y[1] - y[0] * x[1]]
+
+
+def nearest_line(sw, inv):
+    """The largest signed distance ``max_i -w_i inv_i`` to the three edge lines (negative
+    inside), ``inv[i]`` the reciprocal length of the edge opposite vertex ``i``."""
+    return torch.maximum(torch.maximum(sw[0] * -inv[0], sw[1] * -inv[1]), sw[2] * -inv[2])
+
+
+def weighted_key(w, kz, total):
+    """Depth key ``(w_0 kz_0 + w_1 kz_1 + w_2 kz_2) / total`` (the interpolated 1/z or -z)."""
+    return (w[0] * kz[0] + w[1] * kz[1] + w[2] * kz[2]) / total
+
+
+def soft_key(w, kz):
+    """Soft-mode depth key: the vertex keys weighted by the clamped edge functions
+    ``max(w_i, 0)``, normalised (the key at the face's point nearest in barycentric terms)."""
+    bc = [t.clamp(min=0) for t in w]
+    return weighted_key(bc, kz, bc[0] + bc[1] + bc[2])
+
+
 def _soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx: int, ny: int, by_distance: bool, lb=None,
                base=None, width=None):
     P = nx * ny
@@ -37,22 +61,16 @@ def _soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx: int, ny: int, by_distance:
     px = c0[0, :, None] + lx  # (G, P) pixel centres (exact: small integers plus 1/2)
     py = c0[1, :, None] + ly
     sc = s[:, None]
-    x = [vx[i, :, None] - px for i in range(3)]  # as _grid_candidates: v - p, cross products
+    x = [vx[i, :, None] - px for i in range(3)]  # as _grid_candidates: v - p, then the areas
     if not by_distance:
         x = [t * sc for t in x]
     y = [vy[i, :, None] - py for i in range(3)]
-    sw = [x[1] * y[2] - y[1] * x[2], x[2] * y[0] - y[2] * x[0], x[0] * y[1] - y[0] * x[1]]
+    sw = edge_functions(x, y)
     if by_distance:
         sw = [t * sc for t in sw]
-    line = torch.maximum(torch.maximum(sw[0] * -inv[0, :, None], sw[1] * -inv[1, :, None]),
-                         sw[2] * -inv[2, :, None])  # signed distance to the nearest edge line
+    line = nearest_line(sw, inv[:, :, None])
     cand = (line < radius) & (lx < n[0, :, None]) & (ly < n[1, :, None])
-    if by_distance:
-        key = -line
-    else:
-        bc = [t.clamp(min=0) for t in sw]
-        key = (bc[0] * kz[0, :, None] + bc[1] * kz[1, :, None] + bc[2] * kz[2, :, None]) / (
-            bc[0] + bc[1] + bc[2])
+    key = -line if by_distance else soft_key(sw, kz[:, :, None])
     if lb is not None:
         # the pair's own key (at the float32 resolution the kept faces are ranked at) against
         # the pixel's k-th best lower bound: tighter than the face's bound ``upper``

@@ -23,6 +23,7 @@ import torch
 
 from ..cameras._kernels import compiled_kernels_enabled, maybe_compiled
 from . import _mesh_fused
+from ._mesh_fused import edge_functions, nearest_line, soft_key, weighted_key
 
 _TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
 _FLAT_MAX_PAIRS = 32  # faces with at most this many pixel centres in their box: flat pairs
@@ -196,16 +197,14 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     if not by_distance:
         x = [t * s for t in x]
     y = [(vy[i, :, None] - py)[:, :, None] for i in range(3)]  # (G, ny, 1)
-    sw = [x[1] * y[2] - y[1] * x[2], x[2] * y[0] - y[2] * x[0], x[0] * y[1] - y[0] * x[1]]
+    sw = edge_functions(x, y)
     if by_distance:
         sw = [t * s for t in sw]
     kz = ft.kz.index_select(1, sel)  # (3, G)
     if soft:
         ex, ey = vx.roll(-2, 0) - vx.roll(-1, 0), vy.roll(-2, 0) - vy.roll(-1, 0)  # opposite v_i
         inv = torch.where(area2 != 0, ex * ex + ey * ey, torch.ones_like(ex)).rsqrt()
-        line = torch.maximum(torch.maximum(sw[0] * -inv[0, :, None, None],
-                                           sw[1] * -inv[1, :, None, None]),
-                             sw[2] * -inv[2, :, None, None])
+        line = nearest_line(sw, inv[:, :, None, None])
         cand = line < radius
     else:
         cand = torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0
@@ -231,13 +230,13 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     if soft and by_distance:
         return pid, -line.reshape(-1).index_select(0, idx), gid
     if soft and bound is None:  # most of a blur-expanded box is candidates: key on the grid
-        key = _soft_key(sw, kz[:, :, None, None])
+        key = soft_key(sw, kz[:, :, None, None])
         return pid, key.reshape(-1).index_select(0, idx), gid
     w = [t.expand_as(cand).reshape(-1).index_select(0, idx) for t in sw]
     kzg = [kz[i].index_select(0, g) for i in range(3)]
     if soft:  # the same arithmetic on the surviving pairs only
-        return pid, _soft_key(w, kzg), gid
-    return pid, _weighted_key(w, kzg, area2.abs().index_select(0, g)), gid
+        return pid, soft_key(w, kzg), gid
+    return pid, weighted_key(w, kzg, area2.abs().index_select(0, g)), gid
 
 
 def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, lb):
@@ -254,22 +253,11 @@ def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, lb):
     key = _mesh_fused.soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb, base,
                                 width)
     g, j = torch.nonzero(key > -math.inf).unbind(1)
-    ly = torch.div(torch.arange(nx * ny), nx, rounding_mode="floor")
-    loc = ly * width + (torch.arange(nx * ny) - ly * nx)  # pixel offset of pair j of a box
+    jj = torch.arange(nx * ny)
+    ly = torch.div(jj, nx, rounding_mode="floor")
+    loc = ly * width + (jj - ly * nx)  # pixel offset of pair j of a box
     pid = base.index_select(0, g) + loc.index_select(0, j)
     return pid, key[g, j], ft.gid.index_select(0, sel).index_select(0, g)
-
-
-def _weighted_key(w, kz, total):
-    """Depth key ``(w_0 kz_0 + w_1 kz_1 + w_2 kz_2) / total`` (the interpolated 1/z or -z)."""
-    return (w[0] * kz[0] + w[1] * kz[1] + w[2] * kz[2]) / total
-
-
-def _soft_key(w, kz):
-    """Soft-mode depth key: the vertex keys weighted by the clamped edge functions
-    ``max(w_i, 0)``, normalised (the key at the face's point nearest in barycentric terms)."""
-    bc = [t.clamp(min=0) for t in w]
-    return _weighted_key(bc, kz, bc[0] + bc[1] + bc[2])
 
 
 def _merge_k1(pid, key, face, best_key, best_face, nf):
@@ -479,8 +467,7 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None)
     x = [r[i] - px for i in range(3)]
     y = [r[3 + i] - py for i in range(3)]
     s = r[6].sign()
-    sw = [(x[1] * y[2] - y[1] * x[2]) * s, (x[2] * y[0] - y[2] * x[0]) * s,
-          (x[0] * y[1] - y[0] * x[1]) * s]
+    sw = [t * s for t in edge_functions(x, y)]
     if soft:
         line = None
         for i in range(3):  # edge opposite v_i; every table face has area2 != 0
@@ -497,11 +484,11 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None)
         if by_distance:
             key = -line.index_select(0, idx)
         else:
-            key = _soft_key([w.index_select(0, idx) for w in sw], ft.kz.index_select(1, c))
+            key = soft_key([w.index_select(0, idx) for w in sw], ft.kz.index_select(1, c))
     else:
         idx = torch.nonzero(torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0).squeeze(-1)
         c = cols.index_select(0, idx)
-        key = _weighted_key([t.index_select(0, idx) for t in sw], ft.kz.index_select(1, c),
+        key = weighted_key([t.index_select(0, idx) for t in sw], ft.kz.index_select(1, c),
                             r[6].index_select(0, idx).abs())
     loc = (ly.index_select(0, idx) * width + lx.index_select(0, idx)).long()
     return ft.base.index_select(0, c) + loc, key, ft.gid.index_select(0, c)
