@@ -79,13 +79,20 @@ def _soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx: int, ny: int, by_distance:
     return torch.where(cand, key, -torch.inf)
 
 
+def _soft_grid_lb(c0, vx, vy, s, inv, kz, n, radius, nx: int, ny: int, by_distance: bool, lb,
+                  base, width):
+    return _soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb, base, width)
+
+
 def soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb=None, base=None,
               width=None):
     """``(G, nx ny)`` keys over the boxes' pixel centres (row-major from the corner): the
     soft depth (or distance) key where the pair lies within ``radius`` of its face, inside its
     true box and (with ``lb``, the pixels' k-th best lower bounds) has a float32 key of at
     least ``lb[pixel]``; ``-inf`` elsewhere. ``c0`` are the boxes' first pixel centres."""
-    fn = maybe_compiled(_soft_grid, parallel=True)
+    # one compiled function per form of the call, so that each has few variants (dtypes,
+    # orders) to keep within Dynamo's per-function recompile limit
+    fn = maybe_compiled(_soft_grid if lb is None else _soft_grid_lb, parallel=True)
     one = vx.shape[1] == 1  # a single face: padded to two, so that no size-1 variant compiles
     if one:
         c0, vx, vy, s, inv, kz, n = (t.repeat_interleave(2, -1)
@@ -93,8 +100,9 @@ def soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb=None, b
         base = None if base is None else base.repeat(2)
     args = (c0, vx, vy, s, inv, kz, n, torch.as_tensor(radius, dtype=vx.dtype, device=vx.device),
             nx, ny, by_distance)
-    out = fn(*args) if lb is None else fn(*args, lb, base,
-                                          torch.as_tensor(width, device=vx.device))
+    if lb is not None:
+        args += (lb, base, torch.as_tensor(width, device=vx.device))
+    out = fn(*args)
     return out[:1] if one else out
 
 

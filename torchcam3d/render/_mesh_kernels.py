@@ -180,11 +180,11 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     ``lb`` or against ``kth`` (an earlier pass's k-th best keys, as :class:`_Sink` does).
     Returns the candidates' flat pixel ids, keys (larger is better) and global face ids.
     """
-    n = ft.nb.index_select(1, sel)  # (2, G) true sizes
-    nx, ny = int(n[0].max()), int(n[1].max())
     if soft and compiled_kernels_enabled():
         lb = bound[0] if bound is not None else kth  # the fused kernel tests the pair's key
-        return _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, lb)
+        return _grid_candidates_fused(ft, sel, radius, by_distance, width, lb)
+    n = ft.nb.index_select(1, sel)  # (2, G) true sizes
+    nx, ny = int(n[0].max()), int(n[1].max())
     padded = not bool(((n[0] == nx) & (n[1] == ny)).all())
     dt = ft.x.dtype
     o = ft.j0.index_select(1, sel).to(dt)
@@ -239,7 +239,7 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     return pid, weighted_key(w, kzg, area2.abs().index_select(0, g)), gid
 
 
-def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, lb):
+def _grid_candidates_fused(ft, sel, radius, by_distance, width, lb):
     """:func:`_grid_candidates` in soft mode through the fused kernel of
     :mod:`torchcam3d.render._mesh_fused` (one loop over the grids), then the survivors."""
     if ft.fused is None:  # per table column: rows, -1 / |edge opposite v_i| (3), sign(area2)
@@ -247,6 +247,8 @@ def _grid_candidates_fused(ft, sel, n, nx, ny, radius, by_distance, width, lb):
         ex, ey = x.roll(-2, 0) - x.roll(-1, 0), y.roll(-2, 0) - y.roll(-1, 0)
         inv = torch.where(area2 != 0, ex * ex + ey * ey, torch.ones_like(ex)).rsqrt()
         ft.fused = torch.cat((ft.rows, inv, area2.sign()[None]))
+    n = ft.nb.index_select(1, sel)  # (2, G) true sizes
+    nx, ny = int(n[0].max()), int(n[1].max())
     r = ft.fused.index_select(1, sel)
     vx, vy, c0, kz, inv, s = r[0:3], r[3:6], r[7:9], r[10:13], r[13:16], r[16]
     base = ft.base.index_select(0, sel)
@@ -321,8 +323,9 @@ def _merge_topk(parts, k, best_key, best_face):
     key = torch.cat((key, sub_key[old]))
     face = torch.cat((face, sub_face[old]))
     code = _descending_code(key)
-    keep = _prune_topk(pid, code, k, rows.numel())
-    pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
+    if pid.numel() > 2 * k * rows.numel():  # (every row has a candidate: no pruning below)
+        keep = _prune_topk(pid, code, k, rows.numel())
+        pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
     _topk_by_pixel(pid, key, face, k, sub_key, sub_face, code=code)
     best_key.index_copy_(0, rows, sub_key)
     best_face.index_copy_(0, rows, sub_face)
@@ -357,8 +360,9 @@ class _Sink:
             self.npix = best[0].shape[0]
             self.gmax = torch.full((groups * self.npix,), -math.inf, dtype=torch.float32)
 
-    def add(self, pid, key, gid):
-        if self.kth is not None:
+    def add(self, pid, key, gid, tested=False):
+        """Candidates ``(M,)``; ``tested``: already filtered by ``kth``."""
+        if self.kth is not None and not tested:
             pid, key, gid = _at_least(self.kth, pid, key, gid)
         if self.groups:
             slot = (gid & (self.groups - 1)) * self.npix + pid  # group-major
@@ -397,6 +401,7 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
         return
     sink = _Sink(best, N * F, chunk, kth, groups)
     add = sink.add
+    fused = soft and compiled_kernels_enabled()
 
     cnt = ft.nb[0].index_select(0, live) * ft.nb[1].index_select(0, live)
     small = cnt <= _FLAT_MAX_PAIRS
@@ -423,7 +428,9 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
         step = max(1, min(chunk, _GRID_PIECE) // per)
         for a in range(0, c, step):
             sel = faces_g[a:a + step]
-            add(*_grid_candidates(ft, sel, radius, soft, by_distance, width, bound, kth))
+            # (the fused kernel tests ``kth`` itself)
+            add(*_grid_candidates(ft, sel, radius, soft, by_distance, width, bound, kth),
+                tested=fused and bound is None)
     sink.flush()
 
 
@@ -515,12 +522,14 @@ def _key_bounds(ft):
 def _kth_lower_bound(ft, cols, lower, k, radius, dims, groups):
     """``(N*H*W,)`` float32 lower bounds of each pixel's k-th best soft depth key, or None.
 
-    Every face of ``cols`` whose centroid lies within ``radius`` of a pixel centre is a
-    candidate there (the centroid is inside the face, so each edge line is nearer than the
-    centroid), with a key of at least its vertex keys' minimum (``lower``, per table column,
+    Every face of ``cols`` with a vertex or its centroid within ``radius`` of a pixel centre
+    is a candidate there (those points are in the face, so each edge line is nearer than
+    them), with a key of at least its vertex keys' minimum (``lower``, per table column,
     from :func:`_key_bounds`). The faces are dealt into
     ``groups`` (a power of two >= k) by face id; per pixel cell and group the largest such
-    minimum among the faces whose centroid is in the cell is kept, spread by a max filter over
+    minimum among the faces with one of those points in the cell is kept (the vertices reach
+    the cells near the edge of the blur disk, where the nearest faces of a tilted surface
+    lie: a third fewer candidates pass than with the centroids alone), spread by a max filter over
     the cells that lie wholly within the radius, and the k-th largest of a pixel's group
     maxima is the bound: ``k`` distinct faces reach it. None when no cell fits in the radius.
     """
@@ -539,8 +548,9 @@ def _kth_lower_bound(ft, cols, lower, k, radius, dims, groups):
         a += 1
     if not half:
         return None
-    cx = ft.x.index_select(1, cols).sum(0) / 3
-    cy = ft.y.index_select(1, cols).sum(0) / 3
+    vx, vy = ft.x.index_select(1, cols), ft.y.index_select(1, cols)
+    cx = torch.cat((vx, vx.sum(0, keepdim=True) / 3)).view(-1)  # vertices and centroid
+    cy = torch.cat((vy, vy.sum(0, keepdim=True) / 3)).view(-1)
     ix, iy = torch.floor(cx), torch.floor(cy)
     ok = torch.nonzero((ix >= 0) & (ix < width) & (iy >= 0) & (iy < height)).squeeze(-1)
     lb = torch.full((N, height, width), -math.inf, dtype=torch.float32)
@@ -552,8 +562,8 @@ def _kth_lower_bound(ft, cols, lower, k, radius, dims, groups):
     x0, x1 = max(int(ix.min()) - ax, 0), min(int(ix.max()) + ax + 1, width)
     y0, y1 = max(int(iy.min()) - ay, 0), min(int(iy.max()) + ay + 1, height)
     w, h = x1 - x0, y1 - y0
-    lower = lower.index_select(0, cols).index_select(0, ok)
-    gid = ft.gid.index_select(0, cols).index_select(0, ok)
+    lower = lower.index_select(0, cols).repeat(4).index_select(0, ok)
+    gid = ft.gid.index_select(0, cols).repeat(4).index_select(0, ok)
     cam = torch.div(gid, F, rounding_mode="floor")
     slot = (((gid & (groups - 1)) * N + cam) * h + (iy - y0)) * w + (ix - x0)  # group-major
     cells = torch.full((groups * N * h * w,), -math.inf, dtype=torch.float32)
@@ -680,7 +690,7 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     bound = None if lb is None else (lb, upper)
     _evaluate_faces(ft, front, *args, groups=groups, bound=bound)
     rest = live[~first]
-    kth = best[0][:, -1].to(torch.float32)
+    kth = best[0][:, -1].to(torch.float32).contiguous()  # (a compiled kernel reads it)
     rest = rest[~_hidden_faces(ft, rest, upper, kth, dims, soft)]
     _evaluate_faces(ft, rest, *args, kth=kth)
     return best[1]
