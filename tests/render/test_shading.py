@@ -56,6 +56,26 @@ def test_soft_silhouette_formula():
     assert float(sil.detach().max()) > 0.7 and float(sil.detach().min()) < 0.01
 
 
+def test_soft_silhouette_of_mostly_empty_image_matches_formula_and_gradients():
+    # under half of the pixels see a face: only those are evaluated, the rest are exactly 0
+    pix = torch.tensor([[[1.0, 1.0], [6.0, 1.5], [2.0, 5.0]]], dtype=DT, requires_grad=True)
+    z = torch.tensor([[2.0, 2.5, 3.0]], dtype=DT)
+    fr = rasterize_mesh_screen(pix, z, torch.tensor([[0, 1, 2]]), height=16, width=16,
+                               faces_per_pixel=2, blur_sigma=0.5)
+    live = fr.mask.any(-1)
+    assert 0 < int(live.sum()) < live.numel() // 2
+    sil = soft_silhouette(fr, sigma=0.5)
+    p = torch.sigmoid(-fr.dist2 / 0.5) * fr.mask
+    expect = 1 - (1 - p[..., 0]) * (1 - p[..., 1])
+    assert sil.shape == (1, 16, 16)
+    assert torch.allclose(sil, expect, atol=1e-14)
+    assert torch.equal(sil.detach()[~live], torch.zeros(int((~live).sum()), dtype=DT))
+    cot = torch.randn(1, 16, 16, generator=torch.Generator().manual_seed(2), dtype=DT)
+    (g,) = torch.autograd.grad((sil * cot).sum(), pix, retain_graph=True)
+    (e,) = torch.autograd.grad((expect * cot).sum(), pix)
+    assert torch.allclose(g, e, atol=1e-12) and float(g.abs().max()) > 0
+
+
 def _softras_formula(colors, fr, sigma, gamma, bg, znear, zfar):
     """Direct transcription of SoftRas eq. 6 (exponentials are safe at the gammas used)."""
     prob = torch.sigmoid(-fr.dist2 / sigma) * fr.mask

@@ -152,8 +152,25 @@ def soft_silhouette(fragments: Fragments, *, sigma: float) -> torch.Tensor:
         (True, True)
     """
     check_positive(sigma, "sigma")
-    prob = torch.sigmoid(-fragments.dist2 / sigma) * fragments.mask
-    return 1 - torch.prod(1 - prob, dim=-1)
+    mask, dist2 = fragments.mask, fragments.dist2
+    rows = _live_rows(mask)
+    if rows is not None:  # the others are exactly 0: evaluate the pixels that see a face
+        K = mask.shape[-1]
+        mask, dist2 = (t.reshape(-1, K).index_select(0, rows) for t in (mask, dist2))
+    prob = torch.sigmoid(-dist2 / sigma) * mask
+    alpha = 1 - torch.prod(1 - prob, dim=-1)
+    if rows is None:
+        return alpha
+    return alpha.new_zeros(fragments.mask.shape[:-1]).view(-1).index_put_((rows,), alpha).view(
+        fragments.mask.shape[:-1])
+
+
+def _live_rows(mask):
+    """Flat ids of the pixels of ``mask (N, H, W, K)`` that see a face, when they are fewer
+    than half of them (so that gathering them pays off), else None."""
+    live = mask.any(-1).reshape(-1)
+    rows = torch.nonzero(live).squeeze(-1)
+    return rows if rows.numel() * 2 < live.numel() else None
 
 
 def _background(background, C, like):
@@ -206,12 +223,10 @@ def softmax_blend(
     bg = _background(background, C, colors)
     mask, depth, dist2 = fragments.mask, fragments.depth, fragments.dist2
     N, H, W, K = mask.shape
-    rows = None
-    live = mask.any(-1).reshape(-1)
-    if int(live.sum()) * 2 < live.numel():
+    rows = _live_rows(mask)
+    if rows is not None:
         # most pixels see no face (their colour is exactly the background): blend only the
         # others, with the same per-pixel arithmetic
-        rows = torch.nonzero(live).squeeze(-1)
         mask, depth, dist2 = (t.reshape(-1, K).index_select(0, rows)
                               for t in (mask, depth, dist2))
         colors = colors.reshape(-1, K, C).index_select(0, rows)
