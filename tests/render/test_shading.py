@@ -262,6 +262,16 @@ def test_interpolation_reads_the_fragments_it_is_given():
     plain = Fragments(fr.face_index, fr.bary, fr.depth, fr.dist, fr.dist2)
     assert torch.allclose(interpolate_face_attributes(plain, faces, att),
                           interpolate_face_attributes(fr, faces, att), atol=0)
+    # the vertex ids kept by the rasteriser serve only the faces tensor it was given; other
+    # index faces (UV faces, say) are gathered afresh
+    own = fr._pairs[4]
+    assert own is not faces and torch.equal(own, faces)
+    assert torch.equal(interpolate_face_attributes(fr, own, att),
+                       interpolate_face_attributes(fr, faces, att))
+    rotated = faces[:, [1, 2, 0]]
+    vid = rotated[fr.face_index.clamp(min=0)]
+    ref = (fr.bary.unsqueeze(-1) * att[vid]).sum(-2) * fr.mask.unsqueeze(-1)
+    assert torch.allclose(interpolate_face_attributes(fr, rotated, att), ref, atol=1e-12)
 
 
 def test_shader_sigma_may_be_a_tensor_with_a_gradient():

@@ -84,19 +84,32 @@ class Fragments:
     depth: torch.Tensor
     dist: torch.Tensor
     dist2: torch.Tensor
-    # the rasteriser's filled slots ``(face_index, bary, sel (M,), bary (M, 3))``: lets the
-    # shaders read the barycentrics of the filled slots without the dense round trip; used
-    # only while ``face_index`` and ``bary`` are the very tensors it was made with
+    # the rasteriser's filled slots ``(face_index, bary, sel (M,), bary (M, 3), faces,
+    # vertex ids (3, M))``: lets the shaders read the barycentrics (and, for the same
+    # ``faces`` tensor, the vertex ids) of the filled slots without the dense round trip;
+    # used only while ``face_index`` and ``bary`` are the very tensors it was made with
     _pairs: tuple | None = field(default=None, repr=False, compare=False)
 
     def filled(self):
         """``(sel, bary)``: flat indices of the filled slots of ``face_index`` and their
         barycentrics ``(M, 3)`` (differentiable like :attr:`bary`)."""
-        p = self._pairs
-        if p is not None and p[0] is self.face_index and p[1] is self.bary:
+        p = self._own_pairs()
+        if p is not None:
             return p[2], p[3]
         sel = torch.nonzero(self.face_index.reshape(-1) >= 0).squeeze(-1)
         return sel, self.bary.reshape(-1, 3).index_select(0, sel)
+
+    def _own_pairs(self):
+        p = self._pairs
+        return p if p is not None and p[0] is self.face_index and p[1] is self.bary else None
+
+    def _filled_vertex_ids(self, faces: torch.Tensor, sel: torch.Tensor) -> torch.Tensor:
+        """``(3, M)`` vertex ids (rows of ``faces``) of the filled slots ``sel``."""
+        p = self._own_pairs()
+        if p is not None and p[4] is faces:
+            return p[5]
+        fid = self.face_index.reshape(-1).index_select(0, sel)
+        return faces.long().t().contiguous().index_select(1, fid)
 
     @property
     def mask(self) -> torch.Tensor:
@@ -137,11 +150,12 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     if N > 1:  # global ids n * F + f and rows n * H + i
         n = torch.div(fg, F, rounding_mode="floor")
         fl = fg - n * F
-        vid = (faces.t().index_select(1, fl) + n * V).reshape(-1)  # (3 M,)
         row = row - torch.div(row, height, rounding_mode="floor") * height
     else:
         fl = fg
-        vid = faces.t().index_select(1, fg).reshape(-1)  # (3, M) rows: no transposed copy
+    # (3, M) rows of vertex ids, gathered from contiguous rows (faster than from faces.t())
+    local = faces.t().contiguous().index_select(1, fl)
+    vid = (local + n * V).reshape(-1) if N > 1 else local.reshape(-1)
     py = row.to(pix.dtype) + 0.5
     M = sel.numel()
     vx = pix[..., 0].reshape(-1).index_select(0, vid).view(3, M)
@@ -156,7 +170,7 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     face_local = face_g.reshape(shape)
     if N > 1:
         face_local = flat_g.new_full((total,), -1).index_put((sel,), fl).reshape(shape)
-    return Fragments(face_local, *out, _pairs=(face_local, out[0], sel, bary))
+    return Fragments(face_local, *out, _pairs=(face_local, out[0], sel, bary, faces, local))
 
 
 def rasterize_mesh_screen(

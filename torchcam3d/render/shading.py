@@ -102,15 +102,14 @@ def interpolate_face_attributes(
     # only the filled fragments are interpolated (gathers of contiguous per-vertex rows),
     # then scattered into zeros
     V, C = attributes.shape[-2:]
-    flat = fi.reshape(-1)
     sel, b = fragments.filled()
-    vid = faces.long().t().index_select(1, flat.index_select(0, sel))  # (3, M) rows
+    vid = fragments._filled_vertex_ids(faces, sel)  # (3, M) rows
     if attributes.dim() == 3:
-        cam = torch.div(sel, flat.numel() // N, rounding_mode="floor")
+        cam = torch.div(sel, fi.numel() // N, rounding_mode="floor")
         vid = vid + cam * V
     vals = attributes.reshape(-1, C).index_select(0, vid.reshape(-1)).view(3, -1, C)
     out = b[:, 0:1] * vals[0] + b[:, 1:2] * vals[1] + b[:, 2:3] * vals[2]
-    full = out.new_zeros((flat.numel(), C)).index_put_((sel,), out)  # fresh: in place
+    full = out.new_zeros((fi.numel(), C)).index_put_((sel,), out)  # fresh: in place
     return full.reshape(*fi.shape, C)
 
 
