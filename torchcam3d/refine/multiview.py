@@ -25,7 +25,6 @@ from .config import config_to_dict
 from .data import load_blender
 from .joint import (
     JointOptimizer,
-    NonFiniteLossError,
     OptimConfig,
     PoseCorrection,
     _TrainingClock,
@@ -336,10 +335,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
                 save()
     except KeyboardInterrupt:
         interrupted = True
-    except NonFiniteLossError:
-        bar.close()
-        raise
-    finally:
+    finally:  # a NonFiniteLossError propagates from here (no checkpoint of the bad state)
         bar.close()
     clock.tick()
     save()
