@@ -196,9 +196,11 @@ class SlabComposite(torch.autograd.Function):
         rem = (g_out * out).sum(-1)  # sum_i w_i dL/dw_i per pixel, minus the prefix so far
         R, K = ctx.table_shape
         g_table = g_out.new_zeros(R, K + 1)
-        for sl in ctx.slabs:
-            g_rows = _slab_backward(sl, g_out[sl.tiles], rem, ctx.plan, basis, *ctx.flags)
-            g_table.index_add_(0, sl.idx, g_rows.reshape(-1, K + 1))
+        g_rows = [_slab_backward(sl, g_out[sl.tiles], rem, ctx.plan, basis, *ctx.flags)
+                  .reshape(-1, K + 1) for sl in ctx.slabs]
+        if g_rows:  # one accumulation of every slab's rows: much faster on a CPU than one per
+            # slab of a few thousand short rows (which stays below the parallel grain size)
+            g_table.index_add_(0, torch.cat([sl.idx for sl in ctx.slabs]), torch.cat(g_rows))
         return g_table[:, :K], None, None
 
 
