@@ -56,14 +56,20 @@ def test_soft_silhouette_formula():
     assert float(sil.detach().max()) > 0.7 and float(sil.detach().min()) < 0.01
 
 
-def test_soft_silhouette_of_mostly_empty_image_matches_formula_and_gradients():
-    # under half of the pixels see a face: only those are evaluated, the rest are exactly 0
+def _mostly_empty():
+    """One small triangle, K = 2 soft fragments on 16x16: under half of the pixels see it."""
     pix = torch.tensor([[[1.0, 1.0], [6.0, 1.5], [2.0, 5.0]]], dtype=DT, requires_grad=True)
     z = torch.tensor([[2.0, 2.5, 3.0]], dtype=DT)
     fr = rasterize_mesh_screen(pix, z, torch.tensor([[0, 1, 2]]), height=16, width=16,
                                faces_per_pixel=2, blur_sigma=0.5)
     live = fr.mask.any(-1)
     assert 0 < int(live.sum()) < live.numel() // 2
+    return fr, pix, live
+
+
+def test_soft_silhouette_of_mostly_empty_image_matches_formula_and_gradients():
+    # under half of the pixels see a face: only those are evaluated, the rest are exactly 0
+    fr, pix, live = _mostly_empty()
     sil = soft_silhouette(fr, sigma=0.5)
     p = torch.sigmoid(-fr.dist2 / 0.5) * fr.mask
     expect = 1 - (1 - p[..., 0]) * (1 - p[..., 1])
@@ -102,12 +108,7 @@ def test_softmax_blend_of_mostly_empty_image_matches_formula_and_gradients():
     # under half of the pixels see a face: only those are blended, the rest take the
     # background exactly; values and gradients (colours, learnable background, vertices)
     # match the dense formula
-    pix = torch.tensor([[[1.0, 1.0], [6.0, 1.5], [2.0, 5.0]]], dtype=DT, requires_grad=True)
-    z = torch.tensor([[2.0, 2.5, 3.0]], dtype=DT)
-    fr = rasterize_mesh_screen(pix, z, torch.tensor([[0, 1, 2]]), height=16, width=16,
-                               faces_per_pixel=2, blur_sigma=0.5)
-    live = fr.mask.any(-1)
-    assert 0 < int(live.sum()) < live.numel() // 2
+    fr, pix, live = _mostly_empty()
     g = torch.Generator().manual_seed(1)
     colors = torch.rand(*fr.face_index.shape, 3, generator=g, dtype=DT, requires_grad=True)
     bg = torch.tensor([0.1, 0.2, 0.3], dtype=DT, requires_grad=True)
