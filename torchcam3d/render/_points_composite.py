@@ -196,20 +196,26 @@ class SlabComposite(torch.autograd.Function):
         rem = (g_out * out).sum(-1)  # sum_i w_i dL/dw_i per pixel, minus the prefix so far
         R, K = ctx.table_shape
         g_table = g_out.new_zeros(R, K + 1)
-        g_rows = [_slab_backward(sl, g_out[sl.tiles], rem, ctx.plan, basis, *ctx.flags)
-                  .reshape(-1, K + 1) for sl in ctx.slabs]
-        if g_rows:  # one accumulation of every slab's rows: much faster on a CPU than one per
-            # slab of a few thousand short rows (which stays below the parallel grain size)
-            g_table.index_add_(0, torch.cat([sl.idx for sl in ctx.slabs]), torch.cat(g_rows))
+        if ctx.slabs:
+            # every slab's rows go into one buffer and are accumulated by one index_add_: much
+            # faster on a CPU than one call per slab of a few thousand short rows (which stays
+            # below the parallel grain size)
+            n = [sl.idx.numel() for sl in ctx.slabs]
+            g_rows = g_out.new_empty(sum(n), K + 1)
+            for sl, out in zip(ctx.slabs, g_rows.split(n), strict=True):
+                _slab_backward(sl, g_out[sl.tiles], rem, ctx.plan, basis, *ctx.flags,
+                               out=out.view(sl.rows.shape))
+            g_table.index_add_(0, torch.cat([sl.idx for sl in ctx.slabs]), g_rows)
         return g_table[:, :K], None, None
 
 
-def _slab_backward(sl, go, rem, plan, basis, fast, clamp):
-    """Gradients ``(A, S, 6 + F)`` of one slab's rows; advances ``rem`` (in place)."""
+def _slab_backward(sl, go, rem, plan, basis, fast, clamp, out):
+    """Gradients ``(A, S, 6 + F)`` of one slab's rows, written to ``out``; advances ``rem``
+    (in place)."""
     rows, alpha, w = sl.rows, sl.alpha, sl.w
     A, S, Q = alpha.shape
     op = rows[..., 5]
-    g_rows = torch.empty_like(rows)
+    g_rows = out
     g_feat = torch.bmm(w, go)  # (A, S, F + 1)
     g_rows[..., 6:] = g_feat
     g_w = torch.bmm(rows[..., 6:], go.transpose(1, 2))  # dL/dw (A, S, Q)
