@@ -233,8 +233,8 @@ def main():
         print(f"\nOpen3D Embree ray casting, bunny 256x256: {ref}")
         print("(7 rounds, each running every case once and Open3D three times; minima shown)")
     if do_points:
-        rows.append(("100k Gaussians 256 fwd+bwd", splat(100_000, 256, 2), LAST_CPU[0], "<= 0.6 s"))
-        t = splat(100_000, 256, 2, min_transmittance=1e-4)  # 3DGS's early termination
+        rows.append(("100k Gaussians 256 fwd+bwd", splat(100_000, 256, 5), LAST_CPU[0], "<= 0.6 s"))
+        t = splat(100_000, 256, 5, min_transmittance=1e-4)  # 3DGS's early termination
         rows.append(("  same, min_transmittance=1e-4 (3DGS)", t, LAST_CPU[0], "<= 0.6 s"))
     for name, t, cpu, target in rows:
         ratio = (f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded; CPU time "
