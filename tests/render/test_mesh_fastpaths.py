@@ -171,7 +171,7 @@ def test_kth_lower_bound_is_below_every_pixels_kth(k, groups, sigma):
 
 def test_kth_lower_bound_prunes_most_bunny_pairs():
     # on the dense bunny (K = 8, PyTorch3D's sigma; 64x64 here, where faces are larger in
-    # pixels than at 256x256) the bound proves over 30 % of the front faces' (face, pixel)
+    # pixels than at 256x256) the bound proves over 45 % of the front faces' (face, pixel)
     # pairs out of every top 8 before their keys are formed
     import math
 
@@ -196,7 +196,7 @@ def test_kth_lower_bound_prunes_most_bunny_pairs():
         box = lb.view(64, 64)[y0:y0 + ny, x0:x0 + nx]
         dropped += int((box > u).sum())
         total += nx * ny
-    assert dropped > 0.3 * total
+    assert dropped > 0.45 * total  # 49.8 %; 39.7 % when the bound used the centroids alone
 
 
 @pytest.mark.parametrize("k,sigma", [(3, 0.8), (4, 2.0), (2, 0.2)])
