@@ -168,8 +168,9 @@ def _live_rows(mask):
     """Flat ids of the pixels of ``mask (N, H, W, K)`` that see a face, when they are fewer
     than half of them (so that gathering them pays off), else None."""
     live = mask.any(-1).reshape(-1)
-    rows = torch.nonzero(live).squeeze(-1)
-    return rows if rows.numel() * 2 < live.numel() else None
+    if int(live.sum()) * 2 >= live.numel():
+        return None
+    return torch.nonzero(live).squeeze(-1)
 
 
 def _background(background, C, like):
