@@ -73,6 +73,32 @@ def test_bunny_two_pass_equals_one_pass(monkeypatch, size, k):
     assert torch.equal(two.depth, one.depth)
 
 
+@pytest.mark.parametrize("face_offset", [0, 1 << 40])
+def test_topk_by_pixel_orders_ties_by_face_id(face_offset):
+    # keys drawn from a few values (many exact ties) and from a wide range; face ids small
+    # (the one packed sort) or so large that pixel, code and face need over 63 bits (the
+    # sort of pixel and code, then of the tied runs): both give each pixel's k largest keys
+    # in descending order, ties by ascending face id
+    g = torch.Generator().manual_seed(3)
+    npix, n, k = 40, 3000, 5
+    pid = torch.randint(0, npix, (n,), generator=g)
+    few = torch.randint(0, 4, (n,), generator=g).double() * 0.25
+    key = torch.where(torch.rand(n, generator=g) < 0.5, few, torch.randn(n, generator=g,
+                                                                         dtype=torch.float64))
+    face = torch.randperm(1 << 12, generator=g)[:n] + face_offset
+    best_key = torch.empty(npix, k, dtype=torch.float64)
+    best_face = torch.empty(npix, k, dtype=torch.long)
+    mesh_mod._topk_by_pixel(pid, key, face, k, best_key, best_face)
+    k32 = key.float()
+    for p in range(npix):
+        m = pid == p
+        order = sorted(range(int(m.sum())), key=lambda i: (-float(k32[m][i]), int(face[m][i])))
+        top = order[:k]
+        assert best_face[p, :len(top)].tolist() == [int(face[m][i]) for i in top]
+        assert best_key[p, :len(top)].tolist() == [float(key[m][i]) for i in top]
+        assert bool((best_face[p, len(top):] == -1).all())
+
+
 @pytest.mark.parametrize("spread", [1 << 8, 1 << 20, 1 << 31])
 def test_prune_keeps_every_pixels_top_k(spread):
     # codes clustered near each pixel's best (ties included) and far behind it: the radix

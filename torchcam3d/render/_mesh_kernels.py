@@ -125,30 +125,41 @@ def _descending_code(key: torch.Tensor) -> torch.Tensor:
     return 0x7FFFFFFF - mono.long()  # >= 0, smaller for larger keys
 
 
-def _topk_by_pixel(pid, key, face, k, best_key, best_face, code=None):
+def _topk_by_pixel(pid, key, face, k, best_key, best_face, code=None, counts=None):
     """Write the k largest keys per pixel (sorted, descending) into ``best_*`` (in place).
 
-    One int64 sort of ``pid * 2^32 + code(key)``; keys equal to float32 resolution are ordered
-    by face id (only the runs of such ties that reach into the top k are re-sorted).
+    Keys equal to float32 resolution are ordered by face id. One int64 sort of
+    ``(pid, code relative to the pixel's best, face)`` packed into 63 bits, which orders the
+    ties too; where those do not fit, a sort of ``pid * 2^32 + code(key)`` and a second sort of
+    the runs of ties that reach into the top k. ``counts``: the candidates per pixel, if known.
     """
     code = _descending_code(key) if code is None else code
-    packed, order = torch.sort((pid << 32) | code)
-    ps = packed >> 32
+    npix = best_key.shape[0]
+    best = torch.full((npix,), 1 << 32, dtype=torch.long)
+    rel = code - best.scatter_reduce_(0, pid, code, "amin").index_select(0, pid)
+    rbits, fbits = int(rel.max()).bit_length(), max(int(face.max()).bit_length(), 1)
+    shift = rbits + fbits
+    ties = (npix - 1).bit_length() + shift > 63
+    if ties:
+        packed, order = torch.sort((pid << 32) | code)
+        shift = 32
+    else:
+        packed, order = torch.sort((((pid << rbits) | rel) << fbits) | face)
+    ps = packed >> shift
     idx = torch.arange(ps.numel())
-    new_group = torch.ones_like(ps, dtype=torch.bool)
-    new_group[1:] = ps[1:] != ps[:-1]
-    start = torch.cummax(torch.where(new_group, idx, torch.zeros_like(idx)), 0).values
-    rank = idx - start
-    tie = torch.zeros_like(new_group)
-    tie[1:] = packed[1:] == packed[:-1]
-    if bool(tie.any()):
-        run = torch.cummax(torch.where(tie, torch.zeros_like(idx), idx), 0).values
-        tie[:-1] |= tie[1:].clone()  # every member of a run of ties, its first one included
-        sub = torch.nonzero(tie & (rank.index_select(0, run) < k)).squeeze(-1)
-        fs = face.index_select(0, order.index_select(0, sub))
-        bits = max(int(fs.max()).bit_length(), 1) if fs.numel() else 1
-        perm = torch.sort((run.index_select(0, sub) << bits) | fs).indices
-        order[sub] = order.index_select(0, sub.index_select(0, perm))
+    counts = torch.bincount(pid, minlength=npix) if counts is None else counts
+    rank = idx - (counts.cumsum(0) - counts).index_select(0, ps)  # position in the pixel's run
+    if ties:
+        tie = torch.zeros_like(ps, dtype=torch.bool)
+        tie[1:] = packed[1:] == packed[:-1]
+        if bool(tie.any()):
+            run = torch.cummax(torch.where(tie, torch.zeros_like(idx), idx), 0).values
+            tie[:-1] |= tie[1:].clone()  # every member of a run of ties, its first one included
+            sub = torch.nonzero(tie & (rank.index_select(0, run) < k)).squeeze(-1)
+            fs = face.index_select(0, order.index_select(0, sub))
+            bits = max(int(fs.max()).bit_length(), 1) if fs.numel() else 1
+            perm = torch.sort((run.index_select(0, sub) << bits) | fs).indices
+            order[sub] = order.index_select(0, sub.index_select(0, perm))
     keep = torch.nonzero(rank < k).squeeze(-1)
     sel = order.index_select(0, keep)
     slot = ps.index_select(0, keep) * k + rank.index_select(0, keep)
@@ -304,14 +315,24 @@ def _prune_topk(pid, code, k, npix, shifts=(20, 16, 12, 8), bins=16):
     return torch.arange(code.numel()) if keep is None else keep
 
 
-def _merge_topk(parts, k, best_key, best_face):
+def _merge_topk(parts, k, best_key, best_face, fresh=False):
     """Merge candidate lists ``[(pid, key, face)]`` into the per-pixel top-k (in place).
 
     Only the rows of the pixels that receive candidates are gathered, merged and written
-    back, so a late pass with few survivors does not re-sort every pixel's list.
+    back, so a late pass with few survivors does not re-sort every pixel's list. ``fresh``:
+    ``best_*`` hold no face yet, so the candidates are ranked over all pixels directly.
     """
     pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
     if pid.numel() == 0:
+        return
+    if fresh:
+        code = _descending_code(key)
+        counts = torch.bincount(pid, minlength=best_key.shape[0])
+        if pid.numel() > 2 * k * int(torch.count_nonzero(counts)):
+            keep = _prune_topk(pid, code, k, best_key.shape[0])
+            pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
+            counts = None
+        _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code, counts=counts)
         return
     touched = torch.zeros(best_key.shape[0], dtype=torch.bool)
     touched[pid] = True
@@ -353,8 +374,9 @@ class _Sink:
     merge of many candidates by one ``scatter_reduce`` over them.
     """
 
-    def __init__(self, best, nf, chunk, kth=None, groups=0):
+    def __init__(self, best, nf, chunk, kth=None, groups=0, fresh=False):
         self.best, self.nf, self.chunk, self.kth, self.groups = best, nf, chunk, kth, groups
+        self.fresh = fresh  # ``best`` holds no face yet (until the first merge)
         self.parts, self.pending = [], 0
         if groups:
             self.npix = best[0].shape[0]
@@ -382,24 +404,24 @@ class _Sink:
             thr = torch.maximum(_kth_largest(self.gmax.view(self.groups, -1), k),
                                 best_key[:, -1].to(torch.float32))
             parts = [_at_least(thr, *part) for part in parts]
-        _merge(parts, best_key, best_face, self.nf)
-        self.parts, self.pending = [], 0
+        _merge(parts, best_key, best_face, self.nf, self.fresh)
+        self.parts, self.pending, self.fresh = [], 0, False
 
 
 def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=None,
-                    groups=0, bound=None):
+                    groups=0, bound=None, fresh=False):
     """Rasterise the table columns ``live`` into the running top-k ``best = (key, face)``.
 
     Faces whose bounding box holds at most ``_FLAT_MAX_PAIRS`` pixel centres are evaluated
     on one flat list of their (face, pixel) pairs (:func:`_flat_candidates`); larger ones by
     groups of equal padded box size on dense grids (:func:`_grid_candidates`). ``kth`` and
     ``groups``: the candidate filters of :class:`_Sink`; ``bound``: the pair prefilter of
-    :func:`_grid_candidates`.
+    :func:`_grid_candidates`; ``fresh``: ``best`` holds no face yet.
     """
     N, F, height, width = dims
     if live.numel() == 0:
         return
-    sink = _Sink(best, N * F, chunk, kth, groups)
+    sink = _Sink(best, N * F, chunk, kth, groups, fresh)
     add = sink.add
     fused = soft and compiled_kernels_enabled()
 
@@ -501,12 +523,12 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None)
     return ft.base.index_select(0, c) + loc, key, ft.gid.index_select(0, c)
 
 
-def _merge(parts, best_key, best_face, nf):
+def _merge(parts, best_key, best_face, nf, fresh=False):
     if best_key.shape[1] == 1:
         pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
         _merge_k1(pid, key, face, best_key, best_face, nf)
     else:
-        _merge_topk(parts, best_key.shape[1], best_key, best_face)
+        _merge_topk(parts, best_key.shape[1], best_key, best_face, fresh)
 
 
 def _key_bounds(ft):
@@ -678,7 +700,7 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     live = torch.arange(ft.gid.numel())
     args = (best, dims, radius, soft, chunk, by_distance)
     if by_distance or not soft or live.numel() < _TWO_PASS_MIN_FACES:
-        _evaluate_faces(ft, live, *args)
+        _evaluate_faces(ft, live, *args, fresh=True)
         return best[1]
     pos = ft.area2 > 0
     near = ft.kz.amax(0)
@@ -688,7 +710,7 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     lower, upper = _key_bounds(ft)  # per table column (live is every column)
     lb = _kth_lower_bound(ft, front, lower, k, radius, dims, max(groups, 1))
     bound = None if lb is None else (lb, upper)
-    _evaluate_faces(ft, front, *args, groups=groups, bound=bound)
+    _evaluate_faces(ft, front, *args, groups=groups, bound=bound, fresh=True)
     rest = live[~first]
     kth = best[0][:, -1].to(torch.float32).contiguous()  # (a compiled kernel reads it)
     rest = rest[~_hidden_faces(ft, rest, upper, kth, dims, soft)]
