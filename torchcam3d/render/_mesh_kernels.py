@@ -325,31 +325,30 @@ def _merge_topk(parts, k, best_key, best_face, fresh=False):
     pid, key, face = (torch.cat(t) for t in zip(*parts, strict=True))
     if pid.numel() == 0:
         return
-    if fresh:
-        code = _descending_code(key)
+    if fresh:  # every pixel's list is empty: rank over all pixels, in place
+        sub_key, sub_face, rows = best_key, best_face, None
         counts = torch.bincount(pid, minlength=best_key.shape[0])
-        if pid.numel() > 2 * k * int(torch.count_nonzero(counts)):
-            keep = _prune_topk(pid, code, k, best_key.shape[0])
-            pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
-            counts = None
-        _topk_by_pixel(pid, key, face, k, best_key, best_face, code=code, counts=counts)
-        return
-    touched = torch.zeros(best_key.shape[0], dtype=torch.bool)
-    touched[pid] = True
-    rows = torch.nonzero(touched).squeeze(-1)
-    local = torch.cumsum(touched, 0).sub_(1)
-    sub_key, sub_face = best_key.index_select(0, rows), best_face.index_select(0, rows)
-    old = sub_face >= 0
-    pid = torch.cat((local.index_select(0, pid), torch.nonzero(old)[:, 0]))
-    key = torch.cat((key, sub_key[old]))
-    face = torch.cat((face, sub_face[old]))
+        nrows = int(torch.count_nonzero(counts))
+    else:
+        touched = torch.zeros(best_key.shape[0], dtype=torch.bool)
+        touched[pid] = True
+        rows = torch.nonzero(touched).squeeze(-1)
+        local = torch.cumsum(touched, 0).sub_(1)
+        sub_key, sub_face = best_key.index_select(0, rows), best_face.index_select(0, rows)
+        old = sub_face >= 0
+        pid = torch.cat((local.index_select(0, pid), torch.nonzero(old)[:, 0]))
+        key = torch.cat((key, sub_key[old]))
+        face = torch.cat((face, sub_face[old]))
+        counts, nrows = None, rows.numel()
     code = _descending_code(key)
-    if pid.numel() > 2 * k * rows.numel():  # (every row has a candidate: no pruning below)
-        keep = _prune_topk(pid, code, k, rows.numel())
+    if pid.numel() > 2 * k * nrows:  # (nrows: the pixels with a candidate)
+        keep = _prune_topk(pid, code, k, sub_key.shape[0])
         pid, code, key, face = (t.index_select(0, keep) for t in (pid, code, key, face))
-    _topk_by_pixel(pid, key, face, k, sub_key, sub_face, code=code)
-    best_key.index_copy_(0, rows, sub_key)
-    best_face.index_copy_(0, rows, sub_face)
+        counts = None
+    _topk_by_pixel(pid, key, face, k, sub_key, sub_face, code=code, counts=counts)
+    if rows is not None:
+        best_key.index_copy_(0, rows, sub_key)
+        best_face.index_copy_(0, rows, sub_face)
 
 
 def _at_least(thr, pid, key, gid):
