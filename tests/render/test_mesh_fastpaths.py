@@ -142,6 +142,34 @@ def test_flat_pairs_equal_grid_buckets(monkeypatch, dtype, k, sigma, order):
             assert torch.equal(getattr(fr, name), getattr(runs[0], name)), name
 
 
+def test_merged_groups_joins_the_rare_box_sizes():
+    # faces per box size (nx, ny): the rare sizes (groups 1, 2, 4) form one run on their
+    # largest box, the large groups keep their own; every group is in exactly one run
+    counts, nx, ny = [3000, 4, 2, 2000, 1], [9, 10, 11, 9, 12], [9, 9, 9, 10, 10]
+    runs = mesh_mod._merged_groups(counts, nx, ny)
+    assert runs == [([4, 2, 1], 12 * 10), ([3], 9 * 10), ([0], 9 * 9)]
+    assert mesh_mod._merged_groups([5, 5], [8, 8], [8, 8]) == [([0, 1], 64)]
+    assert mesh_mod._merged_groups([], [], []) == []
+
+
+@pytest.mark.parametrize("k,sigma", [(1, 0.0), (3, 0.8)])
+def test_merged_box_groups_give_the_same_fragments(monkeypatch, k, sigma):
+    # every box-size group alone, the default merging, and one run padded to the largest box:
+    # bitwise the same fragments (the kernels mask the pairs outside each face's true box)
+    pix, z, faces = _layers(torch.float64, f=30, seed=4)
+    monkeypatch.setattr(mesh_mod, "_FLAT_MAX_PAIRS", 0)  # every face on the grids
+    kw = dict(height=H, width=W, faces_per_pixel=k, blur_sigma=sigma)
+    runs = []
+    for slack in (-1, mesh_mod._MERGE_SLACK, 1 << 40):
+        monkeypatch.setattr(mesh_mod, "_MERGE_SLACK", slack)
+        runs.append(rasterize_mesh_screen(pix, z, faces, **kw))
+    assert int(runs[0].mask.sum()) > H * W // 2
+    for fr in runs[1:]:
+        assert torch.equal(fr.face_index, runs[0].face_index)
+        for name in ("bary", "depth", "dist", "dist2"):
+            assert torch.equal(getattr(fr, name), getattr(runs[0], name)), name
+
+
 def test_group_threshold_keeps_ties(monkeypatch):
     # the fan's keys tie exactly outside it; the multi-pass path (face-group threshold,
     # window-minimum hidden-face test) must keep every tie at its cuts

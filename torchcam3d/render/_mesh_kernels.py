@@ -28,6 +28,7 @@ from ._mesh_fused import edge_functions, nearest_line, soft_key, weighted_key
 _TWO_PASS_MIN_FACES = 4096  # soft depth order: hidden-face culling from this many faces on
 _FLAT_MAX_PAIRS = 32  # faces with at most this many pixel centres in their box: flat pairs
 _GRID_PIECE = 1 << 18  # pairs per dense-grid evaluation (its temporaries stay in cache)
+_MERGE_SLACK = 1 << 14  # padded pairs a merged run of box-size groups may add (_merged_groups)
 _GROUPS_PER_K = 2  # soft depth order: face groups per kept face for the first-pass filter
 
 
@@ -441,18 +442,45 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
     code, order = torch.sort(code, stable=True)
     live, pad = live.index_select(0, order), pad.index_select(1, order)
     _, counts = torch.unique_consecutive(code, return_counts=True)
-    start = 0
-    for c in counts.tolist():
-        faces_g = live[start:start + c]
-        per = int(pad[0, start] * pad[1, start])
-        start += c
+    starts = counts.cumsum(0) - counts
+    sizes = pad.index_select(1, starts).tolist()  # (2, groups) padded box sizes
+    counts, starts = counts.tolist(), starts.tolist()
+    for run, per in _merged_groups(counts, *sizes):
+        faces_r = torch.cat([live[starts[g]:starts[g] + counts[g]] for g in run])
         step = max(1, min(chunk, _GRID_PIECE) // per)
-        for a in range(0, c, step):
-            sel = faces_g[a:a + step]
+        for a in range(0, faces_r.numel(), step):
+            sel = faces_r[a:a + step]
             # (the fused kernel tests ``kth`` itself)
             add(*_grid_candidates(ft, sel, radius, soft, by_distance, width, bound, kth),
                 tested=fused and bound is None)
     sink.flush()
+
+
+def _merged_groups(counts, nx, ny):
+    """``[(group indices, pairs per face)]``: the box-size groups (``counts[g]`` faces with
+    padded boxes ``nx[g] x ny[g]``) in runs evaluated together on their largest box.
+
+    Every grid evaluation costs a fixed few dozen operations (and thread wake-ups), so the
+    rare box sizes (groups of a few faces) are evaluated together: the groups are taken
+    smallest first, and a group joins the current run while that adds at most
+    ``_MERGE_SLACK`` padded pairs (about the cost of one evaluation's fixed work). The grid
+    kernels mask the pairs outside each face's true box, so merging changes no candidate.
+    """
+    out, run = [], None  # run: [groups, faces, nx, ny, own pairs]
+    for g in sorted(range(len(counts)), key=lambda g: counts[g] * nx[g] * ny[g]):
+        c, x, y = counts[g], nx[g], ny[g]
+        if run is not None:
+            mx, my = max(run[2], x), max(run[3], y)
+            own = run[4] + c * x * y
+            if (run[1] + c) * mx * my - own <= _MERGE_SLACK:
+                run[0].append(g)
+                run[1:] = [run[1] + c, mx, my, own]
+                continue
+            out.append((run[0], run[2] * run[3]))
+        run = [[g], c, x, y, c * x * y]
+    if run is not None:
+        out.append((run[0], run[2] * run[3]))
+    return out
 
 
 def _pieces(cnt, chunk):
