@@ -5,7 +5,7 @@ top-left corner) and the learnable parameters.
 """
 
 from . import conventions, distortion, interop, jacobians, projection
-from .base import CameraBase, CameraJacobians
+from .base import CameraBase, CameraJacobians, compose_pose_delta
 from .batching import concat_cameras
 from .fisheye import FisheyeCamera
 from .interop import (
@@ -25,6 +25,7 @@ from .transforms import look_at_cam_from_world, look_at_view_transform
 __all__ = [
     "CameraBase",
     "CameraJacobians",
+    "compose_pose_delta",
     "PinholeCamera",
     "FisheyeCamera",
     "OrthographicCamera",

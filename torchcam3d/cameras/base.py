@@ -8,11 +8,21 @@ parameter          shape            meaning
 =================  ===============  =====================================================
 ``delta``          ``(N, 6)``       se(3) ``(rho, omega)``;
                                     ``cam_from_world = se3_exp(delta) @ init_cam_from_world``
+                                    (``pose_frame="world"``: ``init_cam_from_world @
+                                    se3_exp(delta)``)
 ``dlog_focal``     ``(N, 2)``       ``(fx, fy) = init_focal * exp(dlog_focal)``; ``(N, 1)``
                                     with ``shared_focal=True`` (one factor for fx and fy)
 ``dprincipal``     ``(N, 2)``       ``(cx, cy) = init_principal + dprincipal``
 ``ddistortion``    ``(N, D)``       ``distortion = init_distortion + ddistortion``
 =================  ===============  =====================================================
+
+``pose_frame`` says where ``delta`` acts. ``"camera"`` (the default, a left perturbation:
+the camera turns about its own centre) is what bundle adjusters and the analytic Jacobians use.
+``"world"`` (a right perturbation, as in BARF's code) moves the world about its origin in the
+camera's view: for cameras orbiting an object at the origin, one rotation then undoes an orbit
+error that the camera frame has to express as a rotation plus a translation, which conditions
+joint pose + scene refinement better (measured in docs/barf.md). Both frames reach the same
+cameras; only the parametrisation of the residual differs.
 
 ``learn_pose``/``learn_intrinsics``/``learn_distortion`` set ``requires_grad`` of the matching
 residuals (:meth:`CameraBase.set_learnable` changes them later).  ``se3_exp(0)`` is exactly the
@@ -43,7 +53,25 @@ from ._validate import (
     _validate_pose,
 )
 
-__all__ = ["CameraBase", "CameraJacobians"]
+__all__ = ["CameraBase", "CameraJacobians", "compose_pose_delta"]
+
+
+def compose_pose_delta(
+    init_cam_from_world: torch.Tensor, delta: torch.Tensor, frame: str = "camera"
+) -> torch.Tensor:
+    """``(..., 4, 4)`` cameras ``se3_exp(delta) @ init`` (``frame="camera"``) or
+    ``init @ se3_exp(delta)`` (``frame="world"``), the two pose residuals of the camera modules.
+
+    Example:
+        >>> T0 = torch.eye(4).expand(2, 4, 4)
+        >>> torch.equal(compose_pose_delta(T0, torch.zeros(2, 6), "world"), T0)
+        True
+    """
+    if frame == "world":
+        return init_cam_from_world @ se3_exp(delta)
+    if frame == "camera":
+        return se3_exp(delta) @ init_cam_from_world
+    raise ValueError(f"frame must be 'camera' or 'world', got {frame!r}")
 
 class CameraBase(nn.Module):
     """Batch of ``N`` cameras with one image size; learnable residuals as in the module docstring.
@@ -61,11 +89,13 @@ class CameraBase(nn.Module):
         distortion: ``None``, ``(D,)`` or ``(N, D)`` coefficients of the model.
         learn_pose, learn_intrinsics, learn_distortion: ``requires_grad`` of the residuals.
         shared_focal: learn one log-focal residual for fx and fy (keeps their ratio).
+        pose_frame: ``"camera"`` (``se3_exp(delta) @ init``) or ``"world"``
+            (``init @ se3_exp(delta)``); see the module docstring.
 
     Raises:
         ShapeError: wrong shapes or inconsistent N.
         ValueError: non-finite values, non-positive focal or image size, a non-rotation,
-            mismatched dtype/device.
+            mismatched dtype/device, an unknown ``pose_frame``.
     """
 
     model: str = "base"
@@ -83,8 +113,12 @@ class CameraBase(nn.Module):
         learn_intrinsics: bool = False,
         learn_distortion: bool = False,
         shared_focal: bool = False,
+        pose_frame: str = "camera",
     ) -> None:
         super().__init__()
+        if pose_frame not in ("camera", "world"):
+            raise ValueError(f"pose_frame must be 'camera' or 'world', got {pose_frame!r}")
+        self.pose_frame = pose_frame
         self.height = _check_image_size(height, "height")
         self.width = _check_image_size(width, "width")
         K, n_k = _batched(K, (3, 3), "K")
@@ -159,7 +193,7 @@ class CameraBase(nn.Module):
         return next(iter(given.values()), 1)
 
     def _like(self, K, cam_from_world, distortion) -> CameraBase:
-        """A new camera of this class with the same image size and focal sharing."""
+        """A new camera of this class with the same image size, focal sharing and pose frame."""
         return type(self)(
             K=K,
             cam_from_world=cam_from_world,
@@ -167,6 +201,7 @@ class CameraBase(nn.Module):
             width=self.width,
             distortion=distortion,
             shared_focal=self.shared_focal,
+            pose_frame=self.pose_frame,
         )
 
     # ------------------------------------------------------------------ learnable switches
@@ -270,8 +305,9 @@ class CameraBase(nn.Module):
 
     @property
     def cam_from_world(self) -> torch.Tensor:
-        """``(N, 4, 4)`` world -> camera, ``se3_exp(delta) @ init_cam_from_world``."""
-        return se3_exp(self.delta) @ self.init_cam_from_world
+        """``(N, 4, 4)`` world -> camera: ``se3_exp(delta) @ init_cam_from_world``, or
+        ``init_cam_from_world @ se3_exp(delta)`` with ``pose_frame="world"``."""
+        return compose_pose_delta(self.init_cam_from_world, self.delta, self.pose_frame)
 
     @property
     def world_from_cam(self) -> torch.Tensor:
@@ -392,9 +428,11 @@ class CameraBase(nn.Module):
             "height": self.height,
             "width": self.width,
             "shared_focal": self.shared_focal,
+            "pose_frame": self.pose_frame,
         }
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
+        state = {"pose_frame": "camera", **state}  # state dicts written before pose_frame
         mine = self.get_extra_state()
         if state != mine:
             raise ValueError(f"state_dict is for a camera {state}, this camera is {mine}")
@@ -417,7 +455,8 @@ class CameraBase(nn.Module):
         return (
             f"{type(self).__name__}(N={len(self)}, height={self.height}, width={self.width}, "
             f"dtype={self.dtype}, device={self.device}, distortion={dist}, "
-            f"learnable=[{', '.join(groups)}]{', shared_focal' if self.shared_focal else ''})"
+            f"learnable=[{', '.join(groups)}]{', shared_focal' if self.shared_focal else ''}"
+            f"{', pose_frame=world' if self.pose_frame == 'world' else ''})"
         )
 
     model_distortion: str = "none"
@@ -483,7 +522,9 @@ class CameraBase(nn.Module):
 
         Conventions of :mod:`torchcam3d.cameras.jacobians`: ``d_pose`` is w.r.t. a left
         perturbation ``cam_from_world <- se3_exp(xi) @ cam_from_world`` at ``xi = 0`` (equal to
-        ``d/d delta`` when ``delta = 0``), ``d_intrinsics`` w.r.t. ``(fx, fy, cx, cy)`` (not the
+        ``d/d delta`` when ``delta = 0`` and ``pose_frame="camera"``; for a right perturbation
+        ``cam_from_world @ se3_exp(xi)``, as ``pose_frame="world"`` uses, multiply by
+        ``se3_adjoint(cam_from_world)``), ``d_intrinsics`` w.r.t. ``(fx, fy, cx, cy)`` (not the
         log-focal residuals), ``d_distortion`` w.r.t. the coefficients; rows of invalid points
         are zero.
 

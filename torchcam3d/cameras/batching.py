@@ -20,7 +20,7 @@ def concat_cameras(cameras: Sequence[CameraBase]) -> CameraBase:
 
     Raises:
         ValueError: empty list, or cameras that differ in class, image size, dtype, device,
-            focal sharing or distortion size.
+            focal sharing, pose frame or distortion size.
     """
     cameras = list(cameras)
     if not cameras:
@@ -35,8 +35,10 @@ def concat_cameras(cameras: Sequence[CameraBase]) -> CameraBase:
         check_same_device_dtype(("cameras[0]", first.init_focal), (f"cameras[{i}]", c.init_focal))
         d0 = None if first.init_distortion is None else first.init_distortion.shape[-1]
         di = None if c.init_distortion is None else c.init_distortion.shape[-1]
-        if d0 != di or c.shared_focal != first.shared_focal:
-            raise ValueError(f"camera {i} differs from camera 0 in distortion size or shared_focal")
+        if d0 != di or c.shared_focal != first.shared_focal or c.pose_frame != first.pose_frame:
+            raise ValueError(
+                f"camera {i} differs from camera 0 in distortion size, shared_focal or pose_frame"
+            )
     K = torch.cat([c.K for c in cameras])
     T = torch.cat([c.cam_from_world for c in cameras])
     dist = None if first.init_distortion is None else torch.cat([c.distortion for c in cameras])

@@ -448,6 +448,7 @@ def _result(cameras, problem: _Problem, state: _State, r, cost, report) -> Bundl
     new_cameras = type(cameras)(
         K=K, cam_from_world=state.T, height=cameras.height, width=cameras.width,
         distortion=dist, shared_focal=getattr(cameras, "shared_focal", False),
+        pose_frame=getattr(cameras, "pose_frame", "camera"),
     )
     squared_error = float((r * r).sum())
     M = r.shape[1]

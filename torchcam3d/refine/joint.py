@@ -26,7 +26,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from ..lie import se3_exp
+from ..cameras import compose_pose_delta
 from ..render.volume import render_rays
 from . import distributed
 from .config import check_resume_config
@@ -146,8 +146,10 @@ class PoseCorrection(nn.Module):
 
     ``frame="world"`` (BARF's choice, the default) gives ``init @ se3_exp(delta)``: the
     correction moves the world about its origin, so one rotation undoes BARF's perturbation
-    (which orbits the camera about the scene). ``frame="camera"`` gives the camera modules'
-    ``se3_exp(delta) @ init`` (rotation about the camera centre). Both span the same cameras;
+    (which orbits the camera about the scene). ``frame="camera"`` gives ``se3_exp(delta) @
+    init`` (rotation about the camera centre). These are the camera modules' two
+    ``pose_frame`` values (:func:`~torchcam3d.cameras.compose_pose_delta`); this module adds
+    one focal length shared by all cameras. Both span the same cameras;
     the world frame is far better conditioned for object-centred captures.
 
     ``focal_dolly=True`` couples the focal to the camera distances: every camera's
@@ -193,10 +195,7 @@ class PoseCorrection(nn.Module):
 
     def cam_from_world(self, index: torch.Tensor | None = None) -> torch.Tensor:
         """``(N, 4, 4)`` current cameras, or ``(len(index), 4, 4)`` for a subset."""
-        if self.frame == "world":
-            cams = self.init_cam_from_world @ se3_exp(self.delta)  # (N, 4, 4): N << rays
-        else:
-            cams = se3_exp(self.delta) @ self.init_cam_from_world
+        cams = compose_pose_delta(self.init_cam_from_world, self.delta, self.frame)  # N << rays
         if self.focal_dolly:
             cams = _scale_translation(cams, torch.exp(self.dlog_focal))
         return cams if index is None else cams[index]
