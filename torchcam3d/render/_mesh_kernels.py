@@ -2,14 +2,15 @@
 
 Faces whose (blur-expanded) bounding box holds at most ``_FLAT_MAX_PAIRS`` pixel centres are
 evaluated on one flat list of all their (face, pixel-centre) pairs; larger ones are grouped by
-box size (sizes above 12 px padded up to a multiple of 8) and evaluated on dense
-``(faces, ny, nx)`` grids of pixel centres with broadcasting, in pieces of bounded size. The
+box size (sizes above 12 px padded up to a multiple of 8; the rare sizes together on their
+largest box) and evaluated on dense ``(faces, ny, nx)`` grids of pixel centres with
+broadcasting, in pieces of bounded size. The
 edge functions and the depth key are evaluated per (face, pixel-centre) pair with the same
 arithmetic in both layouts, and the ``K`` nearest candidates per pixel are kept with a
 ``scatter_reduce`` z-buffer (K = 1) or a segmented sort (K > 1), merged across pieces;
 candidates that provably cannot reach a pixel's top K (behind a k-th best key of an earlier
 pass, behind the k-th largest of per-pixel face-group maxima, or, before their keys are formed,
-behind a lower bound of it from the faces' centroids) are dropped before the sort,
+behind a lower bound of it from the faces' vertices and centroids) are dropped before the sort,
 and equal keys (to float32 resolution) are ordered by face id. The differentiable part
 (barycentrics, depth and distances of the kept pairs) is in :mod:`torchcam3d.render.mesh`.
 """
@@ -414,7 +415,8 @@ def _evaluate_faces(ft, live, best, dims, radius, soft, chunk, by_distance, kth=
 
     Faces whose bounding box holds at most ``_FLAT_MAX_PAIRS`` pixel centres are evaluated
     on one flat list of their (face, pixel) pairs (:func:`_flat_candidates`); larger ones by
-    groups of equal padded box size on dense grids (:func:`_grid_candidates`). ``kth`` and
+    groups of equal padded box size on dense grids (:func:`_grid_candidates`), the rare
+    sizes merged into runs on their largest box (:func:`_merged_groups`). ``kth`` and
     ``groups``: the candidate filters of :class:`_Sink`; ``bound``: the pair prefilter of
     :func:`_grid_candidates`; ``fresh``: ``best`` holds no face yet.
     """
