@@ -267,12 +267,12 @@ def _grid_candidates_fused(ft, sel, radius, by_distance, width, lb):
     base = ft.base.index_select(0, sel)
     key = _mesh_fused.soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb, base,
                                 width)
-    g, j = torch.nonzero(key > -math.inf).unbind(1)
-    jj = torch.arange(nx * ny)
-    ly = torch.div(jj, nx, rounding_mode="floor")
-    loc = ly * width + (jj - ly * nx)  # pixel offset of pair j of a box
-    pid = base.index_select(0, g) + loc.index_select(0, j)
-    return pid, key[g, j], ft.gid.index_select(0, sel).index_select(0, g)
+    key = key.reshape(-1)
+    idx = torch.nonzero(key > -math.inf).squeeze(-1)
+    g = torch.div(idx, nx * ny, rounding_mode="floor")
+    j = idx - g * (nx * ny)  # pair j of its box: pixel offset (j div nx) * width + j mod nx
+    pid = base.index_select(0, g) + j + torch.div(j, nx, rounding_mode="floor") * (width - nx)
+    return pid, key.index_select(0, idx), ft.gid.index_select(0, sel).index_select(0, g)
 
 
 def _merge_k1(pid, key, face, best_key, best_face, nf):
