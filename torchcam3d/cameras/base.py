@@ -73,6 +73,7 @@ def compose_pose_delta(
         return se3_exp(delta) @ init_cam_from_world
     raise ValueError(f"frame must be 'camera' or 'world', got {frame!r}")
 
+
 class CameraBase(nn.Module):
     """Batch of ``N`` cameras with one image size; learnable residuals as in the module docstring.
 
