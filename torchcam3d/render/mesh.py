@@ -166,7 +166,7 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
     out = []
     for val, extra in ((bary, (3,)), (depth, ()), (dist, ()), (dist2, ())):
         buf = val.new_zeros((total, *extra))  # fresh: filled in place (no copy of it)
-        out.append(buf.index_put_((sel,), val).reshape(*shape, *extra))
+        out.append(buf.index_copy_(0, sel, val).reshape(*shape, *extra))
     face_local = face_g.reshape(shape)
     if N > 1:
         face_local = flat_g.new_full((total,), -1).index_put((sel,), fl).reshape(shape)

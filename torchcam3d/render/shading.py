@@ -109,7 +109,7 @@ def interpolate_face_attributes(
         vid = vid + cam * V
     vals = attributes.reshape(-1, C).index_select(0, vid.reshape(-1)).view(3, -1, C)
     out = b[:, 0:1] * vals[0] + b[:, 1:2] * vals[1] + b[:, 2:3] * vals[2]
-    full = out.new_zeros((fi.numel(), C)).index_put_((sel,), out)  # fresh: in place
+    full = out.new_zeros((fi.numel(), C)).index_copy_(0, sel, out)  # fresh: in place
     return full.reshape(*fi.shape, C)
 
 
@@ -160,7 +160,7 @@ def soft_silhouette(fragments: Fragments, *, sigma: float) -> torch.Tensor:
     alpha = 1 - torch.prod(1 - prob, dim=-1)
     if rows is None:
         return alpha
-    return alpha.new_zeros(fragments.mask.shape[:-1]).view(-1).index_put_((rows,), alpha).view(
+    return alpha.new_zeros(fragments.mask.shape[:-1]).view(-1).index_copy_(0, rows, alpha).view(
         fragments.mask.shape[:-1])
 
 
@@ -240,7 +240,7 @@ def softmax_blend(
     img = (w[..., :-1, None] * colors).sum(-2) + w[..., -1:] * bg
     if rows is not None:
         full = bg.to(img.dtype).expand(N * H * W, C)
-        img = full.index_put((rows,), img).view(N, H, W, C)
+        img = full.index_copy(0, rows, img).view(N, H, W, C)
     return img.permute(0, 3, 1, 2)
 
 
