@@ -149,8 +149,8 @@ class PoseCorrection(nn.Module):
     (which orbits the camera about the scene). ``frame="camera"`` gives ``se3_exp(delta) @
     init`` (rotation about the camera centre). These are the camera modules' two
     ``pose_frame`` values (:func:`~torchcam3d.cameras.compose_pose_delta`); this module adds
-    one focal length shared by all cameras. Both span the same cameras;
-    the world frame is far better conditioned for object-centred captures.
+    one focal length shared by all cameras. Both span the same cameras; the world frame is far
+    better conditioned for object-centred captures.
 
     ``focal_dolly=True`` couples the focal to the camera distances: every camera's
     ``cam_from_world`` translation is multiplied by ``exp(dlog_f)`` (its centre moves away from
