@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchcam3d._checks import ShapeError
 from torchcam3d.cameras import (
     FisheyeCamera,
     OrthographicCamera,
@@ -132,6 +133,14 @@ def test_concat_rejects_mixed_frames(generator):
     left = PinholeCamera(K=cam.K.detach(), cam_from_world=T, height=48, width=64)
     with pytest.raises(ValueError, match="pose_frame"):
         concat_cameras([cam, left])
+
+
+@pytest.mark.parametrize("frame", ["camera", "world"])
+def test_compose_pose_delta_rejects_bad_shapes(frame):
+    with pytest.raises(ShapeError, match="init_cam_from_world"):
+        compose_pose_delta(torch.eye(3), torch.zeros(6), frame)
+    with pytest.raises(ShapeError, match=r"\(\.\.\., 6\)"):
+        compose_pose_delta(torch.eye(4), torch.zeros(5), frame)
 
 
 @pytest.mark.parametrize("bad", ["left", "", None])

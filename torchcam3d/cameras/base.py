@@ -62,11 +62,22 @@ def compose_pose_delta(
     """``(..., 4, 4)`` cameras ``se3_exp(delta) @ init`` (``frame="camera"``) or
     ``init @ se3_exp(delta)`` (``frame="world"``), the two pose residuals of the camera modules.
 
+    Args:
+        init_cam_from_world: ``(..., 4, 4)`` world -> camera (OpenCV camera frame).
+        delta: ``(..., 6)`` se(3) residuals ``(rho, omega)``, broadcast against the cameras.
+        frame: ``"camera"`` (left perturbation, the camera turns about its centre) or
+            ``"world"`` (right perturbation, the world turns about its origin).
+
+    Raises:
+        ShapeError: ``init_cam_from_world`` not ``(..., 4, 4)`` or ``delta`` not ``(..., 6)``.
+        ValueError: another ``frame``.
+
     Example:
         >>> T0 = torch.eye(4).expand(2, 4, 4)
         >>> torch.equal(compose_pose_delta(T0, torch.zeros(2, 6), "world"), T0)
         True
     """
+    check_shape(init_cam_from_world, ("...", 4, 4), "init_cam_from_world")
     if frame == "world":
         return init_cam_from_world @ se3_exp(delta)
     if frame == "camera":

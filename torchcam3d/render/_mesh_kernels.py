@@ -468,20 +468,18 @@ def _merged_groups(counts, nx, ny):
     ``_MERGE_SLACK`` padded pairs (about the cost of one evaluation's fixed work). The grid
     kernels mask the pairs outside each face's true box, so merging changes no candidate.
     """
-    out, run = [], None  # run: [groups, faces, nx, ny, own pairs]
+    out = []
+    run, faces, bx, by, own = [], 0, 0, 0, 0  # the current run: its box, its groups' own pairs
     for g in sorted(range(len(counts)), key=lambda g: counts[g] * nx[g] * ny[g]):
         c, x, y = counts[g], nx[g], ny[g]
-        if run is not None:
-            mx, my = max(run[2], x), max(run[3], y)
-            own = run[4] + c * x * y
-            if (run[1] + c) * mx * my - own <= _MERGE_SLACK:
-                run[0].append(g)
-                run[1:] = [run[1] + c, mx, my, own]
-                continue
-            out.append((run[0], run[2] * run[3]))
-        run = [[g], c, x, y, c * x * y]
-    if run is not None:
-        out.append((run[0], run[2] * run[3]))
+        mx, my = max(bx, x), max(by, y)
+        if run and (faces + c) * mx * my - (own + c * x * y) > _MERGE_SLACK:
+            out.append((run, bx * by))
+            run, faces, own, mx, my = [], 0, 0, x, y
+        run.append(g)
+        faces, bx, by, own = faces + c, mx, my, own + c * x * y
+    if run:
+        out.append((run, bx * by))
     return out
 
 

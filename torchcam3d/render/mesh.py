@@ -108,8 +108,7 @@ class Fragments:
         p = self._own_pairs()
         if p is not None and p[4] is faces:
             return p[5]
-        fid = self.face_index.reshape(-1).index_select(0, sel)
-        return faces.long().t().contiguous().index_select(1, fid)
+        return _vertex_rows(faces, self.face_index.reshape(-1).index_select(0, sel))
 
     @property
     def mask(self) -> torch.Tensor:
@@ -129,6 +128,12 @@ def sigma_from_ndc(sigma_ndc2: float, height: int, width: int) -> float:
     """
     s = min(height, width) / 2.0
     return float(sigma_ndc2) * s * s
+
+
+def _vertex_rows(faces: torch.Tensor, face_ids: torch.Tensor) -> torch.Tensor:
+    """``(3, M)`` int64 vertex ids of the faces ``face_ids (M,)``, one row per corner, gathered
+    from contiguous rows (faster than from ``faces.t()`` itself)."""
+    return faces.long().t().contiguous().index_select(1, face_ids)
 
 
 def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_correct):
@@ -153,8 +158,7 @@ def _fragments_from_faces(pix, z, faces, face_g, height, width, perspective_corr
         row = row - torch.div(row, height, rounding_mode="floor") * height
     else:
         fl = fg
-    # (3, M) rows of vertex ids, gathered from contiguous rows (faster than from faces.t())
-    local = faces.t().contiguous().index_select(1, fl)
+    local = _vertex_rows(faces, fl)
     vid = (local + n * V).reshape(-1) if N > 1 else local.reshape(-1)
     py = row.to(pix.dtype) + 0.5
     M = sel.numel()
