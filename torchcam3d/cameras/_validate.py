@@ -61,6 +61,14 @@ def _validate_pose(T: torch.Tensor) -> None:
         )
 
 
+def _check_pose_frame(frame: Any, name: str) -> str:
+    """``frame`` if it names a pose residual's frame (``"camera"`` or ``"world"``, see
+    :func:`~torchcam3d.cameras.compose_pose_delta`), else ``ValueError`` naming ``name``."""
+    if frame not in ("camera", "world"):
+        raise ValueError(f"{name} must be 'camera' or 'world', got {frame!r}")
+    return frame
+
+
 def _check_finite_fast(x: torch.Tensor, name: str) -> None:
     """``check_finite`` in one reduction pass: NaN propagates through min/max, inf shows there."""
     if x.numel() == 0:

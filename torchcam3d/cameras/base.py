@@ -48,6 +48,7 @@ from ._validate import (
     _batched,
     _check_finite_fast,
     _check_image_size,
+    _check_pose_frame,
     _to_cam,
     _validate_K,
     _validate_pose,
@@ -78,11 +79,9 @@ def compose_pose_delta(
         True
     """
     check_shape(init_cam_from_world, ("...", 4, 4), "init_cam_from_world")
-    if frame == "world":
+    if _check_pose_frame(frame, "frame") == "world":
         return init_cam_from_world @ se3_exp(delta)
-    if frame == "camera":
-        return se3_exp(delta) @ init_cam_from_world
-    raise ValueError(f"frame must be 'camera' or 'world', got {frame!r}")
+    return se3_exp(delta) @ init_cam_from_world
 
 
 class CameraBase(nn.Module):
@@ -128,9 +127,7 @@ class CameraBase(nn.Module):
         pose_frame: str = "camera",
     ) -> None:
         super().__init__()
-        if pose_frame not in ("camera", "world"):
-            raise ValueError(f"pose_frame must be 'camera' or 'world', got {pose_frame!r}")
-        self.pose_frame = pose_frame
+        self.pose_frame = _check_pose_frame(pose_frame, "pose_frame")
         self.height = _check_image_size(height, "height")
         self.width = _check_image_size(width, "width")
         K, n_k = _batched(K, (3, 3), "K")
