@@ -73,12 +73,15 @@ def test_configs_are_frozen():
 def test_shipped_configs_load():
     from pathlib import Path
 
+    from torchcam3d.refine.splat import SplatConfig
+
     root = Path(__file__).resolve().parents[2] / "configs"
-    for name, cls in [("barf_planar", PlanarConfig), ("barf_planar_paper", PlanarConfig),
-                      ("barf_lego", RefineConfig), ("barf_lego_full", RefineConfig),
-                      ("barf_lego_short", RefineConfig),
-                      ("barf_lego_paper", RefineConfig)]:
-        load_config(cls, root / f"{name}.yaml")
+    paths = sorted(root.glob("*.yaml"))
+    assert len(paths) >= 10
+    for path in paths:  # every shipped config, by the experiment its name says
+        cls = (PlanarConfig if "planar" in path.stem else
+               SplatConfig if "splat" in path.stem else RefineConfig)
+        load_config(cls, path)
 
 
 def test_fast_lego_yaml_restates_the_defaults_the_demo_runs():

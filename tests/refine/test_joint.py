@@ -196,6 +196,18 @@ def test_focal_config_is_the_default_plus_the_focal_keys():
     assert focal.learn_focal and focal.focal_init_error == 0.05
 
 
+def test_near_focal_config_is_the_default_plus_the_coupled_focal_keys():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "configs"
+    near = load_config(RefineConfig, root / "barf_lego_focal_near.yaml")
+    default = load_config(RefineConfig, root / "barf_lego.yaml")
+    differ = {k for k in default.__dataclass_fields__ if getattr(near, k) != getattr(default, k)}
+    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup",
+                      "focal_dolly"}
+    assert (near.focal_init_error, near.lr_focal, near.focal_dolly) == (0.01, (2e-4, 2e-5), True)
+
+
 def test_full_focal_config_is_the_full_config_plus_the_focal_keys():
     from pathlib import Path
 
