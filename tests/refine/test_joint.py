@@ -185,39 +185,29 @@ def test_stopped_learned_focal_run_reports_the_focal_so_far(tmp_path):
     assert part["focal"] != pytest.approx(0.0)
 
 
-def test_focal_config_is_the_default_plus_the_focal_keys():
+@pytest.mark.parametrize("name, base, keys, values", [
+    ("barf_lego_focal", "barf_lego",
+     {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"},
+     (8000, 0.05, (1e-3, 1e-4), False, 1.0, False)),
+    ("barf_lego_focal_near", "barf_lego",
+     {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup", "focal_dolly"},
+     (8000, 0.01, (2e-4, 2e-5), True, 1.0, False)),
+    ("barf_lego_full_focal", "barf_lego_full",
+     {"iterations", "learn_focal", "focal_init_error", "lr_focal", "focal_warmup", "focal_end",
+      "focal_anneal"},
+     (14000, 0.05, (1e-3, 1e-5), False, 0.1, True)),
+])
+def test_focal_configs_are_their_base_config_plus_the_focal_keys(name, base, keys, values):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2] / "configs"
-    focal = load_config(RefineConfig, root / "barf_lego_focal.yaml")
-    default = load_config(RefineConfig, root / "barf_lego.yaml")
-    differ = {k for k in default.__dataclass_fields__ if getattr(focal, k) != getattr(default, k)}
-    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"}
-    assert focal.learn_focal and focal.focal_init_error == 0.05
-
-
-def test_near_focal_config_is_the_default_plus_the_coupled_focal_keys():
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[2] / "configs"
-    near = load_config(RefineConfig, root / "barf_lego_focal_near.yaml")
-    default = load_config(RefineConfig, root / "barf_lego.yaml")
-    differ = {k for k in default.__dataclass_fields__ if getattr(near, k) != getattr(default, k)}
-    assert differ == {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup",
-                      "focal_dolly"}
-    assert (near.focal_init_error, near.lr_focal, near.focal_dolly) == (0.01, (2e-4, 2e-5), True)
-
-
-def test_full_focal_config_is_the_full_config_plus_the_focal_keys():
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[2] / "configs"
-    focal = load_config(RefineConfig, root / "barf_lego_full_focal.yaml")
-    full = load_config(RefineConfig, root / "barf_lego_full.yaml")
-    differ = {k for k in full.__dataclass_fields__ if getattr(focal, k) != getattr(full, k)}
-    assert differ == {"iterations", "learn_focal", "focal_init_error", "lr_focal",
-                      "focal_warmup", "focal_end", "focal_anneal"}
-    assert (focal.iterations, focal.focal_end, focal.focal_anneal) == (14000, 0.1, True)
+    focal = load_config(RefineConfig, root / f"{name}.yaml")
+    other = load_config(RefineConfig, root / f"{base}.yaml")
+    differ = {k for k in other.__dataclass_fields__ if getattr(focal, k) != getattr(other, k)}
+    assert differ == keys
+    assert focal.learn_focal
+    assert (focal.iterations, focal.focal_init_error, focal.lr_focal, focal.focal_dolly,
+            focal.focal_end, focal.focal_anneal) == values
 
 
 def test_check_finite_loss_names_the_value_and_iteration():
