@@ -59,6 +59,22 @@ def test_refine_cli_refuses_a_checkpoint_of_another_seed(tmp_path, capsys):
     assert "seed (0 there, 1 now)" in capsys.readouterr().err
 
 
+def test_refine_table_shows_the_learned_focal_and_its_error(tmp_path, capsys):
+    common = ["--out", str(tmp_path), "--no-progress", "--set", "iterations=2", "--set",
+              "rays_per_batch=32", "--set", "num_samples=8", "--set", "test_iterations=0",
+              "--set", "threads=1"]
+    assert cli_refine.run(_parse(cli_refine, common)) == 0
+    assert "focal_error_pct" not in capsys.readouterr().out  # fixed focal: no focal columns
+    focal = ["--set", "learn_focal=true", "--set", "focal_init_error=0.05"]
+    assert cli_refine.run(_parse(cli_refine, common[:1] + [str(tmp_path / "f")] + common[2:]
+                                 + focal)) == 0
+    head, _, row = capsys.readouterr().out.splitlines()[:3]
+    metrics = json.loads((tmp_path / "f" / "metrics.json").read_text())
+    assert head.split()[-2:] == ["focal", "focal_error_pct"]
+    assert row.split()[-1] == f"{metrics['focal_error_pct']:.4f}"
+    assert 4.0 < metrics["focal_error_pct"] < 6.0  # 5 % long, two small steps since
+
+
 def test_format_table():
     table = format_table([("a", {"x": 1.0, "y": "z"})], ["x", "y", "w"])
     assert table.splitlines()[2].split() == ["a", "1.0000", "z", "-"]

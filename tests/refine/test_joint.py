@@ -183,6 +183,9 @@ def test_stopped_learned_focal_run_reports_the_focal_so_far(tmp_path):
     assert part["iterations_done"] == 4
     assert part["focal"] == part["history"][-1]["focal"]
     assert part["focal"] != pytest.approx(0.0)
+    true_focal = part["_context"][0].focal  # the data's own focal length
+    assert part["focal_error_pct"] == pytest.approx(100 * (part["focal"] / true_focal - 1))
+    assert 3.0 < part["focal_error_pct"] < 7.0  # started 5 % long, four small steps since
 
 
 @pytest.mark.parametrize("name, base, keys, values", [

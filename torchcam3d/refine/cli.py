@@ -304,6 +304,7 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
         return 2
     if not main_process:
         return 0
-    print(format_table(rows, _KEYS + ["initial_rotation_error_deg"]))
+    focal = ["focal", "focal_error_pct"] if "focal_error_pct" in main else []
+    print(format_table(rows, _KEYS + ["initial_rotation_error_deg"] + focal))
     _print_outcome(rows, out)
     return 0

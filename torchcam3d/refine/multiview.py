@@ -292,7 +292,9 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         The metrics dict (``rotation_error_deg``, ``translation_error_x100``, ``psnr_heldout``,
         ``ssim_heldout``, ``seconds`` (wall clock of training), ``cpu_seconds`` (CPU time of
         training: on a shared machine, what an idle one needs), ``initial_*`` errors,
-        ``per_camera``, ``history``; ``interrupted`` is true after Ctrl-C).
+        ``per_camera``, ``history``; ``interrupted`` is true after Ctrl-C). With
+        ``learn_focal``, also ``focal`` (pixels) and ``focal_error_pct``, its error against
+        the data's focal length in percent.
 
     Raises:
         NonFiniteLossError: when the loss becomes NaN/inf (a checkpoint of the last good state
@@ -353,6 +355,8 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         metrics.update(evaluate(opt, true_train, true_test, test_images, cfg))
         metrics["seconds_eval"] = time.perf_counter() - t1
         metrics.update(clock.as_dict())
+    if cfg.learn_focal and "focal" in metrics:  # against the data's own focal, in percent
+        metrics["focal_error_pct"] = 100.0 * (metrics["focal"] / data.focal - 1.0)
     metrics["history"] = history
     renders = metrics.pop("_renders", None)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
