@@ -60,14 +60,15 @@ def test_refine_cli_refuses_a_checkpoint_of_another_seed(tmp_path, capsys):
 
 
 def test_refine_table_shows_the_learned_focal_and_its_error(tmp_path, capsys):
-    common = ["--out", str(tmp_path), "--no-progress", "--set", "iterations=2", "--set",
-              "rays_per_batch=32", "--set", "num_samples=8", "--set", "test_iterations=0",
-              "--set", "threads=1"]
-    assert cli_refine.run(_parse(cli_refine, common)) == 0
+    def run(out, *extra):
+        return cli_refine.run(_parse(cli_refine, [
+            "--out", str(out), "--no-progress", "--set", "iterations=2", "--set",
+            "rays_per_batch=32", "--set", "num_samples=8", "--set", "test_iterations=0",
+            "--set", "threads=1", *extra]))
+
+    assert run(tmp_path / "fixed") == 0
     assert "focal_error_pct" not in capsys.readouterr().out  # fixed focal: no focal columns
-    focal = ["--set", "learn_focal=true", "--set", "focal_init_error=0.05"]
-    assert cli_refine.run(_parse(cli_refine, common[:1] + [str(tmp_path / "f")] + common[2:]
-                                 + focal)) == 0
+    assert run(tmp_path / "f", "--set", "learn_focal=true", "--set", "focal_init_error=0.05") == 0
     head, _, row = capsys.readouterr().out.splitlines()[:3]
     metrics = json.loads((tmp_path / "f" / "metrics.json").read_text())
     assert head.split()[-2:] == ["focal", "focal_error_pct"]
