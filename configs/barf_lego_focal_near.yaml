@@ -1,10 +1,11 @@
-# Learnable intrinsics from a focal known to about 1% (EXIF data, a previous calibration): the
-# default 3D refinement (configs/barf_lego.yaml) with one shared focal length learned from a
-# start 1% too long, coupled to the camera distances (focal_dolly: the focal parameter moves
-# the cameras with it, a dolly zoom, so it follows only the perspective signal, and the
-# per-camera corrections take the image size). Slow focal rate 2e-4 -> 2e-5, ramped up over
-# the first 20% of the run. Measured on seeds 0-3 (docs/barf.md, "Session 11"): the focal ends
-# within 0.3% of the truth. From a start 5% off this does not hold (configs/barf_lego_focal.yaml).
+# Learnable intrinsics from a focal 1% too long: the default 3D refinement
+# (configs/barf_lego.yaml) with one shared focal length learned from a start 1% too long,
+# coupled to the camera distances (focal_dolly: the focal parameter moves the cameras with it, a
+# dolly zoom, so it follows only the perspective signal, and the per-camera corrections take the
+# image size). Slow focal rate 2e-4 -> 2e-5, ramped up over the first 20% of the run. Measured
+# (docs/barf.md, "Session 11"): from 1% long the focal ends within 0.3% on seeds 0-3; from 1%
+# short it does not (-0.57% and -1.12% on seeds 0 and 2), and from 5% long it does not either
+# (configs/barf_lego_focal.yaml). The coupled focal, too, leans short at 100x100.
 data: lego_100
 noise: se3
 noise_std: 0.15
