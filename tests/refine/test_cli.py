@@ -68,12 +68,20 @@ def test_refine_table_shows_the_learned_focal_and_its_error(tmp_path, capsys):
 
     assert run(tmp_path / "fixed") == 0
     assert "focal_error_pct" not in capsys.readouterr().out  # fixed focal: no focal columns
-    assert run(tmp_path / "f", "--set", "learn_focal=true", "--set", "focal_init_error=0.05") == 0
-    head, _, row = capsys.readouterr().out.splitlines()[:3]
+    assert run(tmp_path / "f", "--baselines", "--set", "learn_focal=true", "--set",
+               "focal_init_error=0.05") == 0
+    head, _, row, no_refine, no_c2f = capsys.readouterr().out.splitlines()[:5]
     metrics = json.loads((tmp_path / "f" / "metrics.json").read_text())
     assert head.split()[-2:] == ["focal", "focal_error_pct"]
     assert row.split()[-1] == f"{metrics['focal_error_pct']:.4f}"
     assert 4.0 < metrics["focal_error_pct"] < 6.0  # 5 % long, two small steps since
+    # the baselines carry the focal too; "no refinement" keeps the initial focal as it is
+    base = metrics["baselines"]
+    assert base["no_refine"]["focal_error_pct"] == pytest.approx(5.0, abs=1e-4)
+    assert no_refine.split()[-1] == f"{base['no_refine']['focal_error_pct']:.4f}"
+    assert 4.0 < base["no_c2f"]["focal_error_pct"] < 6.0
+    assert base["no_c2f"]["focal_error_pct"] != base["no_refine"]["focal_error_pct"]
+    assert no_c2f.split()[-1] == f"{base['no_c2f']['focal_error_pct']:.4f}"
 
 
 def test_format_table():

@@ -288,13 +288,14 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
     try:
         main = run_one(cfg, out, args.resume, not args.no_progress)
         rows.append((name, main))
+        focal = ["focal", "focal_error_pct"] if "focal_error_pct" in main else []
         if getattr(args, "baselines", False) and not main["interrupted"]:
             main["baselines"] = {}
             for base, change in baselines.items():
                 m = run_one(dataclasses.replace(cfg, **change), out / base, args.resume,
                             not args.no_progress)
                 rows.append((base, m))
-                main["baselines"][base] = {k: m.get(k) for k in _KEYS}
+                main["baselines"][base] = {k: m.get(k) for k in _KEYS + focal}
             (out / "metrics.json").write_text(json.dumps(main, indent=2))
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -304,7 +305,6 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
         return 2
     if not main_process:
         return 0
-    focal = ["focal", "focal_error_pct"] if "focal_error_pct" in main else []
     print(format_table(rows, _KEYS + ["initial_rotation_error_deg"] + focal))
     _print_outcome(rows, out)
     return 0

@@ -144,10 +144,13 @@ class RefineConfig(ProtocolConfig):
 
 
 BASELINES: dict[str, dict] = {
-    "no_refine": {"learn_poses": False},
+    "no_refine": {"learn_poses": False, "learn_focal": False},
     "no_c2f": {"coarse_to_fine": None},
 }
-"""Baselines on the same perturbation draws: field overrides of the main config."""
+"""Baselines on the same perturbation draws: field overrides of the main config.
+
+``no_refine`` keeps the initial cameras as they are, the initial focal length included (a
+learned-focal run's ``no_refine`` row shows the focal's initial error)."""
 
 
 def build_field(cfg: RefineConfig) -> torch.nn.Module:
@@ -293,8 +296,8 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         ``ssim_heldout``, ``seconds`` (wall clock of training), ``cpu_seconds`` (CPU time of
         training: on a shared machine, what an idle one needs), ``initial_*`` errors,
         ``per_camera``, ``history``; ``interrupted`` is true after Ctrl-C). With
-        ``learn_focal``, also ``focal`` (pixels) and ``focal_error_pct``, its error against
-        the data's focal length in percent.
+        ``learn_focal`` or a non-zero ``focal_init_error``, also ``focal`` (pixels) and
+        ``focal_error_pct``, its error against the data's focal length in percent.
 
     Raises:
         NonFiniteLossError: when the loss becomes NaN/inf (a checkpoint of the last good state
@@ -355,7 +358,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         metrics.update(evaluate(opt, true_train, true_test, test_images, cfg))
         metrics["seconds_eval"] = time.perf_counter() - t1
         metrics.update(clock.as_dict())
-    if cfg.learn_focal and "focal" in metrics:  # against the data's own focal, in percent
+    if (cfg.learn_focal or cfg.focal_init_error) and "focal" in metrics:  # vs the data's, in %
         metrics["focal_error_pct"] = 100.0 * (metrics["focal"] / data.focal - 1.0)
     metrics["history"] = history
     renders = metrics.pop("_renders", None)
