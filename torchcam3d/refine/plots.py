@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["plot_history", "plot_cameras", "plot_views", "plot_planar"]
+__all__ = ["plot_history", "plot_cameras", "plot_views", "plot_planar", "frustum_segments"]
 
 
 def _plt():
@@ -35,17 +35,28 @@ def plot_history(history: list[dict], keys: list[str], path: str | Path, title: 
     plt.close(fig)
 
 
-def _frustums(ax, cam_from_world: torch.Tensor, color: str, label: str, size: float) -> None:
+def frustum_segments(cam_from_world: torch.Tensor, size: float) -> torch.Tensor:
+    """Line segments ``(N * 8, 2, 3)`` of camera frustums in the world frame (OpenCV cameras:
+    +z forward): per camera, the 4 edges from the centre to the image-plane corners at depth
+    ``size``, then the 4 edges of that rectangle (half-width ``size / 1.5``)."""
     world_from_cam = torch.linalg.inv(cam_from_world.double())
     corners = torch.tensor([[-1, -1, 1.5], [1, -1, 1.5], [1, 1, 1.5], [-1, 1, 1.5]],
                            dtype=torch.float64) * size / 1.5
-    for k, T in enumerate(world_from_cam):
-        c = T[:3, 3]
-        w = corners @ T[:3, :3].t() + c
-        for j in range(4):
-            ax.plot(*zip(c.tolist(), w[j].tolist(), strict=True), color=color, lw=0.6)
-            ax.plot(*zip(w[j].tolist(), w[(j + 1) % 4].tolist(), strict=True), color=color,
-                    lw=0.6, label=label if (k == 0 and j == 0) else None)
+    rot, centre = world_from_cam[:, :3, :3], world_from_cam[:, None, :3, 3]  # (N, 1, 3)
+    w = corners @ rot.transpose(-1, -2) + centre  # (N, 4, 3)
+    rays = torch.stack((centre.expand_as(w), w), dim=2)  # (N, 4, 2, 3)
+    rims = torch.stack((w, w.roll(-1, dims=1)), dim=2)
+    return torch.cat((rays, rims), dim=1).reshape(-1, 2, 3)
+
+
+def _frustums(ax, cam_from_world: torch.Tensor, color: str, label: str, size: float):
+    """Draw the frustums as one line collection (one artist: fast for hundreds of cameras)."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    segments = frustum_segments(cam_from_world, size)
+    ax.add_collection3d(Line3DCollection(segments.numpy(), colors=color, linewidths=0.6,
+                                         label=label))
+    return segments
 
 
 def plot_cameras(true: torch.Tensor, before: torch.Tensor, after: torch.Tensor,
@@ -55,8 +66,10 @@ def plot_cameras(true: torch.Tensor, before: torch.Tensor, after: torch.Tensor,
     fig = plt.figure(figsize=(10, 5))
     for i, (est, name) in enumerate(((before, "initial (aligned)"), (after, "refined (aligned)"))):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
-        _frustums(ax, true, "tab:blue", "true", size)
-        _frustums(ax, est, "tab:red", name, size)
+        points = torch.cat((_frustums(ax, true, "tab:blue", "true", size),
+                            _frustums(ax, est, "tab:red", name, size))).reshape(-1, 3)
+        lo, hi = points.min(0).values, points.max(0).values  # collections do not autoscale
+        ax.auto_scale_xyz(*zip(lo.tolist(), hi.tolist(), strict=True))
         ax.set_title(name)
         ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
