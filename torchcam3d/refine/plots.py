@@ -66,6 +66,7 @@ def plot_cameras(true: torch.Tensor, before: torch.Tensor, after: torch.Tensor,
     fig = plt.figure(figsize=(10, 5))
     for i, (est, name) in enumerate(((before, "initial (aligned)"), (after, "refined (aligned)"))):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        ax.computed_zorder = False  # in the order drawn: the estimates over the truth
         points = torch.cat((_frustums(ax, true, "tab:blue", "true", size),
                             _frustums(ax, est, "tab:red", name, size))).reshape(-1, 3)
         lo, hi = points.min(0).values, points.max(0).values  # collections do not autoscale
