@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+from torchcam3d._checks import ShapeError
 from torchcam3d.lie import se3_exp
 from torchcam3d.refine.plots import frustum_segments, plot_cameras
 
@@ -29,6 +30,15 @@ def test_frustum_segments_sit_at_each_camera_and_point_along_its_axis():
     torch.testing.assert_close(in_cam[..., 2], torch.full((5, 4), 0.5, dtype=torch.float64))
     torch.testing.assert_close(in_cam[..., :2].abs(),
                                torch.full((5, 4, 2), 0.5 / 1.5, dtype=torch.float64))
+
+
+def test_frustum_segments_reject_bad_input():
+    with pytest.raises(ShapeError, match="cam_from_world"):
+        frustum_segments(torch.eye(4), size=0.3)  # one camera needs its batch dimension
+    with pytest.raises(ShapeError, match="cam_from_world"):
+        frustum_segments(torch.zeros(2, 3, 4), size=0.3)
+    with pytest.raises(ValueError, match="size must be positive"):
+        frustum_segments(torch.eye(4)[None], size=0.0)
 
 
 def test_plot_cameras_writes_a_png(tmp_path):

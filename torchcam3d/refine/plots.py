@@ -6,6 +6,9 @@ from pathlib import Path
 
 import torch
 
+from .._checks import check_shape
+from ..lie import se3_inverse
+
 __all__ = ["plot_history", "plot_cameras", "plot_views", "plot_planar", "frustum_segments"]
 
 
@@ -36,10 +39,27 @@ def plot_history(history: list[dict], keys: list[str], path: str | Path, title: 
 
 
 def frustum_segments(cam_from_world: torch.Tensor, size: float) -> torch.Tensor:
-    """Line segments ``(N * 8, 2, 3)`` of camera frustums in the world frame (OpenCV cameras:
-    +z forward): per camera, the 4 edges from the centre to the image-plane corners at depth
-    ``size``, then the 4 edges of that rectangle (half-width ``size / 1.5``)."""
-    world_from_cam = torch.linalg.inv(cam_from_world.double())
+    """Line segments of camera frustums in the world frame, for drawing.
+
+    Cameras follow the OpenCV convention (+z forward). Per camera: the 4 edges from the centre
+    to the corners of a rectangle at depth ``size`` (half-width ``size / 1.5``), then the 4
+    edges of that rectangle.
+
+    Args:
+        cam_from_world: ``(N, 4, 4)`` rigid world-to-camera transforms.
+        size: depth of the rectangle in world units (> 0).
+
+    Returns:
+        ``(N * 8, 2, 3)`` float64 segment end points in the world frame.
+
+    Raises:
+        ShapeError: if ``cam_from_world`` is not ``(N, 4, 4)``.
+        ValueError: if ``size`` is not positive.
+    """
+    check_shape(cam_from_world, ("N", 4, 4), "cam_from_world")
+    if not size > 0:
+        raise ValueError(f"size must be positive, got {size}")
+    world_from_cam = se3_inverse(cam_from_world.double())
     corners = torch.tensor([[-1, -1, 1.5], [1, -1, 1.5], [1, 1, 1.5], [-1, 1, 1.5]],
                            dtype=torch.float64) * size / 1.5
     rot, centre = world_from_cam[:, :3, :3], world_from_cam[:, None, :3, 3]  # (N, 1, 3)
