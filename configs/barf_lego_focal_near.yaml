@@ -31,3 +31,6 @@ focal_init_error: 0.01
 lr_focal: [0.0002, 0.00002]
 focal_warmup: 0.2
 focal_dolly: true
+# the re-registration of outlying cameras sets the module's poses directly and is not
+# combined with the dolly-zoom coupling
+reregister_at: []

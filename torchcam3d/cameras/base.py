@@ -16,6 +16,11 @@ parameter          shape            meaning
 ``ddistortion``    ``(N, D)``       ``distortion = init_distortion + ddistortion``
 =================  ===============  =====================================================
 
+With ``shared_intrinsics=True`` the batch is the ``N`` views of one physical camera: the
+intrinsics and distortion residuals have one row (``(1, 2)``, ``(1, 1)``, ``(1, D)``) that every
+view's initial values share, so a learned focal length, principal point or distortion stays one
+value for the whole batch (BARF-style data, COLMAP models with one camera).
+
 ``pose_frame`` says where ``delta`` acts. ``"camera"`` (the default, a left perturbation:
 the camera turns about its own centre) is what bundle adjusters and the analytic Jacobians use.
 ``"world"`` (a right perturbation, as in BARF's code) moves the world about its origin in the
@@ -100,6 +105,8 @@ class CameraBase(nn.Module):
         distortion: ``None``, ``(D,)`` or ``(N, D)`` coefficients of the model.
         learn_pose, learn_intrinsics, learn_distortion: ``requires_grad`` of the residuals.
         shared_focal: learn one log-focal residual for fx and fy (keeps their ratio).
+        shared_intrinsics: one intrinsics and distortion residual for all ``N`` views (one
+            physical camera; see the module docstring).
         pose_frame: ``"camera"`` (``se3_exp(delta) @ init``) or ``"world"``
             (``init @ se3_exp(delta)``); see the module docstring.
 
@@ -124,6 +131,7 @@ class CameraBase(nn.Module):
         learn_intrinsics: bool = False,
         learn_distortion: bool = False,
         shared_focal: bool = False,
+        shared_intrinsics: bool = False,
         pose_frame: str = "camera",
     ) -> None:
         super().__init__()
@@ -146,6 +154,8 @@ class CameraBase(nn.Module):
             )
         n = self._batch_size(sizes)
         self.shared_focal = bool(shared_focal)
+        self.shared_intrinsics = bool(shared_intrinsics)
+        m = 1 if self.shared_intrinsics else n  # rows of the intrinsics residuals
         self.register_buffer("init_cam_from_world", T.expand(n, 4, 4).clone())
         self.register_buffer(
             "init_focal", torch.stack((K[:, 0, 0], K[:, 1, 1]), -1).expand(n, 2).clone()
@@ -155,15 +165,15 @@ class CameraBase(nn.Module):
         )
         like = dict(dtype=K.dtype, device=K.device)
         self.delta = nn.Parameter(torch.zeros(n, 6, **like))
-        self.dlog_focal = nn.Parameter(torch.zeros(n, 1 if shared_focal else 2, **like))
-        self.dprincipal = nn.Parameter(torch.zeros(n, 2, **like))
+        self.dlog_focal = nn.Parameter(torch.zeros(m, 1 if shared_focal else 2, **like))
+        self.dprincipal = nn.Parameter(torch.zeros(m, 2, **like))
         if distortion is None:
             self.register_buffer("init_distortion", None)
             self.register_parameter("ddistortion", None)
         else:
             D = distortion.shape[-1]
             self.register_buffer("init_distortion", distortion.expand(n, D).clone())
-            self.ddistortion = nn.Parameter(torch.zeros(n, D, **like))
+            self.ddistortion = nn.Parameter(torch.zeros(m, D, **like))
         self.set_learnable(
             pose=learn_pose, intrinsics=learn_intrinsics, distortion=learn_distortion
         )
@@ -210,6 +220,7 @@ class CameraBase(nn.Module):
             width=self.width,
             distortion=distortion,
             shared_focal=self.shared_focal,
+            shared_intrinsics=self.shared_intrinsics,
             pose_frame=self.pose_frame,
         )
 
@@ -437,11 +448,13 @@ class CameraBase(nn.Module):
             "height": self.height,
             "width": self.width,
             "shared_focal": self.shared_focal,
+            "shared_intrinsics": self.shared_intrinsics,
             "pose_frame": self.pose_frame,
         }
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        state = {"pose_frame": "camera", **state}  # state dicts written before pose_frame
+        # state dicts written before pose_frame / shared_intrinsics existed
+        state = {"pose_frame": "camera", "shared_intrinsics": False, **state}
         mine = self.get_extra_state()
         if state != mine:
             raise ValueError(f"state_dict is for a camera {state}, this camera is {mine}")
@@ -465,6 +478,7 @@ class CameraBase(nn.Module):
             f"{type(self).__name__}(N={len(self)}, height={self.height}, width={self.width}, "
             f"dtype={self.dtype}, device={self.device}, distortion={dist}, "
             f"learnable=[{', '.join(groups)}]{', shared_focal' if self.shared_focal else ''}"
+            f"{', shared_intrinsics' if self.shared_intrinsics else ''}"
             f"{', pose_frame=world' if self.pose_frame == 'world' else ''})"
         )
 
@@ -492,10 +506,15 @@ class CameraBase(nn.Module):
         _check_finite_fast(points, name)
         return points
 
-    def _params(self) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Intrinsics ``(N, 1, 4)`` and distortion ``(N, 1, D)`` broadcasting over points."""
-        dist = self.distortion
-        return self.intrinsics.unsqueeze(1), None if dist is None else dist.unsqueeze(1)
+    def _params(
+        self, index: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Intrinsics ``(N, 1, 4)`` and distortion ``(N, 1, D)`` broadcasting over points; with
+        ``index (P,)``, those of cameras ``index`` (``(P, 1, 4)``, ``(P, 1, D)``)."""
+        intr, dist = self.intrinsics, self.distortion
+        if index is not None:
+            intr, dist = intr[index], None if dist is None else dist[index]
+        return intr.unsqueeze(1), None if dist is None else dist.unsqueeze(1)
 
     def project(self, points_world: torch.Tensor, return_valid: bool = False):
         """Project world points to pixels.
@@ -608,19 +627,46 @@ class CameraBase(nn.Module):
         vv, uu = torch.meshgrid(v, u, indexing="ij")
         return torch.stack((uu, vv), dim=-1)
 
-    def rays(self, pixels: torch.Tensor | None = None, return_valid: bool = False):
+    def rays(
+        self,
+        pixels: torch.Tensor | None = None,
+        return_valid: bool = False,
+        *,
+        index: torch.Tensor | None = None,
+    ):
         """World-frame rays through pixel centres (``pixels=None``) or through given pixels.
 
         Args:
-            pixels: ``None`` (every pixel centre) or ``(N, P, 2)`` / shared ``(P, 2)``.
+            pixels: ``None`` (every pixel centre) or ``(N, P, 2)`` / shared ``(P, 2)``; with
+                ``index``, ``(P, 2)`` pixels of ``P`` rays.
             return_valid: also return the validity mask.
+            index: ``(P,)`` integer camera of each pixel (a batch of rays drawn across the
+                views, as NeRF training draws them): ray ``p`` goes through ``pixels[p]`` of
+                camera ``index[p]``.
 
         Returns:
-            ``origins, directions``: ``(N, H, W, 3)`` each (or ``(N, P, 3)``); unit directions.
-            Origins are the camera centres (perspective models) or points on the image plane
-            ``z = 0`` (orthographic).  With ``return_valid`` also ``valid`` ``(N, H, W)`` /
-            ``(N, P)``.
+            ``origins, directions``: ``(N, H, W, 3)`` each (or ``(N, P, 3)``, or ``(P, 3)``
+            with ``index``); unit directions. Origins are the camera centres (perspective
+            models) or points on the image plane ``z = 0`` (orthographic).  With
+            ``return_valid`` also ``valid`` ``(N, H, W)`` / ``(N, P)`` / ``(P,)``.
+
+        Raises:
+            ShapeError: ``pixels`` not ``(P, 2)`` or ``index`` not ``(P,)`` when ``index`` is
+                given.
+            ValueError: ``index`` not an integer tensor or on another device.
+            IndexError: ``index`` out of range (torch's own, so no host synchronisation).
+
+        Example:
+            >>> K = torch.tensor([[10.0, 0, 5], [0, 10, 5], [0, 0, 1]])
+            >>> from torchcam3d.cameras import PinholeCamera
+            >>> cam = PinholeCamera(K=K, cam_from_world=torch.eye(4).expand(2, 4, 4).clone(),
+            ...                     height=10, width=10)
+            >>> o, d = cam.rays(torch.tensor([[5.0, 5.0]]), index=torch.tensor([1]))
+            >>> d
+            tensor([[0., 0., 1.]])
         """
+        if index is not None:
+            return self._indexed_rays(pixels, index, return_valid)
         grid = pixels is None
         if grid:
             pixels = self.pixel_centers().reshape(1, -1, 2).expand(len(self), -1, -1)
@@ -642,6 +688,25 @@ class CameraBase(nn.Module):
             )
         return (origins, directions, valid) if return_valid else (origins, directions)
 
+    def _indexed_rays(self, pixels: torch.Tensor, index: torch.Tensor, return_valid: bool):
+        """:meth:`rays` with one camera per pixel (``index``)."""
+        if pixels is None or not isinstance(pixels, torch.Tensor) or pixels.dim() != 2:
+            got = tuple(pixels.shape) if isinstance(pixels, torch.Tensor) else pixels
+            raise ShapeError(f"pixels must have shape (P, 2) with index, got {got}")
+        pixels = self._check_points(pixels, "pixels", 2)
+        check_shape(index, (pixels.shape[0],), "index")
+        if index.dtype in (torch.bool,) or index.is_floating_point() or index.is_complex():
+            raise ValueError(f"index must be an integer tensor, got {index.dtype}")
+        if index.device != pixels.device:
+            raise ValueError(f"index is on {index.device}, the camera on {pixels.device}")
+        origins_cam, dirs_cam, valid = self._rays_cam(pixels.unsqueeze(1), index)
+        T = self.cam_from_world[index]  # (P, 4, 4)
+        R, t = T[:, :3, :3], T[:, None, :3, 3]
+        origins = ((origins_cam - t) @ R).squeeze(1)
+        directions = (dirs_cam @ R).squeeze(1)
+        valid = valid.squeeze(1)
+        return (origins, directions, valid) if return_valid else (origins, directions)
+
     # ------------------------------------------------------------------ model hooks
 
     def _project_cam(self, points_cam: torch.Tensor):  # pragma: no cover - abstract
@@ -650,7 +715,7 @@ class CameraBase(nn.Module):
     def _unproject_cam(self, pixels: torch.Tensor, depth: torch.Tensor):  # pragma: no cover
         raise NotImplementedError
 
-    def _rays_cam(self, pixels: torch.Tensor):  # pragma: no cover
+    def _rays_cam(self, pixels, index=None):  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _jacobians_cam(self, points_cam: torch.Tensor):  # pragma: no cover

@@ -45,7 +45,7 @@ class FisheyeCamera(CameraBase):
         intr, dist = self._params()
         return fisheye_project_jacobians(points_cam, intr, dist)
 
-    def _rays_cam(self, pixels):
-        intr, dist = self._params()
+    def _rays_cam(self, pixels, index=None):
+        intr, dist = self._params(index)
         dirs, valid = fisheye_ray_directions(pixels, intr, dist)
         return torch.zeros_like(dirs), dirs, valid

@@ -39,10 +39,9 @@ class OrthographicCamera(CameraBase):
     def _jacobians_cam(self, points_cam):
         return orthographic_project_jacobians(points_cam, self.intrinsics.unsqueeze(1))
 
-    def _rays_cam(self, pixels):
-        origins = orthographic_unproject(
-            pixels, torch.zeros_like(pixels[..., 0]), self.intrinsics.unsqueeze(1)
-        )
+    def _rays_cam(self, pixels, index=None):
+        intr, _ = self._params(index)
+        origins = orthographic_unproject(pixels, torch.zeros_like(pixels[..., 0]), intr)
         dirs = torch.zeros_like(origins)
         dirs[..., 2] = 1
         return (

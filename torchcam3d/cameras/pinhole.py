@@ -91,8 +91,8 @@ class PinholeCamera(CameraBase):
         intr, dist = self._params()
         return pinhole_project_jacobians(points_cam, intr, dist)
 
-    def _rays_cam(self, pixels):
-        intr, dist = self._params()
+    def _rays_cam(self, pixels, index=None):
+        intr, dist = self._params(index)
         dirs, valid = pinhole_ray_directions(pixels, intr, dist)
         return torch.zeros_like(dirs), dirs, valid
 

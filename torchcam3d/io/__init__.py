@@ -9,13 +9,15 @@
   :func:`write_opencv_yaml`, :func:`read_opencv_calibration`, :func:`write_opencv_calibration`);
 * :mod:`~torchcam3d.io.bal`: Bundle Adjustment in the Large problems (:func:`read_bal`,
   :func:`write_bal`);
-* :mod:`~torchcam3d.io.mesh`: meshes through trimesh (:func:`load_mesh`).
+* :mod:`~torchcam3d.io.mesh`: meshes through trimesh (:func:`load_mesh`);
+* :mod:`~torchcam3d.io.images`: image files with alpha composited over a background
+  (:func:`read_image`, :func:`read_images`).
 
 Axis flips and pixel-origin shifts all live in :mod:`torchcam3d.cameras.conventions`; see
 ``docs/conventions.md``. Malformed files raise ``ValueError`` naming the file and the line or key.
 """
 
-from . import bal, blender, colmap, mesh, opencv_yaml
+from . import bal, blender, colmap, images, mesh, opencv_yaml
 from .bal import BALProblem, read_bal, write_bal
 from .blender import TransformsJson, read_transforms_json, write_transforms_json
 from .colmap import (
@@ -34,6 +36,7 @@ from .colmap import (
     write_images_txt,
     write_points3d_txt,
 )
+from .images import read_image, read_images
 from .mesh import Mesh, load_mesh
 from .opencv_yaml import (
     read_opencv_calibration,
@@ -46,8 +49,11 @@ __all__ = [
     "bal",
     "blender",
     "colmap",
+    "images",
     "mesh",
     "opencv_yaml",
+    "read_image",
+    "read_images",
     "BALProblem",
     "read_bal",
     "write_bal",

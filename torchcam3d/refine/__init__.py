@@ -9,9 +9,10 @@ from .joint import (
     JointOptimizer,
     NonFiniteLossError,
     OptimConfig,
-    PoseCorrection,
+    current_poses,
     focal_lr,
     pose_lr,
+    refinement_cameras,
 )
 from .metrics import (
     Sim3,
@@ -31,7 +32,8 @@ __all__ = [
     "load_config",
     "JointOptimizer",
     "NonFiniteLossError",
-    "PoseCorrection",
+    "refinement_cameras",
+    "current_poses",
     "OptimConfig",
     "pose_lr",
     "focal_lr",

@@ -185,14 +185,15 @@ _KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_h
          "seconds"]
 
 
-def save_refinement_figures(metrics: dict, out: Path, poses, true_train, renders,
+def save_refinement_figures(metrics: dict, out: Path, initial, estimated, true_train, renders,
                             test_images) -> None:
     """``pose_error.png``, ``cameras.png`` and ``views.png`` of a 3D run (needs matplotlib).
 
     Args:
         metrics: the run's metrics (its ``history`` is plotted).
         out: output folder.
-        poses: the :class:`~torchcam3d.refine.PoseCorrection` of the training views.
+        initial: ``(N, 4, 4)`` initial (perturbed) training cameras.
+        estimated: ``(N, 4, 4)`` estimated training cameras.
         true_train: ``(N, 4, 4)`` true training cameras.
         renders: ``(V, 3, H, W)`` held-out renders, or None.
         test_images: ``(V, 3, H, W)`` held-out images.
@@ -205,8 +206,8 @@ def save_refinement_figures(metrics: dict, out: Path, poses, true_train, renders
     if metrics["history"]:
         plot_history(metrics["history"], ["rotation_error_deg", "translation_error_x100"],
                      out / "pose_error.png", "pose error after Sim(3) alignment")
-    before = pose_errors(poses.init_cam_from_world, true_train)["aligned"]
-    after = pose_errors(poses.cam_from_world().detach(), true_train)["aligned"]
+    before = pose_errors(initial, true_train)["aligned"]
+    after = pose_errors(estimated.detach(), true_train)["aligned"]
     plot_cameras(true_train, before, after, out / "cameras.png")
     if renders is not None:
         plot_views(renders, test_images, out / "views.png")
@@ -219,7 +220,8 @@ def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
     renders = m.pop("_renders", None)
     _, opt, true_train, _, test_images = m.pop("_context")
     if is_main_process():
-        save_refinement_figures(m, out, opt.poses, true_train, renders, test_images)
+        save_refinement_figures(m, out, opt.cameras.init_cam_from_world, opt.cam_from_world(),
+                                true_train, renders, test_images)
     return m
 
 

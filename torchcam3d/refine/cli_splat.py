@@ -28,7 +28,8 @@ def _one(cfg, out: Path, resume: bool, progress: bool) -> dict:
     m = run_splat(cfg, out, resume=resume, progress=progress)
     renders = m.pop("_renders", None)
     _, trainer, true_train, _, test_images = m.pop("_context")
-    save_refinement_figures(m, out, trainer.poses, true_train, renders, test_images)
+    save_refinement_figures(m, out, trainer.cameras.init_cam_from_world,
+                            trainer.cameras.cam_from_world, true_train, renders, test_images)
     return m
 
 

@@ -1,8 +1,9 @@
 """The joint pose + scene optimiser (BARF's training loop, without global state).
 
-:class:`PoseCorrection` holds zero-initialised se(3) corrections (and optionally a shared
-log-focal residual) of the training cameras; by default the correction multiplies on the
-right, in the world frame, as in BARF.
+The training cameras are a camera module (:func:`refinement_cameras`): its zero-initialised
+se(3) residuals (by default on the right, in the world frame, as in BARF) and optionally its
+one shared log-focal residual are learned, and every ray comes from its
+:meth:`~torchcam3d.cameras.base.CameraBase.rays`.
 
 :class:`JointOptimizer` draws ``rays_per_batch`` random pixels across all training views per
 iteration, renders them through the scene with :func:`~torchcam3d.render.volume.render_rays`,
@@ -21,18 +22,18 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import torch
 from torch import nn
 
-from ..cameras import compose_pose_delta
+from ..cameras.base import CameraBase
 from ..render.volume import render_rays
 from . import distributed
 from .config import check_resume_config
-from .data import intrinsics, pixel_rays
+from .reregister import ReregisterConfig, reregister_outliers
 
-__all__ = ["PoseCorrection", "JointOptimizer", "NonFiniteLossError", "check_finite_loss",
+__all__ = ["refinement_cameras", "current_poses", "dolly_factor", "JointOptimizer",
+           "NonFiniteLossError", "check_finite_loss",
            "OptimConfig", "lr_gamma", "pose_lr", "focal_lr", "save_checkpoint",
            "load_checkpoint"]
 
@@ -141,74 +142,65 @@ def check_finite_loss(loss: torch.Tensor | float, iteration: int) -> None:
             "scene is corrupted (lower the learning rates or check the data)")
 
 
-class PoseCorrection(nn.Module):
-    """Learnable corrections of N cameras and a shared focal ``f0 exp(dlog_f)``.
+def refinement_cameras(true_cameras: CameraBase, init_cam_from_world: torch.Tensor, *,
+                       focal_scale: float = 1.0, learn_pose: bool = True,
+                       learn_focal: bool = False, pose_frame: str = "world") -> CameraBase:
+    """The camera module a refinement learns: the data's intrinsics and distortion, the initial
+    (perturbed) poses, and one focal shared by all views.
 
-    ``frame="world"`` (BARF's choice, the default) gives ``init @ se3_exp(delta)``: the
-    correction moves the world about its origin, so one rotation undoes BARF's perturbation
-    (which orbits the camera about the scene). ``frame="camera"`` gives ``se3_exp(delta) @
-    init`` (rotation about the camera centre). These are the camera modules' two
-    ``pose_frame`` values (:func:`~torchcam3d.cameras.compose_pose_delta`); this module adds
-    one focal length shared by all cameras. Both span the same cameras; the world frame is far
-    better conditioned for object-centred captures.
-
-    ``focal_dolly=True`` couples the focal to the camera distances: every camera's
-    ``cam_from_world`` translation is multiplied by ``exp(dlog_f)`` (its centre moves away from
-    the world origin by the factor the focal grows by). A longer focal with cameras farther
-    away by the same factor leaves the image of an object at the origin unchanged up to
-    perspective (a dolly zoom), so the focal parameter then moves only along that nearly flat
-    valley, driven by the perspective signal, while the per-camera corrections take the
-    well-observed image-size signal. Without it, the focal and the 90 camera distances have to
-    move together along the valley, which Adam's per-coordinate steps do not do (measured in
-    docs/barf.md: the focal overshoots the truth while the scene is coarse and stays there).
-    The coupling is a reparametrisation: the same cameras and focal are reachable either way.
+    The module is of the data cameras' class (:class:`~torchcam3d.cameras.PinholeCamera`,
+    :class:`~torchcam3d.cameras.FisheyeCamera`) with ``shared_intrinsics=True`` and
+    ``shared_focal=True``: its ``dlog_focal`` is one ``(1, 1)`` log-factor of every view's
+    ``fx`` and ``fy`` (one physical camera, as in BARF-style data), its ``delta`` the ``(N, 6)``
+    se(3) pose residuals acting in ``pose_frame`` (BARF: ``"world"``, ``init @ exp(delta)``).
 
     Args:
-        init_cam_from_world: ``(N, 4, 4)`` initial cameras (a buffer).
-        focal: initial focal length in pixels.
-        learn_pose: learn ``delta (N, 6)``.
-        learn_focal: learn one log-focal residual shared by all cameras.
-        frame: where the correction acts, ``"world"`` or ``"camera"``.
-        focal_dolly: scale the camera translations with the focal (see above).
+        true_cameras: the data's cameras (their intrinsics and distortion are taken).
+        init_cam_from_world: ``(N, 4, 4)`` initial poses.
+        focal_scale: factor of the initial focal lengths (``1.05`` starts 5 % too long).
+        learn_pose: learn ``delta``.
+        learn_focal: learn ``dlog_focal`` (the principal point and distortion stay fixed).
+        pose_frame: ``"world"`` or ``"camera"``.
 
     Example:
-        >>> corr = PoseCorrection(torch.eye(4).expand(2, 4, 4), 50.0)
-        >>> torch.equal(corr.cam_from_world(), torch.eye(4).expand(2, 4, 4))
-        True
+        >>> from torchcam3d.cameras import PinholeCamera
+        >>> K = torch.tensor([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]])
+        >>> data = PinholeCamera(K=K, cam_from_world=torch.eye(4).expand(3, 4, 4).clone(),
+        ...                      height=48, width=64)
+        >>> cams = refinement_cameras(data, data.cam_from_world, learn_focal=True)
+        >>> tuple(cams.delta.shape), tuple(cams.dlog_focal.shape), cams.pose_frame
+        ((3, 6), (1, 1), 'world')
     """
-
-    def __init__(self, init_cam_from_world: torch.Tensor, focal: float, learn_pose: bool = True,
-                 learn_focal: bool = False, frame: Literal["world", "camera"] = "world",
-                 focal_dolly: bool = False):
-        super().__init__()
-        if frame not in ("world", "camera"):
-            raise ValueError(f"frame must be 'world' or 'camera', got {frame!r}")
-        self.frame = frame
-        self.focal_dolly = bool(focal_dolly)
-        self.register_buffer("init_cam_from_world", init_cam_from_world.clone())
-        self.register_buffer("init_focal", torch.tensor(float(focal),
-                                                        dtype=init_cam_from_world.dtype))
-        n = init_cam_from_world.shape[0]
-        self.delta = nn.Parameter(init_cam_from_world.new_zeros(n, 6), requires_grad=learn_pose)
-        self.dlog_focal = nn.Parameter(init_cam_from_world.new_zeros(()),
-                                       requires_grad=learn_focal)
-
-    def cam_from_world(self, index: torch.Tensor | None = None) -> torch.Tensor:
-        """``(N, 4, 4)`` current cameras, or ``(len(index), 4, 4)`` for a subset."""
-        cams = compose_pose_delta(self.init_cam_from_world, self.delta, self.frame)  # N << rays
-        if self.focal_dolly:
-            cams = _scale_translation(cams, torch.exp(self.dlog_focal))
-        return cams if index is None else cams[index]
-
-    def focal(self) -> torch.Tensor:
-        """Current focal length in pixels (0-dim)."""
-        return self.init_focal * torch.exp(self.dlog_focal)
+    K = true_cameras.K.detach().clone()
+    K[:, 0, 0] *= focal_scale
+    K[:, 1, 1] *= focal_scale
+    dist = true_cameras.distortion
+    cams = type(true_cameras)(
+        K=K, cam_from_world=init_cam_from_world, height=true_cameras.height,
+        width=true_cameras.width, distortion=None if dist is None else dist.detach(),
+        shared_focal=True, shared_intrinsics=True, pose_frame=pose_frame,
+        learn_pose=learn_pose)
+    cams.dlog_focal.requires_grad_(bool(learn_focal))
+    return cams
 
 
-def _scale_translation(cam_from_world: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
-    """``(N, 4, 4)`` cameras with their translations (so their centres) scaled by ``factor``."""
-    top = torch.cat((cam_from_world[..., :3, :3], cam_from_world[..., :3, 3:] * factor), -1)
-    return torch.cat((top, cam_from_world[..., 3:, :]), -2)
+def dolly_factor(cameras: CameraBase) -> torch.Tensor:
+    """``exp(dlog_focal)`` of a shared-focal camera batch (0-dim): the factor by which
+    ``focal_dolly`` scales the camera centres (see :class:`OptimConfig`)."""
+    if cameras.dlog_focal.numel() != 1:
+        raise ValueError("focal_dolly needs one focal shared by all views "
+                         "(shared_intrinsics=True, shared_focal=True)")
+    return torch.exp(cameras.dlog_focal).reshape(())
+
+
+def current_poses(cameras: CameraBase, focal_dolly: bool = False) -> torch.Tensor:
+    """``(N, 4, 4)`` current cameras of a refinement: the module's ``cam_from_world``, with
+    ``focal_dolly`` its translations (so its centres) scaled by :func:`dolly_factor`."""
+    cams = cameras.cam_from_world
+    if not focal_dolly:
+        return cams
+    top = torch.cat((cams[..., :3, :3], cams[..., :3, 3:] * dolly_factor(cameras)), -1)
+    return torch.cat((top, cams[..., 3:, :]), -2)
 
 
 @dataclass(frozen=True)
@@ -236,8 +228,26 @@ class OptimConfig:
     focal_end: float = 1.0
     focal_anneal: bool = False
     fused_adam: bool = False
+    focal_dolly: bool = False
+    """Scale the camera translations with the learned focal (a dolly-zoom reparametrisation,
+    :func:`current_poses`): a longer focal with cameras farther away by the same factor leaves
+    the image of an object at the origin unchanged up to perspective, so the focal residual
+    then follows only the perspective signal and the per-camera residuals the image-size
+    signal (docs/barf.md). The same cameras and focal are reachable either way."""
+    reregister_at: tuple[float, ...] = ()
+    """Progress points (fractions of the run) after which cameras with an outlying photometric
+    residual are re-registered against the current scene
+    (:func:`~torchcam3d.refine.reregister.reregister_outliers`)."""
+    reregister_factor: float = 3.0
+    """A camera is an outlier when its residual exceeds this factor times the median."""
 
     def __post_init__(self):
+        if any(not 0 < p < 1 for p in self.reregister_at):
+            raise ValueError(f"reregister_at must lie in (0, 1), got {self.reregister_at}")
+        if self.reregister_at and self.focal_dolly:
+            raise ValueError("reregister_at cannot be combined with focal_dolly (the "
+                             "re-registration sets the module's poses directly): set "
+                             "reregister_at to []")
         if not 0.0 <= self.focal_start < self.focal_end <= 1.0:
             raise ValueError("focal_start and focal_end must satisfy 0 <= focal_start < "
                              f"focal_end <= 1, got {self.focal_start} and {self.focal_end}")
@@ -329,16 +339,19 @@ class JointOptimizer:
     Args:
         field: radiance field (``set_progress`` for coarse-to-fine; grids are parameters whose
             name contains ``"grid"`` and get ``lr_grid``).
-        poses: :class:`PoseCorrection` for the training views.
+        cameras: the training views' camera module (:func:`refinement_cameras`); its learnable
+            ``delta`` and ``dlog_focal`` are stepped.
         images: ``(N, 3, H, W)`` training images.
         config: :class:`OptimConfig`.
         generator: source of every random draw (rays, stratified samples); under
             ``torch.distributed`` it must be seeded identically on every process.
     """
 
-    def __init__(self, field: nn.Module, poses: PoseCorrection, images: torch.Tensor,
+    def __init__(self, field: nn.Module, cameras: CameraBase, images: torch.Tensor,
                  config: OptimConfig, generator: torch.Generator):
-        self.field, self.poses, self.config, self.generator = field, poses, config, generator
+        self.field, self.cameras, self.config, self.generator = field, cameras, config, generator
+        if config.focal_dolly:
+            dolly_factor(cameras)  # checks that the focal is one shared value
         self.colors = images.permute(0, 2, 3, 1).contiguous()  # (N, H, W, 3)
         self.iteration = 0
         self.ray_cdf = self._ray_cdf(images, config.background, config.background_ray_weight)
@@ -353,11 +366,15 @@ class JointOptimizer:
         # different rounding order); opt-in so existing configs stay bit-identical
         self.scene_optimizer = torch.optim.Adam(groups, fused=True if config.fused_adam else None)
         pose_groups = [{"params": [p], "lr": 0.0, "name": name}
-                       for name, p in (("pose", poses.delta), ("focal", poses.dlog_focal))
+                       for name, p in (("pose", cameras.delta), ("focal", cameras.dlog_focal))
                        if p.requires_grad]
         self.pose_optimizer = torch.optim.Adam(
-            pose_groups or [{"params": [poses.delta], "lr": 0.0, "name": "pose"}])
+            pose_groups or [{"params": [cameras.delta], "lr": 0.0, "name": "pose"}])
         self.learn_any_pose = bool(pose_groups)
+        self.reregistrations: list[dict] = []
+        self._reregister_iterations = sorted({round(p * config.iterations)
+                                              for p in config.reregister_at})
+        self._reregister = ReregisterConfig(factor=config.reregister_factor)
 
     @staticmethod
     def _ray_cdf(images: torch.Tensor, background: float, weight: float) -> torch.Tensor | None:
@@ -412,17 +429,30 @@ class JointOptimizer:
                if c.importance_samples > 0 else None)
         return strat, imp
 
-    def render(self, cam_from_world: torch.Tensor, pixels: torch.Tensor, *, stratified: bool,
+    def cam_from_world(self) -> torch.Tensor:
+        """``(N, 4, 4)`` current training cameras (:func:`current_poses`)."""
+        return current_poses(self.cameras, self.config.focal_dolly)
+
+    def focal(self) -> torch.Tensor:
+        """Current focal length ``fx`` of the first view in pixels (0-dim)."""
+        return self.cameras.fx[0]
+
+    def train_rays(self, view: torch.Tensor, pixels: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rays ``(B, 3)`` through ``pixels (B, 2)`` of training views ``view (B,)``."""
+        origins, directions = self.cameras.rays(pixels, index=view)
+        if self.config.focal_dolly:
+            origins = origins * dolly_factor(self.cameras)
+        return origins, directions
+
+    def render(self, origins: torch.Tensor, directions: torch.Tensor, *, stratified: bool,
                uniform: tuple[torch.Tensor, torch.Tensor | None] | None = None):
-        """Render rays through ``pixels (..., 2)`` of cameras ``(..., 4, 4)``.
+        """Render rays ``(B, 3)`` through the field.
 
         ``uniform`` optionally gives the stratified and importance numbers
         (:meth:`sample_uniform`) instead of drawing them from the generator.
         """
         c = self.config
-        K = intrinsics(self.poses.focal(), self.colors.shape[1], self.colors.shape[2],
-                       cam_from_world)
-        origins, directions = pixel_rays(cam_from_world, K, pixels)
         strat, imp = uniform if uniform is not None else (None, None)
         return render_rays(self.field, origins, directions, near=c.near, far=c.far,
                            num_samples=c.num_samples, stratified=stratified,
@@ -443,8 +473,8 @@ class JointOptimizer:
         rows = distributed.shard(view.shape[0])  # all rows with one process
         view, pixels, target, strat = view[rows], pixels[rows], target[rows], strat[rows]
         imp = imp[rows] if imp is not None else None
-        cam_from_world = self.poses.cam_from_world(view)  # (B, 4, 4)
-        out = self.render(cam_from_world, pixels, stratified=True, uniform=(strat, imp))
+        origins, directions = self.train_rays(view, pixels)
+        out = self.render(origins, directions, stratified=True, uniform=(strat, imp))
         loss = (out.color - target).square().mean()
         loss_all = distributed.all_reduce_mean(loss.detach())  # every process stops together
         check_finite_loss(loss_all, self.iteration)
@@ -463,24 +493,46 @@ class JointOptimizer:
         for group, gamma in zip(self.scene_optimizer.param_groups, self.gammas, strict=True):
             group["lr"] *= gamma
         self.iteration += 1
+        if (self.learn_any_pose and self.cameras.delta.requires_grad
+                and self.iteration in self._reregister_iterations):
+            self.reregister()
         return float(loss_all)
+
+    def reregister(self) -> dict:
+        """Re-register the cameras with outlying photometric residuals against the current
+        scene (:func:`~torchcam3d.refine.reregister.reregister_outliers`); the summary is
+        appended to :attr:`reregistrations` and returned.
+
+        Its random rays come from a generator seeded by the iteration, so the main generator's
+        sequence (and a resumed run) is unchanged by it."""
+        g = torch.Generator().manual_seed(1_000_003 * (self.iteration + 1))
+        report = reregister_outliers(
+            lambda o, d: self.render(o, d, stratified=False).color, self.cameras, self.colors,
+            self.field.parameters(), self.pose_optimizer, self._reregister, g)
+        entry = {"iteration": self.iteration, "median_residual": float(report.residuals.median()),
+                 "outliers": report.outliers, "replaced": report.replaced,
+                 "residual_before": report.before, "residual_after": report.after}
+        self.reregistrations.append(entry)
+        return entry
 
     def state_dict(self) -> dict:
         """Everything needed to resume: modules, optimisers, iteration, generator state."""
         return {
             "field": self.field.state_dict(),
-            "poses": self.poses.state_dict(),
+            "cameras": self.cameras.state_dict(),
             "scene_optimizer": self.scene_optimizer.state_dict(),
             "pose_optimizer": self.pose_optimizer.state_dict(),
             "iteration": self.iteration,
             "generator": self.generator.get_state(),
+            "reregistrations": list(self.reregistrations),
         }
 
     def load_state_dict(self, state: dict) -> None:
         """Restore a :meth:`state_dict`."""
         self.field.load_state_dict(state["field"])
-        self.poses.load_state_dict(state["poses"])
+        self.cameras.load_state_dict(state["cameras"])
         self.scene_optimizer.load_state_dict(state["scene_optimizer"])
         self.pose_optimizer.load_state_dict(state["pose_optimizer"])
         self.iteration = int(state["iteration"])
         self.generator.set_state(state["generator"])
+        self.reregistrations = list(state.get("reregistrations", []))

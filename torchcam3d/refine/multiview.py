@@ -20,15 +20,16 @@ from typing import Literal
 
 import torch
 
+from ..cameras.base import CameraBase
 from ..scene.fields import GridField, NeuralField
 from .config import config_to_dict
 from .data import load_blender
 from .joint import (
     JointOptimizer,
     OptimConfig,
-    PoseCorrection,
     _TrainingClock,
     load_checkpoint,
+    refinement_cameras,
     save_checkpoint,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
@@ -65,7 +66,7 @@ class RefineConfig(ProtocolConfig):
     after its steps have shrunk rather than mid-wander (docs/barf.md)."""
     focal_dolly: bool = False
     """Scale the camera translations with the learned focal (a dolly-zoom reparametrisation,
-    :class:`~torchcam3d.refine.joint.PoseCorrection`): the focal parameter then follows only
+    :func:`~torchcam3d.refine.joint.current_poses`): the focal parameter then follows only
     the perspective signal, the per-camera corrections the image-size signal."""
     field: Literal["grid", "mlp"] = "grid"
     """Scene representation: multi-resolution feature grids (fast) or BARF's MLP."""
@@ -118,6 +119,14 @@ class RefineConfig(ProtocolConfig):
     pose_warmup: float = 0.05
     """Fraction of the run over which the pose learning rate ramps up linearly from 0 (0: no
     ramp): the scene forms before Adam's unit-size steps can push a camera out of its basin."""
+    reregister_at: tuple[float, ...] = (0.5, 0.75)
+    """Progress points after which cameras with an outlying photometric residual are
+    re-registered against the current scene (empty: never; :mod:`torchcam3d.refine.reregister`):
+    a camera left in a wrong basin is found by its residual and moved to the best of a set of
+    pose hypotheses looking at the scene centre, refined photometrically."""
+    reregister_factor: float = 3.0
+    """A camera is an outlier when its photometric residual exceeds this factor times the
+    median."""
     occupancy_every: int = 100
     """Iterations between updates of the grid field's empty-space mask (0: never)."""
     occupancy_warmup: int = 200
@@ -165,7 +174,9 @@ def build_field(cfg: RefineConfig) -> torch.nn.Module:
 
 def _optim_config(cfg: RefineConfig) -> OptimConfig:
     names = {f.name for f in dataclasses.fields(OptimConfig)}
-    return OptimConfig(**{k: getattr(cfg, k) for k in names})
+    values = {k: getattr(cfg, k) for k in names}
+    values["focal_dolly"] = cfg.focal_dolly and cfg.learn_focal
+    return OptimConfig(**values)
 
 
 def split_views(n: int, holdout_every: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -184,46 +195,66 @@ def perturb(cfg: RefineConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
                                         cfg.noise_translation, g)
 
 
-def render_images(opt: JointOptimizer, cam_from_world: torch.Tensor, chunk: int) -> torch.Tensor:
-    """Render full images ``(V, 3, H, W)`` for cameras ``(V, 4, 4)`` (no gradients)."""
-    _, h, w, _ = opt.colors.shape
+def heldout_cameras(opt: JointOptimizer, cam_from_world: torch.Tensor) -> CameraBase:
+    """Held-out cameras ``(V, 4, 4)`` with the training cameras' current intrinsics, their pose
+    residual learnable in the camera frame (test-time pose optimisation)."""
+    train = opt.cameras
     v = cam_from_world.shape[0]
-    rows, cols = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
-    pix = torch.stack((cols, rows), -1).reshape(-1, 2).to(cam_from_world) + 0.5
+    dist = train.distortion
+    return type(train)(
+        K=train.K[:1].detach().expand(v, 3, 3), cam_from_world=cam_from_world,
+        height=train.height, width=train.width,
+        distortion=None if dist is None else dist[:1].detach().expand(v, -1),
+        learn_pose=True, pose_frame="camera")
+
+
+def render_images(opt: JointOptimizer, cameras: CameraBase, chunk: int) -> torch.Tensor:
+    """Render full images ``(V, 3, H, W)`` of ``cameras`` (no gradients)."""
+    h, w = cameras.height, cameras.width
+    pix = cameras.pixel_centers().reshape(-1, 2)
     out = []
     with torch.no_grad():
-        for i in range(v):
-            colors = [opt.render(cam_from_world[i], pix[s:s + chunk], stratified=False).color
-                      for s in range(0, h * w, chunk)]
+        for i in range(len(cameras)):
+            colors = []
+            for s in range(0, h * w, chunk):
+                p = pix[s:s + chunk]
+                index = torch.full((p.shape[0],), i, dtype=torch.long, device=p.device)
+                o, d = cameras.rays(p, index=index)
+                colors.append(opt.render(o, d, stratified=False).color)
             out.append(torch.cat(colors).reshape(h, w, 3).permute(2, 0, 1))
     return torch.stack(out)
 
 
-def test_time_optimize(opt: JointOptimizer, init: torch.Tensor, images: torch.Tensor,
-                       cfg: RefineConfig, generator: torch.Generator) -> torch.Tensor:
-    """Photometric refinement of held-out cameras ``(V, 4, 4)``, scene frozen."""
-    delta = torch.zeros(init.shape[0], 6, dtype=init.dtype, requires_grad=True)
-    adam = torch.optim.Adam([delta], lr=cfg.test_lr)
+def test_time_optimize(opt: JointOptimizer, cameras: CameraBase, images: torch.Tensor,
+                       cfg: RefineConfig, generator: torch.Generator) -> CameraBase:
+    """Photometric refinement of held-out cameras (:func:`heldout_cameras`), scene frozen.
+
+    Steps the cameras' pose residuals in place and returns them."""
+    adam = torch.optim.Adam([cameras.delta], lr=cfg.test_lr)
     colors = images.permute(0, 2, 3, 1)
     v, h, w, _ = colors.shape
-    from ..lie import se3_exp
+    dtype, device = cameras.dtype, cameras.device
     for p in opt.field.parameters():
         p.requires_grad_(False)
-    for _ in range(cfg.test_iterations):
-        view = torch.randint(0, v, (cfg.test_rays,), generator=generator)
-        row = torch.randint(0, h, (cfg.test_rays,), generator=generator)
-        col = torch.randint(0, w, (cfg.test_rays,), generator=generator)
-        pix = torch.stack((col, row), -1).to(init)
-        pix = pix + (torch.rand(cfg.test_rays, 2, dtype=init.dtype, generator=generator)
-                     if cfg.pixel_jitter else 0.5)
-        cams = se3_exp(delta[view]) @ init[view]
-        loss = (opt.render(cams, pix, stratified=True).color - colors[view, row, col]).square()
-        adam.zero_grad()
-        loss.mean().backward()
-        adam.step()
-    for p in opt.field.parameters():
-        p.requires_grad_(True)
-    return (se3_exp(delta) @ init).detach()
+    try:
+        for _ in range(cfg.test_iterations):
+            view = torch.randint(0, v, (cfg.test_rays,), generator=generator)
+            row = torch.randint(0, h, (cfg.test_rays,), generator=generator)
+            col = torch.randint(0, w, (cfg.test_rays,), generator=generator)
+            pix = torch.stack((col, row), -1).to(dtype)
+            pix = pix + (torch.rand(cfg.test_rays, 2, dtype=dtype, generator=generator)
+                         if cfg.pixel_jitter else 0.5)
+            view, pix = view.to(device), pix.to(device)
+            o, d = cameras.rays(pix, index=view)
+            loss = (opt.render(o, d, stratified=True).color
+                    - colors[view, row.to(device), col.to(device)]).square()
+            adam.zero_grad()
+            loss.mean().backward()
+            adam.step()
+    finally:
+        for p in opt.field.parameters():
+            p.requires_grad_(True)
+    return cameras
 
 
 test_time_optimize.__test__ = False  # a library function, not a pytest test
@@ -232,7 +263,7 @@ test_time_optimize.__test__ = False  # a library function, not a pytest test
 def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Tensor,
              test_images: torch.Tensor, cfg: RefineConfig) -> dict:
     """Aligned pose errors of the training cameras and held-out novel-view metrics."""
-    est = opt.poses.cam_from_world().detach()
+    est = opt.cam_from_world().detach()
     errs = pose_errors(est, true_train)
     _, sim = align_cameras(est, true_train)
     result = {
@@ -240,13 +271,13 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
         "translation_error_x100": float(100 * errs["translation"].mean()),
         "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
                        "translation_x100": (100 * errs["translation"]).tolist()},
-        "focal": float(opt.poses.focal().detach()),
+        "focal": float(opt.focal().detach()),
     }
     if true_test.shape[0] > 0:
-        init = apply_sim3_to_cameras(true_test, sim.inverse())
+        cams = heldout_cameras(opt, apply_sim3_to_cameras(true_test, sim.inverse()))
         g = torch.Generator().manual_seed(cfg.seed + 1)
-        cams = test_time_optimize(opt, init, test_images, cfg, g) \
-            if cfg.test_iterations > 0 else init
+        if cfg.test_iterations > 0:
+            test_time_optimize(opt, cams, test_images, cfg, g)
         renders = render_images(opt, cams, cfg.eval_chunk).clamp(0, 1)
         result["psnr_heldout"] = float(torch.stack(
             [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
@@ -256,12 +287,12 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
 
 
 def _history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -> dict:
-    errs = pose_errors(opt.poses.cam_from_world().detach(), true_train)
+    errs = pose_errors(opt.cam_from_world().detach(), true_train)
     entry = {"iteration": opt.iteration, "loss": loss,
              "rotation_error_deg": float(errs["rotation_deg"].mean()),
              "translation_error_x100": float(100 * errs["translation"].mean())}
-    if opt.poses.dlog_focal.requires_grad:  # learned focal: its trajectory (pixels)
-        entry["focal"] = float(opt.poses.focal().detach())
+    if opt.cameras.dlog_focal.requires_grad:  # learned focal: its trajectory (pixels)
+        entry["focal"] = float(opt.focal().detach())
     return entry
 
 
@@ -273,10 +304,12 @@ def _setup(cfg: RefineConfig):
     init = perturb(cfg, true_train)
     torch.manual_seed(cfg.seed)  # field initialisation
     field = build_field(cfg).to(dtype)
-    poses = PoseCorrection(init, data.focal * (1 + cfg.focal_init_error), cfg.learn_poses,
-                           cfg.learn_focal, cfg.pose_frame, cfg.focal_dolly and cfg.learn_focal)
+    cameras = refinement_cameras(data.cameras[train_idx], init,
+                                 focal_scale=1 + cfg.focal_init_error,
+                                 learn_pose=cfg.learn_poses, learn_focal=cfg.learn_focal,
+                                 pose_frame=cfg.pose_frame)
     generator = torch.Generator().manual_seed(cfg.seed)
-    opt = JointOptimizer(field, poses, data.images[train_idx], _optim_config(cfg), generator)
+    opt = JointOptimizer(field, cameras, data.images[train_idx], _optim_config(cfg), generator)
     return data, opt, true_train, data.cam_from_world[test_idx], data.images[test_idx]
 
 
@@ -317,7 +350,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         state = load_checkpoint(ckpt, cfg)
         opt.load_state_dict(state["optimizer"])
         history, clock = list(state["history"]), _TrainingClock.from_state(state)
-    initial = pose_errors(opt.poses.init_cam_from_world, true_train)
+    initial = pose_errors(opt.cameras.init_cam_from_world, true_train)
 
     def save() -> None:
         save_checkpoint({"optimizer": opt.state_dict(), "history": history, **clock.as_dict(),
@@ -361,6 +394,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
     if (cfg.learn_focal or cfg.focal_init_error) and "focal" in metrics:  # vs the data's, in %
         metrics["focal_error_pct"] = 100.0 * (metrics["focal"] / data.focal - 1.0)
     metrics["history"] = history
+    metrics["reregistrations"] = list(opt.reregistrations)
     renders = metrics.pop("_renders", None)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     metrics["_renders"] = renders

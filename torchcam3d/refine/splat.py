@@ -26,17 +26,17 @@ import torch
 import torch.nn.functional as F
 
 from ..cameras import PinholeCamera
-from ..lie import se3_exp
+from ..cameras.base import CameraBase
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from .config import ConfigError, config_to_dict
-from .data import intrinsics, load_blender
+from .data import load_blender
 from .joint import (
-    PoseCorrection,
     _ramped_decay,
     _TrainingClock,
     check_finite_loss,
     load_checkpoint,
     lr_gamma,
+    refinement_cameras,
     save_checkpoint,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
@@ -147,13 +147,14 @@ def baseline_configs(cfg: SplatConfig) -> dict[str, SplatConfig]:
     return out
 
 
-def render_cloud(cloud: GaussianCloud, cam_from_world: torch.Tensor, focal: torch.Tensor,
-                 height: int, width: int, factor: int = 1, background: float = 1.0):
-    """Render ``cloud`` into cameras ``(V, 4, 4)`` at ``1/factor`` of ``height x width``.
+def render_cloud(cloud: GaussianCloud, cameras: CameraBase, factor: int = 1,
+                 background: float = 1.0):
+    """Render ``cloud`` into ``cameras`` at ``1/factor`` of their image size.
 
-    The intrinsics are scaled by ``1/factor`` (principal point at the centre) and the splats'
-    screen-space dilation grows to ``0.3 + (factor^2 - 1) / 12`` px^2 at the coarse size, the
-    variance of the box filter that averages ``factor^2`` pixels into one.
+    The intrinsics are scaled by ``1/factor`` (the image is ``height // factor`` by
+    ``width // factor``) and the splats' screen-space dilation grows to ``0.3 + (factor^2 - 1)
+    / 12`` px^2 at the coarse size, the variance of the box filter that averages ``factor^2``
+    pixels into one.
 
     Returns:
         ``(V, 3, height // factor, width // factor)`` images.
@@ -161,12 +162,17 @@ def render_cloud(cloud: GaussianCloud, cam_from_world: torch.Tensor, focal: torc
     Example:
         >>> cloud = GaussianCloud(torch.zeros(1, 3), 0.1, torch.full((1, 3), 0.2), 0.9)
         >>> T = torch.eye(4).unsqueeze(0); T[0, 2, 3] = 3.0  # camera 3 units before the origin
-        >>> render_cloud(cloud, T, torch.tensor(40.0), 16, 16, factor=2).shape
+        >>> K = torch.tensor([[40.0, 0, 8], [0, 40, 8], [0, 0, 1]])
+        >>> cams = PinholeCamera(K=K, cam_from_world=T, height=16, width=16)
+        >>> render_cloud(cloud, cams, factor=2).shape
         torch.Size([1, 3, 8, 8])
     """
-    h, w = height // factor, width // factor
-    K = intrinsics(focal / factor, h, w, cam_from_world)
-    cams = PinholeCamera(K=K, cam_from_world=cam_from_world, height=h, width=w)
+    cams = cameras
+    if factor != 1:
+        h, w = cameras.height // factor, cameras.width // factor
+        K = cameras.K / torch.tensor([factor, factor, 1.0], dtype=cameras.dtype,
+                                     device=cameras.device).reshape(3, 1)
+        cams = PinholeCamera(K=K, cam_from_world=cameras.cam_from_world, height=h, width=w)
     dilation = 0.3 + (factor * factor - 1) / 12.0
     return cloud(cams, background=background, dilation=dilation).image
 
@@ -180,14 +186,14 @@ def _blur(images: torch.Tensor, sigma: float) -> torch.Tensor:
     return kornia.filters.gaussian_blur2d(images, (k, k), (sigma, sigma), border_type="replicate")
 
 
-def _init_cloud(cfg: SplatConfig, images: torch.Tensor, init: torch.Tensor, focal: float,
+def _init_cloud(cfg: SplatConfig, images: torch.Tensor, cameras: CameraBase,
                 generator: torch.Generator) -> GaussianCloud:
     dtype = images.dtype
     if cfg.init == "random":
         return GaussianCloud.random(cfg.num_gaussians, cfg.bounds, scale=cfg.init_scale,
                                     opacity=cfg.init_opacity, generator=generator, dtype=dtype)
-    h, w = images.shape[-2:]
-    cams = PinholeCamera(K=intrinsics(focal, h, w, init), cam_from_world=init, height=h, width=w)
+    cams = PinholeCamera(K=cameras.K.detach(), cam_from_world=cameras.init_cam_from_world,
+                         height=cameras.height, width=cameras.width)
     masks = foreground_masks(images, cfg.background)
     points, colors = carve_visual_hull(cams, masks, images, bounds=cfg.bounds,
                                        resolution=cfg.hull_resolution,
@@ -210,15 +216,16 @@ class SplatTrainer:
 
     Args:
         cloud: the scene.
-        poses: :class:`~torchcam3d.refine.joint.PoseCorrection` of the training views.
+        cameras: the training views' camera module
+            (:func:`~torchcam3d.refine.joint.refinement_cameras`).
         images: ``(N, 3, H, W)`` training images.
         cfg: the experiment config.
         generator: random source (view order).
     """
 
-    def __init__(self, cloud: GaussianCloud, poses: PoseCorrection, images: torch.Tensor,
+    def __init__(self, cloud: GaussianCloud, cameras: CameraBase, images: torch.Tensor,
                  cfg: SplatConfig, generator: torch.Generator):
-        self.cloud, self.poses, self.cfg, self.generator = cloud, poses, cfg, generator
+        self.cloud, self.cameras, self.cfg, self.generator = cloud, cameras, cfg, generator
         self.images = images
         self.height, self.width = images.shape[-2:]
         self.targets = [images if f == 1 else F.avg_pool2d(images, f) for f in cfg.pyramid]
@@ -230,8 +237,9 @@ class SplatTrainer:
                       ("color_logits", cfg.lr_colors)]
         self.gammas = [lr_gamma(*lr, cfg.iterations) for _, lr in self._spec]
         self._scene_optimizer()
-        pose_params = [p for p in poses.parameters() if p.requires_grad]
-        self.pose_optimizer = torch.optim.Adam(pose_params or [poses.delta], lr=self._pose_lr())
+        pose_params = [p for p in cameras.parameters() if p.requires_grad]
+        self.pose_optimizer = torch.optim.Adam(pose_params or [cameras.delta],
+                                               lr=self._pose_lr())
         self.learn_any_pose = bool(pose_params)
 
     def _pose_lr(self) -> float:
@@ -279,8 +287,7 @@ class SplatTrainer:
             self._scene_optimizer()
         f = c.pyramid[lvl]
         views = self._views(c.views_per_step[lvl])
-        image = render_cloud(self.cloud, self.poses.cam_from_world(views), self.poses.focal(),
-                             self.height, self.width, f, c.background)
+        image = render_cloud(self.cloud, self.cameras[views], f, c.background)
         target = self.targets[lvl][views]
         sigma = self.blur_sigma() / f
         loss = (_blur(image, sigma) - _blur(target, sigma)).square().mean()
@@ -300,7 +307,7 @@ class SplatTrainer:
 
     def state_dict(self) -> dict:
         """Everything needed to resume: modules, optimisers, iteration, view queue, generator."""
-        return {"cloud": self.cloud.state_dict(), "poses": self.poses.state_dict(),
+        return {"cloud": self.cloud.state_dict(), "cameras": self.cameras.state_dict(),
                 "scene_optimizer": self.scene_optimizer.state_dict(),
                 "pose_optimizer": self.pose_optimizer.state_dict(),
                 "iteration": self.iteration, "queue": self._queue.clone(),
@@ -310,7 +317,7 @@ class SplatTrainer:
     def load_state_dict(self, state: dict) -> None:
         """Restore a :meth:`state_dict`."""
         self.cloud = GaussianCloud.from_state_dict(state["cloud"])
-        self.poses.load_state_dict(state["poses"])
+        self.cameras.load_state_dict(state["cameras"])
         self.iteration = int(state["iteration"])
         self._splits_done = int(state["splits_done"])
         self._scene_optimizer()
@@ -320,20 +327,26 @@ class SplatTrainer:
         self.generator.set_state(state["generator"])
 
 
-def optimize_heldout_poses(trainer: SplatTrainer, init: torch.Tensor, images: torch.Tensor
-                       ) -> torch.Tensor:
-    """Photometric refinement of held-out cameras ``(V, 4, 4)`` (full images, scene frozen)."""
+def heldout_cameras(trainer: SplatTrainer, cam_from_world: torch.Tensor) -> CameraBase:
+    """Held-out cameras ``(V, 4, 4)`` with the training cameras' intrinsics, their pose residual
+    learnable in the camera frame."""
+    v = cam_from_world.shape[0]
+    return PinholeCamera(K=trainer.cameras.K[:1].detach().expand(v, 3, 3),
+                         cam_from_world=cam_from_world, height=trainer.height,
+                         width=trainer.width, learn_pose=True)
+
+
+def optimize_heldout_poses(trainer: SplatTrainer, cameras: CameraBase, images: torch.Tensor
+                           ) -> CameraBase:
+    """Photometric refinement of held-out cameras (full images, scene frozen), in place."""
     c = trainer.cfg
-    delta = torch.zeros(init.shape[0], 6, dtype=init.dtype, requires_grad=True)
-    adam = torch.optim.Adam([delta], lr=c.test_lr)
-    focal = trainer.poses.focal().detach()
+    adam = torch.optim.Adam([cameras.delta], lr=c.test_lr)
     params = list(trainer.cloud.parameters())
     for p in params:
         p.requires_grad_(False)
     try:
         for _ in range(c.test_iterations):
-            image = render_cloud(trainer.cloud, se3_exp(delta) @ init, focal, trainer.height,
-                                 trainer.width, 1, c.background)
+            image = render_cloud(trainer.cloud, cameras, 1, c.background)
             loss = (image - images).square().mean()
             adam.zero_grad()
             loss.backward()
@@ -341,13 +354,13 @@ def optimize_heldout_poses(trainer: SplatTrainer, init: torch.Tensor, images: to
     finally:
         for p in params:
             p.requires_grad_(True)
-    return (se3_exp(delta) @ init).detach()
+    return cameras
 
 
 def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.Tensor,
              test_images: torch.Tensor) -> dict:
     """Aligned pose errors of the training cameras and held-out novel-view metrics."""
-    est = trainer.poses.cam_from_world().detach()
+    est = trainer.cameras.cam_from_world.detach()
     errs = pose_errors(est, true_train)
     _, sim = align_cameras(est, true_train)
     result = {
@@ -355,16 +368,15 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
         "translation_error_x100": float(100 * errs["translation"].mean()),
         "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
                        "translation_x100": (100 * errs["translation"]).tolist()},
-        "focal": float(trainer.poses.focal()),
+        "focal": float(trainer.cameras.fx[0]),
         "num_gaussians": len(trainer.cloud),
     }
     if true_test.shape[0] > 0:
-        init = apply_sim3_to_cameras(true_test, sim.inverse())
-        cams = optimize_heldout_poses(trainer, init, test_images) \
-            if trainer.cfg.test_iterations > 0 else init
+        cams = heldout_cameras(trainer, apply_sim3_to_cameras(true_test, sim.inverse()))
+        if trainer.cfg.test_iterations > 0:
+            optimize_heldout_poses(trainer, cams, test_images)
         with torch.no_grad():
-            renders = render_cloud(trainer.cloud, cams, trainer.poses.focal(), trainer.height,
-                                   trainer.width, 1, trainer.cfg.background).clamp(0, 1)
+            renders = render_cloud(trainer.cloud, cams, 1, trainer.cfg.background).clamp(0, 1)
         result["psnr_heldout"] = float(torch.stack(
             [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
         result["ssim_heldout"] = float(ssim(renders, test_images))
@@ -380,14 +392,15 @@ def _setup(cfg: SplatConfig):
     init = perturb(cfg, true_train)
     generator = torch.Generator().manual_seed(cfg.seed)
     images = data.images[train_idx]
-    cloud = _init_cloud(cfg, images, init, data.focal, generator)
-    poses = PoseCorrection(init, data.focal, cfg.learn_poses, False, cfg.pose_frame)
-    trainer = SplatTrainer(cloud, poses, images, cfg, generator)
+    cameras = refinement_cameras(data.cameras[train_idx], init, learn_pose=cfg.learn_poses,
+                                 pose_frame=cfg.pose_frame)
+    cloud = _init_cloud(cfg, images, cameras, generator)
+    trainer = SplatTrainer(cloud, cameras, images, cfg, generator)
     return data, trainer, true_train, data.cam_from_world[test_idx], data.images[test_idx]
 
 
 def _history_entry(trainer: SplatTrainer, true_train: torch.Tensor, loss: float) -> dict:
-    errs = pose_errors(trainer.poses.cam_from_world().detach(), true_train)
+    errs = pose_errors(trainer.cameras.cam_from_world.detach(), true_train)
     return {"iteration": trainer.iteration, "loss": loss,
             "rotation_error_deg": float(errs["rotation_deg"].mean()),
             "translation_error_x100": float(100 * errs["translation"].mean())}
@@ -427,7 +440,7 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
         state = load_checkpoint(ckpt, cfg)
         trainer.load_state_dict(state["trainer"])
         history, clock = list(state["history"]), _TrainingClock.from_state(state)
-    initial = pose_errors(trainer.poses.init_cam_from_world, true_train)
+    initial = pose_errors(trainer.cameras.init_cam_from_world, true_train)
     clock.restart()
 
     def save() -> None:
