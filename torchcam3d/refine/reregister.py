@@ -36,7 +36,10 @@ class ReregisterConfig:
     """Settings of :func:`reregister_outliers`.
 
     Attributes:
-        factor: a camera is an outlier when its residual exceeds ``factor`` times the median.
+        factor: a camera is an outlier when its residual exceeds ``factor`` times the median
+            and ``min_residual``.
+        min_residual: residual (mean squared error of colours in [0, 1]) below which a camera
+            is never an outlier (1e-3: 30 dB).
         grid_stride: residuals are the mean squared error over the pixel centres of every
             ``grid_stride``-th row and column.
         angles_deg: angles of the hypotheses' rings about the camera's current direction from
@@ -56,6 +59,7 @@ class ReregisterConfig:
     """
 
     factor: float = 3.0
+    min_residual: float = 1e-3
     grid_stride: int = 4
     angles_deg: tuple[float, ...] = (8.0, 16.0, 24.0, 32.0, 40.0)
     spacing_deg: float = 8.0
@@ -71,6 +75,8 @@ class ReregisterConfig:
     def __post_init__(self):
         if not self.factor > 1:
             raise ValueError(f"factor must be > 1, got {self.factor}")
+        if not self.min_residual >= 0:
+            raise ValueError(f"min_residual must be >= 0, got {self.min_residual}")
         if self.grid_stride < 1 or self.keep < 1 or self.rays < 1:
             raise ValueError("grid_stride, keep and rays must be >= 1")
         if not self.spacing_deg > 0:
@@ -299,7 +305,8 @@ def reregister_outliers(render, cameras: CameraBase, colors: torch.Tensor,
         median = res.median()
         order = torch.argsort(res, descending=True)
         limit = max(1, int(cfg.max_fraction * len(cameras)))
-        outliers = [int(i) for i in order[:limit] if res[i] > cfg.factor * median]
+        bar = max(cfg.factor * float(median), cfg.min_residual)
+        outliers = [int(i) for i in order[:limit] if float(res[i]) > bar]
         poses = cameras.cam_from_world.detach()
         inliers = torch.ones(len(cameras), dtype=torch.bool, device=poses.device)
         inliers[outliers] = False
