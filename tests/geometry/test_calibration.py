@@ -305,5 +305,10 @@ def test_gradcheck_refined_calibration():
         )
         return torch.cat([res.K[0, :], res.K[1, 1:], res.distortion])
 
+    # The LM stops (step / cost tests) with the solution of a perturbed input up to ~1e-9 px
+    # from its optimum, and finite differences divide that by eps: with the default
+    # eps = 1e-6 the worst entry used 60 % of the tolerance (125 % at eps = 5e-7).  With
+    # eps = 1e-4 it uses under 1 % for every eps in 3e-5 .. 3e-4, and the O(eps^2)
+    # truncation error is smaller still.
     s = torch.zeros((), dtype=F64, requires_grad=True)
-    assert torch.autograd.gradcheck(fk, (s,), atol=1e-5, rtol=1e-4)
+    assert torch.autograd.gradcheck(fk, (s,), eps=1e-4, atol=1e-5, rtol=1e-4)

@@ -33,9 +33,16 @@ from .conftest import project as project_cfw
 cv2 = pytest.importorskip("cv2")
 
 
-def _unit(M):
+def _unit(M, ref=None):
+    """``M / ||M||``; with ``ref``, the sign that makes the inner product with ``ref`` positive.
+
+    Matrices defined up to scale are compared through this.  The sign of the inner product is
+    far from zero whenever ``M`` is close to ``+-ref``; a sign taken from the largest entry is
+    not tie-safe (MVTB's E has two entries of magnitude 0.6513, and which one wins depends on
+    the last bit of the computed E).
+    """
     M = M / M.norm()
-    return M * torch.sign(M.flatten()[M.flatten().abs().argmax()])
+    return M if ref is None else M * torch.sign((M * ref).sum())
 
 
 def _views(two_view_scene, noise=0.0, outliers=0.0, seed=0):
@@ -55,27 +62,23 @@ def test_noise_free_F_and_E_recover_truth(two_view_scene):
     x1, x2, _, K, T1, T2 = _views(two_view_scene)
     F_true = _unit(fundamental_from_cameras(K, T1, K, T2))
     for method in ("8point", "ransac"):
-        F = _unit(
-            find_fundamental(x1, x2, method=method, generator=torch.Generator().manual_seed(0)).F
-        )
-        assert float((F - F_true).norm()) < 1e-8, method
+        F = find_fundamental(x1, x2, method=method, generator=torch.Generator().manual_seed(0)).F
+        assert float((_unit(F, F_true) - F_true).norm()) < 1e-8, method
     Fcv, _ = cv2.findFundamentalMat(x1.numpy(), x2.numpy(), cv2.FM_8POINT)
-    assert float((_unit(torch.from_numpy(Fcv)) - F_true).norm()) < 1e-6
+    assert float((_unit(torch.from_numpy(Fcv), F_true) - F_true).norm()) < 1e-6
     E_true = _unit(essential_from_cameras(T1, T2))
     for method in (None, "ransac"):
-        E = _unit(
-            find_essential(x1, x2, K, method=method, generator=torch.Generator().manual_seed(0)).E
-        )
-        assert float((E - E_true).norm()) < 1e-8, method
+        E = find_essential(x1, x2, K, method=method, generator=torch.Generator().manual_seed(0)).E
+        assert float((_unit(E, E_true) - E_true).norm()) < 1e-8, method
     Ecv, _ = cv2.findEssentialMat(x1.numpy(), x2.numpy(), K.numpy(), cv2.RANSAC, 0.999, 1.0)
-    assert float((_unit(torch.from_numpy(Ecv[:3])) - E_true).norm()) < 1e-6
+    assert float((_unit(torch.from_numpy(Ecv[:3]), E_true) - E_true).norm()) < 1e-6
 
 
 def test_seven_point_contains_truth(two_view_scene):
     x1, x2, _, K, T1, T2 = _views(two_view_scene)
     Fs, real = fundamental_7point(x1[:7], x2[:7])
     F_true = _unit(fundamental_from_cameras(K, T1, K, T2))
-    d = min(float((_unit(Fs[i]) - F_true).norm()) for i in range(3) if real[i])
+    d = min(float((_unit(Fs[i], F_true) - F_true).norm()) for i in range(3) if real[i])
     assert d < 1e-7
     res = find_fundamental(x1[:7], x2[:7], method="7point")
     assert float(res.errors.max()) < 1e-6
@@ -89,7 +92,7 @@ def test_five_point_contains_truth(two_view_scene):
     Es, good = essential_five_point(m1, m2)
     E_true = _unit(essential_from_cameras(T1, T2))
     for k in range(10):
-        d = min(float((_unit(Es[k, i]) - E_true).norm()) for i in range(10) if good[k, i])
+        d = min(float((_unit(Es[k, i], E_true) - E_true).norm()) for i in range(10) if good[k, i])
         assert d < 1e-8
 
 
@@ -208,7 +211,7 @@ def test_mvtb_points2E_example():
     T2 = trans(0.1) @ se3(roty(-0.4))
     E = essential_from_cameras(torch.linalg.inv(T1), torch.linalg.inv(T2))
     mv = torch.tensor([[0.0, 0.2754, 0.0], [0.2754, 0.0, -0.6513], [0.0, 0.6513, 0.0]], dtype=F64)
-    torch.testing.assert_close(_unit(E), _unit(mv), atol=1e-4, rtol=0)
+    torch.testing.assert_close(_unit(E, mv), _unit(mv), atol=1e-4, rtol=0)
     P = mkgrid(3, 1.0, world_from_object=trans(z=1) @ se3(rotx(0.1)) @ se3(roty(0.2)))
     p1, p2 = project(K, T1, P), project(K, T2, P)
     Ki = torch.linalg.inv(K)
@@ -257,22 +260,36 @@ def test_conversions_and_lines(two_view_scene):
 
 
 def test_gradcheck_8point_and_refined(two_view_scene):
+    # The sign of F is fixed against the value at the unperturbed input, so that it cannot
+    # flip between the finite-difference evaluations.
     x1, x2, _, K, T1, T2 = _views(two_view_scene, noise=0.3)
     a, b = (x1[:10] / 100).requires_grad_(True), (x2[:10] / 100).requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda p, q: _unit(fundamental_8point(p, q)), (a, b))
+    F0 = fundamental_8point(a, b).detach()
+    assert torch.autograd.gradcheck(lambda p, q: _unit(fundamental_8point(p, q), F0), (a, b))
+    # The refinement stops on a relative cost decrease of 1e-10, so the finite differences
+    # carry its stopping error divided by eps: eps = 1e-4 instead of the default 1e-6 (the
+    # worst entry then uses about 0.2 % of the tolerance instead of 2 %; the O(eps^2)
+    # truncation error stays below that).
     y1, y2, *_ = _views(two_view_scene)
     y1, y2 = y1[:12] / 100, (y2[:12] / 100).requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda q: _unit(find_fundamental(y1, q).F), (y2,), atol=1e-5)
+    F0 = find_fundamental(y1, y2.detach()).F
+    assert torch.autograd.gradcheck(
+        lambda q: _unit(find_fundamental(y1, q).F, F0), (y2,), eps=1e-4, atol=1e-5
+    )
 
 
 def test_gradcheck_essential_refined(two_view_scene):
-    # zero-residual data: the implicit Gauss-Newton gradient of the LM solution is exact
+    # zero-residual data: the implicit Gauss-Newton gradient of the LM solution is exact.  The
+    # LM stops on a relative cost decrease of 1e-10 and the finite differences carry its
+    # stopping error divided by eps: eps = 1e-4 instead of the default 1e-6 (the worst entry
+    # then uses about 1 % of the tolerance instead of 7 %, and 250 % at eps = 1e-7).
     x1, x2, _, K, *_ = _views(two_view_scene)
     Kn = K / 100
     Kn[2, 2] = 1
     y1, y2 = x1[:12] / 100, (x2[:12] / 100).requires_grad_(True)
+    E0 = find_essential(y1, y2.detach(), Kn, method=None).E
     assert torch.autograd.gradcheck(
-        lambda q: _unit(find_essential(y1, q, Kn, method=None).E), (y2,), atol=1e-5
+        lambda q: _unit(find_essential(y1, q, Kn, method=None).E, E0), (y2,), eps=1e-4, atol=1e-5
     )
 
 

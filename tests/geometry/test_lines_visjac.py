@@ -33,9 +33,11 @@ from torchcam3d.geometry.visjac import (
 from ._mvtb import F64, S_INV, K_default, K_mvtb, S, rotx, se3, trans
 
 
-def _unit_sign(v):
+def _unit_sign(v, ref):
+    """``v / ||v||`` with the sign that makes the inner product with ``ref`` positive (tie-safe,
+    unlike a sign taken from the largest entry)."""
     v = v / v.norm()
-    return v * torch.sign(v.flatten()[v.flatten().abs().argmax()])
+    return v * torch.sign((v * ref).sum())
 
 
 def test_mvtb_default_camera_K_and_fov():
@@ -56,10 +58,8 @@ def test_mvtb_plucker_join_and_project_line():
     L = plucker_join(torch.tensor([-3.0, -4, 5], dtype=F64), torch.tensor([5.0, 2, 6], dtype=F64))
     torch.testing.assert_close(L, torch.tensor([-34.0, 43, 14, -8, -6, -1], dtype=F64))
     line = project_line(K_mvtb(1.0, 1.0, (0.0, 0.0)), torch.eye(4, dtype=F64), L)
-    back = _unit_sign(line @ S)
-    torch.testing.assert_close(
-        back, _unit_sign(torch.tensor([0.7907, -1.0, -0.3256], dtype=F64)), atol=1e-4, rtol=0
-    )
+    mv = torch.tensor([0.7907, -1.0, -0.3256], dtype=F64)
+    torch.testing.assert_close(_unit_sign(line @ S, mv), mv / mv.norm(), atol=1e-4, rtol=0)
 
 
 def test_project_line_contains_projected_points():

@@ -79,14 +79,44 @@ def test_camera_module_input_with_distortion():
     torch.testing.assert_close(res.points_world, X, atol=1e-8, rtol=0)
 
 
+def _gauss_newton(P, x, X, steps=3):
+    """Undamped Gauss-Newton on every point's reprojection error from ``X`` (values only).
+
+    From a nearly optimal start it converges quadratically, to round-off: no cost comparisons,
+    whose resolution limits when an LM run can tell it has converged.
+    """
+
+    def residual(Xi, xi):  # (3,), (V, 2) -> (2V,)
+        uvw = P[:, :, :3] @ Xi + P[:, :, 3]
+        return (uvw[:, :2] / uvw[:, 2:] - xi).reshape(-1)
+
+    xs, X = x.detach().transpose(0, 1), X.detach()  # (N, V, 2), (N, 3)
+    for _ in range(steps):
+        r = torch.func.vmap(residual)(X, xs)
+        J = torch.func.vmap(torch.func.jacrev(residual))(X, xs)  # (N, 2V, 3)
+        X = X - torch.linalg.lstsq(J, r.unsqueeze(-1)).solution.squeeze(-1)
+    return X
+
+
 def test_gradcheck_dlt_and_refined():
     P, x, X, _, _, g = _rig(V=3, N=3)
     xn = (x + 0.3 * torch.randn(x.shape, generator=g, dtype=F64)).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda p: triangulate(P, p).points_world, (xn,))
-    x0 = x.clone().requires_grad_(True)  # zero residual: implicit gradients are exact
-    assert torch.autograd.gradcheck(
-        lambda p: triangulate(P, p, refine=True).points_world, (x0,), atol=1e-6
-    )
+    # Zero residual: the implicit gradient of the refined point is exact there.  The LM stops
+    # on its step and cost tests with the point up to ~5e-12 from the optimum of the perturbed
+    # pixels, which central differences with eps = 1e-6 turn into errors of ~2.5e-6.  So the
+    # values are those of a fully converged solve (Gauss-Newton polish to round-off) and the
+    # gradient is triangulate's own; the finite differences are then good to ~5e-9.
+    x0 = x.clone().requires_grad_(True)
+
+    def refined(p):
+        Xr = triangulate(P, p, refine=True).points_world
+        return _gauss_newton(P, p, Xr) + (Xr - Xr.detach())
+
+    with torch.no_grad():
+        Xr = triangulate(P, x0, refine=True).points_world
+    torch.testing.assert_close(Xr, _gauss_newton(P, x0, Xr), atol=1e-12, rtol=0)
+    assert torch.autograd.gradcheck(refined, (x0,), atol=1e-7, rtol=0)
 
 
 def test_validation():
