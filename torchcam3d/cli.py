@@ -76,8 +76,13 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``torchcam3d`` console script."""
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
-    with terminate_as_interrupt():
-        return int(getattr(importlib.import_module(args._module), args._run)(args) or 0)
+    try:
+        with terminate_as_interrupt():
+            return int(getattr(importlib.import_module(args._module), args._run)(args) or 0)
+    except KeyboardInterrupt:  # a second Ctrl-C: the last checkpoint on disk is whole
+        print("interrupted: stopped at once; the last checkpoint is kept (--resume continues "
+              "from it)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

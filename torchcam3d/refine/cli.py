@@ -104,15 +104,21 @@ def prepare_run(config_class, args: argparse.Namespace):
 
     With ``--resume`` and a checkpoint in the output folder, the checkpoint's config must
     match (:func:`~torchcam3d.refine.joint.load_checkpoint`); ``config.json`` is then
-    left as it is on a mismatch.
+    left as it is on a mismatch. Without ``--resume``, an output folder that already holds a
+    checkpoint (of the run or of a baseline) is refused rather than overwritten.
 
-    Returns ``(config, out)``, or ``None`` after printing the error for a bad config.
+    Returns ``(config, out)``, or ``None`` after printing the error for a bad config or an
+    occupied output folder.
     """
     from .config import ConfigError, config_to_dict, load_config
     from .joint import load_checkpoint
 
     out = Path(args.out)
     ckpt = out / "checkpoint.pt"
+    if not getattr(args, "resume", False) and out.is_dir() and any(out.glob("**/checkpoint.pt")):
+        print(f"error: {out} already holds a run ({next(out.glob('**/checkpoint.pt'))}): pass "
+              "--resume to continue it, or choose another --out", file=sys.stderr)
+        return None
     try:
         cfg = load_config(config_class, args.config, args.overrides)
         if getattr(args, "resume", False) and ckpt.is_file():

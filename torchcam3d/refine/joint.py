@@ -29,11 +29,12 @@ from torch import nn
 from ..cameras.base import CameraBase
 from ..render.volume import render_rays
 from . import distributed
+from ._runtime import deferred_interrupts
 from .config import check_resume_config
 from .reregister import ReregisterConfig, reregister_outliers
 
 __all__ = ["refinement_cameras", "current_poses", "dolly_factor", "JointOptimizer",
-           "NonFiniteLossError", "check_finite_loss",
+           "NonFiniteLossError", "check_finite_loss", "run_training",
            "OptimConfig", "lr_gamma", "pose_lr", "focal_lr", "save_checkpoint",
            "load_checkpoint"]
 
@@ -89,6 +90,45 @@ def load_checkpoint(path: Path, config, *, mmap: bool = False) -> dict:
     state = torch.load(path, weights_only=True, mmap=mmap)
     check_resume_config(state["config"], config, path)
     return state
+
+
+def run_training(trainer, end: int, *, log_every: int, checkpoint_every: int, log, save,
+                 clock: _TrainingClock, bar) -> bool:
+    """Step ``trainer`` (``.iteration``, ``.step(check_finite=...)``) up to iteration ``end``.
+
+    The loop of the 3D experiments. After every ``log_every``-th step (and the last) the loss
+    is read, checked for NaN/inf and passed to ``log(loss: float)``; after every
+    ``checkpoint_every``-th the clock ticks and ``save()`` writes a checkpoint, after the
+    same check, so a checkpoint of a non-finite state is never written. Ctrl-C and SIGTERM
+    (:func:`~torchcam3d.refine._runtime.deferred_interrupts`) end the loop between two
+    steps, so the state the caller then saves is exactly that of an uninterrupted run at the
+    same iteration.
+
+    Returns:
+        Whether the loop was interrupted.
+
+    Raises:
+        NonFiniteLossError: the loss became NaN/inf.
+        KeyboardInterrupt: a second interrupt while the first was pending.
+    """
+    with deferred_interrupts() as stop:
+        try:
+            while trainer.iteration < end and not stop.requested:
+                it = trainer.iteration + 1
+                at_log = it % log_every == 0 or it == end
+                at_save = it % checkpoint_every == 0
+                loss = trainer.step(check_finite=False)
+                bar.update(1)
+                if at_log or at_save:
+                    check_finite_loss(loss, trainer.iteration - 1)
+                if at_log:
+                    log(float(loss))
+                if at_save:
+                    clock.tick()
+                    save()
+        finally:
+            bar.close()
+    return stop.requested
 
 
 class _TrainingClock:
@@ -460,8 +500,18 @@ class JointOptimizer:
                            generator=self.generator, stratified_uniform=strat,
                            importance_uniform=imp)
 
-    def step(self) -> float:
-        """One iteration: set progress, render a batch, step both optimisers; returns the MSE."""
+    def step(self, check_finite: bool = True) -> torch.Tensor:
+        """One iteration: set progress, render a batch, step both optimisers.
+
+        Args:
+            check_finite: raise :class:`NonFiniteLossError` before stepping when the loss is
+                NaN or infinite. The check reads the loss on the host; :func:`run_training`
+                does it only at its logging and checkpoint steps, so the training step
+                itself does not wait for the device.
+
+        Returns:
+            The batch's MSE (0-dim, detached; averaged over the processes when distributed).
+        """
         c = self.config
         self.field.set_progress(self.iteration / c.iterations)
         if (hasattr(self.field, "update_occupancy") and c.occupancy_every > 0
@@ -477,7 +527,8 @@ class JointOptimizer:
         out = self.render(origins, directions, stratified=True, uniform=(strat, imp))
         loss = (out.color - target).square().mean()
         loss_all = distributed.all_reduce_mean(loss.detach())  # every process stops together
-        check_finite_loss(loss_all, self.iteration)
+        if check_finite:
+            check_finite_loss(loss_all, self.iteration)
         self.scene_optimizer.zero_grad(set_to_none=True)
         self.pose_optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -496,7 +547,7 @@ class JointOptimizer:
         if (self.learn_any_pose and self.cameras.delta.requires_grad
                 and self.iteration in self._reregister_iterations):
             self.reregister()
-        return float(loss_all)
+        return loss_all
 
     def reregister(self) -> dict:
         """Re-register the cameras with outlying photometric residuals against the current

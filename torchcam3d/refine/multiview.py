@@ -22,6 +22,7 @@ import torch
 
 from ..cameras.base import CameraBase
 from ..scene.fields import GridField, NeuralField
+from ._runtime import torch_threads
 from .config import config_to_dict
 from .data import load_blender
 from .joint import (
@@ -30,6 +31,7 @@ from .joint import (
     _TrainingClock,
     load_checkpoint,
     refinement_cameras,
+    run_training,
     save_checkpoint,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
@@ -302,8 +304,9 @@ def _setup(cfg: RefineConfig):
     train_idx, test_idx = split_views(len(data.names), cfg.holdout_every)
     true_train = data.cam_from_world[train_idx]
     init = perturb(cfg, true_train)
-    torch.manual_seed(cfg.seed)  # field initialisation
-    field = build_field(cfg).to(dtype)
+    with torch.random.fork_rng(devices=[]):  # the field's initialisation, global RNG kept
+        torch.manual_seed(cfg.seed)
+        field = build_field(cfg).to(dtype)
     cameras = refinement_cameras(data.cameras[train_idx], init,
                                  focal_scale=1 + cfg.focal_init_error,
                                  learn_pose=cfg.learn_poses, learn_focal=cfg.learn_focal,
@@ -336,12 +339,16 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         NonFiniteLossError: when the loss becomes NaN/inf (a checkpoint of the last good state
             is not overwritten).
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
+    with torch_threads(cfg.threads):
+        return _run_refinement(cfg, out, resume, progress, stop_after)
+
+
+def _run_refinement(cfg: RefineConfig, out: Path, resume: bool, progress: bool,
+                    stop_after: int | None) -> dict:
+    from tqdm import tqdm
+
     data, opt, true_train, true_test, test_images = _setup(cfg)
     ckpt = out / "checkpoint.pt"
     history: list[dict] = []
@@ -356,25 +363,18 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
         save_checkpoint({"optimizer": opt.state_dict(), "history": history, **clock.as_dict(),
                          "config": json.dumps(config_to_dict(cfg))}, ckpt)
 
-    interrupted = False
+    def log(loss: float) -> None:
+        history.append(_history_entry(opt, true_train, loss))
+        bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
+
     end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
     bar = tqdm(total=end, initial=opt.iteration, disable=not progress, desc="refine",
                dynamic_ncols=True)
     clock.restart()
-    try:
-        while opt.iteration < end:
-            loss = opt.step()
-            bar.update(1)
-            if opt.iteration % cfg.log_every == 0 or opt.iteration == end:
-                history.append(_history_entry(opt, true_train, loss))
-                bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
-            if opt.iteration % cfg.checkpoint_every == 0:
-                clock.tick()
-                save()
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:  # a NonFiniteLossError propagates from here (no checkpoint of the bad state)
-        bar.close()
+    # a NonFiniteLossError propagates from here (no checkpoint of the bad state)
+    interrupted = run_training(opt, end, log_every=cfg.log_every,
+                               checkpoint_every=cfg.checkpoint_every, log=log, save=save,
+                               clock=clock, bar=bar)
     clock.tick()
     save()
     metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 
 from ..lie.sl3 import sl3_act, sl3_exp, sl3_log
 from ..scene.image_fields import ImageGridField, ImageMLP
+from ._runtime import torch_threads
 from .config import config_to_dict
 from .joint import _TrainingClock, check_finite_loss, load_checkpoint, save_checkpoint
 from .metrics import psnr
@@ -195,12 +196,13 @@ def load_image(name: str) -> torch.Tensor:
 
 
 def _build(cfg: PlanarConfig):
-    torch.manual_seed(cfg.seed)
-    if cfg.field == "mlp":
-        field = ImageMLP(cfg.num_freqs, cfg.mlp_width, cfg.mlp_depth, cfg.coarse_to_fine)
-    else:
-        field = ImageGridField(cfg.grid_resolutions, cfg.grid_features, (-1.0, 1.0),
-                               cfg.coarse_to_fine, cfg.grid_hidden, cfg.grid_init)
+    with torch.random.fork_rng(devices=[]):  # the field's initialisation, global RNG kept
+        torch.manual_seed(cfg.seed)
+        if cfg.field == "mlp":
+            field = ImageMLP(cfg.num_freqs, cfg.mlp_width, cfg.mlp_depth, cfg.coarse_to_fine)
+        else:
+            field = ImageGridField(cfg.grid_resolutions, cfg.grid_features, (-1.0, 1.0),
+                                   cfg.coarse_to_fine, cfg.grid_hidden, cfg.grid_init)
     grid = [p for n, p in field.named_parameters() if "grid" in n]
     other = [p for n, p in field.named_parameters() if "grid" not in n]
     warp = torch.zeros(cfg.num_patches, 8, requires_grad=True)
@@ -396,12 +398,16 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True,
         training, over all resumed parts), ``cpu_seconds``, ``iterations_done``,
         ``per_patch_warp_error``, ``history``, ``interrupted`` (and private ``_images``).
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
+    with torch_threads(cfg.threads):
+        return _run_planar(cfg, out, progress, resume, stop_after)
+
+
+def _run_planar(cfg: PlanarConfig, out: Path, progress: bool, resume: bool,
+                stop_after: int | None) -> dict:
+    from tqdm import tqdm
+
     image = load_image(cfg.image)
     _, height, width = image.shape
     true = draw_warps(cfg, height, width)

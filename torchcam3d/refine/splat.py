@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from ..cameras import PinholeCamera
 from ..cameras.base import CameraBase
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
+from ._runtime import torch_threads
 from .config import ConfigError, config_to_dict
 from .data import load_blender
 from .joint import (
@@ -37,6 +38,7 @@ from .joint import (
     load_checkpoint,
     lr_gamma,
     refinement_cameras,
+    run_training,
     save_checkpoint,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
@@ -278,8 +280,12 @@ class SplatTrainer:
         views, self._queue = self._queue[:k], self._queue[k:]
         return views
 
-    def step(self) -> float:
-        """One iteration; returns the MSE at the current level."""
+    def step(self, check_finite: bool = True) -> torch.Tensor:
+        """One iteration; returns the MSE at the current level (0-dim, detached).
+
+        ``check_finite`` raises :class:`~torchcam3d.refine.joint.NonFiniteLossError` before
+        stepping on a NaN/inf loss (a host read; see
+        :func:`~torchcam3d.refine.joint.run_training`)."""
         c, lvl = self.cfg, self.level()
         if self._splits_done < self._splits_due():
             self.cloud = self.cloud.split(self.generator)
@@ -291,7 +297,8 @@ class SplatTrainer:
         target = self.targets[lvl][views]
         sigma = self.blur_sigma() / f
         loss = (_blur(image, sigma) - _blur(target, sigma)).square().mean()
-        check_finite_loss(loss, self.iteration)
+        if check_finite:
+            check_finite_loss(loss, self.iteration)
         self.scene_optimizer.zero_grad(set_to_none=True)
         self.pose_optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -303,7 +310,7 @@ class SplatTrainer:
         self.iteration += 1
         for group in self.pose_optimizer.param_groups:
             group["lr"] = self._pose_lr()
-        return float(loss.detach())
+        return loss.detach()
 
     def state_dict(self) -> dict:
         """Everything needed to resume: modules, optimisers, iteration, view queue, generator."""
@@ -426,12 +433,16 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
     Raises:
         NonFiniteLossError: when the loss becomes NaN/inf.
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
+    with torch_threads(cfg.threads):
+        return _run_splat(cfg, out, resume, progress, stop_after)
+
+
+def _run_splat(cfg: SplatConfig, out: Path, resume: bool, progress: bool,
+               stop_after: int | None) -> dict:
+    from tqdm import tqdm
+
     data, trainer, true_train, true_test, test_images = _setup(cfg)
     ckpt = out / "checkpoint.pt"
     history: list[dict] = []
@@ -441,30 +452,22 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
         trainer.load_state_dict(state["trainer"])
         history, clock = list(state["history"]), _TrainingClock.from_state(state)
     initial = pose_errors(trainer.cameras.init_cam_from_world, true_train)
-    clock.restart()
 
     def save() -> None:
         save_checkpoint({"trainer": trainer.state_dict(), "history": history, **clock.as_dict(),
                          "config": json.dumps(config_to_dict(cfg))}, ckpt)
 
-    interrupted = False
+    def log(loss: float) -> None:
+        history.append(_history_entry(trainer, true_train, loss))
+        bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
+
     end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
     bar = tqdm(total=end, initial=trainer.iteration, disable=not progress, desc="splat",
                dynamic_ncols=True)
-    try:
-        while trainer.iteration < end:
-            loss = trainer.step()
-            bar.update(1)
-            if trainer.iteration % cfg.log_every == 0 or trainer.iteration == end:
-                history.append(_history_entry(trainer, true_train, loss))
-                bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
-            if trainer.iteration % cfg.checkpoint_every == 0:
-                clock.tick()
-                save()
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        bar.close()
+    clock.restart()
+    interrupted = run_training(trainer, end, log_every=cfg.log_every,
+                               checkpoint_every=cfg.checkpoint_every, log=log, save=save,
+                               clock=clock, bar=bar)
     clock.tick()
     save()
     metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
