@@ -252,8 +252,14 @@ def _scratch_output(args: argparse.Namespace) -> tempfile.TemporaryDirectory:
 def run_refine(args: argparse.Namespace) -> int:
     """Run ``torchcam3d refine``; returns the exit status."""
     from . import distributed
+    from .config import ConfigError, load_config
+    from .multiview import RefineConfig
 
-    distributed.init_from_env()
+    try:  # the process group's backend follows the run's device (NCCL for CUDA)
+        device = load_config(RefineConfig, args.config, args.overrides).device
+    except (ConfigError, FileNotFoundError):
+        device = "cpu"  # the error is reported where the config is loaded for the run
+    distributed.init_from_env(device)
     if distributed.is_main_process():
         return _run_refine(args, main_process=True)
     with _scratch_output(args):

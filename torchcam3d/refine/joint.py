@@ -87,7 +87,7 @@ def load_checkpoint(path: Path, config, *, mmap: bool = False) -> dict:
         >>> load_checkpoint(path, PlanarConfig(threads=1))["iteration"]
         3
     """
-    state = torch.load(path, weights_only=True, mmap=mmap)
+    state = torch.load(path, weights_only=True, mmap=mmap, map_location="cpu")
     check_resume_config(state["config"], config, path)
     return state
 
@@ -383,13 +383,18 @@ class JointOptimizer:
             ``delta`` and ``dlog_focal`` are stepped.
         images: ``(N, 3, H, W)`` training images.
         config: :class:`OptimConfig`.
-        generator: source of every random draw (rays, stratified samples); under
-            ``torch.distributed`` it must be seeded identically on every process.
+        generator: source of every random draw (rays, stratified samples), on the device of
+            ``images`` and ``cameras`` (draws are made there, never copied from the host);
+            under ``torch.distributed`` it must be seeded identically on every process.
     """
 
     def __init__(self, field: nn.Module, cameras: CameraBase, images: torch.Tensor,
                  config: OptimConfig, generator: torch.Generator):
         self.field, self.cameras, self.config, self.generator = field, cameras, config, generator
+        devices = {images.device, cameras.device, generator.device}
+        if len(devices) > 1:
+            raise ValueError("images, cameras and generator must be on one device, got "
+                             f"{images.device}, {cameras.device} and {generator.device}")
         if config.focal_dolly:
             dolly_factor(cameras)  # checks that the focal is one shared value
         self.colors = images.permute(0, 2, 3, 1).contiguous()  # (N, H, W, 3)
@@ -427,7 +432,7 @@ class JointOptimizer:
         fg = torch.nn.functional.max_pool2d(fg, 5, 1, 2)[:, 0]  # (N, H, W): object + 2 px
         pdf = (fg + weight * (1 - fg)).reshape(-1).double()
         cdf = torch.cumsum(pdf, 0)
-        return (cdf / cdf[-1]).cpu()
+        return cdf / cdf[-1]
 
     def sample_batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Random ``(view, pixel (B, 2), target colour (B, 3))`` drawn across all views.
@@ -442,16 +447,17 @@ class JointOptimizer:
         n, h, w, _ = self.colors.shape
         b, g = self.config.rays_per_batch, self.generator
         if self.ray_cdf is None:
-            view = torch.randint(0, n, (b,), generator=g)
-            row = torch.randint(0, h, (b,), generator=g)
-            col = torch.randint(0, w, (b,), generator=g)
+            view = torch.randint(0, n, (b,), generator=g, device=g.device)
+            row = torch.randint(0, h, (b,), generator=g, device=g.device)
+            col = torch.randint(0, w, (b,), generator=g, device=g.device)
         else:
-            u = torch.rand(b, dtype=torch.float64, generator=g)
+            u = torch.rand(b, dtype=torch.float64, generator=g, device=g.device)
             flat = torch.searchsorted(self.ray_cdf, u).clamp_max(n * h * w - 1)
             view, row, col = flat // (h * w), (flat // w) % h, flat % w
         pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype)
         if self.config.pixel_jitter:
-            pixels = pixels + torch.rand(b, 2, dtype=self.colors.dtype, generator=g)
+            pixels = pixels + torch.rand(b, 2, dtype=self.colors.dtype, generator=g,
+                                         device=g.device)
         else:
             pixels = pixels + 0.5
         view, row, col = (x.to(self.colors.device) for x in (view, row, col))
@@ -463,9 +469,9 @@ class JointOptimizer:
         Drawn in the order :func:`~torchcam3d.render.volume.render_rays` would draw them, so
         pre-drawing does not change a single-process run.
         """
-        c, dtype = self.config, self.colors.dtype
-        strat = torch.rand(batch, c.num_samples, dtype=dtype, generator=self.generator)
-        imp = (torch.rand(batch, c.importance_samples, dtype=dtype, generator=self.generator)
+        c, dtype, g = self.config, self.colors.dtype, self.generator
+        strat = torch.rand(batch, c.num_samples, dtype=dtype, generator=g, device=g.device)
+        imp = (torch.rand(batch, c.importance_samples, dtype=dtype, generator=g, device=g.device)
                if c.importance_samples > 0 else None)
         return strat, imp
 
@@ -556,7 +562,7 @@ class JointOptimizer:
 
         Its random rays come from a generator seeded by the iteration, so the main generator's
         sequence (and a resumed run) is unchanged by it."""
-        g = torch.Generator().manual_seed(1_000_003 * (self.iteration + 1))
+        g = torch.Generator(self.generator.device).manual_seed(1_000_003 * (self.iteration + 1))
         report = reregister_outliers(
             lambda o, d: self.render(o, d, stratified=False).color, self.cameras, self.colors,
             self.field.parameters(), self.pose_optimizer, self._reregister, g)

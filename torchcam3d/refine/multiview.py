@@ -152,6 +152,11 @@ class RefineConfig(ProtocolConfig):
     shared CPU, where threads of one process wait for each other)."""
     dtype: Literal["float32", "float64"] = "float32"
     """Floating-point type of the run."""
+    device: str = "cpu"
+    """Device of every tensor of the run: ``cpu``, ``cuda`` or ``cuda:N`` (under ``torchrun``
+    with ``cuda``, each process takes ``cuda:LOCAL_RANK``). The perturbation is drawn on the
+    host, so a seed gives the same initial cameras on every device; every draw of the
+    training itself is made on the device."""
 
 
 BASELINES: dict[str, dict] = {
@@ -235,21 +240,20 @@ def test_time_optimize(opt: JointOptimizer, cameras: CameraBase, images: torch.T
     adam = torch.optim.Adam([cameras.delta], lr=cfg.test_lr)
     colors = images.permute(0, 2, 3, 1)
     v, h, w, _ = colors.shape
-    dtype, device = cameras.dtype, cameras.device
+    dtype, device = cameras.dtype, generator.device
     for p in opt.field.parameters():
         p.requires_grad_(False)
     try:
         for _ in range(cfg.test_iterations):
-            view = torch.randint(0, v, (cfg.test_rays,), generator=generator)
-            row = torch.randint(0, h, (cfg.test_rays,), generator=generator)
-            col = torch.randint(0, w, (cfg.test_rays,), generator=generator)
+            draw = dict(generator=generator, device=device)
+            view = torch.randint(0, v, (cfg.test_rays,), **draw)
+            row = torch.randint(0, h, (cfg.test_rays,), **draw)
+            col = torch.randint(0, w, (cfg.test_rays,), **draw)
             pix = torch.stack((col, row), -1).to(dtype)
-            pix = pix + (torch.rand(cfg.test_rays, 2, dtype=dtype, generator=generator)
+            pix = pix + (torch.rand(cfg.test_rays, 2, dtype=dtype, **draw)
                          if cfg.pixel_jitter else 0.5)
-            view, pix = view.to(device), pix.to(device)
             o, d = cameras.rays(pix, index=view)
-            loss = (opt.render(o, d, stratified=True).color
-                    - colors[view, row.to(device), col.to(device)]).square()
+            loss = (opt.render(o, d, stratified=True).color - colors[view, row, col]).square()
             adam.zero_grad()
             loss.mean().backward()
             adam.step()
@@ -277,7 +281,7 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
     }
     if true_test.shape[0] > 0:
         cams = heldout_cameras(opt, apply_sim3_to_cameras(true_test, sim.inverse()))
-        g = torch.Generator().manual_seed(cfg.seed + 1)
+        g = torch.Generator(cams.device).manual_seed(cfg.seed + 1)
         if cfg.test_iterations > 0:
             test_time_optimize(opt, cams, test_images, cfg, g)
         renders = render_images(opt, cams, cfg.eval_chunk).clamp(0, 1)
@@ -298,22 +302,57 @@ def _history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -
     return entry
 
 
+def run_device(cfg: RefineConfig) -> torch.device:
+    """The device of a run: ``cfg.device``, with ``cuda`` under ``torchrun`` meaning
+    ``cuda:LOCAL_RANK``.
+
+    Raises:
+        ConfigError: an unknown device, or CUDA asked for where none is available.
+    """
+    import os
+
+    from .config import ConfigError
+
+    try:
+        device = torch.device(cfg.device)
+    except (RuntimeError, ValueError):
+        raise ConfigError(f"config key 'device': expected cpu, cuda or cuda:N, got "
+                          f"{cfg.device!r}") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"config key 'device': {cfg.device!r} asked for, but torch "
+                              "finds no CUDA device")
+        if device.index is None and "LOCAL_RANK" in os.environ:
+            device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ConfigError(f"config key 'device': {device} does not exist "
+                              f"({torch.cuda.device_count()} CUDA devices)")
+    elif device.type != "cpu":
+        raise ConfigError(f"config key 'device': expected cpu, cuda or cuda:N, got "
+                          f"{cfg.device!r}")
+    return device
+
+
 def _setup(cfg: RefineConfig):
-    dtype = getattr(torch, cfg.dtype)
+    dtype, device = getattr(torch, cfg.dtype), run_device(cfg)
     data = load_blender(cfg.data, cfg.split, cfg.background, dtype=dtype)
     train_idx, test_idx = split_views(len(data.names), cfg.holdout_every)
     true_train = data.cam_from_world[train_idx]
-    init = perturb(cfg, true_train)
+    init = perturb(cfg, true_train)  # on the host: the same draw on every device
     with torch.random.fork_rng(devices=[]):  # the field's initialisation, global RNG kept
         torch.manual_seed(cfg.seed)
-        field = build_field(cfg).to(dtype)
+        field = build_field(cfg).to(dtype)  # initialised on the host: the same on every device
+    field = field.to(device)
     cameras = refinement_cameras(data.cameras[train_idx], init,
                                  focal_scale=1 + cfg.focal_init_error,
                                  learn_pose=cfg.learn_poses, learn_focal=cfg.learn_focal,
-                                 pose_frame=cfg.pose_frame)
-    generator = torch.Generator().manual_seed(cfg.seed)
-    opt = JointOptimizer(field, cameras, data.images[train_idx], _optim_config(cfg), generator)
-    return data, opt, true_train, data.cam_from_world[test_idx], data.images[test_idx]
+                                 pose_frame=cfg.pose_frame).to(device)
+    generator = torch.Generator(device).manual_seed(cfg.seed)
+    images = data.images.to(device)
+    opt = JointOptimizer(field, cameras, images[train_idx.to(device)], _optim_config(cfg),
+                         generator)
+    return (data, opt, true_train.to(device), data.cam_from_world[test_idx].to(device),
+            images[test_idx.to(device)])
 
 
 def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = False,

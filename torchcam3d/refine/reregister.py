@@ -265,8 +265,8 @@ def _refine(render, cams: CameraBase, colors_i: torch.Tensor, cfg: ReregisterCon
     h, w = cams.height, cams.width
     adam = torch.optim.Adam([cams.delta], lr=cfg.lr)
     for _ in range(cfg.steps):
-        row = torch.randint(0, h, (cfg.rays,), generator=generator).to(cams.device)
-        col = torch.randint(0, w, (cfg.rays,), generator=generator).to(cams.device)
+        row = torch.randint(0, h, (cfg.rays,), generator=generator, device=generator.device)
+        col = torch.randint(0, w, (cfg.rays,), generator=generator, device=generator.device)
         pix = torch.stack((col, row), -1).to(cams.dtype) + 0.5
         o, d = cams.rays(pix)
         color = render(o.reshape(-1, 3), d.reshape(-1, 3)).reshape(*o.shape[:2], 3)
@@ -291,7 +291,7 @@ def reregister_outliers(render, cameras: CameraBase, colors: torch.Tensor,
         pose_optimizer: the optimiser holding ``cameras.delta``; the Adam moments of replaced
             rows are reset (``None``: nothing to reset).
         cfg: :class:`ReregisterConfig`.
-        generator: random source of the refinement rays.
+        generator: random source of the refinement rays, on the cameras' device.
 
     Returns:
         :class:`ReregisterReport`.
