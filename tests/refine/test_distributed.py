@@ -9,8 +9,9 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
+from torchcam3d.cameras import PinholeCamera
 from torchcam3d.refine import distributed
-from torchcam3d.refine.joint import JointOptimizer, OptimConfig, PoseCorrection
+from torchcam3d.refine.joint import JointOptimizer, OptimConfig, refinement_cameras
 from torchcam3d.scene.fields import GridField
 
 STEPS = 12
@@ -32,20 +33,28 @@ def _problem():
         T = torch.eye(4, dtype=torch.float64)
         T[:3, :3], T[:3, 3] = R, -R @ c
         cams.append(T)
-    poses = PoseCorrection(torch.stack(cams), 10.0, learn_focal=True)
+    cams = torch.stack(cams)
+    K = torch.tensor([[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]], dtype=torch.float64)
+    data = PinholeCamera(K=K, cam_from_world=cams, height=8, width=8)
+    cameras = refinement_cameras(data, cams, learn_focal=True)
     images = torch.rand(3, 3, 8, 8, dtype=torch.float64)
     cfg = OptimConfig(iterations=STEPS, rays_per_batch=32, num_samples=8, importance_samples=4,
                       near=1.5, far=4.5, background=1.0, lr_scene=(1e-2, 1e-3),
                       lr_grid=(5e-2, 5e-3), lr_pose=(1e-2, 1e-3), occupancy_warmup=4,
                       occupancy_every=4, background_ray_weight=0.5)
-    return JointOptimizer(field, poses, images, cfg, torch.Generator().manual_seed(3))
+    return JointOptimizer(field, cameras, images, cfg, torch.Generator().manual_seed(3))
+
+
+def _tensors(module: torch.nn.Module) -> dict:
+    """The tensors of a state dict (a camera module's also holds its settings, a dict)."""
+    return {k: v for k, v in module.state_dict().items() if isinstance(v, torch.Tensor)}
 
 
 def _train() -> tuple[list[float], dict]:
     opt = _problem()
-    losses = [opt.step() for _ in range(STEPS)]
+    losses = [float(opt.step()) for _ in range(STEPS)]  # step returns a 0-dim tensor
     state = {k: v.detach().clone() for k, v in opt.field.state_dict().items()}
-    state.update({"poses." + k: v.detach().clone() for k, v in opt.poses.state_dict().items()})
+    state.update({"cameras." + k: v.detach().clone() for k, v in _tensors(opt.cameras).items()})
     return losses, state
 
 
@@ -79,7 +88,7 @@ def test_two_processes_match_one_process(tmp_path):
 def _problem_state() -> dict:
     opt = _problem()
     state = dict(opt.field.state_dict())
-    state.update({"poses." + k: v for k, v in opt.poses.state_dict().items()})
+    state.update({"cameras." + k: v for k, v in _tensors(opt.cameras).items()})
     return state
 
 

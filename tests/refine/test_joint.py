@@ -5,14 +5,17 @@ import pytest
 import torch
 from torch import nn
 
+from torchcam3d.cameras import PinholeCamera
 from torchcam3d.refine.config import load_config
 from torchcam3d.refine.joint import (
     JointOptimizer,
     NonFiniteLossError,
     OptimConfig,
-    PoseCorrection,
+    current_poses,
+    dolly_factor,
     focal_lr,
     pose_lr,
+    refinement_cameras,
 )
 from torchcam3d.refine.metrics import pose_errors
 from torchcam3d.refine.multiview import RefineConfig, run_refinement
@@ -53,12 +56,24 @@ def _look_at_origin(n, radius=3.0):
     return torch.stack(cams)
 
 
+def _cameras(cam_from_world, focal, height, width):
+    """Pinhole cameras of one focal, principal point at the image centre (BARF's intrinsics)."""
+    K = torch.tensor([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]],
+                     dtype=cam_from_world.dtype)
+    return PinholeCamera(K=K, cam_from_world=cam_from_world, height=height, width=width)
+
+
+def _refinement_cameras(cams, focal, size, **kw):
+    """The training cameras of a refinement started at ``cams`` (square ``size`` images)."""
+    return refinement_cameras(_cameras(cams, focal, size, size), cams, **kw)
+
+
 def _optimizer(cams, images, iterations, generator):
     cfg = OptimConfig(iterations=iterations, rays_per_batch=128, num_samples=16,
                       importance_samples=0, near=1.5, far=4.5, background=1.0,
                       lr_scene=(1e-3, 1e-4), lr_grid=(1e-2, 1e-3), lr_pose=(2e-2, 1e-3))
-    poses = PoseCorrection(cams, 15.0)
-    return JointOptimizer(BlobField(), poses, images, cfg, generator)
+    cameras = _refinement_cameras(cams, 15.0, images.shape[-1])
+    return JointOptimizer(BlobField(), cameras, images, cfg, generator)
 
 
 def _render_truth(cams, size=12):
@@ -66,8 +81,9 @@ def _render_truth(cams, size=12):
     rows, cols = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
     pix = torch.stack((cols, rows), -1).reshape(-1, 2).float() + 0.5
     with torch.no_grad():
-        imgs = [opt.render(c.expand(pix.shape[0], 4, 4), pix, stratified=False).color
-                for c in cams]
+        origins, directions = opt.cameras.rays(pix)  # (N, P, 3) each
+        imgs = [opt.render(o, d, stratified=False).color
+                for o, d in zip(origins, directions, strict=True)]
     return torch.stack(imgs).reshape(len(cams), size, size, 3).permute(0, 3, 1, 2)
 
 
@@ -79,7 +95,7 @@ def test_tiny_joint_refinement_reduces_pose_error():
     before = pose_errors(init, true)["rotation_deg"].mean()
     for _ in range(100):
         opt.step()
-    after = pose_errors(opt.poses.cam_from_world().detach(), true)["rotation_deg"].mean()
+    after = pose_errors(opt.cam_from_world().detach(), true)["rotation_deg"].mean()
     assert after < 0.5 * before
 
 
@@ -109,8 +125,8 @@ def test_focal_has_its_own_schedule_and_parameter_group():
     assert [focal_lr(same, i) for i in range(100)] == [pose_lr(same, i) for i in range(100)]
     true = _look_at_origin(8)
     images = _render_truth(true)
-    poses = PoseCorrection(true, 15.0, learn_focal=True)
-    opt = JointOptimizer(BlobField(), poses, images, cfg, torch.Generator().manual_seed(0))
+    cameras = _refinement_cameras(true, 15.0, images.shape[-1], learn_focal=True)
+    opt = JointOptimizer(BlobField(), cameras, images, cfg, torch.Generator().manual_seed(0))
     opt.step()
     opt.step()
     lrs = {g["name"]: g["lr"] for g in opt.pose_optimizer.param_groups}
@@ -126,7 +142,7 @@ def test_pose_warmup_damps_the_first_pose_steps():
         opt = _optimizer(init, images, 100, torch.Generator().manual_seed(0))
         opt.config = OptimConfig(**{**opt.config.__dict__, "pose_warmup": warmup})
         opt.step()
-        moved.append(float(opt.poses.delta.detach().abs().max()))
+        moved.append(float(opt.cameras.delta.detach().abs().max()))
     # Adam's first step moves every parameter by about its learning rate: 1/50 of it here.
     assert moved[1] == pytest.approx(moved[0] / 50, rel=1e-3)
 
@@ -166,7 +182,12 @@ def test_resume_matches_an_uninterrupted_run(tmp_path):
     b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["optimizer"]
     for key, value in a["field"].items():
         torch.testing.assert_close(b["field"][key], value, rtol=0, atol=0)
-    torch.testing.assert_close(b["poses"]["delta"], a["poses"]["delta"], rtol=0, atol=0)
+    for key, value in a["cameras"].items():
+        if isinstance(value, torch.Tensor):
+            torch.testing.assert_close(b["cameras"][key], value, rtol=0, atol=0)
+    # the default run re-registers at iterations 3 (the stop point) and 4 (after the resume)
+    assert [r["iteration"] for r in a["reregistrations"]] == [3, 4]
+    assert b["reregistrations"] == a["reregistrations"]
     assert resumed["rotation_error_deg"] == full["rotation_error_deg"]
     metrics = json.loads((tmp_path / "resumed" / "metrics.json").read_text())
     by_iteration = {h["iteration"]: h for h in metrics["history"]}
@@ -178,7 +199,7 @@ def test_stopped_learned_focal_run_reports_the_focal_so_far(tmp_path):
     cfg = load_config(RefineConfig, None, [
         "grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
         "iterations=6", "holdout_every=0", "log_every=2", "checkpoint_every=100",
-        "threads=1", "learn_focal=true", "focal_init_error=0.05"])
+        "threads=1", "learn_focal=true", "focal_init_error=0.05", "reregister_at=[]"])
     part = run_refinement(cfg, tmp_path / "f", progress=False, stop_after=4)
     assert part["iterations_done"] == 4
     assert part["focal"] == part["history"][-1]["focal"]
@@ -193,7 +214,8 @@ def test_stopped_learned_focal_run_reports_the_focal_so_far(tmp_path):
      {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"},
      (8000, 0.05, (1e-3, 1e-4), False, 1.0, False)),
     ("barf_lego_focal_near", "barf_lego",
-     {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup", "focal_dolly"},
+     {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup", "focal_dolly",
+      "reregister_at"},
      (8000, 0.01, (2e-4, 2e-5), True, 1.0, False)),
     ("barf_lego_full_focal", "barf_lego_full",
      {"iterations", "learn_focal", "focal_init_error", "lr_focal", "focal_warmup", "focal_end",
@@ -222,50 +244,77 @@ def test_check_finite_loss_names_the_value_and_iteration():
 
 
 def test_focal_dolly_scales_the_camera_centres_and_is_a_dolly_zoom():
-    from torchcam3d.refine.data import intrinsics
-
     init = _look_at_origin(3).double()
-    plain = PoseCorrection(init, 20.0, learn_focal=True)
-    dolly = PoseCorrection(init, 20.0, learn_focal=True, focal_dolly=True)
-    assert torch.equal(dolly.cam_from_world(), plain.cam_from_world())  # identical at zero
+    plain = _refinement_cameras(init, 20.0, 32, learn_focal=True)
+    dolly = _refinement_cameras(init, 20.0, 32, learn_focal=True)
+    assert torch.equal(current_poses(dolly, True), current_poses(plain, False))  # equal at zero
+    assert torch.equal(current_poses(plain), plain.cam_from_world)  # focal_dolly off by default
     with torch.no_grad():
         for p in (plain, dolly):
             p.dlog_focal.fill_(0.05)
             p.delta.normal_(0, 0.01, generator=torch.Generator().manual_seed(0))
-    cams_p, cams_d = plain.cam_from_world(), dolly.cam_from_world()
+    assert float(dolly_factor(dolly).detach()) == pytest.approx(math.exp(0.05), rel=1e-12)
+    cams_p, cams_d = current_poses(plain, False), current_poses(dolly, True)
     centres = lambda c: -(c[:, :3, :3].transpose(-1, -2) @ c[:, :3, 3:]).squeeze(-1)  # noqa: E731
     torch.testing.assert_close(centres(cams_d), centres(cams_p) * math.exp(0.05))
     torch.testing.assert_close(cams_d[:, :3, :3], cams_p[:, :3, :3])
-    torch.testing.assert_close(dolly.cam_from_world(torch.tensor([2, 0])), cams_d[[2, 0]])
+    # The optimiser's rays start at the dolly-scaled centres, with the unscaled directions.
+    cfg = OptimConfig(iterations=1, rays_per_batch=8, num_samples=4, importance_samples=0,
+                      near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                      lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4), focal_dolly=True)
+    images = torch.zeros(3, 3, 32, 32, dtype=init.dtype)
+    opt = JointOptimizer(BlobField().double(), dolly, images, cfg, torch.Generator())
+    torch.testing.assert_close(opt.cam_from_world(), cams_d, rtol=0, atol=0)
+    view = torch.tensor([2, 0])
+    pix = torch.tensor([[3.5, 20.5], [16.0, 16.0]], dtype=init.dtype)
+    origins, directions = opt.train_rays(view, pix)
+    torch.testing.assert_close(origins, centres(cams_d)[view])
+    torch.testing.assert_close(directions, plain.rays(pix, index=view)[1])
+    # The coupling needs one focal shared by every view.
+    per_view = _cameras(init, 20.0, 32, 32)
+    with pytest.raises(ValueError, match="focal_dolly needs one focal"):
+        dolly_factor(per_view)
+    with pytest.raises(ValueError, match="focal_dolly needs one focal"):
+        JointOptimizer(BlobField().double(), per_view, images, cfg, torch.Generator())
 
-    def project(poses, offset):
+    def project(cameras, focal_dolly, offset):
         # Camera i looks at the world origin; the point sits at ``offset`` in its camera axes
         # from the origin (offset[2] is the depth offset).
         with torch.no_grad():
-            poses.delta.zero_()
-        cam = poses.cam_from_world()
+            cameras.delta.zero_()
+        cam = current_poses(cameras, focal_dolly)
         point = init[:, :3, :3].transpose(-1, -2) @ offset  # (N, 3) world points
         x = (cam[:, :3, :3] @ point.unsqueeze(-1)).squeeze(-1) + cam[:, :3, 3]
-        K = intrinsics(poses.focal(), 32, 32, cam)
-        return (K @ x.unsqueeze(-1)).squeeze(-1)[:, :2] / x[:, 2:]
+        return (cameras.K @ x.unsqueeze(-1)).squeeze(-1)[:, :2] / x[:, 2:]
 
-    def focal_gradient(poses, offset):
-        g, = torch.autograd.grad(project(poses, torch.tensor(offset, dtype=init.dtype)).sum(),
-                                 poses.dlog_focal)
+    def focal_gradient(cameras, focal_dolly, offset):
+        offset = torch.tensor(offset, dtype=init.dtype)
+        g, = torch.autograd.grad(project(cameras, focal_dolly, offset).sum(), cameras.dlog_focal)
         return abs(float(g))
 
     # A dolly zoom: points at the origin's depth keep their image whatever the focal...
-    assert focal_gradient(dolly, [0.3, -0.2, 0.0]) < 1e-4  # float32 look-at cameras
-    assert focal_gradient(plain, [0.3, -0.2, 0.0]) > 1.0
+    assert focal_gradient(dolly, True, [0.3, -0.2, 0.0]) < 1e-4  # float32 look-at cameras
+    assert focal_gradient(plain, False, [0.3, -0.2, 0.0]) > 1.0
     # ...points nearer or farther move (perspective), far less than without the coupling.
-    assert 0 < focal_gradient(dolly, [0.3, -0.2, 0.4]) < 0.3 * focal_gradient(plain,
-                                                                               [0.3, -0.2, 0.4])
+    assert 0 < focal_gradient(dolly, True, [0.3, -0.2, 0.4]) < 0.3 * focal_gradient(
+        plain, False, [0.3, -0.2, 0.4])
 
 
 def test_focal_dolly_is_off_by_default_and_not_in_the_state_dict():
-    corr = PoseCorrection(_look_at_origin(2), 20.0, learn_focal=True)
-    assert not corr.focal_dolly
-    assert set(corr.state_dict()) == {"init_cam_from_world", "init_focal", "delta", "dlog_focal"}
+    cams = _look_at_origin(2)
+    cameras = _refinement_cameras(cams, 20.0, 8, learn_focal=True)
+    cfg = OptimConfig(iterations=1, rays_per_batch=8, num_samples=4, importance_samples=0,
+                      near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                      lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4))
+    assert not cfg.focal_dolly and not RefineConfig().focal_dolly
+    opt = JointOptimizer(BlobField(), cameras, torch.zeros(2, 3, 8, 8), cfg, torch.Generator())
+    with torch.no_grad():
+        cameras.dlog_focal.fill_(0.05)
+    assert torch.equal(opt.cam_from_world(), cameras.cam_from_world)  # no dolly scaling
+    state = cameras.state_dict()
+    assert set(state) == {"init_cam_from_world", "init_focal", "init_principal", "delta",
+                          "dlog_focal", "dprincipal", "_extra_state"}
+    assert not any("dolly" in k for k in state["_extra_state"])
 
 
 def _focal_schedule_config(focal_warmup: float) -> OptimConfig:

@@ -23,6 +23,13 @@ from torchcam3d.scene.gaussians import GaussianCloud
 SIZE, VIEWS = 32, 12
 
 
+def _cameras(cam_from_world: torch.Tensor, focal: float, **kw) -> PinholeCamera:
+    """``SIZE x SIZE`` pinhole cameras of one focal, principal point at the image centre."""
+    K = torch.tensor([[focal, 0.0, SIZE / 2], [0.0, focal, SIZE / 2], [0.0, 0.0, 1.0]],
+                     dtype=cam_from_world.dtype)
+    return PinholeCamera(K=K, cam_from_world=cam_from_world, height=SIZE, width=SIZE, **kw)
+
+
 def _orbit(n: int) -> torch.Tensor:
     """``(n, 4, 4)`` cam_from_world of cameras on a sphere of radius 3 looking at the origin."""
     cams = []
@@ -50,7 +57,7 @@ def scene_dir(tmp_path_factory):
     T = _orbit(VIEWS)
     focal = 0.5 * SIZE / math.tan(math.radians(20.0))
     with torch.no_grad():
-        images = render_cloud(cloud, T, torch.tensor(focal, dtype=torch.float64), SIZE, SIZE)
+        images = render_cloud(cloud, _cameras(T, focal))
     gl = torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=torch.float64))
     frames = []
     for i in range(VIEWS):
@@ -92,8 +99,8 @@ def test_resume_matches_uninterrupted_run(scene_dir, tmp_path):
     run_splat(cfg, tmp_path / "part", progress=False, stop_after=20)
     resumed = run_splat(cfg, tmp_path / "part", progress=False, resume=True)
     assert resumed["iterations_done"] == 30
-    a = full["_context"][1].poses.cam_from_world()
-    b = resumed["_context"][1].poses.cam_from_world()
+    a = full["_context"][1].cameras.cam_from_world
+    b = resumed["_context"][1].cameras.cam_from_world
     torch.testing.assert_close(a, b)
     assert len(full["_context"][1].cloud) == len(resumed["_context"][1].cloud) == 800
 
@@ -135,13 +142,13 @@ def test_default_config_file_loads():
 def test_render_cloud_pose_gradient_and_coarse_size():
     cloud = GaussianCloud(torch.zeros(1, 3, dtype=torch.float64), 0.2,
                           torch.full((1, 3), 0.3, dtype=torch.float64), 0.9)
-    T = _orbit(2).requires_grad_()
-    focal = torch.tensor(40.0, dtype=torch.float64)
-    img = render_cloud(cloud, T, focal, SIZE, SIZE, factor=4)
+    cams = _cameras(_orbit(2), 40.0, learn_pose=True)
+    img = render_cloud(cloud, cams, factor=4)
     assert img.shape == (2, 3, SIZE // 4, SIZE // 4)
     shifted = img[:, :, :, : SIZE // 8].sum()
     shifted.backward()
-    assert torch.isfinite(T.grad).all() and float(T.grad.abs().sum()) > 0
+    grad = cams.delta.grad
+    assert grad is not None and torch.isfinite(grad).all() and float(grad.abs().sum()) > 0
 
 
 def test_cli_writes_metrics_and_table(scene_dir, tmp_path, capsys):
