@@ -5,6 +5,10 @@ RefineConfig`, which ``configs/barf_lego.yaml`` restates) on the bundled 100x100
 the training cameras are perturbed with BARF's se(3) noise, scene and poses are optimised
 jointly, and the run ends with a table of the aligned pose errors and the held-out PSNR.
 ``--baselines`` adds the no-refinement and no-coarse-to-fine baselines on the same draw.
+
+Without ``--out`` the run goes to ``runs/demo``, or to the first of ``runs/demo-2``,
+``runs/demo-3``, ... that holds no run yet: running the demo again starts a new run and never
+overwrites an earlier one (``--resume`` continues ``runs/demo`` instead).
 """
 
 from __future__ import annotations
@@ -15,7 +19,9 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``torchcam3d demo``."""
-    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default: runs/demo, or runs/demo-N when that "
+                             "holds a run)")
     parser.add_argument("--config", type=Path, default=None,
                         help="YAML overriding the defaults (default: the built-in fast config)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
@@ -30,4 +36,16 @@ def run(args: argparse.Namespace) -> int:
     """Run the demo; returns the exit status."""
     from .refine.cli import run_refine
 
+    if args.out is None:
+        args.out = _free_folder(Path("runs/demo"), args.resume)
     return run_refine(args)
+
+
+def _free_folder(base: Path, resume: bool) -> Path:
+    """``base``, or with ``resume`` False the first ``base-N`` (N >= 2) without a checkpoint."""
+    if resume or not any(base.glob("**/checkpoint.pt")):
+        return base
+    n = 2
+    while any(base.with_name(f"{base.name}-{n}").glob("**/checkpoint.pt")):
+        n += 1
+    return base.with_name(f"{base.name}-{n}")

@@ -89,3 +89,19 @@ def test_library_runs_restore_the_thread_count_and_the_global_rng(tmp_path):
     run_refinement(cfg, tmp_path, progress=False)
     assert torch.get_num_threads() == 2
     assert torch.equal(torch.rand(3), expected)
+
+
+def test_the_demo_never_overwrites_an_earlier_run(tmp_path):
+    from torchcam3d._demo import _free_folder
+
+    base = tmp_path / "runs" / "demo"
+    assert _free_folder(base, resume=False) == base  # nothing there yet
+    base.mkdir(parents=True)
+    (base / "config.json").write_text("{}")
+    assert _free_folder(base, resume=False) == base  # no checkpoint: nothing to lose
+    (base / "checkpoint.pt").write_bytes(b"run 1")
+    assert _free_folder(base, resume=False) == tmp_path / "runs" / "demo-2"
+    assert _free_folder(base, resume=True) == base
+    (tmp_path / "runs" / "demo-2" / "no_c2f").mkdir(parents=True)
+    (tmp_path / "runs" / "demo-2" / "no_c2f" / "checkpoint.pt").write_bytes(b"baseline")
+    assert _free_folder(base, resume=False) == tmp_path / "runs" / "demo-3"
