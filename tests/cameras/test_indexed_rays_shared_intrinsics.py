@@ -130,3 +130,33 @@ def test_shared_intrinsics_survives_indexing_and_refuses_mixed_concatenation():
     assert len(both) == 3 and both.shared_intrinsics
     with pytest.raises(ValueError, match="shared_intrinsics"):
         concat_cameras([cams, _cams(PinholeCamera, 2, torch.float32)])
+
+
+@pytest.mark.parametrize("cls", [PinholeCamera, FisheyeCamera])
+def test_downscaled_cameras_keep_class_distortion_and_the_graph(cls):
+    cams = _cams(cls, 2, torch.float64, learn_pose=True)
+    half = cams.downscaled(2)
+    assert type(half) is cls and (half.height, half.width) == (12, 18)
+    torch.testing.assert_close(half.distortion, cams.distortion.detach())
+    torch.testing.assert_close(half.K[:, :2], cams.K[:, :2].detach() / 2)
+    # a point projects to half the pixel coordinates (corner-origin pixels)
+    pts = torch.tensor([[0.1, -0.2, 3.0]], dtype=torch.float64)
+    torch.testing.assert_close(half.project(pts)[0], cams.project(pts)[0] / 2)
+    half.project(pts)[0].sum().backward()
+    assert cams.delta.grad is not None and cams.delta.grad.abs().max() > 0
+    assert cams.downscaled(1) is cams
+    with pytest.raises(ValueError, match="factor"):
+        cams.downscaled(0)
+
+
+def test_at_poses_places_one_views_camera_elsewhere():
+    cams = _cams(PinholeCamera, 3, torch.float64)
+    T = cams.cam_from_world.detach()[[2, 0]]
+    moved = cams.at_poses(T, view=1, learn_pose=True, pose_frame="world")
+    assert type(moved) is PinholeCamera and len(moved) == 2 and moved.learn_pose
+    assert moved.pose_frame == "world"
+    torch.testing.assert_close(moved.K, cams.K[1].detach().expand(2, 3, 3))
+    torch.testing.assert_close(moved.distortion, cams.distortion[1].detach().expand(2, 5))
+    torch.testing.assert_close(moved.cam_from_world, T)
+    with pytest.raises(IndexError):
+        cams.at_poses(T, view=3)

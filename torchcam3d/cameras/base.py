@@ -403,6 +403,71 @@ class CameraBase(nn.Module):
             pose=self.learn_pose, intrinsics=self.learn_intrinsics, distortion=self.learn_distortion
         )
 
+    def at_poses(
+        self, cam_from_world: torch.Tensor, *, view: int = 0, **kwargs: Any
+    ) -> CameraBase:
+        """New cameras of this class with view ``view``'s current intrinsics and distortion
+        (detached) at the poses ``cam_from_world (V, 4, 4)``: the same physical camera placed
+        elsewhere (held-out views, pose hypotheses, novel views).
+
+        ``kwargs`` go to the constructor (``learn_pose=True``, ``pose_frame="world"``, ...);
+        the image size is this batch's.
+
+        Example:
+            >>> from torchcam3d.cameras import PinholeCamera
+            >>> K = torch.tensor([[50.0, 0, 32], [0, 40, 24], [0, 0, 1]])
+            >>> cam = PinholeCamera(K=K, height=48, width=64)
+            >>> moved = cam.at_poses(torch.eye(4).expand(3, 4, 4), learn_pose=True)
+            >>> len(moved), moved.learn_pose, bool(torch.equal(moved.K[2], K))
+            (3, True, True)
+        """
+        n = len(self)
+        if not -n <= view < n:
+            raise IndexError(f"view {view} out of range for a batch of {n}")
+        T, v = _batched(cam_from_world, (4, 4), "cam_from_world")
+        v = T.shape[0]
+        dist = self.distortion
+        return type(self)(
+            K=self.K[view].detach().expand(v, 3, 3),
+            cam_from_world=T,
+            height=self.height,
+            width=self.width,
+            distortion=None if dist is None else dist[view].detach().expand(v, -1),
+            **kwargs,
+        )
+
+    def downscaled(self, factor: int) -> CameraBase:
+        """The cameras of the image downsampled by an integer ``factor`` (``H // factor`` by
+        ``W // factor`` pixels, each the average of ``factor x factor`` pixels): ``fx, fy, cx,
+        cy`` divided by ``factor`` (corner-origin pixels scale exactly), distortion and poses
+        unchanged. Like :meth:`__getitem__`, the result is attached to this module's autograd
+        graph; its own residuals are zero and frozen.
+
+        Example:
+            >>> from torchcam3d.cameras import PinholeCamera
+            >>> K = torch.tensor([[50.0, 0, 32], [0, 40, 24], [0, 0, 1]])
+            >>> half = PinholeCamera(K=K, height=48, width=64).downscaled(2)
+            >>> half.height, half.width, half.K[0, 0, 0].item(), half.K[0, 1, 2].item()
+            (24, 32, 25.0, 12.0)
+        """
+        if isinstance(factor, bool) or not isinstance(factor, int) or factor < 1:
+            raise ValueError(f"factor must be a positive int, got {factor!r}")
+        if factor == 1:
+            return self
+        scale = torch.tensor([1.0 / factor, 1.0 / factor, 1.0], dtype=self.dtype,
+                             device=self.device).reshape(3, 1)
+        dist = self.distortion
+        return type(self)(
+            K=self.K * scale,
+            cam_from_world=self.cam_from_world,
+            height=self.height // factor,
+            width=self.width // factor,
+            distortion=dist,
+            shared_focal=self.shared_focal,
+            shared_intrinsics=self.shared_intrinsics,
+            pose_frame=self.pose_frame,
+        )
+
     @classmethod
     def cat(cls, cameras: Sequence[CameraBase]) -> CameraBase:
         """Concatenate camera batches of one class and image size (see :func:`concat_cameras`)."""

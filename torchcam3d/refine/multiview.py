@@ -205,14 +205,7 @@ def perturb(cfg: RefineConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
 def heldout_cameras(opt: JointOptimizer, cam_from_world: torch.Tensor) -> CameraBase:
     """Held-out cameras ``(V, 4, 4)`` with the training cameras' current intrinsics, their pose
     residual learnable in the camera frame (test-time pose optimisation)."""
-    train = opt.cameras
-    v = cam_from_world.shape[0]
-    dist = train.distortion
-    return type(train)(
-        K=train.K[:1].detach().expand(v, 3, 3), cam_from_world=cam_from_world,
-        height=train.height, width=train.width,
-        distortion=None if dist is None else dist[:1].detach().expand(v, -1),
-        learn_pose=True, pose_frame="camera")
+    return opt.cameras.at_poses(cam_from_world, learn_pose=True, pose_frame="camera")
 
 
 def render_images(opt: JointOptimizer, cameras: CameraBase, chunk: int) -> torch.Tensor:

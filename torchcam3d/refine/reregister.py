@@ -242,21 +242,18 @@ def look_at_hypotheses(cam_from_world: torch.Tensor, focus: torch.Tensor, radius
 
 def _hypothesis_cameras(cameras: CameraBase, i: int, poses: torch.Tensor) -> CameraBase:
     """Camera ``i``'s intrinsics at ``poses (H, 4, 4)``, pose residual learnable (world frame)."""
-    h = poses.shape[0]
-    dist = cameras.distortion
-    return type(cameras)(
-        K=cameras.K[i:i + 1].detach().expand(h, 3, 3), cam_from_world=poses.detach(),
-        height=cameras.height, width=cameras.width,
-        distortion=None if dist is None else dist[i:i + 1].detach().expand(h, -1),
-        learn_pose=True, pose_frame="world")
+    return cameras.at_poses(poses.detach(), view=i, learn_pose=True, pose_frame="world")
 
 
-def _score(render, cams: CameraBase, pix: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def _score(render, cams: CameraBase, pix: torch.Tensor, target: torch.Tensor,
+           chunk: int = 8192) -> torch.Tensor:
     """``(H,)`` MSE of each camera of ``cams`` on pixels ``pix (P, 2)`` against ``target``."""
     with torch.no_grad():
         o, d = cams.rays(pix)  # (H, P, 3)
-        color = render(o.reshape(-1, 3), d.reshape(-1, 3)).reshape(*o.shape[:2], 3)
-    return (color - target).square().mean((-1, -2))
+        o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+        color = torch.cat([render(o[s:s + chunk], d[s:s + chunk])
+                           for s in range(0, o.shape[0], chunk)])
+    return (color.reshape(len(cams), -1, 3) - target).square().mean((-1, -2))
 
 
 def _refine(render, cams: CameraBase, colors_i: torch.Tensor, cfg: ReregisterConfig,

@@ -25,7 +25,6 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
-from ..cameras import PinholeCamera
 from ..cameras.base import CameraBase
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from ._runtime import torch_threads
@@ -169,12 +168,7 @@ def render_cloud(cloud: GaussianCloud, cameras: CameraBase, factor: int = 1,
         >>> render_cloud(cloud, cams, factor=2).shape
         torch.Size([1, 3, 8, 8])
     """
-    cams = cameras
-    if factor != 1:
-        h, w = cameras.height // factor, cameras.width // factor
-        K = cameras.K / torch.tensor([factor, factor, 1.0], dtype=cameras.dtype,
-                                     device=cameras.device).reshape(3, 1)
-        cams = PinholeCamera(K=K, cam_from_world=cameras.cam_from_world, height=h, width=w)
+    cams = cameras.downscaled(factor)
     dilation = 0.3 + (factor * factor - 1) / 12.0
     return cloud(cams, background=background, dilation=dilation).image
 
@@ -194,8 +188,7 @@ def _init_cloud(cfg: SplatConfig, images: torch.Tensor, cameras: CameraBase,
     if cfg.init == "random":
         return GaussianCloud.random(cfg.num_gaussians, cfg.bounds, scale=cfg.init_scale,
                                     opacity=cfg.init_opacity, generator=generator, dtype=dtype)
-    cams = PinholeCamera(K=cameras.K.detach(), cam_from_world=cameras.init_cam_from_world,
-                         height=cameras.height, width=cameras.width)
+    cams = cameras.detach()
     masks = foreground_masks(images, cfg.background)
     points, colors = carve_visual_hull(cams, masks, images, bounds=cfg.bounds,
                                        resolution=cfg.hull_resolution,
@@ -337,10 +330,7 @@ class SplatTrainer:
 def heldout_cameras(trainer: SplatTrainer, cam_from_world: torch.Tensor) -> CameraBase:
     """Held-out cameras ``(V, 4, 4)`` with the training cameras' intrinsics, their pose residual
     learnable in the camera frame."""
-    v = cam_from_world.shape[0]
-    return PinholeCamera(K=trainer.cameras.K[:1].detach().expand(v, 3, 3),
-                         cam_from_world=cam_from_world, height=trainer.height,
-                         width=trainer.width, learn_pose=True)
+    return trainer.cameras.at_poses(cam_from_world, learn_pose=True)
 
 
 def optimize_heldout_poses(trainer: SplatTrainer, cameras: CameraBase, images: torch.Tensor
