@@ -163,6 +163,7 @@ def render_cloud(cloud: GaussianCloud, cameras: CameraBase, factor: int = 1,
     Example:
         >>> cloud = GaussianCloud(torch.zeros(1, 3), 0.1, torch.full((1, 3), 0.2), 0.9)
         >>> T = torch.eye(4).unsqueeze(0); T[0, 2, 3] = 3.0  # camera 3 units before the origin
+        >>> from torchcam3d.cameras import PinholeCamera
         >>> K = torch.tensor([[40.0, 0, 8], [0, 40, 8], [0, 0, 1]])
         >>> cams = PinholeCamera(K=K, cam_from_world=T, height=16, width=16)
         >>> render_cloud(cloud, cams, factor=2).shape
