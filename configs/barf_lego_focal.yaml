@@ -1,8 +1,9 @@
 # Learnable intrinsics: the default 3D refinement (configs/barf_lego.yaml) with one shared focal
 # length learned as a log-space residual, initialised 5% too long. The focal has its own Adam
 # group: a slower rate than the poses (1e-3 -> 1e-4) that ramps up over the first 20% of the run,
-# so that it moves only once the scene has formed. (The opt-in focal_dolly / focal_start keys
-# were tried and measured worse or not better on seed 0: docs/barf.md, "Learnable intrinsics".)
+# so that it moves only once the scene has formed. (The opt-in focal_dolly key and a delayed
+# focal start were tried and measured worse or not better on seed 0: docs/barf.md,
+# "Learnable intrinsics".)
 data: lego_100
 noise: se3
 noise_std: 0.15

@@ -98,13 +98,12 @@ def test_focal_residual_receives_gradients():
             make()
 
 
-@pytest.mark.parametrize("jitter", [False, True])
-def test_ray_pixels_lie_in_the_pixel_of_their_target_colour(jitter):
+def test_ray_pixels_are_the_centres_of_the_pixels_of_their_target_colour():
     g = torch.Generator().manual_seed(0)
     images = torch.rand(3, 3, 7, 9, generator=g)
     cfg = OptimConfig(iterations=1, rays_per_batch=5000, num_samples=4, importance_samples=0,
                       near=1.0, far=2.0, background=1.0, lr_scene=(1e-3, 1e-3),
-                      lr_grid=(1e-3, 1e-3), lr_pose=(1e-3, 1e-3), pixel_jitter=jitter)
+                      lr_grid=(1e-3, 1e-3), lr_pose=(1e-3, 1e-3))
     eye = torch.eye(4).expand(3, 4, 4)
     cams = refinement_cameras(_cameras(eye, 10.0, 7, 9), eye)
     opt = JointOptimizer(torch.nn.Linear(1, 1), cams, images, cfg, torch.Generator())
@@ -112,9 +111,4 @@ def test_ray_pixels_lie_in_the_pixel_of_their_target_colour(jitter):
     col, row = pixels.floor().long().unbind(-1)
     torch.testing.assert_close(colors, images[view, :, row, col], rtol=0, atol=0)
     offset = pixels - pixels.floor()
-    if jitter:  # uniform over the pixel's square: mean 1/2, variance 1/12 per axis
-        assert 0.0 <= float(offset.min()) and float(offset.max()) < 1.0
-        torch.testing.assert_close(offset.mean(0), torch.full((2,), 0.5), atol=0.02, rtol=0)
-        torch.testing.assert_close(offset.var(0), torch.full((2,), 1 / 12), atol=0.005, rtol=0)
-    else:
-        torch.testing.assert_close(offset, torch.full_like(offset, 0.5), rtol=0, atol=0)
+    torch.testing.assert_close(offset, torch.full_like(offset, 0.5), rtol=0, atol=0)

@@ -324,32 +324,17 @@ def _focal_schedule_config(focal_warmup: float) -> OptimConfig:
                        lr_focal=(1e-3, 1e-5), focal_warmup=focal_warmup)
 
 
-def test_focal_start_freezes_the_focal_then_ramps_and_decays_over_the_rest():
-    base = _focal_schedule_config(0.1)
-    late = OptimConfig(**{**base.__dict__, "focal_start": 0.6})
-    assert [focal_lr(late, i) for i in range(60)] == [0.0] * 60
-    for i in (60, 65, 69, 70, 99):  # ramp over 10 steps from 60, decay over the last 40
-        expected = 1e-3 * (1e-2) ** ((i - 60) / 40) * min(1.0, (i - 59) / 10)
-        assert focal_lr(late, i) == pytest.approx(expected, rel=1e-12)
-    assert focal_lr(late, 100) == pytest.approx(1e-5, rel=1e-12)
-    # focal_start = 0 is the plain schedule, and the pose schedule ignores focal_start.
-    assert [focal_lr(OptimConfig(**{**base.__dict__, "focal_start": 0.0}), i)
-            for i in range(100)] == [focal_lr(base, i) for i in range(100)]
-    assert [pose_lr(late, i) for i in range(100)] == [pose_lr(base, i) for i in range(100)]
-
-
 def test_focal_end_freezes_the_focal_for_the_rest_of_the_run():
     base = _focal_schedule_config(0.2)
     early = OptimConfig(**{**base.__dict__, "focal_end": 0.1})
     assert [focal_lr(early, i) for i in range(10)] == [focal_lr(base, i) for i in range(10)]
     assert focal_lr(early, 9) > 0
     assert [focal_lr(early, i) for i in range(10, 101)] == [0.0] * 91
-    both = OptimConfig(**{**base.__dict__, "focal_start": 0.3, "focal_end": 0.5})
-    rates = [focal_lr(both, i) for i in range(100)]
-    assert rates[:30] == [0.0] * 30 and rates[50:] == [0.0] * 50 and min(rates[30:50]) > 0
-    for start, end in ((0.5, 0.5), (0.0, 0.0), (0.0, 1.5), (-0.1, 1.0)):
-        with pytest.raises(ValueError, match="focal_start and focal_end must satisfy"):
-            OptimConfig(**{**base.__dict__, "focal_start": start, "focal_end": end})
+    # the pose schedule ignores the focal's freeze
+    assert [pose_lr(early, i) for i in range(100)] == [pose_lr(base, i) for i in range(100)]
+    for end in (0.0, 1.5, -0.1):
+        with pytest.raises(ValueError, match="focal_end must satisfy"):
+            OptimConfig(**{**base.__dict__, "focal_end": end})
 
 
 def test_focal_anneal_ends_the_decay_where_the_focal_is_frozen():
@@ -361,10 +346,6 @@ def test_focal_anneal_ends_the_decay_where_the_focal_is_frozen():
     assert rates[0] == pytest.approx(1e-3 / 2)
     assert rates[49] == pytest.approx(1e-3 * (1e-2) ** (49 / 50))
     assert rates[49] < 2e-5 < [focal_lr(base, i) for i in range(100)][49]
-    late = OptimConfig(**{**ann.__dict__, "focal_start": 0.2})
-    lr = [focal_lr(late, i) for i in range(100)]
-    assert lr[:20] == [0.0] * 20 and lr[50:] == [0.0] * 50
-    assert lr[49] == pytest.approx(1e-3 * (1e-2) ** (29 / 30))
     with pytest.raises(ValueError, match="focal_anneal needs focal_end < 1"):
         OptimConfig(**{**base.__dict__, "focal_end": 1.0, "focal_anneal": True})
 

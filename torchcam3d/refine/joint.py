@@ -261,10 +261,8 @@ class OptimConfig:
     occupancy_warmup: int = 200
     background_ray_weight: float = 1.0
     pose_warmup: float = 0.0
-    pixel_jitter: bool = False
     lr_focal: tuple[float, float] | None = None
     focal_warmup: float | None = None
-    focal_start: float = 0.0
     focal_end: float = 1.0
     focal_anneal: bool = False
     fused_adam: bool = False
@@ -288,9 +286,8 @@ class OptimConfig:
             raise ValueError("reregister_at cannot be combined with focal_dolly (the "
                              "re-registration sets the module's poses directly): set "
                              "reregister_at to []")
-        if not 0.0 <= self.focal_start < self.focal_end <= 1.0:
-            raise ValueError("focal_start and focal_end must satisfy 0 <= focal_start < "
-                             f"focal_end <= 1, got {self.focal_start} and {self.focal_end}")
+        if not 0.0 < self.focal_end <= 1.0:
+            raise ValueError(f"focal_end must satisfy 0 < focal_end <= 1, got {self.focal_end}")
         if self.focal_anneal and self.focal_end >= 1.0:
             raise ValueError("focal_anneal needs focal_end < 1 (the focal's decay then ends "
                              "where it is frozen)")
@@ -339,8 +336,7 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
 
     One global parameter with a consistent gradient moves by about its learning rate every
     step under Adam, so it needs a far smaller rate than the per-camera poses. With
-    ``focal_start > 0`` the rate is 0 for the first ``focal_start * iterations`` iterations and
-    the ramp and decay run over the rest of the run. With ``focal_end < 1`` the rate is 0 from
+    ``focal_end < 1`` the rate is 0 from
     iteration ``round(focal_end * iterations)`` on (the schedule is otherwise unchanged): the
     focal is frozen for the rest of the run. With ``focal_anneal`` as well, the decay from
     ``lr_focal[0]`` to ``lr_focal[1]`` ends at that iteration instead of at the end of the run
@@ -359,18 +355,11 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     n_end = round(config.focal_end * config.iterations)
     if config.focal_end < 1 and iteration >= n_end:
         return 0.0
-    last = n_end if config.focal_anneal else config.iterations  # where the decay ends
-    if config.focal_start <= 0 and not config.focal_anneal:
-        # the general form below with n0 = 0 and span = iterations, without the rounding of
-        # warmup * iterations / span, so these schedules stay bitwise those of earlier runs
+    if not config.focal_anneal:
         return _ramped_decay(lr, warmup, config.iterations, iteration)
-    # Frozen until n0 = focal_start * iterations; then the same ramp (warmup * iterations
-    # steps) and the decay from lr[0] to lr[1] over the iterations up to `last`.
-    n0 = round(config.focal_start * config.iterations)
-    span = last - n0
-    if iteration < n0 or span <= 0:
-        return 0.0
-    return _ramped_decay(lr, warmup * config.iterations / span, span, iteration - n0)
+    # annealed: the same ramp (warmup * iterations steps), the decay from lr[0] to lr[1] over
+    # the iterations up to the freeze
+    return _ramped_decay(lr, warmup * config.iterations / n_end, n_end, iteration)
 
 
 class JointOptimizer:
@@ -439,10 +428,7 @@ class JointOptimizer:
 
         Uniform over all pixels, or (``background_ray_weight < 1``) with plain-background
         pixels down-weighted: most lego pixels are white background that carry no pose signal.
-        The ray goes through the pixel centre, or (``pixel_jitter``) through a uniformly random
-        point of the pixel's square: then the expected rendering is the pixel's area average,
-        the forward model of images downsampled with a box filter (the bundled lego views),
-        instead of a point sample that aliases differently in every view.
+        The ray goes through the pixel centre.
         """
         n, h, w, _ = self.colors.shape
         b, g = self.config.rays_per_batch, self.generator
@@ -454,12 +440,7 @@ class JointOptimizer:
             u = torch.rand(b, dtype=torch.float64, generator=g, device=g.device)
             flat = torch.searchsorted(self.ray_cdf, u).clamp_max(n * h * w - 1)
             view, row, col = flat // (h * w), (flat // w) % h, flat % w
-        pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype)
-        if self.config.pixel_jitter:
-            pixels = pixels + torch.rand(b, 2, dtype=self.colors.dtype, generator=g,
-                                         device=g.device)
-        else:
-            pixels = pixels + 0.5
+        pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype) + 0.5
         view, row, col = (x.to(self.colors.device) for x in (view, row, col))
         return view, pixels.to(self.colors.device), self.colors[view, row, col]
 

@@ -55,9 +55,6 @@ class RefineConfig(ProtocolConfig):
     """Start and end learning rate of the log-focal residual (null: ``lr_pose``)."""
     focal_warmup: float | None = None
     """Fraction of the run over which the focal learning rate ramps up (null: ``pose_warmup``)."""
-    focal_start: float = 0.0
-    """Fraction of the run during which the focal stays frozen (0: it learns from the start);
-    its ramp and decay then run over the rest of the run."""
     focal_end: float = 1.0
     """Fraction of the run after which the focal stays frozen (1: it learns to the end). The
     learned-focal configs stop it where coarse-to-fine starts (docs/barf.md: the focal drifts
@@ -96,9 +93,6 @@ class RefineConfig(ProtocolConfig):
     """Rays per iteration, drawn across all training views (BARF: 1024)."""
     background_ray_weight: float = 0.1
     """Relative probability of drawing a ray through plain background (1: uniform rays)."""
-    pixel_jitter: bool = False
-    """Rays through a uniformly random point of their pixel instead of its centre (training and
-    test-time pose optimisation): the expected rendering is then the pixel's area average."""
     num_samples: int = 96
     """Stratified samples per ray (BARF: 128)."""
     importance_samples: int = 0
@@ -242,9 +236,7 @@ def test_time_optimize(opt: JointOptimizer, cameras: CameraBase, images: torch.T
             view = torch.randint(0, v, (cfg.test_rays,), **draw)
             row = torch.randint(0, h, (cfg.test_rays,), **draw)
             col = torch.randint(0, w, (cfg.test_rays,), **draw)
-            pix = torch.stack((col, row), -1).to(dtype)
-            pix = pix + (torch.rand(cfg.test_rays, 2, dtype=dtype, **draw)
-                         if cfg.pixel_jitter else 0.5)
+            pix = torch.stack((col, row), -1).to(dtype) + 0.5
             o, d = cameras.rays(pix, index=view)
             loss = (opt.render(o, d, stratified=True).color - colors[view, row, col]).square()
             adam.zero_grad()
