@@ -9,8 +9,9 @@ def test_yaml_and_overrides_set_fields(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text("iterations: 10\ngrid_resolutions: [4, 8]\ncoarse_to_fine: null\n")
     cfg = load_config(RefineConfig, path, ["seed=3", "lr_pose=[0.01, 0.001]"])
-    assert cfg.iterations == 10 and cfg.grid_resolutions == (4, 8)
-    assert cfg.coarse_to_fine is None and cfg.seed == 3 and cfg.lr_pose == (0.01, 0.001)
+    assert cfg.train.iterations == 10 and cfg.scene.grid_resolutions == (4, 8)
+    assert cfg.scene.coarse_to_fine is None and cfg.protocol.seed == 3
+    assert cfg.train.lr_pose == (0.01, 0.001)
 
 
 def test_exponent_floats_without_a_dot_are_floats(tmp_path):
@@ -24,8 +25,8 @@ def test_exponent_floats_without_a_dot_are_floats(tmp_path):
 
     cfg = load_config(RefineConfig, None, ["lr_pose=[5e-3, 5e-5]", "lr_scene=[1E-3, .5e-4]",
                                            "noise_std=2e-1", "data=1e5x"])
-    assert cfg.lr_pose == (0.005, 5e-05) and cfg.lr_scene == (0.001, 5e-05)
-    assert cfg.noise_std == 0.2 and cfg.data == "1e5x"
+    assert cfg.train.lr_pose == (0.005, 5e-05) and cfg.train.lr_scene == (0.001, 5e-05)
+    assert cfg.protocol.noise_std == 0.2 and cfg.data.data == "1e5x"
     path = tmp_path / "config.json"
     path.write_text(json.dumps(config_to_dict(cfg), indent=2))
     assert "5e-05" in path.read_text()
@@ -43,12 +44,12 @@ def test_unknown_key_is_an_error_naming_it(tmp_path):
 
 
 @pytest.mark.parametrize("override, match", [
-    ("iterations=1.5", "'iterations': expected int"),
-    ("iterations=true", "'iterations': expected int"),
-    ("learn_poses=1", "'learn_poses': expected bool"),
-    ("lr_pose=[0.1]", "'lr_pose': expected 2 values"),
-    ("field=hash", "'field': expected one of"),
-    ("data=3", "'data': expected str"),
+    ("iterations=1.5", "'train.iterations': expected int"),
+    ("train.iterations=true", "'train.iterations': expected int"),
+    ("learn_poses=1", "'protocol.learn_poses': expected bool"),
+    ("lr_pose=[0.1]", "'train.lr_pose': expected 2 values"),
+    ("field=hash", "'scene.field': expected one of"),
+    ("data=3", "'data.data': expected str"),
 ])
 def test_wrong_types_are_errors_naming_the_key(override, match):
     with pytest.raises(ConfigError, match=match):
@@ -104,3 +105,48 @@ def test_check_resume_config_takes_text_or_a_dict_and_skips_unknown_keys():
         check_resume_config(saved, PlanarConfig(seed=1, crop=32), "run/c.pt")
     with pytest.raises(ConfigError, match=r"coarse_to_fine \(\[0.0, 0.4\] there, None now\)"):
         check_resume_config(json.dumps(saved), PlanarConfig(seed=1, crop=64, coarse_to_fine=None))
+
+
+def test_nested_sections_flat_and_dotted_keys_load_alike(tmp_path):
+    from torchcam3d.refine.config import config_to_dict, replace_config
+
+    flat = tmp_path / "flat.yaml"
+    flat.write_text("iterations: 10\nnear: 2.0\nseed: 4\ndata: lego_200\n")
+    nested = tmp_path / "nested.yaml"
+    nested.write_text("train:\n  iterations: 10\nscene:\n  near: 2.0\nprotocol:\n  seed: 4\n"
+                      "data:\n  data: lego_200\n")
+    a, b = load_config(RefineConfig, flat), load_config(RefineConfig, nested)
+    c = load_config(RefineConfig, None, ["train.iterations=10", "scene.near=2.0", "seed=4",
+                                         "data.data=lego_200"])
+    assert a == b == c
+    assert a == replace_config(RefineConfig(), iterations=10, near=2.0, seed=4, data="lego_200")
+    # a run's own config.json (nested) loads back to the same config
+    import json
+
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(config_to_dict(a)))
+    assert load_config(RefineConfig, path) == a
+    assert set(config_to_dict(a)) == {"data", "protocol", "scene", "train", "evaluation", "run"}
+
+
+def test_section_checks_name_the_section_and_ranges_are_enforced():
+    for override, match in [("near=7", "section scene: need 0 < near < far"),
+                            ("iterations=0", "section train: iterations must be >= 1"),
+                            ("checkpoint_every=0", "section run: "),
+                            ("lr_pose=[-1, 0.1]", "learning rates must be > 0"),
+                            ("grid_resolutions=[]", "grid_resolutions"),
+                            ("coarse_to_fine=[0.6, 0.2]", "coarse_to_fine"),
+                            ("background=2", "background must be in"),
+                            ("scene.bogus=1", "unknown config key 'scene.bogus'")]:
+        with pytest.raises(ConfigError, match=match):
+            load_config(RefineConfig, None, [override])
+
+
+def test_old_flat_checkpoint_configs_are_compared_key_by_key():
+    from torchcam3d.refine.config import check_resume_config, config_to_dict, replace_config
+
+    cfg = replace_config(RefineConfig(), seed=5)
+    flat = {k: v for section in config_to_dict(cfg).values() for k, v in section.items()}
+    check_resume_config(flat, cfg)  # a checkpoint written with flat keys
+    with pytest.raises(ConfigError, match=r"protocol.seed \(5 there, 6 now\)"):
+        check_resume_config(flat, replace_config(cfg, seed=6))

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from torchcam3d.refine.config import ConfigError, load_config
+from torchcam3d.refine.config import ConfigError, load_config, replace_config
 from torchcam3d.refine.multiview import RefineConfig, _setup, run_device, run_refinement
 
 _TINY = ["iterations=6", "rays_per_batch=32", "num_samples=8", "log_every=3",
@@ -43,12 +43,13 @@ def test_cpu_device_is_the_default_bit_for_bit(tmp_path):
 
 def test_unknown_or_missing_devices_are_config_errors():
     with pytest.raises(ConfigError, match="device"):
-        run_device(RefineConfig(device="tpu"))
+        run_device(replace_config(RefineConfig(), device="tpu"))
     with pytest.raises(ConfigError, match="device"):
-        run_device(RefineConfig(device="meta"))
+        run_device(replace_config(RefineConfig(), device="meta"))
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="no CUDA"):
-            run_device(RefineConfig(device="cuda"))
+            run_device(replace_config(RefineConfig(), device="cuda"))
     else:
         with pytest.raises(ConfigError, match="does not exist"):
-            run_device(RefineConfig(device=f"cuda:{torch.cuda.device_count()}"))
+            run_device(replace_config(RefineConfig(),
+                                      device=f"cuda:{torch.cuda.device_count()}"))

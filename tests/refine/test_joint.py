@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from torchcam3d.cameras import PinholeCamera
-from torchcam3d.refine.config import load_config
+from torchcam3d.refine.config import config_to_dict, load_config, replace_config
 from torchcam3d.refine.joint import (
     JointOptimizer,
     NonFiniteLossError,
@@ -228,11 +228,14 @@ def test_focal_configs_are_their_base_config_plus_the_focal_keys(name, base, key
     root = Path(__file__).resolve().parents[2] / "configs"
     focal = load_config(RefineConfig, root / f"{name}.yaml")
     other = load_config(RefineConfig, root / f"{base}.yaml")
-    differ = {k for k in other.__dataclass_fields__ if getattr(focal, k) != getattr(other, k)}
+    flat_focal, flat_other = config_to_dict(focal), config_to_dict(other)
+    differ = {k for section in flat_other for k in flat_other[section]
+              if flat_focal[section][k] != flat_other[section][k]}
     assert differ == keys
-    assert focal.learn_focal
-    assert (focal.iterations, focal.focal_init_error, focal.lr_focal, focal.focal_dolly,
-            focal.focal_end, focal.focal_anneal) == values
+    assert focal.protocol.learn_focal
+    t = focal.train
+    assert (t.iterations, focal.protocol.focal_init_error, t.lr_focal, t.focal_dolly,
+            t.focal_end, t.focal_anneal) == values
 
 
 def test_check_finite_loss_names_the_value_and_iteration():
@@ -306,7 +309,7 @@ def test_focal_dolly_is_off_by_default_and_not_in_the_state_dict():
     cfg = OptimConfig(iterations=1, rays_per_batch=8, num_samples=4, importance_samples=0,
                       near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
                       lr_grid=(1e-2, 1e-3), lr_pose=(1e-2, 1e-4))
-    assert not cfg.focal_dolly and not RefineConfig().focal_dolly
+    assert not cfg.focal_dolly and not RefineConfig().train.focal_dolly
     opt = JointOptimizer(BlobField(), cameras, torch.zeros(2, 3, 8, 8), cfg, torch.Generator())
     with torch.no_grad():
         cameras.dlog_focal.fill_(0.05)
@@ -372,13 +375,14 @@ def test_load_checkpoint_checks_the_config_and_the_file(tmp_path):
     from torchcam3d.refine.multiview import RefineConfig
 
     path = tmp_path / "checkpoint.pt"
-    cfg = RefineConfig(seed=2, iterations=50)
+    cfg = replace_config(RefineConfig(), seed=2, iterations=50)
     save_checkpoint({"x": torch.arange(3), "config": json.dumps(config_to_dict(cfg))}, path)
     for mmap in (False, True):
-        state = load_checkpoint(path, RefineConfig(seed=2, iterations=50, threads=2), mmap=mmap)
+        state = load_checkpoint(path, replace_config(cfg, threads=2), mmap=mmap)
         assert torch.equal(state["x"], torch.arange(3))
-    with pytest.raises(ConfigError, match=r"iterations \(50 there, 60 now\), seed \(2 there, 3"):
-        load_checkpoint(path, RefineConfig(seed=3, iterations=60))
+    with pytest.raises(ConfigError, match=r"protocol.seed \(2 there, 3 now\), "
+                       r"train.iterations \(50 there, 60 now\)"):
+        load_checkpoint(path, replace_config(cfg, seed=3, iterations=60))
     with pytest.raises(FileNotFoundError):
         load_checkpoint(tmp_path / "none.pt", cfg)
 

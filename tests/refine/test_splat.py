@@ -11,7 +11,7 @@ import torch
 
 from torchcam3d.cameras import PinholeCamera
 from torchcam3d.lie import se3_inverse
-from torchcam3d.refine.config import ConfigError, load_config
+from torchcam3d.refine.config import ConfigError, load_config, replace_config
 from torchcam3d.refine.splat import (
     SplatConfig,
     baseline_configs,
@@ -78,7 +78,7 @@ def _tiny(scene_dir, **kw) -> SplatConfig:
                 views_per_step=(5, 5), test_iterations=3, log_every=50, checkpoint_every=20,
                 threads=1, dtype="float64", lr_pose=(1e-2, 1e-3), pose_warmup=0.2)
     base.update(kw)
-    return SplatConfig(**base)
+    return replace_config(SplatConfig(), **base)
 
 
 def test_tiny_run_reduces_pose_error(scene_dir, tmp_path):
@@ -112,10 +112,11 @@ def test_no_refine_baseline_keeps_initial_poses(scene_dir, tmp_path):
 
 
 def test_no_c2f_baseline_is_single_level_with_final_size():
-    cfg = SplatConfig(num_gaussians=500, split_progress=(0.2, 0.5))
+    cfg = replace_config(SplatConfig(), num_gaussians=500, split_progress=(0.2, 0.5))
     base = baseline_configs(cfg)["no_c2f"]
-    assert base.pyramid == (1,) and base.split_progress == () and base.num_gaussians == 2000
-    assert base.views_per_step == cfg.views_per_step[-1:]
+    assert base.train.pyramid == (1,) and base.scene.split_progress == ()
+    assert base.scene.num_gaussians == 2000
+    assert base.train.views_per_step == cfg.train.views_per_step[-1:]
     assert set(baseline_configs(cfg)) == {"no_refine", "no_c2f"}
 
 
@@ -136,7 +137,8 @@ def test_default_config_file_loads():
 
     path = Path(__file__).resolve().parents[2] / "configs" / "barf_lego_splat.yaml"
     cfg = load_config(SplatConfig, path, ["seed=2"])
-    assert cfg.seed == 2 and cfg.data == "lego_100" and cfg.noise_std == 0.15
+    assert cfg.protocol.seed == 2 and cfg.data.data == "lego_100"
+    assert cfg.protocol.noise_std == 0.15
 
 
 def test_render_cloud_pose_gradient_and_coarse_size():

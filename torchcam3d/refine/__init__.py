@@ -4,7 +4,7 @@ The experiment modules (``multiview``, ``planar``, ``splat``, ``cli``) are impor
 ``distributed`` holds the data-parallel helpers.
 """
 
-from .config import ConfigError, load_config
+from .config import ConfigError, config_to_dict, load_config, replace_config
 from .joint import (
     JointOptimizer,
     NonFiniteLossError,
@@ -25,11 +25,25 @@ from .metrics import (
     translation_error,
     umeyama_sim3,
 )
-from .perturb import ProtocolConfig, perturb_rotation_translation, perturb_se3
+from .perturb import perturb_rotation_translation, perturb_se3
+from .schema import (
+    DataConfig,
+    EvalConfig,
+    FieldConfig,
+    GaussianConfig,
+    ProtocolConfig,
+    RefineConfig,
+    RunConfig,
+    SplatConfig,
+    SplatTrainConfig,
+    TrainConfig,
+)
 
 __all__ = [
     "ConfigError",
     "load_config",
+    "replace_config",
+    "config_to_dict",
     "JointOptimizer",
     "NonFiniteLossError",
     "refinement_cameras",
@@ -47,6 +61,15 @@ __all__ = [
     "psnr",
     "ssim",
     "ProtocolConfig",
+    "DataConfig",
+    "EvalConfig",
+    "FieldConfig",
+    "GaussianConfig",
+    "RefineConfig",
+    "RunConfig",
+    "SplatConfig",
+    "SplatTrainConfig",
+    "TrainConfig",
     "perturb_se3",
     "perturb_rotation_translation",
 ]

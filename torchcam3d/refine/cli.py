@@ -256,7 +256,7 @@ def run_refine(args: argparse.Namespace) -> int:
     from .multiview import RefineConfig
 
     try:  # the process group's backend follows the run's device (NCCL for CUDA)
-        device = load_config(RefineConfig, args.config, args.overrides).device
+        device = load_config(RefineConfig, args.config, args.overrides).data.device
     except (ConfigError, FileNotFoundError):
         device = "cpu"  # the error is reported where the config is loaded for the run
     distributed.init_from_env(device)
@@ -289,9 +289,8 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
     Returns:
         The exit status: 0, 1 after a non-finite loss, 2 for a bad config.
     """
-    import dataclasses
 
-    from .config import ConfigError
+    from .config import ConfigError, replace_config
     from .joint import NonFiniteLossError
 
     prepared = prepare_run(config_class, args)
@@ -306,7 +305,7 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
         if getattr(args, "baselines", False) and not main["interrupted"]:
             main["baselines"] = {}
             for base, change in baselines.items():
-                m = run_one(dataclasses.replace(cfg, **change), out / base, args.resume,
+                m = run_one(replace_config(cfg, **change), out / base, args.resume,
                             not args.no_progress)
                 rows.append((base, m))
                 main["baselines"][base] = {k: m.get(k) for k in _KEYS + focal}

@@ -1,9 +1,22 @@
 """Typed, frozen experiment configs: YAML files and ``--set key=value`` only override fields.
 
 Every experiment config is a frozen :func:`dataclasses.dataclass` whose fields carry their
-defaults and a docstring. :func:`load_config` starts from those defaults, applies a YAML file
+defaults and a docstring; a field may itself be such a dataclass, a *section* (the 3D
+refinement's config is nested by concern: ``data``, ``protocol``, ``scene``, ``train``,
+``evaluation``, ``run``). :func:`load_config` starts from those defaults, applies a YAML file
 and then ``key=value`` overrides; unknown keys and values of the wrong type raise
 :class:`ConfigError` naming the key.
+
+A key is written with its section (``scene.grid_resolutions``; in YAML also as a nested
+mapping ``scene: {grid_resolutions: [16, 32]}``) or, where its name is unique across the
+sections, without it (``grid_resolutions``): the flat files of earlier versions load as they
+are. Validation that involves several fields lives in each section's ``__post_init__`` and
+raises :class:`ConfigError` at load time.
+
+The sections are plain dataclasses checked by the coercion below rather than pydantic,
+OmegaConf or tyro models: those would add a runtime dependency to a library whose users only
+need YAML, and the checks here (types, nested sections, unique short keys, resume
+comparison) fit in this module.
 """
 
 from __future__ import annotations
@@ -19,8 +32,8 @@ from typing import Any, TypeVar
 
 import yaml
 
-__all__ = ["ConfigError", "load_config", "config_to_dict", "coerce_field",
-           "check_resume_config"]
+__all__ = ["ConfigError", "load_config", "config_to_dict", "check_resume_config",
+           "replace_config", "config_keys"]
 
 T = TypeVar("T")
 
@@ -86,28 +99,6 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
     raise ConfigError(f"config key {key!r}: unsupported field type {_type_name(tp)}")
 
 
-def coerce_field(cls: type, key: str, value: Any) -> Any:
-    """Check ``value`` against the type of field ``key`` of dataclass ``cls`` and convert it.
-
-    Raises:
-        ConfigError: for an unknown key or a value of the wrong type.
-
-    Example:
-        >>> import dataclasses
-        >>> @dataclasses.dataclass(frozen=True)
-        ... class C:
-        ...     lr: float = 1e-3
-        >>> coerce_field(C, "lr", 1)
-        1.0
-    """
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    if key not in names:
-        raise ConfigError(f"unknown config key {key!r} for {cls.__name__} "
-                          f"(known keys: {', '.join(names)})")
-    return _coerce(value, hints[key], key)
-
-
 class _Loader(yaml.SafeLoader):
     """Safe YAML loader that also reads ``5e-5`` and ``1E3`` as floats (YAML 1.2, JSON), which
     PyYAML's YAML 1.1 rules read as strings: so ``--set lr=[1e-3,1e-5]`` and a run's own
@@ -123,45 +114,144 @@ def _parse(text: str) -> Any:
     return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
 
 
+def _is_section(tp: Any) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def config_keys(cls: type) -> dict[str, tuple[type, str, Any]]:
+    """Every leaf key of a (nested) config class: ``dotted.path -> (owner class, name, type)``.
+
+    Example:
+        >>> from torchcam3d.refine.schema import RefineConfig
+        >>> keys = config_keys(RefineConfig)
+        >>> keys["train.iterations"][1:], "scene.near" in keys
+        (('iterations', <class 'int'>), True)
+    """
+    out: dict[str, tuple[type, str, Any]] = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if _is_section(tp):
+            for path, leaf in config_keys(tp).items():
+                out[f"{f.name}.{path}"] = leaf
+        else:
+            out[f.name] = (cls, f.name, tp)
+    return out
+
+
+def _resolve(cls: type, key: str) -> str:
+    """The dotted path of ``key`` (dotted, or a leaf name unique across the sections)."""
+    keys = config_keys(cls)
+    if key in keys:
+        return key
+    matches = [path for path in keys if path.rsplit(".", 1)[-1] == key]
+    if len(matches) == 1:
+        return matches[0]
+    if len(matches) > 1:
+        raise ConfigError(f"config key {key!r} is ambiguous: write one of {', '.join(matches)}")
+    raise ConfigError(f"unknown config key {key!r} for {cls.__name__} "
+                      f"(known keys: {', '.join(sorted(keys))})")
+
+
+def _coerce_path(cls: type, path: str, value: Any) -> Any:
+    owner, name, tp = config_keys(cls)[path]
+    return _coerce(value, tp, path)
+
+
+def _build(cls: type, values: dict[str, Any], prefix: str = "", base: Any = None) -> Any:
+    """``base`` (default ``cls()``) with the values at ``prefix + name`` replaced, sections
+    built from their own defaults in ``base``."""
+    base = cls() if base is None else base
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        path = prefix + f.name
+        if _is_section(hints[f.name]):
+            kwargs[f.name] = _build(hints[f.name], values, path + ".", getattr(base, f.name))
+        elif path in values:
+            kwargs[f.name] = values[path]
+    try:
+        return dataclasses.replace(base, **kwargs)
+    except ValueError as err:  # a section's checks (ConfigError is a ValueError)
+        where = f"config section {prefix.rstrip('.')}: " if prefix else ""
+        raise ConfigError(f"{where}{err}") from None
+
+
 def load_config(cls: type[T], path: str | Path | None = None,
                 overrides: Sequence[str] = ()) -> T:
     """Build a frozen config of type ``cls``: defaults, then a YAML file, then overrides.
 
     Args:
-        cls: a dataclass type.
-        path: YAML (or JSON, e.g. a run's ``config.json``) file holding a mapping of field
-            names to values, or ``None``.
+        cls: a dataclass type (fields may be dataclasses: sections).
+        path: YAML (or JSON, e.g. a run's ``config.json``) file holding a mapping of keys to
+            values (flat keys, ``section.key`` keys or nested section mappings), or ``None``.
         overrides: ``"key=value"`` strings; the value is parsed as YAML (``seed=3``,
-            ``coarse_to_fine=null``, ``resolutions=[16,32]``).
+            ``coarse_to_fine=null``, ``scene.grid_resolutions=[16,32]``).
 
     Returns:
         An instance of ``cls``.
 
     Raises:
-        ConfigError: for unknown keys, wrong types, a malformed override or a YAML file that is
-            not a mapping.
+        ConfigError: for unknown or ambiguous keys, wrong types, a malformed override, a
+            YAML file that is not a mapping, or values a section's checks reject.
     """
     values: dict[str, Any] = {}
     if path is not None:
         data = _parse(Path(path).read_text()) or {}
         if not isinstance(data, dict):
             raise ConfigError(f"config file {path} must hold a mapping of keys to values")
+        hints = typing.get_type_hints(cls)
+        sections = {f.name for f in dataclasses.fields(cls) if _is_section(hints[f.name])}
         for key, value in data.items():
-            values[key] = coerce_field(cls, str(key), value)
+            key = str(key)
+            if key in sections and (isinstance(value, dict) or value is None):
+                for sub, v in (value or {}).items():
+                    p = _resolve(cls, f"{key}.{sub}")
+                    values[p] = _coerce_path(cls, p, v)
+            else:
+                p = _resolve(cls, key)
+                values[p] = _coerce_path(cls, p, value)
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"override {item!r} must look like key=value")
-        values[key.strip()] = coerce_field(cls, key.strip(), _parse(text))
-    return cls(**values)
+        p = _resolve(cls, key.strip())
+        values[p] = _coerce_path(cls, p, _parse(text))
+    return _build(cls, values)
+
+
+def replace_config(config: T, **changes: Any) -> T:
+    """A copy of ``config`` with keys (flat or dotted, as ``--set`` takes them; dots written
+    as ``__`` in keyword names) replaced; values are checked like a file's.
+
+    Example:
+        >>> from torchcam3d.refine.planar import PlanarConfig
+        >>> replace_config(PlanarConfig(), seed=3).seed
+        3
+    """
+    cls = type(config)
+    values = {path: _get(config, path) for path in config_keys(cls)}
+    for key, value in changes.items():
+        p = _resolve(cls, key.replace("__", "."))
+        values[p] = _coerce_path(cls, p, value)
+    return _build(cls, values)
+
+
+def _get(config: Any, path: str) -> Any:
+    for part in path.split("."):
+        config = getattr(config, part)
+    return config
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:
-    """Plain dict (lists instead of tuples) of a config dataclass, for JSON/YAML output."""
+    """Plain nested dict (lists instead of tuples) of a config dataclass, for JSON/YAML output."""
     out = {}
     for f in dataclasses.fields(config):
         v = getattr(config, f.name)
-        out[f.name] = list(v) if isinstance(v, tuple) else v
+        if dataclasses.is_dataclass(v):
+            out[f.name] = config_to_dict(v)
+        else:
+            out[f.name] = list(v) if isinstance(v, tuple) else v
     return out
 
 
@@ -170,11 +260,27 @@ RESUME_FREE_KEYS = frozenset({"threads", "log_every", "checkpoint_every", "eval_
 result's numbers)."""
 
 
+def _flat(cls: type, data: dict, prefix: str = "") -> dict[str, Any]:
+    """``dotted path -> value`` of a saved config (nested, or flat as older versions wrote)."""
+    out = {}
+    for key, value in data.items():
+        path = prefix + str(key)
+        if isinstance(value, dict):
+            out.update(_flat(cls, value, path + "."))
+            continue
+        try:
+            out[_resolve(cls, path)] = value
+        except ConfigError:
+            out[path] = value  # a key this version does not know: not compared
+    return out
+
+
 def check_resume_config(saved: str | dict, config: Any, path: str | Path = "checkpoint") -> None:
     """Raise :class:`ConfigError` naming every key (outside :data:`RESUME_FREE_KEYS`) whose
     value differs between a checkpoint's config and the config of the run resuming it.
 
-    Keys that only one side knows (a checkpoint of an older version) are not compared.
+    Keys that only one side knows (a checkpoint of an older version) are not compared; a
+    checkpoint written with flat keys is compared key by key with the nested config.
 
     Args:
         saved: the checkpoint's config, as JSON text or a dict.
@@ -191,9 +297,11 @@ def check_resume_config(saved: str | dict, config: Any, path: str | Path = "chec
         ...     print(err)
         cannot resume checkpoint: its config differs in seed (1 there, 2 now)
     """
+    cls = type(config)
     old = json.loads(saved) if isinstance(saved, str) else dict(saved)
-    new = json.loads(json.dumps(config_to_dict(config)))  # tuples -> lists, as when saved
+    old = _flat(cls, old)
+    new = _flat(cls, json.loads(json.dumps(config_to_dict(config))))  # tuples -> lists
     diff = [f"{k} ({old[k]!r} there, {new[k]!r} now)" for k in sorted(old.keys() & new.keys())
-            if k not in RESUME_FREE_KEYS and old[k] != new[k]]
+            if k.rsplit(".", 1)[-1] not in RESUME_FREE_KEYS and old[k] != new[k]]
     if diff:
         raise ConfigError(f"cannot resume {path}: its config differs in " + ", ".join(diff))

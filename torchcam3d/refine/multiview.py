@@ -14,9 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import torch
 
@@ -35,122 +33,10 @@ from .joint import (
     save_checkpoint,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
-from .perturb import ProtocolConfig, perturb_rotation_translation, perturb_se3
+from .perturb import perturb_rotation_translation, perturb_se3
+from .schema import EvalConfig, FieldConfig, ProtocolConfig, RefineConfig
 
 __all__ = ["RefineConfig", "run_refinement", "BASELINES"]
-
-
-@dataclass(frozen=True)
-class RefineConfig(ProtocolConfig):
-    """Config of the 3D joint pose + scene refinement (``torchcam3d refine``).
-
-    The data, hold-out and perturbation fields come from :class:`ProtocolConfig`.
-    """
-
-    learn_focal: bool = False
-    """Also optimise one shared focal length (log-space residual)."""
-    focal_init_error: float = 0.0
-    """Relative error of the initial focal length (0.05 starts 5% too long)."""
-    lr_focal: tuple[float, float] | None = None
-    """Start and end learning rate of the log-focal residual (null: ``lr_pose``)."""
-    focal_warmup: float | None = None
-    """Fraction of the run over which the focal learning rate ramps up (null: ``pose_warmup``)."""
-    focal_end: float = 1.0
-    """Fraction of the run after which the focal stays frozen (1: it learns to the end). The
-    learned-focal configs stop it where coarse-to-fine starts (docs/barf.md: the focal drifts
-    during coarse-to-fine and nothing pulls it back once the scene has formed)."""
-    focal_anneal: bool = False
-    """With ``focal_end < 1``: the focal's learning rate decays from ``lr_focal[0]`` to
-    ``lr_focal[1]`` by ``focal_end`` instead of by the end of the run, so the focal is frozen
-    after its steps have shrunk rather than mid-wander (docs/barf.md)."""
-    focal_dolly: bool = False
-    """Scale the camera translations with the learned focal (a dolly-zoom reparametrisation,
-    :func:`~torchcam3d.refine.joint.current_poses`): the focal parameter then follows only
-    the perspective signal, the per-camera corrections the image-size signal."""
-    field: Literal["grid", "mlp"] = "grid"
-    """Scene representation: multi-resolution feature grids (fast) or BARF's MLP."""
-    coarse_to_fine: tuple[float, float] | None = (0.1, 0.5)
-    """Progress range ``[start, end]`` of the coarse-to-fine schedule; null disables it."""
-    grid_resolutions: tuple[int, ...] = (16, 32, 64)
-    """Grid sizes per level, coarse to fine."""
-    grid_features: int = 4
-    """Feature channels per grid level."""
-    grid_bounds: tuple[float, float] = (-1.3, 1.3)
-    """The grid covers the cube ``[lo, hi]^3`` in scene units."""
-    grid_hidden: int = 64
-    """Hidden width of the grid field's colour decoder."""
-    view_freqs: int | None = 4
-    """Bands of the view-direction encoding (BARF: 4; null: view-independent colour)."""
-    mlp_width: int = 256
-    """Hidden width of BARF's MLP."""
-    mlp_depth: int = 8
-    """Number of point layers of BARF's MLP."""
-    xyz_freqs: int = 10
-    """Positional-encoding bands of points (BARF: 10)."""
-    iterations: int = 8000
-    """Number of joint iterations."""
-    rays_per_batch: int = 512
-    """Rays per iteration, drawn across all training views (BARF: 1024)."""
-    background_ray_weight: float = 0.1
-    """Relative probability of drawing a ray through plain background (1: uniform rays)."""
-    num_samples: int = 96
-    """Stratified samples per ray (BARF: 128)."""
-    importance_samples: int = 0
-    """Extra samples per ray from importance resampling."""
-    fused_adam: bool = False
-    """Step the scene parameters with PyTorch's fused Adam (the same update, far faster for
-    large grids on a CPU; rounding differs from the default implementation)."""
-    near: float = 2.5
-    """Near bound of the samples along each ray (BARF's Blender depth range [2, 6])."""
-    far: float = 5.5
-    """Far bound of the samples along each ray."""
-    background: float = 1.0
-    """Background grey level (BARF: white)."""
-    lr_scene: tuple[float, float] = (5e-3, 5e-4)
-    """Start and end learning rate of the MLP weights (BARF's MLP: 5e-4 -> 1e-4)."""
-    lr_grid: tuple[float, float] = (2e-2, 2e-3)
-    """Start and end learning rate of the feature grids."""
-    lr_pose: tuple[float, float] = (5e-3, 5e-5)
-    """Start and end learning rate of the pose corrections (BARF: 1e-3 -> 1e-5 over 200k)."""
-    pose_warmup: float = 0.05
-    """Fraction of the run over which the pose learning rate ramps up linearly from 0 (0: no
-    ramp): the scene forms before Adam's unit-size steps can push a camera out of its basin."""
-    reregister_at: tuple[float, ...] = (0.5, 0.75)
-    """Progress points after which cameras with an outlying photometric residual are
-    re-registered against the current scene (empty: never; :mod:`torchcam3d.refine.reregister`):
-    a camera left in a wrong basin is found by its residual and moved to the best of a set of
-    pose hypotheses looking at the scene centre, refined photometrically."""
-    reregister_factor: float = 3.0
-    """A camera is an outlier when its photometric residual exceeds this factor times the
-    median."""
-    occupancy_every: int = 100
-    """Iterations between updates of the grid field's empty-space mask (0: never)."""
-    occupancy_warmup: int = 200
-    """First iteration at which the empty-space mask is computed."""
-    occupancy_threshold: float = 0.5
-    """Density (per scene unit) below which a grid cell counts as empty."""
-    test_iterations: int = 100
-    """Test-time photometric pose-optimisation steps per held-out view (BARF: 100)."""
-    test_lr: float = 1e-3
-    """Adam learning rate of the test-time pose optimisation."""
-    test_rays: int = 1024
-    """Rays per test-time step (drawn across the held-out views)."""
-    log_every: int = 100
-    """Iterations between pose-error evaluations (the error curve)."""
-    checkpoint_every: int = 500
-    """Iterations between checkpoints (also written on Ctrl-C)."""
-    eval_chunk: int = 4096
-    """Rays per chunk when rendering full images."""
-    threads: int = 1
-    """``torch.set_num_threads`` for the run (0 leaves torch's default; 1 is fastest on a
-    shared CPU, where threads of one process wait for each other)."""
-    dtype: Literal["float32", "float64"] = "float32"
-    """Floating-point type of the run."""
-    device: str = "cpu"
-    """Device of every tensor of the run: ``cpu``, ``cuda`` or ``cuda:N`` (under ``torchrun``
-    with ``cuda``, each process takes ``cuda:LOCAL_RANK``). The perturbation is drawn on the
-    host, so a seed gives the same initial cameras on every device; every draw of the
-    training itself is made on the device."""
 
 
 BASELINES: dict[str, dict] = {
@@ -163,20 +49,24 @@ BASELINES: dict[str, dict] = {
 learned-focal run's ``no_refine`` row shows the focal's initial error)."""
 
 
-def build_field(cfg: RefineConfig) -> torch.nn.Module:
-    """The scene representation named by ``cfg.field``."""
-    if cfg.field == "grid":
-        return GridField(cfg.grid_resolutions, cfg.grid_features, cfg.grid_bounds,
-                         cfg.coarse_to_fine, cfg.grid_hidden, cfg.view_freqs,
-                         occupancy_threshold=cfg.occupancy_threshold)
-    return NeuralField(cfg.xyz_freqs, cfg.view_freqs, cfg.mlp_width, cfg.mlp_depth, 4,
-                       cfg.coarse_to_fine)
+def build_field(scene: FieldConfig) -> torch.nn.Module:
+    """The scene representation named by ``scene.field``."""
+    if scene.field == "grid":
+        return GridField(scene.grid_resolutions, scene.grid_features, scene.grid_bounds,
+                         scene.coarse_to_fine, scene.grid_hidden, scene.view_freqs,
+                         occupancy_threshold=scene.occupancy_threshold)
+    return NeuralField(scene.xyz_freqs, scene.view_freqs, scene.mlp_width, scene.mlp_depth, 4,
+                       scene.coarse_to_fine)
 
 
 def _optim_config(cfg: RefineConfig) -> OptimConfig:
+    """The optimiser's settings, gathered from the train, scene and data sections."""
     names = {f.name for f in dataclasses.fields(OptimConfig)}
-    values = {k: getattr(cfg, k) for k in names}
-    values["focal_dolly"] = cfg.focal_dolly and cfg.learn_focal
+    values = {}
+    for section in (cfg.train, cfg.scene, cfg.data):
+        values.update({f.name: getattr(section, f.name) for f in dataclasses.fields(section)
+                       if f.name in names})
+    values["focal_dolly"] = cfg.train.focal_dolly and cfg.protocol.learn_focal
     return OptimConfig(**values)
 
 
@@ -187,13 +77,13 @@ def split_views(n: int, holdout_every: int) -> tuple[torch.Tensor, torch.Tensor]
     return idx[~test], idx[test]
 
 
-def perturb(cfg: RefineConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
-    """Initial (perturbed) training cameras for ``cfg.seed``."""
-    g = torch.Generator().manual_seed(cfg.seed)
-    if cfg.noise == "se3":
-        return perturb_se3(cam_from_world, cfg.noise_std, g)
-    return perturb_rotation_translation(cam_from_world, cfg.noise_rotation_deg,
-                                        cfg.noise_translation, g)
+def perturb(protocol: ProtocolConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
+    """Initial (perturbed) training cameras for ``protocol.seed``."""
+    g = torch.Generator().manual_seed(protocol.seed)
+    if protocol.noise == "se3":
+        return perturb_se3(cam_from_world, protocol.noise_std, g)
+    return perturb_rotation_translation(cam_from_world, protocol.noise_rotation_deg,
+                                        protocol.noise_translation, g)
 
 
 def heldout_cameras(opt: JointOptimizer, cam_from_world: torch.Tensor) -> CameraBase:
@@ -220,7 +110,7 @@ def render_images(opt: JointOptimizer, cameras: CameraBase, chunk: int) -> torch
 
 
 def test_time_optimize(opt: JointOptimizer, cameras: CameraBase, images: torch.Tensor,
-                       cfg: RefineConfig, generator: torch.Generator) -> CameraBase:
+                       cfg: EvalConfig, generator: torch.Generator) -> CameraBase:
     """Photometric refinement of held-out cameras (:func:`heldout_cameras`), scene frozen.
 
     Steps the cameras' pose residuals in place and returns them."""
@@ -266,10 +156,10 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
     }
     if true_test.shape[0] > 0:
         cams = heldout_cameras(opt, apply_sim3_to_cameras(true_test, sim.inverse()))
-        g = torch.Generator(cams.device).manual_seed(cfg.seed + 1)
-        if cfg.test_iterations > 0:
-            test_time_optimize(opt, cams, test_images, cfg, g)
-        renders = render_images(opt, cams, cfg.eval_chunk).clamp(0, 1)
+        g = torch.Generator(cams.device).manual_seed(cfg.protocol.seed + 1)
+        if cfg.evaluation.test_iterations > 0:
+            test_time_optimize(opt, cams, test_images, cfg.evaluation, g)
+        renders = render_images(opt, cams, cfg.evaluation.eval_chunk).clamp(0, 1)
         result["psnr_heldout"] = float(torch.stack(
             [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
         result["ssim_heldout"] = float(ssim(renders, test_images))
@@ -288,7 +178,7 @@ def _history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -
 
 
 def run_device(cfg: RefineConfig) -> torch.device:
-    """The device of a run: ``cfg.device``, with ``cuda`` under ``torchrun`` meaning
+    """The device of a run: ``cfg.data.device``, with ``cuda`` under ``torchrun`` meaning
     ``cuda:LOCAL_RANK``.
 
     Raises:
@@ -299,40 +189,40 @@ def run_device(cfg: RefineConfig) -> torch.device:
     from .config import ConfigError
 
     try:
-        device = torch.device(cfg.device)
+        device = torch.device(cfg.data.device)
     except (RuntimeError, ValueError):
-        raise ConfigError(f"config key 'device': expected cpu, cuda or cuda:N, got "
-                          f"{cfg.device!r}") from None
+        raise ConfigError(f"config key 'data.device': expected cpu, cuda or cuda:N, got "
+                          f"{cfg.data.device!r}") from None
     if device.type == "cuda":
         if not torch.cuda.is_available():
-            raise ConfigError(f"config key 'device': {cfg.device!r} asked for, but torch "
+            raise ConfigError(f"config key 'data.device': {cfg.data.device!r} asked for, but torch "
                               "finds no CUDA device")
         if device.index is None and "LOCAL_RANK" in os.environ:
             device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))
         if device.index is not None and device.index >= torch.cuda.device_count():
-            raise ConfigError(f"config key 'device': {device} does not exist "
+            raise ConfigError(f"config key 'data.device': {device} does not exist "
                               f"({torch.cuda.device_count()} CUDA devices)")
     elif device.type != "cpu":
-        raise ConfigError(f"config key 'device': expected cpu, cuda or cuda:N, got "
-                          f"{cfg.device!r}")
+        raise ConfigError(f"config key 'data.device': expected cpu, cuda or cuda:N, got "
+                          f"{cfg.data.device!r}")
     return device
 
 
 def _setup(cfg: RefineConfig):
-    dtype, device = getattr(torch, cfg.dtype), run_device(cfg)
-    data = load_blender(cfg.data, cfg.split, cfg.background, dtype=dtype)
-    train_idx, test_idx = split_views(len(data.names), cfg.holdout_every)
+    dtype, device, prot = getattr(torch, cfg.data.dtype), run_device(cfg), cfg.protocol
+    data = load_blender(cfg.data.data, cfg.data.split, cfg.data.background, dtype=dtype)
+    train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every)
     true_train = data.cam_from_world[train_idx]
-    init = perturb(cfg, true_train)  # on the host: the same draw on every device
+    init = perturb(prot, true_train)  # on the host: the same draw on every device
     with torch.random.fork_rng(devices=[]):  # the field's initialisation, global RNG kept
-        torch.manual_seed(cfg.seed)
-        field = build_field(cfg).to(dtype)  # initialised on the host: the same on every device
+        torch.manual_seed(prot.seed)
+        field = build_field(cfg.scene).to(dtype)  # on the host: the same on every device
     field = field.to(device)
     cameras = refinement_cameras(data.cameras[train_idx], init,
-                                 focal_scale=1 + cfg.focal_init_error,
-                                 learn_pose=cfg.learn_poses, learn_focal=cfg.learn_focal,
-                                 pose_frame=cfg.pose_frame).to(device)
-    generator = torch.Generator(device).manual_seed(cfg.seed)
+                                 focal_scale=1 + prot.focal_init_error,
+                                 learn_pose=prot.learn_poses, learn_focal=prot.learn_focal,
+                                 pose_frame=prot.pose_frame).to(device)
+    generator = torch.Generator(device).manual_seed(prot.seed)
     images = data.images.to(device)
     opt = JointOptimizer(field, cameras, images[train_idx.to(device)], _optim_config(cfg),
                          generator)
@@ -365,7 +255,7 @@ def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = Fal
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with torch_threads(cfg.threads):
+    with torch_threads(cfg.run.threads):
         return _run_refinement(cfg, out, resume, progress, stop_after)
 
 
@@ -391,20 +281,20 @@ def _run_refinement(cfg: RefineConfig, out: Path, resume: bool, progress: bool,
         history.append(_history_entry(opt, true_train, loss))
         bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
 
-    end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
+    end = cfg.train.iterations if stop_after is None else min(stop_after, cfg.train.iterations)
     bar = tqdm(total=end, initial=opt.iteration, disable=not progress, desc="refine",
                dynamic_ncols=True)
     clock.restart()
     # a NonFiniteLossError propagates from here (no checkpoint of the bad state)
-    interrupted = run_training(opt, end, log_every=cfg.log_every,
-                               checkpoint_every=cfg.checkpoint_every, log=log, save=save,
+    interrupted = run_training(opt, end, log_every=cfg.run.log_every,
+                               checkpoint_every=cfg.run.checkpoint_every, log=log, save=save,
                                clock=clock, bar=bar)
     clock.tick()
     save()
     metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
                      "initial_translation_error_x100": float(100 * initial["translation"].mean()),
                      "iterations_done": opt.iteration, "interrupted": interrupted}
-    if interrupted or opt.iteration < cfg.iterations:
+    if interrupted or opt.iteration < cfg.train.iterations:
         if history:  # the learned focal too, when there is one
             metrics.update({k: history[-1][k] for k in
                             ("rotation_error_deg", "translation_error_x100", "focal")
@@ -415,7 +305,8 @@ def _run_refinement(cfg: RefineConfig, out: Path, resume: bool, progress: bool,
         metrics.update(evaluate(opt, true_train, true_test, test_images, cfg))
         metrics["seconds_eval"] = time.perf_counter() - t1
         metrics.update(clock.as_dict())
-    if (cfg.learn_focal or cfg.focal_init_error) and "focal" in metrics:  # vs the data's, in %
+    if (cfg.protocol.learn_focal or cfg.protocol.focal_init_error) and "focal" in metrics:
+        # against the data's focal, in %
         metrics["focal_error_pct"] = 100.0 * (metrics["focal"] / data.focal - 1.0)
     metrics["history"] = history
     metrics["reregistrations"] = list(opt.reregistrations)

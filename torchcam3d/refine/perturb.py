@@ -11,50 +11,13 @@ on average for the lego cameras. The twist is isotropic, so the order of its com
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Literal
 
 import torch
 
 from .._checks import check_shape
 from ..lie import se3_exp, se3_from_rt, so3_exp
 
-__all__ = ["ProtocolConfig", "perturb_se3", "perturb_rotation_translation"]
-
-
-@dataclass(frozen=True)
-class ProtocolConfig:
-    """Fields every refinement experiment shares: data, held-out views and the perturbation.
-
-    The 3D experiments' configs (:class:`~torchcam3d.refine.multiview.RefineConfig`,
-    :class:`~torchcam3d.refine.splat.SplatConfig`) extend it.
-
-    Example:
-        >>> ProtocolConfig().noise_std
-        0.15
-    """
-
-    data: str = "lego_100"
-    """Bundled scene name (``lego_100``, ``lego_200``) or a Blender ``transforms.json`` folder."""
-    split: str = "train"
-    """Which ``transforms_<split>.json`` to read."""
-    holdout_every: int = 10
-    """Every n-th view (index 0, n, 2n, ...) is held out for novel-view evaluation."""
-    seed: int = 0
-    """Seed of the perturbation draw and of every other random choice of the run."""
-    noise: Literal["se3", "rotation_translation"] = "se3"
-    """Perturbation protocol: BARF's se(3) noise, or independent rotation/translation noise."""
-    noise_std: float = 0.15
-    """Standard deviation of each se(3) noise component (BARF: 0.15)."""
-    noise_rotation_deg: float = 5.0
-    """Per-axis rotation noise in degrees (``rotation_translation`` protocol)."""
-    noise_translation: float = 0.1
-    """Per-axis translation noise in scene units (``rotation_translation`` protocol)."""
-    learn_poses: bool = True
-    """Optimise the camera poses (False gives the no-refinement baseline)."""
-    pose_frame: Literal["world", "camera"] = "world"
-    """Pose corrections act in the world frame (BARF, ``P0 @ exp(d)``) or the camera frame."""
-
+__all__ = ["perturb_se3", "perturb_rotation_translation"]
 
 
 def perturb_se3(cam_from_world: torch.Tensor, std: float = 0.15,

@@ -18,9 +18,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -28,7 +26,7 @@ import torch.nn.functional as F
 from ..cameras.base import CameraBase
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from ._runtime import torch_threads
-from .config import ConfigError, config_to_dict
+from .config import config_to_dict, replace_config
 from .data import load_blender
 from .joint import (
     _ramped_decay,
@@ -42,87 +40,10 @@ from .joint import (
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
-from .perturb import ProtocolConfig
+from .schema import SplatConfig
 
 __all__ = ["SplatConfig", "SplatTrainer", "run_splat", "BASELINES", "baseline_configs",
            "render_cloud"]
-
-
-@dataclass(frozen=True)
-class SplatConfig(ProtocolConfig):
-    """Config of the splatting joint pose + scene refinement (``torchcam3d splat``).
-
-    The data, hold-out and perturbation fields come from :class:`ProtocolConfig`.
-    """
-
-    init: Literal["hull", "random"] = "hull"
-    """Scene initialisation: visual hull of the masks seen by the perturbed cameras, or a box."""
-    num_gaussians: int = 1000
-    """Initial number of Gaussians (drawn from the hull voxels, or uniform in the box)."""
-    split_progress: tuple[float, ...] = (0.15, 0.4)
-    """Progress at which every Gaussian splits into two smaller ones (coarse-to-fine growth)."""
-    bounds: tuple[float, float] = (-1.3, 1.3)
-    """The hull is carved (or the random cloud drawn) in the cube ``[lo, hi]^3``."""
-    hull_resolution: int = 48
-    """Voxels per axis of the visual hull."""
-    hull_fraction: float = 0.8
-    """Fraction of the training cameras that must see a voxel as foreground."""
-    init_scale: float = 0.06
-    """Initial standard deviation of every Gaussian, scene units."""
-    init_opacity: float = 0.3
-    """Initial opacity of every Gaussian."""
-    iterations: int = 2500
-    """Number of joint iterations."""
-    pyramid: tuple[int, ...] = (4, 2, 1)
-    """Downsampling factor of each coarse-to-fine level, coarse to fine (``[1]``: no c2f)."""
-    pyramid_progress: tuple[float, ...] = (0.15, 0.4)
-    """Progress (fraction of the iterations) at which each next level starts."""
-    views_per_step: tuple[int, ...] = (24, 8, 4)
-    """Training views rendered per iteration at each level."""
-    blur_sigma: float = 0.0
-    """Extra Gaussian blur of rendering and target at the start, full-resolution pixels."""
-    blur_end: float = 0.3
-    """Progress at which the extra blur has faded (linearly) to zero."""
-    background: float = 1.0
-    """Background grey level (BARF: white)."""
-    lr_means: tuple[float, float] = (2e-3, 2e-5)
-    """Start and end learning rate of the Gaussian means (scene units)."""
-    lr_scales: tuple[float, float] = (5e-3, 5e-3)
-    """Start and end learning rate of the log-scales."""
-    lr_quaternions: tuple[float, float] = (1e-3, 1e-3)
-    """Start and end learning rate of the quaternions."""
-    lr_opacity: tuple[float, float] = (5e-2, 5e-2)
-    """Start and end learning rate of the opacity logits."""
-    lr_colors: tuple[float, float] = (2e-2, 2e-3)
-    """Start and end learning rate of the colour logits."""
-    lr_pose: tuple[float, float] = (1e-2, 1e-4)
-    """Start and end learning rate of the pose corrections."""
-    pose_warmup: float = 0.05
-    """Progress over which the pose learning rate ramps up linearly from 0 (the scene first
-    settles on the initial cameras)."""
-    test_iterations: int = 100
-    """Test-time photometric pose-optimisation steps of the held-out views (BARF: 100)."""
-    test_lr: float = 1e-3
-    """Adam learning rate of the test-time pose optimisation."""
-    log_every: int = 50
-    """Iterations between pose-error evaluations (the error curve)."""
-    checkpoint_every: int = 100
-    """Iterations between checkpoints (also written on Ctrl-C)."""
-    threads: int = 1
-    """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
-    dtype: Literal["float32", "float64"] = "float32"
-    """Floating-point type of the run."""
-
-    def __post_init__(self):
-        levels = len(self.pyramid)
-        if levels == 0 or any(f < 1 for f in self.pyramid):
-            raise ConfigError(f"pyramid must hold factors >= 1, got {self.pyramid}")
-        if len(self.pyramid_progress) != levels - 1:
-            raise ConfigError(f"pyramid_progress needs {levels - 1} values for {levels} levels, "
-                             f"got {self.pyramid_progress}")
-        if len(self.views_per_step) != levels or any(v < 1 for v in self.views_per_step):
-            raise ConfigError(f"views_per_step needs {levels} values >= 1, "
-                             f"got {self.views_per_step}")
 
 
 BASELINES: dict[str, dict] = {
@@ -138,13 +59,11 @@ def baseline_configs(cfg: SplatConfig) -> dict[str, SplatConfig]:
     Without coarse-to-fine every iteration renders at full resolution (``views_per_step`` of
     the finest level) the final number of Gaussians from the start, without the extra blur.
     """
-    import dataclasses
-
-    out = {name: dataclasses.replace(cfg, **change) for name, change in BASELINES.items()}
-    out["no_c2f"] = dataclasses.replace(
-        cfg, pyramid=(1,), pyramid_progress=(), views_per_step=cfg.views_per_step[-1:],
+    out = {name: replace_config(cfg, **change) for name, change in BASELINES.items()}
+    out["no_c2f"] = replace_config(
+        cfg, pyramid=(1,), pyramid_progress=(), views_per_step=cfg.train.views_per_step[-1:],
         blur_sigma=0.0, split_progress=(),
-        num_gaussians=cfg.num_gaussians * 2 ** len(cfg.split_progress))
+        num_gaussians=cfg.scene.num_gaussians * 2 ** len(cfg.scene.split_progress))
     return out
 
 
@@ -186,18 +105,19 @@ def _blur(images: torch.Tensor, sigma: float) -> torch.Tensor:
 def _init_cloud(cfg: SplatConfig, images: torch.Tensor, cameras: CameraBase,
                 generator: torch.Generator) -> GaussianCloud:
     dtype = images.dtype
-    if cfg.init == "random":
-        return GaussianCloud.random(cfg.num_gaussians, cfg.bounds, scale=cfg.init_scale,
-                                    opacity=cfg.init_opacity, generator=generator, dtype=dtype)
+    if cfg.scene.init == "random":
+        sc = cfg.scene
+        return GaussianCloud.random(sc.num_gaussians, sc.bounds, scale=sc.init_scale,
+                                    opacity=sc.init_opacity, generator=generator, dtype=dtype)
     cams = cameras.detach()
-    masks = foreground_masks(images, cfg.background)
-    points, colors = carve_visual_hull(cams, masks, images, bounds=cfg.bounds,
-                                       resolution=cfg.hull_resolution,
-                                       min_fraction=cfg.hull_fraction)
-    pick = torch.randint(0, points.shape[0], (cfg.num_gaussians,), generator=generator)
-    voxel = (cfg.bounds[1] - cfg.bounds[0]) / cfg.hull_resolution
-    return GaussianCloud.from_points(points[pick], colors[pick], scale=cfg.init_scale,
-                                     opacity=cfg.init_opacity, jitter=voxel / 2,
+    masks = foreground_masks(images, cfg.data.background)
+    points, colors = carve_visual_hull(cams, masks, images, bounds=cfg.scene.bounds,
+                                       resolution=cfg.scene.hull_resolution,
+                                       min_fraction=cfg.scene.hull_fraction)
+    pick = torch.randint(0, points.shape[0], (cfg.scene.num_gaussians,), generator=generator)
+    voxel = (cfg.scene.bounds[1] - cfg.scene.bounds[0]) / cfg.scene.hull_resolution
+    return GaussianCloud.from_points(points[pick], colors[pick], scale=cfg.scene.init_scale,
+                                     opacity=cfg.scene.init_opacity, jitter=voxel / 2,
                                      generator=generator)
 
 
@@ -224,14 +144,15 @@ class SplatTrainer:
         self.cloud, self.cameras, self.cfg, self.generator = cloud, cameras, cfg, generator
         self.images = images
         self.height, self.width = images.shape[-2:]
-        self.targets = [images if f == 1 else F.avg_pool2d(images, f) for f in cfg.pyramid]
+        self.targets = [images if f == 1 else F.avg_pool2d(images, f) for f in cfg.train.pyramid]
         self.iteration = 0
         self._queue = torch.empty(0, dtype=torch.long)
         self._splits_done = 0
-        self._spec = [("means", cfg.lr_means), ("log_scales", cfg.lr_scales),
-                      ("quaternions", cfg.lr_quaternions), ("opacity_logits", cfg.lr_opacity),
-                      ("color_logits", cfg.lr_colors)]
-        self.gammas = [lr_gamma(*lr, cfg.iterations) for _, lr in self._spec]
+        t = cfg.train
+        self._spec = [("means", t.lr_means), ("log_scales", t.lr_scales),
+                      ("quaternions", t.lr_quaternions), ("opacity_logits", t.lr_opacity),
+                      ("color_logits", t.lr_colors)]
+        self.gammas = [lr_gamma(*lr, cfg.train.iterations) for _, lr in self._spec]
         self._scene_optimizer()
         pose_params = [p for p in cameras.parameters() if p.requires_grad]
         self.pose_optimizer = torch.optim.Adam(pose_params or [cameras.delta],
@@ -240,8 +161,8 @@ class SplatTrainer:
 
     def _pose_lr(self) -> float:
         """Pose learning rate of the current iteration: decay times a ramp from 0 (warm-up)."""
-        c = self.cfg
-        return _ramped_decay(c.lr_pose, c.pose_warmup, c.iterations, self.iteration, ramp_from=0)
+        t = self.cfg.train
+        return _ramped_decay(t.lr_pose, t.pose_warmup, t.iterations, self.iteration, ramp_from=0)
 
     def _scene_optimizer(self) -> None:
         """(Re)build the Gaussians' Adam at the scheduled learning rates of this iteration."""
@@ -251,20 +172,20 @@ class SplatTrainer:
 
     def _splits_due(self) -> int:
         """Number of splits scheduled up to the current iteration."""
-        return sum(self.iteration >= round(p * self.cfg.iterations)
-                   for p in self.cfg.split_progress)
+        return sum(self.iteration >= round(p * self.cfg.train.iterations)
+                   for p in self.cfg.scene.split_progress)
 
     def level(self) -> int:
         """Index of the current pyramid level."""
-        progress = self.iteration / self.cfg.iterations
-        return sum(progress >= p for p in self.cfg.pyramid_progress)
+        progress = self.iteration / self.cfg.train.iterations
+        return sum(progress >= p for p in self.cfg.train.pyramid_progress)
 
     def blur_sigma(self) -> float:
         """Extra blur at the current iteration, full-resolution pixels."""
-        c = self.cfg
-        if c.blur_sigma <= 0 or c.blur_end <= 0:
+        t = self.cfg.train
+        if t.blur_sigma <= 0 or t.blur_end <= 0:
             return 0.0
-        return c.blur_sigma * max(0.0, 1.0 - self.iteration / c.iterations / c.blur_end)
+        return t.blur_sigma * max(0.0, 1.0 - self.iteration / t.iterations / t.blur_end)
 
     def _views(self, k: int) -> torch.Tensor:
         n = self.images.shape[0]
@@ -285,9 +206,9 @@ class SplatTrainer:
             self.cloud = self.cloud.split(self.generator)
             self._splits_done += 1
             self._scene_optimizer()
-        f = c.pyramid[lvl]
-        views = self._views(c.views_per_step[lvl])
-        image = render_cloud(self.cloud, self.cameras[views], f, c.background)
+        f = c.train.pyramid[lvl]
+        views = self._views(c.train.views_per_step[lvl])
+        image = render_cloud(self.cloud, self.cameras[views], f, c.data.background)
         target = self.targets[lvl][views]
         sigma = self.blur_sigma() / f
         loss = (_blur(image, sigma) - _blur(target, sigma)).square().mean()
@@ -338,13 +259,13 @@ def optimize_heldout_poses(trainer: SplatTrainer, cameras: CameraBase, images: t
                            ) -> CameraBase:
     """Photometric refinement of held-out cameras (full images, scene frozen), in place."""
     c = trainer.cfg
-    adam = torch.optim.Adam([cameras.delta], lr=c.test_lr)
+    adam = torch.optim.Adam([cameras.delta], lr=c.evaluation.test_lr)
     params = list(trainer.cloud.parameters())
     for p in params:
         p.requires_grad_(False)
     try:
-        for _ in range(c.test_iterations):
-            image = render_cloud(trainer.cloud, cameras, 1, c.background)
+        for _ in range(c.evaluation.test_iterations):
+            image = render_cloud(trainer.cloud, cameras, 1, c.data.background)
             loss = (image - images).square().mean()
             adam.zero_grad()
             loss.backward()
@@ -371,10 +292,11 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
     }
     if true_test.shape[0] > 0:
         cams = heldout_cameras(trainer, apply_sim3_to_cameras(true_test, sim.inverse()))
-        if trainer.cfg.test_iterations > 0:
+        if trainer.cfg.evaluation.test_iterations > 0:
             optimize_heldout_poses(trainer, cams, test_images)
         with torch.no_grad():
-            renders = render_cloud(trainer.cloud, cams, 1, trainer.cfg.background).clamp(0, 1)
+            renders = render_cloud(trainer.cloud, cams, 1, trainer.cfg.data.background)
+            renders = renders.clamp(0, 1)
         result["psnr_heldout"] = float(torch.stack(
             [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
         result["ssim_heldout"] = float(ssim(renders, test_images))
@@ -383,15 +305,15 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
 
 
 def _setup(cfg: SplatConfig):
-    dtype = getattr(torch, cfg.dtype)
-    data = load_blender(cfg.data, cfg.split, cfg.background, dtype=dtype)
-    train_idx, test_idx = split_views(len(data.names), cfg.holdout_every)
+    dtype = getattr(torch, cfg.data.dtype)
+    data = load_blender(cfg.data.data, cfg.data.split, cfg.data.background, dtype=dtype)
+    train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every)
     true_train = data.cam_from_world[train_idx]
-    init = perturb(cfg, true_train)
-    generator = torch.Generator().manual_seed(cfg.seed)
+    init = perturb(cfg.protocol, true_train)
+    generator = torch.Generator().manual_seed(cfg.protocol.seed)
     images = data.images[train_idx]
-    cameras = refinement_cameras(data.cameras[train_idx], init, learn_pose=cfg.learn_poses,
-                                 pose_frame=cfg.pose_frame)
+    cameras = refinement_cameras(data.cameras[train_idx], init, learn_pose=cfg.protocol.learn_poses,
+                                 pose_frame=cfg.protocol.pose_frame)
     cloud = _init_cloud(cfg, images, cameras, generator)
     trainer = SplatTrainer(cloud, cameras, images, cfg, generator)
     return data, trainer, true_train, data.cam_from_world[test_idx], data.images[test_idx]
@@ -426,7 +348,7 @@ def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with torch_threads(cfg.threads):
+    with torch_threads(cfg.run.threads):
         return _run_splat(cfg, out, resume, progress, stop_after)
 
 
@@ -452,19 +374,19 @@ def _run_splat(cfg: SplatConfig, out: Path, resume: bool, progress: bool,
         history.append(_history_entry(trainer, true_train, loss))
         bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
 
-    end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
+    end = cfg.train.iterations if stop_after is None else min(stop_after, cfg.train.iterations)
     bar = tqdm(total=end, initial=trainer.iteration, disable=not progress, desc="splat",
                dynamic_ncols=True)
     clock.restart()
-    interrupted = run_training(trainer, end, log_every=cfg.log_every,
-                               checkpoint_every=cfg.checkpoint_every, log=log, save=save,
+    interrupted = run_training(trainer, end, log_every=cfg.run.log_every,
+                               checkpoint_every=cfg.run.checkpoint_every, log=log, save=save,
                                clock=clock, bar=bar)
     clock.tick()
     save()
     metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
                      "initial_translation_error_x100": float(100 * initial["translation"].mean()),
                      "iterations_done": trainer.iteration, "interrupted": interrupted}
-    if interrupted or trainer.iteration < cfg.iterations:
+    if interrupted or trainer.iteration < cfg.train.iterations:
         if history:
             metrics.update({k: history[-1][k] for k in
                             ("rotation_error_deg", "translation_error_x100")})
