@@ -12,14 +12,13 @@ Sim(3)-aligned pose errors and the held-out PSNR.
 import sys
 from pathlib import Path
 
-from torchcam3d.refine.config import load_config
-from torchcam3d.refine.multiview import RefineConfig, run_refinement
+from torchcam3d.refine import RefineConfig, load_config, run_refinement
 
 
 def main(argv: list[str]) -> None:
     config_file = Path(__file__).resolve().parents[1] / "configs" / "barf_lego.yaml"
     cfg = load_config(RefineConfig, config_file if config_file.is_file() else None, argv)
-    metrics = run_refinement(cfg, "runs/example_lego")
+    metrics = run_refinement(cfg, "runs/example_lego").metrics
     print(f"rotation error {metrics['initial_rotation_error_deg']:.2f} -> "
           f"{metrics['rotation_error_deg']:.3f} deg, translation "
           f"{metrics['initial_translation_error_x100']:.2f} -> "

@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from torchcam3d.refine.config import ConfigError, load_config, replace_config
-from torchcam3d.refine.multiview import RefineConfig, _setup, run_device, run_refinement
+from torchcam3d.refine.driver import run_refinement
+from torchcam3d.refine.multiview import RefineConfig, run_device, setup
 
 _TINY = ["iterations=6", "rays_per_batch=32", "num_samples=8", "log_every=3",
          "test_iterations=2", "test_rays=16", "holdout_every=25", "grid_resolutions=[8,16]",
@@ -13,7 +14,7 @@ _TINY = ["iterations=6", "rays_per_batch=32", "num_samples=8", "log_every=3",
 
 def test_every_tensor_of_a_run_is_on_its_device(device):
     cfg = load_config(RefineConfig, None, _TINY + [f"device={device}"])
-    _, opt, true_train, true_test, test_images = _setup(cfg)
+    _, opt, true_train, true_test, test_images = setup(cfg)
     tensors = [*opt.field.parameters(), *opt.field.buffers(), *opt.cameras.parameters(),
                *opt.cameras.buffers(), opt.colors, true_train, true_test, test_images]
     if opt.ray_cdf is not None:
@@ -28,16 +29,17 @@ def test_every_tensor_of_a_run_is_on_its_device(device):
 
 def test_a_run_on_its_device_completes_with_finite_metrics(tmp_path, device):
     cfg = load_config(RefineConfig, None, _TINY + [f"device={device}"])
-    m = run_refinement(cfg, tmp_path, progress=False)
+    m = run_refinement(cfg, tmp_path, progress=False).metrics
     assert m["iterations_done"] == 6 and len(m["history"]) == 2
     assert all(torch.isfinite(torch.tensor(m[k])) for k in
                ("rotation_error_deg", "translation_error_x100", "psnr_heldout"))
 
 
 def test_cpu_device_is_the_default_bit_for_bit(tmp_path):
-    a = run_refinement(load_config(RefineConfig, None, _TINY), tmp_path / "a", progress=False)
+    a = run_refinement(load_config(RefineConfig, None, _TINY), tmp_path / "a",
+                       progress=False).metrics
     b = run_refinement(load_config(RefineConfig, None, _TINY + ["device=cpu"]), tmp_path / "b",
-                       progress=False)
+                       progress=False).metrics
     assert a["history"] == b["history"] and a["psnr_heldout"] == b["psnr_heldout"]
 
 

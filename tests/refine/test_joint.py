@@ -7,6 +7,7 @@ from torch import nn
 
 from torchcam3d.cameras import PinholeCamera
 from torchcam3d.refine.config import config_to_dict, load_config, replace_config
+from torchcam3d.refine.driver import run_refinement
 from torchcam3d.refine.joint import (
     JointOptimizer,
     NonFiniteLossError,
@@ -18,7 +19,7 @@ from torchcam3d.refine.joint import (
     refinement_cameras,
 )
 from torchcam3d.refine.metrics import pose_errors
-from torchcam3d.refine.multiview import RefineConfig, run_refinement
+from torchcam3d.refine.multiview import RefineConfig
 from torchcam3d.refine.perturb import perturb_rotation_translation, perturb_se3
 
 
@@ -169,7 +170,7 @@ def _tiny(tmp_path, name, **kw):
         "grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
         "iterations=6", "holdout_every=0", "log_every=2", "checkpoint_every=100",
         "occupancy_warmup=2", "occupancy_every=2", "pose_warmup=0.6", "threads=1"])
-    return run_refinement(cfg, tmp_path / name, progress=False, **kw)
+    return run_refinement(cfg, tmp_path / name, progress=False, **kw).metrics
 
 
 def test_resume_matches_an_uninterrupted_run(tmp_path):
@@ -178,8 +179,8 @@ def test_resume_matches_an_uninterrupted_run(tmp_path):
     assert part["iterations_done"] == 3
     resumed = _tiny(tmp_path, "resumed", resume=True)
     assert resumed["iterations_done"] == 6
-    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["optimizer"]
-    b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["optimizer"]
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)["trainer"]
+    b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["trainer"]
     for key, value in a["field"].items():
         torch.testing.assert_close(b["field"][key], value, rtol=0, atol=0)
     for key, value in a["cameras"].items():
@@ -200,11 +201,12 @@ def test_stopped_learned_focal_run_reports_the_focal_so_far(tmp_path):
         "grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
         "iterations=6", "holdout_every=0", "log_every=2", "checkpoint_every=100",
         "threads=1", "learn_focal=true", "focal_init_error=0.05", "reregister_at=[]"])
-    part = run_refinement(cfg, tmp_path / "f", progress=False, stop_after=4)
+    result = run_refinement(cfg, tmp_path / "f", progress=False, stop_after=4)
+    part = result.metrics
     assert part["iterations_done"] == 4
     assert part["focal"] == part["history"][-1]["focal"]
     assert part["focal"] != pytest.approx(0.0)
-    true_focal = part["_context"][0].focal  # the data's own focal length
+    true_focal = result.data.focal  # the data's own focal length
     assert part["focal_error_pct"] == pytest.approx(100 * (part["focal"] / true_focal - 1))
     assert 3.0 < part["focal_error_pct"] < 7.0  # started 5 % long, four small steps since
 

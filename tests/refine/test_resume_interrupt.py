@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from torchcam3d.refine.config import load_config
+from torchcam3d.refine.driver import run_refinement
 from torchcam3d.refine.joint import JointOptimizer
-from torchcam3d.refine.multiview import RefineConfig, run_refinement
+from torchcam3d.refine.multiview import RefineConfig
 
 _TINY = ["iterations=40", "rays_per_batch=48", "num_samples=12", "log_every=5",
          "checkpoint_every=1000", "test_iterations=0", "holdout_every=10",
@@ -40,7 +41,7 @@ def _equal(a, b, where=""):
 def test_interrupt_mid_step_then_resume_is_bitwise_the_uninterrupted_run(
         tmp_path, monkeypatch, signum, at):
     cfg = load_config(RefineConfig, None, _TINY)
-    full = run_refinement(cfg, tmp_path / "full", progress=False)
+    full = run_refinement(cfg, tmp_path / "full", progress=False).metrics
     assert not full["interrupted"] and full["iterations_done"] == 40
 
     step = JointOptimizer.step
@@ -58,15 +59,16 @@ def test_interrupt_mid_step_then_resume_is_bitwise_the_uninterrupted_run(
         return out
 
     monkeypatch.setattr(JointOptimizer, "step", step_with_signal)
-    part = run_refinement(cfg, tmp_path / "split", progress=False)
+    part = run_refinement(cfg, tmp_path / "split", progress=False).metrics
     monkeypatch.undo()
     assert fired and part["interrupted"] and part["iterations_done"] == at + 1
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
-    rest = run_refinement(cfg, tmp_path / "split", resume=True, progress=False)
+    rest = run_refinement(cfg, tmp_path / "split", resume=True, progress=False).metrics
     assert not rest["interrupted"] and rest["iterations_done"] == 40
     a, b = _state(tmp_path / "full"), _state(tmp_path / "split")
-    _equal(a["optimizer"], b["optimizer"], "optimizer")
+    _equal(a["trainer"], b["trainer"], "trainer")
     assert a["history"] == b["history"]
+    assert "trainer" in a
     for key in ("rotation_error_deg", "translation_error_x100", "psnr_heldout"):
         assert full[key] == rest[key]
 

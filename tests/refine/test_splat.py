@@ -12,11 +12,11 @@ import torch
 from torchcam3d.cameras import PinholeCamera
 from torchcam3d.lie import se3_inverse
 from torchcam3d.refine.config import ConfigError, load_config, replace_config
+from torchcam3d.refine.driver import run_refinement
 from torchcam3d.refine.splat import (
     SplatConfig,
     baseline_configs,
     render_cloud,
-    run_splat,
 )
 from torchcam3d.scene.gaussians import GaussianCloud
 
@@ -82,7 +82,7 @@ def _tiny(scene_dir, **kw) -> SplatConfig:
 
 
 def test_tiny_run_reduces_pose_error(scene_dir, tmp_path):
-    m = run_splat(_tiny(scene_dir), tmp_path, progress=False)
+    m = run_refinement(_tiny(scene_dir), tmp_path, progress=False).metrics
     # measured: 3.9 -> 1.8 deg, 6.8 -> 4.7 (x100)
     assert m["rotation_error_deg"] < 0.6 * m["initial_rotation_error_deg"]
     assert m["translation_error_x100"] < 0.8 * m["initial_translation_error_x100"]
@@ -95,19 +95,19 @@ def test_tiny_run_reduces_pose_error(scene_dir, tmp_path):
 
 def test_resume_matches_uninterrupted_run(scene_dir, tmp_path):
     cfg = _tiny(scene_dir, iterations=30, split_progress=(0.4,), test_iterations=0)
-    full = run_splat(cfg, tmp_path / "full", progress=False)
-    run_splat(cfg, tmp_path / "part", progress=False, stop_after=20)
-    resumed = run_splat(cfg, tmp_path / "part", progress=False, resume=True)
-    assert resumed["iterations_done"] == 30
-    a = full["_context"][1].cameras.cam_from_world
-    b = resumed["_context"][1].cameras.cam_from_world
+    full = run_refinement(cfg, tmp_path / "full", progress=False)
+    run_refinement(cfg, tmp_path / "part", progress=False, stop_after=20)
+    resumed = run_refinement(cfg, tmp_path / "part", progress=False, resume=True)
+    assert resumed.metrics["iterations_done"] == 30
+    a = full.trainer.cam_from_world()
+    b = resumed.trainer.cam_from_world()
     torch.testing.assert_close(a, b)
-    assert len(full["_context"][1].cloud) == len(resumed["_context"][1].cloud) == 800
+    assert len(full.trainer.cloud) == len(resumed.trainer.cloud) == 800
 
 
 def test_no_refine_baseline_keeps_initial_poses(scene_dir, tmp_path):
     cfg = baseline_configs(_tiny(scene_dir, iterations=5, test_iterations=0))["no_refine"]
-    m = run_splat(cfg, tmp_path, progress=False)
+    m = run_refinement(cfg, tmp_path, progress=False).metrics
     assert m["rotation_error_deg"] == pytest.approx(m["initial_rotation_error_deg"], rel=1e-6)
 
 

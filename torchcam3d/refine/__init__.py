@@ -5,6 +5,7 @@ The experiment modules (``multiview``, ``planar``, ``splat``, ``cli``) are impor
 """
 
 from .config import ConfigError, config_to_dict, load_config, replace_config
+from .driver import RefinementResult, run_refinement
 from .joint import (
     JointOptimizer,
     NonFiniteLossError,
@@ -42,6 +43,8 @@ from .schema import (
 __all__ = [
     "ConfigError",
     "load_config",
+    "run_refinement",
+    "RefinementResult",
     "replace_config",
     "config_to_dict",
     "JointOptimizer",

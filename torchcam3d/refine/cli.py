@@ -22,7 +22,7 @@ from pathlib import Path
 
 __all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
            "format_table", "add_common_arguments", "prepare_run", "have_matplotlib",
-           "run_experiment", "save_refinement_figures", "add_experiment_arguments",
+           "run_experiment", "save_refinement_figures", "refine_one", "add_experiment_arguments",
            "add_resume_argument"]
 
 
@@ -219,22 +219,17 @@ def save_refinement_figures(metrics: dict, out: Path, initial, estimated, true_t
         plot_views(renders, test_images, out / "views.png")
 
 
-def _refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
+def refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
+    """One 3D run (any scene model) with its figures (on the main process); its metrics."""
     from .distributed import is_main_process
+    from .driver import run_refinement
 
-    m = run_refinement_cached(cfg, out, resume, progress)
-    renders = m.pop("_renders", None)
-    _, opt, true_train, _, test_images = m.pop("_context")
+    r = run_refinement(cfg, out, resume=resume, progress=progress)
     if is_main_process():
-        save_refinement_figures(m, out, opt.cameras.init_cam_from_world, opt.cam_from_world(),
-                                true_train, renders, test_images)
-    return m
-
-
-def run_refinement_cached(cfg, out, resume, progress):
-    from .multiview import run_refinement
-
-    return run_refinement(cfg, out, resume=resume, progress=progress)
+        save_refinement_figures(r.metrics, out, r.trainer.cameras.init_cam_from_world,
+                                r.trainer.cam_from_world(), r.true_train, r.renders,
+                                r.test_images)
+    return r.metrics
 
 
 def _scratch_output(args: argparse.Namespace) -> tempfile.TemporaryDirectory:
@@ -269,7 +264,7 @@ def run_refine(args: argparse.Namespace) -> int:
 def _run_refine(args: argparse.Namespace, *, main_process: bool) -> int:
     from .multiview import BASELINES, RefineConfig
 
-    return run_experiment(args, RefineConfig, BASELINES, _refine_one, "barf",
+    return run_experiment(args, RefineConfig, BASELINES, refine_one, "barf",
                           main_process=main_process)
 
 

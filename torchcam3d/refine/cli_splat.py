@@ -11,33 +11,22 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from .cli import add_experiment_arguments, run_experiment, save_refinement_figures
+from .cli import add_experiment_arguments, refine_one, run_experiment
 
 __all__ = ["add_arguments", "run"]
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``torchcam3d splat``."""
     add_experiment_arguments(parser, "runs/splat")
 
 
-def _one(cfg, out: Path, resume: bool, progress: bool) -> dict:
-    from .splat import run_splat
-
-    m = run_splat(cfg, out, resume=resume, progress=progress)
-    renders = m.pop("_renders", None)
-    _, trainer, true_train, _, test_images = m.pop("_context")
-    save_refinement_figures(m, out, trainer.cameras.init_cam_from_world,
-                            trainer.cameras.cam_from_world, true_train, renders, test_images)
-    return m
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``torchcam3d splat``; returns the exit status."""
     from .splat import BASELINES, SplatConfig
 
-    return run_experiment(args, SplatConfig, BASELINES, _one, "splat")
+    return run_experiment(args, SplatConfig, BASELINES, refine_one, "splat")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,31 +12,24 @@ and SSIM of its rendering.
 from __future__ import annotations
 
 import dataclasses
-import json
-import time
-from pathlib import Path
 
 import torch
 
 from ..cameras.base import CameraBase
 from ..scene.fields import GridField, NeuralField
-from ._runtime import torch_threads
-from .config import config_to_dict
 from .data import load_blender
 from .joint import (
     JointOptimizer,
     OptimConfig,
-    _TrainingClock,
-    load_checkpoint,
     refinement_cameras,
-    run_training,
-    save_checkpoint,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .perturb import perturb_rotation_translation, perturb_se3
 from .schema import EvalConfig, FieldConfig, ProtocolConfig, RefineConfig
 
-__all__ = ["RefineConfig", "run_refinement", "BASELINES"]
+__all__ = ["RefineConfig", "BASELINES", "setup", "evaluate", "history_entry", "build_field",
+           "perturb", "split_views", "run_device", "heldout_cameras", "render_images",
+           "test_time_optimize"]
 
 
 BASELINES: dict[str, dict] = {
@@ -142,8 +135,9 @@ test_time_optimize.__test__ = False  # a library function, not a pytest test
 
 
 def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Tensor,
-             test_images: torch.Tensor, cfg: RefineConfig) -> dict:
-    """Aligned pose errors of the training cameras and held-out novel-view metrics."""
+             test_images: torch.Tensor, cfg: RefineConfig) -> tuple[dict, torch.Tensor | None]:
+    """Aligned pose errors of the training cameras and held-out novel-view metrics, and the
+    held-out renders (``None`` without held-out views)."""
     est = opt.cam_from_world().detach()
     errs = pose_errors(est, true_train)
     _, sim = align_cameras(est, true_train)
@@ -163,11 +157,12 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
         result["psnr_heldout"] = float(torch.stack(
             [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
         result["ssim_heldout"] = float(ssim(renders, test_images))
-        result["_renders"] = renders
-    return result
+        return result, renders
+    return result, None
 
 
-def _history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -> dict:
+def history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -> dict:
+    """One point of the error curve (the focal too, when it is learned)."""
     errs = pose_errors(opt.cam_from_world().detach(), true_train)
     entry = {"iteration": opt.iteration, "loss": loss,
              "rotation_error_deg": float(errs["rotation_deg"].mean()),
@@ -208,7 +203,8 @@ def run_device(cfg: RefineConfig) -> torch.device:
     return device
 
 
-def _setup(cfg: RefineConfig):
+def setup(cfg: RefineConfig):
+    """Data, trainer, true training / held-out cameras and held-out images of a run."""
     dtype, device, prot = getattr(torch, cfg.data.dtype), run_device(cfg), cfg.protocol
     data = load_blender(cfg.data.data, cfg.data.split, cfg.data.background, dtype=dtype)
     train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every)
@@ -228,90 +224,3 @@ def _setup(cfg: RefineConfig):
                          generator)
     return (data, opt, true_train.to(device), data.cam_from_world[test_idx].to(device),
             images[test_idx.to(device)])
-
-
-def run_refinement(cfg: RefineConfig, out_dir: str | Path, *, resume: bool = False,
-                   progress: bool = True, stop_after: int | None = None) -> dict:
-    """Run one refinement and its evaluation; write ``metrics.json`` and a checkpoint.
-
-    Args:
-        cfg: the experiment config.
-        out_dir: output folder (``checkpoint.pt``, ``metrics.json``, ``history.json``).
-        resume: continue from ``out_dir/checkpoint.pt`` when it exists.
-        progress: show a tqdm bar.
-        stop_after: stop (with a checkpoint, no evaluation) after this iteration: for tests.
-
-    Returns:
-        The metrics dict (``rotation_error_deg``, ``translation_error_x100``, ``psnr_heldout``,
-        ``ssim_heldout``, ``seconds`` (wall clock of training), ``cpu_seconds`` (CPU time of
-        training: on a shared machine, what an idle one needs), ``initial_*`` errors,
-        ``per_camera``, ``history``; ``interrupted`` is true after Ctrl-C). With
-        ``learn_focal`` or a non-zero ``focal_init_error``, also ``focal`` (pixels) and
-        ``focal_error_pct``, its error against the data's focal length in percent.
-
-    Raises:
-        NonFiniteLossError: when the loss becomes NaN/inf (a checkpoint of the last good state
-            is not overwritten).
-    """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with torch_threads(cfg.run.threads):
-        return _run_refinement(cfg, out, resume, progress, stop_after)
-
-
-def _run_refinement(cfg: RefineConfig, out: Path, resume: bool, progress: bool,
-                    stop_after: int | None) -> dict:
-    from tqdm import tqdm
-
-    data, opt, true_train, true_test, test_images = _setup(cfg)
-    ckpt = out / "checkpoint.pt"
-    history: list[dict] = []
-    clock = _TrainingClock()  # wall and process CPU time of training
-    if resume and ckpt.is_file():
-        state = load_checkpoint(ckpt, cfg)
-        opt.load_state_dict(state["optimizer"])
-        history, clock = list(state["history"]), _TrainingClock.from_state(state)
-    initial = pose_errors(opt.cameras.init_cam_from_world, true_train)
-
-    def save() -> None:
-        save_checkpoint({"optimizer": opt.state_dict(), "history": history, **clock.as_dict(),
-                         "config": json.dumps(config_to_dict(cfg))}, ckpt)
-
-    def log(loss: float) -> None:
-        history.append(_history_entry(opt, true_train, loss))
-        bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
-
-    end = cfg.train.iterations if stop_after is None else min(stop_after, cfg.train.iterations)
-    bar = tqdm(total=end, initial=opt.iteration, disable=not progress, desc="refine",
-               dynamic_ncols=True)
-    clock.restart()
-    # a NonFiniteLossError propagates from here (no checkpoint of the bad state)
-    interrupted = run_training(opt, end, log_every=cfg.run.log_every,
-                               checkpoint_every=cfg.run.checkpoint_every, log=log, save=save,
-                               clock=clock, bar=bar)
-    clock.tick()
-    save()
-    metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
-                     "initial_translation_error_x100": float(100 * initial["translation"].mean()),
-                     "iterations_done": opt.iteration, "interrupted": interrupted}
-    if interrupted or opt.iteration < cfg.train.iterations:
-        if history:  # the learned focal too, when there is one
-            metrics.update({k: history[-1][k] for k in
-                            ("rotation_error_deg", "translation_error_x100", "focal")
-                            if k in history[-1]})
-        metrics.update(clock.as_dict())
-    else:
-        t1 = time.perf_counter()
-        metrics.update(evaluate(opt, true_train, true_test, test_images, cfg))
-        metrics["seconds_eval"] = time.perf_counter() - t1
-        metrics.update(clock.as_dict())
-    if (cfg.protocol.learn_focal or cfg.protocol.focal_init_error) and "focal" in metrics:
-        # against the data's focal, in %
-        metrics["focal_error_pct"] = 100.0 * (metrics["focal"] / data.focal - 1.0)
-    metrics["history"] = history
-    metrics["reregistrations"] = list(opt.reregistrations)
-    renders = metrics.pop("_renders", None)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    metrics["_renders"] = renders
-    metrics["_context"] = (data, opt, true_train, true_test, test_images)
-    return metrics

@@ -15,35 +15,27 @@ foreground masks with the *perturbed* cameras (the inputs only), or uniformly in
 
 from __future__ import annotations
 
-import json
 import math
-import time
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 
 from ..cameras.base import CameraBase
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
-from ._runtime import torch_threads
-from .config import config_to_dict, replace_config
+from .config import replace_config
 from .data import load_blender
 from .joint import (
     _ramped_decay,
-    _TrainingClock,
     check_finite_loss,
-    load_checkpoint,
     lr_gamma,
     refinement_cameras,
-    run_training,
-    save_checkpoint,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
 from .multiview import perturb, split_views
 from .schema import SplatConfig
 
-__all__ = ["SplatConfig", "SplatTrainer", "run_splat", "BASELINES", "baseline_configs",
-           "render_cloud"]
+__all__ = ["SplatConfig", "SplatTrainer", "BASELINES", "baseline_configs", "render_cloud",
+           "setup", "evaluate", "history_entry", "heldout_cameras", "optimize_heldout_poses"]
 
 
 BASELINES: dict[str, dict] = {
@@ -158,6 +150,17 @@ class SplatTrainer:
         self.pose_optimizer = torch.optim.Adam(pose_params or [cameras.delta],
                                                lr=self._pose_lr())
         self.learn_any_pose = bool(pose_params)
+
+    reregistrations: list[dict] = []
+    """Re-registrations of outlying cameras (the splatting trainer makes none)."""
+
+    def cam_from_world(self) -> torch.Tensor:
+        """``(N, 4, 4)`` current training cameras."""
+        return self.cameras.cam_from_world
+
+    def focal(self) -> torch.Tensor:
+        """Focal length ``fx`` of the first view in pixels (0-dim; not learned here)."""
+        return self.cameras.fx[0]
 
     def _pose_lr(self) -> float:
         """Pose learning rate of the current iteration: decay times a ramp from 0 (warm-up)."""
@@ -277,9 +280,10 @@ def optimize_heldout_poses(trainer: SplatTrainer, cameras: CameraBase, images: t
 
 
 def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.Tensor,
-             test_images: torch.Tensor) -> dict:
-    """Aligned pose errors of the training cameras and held-out novel-view metrics."""
-    est = trainer.cameras.cam_from_world.detach()
+             test_images: torch.Tensor, cfg: SplatConfig) -> tuple[dict, torch.Tensor | None]:
+    """Aligned pose errors of the training cameras and held-out novel-view metrics, and the
+    held-out renders (``None`` without held-out views)."""
+    est = trainer.cam_from_world().detach()
     errs = pose_errors(est, true_train)
     _, sim = align_cameras(est, true_train)
     result = {
@@ -287,24 +291,24 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
         "translation_error_x100": float(100 * errs["translation"].mean()),
         "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
                        "translation_x100": (100 * errs["translation"]).tolist()},
-        "focal": float(trainer.cameras.fx[0]),
+        "focal": float(trainer.focal()),
         "num_gaussians": len(trainer.cloud),
     }
     if true_test.shape[0] > 0:
         cams = heldout_cameras(trainer, apply_sim3_to_cameras(true_test, sim.inverse()))
-        if trainer.cfg.evaluation.test_iterations > 0:
+        if cfg.evaluation.test_iterations > 0:
             optimize_heldout_poses(trainer, cams, test_images)
         with torch.no_grad():
-            renders = render_cloud(trainer.cloud, cams, 1, trainer.cfg.data.background)
-            renders = renders.clamp(0, 1)
+            renders = render_cloud(trainer.cloud, cams, 1, cfg.data.background).clamp(0, 1)
         result["psnr_heldout"] = float(torch.stack(
             [psnr(r, t) for r, t in zip(renders, test_images, strict=True)]).mean())
         result["ssim_heldout"] = float(ssim(renders, test_images))
-        result["_renders"] = renders
-    return result
+        return result, renders
+    return result, None
 
 
-def _setup(cfg: SplatConfig):
+def setup(cfg: SplatConfig):
+    """Data, trainer, true training / held-out cameras and held-out images of a run."""
     dtype = getattr(torch, cfg.data.dtype)
     data = load_blender(cfg.data.data, cfg.data.split, cfg.data.background, dtype=dtype)
     train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every)
@@ -319,85 +323,9 @@ def _setup(cfg: SplatConfig):
     return data, trainer, true_train, data.cam_from_world[test_idx], data.images[test_idx]
 
 
-def _history_entry(trainer: SplatTrainer, true_train: torch.Tensor, loss: float) -> dict:
-    errs = pose_errors(trainer.cameras.cam_from_world.detach(), true_train)
+def history_entry(trainer: SplatTrainer, true_train: torch.Tensor, loss: float) -> dict:
+    """One point of the error curve."""
+    errs = pose_errors(trainer.cam_from_world().detach(), true_train)
     return {"iteration": trainer.iteration, "loss": loss,
             "rotation_error_deg": float(errs["rotation_deg"].mean()),
             "translation_error_x100": float(100 * errs["translation"].mean())}
-
-
-def run_splat(cfg: SplatConfig, out_dir: str | Path, *, resume: bool = False,
-              progress: bool = True, stop_after: int | None = None) -> dict:
-    """Run one splatting refinement and its evaluation; write ``metrics.json`` and a checkpoint.
-
-    Args:
-        cfg: the experiment config.
-        out_dir: output folder (``checkpoint.pt``, ``metrics.json``).
-        resume: continue from ``out_dir/checkpoint.pt`` when it exists.
-        progress: show a tqdm bar.
-        stop_after: stop (with a checkpoint, no evaluation) after this iteration: for tests.
-
-    Returns:
-        The metrics dict (``rotation_error_deg``, ``translation_error_x100``, ``psnr_heldout``,
-        ``ssim_heldout``, ``seconds`` (training), ``seconds_eval``, ``initial_*`` errors,
-        ``per_camera``, ``history``; ``interrupted`` is true after Ctrl-C), plus the private
-        ``_renders`` and ``_context`` entries for the figures (not written to the JSON).
-
-    Raises:
-        NonFiniteLossError: when the loss becomes NaN/inf.
-    """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with torch_threads(cfg.run.threads):
-        return _run_splat(cfg, out, resume, progress, stop_after)
-
-
-def _run_splat(cfg: SplatConfig, out: Path, resume: bool, progress: bool,
-               stop_after: int | None) -> dict:
-    from tqdm import tqdm
-
-    data, trainer, true_train, true_test, test_images = _setup(cfg)
-    ckpt = out / "checkpoint.pt"
-    history: list[dict] = []
-    clock = _TrainingClock()  # wall and process CPU time of training
-    if resume and ckpt.is_file():
-        state = load_checkpoint(ckpt, cfg)
-        trainer.load_state_dict(state["trainer"])
-        history, clock = list(state["history"]), _TrainingClock.from_state(state)
-    initial = pose_errors(trainer.cameras.init_cam_from_world, true_train)
-
-    def save() -> None:
-        save_checkpoint({"trainer": trainer.state_dict(), "history": history, **clock.as_dict(),
-                         "config": json.dumps(config_to_dict(cfg))}, ckpt)
-
-    def log(loss: float) -> None:
-        history.append(_history_entry(trainer, true_train, loss))
-        bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
-
-    end = cfg.train.iterations if stop_after is None else min(stop_after, cfg.train.iterations)
-    bar = tqdm(total=end, initial=trainer.iteration, disable=not progress, desc="splat",
-               dynamic_ncols=True)
-    clock.restart()
-    interrupted = run_training(trainer, end, log_every=cfg.run.log_every,
-                               checkpoint_every=cfg.run.checkpoint_every, log=log, save=save,
-                               clock=clock, bar=bar)
-    clock.tick()
-    save()
-    metrics: dict = {"initial_rotation_error_deg": float(initial["rotation_deg"].mean()),
-                     "initial_translation_error_x100": float(100 * initial["translation"].mean()),
-                     "iterations_done": trainer.iteration, "interrupted": interrupted}
-    if interrupted or trainer.iteration < cfg.train.iterations:
-        if history:
-            metrics.update({k: history[-1][k] for k in
-                            ("rotation_error_deg", "translation_error_x100")})
-    else:
-        t1 = time.perf_counter()
-        metrics.update(evaluate(trainer, true_train, true_test, test_images))
-        metrics["seconds_eval"] = time.perf_counter() - t1
-    metrics.update(clock.as_dict())
-    metrics["history"] = history
-    renders = metrics.pop("_renders", None)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    metrics["_renders"] = renders
-    metrics["_context"] = (data, trainer, true_train, true_test, test_images)
-    return metrics
