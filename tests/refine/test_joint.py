@@ -100,6 +100,55 @@ def test_tiny_joint_refinement_reduces_pose_error():
     assert after < 0.5 * before
 
 
+def _reference_rays(cam_from_world, K, pix):
+    """Rays through pixels written out from K (not through the camera module): the reference
+    the refinement's camera-module rays are checked against."""
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    d_cam = torch.stack(((pix[:, 0] - cx) / fx, (pix[:, 1] - cy) / fy,
+                         torch.ones(len(pix))), -1)
+    d_cam = d_cam / d_cam.norm(dim=-1, keepdim=True)
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    return (-(R.T @ t)).expand(len(pix), 3), d_cam @ R
+
+
+@pytest.mark.parametrize("intrinsics", ["exact", "centred"])
+def test_refinement_on_an_off_centre_principal_point_and_fx_ne_fy(intrinsics):
+    # Images of cameras with fx != fy and a principal point far from the centre, rendered
+    # through rays written out from K; the refinement's cameras carry the same K (their rays
+    # come from the camera module) and recover the poses. With BARF's centred K and square
+    # pixels instead, the poses end degrees off: the intrinsics do reach the rays.
+    size, true = 12, _look_at_origin(8)
+    K = torch.tensor([[17.0, 0.0, 4.6], [0.0, 13.0, 7.3], [0.0, 0.0, 1.0]])
+    field = BlobField()
+    rows, cols = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+    pix = torch.stack((cols, rows), -1).reshape(-1, 2).float() + 0.5
+    cfg = OptimConfig(iterations=150, rays_per_batch=128, num_samples=16,
+                      importance_samples=0, near=1.5, far=4.5, background=1.0,
+                      lr_scene=(1e-3, 1e-4), lr_grid=(1e-2, 1e-3), lr_pose=(2e-2, 1e-3))
+    probe = JointOptimizer(field, refinement_cameras(
+        PinholeCamera(K=K, cam_from_world=true, height=size, width=size), true),
+        torch.zeros(8, 3, size, size), cfg, torch.Generator())
+    with torch.no_grad():
+        images = torch.stack([probe.render(*_reference_rays(T, K, pix), stratified=False).color
+                              for T in true]).reshape(8, size, size, 3).permute(0, 3, 1, 2)
+    init = perturb_rotation_translation(true, 2.0, 0.03, torch.Generator().manual_seed(1))
+    K_used = K if intrinsics == "exact" else torch.tensor(
+        [[15.0, 0.0, size / 2], [0.0, 15.0, size / 2], [0.0, 0.0, 1.0]])
+    cams = refinement_cameras(PinholeCamera(K=K_used, cam_from_world=init, height=size,
+                                            width=size), init)
+    opt = JointOptimizer(BlobField(), cams, images, cfg, torch.Generator().manual_seed(0))
+    before = float(pose_errors(init, true, align=False)["rotation_deg"].mean())
+    for _ in range(150):
+        opt.step()
+    after = float(pose_errors(opt.cam_from_world().detach(), true,
+                              align=False)["rotation_deg"].mean())
+    # measured: 3.18 -> 0.48 degrees with the exact K, 3.18 -> 6.35 with the centred one
+    if intrinsics == "exact":
+        assert after < 0.25 * before, (before, after)
+    else:
+        assert after > 0.5 * before, (before, after)
+
+
 def test_pose_learning_rate_ramps_then_decays_exponentially():
     cfg = OptimConfig(iterations=200, rays_per_batch=8, num_samples=4, importance_samples=0,
                       near=1.0, far=2.0, background=1.0, lr_scene=(1e-3, 1e-4),
