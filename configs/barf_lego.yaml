@@ -1,4 +1,4 @@
-# Default 3D refinement (the README demo; 8000 iterations): lego at 100x100, 90 training views,
+# Default 3D refinement (the README demo; 12000 iterations): lego at 100x100, 90 training views,
 # BARF's se(3) perturbation (std 0.15), multi-resolution feature grids with coarse-to-fine
 # over levels [0.1, 0.5], view-dependent colour (4 bands, as BARF), 96 stratified samples per
 # ray, pose learning rate ramped up over the first 5% of the run, empty-space skipping, white
@@ -13,7 +13,7 @@ grid_features: 4
 grid_bounds: [-1.3, 1.3]
 view_freqs: 4
 threads: 1
-iterations: 8000
+iterations: 12000
 rays_per_batch: 512
 num_samples: 96
 near: 2.5

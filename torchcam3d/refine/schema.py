@@ -11,7 +11,7 @@ Example:
     >>> from torchcam3d.refine.config import load_config
     >>> cfg = load_config(RefineConfig, None, ["seed=3", "scene.grid_resolutions=[8, 16]"])
     >>> cfg.protocol.seed, cfg.scene.grid_resolutions, cfg.train.iterations
-    (3, (8, 16), 8000)
+    (3, (8, 16), 12000)
 """
 
 from __future__ import annotations
@@ -179,7 +179,7 @@ class FieldConfig:
 class TrainConfig:
     """The joint optimisation of a radiance field and the cameras."""
 
-    iterations: int = 8000
+    iterations: int = 12000
     """Number of joint iterations."""
     rays_per_batch: int = 512
     """Rays per iteration, drawn across all training views (BARF: 1024)."""
