@@ -261,12 +261,13 @@ def test_stopped_learned_focal_run_reports_the_focal_so_far(tmp_path):
 
 
 @pytest.mark.parametrize("name, base, keys, values", [
+    # the learned-focal configs at 100x100 keep the 8000 iterations they were measured with
     ("barf_lego_focal", "barf_lego",
-     {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup"},
+     {"iterations", "learn_focal", "focal_init_error", "lr_focal", "focal_warmup"},
      (8000, 0.05, (1e-3, 1e-4), False, 1.0, False)),
     ("barf_lego_focal_near", "barf_lego",
-     {"learn_focal", "focal_init_error", "lr_focal", "focal_warmup", "focal_dolly",
-      "reregister_at"},
+     {"iterations", "learn_focal", "focal_init_error", "lr_focal", "focal_warmup",
+      "focal_dolly", "reregister_at"},
      (8000, 0.01, (2e-4, 2e-5), True, 1.0, False)),
     ("barf_lego_full_focal", "barf_lego_full",
      {"iterations", "learn_focal", "focal_init_error", "lr_focal", "focal_warmup", "focal_end",
