@@ -154,3 +154,29 @@ def test_config_is_checked():
         ReregisterConfig(accept=1.5)
     with pytest.raises(ValueError, match="spacing"):
         ReregisterConfig(spacing_deg=0)
+
+
+def test_a_camera_lost_far_beyond_the_first_search_is_found_by_the_wide_one():
+    true = _sphere_cameras(16)
+    images = _images(true)
+    lost = 5
+    turn = se3_exp(torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, math.radians(90)],
+                                dtype=torch.float64))  # 90 degrees about the world's z axis
+    est = true.clone()
+    est[lost] = true[lost] @ turn
+    local = dict(angles_deg=(10.0, 20.0, 30.0), spacing_deg=10.0, roll_deg=(), keep=4,
+                 steps=60, rays=256, lr=5e-3)
+    cams = _camera(est.clone(), learn=True)
+    report = reregister_outliers(_render, cams, images, [], None,
+                                 ReregisterConfig(**local, wide_angles_deg=()),
+                                 torch.Generator().manual_seed(0))
+    assert report.outliers == [lost] and report.replaced == []  # out of the first search's reach
+    cams = _camera(est.clone(), learn=True)
+    wide = ReregisterConfig(**local)  # the default second search: 10-180 degrees, 10 apart
+    report = reregister_outliers(_render, cams, images, [], None, wide,
+                                 torch.Generator().manual_seed(0))
+    assert report.replaced == [lost] and report.after[0] < 0.5 * report.before[0]
+    after = rotation_error_deg(cams.cam_from_world[:, :3, :3].detach(), true[:, :3, :3])
+    # back in the truth's basin (measured 8.0 degrees after the 60 pose-only steps here); the
+    # joint training that follows a re-registration in a run finishes the job
+    assert float(after[lost]) < 15.0

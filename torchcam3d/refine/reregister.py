@@ -11,7 +11,8 @@ visible in its photometric residual: it sees the formed scene from the wrong pla
 current scene, in the spirit of CBARF's replacement of badly registered cameras: it scores a
 set of pose hypotheses (:func:`look_at_hypotheses`: poses looking at the point the
 well-registered cameras look at (:func:`focus_point`), from their median distance, on rings
-about the camera's current direction), refines the best few by a short
+about the camera's current direction; when none of them does, a second, coarser search over the
+whole sphere of directions), refines the best few by a short
 pose-only photometric optimisation with the scene frozen, and keeps the best one when its
 residual is clearly lower than the camera's current one. The camera's Adam moments are reset
 so the joint optimisation carries on from the new pose.
@@ -46,6 +47,9 @@ class ReregisterConfig:
             the focus point (:func:`look_at_hypotheses`).
         spacing_deg: spacing of the hypotheses along each ring.
         roll_deg: roll angles about the view axis (both signs).
+        wide_angles_deg, wide_spacing_deg: the second search, over the whole sphere of
+            directions about the focus (no rolls), made for a camera the first one leaves an
+            outlier (empty: none).
         max_focus_rms: re-register only when the well-registered cameras' view axes meet
             within this RMS distance (scene units) of their focus point: an object-centred
             capture (:func:`focus_point`); otherwise nothing is changed.
@@ -64,6 +68,8 @@ class ReregisterConfig:
     angles_deg: tuple[float, ...] = (8.0, 16.0, 24.0, 32.0, 40.0)
     spacing_deg: float = 8.0
     roll_deg: tuple[float, ...] = (15.0,)
+    wide_angles_deg: tuple[float, ...] = tuple(float(a) for a in range(10, 181, 10))
+    wide_spacing_deg: float = 10.0
     keep: int = 8
     max_focus_rms: float = 0.5
     steps: int = 60
@@ -79,8 +85,8 @@ class ReregisterConfig:
             raise ValueError(f"min_residual must be >= 0, got {self.min_residual}")
         if self.grid_stride < 1 or self.keep < 1 or self.rays < 1:
             raise ValueError("grid_stride, keep and rays must be >= 1")
-        if not self.spacing_deg > 0:
-            raise ValueError(f"spacing_deg must be > 0, got {self.spacing_deg}")
+        if not self.spacing_deg > 0 or not self.wide_spacing_deg > 0:
+            raise ValueError("spacing_deg and wide_spacing_deg must be > 0")
         if self.steps < 0 or not self.lr > 0:
             raise ValueError(f"steps must be >= 0 and lr > 0, got {self.steps}, {self.lr}")
         if not 0 < self.accept <= 1 or not 0 < self.max_fraction <= 1:
@@ -273,6 +279,24 @@ def _refine(render, cams: CameraBase, colors_i: torch.Tensor, cfg: ReregisterCon
         adam.step()
 
 
+def _search(render, cameras: CameraBase, i: int, hyp: torch.Tensor, pix: torch.Tensor,
+            target: torch.Tensor, colors_i: torch.Tensor, cfg: ReregisterConfig,
+            generator: torch.Generator) -> tuple[float, torch.Tensor, float]:
+    """Score hypotheses ``hyp (H, 4, 4)`` of camera ``i`` (``hyp[0]`` its current pose), refine
+    the best ``cfg.keep`` (the current pose always among them); returns the best refined
+    residual, its pose and the current pose's residual."""
+    cams = _hypothesis_cameras(cameras, i, hyp)
+    scores = _score(render, cams, pix, target)
+    top = torch.argsort(scores)[:cfg.keep]
+    if not bool((top == 0).any()):  # the current pose is always refined as well
+        top = torch.cat((torch.zeros(1, dtype=top.dtype, device=top.device), top[:-1]))
+    cams = _hypothesis_cameras(cameras, i, hyp[top])
+    _refine(render, cams, colors_i, cfg, generator)
+    refined = _score(render, cams, pix, target)
+    best = int(torch.argmin(refined))
+    return float(refined[best]), cams.cam_from_world[best].detach(), float(scores[0])
+
+
 def reregister_outliers(render, cameras: CameraBase, colors: torch.Tensor,
                         parameters, pose_optimizer: torch.optim.Optimizer | None,
                         cfg: ReregisterConfig, generator: torch.Generator) -> ReregisterReport:
@@ -316,23 +340,22 @@ def reregister_outliers(render, cameras: CameraBase, colors: torch.Tensor,
         replaced, before, after = [], [], []
         for i in outliers:
             target = colors[i, rc[:, 0], rc[:, 1]]
-            hyp = look_at_hypotheses(poses[i], focus, radius, cfg.angles_deg, cfg.spacing_deg,
-                                     cfg.roll_deg)
-            cams = _hypothesis_cameras(cameras, i, hyp)
-            scores = _score(render, cams, pix, target)
-            top = torch.argsort(scores)[:cfg.keep]
-            if not bool((top == 0).any()):  # the current pose is always refined as well
-                top = torch.cat((torch.zeros(1, dtype=top.dtype, device=top.device), top[:-1]))
-            cams = _hypothesis_cameras(cameras, i, hyp[top])
-            _refine(render, cams, colors[i], cfg, generator)
-            refined = _score(render, cams, pix, target)
-            best = int(torch.argmin(refined))
-            old = float(scores[0])
+            old = None
+            for angles, spacing, rolls in ((cfg.angles_deg, cfg.spacing_deg, cfg.roll_deg),
+                                           (cfg.wide_angles_deg, cfg.wide_spacing_deg, ())):
+                if not angles:
+                    continue
+                hyp = look_at_hypotheses(poses[i], focus, radius, angles, spacing, rolls)
+                score, pose, current = _search(render, cameras, i, hyp, pix, target, colors[i],
+                                               cfg, generator)
+                old = current if old is None else old
+                if score < cfg.accept * old:
+                    break
             before.append(old)
-            if float(refined[best]) < cfg.accept * old:
-                _set_pose(cameras, i, cams.cam_from_world[best].detach(), pose_optimizer)
+            if score < cfg.accept * old:
+                _set_pose(cameras, i, pose, pose_optimizer)
                 replaced.append(i)
-                after.append(float(refined[best]))
+                after.append(score)
             else:
                 after.append(old)
     finally:
