@@ -211,13 +211,16 @@ class CameraBase(nn.Module):
             raise ShapeError(f"inconsistent camera batch sizes ({detail})")
         return next(iter(given.values()), 1)
 
-    def _like(self, K, cam_from_world, distortion) -> CameraBase:
-        """A new camera of this class with the same image size, focal sharing and pose frame."""
+    def _like(
+        self, K, cam_from_world, distortion, height: int | None = None, width: int | None = None
+    ) -> CameraBase:
+        """A new camera of this class with the same image size (unless given), focal sharing
+        and pose frame."""
         return type(self)(
             K=K,
             cam_from_world=cam_from_world,
-            height=self.height,
-            width=self.width,
+            height=self.height if height is None else height,
+            width=self.width if width is None else width,
             distortion=distortion,
             shared_focal=self.shared_focal,
             shared_intrinsics=self.shared_intrinsics,
@@ -424,7 +427,7 @@ class CameraBase(nn.Module):
         n = len(self)
         if not -n <= view < n:
             raise IndexError(f"view {view} out of range for a batch of {n}")
-        T, v = _batched(cam_from_world, (4, 4), "cam_from_world")
+        T, _ = _batched(cam_from_world, (4, 4), "cam_from_world")
         v = T.shape[0]
         dist = self.distortion
         return type(self)(
@@ -456,17 +459,8 @@ class CameraBase(nn.Module):
             return self
         scale = torch.tensor([1.0 / factor, 1.0 / factor, 1.0], dtype=self.dtype,
                              device=self.device).reshape(3, 1)
-        dist = self.distortion
-        return type(self)(
-            K=self.K * scale,
-            cam_from_world=self.cam_from_world,
-            height=self.height // factor,
-            width=self.width // factor,
-            distortion=dist,
-            shared_focal=self.shared_focal,
-            shared_intrinsics=self.shared_intrinsics,
-            pose_frame=self.pose_frame,
-        )
+        return self._like(self.K * scale, self.cam_from_world, self.distortion,
+                          self.height // factor, self.width // factor)
 
     @classmethod
     def cat(cls, cameras: Sequence[CameraBase]) -> CameraBase:

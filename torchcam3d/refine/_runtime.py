@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import torch
 
-__all__ = ["StopRequest", "deferred_interrupts", "torch_threads"]
+__all__ = ["StopRequest", "deferred_interrupts", "torch_threads", "frozen"]
 
 
 class StopRequest:
@@ -57,6 +57,29 @@ def deferred_interrupts() -> Iterator[StopRequest]:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def frozen(parameters) -> Iterator[None]:
+    """``requires_grad=False`` on ``parameters`` for the block, each flag restored after.
+
+    Example:
+        >>> p = torch.nn.Parameter(torch.zeros(2))
+        >>> with frozen([p]):
+        ...     p.requires_grad
+        False
+        >>> p.requires_grad
+        True
+    """
+    parameters = list(parameters)
+    flags = [p.requires_grad for p in parameters]
+    for p in parameters:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, flag in zip(parameters, flags, strict=True):
+            p.requires_grad_(flag)
 
 
 @contextlib.contextmanager

@@ -22,6 +22,7 @@ comparison) fit in this module.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import re
 import types
@@ -118,8 +119,11 @@ def _is_section(tp: Any) -> bool:
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
+@functools.cache
 def config_keys(cls: type) -> dict[str, tuple[type, str, Any]]:
     """Every leaf key of a (nested) config class: ``dotted.path -> (owner class, name, type)``.
+
+    Computed once per class (cached): do not modify the returned dict.
 
     Example:
         >>> from torchcam3d.refine.schema import RefineConfig
@@ -154,8 +158,7 @@ def _resolve(cls: type, key: str) -> str:
 
 
 def _coerce_path(cls: type, path: str, value: Any) -> Any:
-    owner, name, tp = config_keys(cls)[path]
-    return _coerce(value, tp, path)
+    return _coerce(value, config_keys(cls)[path][2], path)
 
 
 def _build(cls: type, values: dict[str, Any], prefix: str = "", base: Any = None) -> Any:

@@ -441,8 +441,7 @@ class JointOptimizer:
             flat = torch.searchsorted(self.ray_cdf, u).clamp_max(n * h * w - 1)
             view, row, col = flat // (h * w), (flat // w) % h, flat % w
         pixels = torch.stack((col, row), dim=-1).to(self.colors.dtype) + 0.5
-        view, row, col = (x.to(self.colors.device) for x in (view, row, col))
-        return view, pixels.to(self.colors.device), self.colors[view, row, col]
+        return view, pixels, self.colors[view, row, col]  # drawn on the images' device
 
     def sample_uniform(self, batch: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The batch's stratified ``(B, S)`` and importance ``(B, I)`` uniform numbers.

@@ -17,6 +17,7 @@ import torch
 
 from ..cameras.base import CameraBase
 from ..scene.fields import GridField, NeuralField
+from ._runtime import frozen
 from .data import load_blender
 from .joint import (
     JointOptimizer,
@@ -79,10 +80,11 @@ def perturb(protocol: ProtocolConfig, cam_from_world: torch.Tensor) -> torch.Ten
                                         protocol.noise_translation, g)
 
 
-def heldout_cameras(opt: JointOptimizer, cam_from_world: torch.Tensor) -> CameraBase:
-    """Held-out cameras ``(V, 4, 4)`` with the training cameras' current intrinsics, their pose
-    residual learnable in the camera frame (test-time pose optimisation)."""
-    return opt.cameras.at_poses(cam_from_world, learn_pose=True, pose_frame="camera")
+def heldout_cameras(trainer, cam_from_world: torch.Tensor) -> CameraBase:
+    """Held-out cameras ``(V, 4, 4)`` with the training cameras' current intrinsics (of any
+    trainer with ``cameras``), their pose residual learnable in the camera frame (test-time
+    pose optimisation)."""
+    return trainer.cameras.at_poses(cam_from_world, learn_pose=True, pose_frame="camera")
 
 
 def render_images(opt: JointOptimizer, cameras: CameraBase, chunk: int) -> torch.Tensor:
@@ -111,11 +113,9 @@ def test_time_optimize(opt: JointOptimizer, cameras: CameraBase, images: torch.T
     colors = images.permute(0, 2, 3, 1)
     v, h, w, _ = colors.shape
     dtype, device = cameras.dtype, generator.device
-    for p in opt.field.parameters():
-        p.requires_grad_(False)
-    try:
+    draw = dict(generator=generator, device=device)
+    with frozen(opt.field.parameters()):
         for _ in range(cfg.test_iterations):
-            draw = dict(generator=generator, device=device)
             view = torch.randint(0, v, (cfg.test_rays,), **draw)
             row = torch.randint(0, h, (cfg.test_rays,), **draw)
             col = torch.randint(0, w, (cfg.test_rays,), **draw)
@@ -125,9 +125,6 @@ def test_time_optimize(opt: JointOptimizer, cameras: CameraBase, images: torch.T
             adam.zero_grad()
             loss.mean().backward()
             adam.step()
-    finally:
-        for p in opt.field.parameters():
-            p.requires_grad_(True)
     return cameras
 
 

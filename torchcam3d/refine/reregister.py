@@ -27,6 +27,7 @@ import torch
 
 from ..cameras.base import CameraBase
 from ..lie import se3_inverse, se3_log
+from ._runtime import frozen
 
 __all__ = ["ReregisterConfig", "camera_residuals", "focus_point", "look_at_hypotheses",
            "reregister_outliers", "ReregisterReport"]
@@ -83,6 +84,8 @@ class ReregisterConfig:
             raise ValueError(f"factor must be > 1, got {self.factor}")
         if not self.min_residual >= 0:
             raise ValueError(f"min_residual must be >= 0, got {self.min_residual}")
+        if not self.angles_deg:
+            raise ValueError("angles_deg must hold at least one ring")
         if self.grid_stride < 1 or self.keep < 1 or self.rays < 1:
             raise ValueError("grid_stride, keep and rays must be >= 1")
         if not self.spacing_deg > 0 or not self.wide_spacing_deg > 0:
@@ -317,11 +320,7 @@ def reregister_outliers(render, cameras: CameraBase, colors: torch.Tensor,
     Returns:
         :class:`ReregisterReport`.
     """
-    parameters = list(parameters)
-    flags = [p.requires_grad for p in parameters]
-    for p in parameters:
-        p.requires_grad_(False)
-    try:
+    with frozen(parameters):
         res = camera_residuals(render, cameras, colors, cfg.grid_stride)
         median = res.median()
         order = torch.argsort(res, descending=True)
@@ -337,30 +336,26 @@ def reregister_outliers(render, cameras: CameraBase, colors: torch.Tensor,
         centers = cameras.centers.detach()
         radius = float((centers[inliers] - focus).norm(dim=-1).median())
         pix, rc = _grid_pixels(cameras, cfg.grid_stride)
+        searches = [(cfg.angles_deg, cfg.spacing_deg, cfg.roll_deg)]
+        if cfg.wide_angles_deg:
+            searches.append((cfg.wide_angles_deg, cfg.wide_spacing_deg, ()))
         replaced, before, after = [], [], []
         for i in outliers:
             target = colors[i, rc[:, 0], rc[:, 1]]
-            old = None
-            for angles, spacing, rolls in ((cfg.angles_deg, cfg.spacing_deg, cfg.roll_deg),
-                                           (cfg.wide_angles_deg, cfg.wide_spacing_deg, ())):
-                if not angles:
-                    continue
+            old, found = None, None
+            for angles, spacing, rolls in searches:
                 hyp = look_at_hypotheses(poses[i], focus, radius, angles, spacing, rolls)
                 score, pose, current = _search(render, cameras, i, hyp, pix, target, colors[i],
                                                cfg, generator)
-                old = current if old is None else old
+                old = current if old is None else old  # the current pose's residual
                 if score < cfg.accept * old:
+                    found = score, pose
                     break
             before.append(old)
-            if score < cfg.accept * old:
-                _set_pose(cameras, i, pose, pose_optimizer)
+            if found is not None:
+                _set_pose(cameras, i, found[1], pose_optimizer)
                 replaced.append(i)
-                after.append(score)
-            else:
-                after.append(old)
-    finally:
-        for p, f in zip(parameters, flags, strict=True):
-            p.requires_grad_(f)
+            after.append(old if found is None else found[0])
     return ReregisterReport(res, outliers, replaced, before, after)
 
 

@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from ..cameras.base import CameraBase
 from ..scene.gaussians import GaussianCloud, carve_visual_hull, foreground_masks
+from ._runtime import frozen
 from .config import replace_config
 from .data import load_blender
 from .joint import (
@@ -31,11 +32,11 @@ from .joint import (
     refinement_cameras,
 )
 from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
-from .multiview import perturb, split_views
+from .multiview import heldout_cameras, perturb, split_views
 from .schema import SplatConfig
 
 __all__ = ["SplatConfig", "SplatTrainer", "BASELINES", "baseline_configs", "render_cloud",
-           "setup", "evaluate", "history_entry", "heldout_cameras", "optimize_heldout_poses"]
+           "setup", "evaluate", "history_entry", "optimize_heldout_poses"]
 
 
 BASELINES: dict[str, dict] = {
@@ -151,7 +152,7 @@ class SplatTrainer:
                                                lr=self._pose_lr())
         self.learn_any_pose = bool(pose_params)
 
-    reregistrations: list[dict] = []
+    reregistrations: tuple[dict, ...] = ()
     """Re-registrations of outlying cameras (the splatting trainer makes none)."""
 
     def cam_from_world(self) -> torch.Tensor:
@@ -252,30 +253,18 @@ class SplatTrainer:
         self.generator.set_state(state["generator"])
 
 
-def heldout_cameras(trainer: SplatTrainer, cam_from_world: torch.Tensor) -> CameraBase:
-    """Held-out cameras ``(V, 4, 4)`` with the training cameras' intrinsics, their pose residual
-    learnable in the camera frame."""
-    return trainer.cameras.at_poses(cam_from_world, learn_pose=True)
-
-
 def optimize_heldout_poses(trainer: SplatTrainer, cameras: CameraBase, images: torch.Tensor
                            ) -> CameraBase:
     """Photometric refinement of held-out cameras (full images, scene frozen), in place."""
     c = trainer.cfg
     adam = torch.optim.Adam([cameras.delta], lr=c.evaluation.test_lr)
-    params = list(trainer.cloud.parameters())
-    for p in params:
-        p.requires_grad_(False)
-    try:
+    with frozen(trainer.cloud.parameters()):
         for _ in range(c.evaluation.test_iterations):
             image = render_cloud(trainer.cloud, cameras, 1, c.data.background)
             loss = (image - images).square().mean()
             adam.zero_grad()
             loss.backward()
             adam.step()
-    finally:
-        for p in params:
-            p.requires_grad_(True)
     return cameras
 
 
