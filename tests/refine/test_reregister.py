@@ -154,6 +154,8 @@ def test_config_is_checked():
         ReregisterConfig(accept=1.5)
     with pytest.raises(ValueError, match="spacing"):
         ReregisterConfig(spacing_deg=0)
+    with pytest.raises(ValueError, match="angles_deg"):
+        ReregisterConfig(angles_deg=())
 
 
 def test_a_camera_lost_far_beyond_the_first_search_is_found_by_the_wide_one():
