@@ -17,11 +17,13 @@ from torchcam3d.cameras.conventions import (
     K_to_opencv,
     blender_to_cam_from_world,
     cam_from_world_to_blender,
+    cam_from_world_to_llff,
     focal_from_fov,
     fov_from_focal,
     from_blender,
     from_kornia,
     from_opencv,
+    llff_to_cam_from_world,
     to_blender,
     to_kornia,
     to_opencv,
@@ -242,6 +244,73 @@ def test_blender_rejects_non_rigid():
     T[0, 0] = 2.0
     with pytest.raises(ValueError, match="not a rigid transform"):
         blender_to_cam_from_world(T)
+
+
+# ----------------------------------------------------------------------------- LLFF
+
+
+def test_llff_axes(generator):
+    """LLFF columns are (down, right, back): a point 3 units in front of an LLFF camera (its
+    -back), 0.2 down and 0.1 right has OpenCV camera coordinates (0.1, 0.2, 3)."""
+    world_from_cam_llff = _random_pose(1, generator)[0]
+    in_front = torch.tensor([0.2, 0.1, -3.0, 1.0], dtype=torch.float64)  # (down, right, back)
+    point_world = world_from_cam_llff @ in_front
+    x_cam = llff_to_cam_from_world(world_from_cam_llff) @ point_world
+    torch.testing.assert_close(x_cam[:3], torch.tensor([0.1, 0.2, 3.0], dtype=torch.float64))
+
+
+def test_llff_round_trip(generator):
+    T = _random_pose(6, generator)
+    llff = cam_from_world_to_llff(T)
+    assert llff.shape == (6, 3, 4)
+    torch.testing.assert_close(llff_to_cam_from_world(llff), T, rtol=0, atol=1e-14)
+    world_from_cam_llff = _random_pose(5, generator)
+    torch.testing.assert_close(cam_from_world_to_llff(llff_to_cam_from_world(world_from_cam_llff)),
+                               world_from_cam_llff[:, :3], rtol=0, atol=1e-14)
+
+
+def test_llff_3x4_and_4x4_agree(generator):
+    T = _random_pose(3, generator)
+    assert torch.equal(llff_to_cam_from_world(T), llff_to_cam_from_world(T[:, :3]))
+
+
+def test_llff_matches_nerf_load_llff_reorder_to_opengl(generator):
+    """NeRF's load_llff turns LLFF's [down, right, back] columns into OpenGL's [right, up, back]
+    by [x, y, z] -> [y, -x, z]; going on through the Blender convention must land on the same
+    OpenCV camera as the direct LLFF conversion."""
+    world_from_cam_llff = _random_pose(7, generator)
+    c = world_from_cam_llff
+    world_from_cam_gl = torch.stack((c[..., 1], -c[..., 0], c[..., 2], c[..., 3]), dim=-1)
+    torch.testing.assert_close(llff_to_cam_from_world(c), blender_to_cam_from_world(world_from_cam_gl),
+                               rtol=0, atol=0)
+    # and back: cam_from_world_to_llff undoes the reorder of the OpenGL pose
+    back = cam_from_world_to_blender(llff_to_cam_from_world(c))
+    torch.testing.assert_close(back, world_from_cam_gl, rtol=0, atol=1e-14)
+
+
+def test_llff_is_not_the_opengl_convention(generator):
+    """Reading LLFF columns as if they were OpenGL's rolls the camera by 90 degrees: a control
+    that the reorder matters (the optical axis agrees, the image axes do not)."""
+    c = _random_pose(1, generator)[0]
+    direct, as_gl = llff_to_cam_from_world(c), blender_to_cam_from_world(c)
+    torch.testing.assert_close(direct[2], as_gl[2], rtol=0, atol=1e-14)  # same optical axis
+    assert (direct[:2, :3] - as_gl[:2, :3]).abs().max() > 0.5
+
+
+def test_llff_rejects_bad_poses():
+    T = torch.eye(4, dtype=torch.float64)[:3]
+    bad = T.clone()
+    bad[0, 0] = 2.0
+    with pytest.raises(ValueError, match=r"world_from_cam_llff\[0\] is not a rigid transform"):
+        llff_to_cam_from_world(bad)
+    mirror = T.clone()
+    mirror[0, 0] = -1.0
+    with pytest.raises(ValueError, match="reflection"):
+        llff_to_cam_from_world(mirror)
+    with pytest.raises(ShapeError):
+        llff_to_cam_from_world(torch.eye(3, dtype=torch.float64))
+    with pytest.raises(TypeError, match="floating-point"):
+        llff_to_cam_from_world(torch.eye(4, dtype=torch.int64))
 
 
 def test_from_blender_intrinsics_and_projection(generator):

@@ -11,13 +11,17 @@ field-of-view <-> focal-length formulas round).
 Pixel origins: torchcam3d, COLMAP, nerfstudio and PyTorch3D's screen space put ``(0, 0)`` at
 the top-left image *corner*; OpenCV and kornia at the centre of the top-left pixel. Camera
 axes: torchcam3d, OpenCV, COLMAP and kornia +x right, +y down, +z forward; Blender/OpenGL
-+x right, +y up, +z backward; PyTorch3D +x left, +y up, +z forward (row vectors).
++x right, +y up, +z backward; LLFF +x down, +y right, +z backward; PyTorch3D +x left, +y up,
++z forward (row vectors).
 
 Formulas (``F_gl = diag(1, -1, -1)``, ``F_p3d = diag(-1, -1, 1)``, ``s = min(H, W) / 2``):
 
 * OpenCV:   ``cx = cx_cv + 0.5``, ``cy = cy_cv + 0.5``; ``R``, ``t`` unchanged.
 * Blender:  ``world_from_cam = world_from_cam_blender @ diag(1, -1, -1, 1)``;
   ``fx = fy = W / (2 tan(camera_angle_x / 2))``, ``cx = W / 2``, ``cy = H / 2``.
+* LLFF (``poses_bounds.npy``, camera axes down, right, backward):
+  ``world_from_cam = world_from_cam_llff @ P`` with ``P`` the column map
+  ``[down, right, back] -> [right, down, forward] = [c1, c0, -c2]`` (its own inverse).
 * PyTorch3D: ``R_p3d = R^T F_p3d``, ``T_p3d = F_p3d t``; screen space: ``focal = (fx, fy)``,
   ``principal_point = (cx, cy)``; NDC: ``focal = (fx, fy) / s``,
   ``principal_point = ((W / 2 - cx) / s, (H / 2 - cy) / s)``.
@@ -41,6 +45,8 @@ __all__ = [
     "K_to_opencv",
     "blender_to_cam_from_world",
     "cam_from_world_to_blender",
+    "llff_to_cam_from_world",
+    "cam_from_world_to_llff",
     "focal_from_fov",
     "fov_from_focal",
     "pytorch3d_to_cam_from_world",
@@ -195,6 +201,84 @@ def cam_from_world_to_blender(cam_from_world: torch.Tensor) -> torch.Tensor:
     """
     check_shape(cam_from_world, ("...", 4, 4), "cam_from_world")
     return _flip_columns(_inverse(cam_from_world), _OPENCV_FROM_OPENGL)
+
+
+def _llff_columns(T: torch.Tensor) -> torch.Tensor:
+    """``T @ P`` for ``P`` the LLFF <-> OpenCV column map ``[c0, c1, c2, c3] -> [c1, c0, -c2, c3]``.
+
+    ``P`` swaps the first two axes and negates the third (a proper rotation, ``det P = +1``) and
+    is its own inverse, so the same exact permutation serves both directions.
+    """
+    return torch.stack((T[..., 1], T[..., 0], -T[..., 2], T[..., 3]), dim=-1)
+
+
+def _as_4x4(T: torch.Tensor, name: str) -> torch.Tensor:
+    if T.shape[-2:] == (3, 4):
+        bottom = T.new_tensor((0.0, 0.0, 0.0, 1.0)).expand(*T.shape[:-2], 1, 4)
+        return torch.cat((T, bottom), dim=-2)
+    check_shape(T, ("...", 4, 4), name)
+    return T
+
+
+def llff_to_cam_from_world(world_from_cam_llff: torch.Tensor) -> torch.Tensor:
+    """OpenCV-frame ``cam_from_world`` from an LLFF ``poses_bounds.npy`` camera-to-world pose.
+
+    LLFF (``imgs2poses.py``) stores COLMAP's camera-to-world pose with its rotation columns
+    reordered to the camera axes (down, right, backward); the OpenCV camera axes (right, down,
+    forward) are the columns ``[c1, c0, -c2]``:
+    ``world_from_cam = world_from_cam_llff @ P``, ``P = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]``
+    (an exact column permutation and sign flip), and ``cam_from_world`` is its exact matrix
+    inverse (see :func:`blender_to_cam_from_world`). NeRF's ``load_llff`` reaches the OpenGL
+    axes (right, up, backward) by ``[c1, -c0, c2]``; both agree:
+    ``llff_to_cam_from_world(T) == blender_to_cam_from_world(T_gl)``.
+
+    Args:
+        world_from_cam_llff: ``(..., 3, 4)`` (the first four columns of LLFF's 3 x 5 matrix, as
+            stored) or ``(..., 4, 4)``; rotation orthonormal within 1e-4 with determinant +1.
+
+    Returns:
+        ``(..., 4, 4)`` ``cam_from_world`` in the OpenCV camera frame.
+
+    Raises:
+        ValueError: a wrong shape, non-finite values, or a non-rigid / reflecting pose (naming
+            the first offending index).
+
+    Example:
+        >>> # columns (down, right, back) = world (y, x, -z): OpenCV axes = world axes
+        >>> T = torch.tensor([[0.0, 1, 0, 1], [1, 0, 0, 2], [0, 0, -1, 3]])
+        >>> llff_to_cam_from_world(T)[:3] + 0.0
+        tensor([[ 1.,  0.,  0., -1.],
+                [ 0.,  1.,  0., -2.],
+                [ 0.,  0.,  1., -3.]])
+    """
+    check_floating(world_from_cam_llff, "world_from_cam_llff")
+    check_finite(world_from_cam_llff, "world_from_cam_llff")
+    T = _as_4x4(world_from_cam_llff, "world_from_cam_llff")
+    _check_rigid(T, "world_from_cam_llff", 1e-4)
+    det = torch.linalg.det(T[..., :3, :3])
+    if bool((det <= 0).any()):
+        idx = torch.nonzero((det <= 0).flatten())[0].item()
+        raise ValueError(f"world_from_cam_llff[{idx}] is a reflection (rotation determinant "
+                         f"{det.flatten()[idx]:.3g}), not a rigid transform")
+    return _inverse(_llff_columns(T))
+
+
+def cam_from_world_to_llff(cam_from_world: torch.Tensor) -> torch.Tensor:
+    """LLFF camera-to-world ``(..., 3, 4)`` (axes down, right, backward) from an OpenCV
+    ``cam_from_world (..., 4, 4)``.
+
+    Inverse of :func:`llff_to_cam_from_world` (exact matrix inverse, then the exact column map
+    ``[c0, c1, c2] -> [c1, c0, -c2]``); the result is what ``poses_bounds.npy`` stores in the
+    first four columns of each 3 x 5 matrix.
+
+    Example:
+        >>> cam_from_world_to_llff(torch.eye(4)) + 0.0
+        tensor([[ 0.,  1.,  0.,  0.],
+                [ 1.,  0.,  0.,  0.],
+                [ 0.,  0., -1.,  0.]])
+    """
+    check_shape(cam_from_world, ("...", 4, 4), "cam_from_world")
+    return _llff_columns(_inverse(cam_from_world))[..., :3, :]
 
 
 def focal_from_fov(fov: torch.Tensor | float, size: int | float) -> torch.Tensor:
