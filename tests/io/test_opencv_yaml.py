@@ -229,3 +229,27 @@ def test_write_rejects_int64(tmp_path):
 def test_write_rejects_bad_key(tmp_path):
     with pytest.raises(ValueError, match="not a valid OpenCV FileStorage name"):
         write_opencv_yaml(tmp_path / "x.yml", {"a b": 1})
+
+
+def test_yaml_scalars_resolve_as_in_opencv(tmp_path):
+    text = ("%YAML 1.2\n---\nyes_word: yes\nday: 2024-01-01\nsep: 1_000\nhex: 0x1F\nflag: true\n"
+            "none: null\nbig: 1e+20\nquote: \"it\\'s\"\n")
+    assert read_opencv_yaml(_write(tmp_path, text)) == {
+        "yes_word": "yes", "day": "2024-01-01", "sep": "1_000", "hex": 31, "flag": 1,
+        "none": None, "big": 1e20, "quote": "it's"}
+
+
+def test_yaml_aliases_refused(tmp_path):
+    text = "%YAML:1.0\n---\na: &x [1, 2]\nb: *x\n"
+    with pytest.raises(ValueError, match=r"bad\.yml:4: YAML aliases \(\*x\) are refused"):
+        read_opencv_yaml(_write(tmp_path, text))
+
+
+def test_ros_camera_info_yaml(tmp_path):
+    text = ("image_width: 640\nimage_height: 480\ncamera_name: narrow_stereo\n"
+            "camera_matrix:\n  rows: 3\n  cols: 3\n  data: [500, 0, 319.5, 0, 500, 239.5, 0, 0, 1]\n"
+            "distortion_model: plumb_bob\ndistortion_coefficients:\n  rows: 1\n  cols: 5\n"
+            "  data: [-0.1, 0.01, 0, 0, 0]\n")
+    cam = read_opencv_calibration(_write(tmp_path, text))
+    assert cam.K.dtype == torch.float64 and cam.cx.item() == 320.0
+    assert cam.distortion[0].tolist() == [-0.1, 0.01, 0, 0, 0]
