@@ -19,11 +19,34 @@ __all__ = [
     "check_floating",
     "check_positive",
     "as_tensor_like",
+    "broadcast_batch",
 ]
 
 
 class ShapeError(ValueError):
     """A tensor argument has the wrong shape."""
+
+
+def broadcast_batch(*named: tuple[str, Sequence[int]]) -> torch.Size:
+    """The broadcast of batch shapes ``(name, shape)``, or a :class:`ShapeError` naming them.
+
+    Same rule as :func:`torch.broadcast_shapes`, in plain Python: that one imports
+    ``torch._refs`` (and sympy) on its first call, about 0.7 s, and costs ~0.1 ms per call.
+
+    Example:
+        >>> broadcast_batch(("R", (4, 1)), ("t", (3,)))
+        torch.Size([4, 3])
+    """
+    ndim = max((len(shape) for _, shape in named), default=0)
+    out = [1] * ndim
+    for _, shape in named:
+        for i, d in enumerate(shape, start=ndim - len(shape)):
+            if d != 1:
+                if out[i] not in (1, d):
+                    listed = ", ".join(f"{n} {tuple(s)}" for n, s in named)
+                    raise ShapeError(f"batch shapes do not broadcast: {listed}")
+                out[i] = d
+    return torch.Size(out)
 
 
 def _format(spec: Sequence[int | str | None]) -> str:

@@ -196,7 +196,7 @@ def _write(tmp_path, name, text):
 
 @pytest.mark.parametrize("line, message", [
     ("1 PINHOLE 640 480 500 500 320", r"cameras\.txt:2: model PINHOLE has 4 parameters, got 3"),
-    ("1 KANNALA 640 480 500 500 320 240", r"cameras\.txt:2: unknown or unsupported camera model 'KANNALA'"),
+    ("1 KANNALA 640 480 500 500 320 240", r"cameras\.txt:2: unknown COLMAP camera model 'KANNALA'"),
     ("1 PINHOLE 640 480 500 abc 320 240", r"cameras\.txt:2: parameter 1 must be a number, got 'abc'"),
     ("x PINHOLE 640 480 500 500 320 240", r"cameras\.txt:2: CAMERA_ID must be an integer"),
     ("1 PINHOLE 640 0 500 500 320 240", r"cameras\.txt:2: image size must be positive"),
@@ -233,14 +233,16 @@ def test_malformed_images_txt(tmp_path, text, message):
 def test_model_with_unknown_camera_id(tmp_path):
     shutil.copy(DATA / "cameras.txt", tmp_path / "cameras.txt")
     _write(tmp_path, "images.txt", "1 1 0 0 0 0 0 0 99 a.png\n\n")
-    with pytest.raises(ValueError, match="refers to CAMERA_ID 99"):
+    with pytest.raises(ValueError, match="refers to camera 99"):
         read_colmap_model(tmp_path)
 
 
-def test_binary_model_hint(tmp_path):
+def test_folder_without_model(tmp_path):
     (tmp_path / "cameras.bin").write_bytes(b"\x00")
-    with pytest.raises(FileNotFoundError, match="model_converter"):
+    with pytest.raises(FileNotFoundError, match=r"holds no COLMAP model .*cameras\.bin"):
         read_colmap_model(tmp_path)
+    with pytest.raises(FileNotFoundError, match="is not a folder"):
+        read_colmap_model(tmp_path / "missing")
 
 
 def test_read_points3d_and_model_links():
@@ -290,13 +292,17 @@ def test_model_with_broken_track(tmp_path):
 _finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(model=st.sampled_from(sorted(COLMAP_MODELS)), data=st.data())
 def test_property_text_camera_text_exact(tmp_path_factory, model, data):
+    from torchcam3d.io.colmap import _SPECS
+
+    spec = _SPECS[model]
     n = COLMAP_MODELS[model]
     focal = st.floats(1e-3, 1e6, allow_nan=False)
-    params = [data.draw(focal if i < (1 if model.startswith(("SIMPLE", "RADIAL")) else 2)
-                        else _finite) for i in range(n)]
+    params = [data.draw(focal if i in spec.intrinsics[:2] else _finite) for i in range(n)]
+    for i, value in spec.fixed + spec.free:  # the params the torchcam3d camera cannot hold
+        params[i] = value
     width, height = data.draw(st.integers(1, 10000)), data.draw(st.integers(1, 10000))
     path = tmp_path_factory.mktemp("colmap") / "cameras.txt"
     write_cameras_txt(path, [ColmapCamera(3, model, width, height, tuple(params))])

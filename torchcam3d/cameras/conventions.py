@@ -37,7 +37,7 @@ from typing import Any
 
 import torch
 
-from .._checks import check_finite, check_floating, check_shape
+from .._checks import broadcast_batch, check_finite, check_floating, check_shape
 from ..lie import se3_from_rt
 
 __all__ = [
@@ -406,7 +406,8 @@ def K_from_pytorch3d(
         s = min(height, width) / 2.0
         centre = principal_point.new_tensor((width / 2.0, height / 2.0))
         focal_length, principal_point = focal_length * s, centre - principal_point * s
-    batch = torch.broadcast_shapes(focal_length.shape[:-1], principal_point.shape[:-1])
+    batch = broadcast_batch(("focal_length", focal_length.shape[:-1]),
+                            ("principal_point", principal_point.shape[:-1]))
     K = torch.zeros(*batch, 3, 3, dtype=focal_length.dtype, device=focal_length.device)
     K[..., 0, 0] = focal_length[..., 0]
     K[..., 1, 1] = focal_length[..., 1]

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import ShapeError, check_floating, check_shape
+from .._checks import ShapeError, broadcast_batch, check_floating, check_shape
 from .._numerics import safe_where_small
 from ._kernels import bc_undistort
 
@@ -308,7 +308,8 @@ def brown_conrady_undistort(
     check_shape(xy_distorted, ("...", 2), "xy_distorted")
     check_floating(xy_distorted, "xy_distorted")
     _bc_coeffs(coeffs)
-    batch = torch.broadcast_shapes(xy_distorted.shape[:-1], coeffs.shape[:-1])
+    batch = broadcast_batch(("xy_distorted", xy_distorted.shape[:-1]),
+                            ("coeffs", coeffs.shape[:-1]))
     xy_distorted = xy_distorted.expand(*batch, 2)
     return _BrownConradyUndistort.apply(xy_distorted, coeffs, max_iterations)
 
@@ -445,7 +446,8 @@ def _kb_solve(xy_distorted: torch.Tensor, coeffs: torch.Tensor, max_iterations: 
     check_shape(xy_distorted, ("...", 2), "xy_distorted")
     check_floating(xy_distorted, "xy_distorted")
     _check_kb(coeffs)
-    batch = torch.broadcast_shapes(xy_distorted.shape[:-1], coeffs.shape[:-1])
+    batch = broadcast_batch(("xy_distorted", xy_distorted.shape[:-1]),
+                            ("coeffs", coeffs.shape[:-1]))
     xy_distorted = xy_distorted.expand(*batch, 2)
     td2 = (xy_distorted * xy_distorted).sum(-1)
     off_axis = td2 > 0

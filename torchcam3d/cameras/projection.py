@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import ShapeError, check_shape
+from .._checks import ShapeError, broadcast_batch, check_shape
 from ._fused import fused_pinhole_project
 from ._kernels import COMPILED_NEWTON_STEPS, compiled_kernels_enabled, undistort_pixels_compiled
 from .distortion import (
@@ -183,9 +183,9 @@ def undistort_pixels(
         from .distortion import _tolerances
 
         r2max = brown_conrady_max_radius2(distortion)
-        batch = torch.broadcast_shapes(
-            pixels.shape[:-1], intrinsics.shape[:-1], distortion.shape[:-1]
-        )
+        batch = broadcast_batch(("pixels", pixels.shape[:-1]),
+                                ("intrinsics", intrinsics.shape[:-1]),
+                                ("distortion", distortion.shape[:-1]))
         uv = pixels.expand(*batch, 2)
         steps = min(max_iterations, COMPILED_NEWTON_STEPS)
         return undistort_pixels_compiled(uv, intrinsics, c, r2max, steps, _tolerances(pixels)[1])

@@ -2,11 +2,14 @@
 
 * :mod:`~torchcam3d.io.blender`: NeRF / nerfstudio ``transforms.json``
   (:func:`read_transforms_json`, :func:`write_transforms_json`);
-* :mod:`~torchcam3d.io.colmap`: COLMAP text models (``cameras.txt``, ``images.txt``,
-  ``points3D.txt``; :func:`read_colmap_model`, :func:`write_colmap_model` and per-file
-  readers/writers);
-* :mod:`~torchcam3d.io.opencv_yaml`: OpenCV ``FileStorage`` YAML (:func:`read_opencv_yaml`,
-  :func:`write_opencv_yaml`, :func:`read_opencv_calibration`, :func:`write_opencv_calibration`);
+* :mod:`~torchcam3d.io.colmap`: COLMAP models, binary and text (``cameras``, ``images``,
+  ``points3D``; :func:`read_colmap_model`, :func:`write_colmap_model` and per-file
+  readers/writers), every COLMAP camera model;
+* :mod:`~torchcam3d.io.opencv_yaml`: OpenCV ``FileStorage`` files, YAML / XML / JSON
+  (:func:`read_opencv_storage`, :func:`write_opencv_storage`, :func:`read_opencv_yaml`,
+  :func:`write_opencv_yaml`), calibration results (:func:`read_opencv_calibration`,
+  :func:`write_opencv_calibration`) and stereo calibrations
+  (:func:`read_opencv_stereo_calibration`);
 * :mod:`~torchcam3d.io.bal`: Bundle Adjustment in the Large problems (:func:`read_bal`,
   :func:`write_bal`);
 * :mod:`~torchcam3d.io.mesh`: meshes through trimesh (:func:`load_mesh`);
@@ -27,21 +30,31 @@ from .colmap import (
     ColmapPoints,
     camera_to_colmap,
     colmap_to_camera,
+    read_cameras_bin,
     read_cameras_txt,
     read_colmap_model,
+    read_images_bin,
     read_images_txt,
+    read_points3d_bin,
     read_points3d_txt,
+    write_cameras_bin,
     write_cameras_txt,
     write_colmap_model,
+    write_images_bin,
     write_images_txt,
+    write_points3d_bin,
     write_points3d_txt,
 )
 from .images import read_image, read_images
 from .mesh import Mesh, load_mesh
 from .opencv_yaml import (
+    OpenCVStereoCalibration,
     read_opencv_calibration,
+    read_opencv_stereo_calibration,
+    read_opencv_storage,
     read_opencv_yaml,
     write_opencv_calibration,
+    write_opencv_storage,
     write_opencv_yaml,
 )
 
@@ -71,11 +84,21 @@ __all__ = [
     "read_cameras_txt",
     "read_images_txt",
     "read_points3d_txt",
+    "read_cameras_bin",
+    "read_images_bin",
+    "read_points3d_bin",
     "read_colmap_model",
     "write_cameras_txt",
     "write_images_txt",
     "write_points3d_txt",
+    "write_cameras_bin",
+    "write_images_bin",
+    "write_points3d_bin",
     "write_colmap_model",
+    "read_opencv_storage",
+    "write_opencv_storage",
+    "read_opencv_stereo_calibration",
+    "OpenCVStereoCalibration",
     "read_opencv_yaml",
     "write_opencv_yaml",
     "read_opencv_calibration",

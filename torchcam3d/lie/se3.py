@@ -9,7 +9,13 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import as_tensor_like, check_floating, check_same_device_dtype, check_shape
+from .._checks import (
+    as_tensor_like,
+    broadcast_batch,
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+)
 from ._coefficients import coefficients
 from ._fast import se3_exp_fused
 from .so3 import (
@@ -76,7 +82,7 @@ def se3_from_rt(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """
     check_shape(R, ("...", 3, 3), "R")
     check_shape(t, ("...", 3), "t")
-    batch = torch.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    batch = broadcast_batch(("R", R.shape[:-2]), ("t", t.shape[:-1]))
     top = torch.cat((R.expand(*batch, 3, 3), t.expand(*batch, 3).unsqueeze(-1)), dim=-1)
     bottom = torch.zeros_like(top[..., :1, :])
     bottom[..., 0, 3] = 1
