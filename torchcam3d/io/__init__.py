@@ -13,6 +13,10 @@
 * :mod:`~torchcam3d.io.bal`: Bundle Adjustment in the Large problems (:func:`read_bal`,
   :func:`write_bal`);
 * :mod:`~torchcam3d.io.mesh`: meshes through trimesh (:func:`load_mesh`);
+* :mod:`~torchcam3d.io.llff`: LLFF ``poses_bounds.npy`` folders (:func:`read_llff`,
+  :func:`write_llff`);
+* :mod:`~torchcam3d.io.scene`: :func:`load_scene`, one entry point that recognises a
+  transforms.json, LLFF or COLMAP folder and returns images, cameras, points and bounds;
 * :mod:`~torchcam3d.io.images`: image files with alpha composited over a background
   (:func:`read_image`, :func:`read_images`).
 
@@ -20,7 +24,7 @@ Axis flips and pixel-origin shifts all live in :mod:`torchcam3d.cameras.conventi
 ``docs/conventions.md``. Malformed files raise ``ValueError`` naming the file and the line or key.
 """
 
-from . import bal, blender, colmap, images, mesh, opencv_yaml
+from . import bal, blender, colmap, images, llff, mesh, opencv_yaml, scene
 from .bal import BALProblem, read_bal, write_bal
 from .blender import TransformsJson, read_transforms_json, write_transforms_json
 from .colmap import (
@@ -46,6 +50,7 @@ from .colmap import (
     write_points3d_txt,
 )
 from .images import read_image, read_images
+from .llff import LLFFScene, read_llff, write_llff
 from .mesh import Mesh, load_mesh
 from .opencv_yaml import (
     OpenCVStereoCalibration,
@@ -57,6 +62,7 @@ from .opencv_yaml import (
     write_opencv_storage,
     write_opencv_yaml,
 )
+from .scene import Scene, SceneGroup, load_scene, scene_kind
 
 __all__ = [
     "bal",
@@ -65,6 +71,15 @@ __all__ = [
     "images",
     "mesh",
     "opencv_yaml",
+    "llff",
+    "scene",
+    "load_scene",
+    "scene_kind",
+    "Scene",
+    "SceneGroup",
+    "LLFFScene",
+    "read_llff",
+    "write_llff",
     "read_image",
     "read_images",
     "BALProblem",
