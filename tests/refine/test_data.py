@@ -34,7 +34,7 @@ def test_bundled_lego_loads_with_opencv_cameras_looking_at_the_scene():
 
 
 def test_missing_scene_is_a_clear_error(tmp_path):
-    with pytest.raises(FileNotFoundError, match="no Blender scene folder"):
+    with pytest.raises(FileNotFoundError, match="no scene .no_such_scene."):
         resolve_data_path("no_such_scene")
     with pytest.raises(FileNotFoundError, match="transforms_val.json"):
         load_blender("lego_100", split="val")

@@ -109,3 +109,80 @@ def test_given_uniform_numbers_reproduce_the_generator_draws():
     with pytest.raises(ShapeError, match="importance_uniform has shape"):
         render_rays(field, origins, dirs, stratified_uniform=strat, importance_uniform=imp[:2],
                     **kw)
+
+
+# ---------------------------------------------------------------- disparity spacing (LLFF)
+
+
+def _wall(z0: float, color=(0.2, 0.5, 0.8)):
+    """An opaque wall at depth z0 (world z) of one colour."""
+    c = torch.tensor(color)
+
+    def field(p, d):
+        density = torch.where(p[..., 2] > z0, torch.full_like(p[..., 2], 1e4),
+                              torch.zeros_like(p[..., 2]))
+        return c.to(p.dtype).expand(*p.shape[:-1], 3), density
+
+    return field
+
+
+@pytest.mark.parametrize("far", [10.0, float("inf")])
+def test_disparity_spacing_sees_a_wall_at_its_depth(far):
+    o = torch.zeros(4, 3, dtype=torch.float64)
+    d = torch.tensor([[0.0, 0.0, 1.0]] * 4, dtype=torch.float64)
+    out = render_rays(_wall(3.0), o, d, near=1.0, far=far, num_samples=256, stratified=False,
+                      background=0.0, spacing="disparity")
+    torch.testing.assert_close(out.color, torch.tensor([[0.2, 0.5, 0.8]] * 4, dtype=torch.float64))
+    # bin centres are uniform in disparity: the first sample beyond the wall is within one
+    # disparity bin of 1/3
+    bin_disparity = (1.0 - 1.0 / far) / 256
+    assert abs(1.0 / out.depth[0].item() - 1.0 / 3.0) < bin_disparity
+    assert bool((out.t[..., 1:] > out.t[..., :-1]).all())  # distances increase
+
+
+def test_disparity_spacing_empty_field_shows_the_background():
+    o, d = torch.zeros(2, 3), torch.tensor([[0.0, 0.6, 0.8]] * 2)
+    empty = lambda p, dirs: (torch.zeros_like(p), torch.zeros(p.shape[:-1]))
+    out = render_rays(empty, o, d, near=1.0, far=float("inf"), num_samples=16, stratified=True,
+                      background=0.25, spacing="disparity", generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(out.color, torch.full((2, 3), 0.25))
+    assert bool(torch.isfinite(out.t).all())
+
+
+def test_disparity_spacing_float32_samples_at_the_far_end_stay_finite():
+    """Stratified draws that round s to 1 in float32 must not reach depth inf (NaN gradients)."""
+    o = torch.zeros(3, 3, requires_grad=True)
+    d = torch.tensor([[0.1, 0.0, 1.0]] * 3)
+    d = (d / d.norm(dim=-1, keepdim=True)).requires_grad_()
+    u = torch.full((3, 8), 1.0 - 2.0 ** -24)  # the largest float32 below 1
+    field = lambda p, dirs: (torch.sigmoid(p), (p[..., 0] / p[..., 2]).square())
+    out = render_rays(field, o, d, near=1.0, far=float("inf"), num_samples=8, stratified=True,
+                      stratified_uniform=u, spacing="disparity")
+    (out.color.sum() + out.depth.sum()).backward()
+    assert bool(torch.isfinite(out.t).all()) and bool(torch.isfinite(d.grad).all())
+    assert bool(torch.isfinite(o.grad).all())
+
+
+def test_disparity_gradcheck():
+    o = torch.tensor([[0.05, -0.02, 0.0]], dtype=torch.float64, requires_grad=True)
+    d = torch.tensor([[0.1, -0.05, 1.0]], dtype=torch.float64)
+    d = (d / d.norm()).requires_grad_()
+    field = lambda p, dirs: (torch.sigmoid(p), 3.0 * torch.exp(-(p[..., 2] - 2.0).square()))
+
+    def f(o_, d_):
+        return render_rays(field, o_, d_, near=1.0, far=float("inf"), num_samples=32,
+                           stratified=False, spacing="disparity").color
+
+    assert torch.autograd.gradcheck(f, (o, d))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(near=1.0, far=float("inf")), "far finite with linear"),
+    (dict(near=0.0, far=2.0, spacing="disparity"), "needs near > 0"),
+    (dict(near=1.0, far=2.0, spacing="log"), "spacing must be"),
+])
+def test_disparity_spacing_bad_ranges(kwargs, match):
+    field = lambda p, dirs: (torch.zeros_like(p), torch.zeros(p.shape[:-1]))
+    with pytest.raises(ValueError, match=match):
+        render_rays(field, torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 1.0]]), num_samples=4,
+                    **kwargs)

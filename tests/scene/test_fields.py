@@ -71,3 +71,29 @@ def test_grid_field_skips_empty_space_and_outside_points():
     field.occupancy.fill_(True)
     _, density = field(torch.tensor([[0.0, 0, 0], [5.0, 0, 0]]), torch.zeros(2, 3))
     assert density[0] > 0 and density[1] == 0
+
+
+def test_ndc_field_maps_the_reference_frustum_onto_the_cube():
+    from torchcam3d.cameras import PinholeCamera
+    from torchcam3d.scene import NDCField
+
+    fx, fy, W, H, near = 40.0, 30.0, 64, 48, 1.5
+    seen = []
+    inner = lambda p, d: (seen.append(p) or torch.zeros_like(p), torch.zeros(p.shape[:-1]))
+    field = NDCField(type("F", (torch.nn.Module,), {"forward": lambda self, p, d: inner(p, d)})(),
+                     fx, fy, W, H, near)
+    K = torch.tensor([[fx, 0, W / 2], [0, fy, H / 2], [0, 0, 1]], dtype=torch.float64)
+    cam = PinholeCamera(K=K, height=H, width=W)
+    corners = torch.tensor([[0.0, 0.0], [W, 0.0], [0.0, H], [W, H]], dtype=torch.float64)
+    o, d = (x.reshape(-1, 3) for x in cam.rays(corners))
+    for depth, z_ndc in ((near, -1.0), (1e12, 1.0)):
+        p = o + d * (depth / d[:, 2:])
+        q = field.ndc(p)
+        torch.testing.assert_close(q[:, :2].abs(), torch.ones(4, 2, dtype=torch.float64))
+        torch.testing.assert_close(q[:, 2], torch.full((4,), z_ndc, dtype=torch.float64))
+    behind = field.ndc(torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, 0.5]]))
+    assert bool((behind.abs() >= 1e3).all())  # outside any grid: zero density
+    field(torch.ones(2, 3), torch.ones(2, 3))
+    assert seen and seen[-1].shape == (2, 3)
+    with pytest.raises(ValueError, match="positive"):
+        NDCField(torch.nn.Identity(), 0.0, fy, W, H, near)

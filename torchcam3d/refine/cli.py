@@ -212,7 +212,7 @@ def save_refinement_figures(metrics: dict, out: Path, initial, estimated, true_t
     if metrics["history"]:
         plot_history(metrics["history"], ["rotation_error_deg", "translation_error_x100"],
                      out / "pose_error.png", "pose error after Sim(3) alignment")
-    before = pose_errors(initial, true_train)["aligned"]
+    before = pose_errors(initial, true_train, undefined="nan")["aligned"]
     after = pose_errors(estimated.detach(), true_train)["aligned"]
     plot_cameras(true_train, before, after, out / "cameras.png")
     if renders is not None:

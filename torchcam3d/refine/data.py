@@ -1,9 +1,12 @@
-"""Multi-view data for refinement: Blender/NeRF-synthetic folders read through :mod:`torchcam3d.io`.
+"""Multi-view data for refinement, read through :mod:`torchcam3d.io`.
 
-A Blender folder holds ``transforms_<split>.json`` and the image files. The cameras come from
-:func:`torchcam3d.io.read_transforms_json` (its checks, and the OpenGL-to-OpenCV axis flip of
-:mod:`torchcam3d.cameras.conventions`); the images from :func:`torchcam3d.io.read_images`,
-composited over the background (straight alpha, as in BARF).
+Two kinds of scene folder: a Blender / NeRF-synthetic folder of ``transforms_<split>.json``
+files (:func:`load_blender`: the cameras from :func:`torchcam3d.io.read_transforms_json`, the
+images composited over the background with straight alpha, as in BARF), and any captured scene
+:func:`torchcam3d.io.load_scene` reads (:func:`load_multiview`: a ``transforms.json``, an LLFF
+``poses_bounds.npy`` folder or a COLMAP model; real images without alpha, the file's
+intrinsics and distortion, the depth bounds where the format has them). Every axis flip
+happens in :mod:`torchcam3d.cameras.conventions`.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import torch
 
 from ..cameras.base import CameraBase
 
-__all__ = ["MultiViewData", "load_blender", "resolve_data_path"]
+__all__ = ["MultiViewData", "load_blender", "load_multiview", "resolve_data_path"]
 
 _DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
 
@@ -29,11 +32,17 @@ class MultiViewData:
         cameras: the ``N`` true cameras (a camera module, OpenCV camera frame, intrinsics and
             distortion as the file gives them).
         names: per-view file stems.
+        bounds: ``(N, 2)`` near and far depth of the scene content per view, or None.
+        image_paths: the image files, or None.
+        world_scale: factor by which the file's world was scaled (``DataConfig.rescale``).
     """
 
     images: torch.Tensor
     cameras: CameraBase
     names: list[str]
+    bounds: torch.Tensor | None = None
+    image_paths: list[Path] | None = None
+    world_scale: float = 1.0
 
     @property
     def cam_from_world(self) -> torch.Tensor:
@@ -55,15 +64,16 @@ class MultiViewData:
 
 
 def resolve_data_path(name: str | Path) -> Path:
-    """A bundled scene name (``lego_100``, ``lego_200``) or a folder path -> folder path."""
+    """A bundled scene name (``lego_100``, ``lego_200``, ``llff_fern``) or a path -> path."""
     path = Path(name)
-    if path.is_dir():
+    if path.exists():
         return path
     bundled = _DATA_ROOT / str(name)
     if bundled.is_dir():
         return bundled
-    raise FileNotFoundError(f"no Blender scene folder {name!r} (neither a folder nor one of the "
-                            f"bundled scenes in {_DATA_ROOT})")
+    bundled_names = sorted(p.name for p in _DATA_ROOT.iterdir() if p.is_dir())
+    raise FileNotFoundError(f"no scene {name!r} (neither a file or folder nor one of the "
+                            f"bundled scenes {bundled_names})")
 
 
 def load_blender(folder: str | Path, split: str = "train", background: float = 1.0,
@@ -100,4 +110,40 @@ def load_blender(folder: str | Path, split: str = "train", background: float = 1
                          f"{scene.cameras.height}x{scene.cameras.width}")
     cameras = scene.cameras.to(dtype)
     names = [Path(f["file_path"]).stem for f in scene.frames]
-    return MultiViewData(images, cameras, names)
+    return MultiViewData(images, cameras, names, image_paths=list(scene.image_paths))
+
+
+def load_multiview(data: str | Path, split: str = "train", *, factor: int = 1,
+                   background: float = 1.0, dtype: torch.dtype = torch.float32) -> MultiViewData:
+    """Read a scene for refinement: a Blender folder, or anything
+    :func:`torchcam3d.io.load_scene` reads.
+
+    Args:
+        data: a folder, a file, or a bundled scene name (:func:`resolve_data_path`).
+        split: the ``transforms_<split>.json`` of a Blender folder (other scenes have one set
+            of views).
+        factor: image downsampling factor of LLFF / COLMAP folders (``images_<factor>``).
+        background: grey level behind transparent pixels.
+        dtype: dtype of images and cameras.
+
+    Raises:
+        FileNotFoundError: no such scene, or missing images.
+        ValueError: malformed files, or views of several image sizes or camera models (a
+            refinement trains one camera batch).
+    """
+    from ..io import load_scene
+
+    path = resolve_data_path(data)
+    if path.is_dir() and (path / f"transforms_{split}.json").is_file():
+        if factor != 1:
+            raise ValueError(f"{path}: factor={factor} does not apply to a Blender folder")
+        return load_blender(path, split, background, dtype=dtype)
+    scene = load_scene(path, factor=None if factor == 1 else factor, background=background,
+                       dtype=torch.float64, image_dtype=dtype)
+    if len(scene.groups) != 1:
+        raise ValueError(f"{path}: the views have {len(scene.groups)} image sizes or camera "
+                         "models; a refinement trains one camera batch (pick views of one size)")
+    cameras = scene.cameras.to(dtype)
+    return MultiViewData(scene.images, cameras, [p.stem for p in scene.image_paths],
+                         None if scene.bounds is None else scene.bounds.to(dtype),
+                         list(scene.image_paths))

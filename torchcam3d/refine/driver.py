@@ -28,7 +28,7 @@ from .config import config_to_dict
 from .joint import _TrainingClock, load_checkpoint, run_training, save_checkpoint
 from .metrics import pose_errors
 
-__all__ = ["RefinementResult", "run_refinement"]
+__all__ = ["RefinementResult", "run_refinement", "export_cameras"]
 
 
 @dataclass
@@ -116,7 +116,7 @@ def _run(cfg, out: Path, resume: bool, progress: bool, stop_after: int | None
         state = load_checkpoint(ckpt, cfg)
         trainer.load_state_dict(state["trainer"])
         history, clock = list(state["history"]), _TrainingClock.from_state(state)
-    initial = pose_errors(trainer.cameras.init_cam_from_world, true_train)
+    initial = pose_errors(trainer.cameras.init_cam_from_world, true_train, undefined="nan")
 
     def save() -> None:
         save_checkpoint({"trainer": trainer.state_dict(), "history": history,
@@ -156,5 +156,39 @@ def _run(cfg, out: Path, resume: bool, progress: bool, stop_after: int | None
         metrics["focal_error_pct"] = 100.0 * (metrics["focal"] / data.focal - 1.0)
     metrics["history"] = history
     metrics["reregistrations"] = list(trainer.reregistrations)
+    if not interrupted and trainer.iteration >= iterations:
+        export_cameras(trainer, data, cfg, out / "cameras")
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return RefinementResult(metrics, trainer, data, true_train, true_test, test_images, renders)
+
+
+def export_cameras(trainer, data, cfg, folder: Path) -> None:
+    """Write the refined training cameras as a COLMAP model (``folder/colmap``, binary) and a
+    nerfstudio ``folder/transforms.json``, in the data's own world frame and scale.
+
+    The poses are the trainer's current ones (the learned frame: the data's frame when the
+    run starts from the data's poses, perturbed or not; an arbitrary similarity of it when
+    every camera starts at the identity), the intrinsics the current ones (a learned focal
+    included), ``DataConfig.rescale`` undone. Nothing is written for data without image
+    files.
+    """
+    from ..io import write_colmap_model, write_transforms_json
+    from .multiview import split_views
+
+    if data.image_paths is None:
+        return
+    train_idx, _ = split_views(len(data.names), cfg.data.holdout_every, cfg.data.holdout_last)
+    cams = trainer.cameras
+    T = trainer.cam_from_world().detach().to(torch.float64).cpu().clone()
+    T[:, :3, 3] /= data.world_scale
+    dist = None if cams.distortion is None else cams.distortion.detach().to(torch.float64).cpu()
+    refined = cams._like(cams.K.detach().to(torch.float64).cpu(), T, dist)
+    paths = [data.image_paths[i] for i in train_idx.tolist()]
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        write_colmap_model(folder / "colmap", {1: refined}, {1: [p.name for p in paths]},
+                           format="bin")
+    except ValueError:  # per-view intrinsics (a learned per-view focal): one camera id each
+        write_colmap_model(folder / "colmap", {i + 1: refined[i] for i in range(len(paths))},
+                           {i + 1: [p.name] for i, p in enumerate(paths)}, format="bin")
+    write_transforms_json(folder / "transforms.json", refined, paths)

@@ -278,6 +278,9 @@ class OptimConfig:
     (:func:`~torchcam3d.refine.reregister.reregister_outliers`)."""
     reregister_factor: float = 3.0
     """A camera is an outlier when its residual exceeds this factor times the median."""
+    spacing: str = "linear"
+    """Samples along each ray uniform in distance (``"linear"``) or in disparity
+    (``"disparity"``, forward-facing scenes; :func:`~torchcam3d.render.volume.render_rays`)."""
 
     def __post_init__(self):
         if any(not 0 < p < 1 for p in self.reregister_at):
@@ -484,7 +487,7 @@ class JointOptimizer:
                            num_samples=c.num_samples, stratified=stratified,
                            background=c.background, importance_samples=c.importance_samples,
                            generator=self.generator, stratified_uniform=strat,
-                           importance_uniform=imp)
+                           importance_uniform=imp, spacing=c.spacing)
 
     def step(self, check_finite: bool = True) -> torch.Tensor:
         """One iteration: set progress, render a batch, step both optimisers.

@@ -150,8 +150,15 @@ def translation_error(cam_from_world_a: torch.Tensor, cam_from_world_b: torch.Te
 
 
 def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Tensor,
-                align: bool = True) -> dict[str, torch.Tensor]:
+                align: bool = True, undefined: str = "raise") -> dict[str, torch.Tensor]:
     """Per-camera rotation (degrees) and translation (scene units) errors after alignment.
+
+    Args:
+        cam_from_world_est, cam_from_world_true: ``(N, 4, 4)`` cameras.
+        align: align the estimates to the truth by Sim(3) on the camera centres first.
+        undefined: what to do when the alignment is undefined (estimated centres coincident,
+            as for cameras that all start at the identity): ``"raise"`` a ValueError, or
+            ``"nan"``: NaN errors and the estimates unaligned.
 
     Returns:
         dict with ``rotation_deg (N,)``, ``translation (N,)`` and ``aligned (N, 4, 4)``.
@@ -165,8 +172,16 @@ def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Ten
     if cam_from_world_est.shape != cam_from_world_true.shape:
         raise ShapeError(f"cam_from_world_est {tuple(cam_from_world_est.shape)} and "
                          f"cam_from_world_true {tuple(cam_from_world_true.shape)} differ")
-    aligned = align_cameras(cam_from_world_est, cam_from_world_true)[0] if align \
-        else cam_from_world_est
+    if undefined not in ("raise", "nan"):
+        raise ValueError(f"undefined must be 'raise' or 'nan', got {undefined!r}")
+    try:
+        aligned = align_cameras(cam_from_world_est, cam_from_world_true)[0] if align \
+            else cam_from_world_est
+    except ValueError:
+        if undefined == "raise":
+            raise
+        nan = cam_from_world_est.new_full(cam_from_world_est.shape[:-2], float("nan"))
+        return {"rotation_deg": nan, "translation": nan, "aligned": cam_from_world_est}
     return {
         "rotation_deg": rotation_error_deg(aligned[..., :3, :3], cam_from_world_true[..., :3, :3]),
         "translation": translation_error(aligned, cam_from_world_true),

@@ -16,9 +16,9 @@ import dataclasses
 import torch
 
 from ..cameras.base import CameraBase
-from ..scene.fields import GridField, NeuralField
+from ..scene.fields import GridField, NDCField, NeuralField
 from ._runtime import frozen
-from .data import load_blender
+from .data import MultiViewData, load_multiview
 from .joint import (
     JointOptimizer,
     OptimConfig,
@@ -43,14 +43,22 @@ BASELINES: dict[str, dict] = {
 learned-focal run's ``no_refine`` row shows the focal's initial error)."""
 
 
-def build_field(scene: FieldConfig) -> torch.nn.Module:
-    """The scene representation named by ``scene.field``."""
+def build_field(scene: FieldConfig, cameras: CameraBase | None = None) -> torch.nn.Module:
+    """The scene representation named by ``scene.field``; for a forward-facing scene wrapped
+    in the NDC of a camera with the intrinsics of ``cameras[0]`` at the world origin."""
     if scene.field == "grid":
-        return GridField(scene.grid_resolutions, scene.grid_features, scene.grid_bounds,
-                         scene.coarse_to_fine, scene.grid_hidden, scene.view_freqs,
-                         occupancy_threshold=scene.occupancy_threshold)
-    return NeuralField(scene.xyz_freqs, scene.view_freqs, scene.mlp_width, scene.mlp_depth, 4,
-                       scene.coarse_to_fine)
+        field = GridField(scene.grid_resolutions, scene.grid_features, scene.grid_bounds,
+                          scene.coarse_to_fine, scene.grid_hidden, scene.view_freqs,
+                          occupancy_threshold=scene.occupancy_threshold)
+    else:
+        field = NeuralField(scene.xyz_freqs, scene.view_freqs, scene.mlp_width, scene.mlp_depth,
+                            4, scene.coarse_to_fine)
+    if not scene.forward_facing:
+        return field
+    if cameras is None:
+        raise ValueError("a forward-facing field needs the cameras (its NDC intrinsics)")
+    return NDCField(field, float(cameras.fx[0]), float(cameras.fy[0]), cameras.width,
+                    cameras.height, scene.near)
 
 
 def _optim_config(cfg: RefineConfig) -> OptimConfig:
@@ -61,18 +69,45 @@ def _optim_config(cfg: RefineConfig) -> OptimConfig:
         values.update({f.name: getattr(section, f.name) for f in dataclasses.fields(section)
                        if f.name in names})
     values["focal_dolly"] = cfg.train.focal_dolly and cfg.protocol.learn_focal
+    values["spacing"] = "disparity" if cfg.scene.forward_facing else "linear"
     return OptimConfig(**values)
 
 
-def split_views(n: int, holdout_every: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Indices of training and held-out views (every ``holdout_every``-th is held out)."""
+def split_views(n: int, holdout_every: int, holdout_last: float = 0.0
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices of training and held-out views: every ``holdout_every``-th, or with
+    ``holdout_last > 0`` the last ``int(n * holdout_last)`` views (BARF's LLFF split)."""
     idx = torch.arange(n)
-    test = idx % holdout_every == 0 if holdout_every > 0 else torch.zeros(n, dtype=torch.bool)
+    if holdout_last > 0:
+        test = idx >= n - int(n * holdout_last)
+    elif holdout_every > 0:
+        test = idx % holdout_every == 0
+    else:
+        test = torch.zeros(n, dtype=torch.bool)
     return idx[~test], idx[test]
 
 
+def rescaled(data: MultiViewData, rescale: str) -> MultiViewData:
+    """The data with its world scaled as ``DataConfig.rescale`` says (``near_bound``: so that
+    0.75 times the smallest near bound is 1, as BARF normalises LLFF scenes)."""
+    if rescale == "none":
+        return data
+    if data.bounds is None:
+        raise ValueError("rescale: near_bound needs a scene with depth bounds (LLFF, COLMAP)")
+    s = 1.0 / (0.75 * float(data.bounds[:, 0].min()))
+    T = data.cameras.cam_from_world.detach().clone()
+    T[:, :3, 3] *= s
+    cams = data.cameras
+    dist = None if cams.distortion is None else cams.distortion.detach()
+    return dataclasses.replace(data, cameras=cams._like(cams.K.detach(), T, dist),
+                               bounds=data.bounds * s, world_scale=data.world_scale * s)
+
+
 def perturb(protocol: ProtocolConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
-    """Initial (perturbed) training cameras for ``protocol.seed``."""
+    """Initial training cameras for ``protocol.seed``: the true ones perturbed, or all at
+    the identity (``protocol.init == "identity"``)."""
+    if protocol.init == "identity":
+        return torch.eye(4, dtype=cam_from_world.dtype).expand_as(cam_from_world).clone()
     g = torch.Generator().manual_seed(protocol.seed)
     if protocol.noise == "se3":
         return perturb_se3(cam_from_world, protocol.noise_std, g)
@@ -160,7 +195,7 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
 
 def history_entry(opt: JointOptimizer, true_train: torch.Tensor, loss: float) -> dict:
     """One point of the error curve (the focal too, when it is learned)."""
-    errs = pose_errors(opt.cam_from_world().detach(), true_train)
+    errs = pose_errors(opt.cam_from_world().detach(), true_train, undefined="nan")
     entry = {"iteration": opt.iteration, "loss": loss,
              "rotation_error_deg": float(errs["rotation_deg"].mean()),
              "translation_error_x100": float(100 * errs["translation"].mean())}
@@ -203,13 +238,17 @@ def run_device(cfg: RefineConfig) -> torch.device:
 def setup(cfg: RefineConfig):
     """Data, trainer, true training / held-out cameras and held-out images of a run."""
     dtype, device, prot = getattr(torch, cfg.data.dtype), run_device(cfg), cfg.protocol
-    data = load_blender(cfg.data.data, cfg.data.split, cfg.data.background, dtype=dtype)
-    train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every)
+    data = load_multiview(cfg.data.data, cfg.data.split, factor=cfg.data.factor,
+                          background=cfg.data.background, dtype=dtype)
+    data = rescaled(data, cfg.data.rescale)
+    train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every,
+                                      cfg.data.holdout_last)
     true_train = data.cam_from_world[train_idx]
     init = perturb(prot, true_train)  # on the host: the same draw on every device
     with torch.random.fork_rng(devices=[]):  # the field's initialisation, global RNG kept
         torch.manual_seed(prot.seed)
-        field = build_field(cfg.scene).to(dtype)  # on the host: the same on every device
+        # on the host: the same on every device
+        field = build_field(cfg.scene, data.cameras).to(dtype)
     field = field.to(device)
     cameras = refinement_cameras(data.cameras[train_idx], init,
                                  focal_scale=1 + prot.focal_init_error,

@@ -35,11 +35,21 @@ class DataConfig:
     """Where the images and true cameras come from, and what the run computes in."""
 
     data: str = "lego_100"
-    """Bundled scene name (``lego_100``, ``lego_200``) or a Blender ``transforms.json`` folder."""
+    """Bundled scene name (``lego_100``, ``lego_200``, ``llff_fern``), a Blender folder of
+    ``transforms_<split>.json`` files, or any scene :func:`torchcam3d.io.load_scene` reads
+    (``transforms.json``, LLFF ``poses_bounds.npy``, COLMAP model)."""
     split: str = "train"
-    """Which ``transforms_<split>.json`` to read."""
+    """Which ``transforms_<split>.json`` of a Blender folder to read."""
+    factor: int = 1
+    """Image downsampling factor of LLFF / COLMAP scenes (their ``images_<factor>`` folder)."""
     holdout_every: int = 10
     """Every n-th view (index 0, n, 2n, ...) is held out for novel-view evaluation (0: none)."""
+    holdout_last: float = 0.0
+    """Instead, hold out this fraction of the views at the end (BARF's LLFF protocol: 0.1)."""
+    rescale: Literal["none", "near_bound"] = "none"
+    """Scale of the true cameras' world: as read, or (``near_bound``, BARF's LLFF protocol)
+    scaled so that 0.75 times the smallest near bound is 1; translation errors are reported in
+    this scale."""
     background: float = 1.0
     """Background grey level the images are composited over and the scene renders (BARF:
     white)."""
@@ -53,6 +63,9 @@ class DataConfig:
 
     def __post_init__(self):
         _check(self.holdout_every >= 0, f"holdout_every must be >= 0, got {self.holdout_every}")
+        _check(0.0 <= self.holdout_last < 1.0,
+               f"holdout_last must be in [0, 1), got {self.holdout_last}")
+        _check(self.factor >= 1, f"factor must be >= 1, got {self.factor}")
         _check(0.0 <= self.background <= 1.0,
                f"background must be in [0, 1], got {self.background}")
 
@@ -63,6 +76,9 @@ class ProtocolConfig:
 
     seed: int = 0
     """Seed of the perturbation draw and of every other random choice of the run."""
+    init: Literal["perturb", "identity"] = "perturb"
+    """Initial training cameras: the true ones perturbed by the noise below, or every camera at
+    the identity pose (BARF's LLFF protocol; the noise is then unused)."""
     noise: Literal["se3", "rotation_translation"] = "se3"
     """Perturbation protocol: BARF's se(3) noise, or independent rotation/translation noise."""
     noise_std: float = 0.15
@@ -150,7 +166,12 @@ class FieldConfig:
     near: float = 2.5
     """Near bound of the samples along each ray (BARF's Blender depth range [2, 6])."""
     far: float = 5.5
-    """Far bound of the samples along each ray."""
+    """Far bound of the samples along each ray (``.inf`` with ``forward_facing``)."""
+    forward_facing: bool = False
+    """A forward-facing scene (LLFF): samples uniform in disparity between ``near`` and
+    ``far`` (which may be infinite), and the field evaluated in the NDC of a camera at the
+    world origin looking along +z with the data's intrinsics (grid bounds a little wider than
+    [-1, 1]): :class:`~torchcam3d.scene.NDCField`."""
     num_samples: int = 96
     """Stratified samples per ray (BARF: 128)."""
     importance_samples: int = 0
@@ -167,6 +188,8 @@ class FieldConfig:
                f"grid_resolutions must hold sizes >= 2, got {self.grid_resolutions}")
         _check(self.grid_bounds[0] < self.grid_bounds[1], "grid_bounds must be [lo, hi], lo < hi")
         _check(0 < self.near < self.far, f"need 0 < near < far, got {self.near}, {self.far}")
+        _check(self.forward_facing or self.far < float("inf"),
+               "far = inf needs forward_facing: true (samples uniform in disparity)")
         _check(self.num_samples >= 1 and self.importance_samples >= 0,
                "num_samples must be >= 1 and importance_samples >= 0")
         if self.coarse_to_fine is not None:

@@ -314,7 +314,7 @@ def setup(cfg: SplatConfig):
 
 def history_entry(trainer: SplatTrainer, true_train: torch.Tensor, loss: float) -> dict:
     """One point of the error curve."""
-    errs = pose_errors(trainer.cam_from_world().detach(), true_train)
+    errs = pose_errors(trainer.cam_from_world().detach(), true_train, undefined="nan")
     return {"iteration": trainer.iteration, "loss": loss,
             "rotation_error_deg": float(errs["rotation_deg"].mean()),
             "translation_error_x100": float(100 * errs["translation"].mean())}

@@ -9,6 +9,12 @@ to its neighbours (the first starts at ``near``, the last ends at ``far``), of l
     colour = sum_i w_i c_i + (1 - sum_i w_i) background,  depth = sum_i w_i t_i.
 
 For samples at bin centres this is exact for a density that is constant in each bin.
+
+Forward-facing scenes (LLFF) reach to infinity. With ``spacing="disparity"`` the samples are
+uniform in inverse depth between ``1 / near`` and ``1 / far`` (``far`` may be ``inf``), and the
+quadrature runs in the normalised disparity coordinate ``s`` in ``[0, 1]`` (``delta_i`` are
+intervals of ``s``, so the density is per unit of ``s``, as NeRF's NDC rays integrate in NDC
+depth): the infinite last interval of a world-space quadrature never appears.
 Stratified sampling draws one uniform sample per bin (NeRF eq. 2); importance resampling
 (NeRF sec. 5.2) draws extra samples from the piecewise-constant pdf of the first pass's
 weights and renders all samples together with the same field.
@@ -165,6 +171,7 @@ def render_rays(
     generator: torch.Generator | None = None,
     stratified_uniform: torch.Tensor | None = None,
     importance_uniform: torch.Tensor | None = None,
+    spacing: str = "linear",
 ) -> VolumeRender:
     """Render rays through a radiance field.
 
@@ -184,6 +191,9 @@ def render_rays(
             stratified draw instead of ``generator`` (a data-parallel run draws a whole batch's
             numbers once and gives each process its rows, so it matches one process exactly).
         importance_uniform: likewise ``(..., importance_samples)`` for importance sampling.
+        spacing: ``"linear"`` (uniform in distance, density per scene unit) or ``"disparity"``
+            (uniform in inverse distance, density per unit of normalised disparity; ``far`` may
+            be ``inf``, ``near`` must be > 0).
 
     Returns:
         :class:`VolumeRender` with ``color (..., 3)``, ``depth (...)``, ``opacity (...)``,
@@ -205,12 +215,21 @@ def render_rays(
     if origins.shape != directions.shape:
         raise ShapeError(f"origins {tuple(origins.shape)} and directions "
                          f"{tuple(directions.shape)} must have the same shape")
-    if not (0 <= near < far):
-        raise ValueError(f"need 0 <= near < far, got near={near}, far={far}")
+    if spacing not in ("linear", "disparity"):
+        raise ValueError(f"spacing must be 'linear' or 'disparity', got {spacing!r}")
+    if not (0 <= near < far) or (spacing == "linear" and far == float("inf")):
+        raise ValueError(f"need 0 <= near < far (far finite with linear spacing), got "
+                         f"near={near}, far={far}")
+    if spacing == "disparity" and near <= 0:
+        raise ValueError(f"disparity spacing needs near > 0, got near={near}")
     if num_samples < 1 or importance_samples < 0:
         raise ValueError(f"need num_samples >= 1 and importance_samples >= 0, got "
                          f"{num_samples}, {importance_samples}")
     batch = origins.shape[:-1]
+    if spacing == "disparity":
+        return _render_disparity(field, origins, directions, near, far, num_samples, stratified,
+                                 background, importance_samples, generator, stratified_uniform,
+                                 importance_uniform)
     t = sample_along_rays(batch, near, far, num_samples, stratified=stratified,
                           dtype=origins.dtype, device=origins.device, generator=generator,
                           uniform=stratified_uniform)
@@ -229,3 +248,35 @@ def render_rays(
                          importance_uniform)
     t_all, _ = torch.sort(torch.cat((t, t_fine), dim=-1), dim=-1)
     return evaluate(t_all.detach())
+
+
+def _render_disparity(field, origins, directions, near, far, num_samples, stratified,
+                      background, importance_samples, generator, stratified_uniform,
+                      importance_uniform) -> VolumeRender:
+    """:func:`render_rays` with samples uniform in disparity, integrated in ``s in [0, 1]``."""
+    batch = origins.shape[:-1]
+    inv_near, inv_far = 1.0 / near, 1.0 / far  # 1 / inf == 0.0
+
+    def distance(s: torch.Tensor) -> torch.Tensor:
+        # s may round to 1 in float32: depths stop at 1e4 near (NDC depth 1 - 2e-4), never inf
+        return 1.0 / (inv_near + s * (inv_far - inv_near)).clamp_min(1e-4 * inv_near)
+
+    def evaluate(s_: torch.Tensor) -> VolumeRender:
+        t_ = distance(s_)
+        points = origins.unsqueeze(-2) + t_.unsqueeze(-1) * directions.unsqueeze(-2)
+        dirs = directions.unsqueeze(-2).expand_as(points)
+        rgb, density = field(points, dirs)
+        out = composite(rgb, density, s_, 0.0, 1.0, background)
+        return out._replace(depth=(out.weights * t_).sum(-1), t=t_)
+
+    s = sample_along_rays(batch, 0.0, 1.0, num_samples, stratified=stratified,
+                          dtype=origins.dtype, device=origins.device, generator=generator,
+                          uniform=stratified_uniform)
+    if importance_samples == 0:
+        return evaluate(s)
+    with torch.no_grad():
+        first = evaluate(s)
+    s_fine = _importance(s, first.weights, 0.0, 1.0, importance_samples, generator,
+                         importance_uniform)
+    s_all, _ = torch.sort(torch.cat((s, s_fine), dim=-1), dim=-1)
+    return evaluate(s_all.detach())

@@ -2,7 +2,7 @@
 Gaussian clouds."""
 
 from .encoding import CoarseToFineEncoding, c2f_weights, positional_encoding
-from .fields import FeatureGrid, GridField, NeuralField
+from .fields import FeatureGrid, GridField, NDCField, NeuralField
 from .gaussians import GaussianCloud, carve_visual_hull, foreground_masks
 from .image_fields import ImageGridField, ImageMLP
 
@@ -14,6 +14,7 @@ __all__ = [
     "ImageMLP",
     "FeatureGrid",
     "GridField",
+    "NDCField",
     "ImageGridField",
     "GaussianCloud",
     "carve_visual_hull",

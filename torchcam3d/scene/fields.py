@@ -18,7 +18,7 @@ from torch import nn
 from .._checks import ShapeError
 from .encoding import CoarseToFineEncoding, c2f_weights
 
-__all__ = ["NeuralField", "FeatureGrid", "GridField", "mlp"]
+__all__ = ["NeuralField", "FeatureGrid", "GridField", "NDCField", "mlp"]
 
 
 def mlp(sizes: Sequence[int], final: nn.Module | None = None) -> nn.Sequential:
@@ -288,3 +288,55 @@ class GridField(nn.Module):
         rgb = flat.new_zeros(flat.shape[0], 3).index_put((keep,), rgb_k.to(flat.dtype))
         density = flat.new_zeros(flat.shape[0]).index_put((keep,), density_k.to(flat.dtype))
         return rgb.reshape(*batch, 3), density.reshape(batch)
+
+
+class NDCField(nn.Module):
+    """A field evaluated in the normalised device coordinates of a forward-facing scene.
+
+    Forward-facing captures (LLFF) reach to infinity in front of the cameras. NeRF's NDC maps
+    the frustum of a reference camera at the world origin looking along ``+z`` (OpenCV axes)
+    onto a cube: a world point ``(x, y, z)`` with ``z > 0`` becomes
+
+        ``(2 fx x / (W z), 2 fy y / (H z), 1 - 2 near / z)``,
+
+    which is ``[-1, 1]^3`` for the reference frustum between ``near`` and infinity, so a
+    bounded field (:class:`GridField` with bounds a little wider than ``[-1, 1]``) covers the
+    whole scene with resolution spread evenly in disparity. Points with ``z <= near / 2`` map
+    outside every grid (zero density). View directions are passed through unchanged. Pair it
+    with ``render_rays(..., spacing="disparity")``.
+
+    Args:
+        field: the wrapped field (``set_progress`` and, if present, ``update_occupancy`` are
+            forwarded).
+        fx, fy: focal lengths of the reference camera, pixels.
+        width, height: its image size, pixels.
+        near: depth that maps to ``-1``.
+    """
+
+    def __init__(self, field: nn.Module, fx: float, fy: float, width: int, height: int,
+                 near: float):
+        super().__init__()
+        if not (fx > 0 and fy > 0 and width > 0 and height > 0 and near > 0):
+            raise ValueError(f"NDCField needs positive fx, fy, width, height and near, got "
+                             f"{fx}, {fy}, {width}, {height}, {near}")
+        self.field = field
+        self.scale = (2.0 * fx / width, 2.0 * fy / height)
+        self.near = float(near)
+
+    def set_progress(self, progress: float) -> None:
+        self.field.set_progress(progress)
+
+    def update_occupancy(self) -> float:
+        return self.field.update_occupancy()
+
+    def ndc(self, points: torch.Tensor) -> torch.Tensor:
+        """World points ``(..., 3)`` -> NDC ``(..., 3)`` (far outside the cube when behind)."""
+        x, y, z = points.unbind(-1)
+        front = z > 0.5 * self.near
+        inv = 1.0 / torch.where(front, z, torch.ones_like(z))
+        q = torch.stack((self.scale[0] * x * inv, self.scale[1] * y * inv,
+                         1.0 - 2.0 * self.near * inv), dim=-1)
+        return torch.where(front.unsqueeze(-1), q, torch.full_like(q, 1e3))
+
+    def forward(self, points: torch.Tensor, directions: torch.Tensor):
+        return self.field(self.ndc(points), directions)

@@ -1,0 +1,33 @@
+# BARF's real-world experiment on the LLFF fern scene: 20 handheld photos (bundled at 1/8 and
+# 1/16 resolution) with COLMAP's poses as the reference. Every training camera starts at the
+# identity pose (no synthetic noise); the last 10 % of the views (2) are held out; the world is
+# scaled as BARF scales LLFF scenes (0.75 x the smallest near bound = 1), so translation errors
+# (x100, after Sim(3) alignment over the training cameras) compare with BARF's table.
+# Forward-facing: samples uniform in disparity from depth 1 to infinity, the feature grids in
+# the NDC of the identity camera.
+data: llff_fern
+factor: 16
+holdout_last: 0.1
+rescale: near_bound
+background: 0.0
+init: identity
+field: grid
+forward_facing: true
+near: 1.0
+far: .inf
+coarse_to_fine: [0.1, 0.5]
+grid_resolutions: [16, 32, 64]
+grid_features: 4
+grid_bounds: [-1.3, 1.3]
+view_freqs: 4
+threads: 1
+iterations: 6000
+rays_per_batch: 512
+num_samples: 64
+lr_grid: [0.02, 0.002]
+lr_scene: [0.005, 0.0005]
+lr_pose: [0.003, 0.00001]
+pose_warmup: 0.05
+background_ray_weight: 1.0
+reregister_at: []
+occupancy_every: 0

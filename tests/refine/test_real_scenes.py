@@ -1,0 +1,90 @@
+"""The refinement on captured scenes: LLFF / COLMAP data, forward-facing sampling, identity
+initialisation, BARF's LLFF split and scale, and the export of the refined cameras."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import torchcam3d
+from torchcam3d.io import load_scene
+from torchcam3d.refine.config import load_config
+from torchcam3d.refine.data import load_multiview
+from torchcam3d.refine.driver import run_refinement
+from torchcam3d.refine.multiview import perturb, rescaled, split_views
+from torchcam3d.refine.schema import ProtocolConfig, RefineConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+FERN = Path(torchcam3d.__file__).resolve().parent / "data" / "llff_fern"
+_TINY = ["grid_resolutions=[4, 8]", "grid_hidden=8", "rays_per_batch=32", "num_samples=8",
+         "iterations=6", "log_every=3", "checkpoint_every=100", "test_iterations=2",
+         "eval_chunk=8192", "threads=1"]
+
+
+def test_llff_split_and_scale():
+    train, test = split_views(20, 10, holdout_last=0.1)
+    assert test.tolist() == [18, 19] and train.tolist() == list(range(18))
+    data = load_multiview("llff_fern", factor=16)
+    assert data.images.shape == (20, 3, 189, 252) and data.bounds is not None
+    scaled = rescaled(data, "near_bound")
+    assert float(scaled.bounds[:, 0].min()) == pytest.approx(1 / 0.75)
+    s = scaled.world_scale
+    torch.testing.assert_close(scaled.cam_from_world[:, :3, 3], data.cam_from_world[:, :3, 3] * s)
+    torch.testing.assert_close(scaled.cam_from_world[:, :3, :3], data.cam_from_world[:, :3, :3])
+    with pytest.raises(ValueError, match="depth bounds"):
+        rescaled(load_multiview("lego_100"), "near_bound")
+
+
+def test_identity_initialisation():
+    T = torch.randn(5, 4, 4)
+    init = perturb(ProtocolConfig(init="identity"), T)
+    assert torch.equal(init, torch.eye(4).expand(5, 4, 4))
+
+
+def test_fern_config_runs_end_to_end_and_exports_its_cameras(tmp_path):
+    pycolmap = pytest.importorskip("pycolmap")
+    cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml", _TINY)
+    assert cfg.protocol.init == "identity" and cfg.scene.far == float("inf")
+    r = run_refinement(cfg, tmp_path, progress=False)
+    m = r.metrics
+    assert np.isnan(m["initial_rotation_error_deg"])  # all cameras at the identity: undefined
+    assert np.isfinite(m["rotation_error_deg"]) and np.isfinite(m["psnr_heldout"])
+    assert r.renders.shape == (2, 3, 189, 252) and len(r.true_train) == 18
+    rec = pycolmap.Reconstruction(str(tmp_path / "cameras" / "colmap"))
+    assert rec.num_images() == 18
+    names = sorted(im.name for im in rec.images.values())
+    assert names == sorted(p.name for p in sorted((FERN / "images_16").iterdir())[:18])
+    again = load_scene(tmp_path / "cameras", images=False)
+    assert again.kind == "transforms" and len(again) == 18
+
+
+def test_export_undoes_the_rescale_and_keeps_the_data_frame(tmp_path):
+    """Starting from the data's poses without learning them, the export is the data."""
+    cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml",
+                      _TINY + ["init=perturb", "noise_std=0", "learn_poses=false",
+                               "test_iterations=0"])
+    run_refinement(cfg, tmp_path, progress=False)
+    exported = load_scene(tmp_path / "cameras", images=False).cameras
+    truth = load_scene(FERN, factor=16, images=False).cameras
+    torch.testing.assert_close(exported.cam_from_world, truth.cam_from_world[:18],
+                               atol=2e-6, rtol=0)
+    torch.testing.assert_close(exported.K, truth.K[:18].to(exported.K.dtype))
+
+
+def test_refinement_on_a_colmap_scene_with_distortion(tmp_path):
+    """A COLMAP project (images/ + sparse/0, SIMPLE_RADIAL) trains with its distortion."""
+    scene = tmp_path / "fern_colmap"
+    shutil.copytree(FERN / "images_8", scene / "images")
+    shutil.copytree(ROOT / "tests" / "data" / "colmap_fern", scene / "sparse" / "0")
+    cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml",
+                      _TINY + [f"data={scene}", "factor=1", "test_iterations=0",
+                               "init=perturb", "noise_std=0.01"])
+    r = run_refinement(cfg, tmp_path / "run", progress=False)
+    assert r.trainer.cameras.distortion is not None
+    assert float(r.trainer.cameras.distortion[0, 0]) != 0.0  # COLMAP's k, as read
+    assert np.isfinite(r.metrics["rotation_error_deg"])
+    assert r.metrics["initial_rotation_error_deg"] > 0
