@@ -2,11 +2,22 @@
 
 All user-facing functions validate their tensors with these helpers so that bad input
 raises a :class:`ShapeError` (a :class:`ValueError`) naming the argument, the expected and
-the actual shape, or a :class:`ValueError` for non-finite / degenerate data.
+the actual shape, or a :class:`ValueError` for non-finite / degenerate data (docs/errors.md).
+Every message names the argument(s) at fault:
+
+* shapes: :func:`check_shape`, :func:`broadcast_batch`, :func:`check_nonempty`;
+* dtypes: :func:`check_floating` (``TypeError``), :func:`check_supported_float` (``TypeError``
+  for float16 / bfloat16 where linear algebra needs float32 / float64);
+* agreement: :func:`check_same_device_dtype` (``ValueError`` naming both arguments and their
+  dtypes or devices; ``None`` entries are skipped);
+* values: :func:`check_finite`, :func:`check_positive`, :func:`check_in_range`,
+  :func:`check_range_param` (Python numbers of option objects);
+* degeneracy: :func:`check_rank`, :func:`check_not_collinear`, :func:`check_baseline`.
 """
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 
 import torch
@@ -18,6 +29,13 @@ __all__ = [
     "check_same_device_dtype",
     "check_floating",
     "check_positive",
+    "check_in_range",
+    "check_range_param",
+    "check_supported_float",
+    "check_nonempty",
+    "check_rank",
+    "check_not_collinear",
+    "check_baseline",
     "as_tensor_like",
     "broadcast_batch",
 ]
@@ -126,12 +144,19 @@ def check_positive(x: torch.Tensor | float, name: str) -> None:
         raise ValueError(f"{name} must be positive and finite, got {shown}")
 
 
-def check_same_device_dtype(*named: tuple[str, torch.Tensor]) -> None:
+def check_same_device_dtype(*named: tuple[str, torch.Tensor | None]) -> None:
     """Raise ``ValueError`` if the tensors do not share one device and one dtype.
 
+    The message names both arguments and their devices (checked first) or dtypes; torchcam3d
+    never moves or casts a tensor argument to agree with another. ``None`` entries (optional
+    arguments not given) and non-tensors are skipped.
+
     Example:
-        >>> check_same_device_dtype(("a", torch.zeros(1)), ("b", torch.zeros(2)))
+        >>> check_same_device_dtype(("a", torch.zeros(1)), ("b", torch.zeros(2)), ("c", None))
     """
+    named = tuple((n, t) for n, t in named if isinstance(t, torch.Tensor))
+    if len(named) < 2:
+        return
     first_name, first = named[0]
     for name, t in named[1:]:
         if t.device != first.device:
@@ -144,6 +169,137 @@ def check_same_device_dtype(*named: tuple[str, torch.Tensor]) -> None:
                 f"{name} has dtype {t.dtype} but {first_name} has dtype {first.dtype}; "
                 "torchcam3d never casts silently, convert one of them explicitly"
             )
+
+
+def check_supported_float(x: torch.Tensor, name: str) -> None:
+    """Raise ``TypeError`` unless ``x`` is float32 or float64 (or complex of those).
+
+    Used where the computation needs LU / SVD / Cholesky, which torch does not implement for
+    float16 and bfloat16 on every device; the message names the argument and its dtype.
+    """
+    check_floating(x, name)
+    if x.dtype in (torch.float16, torch.bfloat16):
+        raise TypeError(
+            f"{name} has dtype {x.dtype}; torchcam3d needs float32 or float64 here (half "
+            "precision has no LU / SVD in torch): convert with .float() and back"
+        )
+
+
+def check_nonempty(x: torch.Tensor, dim: int, name: str, what: str = "entries") -> None:
+    """Raise :class:`ShapeError` if ``x.shape[dim] == 0``."""
+    if x.shape[dim] == 0:
+        raise ShapeError(
+            f"{name} must have at least one {what} along dimension {dim}, got shape "
+            f"{tuple(x.shape)}"
+        )
+
+
+def check_in_range(
+    x: torch.Tensor | float,
+    name: str,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    """Raise ``ValueError`` unless every element of ``x`` is finite and within the bounds.
+
+    ``low_open`` / ``high_open`` exclude the bound itself.
+
+    Example:
+        >>> check_in_range(torch.tensor([0.0, 0.5, 1.0]), "opacities", 0.0, 1.0)
+    """
+    t = torch.as_tensor(x).detach()
+    if t.numel() == 0:
+        return
+    if not t.is_floating_point():
+        t = t.double()
+    ok = torch.isfinite(t)
+    if low is not None:
+        ok = ok & ((t > low) if low_open else (t >= low))
+    if high is not None:
+        ok = ok & ((t < high) if high_open else (t <= high))
+    if not bool(ok.all()):
+        lo = "(-inf" if low is None else ("(" if low_open else "[") + f"{low:g}"
+        hi = "inf)" if high is None else f"{high:g}" + (")" if high_open else "]")
+        bad = t[~ok]
+        if bad.numel() == 1:
+            shown = f"{bad.item():g}"
+        elif bad.numel() < 6:
+            shown = str(bad.tolist())
+        else:
+            shown = f"{bad.numel()} entries such as {bad[0].item():g}"
+        raise ValueError(f"{name} must be finite and in {lo}, {hi}, got {shown}")
+
+
+def check_range_param(value, name: str, low: float | None = None, high: float | None = None, *,
+                      low_open: bool = False, high_open: bool = False,
+                      integer: bool = False) -> None:
+    """Range check of a Python number (an option such as ``LMConfig.tau``): ``ValueError``
+    naming ``name`` unless ``value`` is a real number (an integer when ``integer``), finite and
+    within the bounds (``TypeError`` for a non-number)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        if isinstance(value, torch.Tensor) and value.numel() == 1:
+            value = value.item()
+        else:
+            raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    if integer and not float(value).is_integer():
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    check_in_range(float(value), name, low, high, low_open=low_open, high_open=high_open)
+
+
+def _rank(M: torch.Tensor, rtol: float | None) -> torch.Tensor:
+    sv = torch.linalg.svdvals(M.detach().to(torch.float64))
+    tol = (1e3 * torch.finfo(M.dtype).eps) if rtol is None else rtol
+    top = sv[..., :1].clamp_min(torch.finfo(torch.float64).tiny)
+    return ((sv > tol * top) & (sv[..., :1] > 0)).sum(-1)
+
+
+def check_rank(M: torch.Tensor, name: str, rank: int, *, rtol: float | None = None,
+               what: str = "") -> None:
+    """Raise ``ValueError`` unless every matrix of ``M (..., m, n)`` has rank at least ``rank``.
+
+    Singular values below ``rtol`` (default ``1000 eps`` of ``M``'s dtype) times the largest
+    count as zero; an all-zero matrix has rank 0.
+
+    Example:
+        >>> check_rank(torch.eye(3), "E", 2)
+    """
+    if M.numel() == 0:
+        return
+    r = _rank(M, rtol)
+    if bool((r < rank).any()):
+        low = int(r.min())
+        extra = f" ({what})" if what else ""
+        raise ValueError(f"{name} is degenerate: rank {low} < {rank}{extra}")
+
+
+def check_not_collinear(points: torch.Tensor, name: str, *, rtol: float | None = None) -> None:
+    """Raise ``ValueError`` if all points of a set ``(..., N, D)`` lie on one line (or coincide).
+
+    Example:
+        >>> check_not_collinear(torch.tensor([[0.0, 0], [1, 0], [0, 1]]), "pixels")
+    """
+    if points.shape[-2] < 3:
+        raise ValueError(f"{name} has fewer than 3 points, which are always collinear")
+    centred = points.detach() - points.detach().mean(-2, keepdim=True)
+    if bool((_rank(centred, rtol) < 2).any()):
+        raise ValueError(f"all points of {name} are collinear (degenerate configuration)")
+
+
+def check_baseline(centres: torch.Tensor, name: str, *, rtol: float | None = None) -> None:
+    """Raise ``ValueError`` if homogeneous camera centres ``(V, 4)`` are all the same point.
+
+    Views from one centre see the same rays: depth along them is not determined.
+    """
+    c = centres.detach()
+    c = c / c.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(c.dtype).tiny)
+    if _rank(c, rtol if rtol is not None else 1e-9) < 2:
+        raise ValueError(
+            f"{name} have no baseline: every camera centre is the same point, so depth along "
+            "the rays is not determined"
+        )
 
 
 def as_tensor_like(x, like: torch.Tensor, name: str) -> torch.Tensor:

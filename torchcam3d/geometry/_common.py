@@ -9,13 +9,21 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import ShapeError, check_finite, check_same_device_dtype, check_shape
+from .._checks import (
+    ShapeError,
+    check_finite,
+    check_positive,
+    check_same_device_dtype,
+    check_shape,
+    check_supported_float,
+)
 
 __all__ = [
     "to_homogeneous",
     "from_homogeneous",
     "hartley_normalisation",
     "check_correspondences",
+    "check_intrinsics",
     "ransac",
     "RansacOutcome",
     "ROBUST_METHODS",
@@ -98,8 +106,7 @@ def check_correspondences(
             f"{tuple(points1.shape)} and {tuple(points2.shape)}"
         )
     check_same_device_dtype((names[0], points1), (names[1], points2))
-    if not points1.is_floating_point():
-        raise TypeError(f"{names[0]} must have a floating-point dtype, got {points1.dtype}")
+    check_supported_float(points1, names[0])
     if n1 < minimum or n2 < minimum:
         raise ValueError(f"need at least {minimum} correspondences, got {n1}")
     check_finite(points1, names[0])
@@ -110,6 +117,27 @@ def check_correspondences(
             if bool(_collinear(p, rtol).any()):
                 raise ValueError(f"all points of {nm} are collinear (degenerate configuration)")
     return n1
+
+
+def check_intrinsics(K: torch.Tensor, name: str = "K", like: tuple[str, torch.Tensor] | None = None,
+                     batch: bool = False) -> None:
+    """Validate a ``(3, 3)`` (``(..., 3, 3)`` with ``batch``) intrinsic matrix.
+
+    Raises:
+        ShapeError: wrong shape. TypeError: not float32 / float64.
+        ValueError: another dtype / device than ``like = (name, tensor)``, non-finite entries,
+            a focal length ``K[0, 0]`` / ``K[1, 1]`` that is not positive, a singular ``K``.
+    """
+    check_shape(K, ("...", 3, 3) if batch else (3, 3), name)
+    if like is not None:
+        check_same_device_dtype(like, (name, K))
+    check_supported_float(K, name)
+    check_finite(K, name)
+    check_positive(K[..., 0, 0].detach(), f"the focal length {name}[0, 0]")
+    check_positive(K[..., 1, 1].detach(), f"the focal length {name}[1, 1]")
+    if bool((K[..., 2, 2].detach() == 0).any()):
+        raise ValueError(f"{name}[2, 2] is zero; {name} must be [[fx, s, cx], [0, fy, cy], "
+                         "[0, 0, 1]]")
 
 
 @dataclass

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_shape
+from .._checks import check_finite, check_same_device_dtype, check_shape, check_supported_float
 from ..cameras import FisheyeCamera, PinholeCamera
 from ..cameras.distortion import brown_conrady_distort, brown_conrady_jacobian
 from ..optim import LMConfig, LMReport, levenberg_marquardt
+from ._common import check_intrinsics
 from .homography import homography_dlt
 
 __all__ = [
@@ -125,8 +126,9 @@ def _validate(object_points, image_points):
     for v, (X, x) in enumerate(zip(object_points, image_points, strict=True)):
         m = check_shape(X, ("M", 3), f"object_points[{v}]")["M"]
         check_shape(x, (m, 2), f"image_points[{v}]")
-        if x.dtype != object_points[0].dtype or X.dtype != object_points[0].dtype:
-            raise ValueError("all object and image points must share one dtype")
+        check_same_device_dtype(("object_points[0]", object_points[0]),
+                                (f"object_points[{v}]", X), (f"image_points[{v}]", x))
+        check_supported_float(X, f"object_points[{v}]")
         if m < 4:
             raise ValueError(f"view {v} has {m} points; at least 4 per view are needed")
         check_finite(X, f"object_points[{v}]")
@@ -429,6 +431,8 @@ def calibrate_camera(
     """
     cfg = config or CalibrationConfig()
     _validate(object_points, image_points)
+    if K_init is not None:  # before any work: a bad guess is refused up front
+        check_intrinsics(K_init, "K_init", like=("object_points[0]", object_points[0]))
     V = len(object_points)
     if V < 2 and K_init is None and not cfg.fix_principal_point:
         raise ValueError(
@@ -452,8 +456,7 @@ def calibrate_camera(
             [homography_dlt(object_points[v][:, :2], image_points[v]) for v in range(V)]
         )
     if K_init is not None:
-        check_shape(K_init, (3, 3), "K_init")
-        K0 = K_init.to(dt)
+        K0 = K_init
     else:
         K0 = init_intrinsics_zhang(
             Hs, height=height, width=width, aspect_ratio=1.0 if cfg.fix_aspect_ratio else None

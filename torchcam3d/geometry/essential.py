@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_shape
+from .._checks import check_finite, check_rank, check_same_device_dtype, check_shape
 from ..optim import LMConfig, levenberg_marquardt
-from ._common import ROBUST_METHODS, check_correspondences, ransac
+from ._common import ROBUST_METHODS, check_correspondences, check_intrinsics, ransac
 from ._five_point import essential_five_point
 from .epipolar import (
     _apply,
@@ -135,13 +135,19 @@ def find_essential(
 
     Returns:
         :class:`EssentialResult`.
+
+    Raises:
+        ShapeError: wrong shapes. ValueError: mixed dtypes / devices, fewer than 8 points,
+            non-finite values, collinear points, a non-positive focal length, no sample
+            supported by 8 inliers (degenerate data raise; no result is returned for them).
     """
     if method is not None and method not in ROBUST_METHODS:
         raise ValueError(f"method must be None, 'ransac' or 'lmeds', got {method!r}")
     n = check_correspondences(points1, points2, 8, batched=False)
-    check_shape(K1, (3, 3), "K1")
+    check_intrinsics(K1, "K1", like=("points1", points1))
+    if K2 is not None:
+        check_intrinsics(K2, "K2", like=("points1", points1))
     K2 = K1 if K2 is None else K2
-    check_shape(K2, (3, 3), "K2")
     m1 = _apply(torch.linalg.inv(K1), points1)
     m2 = _apply(torch.linalg.inv(K2), points2)
     K1i, K2it = torch.linalg.inv(K1), torch.linalg.inv(K2).T
@@ -247,9 +253,21 @@ def recover_pose(
     both cameras; the candidate with the most such points wins.
 
     Raises:
-        ValueError: no candidate has a point in front of both cameras.
+        ShapeError: wrong shapes (``E`` not ``(3, 3)``, ``mask`` not ``(N,)``).
+        ValueError: mixed dtypes / devices, non-finite values, a non-positive focal length, an
+            ``E`` of rank < 2 (zero or rank-deficient: no motion is determined), no candidate
+            with a point in front of both cameras.
     """
     n = check_correspondences(points1, points2, 5, batched=False, check_collinear=False)
+    check_shape(E, (3, 3), "E")
+    check_same_device_dtype(("points1", points1), ("E", E))
+    check_finite(E, "E")
+    check_rank(E, "E", 2, rtol=1e-6, what="an essential matrix has singular values (s, s, 0)")
+    check_intrinsics(K1, "K1", like=("points1", points1))
+    if K2 is not None:
+        check_intrinsics(K2, "K2", like=("points1", points1))
+    if mask is not None:
+        check_shape(mask, (n,), "mask")
     K2 = K1 if K2 is None else K2
     m1 = _apply(torch.linalg.inv(K1), points1)
     m2 = _apply(torch.linalg.inv(K2), points2)

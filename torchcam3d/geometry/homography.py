@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_shape
+from .._checks import check_finite, check_rank, check_shape
 from ..lie.sl3 import sl3_act
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
@@ -145,7 +145,32 @@ def homography_dlt(points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor
         [[2.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]]
     """
     check_correspondences(points1, points2, 4)
-    return _dlt(points1, points2)
+    if points1.shape[-2] == 4:
+        _check_four_points(points1, "points1")
+        _check_four_points(points2, "points2")
+    H = _dlt(points1, points2)
+    _check_invertible(H)
+    return H
+
+
+def _check_four_points(points: torch.Tensor, name: str) -> None:
+    """A homography from 4 correspondences needs every 3 of the 4 points non-collinear."""
+    p = points.detach()
+    scale = (p - p.mean(-2, keepdim=True)).abs().amax((-1, -2)).clamp_min(
+        torch.finfo(p.dtype).tiny)
+    for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
+        d1, d2 = p[..., j, :] - p[..., i, :], p[..., k, :] - p[..., i, :]
+        area = (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]).abs()
+        if bool((area <= 1e3 * torch.finfo(p.dtype).eps * scale * scale).any()):
+            raise ValueError(
+                f"points {i}, {j}, {k} of {name} are collinear: four correspondences determine "
+                "a homography only when no three of them are collinear"
+            )
+
+
+def _check_invertible(H: torch.Tensor) -> None:
+    check_rank(H, "the homography estimated from points1 and points2", 3, rtol=1e-10,
+               what="the points are degenerate, e.g. three of four collinear")
 
 
 def _dlt(points1: torch.Tensor, points2: torch.Tensor, fast: bool = False) -> torch.Tensor:
@@ -358,7 +383,9 @@ def find_homography(
 
     Raises:
         ShapeError / ValueError: mismatched shapes, fewer than 4 points, collinear points,
-            non-finite values, unknown method.
+            non-finite values, unknown method, mixed dtypes / devices; degenerate data that
+            determine no invertible homography (three of four points collinear, a singular
+            estimate) raise ``ValueError`` rather than return a singular ``H``.
 
     Example:
         >>> x1 = torch.tensor([[0.0, 0], [4, 0], [4, 3], [0, 3], [2, 1]], dtype=torch.float64)
@@ -373,6 +400,7 @@ def find_homography(
         H = homography_dlt(points1, points2)
         if refine and points1.dim() == 2 and points1.shape[0] > 4:
             H = _refine(H, points1, points2, 30)
+            _check_invertible(H)
         err = homography_transfer_error(H, points1, points2)
         inl = torch.ones(err.shape, dtype=torch.bool, device=err.device)
         return HomographyResult(H, inl, err.sqrt(), err.mean(-1).sqrt(), 0)
@@ -388,7 +416,10 @@ def find_homography(
         idx = idx.to(points1.device)
         Hn, ok = _minimal_4point(x1n[idx], x2n[idx])  # (K, 3, 3)
         Hp = T2inv @ Hn @ T1
-        return Hp, ok & torch.isfinite(Hp).flatten(-2).all(-1)
+        # a sample with three collinear points gives a singular H (normalised coordinates)
+        det = torch.linalg.det(Hn).abs()
+        regular = det > 1e-8 * Hn.flatten(-2).norm(dim=-1).pow(3)
+        return Hp, ok & regular & torch.isfinite(Hp).flatten(-2).all(-1)
 
     def errors(Hs, sel=None):
         if sel is None:
@@ -423,6 +454,7 @@ def find_homography(
                     break
                 inl = new
         H = _dlt(points1[inl], points2[inl])
+    _check_invertible(H)
     err = homography_transfer_error(H, points1, points2)
     rms = err[inl].mean().sqrt()
     return HomographyResult(H, inl, err.sqrt(), rms, out.iterations)

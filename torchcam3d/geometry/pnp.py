@@ -17,9 +17,15 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_shape
+from .._checks import (
+    check_finite,
+    check_not_collinear,
+    check_same_device_dtype,
+    check_shape,
+    check_supported_float,
+)
 from ..optim import LMConfig, levenberg_marquardt
-from ._common import damped_gauss_newton, ransac, rodrigues_host, solve_damped
+from ._common import check_intrinsics, damped_gauss_newton, ransac, rodrigues_host, solve_damped
 from .calibration import pose_from_homography
 from .camera_matrix import estimate_camera_matrix
 from .homography import homography_dlt
@@ -370,7 +376,12 @@ def solve_pnp(
         :class:`PnPResult`.
 
     Raises:
-        ShapeError / ValueError: shapes, too few points, non-finite values, unknown options.
+        ShapeError: wrong shapes.
+        TypeError: not float32 / float64.
+        ValueError: mixed dtypes / devices, too few points, non-finite values, unknown
+            options, a non-positive focal length, degenerate data (collinear 3D points or
+            collinear pixels), or an estimate whose reprojection error is not finite: a
+            degenerate problem raises rather than return a pose.
 
     Example:
         >>> K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=torch.float64)
@@ -383,7 +394,12 @@ def solve_pnp(
     """
     n = check_shape(points_world, ("N", 3), "points_world")["N"]
     check_shape(pixels, (n, 2), "pixels")
-    check_shape(K, (3, 3), "K")
+    check_same_device_dtype(("points_world", points_world), ("pixels", pixels))
+    check_supported_float(points_world, "points_world")
+    check_intrinsics(K, "K", like=("points_world", points_world))
+    if distortion is not None:
+        check_same_device_dtype(("points_world", points_world), ("distortion", distortion))
+        check_finite(distortion, "distortion")
     if init not in ("auto", "epnp", "dlt", "homography"):
         raise ValueError(f"init must be 'auto', 'epnp', 'dlt' or 'homography', got {init!r}")
     if method not in (None, "ransac"):
@@ -392,6 +408,7 @@ def solve_pnp(
     check_finite(pixels, "pixels")
     if n < 4:
         raise ValueError(f"need at least 4 correspondences for PnP, got {n}")
+    check_not_collinear(pixels, "pixels")
     if distortion is not None:
         from ..cameras.distortion import brown_conrady_undistort
 
@@ -429,7 +446,13 @@ def solve_pnp(
         if refine:
             T = _refine_pose(T, X, x, K, 30)
     err = reprojection_errors(K, T, X, x).sqrt()
-    return PnPResult(T, inl, err, err[inl].pow(2).mean().sqrt(), iters)
+    rms = err[inl].pow(2).mean().sqrt()
+    if not bool(torch.isfinite(rms)):
+        raise ValueError(
+            "solve_pnp found no pose with a finite reprojection error: points_world and pixels "
+            "are degenerate (e.g. points on the camera's plane) or inconsistent with K"
+        )
+    return PnPResult(T, inl, err, rms, iters)
 
 
 def _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold):

@@ -11,7 +11,14 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_shape
+from .._checks import (
+    check_baseline,
+    check_finite,
+    check_rank,
+    check_same_device_dtype,
+    check_shape,
+    check_supported_float,
+)
 from ..optim import LMConfig, levenberg_marquardt
 from .camera_matrix import camera_matrix
 
@@ -26,7 +33,8 @@ class TriangulationResult:
         points_world: ``(N, 3)`` triangulated points.
         errors: ``(V, N)`` reprojection error norms, pixels (NaN where not observed).
         valid: ``(N,)`` observed in >= 2 views and in front of every camera that observes it.
-        rms: RMS reprojection error over the valid observations, pixels.
+        rms: RMS reprojection error over the valid observations, pixels; NaN when no
+            observation is valid (e.g. ``N = 0``).
     """
 
     points_world: torch.Tensor
@@ -110,8 +118,12 @@ def triangulate(
     Returns:
         :class:`TriangulationResult`; differentiable in the pixels and camera matrices.
 
+    ``N = 0`` points give an empty result (``points_world (0, 3)``, ``rms`` NaN).
+
     Raises:
-        ShapeError / ValueError: shapes, fewer than 2 views, non-finite values, unknown method.
+        ShapeError / ValueError: shapes, fewer than 2 views, non-finite values, unknown method,
+            mixed dtypes / devices, degenerate cameras: a camera matrix of rank < 3 (e.g. all
+            zeros) or cameras without a baseline (one common centre).
 
     Example:
         >>> K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=torch.float64)
@@ -132,12 +144,20 @@ def triangulate(
     if valid is None:
         valid = torch.ones(V, sizes["N"], dtype=torch.bool, device=pixels.device)
     check_shape(valid, (V, sizes["N"]), "valid")
-    if pixels.dtype != P.dtype:
-        raise ValueError(
-            f"pixels have dtype {pixels.dtype} but the cameras {P.dtype}; convert explicitly"
-        )
+    check_same_device_dtype(("cameras", P), ("pixels", pixels))
+    check_supported_float(P, "cameras")
+    if valid.dtype != torch.bool:
+        raise TypeError(f"valid must be a bool tensor, got {valid.dtype}")
     check_finite(torch.where(valid.unsqueeze(-1), pixels, torch.zeros_like(pixels)), "pixels")
     check_finite(P, "cameras")
+    check_rank(P, "cameras", 3, what="every camera matrix must have rank 3")
+    check_baseline(torch.linalg.svd(P.detach()).Vh[..., -1, :], "cameras")
+    if sizes["N"] == 0:
+        empty = pixels.new_zeros(0, 3) + P.sum() * 0  # keeps the graph for autograd users
+        nan = torch.full((), float("nan"), dtype=P.dtype, device=P.device)
+        return TriangulationResult(
+            empty, pixels.new_zeros(V, 0), torch.zeros(0, dtype=torch.bool, device=P.device), nan
+        )
     x = _undistort_if_needed(cameras, pixels)
     x = torch.where(valid.unsqueeze(-1), x, torch.zeros_like(x))
     w = valid.to(P.dtype)
@@ -151,6 +171,7 @@ def triangulate(
     err = torch.where(valid, err, torch.full_like(err, float("nan")))
     use = valid & ok.unsqueeze(0)
     rms = (torch.where(use, err, torch.zeros_like(err)) ** 2).sum() / use.sum().clamp_min(1)
+    rms = torch.where(use.any(), rms, torch.full_like(rms, float("nan")))
     return TriangulationResult(X, err, ok, rms.sqrt())
 
 

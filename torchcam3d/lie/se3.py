@@ -82,6 +82,7 @@ def se3_from_rt(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """
     check_shape(R, ("...", 3, 3), "R")
     check_shape(t, ("...", 3), "t")
+    check_same_device_dtype(("R", R), ("t", t))
     batch = broadcast_batch(("R", R.shape[:-2]), ("t", t.shape[:-1]))
     top = torch.cat((R.expand(*batch, 3, 3), t.expand(*batch, 3).unsqueeze(-1)), dim=-1)
     bottom = torch.zeros_like(top[..., :1, :])
@@ -175,6 +176,7 @@ def se3_compose(c_from_b: torch.Tensor, b_from_a: torch.Tensor) -> torch.Tensor:
     """
     check_shape(c_from_b, ("...", 4, 4), "c_from_b")
     check_shape(b_from_a, ("...", 4, 4), "b_from_a")
+    check_same_device_dtype(("c_from_b", c_from_b), ("b_from_a", b_from_a))
     return c_from_b @ b_from_a
 
 
@@ -194,6 +196,7 @@ def se3_apply(b_from_a: torch.Tensor, points_a: torch.Tensor) -> torch.Tensor:
     """
     check_shape(b_from_a, ("...", 4, 4), "b_from_a")
     check_shape(points_a, ("...", 3), "points_a")
+    check_same_device_dtype(("b_from_a", b_from_a), ("points_a", points_a))
     R, t = b_from_a[..., :3, :3], b_from_a[..., :3, 3]
     return points_a @ R.transpose(-1, -2) + t.unsqueeze(-2)
 

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import torch
 from torch.func import jvp, vmap
 
+from .._checks import ShapeError, check_range_param, check_same_device_dtype
 from ..lie import se3_exp, so3_exp
 from .robust import L2Loss, RobustLoss, get_loss
 
@@ -65,6 +66,10 @@ class LMConfig:
         xtol: stop when ``||delta|| <= xtol * (||x|| + xtol)`` (tangent norm).
         gtol: stop when ``max |J^T W r| <= gtol``.
         tau: initial damping ``mu_0`` (relative to Marquardt's ``diag(J^T W J)`` scaling).
+
+    Every field is range-checked: ``max_iterations >= 0`` and ``block >= 1`` integers,
+    ``ftol, xtol, gtol >= 0``, ``tau > 0`` and ``loss_scale > 0`` finite; otherwise a
+    ``ValueError`` names the field.
         loss: robust loss name ("l2", "huber", "cauchy", "tukey") or a ``RobustLoss``.
         loss_scale: robust loss scale (residual units, e.g. pixels).
         block: size of a residual block (the robust loss acts on ``||r_k||^2`` per block).
@@ -85,10 +90,12 @@ class LMConfig:
     def __post_init__(self) -> None:
         if self.method not in ("lm", "gn"):
             raise ValueError(f"method must be 'lm' or 'gn', got {self.method!r}")
-        if int(self.max_iterations) < 0:
-            raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations}")
-        if int(self.block) < 1:
-            raise ValueError(f"block must be >= 1, got {self.block}")
+        check_range_param(self.max_iterations, "LMConfig.max_iterations", 0, integer=True)
+        check_range_param(self.block, "LMConfig.block", 1, integer=True)
+        for name in ("ftol", "xtol", "gtol"):
+            check_range_param(getattr(self, name), f"LMConfig.{name}", 0.0)
+        check_range_param(self.tau, "LMConfig.tau", 0.0, low_open=True)
+        check_range_param(self.loss_scale, "LMConfig.loss_scale", 0.0, low_open=True)
         get_loss(self.loss, self.loss_scale)
 
 
@@ -250,7 +257,14 @@ class _Problem:
     def normal_equations(self, params, r, w):
         """``(A, g)`` of the weighted normal equations at ``params``."""
         if self.normal_fn is not None:
-            return self.normal_fn(*params, r, w)
+            A, g = self.normal_fn(*params, r, w)
+            B, D = r.shape[0], self.D
+            if tuple(A.shape) != (B, D, D) or tuple(g.shape) != (B, D):
+                raise ShapeError(
+                    f"normal_equations_fn must return A ({B}, {D}, {D}) and g ({B}, {D}), got "
+                    f"{tuple(A.shape)} and {tuple(g.shape)}"
+                )
+            return A, g
         return _normal_equations(self.jacobian(params, r).detach(), r, w)
 
     def residuals(self, params):
@@ -266,6 +280,22 @@ class _Problem:
         B = params[0].shape[0]
         if self.jacobian_fn is not None:
             jac = self.jacobian_fn(*params)
+            if isinstance(jac, torch.Tensor) or len(jac) != len(params):
+                got = "a tensor" if isinstance(jac, torch.Tensor) else f"{len(jac)} entries"
+                raise ValueError(
+                    f"jacobian_fn must return a list of {len(params)} Jacobians (one per "
+                    f"parameter block), got {got}"
+                )
+            M = r.shape[-1]
+            for i, d in zip(self.free, self.dims, strict=True):
+                Ji = jac[i]
+                if not isinstance(Ji, torch.Tensor) or tuple(Ji.shape) != (B, M, d):
+                    got = tuple(Ji.shape) if isinstance(Ji, torch.Tensor) else type(Ji).__name__
+                    raise ShapeError(
+                        f"jacobian_fn(...)[{i}] must have shape (B, M, d) = ({B}, {M}, {d}) "
+                        f"(residuals x tangent parameters of block {i}), got {got}"
+                    )
+                check_same_device_dtype(("residuals", r), (f"jacobian_fn(...)[{i}]", Ji))
             cols = [jac[i] for i in self.free]
             return torch.cat(cols, dim=-1)
         zero = torch.zeros(B, self.D, dtype=r.dtype, device=r.device)
