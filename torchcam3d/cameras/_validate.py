@@ -7,7 +7,14 @@ from typing import Any
 
 import torch
 
-from .._checks import check_finite, check_floating, check_positive, check_shape
+from .._checks import (
+    ShapeError,
+    check_finite,
+    check_floating,
+    check_positive,
+    check_shape,
+    check_supported_float,
+)
 
 _ROTATION_TOL = 1e-4
 
@@ -18,6 +25,11 @@ def _batched(x: torch.Tensor, core: tuple[int, ...], name: str) -> tuple[torch.T
         check_shape(x, core, name)
         return x.unsqueeze(0), None
     check_shape(x, ("N", *core), name)
+    if x.shape[0] == 0:
+        raise ShapeError(
+            f"{name} has shape {tuple(x.shape)}: an empty camera batch (N = 0); a camera "
+            "module holds at least one camera"
+        )
     return x, x.shape[0]
 
 
@@ -35,6 +47,7 @@ def _check_image_size(value: Any, name: str) -> int:
 
 def _validate_K(K: torch.Tensor) -> None:
     check_floating(K, "K")
+    check_supported_float(K, "K")
     check_finite(K, "K")
     check_positive(K[..., 0, 0], "focal length fx = K[..., 0, 0]")
     check_positive(K[..., 1, 1], "focal length fy = K[..., 1, 1]")

@@ -379,19 +379,25 @@ class CameraBase(nn.Module):
         frozen.  Index again after each optimiser step (a stored sub-camera keeps a stale
         graph); use ``cam[i].detach()`` for an independent copy.  An int keeps the batch
         dimension (``len(cam[0]) == 1``).
+
+        Raises:
+            IndexError: an int out of range.
+            ShapeError: an index that selects no camera (``cam[[]]``, an all-False mask): a
+                camera module holds at least one camera.
         """
+        n = len(self)
         if isinstance(index, int):
-            n = len(self)
             if not -n <= index < n:
                 raise IndexError(f"camera index {index} out of range for a batch of {n}")
             index = slice(index, index + 1 if index != -1 else None)
         dist = self.distortion
-        sub = self._like(
-            self.K[index], self.cam_from_world[index], None if dist is None else dist[index]
-        )
-        if len(sub) == 0:
-            raise IndexError("camera index selects no camera")
-        return sub
+        K = self.K[index]
+        if K.dim() != 3 or K.shape[0] == 0:
+            raise ShapeError(
+                f"camera index {index!r} selects no camera (batch of {n}); an empty camera "
+                "batch is not a camera module"
+            )
+        return self._like(K, self.cam_from_world[index], None if dist is None else dist[index])
 
     def detach(self) -> CameraBase:
         """An independent copy with the current values as initial values (no autograd graph).

@@ -9,7 +9,7 @@ from .base import CameraBase, _check_image_size
 from .distortion import BROWN_CONRADY_SIZES
 from .jacobians import pinhole_project_jacobians
 from .projection import pinhole_project, pinhole_ray_directions, pinhole_unproject
-from .transforms import as_vectors, look_at_cam_from_world
+from .transforms import as_vectors, look_at_cam_from_world, tensor_like_of
 
 __all__ = ["PinholeCamera", "K_from_fov"]
 
@@ -133,6 +133,9 @@ class PinholeCamera(CameraBase):
             eye, at, up: ``(3,)`` or ``(N, 3)`` world points / direction (sequences or tensors).
             fov: vertical field of view in degrees.
             height, width: image size.
+            dtype, device: for sequences; tensors given for ``eye``, ``at``, ``up`` must share
+                one dtype and device unless ``dtype`` / ``device`` is given (then they are
+                converted), else a ``ValueError`` names two of them.
 
         Example:
             >>> eye, at, up = [0.0, 0.0, -4.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]
@@ -140,6 +143,7 @@ class PinholeCamera(CameraBase):
             >>> cam.centers + 0.0
             tensor([[ 0.,  0., -4.]])
         """
+        dtype, device = tensor_like_of([("eye", eye), ("at", at), ("up", up)], dtype, device)
         eye = as_vectors(eye, "eye", dtype, device)
         at = as_vectors(at, "at", eye.dtype, eye.device)
         up = as_vectors(up, "up", eye.dtype, eye.device)

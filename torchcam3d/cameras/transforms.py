@@ -9,10 +9,25 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_finite, check_shape
+from .._checks import check_finite, check_floating, check_same_device_dtype, check_shape
 from ..lie import se3_from_rt
 
 __all__ = ["look_at_cam_from_world", "look_at_view_transform", "as_vectors"]
+
+
+def tensor_like_of(
+    named: list[tuple[str, object]], dtype: torch.dtype | None, device
+) -> tuple[torch.dtype | None, object]:
+    """The dtype / device that non-tensor arguments get: the explicit ``dtype`` / ``device``,
+    else the tensor arguments', which must agree (``ValueError`` naming two of them)."""
+    tensors = [(n, v) for n, v in named if isinstance(v, torch.Tensor)]
+    if dtype is None and device is None:
+        check_same_device_dtype(*tensors)
+    if tensors:
+        like = tensors[0][1]
+        dtype = dtype or like.dtype
+        device = device or like.device
+    return dtype, device
 
 
 def as_vectors(x, name: str, dtype: torch.dtype | None, device) -> torch.Tensor:
@@ -51,6 +66,8 @@ def look_at_cam_from_world(eye: torch.Tensor, at: torch.Tensor, up: torch.Tensor
     check_shape(eye, ("...", 3), "eye")
     check_shape(at, ("...", 3), "at")
     check_shape(up, ("...", 3), "up")
+    check_same_device_dtype(("eye", eye), ("at", at), ("up", up))
+    check_floating(eye, "eye")
     eye, at, up = torch.broadcast_tensors(eye, at, up)
     forward = at - eye
     fnorm = torch.linalg.vector_norm(forward, dim=-1, keepdim=True)
@@ -110,9 +127,10 @@ def look_at_view_transform(
         >>> T[0, :3, 3] + 0.0  # the eye is at (0, 0, 2): the world origin is 2 ahead of it
         tensor([0., 0., 2.])
     """
-    like = next((v for v in (dist, elev, azim) if isinstance(v, torch.Tensor)), None)
-    dtype = dtype or (like.dtype if like is not None else torch.get_default_dtype())
-    device = device or (like.device if like is not None else None)
+    dtype, device = tensor_like_of(
+        [("dist", dist), ("elev", elev), ("azim", azim), ("at", at), ("up", up)], dtype, device
+    )
+    dtype = dtype or torch.get_default_dtype()
     dist, elev, azim = (
         torch.as_tensor(v, dtype=dtype, device=device).reshape(-1) for v in (dist, elev, azim)
     )
