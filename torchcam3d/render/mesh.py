@@ -51,7 +51,13 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .._checks import ShapeError, check_finite, check_floating, check_shape
+from .._checks import (
+    ShapeError,
+    check_finite,
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+)
 from ._mesh_frag import PairFragments
 from ._mesh_kernels import _face_tables, _select_faces
 from .clip import clip_near_plane, unclip_fragments
@@ -276,6 +282,22 @@ def _expand_verts(verts: torch.Tensor, n: int) -> torch.Tensor:
     return verts.expand(n, -1, -1) if verts.dim() == 2 else verts
 
 
+def _check_faces(faces: torch.Tensor, V: int, device: torch.device) -> None:
+    """``faces (F, 3)``: an integer tensor on ``device`` indexing ``V`` vertices."""
+    check_shape(faces, ("F", 3), "faces")
+    if faces.dtype not in (torch.int32, torch.int64):
+        raise TypeError(f"faces must be an integer tensor (int64), got {faces.dtype}")
+    if faces.device != device:
+        raise ValueError(f"faces is on {faces.device} but verts is on {device}; move them to "
+                         "one device")
+    if faces.numel():
+        lo, hi = torch.aminmax(faces)
+        if int(lo) < 0 or int(hi) >= V:
+            raise ValueError(
+                f"faces index vertices {int(lo)}..{int(hi)}, outside the {V} rows of verts"
+            )
+
+
 def _is_orthographic(cameras) -> bool:
     from ..cameras import OrthographicCamera
 
@@ -320,7 +342,13 @@ def rasterize_mesh(
         order: ``"depth"`` or ``"distance"`` (see :func:`rasterize_mesh_screen`).
 
     Returns:
-        :class:`Fragments` with ``(N, height, width, K)`` buffers.
+        :class:`Fragments` with ``(N, height, width, K)`` buffers; empty fragments (every
+        ``face_index`` -1) for a mesh without faces (``F = 0``, e.g. ``V = 0``).
+
+    Raises:
+        ShapeError: ``verts`` / ``faces`` shapes. TypeError: float ``faces`` or integer
+            ``verts``. ValueError: ``verts`` of another dtype / device than the cameras,
+            ``faces`` outside ``verts``, non-finite ``verts``, bad options.
 
     Example:
         >>> from torchcam3d.cameras import PinholeCamera
@@ -334,8 +362,10 @@ def rasterize_mesh(
     """
     T = cameras.cam_from_world  # (N, 4, 4)
     N = T.shape[0]
-    check_floating(verts, "verts")
     verts = _expand_verts(verts, N)
+    check_floating(verts, "verts")
+    check_same_device_dtype(("cameras", T), ("verts", verts))
+    _check_faces(faces, verts.shape[1], verts.device)
     check_finite(verts, "verts")
     height = cameras.height if height is None else height
     width = cameras.width if width is None else width
@@ -344,7 +374,8 @@ def rasterize_mesh(
         raise ValueError(f"clip_near needs znear > 0, got {znear}")
     # no face can cross the plane when every vertex is in front of it (clip_near_plane
     # would return None): skip its per-face pass
-    crossing = clip_near and not bool(verts_cam.detach()[..., 2].amin() > znear)
+    crossing = (clip_near and faces.shape[0] > 0
+                and not bool(verts_cam.detach()[..., 2].amin() > znear))
     clipped = clip_near_plane(verts_cam, faces.long(), znear) if crossing else None
     num_faces = faces.shape[0]
     if clipped is not None:  # sub-triangles lie on the plane: test them at znear / 2

@@ -33,7 +33,14 @@ from typing import NamedTuple
 
 import torch
 
-from .._checks import ShapeError, check_finite, check_floating, check_positive
+from .._checks import (
+    ShapeError,
+    check_finite,
+    check_floating,
+    check_in_range,
+    check_positive,
+    check_same_device_dtype,
+)
 from ..lie import quaternion_to_matrix
 from ._points_composite import DISK_CUTOFF2, SIGMA_CUTOFF2, TILE, Plan, SlabComposite, tile_basis
 
@@ -174,7 +181,7 @@ def render_points(
         radius: isotropic standard deviation in world units, scalar or ``(P,)``.
         scales: ``(P, 3)`` standard deviations along the Gaussian's axes (world units), with
             rotations: ``(P, 4)`` quaternions ``(w, x, y, z)`` (normalised internally).
-        opacities: ``(P,)`` in [0, 1] (default 1).
+        opacities: ``(P,)`` in [0, 1] (default 1); values outside raise ``ValueError``.
         background: scalar or ``(C,)``.
         znear: splats with camera z <= znear are dropped (no NaN gradients).
         dilation: added to the 2D covariance (px^2), 0.3 as in 3DGS/gsplat.
@@ -191,6 +198,11 @@ def render_points(
     Returns:
         :class:`PointsRender` ``(image (N, C, H, W), alpha (N, H, W), depth (N, H, W))``.
 
+    Raises:
+        ShapeError: shapes (``colors``, ``opacities``, ... not of ``points``' length ``P``).
+        ValueError: tensors of another dtype / device than the cameras, non-finite values,
+            opacities outside [0, 1], a negative radius, bad options.
+
     Example:
         >>> from torchcam3d.cameras import PinholeCamera
         >>> cam = PinholeCamera.look_at([0.0, 0, -3], [0.0, 0, 0], [0.0, -1, 0], fov=40.0,
@@ -201,7 +213,18 @@ def render_points(
     """
     T = cameras.cam_from_world
     N = T.shape[0]
+    if not isinstance(points, torch.Tensor):
+        raise ShapeError(f"points must be a torch.Tensor of shape (P, 3), got "
+                         f"{type(points).__name__}")
+    if not isinstance(colors, torch.Tensor):
+        raise ShapeError(f"colors must be a torch.Tensor of shape (P, C), got "
+                         f"{type(colors).__name__}")
     check_floating(points, "points")
+    check_same_device_dtype(
+        ("cameras", T), ("points", points), ("colors", colors), ("scales", scales),
+        ("rotations", rotations), ("opacities", opacities), ("radius", radius),
+        ("background", background),
+    )
     if points.dim() not in (2, 3) or points.shape[-1] != 3:
         raise ShapeError(f"points must have shape (P, 3) or ({N}, P, 3), got {tuple(points.shape)}")
     P = points.shape[-2]
@@ -221,6 +244,8 @@ def render_points(
         op = torch.ones_like(pts[..., 0])
     for name, t in (("points", pts), ("colors", col), ("opacities", op)):
         check_finite(t, name)
+    if opacities is not None:
+        check_in_range(opacities, "opacities", 0.0, 1.0)
     if radius is not None and torch.is_tensor(radius) and radius.dim() == 1:
         radius = _per_camera(radius, N, P, (), "radius")
     height = cameras.height if height is None else height

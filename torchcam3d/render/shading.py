@@ -21,7 +21,7 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from .._checks import ShapeError, check_positive, check_shape
+from .._checks import ShapeError, check_positive, check_same_device_dtype, check_shape
 from .mesh import Fragments, _expand_verts, rasterize_mesh
 
 __all__ = [
@@ -102,6 +102,9 @@ def interpolate_face_attributes(
     # only the filled fragments are interpolated (gathers of contiguous per-vertex rows),
     # then scattered into zeros
     V, C = attributes.shape[-2:]
+    if faces.numel() and int(faces.max()) >= V:
+        raise ShapeError(f"attributes has {V} rows but faces index row {int(faces.max())}; "
+                         "attributes needs one row per vertex that faces index")
     sel, b = fragments.filled()
     vid = fragments._filled_vertex_ids(faces, sel)  # (3, M) rows
     if attributes.dim() == 3:
@@ -347,6 +350,14 @@ def render_mesh(
     else:
         if colors is None:
             colors = torch.ones_like(verts_n)
+        V = verts_n.shape[1]
+        if not isinstance(colors, torch.Tensor) or colors.dim() not in (2, 3) or (
+            colors.shape[-2] != V or (colors.dim() == 3 and colors.shape[0] != N)
+        ):
+            got = tuple(colors.shape) if isinstance(colors, torch.Tensor) else type(colors)
+            raise ShapeError(f"colors must have shape ({V}, C) or ({N}, {V}, C) (one row per "
+                             f"vertex), got {got}")
+        check_same_device_dtype(("verts", verts_n), ("colors", colors))
         albedo = interpolate_face_attributes(frags, faces, colors)
     if lights is not None:
         points = interpolate_face_attributes(frags, faces, verts_n)
