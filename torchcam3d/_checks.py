@@ -17,6 +17,8 @@ Every message names the argument(s) at fault:
 
 from __future__ import annotations
 
+import functools
+import inspect
 import numbers
 from collections.abc import Sequence
 
@@ -36,6 +38,7 @@ __all__ = [
     "check_rank",
     "check_not_collinear",
     "check_baseline",
+    "validate_args",
     "as_tensor_like",
     "broadcast_batch",
 ]
@@ -312,3 +315,51 @@ def as_tensor_like(x, like: torch.Tensor, name: str) -> torch.Tensor:
         check_same_device_dtype(("reference", like), (name, x))
         return x
     return torch.as_tensor(x, dtype=like.dtype, device=like.device)
+
+
+def validate_args(*, agree: Sequence[str] = (), **shapes: Sequence[int | str | None]):
+    """Decorator: check the shapes of named tensor arguments and that they agree in dtype and
+    device, before the function runs.
+
+    ``shapes`` maps argument names to :func:`check_shape` specs (named sizes must agree across
+    arguments); ``agree`` lists further arguments that join the dtype / device check (every
+    argument of ``shapes`` does). Arguments passed as ``None`` are skipped, so optional
+    tensors are checked only when given.
+
+    Example:
+        >>> @validate_args(H=("...", 3, 3), points=("...", "N", 2))
+        ... def f(H, points):
+        ...     return points
+        >>> f(torch.eye(3), torch.zeros(4, 2)).shape
+        torch.Size([4, 2])
+    """
+
+    def decorate(fn):
+        names = list(inspect.signature(fn).parameters)
+        watched = list(dict.fromkeys([*shapes, *agree]))
+        where = {n: names.index(n) for n in watched}
+
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            bound: dict[str, tuple[int, str]] = {}
+            tensors = []
+            for n in watched:
+                i = where[n]
+                v = args[i] if i < len(args) else kwargs.get(n)
+                if v is None:
+                    continue
+                if n in shapes:
+                    for dim, size in check_shape(v, shapes[n], n).items():
+                        first = bound.setdefault(dim, (size, n))
+                        if first[0] != size:
+                            raise ShapeError(
+                                f"{n} must have shape {_format(shapes[n])} with {dim} = "
+                                f"{first[0]} as {first[1]}, got {tuple(v.shape)}"
+                            )
+                tensors.append((n, v))
+            check_same_device_dtype(*tensors)
+            return fn(*args, **kwargs)
+
+        return wrapper
+
+    return decorate

@@ -21,6 +21,8 @@ _ROTATION_TOL = 1e-4
 
 def _batched(x: torch.Tensor, core: tuple[int, ...], name: str) -> tuple[torch.Tensor, int | None]:
     """Accept ``core`` or ``(N, *core)``; return ``(N, *core)`` and N (None when unbatched)."""
+    if not isinstance(x, torch.Tensor):
+        check_shape(x, core, name)  # raises ShapeError naming the argument
     if x.dim() == len(core):
         check_shape(x, core, name)
         return x.unsqueeze(0), None

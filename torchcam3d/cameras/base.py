@@ -139,11 +139,11 @@ class CameraBase(nn.Module):
         self.height = _check_image_size(height, "height")
         self.width = _check_image_size(width, "width")
         K, n_k = _batched(K, (3, 3), "K")
-        _validate_K(K)
         if cam_from_world is None:
             cam_from_world = torch.eye(4, dtype=K.dtype, device=K.device)
         T, n_t = _batched(cam_from_world, (4, 4), "cam_from_world")
-        check_same_device_dtype(("K", K), ("cam_from_world", T))
+        check_same_device_dtype(("K", K), ("cam_from_world", T), ("distortion", distortion))
+        _validate_K(K)
         _validate_pose(T)
         sizes = {"K": n_k, "cam_from_world": n_t}
         if distortion is not None:

@@ -16,7 +16,13 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_same_device_dtype, check_shape, check_supported_float
+from .._checks import (
+    check_finite,
+    check_same_device_dtype,
+    check_shape,
+    check_supported_float,
+    validate_args,
+)
 from ..cameras import FisheyeCamera, PinholeCamera
 from ..cameras.distortion import brown_conrady_distort, brown_conrady_jacobian
 from ..optim import LMConfig, LMReport, levenberg_marquardt
@@ -229,6 +235,7 @@ def init_intrinsics_zhang(
     )
 
 
+@validate_args(K=("...", 3, 3), H=("...", 3, 3))
 def pose_from_homography(K: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
     """``cam_from_board (..., 4, 4)`` from ``H ~ K [r1 r2 t]`` (Zhang 2000, section 3.1).
 

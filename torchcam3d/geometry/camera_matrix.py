@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_shape
+from .._checks import check_finite, check_shape, validate_args
 from ._common import from_homogeneous, to_homogeneous
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
 ]
 
 
+@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4))
 def camera_matrix(K: torch.Tensor, cam_from_world: torch.Tensor) -> torch.Tensor:
     """``C = K @ cam_from_world[:3, :]``: ``(..., 3, 3), (..., 4, 4) -> (..., 3, 4)``.
 
@@ -37,6 +38,7 @@ def camera_matrix(K: torch.Tensor, cam_from_world: torch.Tensor) -> torch.Tensor
     return K @ cam_from_world[..., :3, :]
 
 
+@validate_args(C=("...", 3, 4), points_world=("...", 3))
 def project_points(
     C: torch.Tensor, points_world: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -74,6 +76,7 @@ class CameraMatrixResult:
     errors: torch.Tensor
 
 
+@validate_args(points_world=("N", 3), pixels=("N", 2))
 def estimate_camera_matrix(points_world: torch.Tensor, pixels: torch.Tensor) -> CameraMatrixResult:
     """Camera matrix from >= 6 non-coplanar 3D-2D correspondences (normalised DLT).
 

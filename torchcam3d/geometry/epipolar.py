@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_shape
+from .._checks import check_shape, validate_args
 from ..lie import so3_hat
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
@@ -172,6 +172,7 @@ def fundamental_7point(
     return Fs, real
 
 
+@validate_args(F=("...", 3, 3), points1=("...", 2), points2=("...", 2))
 def sampson_distance(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
     """Signed Sampson distance (pixels), first-order geometric error of ``x2^T F x1 = 0``.
 
@@ -184,6 +185,7 @@ def sampson_distance(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tens
     return num / (n1 + n2).sqrt()
 
 
+@validate_args(F=("...", 3, 3), points1=("...", 2), points2=("...", 2))
 def symmetric_epipolar_distance(
     F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor
 ) -> torch.Tensor:
@@ -231,6 +233,7 @@ def _max_line_distance2(F, points1, points2):
     return num * num / torch.minimum(n1, n2)
 
 
+@validate_args(F=("...", 3, 3), points=("...", 2))
 def epipolar_lines(F: torch.Tensor, points: torch.Tensor, *, image: int = 1) -> torch.Tensor:
     """Epipolar lines ``(..., N, 3)`` (a, b, c) with ``a u + b v + c = 0``, ``a^2 + b^2 = 1``.
 
@@ -249,6 +252,7 @@ def epipolar_lines(F: torch.Tensor, points: torch.Tensor, *, image: int = 1) -> 
     return lines / lines[..., :2].norm(dim=-1, keepdim=True)
 
 
+@validate_args(F=("...", 3, 3), points1=("...", 2), points2=("...", 2))
 def epidist(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
     """Distance matrix ``D (N, M)``: ``D[i, j]`` is the distance (pixels) of ``points2[j]`` from
     the epipolar line of ``points1[i]`` (machinevisiontoolbox's ``epidist``)."""
@@ -264,6 +268,7 @@ def epipoles(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return Vh[..., -1, :], U[..., :, -1]
 
 
+@validate_args(cam1_from_world=("...", 4, 4), cam2_from_world=("...", 4, 4))
 def essential_from_cameras(
     cam1_from_world: torch.Tensor, cam2_from_world: torch.Tensor
 ) -> torch.Tensor:
@@ -274,6 +279,8 @@ def essential_from_cameras(
     return so3_hat(T[..., :3, 3]) @ T[..., :3, :3]
 
 
+@validate_args(K1=("...", 3, 3), cam1_from_world=("...", 4, 4), K2=("...", 3, 3),
+               cam2_from_world=("...", 4, 4))
 def fundamental_from_cameras(
     K1: torch.Tensor, cam1_from_world: torch.Tensor, K2: torch.Tensor, cam2_from_world: torch.Tensor
 ) -> torch.Tensor:
@@ -290,6 +297,7 @@ def fundamental_from_cameras(
     return torch.linalg.inv(K2).transpose(-1, -2) @ E @ torch.linalg.inv(K1)
 
 
+@validate_args(F=("...", 3, 3), K1=("...", 3, 3), K2=("...", 3, 3))
 def essential_from_fundamental(
     F: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -298,6 +306,7 @@ def essential_from_fundamental(
     return K2.transpose(-1, -2) @ F @ K1
 
 
+@validate_args(E=("...", 3, 3), K1=("...", 3, 3), K2=("...", 3, 3))
 def fundamental_from_essential(
     E: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor | None = None
 ) -> torch.Tensor:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_rank, check_shape
+from .._checks import check_finite, check_rank, check_shape, validate_args
 from ..lie.sl3 import sl3_act
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
@@ -58,6 +58,7 @@ class HomographyResult:
     iterations: int = 0
 
 
+@validate_args(H=("...", 3, 3), points=("...", 2))
 def apply_homography(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Map pixels through a homography: ``H (..., 3, 3)``, ``points (..., N, 2) -> (..., N, 2)``.
 
@@ -71,6 +72,7 @@ def apply_homography(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     return sl3_act(H, points)
 
 
+@validate_args(H=("...", 3, 3), points1=("...", 2), points2=("...", 2))
 def homography_transfer_error(
     H: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor
 ) -> torch.Tensor:
@@ -460,6 +462,8 @@ def find_homography(
     return HomographyResult(H, inl, err.sqrt(), rms, out.iterations)
 
 
+@validate_args(K1=("...", 3, 3), cam2_from_cam1=("...", 4, 4), normal=("...", 3),
+               K2=("...", 3, 3), agree=("distance",))
 def homography_from_plane(
     K1: torch.Tensor,
     cam2_from_cam1: torch.Tensor,
@@ -517,6 +521,7 @@ class HomographyDecomposition:
     normals: torch.Tensor
 
 
+@validate_args(H=("...", 3, 3), K1=("...", 3, 3), K2=("...", 3, 3))
 def decompose_homography(
     H: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor | None = None
 ) -> HomographyDecomposition:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_shape
+from .._checks import check_shape, validate_args
 from ..lie import so3_hat
 from .camera_matrix import camera_matrix
 
@@ -28,6 +28,7 @@ __all__ = [
 ]
 
 
+@validate_args(p=("...", 3), q=("...", 3))
 def plucker_join(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     """Line through points ``p, q (..., 3)``: ``(p x q, p - q)`` ``(..., 6)``.
 
@@ -40,6 +41,7 @@ def plucker_join(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     return torch.cat([torch.linalg.cross(p, q), p - q], -1)
 
 
+@validate_args(point=("...", 3), direction=("...", 3))
 def plucker_from_point_direction(point: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
     """Line through ``point`` along ``direction`` (both ``(..., 3)``): ``(w x p, w)``."""
     return torch.cat([torch.linalg.cross(direction, point), direction], -1)
@@ -95,6 +97,7 @@ def plucker_intersection(L1: torch.Tensor, L2: torch.Tensor, *, tol: float = 1e-
     return 0.5 * (p1 + p2)
 
 
+@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), pixels=("...", 2))
 def pixel_rays_plucker(
     K: torch.Tensor, cam_from_world: torch.Tensor, pixels: torch.Tensor
 ) -> torch.Tensor:
@@ -112,6 +115,7 @@ def pixel_rays_plucker(
     return plucker_from_point_direction(centre.unsqueeze(-2).expand_as(d_world), d_world)
 
 
+@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), L=("...", 6))
 def project_line(K: torch.Tensor, cam_from_world: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
     """Image lines ``(..., 3)`` of 3D lines ``L (..., 6)``: ``vex(C [L] C^T)``, ``a^2 + b^2 = 1``.
 

@@ -23,6 +23,7 @@ from .._checks import (
     check_same_device_dtype,
     check_shape,
     check_supported_float,
+    validate_args,
 )
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import check_intrinsics, damped_gauss_newton, ransac, rodrigues_host, solve_damped
@@ -59,6 +60,8 @@ def _project(K, T, X):
     return uv * torch.stack([K[0, 0], K[1, 1]]) + K[:2, 2], Xc[..., 2]
 
 
+@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), points_world=("...", 3),
+               pixels=("...", 2))
 def reprojection_errors(
     K: torch.Tensor, cam_from_world: torch.Tensor, points_world: torch.Tensor, pixels: torch.Tensor
 ) -> torch.Tensor:
@@ -101,6 +104,7 @@ def _rigid_fit(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
 _PAIRS = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
 
 
+@validate_args(points_world=("...", "N", 3), pixels=("...", "N", 2), K=("...", 3, 3))
 def epnp(points_world: torch.Tensor, pixels: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """EPnP pose ``(..., 4, 4)`` from ``(..., N, 3)`` points and ``(..., N, 2)`` pixels, ``N >= 4``.
 

@@ -13,7 +13,7 @@ import math
 
 import torch
 
-from .._checks import check_shape
+from .._checks import check_shape, validate_args
 
 __all__ = ["visjac_p", "visjac_p_normalised", "visjac_p_polar", "visjac_l", "visjac_e", "flowfield"]
 
@@ -32,6 +32,7 @@ def visjac_p_normalised(xy: torch.Tensor, depth: torch.Tensor | float) -> torch.
     return torch.stack([r1, r2], -2)
 
 
+@validate_args(K=(3, 3), pixels=("...", 2), agree=("depth",))
 def visjac_p(K: torch.Tensor, pixels: torch.Tensor, depth: torch.Tensor | float) -> torch.Tensor:
     """Point Jacobian in pixels: ``diag(fx, fy) @ visjac_p_normalised`` ``(..., 2, 6)``.
 

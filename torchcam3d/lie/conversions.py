@@ -92,6 +92,7 @@ def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
         >>> rotvec_to_matrix(torch.zeros(3)).diagonal()
         tensor([1., 1., 1.])
     """
+    check_shape(rotvec, ("...", 3), "rotvec")
     return so3_exp(rotvec)
 
 

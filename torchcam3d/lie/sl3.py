@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_finite, check_floating, check_shape
+from .._checks import check_finite, check_floating, check_same_device_dtype, check_shape
 
 __all__ = ["sl3_hat", "sl3_vee", "sl3_exp", "sl3_log", "sl3_act"]
 
@@ -197,5 +197,6 @@ def sl3_act(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """
     check_shape(H, ("...", 3, 3), "H")
     check_shape(points, ("...", 2), "points")
+    check_same_device_dtype(("H", H), ("points", points))
     xyw = points @ H[..., :2].transpose(-1, -2) + H[..., 2].unsqueeze(-2)
     return xyw[..., :2] / xyw[..., 2:]

@@ -70,6 +70,8 @@ class ProjectedGaussians(NamedTuple):
 def _per_camera(x: torch.Tensor | None, n: int, p: int, last: tuple[int, ...], name: str):
     if x is None:
         return None
+    if not isinstance(x, torch.Tensor):
+        raise ShapeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
     core = (p, *last)
     if tuple(x.shape) == core:
         return x.unsqueeze(0).expand(n, *core)
