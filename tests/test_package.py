@@ -48,8 +48,8 @@ def test_console_script_module_runs():
     assert "demo" in out.stdout and "calibrate" in out.stdout
 
 
-def test_readme_first_look_runs_and_does_what_its_comments_say():
-    # The README's python block is run as written; then its comments are checked.
+def test_readme_snippets_run_and_do_what_their_comments_say():
+    # The README's python blocks are run as written, in order; then their comments are checked.
     import re
     from pathlib import Path
 
@@ -57,13 +57,17 @@ def test_readme_first_look_runs_and_does_what_its_comments_say():
 
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, re.S)
-    assert len(blocks) == 1
+    assert len(blocks) == 2  # the first look in code, the rendering snippet
     scope: dict = {}
     exec(compile(blocks[0], "README.md", "exec"), scope)  # noqa: S102
-    n = scope["points_world"].shape[0]
+    n = scope["points"].shape[0]
     assert scope["pixels"].shape == (1, n, 2) and scope["depth"].shape == (1, n)
-    torch.testing.assert_close(scope["back"][0], scope["points_world"], atol=1e-5, rtol=0)
+    torch.testing.assert_close(scope["back"][0], scope["points"], atol=1e-5, rtol=0)
     assert scope["origins"].shape == scope["directions"].shape == (1, 240, 320, 3)
     cam = scope["cam"]
     assert cam.delta.grad is not None and cam.delta.grad.abs().sum() > 0
     assert cam.dlog_focal.grad is not None
+    exec(compile(blocks[1], "README.md", "exec"), scope)  # noqa: S102
+    assert scope["alpha"].shape == (1, 128, 128)
+    assert 0 < float(scope["alpha"].mean()) < 1
+    assert scope["cam"].delta.grad is not None and scope["cam"].delta.grad.abs().sum() > 0
