@@ -137,3 +137,61 @@ def test_terminate_as_interrupt_restores_the_handler():
         with pytest.raises(KeyboardInterrupt):
             signal.raise_signal(signal.SIGTERM)
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+_USER_ERRORS = [  # (files to create, argv after --out, a phrase of the one-line message)
+    ({"bad.yaml": b"data: [unclosed\n"}, ["--config", "{d}/bad.yaml"], "bad.yaml:2: invalid YAML"),
+    ({}, ["--config", "{d}"], "is a folder, not a YAML file"),
+    ({"nonutf.yaml": b"\xff\xfe: 1\n"}, ["--config", "{d}/nonutf.yaml"], "is not UTF-8 text"),
+    ({}, ["--config", "{d}/missing.yaml"], "missing.yaml does not exist"),
+    ({}, ["--set", "iterations=[1"], "override 'iterations=[1'"),
+    ({}, ["--set", "holdout_every=1"], "leaves 0 to train on"),
+    ({}, ["--set", "iterations=-5"], "iterations must be >= 1"),
+    ({}, ["--set", "checkpoint_every=0"], "checkpoint_every must be > 0"),
+    ({}, ["--set", "near=6"], "need 0 < near < far"),
+    ({}, ["--set", "num_samples=0"], "num_samples must be >= 1"),
+    ({}, ["--set", "grid_resolutions=[]"], "grid_resolutions must hold sizes"),
+    ({}, ["--set", "lr_pose=[-1, 1]"], "learning rates must be > 0"),
+    ({}, ["--set", "far=.inf"], "far = inf needs forward_facing"),
+    ({}, ["--set", "holdout_last=1.5"], "holdout_last must be in [0, 1)"),
+]
+
+
+@pytest.mark.parametrize("files, argv, message", _USER_ERRORS)
+def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys, files, argv, message):
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    argv = [a.format(d=tmp_path) for a in argv]
+    args = _parse(cli_refine, ["--out", str(tmp_path / "out"), "--no-progress",
+                               "--set", "iterations=2", *argv])
+    assert cli_refine.run(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_out_that_is_a_file_and_unreadable_checkpoints_exit_2(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    args = _parse(cli_refine, ["--out", str(tmp_path / "afile"), "--no-progress"])
+    assert cli_refine.run(args) == 2
+    assert "is a file" in capsys.readouterr().err
+    import torch
+
+    for name, write in (("truncated", lambda p: p.write_bytes(b"PK\x03\x04" + b"\0" * 40)),
+                        ("foreign", lambda p: torch.save({"weights": torch.zeros(2)}, p))):
+        (tmp_path / name).mkdir()
+        write(tmp_path / name / "checkpoint.pt")
+        args = _parse(cli_refine, ["--out", str(tmp_path / name), "--resume", "--no-progress",
+                                   "--set", "iterations=2"])
+        assert cli_refine.run(args) == 2
+        err = capsys.readouterr().err
+        assert "checkpoint" in err and "Traceback" not in err
+
+
+def test_calibrate_cli_user_errors(tmp_path, capsys):
+    from torchcam3d.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["calibrate", "x.jpg", "--square", "0"])
+    assert exit_.value.code == 2 and "--square must be a positive length" in capsys.readouterr().err
+    assert main(["calibrate", str(tmp_path / "missing.jpg"), "--out", str(tmp_path)]) == 2
+    assert "do not exist" in capsys.readouterr().err

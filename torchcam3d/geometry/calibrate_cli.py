@@ -15,6 +15,18 @@ from pathlib import Path
 __all__ = ["add_arguments", "run"]
 
 
+def _square(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--square must be a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"--square must be a positive length, got {text!r}")
+    return value
+
+
 def _board(text: str) -> tuple[int, int]:
     try:
         cols, rows = (int(v) for v in text.lower().split("x"))
@@ -34,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--board", type=_board, default=(9, 6), help="inner corners COLSxROWS (default 9x6)"
     )
     parser.add_argument(
-        "--square", type=float, default=0.025, help="square size in metres (default 0.025)"
+        "--square", type=_square, default=0.025, help="square size in metres (default 0.025)"
     )
     parser.add_argument("--out", type=Path, default=Path("calibration_out"), help="output folder")
     parser.add_argument("--fix-aspect-ratio", action="store_true", help="keep fy/fx = 1")
@@ -47,6 +59,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the calibration; returns the process exit code."""
+    import sys
+
+    missing = [p for p in args.images if not Path(p).is_file()]
+    if missing:
+        print(f"error: {len(missing)} image file(s) do not exist: "
+              f"{', '.join(map(str, missing[:5]))}{' ...' if len(missing) > 5 else ''}",
+              file=sys.stderr)
+        return 2
     import cv2
     import torch
     from tqdm import tqdm

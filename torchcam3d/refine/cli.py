@@ -115,6 +115,9 @@ def prepare_run(config_class, args: argparse.Namespace):
 
     out = Path(args.out)
     ckpt = out / "checkpoint.pt"
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {out} is a file; choose a folder", file=sys.stderr)
+        return None
     if not getattr(args, "resume", False) and out.is_dir() and any(out.glob("**/checkpoint.pt")):
         print(f"error: {out} already holds a run ({next(out.glob('**/checkpoint.pt'))}): pass "
               "--resume to continue it, or choose another --out", file=sys.stderr)

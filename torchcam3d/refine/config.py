@@ -111,8 +111,30 @@ _Loader.add_implicit_resolver("tag:yaml.org,2002:float",
                               list("-+0123456789."))
 
 
-def _parse(text: str) -> Any:
-    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
+def _parse(text: str, where: str = "") -> Any:
+    """YAML text -> value (safe loader); a syntax error is a :class:`ConfigError` naming
+    ``where`` and the line."""
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None and where else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{where}{line}: invalid YAML: {problem}") from None
+
+
+def _read_config_file(path: str | Path) -> Any:
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config file {path} is a folder, not a YAML file")
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"config file {path} is not UTF-8 text ({err.reason} at byte "
+                          f"{err.start})") from None
+    return _parse(text, str(path))
 
 
 def _is_section(tp: Any) -> bool:
@@ -200,7 +222,7 @@ def load_config(cls: type[T], path: str | Path | None = None,
     """
     values: dict[str, Any] = {}
     if path is not None:
-        data = _parse(Path(path).read_text()) or {}
+        data = _read_config_file(path) or {}
         if not isinstance(data, dict):
             raise ConfigError(f"config file {path} must hold a mapping of keys to values")
         hints = typing.get_type_hints(cls)
@@ -219,7 +241,7 @@ def load_config(cls: type[T], path: str | Path | None = None,
         if not sep or not key.strip():
             raise ConfigError(f"override {item!r} must look like key=value")
         p = _resolve(cls, key.strip())
-        values[p] = _coerce_path(cls, p, _parse(text))
+        values[p] = _coerce_path(cls, p, _parse(text, f"override {item!r}"))
     return _build(cls, values)
 
 

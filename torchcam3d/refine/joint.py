@@ -76,6 +76,8 @@ def load_checkpoint(path: Path, config, *, mmap: bool = False) -> dict:
             :data:`~torchcam3d.refine.config.RESUME_FREE_KEYS`, naming every such key
             (:func:`~torchcam3d.refine.config.check_resume_config`).
         FileNotFoundError: when there is no file at ``path``.
+        ConfigError: for a file that is not a readable torchcam3d checkpoint (truncated, or
+            written by something else).
 
     Example:
         >>> import json, tempfile
@@ -87,7 +89,19 @@ def load_checkpoint(path: Path, config, *, mmap: bool = False) -> dict:
         >>> load_checkpoint(path, PlanarConfig(threads=1))["iteration"]
         3
     """
-    state = torch.load(path, weights_only=True, mmap=mmap, map_location="cpu")
+    from .config import ConfigError
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no checkpoint {path}")
+    try:
+        state = torch.load(path, weights_only=True, mmap=mmap, map_location="cpu")
+    except Exception as err:  # torch raises RuntimeError, pickle errors, EOFError, ...
+        raise ConfigError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else 'no detail'}); "
+                          "remove it or choose another --out") from None
+    if not isinstance(state, dict) or not isinstance(state.get("config"), str):
+        raise ConfigError(f"{path} is not a torchcam3d checkpoint (no config in it); remove it "
+                          "or choose another --out")
     check_resume_config(state["config"], config, path)
     return state
 

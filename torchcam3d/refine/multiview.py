@@ -77,6 +77,8 @@ def split_views(n: int, holdout_every: int, holdout_last: float = 0.0
                 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Indices of training and held-out views: every ``holdout_every``-th, or with
     ``holdout_last > 0`` the last ``int(n * holdout_last)`` views (BARF's LLFF split)."""
+    from .config import ConfigError
+
     idx = torch.arange(n)
     if holdout_last > 0:
         test = idx >= n - int(n * holdout_last)
@@ -84,6 +86,10 @@ def split_views(n: int, holdout_every: int, holdout_last: float = 0.0
         test = idx % holdout_every == 0
     else:
         test = torch.zeros(n, dtype=torch.bool)
+    if int((~test).sum()) < 3:
+        raise ConfigError(f"the split holds out {int(test.sum())} of the {n} views and leaves "
+                          f"{int((~test).sum())} to train on; a refinement needs at least 3 "
+                          "(check holdout_every / holdout_last)")
     return idx[~test], idx[test]
 
 

@@ -300,7 +300,8 @@ def setup(cfg: SplatConfig):
     """Data, trainer, true training / held-out cameras and held-out images of a run."""
     dtype = getattr(torch, cfg.data.dtype)
     data = load_blender(cfg.data.data, cfg.data.split, cfg.data.background, dtype=dtype)
-    train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every)
+    train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every,
+                                      cfg.data.holdout_last)
     true_train = data.cam_from_world[train_idx]
     init = perturb(cfg.protocol, true_train)
     generator = torch.Generator().manual_seed(cfg.protocol.seed)
