@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 
 from ._kernels import compiled_kernels_enabled, maybe_compiled
-from .distortion import _sum_to_shape
+from .distortion import _bc_radial, _bc_radial_slope2, _sum_to_shape
 
 __all__ = ["fused_pinhole_project"]
 
@@ -34,18 +34,10 @@ def _dot_to_shape(a: torch.Tensor, b: torch.Tensor | None, shape: torch.Size) ->
     return _sum_to_shape(a * b, shape)
 
 
-def _radial(r2, k):
-    """Radial factor ``num / den`` (``den`` is ``None`` without the rational terms)."""
+def _split(k):
+    """``(k1, k2, k3, k4, k5, k6)`` of the ``D`` coefficient rows ``k`` (``None`` if absent)."""
     D = len(k)
-    one = torch.ones((), dtype=r2.dtype, device=r2.device)
-    inner = torch.addcmul(k[0], r2, torch.addcmul(k[1], r2, k[4])) if D >= 5 else None
-    if inner is None:
-        inner = torch.addcmul(k[0], r2, k[1])
-    num = torch.addcmul(one, r2, inner)
-    if D < 8:
-        return num, None
-    den = torch.addcmul(one, r2, torch.addcmul(k[5], r2, torch.addcmul(k[6], r2, k[7])))
-    return num / den, den
+    return (k[0], k[1], k[4] if D >= 5 else None, *(k[5:8] if D == 8 else (None,) * 3))
 
 
 def _all_in_range(r2: torch.Tensor, r2max: torch.Tensor) -> bool:
@@ -87,7 +79,7 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
             zero = torch.zeros((), dtype=xn.dtype, device=xn.device)
             xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
             r2 = (xs * xs).addcmul_(ys, ys)
-        radial, den = _radial(r2, k)
+        radial, den = _bc_radial(r2, *_split(k))
         # x_d = x (radial + 2 p1 y + 2 p2 x) + p2 r2,  y_d = y (radial + 2 p2 x + 2 p1 y) + p1 r2
         xd = torch.addcmul(radial, ys, p1, value=2).addcmul_(xs, p2, value=2).mul_(xs)
         xd.addcmul_(r2, p2)
@@ -203,19 +195,10 @@ def _distortion_backward(gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k):
     k = list(coeffs.unbind(-1))
     D = len(k)
     p1, p2 = k[2], k[3]
-    # d radial / d r2 (times 2, the factor of d r2 / d x = 2 x)
-    if D >= 5:
-        dnum = torch.addcmul(2 * k[1], r2, 3 * k[4]).mul_(r2).add_(k[0])
-    else:
-        dnum = (2 * k[1] * r2).add_(k[0])
-    if D == 8:
-        dden = torch.addcmul(2 * k[6], r2, 3 * k[7]).mul_(r2).add_(k[5])
-        dradial = (dnum - radial * dden).div_(den)
-    else:
-        dradial = dnum
+    dr2 = _bc_radial_slope2(r2, radial, den, *_split(k))  # 2 d radial / d r2
     s = (gxd * xn).addcmul_(gyd, yn)  # g . (x, y)
     c = (gxd * yn).addcmul_(gyd, xn)
-    w = (2 * dradial).mul_(s)
+    w = dr2.mul_(s)
     # J^T g with J = [[radial + 2xx dr + 2p1 y + 6p2 x, 2xy dr + 2p1 x + 2p2 y],
     #                 [2xy dr + 2p1 x + 2p2 y, radial + 2yy dr + 6p1 y + 2p2 x]]
     gxn = (gxd * radial).addcmul_(xn, w).addcmul_(c, 2 * p1)

@@ -14,6 +14,8 @@ import os
 
 import torch
 
+from .distortion import _bc_forward, _bc_radial
+
 __all__ = [
     "use_compiled_kernels",
     "compiled_kernels_enabled",
@@ -61,38 +63,13 @@ def maybe_compiled(fn, parallel: bool = False):
     return cache[fn]
 
 
-def _radial_and_slope(r2, k1, k2, k3, k4, k5, k6):
-    """``radial(r2)`` and ``2 d radial / d r2`` (``k3..k6`` may be ``None``)."""
-    if k3 is None:
-        num = torch.addcmul(k1, r2, k2).mul_(r2).add_(1)
-        dnum2 = torch.addcmul(2 * k1, r2, 4 * k2)
-    else:
-        num = torch.addcmul(k1, r2, torch.addcmul(k2, r2, k3)).mul_(r2).add_(1)
-        dnum2 = torch.addcmul(2 * k1, r2, torch.addcmul(4 * k2, r2, 6 * k3))
-    if k4 is None:
-        return num, dnum2
-    den = torch.addcmul(k4, r2, torch.addcmul(k5, r2, k6)).mul_(r2).add_(1)
-    dden2 = torch.addcmul(2 * k4, r2, torch.addcmul(4 * k5, r2, 6 * k6))
-    radial = num / den
-    return radial, (dnum2 - radial * dden2).div_(den)
-
-
 def bc_distort_jacobian(x, y, xd, yd, c):
     """Residuals ``distort(x, y) - (xd, yd)`` and the symmetric Jacobian ``(a, b, d)``.
 
     ``c = (k1, k2, p1, p2, k3, k4, k5, k6)`` with ``None`` for absent coefficients; all
-    broadcast with ``x``.
+    broadcast with ``x``.  The formula is :func:`torchcam3d.cameras.distortion._bc_forward`.
     """
-    k1, k2, p1, p2, k3, k4, k5, k6 = c
-    xx, yy, xy = x * x, y * y, x * y
-    r2 = xx + yy
-    radial, dr2 = _radial_and_slope(r2, k1, k2, k3, k4, k5, k6)
-    ex = torch.addcmul(-xd, x, radial).addcmul_(xy, 2 * p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
-    ey = torch.addcmul(-yd, y, radial).addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy, 2 * p2)
-    a = torch.addcmul(radial, xx, dr2).addcmul_(y, 2 * p1).addcmul_(x, 6 * p2)
-    b = (xy * dr2).addcmul_(x, 2 * p1).addcmul_(y, 2 * p2)
-    d = torch.addcmul(radial, yy, dr2).addcmul_(y, 6 * p1).addcmul_(x, 2 * p2)
-    return ex, ey, a, b, d
+    return _bc_forward(x, y, c, True, target=(xd, yd))
 
 
 def _newton_step(x, y, ex, ey, a, b, d):
@@ -138,7 +115,7 @@ def _fixed_point_start(xd, yd, c):
     k1, k2, p1, p2, k3, k4, k5, k6 = c
     xx, yy, xy = xd * xd, yd * yd, xd * yd
     r2 = xx + yy
-    radial, _ = _radial_and_slope(r2, k1, k2, k3, k4, k5, k6)
+    radial, _ = _bc_radial(r2, k1, k2, k3, k4, k5, k6)
     tx = (2 * p1) * xy + p2 * (r2 + 2 * xx)
     ty = p1 * (r2 + 2 * yy) + (2 * p2) * xy
     return (xd - tx) / radial, (yd - ty) / radial

@@ -37,7 +37,6 @@ import torch
 
 from .._checks import ShapeError, broadcast_batch, check_floating, check_shape
 from .._numerics import safe_where_small
-from ._kernels import bc_undistort
 
 __all__ = [
     "brown_conrady_distort",
@@ -72,40 +71,71 @@ def _bc_coeffs(coeffs: torch.Tensor) -> tuple[torch.Tensor, ...]:
     return (c[0], c[1], c[2], c[3], k3, *k456)
 
 
-def _bc_radial(r2, k1, k2, k3, k4, k5, k6):
-    """Numerator, denominator and their derivatives w.r.t. ``r2`` of the radial factor."""
-    if k3 is None:
-        num = 1 + r2 * (k1 + r2 * k2)
-        dnum = k1 + 2 * r2 * k2
-    else:
-        num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dnum = k1 + r2 * (2 * k2 + 3 * r2 * k3)
+def _bc_polynomial(r2, c1, c2, c3=None):
+    """``1 + c1 r2 + c2 r2^2 + c3 r2^3`` (``c3=None``: no cubic term), Horner in ``addcmul``.
+
+    The one definition of the Brown-Conrady radial polynomials (numerator ``k1, k2, k3``,
+    rational denominator ``k4, k5, k6``), shared by the public functions, the undistortion and
+    fused projection kernels and bundle adjustment's model.
+    """
+    inner = c2 if c3 is None else torch.addcmul(c2, r2, c3)
+    return torch.addcmul(c1, r2, inner).mul_(r2).add_(1)
+
+
+def _bc_polynomial_slope2(r2, c1, c2, c3=None):
+    """Twice the derivative in ``r2`` of :func:`_bc_polynomial`: ``2 c1 + 4 c2 r2 + 6 c3 r2^2``."""
+    inner = 4 * c2 if c3 is None else torch.addcmul(4 * c2, r2, 6 * c3)
+    return torch.addcmul(2 * c1, r2, inner)
+
+
+def _bc_radial(r2, k1, k2, k3=None, k4=None, k5=None, k6=None):
+    """Radial factor ``num / den`` and ``den`` (``None`` without the rational terms)."""
+    num = _bc_polynomial(r2, k1, k2, k3)
     if k4 is None:
-        return num, None, dnum, None
-    den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-    dden = k4 + r2 * (2 * k5 + 3 * r2 * k6)
-    return num, den, dnum, dden
+        return num, None
+    den = _bc_polynomial(r2, k4, k5, k6)
+    return num / den, den
 
 
-def _bc_forward(x, y, c, with_jacobian: bool):
-    """Distorted ``(x_d, y_d)`` and optionally the symmetric-off-diagonal 2x2 Jacobian."""
+def _bc_radial_slope2(r2, radial, den, k1, k2, k3=None, k4=None, k5=None, k6=None):
+    """``2 d radial / d r2`` given :func:`_bc_radial`'s ``(radial, den)``.
+
+    The factor 2 is the one of ``d r2 / d x = 2 x``: ``d (x radial) / d x = radial + x^2 s``
+    with ``s`` the value returned.
+    """
+    dnum2 = _bc_polynomial_slope2(r2, k1, k2, k3)
+    if k4 is None:
+        return dnum2
+    dden2 = _bc_polynomial_slope2(r2, k4, k5, k6)
+    return (dnum2 - radial * dden2).div_(den)
+
+
+def _bc_forward(x, y, c, with_jacobian: bool, target=None):
+    """Distorted ``(x_d, y_d)`` and optionally the symmetric-off-diagonal 2x2 Jacobian.
+
+    ``c = (k1, k2, p1, p2, k3, k4, k5, k6)`` (``None`` for absent coefficients), broadcasting
+    with ``x``.  With ``target = (x_t, y_t)`` the first two outputs are the residuals
+    ``distort(x, y) - target`` (Newton's method).  Returns ``(x_d, y_d[, a, b, d])`` with
+    ``a = d x_d / d x``, ``b = d x_d / d y = d y_d / d x``, ``d = d y_d / d y``; written as
+    ``addcmul`` chains on fresh temporaries (few memory passes, autograd- and compile-safe).
+    """
     k1, k2, p1, p2, k3, k4, k5, k6 = c
     xx, yy, xy = x * x, y * y, x * y
     r2 = xx + yy
-    num, den, dnum, dden = _bc_radial(r2, k1, k2, k3, k4, k5, k6)
-    if den is None:
-        radial, dradial = num, dnum
+    radial, den = _bc_radial(r2, k1, k2, k3, k4, k5, k6)
+    if target is None:
+        ex, ey = x * radial, y * radial
     else:
-        radial = num / den
-        dradial = (dnum - radial * dden) / den
-    xd = x * radial + 2 * p1 * xy + p2 * (r2 + 2 * xx)
-    yd = y * radial + p1 * (r2 + 2 * yy) + 2 * p2 * xy
+        ex, ey = torch.addcmul(-target[0], x, radial), torch.addcmul(-target[1], y, radial)
+    ex = ex.addcmul_(xy, 2 * p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
+    ey = ey.addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy, 2 * p2)
     if not with_jacobian:
-        return xd, yd
-    a = radial + 2 * xx * dradial + 2 * p1 * y + 6 * p2 * x  # d x_d / d x
-    b = 2 * xy * dradial + 2 * p1 * x + 2 * p2 * y  # d x_d / d y == d y_d / d x
-    d = radial + 2 * yy * dradial + 6 * p1 * y + 2 * p2 * x  # d y_d / d y
-    return xd, yd, a, b, d
+        return ex, ey
+    dr2 = _bc_radial_slope2(r2, radial, den, k1, k2, k3, k4, k5, k6)
+    a = torch.addcmul(radial, xx, dr2).addcmul_(y, 2 * p1).addcmul_(x, 6 * p2)
+    b = (xy * dr2).addcmul_(x, 2 * p1).addcmul_(y, 2 * p2)
+    d = torch.addcmul(radial, yy, dr2).addcmul_(y, 6 * p1).addcmul_(x, 2 * p2)
+    return ex, ey, a, b, d
 
 
 def brown_conrady_distort(xy: torch.Tensor, coeffs: torch.Tensor) -> torch.Tensor:
@@ -164,7 +194,8 @@ def _bc_coeff_jacobian(x, y, c, D: int) -> torch.Tensor:
     xx, yy, xy = x * x, y * y, x * y
     r2 = xx + yy
     r4 = r2 * r2
-    num, den, _, _ = _bc_radial(r2, k1, k2, k3, k4, k5, k6)
+    num = _bc_polynomial(r2, k1, k2, k3)
+    den = None if k4 is None else _bc_polynomial(r2, k4, k5, k6)
     inv_den = 1 / den if den is not None else torch.ones_like(r2)
     cols_x = [x * r2 * inv_den, x * r4 * inv_den, 2 * xy, r2 + 2 * xx]
     cols_y = [y * r2 * inv_den, y * r4 * inv_den, r2 + 2 * yy, 2 * xy]
@@ -217,12 +248,14 @@ def brown_conrady_max_radius2(
     )
     s = grid.reshape((1,) * (coeffs.dim() - 1) + (samples,))
     ex = [None if k is None else k.detach().unsqueeze(-1) for k in (k1, k2, k3, k4, k5, k6)]
-    num, den, dnum, dden = _bc_radial(s, *ex)
-    if den is None:
-        ok = num + 2 * s * dnum > 0  # g'(r) = radial + 2 r2 radial'
+    e1, e2, e3, e4, e5, e6 = ex
+    num, dnum2 = _bc_polynomial(s, e1, e2, e3), _bc_polynomial_slope2(s, e1, e2, e3)
+    if e4 is None:
+        ok = num + s * dnum2 > 0  # g'(r) = radial + 2 r2 radial'
     else:
         # g'(r) den^2 = num den + 2 r2 (num' den - num den'), and den > 0.
-        ok = (num * den + 2 * s * (dnum * den - num * dden) > 0) & (den > 0)
+        den, dden2 = _bc_polynomial(s, e4, e5, e6), _bc_polynomial_slope2(s, e4, e5, e6)
+        ok = (num * den + s * (dnum2 * den - num * dden2) > 0) & (den > 0)
     first_bad = torch.where(~ok, torch.arange(samples, device=coeffs.device), samples).amin(-1)
     prev = (first_bad - 1).clamp(min=0)
     r2max = torch.where(first_bad == 0, torch.zeros_like(grid[0]), grid[prev])
@@ -239,6 +272,8 @@ class _BrownConradyUndistort(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, xy_distorted, coeffs, max_iterations):
+        from ._kernels import bc_undistort  # imports this module's formulas
+
         c = _bc_coeffs(coeffs)
         tol, tol_valid = _tolerances(xy_distorted)
         r2max = brown_conrady_max_radius2(coeffs)

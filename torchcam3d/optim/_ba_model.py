@@ -33,25 +33,12 @@ from __future__ import annotations
 
 import torch
 
+from ..cameras.distortion import _bc_polynomial, _bc_radial_slope2
+
 __all__ = ["DISTORTION_NAMES", "project_observations", "reprojection_jacobians"]
 
 #: OpenCV's order of the Brown-Conrady (rational) coefficients.
 DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
-
-
-def _poly(r2: torch.Tensor, coefficients) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """``1 + c1 r2 + c2 r2^2 + c3 r2^3`` and its derivative in ``r2`` (None: identically 0);
-    ``coefficients`` are rows or None (absent)."""
-    c1, c2, c3 = coefficients
-    if c1 is None and c2 is None and c3 is None:
-        return torch.ones_like(r2), None
-    zero = torch.zeros_like(r2)
-    c1 = zero if c1 is None else c1
-    c2 = zero if c2 is None else c2
-    c3 = zero if c3 is None else c3
-    value = 1 + r2 * (c1 + r2 * (c2 + r2 * c3))
-    slope = c1 + r2 * (2 * c2 + 3 * r2 * c3)
-    return value, slope
 
 
 def project_observations(
@@ -105,13 +92,19 @@ def project_observations(
     k1, k2, p1, p2, k3, k4, k5, k6 = k
     xx, yy, xy = x * x, y * y, x * y
     r2 = xx + yy
-    num, dnum = _poly(r2, (k1, k2, k3))
-    if D > 5:
-        den, dden = _poly(r2, (k4, k5, k6))
-        radial = num / den
-        dradial = (dnum * den - num * dden) / (den * den)
-    else:
-        den, radial, dradial = None, num, dnum
+    den = None
+    if D == 0:
+        num = radial = torch.ones_like(r2)
+        dr2 = None
+    else:  # absent k2 (D < 2) and k5 (D < 7) are zeros; absent k3, k6 are dropped
+        if k2 is None:
+            k2 = torch.zeros_like(r2)
+        num = _bc_polynomial(r2, k1, k2, k3)
+        if D > 5:
+            k5 = torch.zeros_like(r2) if k5 is None else k5
+            den = _bc_polynomial(r2, k4, k5, k6)
+        radial = num if den is None else num / den
+        dr2 = _bc_radial_slope2(r2, radial, den, k1, k2, k3, k4, k5, k6)
     xd, yd = x * radial, y * radial
     tangential = p1 is not None or p2 is not None
     if tangential:
@@ -124,11 +117,10 @@ def project_observations(
     if not with_jacobians:
         return out
     # A = d (xd, yd) / d (x, y) (symmetric off-diagonal)
-    if dradial is None:
+    if dr2 is None:
         a_xx, a_xy, a_yy = radial, torch.zeros_like(x), radial
     else:
-        t2 = 2 * dradial
-        a_xx, a_xy, a_yy = radial + t2 * xx, t2 * xy, radial + t2 * yy
+        a_xx, a_xy, a_yy = radial + dr2 * xx, dr2 * xy, radial + dr2 * yy
     if tangential:
         a_xx = a_xx + 2 * p1 * y + 6 * p2 * x
         a_xy = a_xy + 2 * p1 * x + 2 * p2 * y
