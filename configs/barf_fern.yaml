@@ -10,7 +10,7 @@ factor: 16
 holdout_last: 0.1
 rescale: near_bound
 background: 0.0
-init: identity
+init_poses: identity
 field: grid
 forward_facing: true
 near: 1.0

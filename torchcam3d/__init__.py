@@ -3,8 +3,9 @@
 Subpackages (DESIGN.md section 1): :mod:`~torchcam3d.lie`, :mod:`~torchcam3d.cameras`,
 :mod:`~torchcam3d.geometry`, :mod:`~torchcam3d.optim`, :mod:`~torchcam3d.render`,
 :mod:`~torchcam3d.scene`, :mod:`~torchcam3d.refine`, :mod:`~torchcam3d.io`,
-:mod:`~torchcam3d.viz`.  ``lie`` and ``cameras`` are imported with the package; the others on
-first attribute access (``tc.geometry``), so ``import torchcam3d`` stays light.
+:mod:`~torchcam3d.viz`, and the command line :mod:`~torchcam3d.cli`. Each is imported on first
+use (``tc.geometry``, ``tc.PinholeCamera``), so ``import torchcam3d`` is instant and imports
+no torch.
 
 Example:
     >>> import torch, torchcam3d as tc
@@ -17,53 +18,35 @@ Example:
 from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
-from . import cameras, lie
-from ._checks import ShapeError
-from .cameras import (
-    CameraBase,
-    FisheyeCamera,
-    OrthographicCamera,
-    PinholeCamera,
-    concat_cameras,
-    from_blender,
-    from_kornia,
-    from_opencv,
-    from_pytorch3d,
-    look_at_view_transform,
-)
-
 try:
     __version__ = version("torchcam3d")
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
-_LAZY_SUBPACKAGES = ("geometry", "optim", "render", "scene", "refine", "io", "viz")
+_SUBPACKAGES = ("lie", "cameras", "geometry", "optim", "render", "scene", "refine", "io", "viz",
+                "cli")
+_NAMES = {  # top-level name -> the module that defines it
+    "ShapeError": "._checks",
+    **{name: ".cameras" for name in (
+        "CameraBase", "PinholeCamera", "FisheyeCamera", "OrthographicCamera", "concat_cameras",
+        "look_at_view_transform", "from_opencv", "from_blender", "from_pytorch3d",
+        "from_kornia")},
+}
 
-__all__ = [
-    "__version__",
-    "ShapeError",
-    "CameraBase",
-    "PinholeCamera",
-    "FisheyeCamera",
-    "OrthographicCamera",
-    "concat_cameras",
-    "look_at_view_transform",
-    "from_opencv",
-    "from_blender",
-    "from_pytorch3d",
-    "from_kornia",
-    "lie",
-    "cameras",
-    *_LAZY_SUBPACKAGES,
-]
+__all__ = ["__version__", *_NAMES, *_SUBPACKAGES]
 
 
 def __getattr__(name: str):
-    if name in _LAZY_SUBPACKAGES:
-        module = import_module(f"{__name__}.{name}")
-        globals()[name] = module
-        return module
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    """Subpackages and the top-level names are imported on first use, so that ``import
+    torchcam3d`` (and ``torchcam3d --help``) does not import torch."""
+    if name in _SUBPACKAGES:
+        value = import_module(f"{__name__}.{name}")
+    elif name in _NAMES:
+        value = getattr(import_module(_NAMES[name], __name__), name)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
 
 
 def __dir__() -> list[str]:

@@ -3,8 +3,9 @@ import json
 
 import pytest
 
-from torchcam3d.refine import cli_planar, cli_refine
-from torchcam3d.refine.cli import format_table
+from torchcam3d.cli import planar as cli_planar
+from torchcam3d.cli import refine as cli_refine
+from torchcam3d.cli._common import format_table
 
 
 def _parse(module, argv):
@@ -26,7 +27,7 @@ def test_wrong_type_exits_with_status_2(tmp_path, capsys):
 
 
 def test_planar_cli_writes_metrics_figures_and_table(tmp_path, capsys):
-    args = _parse(cli_planar, ["--out", str(tmp_path), "--no-progress", "--baseline",
+    args = _parse(cli_planar, ["--out", str(tmp_path), "--no-progress", "--baselines",
                                "--set", "iterations=2", "--set", "crop=32", "--set", "log_every=1",
                                "--set", "grid_resolutions=[4, 8]", "--set", "threads=1"])
     assert cli_planar.run(args) == 0
@@ -70,7 +71,10 @@ def test_refine_table_shows_the_learned_focal_and_its_error(tmp_path, capsys):
     assert "focal_error_pct" not in capsys.readouterr().out  # fixed focal: no focal columns
     assert run(tmp_path / "f", "--baselines", "--set", "learn_focal=true", "--set",
                "focal_init_error=0.05") == 0
-    head, _, row, no_refine, no_c2f = capsys.readouterr().out.splitlines()[:5]
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "config (RefineConfig):"  # the merged config comes first
+    table = next(i for i, line in enumerate(lines) if line.startswith("run "))
+    head, _, row, no_refine, no_c2f = lines[table:table + 5]
     metrics = json.loads((tmp_path / "f" / "metrics.json").read_text())
     assert head.split()[-2:] == ["focal", "focal_error_pct"]
     assert row.split()[-1] == f"{metrics['focal_error_pct']:.4f}"

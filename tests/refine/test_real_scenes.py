@@ -41,14 +41,14 @@ def test_llff_split_and_scale():
 
 def test_identity_initialisation():
     T = torch.randn(5, 4, 4)
-    init = perturb(ProtocolConfig(init="identity"), T)
+    init = perturb(ProtocolConfig(init_poses="identity"), T)
     assert torch.equal(init, torch.eye(4).expand(5, 4, 4))
 
 
 def test_fern_config_runs_end_to_end_and_exports_its_cameras(tmp_path):
     pycolmap = pytest.importorskip("pycolmap")
     cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml", _TINY)
-    assert cfg.protocol.init == "identity" and cfg.scene.far == float("inf")
+    assert cfg.protocol.init_poses == "identity" and cfg.scene.far == float("inf")
     r = run_refinement(cfg, tmp_path, progress=False)
     m = r.metrics
     assert np.isnan(m["initial_rotation_error_deg"])  # all cameras at the identity: undefined
@@ -65,7 +65,7 @@ def test_fern_config_runs_end_to_end_and_exports_its_cameras(tmp_path):
 def test_export_undoes_the_rescale_and_keeps_the_data_frame(tmp_path):
     """Starting from the data's poses without learning them, the export is the data."""
     cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml",
-                      _TINY + ["init=perturb", "noise_std=0", "learn_poses=false",
+                      _TINY + ["init_poses=perturb", "noise_std=0", "learn_poses=false",
                                "test_iterations=0"])
     run_refinement(cfg, tmp_path, progress=False)
     exported = load_scene(tmp_path / "cameras", images=False).cameras
@@ -82,7 +82,7 @@ def test_refinement_on_a_colmap_scene_with_distortion(tmp_path):
     shutil.copytree(ROOT / "tests" / "data" / "colmap_fern", scene / "sparse" / "0")
     cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml",
                       _TINY + [f"data={scene}", "factor=1", "test_iterations=0",
-                               "init=perturb", "noise_std=0.01"])
+                               "init_poses=perturb", "noise_std=0.01"])
     r = run_refinement(cfg, tmp_path / "run", progress=False)
     assert r.trainer.cameras.distortion is not None
     assert float(r.trainer.cameras.distortion[0, 0]) != 0.0  # COLMAP's k, as read

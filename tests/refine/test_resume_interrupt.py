@@ -94,7 +94,7 @@ def test_library_runs_restore_the_thread_count_and_the_global_rng(tmp_path):
 
 
 def test_the_demo_never_overwrites_an_earlier_run(tmp_path):
-    from torchcam3d._demo import _free_folder
+    from torchcam3d.cli.demo import free_folder as _free_folder
 
     base = tmp_path / "runs" / "demo"
     assert _free_folder(base, resume=False) == base  # nothing there yet

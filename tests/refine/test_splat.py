@@ -154,10 +154,10 @@ def test_render_cloud_pose_gradient_and_coarse_size():
 
 
 def test_cli_writes_metrics_and_table(scene_dir, tmp_path, capsys):
-    from torchcam3d.refine.cli_splat import main
+    from torchcam3d.cli import main
 
     out = tmp_path / "cli"
-    rc = main(["--out", str(out), "--no-progress", "--set", f"data={scene_dir}",
+    rc = main(["splat", "--out", str(out), "--no-progress", "--set", f"data={scene_dir}",
                "--set", "iterations=4", "--set", "holdout_every=6", "--set", "num_gaussians=200",
                "--set", "bounds=[-1.0,1.0]", "--set", "hull_resolution=16",
                "--set", "split_progress=[]", "--set", "pyramid=[1]",
@@ -172,7 +172,7 @@ def test_cli_writes_metrics_and_table(scene_dir, tmp_path, capsys):
 
 
 def test_cli_bad_config_exit_code(tmp_path, capsys):
-    from torchcam3d.refine.cli_splat import main
+    from torchcam3d.cli import main
 
-    assert main(["--out", str(tmp_path), "--set", "pyramid=[2]"]) == 2
+    assert main(["splat", "--out", str(tmp_path), "--set", "pyramid=[2]"]) == 2
     assert "pyramid_progress" in capsys.readouterr().err

@@ -1,6 +1,6 @@
 """Joint pose + scene refinement (BARF): perturbations, optimiser, alignment, metrics, experiments.
 
-The experiment modules (``multiview``, ``planar``, ``splat``, ``cli``) are imported on demand;
+The experiment modules (``multiview``, ``planar``, ``splat``) are imported on demand;
 ``distributed`` holds the data-parallel helpers.
 """
 

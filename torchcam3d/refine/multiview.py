@@ -111,8 +111,8 @@ def rescaled(data: MultiViewData, rescale: str) -> MultiViewData:
 
 def perturb(protocol: ProtocolConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
     """Initial training cameras for ``protocol.seed``: the true ones perturbed, or all at
-    the identity (``protocol.init == "identity"``)."""
-    if protocol.init == "identity":
+    the identity (``protocol.init_poses == "identity"``)."""
+    if protocol.init_poses == "identity":
         return torch.eye(4, dtype=cam_from_world.dtype).expand_as(cam_from_world).clone()
     g = torch.Generator().manual_seed(protocol.seed)
     if protocol.noise == "se3":

@@ -76,7 +76,7 @@ class ProtocolConfig:
 
     seed: int = 0
     """Seed of the perturbation draw and of every other random choice of the run."""
-    init: Literal["perturb", "identity"] = "perturb"
+    init_poses: Literal["perturb", "identity"] = "perturb"
     """Initial training cameras: the true ones perturbed by the noise below, or every camera at
     the identity pose (BARF's LLFF protocol; the noise is then unused)."""
     noise: Literal["se3", "rotation_translation"] = "se3"

@@ -3,7 +3,7 @@
 Detects chessboard corners (OpenCV), calibrates with :func:`calibrate_camera`, and writes
 ``DIR/calibration.yml`` (OpenCV-compatible: camera_matrix and distortion_coefficients in
 OpenCV's pixel convention, per-view extrinsics as Rodrigues + translation), ``DIR/metrics.json``
-and ``DIR/reprojection_errors.png``.  The lead registers this module in ``torchcam3d.cli``.
+and ``DIR/reprojection_errors.png``.
 """
 
 from __future__ import annotations
@@ -72,10 +72,10 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..cameras import PinholeCamera
+    from ..geometry.calibration import CalibrationConfig, calibrate_camera
+    from ..geometry.primitives import chessboard_points
+    from ..geometry.undistort import find_chessboard_corners
     from ..viz import plot_reprojection_errors
-    from .calibration import CalibrationConfig, calibrate_camera
-    from .primitives import chessboard_points
-    from .undistort import find_chessboard_corners
 
     cols, rows = args.board
     board = chessboard_points(cols, rows, args.square)

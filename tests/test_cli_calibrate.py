@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from torchcam3d.geometry import calibrate_cli
+from torchcam3d.cli import calibrate as calibrate_cli
 
 pytest.importorskip("cv2")
-DATA = Path(__file__).resolve().parents[1] / "data" / "calibration"
+DATA = Path(__file__).resolve().parent / "data" / "calibration"
 
 
 def _parse(argv):

@@ -1,14 +1,10 @@
-"""Command-line front ends of the refinement experiments.
+"""Shared pieces of the run subcommands: arguments, config loading, the experiment driver, the
+results table and figures.
 
-``torchcam3d planar --config configs/barf_planar.yaml --out DIR [--set key=value ...]``
-(:func:`add_planar_arguments` / :func:`run_planar`) and
-``torchcam3d refine --config configs/barf_lego.yaml --out DIR [--baselines] [--set ...]``
-(:func:`add_refine_arguments` / :func:`run_refine`). Each run shows tqdm progress, writes
-``DIR/metrics.json`` and PNG figures, and ends with a table of results.
-
-Launched by ``torchrun`` (``torchrun --nproc_per_node=2 -m torchcam3d refine ...``), the 3D
-refinement is data-parallel (:mod:`torchcam3d.refine.distributed`): rank 0 writes the outputs
-and shows the progress; the other ranks compute the same run in a scratch folder.
+Every run subcommand takes ``--config``, ``--out``, ``--set KEY=VALUE``, ``--show-config``,
+``--no-progress`` and ``--resume``; the 3D experiments also ``--baselines``. The config is
+printed when a run starts; user errors (a bad config, an occupied or unusable ``--out``, an
+unreadable checkpoint) are one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -20,19 +16,38 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["add_planar_arguments", "run_planar", "add_refine_arguments", "run_refine",
-           "format_table", "add_common_arguments", "prepare_run", "have_matplotlib",
-           "run_experiment", "save_refinement_figures", "refine_one", "add_experiment_arguments",
-           "add_resume_argument"]
+__all__ = ["add_common_arguments", "add_resume_argument", "add_experiment_arguments",
+           "format_table", "have_matplotlib", "prepare_run", "run_experiment",
+           "save_refinement_figures", "refine_one", "config_yaml"]
 
 
-def add_common_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
-    """``--config``, ``--out``, ``--set KEY=VALUE`` and ``--no-progress`` of every experiment."""
-    parser.add_argument("--config", type=Path, default=None, help="YAML file overriding fields")
-    parser.add_argument("--out", type=Path, default=Path(default_out), help="output folder")
+def add_common_arguments(parser: argparse.ArgumentParser, default_out: str | None) -> None:
+    """``--config``, ``--out``, ``--set KEY=VALUE``, ``--show-config`` and ``--no-progress`` of
+    every experiment."""
+    parser.add_argument("--config", type=Path, default=None,
+                        help="YAML file overriding the defaults")
+    parser.add_argument("--out", type=Path, default=None if default_out is None else
+                        Path(default_out), help="output folder")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override one config field (repeatable)")
+    parser.add_argument("--show-config", action="store_true",
+                        help="print the merged config (defaults, --config, --set) and exit")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def add_resume_argument(parser: argparse.ArgumentParser) -> None:
+    """``--resume``: continue from ``OUT/checkpoint.pt`` (and the baselines' checkpoints)."""
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/checkpoint.pt when it exists")
+
+
+def add_experiment_arguments(parser: argparse.ArgumentParser, default_out: str | None) -> None:
+    """The common arguments plus ``--baselines`` and ``--resume`` of the 3D experiments."""
+    add_common_arguments(parser, default_out)
+    parser.add_argument("--baselines", action="store_true",
+                        help="also run the baselines (no refinement, no coarse-to-fine) on the "
+                             "same perturbation draw")
+    add_resume_argument(parser)
 
 
 def format_table(rows: list[tuple[str, dict]], keys: list[str]) -> str:
@@ -47,20 +62,6 @@ def format_table(rows: list[tuple[str, dict]], keys: list[str]) -> str:
     return "\n".join([line, sep, *rest])
 
 
-def add_planar_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``torchcam3d planar``."""
-    add_common_arguments(parser, "runs/planar")
-    parser.add_argument("--baseline", action="store_true",
-                        help="also run the full-positional-encoding baseline on the same draw")
-    add_resume_argument(parser)
-
-
-def add_resume_argument(parser: argparse.ArgumentParser) -> None:
-    """``--resume``: continue from ``OUT/checkpoint.pt`` (and the baselines' checkpoints)."""
-    parser.add_argument("--resume", action="store_true",
-                        help="continue from OUT/checkpoint.pt when it exists")
-
-
 def have_matplotlib() -> bool:
     """Whether matplotlib is importable (figures are skipped, with a note, when it is not)."""
     try:
@@ -72,33 +73,6 @@ def have_matplotlib() -> bool:
     return True
 
 
-def _planar_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
-    from .planar import _crop_grid, run_planar, warp_points
-    from .plots import plot_history, plot_planar
-
-    m = run_planar(cfg, out, progress=progress, resume=resume)
-    image, pred, truth = m.pop("_images")
-    if not have_matplotlib():
-        return m
-    if m["history"]:
-        plot_history(m["history"], ["warp_error", "loss"], out / "warp_error.png", "planar")
-    import torch
-
-    h, w = image.shape[-2:]
-    grid = _crop_grid(h, w, cfg.crop, torch.float64).reshape(cfg.crop, cfg.crop, 2)
-    corners = grid[[0, 0, -1, -1], [0, -1, -1, 0]]
-    scale = max(h, w)
-
-    def to_pix(warps):
-        pts = warp_points(corners.expand(len(warps), -1, -1), torch.tensor(warps).double())
-        return [[((x / w * scale + 1) / 2 * w, (y / h * scale + 1) / 2 * h) for x, y in p]
-                for p in pts.tolist()]
-
-    plot_planar(image, to_pix(m["warps_true"]), to_pix(m["warps_estimated"]), pred, truth,
-                out / "patches.png")
-    return m
-
-
 def prepare_run(config_class, args: argparse.Namespace):
     """Load the config (YAML + ``--set``), create the output folder and write ``config.json``.
 
@@ -107,66 +81,54 @@ def prepare_run(config_class, args: argparse.Namespace):
     left as it is on a mismatch. Without ``--resume``, an output folder that already holds a
     checkpoint (of the run or of a baseline) is refused rather than overwritten.
 
-    Returns ``(config, out)``, or ``None`` after printing the error for a bad config or an
-    occupied output folder.
+    With ``--show-config`` the merged config is printed and nothing else happens; otherwise
+    it is printed before the run starts.
+
+    Returns ``(config, out)``, or an exit status: 2 after printing the error for a bad config
+    or an occupied output folder, 0 after ``--show-config``.
     """
-    from .config import ConfigError, config_to_dict, load_config
-    from .joint import load_checkpoint
+    from ..refine.config import ConfigError, config_to_dict, load_config
+    from ..refine.joint import load_checkpoint
 
     out = Path(args.out)
     ckpt = out / "checkpoint.pt"
+    if getattr(args, "show_config", False):
+        try:
+            cfg = load_config(config_class, args.config, args.overrides)
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(config_yaml(cfg), end="")
+        return 0
     if out.exists() and not out.is_dir():
         print(f"error: --out {out} is a file; choose a folder", file=sys.stderr)
-        return None
+        return 2
     if not getattr(args, "resume", False) and out.is_dir() and any(out.glob("**/checkpoint.pt")):
         print(f"error: {out} already holds a run ({next(out.glob('**/checkpoint.pt'))}): pass "
               "--resume to continue it, or choose another --out", file=sys.stderr)
-        return None
+        return 2
     try:
         cfg = load_config(config_class, args.config, args.overrides)
         if getattr(args, "resume", False) and ckpt.is_file():
             load_checkpoint(ckpt, cfg, mmap=True)  # the config check only: no tensor read
     except (ConfigError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return None
+        return 2
+    if not getattr(args, "quiet", False):
+        print(f"config ({type(cfg).__name__}):\n{config_yaml(cfg)}", end="", flush=True)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(config_to_dict(cfg), indent=2))
     return cfg, out
 
 
-def run_planar(args: argparse.Namespace) -> int:
-    """Run ``torchcam3d planar``; returns the exit status."""
-    from .config import ConfigError
-    from .joint import NonFiniteLossError
-    from .planar import PlanarConfig
+def config_yaml(cfg) -> str:
+    """The config as YAML, one section per mapping (what ``--show-config`` prints)."""
+    import yaml
 
-    prepared = prepare_run(PlanarConfig, args)
-    if prepared is None:
-        return 2
-    cfg, out = prepared
-    rows = []
-    resume, progress = getattr(args, "resume", False), not args.no_progress
-    try:
-        main = _planar_one(cfg, out, resume, progress)
-        rows.append(("barf", main))
-        if getattr(args, "baseline", False) and not main["interrupted"]:
-            import dataclasses
+    from ..refine.config import config_to_dict
 
-            base_cfg = dataclasses.replace(cfg, coarse_to_fine=None)
-            base = _planar_one(base_cfg, out / "full_pe", resume, progress)
-            rows.append(("full_pe", base))
-            main["baselines"] = {"full_pe": {k: base[k] for k in ("warp_error", "psnr",
-                                                                  "seconds")}}
-            (out / "metrics.json").write_text(json.dumps(main, indent=2))
-    except NonFiniteLossError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    except ConfigError as err:  # a baseline's checkpoint from another config
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(format_table(rows, ["warp_error", "psnr", "initial_warp_error", "seconds"]))
-    _print_outcome(rows, out)
-    return 0
+    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=None,
+                          width=100)
 
 
 def _print_outcome(rows: list[tuple[str, dict]], out: Path) -> None:
@@ -174,20 +136,6 @@ def _print_outcome(rows: list[tuple[str, dict]], out: Path) -> None:
         print(f"interrupted: checkpoint and metrics so far in {out} (rerun with --resume)")
     else:
         print(f"results in {out}")
-
-
-def add_refine_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``torchcam3d refine``."""
-    add_experiment_arguments(parser, "runs/refine")
-
-
-def add_experiment_arguments(parser: argparse.ArgumentParser, default_out: str) -> None:
-    """The common arguments plus ``--baselines`` and ``--resume`` of the 3D experiments."""
-    add_common_arguments(parser, default_out)
-    parser.add_argument("--baselines", action="store_true",
-                        help="also run the baselines (no refinement, no coarse-to-fine) on the "
-                             "same perturbation draw")
-    add_resume_argument(parser)
 
 
 _KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_heldout",
@@ -207,8 +155,8 @@ def save_refinement_figures(metrics: dict, out: Path, initial, estimated, true_t
         renders: ``(V, 3, H, W)`` held-out renders, or None.
         test_images: ``(V, 3, H, W)`` held-out images.
     """
-    from .metrics import pose_errors
-    from .plots import plot_cameras, plot_history, plot_views
+    from ..refine.metrics import pose_errors
+    from ..refine.plots import plot_cameras, plot_history, plot_views
 
     if not have_matplotlib():
         return
@@ -224,8 +172,8 @@ def save_refinement_figures(metrics: dict, out: Path, initial, estimated, true_t
 
 def refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
     """One 3D run (any scene model) with its figures (on the main process); its metrics."""
-    from .distributed import is_main_process
-    from .driver import run_refinement
+    from ..refine.distributed import is_main_process
+    from ..refine.driver import run_refinement
 
     r = run_refinement(cfg, out, resume=resume, progress=progress)
     if is_main_process():
@@ -243,32 +191,8 @@ def _scratch_output(args: argparse.Namespace) -> tempfile.TemporaryDirectory:
         target = Path(scratch.name) / ckpt.relative_to(real)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ckpt, target)
-    args.out, args.no_progress = Path(scratch.name), True
+    args.out, args.no_progress, args.quiet = Path(scratch.name), True, True
     return scratch
-
-
-def run_refine(args: argparse.Namespace) -> int:
-    """Run ``torchcam3d refine``; returns the exit status."""
-    from . import distributed
-    from .config import ConfigError, load_config
-    from .multiview import RefineConfig
-
-    try:  # the process group's backend follows the run's device (NCCL for CUDA)
-        device = load_config(RefineConfig, args.config, args.overrides).data.device
-    except (ConfigError, FileNotFoundError):
-        device = "cpu"  # the error is reported where the config is loaded for the run
-    distributed.init_from_env(device)
-    if distributed.is_main_process():
-        return _run_refine(args, main_process=True)
-    with _scratch_output(args):
-        return _run_refine(args, main_process=False)
-
-
-def _run_refine(args: argparse.Namespace, *, main_process: bool) -> int:
-    from .multiview import BASELINES, RefineConfig
-
-    return run_experiment(args, RefineConfig, BASELINES, refine_one, "barf",
-                          main_process=main_process)
 
 
 def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_one, name: str,
@@ -288,12 +212,12 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
         The exit status: 0, 1 after a non-finite loss, 2 for a bad config.
     """
 
-    from .config import ConfigError, replace_config
-    from .joint import NonFiniteLossError
+    from ..refine.config import ConfigError, replace_config
+    from ..refine.joint import NonFiniteLossError
 
     prepared = prepare_run(config_class, args)
-    if prepared is None:
-        return 2
+    if isinstance(prepared, int):
+        return prepared
     cfg, out = prepared
     rows = []
     try:
