@@ -22,7 +22,7 @@ from torchcam3d.lie import (
     so3_right_jacobian_inverse,
     so3_vee,
 )
-from torchcam3d.lie.so3 import _so3_exp_reference
+from torchcam3d.lie._reference import so3_exp as _so3_exp_reference
 
 from ._helpers import BATCH_SHAPES, EXP_HARD_ANGLES, HARD_ANGLES, rotvec
 

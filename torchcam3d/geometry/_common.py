@@ -17,6 +17,8 @@ from .._checks import (
     check_shape,
     check_supported_float,
 )
+from ..lie._coefficients import host_coefficients
+from ..lie._fast import _rot_entries
 
 __all__ = [
     "to_homogeneous",
@@ -335,19 +337,13 @@ def ransac(
 def rodrigues_host(w: list) -> list:
     """Rodrigues' ``exp(hat(w))`` of a rotation vector given as a list, as nested lists (host
     floats): the update of the dedicated Gauss-Newton loops, whose 3-vectors are on the host
-    already (one ``tolist`` per step)."""
-    t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    if t2 < 1e-16:
-        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-    else:
-        th = math.sqrt(t2)
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
+    already (one ``tolist`` per step).  The formula and coefficients of :func:`so3_exp`'s
+    kernels (:mod:`torchcam3d.lie._fast`, :mod:`torchcam3d.lie._coefficients`) on floats."""
     x, y, z = w
-    return [
-        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
-    ]
+    t2 = x * x + y * y + z * z
+    a, b = host_coefficients("A B", t2)
+    r = _rot_entries(x, y, z, a, b, t2)
+    return [list(r[0:3]), list(r[3:6]), list(r[6:9])]
 
 
 def damped_gauss_newton(state, cost: float, linearize, solve, retract, max_iterations: int,

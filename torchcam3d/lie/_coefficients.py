@@ -27,14 +27,16 @@ Two switching rules:
 
 from __future__ import annotations
 
+import functools
+import math
 from fractions import Fraction
 from math import factorial
 
 import torch
 
-from .._numerics import safe_where_small
+from .._numerics import safe_where_small, series_threshold
 
-__all__ = ["coefficient", "coefficients"]
+__all__ = ["coefficient", "coefficients", "closed_forms", "host_coefficients", "series"]
 
 _LONG_THRESHOLD = 1.0  # on t^2, for the cancellation-prone coefficients
 _LONG_TERMS = 10
@@ -80,11 +82,67 @@ _SERIES = _series_table(_LONG_TERMS)
 _SHORT = {"A", "B", "Hc", "Hs"}  # no cancellation in the closed form: short series suffices
 
 
-def _horner(x: torch.Tensor, coeffs: tuple[float, ...]) -> torch.Tensor:
-    acc = torch.full_like(x, coeffs[-1])
+def _horner(x, coeffs: tuple[float, ...]):
+    """``sum_k coeffs[k] x^k`` (a tensor, or a host float for a float ``x``)."""
+    acc = coeffs[-1]
     for c in coeffs[-2::-1]:
         acc = acc * x + c
     return acc
+
+
+def series(name: str, theta2, short: bool = False):
+    """The Taylor series of coefficient ``name`` in ``theta2`` (tensor or host float).
+
+    ``short``: the 4 terms used below the per-dtype threshold (the 10-term series otherwise for
+    the cancellation-prone coefficients, see the module docstring).
+    """
+    terms = _SERIES[name][:4] if short or name in _SHORT else _SERIES[name]
+    return _horner(theta2, terms)
+
+
+def _needs_cos(names) -> bool:
+    return any(n not in ("B", "Hs", "E") for n in names)
+
+
+def closed_forms(names: str, theta2, th, sh, ch=None) -> dict:
+    """The closed forms of the coefficients ``names`` (space separated), the one recipe.
+
+    From ``theta2 = t^2 > 0``, the half angle ``th = t / 2``, ``sh = sin(th)`` and
+    ``ch = cos(th)`` (``None`` where only ``B``, ``E`` and ``Hs`` are wanted):
+    ``sin t = 2 sh ch``, ``1 - cos t = 2 sh^2``.  Plain arithmetic, so the same code serves
+    tensors (the safe-where :func:`coefficients`, the fused kernels of :mod:`._fast`) and host
+    floats (:func:`host_coefficients`).  No series and no switching here: callers pass inputs
+    at which the closed forms are wanted (or safe, finite substitutes).  The returned dict may
+    hold more than ``names`` (intermediate coefficients).
+    """
+    B = 2 * sh * sh / theta2
+    out = {"B": B}
+    if names == "A B":  # the rotation (hot path: no more work than needed)
+        out["A"] = sh * ch / th
+        return out
+    wanted = names.split()
+    if ch is not None:
+        shch = sh * ch  # sin(t) / 2
+        if any(n in wanted for n in ("A", "D", "dB")):
+            out["A"] = shch / th
+        if any(n in wanted for n in ("C", "dA", "dC")):
+            out["C"] = (th - shch) / (theta2 * th)
+    for n in wanted:
+        if n == "Hc":
+            out[n] = ch
+        elif n == "Hs":
+            out[n] = 0.5 * sh / th
+        elif n == "D":
+            out[n] = (1 - out["A"] / (2 * B)) / theta2
+        elif n == "dA":
+            out[n] = 0.5 * (out["C"] - B)
+        elif n == "dB":
+            out[n] = (out["A"] - 2 * B) / (2 * theta2)
+        elif n == "dC":
+            out[n] = (B - 3 * out["C"]) / (2 * theta2)
+        elif n == "E":
+            out[n] = (1 - 2 * B) / (2 * theta2)
+    return out
 
 
 def coefficients(names: str, theta2: torch.Tensor) -> list[torch.Tensor]:
@@ -98,39 +156,53 @@ def coefficients(names: str, theta2: torch.Tensor) -> list[torch.Tensor]:
         >>> [c.item() for c in coefficients("A B", torch.tensor(0.0))]
         [1.0, 0.5]
     """
-    small, t2 = safe_where_small(theta2)
-    t = t2.sqrt()
-    half = torch.sin(0.5 * t)
     wanted = names.split()
-    out = []
-    long_needed = any(n not in _SHORT for n in wanted)
-    if long_needed:
-        small_l = theta2 < _LONG_THRESHOLD
-        t2_l = torch.where(small_l, torch.ones_like(theta2), theta2)
-        t_l = t2_l.sqrt()
-        s_l, half_l = torch.sin(t_l), torch.sin(0.5 * t_l)
-        A_l, B_l = s_l / t_l, 2 * half_l * half_l / t2_l
-        C_l = (t_l - s_l) / (t2_l * t_l)
-    for n in wanted:
-        if n in _SHORT:
-            closed = {
-                "A": lambda: torch.sin(t) / t,
-                "B": lambda: 2 * half * half / t2,
-                "Hc": lambda: torch.cos(0.5 * t),
-                "Hs": lambda: half / t,
-            }[n]()
-            out.append(torch.where(small, _horner(theta2, _SERIES[n][:4]), closed))
+    short = [n for n in wanted if n in _SHORT]
+    long = [n for n in wanted if n not in _SHORT]
+    values = {}
+    for group, (small, t2) in (
+        (short, safe_where_small(theta2) if short else (None, None)),
+        (long, _safe_long(theta2) if long else (None, None)),
+    ):
+        if not group:
             continue
-        closed = {
-            "C": lambda: C_l,
-            "D": lambda: (1 - A_l / (2 * B_l)) / t2_l,
-            "dA": lambda: 0.5 * (C_l - B_l),
-            "dB": lambda: (A_l - 2 * B_l) / (2 * t2_l),
-            "dC": lambda: (B_l - 3 * C_l) / (2 * t2_l),
-            "E": lambda: (1 - 2 * B_l) / (2 * t2_l),
-        }[n]()
-        out.append(torch.where(small_l, _horner(theta2, _SERIES[n]), closed))
-    return out
+        th = 0.5 * t2.sqrt()
+        ch = torch.cos(th) if _needs_cos(group) else None
+        closed = closed_forms(" ".join(group), t2, th, torch.sin(th), ch)
+        for n in group:
+            values[n] = torch.where(small, series(n, theta2), closed[n])
+    return [values[n] for n in wanted]
+
+
+def _safe_long(theta2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    small = theta2 < _LONG_THRESHOLD
+    return small, torch.where(small, torch.ones_like(theta2), theta2)
+
+
+@functools.lru_cache(maxsize=64)
+def _host_plan(names: str) -> tuple[tuple[str, ...], bool, tuple[str, ...]]:
+    wanted = tuple(names.split())
+    return wanted, _needs_cos(wanted), tuple(n for n in wanted if n not in _SHORT)
+
+
+def host_coefficients(names: str, theta2: float) -> list[float]:
+    """:func:`coefficients` of a host float (float64's switching rules), for host-side loops.
+
+    Example:
+        >>> host_coefficients("A B", 0.0)
+        [1.0, 0.5]
+    """
+    wanted, needs_cos, long = _host_plan(names)
+    if theta2 < _HOST_SHORT_THRESHOLD:  # every coefficient by its series
+        return [series(n, theta2) for n in wanted]
+    th = 0.5 * math.sqrt(theta2)
+    closed = closed_forms(names, theta2, th, math.sin(th), math.cos(th) if needs_cos else None)
+    if long and theta2 < _LONG_THRESHOLD:
+        return [series(n, theta2) if n in long else closed[n] for n in wanted]
+    return [closed[n] for n in wanted]
+
+
+_HOST_SHORT_THRESHOLD = series_threshold(torch.float64)
 
 
 def coefficient(name: str, theta2: torch.Tensor) -> torch.Tensor:

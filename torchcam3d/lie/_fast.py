@@ -19,8 +19,9 @@ For SE(3), ``t = rho + B (w x rho) + C w x (w x rho)`` and ``h = dL/dt``:
 ``dL/dw += B (rho x h) + 2 dB (h . (w x rho)) w
 + C (h (w . rho) + rho (w . h) - 2 (rho . h) w) + 2 dC (h . (w x (w x rho))) w``.
 
-Coefficients (notation of :mod:`._coefficients`) use the short per-dtype series threshold and
-plain closed forms: the closed forms of ``C, dA, dB, dC`` lose digits to cancellation just
+Coefficients (notation of :mod:`._coefficients`, whose ``closed_forms`` and ``series`` are
+the one recipe used here) use the short per-dtype series threshold and the closed forms:
+the closed forms of ``C, dA, dB, dC`` lose digits to cancellation just
 above the threshold, but each multiplies a power of ``|w|`` that restores full absolute
 accuracy of the outputs (e.g. ``dB``'s error ``eps / t2`` multiplies a term of size ``t2^{3/2}``).
 The backward is replayed with differentiable, safe-``where`` operations when
@@ -32,7 +33,7 @@ from __future__ import annotations
 import torch
 
 from .._numerics import series_threshold
-from ._coefficients import _SERIES, coefficients
+from ._coefficients import closed_forms, coefficients, series
 
 __all__ = ["so3_exp_fused", "se3_exp_fused", "functorch_active"]
 
@@ -55,12 +56,15 @@ def functorch_active() -> bool:
 # ------------------------------------------------------------------------------------------
 # shared formulas (work on plain tensors; used by the fast and the differentiable paths)
 
-def _rot_entries(x, y, z, A, B):
-    """The nine entries of ``R = cos(t) I + A K + B w w^T`` in row-major order."""
+def _rot_entries(x, y, z, A, B, t2=None):
+    """The nine entries of ``R = cos(t) I + A K + B w w^T`` in row-major order (Rodrigues'
+    formula, the one definition: fused kernel, composable path and host floats alike).
+
+    ``t2``: ``x^2 + y^2 + z^2`` when the caller has it already."""
     Bx, By, Bz = B * x, B * y, B * z
     Ax, Ay, Az = A * x, A * y, A * z
     Bxy, Bxz, Byz = Bx * y, Bx * z, By * z
-    c = 1 - B * (x * x + y * y + z * z)  # cos t
+    c = 1 - B * (x * x + y * y + z * z if t2 is None else t2)  # cos t
     return (
         c + Bx * x, Bxy - Az, Bxz + Ay,
         Bxy + Az, c + By * y, Byz - Ax,
@@ -123,11 +127,6 @@ def _columns(a: torch.Tensor) -> list[torch.Tensor]:
     return [c.contiguous() for c in a.unbind(-1)]
 
 
-def _horner4(x: torch.Tensor, name: str) -> torch.Tensor:
-    c0, c1, c2, c3 = _SERIES[name][:4]
-    return ((c3 * x + c2) * x + c1) * x + c0
-
-
 def _half_angle_trig(w: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """``t2 = |w|^2``, ``th = t / 2``, ``sin(th)`` and ``cos(th)`` over the whole batch."""
     M = w.shape[0]
@@ -155,17 +154,8 @@ def _coeffs_fast(t2, th, sh, ch, names: str) -> dict[str, torch.Tensor]:
     m = torch.sign(thr - t2).clamp_min_(0)  # 1 where t2 < thr (0 at equality: closed is fine)
     t2s = t2.clamp_min(thr)  # unchanged wherever the closed form is selected
     ths = th.clamp_min(0.5 * thr**0.5)
-    shch = sh * ch
-    closed = {"A": shch / ths, "B": 2 * sh * sh / t2s}  # sin t = 2 sin(t/2) cos(t/2), t = 2 th
-    if any(n in names for n in ("C", "dA", "dC")):
-        closed["C"] = (th - shch) / (t2s * ths)
-    if "dA" in names:
-        closed["dA"] = 0.5 * (closed["C"] - closed["B"])
-    if "dB" in names:
-        closed["dB"] = (closed["A"] - 2 * closed["B"]) / (2 * t2s)
-    if "dC" in names:
-        closed["dC"] = (closed["B"] - 3 * closed["C"]) / (2 * t2s)
-    return {n: torch.lerp(closed[n], _horner4(t2, n), m) for n in names.split()}
+    closed = closed_forms(names, t2s, ths, sh, ch)
+    return {n: torch.lerp(closed[n], series(n, t2, short=True), m) for n in names.split()}
 
 
 class _SO3Exp(torch.autograd.Function):

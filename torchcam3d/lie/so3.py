@@ -12,7 +12,7 @@ import torch.autograd.forward_ad as fwAD
 
 from .._checks import check_floating, check_shape
 from ._coefficients import coefficients
-from ._fast import functorch_active, so3_exp_fused
+from ._fast import _rot_entries, functorch_active, so3_exp_fused
 from .quaternion import matrix_to_quaternion, unit_quaternion_to_rotvec
 
 __all__ = [
@@ -89,22 +89,13 @@ def so3_coefficients(theta2: torch.Tensor, order: int = 2) -> tuple[torch.Tensor
     return tuple(coefficients(" ".join("ABC"[:order]), theta2))
 
 
-def _so3_exp_reference(omega: torch.Tensor) -> torch.Tensor:
-    """Composable (plain autograd, ``torch.func``-friendly) Rodrigues' formula."""
+def _so3_exp_composable(omega: torch.Tensor) -> torch.Tensor:
+    """Composable (plain autograd, ``torch.func``-friendly) Rodrigues' formula: the fused
+    kernel's entries (:func:`torchcam3d.lie._fast._rot_entries`) on safe-where coefficients."""
     x, y, z = omega.unbind(-1)
-    xx, yy, zz = x * x, y * y, z * z
-    A, B = coefficients("A B", xx + yy + zz)
-    Bxy, Bxz, Byz = B * x * y, B * x * z, B * y * z
-    Ax, Ay, Az = A * x, A * y, A * z
-    R = torch.stack(
-        (
-            1 - B * (yy + zz), Bxy - Az, Bxz + Ay,
-            Bxy + Az, 1 - B * (xx + zz), Byz - Ax,
-            Bxz - Ay, Byz + Ax, 1 - B * (xx + yy),
-        ),
-        dim=-1,
-    )
-    return R.unflatten(-1, (3, 3))
+    t2 = x * x + y * y + z * z
+    A, B = coefficients("A B", t2)
+    return torch.stack(_rot_entries(x, y, z, A, B, t2), dim=-1).unflatten(-1, (3, 3))
 
 
 def use_fused(x: torch.Tensor) -> bool:
@@ -138,7 +129,7 @@ def so3_exp(omega: torch.Tensor) -> torch.Tensor:
     check_floating(omega, "omega")
     if use_fused(omega):
         return so3_exp_fused(omega)
-    return _so3_exp_reference(omega)
+    return _so3_exp_composable(omega)
 
 
 def so3_log(R: torch.Tensor) -> torch.Tensor:
