@@ -20,10 +20,12 @@ from torchcam3d.cameras.conventions import (
     cam_from_world_to_llff,
     focal_from_fov,
     fov_from_focal,
+    llff_to_cam_from_world,
+)
+from torchcam3d.cameras.interop import (
     from_blender,
     from_kornia,
     from_opencv,
-    llff_to_cam_from_world,
     to_blender,
     to_kornia,
     to_opencv,
@@ -504,12 +506,10 @@ def test_from_opencv_matches_frozen_opencv_reference(case):
     torch.testing.assert_close(pixels[0] - 0.5, as64(case["pixels"]), rtol=0, atol=1e-9)
 
 
-def test_camera_converters_live_in_interop_and_stay_importable_from_conventions():
+def test_camera_converters_live_in_interop_only():
     from torchcam3d import cameras
     from torchcam3d.cameras import conventions, interop
 
-    for name in interop.__all__:
-        assert getattr(conventions, name) is getattr(interop, name)
+    for name in interop.__all__:  # one home (no re-export from the layer below)
         assert getattr(cameras, name) is getattr(interop, name)
-    with pytest.raises(AttributeError, match="no attribute 'from_colmap'"):
-        conventions.from_colmap  # noqa: B018
+        assert not hasattr(conventions, name)

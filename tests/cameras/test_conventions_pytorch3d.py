@@ -27,8 +27,10 @@ from torchcam3d.cameras.conventions import (
     K_from_pytorch3d,
     K_to_pytorch3d,
     cam_from_world_to_pytorch3d,
-    from_pytorch3d,
     pytorch3d_to_cam_from_world,
+)
+from torchcam3d.cameras.interop import (
+    from_pytorch3d,
     to_pytorch3d,
 )
 from torchcam3d.lie import se3_from_rt, so3_exp

@@ -345,11 +345,11 @@ def test_mvtb_camera_centre_example():
     torch.testing.assert_close(cam.centers[0], torch.tensor([1.0, 2, 3], dtype=F64))
 
 
-def test_essential_names_still_reachable_from_epipolar():
+def test_essential_names_live_in_essential_only():
+    import torchcam3d.geometry as geometry
     import torchcam3d.geometry.epipolar as ep
     import torchcam3d.geometry.essential as es
 
     for name in ("find_essential", "recover_pose", "decompose_essential", "EssentialResult"):
-        assert getattr(ep, name) is getattr(es, name)
-    with pytest.raises(AttributeError, match="no attribute"):
-        ep.not_a_name  # noqa: B018
+        assert getattr(geometry, name) is getattr(es, name)
+        assert not hasattr(ep, name)  # epipolar sits below essential: no import back up

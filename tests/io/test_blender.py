@@ -10,8 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchcam3d.cameras import FisheyeCamera, PinholeCamera
-from torchcam3d.cameras.conventions import from_blender
+from torchcam3d.cameras import FisheyeCamera, PinholeCamera, from_blender
 from torchcam3d.io.blender import image_size, read_transforms_json, write_transforms_json
 
 LEGO = Path(__file__).resolve().parents[1] / "data" / "cameras" / "lego"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from torchcam3d.cameras.conventions import (
+from torchcam3d.cameras.interop import (
     from_kornia,
     from_opencv,
     from_pytorch3d,

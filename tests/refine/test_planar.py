@@ -17,7 +17,6 @@ from torchcam3d.refine.planar import (
     relative_warps,
     run_planar,
     sample_image,
-    sl3_matrix,
     warp_points,
 )
 from torchcam3d.refine.planar_mosaic import (
@@ -46,14 +45,13 @@ def _gt_problem(image, crop, noise_h, noise_t):
     return cfg, true, xy
 
 
-def test_sl3_matrix_uses_barf_generator_order(generator):
+def test_sl3_exp_uses_barf_generator_order(generator):
     # BARF warp.py: A = [[h5, h3, h1], [h4, -h5 - h6, h2], [h7, h8, h6]], H = expm(A).
     h = torch.randn(6, 8, generator=generator, dtype=torch.float64) * 0.3
     h1, h2, h3, h4, h5, h6, h7, h8 = h.unbind(-1)
     A = torch.stack([torch.stack([h5, h3, h1], -1), torch.stack([h4, -h5 - h6, h2], -1),
                      torch.stack([h7, h8, h6], -1)], -2)
-    torch.testing.assert_close(sl3_matrix(h), torch.linalg.matrix_exp(A))
-    torch.testing.assert_close(sl3_matrix(h), sl3_exp(h))
+    torch.testing.assert_close(sl3_exp(h), torch.linalg.matrix_exp(A))
 
 
 def test_warp_maps_patch_coordinates_to_image_coordinates():
@@ -136,7 +134,7 @@ def test_patches_warped_back_with_gt_warps_reproduce_the_image():
     xs = (torch.arange(width, dtype=torch.float64) + 0.5) / width * 2 - 1
     Y, X = torch.meshgrid(ys * height / m, xs * width / m, indexing="ij")
     pix = torch.stack((X, Y), -1).reshape(1, -1, 2).expand(5, -1, -1)
-    back = sl3_act(torch.linalg.inv(sl3_matrix(true)), pix)  # patch coordinates
+    back = sl3_act(torch.linalg.inv(sl3_exp(true)), pix)  # patch coordinates
     half = xy[0, -1]  # crop's last pixel centre: inside the patch when |back| <= half
     inside = (back.abs() <= half).all(-1)
     # Read the patch at `back`: its pixel centres span [-half, half] in x and y.
@@ -312,7 +310,7 @@ def test_bad_warp_shape_and_gauge_are_rejected(tmp_path):
     from torchcam3d.refine.config import ConfigError, load_config
 
     with pytest.raises(ShapeError, match="h"):
-        sl3_matrix(torch.zeros(5, 7))
+        sl3_exp(torch.zeros(5, 7))
     config = tmp_path / "c.yaml"
     config.write_text("gauge: loose\n")
     with pytest.raises(ConfigError, match="gauge"):

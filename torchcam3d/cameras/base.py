@@ -468,13 +468,6 @@ class CameraBase(nn.Module):
         return self._like(self.K * scale, self.cam_from_world, self.distortion,
                           self.height // factor, self.width // factor)
 
-    @classmethod
-    def cat(cls, cameras: Sequence[CameraBase]) -> CameraBase:
-        """Concatenate camera batches of one class and image size (see :func:`concat_cameras`)."""
-        from .batching import concat_cameras
-
-        return concat_cameras(cameras)
-
     # ------------------------------------------------------------------ other conventions
 
     def to_opencv(self, **kwargs):

@@ -414,13 +414,3 @@ def K_from_pytorch3d(
     K[..., :2, 2] = principal_point
     K[..., 2, 2] = 1.0
     return K
-
-
-def __getattr__(name: str):
-    # The camera-object converters (``from_opencv``, ...) are defined in ``interop``, which
-    # imports this module; they stay importable from here, looked up lazily.
-    from . import interop
-
-    if name in interop.__all__:
-        return getattr(interop, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

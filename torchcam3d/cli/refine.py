@@ -27,9 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser, default_out: str | None = "ru
 
 def run(args: argparse.Namespace) -> int:
     """Run ``torchcam3d refine``; returns the exit status."""
+    from ..refine import distributed
     from ..refine.config import ConfigError, load_config
     from ..refine.multiview import RefineConfig
-    from ..refine import distributed
 
     try:  # the process group's backend follows the run's device (NCCL for CUDA)
         device = load_config(RefineConfig, args.config, args.overrides).data.device

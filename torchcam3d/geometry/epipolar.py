@@ -553,21 +553,3 @@ def _robust_fundamental(
     if refine:
         F = _refine_fundamental(F, points1[inl], points2[inl])
     return F, inl, out.iterations
-
-
-_MOVED = (
-    "EssentialResult",
-    "RecoverPoseResult",
-    "find_essential",
-    "decompose_essential",
-    "recover_pose",
-)
-
-
-def __getattr__(name: str):
-    """The essential-matrix names moved to :mod:`.essential`; keep ``epipolar.<name>`` working."""
-    if name in _MOVED:
-        from . import essential
-
-        return getattr(essential, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,7 +1,7 @@
 """BARF's planar image-alignment experiment (Lin et al. 2021, sec. 4.1; ``model/planar.py``).
 
 Five ``crop x crop`` patches of one image are cut out through 8-dof homographies
-``H = expm(A(h))`` (sl(3) generators in BARF's order, :func:`sl3_matrix`), with
+``H = expm(A(h))`` (sl(3) generators in BARF's order, :func:`torchcam3d.lie.sl3_exp`), with
 ``h ~ N(0, 0.1^2 I_8)`` plus the translations (0, 0), (+-0.2, +-0.2) on ``h_1, h_2``, redrawn
 until the warped crop corners stay inside the image; patch 0 is fixed at the identity. A 2D
 field is fitted to the patches while the warps are recovered from zero; the warp error is the
@@ -34,7 +34,7 @@ from .config import config_to_dict
 from .joint import _TrainingClock, check_finite_loss, load_checkpoint, save_checkpoint
 from .metrics import psnr
 
-__all__ = ["PlanarConfig", "sl3_matrix", "warp_points", "draw_warps",
+__all__ = ["PlanarConfig", "warp_points", "draw_warps",
            "relative_warps", "mosaic_schedule", "run_planar"]
 
 _DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
@@ -108,28 +108,9 @@ class PlanarConfig:
     """``torch.set_num_threads`` for the run (0 leaves torch's default)."""
 
 
-def sl3_matrix(h: torch.Tensor) -> torch.Tensor:
-    """Homography ``expm(A(h))`` from 8 sl(3) coordinates in BARF's generator order.
-
-    ``A = [[h5, h3, h1], [h4, -h5 - h6, h2], [h7, h8, h6]]`` (1-based), traceless, so
-    ``det H = 1``; ``h1, h2`` translate, ``h7, h8`` are the projective part.
-
-    Args:
-        h: ``(..., 8)``.
-
-    Returns:
-        ``(..., 3, 3)`` homographies.
-
-    Example:
-        >>> sl3_matrix(torch.tensor([0.5, 0, 0, 0, 0, 0, 0, 0]))[0, 2]
-        tensor(0.5000)
-    """
-    return sl3_exp(h)
-
-
 def warp_points(xy: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-    """Apply ``sl3_matrix(h) (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
-    return sl3_act(sl3_matrix(h), xy)
+    """Apply ``sl3_exp(h) (B, 3, 3)`` to points ``xy (B, P, 2)`` -> ``(B, P, 2)``."""
+    return sl3_act(sl3_exp(h), xy)
 
 
 def _crop_grid(height: int, width: int, crop: int, dtype) -> torch.Tensor:
@@ -219,7 +200,7 @@ def _step(field, warp, adam, xy, targets, it, cfg, g) -> float:
     if 0 < cfg.pixels_per_batch < b * p:
         idx = torch.randint(0, b * p, (cfg.pixels_per_batch,), generator=g)
         patch, pix = idx // p, idx % p
-        H = sl3_matrix(warp)[patch]  # one matrix exponential per patch, not per pixel
+        H = sl3_exp(warp)[patch]  # one matrix exponential per patch, not per pixel
         pred = field(sl3_act(H, xy[pix].unsqueeze(1))[:, 0])
         loss = (pred - targets[patch, pix]).square().mean()
     else:
@@ -313,7 +294,7 @@ def _train_mosaic(cfg, xy, targets, run, height, width) -> None:
     aligner = MosaicAligner(patches, xy, height, width, cfg.window_ramp, cfg.damping)
 
     def render(w):
-        image = aligner.mosaic(sl3_matrix(w))
+        image = aligner.mosaic(sl3_exp(w))
         return sample_image(image, warp_points(xy.expand(cfg.num_patches, -1, -1), w))
 
     def get_state() -> dict:

@@ -180,9 +180,9 @@ class MosaicAligner:
     def residual_score(self, warp: torch.Tensor, sigma: float = 0.0,
                        others: float = 1.0) -> torch.Tensor:
         """``(N,)`` blurred residual energy per unit of overlap, ``|G * r|^2 / |G * C|^2``."""
-        from .planar import sl3_matrix
+        from ..lie import sl3_exp
 
-        H = sl3_matrix(warp)
+        H = sl3_exp(warp)
         return self._score(self.leave_one_out(H, others), H, sigma)
 
     def _sample(self, maps: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
@@ -207,10 +207,10 @@ class MosaicAligner:
             free: ``(8,)`` bool, the parameters being estimated.
             others: weight of patches ``1..N-1`` in the mosaic (patch 0 has 1).
         """
-        from .planar import sl3_matrix
+        from ..lie import sl3_exp
 
         n, c = self.n, self.c
-        H = sl3_matrix(warp)
+        H = sl3_exp(warp)
         M = self.leave_one_out(H, others)  # (N, 4, h, w)
         pts, jac = homography_point_jacobian(self.xy, H, sl3_exp_jacobian(warp))
         gx = F.pad((M[..., 2:] - M[..., :-2]) / 2, (1, 1))
@@ -235,7 +235,7 @@ class MosaicAligner:
             delta = -torch.linalg.solve(A + self.damping[:, None, None] * diag, b)
             delta[0] = 0.0
             trial = warp + delta
-            score = self._score(M, sl3_matrix(trial), sigma)
+            score = self._score(M, sl3_exp(trial), sigma)
             ok = score < best
             ok[0] = True
             warp = torch.where(ok[:, None], trial, warp)

@@ -10,7 +10,7 @@ passes per step, each kernel here is one loop:
   pair's own key is formed anyway, so it is tested instead of the face's upper bound that the
   eager prefilter uses); the survivors are then taken with one ``nonzero``;
 - :func:`pair_forward` / :func:`pair_backward`: the barycentrics, depth and edge distances of
-  the selected pairs (:mod:`torchcam3d.render._mesh_frag`) and their vector-Jacobian product,
+  the selected pairs (:mod:`torchcam3d.render._mesh_pair`) and their vector-Jacobian product,
   which recomputes the intermediates inside the loop instead of storing them.
 
 The arithmetic is that of the eager kernels, op for op (``v - p``, then the cross products, the
@@ -24,7 +24,7 @@ from __future__ import annotations
 import torch
 
 from ..cameras._kernels import maybe_compiled
-from . import _mesh_frag
+from . import _mesh_pair
 
 
 def edge_functions(x, y):
@@ -107,13 +107,13 @@ def soft_grid(c0, vx, vy, s, inv, kz, n, radius, nx, ny, by_distance, lb=None, b
 
 
 def _pair_forward(vx, vy, vz, px, py, perspective_correct: bool):
-    return _mesh_frag._forward(vx, vy, vz, px, py, perspective_correct)[0]
+    return _mesh_pair._forward(vx, vy, vz, px, py, perspective_correct)[0]
 
 
 def _pair_backward(vx, vy, vz, px, py, g_bary, g_depth, g_dist, g_dist2,
                    perspective_correct: bool):
-    (bary, depth, _, _), saved = _mesh_frag._forward(vx, vy, vz, px, py, perspective_correct)
-    return _mesh_frag._backward(vx, vy, vz, px, py, bary, depth, *saved, g_bary, g_depth,
+    (bary, depth, _, _), saved = _mesh_pair._forward(vx, vy, vz, px, py, perspective_correct)
+    return _mesh_pair._backward(vx, vy, vz, px, py, bary, depth, *saved, g_bary, g_depth,
                                 g_dist, g_dist2, perspective_correct)
 
 
