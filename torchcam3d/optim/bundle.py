@@ -37,6 +37,7 @@ from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, project_observations
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
 from ._schur import Linearization, SchurPlan, solve_damped
+from .lm import _nielsen_damping
 from .robust import CauchyLoss, L2Loss, RobustLoss, get_loss
 
 __all__ = ["BundleAdjustOptions", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
@@ -413,15 +414,12 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
             actual = cost - new_cost
             if math.isfinite(new_cost) and predicted > 0 and actual > 1e-3 * predicted:
                 accepted = True
-                rho = actual / predicted
-                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-                nu = 2.0
+                lam, nu = _nielsen_damping(lam, nu, True, actual / predicted)
                 state, old_cost = new_state, cost
                 r, cost, lin = new_r, new_cost, None
                 report.successful_iterations += 1
         if not accepted:
-            lam *= nu
-            nu *= 2.0
+            lam, nu = _nielsen_damping(lam, nu, False, None)
         report.costs.append(cost)
         if options.verbose:
             print(f"iter {it:3d}  cost {cost:.6e}  lambda {lam:.2e}  "

@@ -332,6 +332,34 @@ def _normal_equations(J, r, w):
     return A, g
 
 
+def _nielsen_damping(mu, nu, accept, gain, active=None):
+    """Nielsen's damping update (Madsen, Nielsen & Tingleff 2004, eq. 2.21), the one rule of
+    every Levenberg-Marquardt loop here (both loops below, bundle adjustment's).
+
+    After an accepted step with gain ratio ``gain`` (actual over predicted decrease):
+    ``mu *= max(1/3, 1 - (2 gain - 1)^3)`` and ``nu = 2``; after a rejected one ``mu *= nu``
+    and ``nu *= 2``.  Host floats, or ``(B,)`` tensors with the ``accept`` and ``active``
+    masks (entries neither accepted nor active keep their ``mu`` and ``nu``).
+
+    Returns:
+        ``(mu, nu)``.
+
+    Example:
+        >>> _nielsen_damping(1.0, 2.0, True, 1.0)  # a perfect model: damping divided by 3
+        (0.3333333333333333, 2.0)
+        >>> _nielsen_damping(1.0, 2.0, False, 0.0)
+        (2.0, 4.0)
+    """
+    if isinstance(mu, torch.Tensor):
+        factor = torch.clamp(1.0 - (2.0 * gain - 1.0) ** 3, min=1.0 / 3.0)
+        mu = torch.where(accept, mu * factor, torch.where(active, mu * nu, mu))
+        nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2.0, nu))
+        return mu, nu
+    if accept:
+        return mu * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
+    return mu * nu, nu * 2.0
+
+
 def _damping_scale(A):
     """Marquardt's ``diag(A)``, floored for parameters the data do not constrain."""
     diag = torch.diagonal(A, dim1=-2, dim2=-1)
@@ -476,10 +504,7 @@ def _iterate_batched(prob, params, r, w, cost, loss, cfg, report):
                 accept = active & finite
             else:
                 accept = active & finite & (decrease >= 0) & ((predicted > 0) | (decrease > 0))
-            # Nielsen damping update
-            factor = torch.clamp(1.0 - (2.0 * gain - 1.0) ** 3, min=1.0 / 3.0)
-            mu = torch.where(accept, mu * factor, torch.where(active, mu * nu, mu))
-            nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2.0, nu))
+            mu, nu = _nielsen_damping(mu, nu, accept, gain, active)
             params = [
                 torch.where(_bmask(accept, p), np_, p)
                 for p, np_ in zip(params, new_params, strict=True)
@@ -531,14 +556,10 @@ def _iterate_single(prob, params, r, w, cost, loss, cfg, report):
             accept = finite > 0
         else:
             accept = finite > 0 and dec >= 0 and (pred > 0 or dec > 0)
+        mu, nu = _nielsen_damping(mu, nu, accept, dec / (pred if pred > 0 else 1.0))
         if accept:
-            gain = dec / (pred if pred > 0 else 1.0)
-            mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
-            nu = 2.0
             rel_dec = dec / max(c, tiny)
             params, r, w, cost, c, xn = new_params, r_new, w_new, cost_new, cn, xn_new
-        else:
-            mu, nu = mu * nu, nu * 2.0
         report.cost_history.append(cost)
         if step_norm <= cfg.xtol * (xn + cfg.xtol):
             code = 2
