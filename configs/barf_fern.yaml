@@ -4,7 +4,9 @@
 # scaled as BARF scales LLFF scenes (0.75 x the smallest near bound = 1), so translation errors
 # (x100, after Sim(3) alignment over the training cameras) compare with BARF's table.
 # Forward-facing: samples uniform in disparity from depth 1 to infinity, the feature grids in
-# the NDC of the identity camera.
+# the NDC of the identity camera; view-independent colour (view-dependent colour lets the scene
+# absorb pose error on this scene); 20000 iterations at 1/16 resolution (252x189), about 23
+# CPU minutes on one thread. docs/barf.md has the numbers, which do not reach BARF's.
 data: llff_fern
 factor: 16
 holdout_last: 0.1
@@ -19,14 +21,14 @@ coarse_to_fine: [0.1, 0.5]
 grid_resolutions: [16, 32, 64]
 grid_features: 4
 grid_bounds: [-1.3, 1.3]
-view_freqs: 4
+view_freqs: null
 threads: 1
-iterations: 6000
+iterations: 20000
 rays_per_batch: 512
 num_samples: 64
 lr_grid: [0.02, 0.002]
 lr_scene: [0.005, 0.0005]
-lr_pose: [0.003, 0.00001]
+lr_pose: [0.01, 0.0001]
 pose_warmup: 0.05
 background_ray_weight: 1.0
 reregister_at: []

@@ -32,9 +32,21 @@ def test_llff_split_and_scale():
     assert data.images.shape == (20, 3, 189, 252) and data.bounds is not None
     scaled = rescaled(data, "near_bound")
     assert float(scaled.bounds[:, 0].min()) == pytest.approx(1 / 0.75)
-    s = scaled.world_scale
-    torch.testing.assert_close(scaled.cam_from_world[:, :3, 3], data.cam_from_world[:, :3, 3] * s)
-    torch.testing.assert_close(scaled.cam_from_world[:, :3, :3], data.cam_from_world[:, :3, :3])
+    s, A, b = scaled.world_from_file
+    # the mean camera is at the identity: centres average to 0, rotations to the identity
+    T = scaled.cam_from_world.double()
+    centres = -(T[:, :3, :3].transpose(1, 2) @ T[:, :3, 3:])[..., 0]
+    torch.testing.assert_close(centres.mean(0), torch.zeros(3, dtype=torch.float64), atol=1e-6,
+                               rtol=0)
+    U, _, Vh = torch.linalg.svd(T[:, :3, :3].sum(0))
+    torch.testing.assert_close(U @ Vh, torch.eye(3, dtype=torch.float64), atol=1e-6, rtol=0)
+    # relative poses are those of the data, translations scaled by s
+    rel = T[1] @ torch.linalg.inv(T[0])
+    rel0 = data.cam_from_world[1].double() @ torch.linalg.inv(data.cam_from_world[0].double())
+    torch.testing.assert_close(rel[:3, :3], rel0[:3, :3], atol=1e-5, rtol=0)
+    torch.testing.assert_close(rel[:3, 3], s * rel0[:3, 3], atol=1e-5, rtol=0)
+    torch.testing.assert_close(scaled.to_file_frame(T), data.cam_from_world.double(),
+                               atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="depth bounds"):
         rescaled(load_multiview("lego_100"), "near_bound")
 
@@ -88,3 +100,19 @@ def test_refinement_on_a_colmap_scene_with_distortion(tmp_path):
     assert float(r.trainer.cameras.distortion[0, 0]) != 0.0  # COLMAP's k, as read
     assert np.isfinite(r.metrics["rotation_error_deg"])
     assert r.metrics["initial_rotation_error_deg"] > 0
+
+
+def test_the_fern_configs_load():
+    for name, init in (("barf_fern.yaml", "identity"), ("barf_fern_perturbed.yaml", "perturb")):
+        cfg = load_config(RefineConfig, ROOT / "configs" / name)
+        assert cfg.protocol.init_poses == init and cfg.scene.forward_facing
+        assert cfg.data.rescale == "near_bound" and cfg.data.holdout_last == 0.1
+
+
+def test_no_refinement_baseline_of_an_identity_run_reports_nan(tmp_path):
+    """All training cameras at the identity: the alignment is undefined, errors NaN, no
+    held-out renders (instead of an exception)."""
+    cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml",
+                      _TINY + ["learn_poses=false", "iterations=2"])
+    r = run_refinement(cfg, tmp_path, progress=False)
+    assert np.isnan(r.metrics["rotation_error_deg"]) and r.renders is None

@@ -34,7 +34,9 @@ class MultiViewData:
         names: per-view file stems.
         bounds: ``(N, 2)`` near and far depth of the scene content per view, or None.
         image_paths: the image files, or None.
-        world_scale: factor by which the file's world was scaled (``DataConfig.rescale``).
+        world_from_file: ``(scale, R (3, 3), t (3,))``: the similarity ``X = scale (R X_file +
+            t)`` from the file's world to the run's (``DataConfig.rescale``; the identity when
+            the world is the file's).
     """
 
     images: torch.Tensor
@@ -42,7 +44,20 @@ class MultiViewData:
     names: list[str]
     bounds: torch.Tensor | None = None
     image_paths: list[Path] | None = None
-    world_scale: float = 1.0
+    world_from_file: tuple[float, torch.Tensor, torch.Tensor] | None = None
+
+    def to_file_frame(self, cam_from_world: torch.Tensor) -> torch.Tensor:
+        """``(N, 4, 4)`` cameras of the run's world expressed in the file's world (metric
+        units of the file): the inverse of :attr:`world_from_file`."""
+        if self.world_from_file is None:
+            return cam_from_world
+        s, A, b = self.world_from_file
+        T = cam_from_world.detach().clone()
+        A, b = A.to(T), b.to(T)
+        R, t = T[..., :3, :3], T[..., :3, 3]
+        T[..., :3, 3] = (R @ b) + t / s
+        T[..., :3, :3] = R @ A
+        return T
 
     @property
     def cam_from_world(self) -> torch.Tensor:

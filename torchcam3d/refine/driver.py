@@ -169,8 +169,8 @@ def export_cameras(trainer, data, cfg, folder: Path) -> None:
     The poses are the trainer's current ones (the learned frame: the data's frame when the
     run starts from the data's poses, perturbed or not; an arbitrary similarity of it when
     every camera starts at the identity), the intrinsics the current ones (a learned focal
-    included), ``DataConfig.rescale`` undone. Nothing is written for data without image
-    files.
+    included), ``DataConfig.rescale`` (centring and scale) undone. Nothing is written for
+    data without image files.
     """
     from ..io import write_colmap_model, write_transforms_json
     from .multiview import split_views
@@ -179,8 +179,7 @@ def export_cameras(trainer, data, cfg, folder: Path) -> None:
         return
     train_idx, _ = split_views(len(data.names), cfg.data.holdout_every, cfg.data.holdout_last)
     cams = trainer.cameras
-    T = trainer.cam_from_world().detach().to(torch.float64).cpu().clone()
-    T[:, :3, 3] /= data.world_scale
+    T = data.to_file_frame(trainer.cam_from_world().detach().to(torch.float64).cpu())
     dist = None if cams.distortion is None else cams.distortion.detach().to(torch.float64).cpu()
     refined = cams._like(cams.K.detach().to(torch.float64).cpu(), T, dist)
     paths = [data.image_paths[i] for i in train_idx.tolist()]

@@ -94,19 +94,30 @@ def split_views(n: int, holdout_every: int, holdout_last: float = 0.0
 
 
 def rescaled(data: MultiViewData, rescale: str) -> MultiViewData:
-    """The data with its world scaled as ``DataConfig.rescale`` says (``near_bound``: so that
-    0.75 times the smallest near bound is 1, as BARF normalises LLFF scenes)."""
+    """The data in the world ``DataConfig.rescale`` names: as read (``none``), or
+    (``near_bound``, BARF's LLFF normalisation) centred on the mean camera (its pose becomes
+    the identity, so a forward-facing scene looks along +z from the origin) and scaled so that
+    0.75 times the smallest near bound is 1."""
     if rescale == "none":
         return data
     if data.bounds is None:
         raise ValueError("rescale: near_bound needs a scene with depth bounds (LLFF, COLMAP)")
+    T = data.cameras.cam_from_world.detach().to(torch.float64)
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    centres = -(R.transpose(1, 2) @ t.unsqueeze(-1)).squeeze(-1)
+    U, _, Vh = torch.linalg.svd(R.sum(0))  # chordal mean of the cam_from_world rotations
+    mean_R = U @ torch.diag(torch.tensor([1.0, 1.0, float(torch.det(U @ Vh))],
+                                         dtype=U.dtype)) @ Vh
+    A, b = mean_R, -(mean_R @ centres.mean(0))  # X_c = A X + b: the mean camera's frame
     s = 1.0 / (0.75 * float(data.bounds[:, 0].min()))
-    T = data.cameras.cam_from_world.detach().clone()
-    T[:, :3, 3] *= s
+    new = T.clone()
+    new[:, :3, :3] = R @ A.T
+    new[:, :3, 3] = s * (t - (R @ A.T @ b.unsqueeze(-1)).squeeze(-1))
     cams = data.cameras
     dist = None if cams.distortion is None else cams.distortion.detach()
-    return dataclasses.replace(data, cameras=cams._like(cams.K.detach(), T, dist),
-                               bounds=data.bounds * s, world_scale=data.world_scale * s)
+    dtype = cams.K.dtype
+    return dataclasses.replace(data, cameras=cams._like(cams.K.detach(), new.to(dtype), dist),
+                               bounds=data.bounds * s, world_from_file=(s, A, b))
 
 
 def perturb(protocol: ProtocolConfig, cam_from_world: torch.Tensor) -> torch.Tensor:
@@ -175,10 +186,11 @@ test_time_optimize.__test__ = False  # a library function, not a pytest test
 def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Tensor,
              test_images: torch.Tensor, cfg: RefineConfig) -> tuple[dict, torch.Tensor | None]:
     """Aligned pose errors of the training cameras and held-out novel-view metrics, and the
-    held-out renders (``None`` without held-out views)."""
+    held-out renders (``None`` without held-out views, or while the alignment is undefined:
+    every training camera at the identity, as in the no-refinement baseline of an
+    identity-initialised run; the errors are then NaN)."""
     est = opt.cam_from_world().detach()
-    errs = pose_errors(est, true_train)
-    _, sim = align_cameras(est, true_train)
+    errs = pose_errors(est, true_train, undefined="nan")
     result = {
         "rotation_error_deg": float(errs["rotation_deg"].mean()),
         "translation_error_x100": float(100 * errs["translation"].mean()),
@@ -186,7 +198,8 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
                        "translation_x100": (100 * errs["translation"]).tolist()},
         "focal": float(opt.focal().detach()),
     }
-    if true_test.shape[0] > 0:
+    if true_test.shape[0] > 0 and not bool(errs["rotation_deg"].isnan().any()):
+        _, sim = align_cameras(est, true_train)
         cams = heldout_cameras(opt, apply_sim3_to_cameras(true_test, sim.inverse()))
         g = torch.Generator(cams.device).manual_seed(cfg.protocol.seed + 1)
         if cfg.evaluation.test_iterations > 0:

@@ -47,9 +47,10 @@ class DataConfig:
     holdout_last: float = 0.0
     """Instead, hold out this fraction of the views at the end (BARF's LLFF protocol: 0.1)."""
     rescale: Literal["none", "near_bound"] = "none"
-    """Scale of the true cameras' world: as read, or (``near_bound``, BARF's LLFF protocol)
-    scaled so that 0.75 times the smallest near bound is 1; translation errors are reported in
-    this scale."""
+    """The world of the run: as read, or (``near_bound``, BARF's LLFF protocol) centred on the
+    mean camera (whose pose becomes the identity) and scaled so that 0.75 times the smallest
+    near bound is 1; translation errors are reported in this scale, exported cameras in the
+    file's world."""
     background: float = 1.0
     """Background grey level the images are composited over and the scene renders (BARF:
     white)."""
