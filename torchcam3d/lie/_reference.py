@@ -12,14 +12,9 @@ from __future__ import annotations
 import torch
 
 from ._coefficients import coefficients
+from .so3 import so3_hat
 
 __all__ = ["so3_exp"]
-
-
-def _hat(omega: torch.Tensor) -> torch.Tensor:
-    x, y, z = omega.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack((o, -z, y, z, o, -x, -y, x, o), dim=-1).unflatten(-1, (3, 3))
 
 
 def so3_exp(omega: torch.Tensor) -> torch.Tensor:
@@ -31,7 +26,7 @@ def so3_exp(omega: torch.Tensor) -> torch.Tensor:
                 [0., 1., 0.],
                 [0., 0., 1.]])
     """
-    K = _hat(omega)
+    K = so3_hat(omega)
     A, B = coefficients("A B", (omega * omega).sum(-1))
     eye = torch.eye(3, dtype=omega.dtype, device=omega.device)
     return eye + A[..., None, None] * K + B[..., None, None] * (K @ K)
