@@ -60,6 +60,26 @@ class RefinementResult:
     renders: torch.Tensor | None = None
 
 
+class _phase:
+    """A one-step progress bar around a phase of the run (setup, evaluation): its name while it
+    runs, its duration when done."""
+
+    def __init__(self, desc: str, enabled: bool):
+        self.desc, self.enabled = desc, enabled
+
+    def __enter__(self):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=1, desc=self.desc, disable=not self.enabled, dynamic_ncols=True,
+                        bar_format="{desc}: {elapsed}")
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.update(1)
+        self.bar.close()
+        return False
+
+
 def _experiment(cfg):
     """The experiment module of a config: ``multiview`` (radiance field) or ``splat``."""
     from .schema import RefineConfig, SplatConfig
@@ -108,7 +128,8 @@ def _run(cfg, out: Path, resume: bool, progress: bool, stop_after: int | None
     from tqdm import tqdm
 
     module, desc = _experiment(cfg)
-    data, trainer, true_train, true_test, test_images = module.setup(cfg)
+    with _phase("setup (data, scene, cameras)", progress):
+        data, trainer, true_train, true_test, test_images = module.setup(cfg)
     ckpt = out / "checkpoint.pt"
     history: list[dict] = []
     clock = _TrainingClock()  # wall and process CPU time of training
@@ -148,7 +169,8 @@ def _run(cfg, out: Path, resume: bool, progress: bool, stop_after: int | None
                             if k in history[-1]})
     else:
         t1 = time.perf_counter()
-        result, renders = module.evaluate(trainer, true_train, true_test, test_images, cfg)
+        with _phase("evaluation (alignment, test-time poses, held-out renders)", progress):
+            result, renders = module.evaluate(trainer, true_train, true_test, test_images, cfg)
         metrics.update(result)
         metrics["seconds_eval"] = time.perf_counter() - t1
     metrics.update(clock.as_dict())
