@@ -99,7 +99,7 @@ def test_indexing_slicing_and_concat(generator):
     assert torch.equal(cam[2].K[0], K[2]) and torch.equal(cam[-1].cam_from_world[0], T[3])
     both = concat_cameras([cam[0:1], cam[1:4]])
     assert torch.equal(both.K, K) and torch.equal(both.cam_from_world, T)
-    assert torch.equal(PinholeCamera.cat([cam, cam]).distortion, torch.cat([cam.distortion] * 2))
+    assert torch.equal(concat_cameras([cam, cam]).distortion, torch.cat([cam.distortion] * 2))
     with pytest.raises(IndexError, match="out of range"):
         cam[4]
 
