@@ -133,12 +133,10 @@ def soft(verts, faces, size, repeats, warmup=1):
 def with_compiled(fn):
     """``fn`` run with the opt-in compiled kernels switched on (and the switch restored)."""
     def run():
-        before = _kernels.compiled_kernels_enabled()
-        _kernels.use_compiled_kernels(True)
-        try:
+        from torchcam3d import set_backend
+
+        with set_backend("compiled"):
             fn()
-        finally:
-            _kernels.use_compiled_kernels(before)
     return run
 
 

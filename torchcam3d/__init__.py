@@ -27,6 +27,8 @@ _SUBPACKAGES = ("lie", "cameras", "geometry", "optim", "render", "scene", "refin
                 "cli")
 _NAMES = {  # top-level name -> the module that defines it
     "ShapeError": "._checks",
+    "set_backend": "._backend",
+    "get_backend": "._backend",
     **{name: ".cameras" for name in (
         "CameraBase", "PinholeCamera", "FisheyeCamera", "OrthographicCamera", "concat_cameras",
         "look_at_view_transform", "from_opencv", "from_blender", "from_pytorch3d",

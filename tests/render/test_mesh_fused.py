@@ -3,13 +3,10 @@ compile, tens of seconds on first use)."""
 
 from __future__ import annotations
 
-import contextlib
-
 import pytest
 import torch
 
 from tests.render._scenes import bunny, bunny_camera
-from torchcam3d.cameras import _kernels
 from torchcam3d.render import (
     _mesh_fused,
     interpolate_face_attributes,
@@ -23,14 +20,10 @@ from torchcam3d.render._mesh_frag import _backward, _forward
 pytestmark = pytest.mark.slow
 
 
-@contextlib.contextmanager
 def compiled(on=True):
-    before = _kernels.compiled_kernels_enabled()
-    _kernels.use_compiled_kernels(on)
-    try:
-        yield
-    finally:
-        _kernels.use_compiled_kernels(before)
+    from torchcam3d import set_backend
+
+    return set_backend("compiled" if on else "eager")
 
 
 def _pairs(dtype, m, seed):

@@ -7,7 +7,7 @@ forward's intermediates.  The backward is the exact derivative of the returned p
 points; invalid points (``z <= 0`` or ``r^2 >= r2_max``) receive zero gradient.  Double
 backward is not supported (``once_differentiable``); second-order users should use
 :mod:`torchcam3d.cameras.jacobians`.  With
-:func:`~torchcam3d.cameras._kernels.use_compiled_kernels` the same forward and backward code is
+``torchcam3d.set_backend("compiled")`` the same forward and backward code is
 compiled (branch-free), and the backward recomputes the intermediates instead of storing them.
 """
 

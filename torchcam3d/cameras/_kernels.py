@@ -3,21 +3,20 @@
 The kernels are plain functions of tensors (no Python branches on data), so the same code runs
 eagerly (``addcmul`` chains, in-place updates of fresh temporaries) or through
 :func:`torch.compile`, which fuses each kernel into one loop over the points.  Compilation is
-*opt-in* (:func:`use_compiled_kernels` or the environment variable ``TORCHCAM3D_COMPILE=1``):
-it needs a C++ compiler and costs tens of seconds on first use (cached on disk by PyTorch
-afterwards); results agree with the eager kernels to rounding.
+*opt-in* (``torchcam3d.set_backend("compiled")``, :mod:`torchcam3d._backend`, or the
+environment variable ``TORCHCAM3D_COMPILE=1``): it needs a C++ compiler and costs tens of
+seconds on first use (cached on disk by PyTorch afterwards); results agree with the eager
+kernels to rounding.
 """
 
 from __future__ import annotations
 
-import os
-
 import torch
 
+from .._backend import get_backend
 from .distortion import _bc_forward, _bc_radial
 
 __all__ = [
-    "use_compiled_kernels",
     "compiled_kernels_enabled",
     "bc_newton",
     "bc_undistort",
@@ -27,24 +26,12 @@ __all__ = [
 #: Newton steps of the compiled kernels (after one fixed-point step from the distorted point).
 COMPILED_NEWTON_STEPS = 4
 
-_STATE = {"enabled": os.environ.get("TORCHCAM3D_COMPILE", "0") == "1", "cache": {}}
-
-
-def use_compiled_kernels(enabled: bool = True) -> None:
-    """Route undistortion, the fused projection's forward and the soft mesh rasteriser's
-    elementwise kernels (:mod:`torchcam3d.render._mesh_fused`) through ``torch.compile``.
-
-    Example:
-        >>> use_compiled_kernels(False)
-        >>> compiled_kernels_enabled()
-        False
-    """
-    _STATE["enabled"] = bool(enabled)
+_COMPILED: dict = {}  # function -> its torch.compile-d version
 
 
 def compiled_kernels_enabled() -> bool:
-    """Whether :func:`use_compiled_kernels` is on."""
-    return _STATE["enabled"]
+    """Whether the backend is ``"compiled"`` (:func:`torchcam3d.set_backend`)."""
+    return get_backend() == "compiled"
 
 
 def maybe_compiled(fn, parallel: bool = False):
@@ -54,9 +41,9 @@ def maybe_compiled(fn, parallel: bool = False):
     ``cpp.dynamic_threads``). Without it, a kernel whose first sizes are small is compiled
     single-threaded for every later size too; with it, the thread count is read at run time.
     """
-    if not _STATE["enabled"]:
+    if not compiled_kernels_enabled():
         return fn
-    cache = _STATE["cache"]
+    cache = _COMPILED
     if fn not in cache:
         options = {"cpp.dynamic_threads": True} if parallel else None
         cache[fn] = torch.compile(fn, dynamic=True, options=options)
@@ -169,13 +156,13 @@ def undistort_pixels_compiled(uv, intrinsics, c, r2max, iterations: int, tol_val
 def bc_undistort(xy, c, r2max, max_iterations: int, tol: float, tol_valid: float):
     """``(..., 2)`` distorted -> ``(..., 2)`` undistorted and ``valid`` (see :func:`bc_newton`).
 
-    The compiled path (:func:`use_compiled_kernels`) runs one fixed-point step and then
+    The compiled path (the compiled backend) runs one fixed-point step and then
     ``COMPILED_NEWTON_STEPS`` Newton steps in one fused loop: all but the last in the input
     precision, the last one and the validity test in float64 (for lower precision inputs),
     rounding once at the end; points that have
     not converged by then fail the validity test (they are flagged, never returned silently).
     """
-    if _STATE["enabled"]:
+    if compiled_kernels_enabled():
         fn = maybe_compiled(_undistort_fused)
         return fn(xy, *c, r2max, min(max_iterations, COMPILED_NEWTON_STEPS), tol_valid)
     x, y, valid = bc_newton(

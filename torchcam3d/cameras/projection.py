@@ -164,7 +164,7 @@ def undistort_pixels(
     Returns:
         ``(pixels_ideal (..., 2), valid (...))`` (see
         :func:`~torchcam3d.cameras.distortion.brown_conrady_undistort`; invalid entries hold the
-        input pixels).  With :func:`~torchcam3d.cameras._kernels.use_compiled_kernels` and no
+        input pixels).  With ``torchcam3d.set_backend("compiled")`` and no
         gradient required, one fused compiled kernel does the whole conversion.
 
     Example:

@@ -1,6 +1,6 @@
 """Elementwise kernels of the soft mesh rasteriser in a form :func:`torch.compile` fuses.
 
-Used when :func:`torchcam3d.cameras._kernels.use_compiled_kernels` is on (or
+Used with ``torchcam3d.set_backend("compiled")`` (or
 ``TORCHCAM3D_COMPILE=1``); the eager rasteriser does the same arithmetic in a few dozen tensor
 passes per step, each kernel here is one loop:
 
