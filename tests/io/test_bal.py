@@ -157,3 +157,29 @@ def test_write_validates(tmp_path, generator):
     prob.observations = prob.observations[:-1]
     with pytest.raises(ValueError, match="camera_index must have shape"):
         write_bal(tmp_path / "x.txt", prob)
+
+
+def test_bz2_header_is_checked_before_the_body_is_decompressed(tmp_path):
+    """A small .bz2 whose body would expand to 30 MB: only what the header declares
+    is read (the header here is wrong, so nothing past it is read at all)."""
+    import bz2
+    import tracemalloc
+
+    path = tmp_path / "bomb.bz2"
+    with bz2.open(path, "wb") as f:
+        f.write(b"not a header\n" + b"0" * (30 * 2**20))
+    assert path.stat().st_size < 10_000
+    tracemalloc.start()
+    with pytest.raises(ValueError, match=r"bomb\.bz2:1: expected the header"):
+        read_bal(path)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 8 * 2**20
+    # a valid header, then far more content than it declares: refused after reading a bound
+    with bz2.open(path, "wb") as f:
+        f.write(b"1 1 1\n0 0 1.0 2.0\n" + b"0.5\n" * 12 + b"7 " * (8 * 2**20))
+    tracemalloc.start()
+    with pytest.raises(ValueError, match="content after the 12 numbers"):
+        read_bal(path)
+    assert tracemalloc.get_traced_memory()[1] < 8 * 2**20
+    tracemalloc.stop()

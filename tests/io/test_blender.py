@@ -117,7 +117,8 @@ def test_nerfstudio_round_trip_per_frame(tmp_path):
     write_transforms_json(out, scene.cameras, scene.image_paths)
     doc = json.loads(out.read_text())
     assert "camera_angle_x" not in doc and "fl_x" in doc["frames"][0]
-    assert doc["frames"][0]["file_path"] == "../images/frame_00001.jpg"
+    # outside the json's folder: written absolute (a relative '..' path is warned about)
+    assert doc["frames"][0]["file_path"] == (tmp_path / "images" / "frame_00001.jpg").as_posix()
     back = read_transforms_json(out)
     assert torch.equal(back.cameras.K, scene.cameras.K)
     assert torch.equal(back.cameras.distortion, scene.cameras.distortion)
@@ -532,3 +533,29 @@ def test_fisheye_written_for_instant_ngp_too(tmp_path):
     del doc["camera_model"]
     back = read_transforms_json(_bad(tmp_path, doc)).cameras
     assert isinstance(back, FisheyeCamera) and torch.equal(back.distortion[0], dist)
+
+
+def test_hostile_transforms_files(tmp_path):
+    import warnings
+
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ValueError, match="nested too deeply"):
+        read_transforms_json(deep)
+    binary = tmp_path / "bin.json"
+    binary.write_bytes(b'{"frames": "\xff"}')
+    with pytest.raises(ValueError, match="not UTF-8"):
+        read_transforms_json(binary)
+    eye = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 4], [0, 0, 0, 1]]
+    leaving = tmp_path / "scene" / "transforms.json"
+    leaving.parent.mkdir()
+    leaving.write_text(json.dumps({"camera_angle_x": 1.0, "w": 8, "h": 8, "frames": [
+        {"file_path": "../../etc/passwd.png", "transform_matrix": eye}]}))
+    with pytest.warns(UserWarning, match=r"lie outside the file's folder"):
+        read_transforms_json(leaving)
+    inside = tmp_path / "scene" / "ok.json"
+    inside.write_text(json.dumps({"camera_angle_x": 1.0, "w": 8, "h": 8, "frames": [
+        {"file_path": "images/a.png", "transform_matrix": eye}]}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_transforms_json(inside)

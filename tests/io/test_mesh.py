@@ -86,3 +86,16 @@ def test_file_without_triangles(tmp_path):
     trimesh.PointCloud(np.random.default_rng(0).random((5, 3))).export(path)
     with pytest.raises(ValueError, match="no triangles"):
         load_mesh(path)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 5\n", "refers to a vertex"),
+    ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", "vertex 1 is not finite"),
+])
+def test_bad_meshes_are_value_errors_naming_the_file(tmp_path, text, match):
+    from torchcam3d.io import load_mesh
+
+    path = tmp_path / "bad.obj"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=rf"bad\.obj: .*{match}"):
+        load_mesh(path)

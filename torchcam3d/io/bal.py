@@ -214,17 +214,55 @@ def read_bal(path: str | Path, *, dtype: torch.dtype = torch.float64) -> BALProb
         ([[-1.5, -2.0]], [[1.0, 2.0, -9.0]])
     """
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no BAL file {path}")
+    # Streamed: the header is checked before anything else is read (or decompressed), and no
+    # more is read than it declares, so a small compressed file cannot expand in memory.
     with _open(path, "r") as fh:
-        lines = fh.read().splitlines()
-    header = lines[0].split() if lines else []
-    try:
-        N, P, M = (int(v) for v in header)
-    except ValueError:
-        got = lines[0] if lines else "(empty file)"
-        raise _parse_error(path, 1, "expected the header 'num_cameras num_points "
-                           f"num_observations', got {got!r}") from None
-    if min(N, P, M) < 0:
-        raise _parse_error(path, 1, "negative counts in the header")
+        limit = 1 << 16  # BAL lines are short: a longer one is not a BAL file
+
+        def readline() -> str:
+            line = fh.readline(limit)
+            if len(line) == limit and not line.endswith("\n"):
+                raise _parse_error(path, len(lines) + 1, f"line longer than {limit} characters")
+            return line
+
+        lines: list[str] = []
+        try:
+            first = readline()
+        except (UnicodeDecodeError, OSError, EOFError) as err:
+            raise _parse_error(path, 1, f"not a BAL text file ({err})") from None
+        header = first.split()
+        try:
+            N, P, M = (int(v) for v in header)
+        except ValueError:
+            got = first.rstrip("\n") if first else "(empty file)"
+            raise _parse_error(path, 1, "expected the header 'num_cameras num_points "
+                               f"num_observations', got {got!r}") from None
+        if min(N, P, M) < 0:
+            raise _parse_error(path, 1, "negative counts in the header")
+        lines.append(first)
+        try:
+            for _ in range(M):
+                line = readline()
+                if not line:
+                    break
+                lines.append(line)
+            need, have = 9 * N + 3 * P, 0
+            while have < need:
+                line = readline()
+                if not line:
+                    break
+                lines.append(line)
+                have += len(line.split())
+            trailing = fh.read(4096)
+        except (UnicodeDecodeError, OSError, EOFError) as err:
+            raise ValueError(f"{path}: not a BAL text file after line {len(lines)} "
+                             f"({err})") from None
+    if trailing.strip():
+        raise ValueError(f"{path}: content after the {9 * N + 3 * P} numbers the header "
+                         "declares")
+    lines = [line.rstrip("\n") for line in lines]
     if len(lines) < 1 + M:
         raise ValueError(f"{path}: expected {M} observation lines after the header, the file has "
                          f"{len(lines) - 1}")

@@ -50,6 +50,7 @@ _INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "came
                    "k1", "k2", "k3", "k4", "p1", "p2", "camera_model", "is_fisheye",
                    "distortion_params")
 #: Per-frame files of nerfstudio, kept resolved in :class:`TransformsJson`.
+_MAX_JSON_BYTES = 256 * 2**20
 _FRAME_FILES = (("mask_path", "mask_paths"), ("depth_file_path", "depth_paths"))
 
 
@@ -394,10 +395,19 @@ def read_transforms_json(
     from ..cameras import FisheyeCamera, PinholeCamera
 
     path = _resolve_path(Path(path), split)
+    if not path.is_file():
+        raise FileNotFoundError(f"no transforms file {path}")
+    if path.stat().st_size > _MAX_JSON_BYTES:
+        raise ValueError(f"{path}: {path.stat().st_size} bytes, more than a transforms file "
+                         f"holds (limit {_MAX_JSON_BYTES})")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(path.read_bytes().decode("utf-8"))
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}:{err.lineno}: invalid JSON: {err.msg}") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text ({err.reason} at byte {err.start})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: JSON nested too deeply to be a transforms file") from None
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: top level must be a JSON object")
     frames = doc.get("frames")
@@ -405,7 +415,7 @@ def read_transforms_json(
         raise ValueError(f"{path}: missing key 'frames' (a non-empty list)")
     top = {k: v for k, v in doc.items() if k in _INTRINSIC_KEYS}
     given = (height, width)
-    image_paths, poses, merged, sizes = [], [], [], []
+    image_paths, poses, merged, sizes, outside = [], [], [], [], []
     for i, frame in enumerate(frames):
         where = f"{path}: frames[{i}]."
         if not isinstance(frame, dict):
@@ -416,7 +426,11 @@ def read_transforms_json(
         if not isinstance(frame["file_path"], str) or not frame["file_path"]:
             raise ValueError(f"{where}file_path must be a non-empty string")
         p = path.parent / frame["file_path"]
-        image_paths.append((p if p.suffix else p.with_suffix(".png")).resolve())
+        p = (p if p.suffix else p.with_suffix(".png")).resolve()
+        if not Path(frame["file_path"]).is_absolute() and not p.is_relative_to(
+                path.parent.resolve()):
+            outside.append(i)  # a relative path out of the scene folder
+        image_paths.append(p)
         poses.append(_matrix(frame["transform_matrix"], f"{where}transform_matrix"))
         entries = {**top, **{k: v for k, v in frame.items() if k in _INTRINSIC_KEYS}}
         found = _frame_size(entries, where)
@@ -472,6 +486,12 @@ def read_transforms_json(
                                 distortion=distortion, **camera_kwargs)))
     files = {attr: _frame_files(path, frames, key) for key, attr in _FRAME_FILES}
     meta = {k: v for k, v in doc.items() if k != "frames"}
+    if outside:
+        import warnings
+
+        warnings.warn(f"{path}: the image files of {len(outside)} frame(s) (frames[{outside[0]}]: "
+                      f"{frames[outside[0]]['file_path']!r}) lie outside the file's folder "
+                      "(relative paths with '..')", UserWarning, stacklevel=2)
     return TransformsJson(groups, image_paths, frames, meta, path, applied_transform=applied,
                           applied_transform_undone=undone, **files)
 
@@ -630,8 +650,12 @@ def write_transforms_json(
     order = [k for k in ("fl_x", "fl_y", "cx", "cy", "w", "h", *dist_names) if k in frame_keys]
     frames = []
     for i, image in enumerate(image_paths):
-        rel = os.path.relpath(Path(image).resolve(), path.parent.resolve())
-        frame = {"file_path": Path(rel).as_posix(), "transform_matrix": poses[i].tolist()}
+        absolute = Path(image).resolve()
+        rel = Path(os.path.relpath(absolute, path.parent.resolve()))
+        # inside the json's folder: relative (the folder moves as a whole); outside: absolute
+        # (a relative path out of the folder is what a reader warns about)
+        name = absolute if rel.parts and rel.parts[0] == ".." else rel
+        frame = {"file_path": name.as_posix(), "transform_matrix": poses[i].tolist()}
         frame.update({k: per_frame[i][k] for k in order})
         if frame_extra is not None:
             clash = {"file_path", "transform_matrix"} & set(frame_extra[i])

@@ -86,15 +86,29 @@ def load_mesh(path: str | Path, *, dtype: torch.dtype = torch.float32, device=No
             f"unsupported mesh format {suffix!r} for {path}; supported: "
             f"{', '.join(SUPPORTED_MESH_FORMATS)}"
         )
-    loaded = trimesh.load(path, process=False)
+    try:
+        loaded = trimesh.load(path, process=False)
+    except (IndexError, KeyError) as err:  # faces naming vertices the file does not have
+        raise ValueError(f"{path}: a face refers to a vertex the file does not define "
+                         f"({type(err).__name__}: {err})") from None
+    except (ValueError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not a readable {suffix} mesh ({err})") from None
     if isinstance(loaded, trimesh.Scene):
         geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
         loaded = geoms[0] if len(geoms) == 1 else trimesh.util.concatenate(geoms) if geoms else None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise ValueError(f"{path} contains no triangles")
+    vertices = np.asarray(loaded.vertices, dtype=np.float64)
+    face_index = np.asarray(loaded.faces, dtype=np.int64)
+    if not np.isfinite(vertices).all():
+        bad = int(np.flatnonzero(~np.isfinite(vertices).all(-1))[0])
+        raise ValueError(f"{path}: vertex {bad} is not finite ({vertices[bad].tolist()})")
+    if face_index.min() < 0 or face_index.max() >= len(vertices):
+        raise ValueError(f"{path}: a face refers to vertex {int(face_index.max())} of "
+                         f"{len(vertices)}")
     like = dict(dtype=dtype, device=device)
-    verts = torch.as_tensor(np.asarray(loaded.vertices, dtype=np.float64)).to(**like)
-    faces = torch.as_tensor(np.asarray(loaded.faces, dtype=np.int64), device=device)
+    verts = torch.as_tensor(vertices).to(**like)
+    faces = torch.as_tensor(face_index, device=device)
     mesh = Mesh(verts, faces)
     visual = loaded.visual
     if getattr(visual, "kind", None) == "vertex":
