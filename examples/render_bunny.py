@@ -1,6 +1,7 @@
 """Render the bundled Stanford bunny: Phong-shaded, soft silhouette, depth, Gaussian splats.
 
-Run: ``python examples/render_bunny.py [--size 256] [--out docs/images/render_bunny.png]``
+Run: ``python examples/render_bunny.py [--size 256] [--out runs/render_bunny.png]`` (the docs'
+figure is ``--out docs/images/render_bunny.png``)
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from torchcam3d.render import (  # noqa: E402
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--size", type=int, default=256)
-    ap.add_argument("--out", type=Path, default=Path("docs/images/render_bunny.png"))
+    ap.add_argument("--out", type=Path, default=Path("runs/render_bunny.png"))
     ap.add_argument("--splats", type=int, default=30_000)
     args = ap.parse_args(argv)
     mesh = load_mesh(Path(torchcam3d.__file__).parent / "data" / "bunny.ply")
