@@ -12,6 +12,7 @@ scales ``F[2, 2] = 1`` instead; compare up to scale).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -453,7 +454,7 @@ def find_fundamental(
     points1: torch.Tensor,
     points2: torch.Tensor,
     *,
-    method: str = "8point",
+    method: Literal["8point", "7point", "ransac", "lmeds"] = "8point",
     threshold: float = 3.0,
     confidence: float = 0.99,
     max_iterations: int = 2000,

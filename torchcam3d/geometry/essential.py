@@ -8,6 +8,7 @@ Conventions as :mod:`.epipolar`: ``E = [t]_x R`` with ``cam2_from_cam1 = [R | t]
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -112,7 +113,7 @@ def find_essential(
     K1: torch.Tensor,
     K2: torch.Tensor | None = None,
     *,
-    method: str | None = "ransac",
+    method: Literal["ransac", "lmeds"] | None = "ransac",
     threshold: float = 1.0,
     confidence: float = 0.999,
     max_iterations: int = 2000,

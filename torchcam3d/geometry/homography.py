@@ -11,6 +11,7 @@ by :func:`warp_image`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -356,7 +357,7 @@ def find_homography(
     points1: torch.Tensor,
     points2: torch.Tensor,
     *,
-    method: str | None = None,
+    method: Literal["ransac", "lmeds"] | None = None,
     threshold: float = 3.0,
     confidence: float = 0.995,
     max_iterations: int = 2000,

@@ -14,6 +14,7 @@ re-selected at the refined pose and the refinement repeated while the set change
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -356,7 +357,7 @@ def solve_pnp(
     *,
     distortion: torch.Tensor | None = None,
     init: str = "auto",
-    method: str | None = None,
+    method: Literal["ransac"] | None = None,
     threshold: float = 8.0,
     confidence: float = 0.99,
     max_iterations: int = 1000,

@@ -8,6 +8,7 @@ reprojection error (all points solved as one batch of independent 3-parameter pr
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -101,7 +102,7 @@ def triangulate(
     pixels: torch.Tensor,
     *,
     valid: torch.Tensor | None = None,
-    method: str = "dlt",
+    method: Literal["dlt", "midpoint"] = "dlt",
     refine: bool = False,
     max_iterations: int = 20,
 ) -> TriangulationResult:

@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import torch
 from torch.func import jvp, vmap
@@ -76,7 +77,7 @@ class LMConfig:
         implicit_grad: attach implicit-function gradients to the solution (see module doc).
     """
 
-    method: str = "lm"
+    method: Literal["lm", "gn"] = "lm"
     max_iterations: int = 100
     ftol: float = 1e-12
     xtol: float = 1e-12
