@@ -4,6 +4,7 @@
 #   scripts/dev.sh demo        set up .venv (if needed) and run the main job
 #   scripts/dev.sh test        set up .venv (if needed) and run the test suite
 #   scripts/dev.sh test-slow   the slow end-to-end runs (marked `slow`)
+#   scripts/dev.sh docs        build the HTML docs into site/ (strict: a broken reference fails)
 #   scripts/dev.sh setup       only create / update the virtual environment
 #
 # The project's machines carry a CPU build of torch 2.13.0 on disk; installing it
@@ -47,8 +48,13 @@ case "$cmd" in
         setup
         "$PY" -m pytest -q -m slow "$@"
         ;;
+    docs)
+        setup
+        "$PY" -m pip install -q -e ".[docs]"
+        NO_MKDOCS_2_WARNING=1 "$PY" -m mkdocs build --strict "$@"
+        ;;
     *)
-        echo "unknown command: $cmd (demo | test | test-slow | setup)" >&2
+        echo "unknown command: $cmd (demo | test | test-slow | docs | setup)" >&2
         exit 2
         ;;
 esac

@@ -7,7 +7,7 @@ Subpackages (DESIGN.md section 1): :mod:`~torchcam3d.lie`, :mod:`~torchcam3d.cam
 use (``tc.geometry``, ``tc.PinholeCamera``), so ``import torchcam3d`` is instant and imports
 no torch.
 
-Example:
+Examples:
     >>> import torch, torchcam3d as tc
     >>> cam = tc.PinholeCamera.from_fov(60.0, height=48, width=64)
     >>> pixels, depth = cam.project(torch.tensor([[0.0, 0.0, 2.0]]))

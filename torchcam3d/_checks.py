@@ -54,7 +54,7 @@ def broadcast_batch(*named: tuple[str, Sequence[int]]) -> torch.Size:
     Same rule as :func:`torch.broadcast_shapes`, in plain Python: that one imports
     ``torch._refs`` (and sympy) on its first call, about 0.7 s, and costs ~0.1 ms per call.
 
-    Example:
+    Examples:
         >>> broadcast_batch(("R", (4, 1)), ("t", (3,)))
         torch.Size([4, 3])
     """
@@ -93,7 +93,7 @@ def check_shape(x: torch.Tensor, spec: Sequence[int | str | None], name: str) ->
     Raises:
         ShapeError: if ``x`` is not a tensor or its shape does not match.
 
-    Example:
+    Examples:
         >>> check_shape(torch.zeros(4, 3), ("N", 3), "points")
         {'N': 4}
     """
@@ -154,7 +154,7 @@ def check_same_device_dtype(*named: tuple[str, torch.Tensor | None]) -> None:
     never moves or casts a tensor argument to agree with another. ``None`` entries (optional
     arguments not given) and non-tensors are skipped.
 
-    Example:
+    Examples:
         >>> check_same_device_dtype(("a", torch.zeros(1)), ("b", torch.zeros(2)), ("c", None))
     """
     named = tuple((n, t) for n, t in named if isinstance(t, torch.Tensor))
@@ -210,7 +210,7 @@ def check_in_range(
 
     ``low_open`` / ``high_open`` exclude the bound itself.
 
-    Example:
+    Examples:
         >>> check_in_range(torch.tensor([0.0, 0.5, 1.0]), "opacities", 0.0, 1.0)
     """
     t = torch.as_tensor(x).detach()
@@ -266,7 +266,7 @@ def check_rank(M: torch.Tensor, name: str, rank: int, *, rtol: float | None = No
     Singular values below ``rtol`` (default ``1000 eps`` of ``M``'s dtype) times the largest
     count as zero; an all-zero matrix has rank 0.
 
-    Example:
+    Examples:
         >>> check_rank(torch.eye(3), "E", 2)
     """
     if M.numel() == 0:
@@ -281,7 +281,7 @@ def check_rank(M: torch.Tensor, name: str, rank: int, *, rtol: float | None = No
 def check_not_collinear(points: torch.Tensor, name: str, *, rtol: float | None = None) -> None:
     """Raise ``ValueError`` if all points of a set ``(..., N, D)`` lie on one line (or coincide).
 
-    Example:
+    Examples:
         >>> check_not_collinear(torch.tensor([[0.0, 0], [1, 0], [0, 1]]), "pixels")
     """
     if points.shape[-2] < 3:
@@ -326,7 +326,7 @@ def validate_args(*, agree: Sequence[str] = (), **shapes: Sequence[int | str | N
     argument of ``shapes`` does). Arguments passed as ``None`` are skipped, so optional
     tensors are checked only when given.
 
-    Example:
+    Examples:
         >>> @validate_args(H=("...", 3, 3), points=("...", "N", 2))
         ... def f(H, points):
         ...     return points

@@ -32,7 +32,7 @@ _SERIES_THETA2 = {
 def series_threshold(dtype: torch.dtype) -> float:
     """Threshold on ``theta**2`` below which Taylor series replace closed forms.
 
-    Example:
+    Examples:
         >>> series_threshold(torch.float64)
         0.0001
     """
@@ -59,7 +59,7 @@ def safe_where_small(theta2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         equals ``theta2`` where the closed form is used and 1 elsewhere, so the closed-form
         branch can be evaluated (and differentiated) everywhere without NaN.
 
-    Example:
+    Examples:
         >>> small, safe = safe_where_small(torch.tensor([0.0, 4.0], dtype=torch.float64))
         >>> small.tolist(), safe.tolist()
         ([True, False], [1.0, 4.0])

@@ -23,7 +23,7 @@ def _coefficients(coeffs: torch.Tensor) -> list[torch.Tensor]:
 def brown_conrady_distort(xy: torch.Tensor, coeffs: torch.Tensor) -> torch.Tensor:
     """OpenCV's Brown-Conrady model on ``(..., 2)`` normalised coordinates, ``D <= 8``.
 
-    Example:
+    Examples:
         >>> brown_conrady_distort(torch.tensor([0.5, 0.0]), torch.tensor([0.1, 0.0, 0.0, 0.0]))
         tensor([0.5125, 0.0000])
     """
@@ -42,7 +42,7 @@ def brown_conrady_jacobian(xy: torch.Tensor, coeffs: torch.Tensor) -> torch.Tens
     With ``radial = N / M`` and ``radial' = (N' M - N M') / M^2`` (derivatives in ``r2``):
     ``d x_d / d x = radial + 2 x^2 radial' + 2 p1 y + 6 p2 x`` and so on.
 
-    Example:
+    Examples:
         >>> brown_conrady_jacobian(torch.zeros(2), torch.zeros(4))
         tensor([[1., 0.],
                 [0., 1.]])
@@ -70,7 +70,7 @@ def pinhole_project(
     ``intrinsics (..., 4)`` is ``(fx, fy, cx, cy)``; ``coeffs`` Brown-Conrady or ``None``.
     No validity test (points are assumed in front of the camera and in range).
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 40.0])
         >>> pinhole_project(torch.tensor([1.0, 1.0, 4.0]), K, None)
         tensor([75., 65.])

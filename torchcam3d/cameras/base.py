@@ -78,7 +78,7 @@ def compose_pose_delta(
         ShapeError: ``init_cam_from_world`` not ``(..., 4, 4)`` or ``delta`` not ``(..., 6)``.
         ValueError: another ``frame``.
 
-    Example:
+    Examples:
         >>> T0 = torch.eye(4).expand(2, 4, 4)
         >>> torch.equal(compose_pose_delta(T0, torch.zeros(2, 6), "world"), T0)
         True
@@ -422,7 +422,7 @@ class CameraBase(nn.Module):
         ``kwargs`` go to the constructor (``learn_pose=True``, ``pose_frame="world"``, ...);
         the image size is this batch's.
 
-        Example:
+        Examples:
             >>> from torchcam3d.cameras import PinholeCamera
             >>> K = torch.tensor([[50.0, 0, 32], [0, 40, 24], [0, 0, 1]])
             >>> cam = PinholeCamera(K=K, height=48, width=64)
@@ -452,7 +452,7 @@ class CameraBase(nn.Module):
         unchanged. Like :meth:`__getitem__`, the result is attached to this module's autograd
         graph; its own residuals are zero and frozen.
 
-        Example:
+        Examples:
             >>> from torchcam3d.cameras import PinholeCamera
             >>> K = torch.tensor([[50.0, 0, 32], [0, 40, 24], [0, 0, 1]])
             >>> half = PinholeCamera(K=K, height=48, width=64).downscaled(2)
@@ -714,7 +714,7 @@ class CameraBase(nn.Module):
             ValueError: ``index`` not an integer tensor or on another device.
             IndexError: ``index`` out of range (torch's own, so no host synchronisation).
 
-        Example:
+        Examples:
             >>> K = torch.tensor([[10.0, 0, 5], [0, 10, 5], [0, 0, 1]])
             >>> from torchcam3d.cameras import PinholeCamera
             >>> cam = PinholeCamera(K=K, cam_from_world=torch.eye(4).expand(2, 4, 4).clone(),

@@ -115,7 +115,7 @@ def K_from_opencv(K_opencv: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)`` torchcam3d ``K``.
 
-    Example:
+    Examples:
         >>> K_from_opencv(torch.tensor([[100.0, 0, 49.5], [0, 100, 39.5], [0, 0, 1]]))[:2, 2]
         tensor([50., 40.])
     """
@@ -126,7 +126,7 @@ def K_from_opencv(K_opencv: torch.Tensor) -> torch.Tensor:
 def K_to_opencv(K: torch.Tensor) -> torch.Tensor:
     """OpenCV camera matrix from torchcam3d ``K`` ``(..., 3, 3)``: ``cx_cv = cx - 0.5``.
 
-    Example:
+    Examples:
         >>> K_to_opencv(torch.tensor([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]]))[:2, 2]
         tensor([49.5000, 39.5000])
     """
@@ -180,7 +180,7 @@ def blender_to_cam_from_world(world_from_cam_blender: torch.Tensor) -> torch.Ten
     Returns:
         ``(..., 4, 4)`` ``cam_from_world`` in the OpenCV camera frame.
 
-    Example:
+    Examples:
         >>> blender_to_cam_from_world(torch.eye(4)).diagonal()
         tensor([ 1., -1., -1.,  1.])
     """
@@ -195,7 +195,7 @@ def cam_from_world_to_blender(cam_from_world: torch.Tensor) -> torch.Tensor:
 
     Inverse of :func:`blender_to_cam_from_world` (exact matrix inverse, see there).
 
-    Example:
+    Examples:
         >>> cam_from_world_to_blender(torch.eye(4)).diagonal()
         tensor([ 1., -1., -1.,  1.])
     """
@@ -243,7 +243,7 @@ def llff_to_cam_from_world(world_from_cam_llff: torch.Tensor) -> torch.Tensor:
         ValueError: a wrong shape, non-finite values, or a non-rigid / reflecting pose (naming
             the first offending index).
 
-    Example:
+    Examples:
         >>> # columns (down, right, back) = world (y, x, -z): OpenCV axes = world axes
         >>> T = torch.tensor([[0.0, 1, 0, 1], [1, 0, 0, 2], [0, 0, -1, 3]])
         >>> llff_to_cam_from_world(T)[:3] + 0.0
@@ -271,7 +271,7 @@ def cam_from_world_to_llff(cam_from_world: torch.Tensor) -> torch.Tensor:
     ``[c0, c1, c2] -> [c1, c0, -c2]``); the result is what ``poses_bounds.npy`` stores in the
     first four columns of each 3 x 5 matrix.
 
-    Example:
+    Examples:
         >>> cam_from_world_to_llff(torch.eye(4)) + 0.0
         tensor([[ 0.,  1.,  0.,  0.],
                 [ 1.,  0.,  0.,  0.],
@@ -286,7 +286,7 @@ def focal_from_fov(fov: torch.Tensor | float, size: int | float) -> torch.Tensor
 
     ``f = size / (2 tan(fov / 2))``.
 
-    Example:
+    Examples:
         >>> round(float(focal_from_fov(torch.tensor(math.pi / 2), 100)), 6)
         50.0
     """
@@ -301,7 +301,7 @@ def focal_from_fov(fov: torch.Tensor | float, size: int | float) -> torch.Tensor
 def fov_from_focal(focal: torch.Tensor, size: int | float) -> torch.Tensor:
     """Full field of view in radians across ``size`` pixels: ``2 atan(size / (2 f))``.
 
-    Example:
+    Examples:
         >>> fov_from_focal(torch.tensor(50.0), 100)
         tensor(1.5708)
     """
@@ -321,7 +321,7 @@ def cam_from_world_to_pytorch3d(cam_from_world: torch.Tensor) -> tuple[torch.Ten
     Returns:
         ``R (..., 3, 3)`` and ``T (..., 3)`` in PyTorch3D's convention.
 
-    Example:
+    Examples:
         >>> R, T = cam_from_world_to_pytorch3d(se3_from_rt(torch.eye(3), torch.tensor([1.0, 2, 3])))
         >>> R.diagonal(), T
         (tensor([-1., -1.,  1.]), tensor([-1., -2.,  3.]))
@@ -337,7 +337,7 @@ def pytorch3d_to_cam_from_world(R: torch.Tensor, T: torch.Tensor) -> torch.Tenso
 
     Inverse of :func:`cam_from_world_to_pytorch3d`: ``R_cv = (R F)^T``, ``t_cv = F T``.
 
-    Example:
+    Examples:
         >>> pytorch3d_to_cam_from_world(torch.eye(3), torch.zeros(3)).diagonal()
         tensor([-1., -1.,  1.,  1.])
     """
@@ -362,7 +362,7 @@ def K_to_pytorch3d(
     Raises:
         ValueError: if ``K`` has skew (PyTorch3D's ``PerspectiveCameras`` has none).
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[100.0, 0, 50], [0, 100, 20], [0, 0, 1]])
         >>> K_to_pytorch3d(K, height=40, width=100)
         (tensor([5., 5.]), tensor([0., 0.]))
@@ -392,7 +392,7 @@ def K_from_pytorch3d(
     Inverse of :func:`K_to_pytorch3d`. ``focal_length`` may be ``(..., 1)`` (one focal length
     for both axes, as PyTorch3D accepts) or ``(..., 2)``.
 
-    Example:
+    Examples:
         >>> K_from_pytorch3d(torch.tensor([5.0, 5.0]), torch.zeros(2), height=40, width=100)
         tensor([[100.,   0.,  50.],
                 [  0., 100.,  20.],

@@ -149,7 +149,7 @@ def brown_conrady_distort(xy: torch.Tensor, coeffs: torch.Tensor) -> torch.Tenso
     Returns:
         Distorted normalised coordinates ``(..., 2)``.
 
-    Example:
+    Examples:
         >>> k = torch.tensor([0.1, 0.0, 0.0, 0.0, 0.0])
         >>> brown_conrady_distort(torch.tensor([[0.5, 0.0]]), k)
         tensor([[0.5125, 0.0000]])
@@ -174,7 +174,7 @@ def brown_conrady_jacobian(
         ``(J_xy, J_k)``: ``d(x_d, y_d)/d(x, y)`` ``(..., 2, 2)`` and
         ``d(x_d, y_d)/d coeffs`` ``(..., 2, D)`` in the coefficients' order.
 
-    Example:
+    Examples:
         >>> J_xy, J_k = brown_conrady_jacobian(torch.zeros(2), torch.zeros(5))
         >>> J_xy
         tensor([[1., 0.],
@@ -233,7 +233,7 @@ def brown_conrady_max_radius2(
     Returns:
         ``(...)`` squared normalised radius (unitless).
 
-    Example:
+    Examples:
         >>> brown_conrady_max_radius2(torch.tensor([-0.5, 0.0, 0.0, 0.0]))  # 1 - 1.5 r2 > 0
         tensor(0.6550)
     """
@@ -333,7 +333,7 @@ def brown_conrady_undistort(
         Invalid entries (outside the invertible region, or not converged) hold the input
         coordinates and get zero gradient.
 
-    Example:
+    Examples:
         >>> k = torch.tensor([0.1, -0.05, 0.001, 0.002, 0.01], dtype=torch.float64)
         >>> xy = torch.tensor([[0.3, -0.2]], dtype=torch.float64)
         >>> xy_u, valid = brown_conrady_undistort(brown_conrady_distort(xy, k), k)
@@ -373,7 +373,7 @@ def kannala_brandt_max_theta(coeffs: torch.Tensor, *, samples: int = 2048) -> to
     Found on a uniform grid of ``samples`` angles in ``(0, pi]``: the last grid angle before the
     first one where ``d theta_d / d theta <= 0`` (conservative by one grid step), or pi.
 
-    Example:
+    Examples:
         >>> kannala_brandt_max_theta(torch.zeros(4))
         tensor(3.1416)
     """
@@ -412,7 +412,7 @@ def kannala_brandt_distort(
         ``z <= 0`` the values are computed as if ``z = 1`` (finite, meaningless).  On the
         optical axis (``theta = 0``) a series keeps values and gradients exact.
 
-    Example:
+    Examples:
         >>> kannala_brandt_distort(torch.tensor([[0.0, 0.0, 2.0]]), torch.zeros(4))[0]
         tensor([[0., 0.]])
     """
@@ -510,7 +510,7 @@ def kannala_brandt_undistort(
         ``z``-normalised point; use :func:`kannala_brandt_unproject_directions` there).  Invalid
         entries hold the input coordinates and get zero gradient.
 
-    Example:
+    Examples:
         >>> k = torch.tensor([0.05, -0.01, 0.002, 0.0], dtype=torch.float64)
         >>> p = torch.tensor([[0.3, -0.2, 1.0]], dtype=torch.float64)
         >>> xy, valid = kannala_brandt_undistort(kannala_brandt_distort(p, k)[0], k)
@@ -540,7 +540,7 @@ def kannala_brandt_unproject_directions(
         ``(directions, valid)``: ``(sin(theta) x_d/theta_d, sin(theta) y_d/theta_d, cos(theta))``
         ``(..., 3)`` and ``(...)`` bool.  Invalid entries are the optical axis ``(0, 0, 1)``.
 
-    Example:
+    Examples:
         >>> d, v = kannala_brandt_unproject_directions(torch.zeros(1, 2), torch.zeros(4))
         >>> d
         tensor([[0., 0., 1.]])

@@ -22,7 +22,7 @@ class FisheyeCamera(CameraBase):
     works up to ``theta_max`` (beyond 90 degrees for wide lenses).  Points with ``z <= 0`` are
     invalid in :meth:`project`.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[100.0, 0, 64], [0, 100.0, 64], [0, 0, 1]])
         >>> cam = FisheyeCamera(K=K, height=128, width=128, distortion=torch.zeros(4))
         >>> cam.project(torch.tensor([[1.0, 0.0, 1.0]]))[0]  # 45 degrees -> fx * pi / 4

@@ -107,7 +107,7 @@ def from_opencv(
     Returns:
         :class:`PinholeCamera` or :class:`FisheyeCamera` with N cameras.
 
-    Example:
+    Examples:
         >>> K_cv = torch.tensor([[500.0, 0, 319.5], [0, 500, 239.5], [0, 0, 1]])
         >>> cam = from_opencv(K_cv, None, torch.zeros(3), torch.tensor([0.0, 0, 2]),
         ...                   height=480, width=640)
@@ -169,7 +169,7 @@ def to_opencv(cam, *, rodrigues: bool = False):
         and ``t (N, 3)`` of ``cam_from_world``. Pass ``cam.to_opencv()`` pieces for camera
         ``i`` to ``cv2.projectPoints(points, R[i], t[i], K[i], dist[i])`` (as numpy).
 
-    Example:
+    Examples:
         >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
         >>> K_cv, dist, R, t = to_opencv(cam)
         >>> K_cv[0, 0, 2], dist.shape, R.diagonal(dim1=-2, dim2=-1)
@@ -214,7 +214,7 @@ def from_blender(
         height, width: image size in pixels.
         **camera_kwargs: forwarded to :class:`PinholeCamera`.
 
-    Example:
+    Examples:
         >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
         >>> cam.fx, cam.cx
         (tensor([20.]), tensor([20.]))
@@ -256,7 +256,7 @@ def to_blender(cam) -> tuple[torch.Tensor, torch.Tensor]:
             point off the image centre. Write such cameras with
             :func:`torchcam3d.io.blender.write_transforms_json` (``fl_x``/``fl_y``/``cx``/``cy``).
 
-    Example:
+    Examples:
         >>> cam = from_blender(torch.eye(4), camera_angle_x=0.5, height=30, width=40)
         >>> world_from_cam_blender, angle = to_blender(cam)
         >>> world_from_cam_blender.diagonal(dim1=-2, dim2=-1), angle
@@ -303,7 +303,7 @@ def to_pytorch3d(cam, *, in_ndc: bool = True) -> dict[str, torch.Tensor]:
     Raises:
         ValueError: if the camera has non-zero distortion or skew.
 
-    Example:
+    Examples:
         >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
         >>> kwargs = to_pytorch3d(cam)
         >>> kwargs["focal_length"], kwargs["principal_point"], kwargs["image_size"]
@@ -358,7 +358,7 @@ def from_pytorch3d(
         orthographic: read ``OrthographicCameras`` parameters.
         **camera_kwargs: forwarded to the camera.
 
-    Example:
+    Examples:
         >>> cam = from_pytorch3d(torch.eye(3)[None], torch.tensor([[0.0, 0, 2]]),
         ...                      torch.tensor([[2.0, 2.0]]), torch.zeros(1, 2), image_size=(30, 40))
         >>> cam.K[0]
@@ -400,7 +400,7 @@ def to_kornia(cam):
     Raises:
         ValueError: if the camera has non-zero distortion (kornia's camera has none).
 
-    Example:
+    Examples:
         >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
         >>> to_kornia(cam).intrinsics[0, :2, 2]  # pixel-centre convention
         tensor([19.5000, 14.5000])
@@ -426,7 +426,7 @@ def from_kornia(kcam, **camera_kwargs: Any):
         ValueError: if the batch does not share one image size or the 4x4 intrinsics are not
             of the form ``[[K, 0], [0, 1]]``.
 
-    Example:
+    Examples:
         >>> cam = from_blender(torch.eye(4), camera_angle_x=math.pi / 2, height=30, width=40)
         >>> from_kornia(to_kornia(cam)).cx
         tensor([20.])

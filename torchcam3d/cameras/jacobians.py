@@ -92,7 +92,7 @@ def pinhole_project_jacobians(
         d_distortion)``; pixels are those of
         :func:`~torchcam3d.cameras.projection.pinhole_project`.
 
-    Example:
+    Examples:
         >>> intrinsics = torch.tensor([100.0, 100.0, 0.0, 0.0])
         >>> J = pinhole_project_jacobians(torch.tensor([0.0, 0.0, 2.0]), intrinsics)
         >>> J.d_points_cam
@@ -138,7 +138,7 @@ def fisheye_project_jacobians(
     Same conventions as :func:`pinhole_project_jacobians`; ``distortion`` is ``(..., 4)``.
     On the optical axis the limits are used (``d(x_d)/d(x/z) = 1`` there).
 
-    Example:
+    Examples:
         >>> intrinsics = torch.tensor([100.0, 100.0, 0.0, 0.0])
         >>> J = fisheye_project_jacobians(torch.tensor([0.0, 0.0, 2.0]), intrinsics, torch.zeros(4))
         >>> J.d_points_cam
@@ -202,7 +202,7 @@ def pose_jacobian_from_point_jacobian(
     Returns:
         ``(..., 2, 6)`` ``d_points_cam @ [I | -hat(points_cam)]``.
 
-    Example:
+    Examples:
         >>> J = pose_jacobian_from_point_jacobian(torch.eye(3)[:2], torch.tensor([0.0, 0.0, 1.0]))
         >>> J[0].tolist()
         [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
@@ -217,7 +217,7 @@ def orthographic_project_jacobians(
 
     ``valid`` is ``z > 0``; as for the other models, rows of invalid points are zero.
 
-    Example:
+    Examples:
         >>> J = orthographic_project_jacobians(torch.ones(3), torch.tensor([2.0, 3.0, 0.0, 0.0]))
         >>> J.d_points_cam
         tensor([[2., 0., 0.],

@@ -20,7 +20,7 @@ class OrthographicCamera(CameraBase):
     the camera-frame ``z`` and ``valid`` is ``z > 0`` (in front of the image plane ``z = 0``).
     Rays are parallel to the camera's +z axis and start on the image plane ``z = 0``.
 
-    Example:
+    Examples:
         >>> cam = OrthographicCamera.from_scale(10.0, height=40, width=60)
         >>> cam.project(torch.tensor([[1.0, -1.0, 3.0]]))[0]
         tensor([[[40., 10.]]])
@@ -69,7 +69,7 @@ class OrthographicCamera(CameraBase):
             height, width: image size in pixels.
             cam_from_world: ``(4, 4)`` / ``(N, 4, 4)`` or ``None`` (identity).
 
-        Example:
+        Examples:
             >>> OrthographicCamera.from_scale(2.0, height=10, width=20).K[0] + 0.0
             tensor([[ 2.,  0., 10.],
                     [ 0.,  2.,  5.],

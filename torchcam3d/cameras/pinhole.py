@@ -43,7 +43,7 @@ def K_from_fov(fov_y_deg, *, height: int, width: int, dtype=None, device=None) -
     Returns:
         ``(3, 3)`` for a number, ``(N, 3, 3)`` for an ``(N,)`` tensor.
 
-    Example:
+    Examples:
         >>> K_from_fov(90.0, height=100, width=200)
         tensor([[ 50.,   0., 100.],
                 [  0.,  50.,  50.],
@@ -65,7 +65,7 @@ class PinholeCamera(CameraBase):
     coordinates of ``(x/z, y/z)`` (:mod:`torchcam3d.cameras.distortion`).  See
     :class:`~torchcam3d.cameras.base.CameraBase` for the constructor and the learnable residuals.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
         >>> cam = PinholeCamera(K=K, cam_from_world=torch.eye(4), height=96, width=128)
         >>> pixels, depth = cam.project(torch.tensor([[0.0, 0.0, 2.0]]))
@@ -113,7 +113,7 @@ class PinholeCamera(CameraBase):
         ``dtype``/``device`` default to ``cam_from_world``'s when it is given.  Other keyword
         arguments go to the constructor (``distortion``, ``learn_*``).
 
-        Example:
+        Examples:
             >>> cam = PinholeCamera.from_fov(60.0, height=480, width=640)
             >>> round(float(cam.fov_y[0]), 4)
             60.0
@@ -137,7 +137,7 @@ class PinholeCamera(CameraBase):
                 one dtype and device unless ``dtype`` / ``device`` is given (then they are
                 converted), else a ``ValueError`` names two of them.
 
-        Example:
+        Examples:
             >>> eye, at, up = [0.0, 0.0, -4.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]
             >>> cam = PinholeCamera.look_at(eye, at, up, fov=60.0, height=64, width=64)
             >>> cam.centers + 0.0

@@ -78,7 +78,7 @@ def pinhole_project(
         the radial profile, :func:`~torchcam3d.cameras.distortion.brown_conrady_max_radius2`).
         Where the radius is outside that range the undistorted pinhole pixel is returned.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 40.0])
         >>> pinhole_project(torch.tensor([[0.1, 0.2, 1.0]]), K)[0]
         tensor([[60., 60.]])
@@ -110,7 +110,7 @@ def pinhole_unproject(
         ``(points_cam (..., 3), valid (...))``; ``valid`` is false where undistortion failed
         (see :func:`~torchcam3d.cameras.distortion.brown_conrady_undistort`).
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 40.0])
         >>> pinhole_unproject(torch.tensor([[60.0, 60.0]]), torch.tensor([2.0]), K)[0]
         tensor([[0.2000, 0.4000, 2.0000]])
@@ -136,7 +136,7 @@ def pinhole_ray_directions(
     Returns:
         ``(directions (..., 3), valid (...))``.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 50.0])
         >>> pinhole_ray_directions(torch.tensor([[50.0, 50.0]]), K)[0]
         tensor([[0., 0., 1.]])
@@ -167,7 +167,7 @@ def undistort_pixels(
         input pixels).  With ``torchcam3d.set_backend("compiled")`` and no
         gradient required, one fused compiled kernel does the whole conversion.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 50.0], dtype=torch.float64)
         >>> k = torch.tensor([0.1, 0.0, 0.0, 0.0, 0.0], dtype=torch.float64)
         >>> uv = pinhole_project(torch.tensor([[0.2, 0.1, 1.0]], dtype=torch.float64), K, k)[0]
@@ -215,7 +215,7 @@ def fisheye_project(
         ``(pixels (..., 2), depth (...), valid (...))`` with ``depth = z`` and ``valid`` true for
         ``z > 0`` and ``theta < theta_max``.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 50.0])
         >>> fisheye_project(torch.tensor([[0.0, 0.0, 1.0]]), K, torch.zeros(4))[0]
         tensor([[50., 50.]])
@@ -234,7 +234,7 @@ def fisheye_unproject(
         ``(points_cam (..., 3), valid (...))``; pixels whose ray is 90 degrees or more from the
         optical axis have no finite ``z``-depth point and are invalid.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 50.0])
         >>> uv, z = torch.tensor([[50.0, 50.0]]), torch.tensor([3.0])
         >>> fisheye_unproject(uv, z, K, torch.zeros(4))[0]
@@ -254,7 +254,7 @@ def fisheye_ray_directions(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Unit camera-frame ray directions through fisheye pixels (valid beyond 90 degrees).
 
-    Example:
+    Examples:
         >>> K = torch.tensor([100.0, 100.0, 50.0, 50.0])
         >>> fisheye_ray_directions(torch.tensor([[50.0, 50.0]]), K, torch.zeros(4))[0]
         tensor([[0., 0., 1.]])
@@ -274,7 +274,7 @@ def orthographic_project(
         ``(pixels (..., 2), depth (...), valid (...))`` with ``depth = z`` and ``valid = z > 0``
         (in front of the image plane).
 
-    Example:
+    Examples:
         >>> K = torch.tensor([10.0, 10.0, 0.0, 0.0])
         >>> orthographic_project(torch.tensor([[1.0, 2.0, 5.0]]), K)[0]
         tensor([[10., 20.]])
@@ -289,7 +289,7 @@ def orthographic_unproject(
 ) -> torch.Tensor:
     """Inverse of :func:`orthographic_project`: ``(..., 2), (...) -> (..., 3)`` camera-frame points.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([10.0, 10.0, 0.0, 0.0])
         >>> orthographic_unproject(torch.tensor([[10.0, 20.0]]), torch.tensor([5.0]), K)
         tensor([[1., 2., 5.]])

@@ -58,7 +58,7 @@ def look_at_cam_from_world(eye: torch.Tensor, at: torch.Tensor, up: torch.Tensor
     Raises:
         ValueError: ``eye == at`` or ``up`` parallel to the viewing direction.
 
-    Example:
+    Examples:
         >>> eye, up = torch.tensor([0.0, 0.0, -5.0]), torch.tensor([0.0, 1.0, 0.0])
         >>> look_at_cam_from_world(eye, torch.zeros(3), up)[:3, 3] + 0.0
         tensor([0., 0., 5.])
@@ -122,7 +122,7 @@ def look_at_view_transform(
     Returns:
         ``(N, 4, 4)`` world -> camera.
 
-    Example:
+    Examples:
         >>> T = look_at_view_transform(2.0, 0.0, 0.0)
         >>> T[0, :3, 3] + 0.0  # the eye is at (0, 0, 2): the world origin is 2 ahead of it
         tensor([0., 0., 2.])

@@ -39,7 +39,7 @@ _PRE = 100  # points of the bail-out pre-test
 def to_homogeneous(x: torch.Tensor) -> torch.Tensor:
     """Append a one: ``(..., D) -> (..., D + 1)``.
 
-    Example:
+    Examples:
         >>> to_homogeneous(torch.tensor([2.0, 3.0])).tolist()
         [2.0, 3.0, 1.0]
     """
@@ -52,7 +52,7 @@ def from_homogeneous(x: torch.Tensor) -> torch.Tensor:
     Points at infinity (last coordinate exactly zero) give inf/NaN; callers that can meet them
     mask them first.
 
-    Example:
+    Examples:
         >>> from_homogeneous(torch.tensor([4.0, 6.0, 2.0])).tolist()
         [2.0, 3.0]
     """

@@ -28,7 +28,7 @@ __all__ = [
 def camera_matrix(K: torch.Tensor, cam_from_world: torch.Tensor) -> torch.Tensor:
     """``C = K @ cam_from_world[:3, :]``: ``(..., 3, 3), (..., 4, 4) -> (..., 3, 4)``.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[800.0, 0, 500], [0, 800, 500], [0, 0, 1]])
         >>> camera_matrix(K, torch.eye(4))[0].tolist()
         [800.0, 0.0, 500.0, 0.0]
@@ -48,7 +48,7 @@ def project_points(
         ``pixels (..., N, 2)`` and the projective depth ``w (..., N)`` (the camera-frame z when
         ``C = K [R | t]`` with ``K[2] = (0, 0, 1)``).  Points with ``w == 0`` give inf.
 
-    Example:
+    Examples:
         >>> C = torch.tensor([[800.0, 0, 500, 0], [0, 800, 500, 0], [0, 0, 1, 0]])
         >>> project_points(C, torch.tensor([[0.3, 0.4, 2.0]]))[0].tolist()
         [[620.0, 660.0]]
@@ -89,7 +89,7 @@ def estimate_camera_matrix(points_world: torch.Tensor, pixels: torch.Tensor) -> 
     Raises:
         ValueError: fewer than 6 points, coplanar points, non-finite input.
 
-    Example:
+    Examples:
         >>> g = torch.Generator().manual_seed(0)
         >>> X = torch.rand(8, 3, generator=g, dtype=torch.float64) + torch.tensor([0, 0, 3.0])
         >>> C = torch.tensor([[800.0, 0, 320, 10], [0, 800, 240, 5], [0, 0, 1, 1]]).double()
@@ -147,7 +147,7 @@ def rq3(M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
     Computed from the QR decomposition of the row-reversed transpose.
 
-    Example:
+    Examples:
         >>> M = torch.tensor([[2.0, 1, 0], [0, 3, 1], [1, 0, 4]], dtype=torch.float64)
         >>> Rm, Q = rq3(M)
         >>> bool(torch.allclose(Rm @ Q, M)), bool((Rm.tril(-1).abs() < 1e-12).all())
@@ -170,7 +170,7 @@ def decompose_camera_matrix(C: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
     The overall sign of ``C`` is chosen so that ``det(R) = +1``.  Hartley & Zisserman,
     section 6.2.4.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[800.0, 0, 500], [0, 700, 400], [0, 0, 1]], dtype=torch.float64)
         >>> T = torch.eye(4, dtype=torch.float64); T[0, 3] = -0.1
         >>> K2, T2 = decompose_camera_matrix(3.0 * camera_matrix(K, T))

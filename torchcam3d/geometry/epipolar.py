@@ -85,7 +85,7 @@ def fundamental_8point(points1: torch.Tensor, points2: torch.Tensor) -> torch.Te
     Returns:
         ``(..., 3, 3)`` rank-2 fundamental matrix of unit Frobenius norm; differentiable.
 
-    Example:
+    Examples:
         >>> g = torch.Generator().manual_seed(0)
         >>> X = torch.rand(12, 3, generator=g, dtype=torch.float64) + torch.tensor([0, 0, 4.0])
         >>> x1 = X[:, :2] / X[:, 2:]
@@ -287,7 +287,7 @@ def fundamental_from_cameras(
 ) -> torch.Tensor:
     """``F = K2^-T [t]_x R K1^-1`` (not normalised: the scale follows ``t``).
 
-    Example:
+    Examples:
         >>> K = torch.eye(3, dtype=torch.float64)
         >>> T2 = torch.eye(4, dtype=torch.float64); T2[0, 3] = -1.0
         >>> F = fundamental_from_cameras(K, torch.eye(4, dtype=torch.float64), K, T2)

@@ -65,7 +65,7 @@ def apply_homography(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
 
     The same as :func:`torchcam3d.lie.sl3_act` (the shared implementation), named for this module.
 
-    Example:
+    Examples:
         >>> H = torch.tensor([[2.0, 0, 1], [0, 2, 0], [0, 0, 1]])
         >>> apply_homography(H, torch.tensor([[1.0, 1.0]])).tolist()
         [[3.0, 2.0]]
@@ -142,7 +142,7 @@ def homography_dlt(points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor
     Returns:
         ``(..., 3, 3)`` homography with ``H[2, 2] = 1``; differentiable in the points.
 
-    Example:
+    Examples:
         >>> x1 = torch.tensor([[0.0, 0], [1, 0], [1, 1], [0, 1]], dtype=torch.float64)
         >>> (homography_dlt(x1, 2 * x1 + 1).round(decimals=6) + 0.0).tolist()
         [[2.0, 0.0, 1.0], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]]
@@ -390,7 +390,7 @@ def find_homography(
             determine no invertible homography (three of four points collinear, a singular
             estimate) raise ``ValueError`` rather than return a singular ``H``.
 
-    Example:
+    Examples:
         >>> x1 = torch.tensor([[0.0, 0], [4, 0], [4, 3], [0, 3], [2, 1]], dtype=torch.float64)
         >>> H = torch.tensor([[1.0, 0.1, 2], [0, 1.2, -1], [1e-3, 0, 1]], dtype=torch.float64)
         >>> res = find_homography(x1, apply_homography(H, x1))
@@ -486,7 +486,7 @@ def homography_from_plane(
     Returns:
         ``(..., 3, 3)`` with ``H[2, 2] = 1``.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[800.0, 0, 500], [0, 800, 500], [0, 0, 1]], dtype=torch.float64)
         >>> T = torch.eye(4, dtype=torch.float64)
         >>> n = torch.tensor([0.0, 0, 1], dtype=torch.float64)
@@ -541,7 +541,7 @@ def decompose_homography(
         :class:`HomographyDecomposition`.  For a pure rotation (``sigma1 == sigma3``) all four
         solutions equal ``(H, 0, n)`` with an arbitrary ``n``.
 
-    Example:
+    Examples:
         >>> K = torch.eye(3, dtype=torch.float64)
         >>> dec = decompose_homography(torch.eye(3, dtype=torch.float64) * 2, K)
         >>> dec.rotations.shape, float(dec.translations.abs().max())
@@ -638,7 +638,7 @@ def warp_image(
     Returns:
         ``(B, C, height, width)``.
 
-    Example:
+    Examples:
         >>> img = torch.rand(1, 1, 8, 8, dtype=torch.float64)
         >>> out = warp_image(img, torch.eye(3, dtype=torch.float64)[None], height=8, width=8)
         >>> bool(torch.allclose(out, img))

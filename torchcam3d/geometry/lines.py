@@ -32,7 +32,7 @@ __all__ = [
 def plucker_join(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     """Line through points ``p, q (..., 3)``: ``(p x q, p - q)`` ``(..., 6)``.
 
-    Example:
+    Examples:
         >>> plucker_join(torch.tensor([-3.0, -4, 5]), torch.tensor([5.0, 2, 6])).tolist()
         [-34.0, 43.0, 14.0, -8.0, -6.0, -1.0]
     """
@@ -119,7 +119,7 @@ def pixel_rays_plucker(
 def project_line(K: torch.Tensor, cam_from_world: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
     """Image lines ``(..., 3)`` of 3D lines ``L (..., 6)``: ``vex(C [L] C^T)``, ``a^2 + b^2 = 1``.
 
-    Example:
+    Examples:
         >>> K = torch.eye(3, dtype=torch.float64)
         >>> L = plucker_join(torch.tensor([0.0, 0, 2]), torch.tensor([1.0, 0, 2])).double()
         >>> project_line(K, torch.eye(4, dtype=torch.float64), L).abs().tolist()

@@ -69,7 +69,7 @@ def p3p(
     magnitude: in float32 the median pose error would be ~1e-3 relative); the poses come back
     in the input dtype.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=torch.float64)
         >>> X = torch.tensor([[0.0, 0, 4], [1, 0, 5], [0, 1, 6]], dtype=torch.float64)
         >>> uv = X[:, :2] / X[:, 2:] * 500 + torch.tensor([320.0, 240.0], dtype=torch.float64)

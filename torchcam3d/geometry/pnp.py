@@ -388,7 +388,7 @@ def solve_pnp(
             collinear pixels), or an estimate whose reprojection error is not finite: a
             degenerate problem raises rather than return a pose.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=torch.float64)
         >>> g = torch.Generator().manual_seed(0)
         >>> X = torch.rand(10, 3, generator=g, dtype=torch.float64) + torch.tensor([0, 0, 4.0])

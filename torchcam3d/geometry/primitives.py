@@ -35,7 +35,7 @@ def mkgrid(
     Returns:
         ``(nx * ny, 3)``.
 
-    Example:
+    Examples:
         >>> mkgrid(2, 1.0).tolist()
         [[-0.5, -0.5, 0.0], [-0.5, 0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0]]
     """
@@ -64,7 +64,7 @@ def mkcube(
     Returns:
         ``(8, 3)``; see :func:`cube_edges` for the 12 edges as vertex index pairs.
 
-    Example:
+    Examples:
         >>> mkcube(2.0)[0].tolist()
         [-1.0, -1.0, -1.0]
     """
@@ -92,7 +92,7 @@ def mkcube(
 def cube_edges() -> torch.Tensor:
     """``(12, 2)`` vertex-index pairs of the edges of :func:`mkcube`'s cube.
 
-    Example:
+    Examples:
         >>> cube_edges().shape
         torch.Size([12, 2])
     """
@@ -116,7 +116,7 @@ def chessboard_points(
     Returns:
         ``(rows * columns, 3)``.
 
-    Example:
+    Examples:
         >>> chessboard_points(3, 2, 0.5)[:4].tolist()
         [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.5, 0.0]]
     """

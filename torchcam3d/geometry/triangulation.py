@@ -126,7 +126,7 @@ def triangulate(
             mixed dtypes / devices, degenerate cameras: a camera matrix of rank < 3 (e.g. all
             zeros) or cameras without a baseline (one common centre).
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=torch.float64)
         >>> T2 = torch.eye(4, dtype=torch.float64); T2[0, 3] = -1.0
         >>> P = torch.stack([K @ torch.eye(4, dtype=torch.float64)[:3], K @ T2[:3]])

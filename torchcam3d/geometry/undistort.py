@@ -83,7 +83,7 @@ def undistort_image(
     Returns:
         ``(..., C, H, W)``, differentiable in the image (and in K / distortion).
 
-    Example:
+    Examples:
         >>> img = torch.rand(1, 8, 10, dtype=torch.float64)
         >>> K = torch.tensor([[10.0, 0, 5], [0, 10, 4], [0, 0, 1]], dtype=torch.float64)
         >>> bool(torch.allclose(undistort_image(img, K, None), img))

@@ -40,7 +40,7 @@ def visjac_p(K: torch.Tensor, pixels: torch.Tensor, depth: torch.Tensor | float)
         K: ``(3, 3)`` intrinsics (torchcam3d pixels); pixels: ``(..., 2)``; depth: camera-frame
             ``Z`` of each point, ``(...)`` or a scalar.
 
-    Example:
+    Examples:
         >>> K = torch.tensor([[800.0, 0, 500.5], [0, 800, 500.5], [0, 0, 1]], dtype=torch.float64)
         >>> visjac_p(K, torch.tensor([200.5, 300.5], dtype=torch.float64), 2.0)[0].tolist()
         [-400.0, 0.0, -150.0, 75.0, -912.5, -200.0]

@@ -60,7 +60,7 @@ def bal_to_opencv(camera_params: torch.Tensor):
     """BAL camera parameters ``(N, 9)`` -> ``(K (N,3,3), cam_from_world (N,4,4), distortion
     (N,5))`` in torchcam3d's conventions (virtual principal point ``(0, 0)``).
 
-    Example:
+    Examples:
         >>> K, T, d = bal_to_opencv(torch.tensor([[0.0, 0, 0, 1, 2, 3, 500, 0.1, 0.01]]))
         >>> T[0, :3, 3].tolist(), K[0, 0, 0].item(), d.shape
         ([1.0, -2.0, -3.0], 500.0, torch.Size([1, 5]))
@@ -85,7 +85,7 @@ def opencv_to_bal(K: torch.Tensor, cam_from_world: torch.Tensor, distortion: tor
         ValueError: the cameras are outside BAL's model (``fx != fy``, a principal point other
             than ``(0, 0)``, skew, or distortion other than ``k1``, ``k2``).
 
-    Example:
+    Examples:
         >>> p = torch.tensor([[0.1, -0.2, 0.3, 1, 2, 3, 500, 0.1, 0.01]], dtype=torch.float64)
         >>> torch.allclose(opencv_to_bal(*bal_to_opencv(p)), p, rtol=1e-15, atol=1e-15)
         True
@@ -204,7 +204,7 @@ def read_bal(path: str | Path, *, dtype: torch.dtype = torch.float64) -> BALProb
         ValueError: malformed content, naming the file and the line; indices out of range;
             non-finite numbers.
 
-    Example:
+    Examples:
         >>> import tempfile, os
         >>> d = tempfile.mkdtemp(); f = os.path.join(d, "tiny.txt")
         >>> text = "1 1 1\\n0 0 -1.5 2.0\\n" + "0\\n" * 6 + "500\\n0\\n0\\n1\\n2\\n-9\\n"
@@ -306,7 +306,7 @@ def write_bal(path: str | Path, problem: BALProblem) -> None:
     Raises:
         ShapeError: inconsistent shapes; ValueError: non-finite values or indices out of range.
 
-    Example:
+    Examples:
         >>> import tempfile, os
         >>> f = os.path.join(tempfile.mkdtemp(), "p.txt")
         >>> f64 = dict(dtype=torch.float64)

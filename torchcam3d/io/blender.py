@@ -380,7 +380,7 @@ def read_transforms_json(
             ``depth_file_path`` on some frames only, or sizes contradicting ``height=`` /
             ``width=``.
 
-    Example:
+    Examples:
         >>> import json, tempfile, pathlib
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "transforms.json"
         >>> eye = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 4], [0, 0, 0, 1]]

@@ -299,7 +299,7 @@ def read_cameras_txt(path: str | Path) -> dict[int, ColmapCamera]:
     Returns:
         ``{camera_id: ColmapCamera}`` in file order.
 
-    Example:
+    Examples:
         >>> import tempfile, pathlib
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "cameras.txt"
         >>> _ = path.write_text("# comment\\n1 SIMPLE_RADIAL 640 480 500.5 320 240 -0.01\\n")

@@ -33,7 +33,7 @@ def read_image(path: str | Path, *, background: float = 1.0, premultiplied: bool
         ValueError: the file is not an image Pillow can decode, or ``background`` is not in
             ``[0, 1]``.
 
-    Example:
+    Examples:
         >>> import tempfile, pathlib
         >>> from PIL import Image
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "a.png"

@@ -68,7 +68,7 @@ def llff_image_files(folder: str | Path) -> list[Path]:
     """The image files of ``folder`` in LLFF's order: sorted by file name (plain string order,
     as ``sorted(os.listdir(...))``), non-image files and sub-folders skipped.
 
-    Example:
+    Examples:
         >>> import tempfile, pathlib
         >>> d = pathlib.Path(tempfile.mkdtemp())
         >>> for name in ("b.png", "a.JPG", "notes.txt", "c.jpeg"):
@@ -175,7 +175,7 @@ def read_llff(
             rows, images of different sizes, or images whose aspect ratio differs from the
             stored one by more than a pixel of rounding.
 
-    Example:
+    Examples:
         >>> from importlib.resources import files
         >>> scene = read_llff(files("torchcam3d") / "data" / "llff_fern", factor=8)
         >>> len(scene.cameras), scene.cameras.height, scene.cameras.width

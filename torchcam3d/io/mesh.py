@@ -68,7 +68,7 @@ def load_mesh(path: str | Path, *, dtype: torch.dtype = torch.float32, device=No
         FileNotFoundError: the file does not exist.
         ValueError: unsupported extension, or a file without triangles.
 
-    Example:
+    Examples:
         >>> from pathlib import Path
         >>> import torchcam3d
         >>> mesh = load_mesh(Path(torchcam3d.__file__).parent / "data" / "bunny.ply")

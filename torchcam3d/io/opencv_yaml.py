@@ -551,7 +551,7 @@ def read_opencv_storage(path: str | Path, *, format: str | None = None) -> dict[
             mismatch with the data length, non-numeric data, an unknown ``dt``, or a file over
             :data:`MAX_FILE_BYTES`.
 
-    Example:
+    Examples:
         >>> import tempfile, pathlib
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "calib.xml"
         >>> write_opencv_storage(path, {"image_width": 640, "K": torch.eye(3, dtype=torch.float64)})
@@ -587,7 +587,7 @@ def read_opencv_yaml(path: str | Path) -> dict[str, Any]:
         ValueError: as :func:`read_opencv_storage`, and for an XML or JSON file (read those
             with :func:`read_opencv_storage`).
 
-    Example:
+    Examples:
         >>> import tempfile, pathlib
         >>> path = pathlib.Path(tempfile.mkdtemp()) / "calib.yml"
         >>> write_opencv_yaml(path, {"image_width": 640, "K": torch.eye(3, dtype=torch.float64)})
@@ -1070,7 +1070,7 @@ def read_opencv_stereo_calibration(
     Any YAML, XML or JSON ``FileStorage`` file works (:func:`read_opencv_storage`); distortion
     vectors are handled as in :func:`read_opencv_calibration`.
 
-    Example:
+    Examples:
         >>> import tempfile, pathlib
         >>> folder = pathlib.Path(tempfile.mkdtemp())
         >>> M = torch.tensor([[500.0, 0, 319.5], [0, 500, 239.5], [0, 0, 1]], dtype=torch.float64)

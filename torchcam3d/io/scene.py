@@ -251,7 +251,7 @@ def load_scene(
         ValueError: from the format's reader (naming the file and line or key), or images whose
             size is not their camera's.
 
-    Example:
+    Examples:
         >>> import torchcam3d
         >>> from importlib.resources import files
         >>> fern = load_scene(files("torchcam3d") / "data" / "llff_fern", factor=16)

@@ -152,7 +152,7 @@ def coefficients(names: str, theta2: torch.Tensor) -> list[torch.Tensor]:
         list of ``(...)`` tensors, finite with finite gradients for every ``theta2 >= 0``
         (``D`` only for ``theta < 2 pi``).
 
-    Example:
+    Examples:
         >>> [c.item() for c in coefficients("A B", torch.tensor(0.0))]
         [1.0, 0.5]
     """
@@ -188,7 +188,7 @@ def _host_plan(names: str) -> tuple[tuple[str, ...], bool, tuple[str, ...]]:
 def host_coefficients(names: str, theta2: float) -> list[float]:
     """:func:`coefficients` of a host float (float64's switching rules), for host-side loops.
 
-    Example:
+    Examples:
         >>> host_coefficients("A B", 0.0)
         [1.0, 0.5]
     """
@@ -208,7 +208,7 @@ _HOST_SHORT_THRESHOLD = series_threshold(torch.float64)
 def coefficient(name: str, theta2: torch.Tensor) -> torch.Tensor:
     """One coefficient of the module docstring as a function of ``theta**2 (...)``.
 
-    Example:
+    Examples:
         >>> coefficient("B", torch.zeros(2, dtype=torch.float64)).tolist()
         [0.5, 0.5]
     """

@@ -20,7 +20,7 @@ __all__ = ["so3_exp"]
 def so3_exp(omega: torch.Tensor) -> torch.Tensor:
     """Rodrigues' formula ``R = I + A K + B K^2``, ``K = hat(omega)``, ``(..., 3) -> (..., 3, 3)``.
 
-    Example:
+    Examples:
         >>> so3_exp(torch.zeros(3))
         tensor([[1., 0., 0.],
                 [0., 1., 0.],

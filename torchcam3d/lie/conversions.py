@@ -42,7 +42,7 @@ def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tenso
     Raises:
         ValueError: if an axis is zero.
 
-    Example:
+    Examples:
         >>> R = axis_angle_to_matrix(torch.tensor([0.0, 0.0, 2.0]), torch.tensor(torch.pi / 2))
         >>> (R @ torch.tensor([1.0, 0.0, 0.0])).round(decimals=6) + 0.0
         tensor([0., 1., 0.])
@@ -70,7 +70,7 @@ def matrix_to_axis_angle(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     Returns:
         ``axis (..., 3)`` unit vectors and ``angle (...)`` radians.
 
-    Example:
+    Examples:
         >>> axis, angle = matrix_to_axis_angle(so3_exp(torch.tensor([0.0, 0.5, 0.0])))
         >>> axis, angle
         (tensor([0., 1., 0.]), tensor(0.5000))
@@ -88,7 +88,7 @@ def matrix_to_axis_angle(R: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     """Alias of :func:`~torchcam3d.lie.so3_exp`: rotation vector (axis * angle) to matrix.
 
-    Example:
+    Examples:
         >>> rotvec_to_matrix(torch.zeros(3)).diagonal()
         tensor([1., 1., 1.])
     """
@@ -99,7 +99,7 @@ def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
 def matrix_to_rotvec(R: torch.Tensor) -> torch.Tensor:
     """Alias of :func:`~torchcam3d.lie.so3_log` (angle in ``[0, pi]``).
 
-    Example:
+    Examples:
         >>> matrix_to_rotvec(torch.eye(3))
         tensor([0., 0., 0.])
     """
@@ -124,7 +124,7 @@ def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
         ValueError: if ``a1`` is zero or ``a2`` is parallel to ``a1`` to within rounding (no
             rotation is defined).
 
-    Example:
+    Examples:
         >>> rotation_6d_to_matrix(torch.tensor([2.0, 0.0, 0.0, 1.0, 3.0, 0.0]))
         tensor([[1., 0., 0.],
                 [0., 1., 0.],
@@ -158,7 +158,7 @@ def matrix_to_rotation_6d(R: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 6)``.
 
-    Example:
+    Examples:
         >>> matrix_to_rotation_6d(torch.eye(3))
         tensor([1., 0., 0., 0., 1., 0.])
     """
@@ -192,7 +192,7 @@ def rotation_angle(R: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(...)`` radians.
 
-    Example:
+    Examples:
         >>> rotation_angle(so3_exp(torch.tensor([0.0, 0.0, 1e-9], dtype=torch.float64))).item()
         1e-09
     """
@@ -212,7 +212,7 @@ def rotation_angle_between(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(...)`` radians; see :func:`rotation_angle` for the numerics.
 
-    Example:
+    Examples:
         >>> R = so3_exp(torch.tensor([0.3, 0.0, 0.0]))
         >>> round(rotation_angle_between(torch.eye(3), R).item(), 6)
         0.3
@@ -226,7 +226,7 @@ def rotation_angle_between(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
 def geodesic_distance(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
     """Alias of :func:`rotation_angle_between`.
 
-    Example:
+    Examples:
         >>> geodesic_distance(torch.eye(3), torch.eye(3))
         tensor(0.)
     """
@@ -251,7 +251,7 @@ def random_rotation(
     Returns:
         ``(n, 3, 3)`` or ``(*n, 3, 3)``.
 
-    Example:
+    Examples:
         >>> R = random_rotation(4, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
         >>> bool(torch.allclose(R @ R.mT, torch.eye(3, dtype=torch.float64).expand(4, 3, 3)))
         True

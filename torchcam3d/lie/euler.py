@@ -74,7 +74,7 @@ def euler_to_matrix(angles: torch.Tensor, seq: str) -> torch.Tensor:
     Raises:
         ValueError: for an invalid ``seq``.
 
-    Example:
+    Examples:
         >>> a = torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64)
         >>> torch.allclose(euler_to_matrix(a, "xyz"), euler_to_matrix(a.flip(-1), "ZYX"))
         True
@@ -121,7 +121,7 @@ def matrix_to_euler(R: torch.Tensor, seq: str) -> torch.Tensor:
     Returns:
         ``(..., 3)`` radians.
 
-    Example:
+    Examples:
         >>> a = torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64)
         >>> torch.allclose(matrix_to_euler(euler_to_matrix(a, "ZXY"), "ZXY"), a)
         True

@@ -51,7 +51,7 @@ def quaternion_to_matrix(q_wxyz: torch.Tensor) -> torch.Tensor:
     Raises:
         ValueError: if a quaternion is zero.
 
-    Example:
+    Examples:
         >>> quaternion_to_matrix(torch.tensor([1.0, 0.0, 0.0, 0.0]))
         tensor([[1., 0., 0.],
                 [0., 1., 0.],
@@ -86,7 +86,7 @@ def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 4)`` unit quaternions, scalar first.
 
-    Example:
+    Examples:
         >>> matrix_to_quaternion(torch.eye(3))
         tensor([1., 0., 0., 0.])
     """
@@ -123,7 +123,7 @@ def quaternion_multiply(q1_wxyz: torch.Tensor, q2_wxyz: torch.Tensor) -> torch.T
     Returns:
         ``(..., 4)``, not renormalised.
 
-    Example:
+    Examples:
         >>> i = torch.tensor([0.0, 1.0, 0.0, 0.0]); j = torch.tensor([0.0, 0.0, 1.0, 0.0])
         >>> quaternion_multiply(i, j)
         tensor([0., 0., 0., 1.])
@@ -141,7 +141,7 @@ def quaternion_multiply(q1_wxyz: torch.Tensor, q2_wxyz: torch.Tensor) -> torch.T
 def quaternion_conjugate(q_wxyz: torch.Tensor) -> torch.Tensor:
     """Conjugate ``(w, -x, -y, -z)``, the inverse rotation of a unit quaternion.
 
-    Example:
+    Examples:
         >>> quaternion_conjugate(torch.tensor([1.0, 2.0, 3.0, 4.0]))
         tensor([ 1., -2., -3., -4.])
     """
@@ -161,7 +161,7 @@ def quaternion_apply(q_wxyz: torch.Tensor, points: torch.Tensor) -> torch.Tensor
     Returns:
         ``(..., 3)``.
 
-    Example:
+    Examples:
         >>> q = torch.tensor([0.0, 0.0, 0.0, 1.0])  # pi about z
         >>> quaternion_apply(q, torch.tensor([1.0, 0.0, 0.0]))
         tensor([-1.,  0.,  0.])
@@ -191,7 +191,7 @@ def quaternion_to_rotvec(q_wxyz: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3)``.
 
-    Example:
+    Examples:
         >>> quaternion_to_rotvec(torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64))
         tensor([0.0000, 0.0000, 3.1416], dtype=torch.float64)
     """
@@ -226,7 +226,7 @@ def rotvec_to_quaternion(rotvec: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 4)``.
 
-    Example:
+    Examples:
         >>> rotvec_to_quaternion(torch.zeros(3))
         tensor([1., 0., 0., 0.])
     """
@@ -254,7 +254,7 @@ def quaternion_slerp(
     Returns:
         ``(..., 4)`` unit quaternions.
 
-    Example:
+    Examples:
         >>> q0 = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
         >>> q1 = rotvec_to_quaternion(torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
         >>> quaternion_to_rotvec(quaternion_slerp(q0, q1, 0.25))
@@ -291,7 +291,7 @@ def random_quaternion(
     Returns:
         ``(n, 4)`` or ``(*n, 4)``.
 
-    Example:
+    Examples:
         >>> q = random_quaternion(5, generator=torch.Generator().manual_seed(0))
         >>> q.shape, bool(torch.allclose(q.norm(dim=-1), torch.ones(5)))
         (torch.Size([5, 4]), True)

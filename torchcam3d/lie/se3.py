@@ -50,7 +50,7 @@ __all__ = [
 def se3_hat(xi: torch.Tensor) -> torch.Tensor:
     """``(..., 6) -> (..., 4, 4)`` twist matrix ``[[hat(omega), rho], [0, 0]]``.
 
-    Example:
+    Examples:
         >>> se3_hat(torch.tensor([1.0, 2.0, 3.0, 0.0, 0.0, 0.0]))[:3, 3]
         tensor([1., 2., 3.])
     """
@@ -64,7 +64,7 @@ def se3_hat(xi: torch.Tensor) -> torch.Tensor:
 def se3_vee(Xi: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`se3_hat`: ``(..., 4, 4) -> (..., 6)`` as ``(rho, omega)``.
 
-    Example:
+    Examples:
         >>> xi = torch.arange(6.0)
         >>> torch.equal(se3_vee(se3_hat(xi)), xi)
         True
@@ -76,7 +76,7 @@ def se3_vee(Xi: torch.Tensor) -> torch.Tensor:
 def se3_from_rt(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """Assemble ``(..., 4, 4)`` from a rotation ``(..., 3, 3)`` and a translation ``(..., 3)``.
 
-    Example:
+    Examples:
         >>> se3_from_rt(torch.eye(3), torch.ones(3))[:3, 3]
         tensor([1., 1., 1.])
     """
@@ -107,7 +107,7 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
     Returns:
         Transforms ``(..., 4, 4)``.
 
-    Example:
+    Examples:
         >>> T = se3_exp(torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
         >>> T[:3, 3]
         tensor([1., 0., 0.])
@@ -137,7 +137,7 @@ def se3_log(T: torch.Tensor) -> torch.Tensor:
     Returns:
         Twists ``(..., 6)``.
 
-    Example:
+    Examples:
         >>> xi = torch.tensor([0.3, -0.1, 0.2, 0.1, 0.2, -0.3], dtype=torch.float64)
         >>> torch.allclose(se3_log(se3_exp(xi)), xi, atol=1e-14)
         True
@@ -156,7 +156,7 @@ def se3_log(T: torch.Tensor) -> torch.Tensor:
 def se3_inverse(T: torch.Tensor) -> torch.Tensor:
     """Inverse of a rigid transform, ``[[R^T, -R^T t], [0, 1]]`` (exact, no matrix inverse).
 
-    Example:
+    Examples:
         >>> T = se3_exp(torch.tensor([0.1, 0.2, 0.3, 0.4, 0.5, 0.6], dtype=torch.float64))
         >>> torch.allclose(se3_inverse(T) @ T, torch.eye(4, dtype=torch.float64))
         True
@@ -170,7 +170,7 @@ def se3_inverse(T: torch.Tensor) -> torch.Tensor:
 def se3_compose(c_from_b: torch.Tensor, b_from_a: torch.Tensor) -> torch.Tensor:
     """``c_from_a = c_from_b @ b_from_a`` with broadcasting over batch dimensions.
 
-    Example:
+    Examples:
         >>> se3_compose(torch.eye(4), torch.eye(4)).shape
         torch.Size([4, 4])
     """
@@ -190,7 +190,7 @@ def se3_apply(b_from_a: torch.Tensor, points_a: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., P, 3)``.
 
-    Example:
+    Examples:
         >>> se3_apply(torch.eye(4), torch.ones(5, 3)).shape
         torch.Size([5, 3])
     """
@@ -212,7 +212,7 @@ def se3_adjoint(T: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 6, 6)``.
 
-    Example:
+    Examples:
         >>> se3_adjoint(torch.eye(4)).shape
         torch.Size([6, 6])
     """
@@ -259,7 +259,7 @@ def se3_left_jacobian(xi: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 6, 6)``.
 
-    Example:
+    Examples:
         >>> torch.equal(se3_left_jacobian(torch.zeros(6)), torch.eye(6))
         True
     """
@@ -278,7 +278,7 @@ def se3_right_jacobian(xi: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 6, 6)``.
 
-    Example:
+    Examples:
         >>> xi = torch.tensor([0.1, 0.2, 0.3, 0.3, -0.2, 0.1], dtype=torch.float64)
         >>> lhs = se3_left_jacobian(xi)
         >>> torch.allclose(lhs, se3_adjoint(se3_exp(xi)) @ se3_right_jacobian(xi))
@@ -299,7 +299,7 @@ def se3_left_jacobian_inverse(xi: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 6, 6)``.
 
-    Example:
+    Examples:
         >>> xi = torch.tensor([0.1, 0.2, 0.3, 0.3, -0.2, 0.1], dtype=torch.float64)
         >>> eye = torch.eye(6, dtype=torch.float64)
         >>> torch.allclose(se3_left_jacobian_inverse(xi) @ se3_left_jacobian(xi), eye)
@@ -321,7 +321,7 @@ def se3_right_jacobian_inverse(xi: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 6, 6)``.
 
-    Example:
+    Examples:
         >>> xi = torch.tensor([0.1, 0.2, 0.3, 0.3, -0.2, 0.1], dtype=torch.float64)
         >>> eye = torch.eye(6, dtype=torch.float64)
         >>> torch.allclose(se3_right_jacobian(xi) @ se3_right_jacobian_inverse(xi), eye)
@@ -346,7 +346,7 @@ def se3_interpolate(T0: torch.Tensor, T1: torch.Tensor, t: torch.Tensor | float)
     Returns:
         ``(..., 4, 4)``.
 
-    Example:
+    Examples:
         >>> T1 = se3_exp(torch.tensor([1.0, 0.0, 0.0, 0.0, 0.0, 0.5], dtype=torch.float64))
         >>> T = se3_interpolate(torch.eye(4, dtype=torch.float64), T1, 0.5)
         >>> torch.allclose(T @ T, T1)

@@ -25,7 +25,7 @@ __all__ = ["sl3_hat", "sl3_vee", "sl3_exp", "sl3_log", "sl3_act"]
 def sl3_hat(h: torch.Tensor) -> torch.Tensor:
     """``(..., 8) -> (..., 3, 3)`` traceless matrix in BARF's generator order (module docstring).
 
-    Example:
+    Examples:
         >>> sl3_hat(torch.arange(1.0, 9.0))
         tensor([[  5.,   3.,   1.],
                 [  4., -11.,   2.],
@@ -39,7 +39,7 @@ def sl3_hat(h: torch.Tensor) -> torch.Tensor:
 def sl3_vee(A: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`sl3_hat`; a trace is removed first (orthogonal projection onto sl(3)).
 
-    Example:
+    Examples:
         >>> h = torch.arange(1.0, 9.0)
         >>> torch.equal(sl3_vee(sl3_hat(h)), h)
         True
@@ -66,7 +66,7 @@ def sl3_exp(h: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)`` homographies.
 
-    Example:
+    Examples:
         >>> H = sl3_exp(torch.tensor([0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
         >>> H[0, 2].item() == 0.10000000149011612, round(torch.linalg.det(H).item(), 6)
         (True, 1.0)
@@ -163,7 +163,7 @@ def sl3_log(H: torch.Tensor) -> torch.Tensor:
     Raises:
         ValueError: if a determinant is not positive or ``H`` is not finite.
 
-    Example:
+    Examples:
         >>> h = torch.tensor([0.1, -0.2, 0.05, 0.02, 0.1, -0.1, 0.01, 0.03], dtype=torch.float64)
         >>> torch.allclose(sl3_log(sl3_exp(h)), h, atol=1e-12)
         True
@@ -190,7 +190,7 @@ def sl3_act(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     the planar experiment in ``refine`` share (both may import ``lie``). Points mapped to the
     line at infinity give ``inf``/``nan``, as the formula does.
 
-    Example:
+    Examples:
         >>> H = torch.tensor([[2.0, 0, 1], [0, 2, 0], [0, 0, 1]])
         >>> sl3_act(H, torch.tensor([[1.0, 1.0]])).tolist()
         [[3.0, 2.0]]

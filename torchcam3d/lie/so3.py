@@ -37,7 +37,7 @@ def so3_hat(omega: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)``.
 
-    Example:
+    Examples:
         >>> so3_hat(torch.tensor([1.0, 2.0, 3.0]))
         tensor([[ 0., -3.,  2.],
                 [ 3.,  0., -1.],
@@ -55,7 +55,7 @@ def so3_vee(Omega: torch.Tensor) -> torch.Tensor:
     The input is not required to be exactly skew-symmetric; its skew part is used
     (``vee((A - A^T) / 2)``), which is the orthogonal projection onto so(3).
 
-    Example:
+    Examples:
         >>> so3_vee(so3_hat(torch.tensor([1.0, 2.0, 3.0])))
         tensor([1., 2., 3.])
     """
@@ -80,7 +80,7 @@ def so3_coefficients(theta2: torch.Tensor, order: int = 2) -> tuple[torch.Tensor
     Returns:
         ``(A, B[, C])`` each ``(...)``, finite with finite gradients for every ``theta2 >= 0``.
 
-    Example:
+    Examples:
         >>> [c.item() for c in so3_coefficients(torch.tensor(0.0), order=3)]
         [1.0, 0.5, 0.1666666716337204]
     """
@@ -118,7 +118,7 @@ def so3_exp(omega: torch.Tensor) -> torch.Tensor:
     Returns:
         Rotation matrices ``(..., 3, 3)``.
 
-    Example:
+    Examples:
         >>> R = so3_exp(torch.tensor([0.0, 0.0, torch.pi / 2], dtype=torch.float64))
         >>> R.round(decimals=6) + 0.0
         tensor([[ 0., -1.,  0.],
@@ -148,7 +148,7 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     Returns:
         Rotation vectors ``(..., 3)``.
 
-    Example:
+    Examples:
         >>> w = torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64)
         >>> torch.allclose(so3_log(so3_exp(w)), w, atol=1e-14)
         True
@@ -180,7 +180,7 @@ def so3_left_jacobian(omega: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)``.
 
-    Example:
+    Examples:
         >>> so3_left_jacobian(torch.zeros(3))
         tensor([[1., 0., 0.],
                 [0., 1., 0.],
@@ -203,7 +203,7 @@ def so3_right_jacobian(omega: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)``.
 
-    Example:
+    Examples:
         >>> w = torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64)
         >>> torch.allclose(so3_right_jacobian(w), so3_left_jacobian(-w))
         True
@@ -226,7 +226,7 @@ def so3_left_jacobian_inverse(omega: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)``.
 
-    Example:
+    Examples:
         >>> w = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
         >>> eye = torch.eye(3, dtype=torch.float64)
         >>> torch.allclose(so3_left_jacobian_inverse(w) @ so3_left_jacobian(w), eye)
@@ -247,7 +247,7 @@ def so3_right_jacobian_inverse(omega: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., 3, 3)``.
 
-    Example:
+    Examples:
         >>> w = torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64)
         >>> eye = torch.eye(3, dtype=torch.float64)
         >>> torch.allclose(so3_right_jacobian(w) @ so3_right_jacobian_inverse(w), eye)

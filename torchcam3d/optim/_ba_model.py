@@ -68,7 +68,7 @@ def project_observations(
         ``"camera"`` ``(2, 6 + q, M)`` (pose tangent ``(rho, omega)`` then the ``q`` intrinsic
         names, per pixel coordinate) and ``"point"`` ``(2, 3, M)``.
 
-    Example:
+    Examples:
         >>> R = torch.eye(3).reshape(9, 1).expand(9, 2)
         >>> X = torch.tensor([[0.0, 1.0], [0.0, 1.0], [2.0, 4.0]])
         >>> K = torch.tensor([[100.0], [100.0], [50.0], [40.0]]).expand(4, 2)
@@ -206,7 +206,7 @@ def reprojection_jacobians(
         ``"pose"`` ``(M, 2, 6)`` (tangent ``(rho, omega)``, left perturbation), ``"point"``
         ``(M, 2, 3)`` and ``"intrinsics"`` ``(M, 2, len(intrinsic_names))``.
 
-    Example:
+    Examples:
         >>> M = 2
         >>> out = reprojection_jacobians(torch.eye(3).expand(M, 3, 3), torch.zeros(M, 3),
         ...     torch.tensor([[0.0, 0.0, 2.0], [1.0, 1.0, 4.0]]),

@@ -160,7 +160,7 @@ class SchurPlan:
     block is then one matrix product ``(m, 3 L) @ (3 L, m)`` over its ``L`` pairs, batched
     over camera pairs of similar ``L`` (padded by at most 25 % with a zero observation).
 
-    Example:
+    Examples:
         >>> plan = SchurPlan(torch.tensor([0, 0, 1, 1]), torch.tensor([0, 1, 0, 1]),
         ...                  torch.tensor([0, 0]), num_points=2, num_groups=1,
         ...                  num_intrinsics=0, dense=True)

@@ -9,7 +9,7 @@ noise and a fraction of outliers (uniform pixels in the image), and perturbs the
 initial estimate. Camera 0 keeps its true pose in the initial estimate, so a solve with
 ``fix_cameras=(0,)`` is directly comparable with the truth up to scale.
 
-Example:
+Examples:
     >>> prob = make_ba_problem(BAProblemConfig(num_cameras=5, num_points=50),
     ...                        generator=torch.Generator().manual_seed(0))
     >>> prob.points_true.shape, prob.pixels.shape[1]
@@ -87,7 +87,7 @@ def ladybug_like_config(scale: int = 1, **overrides) -> BAProblemConfig:
     """The size of BAL's smallest Ladybug problem (49 cameras, 7,776 points, ~31,800
     observations) times ``scale``, with BAL's camera model (one focal, ``k1``, ``k2``).
 
-    Example:
+    Examples:
         >>> ladybug_like_config().num_points
         7776
     """
@@ -281,7 +281,7 @@ def make_ba_problem(
     Raises:
         ValueError: an unknown layout or impossible track lengths.
 
-    Example:
+    Examples:
         >>> p = make_ba_problem(BAProblemConfig(num_cameras=6, num_points=30, layout="along"),
         ...                     generator=torch.Generator().manual_seed(1))
         >>> int(p.camera_index.max()) < 6 and p.inlier.all().item()

@@ -311,7 +311,7 @@ def bundle_adjust(
         ValueError: indices out of range, non-finite input, a camera that is not fixed and has
             no observations, a point with fewer than 2 observations, bad gauge options.
 
-    Example:
+    Examples:
         >>> from torchcam3d.optim.ba_problems import make_ba_problem, BAProblemConfig
         >>> prob = make_ba_problem(BAProblemConfig(num_cameras=4, num_points=60),
         ...                        generator=torch.Generator().manual_seed(0))

@@ -148,7 +148,7 @@ def tangent_dim(block: torch.Tensor, manifold: str) -> int:
 def retract(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Tensor:
     """Apply a tangent increment ``delta (B, d)`` to a block ``(B, *shape)``.
 
-    Example:
+    Examples:
         >>> R = torch.eye(3, dtype=torch.float64)[None]
         >>> retract(R, torch.tensor([[0.0, 0.0, 0.1]], dtype=torch.float64), "so3").shape
         torch.Size([1, 3, 3])
@@ -345,7 +345,7 @@ def _nielsen_damping(mu, nu, accept, gain, active=None):
     Returns:
         ``(mu, nu)``.
 
-    Example:
+    Examples:
         >>> _nielsen_damping(1.0, 2.0, True, 1.0)  # a perfect model: damping divided by 3
         (0.3333333333333333, 2.0)
         >>> _nielsen_damping(1.0, 2.0, False, 0.0)
@@ -425,7 +425,7 @@ def levenberg_marquardt(
     Raises:
         ValueError / TypeError: inconsistent blocks, manifolds or residual shapes.
 
-    Example:
+    Examples:
         >>> t = torch.linspace(0, 1, 20, dtype=torch.float64)
         >>> y = 2.0 * torch.exp(-1.5 * t)
         >>> fn = lambda p: p[:, :1] * torch.exp(p[:, 1:] * t) - y

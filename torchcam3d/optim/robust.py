@@ -33,7 +33,7 @@ Public API:
 All functions are elementwise, keep dtype and device, and are differentiable (the square
 root in Huber is guarded with a double ``where``: its unused branch sees a safe input).
 
-Example:
+Examples:
     >>> import torch
     >>> s = torch.tensor([0.25, 4.0, 100.0], dtype=torch.float64)
     >>> robust_weights(s, "huber", 1.0).tolist()
@@ -107,7 +107,7 @@ class RobustLoss:
 class L2Loss(RobustLoss):
     """Plain least squares: ``rho(s) = s``, ``weight = 1``.
 
-    Example:
+    Examples:
         >>> L2Loss().weight(torch.tensor([9.0])).tolist()
         [1.0]
     """
@@ -123,7 +123,7 @@ class L2Loss(RobustLoss):
 class HuberLoss(RobustLoss):
     """Huber loss: quadratic up to ``|r| = scale``, linear beyond.
 
-    Example:
+    Examples:
         >>> HuberLoss(2.0).weight(torch.tensor([1.0, 16.0])).tolist()
         [1.0, 0.5]
     """
@@ -151,7 +151,7 @@ class HuberLoss(RobustLoss):
 class CauchyLoss(RobustLoss):
     """Cauchy (Lorentzian) loss ``c^2 log(1 + s / c^2)``.
 
-    Example:
+    Examples:
         >>> CauchyLoss(1.0).weight(torch.tensor([0.0, 1.0, 3.0])).tolist()
         [1.0, 0.5, 0.25]
     """
@@ -169,7 +169,7 @@ class CauchyLoss(RobustLoss):
 class TukeyLoss(RobustLoss):
     """Tukey's biweight: redescending, residuals beyond ``scale`` get zero weight.
 
-    Example:
+    Examples:
         >>> TukeyLoss(2.0).weight(torch.tensor([0.0, 2.0, 5.0])).tolist()
         [1.0, 0.25, 0.0]
     """
@@ -207,7 +207,7 @@ def get_loss(kind: str | RobustLoss | None, scale: float = 1.0) -> RobustLoss:
     Raises:
         ValueError: unknown ``kind`` or non-positive ``scale``.
 
-    Example:
+    Examples:
         >>> get_loss("cauchy", 2.0)
         CauchyLoss(scale=2.0)
     """
@@ -235,7 +235,7 @@ def robust_weights(
     Returns:
         ``(...)`` weights in ``[0, 1]``, same dtype and device.
 
-    Example:
+    Examples:
         >>> robust_weights(torch.tensor([0.0, 3.0]), "cauchy", 1.0).tolist()
         [1.0, 0.25]
     """
@@ -247,7 +247,7 @@ def robust_rho(
 ) -> torch.Tensor:
     """Robust loss values ``rho(s)`` for squared residual norms (see :func:`robust_weights`).
 
-    Example:
+    Examples:
         >>> robust_rho(torch.tensor([4.0]), "tukey", 1.0).tolist()
         [0.3333333432674408]
     """

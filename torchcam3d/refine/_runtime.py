@@ -34,7 +34,7 @@ def deferred_interrupts() -> Iterator[StopRequest]:
     :class:`KeyboardInterrupt` at once (the last checkpoint on disk stays whole). The previous
     handlers are restored on exit. Outside the main thread nothing is installed.
 
-    Example:
+    Examples:
         >>> import os, signal
         >>> with deferred_interrupts() as stop:
         ...     os.kill(os.getpid(), signal.SIGTERM)
@@ -63,7 +63,7 @@ def deferred_interrupts() -> Iterator[StopRequest]:
 def frozen(parameters) -> Iterator[None]:
     """``requires_grad=False`` on ``parameters`` for the block, each flag restored after.
 
-    Example:
+    Examples:
         >>> p = torch.nn.Parameter(torch.zeros(2))
         >>> with frozen([p]):
         ...     p.requires_grad
@@ -86,7 +86,7 @@ def frozen(parameters) -> Iterator[None]:
 def torch_threads(n: int) -> Iterator[None]:
     """``torch.set_num_threads(n)`` for the block (``n <= 0``: unchanged), then restored.
 
-    Example:
+    Examples:
         >>> before = torch.get_num_threads()
         >>> with torch_threads(1):
         ...     torch.get_num_threads()

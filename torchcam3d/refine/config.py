@@ -147,7 +147,7 @@ def config_keys(cls: type) -> dict[str, tuple[type, str, Any]]:
 
     Computed once per class (cached): do not modify the returned dict.
 
-    Example:
+    Examples:
         >>> from torchcam3d.refine.schema import RefineConfig
         >>> keys = config_keys(RefineConfig)
         >>> keys["train.iterations"][1:], "scene.near" in keys
@@ -249,7 +249,7 @@ def replace_config(config: T, **changes: Any) -> T:
     """A copy of ``config`` with keys (flat or dotted, as ``--set`` takes them; dots written
     as ``__`` in keyword names) replaced; values are checked like a file's.
 
-    Example:
+    Examples:
         >>> from torchcam3d.refine.planar import PlanarConfig
         >>> replace_config(PlanarConfig(), seed=3).seed
         3
@@ -312,7 +312,7 @@ def check_resume_config(saved: str | dict, config: Any, path: str | Path = "chec
         config: the config dataclass of the resuming run.
         path: the checkpoint, for the message.
 
-    Example:
+    Examples:
         >>> from torchcam3d.refine.planar import PlanarConfig
         >>> old = json.dumps(config_to_dict(PlanarConfig(seed=1)))
         >>> check_resume_config(old, PlanarConfig(seed=1, threads=1))

@@ -29,7 +29,7 @@ def init_from_env(device: torch.device | str = "cpu") -> bool:
     Uses NCCL for CUDA devices and gloo otherwise. Returns whether the run is distributed;
     does nothing (returns True) when a group is already initialised.
 
-    Example:
+    Examples:
         >>> os.environ.get("WORLD_SIZE", "1") != "1" or init_from_env() is False
         True
     """
@@ -65,7 +65,7 @@ def shard(batch_size: int) -> slice:
     Raises:
         ValueError: if ``batch_size`` is not a multiple of the world size.
 
-    Example:
+    Examples:
         >>> shard(8)  # one process renders everything
         slice(0, 8, None)
     """

@@ -46,7 +46,7 @@ def save_checkpoint(state: dict, path: Path) -> None:
     Raises whatever ``torch.save`` raises (e.g. for a missing folder), before ``path`` is
     touched.
 
-    Example:
+    Examples:
         >>> import tempfile
         >>> path = Path(tempfile.mkdtemp()) / "checkpoint.pt"
         >>> save_checkpoint({"iteration": 3}, path)
@@ -79,7 +79,7 @@ def load_checkpoint(path: Path, config, *, mmap: bool = False) -> dict:
         ConfigError: for a file that is not a readable torchcam3d checkpoint (truncated, or
             written by something else).
 
-    Example:
+    Examples:
         >>> import json, tempfile
         >>> from torchcam3d.refine.config import config_to_dict
         >>> from torchcam3d.refine.planar import PlanarConfig
@@ -182,7 +182,7 @@ class NonFiniteLossError(RuntimeError):
 def check_finite_loss(loss: torch.Tensor | float, iteration: int) -> None:
     """Raise :class:`NonFiniteLossError` if ``loss`` (0-dim tensor or float) is NaN or infinite.
 
-    Example:
+    Examples:
         >>> check_finite_loss(torch.tensor(0.5), 3)
         >>> check_finite_loss(torch.tensor(float("nan")), 3)  # doctest: +ELLIPSIS
         Traceback (most recent call last):
@@ -216,7 +216,7 @@ def refinement_cameras(true_cameras: CameraBase, init_cam_from_world: torch.Tens
         learn_focal: learn ``dlog_focal`` (the principal point and distortion stay fixed).
         pose_frame: ``"world"`` or ``"camera"``.
 
-    Example:
+    Examples:
         >>> from torchcam3d.cameras import PinholeCamera
         >>> K = torch.tensor([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]])
         >>> data = PinholeCamera(K=K, cam_from_world=torch.eye(4).expand(3, 4, 4).clone(),
@@ -338,7 +338,7 @@ def pose_lr(config: OptimConfig, iteration: int) -> float:
     scene is still blank the poses would otherwise take full-size steps along meaningless
     gradients (a camera can leave its basin before the scene can pull it back).
 
-    Example:
+    Examples:
         >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
         ...                   (1e-2, 1e-4), pose_warmup=0.1)
         >>> round(pose_lr(cfg, 0), 6), round(pose_lr(cfg, 100), 6)  # ramp 1/10; end value
@@ -361,7 +361,7 @@ def focal_lr(config: OptimConfig, iteration: int) -> float:
     a parameter moves by about its learning rate per step, and at a constant rate the gradient
     noise of the ray batches keeps the focal wandering.
 
-    Example:
+    Examples:
         >>> cfg = OptimConfig(100, 8, 4, 0, 2.0, 6.0, 1.0, (1e-3, 1e-4), (1e-2, 1e-3),
         ...                   (1e-2, 1e-4), lr_focal=(1e-3, 1e-5), focal_warmup=0.5)
         >>> round(focal_lr(cfg, 24), 6), round(focal_lr(cfg, 100), 6)

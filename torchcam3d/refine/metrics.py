@@ -39,7 +39,7 @@ class Sim3(NamedTuple):
     def inverse(self) -> Sim3:
         """The inverse similarity ``x_src = R^T (x_dst - t) / scale``.
 
-        Example:
+        Examples:
             >>> sim = Sim3(torch.tensor(2.0), torch.eye(3), torch.ones(3))
             >>> inv = sim.inverse()
             >>> float(inv.scale), inv.t
@@ -66,7 +66,7 @@ def umeyama_sim3(points_src: torch.Tensor, points_dst: torch.Tensor) -> Sim3:
         ShapeError: for mismatched shapes.
         ValueError: for fewer than 3 points or (near-)collinear source points.
 
-    Example:
+    Examples:
         >>> src = torch.tensor([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
         >>> sim = umeyama_sim3(src, 2 * src + 1)
         >>> round(float(sim.scale), 4), sim.t.round(decimals=4)
@@ -131,7 +131,7 @@ def rotation_error_deg(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     Uses ``atan2(|vee(D - D^T)| / 2, (tr D - 1) / 2)`` with ``D = R_a R_b^T``, accurate near 0
     and near 180 degrees (unlike ``acos``).
 
-    Example:
+    Examples:
         >>> rotation_error_deg(torch.eye(3), torch.eye(3))
         tensor(0.)
     """
@@ -163,7 +163,7 @@ def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Ten
     Returns:
         dict with ``rotation_deg (N,)``, ``translation (N,)`` and ``aligned (N, 4, 4)``.
 
-    Example:
+    Examples:
         >>> T = torch.eye(4).expand(4, 4, 4).clone(); T[:, :3, 3] = torch.randn(4, 3)
         >>> errs = pose_errors(T, T)
         >>> bool(errs["rotation_deg"].abs().max() < 1e-3)
@@ -192,7 +192,7 @@ def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Ten
 def psnr(image: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
     """Peak signal-to-noise ratio in dB for images in ``[0, 1]`` over all elements.
 
-    Example:
+    Examples:
         >>> round(float(psnr(torch.full((3, 4, 4), 0.5), torch.full((3, 4, 4), 0.6))), 3)
         20.0
     """

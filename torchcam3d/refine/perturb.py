@@ -33,7 +33,7 @@ def perturb_se3(cam_from_world: torch.Tensor, std: float = 0.15,
     Returns:
         ``(N, 4, 4)`` perturbed cameras.
 
-    Example:
+    Examples:
         >>> T = torch.eye(4).expand(3, 4, 4)
         >>> perturb_se3(T, 0.0).allclose(T)
         True

@@ -232,7 +232,7 @@ def mosaic_schedule(cfg: PlanarConfig, progress: float) -> tuple[float, torch.Te
         estimated sl(3) parameters and the weight of patches ``1..N-1`` in the mosaic. Without
         ``coarse_to_fine``: ``(0, all, 1)``.
 
-    Example:
+    Examples:
         >>> sigma, free, others = mosaic_schedule(PlanarConfig(field="mosaic"), 0.0)
         >>> sigma, free.tolist(), others
         (24.0, [True, True, False, False, False, False, False, False], 0.0)

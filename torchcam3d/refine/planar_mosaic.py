@@ -46,7 +46,7 @@ def gaussian_lowpass(x: torch.Tensor, sigma: float) -> torch.Tensor:
     ``sigma <= 0.3`` returns ``x``. Linear, so blurring a residual blurs both of its terms
     identically.
 
-    Example:
+    Examples:
         >>> gaussian_lowpass(torch.ones(1, 1, 32, 32), 6.0).shape
         torch.Size([1, 1, 8, 8])
     """
@@ -75,7 +75,7 @@ def sl3_exp_jacobian(h: torch.Tensor) -> torch.Tensor:
 
     Uses the block identity ``expm([[A, E], [0, A]])[:3, 3:] = D expm(A)[E]``.
 
-    Example:
+    Examples:
         >>> sl3_exp_jacobian(torch.zeros(1, 8))[0, 0, 2, 0]  # d H_13 / d h1 at 0
         tensor(1.)
     """
@@ -98,7 +98,7 @@ def homography_point_jacobian(xy: torch.Tensor, H: torch.Tensor,
         H: ``(N, 3, 3)`` homographies.
         dH: ``(N, 3, 3, K)`` derivatives of ``H``.
 
-    Example:
+    Examples:
         >>> H = torch.eye(3)[None]; dH = sl3_exp_jacobian(torch.zeros(1, 8))
         >>> homography_point_jacobian(torch.zeros(1, 2), H, dH)[1][0, 0, :, :2]
         tensor([[1., 0.],

@@ -166,7 +166,7 @@ def focus_point(cam_from_world: torch.Tensor) -> tuple[torch.Tensor, float]:
         ``(point, rms)``: the point and the root-mean-square distance of the axes from it
         (scene units; ``inf`` when the axes are all parallel).
 
-    Example:
+    Examples:
         >>> from torchcam3d.cameras.transforms import look_at_cam_from_world
         >>> eyes = torch.tensor([[4.0, 0, 0], [0, 4, 0], [0, 0, 4]])
         >>> ups = torch.tensor([[0, 0, 1.0], [0, 0, 1.0], [0, 1.0, 0]])
@@ -206,7 +206,7 @@ def look_at_hypotheses(cam_from_world: torch.Tensor, focus: torch.Tensor, radius
     Returns:
         ``(H, 4, 4)`` poses.
 
-    Example:
+    Examples:
         >>> T = torch.eye(4); T[2, 3] = 4.0  # at (0, 0, -4), looking at the origin
         >>> H = look_at_hypotheses(T, torch.zeros(3), 4.0, (), 8.0, ())
         >>> H.shape, bool(torch.allclose(H[1], T, atol=1e-6))

@@ -7,7 +7,7 @@
 :class:`SplatTrainConfig`). Keys load with their section (``scene.grid_resolutions``) or,
 being unique within a config, without it (:mod:`torchcam3d.refine.config`).
 
-Example:
+Examples:
     >>> from torchcam3d.refine.config import load_config
     >>> cfg = load_config(RefineConfig, None, ["seed=3", "scene.grid_resolutions=[8, 16]"])
     >>> cfg.protocol.seed, cfg.scene.grid_resolutions, cfg.train.iterations

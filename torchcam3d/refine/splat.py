@@ -72,7 +72,7 @@ def render_cloud(cloud: GaussianCloud, cameras: CameraBase, factor: int = 1,
     Returns:
         ``(V, 3, height // factor, width // factor)`` images.
 
-    Example:
+    Examples:
         >>> cloud = GaussianCloud(torch.zeros(1, 3), 0.1, torch.full((1, 3), 0.2), 0.9)
         >>> T = torch.eye(4).unsqueeze(0); T[0, 2, 3] = 3.0  # camera 3 units before the origin
         >>> from torchcam3d.cameras import PinholeCamera

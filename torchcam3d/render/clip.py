@@ -40,7 +40,7 @@ def clip_near_plane(verts_cam: torch.Tensor, faces: torch.Tensor, znear: float):
     Returns:
         :class:`ClippedMesh`, or ``None`` when no face crosses the plane in any camera.
 
-    Example:
+    Examples:
         >>> v = torch.tensor([[[0.0, 0, -1], [1, 0, 1], [0, 1, 1]]])
         >>> out = clip_near_plane(v, torch.tensor([[0, 1, 2]]), 0.5)
         >>> out.valid.tolist(), float(out.verts_cam[0, 3:, 2].min())

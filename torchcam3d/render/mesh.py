@@ -128,7 +128,7 @@ def sigma_from_ndc(sigma_ndc2: float, height: int, width: int) -> float:
     PyTorch3D's NDC spans 2 units across the image's shorter side, so one NDC unit is
     ``min(height, width) / 2`` pixels.
 
-    Example:
+    Examples:
         >>> sigma_from_ndc(1e-4, 256, 256)
         1.6384
     """
@@ -219,7 +219,7 @@ def rasterize_mesh_screen(
     Returns:
         :class:`Fragments`.
 
-    Example:
+    Examples:
         >>> pix = torch.tensor([[[1.0, 1.0], [7.0, 1.0], [1.0, 7.0]]])
         >>> frags = rasterize_mesh_screen(pix, torch.ones(1, 3), torch.tensor([[0, 1, 2]]),
         ...                               height=8, width=8)
@@ -350,7 +350,7 @@ def rasterize_mesh(
             ``verts``. ValueError: ``verts`` of another dtype / device than the cameras,
             ``faces`` outside ``verts``, non-finite ``verts``, bad options.
 
-    Example:
+    Examples:
         >>> from torchcam3d.cameras import PinholeCamera
         >>> K = torch.tensor([[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]])
         >>> T = torch.eye(4); T[2, 3] = 3.0

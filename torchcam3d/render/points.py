@@ -205,7 +205,7 @@ def render_points(
         ValueError: tensors of another dtype / device than the cameras, non-finite values,
             opacities outside [0, 1], a negative radius, bad options.
 
-    Example:
+    Examples:
         >>> from torchcam3d.cameras import PinholeCamera
         >>> cam = PinholeCamera.look_at([0.0, 0, -3], [0.0, 0, 0], [0.0, -1, 0], fov=40.0,
         ...                             height=16, width=16)

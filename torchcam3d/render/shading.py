@@ -86,7 +86,7 @@ def interpolate_face_attributes(
     ``faces (F, 3)`` index the attribute rows (use the UV faces for UV coordinates). Empty
     fragments get zeros.
 
-    Example:
+    Examples:
         >>> from torchcam3d.render import rasterize_mesh_screen
         >>> pix = torch.tensor([[[0.0, 0.0], [8.0, 0.0], [0.0, 8.0]]])
         >>> faces = torch.tensor([[0, 1, 2]])
@@ -126,7 +126,7 @@ def face_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
 def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     """Area-weighted unit vertex normals ``(..., V, 3)`` (zero for unreferenced vertices).
 
-    Example:
+    Examples:
         >>> v = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
         >>> vertex_normals(v, torch.tensor([[0, 1, 2]]))[0]
         tensor([0., 0., 1.])
@@ -144,7 +144,7 @@ def soft_silhouette(fragments: Fragments, *, sigma: float) -> torch.Tensor:
 
     ``sigma`` in squared pixels (as the rasteriser's ``blur_sigma``).
 
-    Example:
+    Examples:
         >>> from torchcam3d.render import rasterize_mesh_screen
         >>> pix = torch.tensor([[[1.0, 1.0], [7.0, 1.0], [1.0, 7.0]]])
         >>> frags = rasterize_mesh_screen(pix, torch.ones(1, 3), torch.tensor([[0, 1, 2]]),
@@ -331,7 +331,7 @@ def render_mesh(
         :class:`MeshRender` ``(image (N, C, H, W), alpha (N, H, W), depth (N, H, W),
         fragments)``.
 
-    Example:
+    Examples:
         >>> from torchcam3d.cameras import PinholeCamera
         >>> cam = PinholeCamera.look_at([0.0, 0, 3], [0.0, 0, 0], [0.0, 1, 0], fov=40.0,
         ...                             height=16, width=16)

@@ -67,7 +67,7 @@ def sample_along_rays(
     ``uniform`` ``(*shape, num_samples)`` in ``[0, 1)`` replaces the stratified draw (callers
     that shard a batch across processes draw the whole batch's numbers once).
 
-    Example:
+    Examples:
         >>> sample_along_rays((1,), 2.0, 6.0, 4, stratified=False, dtype=torch.float32,
         ...                   device=torch.device("cpu"))
         tensor([[2.5000, 3.5000, 4.5000, 5.5000]])
@@ -111,7 +111,7 @@ def composite(
     Returns:
         :class:`VolumeRender`.
 
-    Example:
+    Examples:
         >>> t = torch.tensor([[1.5]]); out = composite(torch.ones(1, 1, 3), torch.tensor([[0.0]]),
         ...                                            t, 1.0, 2.0, 1.0)
         >>> out.color, out.opacity
@@ -203,7 +203,7 @@ def render_rays(
         ShapeError: if origins and directions are not matching ``(..., 3)``.
         ValueError: for an empty or negative range or ``num_samples < 1``.
 
-    Example:
+    Examples:
         >>> field = lambda p, d: (torch.ones_like(p), torch.full(p.shape[:-1], 1e3))
         >>> out = render_rays(field, torch.zeros(2, 3), torch.tensor([[0., 0., 1.]] * 2),
         ...                   near=1.0, far=2.0, num_samples=8, stratified=False)

@@ -48,7 +48,7 @@ def c2f_weights(
     Raises:
         ValueError: if ``num_freqs < 1`` or ``end <= start``.
 
-    Example:
+    Examples:
         >>> c2f_weights(0.3, 4, 0.1, 0.5)  # alpha = 2: bands 0 and 1 on
         tensor([1., 1., 0., 0.])
     """
@@ -82,7 +82,7 @@ def positional_encoding(
     Raises:
         ShapeError: if ``weights`` is not ``(L,)``.
 
-    Example:
+    Examples:
         >>> positional_encoding(torch.zeros(2, 3), 4).shape
         torch.Size([2, 27])
     """
@@ -110,7 +110,7 @@ class CoarseToFineEncoding(nn.Module):
         num_freqs: number of bands ``L``.
         coarse_to_fine: ``(start, end)`` progress range of the schedule, or ``None``.
 
-    Example:
+    Examples:
         >>> enc = CoarseToFineEncoding(2, 8, (0.0, 0.4))
         >>> enc.set_progress(0.0); enc(torch.zeros(5, 2)).shape
         torch.Size([5, 34])

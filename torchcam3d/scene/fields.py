@@ -49,7 +49,7 @@ class NeuralField(nn.Module):
         skip: index of the layer that receives the encoded input again (BARF: 4).
         coarse_to_fine: ``(start, end)`` of the schedule (BARF: ``(0.1, 0.5)``) or ``None``.
 
-    Example:
+    Examples:
         >>> field = NeuralField(width=32)
         >>> rgb, density = field(torch.zeros(7, 3), torch.tensor([[0.0, 0.0, 1.0]]).expand(7, 3))
         >>> rgb.shape, density.shape
@@ -120,7 +120,7 @@ class FeatureGrid(nn.Module):
         coarse_to_fine: ``(start, end)`` or ``None`` (all levels on).
         init_scale: half-width of the uniform initialisation of the features.
 
-    Example:
+    Examples:
         >>> grid = FeatureGrid(3, [4, 8], features=2, bounds=(-1.0, 1.0))
         >>> grid(torch.zeros(5, 3)).shape
         torch.Size([5, 4])
@@ -204,7 +204,7 @@ class GridField(nn.Module):
         view_freqs: bands of the view-direction encoding, or ``None`` (view-independent colour).
         density_bias: initial bias of the density logit (negative: starts nearly empty).
 
-    Example:
+    Examples:
         >>> field = GridField(resolutions=[4, 8], features=2, hidden=8)
         >>> rgb, density = field(torch.zeros(6, 3), torch.zeros(6, 3))
         >>> rgb.shape, density.shape

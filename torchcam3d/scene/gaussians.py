@@ -42,7 +42,7 @@ class GaussianCloud(nn.Module):
         means: ``(P, 3)`` parameter. ``log_scales (P, 3)``, ``quaternions (P, 4)``,
         ``opacity_logits (P,)``, ``color_logits (P, 3)``: the other raw parameters.
 
-    Example:
+    Examples:
         >>> cloud = GaussianCloud(torch.zeros(5, 3), 0.1, torch.full((5, 3), 0.5), 0.5)
         >>> len(cloud), cloud.scales.shape, round(float(cloud.opacities[0]), 3)
         (5, torch.Size([5, 3]), 0.5)
@@ -130,7 +130,7 @@ class GaussianCloud(nn.Module):
         parent's divided by ``shrink``; rotation, opacity and colour are copied. Used for
         coarse-to-fine growth: few large Gaussians early, twice as many finer ones later.
 
-        Example:
+        Examples:
             >>> cloud = GaussianCloud(torch.zeros(3, 3), 0.16, torch.full((3, 3), 0.5), 0.5)
             >>> child = cloud.split()
             >>> len(child), round(float(child.scales[0, 0]), 3)
@@ -167,7 +167,7 @@ class GaussianCloud(nn.Module):
                dtype: torch.dtype | None = None) -> GaussianCloud:
         """``num`` Gaussians uniform in the cube ``[lo, hi]^3`` with random grey-ish colours.
 
-        Example:
+        Examples:
             >>> cloud = GaussianCloud.random(100, (-1.0, 1.0), scale=0.05)
             >>> bool(cloud.means.abs().max() <= 1.0)
             True
@@ -188,7 +188,7 @@ class GaussianCloud(nn.Module):
                     generator: torch.Generator | None = None) -> GaussianCloud:
         """Isotropic Gaussians at ``points (P, 3)`` (each moved by ``U(-jitter, jitter)^3``).
 
-        Example:
+        Examples:
             >>> cloud = GaussianCloud.from_points(torch.zeros(3, 3), torch.ones(3, 3), scale=0.1)
             >>> cloud.colors.shape
             torch.Size([3, 3])
@@ -238,7 +238,7 @@ def carve_visual_hull(cameras, masks: torch.Tensor, images: torch.Tensor, *,
     Raises:
         ValueError: for a bad ``min_fraction`` or when no voxel is kept.
 
-    Example:
+    Examples:
         >>> from torchcam3d.cameras import PinholeCamera
         >>> cam = PinholeCamera.look_at([0.0, 0, -3], [0.0, 0, 0], [0.0, -1, 0], fov=40.0,
         ...                             height=8, width=8)

@@ -23,7 +23,7 @@ class ImageMLP(nn.Module):
     BARF's planar experiment uses ``L = 8`` (input 34), four hidden layers of 256 and the
     coarse-to-fine range ``(0, 0.4)``.
 
-    Example:
+    Examples:
         >>> ImageMLP(width=16)(torch.zeros(4, 2)).shape
         torch.Size([4, 3])
     """
@@ -51,7 +51,7 @@ class ImageMLP(nn.Module):
 class ImageGridField(nn.Module):
     """Fast planar image field: :class:`FeatureGrid` (2D) followed by a tiny MLP to RGB.
 
-    Example:
+    Examples:
         >>> ImageGridField(resolutions=[4, 8], features=2, hidden=8)(torch.zeros(3, 2)).shape
         torch.Size([3, 3])
     """
