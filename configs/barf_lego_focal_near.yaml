@@ -3,7 +3,7 @@
 # coupled to the camera distances (focal_dolly: the focal parameter moves the cameras with it, a
 # dolly zoom, so it follows only the perspective signal, and the per-camera corrections take the
 # image size). Slow focal rate 2e-4 -> 2e-5, ramped up over the first 20% of the run. Measured
-# (docs/barf.md, "Session 11"): from 1% long the focal ends within 0.3% on seeds 0-3; from 1%
+# (docs/barf.md, "Learnable intrinsics"): from 1% long the focal ends within 0.3% on seeds 0-3; from 1%
 # short it does not (-0.57% and -1.12% on seeds 0 and 2), and from 5% long it does not either
 # (configs/barf_lego_focal.yaml). The coupled focal, too, leans short at 100x100.
 data: lego_100

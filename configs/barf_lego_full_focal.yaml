@@ -4,8 +4,8 @@
 # a ramp over the first 5% of the run, then a decay from 1e-3 to 1e-5 that ends where the
 # focal is frozen, at the start of coarse-to-fine (focal_end = 0.1, focal_anneal). Measured on
 # these views: the focal drifts during coarse-to-fine and nothing pulls it back once the scene
-# has formed, and at a constant rate it wanders by +-0.3-0.5% before coarse-to-fine (the
-# session-4 version of this file, lr_focal [1e-3, 1e-4] over the whole run with a 20% ramp,
+# has formed, and at a constant rate it wanders by +-0.3-0.5% before coarse-to-fine (an earlier
+# version of this file, lr_focal [1e-3, 1e-4] over the whole run with a 20% ramp,
 # froze seed 3 at +1.07%). docs/barf.md, "Learnable intrinsics at 200x200".
 data: lego_200
 noise: se3
