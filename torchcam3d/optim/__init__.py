@@ -1,7 +1,10 @@
 """torchcam3d.optim: robust losses, a batched Levenberg-Marquardt / Gauss-Newton solver and
-sparse bundle adjustment (Schur complement on the point blocks)."""
+sparse bundle adjustment (Schur complement on the point blocks).
 
-from .ba_problems import BAProblem, BAProblemConfig, ladybug_like_config, make_ba_problem
+Synthetic bundle-adjustment problems for tests and benchmarks are in
+:mod:`torchcam3d.optim.ba_problems` (not part of this package's names).
+"""
+
 from .bundle import BundleAdjustOptions, BundleAdjustReport, BundleAdjustResult, bundle_adjust
 from .lm import LMConfig, LMReport, LMResult, levenberg_marquardt, retract, tangent_dim
 from .robust import (
@@ -21,10 +24,6 @@ __all__ = [
     "BundleAdjustOptions",
     "BundleAdjustReport",
     "BundleAdjustResult",
-    "make_ba_problem",
-    "BAProblem",
-    "BAProblemConfig",
-    "ladybug_like_config",
     "LMConfig",
     "LMReport",
     "LMResult",
