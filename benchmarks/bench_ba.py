@@ -115,7 +115,7 @@ def run_torchcam3d(path: str, ftol: float) -> dict:
     import torch
 
     from torchcam3d.io.bal import BALProblem
-    from torchcam3d.optim.bundle import BundleAdjustOptions, bundle_adjust
+    from torchcam3d.optim.bundle import BundleAdjustConfig, bundle_adjust
 
     d = _load(path)
     t = lambda a: torch.from_numpy(a)  # noqa: E731
@@ -128,7 +128,7 @@ def run_torchcam3d(path: str, ftol: float) -> dict:
     t0 = time.perf_counter()
     res = bundle_adjust(cams, bal.points_world, bal.camera_index, bal.point_index, bal.pixels,
                         optimize_intrinsics=("focal", "k1", "k2"),
-                        options=BundleAdjustOptions(function_tolerance=ftol))
+                        config=BundleAdjustConfig(function_tolerance=ftol))
     elapsed, cpu = time.perf_counter() - t0, _cpu_s() - c0
     out = BALProblem.from_cameras(res.cameras, res.points_world, bal.camera_index,
                                   bal.point_index, bal.pixels)

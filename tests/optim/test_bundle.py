@@ -8,7 +8,7 @@ import torch
 from torchcam3d.cameras import PinholeCamera
 from torchcam3d.lie import se3_exp
 from torchcam3d.optim.ba_problems import BAProblemConfig, make_ba_problem
-from torchcam3d.optim.bundle import BundleAdjustOptions, bundle_adjust
+from torchcam3d.optim.bundle import BundleAdjustConfig, bundle_adjust
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -42,7 +42,7 @@ def _effective_parameters(p, intrinsics_per_group=0, groups=0):
 def test_converges_to_noise_floor(layout, solver):
     """RMS of the residual coordinates within 5 % of sigma sqrt((2M - p) / (2M))."""
     p = _problem(layout=layout, rotation_noise=0.02, translation_noise=0.05, point_noise=0.05)
-    res = _solve(p, options=BundleAdjustOptions(linear_solver=solver))
+    res = _solve(p, config=BundleAdjustConfig(linear_solver=solver))
     expected = p.expected_rms(_effective_parameters(p))
     assert res.report.termination != "max_iterations"
     assert abs(res.rms - expected) <= 0.05 * expected
@@ -54,8 +54,8 @@ def test_converges_to_noise_floor(layout, solver):
 
 def test_dense_and_cg_agree():
     p = _problem(seed=3)
-    a = _solve(p, fix_scale=True, options=BundleAdjustOptions(linear_solver="dense"))
-    b = _solve(p, fix_scale=True, options=BundleAdjustOptions(linear_solver="cg",
+    a = _solve(p, fix_scale=True, config=BundleAdjustConfig(linear_solver="dense"))
+    b = _solve(p, fix_scale=True, config=BundleAdjustConfig(linear_solver="cg",
                                                              cg_tolerance=1e-8))
     assert b.report.cg_iterations > 0
     assert abs(a.cost - b.cost) <= 1e-6 * a.cost
@@ -95,7 +95,7 @@ def test_tukey_with_cauchy_warm_start_reaches_the_inlier_noise_floor():
     assert r.iterations == r.warm_start_iterations + len(r.costs) - 1
     assert r.loss.startswith("TukeyLoss")
     cold = _solve(p, loss="tukey", loss_scale=5.0,
-                  options=BundleAdjustOptions(redescending_warm_start=False))
+                  config=BundleAdjustConfig(redescending_warm_start=False))
     assert cold.report.warm_start_iterations == 0
     assert inlier_rms(cold) > 1.5 * expected
 
@@ -113,10 +113,10 @@ def test_fixed_camera_is_bitwise_fixed():
 def test_fix_scale_makes_the_solution_unique(generator):
     """Two different starts in the same gauge reach the same cameras and points."""
     p = _problem(seed=4, layout="along")
-    opts = BundleAdjustOptions(function_tolerance=1e-14, gradient_tolerance=1e-14,
+    opts = BundleAdjustConfig(function_tolerance=1e-14, gradient_tolerance=1e-14,
                                parameter_tolerance=1e-14)
     cams = p.initial_cameras()
-    a = _solve(p, fix_scale=True, options=opts)
+    a = _solve(p, fix_scale=True, config=opts)
     # a second start: other poses of cameras 2.. and other points; camera 0 (fixed) and the
     # fixed centre coordinate of camera 1 stay, so both solves share one gauge
     T = cams.cam_from_world.clone()
@@ -127,7 +127,7 @@ def test_fix_scale_makes_the_solution_unique(generator):
     X = p.initial_points + 0.05 * torch.randn(p.initial_points.shape, generator=generator,
                                               dtype=T.dtype)
     b = bundle_adjust(start, X, p.camera_index, p.point_index, p.pixels, fix_scale=True,
-                      options=opts)
+                      config=opts)
     torch.testing.assert_close(a.points_world, b.points_world, atol=1e-6, rtol=0)
     torch.testing.assert_close(a.cameras.cam_from_world, b.cameras.cam_from_world, atol=1e-7,
                                rtol=0)
@@ -280,7 +280,7 @@ def test_error_bad_options(small):
     with pytest.raises(ValueError, match="'k1' is not among"):
         _call(small, optimize_intrinsics=("k1",))
     with pytest.raises(ValueError, match="linear_solver"):
-        _call(small, options=BundleAdjustOptions(linear_solver="qr"))
+        _call(small, config=BundleAdjustConfig(linear_solver="qr"))
 
 
 def test_error_wrong_types(small):

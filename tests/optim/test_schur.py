@@ -7,7 +7,7 @@ import torch
 
 import torchcam3d.optim._schur as schur
 from torchcam3d.optim.ba_problems import BAProblemConfig, make_ba_problem
-from torchcam3d.optim.bundle import BundleAdjustOptions, bundle_adjust
+from torchcam3d.optim.bundle import BundleAdjustConfig, bundle_adjust
 
 
 def _banded_spd(n, band, generator, dtype=torch.float64):
@@ -63,7 +63,7 @@ def test_dense_solve_in_envelope_order_matches_lapack(monkeypatch):
         monkeypatch.setattr(schur, "_ENVELOPE_FRACTION", fraction)
         return bundle_adjust(p.initial_cameras(), p.initial_points, p.camera_index,
                              p.point_index, p.pixels, optimize_intrinsics=("focal", "k1"),
-                             max_iterations=3, options=BundleAdjustOptions(linear_solver="dense"))
+                             max_iterations=3, config=BundleAdjustConfig(linear_solver="dense"))
 
     envelope, lapack = solve(2.0), solve(0.0)  # this envelope is not sparse: forced
     assert envelope.report.costs == pytest.approx(lapack.report.costs, rel=1e-9)

@@ -5,7 +5,7 @@ Synthetic bundle-adjustment problems for tests and benchmarks are in
 :mod:`torchcam3d.optim.ba_problems` (not part of this package's names).
 """
 
-from .bundle import BundleAdjustOptions, BundleAdjustReport, BundleAdjustResult, bundle_adjust
+from .bundle import BundleAdjustConfig, BundleAdjustReport, BundleAdjustResult, bundle_adjust
 from .lm import LMConfig, LMReport, LMResult, levenberg_marquardt, retract, tangent_dim
 from .robust import (
     ROBUST_KINDS,
@@ -21,7 +21,7 @@ from .robust import (
 
 __all__ = [
     "bundle_adjust",
-    "BundleAdjustOptions",
+    "BundleAdjustConfig",
     "BundleAdjustReport",
     "BundleAdjustResult",
     "LMConfig",

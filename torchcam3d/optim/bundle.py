@@ -40,11 +40,11 @@ from ._schur import Linearization, SchurPlan, solve_damped
 from .lm import _nielsen_damping
 from .robust import CauchyLoss, L2Loss, RobustLoss, get_loss
 
-__all__ = ["BundleAdjustOptions", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
+__all__ = ["BundleAdjustConfig", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
 
 
 @dataclass(frozen=True)
-class BundleAdjustOptions:
+class BundleAdjustConfig:
     """Solver settings of :func:`bundle_adjust` (the defaults suit most problems).
 
     Attributes:
@@ -272,7 +272,7 @@ def bundle_adjust(
     fix_cameras: Sequence[int] = (0,),
     fix_scale: bool = False,
     max_iterations: int = 100,
-    options: BundleAdjustOptions | None = None,
+    config: BundleAdjustConfig | None = None,
 ) -> BundleAdjustResult:
     """Sparse bundle adjustment of a batch of pinhole cameras and 3-D points.
 
@@ -301,7 +301,7 @@ def bundle_adjust(
         fix_scale: also fix one centre coordinate of a second camera (needs exactly one camera
             in ``fix_cameras``), making the solution unique.
         max_iterations: LM iteration cap (accepted plus rejected steps).
-        options: :class:`BundleAdjustOptions`.
+        config: :class:`BundleAdjustConfig`.
 
     Returns:
         :class:`BundleAdjustResult`.
@@ -321,7 +321,7 @@ def bundle_adjust(
         ...     "parameter_tolerance")
         True
     """
-    options = options or BundleAdjustOptions()
+    options = config or BundleAdjustConfig()
     t0 = time.perf_counter()
     K, T, dist = camera_tensors(cameras)
     validate(K, T, dist, points_world, camera_index, point_index, pixels)
@@ -367,7 +367,7 @@ def bundle_adjust(
 
 
 def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iterations: int,
-                         options: BundleAdjustOptions, report: BundleAdjustReport):
+                         options: BundleAdjustConfig, report: BundleAdjustReport):
     """The LM loop (Nielsen's damping update); returns ``(state, residuals (2, M), cost)``.
 
     A trial step is evaluated without Jacobians; the Jacobians are computed only at accepted
