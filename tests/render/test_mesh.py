@@ -210,3 +210,27 @@ def test_validation_errors():
         rasterize_mesh(cam, torch.zeros(3, 3, 3, dtype=torch.float64), faces[:1])
     with pytest.raises(ValueError, match="non-finite"):
         rasterize_mesh(cam, torch.full((3, 3), float("nan"), dtype=torch.float64), faces[:1])
+
+
+@pytest.mark.parametrize("kw", [{}, {"faces_per_pixel": 4, "blur_sigma": 1.0},
+                                {"faces_per_pixel": 4, "blur_sigma": 1.0, "order": "distance"}])
+def test_rasteriser_names_the_device_of_every_tensor_it_makes(kw):
+    """With torch's default device set elsewhere ('meta'), rasterising CPU inputs still runs
+    on the CPU: no tensor is created on an ambient default device."""
+    from torchcam3d.cameras import PinholeCamera
+
+    cam = PinholeCamera.look_at([0.0, 0.1, 2.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0], fov=40.0,
+                                height=24, width=24)
+    verts = torch.tensor([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.0, 0.5, 0.0],
+                          [0.0, 0.0, -0.3]])
+    faces = torch.tensor([[0, 1, 2], [0, 1, 3], [1, 2, 3]])
+    reference = rasterize_mesh(cam, verts, faces, **kw)
+    previous = torch.get_default_device()
+    torch.set_default_device("meta")
+    try:
+        frags = rasterize_mesh(cam, verts, faces, **kw)
+    finally:
+        torch.set_default_device(previous)
+    for name in ("face_index", "bary", "depth", "dist"):
+        assert getattr(frags, name).device.type == "cpu"
+        assert torch.equal(getattr(frags, name), getattr(reference, name))

@@ -88,7 +88,8 @@ def _face_tables(pix, z, faces, *, znear, perspective_correct, radius, height, w
     F = faces.shape[0]
     vid = faces.t().reshape(-1)
     if N > 1:
-        vid = (vid.view(3, 1, F) + (torch.arange(N) * V).reshape(1, N, 1)).reshape(-1)
+        offsets = torch.arange(N, device=vid.device) * V
+        vid = (vid.view(3, 1, F) + offsets.reshape(1, N, 1)).reshape(-1)
     soa = torch.stack((pix[..., 0], pix[..., 1], z)).reshape(3, N * V)
     t = soa.index_select(1, vid).view(3, 3, N * F)  # (coordinate, vertex, face)
     xy = t[:2]
@@ -106,7 +107,8 @@ def _face_tables(pix, z, faces, *, znear, perspective_correct, radius, height, w
     # pixel centres j + 0.5 in [lo, hi]  <=>  j in [ceil(lo - 0.5), floor(hi - 0.5)]
     j0 = torch.ceil(xy.amin(1) - radius - 0.5).clamp_(min=0)  # (2, NF)
     j1 = torch.floor(xy.amax(1) + radius - 0.5)
-    j1 = torch.minimum(j1, torch.tensor([[width - 1.0], [height - 1.0]], dtype=j1.dtype))
+    j1 = torch.minimum(j1, torch.tensor([[width - 1.0], [height - 1.0]], dtype=j1.dtype,
+                                         device=j1.device))
     live = torch.nonzero(valid & (j0 <= j1).all(0)).squeeze(-1)
     j0 = j0.index_select(1, live)
     nb = j1.index_select(1, live) - j0 + 1
@@ -137,7 +139,7 @@ def _topk_by_pixel(pid, key, face, k, best_key, best_face, code=None, counts=Non
     """
     code = _descending_code(key) if code is None else code
     npix = best_key.shape[0]
-    best = torch.full((npix,), 1 << 32, dtype=torch.long)
+    best = torch.full((npix,), 1 << 32, dtype=torch.long, device=best_key.device)
     rel = code - best.scatter_reduce_(0, pid, code, "amin").index_select(0, pid)
     rbits, fbits = int(rel.max()).bit_length(), max(int(face.max()).bit_length(), 1)
     shift = rbits + fbits
@@ -148,7 +150,7 @@ def _topk_by_pixel(pid, key, face, k, best_key, best_face, code=None, counts=Non
     else:
         packed, order = torch.sort((((pid << rbits) | rel) << fbits) | face)
     ps = packed >> shift
-    idx = torch.arange(ps.numel())
+    idx = torch.arange(ps.numel(), device=ps.device)
     counts = torch.bincount(pid, minlength=npix) if counts is None else counts
     rank = idx - (counts.cumsum(0) - counts).index_select(0, ps)  # position in the pixel's run
     if ties:
@@ -201,8 +203,8 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     padded = not bool(((n[0] == nx) & (n[1] == ny)).all())
     dt = ft.x.dtype
     o = ft.j0.index_select(1, sel).to(dt)
-    px = (o[0, :, None] + torch.arange(nx, dtype=dt)) + 0.5  # (G, nx)
-    py = (o[1, :, None] + torch.arange(ny, dtype=dt)) + 0.5  # (G, ny)
+    px = (o[0, :, None] + torch.arange(nx, dtype=dt, device=o.device)) + 0.5  # (G, nx)
+    py = (o[1, :, None] + torch.arange(ny, dtype=dt, device=o.device)) + 0.5  # (G, ny)
     vx, vy = ft.x.index_select(1, sel), ft.y.index_select(1, sel)  # (3, G)
     area2 = ft.area2.index_select(0, sel)
     s = area2.sign()[:, None, None]
@@ -222,9 +224,10 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     else:
         cand = torch.minimum(torch.minimum(sw[0], sw[1]), sw[2]) >= 0
     if padded:
-        cand &= ((torch.arange(nx) < n[0, :, None])[:, None, :]
-                 & (torch.arange(ny) < n[1, :, None])[:, :, None])
-    local = (torch.arange(ny) * width)[:, None] + torch.arange(nx)  # (ny, nx)
+        cand &= ((torch.arange(nx, device=n.device) < n[0, :, None])[:, None, :]
+                 & (torch.arange(ny, device=n.device) < n[1, :, None])[:, :, None])
+    local = ((torch.arange(ny, device=o.device) * width)[:, None]
+             + torch.arange(nx, device=o.device))  # (ny, nx)
     if bound is not None:
         lb, upper = bound
         pid_grid = ft.base.index_select(0, sel)[:, None, None] + local
@@ -299,7 +302,7 @@ def _prune_topk(pid, code, k, npix, shifts=(20, 16, 12, 8), bins=16):
     passes over the candidates, so the exact sort only sees the survivors.
     """
     c = (code >> 6).to(torch.int32)
-    best = torch.full((npix,), 1 << 30, dtype=torch.int32)
+    best = torch.full((npix,), 1 << 30, dtype=torch.int32, device=code.device)
     best = best.scatter_reduce(0, pid, c, "amin", include_self=True)
     nlive = int(torch.count_nonzero(best < (1 << 30)))
     bestg = best.index_select(0, pid)
@@ -314,7 +317,7 @@ def _prune_topk(pid, code, k, npix, shifts=(20, 16, 12, 8), bins=16):
         ok = torch.nonzero(b <= cut.index_select(0, pid)).squeeze(-1)
         keep = ok if keep is None else keep.index_select(0, ok)
         pid, p32, c, bestg = (t.index_select(0, ok) for t in (pid, p32, c, bestg))
-    return torch.arange(code.numel()) if keep is None else keep
+    return torch.arange(code.numel(), device=code.device) if keep is None else keep
 
 
 def _merge_topk(parts, k, best_key, best_face, fresh=False):
@@ -332,7 +335,7 @@ def _merge_topk(parts, k, best_key, best_face, fresh=False):
         counts = torch.bincount(pid, minlength=best_key.shape[0])
         nrows = int(torch.count_nonzero(counts))
     else:
-        touched = torch.zeros(best_key.shape[0], dtype=torch.bool)
+        touched = torch.zeros(best_key.shape[0], dtype=torch.bool, device=best_key.device)
         touched[pid] = True
         rows = torch.nonzero(touched).squeeze(-1)
         local = torch.cumsum(touched, 0).sub_(1)
@@ -381,7 +384,8 @@ class _Sink:
         self.parts, self.pending = [], 0
         if groups:
             self.npix = best[0].shape[0]
-            self.gmax = torch.full((groups * self.npix,), -math.inf, dtype=torch.float32)
+            self.gmax = torch.full((groups * self.npix,), -math.inf, dtype=torch.float32,
+                                   device=best[0].device)
 
     def add(self, pid, key, gid, tested=False):
         """Candidates ``(M,)``; ``tested``: already filtered by ``kth``."""
@@ -515,7 +519,7 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None)
     g = torch.repeat_interleave(cnt)  # (P,) position in sel of each pair's face
     cols = sel.index_select(0, g)
     start = (cnt.cumsum(0) - cnt).to(dt)
-    off = torch.arange(g.numel(), dtype=dt) - start.index_select(0, g)
+    off = torch.arange(g.numel(), dtype=dt, device=g.device) - start.index_select(0, g)
     r = ft.rows[:10].index_select(1, cols)  # x (3), y (3), area2, c0 (2), nbx
     ly = torch.floor((off + 0.5) / r[9])
     lx = off - ly * r[9]
@@ -602,7 +606,7 @@ def _kth_lower_bound(ft, cols, lower, k, radius, dims, groups):
     cy = torch.cat((vy, vy.sum(0, keepdim=True) / 3)).view(-1)
     ix, iy = torch.floor(cx), torch.floor(cy)
     ok = torch.nonzero((ix >= 0) & (ix < width) & (iy >= 0) & (iy < height)).squeeze(-1)
-    lb = torch.full((N, height, width), -math.inf, dtype=torch.float32)
+    lb = torch.full((N, height, width), -math.inf, dtype=torch.float32, device=cx.device)
     if ok.numel() == 0:
         return lb.view(-1)
     ix, iy = ix.index_select(0, ok).long(), iy.index_select(0, ok).long()
@@ -615,7 +619,8 @@ def _kth_lower_bound(ft, cols, lower, k, radius, dims, groups):
     gid = ft.gid.index_select(0, cols).repeat(4).index_select(0, ok)
     cam = torch.div(gid, F, rounding_mode="floor")
     slot = (((gid & (groups - 1)) * N + cam) * h + (iy - y0)) * w + (ix - x0)  # group-major
-    cells = torch.full((groups * N * h * w,), -math.inf, dtype=torch.float32)
+    cells = torch.full((groups * N * h * w,), -math.inf, dtype=torch.float32,
+                       device=gid.device)
     cells.scatter_reduce_(0, slot, lower, "amax")
     cells = cells.view(groups * N, 1, h, w)
     spread = None
@@ -692,7 +697,7 @@ def _hidden_faces(ft, cols, upper, kth, dims, soft, max_window=32):
     """
     N, F, height, width = dims
     if cols.numel() == 0:
-        return torch.zeros(0, dtype=torch.bool)
+        return torch.zeros(0, dtype=torch.bool, device=cols.device)
     nb = ft.nb.index_select(1, cols)
     B = min(int(nb.max()), max_window)
     neg = -kth.reshape(N, 1, height, width).to(torch.float32)
@@ -722,9 +727,9 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     """
     N, F, height, width = dims
     npix = N * height * width
-    best = (torch.full((npix, k), -math.inf, dtype=ft.x.dtype),
-            torch.full((npix, k), -1, dtype=torch.long))
-    live = torch.arange(ft.gid.numel())
+    best = (torch.full((npix, k), -math.inf, dtype=ft.x.dtype, device=ft.x.device),
+            torch.full((npix, k), -1, dtype=torch.long, device=ft.x.device))
+    live = torch.arange(ft.gid.numel(), device=ft.gid.device)
     args = (best, dims, radius, soft, chunk, by_distance)
     if by_distance or not soft or live.numel() < _TWO_PASS_MIN_FACES:
         _evaluate_faces(ft, live, *args, fresh=True)

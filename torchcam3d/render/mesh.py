@@ -46,7 +46,6 @@ longest squared edge are culled.
 from __future__ import annotations
 
 import math
-from contextlib import nullcontext
 from dataclasses import dataclass, field
 
 import torch
@@ -250,12 +249,10 @@ def rasterize_mesh_screen(
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     if order not in ("depth", "distance"):
         raise ValueError(f"order must be 'depth' or 'distance', got {order!r}")
-    device = pixels.device
     N, F = pixels.shape[0], faces.shape[0]
-    # index tensors follow the inputs' device; the device mode costs a few microseconds per
-    # torch call, so it is only entered when that is not the default device already
-    on_device = torch.device(device) if device != _default_device() else nullcontext()
-    with torch.no_grad(), on_device:
+    # every tensor the kernels create names its device (that of the inputs): no ambient
+    # device context
+    with torch.no_grad():
         table = _face_tables(
             pixels.detach(), depth.detach(), faces, znear=znear,
             perspective_correct=perspective_correct, radius=radius, height=height, width=width,
@@ -264,12 +261,6 @@ def rasterize_mesh_screen(
         face_g = _select_faces(table, (N, F, height, width), faces_per_pixel, radius, soft,
                                chunk_size, order == "distance")
     return _fragments_from_faces(pixels, depth, faces, face_g, height, width, perspective_correct)
-
-
-def _default_device() -> torch.device:
-    """torch's default device (``torch.get_default_device`` from torch 2.3 on)."""
-    get = getattr(torch, "get_default_device", None)
-    return get() if get is not None else torch.empty(0).device
 
 
 def _expand_verts(verts: torch.Tensor, n: int) -> torch.Tensor:
