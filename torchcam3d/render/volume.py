@@ -226,57 +226,34 @@ def render_rays(
         raise ValueError(f"need num_samples >= 1 and importance_samples >= 0, got "
                          f"{num_samples}, {importance_samples}")
     batch = origins.shape[:-1]
+    # Samples and quadrature run in one variable u over [lo, hi]: the distance itself
+    # (linear), or the normalised disparity s in [0, 1] mapped to distances (disparity).
     if spacing == "disparity":
-        return _render_disparity(field, origins, directions, near, far, num_samples, stratified,
-                                 background, importance_samples, generator, stratified_uniform,
-                                 importance_uniform)
-    t = sample_along_rays(batch, near, far, num_samples, stratified=stratified,
-                          dtype=origins.dtype, device=origins.device, generator=generator,
-                          uniform=stratified_uniform)
+        lo, hi = 0.0, 1.0
+        inv_near, inv_far = 1.0 / near, 1.0 / far  # 1 / inf == 0.0
 
-    def evaluate(t_: torch.Tensor) -> VolumeRender:
+        def distance(u: torch.Tensor) -> torch.Tensor:
+            # s may round to 1 in float32: depths stop at 1e4 near (NDC depth 1 - 2e-4)
+            return 1.0 / (inv_near + u * (inv_far - inv_near)).clamp_min(1e-4 * inv_near)
+    else:
+        lo, hi, distance = near, far, None
+
+    def evaluate(u: torch.Tensor) -> VolumeRender:
+        t_ = u if distance is None else distance(u)
         points = origins.unsqueeze(-2) + t_.unsqueeze(-1) * directions.unsqueeze(-2)
         dirs = directions.unsqueeze(-2).expand_as(points)
         rgb, density = field(points, dirs)
-        return composite(rgb, density, t_, near, far, background)
+        out = composite(rgb, density, u, lo, hi, background)
+        return out if distance is None else out._replace(depth=(out.weights * t_).sum(-1), t=t_)
 
-    if importance_samples == 0:
-        return evaluate(t)
-    with torch.no_grad():
-        first = evaluate(t)
-    t_fine = _importance(t, first.weights, near, far, importance_samples, generator,
-                         importance_uniform)
-    t_all, _ = torch.sort(torch.cat((t, t_fine), dim=-1), dim=-1)
-    return evaluate(t_all.detach())
-
-
-def _render_disparity(field, origins, directions, near, far, num_samples, stratified,
-                      background, importance_samples, generator, stratified_uniform,
-                      importance_uniform) -> VolumeRender:
-    """:func:`render_rays` with samples uniform in disparity, integrated in ``s in [0, 1]``."""
-    batch = origins.shape[:-1]
-    inv_near, inv_far = 1.0 / near, 1.0 / far  # 1 / inf == 0.0
-
-    def distance(s: torch.Tensor) -> torch.Tensor:
-        # s may round to 1 in float32: depths stop at 1e4 near (NDC depth 1 - 2e-4), never inf
-        return 1.0 / (inv_near + s * (inv_far - inv_near)).clamp_min(1e-4 * inv_near)
-
-    def evaluate(s_: torch.Tensor) -> VolumeRender:
-        t_ = distance(s_)
-        points = origins.unsqueeze(-2) + t_.unsqueeze(-1) * directions.unsqueeze(-2)
-        dirs = directions.unsqueeze(-2).expand_as(points)
-        rgb, density = field(points, dirs)
-        out = composite(rgb, density, s_, 0.0, 1.0, background)
-        return out._replace(depth=(out.weights * t_).sum(-1), t=t_)
-
-    s = sample_along_rays(batch, 0.0, 1.0, num_samples, stratified=stratified,
+    u = sample_along_rays(batch, lo, hi, num_samples, stratified=stratified,
                           dtype=origins.dtype, device=origins.device, generator=generator,
                           uniform=stratified_uniform)
     if importance_samples == 0:
-        return evaluate(s)
+        return evaluate(u)
     with torch.no_grad():
-        first = evaluate(s)
-    s_fine = _importance(s, first.weights, 0.0, 1.0, importance_samples, generator,
+        first = evaluate(u)
+    u_fine = _importance(u, first.weights, lo, hi, importance_samples, generator,
                          importance_uniform)
-    s_all, _ = torch.sort(torch.cat((s, s_fine), dim=-1), dim=-1)
-    return evaluate(s_all.detach())
+    u_all, _ = torch.sort(torch.cat((u, u_fine), dim=-1), dim=-1)
+    return evaluate(u_all.detach())
