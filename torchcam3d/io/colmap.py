@@ -675,8 +675,8 @@ def read_points3d_bin(path: str | Path) -> ColmapPoints:
     heads = _gather(r.data, starts, head).view(fields)[:, 0]
     offsets = np.concatenate(([0], np.cumsum(lengths)))
     total = int(offsets[-1])
-    track_starts = np.repeat(starts + head - size * np.cumsum(lengths) + size * lengths, lengths)
-    track_starts += size * np.arange(total)
+    # entry j of point i starts at starts[i] + head + size * j, j = flat index - offsets[i]
+    track_starts = np.repeat(starts + head - size * offsets[:-1], lengths) + size * np.arange(total)
     track = _gather(r.data, track_starts, size).view(_TRACK)[:, 0]
     flat = np.stack((track["image_id"], track["point2d_idx"]), axis=-1).astype(np.int64)
     xyz, err = heads["xyz"].astype(np.float64), heads["error"].astype(np.float64)
