@@ -758,3 +758,13 @@ def test_check_rank_collinear_baseline():
         check_not_collinear(torch.zeros(2, 2), "points")
     with pytest.raises(ValueError, match="cams have no baseline"):
         check_baseline(torch.tensor([[0.0, 0, 0, 1], [0, 0, 0, 2]]), "cams")
+
+
+def test_broadcast_batch_matches_torch_and_names_the_arguments():
+    from torchcam3d._checks import ShapeError, broadcast_batch
+
+    for shapes in [((4, 1), (3,)), ((), (2, 5)), ((0,), (1,)), ((2, 1, 3), (4, 1))]:
+        named = [(f"a{i}", s) for i, s in enumerate(shapes)]
+        assert broadcast_batch(*named) == torch.broadcast_shapes(*shapes)
+    with pytest.raises(ShapeError, match=r"R \(4, 2\), t \(3,\)"):
+        broadcast_batch(("R", (4, 2)), ("t", (3,)))

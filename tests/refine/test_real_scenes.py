@@ -116,3 +116,13 @@ def test_no_refinement_baseline_of_an_identity_run_reports_nan(tmp_path):
                       _TINY + ["learn_poses=false", "iterations=2"])
     r = run_refinement(cfg, tmp_path, progress=False)
     assert np.isnan(r.metrics["rotation_error_deg"]) and r.renders is None
+
+
+def test_load_multiview_bad_inputs(tmp_path):
+    with pytest.raises(ValueError, match="does not apply to a Blender folder"):
+        load_multiview("lego_100", factor=2)
+    with pytest.raises(FileNotFoundError, match="no scene 'no_such_scene'"):
+        load_multiview("no_such_scene")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no transforms.json, no poses_bounds.npy"):
+        load_multiview(tmp_path / "empty")
