@@ -77,6 +77,25 @@ def _finish(u, v, valid, du_dp, dv_dp, intrinsics, xd, yd, d_dist):
     return ProjectionJacobians(pixels, valid, J_p, J_i, d_dist)
 
 
+def _normalise(points_cam):
+    """``valid = z > 0``, ``1 / z`` (safe ``z = 1`` where invalid) and ``(x/z, y/z)``."""
+    x, y, z = points_cam.unbind(-1)
+    valid = z > 0
+    inv_z = 1 / torch.where(valid, z, torch.ones_like(z))
+    return valid, inv_z, x * inv_z, y * inv_z
+
+
+def _point_rows(inv_z, xn, yn, fx, fy, a, b, d):
+    """``d (u, v) / d points_cam``: ``diag(fx, fy) [[a, b], [b, d]] d(xn, yn)/dp``, with
+    ``d(xn, yn)/dp = [[1/z, 0, -xn/z], [0, 1/z, -yn/z]]``."""
+    zero = torch.zeros_like(inv_z)
+    dxn = torch.stack((inv_z, zero, -xn * inv_z), dim=-1)
+    dyn = torch.stack((zero, inv_z, -yn * inv_z), dim=-1)
+    du_dp = (fx * a).unsqueeze(-1) * dxn + (fx * b).unsqueeze(-1) * dyn
+    dv_dp = (fy * b).unsqueeze(-1) * dxn + (fy * d).unsqueeze(-1) * dyn
+    return du_dp, dv_dp
+
+
 def pinhole_project_jacobians(
     points_cam: torch.Tensor, intrinsics: torch.Tensor, distortion: torch.Tensor | None = None
 ) -> ProjectionJacobians:
@@ -101,10 +120,7 @@ def pinhole_project_jacobians(
     """
     check_shape(points_cam, ("...", 3), "points_cam")
     check_shape(intrinsics, ("...", 4), "intrinsics")
-    x, y, z = points_cam.unbind(-1)
-    valid = z > 0
-    inv_z = 1 / torch.where(valid, z, torch.ones_like(z))
-    xn, yn = x * inv_z, y * inv_z
+    valid, inv_z, xn, yn = _normalise(points_cam)
     fx, fy, cx, cy = intrinsics.unbind(-1)
     if distortion is None:
         xd, yd = xn, yn
@@ -121,12 +137,7 @@ def pinhole_project_jacobians(
         Jk = _bc_coeff_jacobian(xs, ys, c, distortion.shape[-1])
         scale = torch.stack((fx, fy), dim=-1).unsqueeze(-1)
         d_dist = Jk * scale
-    # d(xn, yn)/dp = [[1/z, 0, -xn/z], [0, 1/z, -yn/z]]
-    zero = torch.zeros_like(inv_z)
-    dxn = torch.stack((inv_z, zero, -xn * inv_z), dim=-1)
-    dyn = torch.stack((zero, inv_z, -yn * inv_z), dim=-1)
-    du_dp = (fx * a).unsqueeze(-1) * dxn + (fx * b).unsqueeze(-1) * dyn
-    dv_dp = (fy * b).unsqueeze(-1) * dxn + (fy * d).unsqueeze(-1) * dyn
+    du_dp, dv_dp = _point_rows(inv_z, xn, yn, fx, fy, a, b, d)
     return _finish(fx * xd + cx, fy * yd + cy, valid, du_dp, dv_dp, intrinsics, xd, yd, d_dist)
 
 
@@ -148,10 +159,7 @@ def fisheye_project_jacobians(
     check_shape(points_cam, ("...", 3), "points_cam")
     check_shape(intrinsics, ("...", 4), "intrinsics")
     check_shape(distortion, ("...", 4), "distortion")
-    x, y, z = points_cam.unbind(-1)
-    valid = z > 0
-    inv_z = 1 / torch.where(valid, z, torch.ones_like(z))
-    xn, yn = x * inv_z, y * inv_z
+    valid, inv_z, xn, yn = _normalise(points_cam)
     s2 = xn * xn + yn * yn
     factor = _atan_over(s2)  # theta / s, s = tan(theta)
     theta2 = factor * factor * s2
@@ -175,11 +183,7 @@ def fisheye_project_jacobians(
     # d(x_d, y_d)/d(xn, yn) = g I + 2 dg [xn; yn][xn, yn]
     a, b, d = g + 2 * dg * xn * xn, 2 * dg * xn * yn, g + 2 * dg * yn * yn
     fx, fy, cx, cy = intrinsics.unbind(-1)
-    zero = torch.zeros_like(inv_z)
-    dxn = torch.stack((inv_z, zero, -xn * inv_z), dim=-1)
-    dyn = torch.stack((zero, inv_z, -yn * inv_z), dim=-1)
-    du_dp = (fx * a).unsqueeze(-1) * dxn + (fx * b).unsqueeze(-1) * dyn
-    dv_dp = (fy * b).unsqueeze(-1) * dxn + (fy * d).unsqueeze(-1) * dyn
+    du_dp, dv_dp = _point_rows(inv_z, xn, yn, fx, fy, a, b, d)
     t2 = theta2
     powers = torch.stack((t2, t2 * t2, t2 * t2 * t2, t2 * t2 * t2 * t2), dim=-1) * factor.unsqueeze(
         -1
