@@ -209,9 +209,7 @@ def so3_right_jacobian(omega: torch.Tensor) -> torch.Tensor:
         True
     """
     check_shape(omega, ("...", 3), "omega")
-    check_floating(omega, "omega")
-    B, C = coefficients("B C", (omega * omega).sum(-1))
-    return _jacobian(omega, -B, C)
+    return so3_left_jacobian(-omega)
 
 
 def so3_left_jacobian_inverse(omega: torch.Tensor) -> torch.Tensor:
@@ -254,6 +252,4 @@ def so3_right_jacobian_inverse(omega: torch.Tensor) -> torch.Tensor:
         True
     """
     check_shape(omega, ("...", 3), "omega")
-    check_floating(omega, "omega")
-    D = coefficients("D", (omega * omega).sum(-1))[0]
-    return _jacobian(omega, torch.full_like(D, 0.5), D)
+    return so3_left_jacobian_inverse(-omega)
