@@ -142,14 +142,16 @@ def _half_angle_trig(w: torch.Tensor) -> tuple[torch.Tensor, ...]:
     return t2, th, torch.sin(th), torch.cos(th)
 
 
-def _coeffs_fast(t2, th, sh, ch, names: str) -> dict[str, torch.Tensor]:
-    """Coefficient values for one chunk from the precomputed half-angle trigonometry.
+def _coeffs_fast(trig, sl: slice, names: str) -> dict[str, torch.Tensor]:
+    """Coefficient values for the chunk ``sl`` from the precomputed half-angle trigonometry
+    ``trig = (t2, th, sin(th), cos(th))`` of :func:`_half_angle_trig`.
 
     Values only (no autograd runs through this): the closed forms are evaluated on clamped,
     finite inputs and ``torch.lerp`` with a 0/1 weight selects the series exactly (``lerp``
     returns ``end`` exactly for weight 1 and ``start`` for weight 0), several times faster than
     ``torch.where`` on CPU.
     """
+    t2, th, sh, ch = (a[sl] for a in trig)
     thr = series_threshold(t2.dtype)
     m = torch.sign(thr - t2).clamp_min_(0)  # 1 where t2 < thr (0 at equality: closed is fine)
     t2s = t2.clamp_min(thr)  # unchanged wherever the closed form is selected
@@ -158,19 +160,19 @@ def _coeffs_fast(t2, th, sh, ch, names: str) -> dict[str, torch.Tensor]:
     return {n: torch.lerp(closed[n], series(n, t2, short=True), m) for n in names.split()}
 
 
-class _SO3Exp(torch.autograd.Function):
-    @staticmethod
-    def forward(w: torch.Tensor):  # (M, 3) -> (M, 9)
-        t2, th, sh, ch = _half_angle_trig(w)
-        out = w.new_empty(w.shape[0], 9)
-        n = _chunk(w)
-        for i in range(0, w.shape[0], n):
-            sl = slice(i, i + n)
-            x, y, z = _columns(w[sl])
-            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B")
-            for k, e in enumerate(_rot_entries(x, y, z, c["A"], c["B"])):
-                out[sl, k] = e
-        return out, t2, th, sh, ch
+def _fill_chunks(out: torch.Tensor, rows) -> torch.Tensor:
+    """``out[sl, k] = rows(sl)[k]`` for each chunk ``sl`` of the rows of ``out`` (``_chunk``)."""
+    n = _chunk(out)
+    for i in range(0, out.shape[0], n):
+        sl = slice(i, i + n)
+        for k, e in enumerate(rows(sl)):
+            out[sl, k] = e
+    return out
+
+
+class _ExpFunction(torch.autograd.Function):
+    """Shared context of the two kernels: the input and its half-angle trigonometry are saved
+    (the trigonometry is not differentiable; the backward recomputes what it needs)."""
 
     @staticmethod
     def setup_context(ctx, inputs, output):
@@ -178,61 +180,62 @@ class _SO3Exp(torch.autograd.Function):
         ctx.save_for_backward(inputs[0], t2, th, sh, ch)
         ctx.mark_non_differentiable(t2, th, sh, ch)
 
+
+class _SO3Exp(_ExpFunction):
+    @staticmethod
+    def forward(w: torch.Tensor):  # (M, 3) -> (M, 9)
+        trig = _half_angle_trig(w)
+
+        def rows(sl):
+            x, y, z = _columns(w[sl])
+            c = _coeffs_fast(trig, sl, "A B")
+            return _rot_entries(x, y, z, c["A"], c["B"])
+
+        return _fill_chunks(w.new_empty(w.shape[0], 9), rows), *trig
+
     @staticmethod
     def backward(ctx, grad, *_):
-        w, t2, th, sh, ch = ctx.saved_tensors
+        w, *trig = ctx.saved_tensors
         grad = grad.contiguous()
         if torch.is_grad_enabled():  # create_graph=True: differentiable, safe-where version
             x, y, z = w.unbind(-1)
             tt = x * x + y * y + z * z
             A, B, dA, dB = coefficients("A B dA dB", tt)
             return torch.stack(_so3_vjp_terms(x, y, z, tt, grad.unbind(-1), A, B, dA, dB), -1)
-        out = torch.empty_like(w)
-        n = _chunk(w)
-        for i in range(0, w.shape[0], n):
-            sl = slice(i, i + n)
+
+        def rows(sl):
             x, y, z = _columns(w[sl])
-            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B dA dB")
-            terms = _so3_vjp_terms(
-                x, y, z, t2[sl], _columns(grad[sl]), c["A"], c["B"], c["dA"], c["dB"]
+            c = _coeffs_fast(trig, sl, "A B dA dB")
+            return _so3_vjp_terms(
+                x, y, z, trig[0][sl], _columns(grad[sl]), c["A"], c["B"], c["dA"], c["dB"]
             )
-            for k, e in enumerate(terms):
-                out[sl, k] = e
-        return out
+
+        return _fill_chunks(torch.empty_like(w), rows)
 
 
-class _SE3Exp(torch.autograd.Function):
+class _SE3Exp(_ExpFunction):
     @staticmethod
     def forward(xi: torch.Tensor):  # (M, 6) -> (M, 16)
-        w = xi[:, 3:]
-        t2, th, sh, ch = _half_angle_trig(w)
+        trig = _half_angle_trig(xi[:, 3:])
         out = xi.new_empty(xi.shape[0], 16)
         out[:, 12:15] = 0
         out[:, 15] = 1
-        n = _chunk(xi)
-        for i in range(0, xi.shape[0], n):
-            sl = slice(i, i + n)
+
+        def rows(sl):
             px, py, pz, x, y, z = _columns(xi[sl])
-            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B C")
+            c = _coeffs_fast(trig, sl, "A B C")
             B, C = c["B"], c["C"]
             r = _rot_entries(x, y, z, c["A"], B)
             ux, uy, uz = _cross(x, y, z, px, py, pz)  # w x rho
             vx, vy, vz = _cross(x, y, z, ux, uy, uz)  # w x (w x rho)
-            cols = (r[0], r[1], r[2], px + B * ux + C * vx, r[3], r[4], r[5], py + B * uy + C * vy,
+            return (r[0], r[1], r[2], px + B * ux + C * vx, r[3], r[4], r[5], py + B * uy + C * vy,
                     r[6], r[7], r[8], pz + B * uz + C * vz)
-            for k, e in enumerate(cols):
-                out[sl, k] = e
-        return out, t2, th, sh, ch
 
-    @staticmethod
-    def setup_context(ctx, inputs, output):
-        _, t2, th, sh, ch = output
-        ctx.save_for_backward(inputs[0], t2, th, sh, ch)
-        ctx.mark_non_differentiable(t2, th, sh, ch)
+        return _fill_chunks(out, rows), *trig
 
     @staticmethod
     def backward(ctx, grad, *_):
-        xi, t2, th, sh, ch = ctx.saved_tensors
+        xi, *trig = ctx.saved_tensors
         grad = grad.contiguous()
         if torch.is_grad_enabled():  # create_graph=True: differentiable, safe-where version
             px, py, pz, x, y, z = xi.unbind(-1)
@@ -240,19 +243,17 @@ class _SE3Exp(torch.autograd.Function):
             co = coefficients("A B C dA dB dC", tt)
             drho, dw = _se3_vjp_terms((px, py, pz), (x, y, z), tt, grad.unbind(-1), *co)
             return torch.stack((*drho, *dw), -1)
-        out = torch.empty_like(xi)
-        n = _chunk(xi)
-        for i in range(0, xi.shape[0], n):
-            sl = slice(i, i + n)
+
+        def rows(sl):
             px, py, pz, x, y, z = _columns(xi[sl])
-            c = _coeffs_fast(t2[sl], th[sl], sh[sl], ch[sl], "A B C dA dB dC")
+            c = _coeffs_fast(trig, sl, "A B C dA dB dC")
             drho, dw = _se3_vjp_terms(
-                (px, py, pz), (x, y, z), t2[sl], _columns(grad[sl]),
+                (px, py, pz), (x, y, z), trig[0][sl], _columns(grad[sl]),
                 c["A"], c["B"], c["C"], c["dA"], c["dB"], c["dC"],
             )
-            for k, e in enumerate((*drho, *dw)):
-                out[sl, k] = e
-        return out
+            return (*drho, *dw)
+
+        return _fill_chunks(torch.empty_like(xi), rows)
 
 
 def so3_exp_fused(omega: torch.Tensor) -> torch.Tensor:
