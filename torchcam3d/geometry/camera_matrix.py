@@ -107,8 +107,8 @@ def estimate_camera_matrix(points_world: torch.Tensor, pixels: torch.Tensor) -> 
     sv = torch.linalg.svdvals(Xc)
     if bool(sv[2] <= 1e-9 * sv[0]):
         raise ValueError("the 3D points are coplanar; a camera matrix needs non-coplanar points")
-    T3 = _normalise3(points_world)
-    T2 = _normalise2(pixels)
+    T3 = _normalise(points_world)
+    T2 = _normalise(pixels)
     Xn = from_homogeneous(to_homogeneous(points_world) @ T3.T)
     xn = from_homogeneous(to_homogeneous(pixels) @ T2.T)
     Xh = to_homogeneous(Xn)
@@ -124,21 +124,15 @@ def estimate_camera_matrix(points_world: torch.Tensor, pixels: torch.Tensor) -> 
     return CameraMatrixResult(C, diff.abs().max(), diff.norm(dim=-1))
 
 
-def _normalise2(x):
+def _normalise(x):
+    """Similarity ``T (d + 1, d + 1)`` moving ``x (N, d)`` to zero mean and mean norm ``sqrt(d)``
+    (Hartley's normalisation, for the pixels ``d = 2`` and the world points ``d = 3``)."""
+    d = x.shape[-1]
     mean = x.mean(0)
-    s = 2**0.5 / (x - mean).norm(dim=-1).mean()
-    T = torch.eye(3, dtype=x.dtype, device=x.device) * s
-    T[2, 2] = 1
-    T[:2, 2] = -s * mean
-    return T
-
-
-def _normalise3(X):
-    mean = X.mean(0)
-    s = 3**0.5 / (X - mean).norm(dim=-1).mean()
-    T = torch.eye(4, dtype=X.dtype, device=X.device) * s
-    T[3, 3] = 1
-    T[:3, 3] = -s * mean
+    s = d**0.5 / (x - mean).norm(dim=-1).mean()
+    T = torch.eye(d + 1, dtype=x.dtype, device=x.device) * s
+    T[d, d] = 1
+    T[:d, d] = -s * mean
     return T
 
 
