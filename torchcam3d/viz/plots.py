@@ -46,6 +46,19 @@ def _camera(camera=None, K=None, cam_from_world=None, height=None, width=None, i
     return K.detach().cpu(), cam_from_world.detach().cpu(), int(height), int(width)
 
 
+def _plane(camera, K, cam_from_world, height, width, ax):
+    """:func:`_camera`, and ``ax`` or a new virtual image plane of that camera."""
+    Kc, T, h, w = _camera(camera, K, cam_from_world, height, width)
+    ax = ax if ax is not None else plot_image_plane(K=Kc, cam_from_world=T, height=h, width=w)
+    return Kc, T, h, w, ax
+
+
+def _visible_pixels(P: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Pixels of ``points (N, 3)`` under the camera matrix ``P``; NaN (not drawn) behind it."""
+    pix, depth = project_points(P, points)
+    return torch.where((depth > 0).unsqueeze(-1), pix, torch.full_like(pix, float("nan")))
+
+
 def plot_image_plane(
     camera=None,
     *,
@@ -90,12 +103,10 @@ def plot_point(
 ):
     """Plot ``points``: ``(N, 3)`` world points (projected) or ``(N, 2)`` pixels, on the virtual
     image plane.  Points behind the camera are not drawn.  Returns ``(axes, pixels (N, 2))``."""
-    Kc, T, h, w = _camera(camera, K, cam_from_world, height, width)
-    ax = ax if ax is not None else plot_image_plane(K=Kc, cam_from_world=T, height=h, width=w)
+    Kc, T, h, w, ax = _plane(camera, K, cam_from_world, height, width, ax)
     pts = points.detach().cpu().to(Kc.dtype)
     if pts.shape[-1] == 3:
-        pix, depth = project_points(camera_matrix(Kc, T), pts)
-        pix = torch.where((depth > 0).unsqueeze(-1), pix, torch.full_like(pix, float("nan")))
+        pix = _visible_pixels(camera_matrix(Kc, T), pts)
     else:
         pix = pts
     ax.plot(pix[:, 0].numpy(), pix[:, 1].numpy(), fmt, **kwargs)
@@ -132,8 +143,7 @@ def plot_line2(
 ):
     """Plot homogeneous image lines ``(N, 3)`` or ``(3,)`` (``a u + b v + c = 0``), clipped to the
     image.  Returns the axes."""
-    Kc, T, h, w = _camera(camera, K, cam_from_world, height, width)
-    ax = ax if ax is not None else plot_image_plane(K=Kc, cam_from_world=T, height=h, width=w)
+    Kc, T, h, w, ax = _plane(camera, K, cam_from_world, height, width, ax)
     for line in lines.detach().cpu().reshape(-1, 3):
         seg = _clip_line(line, h, w)
         if seg is not None:
@@ -207,15 +217,13 @@ def plot_wireframe(
 ):
     """Project the edges ``(E, 2)`` (vertex indices) of a wireframe with vertices ``(V, 3)``; each
     edge is sampled at ``steps`` points so that edges crossing behind the camera are cut."""
-    Kc, T, h, w = _camera(camera, K, cam_from_world, height, width)
-    ax = ax if ax is not None else plot_image_plane(K=Kc, cam_from_world=T, height=h, width=w)
+    Kc, T, h, w, ax = _plane(camera, K, cam_from_world, height, width, ax)
     P = camera_matrix(Kc, T)
     X = points_world.detach().cpu().to(Kc.dtype)
     s = torch.linspace(0, 1, steps, dtype=Kc.dtype)
     for i, j in edges.tolist():
         seg = X[i] + s[:, None] * (X[j] - X[i])
-        pix, depth = project_points(P, seg)
-        pix = torch.where((depth > 0).unsqueeze(-1), pix, torch.full_like(pix, float("nan")))
+        pix = _visible_pixels(P, seg)
         ax.plot(pix[:, 0].numpy(), pix[:, 1].numpy(), fmt, **kwargs)
     return ax
 
