@@ -2,9 +2,12 @@
 results table and figures.
 
 Every run subcommand takes ``--config``, ``--out``, ``--set KEY=VALUE``, ``--show-config``,
-``--no-progress`` and ``--resume``; the 3D experiments also ``--baselines``. The config is
-printed when a run starts; user errors (a bad config, an occupied or unusable ``--out``, an
-unreadable checkpoint) are one line on stderr and exit code 2.
+``--no-progress``, ``--log {none,tensorboard}``, ``--resume`` and ``--baselines``. The config
+is printed when a run starts; user errors (a bad config, an occupied or unusable ``--out``, an
+unreadable checkpoint, ``--log tensorboard`` without tensorboard installed) are one line on
+stderr and exit code 2. ``--log`` is a command-line choice, not a config key: like
+``--no-progress`` it changes what is reported, never the numbers, so ``config.json`` and the
+checks of ``--resume`` do not see it.
 """
 
 from __future__ import annotations
@@ -17,13 +20,15 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["add_common_arguments", "add_resume_argument", "add_experiment_arguments",
-           "format_table", "have_matplotlib", "prepare_run", "run_experiment",
+           "format_table", "have_matplotlib", "load_run_config", "prepare_run", "run_experiment",
            "save_refinement_figures", "refine_one", "config_yaml"]
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, default_out: str | None) -> None:
-    """``--config``, ``--out``, ``--set KEY=VALUE``, ``--show-config`` and ``--no-progress`` of
-    every experiment."""
+    """``--config``, ``--out``, ``--set KEY=VALUE``, ``--show-config``, ``--no-progress`` and
+    ``--log`` of every experiment."""
+    from ._board import INSTALL, LOG_CHOICES
+
     parser.add_argument("--config", type=Path, default=None,
                         help="YAML file overriding the defaults")
     parser.add_argument("--out", type=Path, default=None if default_out is None else
@@ -33,6 +38,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, default_out: str | Non
     parser.add_argument("--show-config", action="store_true",
                         help="print the merged config (defaults, --config, --set) and exit")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--log", choices=LOG_CHOICES, default="none",
+                        help="tensorboard: also write the losses, pose errors and held-out "
+                             f"images to OUT/tensorboard ({INSTALL})")
 
 
 def add_resume_argument(parser: argparse.ArgumentParser) -> None:
@@ -73,7 +81,19 @@ def have_matplotlib() -> bool:
     return True
 
 
-def prepare_run(config_class, args: argparse.Namespace):
+def load_run_config(config_class, args: argparse.Namespace):
+    """The merged config (defaults, ``--config``, ``--set``), or exit status 2 after printing
+    the error (one line)."""
+    from ..refine.config import ConfigError, load_config
+
+    try:
+        return load_config(config_class, args.config, args.overrides)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+def prepare_run(config_class, args: argparse.Namespace, cfg=None):
     """Load the config (YAML + ``--set``), create the output folder and write ``config.json``.
 
     With ``--resume`` and a checkpoint in the output folder, the checkpoint's config must
@@ -84,20 +104,23 @@ def prepare_run(config_class, args: argparse.Namespace):
     With ``--show-config`` the merged config is printed and nothing else happens; otherwise
     it is printed before the run starts.
 
+    Args:
+        config_class: the experiment's config dataclass.
+        args: the parsed arguments.
+        cfg: the config when the caller has loaded it already (:func:`load_run_config`).
+
     Returns ``(config, out)``, or an exit status: 2 after printing the error for a bad config
     or an occupied output folder, 0 after ``--show-config``.
     """
-    from ..refine.config import ConfigError, config_to_dict, load_config
+    from ..refine.config import ConfigError, config_to_dict
     from ..refine.joint import load_checkpoint
 
     out = Path(args.out)
     ckpt = out / "checkpoint.pt"
     if getattr(args, "show_config", False):
-        try:
-            cfg = load_config(config_class, args.config, args.overrides)
-        except ConfigError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+        cfg = load_run_config(config_class, args) if cfg is None else cfg
+        if isinstance(cfg, int):
+            return cfg
         print(config_yaml(cfg), end="")
         return 0
     if out.exists() and not out.is_dir():
@@ -107,8 +130,10 @@ def prepare_run(config_class, args: argparse.Namespace):
         print(f"error: {out} already holds a run ({next(out.glob('**/checkpoint.pt'))}): pass "
               "--resume to continue it, or choose another --out", file=sys.stderr)
         return 2
+    cfg = load_run_config(config_class, args) if cfg is None else cfg
+    if isinstance(cfg, int):
+        return cfg
     try:
-        cfg = load_config(config_class, args.config, args.overrides)
         if getattr(args, "resume", False) and ckpt.is_file():
             load_checkpoint(ckpt, cfg, mmap=True)  # the config check only: no tensor read
     except (ConfigError, FileNotFoundError) as err:
@@ -170,13 +195,24 @@ def save_refinement_figures(metrics: dict, out: Path, initial, estimated, true_t
         plot_views(renders, test_images, out / "views.png")
 
 
-def refine_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
-    """One 3D run (any scene model) with its figures (on the main process); its metrics."""
+_EVAL_KEYS = ["rotation_error_deg", "translation_error_x100", "psnr_heldout", "ssim_heldout",
+              "focal_error_pct"]
+
+
+def refine_one(cfg, out: Path, resume: bool, progress: bool, log: str = "none") -> dict:
+    """One 3D run (any scene model) with its figures and, with ``log="tensorboard"``, its
+    TensorBoard events (on the main process); its metrics."""
     from ..refine.distributed import is_main_process
     from ..refine.driver import run_refinement
+    from ._board import Board
 
-    r = run_refinement(cfg, out, resume=resume, progress=progress)
-    if is_main_process():
+    main = is_main_process()
+    with Board(out if log == "tensorboard" and main else None) as board:
+        r = run_refinement(cfg, out, resume=resume, progress=progress, on_log=board.on_log)
+        if r.renders is not None:  # the run finished and was evaluated
+            board.final(r.metrics, _EVAL_KEYS, r.metrics["iterations_done"],
+                        {"heldout/render": r.renders, "heldout/target": r.test_images})
+    if main:
         save_refinement_figures(r.metrics, out, r.trainer.cameras.init_cam_from_world,
                                 r.trainer.cam_from_world(), r.true_train, r.renders,
                                 r.test_images)
@@ -196,41 +232,54 @@ def _scratch_output(args: argparse.Namespace) -> tempfile.TemporaryDirectory:
 
 
 def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_one, name: str,
-                   *, main_process: bool = True) -> int:
-    """Shared driver of the 3D experiments: the run, its baselines on the same draw, the table.
+                   *, main_process: bool = True, cfg=None, keys: list[str] | None = None,
+                   table_keys: list[str] | None = None) -> int:
+    """Shared driver of the experiments: the run, its baselines on the same draw, the table.
 
     Args:
         args: parsed arguments (``config``, ``out``, ``overrides``, ``no_progress``, ``resume``,
-            ``baselines``).
+            ``baselines``, ``log``).
         config_class: the experiment's config dataclass.
         baselines: baseline name -> config fields to replace.
-        run_one: ``run_one(cfg, out, resume, progress) -> metrics``.
+        run_one: ``run_one(cfg, out, resume, progress, log) -> metrics``.
         name: the run's row name in the table.
         main_process: print the table (False on non-zero data-parallel ranks).
+        cfg: the config when the caller has loaded it already (:func:`load_run_config`).
+        keys: the metrics of each baseline kept under ``baselines`` in ``metrics.json``
+            (default: the 3D errors, PSNR, SSIM and seconds).
+        table_keys: the table's columns (default: ``keys`` and the initial rotation error);
+            with a learned focal, ``focal`` and ``focal_error_pct`` are added to both.
 
     Returns:
-        The exit status: 0, 1 after a non-finite loss, 2 for a bad config.
+        The exit status: 0, 1 after a non-finite loss, 2 for a bad config or a missing
+        ``--log`` backend.
     """
 
     from ..refine.config import ConfigError, replace_config
     from ..refine.joint import NonFiniteLossError
+    from ._board import require
 
-    prepared = prepare_run(config_class, args)
+    keys = _KEYS if keys is None else keys
+    table_keys = keys + ["initial_rotation_error_deg"] if table_keys is None else table_keys
+    log = getattr(args, "log", "none")
+    if not getattr(args, "show_config", False) and (status := require(log)) is not None:
+        return status
+    prepared = prepare_run(config_class, args, cfg)
     if isinstance(prepared, int):
         return prepared
     cfg, out = prepared
     rows = []
     try:
-        main = run_one(cfg, out, args.resume, not args.no_progress)
+        main = run_one(cfg, out, args.resume, not args.no_progress, log)
         rows.append((name, main))
         focal = ["focal", "focal_error_pct"] if "focal_error_pct" in main else []
         if getattr(args, "baselines", False) and not main["interrupted"]:
             main["baselines"] = {}
             for base, change in baselines.items():
                 m = run_one(replace_config(cfg, **change), out / base, args.resume,
-                            not args.no_progress)
+                            not args.no_progress, log)
                 rows.append((base, m))
-                main["baselines"][base] = {k: m.get(k) for k in _KEYS + focal}
+                main["baselines"][base] = {k: m.get(k) for k in keys + focal}
             (out / "metrics.json").write_text(json.dumps(main, indent=2))
     except NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -240,6 +289,6 @@ def run_experiment(args: argparse.Namespace, config_class, baselines: dict, run_
         return 2
     if not main_process:
         return 0
-    print(format_table(rows, _KEYS + ["initial_rotation_error_deg"] + focal))
+    print(format_table(rows, table_keys + focal))
     _print_outcome(rows, out)
     return 0

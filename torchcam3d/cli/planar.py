@@ -8,18 +8,9 @@ with a table; ``--baselines`` adds the full-positional-encoding baseline on the 
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 
-from ._common import (
-    _print_outcome,
-    add_common_arguments,
-    add_resume_argument,
-    format_table,
-    have_matplotlib,
-    prepare_run,
-)
+from ._common import add_common_arguments, add_resume_argument, have_matplotlib, run_experiment
 
 __all__ = ["add_arguments", "run"]
 
@@ -32,12 +23,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_resume_argument(parser)
 
 
-def _planar_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
+def _planar_one(cfg, out: Path, resume: bool, progress: bool, log: str = "none") -> dict:
     from ..refine.planar import _crop_grid, run_planar, warp_points
     from ..refine.plots import plot_history, plot_planar
+    from ._board import Board
 
-    m = run_planar(cfg, out, progress=progress, resume=resume)
-    image, pred, truth = m.pop("_images")
+    with Board(out if log == "tensorboard" else None) as board:
+        m = run_planar(cfg, out, progress=progress, resume=resume, on_log=board.on_log)
+        image, pred, truth = m.pop("_images")
+        if not m["interrupted"]:
+            board.final(m, ["warp_error", "psnr"], m["iterations_done"],
+                        {"patches/render": pred.permute(0, 3, 1, 2),
+                         "patches/target": truth.permute(0, 3, 1, 2)}, limit=16)
     if not have_matplotlib():
         return m
     if m["history"]:
@@ -61,34 +58,8 @@ def _planar_one(cfg, out: Path, resume: bool, progress: bool) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``torchcam3d planar``; returns the exit status."""
-    from ..refine.config import ConfigError
-    from ..refine.joint import NonFiniteLossError
     from ..refine.planar import PlanarConfig
 
-    prepared = prepare_run(PlanarConfig, args)
-    if isinstance(prepared, int):
-        return prepared
-    cfg, out = prepared
-    rows = []
-    resume, progress = getattr(args, "resume", False), not args.no_progress
-    try:
-        main = _planar_one(cfg, out, resume, progress)
-        rows.append(("barf", main))
-        if getattr(args, "baselines", False) and not main["interrupted"]:
-            import dataclasses
-
-            base_cfg = dataclasses.replace(cfg, coarse_to_fine=None)
-            base = _planar_one(base_cfg, out / "full_pe", resume, progress)
-            rows.append(("full_pe", base))
-            main["baselines"] = {"full_pe": {k: base[k] for k in ("warp_error", "psnr",
-                                                                  "seconds")}}
-            (out / "metrics.json").write_text(json.dumps(main, indent=2))
-    except NonFiniteLossError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    except ConfigError as err:  # a baseline's checkpoint from another config
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(format_table(rows, ["warp_error", "psnr", "initial_warp_error", "seconds"]))
-    _print_outcome(rows, out)
-    return 0
+    return run_experiment(args, PlanarConfig, {"full_pe": {"coarse_to_fine": None}}, _planar_one,
+                          "barf", keys=["warp_error", "psnr", "seconds"],
+                          table_keys=["warp_error", "psnr", "initial_warp_error", "seconds"])

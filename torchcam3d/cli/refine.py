@@ -14,7 +14,13 @@ from __future__ import annotations
 
 import argparse
 
-from ._common import _scratch_output, add_experiment_arguments, refine_one, run_experiment
+from ._common import (
+    _scratch_output,
+    add_experiment_arguments,
+    load_run_config,
+    refine_one,
+    run_experiment,
+)
 
 __all__ = ["add_arguments", "run"]
 
@@ -28,22 +34,20 @@ def add_arguments(parser: argparse.ArgumentParser, default_out: str | None = "ru
 def run(args: argparse.Namespace) -> int:
     """Run ``torchcam3d refine``; returns the exit status."""
     from ..refine import distributed
-    from ..refine.config import ConfigError, load_config
     from ..refine.multiview import RefineConfig
 
-    try:  # the process group's backend follows the run's device (NCCL for CUDA)
-        device = load_config(RefineConfig, args.config, args.overrides).data.device
-    except (ConfigError, FileNotFoundError):
-        device = "cpu"  # the error is reported where the config is loaded for the run
-    distributed.init_from_env(device)
+    cfg = load_run_config(RefineConfig, args)  # loaded once, for the device and for the run
+    if isinstance(cfg, int):
+        return cfg
+    distributed.init_from_env(cfg.data.device)  # the backend follows the device (NCCL: CUDA)
     if distributed.is_main_process():
-        return _run_refine(args, main_process=True)
+        return _run_refine(args, cfg, main_process=True)
     with _scratch_output(args):
-        return _run_refine(args, main_process=False)
+        return _run_refine(args, cfg, main_process=False)
 
 
-def _run_refine(args: argparse.Namespace, *, main_process: bool) -> int:
+def _run_refine(args: argparse.Namespace, cfg, *, main_process: bool) -> int:
     from ..refine.multiview import BASELINES, RefineConfig
 
     return run_experiment(args, RefineConfig, BASELINES, refine_one, "barf",
-                          main_process=main_process)
+                          main_process=main_process, cfg=cfg)

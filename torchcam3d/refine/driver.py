@@ -97,7 +97,7 @@ def _experiment(cfg):
 
 
 def run_refinement(cfg, out_dir: str | Path, *, resume: bool = False, progress: bool = True,
-                   stop_after: int | None = None) -> RefinementResult:
+                   stop_after: int | None = None, on_log=None) -> RefinementResult:
     """Run one 3D refinement and its evaluation; write ``metrics.json`` and a checkpoint.
 
     Args:
@@ -108,6 +108,8 @@ def run_refinement(cfg, out_dir: str | Path, *, resume: bool = False, progress: 
             config must match outside the run section).
         progress: show a tqdm bar.
         stop_after: stop (with a checkpoint, no evaluation) after this iteration.
+        on_log: called with each new ``history`` entry (a dict: ``iteration``, ``loss``, the
+            pose errors) as it is recorded, e.g. to write it to TensorBoard; it only reads.
 
     Returns:
         :class:`RefinementResult`.
@@ -120,10 +122,10 @@ def run_refinement(cfg, out_dir: str | Path, *, resume: bool = False, progress: 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with torch_threads(cfg.run.threads):
-        return _run(cfg, out, resume, progress, stop_after)
+        return _run(cfg, out, resume, progress, stop_after, on_log)
 
 
-def _run(cfg, out: Path, resume: bool, progress: bool, stop_after: int | None
+def _run(cfg, out: Path, resume: bool, progress: bool, stop_after: int | None, on_log=None
          ) -> RefinementResult:
     from tqdm import tqdm
 
@@ -146,6 +148,8 @@ def _run(cfg, out: Path, resume: bool, progress: bool, stop_after: int | None
     def log(loss: float) -> None:
         history.append(module.history_entry(trainer, true_train, loss))
         bar.set_postfix(loss=f"{loss:.4f}", rot=f"{history[-1]['rotation_error_deg']:.3f}")
+        if on_log is not None:
+            on_log(history[-1])
 
     iterations = cfg.train.iterations
     end = iterations if stop_after is None else min(stop_after, iterations)

@@ -317,8 +317,8 @@ class _Run:
     plus these), written every ``checkpoint_every`` steps and on exit."""
 
     def __init__(self, cfg: PlanarConfig, true: torch.Tensor, out: Path, resume: bool,
-                 end: int, bar) -> None:
-        self.cfg, self.true, self.end, self.bar = cfg, true, end, bar
+                 end: int, bar, on_log=None) -> None:
+        self.cfg, self.true, self.end, self.bar, self.on_log = cfg, true, end, bar, on_log
         self.warp = self.render = self.get_state = None
         self.iteration = 0
         self.ckpt = out / "checkpoint.pt"
@@ -347,6 +347,8 @@ class _Run:
             err = float((relative_warps(warp) - self.true).norm(dim=-1).mean())
             self.history.append({"iteration": it + 1, "loss": loss, "warp_error": err})
             self.bar.set_postfix(loss=f"{loss:.4g}", warp_error=f"{err:.4f}")
+            if self.on_log is not None:
+                self.on_log(self.history[-1])
         if (it + 1) % self.cfg.checkpoint_every == 0:
             self.save()
 
@@ -360,7 +362,7 @@ class _Run:
 
 
 def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True,
-               resume: bool = False, stop_after: int | None = None) -> dict:
+               resume: bool = False, stop_after: int | None = None, *, on_log=None) -> dict:
     """Run the planar experiment; write ``metrics.json`` and return the metrics.
 
     A checkpoint (``out_dir/checkpoint.pt``, loadable with ``weights_only=True``) is written
@@ -373,6 +375,8 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True,
         resume: continue from ``out_dir/checkpoint.pt`` when it exists (its config must match
             ``cfg`` up to ``threads``, ``log_every`` and ``checkpoint_every``).
         stop_after: stop after this step (with a checkpoint): for tests.
+        on_log: called with each new ``history`` entry (a dict: ``iteration``, ``loss``,
+            ``warp_error``) as it is recorded, e.g. to write it to TensorBoard; it only reads.
 
     Returns:
         dict with ``warp_error``, ``psnr``, ``initial_warp_error``, ``seconds`` (wall clock of
@@ -382,11 +386,11 @@ def run_planar(cfg: PlanarConfig, out_dir: str | Path, progress: bool = True,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with torch_threads(cfg.threads):
-        return _run_planar(cfg, out, progress, resume, stop_after)
+        return _run_planar(cfg, out, progress, resume, stop_after, on_log)
 
 
 def _run_planar(cfg: PlanarConfig, out: Path, progress: bool, resume: bool,
-                stop_after: int | None) -> dict:
+                stop_after: int | None, on_log=None) -> dict:
     from tqdm import tqdm
 
     image = load_image(cfg.image)
@@ -397,7 +401,7 @@ def _run_planar(cfg: PlanarConfig, out: Path, progress: bool, resume: bool,
                                               true).float())
     end = cfg.iterations if stop_after is None else min(stop_after, cfg.iterations)
     bar = tqdm(total=end, disable=not progress, desc="planar", dynamic_ncols=True)
-    run = _Run(cfg, true, out, resume, end, bar)
+    run = _Run(cfg, true, out, resume, end, bar, on_log)
     interrupted = False
     try:
         if cfg.field == "mosaic":
