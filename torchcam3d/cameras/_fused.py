@@ -1,7 +1,8 @@
 """Fused pinhole + Brown-Conrady projection with an analytic backward (the hot path).
 
 Same maths as :func:`torchcam3d.cameras.distortion.brown_conrady_distort` applied to
-``(x/z, y/z)``, written with few full-size passes (``addcmul`` chains, no ``(..., 2, 2)``
+``(x/z, y/z)``, with that module's formulas (``_bc_radial``, ``_bc_apply``,
+``_bc_radial_slope2``) and few full-size passes (``addcmul`` chains, no ``(..., 2, 2)``
 Jacobians, no stacking of intermediate vectors) and a hand-written backward that reuses the
 forward's intermediates.  The backward is the exact derivative of the returned pixels at valid
 points; invalid points (``z <= 0`` or ``r^2 >= r2_max``) receive zero gradient.  Double
@@ -16,7 +17,7 @@ from __future__ import annotations
 import torch
 
 from ._kernels import compiled_kernels_enabled, maybe_compiled
-from .distortion import _bc_radial, _bc_radial_slope2, _sum_to_shape
+from .distortion import _bc_apply, _bc_radial, _bc_radial_slope2, _sum_to_shape
 
 __all__ = ["fused_pinhole_project"]
 
@@ -80,11 +81,7 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
             xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
             r2 = (xs * xs).addcmul_(ys, ys)
         radial, den = _bc_radial(r2, *_split(k))
-        # x_d = x (radial + 2 p1 y + 2 p2 x) + p2 r2,  y_d = y (radial + 2 p2 x + 2 p1 y) + p1 r2
-        xd = torch.addcmul(radial, ys, p1, value=2).addcmul_(xs, p2, value=2).mul_(xs)
-        xd.addcmul_(r2, p2)
-        yd = torch.addcmul(radial, xs, p2, value=2).addcmul_(ys, p1, value=2).mul_(ys)
-        yd.addcmul_(r2, p1)
+        xd, yd = _bc_apply(xs, ys, r2, radial, p1, p2)
         if not all_in:
             xd = torch.where(in_range, xd, xn)
             yd = torch.where(in_range, yd, yn)

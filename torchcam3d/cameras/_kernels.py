@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 
 from .._backend import get_backend
-from .distortion import _bc_forward, _bc_radial
+from .distortion import _bc_apply, _bc_forward, _bc_radial
 
 __all__ = [
     "compiled_kernels_enabled",
@@ -100,11 +100,9 @@ def bc_newton(xd, yd, c, r2max, max_iterations: int, tol: float, tol_valid: floa
 def _fixed_point_start(xd, yd, c):
     """One fixed-point step ``x = (x_d - tangential(x_d)) / radial(x_d)`` (cheap, close start)."""
     k1, k2, p1, p2, k3, k4, k5, k6 = c
-    xx, yy, xy = xd * xd, yd * yd, xd * yd
-    r2 = xx + yy
+    r2 = xd * xd + yd * yd
     radial, _ = _bc_radial(r2, k1, k2, k3, k4, k5, k6)
-    tx = (2 * p1) * xy + p2 * (r2 + 2 * xx)
-    ty = p1 * (r2 + 2 * yy) + (2 * p2) * xy
+    tx, ty = _bc_apply(xd, yd, r2, torch.zeros_like(r2), p1, p2)  # radial 0: tangential terms
     return (xd - tx) / radial, (yd - ty) / radial
 
 

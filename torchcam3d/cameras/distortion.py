@@ -110,6 +110,22 @@ def _bc_radial_slope2(r2, radial, den, k1, k2, k3=None, k4=None, k5=None, k6=Non
     return (dnum2 - radial * dden2).div_(den)
 
 
+def _bc_apply(x, y, r2, radial, p1, p2):
+    """Distorted ``(x_d, y_d)`` from ``r2 = x^2 + y^2`` and the radial factor: the one definition
+    of the tangential terms, shared by :func:`_bc_forward`, the fused projection kernel and the
+    compiled undistortion's first step.
+
+    Grouped as ``x_d = x (radial + 2 p1 y + 2 p2 x) + p2 r2`` and
+    ``y_d = y (radial + 2 p2 x + 2 p1 y) + p1 r2`` (the module docstring's
+    ``x radial + 2 p1 x y + p2 (r2 + 2 x^2)`` and its ``y`` twin regrouped): four passes per
+    coordinate on fresh temporaries and no ``x^2``, ``x y`` temporaries, which is what keeps the
+    fused projection kernel fast.  Autograd- and compile-safe.
+    """
+    xd = torch.addcmul(radial, y, p1, value=2).addcmul_(x, p2, value=2).mul_(x)
+    yd = torch.addcmul(radial, x, p2, value=2).addcmul_(y, p1, value=2).mul_(y)
+    return xd.addcmul_(r2, p2), yd.addcmul_(r2, p1)
+
+
 def _bc_forward(x, y, c, with_jacobian: bool, target=None):
     """Distorted ``(x_d, y_d)`` and optionally the symmetric-off-diagonal 2x2 Jacobian.
 
@@ -120,17 +136,15 @@ def _bc_forward(x, y, c, with_jacobian: bool, target=None):
     ``addcmul`` chains on fresh temporaries (few memory passes, autograd- and compile-safe).
     """
     k1, k2, p1, p2, k3, k4, k5, k6 = c
-    xx, yy, xy = x * x, y * y, x * y
+    xx, yy = x * x, y * y
     r2 = xx + yy
     radial, den = _bc_radial(r2, k1, k2, k3, k4, k5, k6)
-    if target is None:
-        ex, ey = x * radial, y * radial
-    else:
-        ex, ey = torch.addcmul(-target[0], x, radial), torch.addcmul(-target[1], y, radial)
-    ex = ex.addcmul_(xy, 2 * p1).addcmul_(torch.add(r2, xx, alpha=2), p2)
-    ey = ey.addcmul_(torch.add(r2, yy, alpha=2), p1).addcmul_(xy, 2 * p2)
+    ex, ey = _bc_apply(x, y, r2, radial, p1, p2)
+    if target is not None:
+        ex, ey = ex.sub_(target[0]), ey.sub_(target[1])
     if not with_jacobian:
         return ex, ey
+    xy = x * y
     dr2 = _bc_radial_slope2(r2, radial, den, k1, k2, k3, k4, k5, k6)
     a = torch.addcmul(radial, xx, dr2).addcmul_(y, 2 * p1).addcmul_(x, 6 * p2)
     b = (xy * dr2).addcmul_(x, 2 * p1).addcmul_(y, 2 * p2)
