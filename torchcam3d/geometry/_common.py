@@ -19,6 +19,7 @@ from .._checks import (
 )
 from ..lie._coefficients import host_coefficients
 from ..lie._fast import _rot_entries
+from ..optim._loop import DenseSystem, dense_trial, lm_loop
 
 __all__ = [
     "to_homogeneous",
@@ -29,6 +30,7 @@ __all__ = [
     "ransac",
     "RansacOutcome",
     "ROBUST_METHODS",
+    "refine_on_host",
     "rodrigues_host",
 ]
 
@@ -336,9 +338,10 @@ def ransac(
 
 def rodrigues_host(w: list) -> list:
     """Rodrigues' ``exp(hat(w))`` of a rotation vector given as a list, as nested lists (host
-    floats): the update of the dedicated Gauss-Newton loops, whose 3-vectors are on the host
-    already (one ``tolist`` per step).  The formula and coefficients of :func:`so3_exp`'s
-    kernels (:mod:`torchcam3d.lie._fast`, :mod:`torchcam3d.lie._coefficients`) on floats."""
+    floats): the update of the dedicated refinements (:func:`refine_on_host`), whose
+    3-vectors are on the host already (one ``tolist`` per step).  The formula and coefficients
+    of :func:`so3_exp`'s kernels (:mod:`torchcam3d.lie._fast`,
+    :mod:`torchcam3d.lie._coefficients`) on floats."""
     x, y, z = w
     t2 = x * x + y * y + z * z
     a, b = host_coefficients("A B", t2)
@@ -346,49 +349,24 @@ def rodrigues_host(w: list) -> list:
     return [list(r[0:3]), list(r[3:6]), list(r[6:9])]
 
 
-def damped_gauss_newton(state, cost: float, linearize, solve, retract, max_iterations: int,
-                        ftol: float, tiny_step: float | None = None):
-    """The host-side loop shared by the dedicated refinements (PnP pose, homography,
-    fundamental matrix): Gauss-Newton steps, damped (Levenberg-Marquardt, ``mu`` times the
-    diagonal) only when a step fails to lower the cost.
+def refine_on_host(state, cost: float, linearize, retract, max_iterations: int, ftol: float,
+                   step_tolerance: float | None = None):
+    """The dedicated refinements of this package (PnP pose, homography, fundamental matrix) on
+    the library's one Levenberg-Marquardt loop, :func:`torchcam3d.optim._loop.lm_loop`, with
+    dense steps (:func:`torchcam3d.optim._loop.dense_trial`).
 
-    ``linearize(state) -> system``; ``solve(system, mu) -> step`` (``None`` when the step is
-    not finite: the damping grows); ``retract(state, step) -> (state, cost)``. Stops when an
-    accepted step lowers the cost by less than ``ftol`` (relative), when its largest entry is at
-    most ``tiny_step``, when no damped step lowers the cost, or after ``max_iterations`` steps.
-    A NaN cost is never accepted. Returns the final state and the number of steps tried.
+    ``linearize(state) -> (A, g)``, the normal equations of the cost ``0.5 ||r||^2`` (``g = J^T
+    r``); ``retract(state, step_list, step_tensor) -> (state, cost)``.  Starts nearly undamped
+    (``mu = 1e-4``); stops when an accepted step lowers the cost by less than ``ftol``
+    (relative), when a rejected one raises it by no more than that (converged up to rounding),
+    when no damped step lowers it (``mu > 1e8``), when a step's largest entry is at most
+    ``step_tolerance``, or after ``max_iterations`` steps.  Returns the final state and the
+    number of steps tried.
     """
-    mu, it = 0.0, 0
-    while it < max_iterations:
-        system = linearize(state)
-        accepted = False
-        while it < max_iterations and mu <= 1e8:
-            it += 1
-            step = solve(system, mu)
-            if step is not None:
-                state1, cost1 = retract(state, step)
-                if cost1 <= cost:
-                    accepted = True
-                    break
-                if cost1 - cost <= ftol * cost:  # at the minimum up to rounding
-                    break
-            mu = 1e-3 if mu == 0 else 10 * mu
-        if not accepted:
-            break
-        decrease = cost - cost1
-        state, cost = state1, cost1
-        mu = mu / 10 if mu > 1e-3 else 0.0
-        if decrease <= ftol * cost or (
-            tiny_step is not None and max(abs(float(v)) for v in step) <= tiny_step
-        ):
-            break
-    return state, it
-
-
-def solve_damped(system, mu: float) -> list | None:
-    """``solve`` of :func:`damped_gauss_newton` for ``system = (A, g)``: the step of
-    ``(A + mu diag(A)) d = g`` as a host list, or ``None`` when it is not finite."""
-    A, g = system
-    Ad = A + torch.diag_embed(mu * A.diagonal()) if mu else A
-    d = torch.linalg.solve_ex(Ad, g)[0].tolist()
-    return d if all(math.isfinite(v) for v in d) else None
+    out = lm_loop(
+        state, cost, lambda st: DenseSystem.of(*linearize(st)),
+        lambda st, lin, mu: dense_trial(st, lin, mu, retract, step_tolerance),
+        max_iterations=max_iterations, tau=1e-4, ftol=ftol, accept_ratio=0.0, max_damping=1e8,
+        rounding=ftol,
+    )
+    return out.state, out.iterations

@@ -22,11 +22,10 @@ from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
     ROBUST_METHODS,
     check_correspondences,
-    damped_gauss_newton,
     hartley_normalisation,
     ransac,
+    refine_on_host,
     rodrigues_host,
-    solve_damped,
     to_homogeneous,
 )
 
@@ -363,8 +362,8 @@ def _generators(dtype, device):
 
 
 def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
-    """The minimisation of :func:`_refine_fundamental` as a dedicated Gauss-Newton loop
-    (values only; damped only when a step fails to decrease the cost): ``J^T J`` and ``J^T r``
+    """The minimisation of :func:`_refine_fundamental` on the library's Levenberg-Marquardt
+    loop (:func:`~torchcam3d.geometry._common.refine_on_host`; values only): ``J^T J`` and ``J^T r``
     from one ``(10, 10)`` Gram matrix of the Sampson distances' ``(N, 9)`` entry Jacobian and
     the residuals, mapped to the seven manifold parameters by a ``(9, 7)`` matrix; the
     rotation updates are evaluated on the host.  Returns ``(U, r, V)``."""
@@ -378,7 +377,7 @@ def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
         def evaluate(U, r, V):
             Fm = (U * torch.tensor([1.0, r, 0.0], dtype=dt, device=dev)) @ V.T
             e, JF = _sampson_and_jacobian(Fm, points1, points2)
-            return Fm, e, JF, float(e @ e)
+            return Fm, e, JF, 0.5 * float(e @ e)
 
         Fm, e, JF, cost = evaluate(U, r, V)
 
@@ -389,17 +388,17 @@ def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
             )  # (9, 7): d F / d (a, r, b)
             Je = torch.cat([JF, e.unsqueeze(-1)], -1)
             M = Je.T @ Je
-            return P.T @ M[:9, :9] @ P, -(P.T @ M[:9, 9])
+            return P.T @ M[:9, :9] @ P, P.T @ M[:9, 9]  # J^T J, J^T r
 
-        def retract(state, d):
+        def retract(state, d, _):
             U, r, V = state[:3]
             E = torch.tensor([rodrigues_host(d[:3]), rodrigues_host(d[4:])], dtype=dt, device=dev)
             U1, r1, V1 = E[0] @ U, r + d[3], E[1] @ V
             *rest, cost1 = evaluate(U1, r1, V1)
             return (U1, r1, V1, *rest), cost1
 
-        (U, r, V, *_), _ = damped_gauss_newton((U, r, V, Fm, e, JF), cost, linearize,
-                                               solve_damped, retract, max_iterations, ftol)
+        (U, r, V, *_), _ = refine_on_host((U, r, V, Fm, e, JF), cost, linearize, retract,
+                                          max_iterations, ftol)
         return U, r, V
 
 

@@ -21,9 +21,9 @@ from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
     ROBUST_METHODS,
     check_correspondences,
-    damped_gauss_newton,
     hartley_normalisation,
     ransac,
+    refine_on_host,
     to_homogeneous,
 )
 
@@ -269,8 +269,8 @@ def _refine_lm(
     return torch.cat([h, torch.ones_like(h[:, :1])], -1).reshape(3, 3)
 
 
-def _normal_equations_h(G: list, mu: float) -> list:
-    """``[A + mu diag(A) | -J^T r]`` (8 x 9 nested lists) of the transfer error w.r.t. h11..h32
+def _normal_equations_h(G: list) -> list:
+    """``[A | -J^T r]`` (8 x 9 nested lists) of the transfer error w.r.t. h11..h32
     from the Gram matrix ``G = F F^T`` of the per-point rows ``F = (g, u g_xy, v g_xy, r_u,
     r_v)`` with ``g = (x, y, 1) / w``: the Jacobian rows are ``(g, 0, -u g_xy)`` and
     ``(0, g, -v g_xy)``, so every entry of ``J^T J`` and ``J^T r`` is a (sum of) entry of ``G``."""
@@ -286,23 +286,16 @@ def _normal_equations_h(G: list, mu: float) -> list:
         for m in range(2):
             A[6 + k][6 + m] = G[3 + k][3 + m] + G[5 + k][5 + m]
         A[6 + k][8] = G[3 + k][7] + G[5 + k][8]
-    if mu:
-        for i in range(8):
-            A[i][i] *= 1.0 + mu
     return A
 
 
 def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
     """Minimise the forward transfer error ``sum ||x2 - H x1||^2`` over the eight entries of
-    ``H`` with ``H[2, 2] = 1`` (OpenCV's refinement) by Gauss-Newton steps, damped
-    (Levenberg-Marquardt) only when a step fails to decrease the cost; values only.  Points as
-    columns: ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of image 2.
-
-    The dedicated loop of :func:`_refine`: the normal equations come from one ``(9, 9)``
-    Gram matrix of per-point rows (one matmul, :func:`_normal_equations_h`); a step is ~15
-    tensor calls and two synchronisations.  Stops when an accepted step lowers the cost
-    by less than ``ftol`` (relative), when no damped step lowers it, or after
-    ``max_iterations`` steps."""
+    ``H`` with ``H[2, 2] = 1`` (OpenCV's refinement) by the library's Levenberg-Marquardt loop
+    (:func:`~torchcam3d.geometry._common.refine_on_host`, nearly undamped); values only.
+    Points as columns: ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of
+    image 2.  The normal equations come from one ``(9, 9)`` Gram matrix of per-point rows (one
+    matmul, :func:`_normal_equations_h`)."""
     with torch.no_grad():
         dt, dev = hom1.dtype, hom1.device
 
@@ -312,7 +305,7 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
             uv = P[:2] * iw
             r = uv - p2t
             rf = r.reshape(-1)
-            return iw, uv, r, float(rf @ rf)
+            return iw, uv, r, 0.5 * float(rf @ rf)
 
         H = _scale_h(H).clone()
         H[2, 2] = 1.0
@@ -322,19 +315,16 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
             _, iw, uv, r = state
             g = hom1 * iw
             F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), r])  # (9, N)
-            return (F @ F.T).tolist()
+            Ab = torch.tensor(_normal_equations_h((F @ F.T).tolist()), dtype=dt, device=dev)
+            return Ab[:, :8], -Ab[:, 8]  # J^T J, J^T r
 
-        def solve(G, mu):  # a singular system gives NaN, whose cost is never accepted
-            Ab = torch.tensor(_normal_equations_h(G, mu), dtype=dt, device=dev)
-            return torch.linalg.solve_ex(Ab[:, :8], Ab[:, 8])[0]
-
-        def retract(state, delta):
+        def retract(state, _, delta):
             H1 = state[0] + torch.nn.functional.pad(delta, (0, 1)).reshape(3, 3)
             *rest, cost1 = project(H1)
             return (H1, *rest), cost1
 
-        (H, *_), _ = damped_gauss_newton((H, iw, uv, r), cost, linearize, solve, retract,
-                                         max_iterations, ftol)
+        (H, *_), _ = refine_on_host((H, iw, uv, r), cost, linearize, retract, max_iterations,
+                                    ftol)
         return H
 
 

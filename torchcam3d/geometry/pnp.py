@@ -27,7 +27,7 @@ from .._checks import (
     validate_args,
 )
 from ..optim import LMConfig, levenberg_marquardt
-from ._common import check_intrinsics, damped_gauss_newton, ransac, rodrigues_host, solve_damped
+from ._common import check_intrinsics, ransac, refine_on_host, rodrigues_host
 from .calibration import pose_from_homography
 from .camera_matrix import estimate_camera_matrix
 from .homography import homography_dlt
@@ -284,18 +284,14 @@ _JT_SIGNS = [[1, 0], [0, 1], [-1, -1], [-1, -1], [1, 1], [-1, 1], [1, 1]]
 
 def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
     """Minimise the squared reprojection error of ``cam_from_world T (4, 4)`` on points given
-    as columns, ``Xh (4, N)`` homogeneous and ``xt (2, N)`` pixels, by Gauss-Newton steps,
-    damped (Levenberg-Marquardt) only when a step fails to decrease the cost; values only.
-    Returns the pose and the number of steps.
+    as columns, ``Xh (4, N)`` homogeneous and ``xt (2, N)`` pixels, by the library's
+    Levenberg-Marquardt loop (:func:`~torchcam3d.geometry._common.refine_on_host`, nearly
+    undamped); values only.  Returns the pose and the number of steps.
 
-    A dedicated loop for the one-pose problem, bound by the number of tensor operations: the
-    normal equations, gradient and cost come from one ``(7, 7)`` Gram matrix of ``[J | r]``
-    (one matmul), the update is ``T <- [exp(w) | rho] T`` (the left perturbation of
-    :func:`_refine_pose_lm`) with Rodrigues' formula evaluated on the host, and a step is ~20
-    tensor calls (62 aten operations besides views, against 240 for a step of the general LM)
-    and two synchronisations.  Stops when an accepted step lowers the cost by
-    less than ``ftol`` (relative), when no damped step lowers it, or after ``max_iterations``
-    steps."""
+    The one-pose problem is bound by the number of tensor operations, so its linearisation is
+    written for it: the normal equations, gradient and cost come from one ``(7, 7)`` Gram
+    matrix of ``[J | r]`` (one matmul), and the update is ``T <- [exp(w) | rho] T`` (the left
+    perturbation of :func:`_refine_pose_lm`) with Rodrigues' formula evaluated on the host."""
     with torch.no_grad():
         dt, dev = Xh.dtype, Xh.device
         fx, fy = K[0, 0].item(), K[1, 1].item()
@@ -312,7 +308,7 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
             n = Xc * iz
             r = torch.addcmul(cx, n[:2], f)
             rf = r.reshape(-1)
-            return torch.cat([n[:2] * iz, iz, n[:2]]), r, float(rf @ rf)
+            return torch.cat([n[:2] * iz, iz, n[:2]]), r, 0.5 * float(rf @ rf)
 
         a, r, cost = project(T)
 
@@ -322,17 +318,17 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
             atoms = torch.cat([a, xy[:1] * xy[1:], 1 + xy.square(), r])  # (10, N)
             Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
             M = Jt @ Jt.T
-            return M[:6, :6], M[:6, 6].neg()
+            return M[:6, :6], M[:6, 6]  # J^T J, J^T r
 
-        def retract(state, d):
+        def retract(state, d, _):
             dR = rodrigues_host(d[3:])
             G = [[*dR[0], d[0]], [*dR[1], d[1]], [*dR[2], d[2]], [0.0, 0.0, 0.0, 1.0]]
             T1 = torch.tensor(G, dtype=dt, device=dev) @ state[0]
             a1, r1, cost1 = project(T1)
             return (T1, a1, r1), cost1
 
-        (T, _, _), it = damped_gauss_newton((T, a, r), cost, linearize, solve_damped, retract,
-                                            max_iterations, ftol, tiny_step=1e-15)
+        (T, _, _), it = refine_on_host((T, a, r), cost, linearize, retract, max_iterations,
+                                       ftol, step_tolerance=1e-15)
         return T, it
 
 

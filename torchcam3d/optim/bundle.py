@@ -36,8 +36,8 @@ import torch
 from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, project_observations
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
+from ._loop import Trial, lm_loop
 from ._schur import Linearization, SchurPlan, solve_damped
-from .lm import _nielsen_damping
 from .robust import CauchyLoss, L2Loss, RobustLoss, get_loss
 
 __all__ = ["BundleAdjustConfig", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
@@ -366,9 +366,15 @@ def bundle_adjust(
     return _result(cameras, problem, state, r, cost, report)
 
 
+_TERMINATION = {"gradient": "gradient_tolerance", "step": "parameter_tolerance",
+                "cost": "function_tolerance", "damping": "damping_exceeded",
+                "max_iterations": "max_iterations"}
+
+
 def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iterations: int,
                          options: BundleAdjustConfig, report: BundleAdjustReport):
-    """The LM loop (Nielsen's damping update); returns ``(state, residuals (2, M), cost)``.
+    """:func:`~torchcam3d.optim._loop.lm_loop` with the Schur-complement solve as its step;
+    returns ``(state, residuals (2, M), cost)``.
 
     A trial step is evaluated without Jacobians; the Jacobians are computed only at accepted
     points from which the solve goes on.
@@ -383,53 +389,50 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
             "initial residuals are not finite (a point lies in a camera's z = 0 plane?)"
         )
     report.costs.append(cost)
-    g0 = _max_abs_gradient(lin)
-    lam, nu = options.initial_damping, 2.0
-    report.termination = "max_iterations"
-    for it in range(1, max_iterations + 1):
-        report.iterations = it
-        if lin is None:
-            r, cost, lin = problem.evaluate(state, True)
-        if _max_abs_gradient(lin) <= options.gradient_tolerance * g0:
-            report.iterations = it - 1
-            report.termination = "gradient_tolerance"
-            break
+    first = [(r, lin)]  # the linearisation at the start, made above
+
+    def linearize(current):
+        if first:
+            return first.pop()
+        new_r, _, new_lin = problem.evaluate(current[0], True)
+        return new_r, new_lin
+
+    def trial(current, linearization, lam):
+        st = current[0]
+        _, lin = linearization
         sol = solve_damped(lin, lam, solver=solver, plan=plan, cg_tolerance=options.cg_tolerance,
                            cg_max_iterations=options.cg_max_iterations)
-        accepted = False
-        if sol is not None:
-            dc, dp, n_cg, Jdc = sol
-            report.cg_iterations += n_cg
-            step_norm = math.sqrt(float((dc * dc).sum() + (dp * dp).sum()))
-            x_norm = math.sqrt(float((state.points * state.points).sum()
-                                     + (state.T[:, :3, 3] ** 2).sum()))
-            if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance):
-                report.termination = "parameter_tolerance"
-                report.costs.append(cost)
-                break
-            new_state = problem.step(state, dc, dp.T)
-            new_r, new_cost = problem.evaluate(new_state, False)
-            lin_r = lin.r + Jdc + lin.point_products(dp)
-            predicted = float((lin.r * lin.r).sum() - (lin_r * lin_r).sum())
-            actual = cost - new_cost
-            if math.isfinite(new_cost) and predicted > 0 and actual > 1e-3 * predicted:
-                accepted = True
-                lam, nu = _nielsen_damping(lam, nu, True, actual / predicted)
-                state, old_cost = new_state, cost
-                r, cost, lin = new_r, new_cost, None
-                report.successful_iterations += 1
-        if not accepted:
-            lam, nu = _nielsen_damping(lam, nu, False, None)
-        report.costs.append(cost)
+        if sol is None:
+            return None
+        dc, dp, n_cg, Jdc = sol
+        report.cg_iterations += n_cg
+        step_norm = math.sqrt(float((dc * dc).sum() + (dp * dp).sum()))
+        x_norm = math.sqrt(float((st.points * st.points).sum() + (st.T[:, :3, 3] ** 2).sum()))
+        if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance):
+            return Trial(current, math.inf, 0.0, small=True)
+        new_state = problem.step(st, dc, dp.T)
+        new_r, new_cost = problem.evaluate(new_state, False)
+        lin_r = lin.r + Jdc + lin.point_products(dp)
+        predicted = float((lin.r * lin.r).sum() - (lin_r * lin_r).sum())
+        return Trial((new_state, new_r), new_cost, predicted)
+
+    def callback(it, c, lam, accepted):
+        report.costs.append(c)
         if options.verbose:
-            print(f"iter {it:3d}  cost {cost:.6e}  lambda {lam:.2e}  "
+            print(f"iter {it:3d}  cost {c:.6e}  lambda {lam:.2e}  "
                   f"{'accepted' if accepted else 'rejected'}")
-        if accepted and old_cost - cost <= options.function_tolerance * old_cost:
-            report.termination = "function_tolerance"
-            break
-        if lam > 1e16:
-            report.termination = "damping_exceeded"
-            break
+
+    g0 = _max_abs_gradient(lin)
+    out = lm_loop(
+        (state, r), cost, linearize, trial, max_iterations=max_iterations,
+        tau=options.initial_damping, ftol=options.function_tolerance,
+        gtol=options.gradient_tolerance * g0, gradient=lambda lin_: _max_abs_gradient(lin_[1]),
+        accept_ratio=1e-3, max_damping=1e16, callback=callback,
+    )
+    report.iterations = out.iterations
+    report.successful_iterations += out.accepted
+    report.termination = _TERMINATION[out.reason]
+    (state, r), cost = out.state, out.cost
     return state, r, cost
 
 

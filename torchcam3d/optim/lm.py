@@ -28,6 +28,8 @@ squares problems" (2004), eq. 3.16 and algorithm 3.16, except that the damping t
 Marquardt's ``mu * diag(A)`` so that ``mu_0 = tau`` is dimensionless; on an
 accepted step ``mu *= max(1/3, 1 - (2 rho - 1)^3)``, ``nu = 2``; on a rejected step
 ``mu *= nu``, ``nu *= 2``.  ``diag(A)`` is floored for parameters the data do not constrain.
+One problem (``B = 1``) runs the library's one host-side loop,
+:func:`torchcam3d.optim._loop.lm_loop`; a batch runs the same rules on ``(B,)`` tensors.
 
 Gradients: with ``implicit_grad=True`` (default), the returned parameters carry gradients
 with respect to whatever ``residual_fn`` closes over, through one Gauss-Newton step taken at
@@ -48,6 +50,15 @@ from torch.func import jvp, vmap
 
 from .._checks import ShapeError, check_range_param, check_same_device_dtype
 from ..lie import se3_exp, so3_exp
+from ._loop import (
+    Trial,
+    accepts,
+    damping_scale,
+    lm_loop,
+    model_decrease,
+    nielsen_damping,
+    solve_damped_dense,
+)
 from .robust import L2Loss, RobustLoss, get_loss
 
 __all__ = ["LMConfig", "LMReport", "LMResult", "levenberg_marquardt", "retract", "tangent_dim"]
@@ -333,52 +344,6 @@ def _normal_equations(J, r, w):
     return A, g
 
 
-def _nielsen_damping(mu, nu, accept, gain, active=None):
-    """Nielsen's damping update (Madsen, Nielsen & Tingleff 2004, eq. 2.21), the one rule of
-    every Levenberg-Marquardt loop here (both loops below, bundle adjustment's).
-
-    After an accepted step with gain ratio ``gain`` (actual over predicted decrease):
-    ``mu *= max(1/3, 1 - (2 gain - 1)^3)`` and ``nu = 2``; after a rejected one ``mu *= nu``
-    and ``nu *= 2``.  Host floats, or ``(B,)`` tensors with the ``accept`` and ``active``
-    masks (entries neither accepted nor active keep their ``mu`` and ``nu``).
-
-    Returns:
-        ``(mu, nu)``.
-
-    Examples:
-        >>> _nielsen_damping(1.0, 2.0, True, 1.0)  # a perfect model: damping divided by 3
-        (0.3333333333333333, 2.0)
-        >>> _nielsen_damping(1.0, 2.0, False, 0.0)
-        (2.0, 4.0)
-    """
-    if isinstance(mu, torch.Tensor):
-        factor = torch.clamp(1.0 - (2.0 * gain - 1.0) ** 3, min=1.0 / 3.0)
-        mu = torch.where(accept, mu * factor, torch.where(active, mu * nu, mu))
-        nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2.0, nu))
-        return mu, nu
-    if accept:
-        return mu * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
-    return mu * nu, nu * 2.0
-
-
-def _damping_scale(A):
-    """Marquardt's ``diag(A)``, floored for parameters the data do not constrain."""
-    diag = torch.diagonal(A, dim1=-2, dim2=-1)
-    floor = diag.amax(-1, keepdim=True).clamp_min(torch.finfo(A.dtype).tiny) * 1e-9
-    return torch.maximum(diag, floor)
-
-
-def _solve_damped(A, g, mu, scale):
-    Ad = A.clone()
-    Ad.diagonal(dim1=-2, dim2=-1).add_(scale * (mu if isinstance(mu, float) else mu.unsqueeze(-1)))
-    L, info = torch.linalg.cholesky_ex(Ad)
-    step = torch.cholesky_solve(-g.unsqueeze(-1), L).squeeze(-1)
-    if bool(info.any()):
-        alt = torch.linalg.lstsq(Ad, -g.unsqueeze(-1)).solution.squeeze(-1)
-        step = torch.where((info == 0).unsqueeze(-1), step, alt)
-    return step
-
-
 def _tangent_norm(params, prob):
     total = 0.0
     for i in prob.free:
@@ -483,29 +448,28 @@ def _iterate_batched(prob, params, r, w, cost, loss, cfg, report):
         with torch.no_grad():
             if need_jac:
                 A, g = prob.normal_equations(params, r, w)
-                scale = _damping_scale(A)
+                scale = damping_scale(A)
                 code = _stop(code, g.abs().amax(-1) <= cfg.gtol, 1)
                 if not bool((code == 0).any()):
                     it -= 1
                     break
             active = code == 0
             lam = mu if cfg.method == "lm" else torch.zeros_like(mu)
-            step = _solve_damped(A, g, lam, scale)
+            step = solve_damped_dense(A, g, lam, scale)
             step = torch.where(active.unsqueeze(-1), step, torch.zeros_like(step))
             new_params = prob.apply(params, step, values_only=True)
             r_new = prob.residuals(new_params)
             finite = torch.isfinite(r_new).all(-1)
             r_new = torch.where(finite.unsqueeze(-1), r_new, r)
             cost_new, w_new = _robust_cost_weights(r_new, loss, cfg.block)
-            # predicted decrease of the quadratic model: -g.s - s.A.s / 2
-            predicted = -(step * (g + 0.5 * (A @ step.unsqueeze(-1)).squeeze(-1))).sum(-1)
+            predicted = model_decrease(A, g, step)
             decrease = cost - cost_new
             gain = decrease / torch.where(predicted > 0, predicted, torch.ones_like(predicted))
-            if cfg.method == "gn":
-                accept = active & finite
-            else:
-                accept = active & finite & (decrease >= 0) & ((predicted > 0) | (decrease > 0))
-            mu, nu = _nielsen_damping(mu, nu, accept, gain, active)
+            # a step within the step tolerance stops its problem without being taken
+            small = step.norm(dim=-1) <= cfg.xtol * (_tangent_norm(params, prob) + cfg.xtol)
+            accept = active & ~small & accepts(decrease, predicted, finite,
+                                               0.0 if cfg.method == "lm" else None)
+            mu, nu = nielsen_damping(mu, nu, accept, gain, active)
             params = [
                 torch.where(_bmask(accept, p), np_, p)
                 for p, np_ in zip(params, new_params, strict=True)
@@ -516,8 +480,7 @@ def _iterate_batched(prob, params, r, w, cost, loss, cfg, report):
             w = w_new if w_new.shape[-1] == 1 else torch.where(acc, w_new, w)
             cost = torch.where(accept, cost_new, cost)
             report.cost_history.append(cost)
-            xnorm = _tangent_norm(params, prob)
-            code = _stop(code, step.norm(dim=-1) <= cfg.xtol * (xnorm + cfg.xtol), 2)
+            code = _stop(code, small, 2)
             code = _stop(code, accept & (rel_dec.abs() <= cfg.ftol) | (cost <= tiny), 3)
             running, need_jac = torch.stack([(code == 0).any(), accept.any()]).tolist()
             if not running:
@@ -526,50 +489,44 @@ def _iterate_batched(prob, params, r, w, cost, loss, cfg, report):
 
 
 def _iterate_single(prob, params, r, w, cost, loss, cfg, report):
-    """The LM loop for one problem: the scalar bookkeeping (damping, acceptance, stopping
-    tests) runs on the host from one ``tolist()`` per iteration, so an iteration costs a few
-    tensor operations besides the residual and Jacobian."""
-    tiny = torch.finfo(r.dtype).tiny
-    mu, nu = (cfg.tau if cfg.method == "lm" else 0.0), 2.0
-    c = float(cost[0])
-    xn = float(_tangent_norm(params, prob)[0])
-    need_jac, code, it = True, 0, 0
-    for it in range(1, cfg.max_iterations + 1):  # noqa: B007 - ``it`` is reported
-        with torch.no_grad():
-            if need_jac:
-                A, g = prob.normal_equations(params, r, w)
-                scale = _damping_scale(A)
-                if float(g.abs().amax()) <= cfg.gtol:
-                    code, it = 1, it - 1
-                    break
-            step = _solve_damped(A, g, mu, scale)
-            new_params = prob.apply(params, step, values_only=True)
-            r_new = prob.residuals(new_params)
-            cost_new, w_new = _robust_cost_weights(r_new, loss, cfg.block)
-            predicted = -(step * (g + 0.5 * (A @ step.unsqueeze(-1)).squeeze(-1))).sum()
-            vals = torch.stack([
-                cost_new[0], predicted, torch.isfinite(r_new).all().to(r.dtype),
-                step.norm(), _tangent_norm(new_params, prob)[0],
-            ]).tolist()
-        cn, pred, finite, step_norm, xn_new = vals
-        dec = c - cn
-        if cfg.method == "gn":
-            accept = finite > 0
-        else:
-            accept = finite > 0 and dec >= 0 and (pred > 0 or dec > 0)
-        mu, nu = _nielsen_damping(mu, nu, accept, dec / (pred if pred > 0 else 1.0))
-        if accept:
-            rel_dec = dec / max(c, tiny)
-            params, r, w, cost, c, xn = new_params, r_new, w_new, cost_new, cn, xn_new
-        report.cost_history.append(cost)
-        if step_norm <= cfg.xtol * (xn + cfg.xtol):
-            code = 2
-        elif (accept and abs(rel_dec) <= cfg.ftol) or c <= tiny:
-            code = 3
-        if code:
-            break
-        need_jac = accept
-    return params, cost, torch.tensor([code], dtype=torch.int8, device=r.device), it
+    """One problem: :func:`~torchcam3d.optim._loop.lm_loop` on host scalars, one ``tolist()``
+    per trial step, so an iteration costs a few tensor operations besides the residual and
+    Jacobian."""
+    dt, dev = r.dtype, r.device
+
+    def linearize(state):
+        params, r, w, _ = state
+        A, g = prob.normal_equations(params, r, w)
+        return A, g, damping_scale(A)
+
+    def trial(state, lin, mu):
+        params = state[0]
+        A, g, scale = lin
+        step = solve_damped_dense(A, g, mu, scale)
+        new_params = prob.apply(params, step, values_only=True)
+        r_new = prob.residuals(new_params)
+        cost_new, w_new = _robust_cost_weights(r_new, loss, cfg.block)
+        predicted = model_decrease(A, g, step)[0]
+        cn, pred, finite, step_norm, xn = torch.stack([
+            cost_new[0], predicted, torch.isfinite(r_new).all().to(dt),
+            step.norm(), _tangent_norm(params, prob)[0],
+        ]).tolist()
+        return Trial((new_params, r_new, w_new, cost_new), cn if finite > 0 else math.inf, pred,
+                     small=step_norm <= cfg.xtol * (xn + cfg.xtol))
+
+    with torch.no_grad():
+        out = lm_loop(
+            (params, r, w, cost), float(cost[0]), linearize, trial,
+            max_iterations=cfg.max_iterations, tau=cfg.tau if cfg.method == "lm" else 0.0,
+            ftol=cfg.ftol, gtol=cfg.gtol, gradient=lambda lin: float(lin[1].abs().amax()),
+            accept_ratio=0.0 if cfg.method == "lm" else None,
+        )
+    params, _, _, cost = out.state
+    report.cost_history.extend(
+        torch.tensor([c], dtype=dt, device=dev) for c in out.costs
+    )
+    code = _REASONS.index(out.reason)
+    return params, cost, torch.tensor([code], dtype=torch.int8, device=dev), out.iterations
 
 
 _REASONS = ("max_iterations", "gradient", "step", "cost")
