@@ -144,12 +144,28 @@ def _bc_forward(x, y, c, with_jacobian: bool, target=None):
         ex, ey = ex.sub_(target[0]), ey.sub_(target[1])
     if not with_jacobian:
         return ex, ey
-    xy = x * y
     dr2 = _bc_radial_slope2(r2, radial, den, k1, k2, k3, k4, k5, k6)
-    a = torch.addcmul(radial, xx, dr2).addcmul_(y, 2 * p1).addcmul_(x, 6 * p2)
-    b = (xy * dr2).addcmul_(x, 2 * p1).addcmul_(y, 2 * p2)
-    d = torch.addcmul(radial, yy, dr2).addcmul_(y, 6 * p1).addcmul_(x, 2 * p2)
-    return ex, ey, a, b, d
+    return ex, ey, *_bc_point_jacobian(x, y, xx, yy, x * y, radial, dr2, p1, p2)
+
+
+def _bc_point_jacobian(x, y, xx, yy, xy, radial, dr2, p1, p2):
+    """``(a, b, d)``: ``d x_d / d x``, ``d x_d / d y = d y_d / d x`` and ``d y_d / d y`` of the
+    Brown-Conrady map (the one definition: :func:`_bc_forward` and bundle adjustment's model).
+
+    ``xx, yy, xy``: ``x^2, y^2, x y``; ``dr2``: :func:`_bc_radial_slope2` (``None``: constant
+    radial factor); ``p1 = p2 = None``: no tangential terms.
+    """
+    if dr2 is None:
+        a, b, d = radial, torch.zeros_like(xy), radial
+        if p1 is not None:
+            a, d = a.clone(), d.clone()
+    else:
+        a, b, d = torch.addcmul(radial, xx, dr2), xy * dr2, torch.addcmul(radial, yy, dr2)
+    if p1 is not None:
+        a = a.addcmul_(y, 2 * p1).addcmul_(x, 6 * p2)
+        b = b.addcmul_(x, 2 * p1).addcmul_(y, 2 * p2)
+        d = d.addcmul_(y, 6 * p1).addcmul_(x, 2 * p2)
+    return a, b, d
 
 
 def brown_conrady_distort(xy: torch.Tensor, coeffs: torch.Tensor) -> torch.Tensor:

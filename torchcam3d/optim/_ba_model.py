@@ -33,7 +33,12 @@ from __future__ import annotations
 
 import torch
 
-from ..cameras.distortion import _bc_polynomial, _bc_radial_slope2
+from ..cameras.distortion import (
+    _bc_apply,
+    _bc_point_jacobian,
+    _bc_polynomial,
+    _bc_radial_slope2,
+)
 
 __all__ = ["DISTORTION_NAMES", "project_observations", "reprojection_jacobians"]
 
@@ -105,26 +110,18 @@ def project_observations(
             den = _bc_polynomial(r2, k4, k5, k6)
         radial = num if den is None else num / den
         dr2 = _bc_radial_slope2(r2, radial, den, k1, k2, k3, k4, k5, k6)
-    xd, yd = x * radial, y * radial
-    tangential = p1 is not None or p2 is not None
-    if tangential:
+    if p1 is not None or p2 is not None:
         p1 = torch.zeros_like(x) if p1 is None else p1
         p2 = torch.zeros_like(x) if p2 is None else p2
-        xd = xd + p1 * (2 * xy) + p2 * (r2 + 2 * xx)
-        yd = yd + p1 * (r2 + 2 * yy) + p2 * (2 * xy)
+        xd, yd = _bc_apply(x, y, r2, radial, p1, p2)
+    else:
+        xd, yd = x * radial, y * radial
     pixels = torch.stack((torch.addcmul(cx, fx, xd), torch.addcmul(cy, fy, yd)))
     out = {"pixels": pixels, "depth": PZ, "r2": r2}
     if not with_jacobians:
         return out
     # A = d (xd, yd) / d (x, y) (symmetric off-diagonal)
-    if dr2 is None:
-        a_xx, a_xy, a_yy = radial, torch.zeros_like(x), radial
-    else:
-        a_xx, a_xy, a_yy = radial + dr2 * xx, dr2 * xy, radial + dr2 * yy
-    if tangential:
-        a_xx = a_xx + 2 * p1 * y + 6 * p2 * x
-        a_xy = a_xy + 2 * p1 * x + 2 * p2 * y
-        a_yy = a_yy + 6 * p1 * y + 2 * p2 * x
+    a_xx, a_xy, a_yy = _bc_point_jacobian(x, y, xx, yy, xy, radial, dr2, p1, p2)
     # d (u, v) / d (X, Y, Z) = diag(fx, fy) A [[1/Z, 0, -x/Z], [0, 1/Z, -y/Z]]
     fxz, fyz = fx * iz, fy * iz
     u0, u1 = fxz * a_xx, fxz * a_xy
