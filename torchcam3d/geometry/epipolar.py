@@ -357,6 +357,15 @@ def _sampson_and_jacobian(F: torch.Tensor, points1: torch.Tensor, points2: torch
     return num / sq, J.flatten(-2)
 
 
+def _tangent_map(U, V, Fm, G, e1):
+    """``d F / d (a, r, b)`` ``(9, 7)`` of ``F = U diag(1, r, 0) V^T`` under the left updates
+    ``U <- exp(a) U``, ``V <- exp(b) V`` (``dF = [a]_x F - F [b]_x``) and ``r <- r + dr``;
+    ``G`` the generators ``[e_k]_x``, ``e1 = diag(0, 1, 0)``."""
+    return torch.cat(
+        [(G @ Fm).flatten(-2).T, (U @ e1 @ V.T).reshape(9, 1), -(Fm @ G).flatten(-2).T], -1
+    )
+
+
 def _generators(dtype, device):
     return so3_hat(torch.eye(3, dtype=dtype, device=device))  # (3, 3, 3): [e_k]_x
 
@@ -383,9 +392,7 @@ def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
 
         def linearize(state):
             U, _, V, Fm, e, JF = state
-            P = torch.cat(
-                [(G @ Fm).flatten(-2).T, (U @ e1 @ V.T).reshape(9, 1), -(Fm @ G).flatten(-2).T], -1
-            )  # (9, 7): d F / d (a, r, b)
+            P = _tangent_map(U, V, Fm, G, e1)
             Je = torch.cat([JF, e.unsqueeze(-1)], -1)
             M = Je.T @ Je
             return P.T @ M[:9, :9] @ P, P.T @ M[:9, 9]  # J^T J, J^T r
@@ -434,10 +441,8 @@ def _refine_fundamental_lm(F, points1, points2, iters=30):
     def jacobian(U_, r_, V_):
         Fm = build(U_, r_, V_)[0]
         _, JF = _sampson_and_jacobian(Fm, points1, points2)  # (N, 9)
-        dU = (G @ Fm).flatten(-2).T  # (9, 3)
-        dV = -(Fm @ G).flatten(-2).T
-        dr = (U_[0] @ e1 @ V_[0].T).reshape(9, 1)
-        return [(JF @ dU)[None], (JF @ dr)[None], (JF @ dV)[None]]
+        J = (JF @ _tangent_map(U_[0], V_[0], Fm, G, e1))[None]  # (1, N, 7)
+        return [J[..., :3], J[..., 3:4], J[..., 4:]]
 
     res = levenberg_marquardt(
         residual,

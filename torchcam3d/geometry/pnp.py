@@ -26,6 +26,7 @@ from .._checks import (
     check_supported_float,
     validate_args,
 )
+from ..cameras.jacobians import pinhole_project_jacobians, pose_jacobian_from_point_jacobian
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import check_intrinsics, ransac, refine_on_host, rodrigues_host
 from .calibration import pose_from_homography
@@ -245,23 +246,17 @@ def _dlt_pose(X, x, K):
 def _refine_pose_lm(T, X, x, K, iters):
     """LM on the reprojection error over SE(3) (:func:`levenberg_marquardt`, left perturbation,
     analytic Jacobian); with ``iters=0`` it only attaches the implicit-function gradients."""
-    f = torch.stack([K[0, 0], K[1, 1]])
+    intrinsics = torch.stack([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
 
     def residual(Tb):
         uv, _ = _project(K, Tb, X)
         return (uv - x).reshape(Tb.shape[0], -1)
 
     def jacobian(Tb):
-        # d(u, v) / d(rho, omega) of the left perturbation, written out per entry with
-        # x = X/Z, y = Y/Z: u-row f_u (1/Z, 0, -x/Z, -x y, 1 + x^2, -y),
-        # v-row f_v (0, 1/Z, -y/Z, -(1 + y^2), x y, x)
+        # d(u, v) / d(rho, omega) of the left perturbation: the cameras' projection Jacobian
         Xc = X @ Tb[:, :3, :3].transpose(-1, -2) + Tb[:, None, :3, 3]  # (B, N, 3)
-        iz = 1.0 / Xc[..., 2]
-        u, v = Xc[..., 0] * iz, Xc[..., 1] * iz
-        uv, zr = u * v, torch.zeros_like(iz)
-        ju = torch.stack([iz, zr, -u * iz, -uv, 1 + u * u, -v], -1) * f[0]
-        jv = torch.stack([zr, iz, -v * iz, -1 - v * v, uv, u], -1) * f[1]
-        return [torch.stack([ju, jv], -2).reshape(Tb.shape[0], -1, 6)]
+        J = pinhole_project_jacobians(Xc, intrinsics).d_points_cam  # (B, N, 2, 3)
+        return [pose_jacobian_from_point_jacobian(J, Xc).reshape(Tb.shape[0], -1, 6)]
 
     res = levenberg_marquardt(
         residual,
