@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 
 from ._kernels import compiled_kernels_enabled, maybe_compiled
-from .distortion import _bc_apply, _bc_radial, _bc_radial_slope2, _sum_to_shape
+from .distortion import _bc_apply, _bc_coeffs, _bc_radial, _bc_radial_slope2, _sum_to_shape
 
 __all__ = ["fused_pinhole_project"]
 
@@ -33,12 +33,6 @@ def _dot_to_shape(a: torch.Tensor, b: torch.Tensor | None, shape: torch.Size) ->
     if a.shape == b.shape and a.dim() >= 1 and tuple(shape) == tuple(a.shape[:-1]) + (1,):
         return torch.einsum("...p,...p->...", a, b).unsqueeze(-1)
     return _sum_to_shape(a * b, shape)
-
-
-def _split(k):
-    """``(k1, k2, k3, k4, k5, k6)`` of the ``D`` coefficient rows ``k`` (``None`` if absent)."""
-    D = len(k)
-    return (k[0], k[1], k[4] if D >= 5 else None, *(k[5:8] if D == 8 else (None,) * 3))
 
 
 def _all_in_range(r2: torch.Tensor, r2max: torch.Tensor) -> bool:
@@ -69,8 +63,7 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
         xd, yd = xn, yn
         r2 = radial = den = None
     else:
-        k = list(coeffs.unbind(-1))
-        p1, p2 = k[2], k[3]
+        k1, k2, p1, p2, k3, k4, k5, k6 = _bc_coeffs(coeffs)
         xs, ys = xn, yn
         r2 = (xs * xs).addcmul_(ys, ys)
         all_in = False if branchless else _all_in_range(r2, r2max)
@@ -80,7 +73,7 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
             zero = torch.zeros((), dtype=xn.dtype, device=xn.device)
             xs, ys = torch.where(in_range, xn, zero), torch.where(in_range, yn, zero)
             r2 = (xs * xs).addcmul_(ys, ys)
-        radial, den = _bc_radial(r2, *_split(k))
+        radial, den = _bc_radial(r2, k1, k2, k3, k4, k5, k6)
         xd, yd = _bc_apply(xs, ys, r2, radial, p1, p2)
         if not all_in:
             xd = torch.where(in_range, xd, xn)
@@ -189,10 +182,9 @@ def _compilable(points_cam, intrinsics, coeffs) -> bool:
 
 def _distortion_backward(gxd, gyd, xn, yn, r2, radial, den, coeffs, need_k):
     """Pull ``(g x_d, g y_d)`` back to ``(g x_n, g y_n)`` and the coefficients."""
-    k = list(coeffs.unbind(-1))
-    D = len(k)
-    p1, p2 = k[2], k[3]
-    dr2 = _bc_radial_slope2(r2, radial, den, *_split(k))  # 2 d radial / d r2
+    k1, k2, p1, p2, k3, k4, k5, k6 = _bc_coeffs(coeffs)
+    D = coeffs.shape[-1]
+    dr2 = _bc_radial_slope2(r2, radial, den, k1, k2, k3, k4, k5, k6)  # 2 d radial / d r2
     s = (gxd * xn).addcmul_(gyd, yn)  # g . (x, y)
     c = (gxd * yn).addcmul_(gyd, xn)
     w = dr2.mul_(s)
