@@ -25,6 +25,7 @@ nav:
   - Results: results.md
   - Errors: errors.md
   - Testing: testing.md
+  - How the code is organised: architecture.md
   - Coming from other libraries: migration.md
   - API reference: api.md
 plugins:
