@@ -121,9 +121,9 @@ def _bc_apply(x, y, r2, radial, p1, p2):
     coordinate on fresh temporaries and no ``x^2``, ``x y`` temporaries, which is what keeps the
     fused projection kernel fast.  Autograd- and compile-safe.
     """
-    xd = torch.addcmul(radial, y, p1, value=2).addcmul_(x, p2, value=2).mul_(x)
-    yd = torch.addcmul(radial, x, p2, value=2).addcmul_(y, p1, value=2).mul_(y)
-    return xd.addcmul_(r2, p2), yd.addcmul_(r2, p1)
+    xd = torch.addcmul(radial, y, p1, value=2).addcmul_(x, p2, value=2).mul_(x).addcmul_(r2, p2)
+    yd = torch.addcmul(radial, x, p2, value=2).addcmul_(y, p1, value=2).mul_(y).addcmul_(r2, p1)
+    return xd, yd
 
 
 def _bc_forward(x, y, c, with_jacobian: bool, target=None):
