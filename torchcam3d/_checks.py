@@ -135,6 +135,8 @@ def check_finite(x: torch.Tensor, name: str) -> None:
 
     Skipped while tracing / compiling is not a concern here: the check is one reduction.
     """
+    if x.device.type == "meta":  # no values to check
+        return
     if x.is_floating_point() and not bool(torch.isfinite(x).all()):
         raise ValueError(f"{name} contains non-finite values (NaN or inf)")
 
@@ -142,6 +144,8 @@ def check_finite(x: torch.Tensor, name: str) -> None:
 def check_positive(x: torch.Tensor | float, name: str) -> None:
     """Raise ``ValueError`` unless every element of ``x`` is strictly positive and finite."""
     t = torch.as_tensor(x)
+    if t.device.type == "meta":  # no values to check
+        return
     if not bool(torch.isfinite(t).all()) or not bool((t > 0).all()):
         shown = t.tolist() if t.numel() < 8 else "a tensor with non-positive entries"
         raise ValueError(f"{name} must be positive and finite, got {shown}")
@@ -214,7 +218,7 @@ def check_in_range(
         >>> check_in_range(torch.tensor([0.0, 0.5, 1.0]), "opacities", 0.0, 1.0)
     """
     t = torch.as_tensor(x).detach()
-    if t.numel() == 0:
+    if t.numel() == 0 or t.device.type == "meta":
         return
     if not t.is_floating_point():
         t = t.double()
@@ -269,7 +273,7 @@ def check_rank(M: torch.Tensor, name: str, rank: int, *, rtol: float | None = No
     Examples:
         >>> check_rank(torch.eye(3), "E", 2)
     """
-    if M.numel() == 0:
+    if M.numel() == 0 or M.device.type == "meta":
         return
     r = _rank(M, rtol)
     if bool((r < rank).any()):
@@ -317,14 +321,24 @@ def as_tensor_like(x, like: torch.Tensor, name: str) -> torch.Tensor:
     return torch.as_tensor(x, dtype=like.dtype, device=like.device)
 
 
-def validate_args(*, agree: Sequence[str] = (), **shapes: Sequence[int | str | None]):
+def validate_args(*, agree: Sequence[str] = (), floating: Sequence[str] | bool = (),
+                  supported: Sequence[str] | bool = (), finite: Sequence[str] = (),
+                  broadcast: bool = False, **shapes: Sequence[int | str | None]):
     """Decorator: check the shapes of named tensor arguments and that they agree in dtype and
     device, before the function runs.
 
     ``shapes`` maps argument names to :func:`check_shape` specs (named sizes must agree across
     arguments); ``agree`` lists further arguments that join the dtype / device check (every
     argument of ``shapes`` does). Arguments passed as ``None`` are skipped, so optional
-    tensors are checked only when given.
+    tensors are checked only when given. Optional checks, each naming the argument:
+
+    * ``floating``: these arguments (``True``: all of ``shapes``) need a floating-point dtype
+      (:func:`check_floating`);
+    * ``supported``: these (``True``: all) need float32 / float64, for LU / SVD
+      (:func:`check_supported_float`);
+    * ``finite``: these must hold no NaN / inf (:func:`check_finite`);
+    * ``broadcast``: the batch dimensions (those matched by ``"..."``) of the arguments must
+      broadcast together (:func:`broadcast_batch`).
 
     Examples:
         >>> @validate_args(H=("...", 3, 3), points=("...", "N", 2))
@@ -337,12 +351,15 @@ def validate_args(*, agree: Sequence[str] = (), **shapes: Sequence[int | str | N
     def decorate(fn):
         names = list(inspect.signature(fn).parameters)
         watched = list(dict.fromkeys([*shapes, *agree]))
-        where = {n: names.index(n) for n in watched}
+        floats = set(shapes) if floating is True else set(floating)
+        lu = set(shapes) if supported is True else set(supported)
+        where = {n: names.index(n) for n in dict.fromkeys([*watched, *floats, *lu, *finite])}
 
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
             bound: dict[str, tuple[int, str]] = {}
             tensors = []
+            batches = []
             for n in watched:
                 i = where[n]
                 v = args[i] if i < len(args) else kwargs.get(n)
@@ -356,8 +373,23 @@ def validate_args(*, agree: Sequence[str] = (), **shapes: Sequence[int | str | N
                                 f"{n} must have shape {_format(shapes[n])} with {dim} = "
                                 f"{first[0]} as {first[1]}, got {tuple(v.shape)}"
                             )
+                    spec = list(shapes[n])
+                    if spec and spec[0] == "...":
+                        batches.append((n, tuple(v.shape[: v.dim() - len(spec) + 1])))
+                if isinstance(v, torch.Tensor):
+                    if n in lu:
+                        check_supported_float(v, n)
+                    elif n in floats:
+                        check_floating(v, n)
                 tensors.append((n, v))
             check_same_device_dtype(*tensors)
+            if broadcast and len(batches) > 1:
+                broadcast_batch(*batches)
+            for n in finite:
+                i = where[n]
+                v = args[i] if i < len(args) else kwargs.get(n)
+                if isinstance(v, torch.Tensor):
+                    check_finite(v, n)
             return fn(*args, **kwargs)
 
         return wrapper
