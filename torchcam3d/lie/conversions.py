@@ -93,6 +93,7 @@ def rotvec_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
         tensor([1., 1., 1.])
     """
     check_shape(rotvec, ("...", 3), "rotvec")
+    check_floating(rotvec, "rotvec")
     return so3_exp(rotvec)
 
 

@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import as_tensor_like, check_floating, check_same_device_dtype, check_shape
+from .._checks import (
+    as_tensor_like,
+    broadcast_batch,
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+)
 from .._numerics import near_zero_threshold, safe_where_small
 from ._coefficients import coefficients
 
@@ -169,6 +175,7 @@ def quaternion_apply(q_wxyz: torch.Tensor, points: torch.Tensor) -> torch.Tensor
     _check_quaternion(q_wxyz, "q_wxyz")
     check_shape(points, ("...", 3), "points")
     check_same_device_dtype(("q_wxyz", q_wxyz), ("points", points))
+    broadcast_batch(("q_wxyz", q_wxyz.shape[:-1]), ("points", points.shape[:-1]))
     q = _normalize(q_wxyz, "q_wxyz")
     w, u = q[..., :1], q[..., 1:]
     u, p = torch.broadcast_tensors(u, points)

@@ -17,7 +17,13 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_finite, check_floating, check_same_device_dtype, check_shape
+from .._checks import (
+    check_finite,
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+    check_supported_float,
+)
 
 __all__ = ["sl3_hat", "sl3_vee", "sl3_exp", "sl3_log", "sl3_act"]
 
@@ -169,7 +175,7 @@ def sl3_log(H: torch.Tensor) -> torch.Tensor:
         True
     """
     check_shape(H, ("...", 3, 3), "H")
-    check_floating(H, "H")
+    check_supported_float(H, "H")
     check_finite(H, "H")
     det = torch.linalg.det(H)
     if bool((det <= 0).any()):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.autograd.forward_ad as fwAD
 
-from .._checks import check_floating, check_shape
+from .._checks import ShapeError, check_floating, check_shape
 from ._coefficients import coefficients
 from ._fast import _rot_entries, functorch_active, so3_exp_fused
 from .quaternion import matrix_to_quaternion, unit_quaternion_to_rotvec
@@ -86,6 +86,9 @@ def so3_coefficients(theta2: torch.Tensor, order: int = 2) -> tuple[torch.Tensor
     """
     if order not in (1, 2, 3):
         raise ValueError(f"order must be 1, 2 or 3, got {order}")
+    if not isinstance(theta2, torch.Tensor):
+        raise ShapeError(f"theta2 must be a torch.Tensor, got {type(theta2).__name__}")
+    check_floating(theta2, "theta2")
     return tuple(coefficients(" ".join("ABC"[:order]), theta2))
 
 
