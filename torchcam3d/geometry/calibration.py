@@ -146,6 +146,7 @@ def _validate(object_points, image_points):
             )
 
 
+@validate_args(homographies=("V", 3, 3), supported=True, finite=("homographies",))
 def init_intrinsics_zhang(
     homographies: torch.Tensor, *, height: int, width: int, aspect_ratio: float | None = None
 ) -> torch.Tensor:
@@ -156,6 +157,9 @@ def init_intrinsics_zhang(
     principal point is placed at the image centre and only the focal lengths are solved from the
     two orthogonality constraints per view (OpenCV's ``initIntrinsicParams2D`` idea).
     """
+    if homographies.shape[0] < 2:
+        raise ValueError(
+            f"homographies: need at least 2 views, got {homographies.shape[0]}")
     H = homographies / homographies.flatten(-2).norm(dim=-1)[..., None, None]
     dt, dev = H.dtype, H.device
 
@@ -235,7 +239,7 @@ def init_intrinsics_zhang(
     )
 
 
-@validate_args(K=("...", 3, 3), H=("...", 3, 3))
+@validate_args(K=("...", 3, 3), H=("...", 3, 3), supported=True, broadcast=True)
 def pose_from_homography(K: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
     """``cam_from_board (..., 4, 4)`` from ``H ~ K [r1 r2 t]`` (Zhang 2000, section 3.1).
 
@@ -254,7 +258,7 @@ def pose_from_homography(K: torch.Tensor, H: torch.Tensor) -> torch.Tensor:
     U, _, Vh = torch.linalg.svd(R0)
     d = torch.sign(torch.linalg.det(U @ Vh))
     D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-    T = torch.zeros(H.shape[:-2] + (4, 4), dtype=H.dtype, device=H.device)
+    T = torch.zeros(M.shape[:-2] + (4, 4), dtype=H.dtype, device=H.device)
     T[..., :3, :3] = U @ D @ Vh
     T[..., :3, 3] = t
     T[..., 3, 3] = 1

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .._checks import check_finite, check_shape, validate_args
+from .._checks import check_finite, check_shape, check_supported_float, validate_args
 from ._common import from_homogeneous, to_homogeneous
 
 __all__ = [
@@ -100,7 +100,10 @@ def estimate_camera_matrix(points_world: torch.Tensor, pixels: torch.Tensor) -> 
     n = check_shape(points_world, ("N", 3), "points_world")["N"]
     check_shape(pixels, (n, 2), "pixels")
     if n < 6:
-        raise ValueError(f"need at least 6 correspondences for a camera matrix, got {n}")
+        raise ValueError(
+            f"points_world and pixels: need at least 6 correspondences for a camera matrix, "
+            f"got {n}"
+        )
     check_finite(points_world, "points_world")
     check_finite(pixels, "pixels")
     Xc = points_world - points_world.mean(0)
@@ -148,6 +151,7 @@ def rq3(M: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         (True, True)
     """
     check_shape(M, ("...", 3, 3), "M")
+    check_supported_float(M, "M")
     P = torch.flip(torch.eye(3, dtype=M.dtype, device=M.device), dims=[0])
     Q0, R0 = torch.linalg.qr((P @ M).transpose(-1, -2))
     Rm = P @ R0.transpose(-1, -2) @ P
@@ -172,6 +176,7 @@ def decompose_camera_matrix(C: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
         (True, True)
     """
     check_shape(C, ("...", 3, 4), "C")
+    check_supported_float(C, "C")
     check_finite(C, "C")
     M = C[..., :3, :3]
     det = torch.linalg.det(M)

@@ -12,7 +12,13 @@ from typing import Literal
 
 import torch
 
-from .._checks import check_finite, check_rank, check_same_device_dtype, check_shape
+from .._checks import (
+    check_finite,
+    check_rank,
+    check_same_device_dtype,
+    check_shape,
+    check_supported_float,
+)
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import ROBUST_METHODS, check_correspondences, check_intrinsics, ransac
 from ._five_point import essential_five_point
@@ -43,6 +49,7 @@ def decompose_essential(E: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, to
         (R1, -t), (R2, -t)``.
     """
     check_shape(E, ("...", 3, 3), "E")
+    check_supported_float(E, "E")
     check_finite(E, "E")
     U, _, Vh = torch.linalg.svd(E)
     U = U * torch.sign(torch.linalg.det(U))[..., None, None]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import check_shape, validate_args
+from .._checks import validate_args
 from ..lie import so3_hat
 from .camera_matrix import camera_matrix
 
@@ -28,7 +28,7 @@ __all__ = [
 ]
 
 
-@validate_args(p=("...", 3), q=("...", 3))
+@validate_args(p=("...", 3), q=("...", 3), floating=True, broadcast=True)
 def plucker_join(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     """Line through points ``p, q (..., 3)``: ``(p x q, p - q)`` ``(..., 6)``.
 
@@ -36,32 +36,34 @@ def plucker_join(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         >>> plucker_join(torch.tensor([-3.0, -4, 5]), torch.tensor([5.0, 2, 6])).tolist()
         [-34.0, 43.0, 14.0, -8.0, -6.0, -1.0]
     """
-    check_shape(p, ("...", 3), "p")
-    check_shape(q, ("...", 3), "q")
+    p, q = torch.broadcast_tensors(p, q)
     return torch.cat([torch.linalg.cross(p, q), p - q], -1)
 
 
-@validate_args(point=("...", 3), direction=("...", 3))
+@validate_args(point=("...", 3), direction=("...", 3), floating=True, broadcast=True)
 def plucker_from_point_direction(point: torch.Tensor, direction: torch.Tensor) -> torch.Tensor:
     """Line through ``point`` along ``direction`` (both ``(..., 3)``): ``(w x p, w)``."""
+    point, direction = torch.broadcast_tensors(point, direction)
     return torch.cat([torch.linalg.cross(direction, point), direction], -1)
 
 
+@validate_args(L=("...", 6), floating=True)
 def plucker_matrix(L: torch.Tensor) -> torch.Tensor:
     """Plücker matrix ``A B^T - B A^T`` ``(..., 4, 4)`` (``A, B``: homogeneous points on L)."""
-    check_shape(L, ("...", 6), "L")
     v, w = L[..., :3], L[..., 3:]
     top = torch.cat([-so3_hat(v), w.unsqueeze(-1)], -1)
     bottom = torch.cat([-w, torch.zeros_like(w[..., :1])], -1).unsqueeze(-2)
     return torch.cat([top, bottom], -2)
 
 
+@validate_args(L=("...", 6), floating=True)
 def plucker_point_nearest_origin(L: torch.Tensor) -> torch.Tensor:
     """Point of the line closest to the origin, ``(v x w) / |w|^2`` ``(..., 3)``."""
     v, w = L[..., :3], L[..., 3:]
     return torch.linalg.cross(v, w) / (w * w).sum(-1, keepdim=True)
 
 
+@validate_args(L1=("...", 6), L2=("...", 6), floating=True, broadcast=True)
 def plucker_closest_points(
     L1: torch.Tensor, L2: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -70,6 +72,7 @@ def plucker_closest_points(
     Raises:
         ValueError: the lines are parallel (the closest points are not unique).
     """
+    L1, L2 = torch.broadcast_tensors(L1, L2)
     p, u = plucker_point_nearest_origin(L1), L1[..., 3:]
     q, d = plucker_point_nearest_origin(L2), L2[..., 3:]
     n = torch.linalg.cross(u, d)
@@ -84,6 +87,7 @@ def plucker_closest_points(
     return p1, p2, (p1 - p2).norm(dim=-1)
 
 
+@validate_args(L1=("...", 6), L2=("...", 6), floating=True, broadcast=True)
 def plucker_intersection(L1: torch.Tensor, L2: torch.Tensor, *, tol: float = 1e-9) -> torch.Tensor:
     """Intersection point ``(..., 3)`` of two lines.
 
@@ -97,7 +101,7 @@ def plucker_intersection(L1: torch.Tensor, L2: torch.Tensor, *, tol: float = 1e-
     return 0.5 * (p1 + p2)
 
 
-@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), pixels=("...", 2))
+@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), pixels=("...", 2), supported=True)
 def pixel_rays_plucker(
     K: torch.Tensor, cam_from_world: torch.Tensor, pixels: torch.Tensor
 ) -> torch.Tensor:
@@ -106,7 +110,6 @@ def pixel_rays_plucker(
     The direction is ``R^T K^-1 (u, v, 1)`` (not normalised) and the line passes through the
     camera centre (machinevisiontoolbox's ``CentralCamera.ray``).
     """
-    check_shape(pixels, ("...", 2), "pixels")
     R, t = cam_from_world[..., :3, :3], cam_from_world[..., :3, 3]
     centre = -(R.transpose(-1, -2) @ t.unsqueeze(-1)).squeeze(-1)
     xh = torch.cat([pixels, torch.ones_like(pixels[..., :1])], -1)
@@ -115,7 +118,7 @@ def pixel_rays_plucker(
     return plucker_from_point_direction(centre.unsqueeze(-2).expand_as(d_world), d_world)
 
 
-@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), L=("...", 6))
+@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), L=("...", 6), supported=True)
 def project_line(K: torch.Tensor, cam_from_world: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
     """Image lines ``(..., 3)`` of 3D lines ``L (..., 6)``: ``vex(C [L] C^T)``, ``a^2 + b^2 = 1``.
 
@@ -131,6 +134,7 @@ def project_line(K: torch.Tensor, cam_from_world: torch.Tensor, L: torch.Tensor)
     return line / line[..., :2].norm(dim=-1, keepdim=True)
 
 
+@validate_args(M=("...", "n", "n"), supported=True)
 def adjugate(M: torch.Tensor) -> torch.Tensor:
     """Adjugate (classical adjoint) ``det(M) M^-1`` of ``(..., n, n)``, via cofactors (works for
     singular matrices too)."""
@@ -144,6 +148,7 @@ def adjugate(M: torch.Tensor) -> torch.Tensor:
     return cof.transpose(-1, -2)
 
 
+@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), Q=("...", 4, 4), supported=True)
 def project_quadric(
     K: torch.Tensor, cam_from_world: torch.Tensor, Q: torch.Tensor, *, dual: bool = False
 ) -> torch.Tensor:
@@ -154,7 +159,6 @@ def project_quadric(
     default the point conic ``adj(C*)`` is returned, scaled to unit Frobenius norm, so image
     points ``x`` on the outline satisfy ``x^T c x = 0`` (torchcam3d pixels).
     """
-    check_shape(Q, ("...", 4, 4), "Q")
     P = camera_matrix(K, cam_from_world)
     dual_conic = P @ adjugate(Q) @ P.transpose(-1, -2)
     if dual:

@@ -17,7 +17,13 @@ import functools
 
 import torch
 
-from .._checks import check_shape
+from .._checks import (
+    broadcast_batch,
+    check_finite,
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+)
 
 __all__ = ["p3p"]
 
@@ -81,6 +87,15 @@ def p3p(
     check_shape(points_world, ("...", 3, 3), "points_world")
     check_shape(pixels, ("...", 3, 2), "pixels")
     check_shape(K, (3, 3), "K")
+    for name, t in (("points_world", points_world), ("pixels", pixels), ("K", K)):
+        check_floating(t, name)
+    check_same_device_dtype(("points_world", points_world), ("pixels", pixels), ("K", K))
+    batch = broadcast_batch(("points_world", points_world.shape[:-2]),
+                            ("pixels", pixels.shape[:-2]))
+    for name, t in (("points_world", points_world), ("pixels", pixels), ("K", K)):
+        check_finite(t, name)
+    points_world = points_world.expand(*batch, 3, 3)
+    pixels = pixels.expand(*batch, 3, 2)
     dt = points_world.dtype
     wide = torch.promote_types(dt, torch.float64)  # the quartic is ill-conditioned in float32
     with torch.no_grad():

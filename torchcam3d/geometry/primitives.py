@@ -17,6 +17,11 @@ def _place(points: torch.Tensor, world_from_object: torch.Tensor | None) -> torc
     if world_from_object is None:
         return points
     check_shape(world_from_object, (4, 4), "world_from_object")
+    if world_from_object.device != points.device or world_from_object.dtype != points.dtype:
+        raise ValueError(
+            f"world_from_object has dtype {world_from_object.dtype} on "
+            f"{world_from_object.device} but dtype= / device= ask for {points.dtype} on "
+            f"{points.device}; torchcam3d never casts silently, convert one of them explicitly")
     return points @ world_from_object[:3, :3].T + world_from_object[:3, 3]
 
 

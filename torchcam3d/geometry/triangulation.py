@@ -13,6 +13,7 @@ from typing import Literal
 import torch
 
 from .._checks import (
+    ShapeError,
     check_baseline,
     check_finite,
     check_rank,
@@ -48,6 +49,7 @@ def projection_matrices(cameras) -> torch.Tensor:
     """``(V, 3, 4)`` camera matrices from a ``(V, 3, 4)`` tensor or a camera module (K, pose)."""
     if isinstance(cameras, torch.Tensor):
         check_shape(cameras, ("V", 3, 4), "cameras")
+        check_supported_float(cameras, "cameras")
         return cameras
     if hasattr(cameras, "K") and hasattr(cameras, "cam_from_world"):
         return camera_matrix(cameras.K, cameras.cam_from_world)
@@ -139,9 +141,12 @@ def triangulate(
         raise ValueError(f"method must be 'dlt' or 'midpoint', got {method!r}")
     P = projection_matrices(cameras)
     V = P.shape[0]
-    sizes = check_shape(pixels, (V, "N", 2), "pixels")
+    sizes = check_shape(pixels, ("V", "N", 2), "pixels")
+    if sizes["V"] != V:
+        raise ShapeError(f"pixels must have shape ({V}, N, 2) for the {V} views of cameras, got "
+                         f"{tuple(pixels.shape)}")
     if V < 2:
-        raise ValueError(f"need at least 2 views to triangulate, got {V}")
+        raise ValueError(f"cameras: need at least 2 views to triangulate, got {V}")
     if valid is None:
         valid = torch.ones(V, sizes["N"], dtype=torch.bool, device=pixels.device)
     check_shape(valid, (V, sizes["N"]), "valid")

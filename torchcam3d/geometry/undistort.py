@@ -10,7 +10,12 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as tnf
 
-from .._checks import check_shape
+from .._checks import (
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+    check_supported_float,
+)
 from ..cameras.distortion import brown_conrady_distort, brown_conrady_undistort
 
 __all__ = [
@@ -23,9 +28,11 @@ __all__ = [
 
 def _check_K_dist(K: torch.Tensor, distortion: torch.Tensor | None) -> torch.Tensor:
     check_shape(K, (3, 3), "K")
+    check_supported_float(K, "K")
     if distortion is None:
         return torch.zeros(5, dtype=K.dtype, device=K.device)
     check_shape(distortion, (None,), "distortion")
+    check_same_device_dtype(("K", K), ("distortion", distortion))
     if distortion.shape[0] not in (4, 5, 8):
         raise ValueError(f"distortion must have 4, 5 or 8 coefficients, got {distortion.shape[0]}")
     return distortion
@@ -48,6 +55,7 @@ def undistort_maps(
     dist = _check_K_dist(K, distortion)
     new_K = K if new_K is None else new_K
     check_shape(new_K, (3, 3), "new_K")
+    check_same_device_dtype(("K", K), ("new_K", new_K))
     v, u = torch.meshgrid(
         torch.arange(height, dtype=K.dtype, device=K.device) + 0.5,
         torch.arange(width, dtype=K.dtype, device=K.device) + 0.5,
@@ -90,6 +98,9 @@ def undistort_image(
         True
     """
     check_shape(image, ("...", None, "H", "W"), "image")
+    check_floating(image, "image")
+    check_same_device_dtype(("image", image), ("K", K), ("distortion", distortion),
+                            ("new_K", new_K))
     H, W = image.shape[-2:]
     if new_K is None and alpha is not None:
         new_K = optimal_new_camera_matrix(K, distortion, height=H, width=W, alpha=alpha)

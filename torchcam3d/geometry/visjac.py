@@ -13,17 +13,17 @@ import math
 
 import torch
 
-from .._checks import check_shape, validate_args
+from .._checks import broadcast_batch, check_shape, validate_args
 
 __all__ = ["visjac_p", "visjac_p_normalised", "visjac_p_polar", "visjac_l", "visjac_e", "flowfield"]
 
 
+@validate_args(xy=("...", 2), agree=("depth",), floating=True)
 def visjac_p_normalised(xy: torch.Tensor, depth: torch.Tensor | float) -> torch.Tensor:
     """Point Jacobian in normalised image coordinates ``xy (..., 2)`` -> ``(..., 2, 6)``.
 
     ``[[-1/Z, 0, x/Z, x y, -(1 + x^2), y], [0, -1/Z, y/Z, 1 + y^2, -x y, -x]]``.
     """
-    check_shape(xy, ("...", 2), "xy")
     x, y = xy[..., 0], xy[..., 1]
     iz = 1.0 / torch.as_tensor(depth, dtype=xy.dtype, device=xy.device).expand_as(x)
     z0 = torch.zeros_like(x)
@@ -51,13 +51,13 @@ def visjac_p(K: torch.Tensor, pixels: torch.Tensor, depth: torch.Tensor | float)
     return J * torch.stack([K[0, 0], K[1, 1]]).unsqueeze(-1)
 
 
+@validate_args(phi_r=("...", 2), agree=("depth",), floating=True)
 def visjac_p_polar(phi_r: torch.Tensor, depth: torch.Tensor | float) -> torch.Tensor:
     """Jacobian of a point in polar normalised coordinates ``(phi, r)`` -> ``(..., 2, 6)``.
 
     Rows ``d phi / dt`` and ``d r / dt`` (Corke, Spindler & Chaumette, IROS 2009), with
     ``x = r cos(phi)``, ``y = r sin(phi)`` and the same velocity convention as :func:`visjac_p`.
     """
-    check_shape(phi_r, ("...", 2), "phi_r")
     phi, r = phi_r[..., 0], phi_r[..., 1]
     c, s = torch.cos(phi), torch.sin(phi)
     iz = 1.0 / torch.as_tensor(depth, dtype=phi_r.dtype, device=phi_r.device).expand_as(r)
@@ -68,6 +68,7 @@ def visjac_p_polar(phi_r: torch.Tensor, depth: torch.Tensor | float) -> torch.Te
     return torch.stack([jphi, jr], -2)
 
 
+@validate_args(theta_rho=("...", 2), plane=("...", 4), floating=True, broadcast=True)
 def visjac_l(theta_rho: torch.Tensor, plane: torch.Tensor) -> torch.Tensor:
     """Jacobian of an image line ``x cos(theta) + y sin(theta) = rho`` -> ``(..., 2, 6)``.
 
@@ -78,8 +79,8 @@ def visjac_l(theta_rho: torch.Tensor, plane: torch.Tensor) -> torch.Tensor:
 
     Rows ``d theta / dt`` and ``d rho / dt`` (Espiau et al. 1992; Chaumette 2004).
     """
-    check_shape(theta_rho, ("...", 2), "theta_rho")
-    check_shape(plane, ("...", 4), "plane")
+    batch = broadcast_batch(("theta_rho", theta_rho.shape[:-1]), ("plane", plane.shape[:-1]))
+    theta_rho, plane = theta_rho.expand(*batch, 2), plane.expand(*batch, 4)
     th, rho = theta_rho[..., 0], theta_rho[..., 1]
     a, b, c, d = plane.unbind(-1)
     if bool((d == 0).any()):
@@ -111,6 +112,7 @@ def _ellipse_points(E: torch.Tensor, n: int) -> torch.Tensor:
     return centre + circ @ evecs.T
 
 
+@validate_args(E=(5,), plane=(4,), supported=True)
 def visjac_e(E: torch.Tensor, plane: torch.Tensor) -> torch.Tensor:
     """Jacobian ``(5, 6)`` of the ellipse ``u^2 + E0 v^2 - 2 E1 u v + 2 E2 u + 2 E3 v + E4 = 0``.
 
@@ -120,8 +122,6 @@ def visjac_e(E: torch.Tensor, plane: torch.Tensor) -> torch.Tensor:
     ``1/Z = -(a x + b y + c) / d``, and ``d f/dt = 0`` on the ellipse gives a linear system for
     ``dE/dt``, solved by least squares on 16 points of the ellipse.
     """
-    check_shape(E, (5,), "E")
-    check_shape(plane, (4,), "plane")
     pts = _ellipse_points(E, 16)
     x, y = pts[:, 0], pts[:, 1]
     a, b, c, d = plane.unbind()
@@ -137,6 +137,7 @@ def visjac_e(E: torch.Tensor, plane: torch.Tensor) -> torch.Tensor:
     return torch.linalg.lstsq(dfdE, rhs).solution
 
 
+@validate_args(K=(3, 3), velocity=(6,), supported=True)
 def flowfield(
     K: torch.Tensor,
     velocity: torch.Tensor,
@@ -149,10 +150,9 @@ def flowfield(
     """Optical flow ``(pixels (M, 2), flow (M, 2))`` (pixels per unit time) of a camera moving
     with ``velocity (6,)`` = ``(v, omega)`` in front of a fronto-parallel scene at ``depth``,
     sampled on a grid with ``step`` pixels spacing (machinevisiontoolbox's ``flowfield``)."""
-    check_shape(velocity, (6,), "velocity")
     us = torch.arange(step / 2, width, step, dtype=K.dtype, device=K.device)
     vs = torch.arange(step / 2, height, step, dtype=K.dtype, device=K.device)
     V, U = torch.meshgrid(vs, us, indexing="ij")
     pix = torch.stack([U.reshape(-1), V.reshape(-1)], -1)
-    flow = (visjac_p(K, pix, depth) @ velocity.to(K.dtype)).reshape(-1, 2)
+    flow = (visjac_p(K, pix, depth) @ velocity).reshape(-1, 2)
     return pix, flow
