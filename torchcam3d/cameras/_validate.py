@@ -50,6 +50,8 @@ def _check_image_size(value: Any, name: str) -> int:
 def _validate_K(K: torch.Tensor) -> None:
     check_floating(K, "K")
     check_supported_float(K, "K")
+    if K.device.type == "meta":  # no values to check
+        return
     check_finite(K, "K")
     check_positive(K[..., 0, 0], "focal length fx = K[..., 0, 0]")
     check_positive(K[..., 1, 1], "focal length fy = K[..., 1, 1]")
@@ -61,6 +63,8 @@ def _validate_K(K: torch.Tensor) -> None:
 
 
 def _validate_pose(T: torch.Tensor) -> None:
+    if T.device.type == "meta":  # no values to check
+        return
     check_finite(T, "cam_from_world")
     bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
     if not bool((T[..., 3, :] == bottom).all()):

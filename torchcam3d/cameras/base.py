@@ -45,6 +45,7 @@ from torch import nn
 from .._checks import (
     ShapeError,
     check_finite,
+    check_floating,
     check_same_device_dtype,
     check_shape,
 )
@@ -84,6 +85,10 @@ def compose_pose_delta(
         True
     """
     check_shape(init_cam_from_world, ("...", 4, 4), "init_cam_from_world")
+    check_shape(delta, ("...", 6), "delta")
+    check_floating(init_cam_from_world, "init_cam_from_world")
+    check_floating(delta, "delta")
+    check_same_device_dtype(("init_cam_from_world", init_cam_from_world), ("delta", delta))
     if _check_pose_frame(frame, "frame") == "world":
         return init_cam_from_world @ se3_exp(delta)
     return se3_exp(delta) @ init_cam_from_world

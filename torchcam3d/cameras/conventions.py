@@ -80,12 +80,13 @@ def _check_inputs(named: list[tuple[str, torch.Tensor]]) -> None:
     first_name, first = named[0]
     for name, t in named:
         check_floating(t, name)
-        check_finite(t, name)
         if t.dtype != first.dtype or t.device != first.device:
             raise ValueError(
                 f"{name} has dtype {t.dtype} on {t.device} but {first_name} has dtype "
                 f"{first.dtype} on {first.device}; torchcam3d never casts silently"
             )
+    for name, t in named:
+        check_finite(t, name)
 
 
 def _shift_principal_point(K: torch.Tensor, shift: float) -> torch.Tensor:

@@ -118,7 +118,12 @@ def from_opencv(
     R, t = _as_tensor(R, "R", like=K), _as_tensor(t, "t", like=K)
     if t.shape[-1:] == (1,) and t.ndim >= 2:
         t = t[..., 0]
+    check_shape(K, ("...", 3, 3), "K")
     check_shape(t, ("...", 3), "t")
+    for name, x in (("K", K), ("R", R), ("t", t)):
+        if x.ndim > 1 and x.shape[0] == 0:
+            raise ShapeError(f"{name} has shape {tuple(x.shape)}: an empty camera batch (N = 0); "
+                             "a camera module holds at least one camera")
     _check_inputs([("K", K), ("R", R), ("t", t)])
     K, cam_from_world = K_from_opencv(K), se3_from_rt(_as_rotation(R), t)
     if cam_from_world.ndim > 3 or K.ndim > 3:

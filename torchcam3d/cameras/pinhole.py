@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from .._checks import ShapeError, check_finite
+from .._checks import ShapeError, check_finite, check_floating
 from .base import CameraBase, _check_image_size
 from .distortion import BROWN_CONRADY_SIZES
 from .jacobians import pinhole_project_jacobians
@@ -17,6 +17,7 @@ __all__ = ["PinholeCamera", "K_from_fov"]
 def _as_scalar_or_vector(x, name: str, dtype, device) -> torch.Tensor:
     """A number or ``(N,)`` tensor (tensors keep their device; dtype only if given)."""
     if isinstance(x, torch.Tensor):
+        check_floating(x, name)
         t = x if dtype is None else x.to(dtype)
     else:
         t = torch.as_tensor(x, dtype=dtype or torch.get_default_dtype(), device=device)
