@@ -226,17 +226,29 @@ def rasterize_mesh_screen(
         21
     """
     dims = check_shape(pixels, ("N", "V", 2), "pixels")
-    check_shape(depth, (dims["N"], dims["V"]), "depth")
+    try:
+        check_shape(depth, (dims["N"], dims["V"]), "depth")
+    except ShapeError as e:
+        raise ShapeError(f"{e} (N, V of pixels {tuple(pixels.shape)})") from None
+    if dims["N"] == 0:
+        raise ShapeError(f"pixels has shape {tuple(pixels.shape)}: no camera (N = 0)")
     check_shape(faces, ("F", 3), "faces")
     check_floating(pixels, "pixels")
+    check_floating(depth, "depth")
+    check_same_device_dtype(("pixels", pixels), ("depth", depth))
     if faces.dtype not in (torch.int32, torch.int64):
         raise TypeError(f"faces must be an integer tensor, got {faces.dtype}")
+    if faces.device != pixels.device:
+        raise ValueError(f"faces is on {faces.device} but pixels is on {pixels.device}; move "
+                         "them to one device")
+    check_finite(pixels, "pixels")
+    check_finite(depth, "depth")
     faces = faces.long()
     V = pixels.shape[1]
     if faces.numel():
         lo, hi = torch.aminmax(faces)
         if int(lo) < 0 or int(hi) >= V:
-            raise ValueError(f"faces index vertices outside [0, {V}) ")
+            raise ValueError(f"faces index vertices outside [0, {V}) of pixels / depth")
     if faces_per_pixel < 1:
         raise ValueError(f"faces_per_pixel must be >= 1, got {faces_per_pixel}")
     if not (blur_sigma >= 0 and math.isfinite(blur_sigma)):

@@ -40,6 +40,7 @@ from .._checks import (
     check_in_range,
     check_positive,
     check_same_device_dtype,
+    check_shape,
 )
 from ..lie import quaternion_to_matrix
 from ._points_composite import DISK_CUTOFF2, SIGMA_CUTOFF2, TILE, Plan, SlabComposite, tile_basis
@@ -78,8 +79,9 @@ def _per_camera(x: torch.Tensor | None, n: int, p: int, last: tuple[int, ...], n
     if tuple(x.shape) == (n, *core):
         return x
     lt = ", ".join(map(str, last))
+    source = "" if name == "points" else f" (P = {p} points, N = {n} cameras)"
     raise ShapeError(f"{name} must have shape ({p}{', ' + lt if lt else ''}) or ({n}, {p}"
-                     f"{', ' + lt if lt else ''}), got {tuple(x.shape)}")
+                     f"{', ' + lt if lt else ''}){source}, got {tuple(x.shape)}")
 
 
 def _covariances(scales, rotations, radius, shape, like):
@@ -98,6 +100,15 @@ def project_gaussians(
     cameras, points_cam: torch.Tensor, cov_cam: torch.Tensor, *, znear: float, dilation: float
 ) -> ProjectedGaussians:
     """EWA projection of camera-frame Gaussians ``(N, P, 3)`` / ``(N, P, 3, 3)``."""
+    sizes = check_shape(points_cam, ("N", "P", 3), "points_cam")
+    try:
+        check_shape(cov_cam, (sizes["N"], sizes["P"], 3, 3), "cov_cam")
+    except ShapeError as e:
+        raise ShapeError(f"{e} (N, P of points_cam {tuple(points_cam.shape)})") from None
+    check_floating(points_cam, "points_cam")
+    check_floating(cov_cam, "cov_cam")
+    check_same_device_dtype(("cameras", cameras.K), ("points_cam", points_cam),
+                            ("cov_cam", cov_cam))
     z = points_cam[..., 2]
     valid = z > znear
     safe = torch.where(valid.unsqueeze(-1), points_cam, torch.ones_like(points_cam))
@@ -244,8 +255,10 @@ def render_points(
     op = _per_camera(opacities, N, P, (), "opacities")
     if op is None:
         op = torch.ones_like(pts[..., 0])
-    for name, t in (("points", pts), ("colors", col), ("opacities", op)):
-        check_finite(t, name)
+    for name, t in (("points", pts), ("colors", col), ("opacities", op), ("scales", sc),
+                    ("rotations", rot)):
+        if t is not None:
+            check_finite(t, name)
     if opacities is not None:
         check_in_range(opacities, "opacities", 0.0, 1.0)
     if radius is not None and torch.is_tensor(radius) and radius.dim() == 1:

@@ -21,7 +21,15 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from .._checks import ShapeError, check_positive, check_same_device_dtype, check_shape
+from .._checks import (
+    ShapeError,
+    broadcast_batch,
+    check_finite,
+    check_floating,
+    check_positive,
+    check_same_device_dtype,
+    check_shape,
+)
 from .mesh import Fragments, _expand_verts, rasterize_mesh
 
 __all__ = [
@@ -40,6 +48,47 @@ __all__ = [
 ]
 
 
+def _check_light_vector(x: torch.Tensor, name: str) -> None:
+    check_shape(x, ("...", 3), name)
+    check_floating(x, name)
+    if x.dim() > 2:
+        raise ShapeError(f"{name} must have shape (3,) or (N, 3), got {tuple(x.shape)}")
+
+
+def _check_faces(faces: torch.Tensor, name: str, like: torch.Tensor, like_name: str) -> int:
+    """``faces (F, 3)`` integer indices on ``like``'s device; returns F."""
+    check_shape(faces, ("F", 3), name)
+    if faces.is_floating_point() or faces.dtype == torch.bool or faces.is_complex():
+        raise TypeError(f"{name} must have an integer dtype, got {faces.dtype}")
+    if faces.device != like.device:
+        raise ValueError(f"{name} is on {faces.device} but {like_name} is on {like.device}; "
+                         "move them to one device")
+    return faces.shape[0]
+
+
+def _check_vertex_range(faces: torch.Tensor, V: int, name: str, owner: str) -> None:
+    if faces.numel() and faces.device.type != "meta":
+        lo, hi = int(faces.min()), int(faces.max())
+        if lo < 0 or hi >= V:
+            raise ValueError(f"{name} index rows outside [0, {V}) of {owner}: got indices in "
+                             f"[{lo}, {hi}]")
+
+
+def _check_fragment_faces(fragments: Fragments, F: int, name: str) -> None:
+    fi = fragments.face_index
+    if fi.numel() and fi.device.type != "meta" and int(fi.max()) >= F:
+        raise ValueError(f"fragments index face {int(fi.max())} but {name} has {F} rows; "
+                         "pass the faces the fragments were rasterised with")
+
+
+def _check_colors(colors: torch.Tensor, fragments: Fragments, name: str = "colors") -> None:
+    """``colors (N, H, W, K, C)`` for ``fragments`` (same N, H, W, K, dtype and device)."""
+    N, H, W, K = fragments.face_index.shape
+    check_shape(colors, (N, H, W, K, None), name)
+    check_floating(colors, name)
+    check_same_device_dtype(("fragments.bary", fragments.bary), (name, colors))
+
+
 @dataclass
 class PointLights:
     """Point lights at world ``location`` ``(3,)`` or ``(N, 3)``; RGB ``(3,)`` intensities."""
@@ -48,6 +97,9 @@ class PointLights:
     ambient: tuple[float, float, float] | torch.Tensor = (0.5, 0.5, 0.5)
     diffuse: tuple[float, float, float] | torch.Tensor = (0.5, 0.5, 0.5)
     specular: tuple[float, float, float] | torch.Tensor = (0.2, 0.2, 0.2)
+
+    def __post_init__(self):
+        _check_light_vector(self.location, "location")
 
     def to_light(self, points: torch.Tensor) -> torch.Tensor:
         """Unit vectors from ``points (N, H, W, K, 3)`` towards the light."""
@@ -63,6 +115,9 @@ class DirectionalLights:
     ambient: tuple[float, float, float] | torch.Tensor = (0.5, 0.5, 0.5)
     diffuse: tuple[float, float, float] | torch.Tensor = (0.5, 0.5, 0.5)
     specular: tuple[float, float, float] | torch.Tensor = (0.2, 0.2, 0.2)
+
+    def __post_init__(self):
+        _check_light_vector(self.direction_to_light, "direction_to_light")
 
     def to_light(self, points: torch.Tensor) -> torch.Tensor:
         d = F.normalize(self.direction_to_light.reshape(-1, 1, 1, 1, 3), dim=-1)
@@ -96,9 +151,14 @@ def interpolate_face_attributes(
     """
     fi = fragments.face_index
     N = fi.shape[0]
-    if attributes.dim() not in (2, 3) or (attributes.dim() == 3 and attributes.shape[0] != N):
-        raise ShapeError(f"attributes must have shape (V, C) or ({N}, V, C), got "
-                         f"{tuple(attributes.shape)}")
+    if not isinstance(attributes, torch.Tensor) or attributes.dim() not in (2, 3) or (
+            attributes.dim() == 3 and attributes.shape[0] != N):
+        got = tuple(attributes.shape) if isinstance(attributes, torch.Tensor) else attributes
+        raise ShapeError(f"attributes must have shape (V, C) or ({N}, V, C), got {got}")
+    check_floating(attributes, "attributes")
+    check_same_device_dtype(("fragments.bary", fragments.bary), ("attributes", attributes))
+    _check_fragment_faces(fragments, _check_faces(faces, "faces", attributes, "attributes"),
+                          "faces")
     # only the filled fragments are interpolated (gathers of contiguous per-vertex rows),
     # then scattered into zeros
     V, C = attributes.shape[-2:]
@@ -116,8 +176,16 @@ def interpolate_face_attributes(
     return full.reshape(*fi.shape, C)
 
 
+def _check_mesh(verts: torch.Tensor, faces: torch.Tensor) -> None:
+    check_shape(verts, ("...", "V", 3), "verts")
+    check_floating(verts, "verts")
+    _check_faces(faces, "faces", verts, "verts")
+    _check_vertex_range(faces, verts.shape[-2], "faces", "verts")
+
+
 def face_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     """Unit normals ``(..., F, 3)`` of counter-clockwise faces; verts ``(..., V, 3)``."""
+    _check_mesh(verts, faces)
     v = verts[..., faces.long(), :]  # (..., F, 3, 3)
     n = torch.linalg.cross(v[..., 1, :] - v[..., 0, :], v[..., 2, :] - v[..., 0, :])
     return F.normalize(n, dim=-1)
@@ -131,11 +199,12 @@ def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
         >>> vertex_normals(v, torch.tensor([[0, 1, 2]]))[0]
         tensor([0., 0., 1.])
     """
+    _check_mesh(verts, faces)
     v = verts[..., faces.long(), :]
     n = torch.linalg.cross(v[..., 1, :] - v[..., 0, :], v[..., 2, :] - v[..., 0, :])
     n = n.unsqueeze(-2).expand(*n.shape[:-1], 3, 3)
     idx = faces.long().reshape(-1)
-    acc = torch.zeros_like(verts).index_add(-2, idx, n.reshape(*n.shape[:-3], -1, 3))
+    acc = torch.zeros_like(verts).index_add(-2, idx, n.reshape(*n.shape[:-3], idx.numel(), 3))
     return F.normalize(acc, dim=-1)
 
 
@@ -186,6 +255,7 @@ def _background(background, C, like):
 
 def hard_blend(colors: torch.Tensor, fragments: Fragments, background=0.0) -> torch.Tensor:
     """Colour of the nearest face: ``colors (N, H, W, K, C) -> (N, C, H, W)``."""
+    _check_colors(colors, fragments)
     C = colors.shape[-1]
     bg = _background(background, C, colors)
     m = fragments.mask[..., 0].unsqueeze(-1)
@@ -222,6 +292,7 @@ def softmax_blend(
     """
     check_positive(sigma, "sigma")
     check_positive(gamma, "gamma")
+    _check_colors(colors, fragments)
     C = colors.shape[-1]
     bg = _background(background, C, colors)
     mask, depth, dist2 = fragments.mask, fragments.depth, fragments.dist2
@@ -259,6 +330,17 @@ def sample_texture(
         texture: ``(C, Ht, Wt)`` or ``(N, C, Ht, Wt)`` image.
     """
     N = fragments.face_index.shape[0]
+    check_shape(uv, ("T", 2), "uv")
+    check_floating(uv, "uv")
+    check_same_device_dtype(("fragments.bary", fragments.bary), ("uv", uv))
+    _check_fragment_faces(fragments, _check_faces(faces_uv, "faces_uv", uv, "uv"), "faces_uv")
+    _check_vertex_range(faces_uv, uv.shape[0], "faces_uv", "uv")
+    check_shape(texture, ("...", None, None, None), "texture")
+    check_floating(texture, "texture")
+    check_same_device_dtype(("uv", uv), ("texture", texture))
+    if texture.dim() not in (3, 4) or (texture.dim() == 4 and texture.shape[0] != N):
+        raise ShapeError(f"texture must have shape (C, Ht, Wt) or ({N}, C, Ht, Wt), got "
+                         f"{tuple(texture.shape)}")
     tex = texture if texture.dim() == 4 else texture.unsqueeze(0).expand(N, -1, -1, -1)
     uvp = interpolate_face_attributes(fragments, faces_uv, uv)  # (N, H, W, K, 2)
     grid = torch.stack((2 * uvp[..., 0] - 1, 1 - 2 * uvp[..., 1]), dim=-1)
@@ -283,6 +365,17 @@ def phong_shading(
     lights' ``specular`` to zero for Lambert shading. Normals are flipped to face the camera
     (two-sided lighting).
     """
+    named = (("points", points), ("normals", normals), ("albedo", albedo),
+             ("camera_centers", camera_centers))
+    for name, x in named:
+        check_shape(x, ("...", 3), name)
+        check_floating(x, name)
+    light = getattr(lights, "location", getattr(lights, "direction_to_light", None))
+    check_same_device_dtype(*named, ("lights", light))
+    broadcast_batch(*((n, x.shape[:-1]) for n, x in named[:3]))
+    if camera_centers.dim() > 2:
+        raise ShapeError(f"camera_centers must have shape (3,) or (N, 3), got "
+                         f"{tuple(camera_centers.shape)}")
     like = dict(dtype=points.dtype, device=points.device)
     amb = torch.as_tensor(lights.ambient, **like)
     dif = torch.as_tensor(lights.diffuse, **like)
@@ -356,8 +449,9 @@ def render_mesh(
         ):
             got = tuple(colors.shape) if isinstance(colors, torch.Tensor) else type(colors)
             raise ShapeError(f"colors must have shape ({V}, C) or ({N}, {V}, C) (one row per "
-                             f"vertex), got {got}")
+                             f"vertex of verts), got {got}")
         check_same_device_dtype(("verts", verts_n), ("colors", colors))
+        check_finite(colors, "colors")
         albedo = interpolate_face_attributes(frags, faces, colors)
     if lights is not None:
         points = interpolate_face_attributes(frags, faces, verts_n)

@@ -26,7 +26,14 @@ from typing import NamedTuple
 
 import torch
 
-from .._checks import ShapeError, check_shape
+from .._checks import (
+    ShapeError,
+    broadcast_batch,
+    check_finite,
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+)
 
 __all__ = ["VolumeRender", "render_rays", "sample_along_rays", "composite"]
 
@@ -75,10 +82,11 @@ def sample_along_rays(
     step = (far - near) / num_samples
     idx = torch.arange(num_samples, dtype=dtype, device=device)
     if stratified and uniform is not None:
-        if tuple(uniform.shape) != (*shape, num_samples):
-            raise ShapeError(f"uniform has shape {tuple(uniform.shape)}, expected "
-                             f"{(*shape, num_samples)}")
-        u = uniform.to(device=device, dtype=dtype)
+        if not isinstance(uniform, torch.Tensor) or tuple(uniform.shape) != (*shape, num_samples):
+            got = tuple(uniform.shape) if isinstance(uniform, torch.Tensor) else type(uniform)
+            raise ShapeError(f"uniform has shape {got}, expected {(*shape, num_samples)}")
+        check_floating(uniform, "uniform")
+        u = uniform.to(device=device, dtype=dtype)  # drawn where the generator lives
     elif stratified:
         u = torch.rand(*shape, num_samples, dtype=dtype, generator=generator)
         u = u.to(device)
@@ -117,6 +125,17 @@ def composite(
         >>> out.color, out.opacity
         (tensor([[1., 1., 1.]]), tensor([0.]))
     """
+    sizes = check_shape(rgb, ("...", "S", 3), "rgb")
+    for name, x in (("density", density), ("t", t)):
+        try:
+            check_shape(x, ("...", sizes["S"]), name)
+        except ShapeError as e:
+            raise ShapeError(f"{e} (S = {sizes['S']} samples of rgb)") from None
+    for name, x in (("rgb", rgb), ("density", density), ("t", t)):
+        check_floating(x, name)
+    check_same_device_dtype(("rgb", rgb), ("density", density), ("t", t))
+    broadcast_batch(("rgb", rgb.shape[:-2]), ("density", density.shape[:-1]),
+                    ("t", t.shape[:-1]))
     delta = _intervals(t, near, far)
     alpha = 1 - torch.exp(-density * delta)  # (..., S)
     # T_i = exp(-sum_{j<i} sigma_j delta_j): exclusive cumulative sum, stable and differentiable.
@@ -215,6 +234,11 @@ def render_rays(
     if origins.shape != directions.shape:
         raise ShapeError(f"origins {tuple(origins.shape)} and directions "
                          f"{tuple(directions.shape)} must have the same shape")
+    check_floating(origins, "origins")
+    check_floating(directions, "directions")
+    check_same_device_dtype(("origins", origins), ("directions", directions))
+    check_finite(origins, "origins")
+    check_finite(directions, "directions")
     if spacing not in ("linear", "disparity"):
         raise ValueError(f"spacing must be 'linear' or 'disparity', got {spacing!r}")
     if not (0 <= near < far) or (spacing == "linear" and far == float("inf")):
