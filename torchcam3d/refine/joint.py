@@ -26,6 +26,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from .._checks import check_floating, check_same_device_dtype, check_shape
 from ..cameras.base import CameraBase
 from ..render.volume import render_rays
 from . import distributed
@@ -225,6 +226,11 @@ def refinement_cameras(true_cameras: CameraBase, init_cam_from_world: torch.Tens
         >>> tuple(cams.delta.shape), tuple(cams.dlog_focal.shape), cams.pose_frame
         ((3, 6), (1, 1), 'world')
     """
+    n = true_cameras.K.shape[0]
+    check_shape(init_cam_from_world, (n, 4, 4), "init_cam_from_world")
+    check_floating(init_cam_from_world, "init_cam_from_world")
+    check_same_device_dtype(("true_cameras", true_cameras.K),
+                            ("init_cam_from_world", init_cam_from_world))
     K = true_cameras.K.detach().clone()
     K[:, 0, 0] *= focal_scale
     K[:, 1, 1] *= focal_scale

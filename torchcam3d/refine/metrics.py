@@ -13,7 +13,14 @@ from typing import NamedTuple
 
 import torch
 
-from .._checks import ShapeError, check_shape
+from .._checks import (
+    ShapeError,
+    check_finite,
+    check_floating,
+    check_same_device_dtype,
+    check_shape,
+    validate_args,
+)
 from ..lie import se3_from_rt, se3_inverse
 
 __all__ = [
@@ -49,6 +56,12 @@ class Sim3(NamedTuple):
         return Sim3(1 / self.scale, R_inv, -(R_inv @ self.t) / self.scale)
 
 
+def _check_floats(*named: tuple[str, torch.Tensor]) -> None:
+    for name, x in named:
+        check_floating(x, name)
+    check_same_device_dtype(*named)
+
+
 def umeyama_sim3(points_src: torch.Tensor, points_dst: torch.Tensor) -> Sim3:
     """Least-squares similarity mapping ``points_src`` onto ``points_dst`` (Umeyama 1991).
 
@@ -73,9 +86,16 @@ def umeyama_sim3(points_src: torch.Tensor, points_dst: torch.Tensor) -> Sim3:
         (2.0, tensor([1., 1., 1.]))
     """
     n = check_shape(points_src, ("N", 3), "points_src")["N"]
-    check_shape(points_dst, (n, 3), "points_dst")
+    try:
+        check_shape(points_dst, (n, 3), "points_dst")
+    except ShapeError as e:
+        raise ShapeError(f"{e} (one row per point of points_src)") from None
+    _check_floats(("points_src", points_src), ("points_dst", points_dst))
+    check_finite(points_src, "points_src")
+    check_finite(points_dst, "points_dst")
     if n < 3:
-        raise ValueError(f"umeyama_sim3 needs at least 3 points, got {n}")
+        raise ValueError(f"umeyama_sim3 needs at least 3 points in points_src / points_dst, "
+                         f"got {n}")
     mu_s, mu_d = points_src.mean(0), points_dst.mean(0)
     xs, xd = points_src - mu_s, points_dst - mu_d
     var_s = xs.square().sum() / n
@@ -104,6 +124,7 @@ def apply_sim3_to_cameras(cam_from_world: torch.Tensor, sim: Sim3) -> torch.Tens
         ``(N, 4, 4)`` cameras in the destination frame.
     """
     check_shape(cam_from_world, ("...", 4, 4), "cam_from_world")
+    _check_floats(("sim.R", sim.R), ("cam_from_world", cam_from_world))
     centers = se3_inverse(cam_from_world)[..., :3, 3]
     R_new = cam_from_world[..., :3, :3] @ sim.R.t()
     c_new = sim.scale * centers @ sim.R.t() + sim.t
@@ -111,6 +132,7 @@ def apply_sim3_to_cameras(cam_from_world: torch.Tensor, sim: Sim3) -> torch.Tens
     return se3_from_rt(R_new, t_new)
 
 
+@validate_args(cam_from_world_est=("N", 4, 4), cam_from_world_true=("N", 4, 4), floating=True)
 def align_cameras(cam_from_world_est: torch.Tensor,
                   cam_from_world_true: torch.Tensor) -> tuple[torch.Tensor, Sim3]:
     """Align estimated cameras to the true ones by Sim(3) on their centres.
@@ -119,12 +141,16 @@ def align_cameras(cam_from_world_est: torch.Tensor,
         ``(cam_from_world_aligned (N, 4, 4), sim)`` with ``sim`` mapping the estimated world
         frame to the true one.
     """
+    if cam_from_world_est.shape[0] < 3:
+        raise ValueError(f"cam_from_world_est / cam_from_world_true: aligning by Sim(3) needs "
+                         f"at least 3 cameras, got {cam_from_world_est.shape[0]}")
     c_est = se3_inverse(cam_from_world_est)[..., :3, 3]
     c_true = se3_inverse(cam_from_world_true)[..., :3, 3]
     sim = umeyama_sim3(c_est, c_true)
     return apply_sim3_to_cameras(cam_from_world_est, sim), sim
 
 
+@validate_args(R_a=("...", 3, 3), R_b=("...", 3, 3), floating=True, broadcast=True)
 def rotation_error_deg(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     """Geodesic angle between rotations, degrees, ``(..., 3, 3) -> (...)``.
 
@@ -135,8 +161,6 @@ def rotation_error_deg(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
         >>> rotation_error_deg(torch.eye(3), torch.eye(3))
         tensor(0.)
     """
-    check_shape(R_a, ("...", 3, 3), "R_a")
-    check_shape(R_b, ("...", 3, 3), "R_b")
     D = R_a @ R_b.transpose(-1, -2)
     skew = torch.stack((D[..., 2, 1] - D[..., 1, 2], D[..., 0, 2] - D[..., 2, 0],
                         D[..., 1, 0] - D[..., 0, 1]), dim=-1)
@@ -144,11 +168,15 @@ def rotation_error_deg(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.atan2(skew.norm(dim=-1) / 2, cos))
 
 
+@validate_args(cam_from_world_a=("...", 4, 4), cam_from_world_b=("...", 4, 4), floating=True,
+               broadcast=True)
 def translation_error(cam_from_world_a: torch.Tensor, cam_from_world_b: torch.Tensor):
     """``|t_a - t_b|`` of the ``cam_from_world`` translations, scene units, ``(...)``."""
     return (cam_from_world_a[..., :3, 3] - cam_from_world_b[..., :3, 3]).norm(dim=-1)
 
 
+@validate_args(cam_from_world_est=("...", 4, 4), cam_from_world_true=("...", 4, 4),
+               floating=True)
 def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Tensor,
                 align: bool = True, undefined: str = "raise") -> dict[str, torch.Tensor]:
     """Per-camera rotation (degrees) and translation (scene units) errors after alignment.
@@ -196,9 +224,12 @@ def psnr(image: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         >>> round(float(psnr(torch.full((3, 4, 4), 0.5), torch.full((3, 4, 4), 0.6))), 3)
         20.0
     """
+    if not isinstance(image, torch.Tensor) or not isinstance(reference, torch.Tensor):
+        raise ShapeError("image and reference must be torch.Tensors")
     if image.shape != reference.shape:
         raise ShapeError(f"image {tuple(image.shape)} and reference {tuple(reference.shape)} "
                          "must have the same shape")
+    _check_floats(("image", image), ("reference", reference))
     mse = (image - reference).square().mean()
     return -10 * torch.log10(mse)
 
@@ -208,7 +239,11 @@ def ssim(image: torch.Tensor, reference: torch.Tensor, window_size: int = 11) ->
     import kornia
 
     check_shape(image, (None, None, None, None), "image")
-    if image.shape != reference.shape:
-        raise ShapeError(f"image {tuple(image.shape)} and reference {tuple(reference.shape)} "
-                         "must have the same shape")
+    if not isinstance(reference, torch.Tensor) or image.shape != reference.shape:
+        got = tuple(reference.shape) if isinstance(reference, torch.Tensor) else reference
+        raise ShapeError(f"image {tuple(image.shape)} and reference {got} must have the same "
+                         "shape")
+    if 0 in image.shape:
+        raise ShapeError(f"image and reference have shape {tuple(image.shape)}: no pixels")
+    _check_floats(("image", image), ("reference", reference))
     return kornia.metrics.ssim(image, reference, window_size).mean()

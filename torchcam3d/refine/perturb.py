@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from .._checks import check_shape
+from .._checks import check_floating, check_shape
 from ..lie import se3_exp, se3_from_rt, so3_exp
 
 __all__ = ["perturb_se3", "perturb_rotation_translation"]
@@ -39,6 +39,7 @@ def perturb_se3(cam_from_world: torch.Tensor, std: float = 0.15,
         True
     """
     n = check_shape(cam_from_world, ("N", 4, 4), "cam_from_world")["N"]
+    check_floating(cam_from_world, "cam_from_world")
     xi = torch.randn(n, 6, dtype=torch.float64, generator=generator) * std
     noise = se3_exp(xi).to(cam_from_world)
     return cam_from_world @ noise
@@ -64,6 +65,7 @@ def perturb_rotation_translation(
         ``(N, 4, 4)`` perturbed cameras.
     """
     n = check_shape(cam_from_world, ("N", 4, 4), "cam_from_world")["N"]
+    check_floating(cam_from_world, "cam_from_world")
     omega = torch.randn(n, 3, dtype=torch.float64, generator=generator) * math.radians(rotation_deg)
     t = torch.randn(n, 3, dtype=torch.float64, generator=generator) * translation
     noise = se3_from_rt(so3_exp(omega), t).to(cam_from_world)

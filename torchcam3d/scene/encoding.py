@@ -17,7 +17,7 @@ import math
 import torch
 from torch import nn
 
-from .._checks import ShapeError, check_shape
+from .._checks import ShapeError, check_floating, check_shape
 
 __all__ = ["c2f_weights", "positional_encoding", "CoarseToFineEncoding"]
 
@@ -57,6 +57,7 @@ def c2f_weights(
     if not end > start:
         raise ValueError(f"coarse-to-fine range needs end > start, got start={start}, end={end}")
     if isinstance(progress, torch.Tensor):
+        check_floating(progress, "progress")
         progress_t = progress
     else:
         progress_t = torch.tensor(float(progress), dtype=dtype or torch.float32, device=device)
@@ -86,14 +87,21 @@ def positional_encoding(
         >>> positional_encoding(torch.zeros(2, 3), 4).shape
         torch.Size([2, 27])
     """
+    check_shape(x, ("...", None), "x")
+    check_floating(x, "x")
+    if weights is not None:
+        check_shape(weights, (num_freqs,), "weights")
+        check_floating(weights, "weights")
+        if weights.device != x.device:
+            raise ValueError(f"weights is on {weights.device} but x is on {x.device}; move them "
+                             "to one device")
     if num_freqs == 0:
         return x
     freqs = (2.0 ** torch.arange(num_freqs, dtype=x.dtype, device=x.device)) * math.pi  # (L,)
     spectrum = x.unsqueeze(-1) * freqs  # (..., D, L)
     sin, cos = torch.sin(spectrum), torch.cos(spectrum)
     if weights is not None:
-        check_shape(weights, (num_freqs,), "weights")
-        weights = weights.to(x.dtype)
+        weights = weights.to(x.dtype)  # band weights of a module buffer follow x
         sin, cos = sin * weights, cos * weights
     return torch.cat((x, sin.flatten(-2), cos.flatten(-2)), dim=-1)
 

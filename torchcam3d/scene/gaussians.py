@@ -17,7 +17,14 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .._checks import ShapeError, check_finite, check_positive
+from .._checks import (
+    ShapeError,
+    check_finite,
+    check_floating,
+    check_positive,
+    check_same_device_dtype,
+    check_shape,
+)
 from ..lie import quaternion_to_matrix
 from ..render.points import PointsRender, render_points
 
@@ -51,8 +58,17 @@ class GaussianCloud(nn.Module):
     def __init__(self, means: torch.Tensor, scales, colors: torch.Tensor, opacities,
                  rotations: torch.Tensor | None = None):
         super().__init__()
-        if means.dim() != 2 or means.shape[-1] != 3:
-            raise ShapeError(f"means must have shape (P, 3), got {tuple(means.shape)}")
+        if not isinstance(means, torch.Tensor) or means.dim() != 2 or means.shape[-1] != 3:
+            got = tuple(means.shape) if isinstance(means, torch.Tensor) else type(means).__name__
+            raise ShapeError(f"means must have shape (P, 3), got {got}")
+        if not isinstance(colors, torch.Tensor):
+            raise ShapeError(f"colors must be a torch.Tensor, got {type(colors).__name__}")
+        named = (("means", means), ("scales", scales), ("colors", colors),
+                 ("opacities", opacities), ("rotations", rotations))
+        for name, t in named:
+            if isinstance(t, torch.Tensor):
+                check_floating(t, name)
+        check_same_device_dtype(*named)
         p = means.shape[0]
         like = means.detach()
         scales = torch.as_tensor(scales, dtype=like.dtype, device=like.device)
@@ -62,17 +78,19 @@ class GaussianCloud(nn.Module):
         for name, t, shape in (("scales", scales, (p, 3)), ("colors", colors, (p, 3)),
                                ("opacities", opacities, (p,))):
             if tuple(t.shape) != shape:
-                raise ShapeError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+                raise ShapeError(f"{name} must have shape {shape} (P = {p} rows of means), got "
+                                 f"{tuple(t.shape)}")
         if rotations is None:
             rotations = like.new_zeros(p, 4)
             rotations[:, 0] = 1
         elif tuple(rotations.shape) != (p, 4):
-            raise ShapeError(f"rotations must have shape ({p}, 4), got {tuple(rotations.shape)}")
+            raise ShapeError(f"rotations must have shape ({p}, 4) (P = {p} rows of means), got "
+                             f"{tuple(rotations.shape)}")
         for name, t in (("means", means), ("scales", scales), ("colors", colors),
                         ("opacities", opacities), ("rotations", rotations)):
             check_finite(t, name)
         check_positive(scales, "scales")
-        if bool((rotations.detach().norm(dim=-1) == 0).any()):
+        if rotations.device.type != "meta" and bool((rotations.detach().norm(dim=-1) == 0).any()):
             raise ValueError("rotations: every quaternion must be non-zero")
         lo, hi = 1e-3, 1 - 1e-3
         self.means = nn.Parameter(like.clone())
@@ -208,8 +226,8 @@ def foreground_masks(images: torch.Tensor, background: float = 1.0,
         background: background grey level.
         threshold: largest per-channel difference that still counts as background.
     """
-    if images.dim() != 4:
-        raise ShapeError(f"images must have shape (N, C, H, W), got {tuple(images.shape)}")
+    check_shape(images, (None, None, None, None), "images")
+    check_floating(images, "images")
     return (images - background).abs().amax(1) > threshold
 
 
@@ -249,9 +267,22 @@ def carve_visual_hull(cameras, masks: torch.Tensor, images: torch.Tensor, *,
         True
     """
     n = len(cameras)
-    if tuple(masks.shape) != (n, cameras.height, cameras.width):
+    if not isinstance(masks, torch.Tensor) or tuple(masks.shape) != (
+            n, cameras.height, cameras.width):
+        got = tuple(masks.shape) if isinstance(masks, torch.Tensor) else type(masks).__name__
         raise ShapeError(f"masks must have shape ({n}, {cameras.height}, {cameras.width}), "
-                         f"got {tuple(masks.shape)}")
+                         f"got {got}")
+    check_shape(images, (n, 3, cameras.height, cameras.width), "images")
+    check_floating(images, "images")
+    if masks.dtype != torch.bool:
+        raise TypeError(f"masks must be a bool tensor, got {masks.dtype}")
+    like = cameras.cam_from_world
+    if images.device != like.device:  # the colours are converted to the cameras' dtype
+        raise ValueError(f"images is on {images.device} but cameras is on {like.device}; move "
+                         "them to one device")
+    if masks.device != images.device:
+        raise ValueError(f"masks is on {masks.device} but images is on {images.device}; move "
+                         "them to one device")
     if not 0 < min_fraction <= 1:
         raise ValueError(f"min_fraction must be in (0, 1], got {min_fraction}")
     lo, hi = bounds
