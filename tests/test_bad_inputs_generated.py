@@ -17,7 +17,9 @@ argument at a time:
 * empty: a zero-sized dimension -> an empty result, or a ``ValueError`` naming the argument;
   never an ``IndexError`` / ``RuntimeError`` from inside torch.
 
-The draws are derandomised (the same cases on every run); set
+Families of cases that hit a known violation (``sig.KNOWN_VIOLATIONS``, each with the bug)
+are left out of the draws and run once as strict xfails: a fix makes them XPASS, and the
+entry goes. The draws are derandomised (the same cases on every run); set
 ``TORCHCAM3D_BAD_INPUTS_RANDOM=1`` for fresh draws and ``TORCHCAM3D_BAD_INPUTS_EXAMPLES=k`` to
 multiply the number of examples per call.
 """
@@ -42,6 +44,7 @@ RANDOM = os.environ.get("TORCHCAM3D_BAD_INPUTS_RANDOM") == "1"
 SCALE = int(os.environ.get("TORCHCAM3D_BAD_INPUTS_EXAMPLES", "1"))
 CASES: collections.Counter = collections.Counter()  # generated examples run, per class
 
+
 def _mentions(exc: BaseException, *words: str) -> None:
     msg = str(exc)
     for w in words:
@@ -53,10 +56,6 @@ def _mentions_any(exc: BaseException, words) -> None:
     msg = str(exc)
     assert any(re.search(r"(?<![\w])" + re.escape(w) + r"(?![\w])", msg) for w in words), (
         f"{type(exc).__name__} names none of {sorted(words)}: {msg}")
-
-
-def _tensors(spec):
-    return {n: spec.tensors[n] for n in spec.args}
 
 
 def _floats(spec):
