@@ -274,7 +274,8 @@ SPECS: list[Spec] = [_lie1(*row) for row in _L] + [
          {"H": A("...", 3, 3), "K1": A("...", 3, 3)}),
     Spec("geometry.filter_homography_solutions", G.filter_homography_solutions,
          {"points1": p1, "K1": K}, {"points1": A("N", 2), "K1": A("...", 3, 3)},
-         call=lambda **kw: G.filter_homography_solutions(G.decompose_homography(H, K), **kw)),
+         call=lambda **kw: G.filter_homography_solutions(G.decompose_homography(H, K), **kw),
+         empty_ok=lambda out: bool(out.all())),  # no plane point: every solution is kept
     Spec("geometry.homography_from_plane", G.homography_from_plane,
          {"K1": K, "cam2_from_cam1": T2, "normal": torch.tensor([0, 0, 1.0], dtype=D64)},
          {"K1": A("...", 3, 3), "cam2_from_cam1": A("...", 4, 4), "normal": A("...", 3)},
@@ -799,8 +800,6 @@ KNOWN_VIOLATIONS: dict[tuple[str, str, str], str] = {
         "geometry/homography.py: filter_homography_solutions: points1 on another device is not refused",
     ("device_mismatch", "geometry.filter_homography_solutions", "K1"):
         "geometry/homography.py: filter_homography_solutions: K1 on another device is not refused",
-    ("empty", "geometry.filter_homography_solutions", "named:N"):
-        "geometry/homography.py: filter_homography_solutions: an empty N dimension gives a result with no empty dimension",
     ("shape", "geometry.warp_image", "image:named"):
         "geometry/homography.py: warp_image: image: the message does not name it: H must have shape (2, 3, 3), got (1, 3, 3)",
     ("shape", "geometry.warp_image", "H:rank_low"):
