@@ -593,11 +593,12 @@ SPECS: list[Spec] = [_lie1(*row) for row in _L] + [
           "point_index": A("M", kind="index"), "pixels": A("M", 2, finite=True)},
          call=lambda **kw: O.bundle_adjust(BA_CAM, **kw, max_iterations=2),
          context=("cameras", "camera"), cost=4),
+    # an se3 block is (B, ..., 4, 4): several poses per problem are a valid block
     Spec("optim.retract", O.retract, {"block": I4[None], "delta": V6[None]},
-         {"block": A("B", 4, 4), "delta": A("B", 6)}, options={"manifold": "se3"}),
+         {"block": A("...", 4, 4), "delta": A("B", 6)}, options={"manifold": "se3"}),
     # metadata only (no arithmetic on the values): any dtype, and an empty batch, are fine
     Spec("optim.tangent_dim", O.tangent_dim, {"block": I4[None]},
-         {"block": A("B", 4, 4, integer_ok=True, half="convert")}, options={"manifold": "se3"},
+         {"block": A("...", 4, 4, integer_ok=True, half="convert")}, options={"manifold": "se3"},
          empty_ok=lambda out: out == 6),
     Spec("optim.robust_rho", O.robust_rho, {"residual_sq": torch.rand(6, dtype=D64)},
          {"residual_sq": A("...", **_h)}),
@@ -757,175 +758,7 @@ def public_callables() -> dict[str, object]:
 
 # ----------------------------------------------------------------------------- known violations
 #
-# (class, spec, family) -> the bug. Contract violations found by the generated suite in files
-# that are being rewritten elsewhere and were not edited with it; each runs as a strict xfail
-# (tests/test_bad_inputs_generated.py::test_known_violation), so fixing one makes it XPASS and
-# the entry must then be removed.
-KNOWN_VIOLATIONS: dict[tuple[str, str, str], str] = {
-    ("shape", "geometry.homography_transfer_error", "points1:batch"):
-        "geometry/homography.py: homography_transfer_error: points1: bare RuntimeError from torch: The size of tensor a (11) must match the size of tensor",
-    ("shape", "geometry.homography_transfer_error", "points2:batch"):
-        "geometry/homography.py: homography_transfer_error: points2: bare RuntimeError from torch: The size of tensor a (10) must match the size of tensor",
-    ("empty", "geometry.homography_dlt", "named:N"):
-        "geometry/_common.py: homography_dlt: an empty N dimension: the message does not name it: need at least 4 correspondences, got 0",
-    ("empty", "geometry.find_homography", "named:N"):
-        "geometry/_common.py: find_homography: an empty N dimension: the message does not name it: need at least 4 correspondences, got 0",
-    ("empty", "geometry.find_homography[ransac]", "named:N"):
-        "geometry/_common.py: find_homography: an empty N dimension: the message does not name it: need at least 4 correspondences, got 0",
-    ("shape", "geometry.filter_homography_solutions", "K1:size"):
-        "geometry/homography.py: filter_homography_solutions: K1: bare RuntimeError from torch: linalg.inv: A must be batches of square matrices, but t",
-    ("shape", "geometry.filter_homography_solutions", "K1:rank_low"):
-        "geometry/homography.py: filter_homography_solutions: K1: bare RuntimeError from torch: linalg.inv: The input tensor A must have at least 2 dim",
-    ("low_dtype", "geometry.filter_homography_solutions", "points1:torch.int64"):
-        "geometry/homography.py: filter_homography_solutions: points1: bare RuntimeError from torch: expected m1 and m2 to have the same dtype, but got: lon",
-    ("low_dtype", "geometry.filter_homography_solutions", "points1:torch.int32"):
-        "geometry/homography.py: filter_homography_solutions: points1: bare RuntimeError from torch: expected m1 and m2 to have the same dtype, but got: int",
-    ("low_dtype", "geometry.filter_homography_solutions", "points1:torch.float16"):
-        "geometry/homography.py: filter_homography_solutions: points1: bare RuntimeError from torch: expected m1 and m2 to have the same dtype, but got: c10",
-    ("low_dtype", "geometry.filter_homography_solutions", "points1:torch.bfloat16"):
-        "geometry/homography.py: filter_homography_solutions: points1: bare RuntimeError from torch: expected m1 and m2 to have the same dtype, but got: c10",
-    ("low_dtype", "geometry.filter_homography_solutions", "K1:torch.int64"):
-        "geometry/homography.py: filter_homography_solutions: K1: bare RuntimeError from torch: linalg.inv: Expected a floating point or complex tensor",
-    ("low_dtype", "geometry.filter_homography_solutions", "K1:torch.int32"):
-        "geometry/homography.py: filter_homography_solutions: K1: bare RuntimeError from torch: linalg.inv: Expected a floating point or complex tensor",
-    ("low_dtype", "geometry.filter_homography_solutions", "K1:torch.float16"):
-        "geometry/homography.py: filter_homography_solutions: K1: bare RuntimeError from torch: linalg.inv: Low precision dtypes not supported. Got Hal",
-    ("low_dtype", "geometry.filter_homography_solutions", "K1:torch.bfloat16"):
-        "geometry/homography.py: filter_homography_solutions: K1: bare RuntimeError from torch: linalg.inv: Low precision dtypes not supported. Got BFl",
-    ("dtype_mismatch", "geometry.filter_homography_solutions", "points1"):
-        "geometry/homography.py: filter_homography_solutions: points1: bare RuntimeError from torch: expected m1 and m2 to have the same dtype, but got: flo",
-    ("dtype_mismatch", "geometry.filter_homography_solutions", "K1"):
-        "geometry/homography.py: filter_homography_solutions: K1: bare RuntimeError from torch: expected m1 and m2 to have the same dtype, but got: dou",
-    ("device_mismatch", "geometry.filter_homography_solutions", "points1"):
-        "geometry/homography.py: filter_homography_solutions: points1 on another device is not refused",
-    ("device_mismatch", "geometry.filter_homography_solutions", "K1"):
-        "geometry/homography.py: filter_homography_solutions: K1 on another device is not refused",
-    ("shape", "geometry.warp_image", "image:named"):
-        "geometry/homography.py: warp_image: image: the message does not name it: H must have shape (2, 3, 3), got (1, 3, 3)",
-    ("shape", "geometry.warp_image", "H:rank_low"):
-        "geometry/homography.py: warp_image: H with a wrong shape (rank_low) is accepted",
-    ("device_mismatch", "geometry.warp_image", "image"):
-        "geometry/homography.py: warp_image: image: bare RuntimeError from torch: Tensor on device meta is not on the expected device cpu",
-    ("device_mismatch", "geometry.warp_image", "H"):
-        "geometry/homography.py: warp_image: H: bare RuntimeError from torch: Tensor on device cpu is not on the expected device meta",
-    ("empty", "geometry.fundamental_8point", "named:N"):
-        "geometry/_common.py: fundamental_8point: an empty N dimension: the message does not name it: need at least 8 correspondences, got 0",
-    ("empty", "geometry.find_fundamental", "named:N"):
-        "geometry/_common.py: find_fundamental: an empty N dimension: the message does not name it: need at least 8 correspondences, got 0",
-    ("shape", "geometry.sampson_distance", "points1:batch"):
-        "geometry/epipolar.py: sampson_distance: points1: bare RuntimeError from torch: The size of tensor a (12) must match the size of tensor",
-    ("shape", "geometry.sampson_distance", "points2:batch"):
-        "geometry/epipolar.py: sampson_distance: points2: bare RuntimeError from torch: The size of tensor a (13) must match the size of tensor",
-    ("shape", "geometry.symmetric_epipolar_distance", "points1:batch"):
-        "geometry/epipolar.py: symmetric_epipolar_distance: points1: bare RuntimeError from torch: The size of tensor a (12) must match the size of tensor",
-    ("shape", "geometry.symmetric_epipolar_distance", "points2:batch"):
-        "geometry/epipolar.py: symmetric_epipolar_distance: points2: bare RuntimeError from torch: The size of tensor a (13) must match the size of tensor",
-    ("shape", "geometry.epidist", "F:rank_high"):
-        "geometry/epipolar.py: epidist: F with a wrong shape (rank_high) is accepted",
-    ("shape", "geometry.epipoles", "F:size"):
-        "geometry/epipolar.py: epipoles: F with a wrong shape (size) is accepted",
-    ("shape", "geometry.epipoles", "F:rank_low"):
-        "geometry/epipolar.py: epipoles: F: bare RuntimeError from torch: linalg.svd: The input tensor A must have at least 2 dim",
-    ("low_dtype", "geometry.epipoles", "F:torch.int64"):
-        "geometry/epipolar.py: epipoles: F: bare RuntimeError from torch: linalg.svd: Expected a floating point or complex tensor",
-    ("low_dtype", "geometry.epipoles", "F:torch.int32"):
-        "geometry/epipolar.py: epipoles: F: bare RuntimeError from torch: linalg.svd: Expected a floating point or complex tensor",
-    ("low_dtype", "geometry.epipoles", "F:torch.float16"):
-        "geometry/epipolar.py: epipoles: F: bare NotImplementedError from torch: 'linalg_svd_cpu' not implemented for 'Half'",
-    ("low_dtype", "geometry.epipoles", "F:torch.bfloat16"):
-        "geometry/epipolar.py: epipoles: F: bare NotImplementedError from torch: 'linalg_svd_cpu' not implemented for 'BFloat16'",
-    ("empty", "geometry.find_essential", "named:N"):
-        "geometry/_common.py: find_essential: an empty N dimension: the message does not name it: need at least 8 correspondences, got 0",
-    ("empty", "geometry.recover_pose", "named:N"):
-        "geometry/_common.py: recover_pose: an empty N dimension: the message does not name it: need at least 5 correspondences, got 0",
-    ("shape", "geometry.solve_pnp", "points_world:named"):
-        "geometry/pnp.py: solve_pnp: points_world: the message does not name it: pixels must have shape (13, 2), got (12, 2)",
-    ("empty", "geometry.solve_pnp", "named:N"):
-        "geometry/pnp.py: solve_pnp: an empty N dimension: the message does not name it: need at least 4 correspondences for PnP, got 0",
-    ("shape", "geometry.solve_pnp[ransac]", "points_world:named"):
-        "geometry/pnp.py: solve_pnp: points_world: the message does not name it: pixels must have shape (13, 2), got (12, 2)",
-    ("empty", "geometry.solve_pnp[ransac]", "named:N"):
-        "geometry/pnp.py: solve_pnp: an empty N dimension: the message does not name it: need at least 4 correspondences for PnP, got 0",
-    ("non_finite", "geometry.epnp", "points_world:nan"):
-        "geometry/pnp.py: epnp: points_world: bare _LinAlgError from torch: linalg.eigh: The algorithm failed to converge because t",
-    ("non_finite", "geometry.epnp", "points_world:inf"):
-        "geometry/pnp.py: epnp: points_world: bare _LinAlgError from torch: linalg.eigh: The algorithm failed to converge because t",
-    ("non_finite", "geometry.epnp", "pixels:nan"):
-        "geometry/pnp.py: epnp: pixels: bare _LinAlgError from torch: linalg.eigh: The algorithm failed to converge because t",
-    ("non_finite", "geometry.epnp", "pixels:inf"):
-        "geometry/pnp.py: epnp: pixels: bare _LinAlgError from torch: linalg.eigh: The algorithm failed to converge because t",
-    ("non_finite", "geometry.epnp", "K:nan"):
-        "geometry/pnp.py: epnp: K: bare _LinAlgError from torch: linalg.eigh: The algorithm failed to converge because t",
-    ("non_finite", "geometry.epnp", "K:inf"):
-        "geometry/pnp.py: epnp: K: bare _LinAlgError from torch: linalg.eigh: The algorithm failed to converge because t",
-    ("empty", "geometry.epnp", "batch:pixels"):
-        "geometry/pnp.py: epnp: an empty pixels batch: bare RuntimeError from torch: stack expects each tensor to be equal size, but got [12",
-    ("empty", "geometry.epnp", "batch:K"):
-        "geometry/pnp.py: epnp: an empty K batch: bare IndexError from torch: index 0 is out of bounds for dimension 0 with size 0",
-    ("empty", "geometry.epnp", "named:N"):
-        "geometry/pnp.py: epnp: an empty N dimension: bare _LinAlgError from torch: linalg.eigh: The algorithm failed to converge because t",
-    ("shape", "geometry.reprojection_errors", "points_world:batch"):
-        "geometry/pnp.py: reprojection_errors: points_world: bare RuntimeError from torch: The size of tensor a (13) must match the size of tensor",
-    ("shape", "geometry.reprojection_errors", "pixels:batch"):
-        "geometry/pnp.py: reprojection_errors: pixels: bare RuntimeError from torch: The size of tensor a (12) must match the size of tensor",
-    ("empty", "geometry.reprojection_errors", "batch:K"):
-        "geometry/pnp.py: reprojection_errors: an empty K batch: bare IndexError from torch: index 0 is out of bounds for dimension 0 with size 0",
-    ("shape", "optim.levenberg_marquardt", "x0:rank_low"):
-        "optim/lm.py: levenberg_marquardt: x0: bare IndexError from torch: too many indices for tensor of dimension 1",
-    ("shape", "optim.levenberg_marquardt", "x0:rank_high"):
-        "optim/lm.py: levenberg_marquardt: x0: bare RuntimeError from torch: The size of tensor a (2) must match the size of tensor",
-    ("low_dtype", "optim.levenberg_marquardt", "x0:torch.float16"):
-        "optim/lm.py: levenberg_marquardt: x0: bare NotImplementedError from torch: 'lu_cpu' not implemented for 'Half'",
-    ("low_dtype", "optim.levenberg_marquardt", "x0:torch.bfloat16"):
-        "optim/lm.py: levenberg_marquardt: x0: bare NotImplementedError from torch: 'lu_cpu' not implemented for 'BFloat16'",
-    ("empty", "optim.bundle_adjust", "named:M"):
-        "optim/bundle.py: bundle_adjust: an empty M dimension: the message does not name it: bundle_adjust needs at least one observation, got 0",
-    ("empty", "optim.bundle_adjust", "named:P"):
-        "optim/bundle.py: bundle_adjust: an empty P dimension: the message does not name it: point_index must lie in [0, 0), got values in [0, 11]",
-    ("shape", "optim.retract", "block:size"):
-        "optim/lm.py: retract: block: bare RuntimeError from torch: Expected size for first two dimensions of batch2 tensor",
-    ("shape", "optim.retract", "block:rank_low"):
-        "optim/lm.py: retract: block with a wrong shape (rank_low) is accepted",
-    ("shape", "optim.retract", "block:rank_high"):
-        "optim/lm.py: retract: block with a wrong shape (rank_high) is accepted",
-    ("shape", "optim.retract", "block:named"):
-        "optim/lm.py: retract: block: bare RuntimeError from torch: shape '[2, 6]' is invalid for input of size 6",
-    ("shape", "optim.retract", "delta:size"):
-        "optim/lm.py: retract: delta: bare RuntimeError from torch: shape '[1, 6]' is invalid for input of size 1",
-    ("shape", "optim.retract", "delta:rank_low"):
-        "optim/lm.py: retract: delta with a wrong shape (rank_low) is accepted",
-    ("shape", "optim.retract", "delta:rank_high"):
-        "optim/lm.py: retract: delta with a wrong shape (rank_high) is accepted",
-    ("shape", "optim.retract", "delta:named"):
-        "optim/lm.py: retract: delta: bare RuntimeError from torch: shape '[1, 6]' is invalid for input of size 12",
-    ("low_dtype", "optim.retract", "block:torch.int64"):
-        "optim/lm.py: retract: block: bare RuntimeError from torch: expected scalar type Double but found Long",
-    ("low_dtype", "optim.retract", "block:torch.int32"):
-        "optim/lm.py: retract: block: bare RuntimeError from torch: expected scalar type Double but found Int",
-    ("low_dtype", "optim.retract", "block:torch.float16"):
-        "optim/lm.py: retract: block: bare RuntimeError from torch: expected scalar type Double but found Half",
-    ("low_dtype", "optim.retract", "block:torch.bfloat16"):
-        "optim/lm.py: retract: block: bare RuntimeError from torch: expected scalar type Double but found BFloat16",
-    ("low_dtype", "optim.retract", "delta:torch.int64"):
-        "optim/lm.py: retract: delta: the message does not name it: xi must have a floating-point dtype, got torch.int64",
-    ("low_dtype", "optim.retract", "delta:torch.int32"):
-        "optim/lm.py: retract: delta: the message does not name it: xi must have a floating-point dtype, got torch.int32",
-    ("low_dtype", "optim.retract", "delta:torch.float16"):
-        "optim/lm.py: retract: delta: bare RuntimeError from torch: expected scalar type Half but found Double",
-    ("low_dtype", "optim.retract", "delta:torch.bfloat16"):
-        "optim/lm.py: retract: delta: bare RuntimeError from torch: expected scalar type BFloat16 but found Double",
-    ("dtype_mismatch", "optim.retract", "block"):
-        "optim/lm.py: retract: block: bare RuntimeError from torch: expected scalar type Double but found Float",
-    ("dtype_mismatch", "optim.retract", "delta"):
-        "optim/lm.py: retract: delta: bare RuntimeError from torch: expected scalar type Float but found Double",
-    ("device_mismatch", "optim.retract", "block"):
-        "optim/lm.py: retract: block on another device is not refused",
-    ("device_mismatch", "optim.retract", "delta"):
-        "optim/lm.py: retract: delta on another device is not refused",
-    ("shape", "optim.tangent_dim", "block:size"):
-        "optim/lm.py: tangent_dim: block with a wrong shape (size) is accepted",
-    ("shape", "optim.tangent_dim", "block:rank_low"):
-        "optim/lm.py: tangent_dim: block with a wrong shape (rank_low) is accepted",
-    ("shape", "optim.tangent_dim", "block:rank_high"):
-        "optim/lm.py: tangent_dim: block with a wrong shape (rank_high) is accepted",
-}
+# (class, spec, family) -> the bug, for a contract violation that cannot be fixed at once; each
+# runs as a strict xfail (tests/test_bad_inputs_generated.py::test_known_violation), so fixing
+# one makes it XPASS and the entry must then be removed.  None are left.
+KNOWN_VIOLATIONS: dict[tuple[str, str, str], str] = {}

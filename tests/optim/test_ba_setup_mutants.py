@@ -36,7 +36,7 @@ def test_no_observations_is_an_error_that_says_so():
     cams = _cameras()
     X = torch.zeros(3, 3, dtype=DT)
     empty = torch.zeros(0, dtype=torch.long)
-    with pytest.raises(ValueError, match="bundle_adjust needs at least one observation, got 0"):
+    with pytest.raises(ValueError, match="bundle_adjust needs at least one observation"):
         bundle_adjust(cams, X, empty, empty, torch.zeros(0, 2, dtype=DT))
 
 

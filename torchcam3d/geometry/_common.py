@@ -112,7 +112,8 @@ def check_correspondences(
     check_same_device_dtype((names[0], points1), (names[1], points2))
     check_supported_float(points1, names[0])
     if n1 < minimum or n2 < minimum:
-        raise ValueError(f"need at least {minimum} correspondences, got {n1}")
+        raise ValueError(f"{names[0]} and {names[1]}: need at least {minimum} correspondences, "
+                         f"got {n1}")
     check_finite(points1, names[0])
     check_finite(points2, names[1])
     if check_collinear:

@@ -172,7 +172,7 @@ def fundamental_7point(
     return Fs, real
 
 
-@validate_args(F=("...", 3, 3), points1=("...", 2), points2=("...", 2))
+@validate_args(F=("...", 3, 3), points1=("...", "N", 2), points2=("...", "N", 2), floating=True)
 def sampson_distance(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
     """Signed Sampson distance (pixels), first-order geometric error of ``x2^T F x1 = 0``.
 
@@ -185,7 +185,7 @@ def sampson_distance(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tens
     return num / (n1 + n2).sqrt()
 
 
-@validate_args(F=("...", 3, 3), points1=("...", 2), points2=("...", 2))
+@validate_args(F=("...", 3, 3), points1=("...", "N", 2), points2=("...", "N", 2), floating=True)
 def symmetric_epipolar_distance(
     F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor
 ) -> torch.Tensor:
@@ -252,7 +252,7 @@ def epipolar_lines(F: torch.Tensor, points: torch.Tensor, *, image: int = 1) -> 
     return lines / lines[..., :2].norm(dim=-1, keepdim=True)
 
 
-@validate_args(F=("...", 3, 3), points1=("...", 2), points2=("...", 2))
+@validate_args(F=(3, 3), points1=("N", 2), points2=("M", 2), floating=True)
 def epidist(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
     """Distance matrix ``D (N, M)``: ``D[i, j]`` is the distance (pixels) of ``points2[j]`` from
     the epipolar line of ``points1[i]`` (machinevisiontoolbox's ``epidist``)."""
@@ -262,6 +262,7 @@ def epidist(F: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor) -> to
     return (lines @ to_homogeneous(points2).T).abs()
 
 
+@validate_args(F=("...", 3, 3), supported=True)
 def epipoles(F: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Epipoles ``(e1, e2)``, homogeneous ``(..., 3)`` with ``F e1 = 0`` and ``F^T e2 = 0``."""
     U, _, Vh = torch.linalg.svd(F)

@@ -73,7 +73,7 @@ def apply_homography(H: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     return sl3_act(H, points)
 
 
-@validate_args(H=("...", 3, 3), points1=("...", 2), points2=("...", 2))
+@validate_args(H=("...", 3, 3), points1=("...", "N", 2), points2=("...", "N", 2), floating=True)
 def homography_transfer_error(
     H: torch.Tensor, points1: torch.Tensor, points2: torch.Tensor
 ) -> torch.Tensor:
@@ -577,6 +577,8 @@ def decompose_homography(
     return HomographyDecomposition(Rs, ts, ns)
 
 
+@validate_args(points1=("N", 2), K1=("...", 3, 3), points2=("N", 2), K2=("...", 3, 3),
+               supported=True)
 def filter_homography_solutions(
     decomposition: HomographyDecomposition,
     points1: torch.Tensor,
@@ -595,11 +597,9 @@ def filter_homography_solutions(
         points1: ``(N, 2)`` pixels of the plane points in view 1; ``points2`` likewise in view 2.
         K1, K2: intrinsics (``K2`` defaults to ``K1``).
     """
-    check_shape(points1, ("N", 2), "points1")
     m1 = to_homogeneous(points1) @ torch.linalg.inv(K1).transpose(-1, -2)  # (N, 3)
     ok = ((decomposition.normals @ m1.transpose(-1, -2)) > 0).all(-1)
     if points2 is not None:
-        check_shape(points2, (points1.shape[0], 2), "points2")
         K2 = K1 if K2 is None else K2
         m2 = to_homogeneous(points2) @ torch.linalg.inv(K2).transpose(-1, -2)
         n2 = (decomposition.rotations @ decomposition.normals.unsqueeze(-1)).squeeze(-1)  # (4, 3)
@@ -610,6 +610,7 @@ def filter_homography_solutions(
 __all__.append("filter_homography_solutions")
 
 
+@validate_args(image=("B", None, None, None), H=("B", 3, 3), supported=True)
 def warp_image(
     image: torch.Tensor,
     H: torch.Tensor,
@@ -636,12 +637,6 @@ def warp_image(
     """
     from kornia.geometry.transform import warp_perspective
 
-    check_shape(image, ("B", None, None, None), "image")
-    if H.dim() == 2:
-        H = H.expand(image.shape[0], 3, 3)
-    check_shape(H, (image.shape[0], 3, 3), "H")
-    if image.dtype != H.dtype:
-        raise ValueError(f"image has dtype {image.dtype} but H has {H.dtype}; convert explicitly")
     S = torch.eye(3, dtype=H.dtype, device=H.device)
     S[0, 2] = S[1, 2] = 0.5
     Hk = torch.linalg.inv(S) @ H @ S

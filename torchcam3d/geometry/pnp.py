@@ -19,6 +19,8 @@ from typing import Literal
 import torch
 
 from .._checks import (
+    ShapeError,
+    broadcast_batch,
     check_finite,
     check_not_collinear,
     check_same_device_dtype,
@@ -62,13 +64,14 @@ def _project(K, T, X):
     return uv * torch.stack([K[0, 0], K[1, 1]]) + K[:2, 2], Xc[..., 2]
 
 
-@validate_args(K=("...", 3, 3), cam_from_world=("...", 4, 4), points_world=("...", 3),
-               pixels=("...", 2))
+@validate_args(K=(3, 3), cam_from_world=("...", 4, 4), points_world=("...", "N", 3),
+               pixels=("...", "N", 2), floating=True, broadcast=True)
 def reprojection_errors(
     K: torch.Tensor, cam_from_world: torch.Tensor, points_world: torch.Tensor, pixels: torch.Tensor
 ) -> torch.Tensor:
-    """Squared reprojection errors ``(..., N)`` (pixels^2) of poses ``(..., 4, 4)``; points behind
-    the camera get ``inf``."""
+    """Squared reprojection errors ``(..., N)`` (pixels^2) of poses ``(..., 4, 4)`` for points
+    ``(..., N, 3)`` and pixels ``(..., N, 2)`` (batches broadcast) with intrinsics ``K (3, 3)``;
+    points behind the camera get ``inf``."""
     uv, z = _project(K, cam_from_world, points_world)
     e = ((uv - pixels) ** 2).sum(-1)
     return torch.where(z > 0, e, torch.full_like(e, float("inf")))
@@ -106,15 +109,24 @@ def _rigid_fit(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
 _PAIRS = [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]
 
 
-@validate_args(points_world=("...", "N", 3), pixels=("...", "N", 2), K=("...", 3, 3))
+@validate_args(points_world=("...", "N", 3), pixels=("...", "N", 2), K=(3, 3), supported=True,
+               finite=("points_world", "pixels", "K"), broadcast=True)
 def epnp(points_world: torch.Tensor, pixels: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """EPnP pose ``(..., 4, 4)`` from ``(..., N, 3)`` points and ``(..., N, 2)`` pixels, ``N >= 4``.
+    """EPnP pose ``(..., 4, 4)`` from ``(..., N, 3)`` points and ``(..., N, 2)`` pixels, ``N >= 4``,
+    with intrinsics ``K (3, 3)``.
 
-    Batched over leading dims (used for RANSAC samples).  Control points from PCA; the four
-    null-space cases are solved and the one with the smallest reprojection error is kept.
-    Planar points are handled by the degenerate (zero-variance) PCA direction, as in the paper.
+    Batched over leading dims, which broadcast (used for RANSAC samples).  Control points from
+    PCA; the four null-space cases are solved and the one with the smallest reprojection error
+    is kept.  Planar points are handled by the degenerate (zero-variance) PCA direction, as in
+    the paper.
     """
-    X, x = points_world, pixels
+    n = points_world.shape[-2]
+    if n < 4:
+        raise ValueError(f"points_world and pixels: EPnP needs at least 4 correspondences, got {n}")
+    batch = broadcast_batch(("points_world", points_world.shape[:-2]),
+                            ("pixels", pixels.shape[:-2]))
+    X = points_world.expand(*batch, n, 3)
+    x = pixels.expand(*batch, n, 2)
     dt = X.dtype
     c0 = X.mean(-2, keepdim=True)  # (..., 1, 3)
     Xc = X - c0
@@ -389,7 +401,9 @@ def solve_pnp(
         True
     """
     n = check_shape(points_world, ("N", 3), "points_world")["N"]
-    check_shape(pixels, (n, 2), "pixels")
+    if check_shape(pixels, ("N", 2), "pixels")["N"] != n:
+        raise ShapeError(f"pixels must have shape (N, 2) with N = {n} as points_world, got "
+                         f"{tuple(pixels.shape)}")
     check_same_device_dtype(("points_world", points_world), ("pixels", pixels))
     check_supported_float(points_world, "points_world")
     check_intrinsics(K, "K", like=("points_world", points_world))
@@ -403,7 +417,8 @@ def solve_pnp(
     check_finite(points_world, "points_world")
     check_finite(pixels, "pixels")
     if n < 4:
-        raise ValueError(f"need at least 4 correspondences for PnP, got {n}")
+        raise ValueError(f"points_world and pixels: need at least 4 correspondences for PnP, "
+                         f"got {n}")
     check_not_collinear(pixels, "pixels")
     if distortion is not None:
         from ..cameras.distortion import brown_conrady_undistort

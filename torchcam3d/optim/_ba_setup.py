@@ -95,7 +95,10 @@ def validate(K, T, dist, points_world, camera_index, point_index, pixels) -> Non
         )
     check_shape(pixels, (M, 2), "pixels")
     if M == 0:
-        raise ValueError("bundle_adjust needs at least one observation, got 0")
+        raise ValueError("camera_index, point_index and pixels are empty: bundle_adjust needs at "
+                         "least one observation")
+    if points_world.shape[0] == 0:
+        raise ValueError("points_world is empty: bundle_adjust needs at least one point")
     check_same_device_dtype(
         ("points_world", points_world), ("pixels", pixels), ("cameras.K", K),
         ("cameras.cam_from_world", T),

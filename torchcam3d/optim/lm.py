@@ -48,7 +48,12 @@ from typing import Literal
 import torch
 from torch.func import jvp, vmap
 
-from .._checks import ShapeError, check_range_param, check_same_device_dtype
+from .._checks import (
+    ShapeError,
+    check_range_param,
+    check_same_device_dtype,
+    check_supported_float,
+)
 from ..lie import se3_exp, so3_exp
 from ._loop import (
     Trial,
@@ -148,7 +153,11 @@ def tangent_dim(block: torch.Tensor, manifold: str) -> int:
 
     ``so3`` blocks ``(B, *, 3, 3)`` have ``3 * prod(*)`` tangent coordinates, ``se3`` blocks
     ``(B, *, 4, 4)`` have ``6 * prod(*)`` (several rotations / poses in one block).
+
+    Raises:
+        ValueError: an unknown manifold. ShapeError: a block of the wrong shape for it.
     """
+    _check_block(block, manifold, "block")
     if manifold == "so3":
         return 3 * int(math.prod(block.shape[1:-2]))
     if manifold == "se3":
@@ -163,12 +172,40 @@ def retract(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Te
         >>> R = torch.eye(3, dtype=torch.float64)[None]
         >>> retract(R, torch.tensor([[0.0, 0.0, 0.1]], dtype=torch.float64), "so3").shape
         torch.Size([1, 3, 3])
+
+    Raises:
+        ValueError: an unknown manifold; block and delta of other dtypes or devices.
+        ShapeError: a block of the wrong shape for the manifold, or ``delta`` not ``(B, d)``.
+        TypeError: a block or delta that is not float32 / float64.
     """
+    d = tangent_dim(block, manifold)
+    check_same_device_dtype(("block", block), ("delta", delta))
+    check_supported_float(block, "block")
+    check_supported_float(delta, "delta")
+    if tuple(delta.shape) != (block.shape[0], d):
+        raise ShapeError(
+            f"delta must have shape (B, d) = ({block.shape[0]}, {d}) for block "
+            f"{tuple(block.shape)} on {manifold!r}, got {tuple(delta.shape)}"
+        )
     if manifold == "so3":
         return so3_exp(delta.reshape(block.shape[:-2] + (3,))) @ block
     if manifold == "se3":
         return se3_exp(delta.reshape(block.shape[:-2] + (6,))) @ block
     return block + delta.reshape(block.shape)
+
+
+def _check_block(block: torch.Tensor, manifold: str, name: str) -> None:
+    """A parameter block ``(B, *shape)`` on ``manifold``: ``(B, ..., 3, 3)`` for ``so3``,
+    ``(B, ..., 4, 4)`` for ``se3``."""
+    if manifold not in MANIFOLDS:
+        raise ValueError(f"manifold must be one of {MANIFOLDS}, got {manifold!r}")
+    if not isinstance(block, torch.Tensor) or block.dim() < 1:
+        got = tuple(block.shape) if isinstance(block, torch.Tensor) else type(block).__name__
+        raise ShapeError(f"{name} must be a tensor (B, ...), got {got}")
+    end = {"so3": (3, 3), "se3": (4, 4)}.get(manifold)
+    if end is not None and (block.dim() < 3 or tuple(block.shape[-2:]) != end):
+        raise ShapeError(f"{name} on {manifold!r} must have shape (B, ..., {end[0]}, {end[1]}), "
+                         f"got {tuple(block.shape)}")
 
 
 _GENERATORS: dict = {}
@@ -213,6 +250,7 @@ def _check_inputs(params, manifolds, fixed):
     for i, p in enumerate(params):
         if not isinstance(p, torch.Tensor) or not p.is_floating_point():
             raise TypeError(f"params[{i}] must be a floating-point tensor")
+        check_supported_float(p, f"params[{i}]")
         if p.dim() < 1 or p.shape[0] != B:
             raise ValueError(
                 f"params[{i}] must have the batch size {B} as first dimension, got {tuple(p.shape)}"
@@ -232,14 +270,7 @@ def _check_inputs(params, manifolds, fixed):
     for i, (p, m) in enumerate(zip(params, manifolds, strict=True)):
         if m not in MANIFOLDS:
             raise ValueError(f"manifolds[{i}] = {m!r}; expected one of {MANIFOLDS}")
-        if m == "so3" and (p.dim() < 3 or tuple(p.shape[-2:]) != (3, 3)):
-            raise ValueError(
-                f"params[{i}] on 'so3' must have shape (B, ..., 3, 3), got {tuple(p.shape)}"
-            )
-        if m == "se3" and (p.dim() < 3 or tuple(p.shape[-2:]) != (4, 4)):
-            raise ValueError(
-                f"params[{i}] on 'se3' must have shape (B, ..., 4, 4), got {tuple(p.shape)}"
-            )
+        _check_block(p, m, f"params[{i}]")
     fixed = set(int(i) for i in fixed)
     bad = [i for i in fixed if not 0 <= i < len(params)]
     if bad:
@@ -388,7 +419,9 @@ def levenberg_marquardt(
         :class:`LMResult` with the optimised ``params`` and a :class:`LMReport`.
 
     Raises:
-        ValueError / TypeError: inconsistent blocks, manifolds or residual shapes.
+        ValueError / TypeError: inconsistent blocks, manifolds or residual shapes; float16.
+        ShapeError: blocks of shapes ``residual_fn`` fails on (an ``IndexError`` or
+            ``RuntimeError`` of its first call, chained).
 
     Examples:
         >>> t = torch.linspace(0, 1, 20, dtype=torch.float64)
@@ -407,7 +440,12 @@ def levenberg_marquardt(
     dev = params[0].device
     report = LMReport()
     with torch.no_grad():
-        r = prob.residuals(params)
+        try:
+            r = prob.residuals(params)
+        except (IndexError, RuntimeError) as e:  # the blocks do not fit the residual function
+            shapes = ", ".join(f"params[{i}] {tuple(p.shape)}" for i, p in enumerate(params))
+            raise ShapeError(f"residual_fn failed on the initial parameters ({shapes}): "
+                             f"{type(e).__name__}: {e}") from e
         if not bool(torch.isfinite(r).all()):
             raise ValueError("residual_fn returned non-finite residuals at the initial parameters")
         cost, w = _robust_cost_weights(r, loss, cfg.block)
