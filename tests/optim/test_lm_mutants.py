@@ -79,3 +79,69 @@ def test_gauss_newton_accepts_every_step():
     # one undamped Gauss-Newton step from (-1.2, 1): x = 1, y = x0^2 + 2 x0 (x - x0) = -3.84
     assert torch.allclose(res.params[0], torch.tensor([[1.0, -3.84]], dtype=torch.float64), atol=1e-12)
     assert float(res.report.final_cost[0]) == pytest.approx(0.5 * (10 * (-3.84 - 1)) ** 2, rel=1e-12)
+
+
+def test_batched_and_single_loops_report_the_same_iterations_on_a_linear_problem():
+    # r = a t + b - y is linear: the loop lands on the minimum, and the gradient test at the
+    # next linearisation ends it; the batched loop must count the iterations the same way
+    t = torch.linspace(-1, 1, 7, dtype=torch.float64)
+    y = 0.5 * t - 0.25 + 0.01 * torch.sin(3 * t)
+    cfg = LMConfig(tau=1e-12, xtol=0.0, ftol=0.0, implicit_grad=False)
+    out = {}
+    for B in (1, 2):
+        res = levenberg_marquardt(lambda p: p[:, :1] * t + p[:, 1:] - y, [torch.zeros(B, 2, dtype=torch.float64)],
+                                  config=cfg)
+        assert res.report.reasons == ["gradient"] * B
+        out[B] = (res.report.iterations, len(res.report.cost_history))
+    assert out[1] == out[2] == (2, 3)
+
+
+def test_step_tolerance_stops_batched_and_single_loops_alike():
+    # r = x - c with a small c: the first step (about c) is below xtol (|x| + xtol) = 0.01
+    c = torch.tensor([[0.005], [0.004]], dtype=torch.float64)
+    for B in (1, 2):
+        fn = lambda p, c=c[:B]: p - c
+        res = levenberg_marquardt(fn, [torch.zeros(B, 1, dtype=torch.float64)],
+                                  config=LMConfig(xtol=0.1, gtol=0.0, ftol=0.0,
+                                                  implicit_grad=False))
+        assert res.report.reasons == ["step"] * B
+        assert res.report.iterations == 1
+
+
+@pytest.mark.parametrize("loss", ["huber", "cauchy"])
+def test_robust_batched_loop_equals_the_single_problem_loop(loss):
+    g = torch.Generator().manual_seed(0)
+    t = torch.linspace(0, 1, 12, dtype=torch.float64)
+    y = 2.0 * torch.exp(-1.5 * t) + 0.01 * torch.randn(2, 12, generator=g, dtype=torch.float64)
+    y[:, 3] += torch.tensor([1.5, -2.0], dtype=torch.float64)  # one outlier per problem
+    cfg = LMConfig(loss=loss, loss_scale=0.05, implicit_grad=False)
+    p0 = torch.tensor([[1.0, 0.0]], dtype=torch.float64)
+    both = levenberg_marquardt(lambda p: p[:, :1] * torch.exp(p[:, 1:] * t) - y, [p0.repeat(2, 1)],
+                               config=cfg)
+    for b in range(2):
+        one = levenberg_marquardt(lambda p, b=b: p[:, :1] * torch.exp(p[:, 1:] * t) - y[b],
+                                  [p0], config=cfg)
+        assert torch.allclose(both.params[0][b], one.params[0][0], rtol=1e-9, atol=1e-12)
+        assert float(both.report.final_cost[b]) == pytest.approx(
+            float(one.report.final_cost[0]), rel=1e-9)
+    # the outlier is down-weighted: the fit stays near the clean curve
+    assert torch.allclose(both.params[0], torch.tensor([[2.0, -1.5]] * 2, dtype=torch.float64),
+                          atol=0.05)
+
+
+def test_rotation_problems_solved_twice_in_one_process():
+    # the so3 tangent basis is cached per (dtype, device) after the first solve
+    from torchcam3d.lie import so3_exp
+
+    target = so3_exp(torch.tensor([0.3, -0.2, 0.1], dtype=torch.float64))
+    v = torch.eye(3, dtype=torch.float64)
+    for _ in range(2):
+        R0 = torch.eye(3, dtype=torch.float64)[None]
+        res = levenberg_marquardt(lambda R: (R @ v - target @ v).reshape(1, -1), [R0],
+                                  manifolds=["so3"], config=LMConfig(implicit_grad=False))
+        assert torch.allclose(res.params[0][0], target, atol=1e-10)
+
+
+def test_zero_initial_damping_is_rejected():
+    with pytest.raises(ValueError, match="LMConfig.tau"):
+        LMConfig(tau=0.0)
