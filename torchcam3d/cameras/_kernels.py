@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 
 from .._backend import get_backend
-from .distortion import _bc_apply, _bc_forward, _bc_radial
+from ._bc import _bc_apply, _bc_forward, _bc_radial
 
 __all__ = [
     "compiled_kernels_enabled",
@@ -54,7 +54,7 @@ def bc_distort_jacobian(x, y, xd, yd, c):
     """Residuals ``distort(x, y) - (xd, yd)`` and the symmetric Jacobian ``(a, b, d)``.
 
     ``c = (k1, k2, p1, p2, k3, k4, k5, k6)`` with ``None`` for absent coefficients; all
-    broadcast with ``x``.  The formula is :func:`torchcam3d.cameras.distortion._bc_forward`.
+    broadcast with ``x``.  The formula is :func:`torchcam3d.cameras._bc._bc_forward`.
     """
     return _bc_forward(x, y, c, True, target=(xd, yd))
 

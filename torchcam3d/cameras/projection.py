@@ -21,6 +21,7 @@ from ._fused import fused_pinhole_project
 from ._kernels import COMPILED_NEWTON_STEPS, compiled_kernels_enabled, undistort_pixels_compiled
 from .distortion import (
     _bc_coeffs,
+    _tolerances,
     brown_conrady_max_radius2,
     brown_conrady_undistort,
     kannala_brandt_distort,
@@ -180,8 +181,6 @@ def undistort_pixels(
         t.requires_grad for t in (pixels, intrinsics, distortion)
     )
     if compiled_kernels_enabled() and not needs_grad:
-        from .distortion import _tolerances
-
         r2max = brown_conrady_max_radius2(distortion)
         batch = broadcast_batch(("pixels", pixels.shape[:-1]),
                                 ("intrinsics", intrinsics.shape[:-1]),
