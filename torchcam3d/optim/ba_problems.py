@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..cameras import PinholeCamera
 from ..cameras.distortion import brown_conrady_max_radius2
 from ..lie import se3_exp, se3_from_rt
 from ._ba_model import reprojection_jacobians
@@ -129,8 +130,6 @@ class BAProblem:
     noise_sigma: float
 
     def _cameras(self, K, T, dist):
-        from ..cameras import PinholeCamera  # the camera modules sit below optim
-
         return PinholeCamera(K=K, cam_from_world=T, height=self.height, width=self.width,
                              distortion=dist)
 

@@ -20,6 +20,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from ..cameras._kernels import compiled_kernels_enabled
+from ._mesh_fused import pair_backward, pair_forward
 from ._mesh_pair import _backward, _forward, _min_weights  # noqa: F401 - the pair arithmetic
 
 
@@ -32,8 +33,6 @@ class PairFragments(torch.autograd.Function):
         ctx.perspective_correct = perspective_correct
         ctx.compiled = compiled_kernels_enabled()
         if ctx.compiled:  # one fused loop; the backward recomputes the intermediates
-            from ._mesh_fused import pair_forward
-
             ctx.save_for_backward(vx, vy, vz, px, py)
             return pair_forward(vx, vy, vz, px, py, perspective_correct)
         out, saved = _forward(vx, vy, vz, px, py, perspective_correct)
@@ -44,8 +43,6 @@ class PairFragments(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, g_bary, g_depth, g_dist, g_dist2):
         if ctx.compiled:
-            from ._mesh_fused import pair_backward
-
             gx, gy, gz = pair_backward(*ctx.saved_tensors, g_bary, g_depth, g_dist, g_dist2,
                                        ctx.perspective_correct)
         else:
