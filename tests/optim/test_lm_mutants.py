@@ -145,3 +145,12 @@ def test_rotation_problems_solved_twice_in_one_process():
 def test_zero_initial_damping_is_rejected():
     with pytest.raises(ValueError, match="LMConfig.tau"):
         LMConfig(tau=0.0)
+
+
+def test_every_block_fixed_reports_no_parameters():
+    p = torch.tensor([[1.0, 2.0]], dtype=torch.float64)
+    res = levenberg_marquardt(lambda q: q - 1.0, [p], fixed=[0])
+    assert res.report.reasons == ["no_parameters"]
+    assert res.report.reason == "no_parameters"
+    assert bool(res.report.converged.all())
+    assert float(res.report.final_cost[0]) == pytest.approx(0.5)

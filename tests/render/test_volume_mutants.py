@@ -69,3 +69,13 @@ def test_stratified_uniform_is_cast_to_the_requested_dtype():
     t64 = sample_along_rays((1,), 2.0, 6.0, 4, stratified=True, dtype=torch.float64,
                             device=torch.device("cpu"), uniform=u.float())
     assert t64.dtype == torch.float64
+
+
+def test_a_uniform_that_is_not_a_tensor_is_a_shape_error():
+    import pytest
+
+    from torchcam3d import ShapeError
+
+    with pytest.raises(ShapeError, match="uniform has shape <class 'list'>"):
+        sample_along_rays((1,), 2.0, 6.0, 2, stratified=True, dtype=torch.float64,
+                          device=torch.device("cpu"), uniform=[[0.1, 0.2]])
