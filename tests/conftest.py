@@ -1,4 +1,5 @@
-"""Shared fixtures: ``dtype`` (float32, float64) and ``device`` (cpu, plus cuda when present)."""
+"""Shared fixtures: ``dtype`` (float32, float64), ``device`` (cpu, plus cuda when present),
+``generator`` and ``compiled_eagerly``."""
 
 from __future__ import annotations
 
@@ -26,3 +27,16 @@ def device(request) -> torch.device:
 @pytest.fixture
 def generator() -> torch.Generator:
     return torch.Generator().manual_seed(0)
+
+
+@pytest.fixture
+def compiled_eagerly(monkeypatch):
+    """The kernels of the ``"compiled"`` backend with :func:`torch.compile` replaced by the
+    identity (no compiler needed): returns a function that enters the backend, e.g.
+    ``with compiled_eagerly(): ...``."""
+    import torchcam3d as tc
+    from torchcam3d.cameras import _kernels
+
+    monkeypatch.setattr(_kernels, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: fn)
+    return lambda: tc.set_backend("compiled")

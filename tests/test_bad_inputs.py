@@ -21,6 +21,7 @@ import pytest
 import torch
 
 import torchcam3d as tc
+from tests._signatures import _data  # the valid data both bad-input suites corrupt
 from torchcam3d import ShapeError
 from torchcam3d import geometry as G
 from torchcam3d import lie as L
@@ -30,28 +31,6 @@ from torchcam3d import render as R
 D64 = torch.float64
 
 # ----------------------------------------------------------------------------- valid data
-
-
-def _data():
-    g = torch.Generator().manual_seed(0)
-    K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=D64)
-    X = torch.rand(12, 3, generator=g, dtype=D64) * 2 - 1 + torch.tensor([0, 0, 6.0], dtype=D64)
-    T2 = torch.eye(4, dtype=D64)
-    T2[:3, :3] = L.so3_exp(torch.tensor([0.05, 0.1, -0.02], dtype=D64))
-    T2[:3, 3] = torch.tensor([-1.0, 0.1, 0.05], dtype=D64)
-
-    def proj(T, P):
-        uvw = (P @ T[:3, :3].T + T[:3, 3]) @ K.T
-        return uvw[:, :2] / uvw[:, 2:]
-
-    x1, x2 = proj(torch.eye(4, dtype=D64), X), proj(T2, X)
-    E = L.so3_hat(T2[:3, 3]) @ T2[:3, :3]
-    F = torch.linalg.inv(K).T @ E @ torch.linalg.inv(K)
-    H = torch.tensor([[1.0, 0.1, 2], [0, 1.2, -1], [1e-3, 0, 1]], dtype=D64)
-    p1 = torch.rand(10, 2, generator=g, dtype=D64) * 100
-    return dict(K=K, X=X, T2=T2, x1=x1, x2=x2, E=E, F=F, H=H, p1=p1,
-                p2=G.apply_homography(H, p1), P=torch.stack([K @ torch.eye(3, 4, dtype=D64),
-                                                             K @ T2[:3]]))
 
 
 DATA = _data()

@@ -10,23 +10,10 @@ are compared with the default eager path.
 import pytest
 import torch
 
-import torchcam3d as tc
-from torchcam3d.cameras import _kernels
 from torchcam3d.cameras.distortion import brown_conrady_distort, brown_conrady_undistort
 from torchcam3d.cameras.projection import pinhole_project, undistort_pixels
 
 DT = torch.float64
-
-
-@pytest.fixture
-def compiled_eagerly(monkeypatch):
-    monkeypatch.setattr(_kernels, "_COMPILED", {})
-    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: fn)
-
-    def scope():
-        return tc.set_backend("compiled")
-
-    return scope
 
 
 # every coefficient non-zero (k1, k2, p1, p2, k3, k4, k5, k6): a dropped or swapped one shows

@@ -9,18 +9,10 @@ fragments and gradients with the default path.
 import pytest
 import torch
 
-import torchcam3d as tc
-from torchcam3d.cameras import PinholeCamera, _kernels
+from torchcam3d.cameras import PinholeCamera
 from torchcam3d.render import rasterize_mesh
 
 DT = torch.float64
-
-
-@pytest.fixture
-def compiled_eagerly(monkeypatch):
-    monkeypatch.setattr(_kernels, "_COMPILED", {})
-    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: fn)
-    return lambda: tc.set_backend("compiled")
 
 
 def _cam(n=2):
