@@ -27,6 +27,9 @@ from .conventions import (
     fov_from_focal,
     pytorch3d_to_cam_from_world,
 )
+from .fisheye import FisheyeCamera
+from .orthographic import OrthographicCamera
+from .pinhole import PinholeCamera
 
 __all__ = [
     "from_opencv",
@@ -38,13 +41,6 @@ __all__ = [
     "from_kornia",
     "to_kornia",
 ]
-
-
-def _camera_classes():
-    # Imported lazily: torchcam3d.cameras imports this module.
-    from . import FisheyeCamera, OrthographicCamera, PinholeCamera
-
-    return PinholeCamera, FisheyeCamera, OrthographicCamera
 
 
 def _broadcast_camera(cls, K, cam_from_world, n: int, height: int, width: int, **camera_kwargs):
@@ -135,7 +131,6 @@ def from_opencv(
         raise ShapeError(f"K has {len(K)} cameras but R, t have {len(cam_from_world)}")
     n = max(len(x) if x.ndim == 3 else 1 for x in (K, cam_from_world))
     distortion = _opencv_distortion(dist_coeffs, K, n, fisheye)
-    PinholeCamera, FisheyeCamera, _ = _camera_classes()
     return _broadcast_camera(FisheyeCamera if fisheye else PinholeCamera, K, cam_from_world, n,
                              height, width, distortion=distortion, **camera_kwargs)
 
@@ -180,7 +175,6 @@ def to_opencv(cam, *, rodrigues: bool = False):
         >>> K_cv[0, 0, 2], dist.shape, R.diagonal(dim1=-2, dim2=-1)
         (tensor(19.5000), torch.Size([1, 0]), tensor([[ 1., -1., -1.]]))
     """
-    PinholeCamera, FisheyeCamera, _ = _camera_classes()
     if not isinstance(cam, (PinholeCamera, FisheyeCamera)):
         raise TypeError(
             f"to_opencv needs a PinholeCamera or FisheyeCamera, got {type(cam).__name__}"
@@ -241,7 +235,6 @@ def from_blender(
     K[:, 0, 2] = width / 2.0
     K[:, 1, 2] = height / 2.0
     K[:, 2, 2] = 1.0
-    PinholeCamera, _, _ = _camera_classes()
     return PinholeCamera(
         K=K, cam_from_world=cam_from_world, height=height, width=width, **camera_kwargs
     )
@@ -267,7 +260,6 @@ def to_blender(cam) -> tuple[torch.Tensor, torch.Tensor]:
         >>> world_from_cam_blender.diagonal(dim1=-2, dim2=-1), angle
         (tensor([[1., 1., 1., 1.]]), tensor([0.5000]))
     """
-    PinholeCamera, _, _ = _camera_classes()
     if not isinstance(cam, PinholeCamera):
         raise TypeError(f"to_blender needs a PinholeCamera, got {type(cam).__name__}")
     K = cam.K
@@ -314,7 +306,6 @@ def to_pytorch3d(cam, *, in_ndc: bool = True) -> dict[str, torch.Tensor]:
         >>> kwargs["focal_length"], kwargs["principal_point"], kwargs["image_size"]
         (tensor([[1.3333, 1.3333]]), tensor([[0., 0.]]), tensor([[30, 40]]))
     """
-    PinholeCamera, _, OrthographicCamera = _camera_classes()
     if not isinstance(cam, (PinholeCamera, OrthographicCamera)):
         raise TypeError(
             f"to_pytorch3d needs a PinholeCamera or OrthographicCamera, got {type(cam).__name__}"
@@ -388,7 +379,6 @@ def from_pytorch3d(
     n = max(len(K), len(cam_from_world))
     if {len(K), len(cam_from_world)} - {1, n}:
         raise ShapeError(f"intrinsics have {len(K)} cameras but R, T have {len(cam_from_world)}")
-    PinholeCamera, _, OrthographicCamera = _camera_classes()
     return _broadcast_camera(OrthographicCamera if orthographic else PinholeCamera, K,
                              cam_from_world, n, height, width, **camera_kwargs)
 
@@ -412,7 +402,6 @@ def to_kornia(cam):
     """
     from kornia.geometry.camera import PinholeCamera as KorniaPinhole
 
-    PinholeCamera, _, _ = _camera_classes()
     if not isinstance(cam, PinholeCamera):
         raise TypeError(f"to_kornia needs a PinholeCamera, got {type(cam).__name__}")
     if cam.distortion is not None and bool((cam.distortion != 0).any()):
@@ -451,7 +440,6 @@ def from_kornia(kcam, **camera_kwargs: Any):
     height, width = float(heights[0]), float(widths[0])
     if height != int(height) or width != int(width):
         raise ValueError(f"kcam image size must be integral, got {height} x {width}")
-    PinholeCamera, _, _ = _camera_classes()
     return PinholeCamera(
         K=K_from_opencv(intrinsics[:, :3, :3]).contiguous(),
         cam_from_world=extrinsics.contiguous(),

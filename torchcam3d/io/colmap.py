@@ -56,6 +56,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from ..cameras import FisheyeCamera, PinholeCamera
 from ..lie import matrix_to_quaternion, quaternion_to_matrix, se3_from_rt
 
 __all__ = [
@@ -741,12 +742,6 @@ def write_points3d_bin(path: str | Path, points: ColmapPoints) -> None:
 # COLMAP cameras <-> torchcam3d cameras
 
 
-def _camera_classes():
-    from ..cameras import FisheyeCamera, PinholeCamera
-
-    return PinholeCamera, FisheyeCamera
-
-
 def colmap_to_camera(
     colmap_camera: ColmapCamera,
     cam_from_world: torch.Tensor | None = None,
@@ -788,7 +783,6 @@ def colmap_to_camera(
         zero = p.new_zeros(())
         distortion = torch.stack([zero if i is None else p[i] for i in spec.distortion])
         distortion = distortion.expand(n, -1).contiguous()
-    PinholeCamera, FisheyeCamera = _camera_classes()
     cls = FisheyeCamera if spec.fisheye else PinholeCamera
     return cls(K=K.expand(n, 3, 3).contiguous(), cam_from_world=cam_from_world,
                height=c.height, width=c.width, distortion=distortion, **camera_kwargs)
@@ -823,7 +817,6 @@ def camera_to_colmap(cam, *, model: str | None = None, camera_id: int = 1) -> Co
             skew, or if ``model`` cannot represent it exactly (e.g. SIMPLE_PINHOLE with
             ``fx != fy``, or a model without the camera's non-zero distortion terms).
     """
-    PinholeCamera, FisheyeCamera = _camera_classes()
     fisheye = isinstance(cam, FisheyeCamera)
     if not isinstance(cam, (PinholeCamera, FisheyeCamera)):
         raise TypeError(f"COLMAP needs a PinholeCamera or FisheyeCamera, got {type(cam).__name__}")

@@ -996,7 +996,8 @@ def write_opencv_calibration(path: str | Path, cam, **extra: Any) -> None:
     fisheye camera gets ``fisheye_model: 1``. ``extra`` entries (e.g.
     ``avg_reprojection_error=0.4``) are written too.
     """
-    from ..cameras.interop import _camera_classes, to_opencv
+    from ..cameras import FisheyeCamera
+    from ..cameras.interop import to_opencv
 
     K, dist, rvec, tvec = to_opencv(cam, rodrigues=True)
     K, dist, rvec, tvec = (x.detach() for x in (K, dist, rvec, tvec))
@@ -1007,7 +1008,7 @@ def write_opencv_calibration(path: str | Path, cam, **extra: Any) -> None:
                             "image_height": cam.height, "camera_matrix": K[0]}
     if dist.shape[-1]:
         data["distortion_coefficients"] = dist[0]
-    if isinstance(cam, _camera_classes()[1]):
+    if isinstance(cam, FisheyeCamera):
         data["fisheye_model"] = 1
     data["extrinsic_parameters"] = torch.cat((rvec, tvec), dim=-1)
     data.update(extra)
