@@ -173,6 +173,7 @@ def lm_loop(
     max_damping: float = math.inf,
     rounding: float | None = None,
     callback: Callable[[int, float, float, bool], None] | None = None,
+    lin: Any = None,
 ) -> LoopOutcome:
     """Levenberg-Marquardt iterations on a problem given by two functions.
 
@@ -193,6 +194,8 @@ def lm_loop(
         rounding: stop when a rejected step raises the cost by at most ``rounding`` of it (the
             minimum, up to rounding; saves the rejected steps of a loop that has converged).
         callback: ``callback(iteration, cost, mu, accepted)`` after every iteration.
+        lin: the linearisation at ``state`` when the caller has made it already (else the loop
+            calls ``linearize`` first).
 
     Returns:
         :class:`LoopOutcome`.
@@ -211,7 +214,7 @@ def lm_loop(
     """
     mu, nu = tau, 2.0
     tiny = torch.finfo(torch.float64).tiny
-    lin, it, accepted_steps, reason = None, 0, 0, "max_iterations"
+    it, accepted_steps, reason = 0, 0, "max_iterations"
     costs: list = []
     while it < max_iterations:
         if lin is None:

@@ -389,17 +389,12 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
             "initial residuals are not finite (a point lies in a camera's z = 0 plane?)"
         )
     report.costs.append(cost)
-    first = [(r, lin)]  # the linearisation at the start, made above
 
     def linearize(current):
-        if first:
-            return first.pop()
-        new_r, _, new_lin = problem.evaluate(current[0], True)
-        return new_r, new_lin
+        return problem.evaluate(current[0], True)[2]
 
-    def trial(current, linearization, lam):
+    def trial(current, lin, lam):
         st = current[0]
-        _, lin = linearization
         sol = solve_damped(lin, lam, solver=solver, plan=plan, cg_tolerance=options.cg_tolerance,
                            cg_max_iterations=options.cg_max_iterations)
         if sol is None:
@@ -426,8 +421,8 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
     out = lm_loop(
         (state, r), cost, linearize, trial, max_iterations=max_iterations,
         tau=options.initial_damping, ftol=options.function_tolerance,
-        gtol=options.gradient_tolerance * g0, gradient=lambda lin_: _max_abs_gradient(lin_[1]),
-        accept_ratio=1e-3, max_damping=1e16, callback=callback,
+        gtol=options.gradient_tolerance * g0, gradient=_max_abs_gradient,
+        accept_ratio=1e-3, max_damping=1e16, callback=callback, lin=lin,
     )
     report.iterations = out.iterations
     report.successful_iterations += out.accepted

@@ -187,6 +187,12 @@ def retract(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Te
             f"delta must have shape (B, d) = ({block.shape[0]}, {d}) for block "
             f"{tuple(block.shape)} on {manifold!r}, got {tuple(delta.shape)}"
         )
+    return _retract(block, delta, manifold)
+
+
+def _retract(block: torch.Tensor, delta: torch.Tensor, manifold: str) -> torch.Tensor:
+    """:func:`retract` without the argument checks: the update of the solver's blocks, which
+    :func:`levenberg_marquardt` checked once."""
     if manifold == "so3":
         return so3_exp(delta.reshape(block.shape[:-2] + (3,))) @ block
     if manifold == "se3":
@@ -291,7 +297,7 @@ class _Problem:
     def apply(self, params, delta, values_only=False):
         out = list(params)
         off = 0
-        fn = _retract_values if values_only else retract
+        fn = _retract_values if values_only else _retract
         for i, d in zip(self.free, self.dims, strict=True):
             out[i] = fn(params[i], delta[:, off : off + d], self.manifolds[i])
             off += d
@@ -532,14 +538,14 @@ def _iterate_single(prob, params, r, w, cost, loss, cfg, report):
     Jacobian."""
     dt, dev = r.dtype, r.device
 
-    def linearize(state):
+    def linearize(state):  # and the tangent norm of the point, for the step test
         params, r, w, _ = state
         A, g = prob.normal_equations(params, r, w)
-        return A, g, damping_scale(A)
+        return A, g, damping_scale(A), _tangent_norm(params, prob)[0]
 
     def trial(state, lin, mu):
         params = state[0]
-        A, g, scale = lin
+        A, g, scale, xnorm = lin
         step = solve_damped_dense(A, g, mu, scale)
         new_params = prob.apply(params, step, values_only=True)
         r_new = prob.residuals(new_params)
@@ -547,7 +553,7 @@ def _iterate_single(prob, params, r, w, cost, loss, cfg, report):
         predicted = model_decrease(A, g, step)[0]
         cn, pred, finite, step_norm, xn = torch.stack([
             cost_new[0], predicted, torch.isfinite(r_new).all().to(dt),
-            step.norm(), _tangent_norm(params, prob)[0],
+            step.norm(), xnorm,
         ]).tolist()
         return Trial((new_params, r_new, w_new, cost_new), cn if finite > 0 else math.inf, pred,
                      small=step_norm <= cfg.xtol * (xn + cfg.xtol))
