@@ -21,7 +21,17 @@ import pytest
 import torch
 
 import torchcam3d as tc
-from tests._signatures import _data  # the valid data both bad-input suites corrupt
+from tests._signatures import (  # the valid data both bad-input suites corrupt
+    I3,
+    I4,
+    PTS2,
+    PTS3,
+    V3,
+    V6,
+    V8,
+    Q,
+    _data,
+)
 from torchcam3d import ShapeError
 from torchcam3d import geometry as G
 from torchcam3d import lie as L
@@ -74,13 +84,6 @@ class Spec:
         return self.fn(**{**self.tensors, **override}, **self.options)
 
 
-I3, I4 = torch.eye(3, dtype=D64), torch.eye(4, dtype=D64)
-Q = torch.tensor([1.0, 0, 0, 0], dtype=D64)
-V3 = torch.tensor([0.1, -0.2, 0.3], dtype=D64)
-V6 = torch.tensor([0.1, -0.2, 0.3, 0.2, 0.1, -0.1], dtype=D64)
-V8 = torch.full((8,), 0.01, dtype=D64)
-PTS3 = torch.rand(5, 3, generator=torch.Generator().manual_seed(1), dtype=D64)
-PTS2 = torch.rand(5, 2, generator=torch.Generator().manual_seed(2), dtype=D64)
 
 _UNARY_LIE = {
     "so3_hat": V3, "so3_vee": L.so3_hat(V3), "so3_exp": V3, "so3_log": I3,
