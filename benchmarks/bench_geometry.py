@@ -1,19 +1,28 @@
-"""Speed and accuracy of torchcam3d.geometry against OpenCV, measured in one run.
+"""Speed and accuracy of torchcam3d.geometry against OpenCV and pycolmap, measured in one run.
 
-Cases: RANSAC homography and fundamental matrix on 2000 correspondences with 50 % outliers
-(1 px noise), RANSAC PnP on 1000 points (30 % outliers), and the 14-image chessboard
-calibration (corners detected once, then both calibrators).  Prints absolute median times,
-the time ratio torchcam3d / OpenCV and the accuracy of each on the true inliers.
+Cases: RANSAC homography, fundamental matrix and PnP on 2000 correspondences with 50 %
+outliers (1 px noise, 3 px threshold), and the 14-image chessboard calibration (corners
+detected once, then both calibrators).  The robust estimators run interleaved (one call of
+each per round) with the same threshold, confidence and iteration cap: torchcam3d's
+defaults, passed to pycolmap's LO-RANSAC (``RANSACOptions``: ``max_error``, ``confidence``,
+``max_num_trials``, ``min_num_trials=0``, its default ``dyn_num_trials_multiplier``) and to
+OpenCV.  Prints median wall and process-CPU times, the ratios torchcam3d / peer and the
+accuracy of each against the ground truth:
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_geometry.py [--repeats 5] [--threads 1]
+- homography: mean transfer distance ``||H x1 - H_true x1||`` over the true inliers, px;
+- fundamental: RMS Sampson distance of the noise-free true inlier correspondences, px;
+- PnP: rotation error (degrees) and translation error (scene units) of the pose.
 
-``--threads`` sets both torch's and OpenCV's thread count (default 1: same resources for
-both).  Wall and process-CPU times are printed; their ratios are torchcam3d / OpenCV.
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_geometry.py [--repeats 11]
+        [--threads 2] [--seed 0] [--only HFPC]
+
+``--threads`` sets torch's, OpenCV's and pycolmap's thread count.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import time
@@ -30,32 +39,42 @@ from torchcam3d.geometry import (
     find_chessboard_corners,
     find_fundamental,
     find_homography,
-    homography_transfer_error,
-    reprojection_errors,
     sampson_distance,
     solve_pnp,
 )
 from torchcam3d.lie import so3_exp
 
+try:
+    import pycolmap
+except ImportError:  # the pycolmap rows are skipped
+    pycolmap = None
+
 F64 = torch.float64
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "calibration"
+N, OUTLIERS, THRESHOLD = 2000, 0.5, 3.0
+THREADS = 1
 
 
-CPU_TIMES: list[float] = []  # process CPU time of every timeit call, in call order
-
-
-def timeit(fn, repeats):
-    """Median wall time of ``repeats`` calls; the median process CPU time goes to CPU_TIMES
-    (on a shared, loaded machine CPU time is the steadier measure: waiting for a core is not
-    counted)."""
-    out, times, cpu = None, [], []
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Run each callable once per round, ``repeats`` rounds; return ``name -> (last output,
+    median wall s, median CPU s)`` (on a shared machine CPU time is the steadier measure)."""
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    out = {}
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    CPU_TIMES.append(statistics.median(cpu))
-    return out, statistics.median(times)
+        for k, fn in fns.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            out[k] = fn()
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    return {k: (out[k], statistics.median(wall[k]), statistics.median(cpu[k])) for k in fns}
+
+
+def colmap_options(confidence, max_iterations, seed):
+    return pycolmap.RANSACOptions(
+        max_error=THRESHOLD, confidence=confidence, min_num_trials=0,
+        max_num_trials=max_iterations, random_seed=seed, num_threads=THREADS,
+    )
 
 
 def outliers(x, frac, g, size=(640.0, 480.0)):
@@ -65,29 +84,23 @@ def outliers(x, frac, g, size=(640.0, 480.0)):
     return x, ~out
 
 
-def bench_homography(repeats):
-    g = torch.Generator().manual_seed(0)
-    x1 = torch.rand(2000, 2, generator=g, dtype=F64) * torch.tensor([640.0, 480.0], dtype=F64)
+def homography_data(seed):
+    g = torch.Generator().manual_seed(seed)
+    x1 = torch.rand(N, 2, generator=g, dtype=F64) * torch.tensor([640.0, 480.0], dtype=F64)
     H = torch.tensor([[1.1, 0.05, 20.0], [-0.03, 0.95, 10.0], [2e-4, 1e-4, 1.0]], dtype=F64)
-    x2, inl = outliers(
-        apply_homography(H, x1) + torch.randn(2000, 2, generator=g, dtype=F64), 0.5, g
-    )
-    ours, t_ours = timeit(
-        lambda: find_homography(
-            x1, x2, method="ransac", threshold=4.0, generator=torch.Generator().manual_seed(1)
-        ),
-        repeats,
-    )
-    a1, a2 = x1.numpy(), x2.numpy()
-    (Hcv, _), t_cv = timeit(lambda: cv2.findHomography(a1, a2, cv2.RANSAC, 4.0), repeats)
-    e_ours = float(homography_transfer_error(ours.H, x1[inl], x2[inl]).mean().sqrt())
-    e_cv = float(homography_transfer_error(torch.from_numpy(Hcv), x1[inl], x2[inl]).mean().sqrt())
-    return "RANSAC homography (2000, 50% out)", t_ours, t_cv, e_ours, e_cv, "RMS transfer px"
+    x2, inl = outliers(apply_homography(H, x1) + torch.randn(N, 2, generator=g, dtype=F64),
+                       OUTLIERS, g)
+    return x1, x2, H, inl
 
 
-def bench_fundamental(repeats):
-    g = torch.Generator().manual_seed(0)
-    X = torch.rand(2000, 3, generator=g, dtype=F64) * torch.tensor([4.0, 3.0, 4.0], dtype=F64)
+def homography_accuracy(H_est, H, x1, inl):
+    return float((apply_homography(H_est, x1[inl]) - apply_homography(H, x1[inl]))
+                 .norm(dim=-1).mean())
+
+
+def two_view_data(seed):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(N, 3, generator=g, dtype=F64) * torch.tensor([4.0, 3.0, 4.0], dtype=F64)
     X = X + torch.tensor([-2.0, -1.5, 4.0], dtype=F64)
     K = torch.tensor([[800.0, 0, 320], [0, 780, 240], [0, 0, 1]], dtype=F64)
     T1, T2 = torch.eye(4, dtype=F64), torch.eye(4, dtype=F64)
@@ -95,54 +108,119 @@ def bench_fundamental(repeats):
     T2[:3, 3] = torch.tensor([-1.0, 0.2, 0.1], dtype=F64)
 
     def proj(T):
-        pc = X @ T[:3, :3].T + T[:3, 3]
-        uv = pc @ K.T
-        return uv[:, :2] / uv[:, 2:] + torch.randn(2000, 2, generator=g, dtype=F64)
+        uv = (X @ T[:3, :3].T + T[:3, 3]) @ K.T
+        return uv[:, :2] / uv[:, 2:]
 
-    x1 = proj(T1)
-    x2, inl = outliers(proj(T2), 0.5, g)
-    ours, t_ours = timeit(
-        lambda: find_fundamental(
-            x1, x2, method="ransac", threshold=3.0, generator=torch.Generator().manual_seed(1)
-        ),
-        repeats,
-    )
-    a1, a2 = x1.numpy(), x2.numpy()
-    (Fcv, _), t_cv = timeit(
-        lambda: cv2.findFundamentalMat(a1, a2, cv2.FM_RANSAC, 3.0, 0.99), repeats
-    )
-    e_ours = float(sampson_distance(ours.F, x1[inl], x2[inl]).pow(2).mean().sqrt())
-    e_cv = float(sampson_distance(torch.from_numpy(Fcv), x1[inl], x2[inl]).pow(2).mean().sqrt())
-    return "RANSAC fundamental (2000, 50% out)", t_ours, t_cv, e_ours, e_cv, "RMS Sampson px"
+    c1, c2 = proj(T1), proj(T2)
+    x1 = c1 + torch.randn(N, 2, generator=g, dtype=F64)
+    x2, inl = outliers(c2 + torch.randn(N, 2, generator=g, dtype=F64), OUTLIERS, g)
+    return x1, x2, c1, c2, inl, K, T1, T2
 
 
-def bench_pnp(repeats):
-    g = torch.Generator().manual_seed(0)
+def fundamental_accuracy(F_est, c1, c2, inl):
+    return float(sampson_distance(F_est, c1[inl], c2[inl]).pow(2).mean().sqrt())
+
+
+def pnp_data(seed):
+    g = torch.Generator().manual_seed(seed)
     K = torch.tensor([[800.0, 0, 320], [0, 780, 240], [0, 0, 1]], dtype=F64)
     T = torch.eye(4, dtype=F64)
     T[:3, :3] = so3_exp(torch.tensor([0.2, -0.3, 0.1], dtype=F64))
     T[:3, 3] = torch.tensor([0.2, -0.1, 5.0], dtype=F64)
-    X = torch.rand(1000, 3, generator=g, dtype=F64) * 2 - 1
+    X = torch.rand(N, 3, generator=g, dtype=F64) * 2 - 1
     Xc = X @ T[:3, :3].T + T[:3, 3]
     x = Xc[:, :2] / Xc[:, 2:] * torch.stack([K[0, 0], K[1, 1]]) + K[:2, 2]
-    x, inl = outliers(x + torch.randn(1000, 2, generator=g, dtype=F64), 0.3, g)
-    ours, t_ours = timeit(
-        lambda: solve_pnp(
-            X, x, K, method="ransac", threshold=4.0, generator=torch.Generator().manual_seed(1)
-        ),
-        repeats,
-    )
+    x, inl = outliers(x + torch.randn(N, 2, generator=g, dtype=F64), OUTLIERS, g)
+    return X, x, K, T, inl
+
+
+def pose_accuracy(T_est, T):
+    dR = T_est[:3, :3] @ T[:3, :3].T
+    ang = math.degrees(math.acos(max(-1.0, min(1.0, (float(dR.trace()) - 1) / 2))))
+    return ang, float((T_est[:3, 3] - T[:3, 3]).norm())
+
+
+def bench_homography(repeats, seed):
+    x1, x2, H, inl = homography_data(seed)
+    conf, cap = 0.995, 2000  # find_homography's defaults
+    a1, a2 = x1.numpy(), x2.numpy()
+    fns = {
+        "ours": lambda: find_homography(x1, x2, method="ransac", threshold=THRESHOLD,
+                                        confidence=conf, max_iterations=cap,
+                                        generator=torch.Generator().manual_seed(1)).H,
+        "cv2": lambda: torch.from_numpy(cv2.findHomography(a1, a2, cv2.RANSAC, THRESHOLD,
+                                                           maxIters=cap, confidence=conf)[0]),
+    }
+    if pycolmap is not None:
+        opt = colmap_options(conf, cap, seed + 1)
+        fns["colmap"] = lambda: torch.from_numpy(
+            pycolmap.estimate_homography_matrix(a1, a2, opt)["H"])
+    res = interleaved(fns, repeats)
+    return [("RANSAC homography", k, t, c, f"{homography_accuracy(o, H, x1, inl):.4f}")
+            for k, (o, t, c) in res.items()], "mean transfer px to the true H, true inliers"
+
+
+def bench_fundamental(repeats, seed):
+    x1, x2, c1, c2, inl, *_ = two_view_data(seed)
+    conf, cap = 0.99, 2000  # find_fundamental's defaults
+    a1, a2 = x1.numpy(), x2.numpy()
+    fns = {
+        "ours": lambda: find_fundamental(x1, x2, method="ransac", threshold=THRESHOLD,
+                                         confidence=conf, max_iterations=cap,
+                                         generator=torch.Generator().manual_seed(1)).F,
+        "cv2": lambda: torch.from_numpy(cv2.findFundamentalMat(
+            a1, a2, cv2.FM_RANSAC, THRESHOLD, conf, cap)[0]),
+    }
+    if pycolmap is not None:
+        opt = colmap_options(conf, cap, seed + 1)
+        fns["colmap"] = lambda: torch.from_numpy(
+            pycolmap.estimate_fundamental_matrix(a1, a2, opt)["F"])
+    res = interleaved(fns, repeats)
+    return [("RANSAC fundamental", k, t, c, f"{fundamental_accuracy(o, c1, c2, inl):.4f}")
+            for k, (o, t, c) in res.items()], "RMS Sampson px of the noise-free true inliers"
+
+
+def bench_pnp(repeats, seed):
+    X, x, K, T, inl = pnp_data(seed)
+    conf, cap = 0.99, 1000  # solve_pnp's defaults
     aX, ax, aK = X.numpy(), x.numpy(), K.numpy()
-    res, t_cv = timeit(lambda: cv2.solvePnPRansac(aX, ax, aK, None, reprojectionError=4.0), repeats)
-    R, _ = cv2.Rodrigues(res[1])
-    Tcv = torch.eye(4, dtype=F64)
-    Tcv[:3, :3], Tcv[:3, 3] = torch.from_numpy(R), torch.from_numpy(res[2]).flatten()
-    e_ours = float(reprojection_errors(K, ours.cam_from_world, X[inl], x[inl]).mean().sqrt())
-    e_cv = float(reprojection_errors(K, Tcv, X[inl], x[inl]).mean().sqrt())
-    return "RANSAC PnP (1000, 30% out)", t_ours, t_cv, e_ours, e_cv, "RMS reproj. px"
+
+    def cv():
+        res = cv2.solvePnPRansac(aX, ax, aK, None, reprojectionError=THRESHOLD,
+                                 iterationsCount=cap, confidence=conf)
+        Tcv = torch.eye(4, dtype=F64)
+        Tcv[:3, :3] = torch.from_numpy(cv2.Rodrigues(res[1])[0])
+        Tcv[:3, 3] = torch.from_numpy(res[2]).flatten()
+        return Tcv
+
+    fns = {
+        "ours": lambda: solve_pnp(X, x, K, method="ransac", threshold=THRESHOLD,
+                                  confidence=conf, max_iterations=cap,
+                                  generator=torch.Generator().manual_seed(1)).cam_from_world,
+        "cv2": cv,
+    }
+    if pycolmap is not None:
+        cam = pycolmap.Camera(model="PINHOLE", width=640, height=480,
+                              params=[800.0, 780.0, 320.0, 240.0])
+        opt = pycolmap.AbsolutePoseEstimationOptions()
+        opt.ransac = colmap_options(conf, cap, seed + 1)
+
+        def colmap():
+            m = pycolmap.estimate_absolute_pose(ax, aX, cam, opt)["cam_from_world"].matrix()
+            Tc = torch.eye(4, dtype=F64)
+            Tc[:3] = torch.from_numpy(m)
+            return Tc
+
+        fns["colmap"] = colmap
+    res = interleaved(fns, repeats)
+    rows = []
+    for k, (o, t, c) in res.items():
+        ang, dt = pose_accuracy(o, T)
+        rows.append(("RANSAC PnP", k, t, c, f"R {ang:.4f} deg, t {dt:.5f}"))
+    return rows, "pose error to the ground truth"
 
 
-def bench_calibration(repeats):
+def bench_calibration(repeats, seed):
     board = chessboard_points(9, 6, 0.025)
     obj, pix, cvpix = [], [], []
     for p in sorted(DATA.glob("left*.jpg")):
@@ -153,52 +231,45 @@ def bench_calibration(repeats):
             pix.append(c)
             cvpix.append((c - 0.5).numpy().astype(np.float32)[:, None])
     H, W = img.shape
-    ours, t_ours = timeit(lambda: calibrate_camera(obj, pix, height=H, width=W), repeats)
     o32 = [o.numpy().astype(np.float32) for o in obj]
-    res, t_cv = timeit(lambda: cv2.calibrateCamera(o32, cvpix, (W, H), None, None), repeats)
-    return (
-        "calibration (14 images, 5 coeffs)",
-        t_ours,
-        t_cv,
-        float(ours.rms),
-        float(res[0]),
-        "RMS reproj. px",
-    )
+    res = interleaved({
+        "ours": lambda: float(calibrate_camera(obj, pix, height=H, width=W).rms),
+        "cv2": lambda: float(cv2.calibrateCamera(o32, cvpix, (W, H), None, None)[0]),
+    }, repeats)
+    return [("calibration (14 images)", k, t, c, f"{o:.7f}") for k, (o, t, c) in res.items()], (
+        "RMS reprojection px")
 
 
 def main() -> None:
+    global THREADS
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument(
         "--only", default="HFPC", help="cases to run: H(omography) F(undamental) P(nP) C(alib.)"
     )
-    ap.add_argument("--threads", type=int, default=1, help="torch and OpenCV threads")
+    ap.add_argument("--threads", type=int, default=2, help="torch, OpenCV and pycolmap threads")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic data")
     args = ap.parse_args()
+    THREADS = args.threads
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
+    print(
+        f"torch {torch.__version__}, OpenCV {cv2.__version__}, pycolmap "
+        f"{getattr(pycolmap, '__version__', 'missing')}, threads {args.threads}, "
+        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}"
+    )
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    print(
-        f"torch {torch.__version__}, OpenCV {cv2.__version__}, torch threads {torch.get_num_threads()}, "
-        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, cv2 threads {cv2.getNumThreads()}"
-    )
-    cases = {
-        "H": lambda: bench_homography(args.repeats),
-        "F": lambda: bench_fundamental(args.repeats),
-        "P": lambda: bench_pnp(args.repeats),
-        "C": lambda: bench_calibration(max(1, args.repeats // 2)),
-    }
-    rows = [cases[c]() for c in args.only.upper() if c in cases]
-    print(
-        f"\n{'case':<36}{'ours ms':>9}{'cv2 ms':>9}{'ratio':>7}{'ours cpu':>10}{'cv2 cpu':>9}"
-        f"{'ratio':>7}   accuracy (ours / cv2)"
-    )
-    cpu = iter(CPU_TIMES)
-    for name, t_o, t_c, e_o, e_c, unit in rows:
-        c_o, c_c = next(cpu), next(cpu)
-        print(
-            f"{name:<36}{1e3 * t_o:>9.1f}{1e3 * t_c:>9.1f}{t_o / t_c:>7.1f}{1e3 * c_o:>10.1f}"
-            f"{1e3 * c_c:>9.1f}{c_o / c_c:>7.1f}   {e_o:.4f} / {e_c:.4f} {unit}"
-        )
+    cases = {"H": bench_homography, "F": bench_fundamental, "P": bench_pnp,
+             "C": bench_calibration}
+    print(f"\n{'case':<22}{'who':<8}{'ms':>9}{'cpu ms':>9}{'ours/it':>9}   accuracy")
+    for c in args.only.upper():
+        if c not in cases:
+            continue
+        rows, unit = cases[c](args.repeats if c != "C" else max(1, args.repeats // 4), args.seed)
+        ours = rows[0][2]
+        for name, who, t, cpu, acc in rows:
+            print(f"{name:<22}{who:<8}{1e3 * t:>9.2f}{1e3 * cpu:>9.2f}{ours / t:>9.2f}   {acc}")
+        print(f"{'':<22}({unit})")
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
