@@ -28,7 +28,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from torchcam3d.cameras import PinholeCamera, _kernels  # noqa: E402
+from torchcam3d import set_backend  # noqa: E402
+from torchcam3d.cameras import PinholeCamera  # noqa: E402
 from torchcam3d.io.mesh import load_mesh  # noqa: E402
 from torchcam3d.render import (  # noqa: E402
     interpolate_face_attributes,
@@ -133,8 +134,6 @@ def soft(verts, faces, size, repeats, warmup=1):
 def with_compiled(fn):
     """``fn`` run with the opt-in compiled kernels switched on (and the switch restored)."""
     def run():
-        from torchcam3d import set_backend
-
         with set_backend("compiled"):
             fn()
     return run
@@ -191,7 +190,7 @@ def main():
     do_mesh = args.only in ("mesh", "all")
     do_points = args.only in ("points", "all")
     torch.set_num_threads(args.threads)
-    _kernels.use_compiled_kernels(False)  # the default rows are eager even with TORCHCAM3D_COMPILE=1
+    set_backend("eager")  # the default rows are eager even with TORCHCAM3D_COMPILE=1
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, load average {load} "
           "(shared CPU: absolute times are noisy, ratios are taken in this run)")
