@@ -41,26 +41,28 @@ _BASIS = [
 ]
 _MONOS = _CUBIC + _BASIS
 _INDEX = {m: i for i, m in enumerate(_MONOS)}
-_TABLES: dict[tuple[torch.dtype, torch.device], torch.Tensor] = {}
+_LINEAR = _BASIS[6:]  # x, y, z, 1: the coefficients of X, Y, Z, W
+_TABLES: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, torch.Tensor]] = {}
 _v = torch.tensor([1.0, -2.0, 3.0, 1.5], dtype=torch.float64)
 _MIX = torch.eye(4, dtype=torch.float64) - 2 * torch.outer(_v, _v) / (_v @ _v)  # Householder
 
 
-def _mul_table(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+def _product_tables(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """``T2 (16, 10)``: the products ``l_a l_b`` of two linear monomials (flattened ``(a, b)``)
+    in the basis ``_BASIS`` of the monomials of degree <= 2; ``T3 (40, 20)``: the products of a
+    monomial of degree <= 2 and a linear one (flattened ``(p, a)``) in ``_MONOS``."""
     key = (dtype, device)
     if key not in _TABLES:
-        M = torch.zeros(20, 20, 20, dtype=dtype)
-        for i, a in enumerate(_MONOS):
-            for j, b in enumerate(_MONOS):
-                c = (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-                if c in _INDEX:
-                    M[i, j, _INDEX[c]] = 1.0
-        _TABLES[key] = M.to(device)
+        T2 = torch.zeros(4, 4, 10, dtype=torch.float64)
+        T3 = torch.zeros(10, 4, 20, dtype=torch.float64)
+        for i, a in enumerate(_LINEAR):
+            for j, b in enumerate(_LINEAR):
+                T2[i, j, _BASIS.index(tuple(u + v for u, v in zip(a, b, strict=True)))] = 1.0
+            for p, q in enumerate(_BASIS):
+                T3[p, i, _INDEX[tuple(u + v for u, v in zip(q, a, strict=True))]] = 1.0
+        _TABLES[key] = (T2.reshape(16, 10).to(dtype).to(device),
+                        T3.reshape(40, 20).to(dtype).to(device))
     return _TABLES[key]
-
-
-def _mul(p: torch.Tensor, q: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
-    return torch.einsum("...i,...j,ijk->...k", p, q, M)
 
 
 def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,28 +86,35 @@ def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tens
     # raw SVD basis for coplanar points (the true E is orthogonal to the last singular vector).
     N = _MIX.to(dt).to(dev) @ Vh[:, 5:9]  # (K, 4, 9)
     X, Y, Z, W = N[:, 0], N[:, 1], N[:, 2], N[:, 3]  # (K, 9)
-    # E entries as polynomials in the 20-monomial representation
-    Ep = torch.zeros(K, 9, 20, dtype=dt, device=dev)
-    Ep[..., _INDEX[(1, 0, 0)]] = X
-    Ep[..., _INDEX[(0, 1, 0)]] = Y
-    Ep[..., _INDEX[(0, 0, 1)]] = Z
-    Ep[..., _INDEX[(0, 0, 0)]] = W
-    Ep = Ep.reshape(K, 3, 3, 20)
-    M = _mul_table(dt, dev)
-    EEt = torch.einsum("kiap,kjaq,pqr->kijr", Ep, Ep, M)  # (K, 3, 3, 20), degree 2
-    EEtE = torch.einsum("kiap,kajq,pqr->kijr", EEt, Ep, M)  # degree 3
-    tr = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (K, 20)
-    trE = torch.einsum("kp,kijq,pqr->kijr", tr, Ep, M)
-    C = (2 * EEtE - trE).reshape(K, 9, 20)
-    e = Ep
-    minor = _mul(e[:, 1, 1], e[:, 2, 2], M) - _mul(e[:, 1, 2], e[:, 2, 1], M)
-    det = _mul(e[:, 0, 0], minor, M)
-    det = det - _mul(
-        e[:, 0, 1], _mul(e[:, 1, 0], e[:, 2, 2], M) - _mul(e[:, 1, 2], e[:, 2, 0], M), M
-    )
-    det = det + _mul(
-        e[:, 0, 2], _mul(e[:, 1, 0], e[:, 2, 1], M) - _mul(e[:, 1, 1], e[:, 2, 0], M), M
-    )
+    # The ten constraints as polynomials in (x, y, z): every entry of E is a linear form with
+    # coefficients L (K, 3, 3, 4) on (x, y, z, 1); products of forms are outer products of
+    # their coefficients mapped to monomials by T2 / T3, sums over an index are batched matmuls.
+    T2, T3 = _product_tables(dt, dev)
+    L = torch.stack([X, Y, Z, W], -1).reshape(K, 3, 3, 4)  # L[k, i, j, p]
+    # E E^T: sum_a L[i, a, p] L[j, a, q] -> (K, 3, 3, 10), degree 2
+    A1 = L.permute(0, 1, 3, 2).reshape(K, 12, 3)  # (i p, a)
+    A2 = L.permute(0, 2, 1, 3).reshape(K, 3, 12)  # (a, j q)
+    EEt = (A1 @ A2).reshape(K, 3, 4, 3, 4).permute(0, 1, 3, 2, 4).reshape(K, 3, 3, 16) @ T2
+    # E E^T E: sum_a EEt[i, a, p] L[a, j, q] -> (K, 3, 3, 10 x 4)
+    B1 = EEt.permute(0, 1, 3, 2).reshape(K, 30, 3)  # (i p, a)
+    EEtE = (B1 @ L.reshape(K, 3, 12)).reshape(K, 3, 10, 3, 4)
+    EEtE = EEtE.permute(0, 1, 3, 2, 4).reshape(K, 9, 40)
+    tr = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (K, 10)
+    trE = (tr[:, None, :, None] * L.reshape(K, 9, 1, 4)).reshape(K, 9, 40)
+    C = (2 * EEtE - trE) @ T3  # (K, 9, 20): 2 E E^T E - tr(E E^T) E = 0
+    # det E along the first row: cofactors of degree 2, then times the first row's forms
+    r1, r2 = L[:, 1], L[:, 2]  # (K, 3, 4)
+
+    def quad(u, v):  # product of two forms (K, 4) -> (K, 10)
+        return (u[:, :, None] * v[:, None, :]).reshape(K, 16) @ T2
+
+    cof = [
+        quad(r1[:, 1], r2[:, 2]) - quad(r1[:, 2], r2[:, 1]),
+        quad(r1[:, 2], r2[:, 0]) - quad(r1[:, 0], r2[:, 2]),
+        quad(r1[:, 0], r2[:, 1]) - quad(r1[:, 1], r2[:, 0]),
+    ]
+    cof = torch.stack(cof, 1)  # (K, 3, 10)
+    det = (cof[:, :, :, None] * L[:, 0, :, None, :]).sum(1).reshape(K, 40) @ T3  # (K, 20)
     A = torch.cat([det.unsqueeze(1), C], 1)  # (K, 10, 20)
     B, info = torch.linalg.solve_ex(A[..., :10], A[..., 10:])
     ok = (info == 0) & torch.isfinite(B).flatten(1).all(-1)
