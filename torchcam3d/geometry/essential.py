@@ -20,7 +20,14 @@ from .._checks import (
     check_supported_float,
 )
 from ..optim import LMConfig, levenberg_marquardt
-from ._common import ROBUST_METHODS, check_correspondences, check_intrinsics, ransac
+from ._common import (
+    ROBUST_METHODS,
+    check_correspondences,
+    check_intrinsics,
+    ransac,
+    refine_on_host,
+    rodrigues_host,
+)
 from ._five_point import essential_five_point
 from .epipolar import (
     _apply,
@@ -66,7 +73,8 @@ class EssentialResult:
 
     Attributes:
         E: ``(3, 3)`` essential matrix (singular values ``(1, 1, 0)``).
-        inliers: ``(N,)`` bool.
+        inliers: ``(N,)`` bool; for the robust methods, within the threshold and in front of
+            both cameras under the motion of ``E``.
         errors: ``(N,)`` absolute Sampson distances of ``F = K2^-T E K1^-1``, pixels.
         rms: RMS Sampson distance over the inliers, pixels.
         iterations: hypotheses drawn.
@@ -114,6 +122,103 @@ def _refine_essential(E, points1, points2, K1, K2, iters=30):
     return (U_ @ D @ V_.transpose(-1, -2))[0]
 
 
+def _gauss_newton_essential(E, points1, points2, K1i, K2it, max_iterations, ftol=1e-10):
+    """The minimisation of :func:`_refine_essential` on the library's Levenberg-Marquardt loop
+    (:func:`~torchcam3d.geometry._common.refine_on_host`; values only): ``J^T J`` and ``J^T r``
+    from one ``(10, 10)`` Gram matrix of the Sampson distances' ``(N, 9)`` Jacobian in the
+    entries of ``F = K2^-T E K1^-1`` and the residuals, mapped to the six rotation parameters of
+    ``U, V`` by a ``(9, 6)`` matrix (the one gauge direction, a common rotation about the third
+    axes, is held by the damping).  Returns ``E = U diag(1, 1, 0) V^T``."""
+    with torch.no_grad():
+        dt, dev = E.dtype, E.device
+        G = _generators(dt, dev)
+        d = torch.tensor([1.0, 1.0, 0.0], dtype=dt, device=dev)
+        U, _, V = _svd_so3(E)
+
+        def evaluate(U, V):
+            Em = (U * d) @ V.T
+            e, JF = _sampson_and_jacobian(K2it @ Em @ K1i, points1, points2)
+            return Em, e, JF, 0.5 * float(e @ e)
+
+        def linearize(state):
+            _, _, Em, e, JF = state
+            P = torch.cat(
+                [(K2it @ (G @ Em) @ K1i).flatten(-2).T, -(K2it @ (Em @ G) @ K1i).flatten(-2).T], -1
+            )  # (9, 6)
+            Je = torch.cat([JF, e.unsqueeze(-1)], -1)
+            M = Je.T @ Je
+            return P.T @ M[:9, :9] @ P, P.T @ M[:9, 9]
+
+        def retract(state, step, _):
+            U, V = state[:2]
+            Rs = torch.tensor([rodrigues_host(step[:3]), rodrigues_host(step[3:])], dtype=dt,
+                              device=dev)
+            U1, V1 = Rs[0] @ U, Rs[1] @ V
+            *rest, cost1 = evaluate(U1, V1)
+            return (U1, V1, *rest), cost1
+
+        *first, cost = evaluate(U, V)
+        (U, V, *_), _ = refine_on_host((U, V, *first), cost, linearize, retract, max_iterations,
+                                       ftol)
+        return (U * d) @ V.T
+
+
+def _depths(R, t, m1, m2):
+    """Depths ``(N,)`` in cameras 1 and 2 of the points closest to both rays (midpoint
+    triangulation) of ``cam2_from_cam1 = [R | t]``; NaN where the rays are parallel.  The
+    motion ``[R | -t]`` has the negated depths."""
+    x1, y1, x2, y2 = m1[:, 0], m1[:, 1], m2[:, 0], m2[:, 1]
+    a0 = R[0, 0] * x1 + R[0, 1] * y1 + R[0, 2]  # a = R (x1, y1, 1): ray 1 in camera 2
+    a1 = R[1, 0] * x1 + R[1, 1] * y1 + R[1, 2]
+    a2 = R[2, 0] * x1 + R[2, 1] * y1 + R[2, 2]
+    aa = a0 * a0 + a1 * a1 + a2 * a2
+    bb = x2 * x2 + y2 * y2 + 1
+    ab = a0 * x2 + a1 * y2 + a2
+    at = a0 * t[0] + a1 * t[1] + a2 * t[2]
+    bt = x2 * t[0] + y2 * t[1] + t[2]
+    det = aa * bb - ab * ab  # l1 a + t = l2 b in least squares
+    det = torch.where(det > 1e-12 * aa * bb, det, torch.full_like(det, float("nan")))
+    return (ab * bt - bb * at) / det, (aa * bt - ab * at) / det
+
+
+def _cheirality(E, m1, m2, mask):
+    """The motion among the four of ``E`` that puts the most ``mask`` points in front of both
+    cameras (midpoint triangulation, :func:`_depths`), and its ``(N,)`` in-front mask over all
+    points."""
+    R1, R2, t = decompose_essential(E)
+    best = None
+    for R in (R1, R2):
+        z1, z2 = _depths(R, t, m1, m2)
+        for sign, front in ((1.0, (z1 > 0) & (z2 > 0)), (-1.0, (z1 < 0) & (z2 < 0))):
+            count = int((front & mask).sum())
+            if best is None or count > best[0]:
+                best = (count, R, sign * t, front)
+    return best[1], best[2], best[3]
+
+
+def _robust_final(E, inl, thr2, errors, m1, m2, points1, points2, K1i, K2it, refine):
+    """The final estimate of the robust search from its best model ``E`` and inliers ``inl``:
+    fit on the inliers (LM on the Sampson distance from ``E``, or the 8-point fit without
+    ``refine``), then repeatedly take as inliers the points within the threshold that are in
+    front of both cameras under the motion of the fit (:func:`_cheirality`) and refit, until
+    the inlier set no longer changes (at most four refits)."""
+
+    def refit(E, mask):
+        if refine:
+            return _gauss_newton_essential(E, points1[mask], points2[mask], K1i, K2it, 30)
+        return _project_essential(fundamental_8point(m1[mask], m2[mask]))
+
+    E = refit(E, inl)
+    for _ in range(4):
+        _, _, front = _cheirality(E, m1, m2, inl)
+        new = (errors(E[None])[0] <= thr2) & front
+        if int(new.sum()) < 8 or torch.equal(new, inl):
+            break
+        inl = new
+        E = refit(E, inl)
+    return E
+
+
 def find_essential(
     points1: torch.Tensor,
     points2: torch.Tensor,
@@ -132,8 +237,12 @@ def find_essential(
     Robust hypotheses come from the five-point solver (Nister 2004 in the action-matrix form of
     Stewenius et al. 2006, :mod:`._five_point`), which also handles planar scenes; every new
     best hypothesis is locally optimised (LO-RANSAC) and the final estimate is refined with LM
-    on the pixel Sampson distance over ``E = U diag(1,1,0) V^T`` (``U, V`` in SO(3)).
-    ``method=None`` uses the normalised 8-point algorithm on calibrated coordinates (projected
+    on the pixel Sampson distance over ``E = U diag(1,1,0) V^T`` (``U, V`` in SO(3)).  Before
+    the final fit the cheirality test is applied: the robust methods' inliers are the points
+    within the threshold that triangulate in front of both cameras (positive depths, rays not
+    parallel) under the motion of ``E`` that :func:`recover_pose` picks, and the fit is
+    repeated on them until they no longer change, so the returned inliers match the returned
+    ``E`` and its motion.  ``method=None`` uses the normalised 8-point algorithm on calibrated coordinates (projected
     onto the essential manifold) on all points, then LM.
 
     Args:
@@ -164,14 +273,15 @@ def find_essential(
         return _project_essential(fundamental_8point(m1[mask], m2[mask]))
 
     def local_fit(mask):
-        E0 = fit(mask)
-        return _refine_essential(E0, points1[mask], points2[mask], K1, K2, iters=5)
+        return _gauss_newton_essential(fit(mask), points1[mask], points2[mask], K1i, K2it, 3)
 
     iters = 0
     if method is None:
         inl = torch.ones(n, dtype=torch.bool, device=points1.device)
+        E = fit(inl)
+        if refine:
+            E = _gauss_newton_essential(E, points1, points2, K1i, K2it, 30)
     else:
-
         def solver(idx):
             idx = idx.to(points1.device)
             Es, good = essential_five_point(m1[idx], m2[idx])
@@ -201,12 +311,19 @@ def find_essential(
         if int(inl.sum()) < 8:
             raise ValueError("fewer than 8 inliers; no essential matrix is supported by the data")
         with torch.no_grad():
-            inl2 = errors(fit(inl)[None])[0] <= thr2  # all points
-        if int(inl2.sum()) >= int(inl.sum()):
-            inl = inl2
-    E = fit(inl)
-    if refine:
-        E = _refine_essential(E, points1[inl], points2[inl], K1, K2)
+            E = _robust_final(out.model, inl, thr2, errors, m1, m2, points1, points2, K1i, K2it,
+                              refine)
+            _, _, front = _cheirality(E, m1, m2, inl)
+            inl = (errors(E[None])[0] <= thr2) & front
+        if int(inl.sum()) < 8:
+            raise ValueError("fewer than 8 inliers in front of both cameras; no essential matrix "
+                             "is supported by the data")
+        if not refine:
+            E = fit(inl)
+    if refine and torch.is_grad_enabled() and any(
+        a.requires_grad for a in (points1, points2, K1, K2)
+    ):  # the implicit-function gradients at the solution
+        E = _refine_essential(E, points1[inl], points2[inl], K1, K2, iters=0)
     E = _unit(E) * 2**0.5
     err = sampson_distance(K2it @ E @ K1i, points1, points2).abs()
     return EssentialResult(E, inl, err, err[inl].pow(2).mean().sqrt(), iters)
@@ -282,26 +399,30 @@ def recover_pose(
     mask = torch.ones(n, dtype=torch.bool, device=points1.device) if mask is None else mask.bool()
     R1, R2, t = decompose_essential(E)
     P1 = torch.eye(3, 4, dtype=E.dtype, device=E.device)
-    best = None
-    for R, tt in ((R1, t), (R2, t), (R1, -t), (R2, -t)):
-        P2 = torch.cat([R, tt[:, None]], -1)
-        Xh = _triangulate_pair(P1, P2, m1, m2)
-        # cv2.recoverPose: Q = X / w, keep w != 0 and the sign test on w * z
+    tri = []
+    for R in (R1, R2):
+        Xh = _triangulate_pair(P1, torch.cat([R, t[:, None]], -1), m1, m2)
+        # cv2.recoverPose: Q = X / w, keep w != 0 and the sign test on w * z.  The motion
+        # [R | -t] triangulates the same points with w negated (its DLT matrix is this one with
+        # the last column negated): its points are -X, with depths -z1, -z2.
         w = Xh[:, 3]
         X = Xh[:, :3] / torch.where(w == 0, torch.ones_like(w), w).unsqueeze(-1)
-        z1 = X[:, 2]
-        z2 = (X @ R.T + tt)[:, 2]
-        good = (
-            mask
-            & (w != 0)
-            & (z1 > 0)
-            & (z1 < distance_threshold)
-            & (z2 > 0)
-            & (z2 < distance_threshold)
-        )
-        count = int(good.sum())
-        if best is None or count > best[0]:
-            best = (count, R, tt, good, X)
+        tri.append((R, w, X, X[:, 2], (X @ R.T + t)[:, 2]))
+    best = None
+    for sign in (1.0, -1.0):  # cv2's order: (R1, t), (R2, t), (R1, -t), (R2, -t)
+        for R, w, X, z1, z2 in tri:
+            z1, z2 = sign * z1, sign * z2
+            good = (
+                mask
+                & (w != 0)
+                & (z1 > 0)
+                & (z1 < distance_threshold)
+                & (z2 > 0)
+                & (z2 < distance_threshold)
+            )
+            count = int(good.sum())
+            if best is None or count > best[0]:
+                best = (count, R, sign * t, good, sign * X)
     count, R, tt, good, X = best
     if count == 0:
         raise ValueError("no motion candidate puts any point in front of both cameras")
