@@ -37,8 +37,10 @@ from torchcam3d.geometry import (
     calibrate_camera,
     chessboard_points,
     find_chessboard_corners,
+    find_essential,
     find_fundamental,
     find_homography,
+    recover_pose,
     sampson_distance,
     solve_pnp,
 )
@@ -220,6 +222,54 @@ def bench_pnp(repeats, seed):
     return rows, "pose error to the ground truth"
 
 
+def bench_essential(repeats, seed):
+    """Essential matrix and relative pose: find_essential + recover_pose against OpenCV's
+    findEssentialMat + recoverPose and pycolmap's estimate_essential_matrix (LO-RANSAC, then
+    its cheirality test); rotation error and translation direction error, degrees."""
+    x1, x2, _, _, _, K, _, T2 = two_view_data(seed)
+    conf, cap = 0.999, 2000  # find_essential's defaults
+    a1, a2, aK = x1.numpy(), x2.numpy(), K.numpy()
+
+    def pose(R, t):
+        T = torch.eye(4, dtype=F64)
+        T[:3, :3], T[:3, 3] = R, t.flatten()
+        return T
+
+    def ours():
+        E = find_essential(x1, x2, K, method="ransac", threshold=THRESHOLD, confidence=conf,
+                           max_iterations=cap, generator=torch.Generator().manual_seed(1))
+        return recover_pose(E.E, x1, x2, K, mask=E.inliers).cam2_from_cam1
+
+    def cv():
+        E, m = cv2.findEssentialMat(a1, a2, aK, cv2.RANSAC, conf, THRESHOLD, cap)
+        _, R, t, _ = cv2.recoverPose(E[:3], a1, a2, aK, mask=m)
+        return pose(torch.from_numpy(R), torch.from_numpy(t))
+
+    fns = {"ours": ours, "cv2": cv}
+    if pycolmap is not None:
+        cam = pycolmap.Camera(model="PINHOLE", width=640, height=480,
+                              params=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
+                                      float(K[1, 2])])
+        opt = colmap_options(conf, cap, seed + 1)
+
+        def colmap():
+            m = pycolmap.estimate_essential_matrix(a1, a2, cam, cam, opt)["cam2_from_cam1"]
+            m = torch.from_numpy(m.matrix())
+            return pose(m[:, :3], m[:, 3])
+
+        fns["colmap"] = colmap
+    res = interleaved(fns, repeats)
+    t_true = T2[:3, 3] / T2[:3, 3].norm()
+    rows = []
+    for k, (o, t, c) in res.items():
+        ang, _ = pose_accuracy(o, T2)
+        cos = float(o[:3, 3] @ t_true / o[:3, 3].norm())
+        rows.append(("RANSAC essential+pose", k, t, c,
+                     f"R {ang:.4f} deg, t {math.degrees(math.acos(max(-1.0, min(1.0, cos)))):.4f}"
+                     " deg"))
+    return rows, "rotation and translation-direction error to the ground truth"
+
+
 def bench_calibration(repeats, seed):
     board = chessboard_points(9, 6, 0.025)
     obj, pix, cvpix = [], [], []
@@ -245,7 +295,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument(
-        "--only", default="HFPC", help="cases to run: H(omography) F(undamental) P(nP) C(alib.)"
+        "--only", default="HFEPC",
+        help="cases to run: H(omography) F(undamental) E(ssential + pose) P(nP) C(alib.)"
     )
     ap.add_argument("--threads", type=int, default=2, help="torch, OpenCV and pycolmap threads")
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic data")
@@ -260,7 +311,7 @@ def main() -> None:
     )
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     cases = {"H": bench_homography, "F": bench_fundamental, "P": bench_pnp,
-             "C": bench_calibration}
+             "C": bench_calibration, "E": bench_essential}
     print(f"\n{'case':<22}{'who':<8}{'ms':>9}{'cpu ms':>9}{'ours/it':>9}   accuracy")
     for c in args.only.upper():
         if c not in cases:
