@@ -24,11 +24,12 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
 _SUBPACKAGES = ("lie", "cameras", "geometry", "optim", "render", "scene", "refine", "io", "viz",
-                "cli")
+                "cli", "threads")
 _NAMES = {  # top-level name -> the module that defines it
     "ShapeError": "._checks",
     "set_backend": "._backend",
     "get_backend": "._backend",
+    "set_threads": ".threads",
     **{name: ".cameras" for name in (
         "CameraBase", "PinholeCamera", "FisheyeCamera", "OrthographicCamera", "concat_cameras",
         "look_at_view_transform", "from_opencv", "from_blender", "from_pytorch3d",

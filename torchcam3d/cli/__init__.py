@@ -73,6 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``torchcam3d`` console script."""
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
+    # Before torch is imported: idle OpenMP threads sleep instead of spinning, so a run beside
+    # other busy processes does not fall off a cliff (docs: Results, "Shared CPUs").
+    from torchcam3d.threads import prefer_passive_wait
+
+    prefer_passive_wait()
     try:
         with terminate_as_interrupt():
             return int(importlib.import_module(args._module).run(args) or 0)
