@@ -6,14 +6,18 @@ is loaded):
 
 * ``default-2``: OpenMP's default wait policy (idle threads spin), torch on 2 threads;
 * ``passive-2``: ``OMP_WAIT_POLICY=PASSIVE`` (what the ``torchcam3d`` command sets);
-* ``passive-auto``: passive, and ``torchcam3d.set_threads("auto")`` at start (one thread per
-  idle core, measured when the child starts; on a quiet machine this is every core).
+* ``passive-1``: passive, one torch thread;
+* ``passive-auto`` (on request): passive, and ``torchcam3d.set_threads("auto")`` at start (one
+  thread per idle core, measured when the child starts);
+* ``spin20k-2`` (on request): OpenMP's default policy with a short spin
+  (``GOMP_SPINCOUNT=20000``), 2 threads.
 
 For every configuration the rounds alternate a quiet run and a loaded run (one busy Python
 process per core, started before the child and stopped after it), so a drift of the machine
 reaches both. Each child times every operation ``--repeats`` times after one warm-up call and
-reports the median; a row shows the medians over rounds and the ratio loaded / quiet. The
-quiet runs need a quiet machine: run nothing else meanwhile.
+reports the median; a row shows the medians over rounds, the ratio loaded / quiet of the same
+configuration, and loaded / the best quiet time of any configuration shown. The quiet runs
+need a quiet machine: run nothing else meanwhile.
 
 Operations: bundle adjustment of the 49-camera synthetic Ladybug-size problem (intrinsics
 fixed), ``cam.project`` and ``cam.unproject`` of 1M points with 5 Brown-Conrady coefficients
@@ -39,11 +43,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OPS = ("ba", "project", "unproject", "soft", "homography", "essential")
-CONFIGS = {  # name -> (OMP_WAIT_POLICY or None for OpenMP's default, threads or "auto")
-    "default-2": (None, 2),
-    "passive-2": ("PASSIVE", 2),
-    "passive-auto": ("PASSIVE", "auto"),
+CONFIGS = {  # name -> (extra environment, threads or "auto")
+    "default-2": ({}, 2),
+    "passive-2": ({"OMP_WAIT_POLICY": "PASSIVE"}, 2),
+    "passive-1": ({"OMP_WAIT_POLICY": "PASSIVE"}, 1),
+    "passive-auto": ({"OMP_WAIT_POLICY": "PASSIVE"}, "auto"),
+    "spin20k-2": ({"GOMP_SPINCOUNT": "20000"}, 2),
 }
+DEFAULT_CONFIGS = ("default-2", "passive-2", "passive-1")
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -147,7 +154,7 @@ def worker(names, threads, repeats) -> dict:
 
     n = tc.set_threads(threads)
     fns = _ops(names)
-    return {"threads": n, "policy": os.environ.get("OMP_WAIT_POLICY", "default"),
+    return {"threads": n,
             **{name: _median_time(fns[name], repeats) for name in names}}
 
 
@@ -159,9 +166,8 @@ def _busy(count: int) -> list[subprocess.Popen]:
 
 
 def _child(names, policy, threads, repeats, busy) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    if policy is not None:
-        env["OMP_WAIT_POLICY"] = policy
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env.update(policy)
     load = _busy(busy)
     try:
         out = subprocess.run([sys.executable, __file__, "--worker", ",".join(names),
@@ -183,8 +189,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--busy", type=int, default=os.cpu_count() or 2,
                         help="busy processes in the loaded runs (default: one per core)")
-    parser.add_argument("--configs", default=",".join(CONFIGS),
-                        help="comma-separated configuration names")
+    parser.add_argument("--configs", default=",".join(DEFAULT_CONFIGS),
+                        help=f"comma-separated, from {tuple(CONFIGS)}")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--threads", default="2", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -208,14 +214,16 @@ def main() -> None:
                     f"{n}={res[n] * 1e3:.1f}ms" for n in names), flush=True)
     print(f"\n{args.busy} busy processes on {os.cpu_count()} cores in the loaded runs; medians "
           f"over {args.rounds} rounds of the per-run medians ({args.repeats} calls).\n")
-    print("| operation | configuration | quiet ms | loaded ms | loaded / quiet |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| operation | configuration | quiet ms | loaded ms | loaded / quiet | "
+          "loaded / best quiet |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for n in names:
+        quiet = {c: statistics.median(x[n] for x in results[c]["quiet"]) * 1e3 for c in configs}
+        best = min(quiet.values())
         for c in configs:
-            q = statistics.median(x[n] for x in results[c]["quiet"]) * 1e3
             lo = statistics.median(x[n] for x in results[c]["loaded"]) * 1e3
-            print(f"| {n} | {c} | {q:.1f} | {lo:.1f} | {lo / q:.2f} |")
-
+            print(f"| {n} | {c} | {quiet[c]:.1f} | {lo:.1f} | {lo / quiet[c]:.2f} | "
+                  f"{lo / best:.2f} |")
 
 if __name__ == "__main__":
     main()
