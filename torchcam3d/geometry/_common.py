@@ -178,6 +178,8 @@ def _required_iterations(inlier_ratio: float, s: int, confidence: float, cap: in
 
 
 def _score(err: torch.Tensor, method: str, thr2: float, n: int) -> float:
+    if method == "msac":
+        return -float(err.clamp(max=thr2).sum())
     if method == "ransac":
         inl = err <= thr2
         return float(inl.sum()) * (1 + thr2 * n) - float(
@@ -198,7 +200,9 @@ def _score_all(models, error_fn, method, thr2, n, budget=1 << 16):
     keys = []
     for i in range(0, models.shape[0], step):
         err = error_fn(models[i : i + step], None)
-        if method == "ransac":  # lexicographic: inlier count, then the inliers' total error
+        if method == "msac":  # truncated quadratic cost (Torr & Zisserman 2000); NaN -> thr2
+            keys.append(-err.clamp(max=thr2).nan_to_num_(thr2).sum(-1))
+        elif method == "ransac":  # lexicographic: inlier count, then the inliers' total error
             inl = err <= thr2  # NaN and inf are never inliers
             tie = torch.where(inl, err, torch.zeros_like(err)).sum(-1)
             keys.append(inl.sum(-1).to(err.dtype) * (1 + thr2 * n) - tie)
@@ -222,7 +226,7 @@ def _pretest(models, error_fn, n, thr2, ratio, generator):
 def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers):
     score, model, err = best
     for _ in range(4):
-        if method == "ransac":
+        if method != "lmeds":
             mask = err <= thr2
         else:
             med = float(err.median())
@@ -256,6 +260,7 @@ def ransac(
     local_fit: Callable[[torch.Tensor], torch.Tensor] | None = None,
     min_inliers: int | None = None,
     chunk: int = 64,
+    score: str = "count",
 ) -> RansacOutcome:
     """Vectorised hypothesise-and-verify.
 
@@ -275,6 +280,9 @@ def ransac(
             whenever a new best hypothesis appears (LO-RANSAC, Chum, Matas & Kittler 2003):
             the refit model replaces the hypothesis when it scores better, repeatedly.
         min_inliers: smallest inlier set ``local_fit`` accepts (default: ``sample_size + 1``).
+        score: RANSAC's model score: "count" (the inlier count, ties broken by the inliers'
+            total error) or "msac" (the truncated quadratic cost ``sum min(e, threshold^2)``
+            of all points, lower is better; Torr & Zisserman 2000, as COLMAP's LO-RANSAC).
 
     Returns:
         :class:`RansacOutcome`.  LMedS inliers use OpenCV's robust threshold
@@ -288,7 +296,10 @@ def ransac(
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
     if method == "ransac" and not threshold > 0:
         raise ValueError(f"threshold must be positive (pixels), got {threshold}")
+    if score not in ("count", "msac"):
+        raise ValueError(f"score must be 'count' or 'msac', got {score!r}")
     thr2 = float(threshold) ** 2
+    key_method = "msac" if method == "ransac" and score == "msac" else method
     required = max_iterations
     if method == "lmeds":  # OpenCV assumes at most 50 % outliers for LMedS
         required = _required_iterations(0.5, sample_size, confidence, max_iterations)
@@ -309,7 +320,7 @@ def ransac(
             models = _pretest(models, error_fn, n, thr2, best_ratio if best else None, generator)
             if models.shape[0] == 0:
                 continue
-        key = _score_all(models, error_fn, method, thr2, n)
+        key = _score_all(models, error_fn, key_method, thr2, n)
         j = int(key.argmax())
         score = float(key[j])
         if best is None or score > best[0]:
@@ -317,7 +328,7 @@ def ransac(
             best = (score, models[j], err)
             if local_fit is not None:
                 best = _local_optimisation(
-                    best, local_fit, error_fn, method, thr2, n, min_inliers or sample_size + 1
+                    best, local_fit, error_fn, key_method, thr2, n, min_inliers or sample_size + 1
                 )
             if method == "ransac":
                 ratio = float((best[2] <= thr2).sum()) / n

@@ -75,6 +75,25 @@ def _null_vector(A: torch.Tensor) -> torch.Tensor:
     return torch.linalg.svd(A, full_matrices=False).Vh[..., -1, :]
 
 
+def _eight_point_fast(x1n: torch.Tensor, x2n: torch.Tensor, T1: torch.Tensor,
+                      T2: torch.Tensor, reweight: int = 1) -> torch.Tensor:
+    """The 8-point fit of RANSAC's local optimisation: already normalised points ``(M, 2)``
+    (similarities ``T1``, ``T2``), the null vector from the eigenvectors of the ``(9, 9)``
+    normal matrix, then ``reweight`` refits with the rows weighted by the inverse Sampson
+    denominators of the previous fit (iteratively reweighted least squares towards the
+    Sampson distance), rank 2 by one 3x3 SVD; no input checks.  Unit Frobenius norm."""
+    h1, h2 = to_homogeneous(x1n), to_homogeneous(x2n)
+    A = (h2.unsqueeze(-1) * h1.unsqueeze(-2)).flatten(-2)  # (M, 9)
+    f = torch.linalg.eigh(A.T @ A).eigenvectors[:, 0]
+    for _ in range(reweight):
+        Fm = f.reshape(3, 3)
+        Fx1, Ftx2 = h1 @ Fm[:2].T, h2 @ Fm[:, :2]
+        Aw = A * (Fx1.square().sum(-1) + Ftx2.square().sum(-1)).rsqrt().unsqueeze(-1)
+        f = torch.linalg.eigh(Aw.T @ Aw).eigenvectors[:, 0]
+    U, s, Vh = torch.linalg.svd(f.reshape(3, 3))
+    return _unit(T2.T @ ((U[:, :2] * s[:2]) @ Vh[:2]) @ T1)
+
+
 def fundamental_8point(points1: torch.Tensor, points2: torch.Tensor) -> torch.Tensor:
     """Normalised 8-point algorithm with rank-2 enforcement (Hartley 1997).
 
@@ -225,6 +244,16 @@ def _max_line_distance2_cols(F, hom1, hom2):
     n2 = Fx1[:, :2].square_().sum(-2)
     n1 = Ftx2[:, :2].square_().sum(-2)
     return num.square_().div_(torch.minimum(n1, n2))
+
+
+def _sampson2_cols(F, hom1, hom2):
+    """Squared Sampson distances ``(K, N)`` of ``F (K, 3, 3)`` for homogeneous points given as
+    columns ``hom1, hom2 (3, N)``."""
+    Fx1 = F @ hom1
+    Ftx2 = F.transpose(-1, -2) @ hom2
+    num = (Fx1 * hom2).sum(-2)
+    den = Fx1[:, :2].square_().sum(-2) + Ftx2[:, :2].square_().sum(-2)
+    return num.square_().div_(den)
 
 
 def _max_line_distance2(F, points1, points2):
@@ -472,10 +501,14 @@ def find_fundamental(
         points1, points2: ``(N, 2)`` corresponding pixels.
         method: "8point" (normalised, N >= 8), "7point" (exactly 7 points: the real solution
             with the smallest Sampson error), "ransac" / "lmeds" (7-point hypotheses; inliers
-            by the larger of the two point-to-epipolar-line distances, as OpenCV).
-        threshold: RANSAC threshold, pixels.
+            by the Sampson distance, as COLMAP; RANSAC scores hypotheses by the truncated
+            quadratic cost ``sum min(d^2, threshold^2)`` (MSAC) and refits each new best one
+            by the 8-point algorithm on its inliers (LO-RANSAC)).
+        threshold: RANSAC threshold on the Sampson distance, pixels.
         refine: after the linear estimate on the (inlier) points, minimise the Sampson
-            distance with LM on the rank-2 manifold.
+            distance with LM on the rank-2 manifold; robust methods then re-select the
+            inliers at the refined matrix and refine again while the set changes and the
+            truncated cost decreases (at most three times).
 
     Returns:
         :class:`FundamentalResult`.
@@ -525,11 +558,14 @@ def _robust_fundamental(
 
     def errors(Fs, sel=None):
         if sel is None:
-            return _max_line_distance2_cols(Fs, hom1, hom2)
-        return _max_line_distance2_cols(Fs, hom1[:, sel], hom2[:, sel])
+            return _sampson2_cols(Fs, hom1, hom2)
+        return _sampson2_cols(Fs, hom1[:, sel], hom2[:, sel])
+
+    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
+    x1n, x2n = _apply(T1, points1), _apply(T2, points2)
 
     def local_fit(mask):
-        return fundamental_8point(points1[mask], points2[mask])
+        return _eight_point_fast(x1n[mask], x2n[mask], T1, T2)
 
     with torch.no_grad():
         out = ransac(
@@ -544,6 +580,7 @@ def _robust_fundamental(
             generator=generator,
             local_fit=local_fit,
             min_inliers=8,
+            score="msac",
             chunk=128,  # 7-point RANSAC needs ~10^3 samples at 50 % outliers: fewer, larger chunks
         )
     inl = out.inliers
@@ -551,11 +588,36 @@ def _robust_fundamental(
     if int(inl.sum()) < 8:
         raise ValueError("fewer than 8 inliers; no fundamental matrix is supported by the data")
     F = fundamental_8point(points1[inl], points2[inl])
+    if refine:
+        F, inl = _refine_fundamental_with_reselection(F, points1, points2, hom1, hom2, inl, thr2)
+        return F, inl, out.iterations
     with torch.no_grad():
-        inl2 = _max_line_distance2(F, points1, points2) <= thr2
+        inl2 = _sampson2_cols(F.detach()[None], hom1, hom2)[0] <= thr2
     if int(inl2.sum()) >= int(inl.sum()):
         inl = inl2
         F = fundamental_8point(points1[inl], points2[inl])
-    if refine:
-        F = _refine_fundamental(F, points1[inl], points2[inl])
     return F, inl, out.iterations
+
+
+def _refine_fundamental_with_reselection(F, points1, points2, hom1, hom2, inl, thr2):
+    """Sampson refinement on the inliers, then re-select the inliers (squared Sampson distance
+    within ``thr2``) at the refined matrix and refine again while the set changes and the
+    truncated cost ``sum min(d^2, thr2)`` over all points (MSAC's) decreases, at most three
+    times.  Returns the matrix (with implicit gradients when recorded) and its inliers."""
+    with torch.no_grad():
+        F1 = _refine_fundamental(F.detach(), points1[inl], points2[inl])
+        e1 = _sampson2_cols(F1[None], hom1, hom2)[0]
+        c1 = float(e1.clamp(max=thr2).sum())
+        for _ in range(3):
+            new = e1 <= thr2
+            if int(new.sum()) < 8 or torch.equal(new, inl):
+                break
+            F2 = _refine_fundamental(F1, points1[new], points2[new])
+            e2 = _sampson2_cols(F2[None], hom1, hom2)[0]
+            c2 = float(e2.clamp(max=thr2).sum())
+            if not c2 < c1:
+                break
+            F1, inl, e1, c1 = F2, new, e2, c2
+    if torch.is_grad_enabled() and any(a.requires_grad for a in (F, points1, points2)):
+        F1 = _refine_fundamental_lm(F1, points1[inl], points2[inl], 0)
+    return F1, inl

@@ -419,6 +419,9 @@ def find_homography(
             return _transfer_error_batch(Hs, hom1, p2t)
         return _transfer_error_batch(Hs, hom1[:, sel], p2t[:, sel])
 
+    def local_fit(mask):  # LO-RANSAC: DLT on the inliers of a new best model
+        return T2inv @ _dlt_normalised(x1n[mask], x2n[mask], fast=True) @ T1
+
     with torch.no_grad():
         out = ransac(
             solver,
@@ -430,6 +433,8 @@ def find_homography(
             confidence=confidence,
             max_iterations=max_iterations,
             generator=generator,
+            local_fit=local_fit,
+            min_inliers=8,
         )
         inl = out.inliers
         thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
