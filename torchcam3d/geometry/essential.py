@@ -163,6 +163,26 @@ def _gauss_newton_essential(E, points1, points2, K1i, K2it, max_iterations, ftol
         return (U * d) @ V.T
 
 
+def _sampson2_cols(F, hom1, hom2):
+    """Squared Sampson distances ``(K, N)`` of ``F (K, 3, 3)`` for homogeneous pixels given as
+    columns ``hom1, hom2 (3, N)``: two batched matmuls and a few in-place passes."""
+    Fx1 = F @ hom1  # (K, 3, N)
+    Ftx2 = F.transpose(-1, -2) @ hom2
+    num = (Fx1 * hom2).sum(-2)
+    den = Fx1[:, :2].square_().sum(-2).add_(Ftx2[:, :2].square_().sum(-2))
+    return num.square_().div_(den)
+
+
+def _linear_essential(m1, m2):
+    """The linear fit of the local optimisation: the null vector of the ``(M, 9)`` epipolar
+    constraints on calibrated coordinates (already of order one: no normalisation) from the
+    eigenvectors of their ``(9, 9)`` normal matrix, projected onto the essential matrices."""
+    x1, y1, x2, y2 = m1[:, 0], m1[:, 1], m2[:, 0], m2[:, 1]
+    o = torch.ones_like(x1)
+    A = torch.stack([x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, o], -1)
+    return _project_essential(torch.linalg.eigh(A.T @ A).eigenvectors[:, 0].reshape(3, 3))
+
+
 def _depths(R, t, m1, m2):
     """Depths ``(N,)`` in cameras 1 and 2 of the points closest to both rays (midpoint
     triangulation) of ``cam2_from_cam1 = [R | t]``; NaN where the rays are parallel.  The
@@ -242,8 +262,8 @@ def find_essential(
     within the threshold that triangulate in front of both cameras (positive depths, rays not
     parallel) under the motion of ``E`` that :func:`recover_pose` picks, and the fit is
     repeated on them until they no longer change, so the returned inliers match the returned
-    ``E`` and its motion.  ``method=None`` uses the normalised 8-point algorithm on calibrated coordinates (projected
-    onto the essential manifold) on all points, then LM.
+    ``E`` and its motion.  ``method=None`` uses the normalised 8-point algorithm on calibrated
+    coordinates (projected onto the essential manifold) on all points, then LM.
 
     Args:
         points1, points2: ``(N, 2)`` pixels; K1, K2: ``(3, 3)`` intrinsics (``K2 = K1``).
@@ -273,7 +293,7 @@ def find_essential(
         return _project_essential(fundamental_8point(m1[mask], m2[mask]))
 
     def local_fit(mask):
-        return _gauss_newton_essential(fit(mask), points1[mask], points2[mask], K1i, K2it, 3)
+        return _linear_essential(m1[mask], m2[mask])
 
     iters = 0
     if method is None:
@@ -288,9 +308,13 @@ def find_essential(
             Es = Es.flatten(0, 1)
             return Es, good.flatten() & torch.isfinite(Es).flatten(1).all(-1)
 
+        hom1 = torch.cat([points1, torch.ones_like(points1[:, :1])], -1).T.contiguous()
+        hom2 = torch.cat([points2, torch.ones_like(points2[:, :1])], -1).T.contiguous()
+
         def errors(Es, sel=None):
-            p1, p2 = (points1, points2) if sel is None else (points1[sel], points2[sel])
-            return sampson_distance(K2it @ Es @ K1i, p1, p2) ** 2
+            if sel is None:
+                return _sampson2_cols(K2it @ Es @ K1i, hom1, hom2)
+            return _sampson2_cols(K2it @ Es @ K1i, hom1[:, sel], hom2[:, sel])
 
         with torch.no_grad():
             out = ransac(
@@ -348,17 +372,22 @@ class RecoverPoseResult:
 
 
 def _triangulate_pair(P1, P2, m1, m2):
+    """DLT triangulation (as ``cv2.triangulatePoints``) of calibrated points ``m1, m2 (N, 2)``
+    for each camera pair ``P1, P2 (..., 3, 4)``: homogeneous points ``(..., N, 4)``, the
+    eigenvectors of the smallest eigenvalue of ``A^T A`` (the last right singular vectors of the
+    ``(4, 4)`` DLT matrices ``A``, at half the cost of their SVD)."""
+    P1, P2 = torch.broadcast_tensors(P1, P2)
+    P1, P2 = P1.unsqueeze(-3), P2.unsqueeze(-3)
     r = torch.stack(
         [
-            m1[:, 0:1] * P1[2] - P1[0],
-            m1[:, 1:2] * P1[2] - P1[1],
-            m2[:, 0:1] * P2[2] - P2[0],
-            m2[:, 1:2] * P2[2] - P2[1],
+            m1[:, 0:1] * P1[..., 2, :] - P1[..., 0, :],
+            m1[:, 1:2] * P1[..., 2, :] - P1[..., 1, :],
+            m2[:, 0:1] * P2[..., 2, :] - P2[..., 0, :],
+            m2[:, 1:2] * P2[..., 2, :] - P2[..., 1, :],
         ],
         -2,
-    )  # (N, 4, 4)
-    X = torch.linalg.svd(r).Vh[..., -1, :]
-    return X  # homogeneous (N, 4)
+    )  # (..., N, 4, 4)
+    return torch.linalg.eigh(r.transpose(-1, -2) @ r).eigenvectors[..., 0]
 
 
 def recover_pose(
@@ -399,15 +428,15 @@ def recover_pose(
     mask = torch.ones(n, dtype=torch.bool, device=points1.device) if mask is None else mask.bool()
     R1, R2, t = decompose_essential(E)
     P1 = torch.eye(3, 4, dtype=E.dtype, device=E.device)
-    tri = []
-    for R in (R1, R2):
-        Xh = _triangulate_pair(P1, torch.cat([R, t[:, None]], -1), m1, m2)
-        # cv2.recoverPose: Q = X / w, keep w != 0 and the sign test on w * z.  The motion
-        # [R | -t] triangulates the same points with w negated (its DLT matrix is this one with
-        # the last column negated): its points are -X, with depths -z1, -z2.
-        w = Xh[:, 3]
-        X = Xh[:, :3] / torch.where(w == 0, torch.ones_like(w), w).unsqueeze(-1)
-        tri.append((R, w, X, X[:, 2], (X @ R.T + t)[:, 2]))
+    # cv2.recoverPose: Q = X / w, keep w != 0 and the sign test on w * z.  The motion [R | -t]
+    # triangulates the same points with w negated (its DLT matrix is that of [R | t] with the
+    # last column negated): its points are -X, with depths -z1, -z2.
+    Rs = torch.stack([R1, R2])
+    Xh = _triangulate_pair(P1, torch.cat([Rs, t.expand(2, 3)[..., None]], -1), m1, m2)
+    w = Xh[..., 3]
+    Xs = Xh[..., :3] / torch.where(w == 0, torch.ones_like(w), w).unsqueeze(-1)
+    z2s = (Xs @ Rs.transpose(-1, -2) + t)[..., 2]
+    tri = [(Rs[i], w[i], Xs[i], Xs[i, :, 2], z2s[i]) for i in range(2)]
     best = None
     for sign in (1.0, -1.0):  # cv2's order: (R1, t), (R2, t), (R1, -t), (R2, -t)
         for R, w, X, z1, z2 in tri:
