@@ -3,6 +3,8 @@ normalisation, and a vectorised RANSAC / LMedS engine."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +34,7 @@ __all__ = [
     "ROBUST_METHODS",
     "refine_on_host",
     "rodrigues_host",
+    "without_autograd",
 ]
 
 ROBUST_METHODS = ("ransac", "lmeds")
@@ -143,6 +146,40 @@ def check_intrinsics(K: torch.Tensor, name: str = "K", like: tuple[str, torch.Te
     if bool((K[..., 2, 2].detach() == 0).any()):
         raise ValueError(f"{name}[2, 2] is zero; {name} must be [[fx, s, cx], [0, fy, cy], "
                          "[0, 0, 1]]")
+
+
+def _normal_tensors(out):
+    """Clones (outside inference mode: ordinary tensors) of the tensors of a result dataclass,
+    tuple or tensor."""
+    if isinstance(out, torch.Tensor):
+        return out.clone()
+    if isinstance(out, tuple):
+        return tuple(_normal_tensors(o) for o in out)
+    if dataclasses.is_dataclass(out):
+        return dataclasses.replace(out, **{
+            f.name: _normal_tensors(getattr(out, f.name)) for f in dataclasses.fields(out)
+            if isinstance(getattr(out, f.name), torch.Tensor | tuple)})
+    return out
+
+
+def without_autograd(fn):
+    """Run the estimator ``fn`` under :func:`torch.inference_mode` when no gradient can be
+    recorded (grad mode off, or no tensor argument that requires grad): the robust
+    estimators are bound by the number of small tensor operations, and inference mode makes
+    each one cheaper (no version counters or autograd metadata).  The tensors of the result
+    are cloned outside inference mode, so callers get ordinary tensors."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        if torch.is_inference_mode_enabled() or (torch.is_grad_enabled() and any(
+                isinstance(a, torch.Tensor) and a.requires_grad
+                for a in (*args, *kwargs.values()))):
+            return fn(*args, **kwargs)
+        with torch.inference_mode():
+            out = fn(*args, **kwargs)
+        return _normal_tensors(out)
+
+    return wrapper
 
 
 @dataclass
@@ -261,6 +298,7 @@ def ransac(
     min_inliers: int | None = None,
     chunk: int = 64,
     score: str = "count",
+    first_chunk: int | None = None,
 ) -> RansacOutcome:
     """Vectorised hypothesise-and-verify.
 
@@ -283,6 +321,9 @@ def ransac(
         score: RANSAC's model score: "count" (the inlier count, ties broken by the inliers'
             total error) or "msac" (the truncated quadratic cost ``sum min(e, threshold^2)``
             of all points, lower is better; Torr & Zisserman 2000, as COLMAP's LO-RANSAC).
+        chunk: samples per round after the first; first_chunk: samples of the first round
+            (default ``max(chunk // 2, 16)``).  Each round costs the solver's fixed number of
+            tensor operations: a first round that covers the usual adaptive count saves one.
 
     Returns:
         :class:`RansacOutcome`.  LMedS inliers use OpenCV's robust threshold
@@ -300,6 +341,7 @@ def ransac(
         raise ValueError(f"score must be 'count' or 'msac', got {score!r}")
     thr2 = float(threshold) ** 2
     key_method = "msac" if method == "ransac" and score == "msac" else method
+    first = max(chunk // 2, 16) if first_chunk is None else max(1, int(first_chunk))
     required = max_iterations
     if method == "lmeds":  # OpenCV assumes at most 50 % outliers for LMedS
         required = _required_iterations(0.5, sample_size, confidence, max_iterations)
@@ -307,7 +349,7 @@ def ransac(
     best_ratio = 0.0
     done = 0
     while done < required:
-        k = min(chunk if done else max(chunk // 2, 16), required - done)
+        k = min(chunk if done else first, required - done)
         idx, ok = _sample(n, sample_size, k, generator)
         models, valid = solver(idx)
         per = models.shape[0] // k

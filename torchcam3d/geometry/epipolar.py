@@ -27,6 +27,7 @@ from ._common import (
     refine_on_host,
     rodrigues_host,
     to_homogeneous,
+    without_autograd,
 )
 
 __all__ = [
@@ -484,6 +485,7 @@ def _refine_fundamental_lm(F, points1, points2, iters=30):
     return _unit(build(*res.params)[0])
 
 
+@without_autograd
 def find_fundamental(
     points1: torch.Tensor,
     points2: torch.Tensor,

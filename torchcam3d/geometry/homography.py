@@ -25,6 +25,7 @@ from ._common import (
     ransac,
     refine_on_host,
     to_homogeneous,
+    without_autograd,
 )
 
 __all__ = [
@@ -343,6 +344,7 @@ def _refine_with_reselection(H, hom1, p2t, inl, thr2):
     return H, inl
 
 
+@without_autograd
 def find_homography(
     points1: torch.Tensor,
     points2: torch.Tensor,

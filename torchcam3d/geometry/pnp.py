@@ -30,7 +30,13 @@ from .._checks import (
 )
 from ..cameras.jacobians import pinhole_project_jacobians, pose_jacobian_from_point_jacobian
 from ..optim import LMConfig, levenberg_marquardt
-from ._common import check_intrinsics, ransac, refine_on_host, rodrigues_host
+from ._common import (
+    check_intrinsics,
+    ransac,
+    refine_on_host,
+    rodrigues_host,
+    without_autograd,
+)
 from .calibration import pose_from_homography
 from .camera_matrix import estimate_camera_matrix
 from .homography import homography_dlt
@@ -353,6 +359,7 @@ def _attach_pose_gradients(T1, T, X, x, K):
     return T1
 
 
+@without_autograd
 def solve_pnp(
     points_world: torch.Tensor,
     pixels: torch.Tensor,
@@ -469,15 +476,21 @@ def solve_pnp(
 def _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold):
     """Gauss-Newton on the RANSAC inliers, then re-select the inliers at the refined pose and
     refine again while the set changes (at most three times; a set that would shrink is not
-    taken).  Returns the pose (with implicit gradients when recorded) and the final inliers."""
+    taken).  The first refinement takes two steps only (from a minimal-sample pose the set
+    changes anyway); the last one runs to convergence.  Returns the pose (with implicit
+    gradients when recorded) and the final inliers."""
     thr2 = float(threshold) ** 2
     with torch.no_grad():
-        T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
+        T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 2)
+        converged = False
         for _ in range(3):
             new = _reprojection_errors_cols((K @ T[:3])[None], Xh, xt)[0] <= thr2
             if int(new.sum()) < int(inl.sum()) or bool((new == inl).all()):
                 break
             inl = new
+            T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
+            converged = True
+        if not converged:
             T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
     return _attach_pose_gradients(T, T, X[inl], x[inl], K), inl
 
@@ -518,6 +531,8 @@ def _ransac_pose(
             confidence=confidence,
             max_iterations=max_iterations,
             generator=generator,
+            # one P3P round covers the adaptive count up to ~55 % outliers (99 %: 48 samples)
+            first_chunk=48 if minimal == "p3p" else None,
         )
     if int(out.inliers.sum()) < 4:
         raise ValueError("fewer than 4 inliers; no pose is supported by the data")
