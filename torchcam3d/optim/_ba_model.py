@@ -62,7 +62,9 @@ def project_observations(
         t: ``(3, M)`` translations (OpenCV camera frame, world units).
         points_world: ``(3, M)`` world points.
         intrinsics: ``(4, M)`` rows ``fx, fy, cx, cy`` in pixels.
-        distortion: ``(D, M)`` Brown-Conrady coefficients in OpenCV order, ``D <= 8``, or None.
+        distortion: ``(D, M)`` Brown-Conrady coefficients in OpenCV order, ``D <= 8``, or None;
+            or a sequence of up to 8 ``(M,)`` rows in that order with None for coefficients
+            known to be zero (their terms are skipped).
         intrinsic_names: intrinsic parameters to differentiate, among ``"focal"``, ``"fx"``,
             ``"fy"``, ``"cx"``, ``"cy"`` and :data:`DISTORTION_NAMES`.
         with_jacobians: False returns only ``"pixels"`` and ``"depth"``.
@@ -92,20 +94,24 @@ def project_observations(
     iz = 1.0 / PZ
     x, y = PX * iz, PY * iz
     fx, fy, cx, cy = intrinsics.unbind(0)
-    D = 0 if distortion is None else distortion.shape[0]
-    k = [distortion[j] if j < D else None for j in range(8)]
+    if isinstance(distortion, (list, tuple)):  # rows, None for coefficients known to be zero
+        k = [*distortion, *([None] * (8 - len(distortion)))]
+    else:
+        D = 0 if distortion is None else distortion.shape[0]
+        k = [distortion[j] if j < D else None for j in range(8)]
     k1, k2, p1, p2, k3, k4, k5, k6 = k
     xx, yy, xy = x * x, y * y, x * y
     r2 = xx + yy
     den = None
-    if D == 0:
+    if all(c is None for c in (k1, k2, k3, k4, k5, k6)):
         num = radial = torch.ones_like(r2)
         dr2 = None
-    else:  # absent k2 (D < 2) and k5 (D < 7) are zeros; absent k3, k6 are dropped
-        if k2 is None:
-            k2 = torch.zeros_like(r2)
+    else:  # absent k1, k2, k4, k5 are zeros; absent k3, k6 are dropped
+        k1 = torch.zeros_like(r2) if k1 is None else k1
+        k2 = torch.zeros_like(r2) if k2 is None else k2
         num = _bc_polynomial(r2, k1, k2, k3)
-        if D > 5:
+        if k4 is not None or k5 is not None or k6 is not None:
+            k4 = torch.zeros_like(r2) if k4 is None else k4
             k5 = torch.zeros_like(r2) if k5 is None else k5
             den = _bc_polynomial(r2, k4, k5, k6)
         radial = num if den is None else num / den

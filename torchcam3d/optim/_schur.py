@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Linearization", "SchurPlan", "solve_damped"]
+__all__ = ["Linearization", "SchurPlan", "gather_columns", "observation_layout", "solve_damped"]
 
 # Marquardt's scaling of the damping uses diag(J^T J), clamped like Ceres' LM strategy.
 _MIN_DIAGONAL = 1e-6
@@ -77,9 +77,13 @@ class Linearization:
     num_points: int
     free: torch.Tensor
 
+    obs_layout: torch.Tensor | None = None
+
     def __post_init__(self) -> None:
         Jc, Jp, r = self.Jc, self.Jp, self.r
         self._layout_t = self.layout.T.reshape(-1)  # (m N,) rows of (m, N) -> camera side
+        if self.obs_layout is None:
+            self.obs_layout = observation_layout(self.layout, self.camera_index)
         V = torch.stack([torch.addcmul(Jp[0, i] * Jp[0, j], Jp[1, i], Jp[1, j]) for i, j in _TRI])
         self.V = self.scatter_points(V)
         self.gp = self.scatter_points(torch.addcmul(Jp[0] * r[0], Jp[1], r[1]))
@@ -103,7 +107,7 @@ class Linearization:
 
     def gather_cameras(self, x: torch.Tensor) -> torch.Tensor:
         """``(n,)`` camera-side vector -> ``(m, M)`` per observation."""
-        return x[self.layout].T.contiguous().index_select(1, self.camera_index)
+        return x.index_select(0, self.obs_layout).reshape(self.layout.shape[1], -1)
 
     @property
     def gradient(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -119,6 +123,24 @@ class Linearization:
         d = dp.index_select(1, self.point_index)
         Jp = self.Jp
         return torch.addcmul(torch.addcmul(Jp[:, 0] * d[0], Jp[:, 1], d[1]), Jp[:, 2], d[2])
+
+
+def observation_layout(layout: torch.Tensor, camera_index: torch.Tensor) -> torch.Tensor:
+    """``(m M,)``: the camera-side index of parameter ``j`` of observation ``k``'s camera at
+    ``j M + k`` (one flat gather reads a camera-side vector per observation; ``index_select``
+    along the columns of an ``(m, N)`` table is several times slower for few cameras)."""
+    return layout.T.index_select(1, camera_index).reshape(-1)
+
+
+def gather_columns(table: torch.Tensor, index: torch.Tensor, flat: dict) -> torch.Tensor:
+    """``table[:, index]`` for a ``(C, N)`` table, by one flat gather; ``flat`` caches the flat
+    index per ``(C, N)``."""
+    C, N = table.shape
+    key = (C, N)
+    if key not in flat:
+        rows = torch.arange(C, device=index.device).unsqueeze(1) * N
+        flat[key] = (rows + index).reshape(-1)
+    return table.reshape(-1).index_select(0, flat[key]).reshape(C, -1)
 
 
 def _columns_times(J: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -365,8 +387,9 @@ def _dense_reduced_system(lin, Z, blocks, plan: SchurPlan, lam: float) -> torch.
     S = Z.new_zeros(n * n)
     S.index_add_(0, plan.diag_index, blocks.reshape(-1))
     if plan.buckets:
-        Zt = Z.new_zeros(M + 1, 3, m)  # observation-major rows, the last one the zero pad
+        Zt = Z.new_empty(M + 1, 3, m)  # observation-major rows, the last one the zero pad
         Zt[:M] = Z.permute(2, 0, 1)
+        Zt[M] = 0
         for a_idx, b_idx, target, off, target_t in plan.buckets:
             K, L = a_idx.shape
             Za = Zt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)

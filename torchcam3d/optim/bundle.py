@@ -37,7 +37,7 @@ from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, project_observations
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
 from ._loop import Trial, lm_loop
-from ._schur import Linearization, SchurPlan, solve_damped
+from ._schur import Linearization, SchurPlan, gather_columns, observation_layout, solve_damped
 from .robust import CauchyLoss, L2Loss, RobustLoss, get_loss
 
 __all__ = ["BundleAdjustConfig", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
@@ -157,6 +157,11 @@ class _Problem:
         self.fx0, self.fy0 = K[:, 0, 0], K[:, 1, 1]
         self.cx0, self.cy0 = K[:, 0, 2], K[:, 1, 2]
         self.dist0 = dist
+        # distortion coefficients in the model: optimised or not zero for some camera
+        self.active_distortion = [] if dist is None else [
+            j for j, n in enumerate(DISTORTION_NAMES[: dist.shape[-1]])
+            if n in layout.names or bool((dist[:, j] != 0).any())
+        ]
         self.order = None  # observation order -> sorted by camera (None: already sorted)
         if bool((camera_index[1:] < camera_index[:-1]).any()):
             self.order = torch.argsort(camera_index, stable=True)
@@ -167,6 +172,8 @@ class _Problem:
         self.layout = layout
         self.loss: RobustLoss = loss
         self.camera_layout = layout.camera_layout()  # (N, m)
+        self.obs_layout = observation_layout(self.camera_layout, camera_index)
+        self._flat_index: dict = {}
         ends = torch.cumsum(torch.bincount(camera_index, minlength=layout.num_cameras), 0)
         ends = ends.tolist()
         starts = [0, *ends[:-1]]
@@ -201,13 +208,18 @@ class _Problem:
         intr, dist = self.intrinsics(state.delta)
         N = state.T.shape[0]
         per_camera = [state.T[:, :3, :3].reshape(N, 9), state.T[:, :3, 3], intr]
-        if dist is not None:
-            per_camera.append(dist)
-        table = torch.cat(per_camera, dim=1).T.contiguous().index_select(1, self.camera_index)
+        if self.active_distortion:
+            per_camera.append(dist[:, self.active_distortion])
+        table = gather_columns(torch.cat(per_camera, dim=1).T.contiguous(), self.camera_index,
+                               self._flat_index)
         R, t, intr_o = table[:9], table[9:12], table[12:16]
+        rows = None
+        if self.active_distortion:  # coefficients that are zero and stay zero are skipped
+            rows = [None] * (max(self.active_distortion) + 1)
+            for j, c in enumerate(self.active_distortion):
+                rows[c] = table[16 + j]
         X = state.points.T.contiguous().index_select(1, self.point_index)
-        out = project_observations(R, t, X, intr_o, None if dist is None else table[16:],
-                                   self.layout.names, with_jacobians)
+        out = project_observations(R, t, X, intr_o, rows, self.layout.names, with_jacobians)
         r = out["pixels"] - self.pixels
         s = torch.addcmul(r[0] * r[0], r[1], r[1])
         cost = float(self.loss.rho(s).sum())
@@ -225,7 +237,7 @@ class _Problem:
             rw, Jc, Jp = r * w, Jc.mul_(w), Jp.mul_(w)
         lin = Linearization(
             rw, Jc, Jp, self.camera_index, self.camera_layout, self.point_index, self.layout.size,
-            state.points.shape[0], self.layout.free,
+            state.points.shape[0], self.layout.free, self.obs_layout,
         )
         return r, cost, lin
 
@@ -401,14 +413,24 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
             return None
         dc, dp, n_cg, Jdc = sol
         report.cg_iterations += n_cg
-        step_norm = math.sqrt(float((dc * dc).sum() + (dp * dp).sum()))
-        x_norm = math.sqrt(float((st.points * st.points).sum() + (st.T[:, :3, 3] ** 2).sum()))
+        sums = [(dc * dc).sum() + (dp * dp).sum(),
+                (st.points * st.points).sum() + (st.T[:, :3, 3] ** 2).sum()]
+        if solver == "dense":
+            # an exact solve of (A + lam D) d = -g: the model's decrease |r|^2 - |r + J d|^2
+            # is -g.d + lam d.D d (Madsen, Nielsen & Tingleff 2004, eq. 3.9b, for sum r^2)
+            sums += [(lin.gc * dc).sum() + (lin.gp * dp).sum(),
+                     (lin.Dc * dc * dc).sum() + (lin.Dp * dp * dp).sum()]
+        values = torch.stack(sums).tolist()  # one synchronisation
+        step_norm, x_norm = math.sqrt(values[0]), math.sqrt(values[1])
         if step_norm <= options.parameter_tolerance * (x_norm + options.parameter_tolerance):
             return Trial(current, math.inf, 0.0, small=True)
         new_state = problem.step(st, dc, dp.T)
         new_r, new_cost = problem.evaluate(new_state, False)
-        lin_r = lin.r + Jdc + lin.point_products(dp)
-        predicted = float((lin.r * lin.r).sum() - (lin_r * lin_r).sum())
+        if solver == "dense":
+            predicted = lam * values[3] - values[2]
+        else:  # inexact (conjugate-gradient) steps: the model's decrease itself
+            lin_r = lin.r + Jdc + lin.point_products(dp)
+            predicted = float((lin.r * lin.r).sum() - (lin_r * lin_r).sum())
         return Trial((new_state, new_r), new_cost, predicted)
 
     def callback(it, c, lam, accepted):
