@@ -65,6 +65,13 @@ def _product_tables(dtype: torch.dtype, device: torch.device) -> tuple[torch.Ten
     return _TABLES[key]
 
 
+def _bmm3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a (K, m, 3) @ b (K, 3, n)`` as three broadcast products (batched matmuls of such
+    small matrices cost far more than their arithmetic on CPU)."""
+    return (a[:, :, 0, None] * b[:, None, 0] + a[:, :, 1, None] * b[:, None, 1]
+            + a[:, :, 2, None] * b[:, None, 2])
+
+
 def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Up to ten essential matrices per sample of five calibrated correspondences.
 
@@ -79,12 +86,12 @@ def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tens
     h1 = torch.cat([m1, torch.ones_like(m1[..., :1])], -1)
     h2 = torch.cat([m2, torch.ones_like(m2[..., :1])], -1)
     Q = (h2.unsqueeze(-1) * h1.unsqueeze(-2)).flatten(-2)  # (K, 5, 9)
-    Q = torch.cat([Q, torch.zeros(K, 4, 9, dtype=dt, device=dev)], -2)
-    Vh = torch.linalg.svd(Q).Vh  # (K, 9, 9)
-    # Mix the null-space basis with a fixed orthogonal matrix: the parametrisation
-    # E = xX + yY + zZ + W misses solutions with a zero W coefficient, which happens with the
-    # raw SVD basis for coplanar points (the true E is orthogonal to the last singular vector).
-    N = _MIX.to(dt).to(dev) @ Vh[:, 5:9]  # (K, 4, 9)
+    # An orthonormal basis of the null space: the last four columns of the complete QR
+    # factorisation of Q^T (a fraction of the cost of an SVD).  Mix it with a fixed orthogonal
+    # matrix: the parametrisation E = xX + yY + zZ + W misses solutions with a zero W
+    # coefficient, which happens with a raw basis for coplanar points.
+    Qf = torch.linalg.qr(Q.transpose(-1, -2), mode="complete").Q  # (K, 9, 9)
+    N = _MIX.to(dt).to(dev) @ Qf[:, :, 5:9].transpose(-1, -2)  # (K, 4, 9)
     X, Y, Z, W = N[:, 0], N[:, 1], N[:, 2], N[:, 3]  # (K, 9)
     # The ten constraints as polynomials in (x, y, z): every entry of E is a linear form with
     # coefficients L (K, 3, 3, 4) on (x, y, z, 1); products of forms are outer products of
@@ -94,10 +101,10 @@ def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tens
     # E E^T: sum_a L[i, a, p] L[j, a, q] -> (K, 3, 3, 10), degree 2
     A1 = L.permute(0, 1, 3, 2).reshape(K, 12, 3)  # (i p, a)
     A2 = L.permute(0, 2, 1, 3).reshape(K, 3, 12)  # (a, j q)
-    EEt = (A1 @ A2).reshape(K, 3, 4, 3, 4).permute(0, 1, 3, 2, 4).reshape(K, 3, 3, 16) @ T2
+    EEt = _bmm3(A1, A2).reshape(K, 3, 4, 3, 4).permute(0, 1, 3, 2, 4).reshape(K, 3, 3, 16) @ T2
     # E E^T E: sum_a EEt[i, a, p] L[a, j, q] -> (K, 3, 3, 10 x 4)
     B1 = EEt.permute(0, 1, 3, 2).reshape(K, 30, 3)  # (i p, a)
-    EEtE = (B1 @ L.reshape(K, 3, 12)).reshape(K, 3, 10, 3, 4)
+    EEtE = _bmm3(B1, L.reshape(K, 3, 12)).reshape(K, 3, 10, 3, 4)
     EEtE = EEtE.permute(0, 1, 3, 2, 4).reshape(K, 9, 40)
     tr = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (K, 10)
     trE = (tr[:, None, :, None] * L.reshape(K, 9, 1, 4)).reshape(K, 9, 40)
