@@ -329,17 +329,26 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
         return H
 
 
+_FIRST_ROUND = 96
+
+
 def _refine_with_reselection(H, hom1, p2t, inl, thr2):
     """Gauss-Newton on the inliers of the robust search, then re-select the inliers at the
     refined homography and refine again while the set changes (at most three times, as the
-    local optimisation of LO-RANSAC).  Returns the homography and the final inliers."""
+    local optimisation of LO-RANSAC).  The first refinement takes two steps only (the set
+    usually changes after it); the last one runs to convergence.  Returns the homography and
+    the final inliers."""
     with torch.no_grad():
-        H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
+        H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 2)
+        converged = False
         for _ in range(3):
             new = _transfer_error_batch(H[None], hom1, p2t)[0] <= thr2
             if int(new.sum()) <= 4 or torch.equal(new, inl):
                 break
             inl = new
+            H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
+            converged = True
+        if not converged:
             H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
     return H, inl
 
@@ -437,6 +446,8 @@ def find_homography(
             generator=generator,
             local_fit=local_fit,
             min_inliers=8,
+            # one round covers the adaptive count up to ~50 % outliers (99.5 %: 82 samples)
+            first_chunk=_FIRST_ROUND,
         )
         inl = out.inliers
         thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
