@@ -27,8 +27,9 @@ the reduced camera system
 solved densely (Cholesky) or by conjugate gradients with a block-Jacobi preconditioner and
 matrix-free products (Triggs et al. 2000, "Bundle adjustment - a modern synthesis", section
 6.1; Agarwal et al. 2010, "Bundle adjustment in the large"). ``S``'s camera-diagonal blocks are
-one matrix product per camera over its slice; its off-diagonal blocks one batched product per
-group of camera pairs over the observation pairs of their shared points (:class:`SchurPlan`).
+one batched product per group of cameras of similar observation counts over their slices; its
+off-diagonal blocks one batched product per group of camera pairs over the observation pairs of
+their shared points (:class:`SchurPlan`).
 """
 
 from __future__ import annotations
@@ -152,23 +153,44 @@ def _columns_times(J: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 
 
 def _observation_pairs(point_index: torch.Tensor, num_points: int):
-    """All ordered pairs ``(a, b)`` of observations of one point (``a == b`` included)."""
+    """The pairs ``(a, b)`` of distinct observations of one point with ``a`` before ``b`` in
+    the point's track (observations sorted by camera: ``camera[a] <= camera[b]``)."""
     order = torch.argsort(point_index, stable=True)
     counts = torch.bincount(point_index, minlength=num_points)
     starts = torch.cumsum(counts, 0) - counts
     sorted_points = point_index[order]
-    k = counts[sorted_points]  # (M,) track length of each observation's point
-    a = torch.repeat_interleave(order, k)
-    p_rep = torch.repeat_interleave(sorted_points, k)
-    first = torch.cumsum(k, 0) - k
-    j = torch.arange(a.numel(), device=a.device) - torch.repeat_interleave(first, k)
-    return a, order[starts[p_rep] + j]
+    pos = torch.arange(order.numel(), device=order.device)
+    after = starts[sorted_points] + counts[sorted_points] - 1 - pos  # later track entries
+    a = torch.repeat_interleave(order, after)
+    first = torch.cumsum(after, 0) - after
+    j = torch.arange(a.numel(), device=a.device) - torch.repeat_interleave(first, after)
+    return a, order[torch.repeat_interleave(pos + 1, after) + j]
 
 
 def _padded_lengths(lengths: torch.Tensor) -> torch.Tensor:
     """Round up to 4 steps per octave (<= 25 % padding, few distinct batch shapes)."""
     step = (2 ** (torch.floor(torch.log2(lengths.double())).long() - 2)).clamp_min(1)
     return (lengths + step - 1) // step * step
+
+
+def _camera_buckets(counts: torch.Tensor, ends: list[int], M: int):
+    """Cameras grouped by padded observation count: ``(cameras (K,), observations (K, L))``
+    per group, each camera's observations (a contiguous slice) padded with ``M`` (the index of
+    an appended zero row)."""
+    out = []
+    dev = counts.device
+    ends_t = torch.tensor(ends, dtype=torch.long, device=dev)
+    starts = ends_t - counts
+    seen = counts > 0
+    if not bool(seen.any()):
+        return out
+    padded = torch.where(seen, _padded_lengths(counts.clamp_min(1)), 0)
+    for L in torch.unique(padded[seen]).tolist():
+        cams = torch.nonzero(padded == L).flatten()
+        slot = torch.arange(L, device=dev)
+        idx = torch.where(slot < counts[cams, None], starts[cams, None] + slot, M)
+        out.append((cams, idx))
+    return out
 
 
 class SchurPlan:
@@ -209,6 +231,7 @@ class SchurPlan:
         intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
         self.layout = torch.cat((pose, intr), dim=1)  # (N, m) camera-side index per parameter
         self.group = group
+        self.camera_buckets = _camera_buckets(counts, ends, camera_index.numel())
         self.buckets = []
         self.perm = self.last_row = None
         if dense:
@@ -217,11 +240,14 @@ class SchurPlan:
     def _dense_structure(self, camera_index, point_index, num_points, n):
         """Pair buckets, the factorisation order of the camera side and the envelope of S."""
         M, N, dev = camera_index.numel(), self.num_cameras, camera_index.device
+        # S is symmetric: only blocks (i, j), i <= j; (j, i) are their transposes
         a, b = _observation_pairs(point_index, num_points)
         ca, cb = camera_index[a], camera_index[b]
-        keep = (ca <= cb) & (a != b)  # S is symmetric: blocks (j, i) are transposes of (i, j)
-        a, b = a[keep], b[keep]
-        key = ca[keep] * N + cb[keep]
+        same = ca == cb  # a camera observing a point twice: its block needs both orders
+        if bool(same.any()):
+            a, b = torch.cat((a, b[same])), torch.cat((b, a[same]))
+            ca, cb = camera_index[a], camera_index[b]
+        key = ca * N + cb
         order = torch.argsort(key, stable=True)
         a, b, key = a[order], b[order], key[order]
         keys, lengths = torch.unique_consecutive(key, return_counts=True)
@@ -369,27 +395,43 @@ def _apply_lower(Li: torch.Tensor, y: torch.Tensor, transpose: bool = False) -> 
     return torch.stack((i00 * y0, i10 * y0 + i11 * y1, i20 * y0 + i21 * y1 + i22 * y2))
 
 
-def _camera_blocks(lin: Linearization, Z: torch.Tensor, plan: SchurPlan) -> torch.Tensor:
-    """``(N, m, m)`` per camera: ``sum over its observations of Jc^T Jc - Z Z^T``."""
-    blocks = Z.new_zeros(plan.num_cameras, plan.m, plan.m)
-    for c, (s, e) in enumerate(plan.slices):
-        if e > s:
-            J, Zc = lin.Jc[:, :, s:e], Z[:, :, s:e]
-            U = torch.bmm(J, J.transpose(1, 2)).sum(0)
-            blocks[c] = U.sub_(torch.bmm(Zc, Zc.transpose(1, 2)).sum(0))
-    return blocks
+def _bucket_grams(rows: torch.Tensor, plan: SchurPlan) -> torch.Tensor:
+    """``(N, m, m)``: per camera, ``sum over its observations of X^T X`` for observation-major
+    ``rows`` ``(M + 1, k, m)`` (the last row zero), one batched product per camera bucket."""
+    _, k, m = rows.shape
+    out = rows.new_zeros(plan.num_cameras, m, m)
+    for cams, idx in plan.camera_buckets:
+        K, L = idx.shape
+        X = rows.index_select(0, idx.reshape(-1)).reshape(K, k * L, m)
+        out.index_copy_(0, cams, torch.bmm(X.transpose(1, 2), X))
+    return out
 
 
-def _dense_reduced_system(lin, Z, blocks, plan: SchurPlan, lam: float) -> torch.Tensor:
+def _observation_major(x: torch.Tensor) -> torch.Tensor:
+    """``(k, m, M)`` -> ``(M + 1, k, m)`` with a zero last row (the padding of the buckets)."""
+    k, m, M = x.shape
+    out = x.new_empty(M + 1, k, m)
+    out[:M] = x.permute(2, 0, 1)
+    out[M] = 0
+    return out
+
+
+def _camera_blocks(lin: Linearization, Zt: torch.Tensor, plan: SchurPlan) -> torch.Tensor:
+    """``(N, m, m)`` per camera: ``sum over its observations of Jc^T Jc - Z Z^T`` (``Zt``:
+    :func:`_observation_major` ``Z``); ``sum Jc^T Jc`` is computed once per linearisation."""
+    U = getattr(lin, "_camera_gram", None)
+    if U is None:
+        U = lin._camera_gram = _bucket_grams(_observation_major(lin.Jc), plan)
+    return U - _bucket_grams(Zt, plan)
+
+
+def _dense_reduced_system(lin, Zt, blocks, plan: SchurPlan, lam: float) -> torch.Tensor:
     """Dense ``S + lam Dc`` ``(n, n)`` in the factorisation order ``plan.perm``, with identity
-    rows for the fixed parameters."""
-    n, m, M = plan.size, plan.m, Z.shape[-1]
-    S = Z.new_zeros(n * n)
+    rows for the fixed parameters (``Zt``: :func:`_observation_major` ``Z``)."""
+    n, m = plan.size, plan.m
+    S = Zt.new_zeros(n * n)
     S.index_add_(0, plan.diag_index, blocks.reshape(-1))
     if plan.buckets:
-        Zt = Z.new_empty(M + 1, 3, m)  # observation-major rows, the last one the zero pad
-        Zt[:M] = Z.permute(2, 0, 1)
-        Zt[M] = 0
         for a_idx, b_idx, target, off, target_t in plan.buckets:
             K, L = a_idx.shape
             Za = Zt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)
@@ -517,10 +559,11 @@ def solve_damped(
     w = _apply_lower(Li, lin.gp).index_select(1, lin.point_index)  # L^-1 gp per observation
     Qw = torch.addcmul(torch.addcmul(Q[:, 0] * w[0], Q[:, 1], w[1]), Q[:, 2], w[2])  # (2, M)
     rhs = lin.scatter_cameras(torch.addcmul(lin.Jc[0] * Qw[0], lin.Jc[1], Qw[1])) - lin.gc
-    blocks = _camera_blocks(lin, Z, plan)
+    Zt = _observation_major(Z)
+    blocks = _camera_blocks(lin, Zt, plan)
     cg_iterations = 0
     if solver == "dense":
-        S = _dense_reduced_system(lin, Z, blocks, plan, lam)
+        S = _dense_reduced_system(lin, Zt, blocks, plan, lam)
         n = S.shape[0]
         if plan.envelope_work < _ENVELOPE_FRACTION * n**3 / 3:  # e.g. a camera sequence
             L = _envelope_cholesky(S, plan.last_row)
