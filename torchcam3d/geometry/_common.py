@@ -404,23 +404,24 @@ def rodrigues_host(w: list) -> list:
 
 
 def refine_on_host(state, cost: float, linearize, retract, max_iterations: int, ftol: float,
-                   step_tolerance: float | None = None):
+                   step_tolerance: float | None = None, tau: float = 1e-4):
     """The dedicated refinements of this package (PnP pose, homography, fundamental matrix) on
     the library's one Levenberg-Marquardt loop, :func:`torchcam3d.optim._loop.lm_loop`, with
     dense steps (:func:`torchcam3d.optim._loop.dense_trial`).
 
     ``linearize(state) -> (A, g)``, the normal equations of the cost ``0.5 ||r||^2`` (``g = J^T
     r``); ``retract(state, step_list, step_tensor) -> (state, cost)``.  Starts nearly undamped
-    (``mu = 1e-4``); stops when an accepted step lowers the cost by less than ``ftol``
-    (relative), when a rejected one raises it by no more than that (converged up to rounding),
-    when no damped step lowers it (``mu > 1e8``), when a step's largest entry is at most
-    ``step_tolerance``, or after ``max_iterations`` steps.  Returns the final state and the
-    number of steps tried.
+    (``mu = tau = 1e-4`` times Marquardt's diagonal; ill-conditioned problems pass a smaller
+    ``tau``, whose first steps the damping would otherwise shorten); stops when an accepted
+    step lowers the cost by less than ``ftol`` (relative), when a rejected one raises it by no
+    more than that (converged up to rounding), when no damped step lowers it (``mu > 1e8``),
+    when a step's largest entry is at most ``step_tolerance``, or after ``max_iterations``
+    steps.  Returns the final state and the number of steps tried.
     """
     out = lm_loop(
         state, cost, lambda st: DenseSystem.of(*linearize(st)),
         lambda st, lin, mu: dense_trial(st, lin, mu, retract, step_tolerance),
-        max_iterations=max_iterations, tau=1e-4, ftol=ftol, accept_ratio=0.0, max_damping=1e8,
+        max_iterations=max_iterations, tau=tau, ftol=ftol, accept_ratio=0.0, max_damping=1e8,
         rounding=ftol,
     )
     return out.state, out.iterations

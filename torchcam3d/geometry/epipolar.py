@@ -401,6 +401,9 @@ def _generators(dtype, device):
     return so3_hat(torch.eye(3, dtype=dtype, device=device))  # (3, 3, 3): [e_k]_x
 
 
+_TAU = 1e-8
+
+
 def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
     """The minimisation of :func:`_refine_fundamental` on the library's Levenberg-Marquardt
     loop (:func:`~torchcam3d.geometry._common.refine_on_host`; values only): ``J^T J`` and ``J^T r``
@@ -436,7 +439,7 @@ def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
             return (U1, r1, V1, *rest), cost1
 
         (U, r, V, *_), _ = refine_on_host((U, r, V, Fm, e, JF), cost, linearize, retract,
-                                          max_iterations, ftol)
+                                          max_iterations, ftol, tau=_TAU)
         return U, r, V
 
 
