@@ -443,12 +443,33 @@ def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
         return U, r, V
 
 
+def _common_scale_normalisation(points1, points2):
+    """Similarities ``T1, T2`` moving each point set to zero mean with one scale for both
+    (mean distance sqrt(2) over both sets).  Translations leave the Sampson distance unchanged
+    and a common scale multiplies it by that scale, so the Sampson optimum maps to itself; in
+    these coordinates the rank-2 parametrisation ``U diag(1, r, 0) V^T`` is well conditioned
+    (in pixels ``r`` is ~1e-4)."""
+    c1, c2 = points1.mean(0), points2.mean(0)
+    d = 0.5 * ((points1 - c1).norm(dim=-1).mean() + (points2 - c2).norm(dim=-1).mean())
+    s = 2.0**0.5 / d.clamp_min(torch.finfo(points1.dtype).tiny)
+    eye = torch.eye(3, dtype=points1.dtype, device=points1.device)
+    T1, T2 = eye * s, eye * s
+    T1[2, 2] = T2[2, 2] = 1.0
+    T1[:2, 2], T2[:2, 2] = -s * c1, -s * c2
+    return T1, T2
+
+
 def _refine_fundamental(F, points1, points2, iters=30):
     """Least squares on the Sampson distance over the rank-2 manifold
-    ``F = U diag(1, s, 0) V^T``: :func:`_gauss_newton_fundamental`, then the implicit-function
-    gradients of :func:`_refine_fundamental_lm` when a gradient is recorded."""
-    U, r, V = _gauss_newton_fundamental(F.detach(), points1.detach(), points2.detach(), iters)
-    F1 = _unit((U * torch.tensor([1.0, r, 0.0], dtype=U.dtype, device=U.device)) @ V.T)
+    ``F = U diag(1, s, 0) V^T``: :func:`_gauss_newton_fundamental` in the coordinates of
+    :func:`_common_scale_normalisation`, then the implicit-function gradients of
+    :func:`_refine_fundamental_lm` when a gradient is recorded."""
+    p1, p2 = points1.detach(), points2.detach()
+    T1, T2 = _common_scale_normalisation(p1, p2)
+    Fn = _unit(torch.linalg.solve(T2.T, torch.linalg.solve(T1.T, F.detach().T).T))
+    U, r, V = _gauss_newton_fundamental(Fn, _apply(T1, p1), _apply(T2, p2), iters)
+    Fn = (U * torch.tensor([1.0, r, 0.0], dtype=U.dtype, device=U.device)) @ V.T
+    F1 = _unit(T2.T @ Fn @ T1)
     if torch.is_grad_enabled() and any(a.requires_grad for a in (F, points1, points2)):
         return _refine_fundamental_lm(F1, points1, points2, 0)
     return F1
