@@ -33,10 +33,12 @@ def edge_functions(x, y):
     return [x[1] * y[2] - y[1] * x[2], x[2] * y[0] - y[2] * x[0], x[0] * y[1] - y[0] * x[1]]
 
 
-def nearest_line(sw, inv):
+def nearest_line(sw, inv, negated=False):
     """The largest signed distance ``max_i -w_i inv_i`` to the three edge lines (negative
-    inside), ``inv[i]`` the reciprocal length of the edge opposite vertex ``i``."""
-    return torch.maximum(torch.maximum(sw[0] * -inv[0], sw[1] * -inv[1]), sw[2] * -inv[2])
+    inside), ``inv[i]`` the reciprocal length of the edge opposite vertex ``i`` (``negated``:
+    ``inv`` holds ``-inv`` already, so no pass negates it)."""
+    n = inv if negated else [-t for t in inv]
+    return torch.maximum(torch.maximum(sw[0] * n[0], sw[1] * n[1]), sw[2] * n[2])
 
 
 def weighted_key(w, kz, total):

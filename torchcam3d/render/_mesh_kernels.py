@@ -189,8 +189,9 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     products and differences commute with a sign; only the sign of an exact zero can change,
     which no depth key or inside test sees, so the distance order keeps the old form).
     ``bound = (lb, upper)`` (soft depth order): pairs whose face's key bound ``upper[col]``
-    is below the pixel's k-th best lower bound ``lb[pid]`` are dropped before their keys are
-    formed (:func:`_kth_lower_bound`). With the compiled kernels, soft mode goes through
+    is below the pixel's k-th best lower bound ``lb[pid]`` (:func:`_kth_lower_bound`, or an
+    earlier pass's k-th best keys) are dropped before their keys are formed, in
+    :func:`_grid_candidates_bounded`. With the compiled kernels, soft mode goes through
     :func:`_grid_candidates_fused`, which tests each pair's own key against ``bound``'s
     ``lb`` or against ``kth`` (an earlier pass's k-th best keys, as :class:`_Sink` does).
     Returns the candidates' flat pixel ids, keys (larger is better) and global face ids.
@@ -198,6 +199,8 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
     if soft and compiled_kernels_enabled():
         lb = bound[0] if bound is not None else kth  # the fused kernel tests the pair's key
         return _grid_candidates_fused(ft, sel, radius, by_distance, width, lb)
+    if soft and bound is not None:
+        return _grid_candidates_bounded(ft, sel, radius, width, bound)
     n = ft.nb.index_select(1, sel)  # (2, G) true sizes
     nx, ny = int(n[0].max()), int(n[1].max())
     padded = not bool(((n[0] == nx) & (n[1] == ny)).all())
@@ -228,31 +231,67 @@ def _grid_candidates(ft, sel, radius, soft, by_distance, width, bound=None, kth=
                  & (torch.arange(ny, device=n.device) < n[1, :, None])[:, :, None])
     local = ((torch.arange(ny, device=o.device) * width)[:, None]
              + torch.arange(nx, device=o.device))  # (ny, nx)
-    if bound is not None:
-        lb, upper = bound
-        pid_grid = ft.base.index_select(0, sel)[:, None, None] + local
-        if padded:  # padding past the last pixel is masked out; keep its index in range
-            pid_grid.clamp_(max=lb.numel() - 1)
-        cand &= lb.index_select(0, pid_grid.view(-1)).view_as(cand) <= upper.index_select(
-            0, sel)[:, None, None]
     idx = torch.nonzero(cand.reshape(-1)).squeeze(-1)
     g = torch.div(idx, ny * nx, rounding_mode="floor")
-    if bound is not None:
-        pid = pid_grid.view(-1).index_select(0, idx)
-    else:
-        pid = ft.base.index_select(0, sel).index_select(0, g)
-        pid += local.view(-1).index_select(0, idx - g * (ny * nx))
+    pid = ft.base.index_select(0, sel).index_select(0, g)
+    pid += local.view(-1).index_select(0, idx - g * (ny * nx))
     gid = ft.gid.index_select(0, sel).index_select(0, g)
     if soft and by_distance:
         return pid, -line.reshape(-1).index_select(0, idx), gid
-    if soft and bound is None:  # most of a blur-expanded box is candidates: key on the grid
+    if soft:  # most of a blur-expanded box is candidates: key on the grid
         key = soft_key(sw, kz[:, :, None, None])
         return pid, key.reshape(-1).index_select(0, idx), gid
     w = [t.expand_as(cand).reshape(-1).index_select(0, idx) for t in sw]
     kzg = [kz[i].index_select(0, g) for i in range(3)]
-    if soft:  # the same arithmetic on the surviving pairs only
-        return pid, soft_key(w, kzg), gid
     return pid, weighted_key(w, kzg, area2.abs().index_select(0, g)), gid
+
+
+def _grid_candidates_bounded(ft, sel, radius, width, bound):
+    """:func:`_grid_candidates` in soft depth order with ``bound = (lb, upper)``, eager: the
+    bound is tested first on the whole grid (one gather of ``lb`` and one comparison per
+    pair; it drops about two thirds of a dense mesh's pairs, the edge-line test a tenth),
+    and the edge functions, line distances and keys are formed on its survivors only, from
+    per-face ``(G, nx)`` / ``(G, ny)`` tables of ``s (v_x - p_x)`` and ``v_y - p_y``: per pair
+    the same products, differences and key as on the grid (bitwise the same candidates)."""
+    lb, upper = bound
+    n = ft.nb.index_select(1, sel)  # (2, G) true sizes
+    nx, ny = int(n[0].max()), int(n[1].max())
+    G = sel.numel()
+    dev = n.device
+    base = ft.base.index_select(0, sel)
+    local = (torch.arange(ny, device=dev) * width)[:, None] + torch.arange(nx, device=dev)
+    pid_grid = (base[:, None, None] + local).view(-1)  # (G ny nx,)
+    padded = not bool(((n[0] == nx) & (n[1] == ny)).all())
+    if padded:  # padding past the last pixel is masked out; keep its index in range
+        pid_grid.clamp_(max=lb.numel() - 1)
+    cand = (lb.index_select(0, pid_grid).view(G, ny, nx)
+            <= upper.index_select(0, sel)[:, None, None])
+    if padded:
+        cand &= ((torch.arange(nx, device=dev) < n[0, :, None])[:, None, :]
+                 & (torch.arange(ny, device=dev) < n[1, :, None])[:, :, None])
+    idx = torch.nonzero(cand.view(-1)).squeeze(-1)
+    gy = torch.div(idx, nx, rounding_mode="floor")  # (face, row) = g ny + ly, idx = gy nx + lx
+    g = torch.div(gy, ny, rounding_mode="floor")
+    gx = (idx - gy * nx).add_(g * nx)  # (face, column) = g nx + lx
+    dt = ft.x.dtype
+    o = ft.j0.index_select(1, sel).to(dt)
+    px = (o[0, :, None] + torch.arange(nx, dtype=dt, device=dev)) + 0.5  # (G, nx)
+    py = (o[1, :, None] + torch.arange(ny, dtype=dt, device=dev)) + 0.5  # (G, ny)
+    vx, vy = ft.x.index_select(1, sel), ft.y.index_select(1, sel)  # (3, G)
+    area2 = ft.area2.index_select(0, sel)
+    s = area2.sign()[:, None]
+    xt = ((vx[:, :, None] - px) * s).view(3, G * nx).index_select(1, gx)  # (3, M)
+    yt = (vy[:, :, None] - py).view(3, G * ny).index_select(1, gy)
+    sw = edge_functions(xt, yt)
+    ex, ey = vx.roll(-2, 0) - vx.roll(-1, 0), vy.roll(-2, 0) - vy.roll(-1, 0)  # opposite v_i
+    inv = torch.where(area2 != 0, ex * ex + ey * ey, torch.ones_like(ex)).rsqrt()
+    line = nearest_line(sw, (-inv).index_select(1, g), negated=True)
+    keep = torch.nonzero(line < radius).squeeze(-1)
+    g = g.index_select(0, keep)
+    kz = ft.kz.index_select(1, sel).index_select(1, g)
+    key = soft_key([w.index_select(0, keep) for w in sw], kz)
+    pid = pid_grid.index_select(0, idx.index_select(0, keep))
+    return pid, key, ft.gid.index_select(0, sel).index_select(0, g)
 
 
 def _grid_candidates_fused(ft, sel, radius, by_distance, width, lb):
@@ -659,10 +698,33 @@ def _kth_largest(rows: torch.Tensor, k: int) -> torch.Tensor:
     return _network_kth(rows, k)
 
 
+def _selection_network(n: int, k: int):
+    """``[(i, j, max_needed, min_needed)]``: the comparators of :func:`_sorting_network` on
+    which wire ``k - 1``'s output depends, each with which of its two outputs a later
+    comparator (or the result) reads (for 16 wires and k = 8, 91 of the 126 operations)."""
+    key = (n, k)
+    if key not in _SELECTION_NETWORKS:
+        need, out = {k - 1}, []
+        for i, j in reversed(_sorting_network(n)):
+            hi, lo = i in need, j in need
+            if hi or lo:
+                out.append((i, j, hi, lo))
+                need |= {i, j}
+        _SELECTION_NETWORKS[key] = out[::-1]
+    return _SELECTION_NETWORKS[key]
+
+
+_SELECTION_NETWORKS: dict = {}
+
+
 def _network_kth(rows, k: int):
     w = list(rows.unbind(0))
-    for i, j in _sorting_network(rows.shape[0]):
-        w[i], w[j] = torch.maximum(w[i], w[j]), torch.minimum(w[i], w[j])
+    for i, j, hi, lo in _selection_network(rows.shape[0], k):
+        a, b = w[i], w[j]
+        if hi:
+            w[i] = torch.maximum(a, b)
+        if lo:
+            w[j] = torch.minimum(a, b)
     return w[k - 1]
 
 
@@ -722,8 +784,8 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     :func:`_kth_lower_bound` (pairs whose face lies wholly behind a proven lower bound of the
     pixel's k-th best key get no key formed); the others are then skipped where
     :func:`_hidden_faces` proves them behind every pixel's k-th best, and their remaining
-    candidates are filtered by it (the hard rasteriser's few pairs per face make these passes
-    cost more than they save).
+    pairs are filtered by it before their keys are formed, as with the lower bound (the hard
+    rasteriser's few pairs per face make these passes cost more than they save).
     """
     N, F, height, width = dims
     npix = N * height * width
@@ -746,5 +808,5 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     rest = live[~first]
     kth = best[0][:, -1].to(torch.float32).contiguous()  # (a compiled kernel reads it)
     rest = rest[~_hidden_faces(ft, rest, upper, kth, dims, soft)]
-    _evaluate_faces(ft, rest, *args, kth=kth)
+    _evaluate_faces(ft, rest, *args, kth=kth, bound=(kth, upper))
     return best[1]

@@ -71,10 +71,12 @@ def _backward(vx, vy, vz, px, py, bary, depth, area2, b, total_b, bc, t, qx, qy,
     # compiler can fuse the whole backward into one loop)
     gx, gy = [0.0] * 3, [0.0] * 3
     # barycentrics and depth -> normalised clamped barycentrics bc (and z)
-    gb = g_bary.t()  # (3, M)
+    # (3, M) rows, contiguous like the saved rows: mixed layouts make every elementwise pass
+    # below a strided loop
+    gb = g_bary.t().contiguous()
     if perspective_correct:
         # bary_i = (bc_i / z_i) / S, depth = 1 / S, S = sum_j bc_j / z_j
-        gw = depth * (gb - (gb * bary.t()).sum(0) - g_depth * depth)  # dL / d(bc_i / z_i)
+        gw = depth * (gb - (g_bary * bary).sum(-1) - g_depth * depth)  # dL / d(bc_i / z_i)
         g_bc = gw / vz
         gz = -gw * bc / (vz * vz)
     else:
