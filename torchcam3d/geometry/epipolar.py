@@ -172,7 +172,17 @@ def fundamental_7point(
         points1, points2 = points1[None], points2[None]
     check_correspondences(points1, points2, 7, check_collinear=False)
     T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
-    A = _design(_apply(T1, points1), _apply(T2, points2))  # (K, 7, 9)
+    Fs, real = _seven_point(_apply(T1, points1), _apply(T2, points2))
+    Fs = _unit(T2.transpose(-1, -2)[:, None] @ Fs @ T1[:, None])
+    if squeeze:
+        return Fs[0], real[0]
+    return Fs, real
+
+
+def _seven_point(x1: torch.Tensor, x2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`fundamental_7point` on normalised points ``(K, 7, 2)``, no checks: ``(K, 3, 3,
+    3)`` candidates in the normalised coordinates (not scaled) and the ``(K, 3)`` real mask."""
+    A = _design(x1, x2)  # (K, 7, 9)
     F1, F2 = _null_space_7x9(A)
     # det(l F1 + (1 - l) F2) = c0 l^3 + c1 l^2 + c2 l + c3: fit by four evaluations (exact)
     ls = torch.tensor([0.0, 1.0, -1.0, 2.0], dtype=A.dtype, device=A.device)
@@ -185,10 +195,6 @@ def fundamental_7point(
     Fs = (
         roots[..., None, None] * F1[:, None] + (1 - roots)[..., None, None] * F2[:, None]
     )  # (K, 3, 3, 3)
-    Fs = T2.transpose(-1, -2)[:, None] @ Fs @ T1[:, None]
-    Fs = _unit(Fs)
-    if squeeze:
-        return Fs[0], real[0]
     return Fs, real
 
 
@@ -249,11 +255,14 @@ def _max_line_distance2_cols(F, hom1, hom2):
 
 def _sampson2_cols(F, hom1, hom2):
     """Squared Sampson distances ``(K, N)`` of ``F (K, 3, 3)`` for homogeneous points given as
-    columns ``hom1, hom2 (3, N)``."""
-    Fx1 = F @ hom1
-    Ftx2 = F.transpose(-1, -2) @ hom2
-    num = (Fx1 * hom2).sum(-2)
-    den = Fx1[:, :2].square_().sum(-2) + Ftx2[:, :2].square_().sum(-2)
+    columns ``hom1, hom2 (3, N)`` (last row ones).  Two batched matmuls, then per-component
+    passes on ``(K, N)`` (reductions over a size-3 dimension are slow on CPU)."""
+    Fx1 = F @ hom1  # (K, 3, N): epipolar lines in image 2
+    Ftx2 = F[:, :, :2].transpose(-1, -2) @ hom2  # (K, 2, N): line normals in image 1
+    a, b = Fx1[:, 0], Fx1[:, 1]
+    num = torch.addcmul(torch.addcmul(Fx1[:, 2], a, hom2[0]), b, hom2[1])
+    den = torch.addcmul(torch.addcmul(a * a, b, b), Ftx2[:, 0], Ftx2[:, 0])
+    den.addcmul_(Ftx2[:, 1], Ftx2[:, 1])
     return num.square_().div_(den)
 
 
@@ -573,10 +582,13 @@ def _robust_fundamental(
 ):
     n = points1.shape[0]
 
-    def solver(idx):
+    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
+    x1n, x2n = _apply(T1, points1), _apply(T2, points2)
+
+    def solver(idx):  # 7-point samples of the (globally) normalised points, no input checks
         idx = idx.to(points1.device)
-        Fs, real = fundamental_7point(points1[idx], points2[idx])
-        Fs = Fs.flatten(0, 1)
+        Fs, real = _seven_point(x1n[idx], x2n[idx])
+        Fs = _unit(T2.T @ Fs.flatten(0, 1) @ T1)
         return Fs, real.flatten() & torch.isfinite(Fs).flatten(1).all(-1)
 
     hom1 = to_homogeneous(points1).T.contiguous()  # (3, N)
@@ -586,9 +598,6 @@ def _robust_fundamental(
         if sel is None:
             return _sampson2_cols(Fs, hom1, hom2)
         return _sampson2_cols(Fs, hom1[:, sel], hom2[:, sel])
-
-    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
-    x1n, x2n = _apply(T1, points1), _apply(T2, points2)
 
     def local_fit(mask):
         return _eight_point_fast(x1n[mask], x2n[mask], T1, T2)
