@@ -1,196 +1,218 @@
-"""Camera benchmark: projection and undistortion vs kornia and OpenCV, ratios in one run.
+"""Camera benchmark: ``cam.project`` / ``cam.unproject`` against kornia and OpenCV, one run.
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/bench_cameras.py               # eager kernels, 2 threads
-    .venv/bin/python benchmarks/bench_cameras.py --compiled    # also torch.compile'd kernels
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_cameras.py
+    OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_cameras.py --compiled
 
-Every number is the minimum over ``--repeat`` timed calls after one warm-up call, measured in
-this process next to its peers (the machine may be shared: compare ratios, not absolute
-times).  The memory-bandwidth reference is the time to copy the inputs once.  Undistortion
-accuracy is the maximum error in pixels against a float64 ground truth (inputs are float32).
-At the end, ``benchmarks/bench_lie.py``'s ``run(n)`` is called when that file exists.
+Everything goes through the API a user calls, float32, no gradient, 2 threads
+(``torch.set_num_threads``, ``cv2.setNumThreads``): a ``PinholeCamera`` with a pose and five
+Brown-Conrady coefficients, ``cam.project(points_world)`` against kornia's
+``transform_points`` + ``project_points`` + ``distort_points``, and
+``cam.unproject(pixels, depth)`` (undistortion, back-projection and the inverse pose) against
+kornia's ``undistort_points`` and ``cv2.undistortPoints(..., P=K)`` (which only undistort).
+Each row is the minimum over ``--rounds`` rounds in which ours and the peers run one after
+the other (interleaved, so that load from other processes hits every contender alike);
+ratios are peer time / our time.  Accuracy: the largest error in pixels against a float64
+ground truth (pixels of the ideal camera).  First call: ``cam.project`` / ``cam.unproject``
+timed on their first call in a fresh Python process (after import and camera construction).
+``--compiled`` adds the rows of ``torchcam3d.set_backend("compiled")`` (torch.compile; the
+compilation itself is excluded from those rows and printed).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import json
+import subprocess
+import sys
 import time
-from pathlib import Path
 
 import torch
 
-from torchcam3d.cameras import PinholeCamera, _kernels
-from torchcam3d.cameras.distortion import brown_conrady_distort
-from torchcam3d.cameras.projection import pinhole_project, undistort_pixels
+import torchcam3d as tc
+from torchcam3d.cameras import PinholeCamera
+from torchcam3d.lie import se3_exp
 
-K_LIST = [[500.0, 0.0, 320.5], [0.0, 500.0, 240.5], [0.0, 0.0, 1.0]]
+K_LIST = [[500.0, 0.0, 320.5], [0.0, 500.0, 240.5], [0.0, 0.0, 1.0]]  # OpenCV convention
 DIST = [0.1, -0.05, 0.001, 0.002, 0.01]
+WIDTH, HEIGHT = 640, 480
 
 
-def timeit(fn, repeat: int) -> float:
-    """Minimum wall time in seconds over ``repeat`` calls after one warm-up call."""
-    fn()
-    best = float("inf")
-    for _ in range(repeat):
-        start = time.perf_counter()
+def _setup(n: int, dtype=torch.float32):
+    """A posed camera (torchcam3d convention: principal point + 0.5), world points, pixels."""
+    g = torch.Generator().manual_seed(0)
+    T = se3_exp(torch.tensor([0.1, -0.2, 0.3, 0.05, -0.1, 0.2], dtype=torch.float64))
+    K = torch.tensor(K_LIST, dtype=torch.float64)
+    K_ours = K.clone()
+    K_ours[:2, 2] += 0.5
+    d = torch.tensor(DIST, dtype=torch.float64)
+    # camera-frame points filling the image: pixels of the ideal camera, depth in [2, 4]
+    ideal = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([float(WIDTH), float(HEIGHT)])
+    xy = (ideal - K_ours[:2, 2]) / K_ours.diagonal()[:2]
+    z = 2 + 2 * torch.rand(n, 1, generator=g, dtype=torch.float64)
+    points_cam = torch.cat((xy * z, z), 1)
+    points_world = (points_cam - T[:3, 3]) @ T[:3, :3]
+    cam64 = PinholeCamera(K=K_ours, cam_from_world=T, height=HEIGHT, width=WIDTH, distortion=d)
+    with torch.no_grad():
+        pixels64, depth64 = cam64.project(points_world)
+    kw = dict(K=K_ours.to(dtype), height=HEIGHT, width=WIDTH, distortion=d.to(dtype))
+    cam = PinholeCamera(cam_from_world=T.to(dtype), **kw)
+    cam_eye = PinholeCamera(**kw)  # accuracy: no float32 rounding of a rigid motion
+    return dict(cam=cam, cam_eye=cam_eye, T=T, K=K, d=d, ideal=ideal,
+                points_world=points_world.to(dtype), pixels=pixels64[0].to(dtype),
+                depth=depth64[0].to(dtype), dtype=dtype)
+
+
+def _ideal_from_cam(s, points_cam: torch.Tensor) -> torch.Tensor:
+    """Pixels of the ideal camera (torchcam3d convention) of camera-frame points, float64."""
+    K, p = s["K"], points_cam.double()
+    return p[..., :2] / p[..., 2:] * K.diagonal()[:2] + K[:2, 2] + 0.5
+
+
+def _time_interleaved(contenders: dict, rounds: int) -> dict:
+    """Minimum wall time per contender over ``rounds`` interleaved rounds (one warm-up)."""
+    best = {name: float("inf") for name in contenders}
+    for fn in contenders.values():
         fn()
-        best = min(best, time.perf_counter() - start)
+    for _ in range(rounds):
+        for name, fn in contenders.items():
+            start = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - start)
     return best
 
 
-def _data(n: int):
-    g = torch.Generator().manual_seed(0)
-    z = 2 + 2 * torch.rand(n, 1, generator=g, dtype=torch.float64)
-    xy = (2 * torch.rand(n, 2, generator=g, dtype=torch.float64) - 1) * 0.6 * z
-    points64 = torch.cat((xy, z), 1)
-    return points64
-
-
-def bench_projection(n: int, repeat: int, rows: list, label: str) -> None:
+def projection_contenders(s) -> dict:
     from kornia.geometry.calibration import distort_points
     from kornia.geometry.camera import project_points
+    from kornia.geometry.linalg import transform_points
 
-    points = _data(n).float()
-    K = torch.tensor(K_LIST)
-    d = torch.tensor(DIST)
-    intr = torch.tensor([K[0, 0], K[1, 1], K[0, 2] + 0.5, K[1, 2] + 0.5])  # OpenCV/kornia -> ours
-    copy = timeit(lambda: points.clone(), repeat)
-    rows.append(("copy points (1x read+write, bandwidth reference)", copy, None, ""))
+    cam, pts = s["cam"], s["points_world"]
+    T, K, d = s["T"].to(s["dtype"]), s["K"].to(s["dtype"]), s["d"].to(s["dtype"])
 
-    kornia_fwd = timeit(lambda: distort_points(project_points(points, K), K, d), repeat)
-    ours_fwd = timeit(lambda: pinhole_project(points, intr, d), repeat)
-    cam = PinholeCamera(K=K, height=480, width=640, distortion=d)
-    cam_fwd = timeit(lambda: cam.project(points), repeat)
-    # agreement of the two (OpenCV pixel-centre shift of 0.5 px)
-    ref = distort_points(project_points(points, K), K, d) + 0.5
-    err = float((pinhole_project(points, intr, d)[0] - ref).abs().max())
-    rows.append(("kornia project_points + distort_points (fwd)", kornia_fwd, 1.0, ""))
-    rows.append((f"ours pinhole_project (fwd, camera-frame points; {label})", ours_fwd, kornia_fwd / ours_fwd, f"max |ours - kornia| = {err:.1e} px"))
-    rows.append((f"ours PinholeCamera.project (fwd, world points + pose; {label})", cam_fwd, kornia_fwd / cam_fwd, ""))
+    def kornia():
+        return distort_points(project_points(transform_points(T, pts), K), K, d)
 
-    pts_g = points.clone().requires_grad_()
-    k_g = K.clone().requires_grad_()
-    d_g = d.clone().requires_grad_()
-
-    def kornia_fb():
-        distort_points(project_points(pts_g, k_g), k_g, d_g).sum().backward()
-
-    cam.set_learnable(pose=True, intrinsics=True, distortion=True)
-
-    def ours_fb():
-        cam.project(pts_g)[0].sum().backward()
-
-    kornia_fb_t = timeit(kornia_fb, repeat)
-    ours_fb_t = timeit(ours_fb, repeat)
-    rows.append(("kornia fwd+bwd (points, K, dist)", kornia_fb_t, kornia_fwd / kornia_fb_t, ""))
-    rows.append((f"ours PinholeCamera.project fwd+bwd (pts, pose, K, dist; {label})", ours_fb_t, kornia_fwd / ours_fb_t, "ratio vs kornia *forward*"))
+    return {"ours": lambda: cam.project(pts), "kornia": kornia}
 
 
-def bench_undistortion(n: int, repeat: int, rows: list, label: str) -> None:
+def unprojection_contenders(s) -> dict:
     import cv2
     from kornia.geometry.calibration import undistort_points
 
-    K64 = torch.tensor(K_LIST, dtype=torch.float64)
-    d64 = torch.tensor(DIST, dtype=torch.float64)
-    g = torch.Generator().manual_seed(1)
-    # ground truth: undistorted normalised points covering the 640x480 image
-    xy = (torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([640.0, 480.0], dtype=torch.float64) - K64[:2, 2]) / K64.diagonal()[:2]
-    truth_px = xy * K64.diagonal()[:2] + K64[:2, 2]  # OpenCV pixel convention
-    distorted_px = brown_conrady_distort(xy, d64) * K64.diagonal()[:2] + K64[:2, 2]
-    uv = distorted_px.float()
-    K, d = K64.float(), d64.float()
-    f, c = K.diagonal()[:2], K[:2, 2]
-
-    intr = torch.stack((f[0], f[1], c[0], c[1]))  # the 0.5 px shift cancels in undistortion
-
-    def ours():
-        return undistort_pixels(uv, intr, d)[0]
-
-    def kornia():
-        return undistort_points(uv, K, d)
-
-    uv_np = uv.numpy().reshape(-1, 1, 2)
-    K_np, d_np = K64.numpy(), d64.numpy()
+    cam, uv, depth = s["cam"], s["pixels"], s["depth"]
+    K, d = s["K"].to(s["dtype"]), s["d"].to(s["dtype"])
+    uv_cv = (uv - 0.5).numpy().reshape(-1, 1, 2)  # OpenCV pixel convention
+    K_np, d_np = s["K"].numpy(), s["d"].numpy()
 
     def opencv():
-        return torch.from_numpy(cv2.undistortPoints(uv_np, K_np, d_np, P=K_np).reshape(-1, 2))
+        return torch.from_numpy(cv2.undistortPoints(uv_cv, K_np, d_np, P=K_np).reshape(-1, 2))
 
-    def error(out):
-        return float((out.double() - truth_px).abs().max())
-
-    t_cv = timeit(opencv, repeat)
-    t_k = timeit(kornia, max(1, repeat // 2))
-    t_o = timeit(ours, repeat)
-    rows.append(("cv2.undistortPoints (default: 5 fixed-point iterations)", t_cv, 1.0, f"max err {error(opencv()):.1e} px"))
-    rows.append(("kornia undistort_points (5 iterations)", t_k, t_cv / t_k, f"max err {error(kornia()):.1e} px"))
-    rows.append((f"ours undistort_pixels ({label})", t_o, t_cv / t_o, f"max err {error(ours()):.1e} px; {t_k / t_o:.2f}x kornia"))
+    return {
+        "ours": lambda: cam.unproject(uv, depth),
+        "kornia": lambda: undistort_points(uv - 0.5, K, d),
+        "OpenCV": opencv,
+    }
 
 
-def print_rows(title: str, rows: list) -> None:
-    print(f"\n{title}")
-    print(f"{'what':<76} {'time [ms]':>10} {'ratio':>7}  note")
-    for name, t, ratio, note in rows:
-        r = "" if ratio is None else f"{ratio:.2f}x"
-        print(f"{name:<76} {1e3 * t:>10.2f} {r:>7}  {note}")
+def accuracy(s, contenders) -> dict:
+    """Largest pixel error of each unprojection contender against the float64 truth.
+
+    Ours: ``cam.unproject`` of a camera with the same intrinsics and distortion at the
+    identity pose (the float32 rounding of a rigid motion of the points is not part of the
+    undistortion's error), pixels recomputed from the returned points in float64.
+    """
+    ideal = s["ideal"]
+    out = {"ours": _ideal_from_cam(s, s["cam_eye"].unproject(s["pixels"], s["depth"])[0])}
+    out["kornia"] = contenders["kornia"]().double() + 0.5
+    out["OpenCV"] = contenders["OpenCV"]().double() + 0.5
+    return {k: float((v - ideal).abs().max()) for k, v in out.items()}
 
 
-def run_lie_benchmark(n: int) -> None:
-    path = Path(__file__).with_name("bench_lie.py")
-    if not path.exists():
-        print("\n(benchmarks/bench_lie.py not found: Lie-group benchmark skipped)")
-        return
-    spec = importlib.util.spec_from_file_location("bench_lie", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    print("\nLie groups (benchmarks/bench_lie.py run(n)):")
-    module.run(n)
+_FIRST_CALL = """
+import json, sys, time
+t0 = time.perf_counter()
+import torch
+torch.set_num_threads({threads})
+sys.path.insert(0, {here!r})
+import bench_cameras as b
+import torchcam3d as tc
+t1 = time.perf_counter()
+tc.set_backend({backend!r})
+s = b._setup({n})
+cam = s["cam"]
+with torch.no_grad():
+    t2 = time.perf_counter()
+    cam.{op}
+    t3 = time.perf_counter()
+    cam.{op}
+    t4 = time.perf_counter()
+print(json.dumps(dict(import_s=t1 - t0, first_s=t3 - t2, second_s=t4 - t3)))
+"""
+
+
+def first_call(op: str, n: int, threads: int, backend: str) -> dict:
+    """First and second call of ``cam.<op>`` in a fresh process (seconds)."""
+    from pathlib import Path
+
+    code = _FIRST_CALL.format(threads=threads, here=str(Path(__file__).parent), n=n, op=op,
+                              backend=backend)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1_000_000, help="points / pixels")
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--compiled", action="store_true", help="also time the torch.compile'd kernels")
-    parser.add_argument("--skip-lie", action="store_true")
+    parser.add_argument("--compiled", action="store_true",
+                        help="also time set_backend('compiled') (torch.compile)")
+    parser.add_argument("--skip-first-call", action="store_true")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    try:
-        import cv2
+    import cv2
 
-        cv2.setNumThreads(args.threads)
-    except ImportError:  # pragma: no cover
-        pass
-    print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, n={args.n}, float32, repeat={args.repeat} (min)")
-    _kernels.use_compiled_kernels(False)
-    rows: list = []
-    bench_projection(args.n, args.repeat, rows, "eager")
-    if args.compiled:
-        _kernels.use_compiled_kernels(True)
-        start = time.perf_counter()
-        warm = PinholeCamera(K=torch.tensor(K_LIST), height=480, width=640, distortion=torch.tensor(DIST), learn_pose=True, learn_intrinsics=True, learn_distortion=True)
-        pts = torch.rand(16, 3).add_(torch.tensor([0.0, 0.0, 1.0])).requires_grad_()
-        warm.project(pts)[0].sum().backward()
-        pinhole_project(pts.detach(), torch.tensor([500.0, 500, 320, 240]), torch.tensor(DIST))
-        print(f"(torch.compile of the projection kernels took {time.perf_counter() - start:.1f} s, excluded)")
-        bench_projection(args.n, args.repeat, rows, "torch.compile'd")
-        _kernels.use_compiled_kernels(False)
-    print_rows("Projection, 5-coefficient Brown-Conrady (ratio = kornia forward time / this)", rows)
+    cv2.setNumThreads(args.threads)
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, n = {args.n}, float32, "
+          f"no grad, minimum of {args.rounds} interleaved rounds")
+    s = _setup(args.n)
+    backends = ["eager"] + (["compiled"] if args.compiled else [])
     rows = []
-    bench_undistortion(args.n, args.repeat, rows, "eager, Newton to convergence")
-    if args.compiled:
-        _kernels.use_compiled_kernels(True)
-        start = time.perf_counter()
-        undistort_pixels(torch.zeros(8, 2), torch.tensor([500.0, 500, 320, 240]), torch.tensor(DIST))
-        print(f"(torch.compile of the undistortion kernel took {time.perf_counter() - start:.1f} s, excluded)")
-        steps = _kernels.COMPILED_NEWTON_STEPS
-        bench_undistortion(args.n, args.repeat, rows, f"torch.compile'd, 1 fixed-point + {steps} Newton")
-        _kernels.use_compiled_kernels(False)
-    print_rows("Undistortion of pixels (ratio = cv2 time / this)", rows)
-    if not args.skip_lie:
-        run_lie_benchmark(args.n)
+    with torch.no_grad():
+        for backend in backends:
+            with tc.set_backend(backend):
+                if backend == "compiled":
+                    start = time.perf_counter()
+                    s["cam"].project(s["points_world"][:64])
+                    s["cam"].unproject(s["pixels"][:64], s["depth"][:64])
+                    print(f"(compiled backend: first calls incl. compilation "
+                          f"{time.perf_counter() - start:.1f} s, excluded)")
+                proj = _time_interleaved(projection_contenders(s), args.rounds)
+                con = unprojection_contenders(s)
+                unproj = _time_interleaved(con, args.rounds)
+                err = accuracy(s, con)
+            label = "default" if backend == "eager" else "compiled"
+            rows.append((f"cam.project ({label})", proj["ours"], f"{proj['kornia'] / proj['ours']:.2f}x kornia", ""))
+            rows.append((f"cam.unproject ({label})", unproj["ours"],
+                         f"{unproj['kornia'] / unproj['ours']:.2f}x kornia, "
+                         f"{unproj['OpenCV'] / unproj['ours']:.2f}x OpenCV", f"{err['ours']:.1e}"))
+        rows.append(("kornia transform + project_points + distort_points", proj["kornia"], "", ""))
+        rows.append(("kornia undistort_points", unproj["kornia"], "", f"{err['kornia']:.1e}"))
+        rows.append(("cv2.undistortPoints", unproj["OpenCV"], "", f"{err['OpenCV']:.1e}"))
+    print(f"\n{'what':<52} {'ms':>8}  {'ours faster by':<30} max error [px]")
+    for name, t, ratio, e in rows:
+        print(f"{name:<52} {1e3 * t:>8.1f}  {ratio:<30} {e}")
+    if not args.skip_first_call:
+        print("\nfirst call in a fresh process (after import and camera construction):")
+        for backend in backends:
+            for op in ("project(s['points_world'])", "unproject(s['pixels'], s['depth'])"):
+                r = first_call(op, args.n, args.threads, backend)
+                name = op.split("(")[0]
+                print(f"  cam.{name} ({'default' if backend == 'eager' else backend}): first "
+                      f"{1e3 * r['first_s']:.0f} ms, second {1e3 * r['second_s']:.0f} ms "
+                      f"(import {r['import_s']:.1f} s)")
 
 
 if __name__ == "__main__":

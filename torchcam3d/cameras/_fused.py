@@ -50,6 +50,13 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
     ``branchless=True`` (for ``torch.compile``) always takes the masked path.
     """
     x, y, z = points_cam.unbind(-1)
+    return forward_planes(x, y, z, intrinsics, coeffs, r2max, branchless)
+
+
+def forward_planes(x, y, z, intrinsics, coeffs, r2max, branchless: bool, out=None):
+    """:func:`_forward_impl` on the coordinates ``x, y, z (...)`` given separately (contiguous
+    planes in the no-grad path of the camera modules, :mod:`._planar`); ``out``: a
+    ``(..., 2)`` tensor the eager path writes the pixels into."""
     in_front = True if branchless else bool(z.amin() > 0) if z.numel() else True
     if branchless or not in_front:
         valid = z > 0
@@ -82,7 +89,7 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
     if branchless:
         pixels = torch.stack((torch.addcmul(cx, xd, fx), torch.addcmul(cy, yd, fy)), dim=-1)
     else:  # write both channels in place: no stacking pass
-        pixels = torch.empty(*xd.shape, 2, dtype=xd.dtype, device=xd.device)
+        pixels = torch.empty(*xd.shape, 2, dtype=xd.dtype, device=xd.device) if out is None else out
         torch.addcmul(cx, xd, fx, out=pixels[..., 0])
         torch.addcmul(cy, yd, fy, out=pixels[..., 1])
     return pixels, valid, (z_safe, xn, yn, r2, radial, den, xd, yd)

@@ -66,35 +66,70 @@ def _newton_step(x, y, ex, ey, a, b, d):
     return x, y
 
 
-def _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid: float):
-    """Validity (converged, det > 0, inside the monotonic radius) and safe outputs."""
+def _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid: float, max_residual=None):
+    """Validity (converged, det > 0, inside the monotonic radius) and safe outputs.
+
+    ``max_residual``: the largest ``|ex|, |ey|`` when the caller knows it; at most
+    ``tol_valid`` every point has converged and, when every determinant is positive and every
+    radius in range too (two reductions), the masking passes are skipped (same result).
+    """
+    det = (a * d).addcmul_(b, b, value=-1)
+    r2 = (x * x).addcmul_(y, y)
+    if max_residual is not None and max_residual <= tol_valid and bool(det.amin() > 0):
+        if _all_below(r2, r2max):
+            return x, y, torch.ones(x.shape, dtype=torch.bool, device=x.device)
     scale = torch.maximum(xd.abs(), yd.abs()).add_(1).mul_(tol_valid)
     converged = torch.maximum(ex.abs(), ey.abs()) <= scale  # false for NaN / inf residuals
-    det = (a * d).addcmul_(b, b, value=-1)
-    valid = converged & (det > 0) & ((x * x).addcmul_(y, y) < r2max)
+    valid = converged & (det > 0) & (r2 < r2max)
     return torch.where(valid, x, xd), torch.where(valid, y, yd), valid
 
 
-def bc_newton(xd, yd, c, r2max, max_iterations: int, tol: float, tol_valid: float):
+def _all_below(r2: torch.Tensor, r2max) -> bool:
+    """``(r2 < r2max).all()``, one reduction over the last dim when ``r2max`` is per row."""
+    if not isinstance(r2max, torch.Tensor):
+        return bool(r2.amax() < r2max)
+    if r2max.dim() == 0 or (r2max.shape[-1] == 1 and r2.dim() == r2max.dim()):
+        return bool((r2.amax(-1, keepdim=True) < r2max).all())
+    return bool((r2 < r2max).all())
+
+
+def _max_abs(ex: torch.Tensor, ey: torch.Tensor) -> float:
+    """``max(|ex|, |ey|)`` over all entries in two ``aminmax`` reductions (NaN if any is NaN)."""
+    (lo_x, hi_x), (lo_y, hi_y) = torch.aminmax(ex), torch.aminmax(ey)
+    return float(torch.stack((-lo_x, hi_x, -lo_y, hi_y)).amax())
+
+
+def bc_newton(
+    xd, yd, c, r2max, max_iterations: int, tol: float, tol_valid: float, *,
+    start=None, polish: bool = False, scale: float | None = None,
+):
     """Solve ``distort(x, y) = (xd, yd)`` by Newton's method; returns ``x, y, valid``.
 
-    Eager, from the distorted point; stops as soon as every residual is below
-    ``tol (1 + max |x_d|)`` (the compiled path is :func:`bc_undistort`).  ``valid``: residual
-    below ``tol_valid (1 + |x_d|)``, positive Jacobian determinant and ``r^2 < r2max``; invalid
-    entries hold ``(xd, yd)``.
+    Eager, from ``start`` (default: the distorted point); stops as soon as every residual is
+    below ``tol scale`` with ``scale = 1 + max |x_d|`` (computed unless given); the compiled
+    path is :func:`bc_undistort`.  ``polish``: one more Newton step from the converged
+    iterate with its residual and Jacobian (no new evaluation), which takes the solution from
+    the stopping tolerance to rounding; the validity test uses the residual before that step
+    (conservative).  ``valid``: residual below ``tol_valid (1 + |x_d|)``, positive Jacobian
+    determinant and ``r^2 < r2max``; invalid entries hold ``(xd, yd)``.
     """
     if xd.numel() == 0:
         return xd, yd, torch.ones_like(xd, dtype=torch.bool)
-    scale = 1 + max(float(xd.abs().amax()), float(yd.abs().amax()))
-    x, y = xd, yd
+    if scale is None:
+        scale = 1 + max(float(xd.abs().amax()), float(yd.abs().amax()))
+    x, y = (xd, yd) if start is None else start
+    residual = None
     for _ in range(max_iterations + 1):
         ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, c)
-        if max(float(ex.abs().amax()), float(ey.abs().amax())) <= tol * scale:
+        residual = _max_abs(ex, ey)
+        if residual <= tol * scale:
+            if polish:
+                x, y = _newton_step(x, y, ex, ey, a, b, d)
             break
         if _ == max_iterations:
             break
         x, y = _newton_step(x, y, ex, ey, a, b, d)
-    return _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid)
+    return _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid, residual)
 
 
 def _fixed_point_start(xd, yd, c):

@@ -42,6 +42,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
+from .._backend import get_backend
 from .._checks import (
     ShapeError,
     check_finite,
@@ -592,10 +593,58 @@ class CameraBase(nn.Module):
             the model's valid region (not an in-image test).  Invalid points have finite pixels
             and finite gradients.
         """
-        points_world = self._check_points(points_world, "points_world", 3)
-        points_cam = _to_cam(self.cam_from_world, points_world)  # (N, P, 3)
-        pixels, depth, valid = self._project_cam(points_cam)
+        fast = self._project_planar(points_world) if self._planar_ok(points_world, 3) else None
+        if fast is not None:
+            pixels, depth, valid = fast
+        else:
+            points_world = self._check_points(points_world, "points_world", 3)
+            points_cam = _to_cam(self.cam_from_world, points_world)  # (N, P, 3)
+            pixels, depth, valid = self._project_cam(points_cam)
         return (pixels, depth, valid) if return_valid else (pixels, depth)
+
+    def _planar_ok(self, points: Any, last: int, depth: Any = None) -> bool:
+        """Whether the planar no-grad kernels of :mod:`._planar` may run (``True``: the
+        structural checks of the checking path would pass; the value checks are folded into
+        the kernels, which return ``None`` to hand over to the checking path)."""
+        if not self._has_planar or get_backend() != "eager":
+            return False
+        if (
+            not isinstance(points, torch.Tensor)
+            or points.dim() not in (2, 3)
+            or points.shape[-1] != last
+            or points.shape[-2] == 0
+            or (points.dim() == 3 and points.shape[0] != len(self))
+            or points.dtype not in (torch.float32, torch.float64)
+            or points.dtype != self.dtype
+            or points.device != self.device
+            or points.device.type == "meta"
+        ):
+            return False
+        tensors = [points]
+        if depth is not None:
+            if (
+                not isinstance(depth, torch.Tensor)
+                or depth.shape != points.shape[:-1]
+                or depth.dtype != points.dtype
+                or depth.device != points.device
+            ):
+                return False
+            tensors.append(depth)
+        if torch.is_grad_enabled():
+            for t in (*tensors, *self.parameters(), *self.buffers()):
+                if t is not None and t.requires_grad:
+                    return False
+        return True
+
+    #: Whether the model has the planar no-grad kernels (``_project_planar``,
+    #: ``_unproject_planar``).
+    _has_planar = False
+
+    def _project_planar(self, points_world: torch.Tensor):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _unproject_planar(self, pixels: torch.Tensor, depth: torch.Tensor):  # pragma: no cover
+        raise NotImplementedError
 
     def project_cam(self, points_cam: torch.Tensor, return_valid: bool = False):
         """Project camera-frame points ``(P, 3)`` or ``(N, P, 3)`` to pixels ``(N, P, 2)``.
@@ -676,6 +725,10 @@ class CameraBase(nn.Module):
         Returns:
             ``points_world (N, P, 3)`` (and ``valid``).
         """
+        if self._planar_ok(pixels, 2, depth):
+            fast = self._unproject_planar(pixels, depth)
+            if fast is not None:
+                return fast if return_valid else fast[0]
         points_cam, valid = self.unproject_cam(pixels, depth, return_valid=True)
         T = self.cam_from_world
         R, t = T[:, :3, :3], T[:, None, :3, 3]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from .._checks import ShapeError, check_finite, check_floating
+from . import _planar
 from .base import CameraBase, _check_image_size
 from .distortion import BROWN_CONRADY_SIZES
 from .jacobians import pinhole_project_jacobians
@@ -80,9 +81,19 @@ class PinholeCamera(CameraBase):
     model_distortion = "brown_conrady"
     distortion_sizes = BROWN_CONRADY_SIZES
 
+    _has_planar = True
+
     def _project_cam(self, points_cam):
         intr, dist = self._params()
         return pinhole_project(points_cam, intr, dist)
+
+    def _project_planar(self, points_world):
+        intr, dist = self._params()
+        return _planar.project_planar(self.cam_from_world, points_world, intr, dist)
+
+    def _unproject_planar(self, pixels, depth):
+        intr, dist = self._params()
+        return _planar.unproject_planar(self.cam_from_world, pixels, depth, intr, dist)
 
     def _unproject_cam(self, pixels, depth):
         intr, dist = self._params()

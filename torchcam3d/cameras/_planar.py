@@ -1,0 +1,124 @@
+"""The no-grad default path of :meth:`PinholeCamera.project` / ``unproject``: planar kernels.
+
+When no gradient is needed (and the backend is eager) the camera modules compute on
+*planes*: the pose transform writes ``x``, ``y``, ``z`` as three contiguous ``(N, P)``
+tensors (nine ``addcmul`` passes reading the interleaved ``(P, 3)`` input once per
+coordinate, instead of a ``(P, 3) @ (3, 3)`` batched GEMM whose inner size 3 runs far below
+bandwidth), every later pass is a contiguous elementwise one, and the result is interleaved
+once at the end.  The formulas are the same functions as the autograd path's: the fused
+projection's :func:`~torchcam3d.cameras._fused.forward_planes` and the Newton solve
+:func:`~torchcam3d.cameras._kernels.bc_newton` (Brown-Conrady terms of :mod:`._bc`).
+
+Validation is folded into the kernels.  A non-finite coordinate of a point makes every
+transformed coordinate of that point non-finite (``inf * 0`` is NaN), so one ``aminmax`` of
+the transformed ``z`` (which the projection needs anyway to test ``z > 0``) detects NaN / inf
+points; for unprojection the ``aminmax`` of the normalised pixels gives the Newton scale and
+the finiteness of the pixels at once.  When such a reduction finds a non-finite value the
+kernel returns ``None`` and the caller runs the checking path, which raises the documented
+error naming the argument (or, for finite inputs that overflowed, computes as before).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ._bc import _bc_coeffs
+from ._fused import forward_planes
+from ._kernels import _fixed_point_start, _max_abs, bc_newton
+from .distortion import _tolerances, brown_conrady_max_radius2
+
+__all__ = ["project_planar", "unproject_planar"]
+
+#: Newton steps at most (the same bound as :func:`~torchcam3d.cameras.brown_conrady_undistort`).
+MAX_ITERATIONS = 20
+
+#: Points per chunk: the temporaries of one chunk (a few dozen planes of 512 KiB in float32)
+#: stay in the processor's cache, so the elementwise passes do not each stream the whole
+#: batch through main memory.
+CHUNK = 1 << 17
+
+
+def _finite(t: torch.Tensor) -> bool:
+    """Whether every entry is finite, in one ``aminmax`` pass."""
+    lo, hi = torch.aminmax(t)
+    return bool(torch.isfinite(lo) & torch.isfinite(hi))
+
+
+def transform_planes(R, t, points, z_out=None) -> list[torch.Tensor]:
+    """``x, y, z`` ``(N, P)`` of ``R (N, 3, 3, 1)``, ``t (N, 3, 1)`` applied to ``points (P, 3)``
+    or ``(N, P, 3)`` (``z_out``: where to write ``z``).
+
+    The input's columns are copied out once (three strided reads) and the nine
+    multiply-adds run on contiguous planes.
+    """
+    px, py, pz = (q.contiguous() for q in points.unbind(-1))
+    planes = []
+    for i in range(3):
+        w = torch.mul(px, R[:, i, 0], out=z_out if i == 2 else None).add_(t[:, i])
+        planes.append(w.addcmul_(py, R[:, i, 1]).addcmul_(pz, R[:, i, 2]))
+    return planes
+
+
+def project_planar(T, points_world, intrinsics, distortion, chunk: int | None = None):
+    """``(pixels (N, P, 2), depth (N, P), valid (N, P))`` or ``None`` (non-finite input).
+
+    ``T (N, 4, 4)``, ``intrinsics (N, 1, 4)``, ``distortion (N, 1, D)`` or ``None``.
+    """
+    R, t = T[:, :3, :3, None], T[:, :3, 3, None]  # (N, 3, 3, 1), (N, 3, 1)
+    n, p = T.shape[0], points_world.shape[-2]
+    chunk = chunk or CHUNK
+    like = dict(dtype=points_world.dtype, device=points_world.device)
+    r2max = None
+    if distortion is not None:
+        _bc_coeffs(distortion)
+        r2max = brown_conrady_max_radius2(distortion)
+    pixels, depth = torch.empty(n, p, 2, **like), torch.empty(n, p, **like)
+    valid = torch.empty(n, p, dtype=torch.bool, device=like["device"])
+    for s in range(0, p, chunk):
+        e = min(s + chunk, p)
+        x, y, z = transform_planes(R, t, points_world[..., s:e, :], depth[:, s:e])
+        if not _finite(z):
+            return None
+        _, v, _ = forward_planes(x, y, z, intrinsics, distortion, r2max, False, pixels[:, s:e])
+        valid[:, s:e] = v
+    return pixels, depth, valid
+
+
+def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None = None):
+    """``(points_world (N, P, 3), valid (N, P))`` or ``None`` (non-finite input).
+
+    ``pixels (P, 2)`` or ``(N, P, 2)``, ``depth`` of the same batch shape.  Undistortion by
+    Newton's method from one fixed-point step, to the input precision's tolerance, plus one
+    polishing step (:func:`~torchcam3d.cameras._kernels.bc_newton`), computed in float64 for
+    float32 input (the float32 residual's rounding would otherwise be the largest error);
+    the result is rounded once, when the points are written.
+    """
+    if not (_finite(pixels) and _finite(depth)):
+        return None
+    wide = dict(dtype=torch.float64, device=pixels.device)
+    T, intrinsics = T.to(**wide), intrinsics.to(**wide)
+    R, t = T[:, :3, :3, None], T[:, :3, 3, None]
+    n, p = T.shape[0], pixels.shape[-2]
+    chunk = chunk or CHUNK
+    fx, fy, cx, cy = intrinsics.unbind(-1)  # (N, 1)
+    c_args = r2max = tol = tol_valid = None
+    if distortion is not None:
+        c_args = _bc_coeffs(distortion.to(**wide))  # (N, 1) each
+        r2max = brown_conrady_max_radius2(distortion).to(**wide)
+        tol, tol_valid = _tolerances(pixels)
+    points = torch.empty(n, p, 3, dtype=pixels.dtype, device=pixels.device)
+    valid = torch.ones(n, p, dtype=torch.bool, device=pixels.device)
+    for s in range(0, p, chunk):
+        e = min(s + chunk, p)
+        u, v = pixels[..., s:e, :].unbind(-1)
+        x, y = torch.sub(u, cx).div_(fx), torch.sub(v, cy).div_(fy)  # float64
+        if distortion is not None:
+            x, y, valid[:, s:e] = bc_newton(
+                x, y, c_args, r2max, MAX_ITERATIONS, tol, tol_valid,
+                start=_fixed_point_start(x, y, c_args), polish=True, scale=1 + _max_abs(x, y),
+            )
+        d = depth[..., s:e]
+        dx, dy, dz = x.mul_(d).sub_(t[:, 0]), y.mul_(d).sub_(t[:, 1]), d - t[:, 2]
+        for j in range(3):
+            points[:, s:e, j] = (dx * R[:, 0, j]).addcmul_(dy, R[:, 1, j]).addcmul_(dz, R[:, 2, j])
+    return points, valid
