@@ -48,21 +48,24 @@ _MIX = torch.eye(4, dtype=torch.float64) - 2 * torch.outer(_v, _v) / (_v @ _v)  
 
 
 def _product_tables(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-    """``T2 (16, 10)``: the products ``l_a l_b`` of two linear monomials (flattened ``(a, b)``)
-    in the basis ``_BASIS`` of the monomials of degree <= 2; ``T3 (40, 20)``: the products of a
-    monomial of degree <= 2 and a linear one (flattened ``(p, a)``) in ``_MONOS``."""
+    """``I2 (16,)``: the index in ``_BASIS`` (the monomials of degree <= 2) of the product
+    ``l_a l_b`` of two linear monomials (flattened ``(a, b)``); ``I3 (40,)``: the index in
+    ``_MONOS`` of the product of a monomial of degree <= 2 and a linear one (flattened
+    ``(p, a)``).  Coefficients of products are collected by ``index_add`` on these (small
+    matmuls with 0/1 tables cost more on CPU, most of all on busy cores)."""
     key = (dtype, device)
     if key not in _TABLES:
-        T2 = torch.zeros(4, 4, 10, dtype=torch.float64)
-        T3 = torch.zeros(10, 4, 20, dtype=torch.float64)
-        for i, a in enumerate(_LINEAR):
-            for j, b in enumerate(_LINEAR):
-                T2[i, j, _BASIS.index(tuple(u + v for u, v in zip(a, b, strict=True)))] = 1.0
-            for p, q in enumerate(_BASIS):
-                T3[p, i, _INDEX[tuple(u + v for u, v in zip(q, a, strict=True))]] = 1.0
-        _TABLES[key] = (T2.reshape(16, 10).to(dtype).to(device),
-                        T3.reshape(40, 20).to(dtype).to(device))
+        I2 = [_BASIS.index(tuple(u + v for u, v in zip(a, b, strict=True)))
+              for a in _LINEAR for b in _LINEAR]
+        I3 = [_INDEX[tuple(u + v for u, v in zip(q, a, strict=True))]
+              for q in _BASIS for a in _LINEAR]
+        _TABLES[key] = (torch.tensor(I2, device=device), torch.tensor(I3, device=device))
     return _TABLES[key]
+
+
+def _collect(x: torch.Tensor, index: torch.Tensor, size: int) -> torch.Tensor:
+    """Sum the last axis of ``x`` into ``size`` monomials by ``index``."""
+    return x.new_zeros(*x.shape[:-1], size).index_add_(-1, index, x)
 
 
 def _bmm3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -95,25 +98,27 @@ def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tens
     X, Y, Z, W = N[:, 0], N[:, 1], N[:, 2], N[:, 3]  # (K, 9)
     # The ten constraints as polynomials in (x, y, z): every entry of E is a linear form with
     # coefficients L (K, 3, 3, 4) on (x, y, z, 1); products of forms are outer products of
-    # their coefficients mapped to monomials by T2 / T3, sums over an index are batched matmuls.
-    T2, T3 = _product_tables(dt, dev)
+    # their coefficients collected into monomials by I2 / I3, sums over an index are three
+    # broadcast products.
+    I2, I3 = _product_tables(dt, dev)
     L = torch.stack([X, Y, Z, W], -1).reshape(K, 3, 3, 4)  # L[k, i, j, p]
     # E E^T: sum_a L[i, a, p] L[j, a, q] -> (K, 3, 3, 10), degree 2
     A1 = L.permute(0, 1, 3, 2).reshape(K, 12, 3)  # (i p, a)
     A2 = L.permute(0, 2, 1, 3).reshape(K, 3, 12)  # (a, j q)
-    EEt = _bmm3(A1, A2).reshape(K, 3, 4, 3, 4).permute(0, 1, 3, 2, 4).reshape(K, 3, 3, 16) @ T2
+    EEt = _bmm3(A1, A2).reshape(K, 3, 4, 3, 4).permute(0, 1, 3, 2, 4).reshape(K, 3, 3, 16)
+    EEt = _collect(EEt, I2, 10)
     # E E^T E: sum_a EEt[i, a, p] L[a, j, q] -> (K, 3, 3, 10 x 4)
     B1 = EEt.permute(0, 1, 3, 2).reshape(K, 30, 3)  # (i p, a)
     EEtE = _bmm3(B1, L.reshape(K, 3, 12)).reshape(K, 3, 10, 3, 4)
     EEtE = EEtE.permute(0, 1, 3, 2, 4).reshape(K, 9, 40)
     tr = EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2]  # (K, 10)
     trE = (tr[:, None, :, None] * L.reshape(K, 9, 1, 4)).reshape(K, 9, 40)
-    C = (2 * EEtE - trE) @ T3  # (K, 9, 20): 2 E E^T E - tr(E E^T) E = 0
+    C = _collect(2 * EEtE - trE, I3, 20)  # (K, 9, 20): 2 E E^T E - tr(E E^T) E = 0
     # det E along the first row: cofactors of degree 2, then times the first row's forms
     r1, r2 = L[:, 1], L[:, 2]  # (K, 3, 4)
 
     def quad(u, v):  # product of two forms (K, 4) -> (K, 10)
-        return (u[:, :, None] * v[:, None, :]).reshape(K, 16) @ T2
+        return _collect((u[:, :, None] * v[:, None, :]).reshape(K, 16), I2, 10)
 
     cof = [
         quad(r1[:, 1], r2[:, 2]) - quad(r1[:, 2], r2[:, 1]),
@@ -121,7 +126,7 @@ def essential_five_point(m1: torch.Tensor, m2: torch.Tensor) -> tuple[torch.Tens
         quad(r1[:, 0], r2[:, 1]) - quad(r1[:, 1], r2[:, 0]),
     ]
     cof = torch.stack(cof, 1)  # (K, 3, 10)
-    det = (cof[:, :, :, None] * L[:, 0, :, None, :]).sum(1).reshape(K, 40) @ T3  # (K, 20)
+    det = _collect((cof[:, :, :, None] * L[:, 0, :, None, :]).sum(1).reshape(K, 40), I3, 20)
     A = torch.cat([det.unsqueeze(1), C], 1)  # (K, 10, 20)
     B, info = torch.linalg.solve_ex(A[..., :10], A[..., 10:])
     ok = (info == 0) & torch.isfinite(B).flatten(1).all(-1)

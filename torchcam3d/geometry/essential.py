@@ -30,7 +30,6 @@ from ._common import (
 )
 from ._five_point import essential_five_point
 from .epipolar import (
-    _apply,
     _generators,
     _sampson_and_jacobian,
     _svd_so3,
@@ -122,6 +121,41 @@ def _refine_essential(E, points1, points2, K1, K2, iters=30):
     return (U_ @ D @ V_.transpose(-1, -2))[0]
 
 
+def _sampson_jacobian_host(F, x1, y1, x2, y2):
+    """Signed Sampson distances ``(N,)`` of ``F (3, 3)`` and their derivatives ``(N, 9)`` in
+    the entries of ``F`` (row-major), written out per component with ``F``'s entries as host
+    floats (no small matmuls: on busy cores each waits for a second thread); values only."""
+    f = F.flatten().tolist()
+    a2 = x1 * f[0] + y1 * f[1] + f[2]  # F x1
+    b2 = x1 * f[3] + y1 * f[4] + f[5]
+    c2 = x1 * f[6] + y1 * f[7] + f[8]
+    a1 = x2 * f[0] + y2 * f[3] + f[6]  # F^T x2
+    b1 = x2 * f[1] + y2 * f[4] + f[7]
+    num = x2 * a2 + y2 * b2 + c2
+    den = a2 * a2 + b2 * b2 + a1 * a1 + b1 * b1
+    inv = den.rsqrt()
+    e = num * inv
+    # d e / d F_ij = h2_i h1_j / s - (e / den) (a_i h1_j + h2_i b_j), with a = (F x1)_{0,1},
+    # b = (F^T x2)_{0,1} (zero for the third components)
+    q = e / den
+    u0, u1 = a2 * q, b2 * q
+    w0, w1 = a1 * q, b1 * q
+    h2 = (x2 * inv, y2 * inv, inv)
+    cols = []
+    for i, g in enumerate(h2):
+        ui = (u0, u1, None)[i]
+        hi = (x2, y2, None)[i]
+        for j, h in enumerate((x1, y1, None)):
+            c = g * h if h is not None else g
+            if ui is not None:
+                c = c - (ui * h if h is not None else ui)
+            if j < 2:
+                wj = (w0, w1)[j]
+                c = c - (hi * wj if hi is not None else wj)
+            cols.append(c)
+    return e, torch.stack(cols, -1)
+
+
 def _gauss_newton_essential(E, points1, points2, K1i, K2it, max_iterations, ftol=1e-10):
     """The minimisation of :func:`_refine_essential` on the library's Levenberg-Marquardt loop
     (:func:`~torchcam3d.geometry._common.refine_on_host`; values only): ``J^T J`` and ``J^T r``
@@ -135,9 +169,11 @@ def _gauss_newton_essential(E, points1, points2, K1i, K2it, max_iterations, ftol
         d = torch.tensor([1.0, 1.0, 0.0], dtype=dt, device=dev)
         U, _, V = _svd_so3(E)
 
+        x1, y1, x2, y2 = points1[:, 0], points1[:, 1], points2[:, 0], points2[:, 1]
+
         def evaluate(U, V):
             Em = (U * d) @ V.T
-            e, JF = _sampson_and_jacobian(K2it @ Em @ K1i, points1, points2)
+            e, JF = _sampson_jacobian_host(K2it @ Em @ K1i, x1, y1, x2, y2)
             return Em, e, JF, 0.5 * float(e @ e)
 
         def linearize(state):
@@ -163,9 +199,24 @@ def _gauss_newton_essential(E, points1, points2, K1i, K2it, max_iterations, ftol
         return (U * d) @ V.T
 
 
+def _calibrated(Ki, points):
+    """The affine part of ``K^-1`` applied to pixels ``(N, 2)`` (as :func:`.epipolar._apply`),
+    per component (differentiable)."""
+    x, y = points[:, 0], points[:, 1]
+    return torch.stack([x * Ki[0, 0] + y * Ki[0, 1] + Ki[0, 2],
+                        x * Ki[1, 0] + y * Ki[1, 1] + Ki[1, 2]], -1)
+
+
 def _sampson2_cols(F, hom1, hom2):
     """Squared Sampson distances ``(K, N)`` of ``F (K, 3, 3)`` for homogeneous pixels given as
     columns ``hom1, hom2 (3, N)``: two batched matmuls and a few in-place passes."""
+    if F.shape[0] == 1:  # one model: per component (a small matmul waits for a second thread)
+        f = F.flatten().tolist()
+        x1, y1, x2, y2 = hom1[0], hom1[1], hom2[0], hom2[1]
+        a2, b2 = x1 * f[0] + y1 * f[1] + f[2], x1 * f[3] + y1 * f[4] + f[5]
+        a1, b1 = x2 * f[0] + y2 * f[3] + f[6], x2 * f[1] + y2 * f[4] + f[7]
+        num = x2 * a2 + y2 * b2 + (x1 * f[6] + y1 * f[7] + f[8])
+        return (num.square_() / (a2 * a2 + b2 * b2 + a1 * a1 + b1 * b1)).unsqueeze(0)
     Fx1 = F @ hom1  # (K, 3, N)
     Ftx2 = F.transpose(-1, -2) @ hom2
     num = (Fx1 * hom2).sum(-2)
@@ -285,9 +336,9 @@ def find_essential(
     if K2 is not None:
         check_intrinsics(K2, "K2", like=("points1", points1))
     K2 = K1 if K2 is None else K2
-    m1 = _apply(torch.linalg.inv(K1), points1)
-    m2 = _apply(torch.linalg.inv(K2), points2)
-    K1i, K2it = torch.linalg.inv(K1), torch.linalg.inv(K2).T
+    K1i, K2i = torch.linalg.inv(K1), torch.linalg.inv(K2)
+    m1, m2 = _calibrated(K1i, points1), _calibrated(K2i, points2)
+    K2it = K2i.T
 
     def fit(mask):
         return _project_essential(fundamental_8point(m1[mask], m2[mask]))
@@ -423,8 +474,8 @@ def recover_pose(
     if mask is not None:
         check_shape(mask, (n,), "mask")
     K2 = K1 if K2 is None else K2
-    m1 = _apply(torch.linalg.inv(K1), points1)
-    m2 = _apply(torch.linalg.inv(K2), points2)
+    m1 = _calibrated(torch.linalg.inv(K1), points1)
+    m2 = _calibrated(torch.linalg.inv(K2), points2)
     mask = torch.ones(n, dtype=torch.bool, device=points1.device) if mask is None else mask.bool()
     R1, R2, t = decompose_essential(E)
     P1 = torch.eye(3, 4, dtype=E.dtype, device=E.device)
