@@ -260,9 +260,9 @@ def _pretest(models, error_fn, n, thr2, ratio, generator):
     return models[keep]
 
 
-def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers):
+def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers, steps=4):
     score, model, err = best
-    for _ in range(4):
+    for _ in range(steps):
         if method != "lmeds":
             mask = err <= thr2
         else:
@@ -299,6 +299,7 @@ def ransac(
     chunk: int = 64,
     score: str = "count",
     first_chunk: int | None = None,
+    local_steps: int = 4,
 ) -> RansacOutcome:
     """Vectorised hypothesise-and-verify.
 
@@ -322,7 +323,9 @@ def ransac(
             total error) or "msac" (the truncated quadratic cost ``sum min(e, threshold^2)``
             of all points, lower is better; Torr & Zisserman 2000, as COLMAP's LO-RANSAC).
         chunk: samples per round after the first; first_chunk: samples of the first round
-            (default ``max(chunk // 2, 16)``).  Each round costs the solver's fixed number of
+            (default ``max(chunk // 2, 16)``).
+        local_steps: most refits of one local optimisation (each kept only if it scores
+            better).  Each round costs the solver's fixed number of
             tensor operations: a first round that covers the usual adaptive count saves one.
 
     Returns:
@@ -370,7 +373,8 @@ def ransac(
             best = (score, models[j], err)
             if local_fit is not None:
                 best = _local_optimisation(
-                    best, local_fit, error_fn, key_method, thr2, n, min_inliers or sample_size + 1
+                    best, local_fit, error_fn, key_method, thr2, n, min_inliers or sample_size + 1,
+                    local_steps,
                 )
             if method == "ransac":
                 ratio = float((best[2] <= thr2).sum()) / n

@@ -111,6 +111,16 @@ def _scale_h(H: torch.Tensor) -> torch.Tensor:
     return H / denom
 
 
+def _dlt_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    """The two DLT rows ``(..., N, 2, 9)`` of each correspondence (normalised points)."""
+    u, v = x1[..., 0], x1[..., 1]
+    up, vp = x2[..., 0], x2[..., 1]
+    o, z = torch.ones_like(u), torch.zeros_like(u)
+    r1 = torch.stack([-u, -v, -o, z, z, z, up * u, up * v, up], dim=-1)
+    r2 = torch.stack([z, z, z, -u, -v, -o, vp * u, vp * v, vp], dim=-1)
+    return torch.stack([r1, r2], dim=-2)
+
+
 def _dlt_normalised(x1: torch.Tensor, x2: torch.Tensor, fast: bool = False) -> torch.Tensor:
     """DLT on already normalised points ``(..., N, 2)`` -> ``(..., 3, 3)`` (unit Frobenius).
 
@@ -330,6 +340,7 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
 
 
 _FIRST_ROUND = 96
+_LO_STEPS = 2
 
 
 def _refine_with_reselection(H, hom1, p2t, inl, thr2):
@@ -410,7 +421,8 @@ def find_homography(
         return HomographyResult(H, inl, err.sqrt(), err.mean(-1).sqrt(), 0)
     n = check_correspondences(points1, points2, 4, batched=False)
     T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
-    x1n, x2n = apply_homography(T1, points1), apply_homography(T2, points2)
+    x1n = torch.addcmul(T1[:2, 2], points1, T1[0, 0])  # similarities: s x + t
+    x2n = torch.addcmul(T2[:2, 2], points2, T2[0, 0])
     T2inv = torch.linalg.inv(T2)
 
     hom1 = to_homogeneous(points1).T.contiguous()  # (3, N)
@@ -430,8 +442,14 @@ def find_homography(
             return _transfer_error_batch(Hs, hom1, p2t)
         return _transfer_error_batch(Hs, hom1[:, sel], p2t[:, sel])
 
+    rows = None
+
     def local_fit(mask):  # LO-RANSAC: DLT on the inliers of a new best model
-        return T2inv @ _dlt_normalised(x1n[mask], x2n[mask], fast=True) @ T1
+        nonlocal rows
+        if rows is None:  # the two DLT rows of every point, built on the first call
+            rows = _dlt_rows(x1n, x2n)
+        A = rows[mask].reshape(-1, 9)
+        return T2inv @ torch.linalg.eigh(A.T @ A).eigenvectors[:, 0].reshape(3, 3) @ T1
 
     with torch.no_grad():
         out = ransac(
@@ -448,6 +466,7 @@ def find_homography(
             min_inliers=8,
             # one round covers the adaptive count up to ~50 % outliers (99.5 %: 82 samples)
             first_chunk=_FIRST_ROUND,
+            local_steps=_LO_STEPS,
         )
         inl = out.inliers
         thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
