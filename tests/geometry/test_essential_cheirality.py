@@ -110,3 +110,24 @@ def test_accuracy_at_least_pycolmaps():
     assert float(mo[0]) <= 1.02 * float(mt[0]), (mo, mt)
     assert float(mo[1]) <= 1.02 * float(mt[1]), (mo, mt)
     assert float(ours.max()) < 1.5
+
+
+def test_smallest_eigenvector_of_the_dlt_matrices():
+    # recover_pose's DLT triangulation: the eigenvector of the smallest eigenvalue of A^T A
+    # without an eigensolver, against torch.linalg.eigh, on well and badly conditioned A and on
+    # rank-2 A (a two-dimensional null space: the eigensolver fallback, any null vector)
+    from torchcam3d.geometry.essential import _smallest_eigenvector
+
+    g = torch.Generator().manual_seed(3)
+    U = torch.linalg.qr(torch.randn(300, 4, 4, generator=g, dtype=F64)).Q
+    V = torch.linalg.qr(torch.randn(300, 4, 4, generator=g, dtype=F64)).Q
+    sv = torch.rand(300, 4, generator=g, dtype=F64).sort(-1, descending=True).values + 0.1
+    sv[100:200, 3] = 1e-7  # nearly singular (a consistent, slightly noisy match)
+    sv[200:, 2:] = 0.0  # rank 2
+    A = U @ torch.diag_embed(sv) @ V.transpose(-1, -2)
+    v = _smallest_eigenvector(A)
+    ref = torch.linalg.eigh(A.transpose(-1, -2) @ A).eigenvectors[..., 0]
+    cos = (v * ref).sum(-1).abs()
+    assert float((1 - cos[:200]).abs().max()) < 1e-12
+    assert torch.allclose(v.norm(dim=-1), torch.ones(300, dtype=F64), atol=1e-14)
+    assert float((A[200:] @ v[200:, :, None]).norm(dim=(-2, -1)).max()) < 1e-12

@@ -426,7 +426,7 @@ def _triangulate_pair(P1, P2, m1, m2):
     """DLT triangulation (as ``cv2.triangulatePoints``) of calibrated points ``m1, m2 (N, 2)``
     for each camera pair ``P1, P2 (..., 3, 4)``: homogeneous points ``(..., N, 4)``, the
     eigenvectors of the smallest eigenvalue of ``A^T A`` (the last right singular vectors of the
-    ``(4, 4)`` DLT matrices ``A``, at half the cost of their SVD)."""
+    ``(4, 4)`` DLT matrices ``A``, :func:`_smallest_eigenvector`)."""
     P1, P2 = torch.broadcast_tensors(P1, P2)
     P1, P2 = P1.unsqueeze(-3), P2.unsqueeze(-3)
     r = torch.stack(
@@ -438,7 +438,58 @@ def _triangulate_pair(P1, P2, m1, m2):
         ],
         -2,
     )  # (..., N, 4, 4)
-    return torch.linalg.eigh(r.transpose(-1, -2) @ r).eigenvectors[..., 0]
+    return _smallest_eigenvector(r)
+
+
+def _det3(a, b, c, d, e, f, g, h, i):
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def _smallest_eigenvector(A):
+    """Unit eigenvectors ``(..., 4)`` of the smallest eigenvalue of ``S = A^T A`` for
+    ``A (..., 4, 4)``, without a batched eigensolver (whose per-matrix overhead dominates for
+    4x4 matrices).
+
+    The smallest eigenvalue is the smallest root of the characteristic polynomial of ``S``,
+    reached by Newton's method from zero: all roots are real and non-negative, so the iterates
+    increase monotonically towards it.  The constant coefficient is ``det(A)^2`` (no
+    cancellation from squaring ``A`` first).  Two steps of inverse iteration with a shift just
+    below that root give the eigenvector.  Wherever the result's residual
+    ``|S v - (v.S v) v|`` exceeds ``1e-12 tr S`` (a double smallest eigenvalue, a rank-2
+    ``A``), ``torch.linalg.eigh`` decides."""
+    S = sum(A[..., k, :, None] * A[..., k, None, :] for k in range(4))  # sum of outer products
+    s = [[S[..., i, j] for j in range(4)] for i in range(4)]
+    a = [[A[..., i, j] for j in range(4)] for i in range(4)]
+    c3 = s[0][0] + s[1][1] + s[2][2] + s[3][3]
+    c2 = sum(s[i][i] * s[j][j] - s[i][j] * s[i][j] for i in range(4) for j in range(i + 1, 4))
+    c1 = sum(_det3(*[s[i][j] for i in t for j in t])
+             for t in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)))
+    det_a = sum((-1) ** j * a[0][j] * _det3(*[a[i][k] for i in (1, 2, 3) for k in range(4)
+                                              if k != j]) for j in range(4))
+    c0 = det_a * det_a
+    lam = torch.zeros_like(c0)
+    for _ in range(8):  # p(l) = l^4 - c3 l^3 + c2 l^2 - c1 l + c0
+        p = (((lam - c3) * lam + c2) * lam - c1) * lam + c0
+        dp = ((4 * lam - 3 * c3) * lam + 2 * c2) * lam - c1
+        lam = lam - p / dp
+    shift = lam - 1e-13 * c3
+    eye = torch.eye(4, dtype=S.dtype, device=S.device)
+    shift = torch.where(torch.isfinite(shift), shift, torch.zeros_like(shift))
+    M = S - shift[..., None, None] * eye
+    v = torch.full_like(S[..., 0], 0.5)
+    ok = torch.isfinite(shift)
+    for _ in range(2):
+        y, info = torch.linalg.solve_ex(M, v.unsqueeze(-1))
+        y = y.squeeze(-1)
+        ok = ok & (info == 0)
+        v = y / y.norm(dim=-1, keepdim=True)
+    Sv = sum(S[..., :, k] * v[..., k, None] for k in range(4))
+    res = (Sv - (v * Sv).sum(-1, keepdim=True) * v).norm(dim=-1)
+    bad = ~(ok & (res <= 1e-12 * c3))
+    if bool(bad.any()):
+        v = torch.where(bad.unsqueeze(-1), torch.zeros_like(v), v)
+        v[bad] = torch.linalg.eigh(S[bad]).eigenvectors[..., 0]
+    return v
 
 
 def recover_pose(
@@ -479,22 +530,29 @@ def recover_pose(
     mask = torch.ones(n, dtype=torch.bool, device=points1.device) if mask is None else mask.bool()
     R1, R2, t = decompose_essential(E)
     P1 = torch.eye(3, 4, dtype=E.dtype, device=E.device)
-    # cv2.recoverPose: Q = X / w, keep w != 0 and the sign test on w * z.  The motion [R | -t]
-    # triangulates the same points with w negated (its DLT matrix is that of [R | t] with the
-    # last column negated): its points are -X, with depths -z1, -z2.
+
+    def triangulate(Rs, a, b):
+        # cv2.recoverPose: Q = X / w, keep w != 0 and the sign test on w * z.  The motion
+        # [R | -t] triangulates the same points with w negated (its DLT matrix is that of
+        # [R | t] with the last column negated): its points are -X, with depths -z1, -z2.
+        Xh = _triangulate_pair(P1, torch.cat([Rs, t.expand(Rs.shape[0], 3)[..., None]], -1), a, b)
+        w = Xh[..., 3]
+        X = Xh[..., :3] / torch.where(w == 0, torch.ones_like(w), w).unsqueeze(-1)
+        Rz = Rs[:, 2, :, None]  # depth in camera 2: R[2] . X + t[2]
+        z2 = X[..., 0] * Rz[:, 0] + X[..., 1] * Rz[:, 1] + X[..., 2] * Rz[:, 2] + t[2]
+        return w, X, X[..., 2], z2
+
+    # the four motions are told apart by the masked points; the others are triangulated for
+    # the chosen motion only
+    sub = None if bool(mask.all()) else mask.nonzero().squeeze(-1)
     Rs = torch.stack([R1, R2])
-    Xh = _triangulate_pair(P1, torch.cat([Rs, t.expand(2, 3)[..., None]], -1), m1, m2)
-    w = Xh[..., 3]
-    Xs = Xh[..., :3] / torch.where(w == 0, torch.ones_like(w), w).unsqueeze(-1)
-    z2s = (Xs @ Rs.transpose(-1, -2) + t)[..., 2]
-    tri = [(Rs[i], w[i], Xs[i], Xs[i, :, 2], z2s[i]) for i in range(2)]
+    w, Xs, z1s, z2s = triangulate(Rs, m1, m2) if sub is None else triangulate(Rs, m1[sub], m2[sub])
     best = None
     for sign in (1.0, -1.0):  # cv2's order: (R1, t), (R2, t), (R1, -t), (R2, -t)
-        for R, w, X, z1, z2 in tri:
-            z1, z2 = sign * z1, sign * z2
+        for i in range(2):
+            z1, z2 = sign * z1s[i], sign * z2s[i]
             good = (
-                mask
-                & (w != 0)
+                (w[i] != 0)
                 & (z1 > 0)
                 & (z1 < distance_threshold)
                 & (z2 > 0)
@@ -502,8 +560,19 @@ def recover_pose(
             )
             count = int(good.sum())
             if best is None or count > best[0]:
-                best = (count, R, sign * t, good, sign * X)
-    count, R, tt, good, X = best
+                best = (count, i, sign, good)
+    count, i, sign, good_sub = best
+    R, tt = Rs[i], sign * t
+    if sub is None:
+        good, X = good_sub, sign * Xs[i]
+    else:
+        good = torch.zeros_like(mask)
+        good[sub] = good_sub
+        X = torch.empty(n, 3, dtype=E.dtype, device=E.device)
+        X[sub] = sign * Xs[i]
+        rest = (~mask).nonzero().squeeze(-1)
+        if rest.numel():
+            X[rest] = sign * triangulate(R[None], m1[rest], m2[rest])[1][0]
     if count == 0:
         raise ValueError("no motion candidate puts any point in front of both cameras")
     T = torch.eye(4, dtype=E.dtype, device=E.device)
