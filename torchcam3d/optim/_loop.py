@@ -32,7 +32,7 @@ __all__ = ["DenseSystem", "LoopOutcome", "Trial", "accepts", "damped_solve", "da
            "dense_trial", "lm_loop", "model_decrease", "nielsen_damping", "solve_damped_dense"]
 
 
-def nielsen_damping(mu, nu, accept, gain, active=None):
+def nielsen_damping(mu, nu, accept, gain, active=None, min_factor: float = 1.0 / 3.0):
     """Nielsen's damping update (Madsen, Nielsen & Tingleff 2004, eq. 2.21), the one rule of
     every Levenberg-Marquardt loop of the library.
 
@@ -56,7 +56,7 @@ def nielsen_damping(mu, nu, accept, gain, active=None):
         nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2.0, nu))
         return mu, nu
     if accept:
-        return mu * max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
+        return mu * max(min_factor, 1.0 - (2.0 * gain - 1.0) ** 3), 2.0
     return mu * nu, nu * 2.0
 
 
@@ -174,6 +174,7 @@ def lm_loop(
     rounding: float | None = None,
     callback: Callable[[int, float, float, bool], None] | None = None,
     lin: Any = None,
+    min_damping_factor: float = 1.0 / 3.0,
 ) -> LoopOutcome:
     """Levenberg-Marquardt iterations on a problem given by two functions.
 
@@ -239,7 +240,7 @@ def lm_loop(
                           and -decrease <= rounding * cost)
         if accepted:
             gain = decrease / t.predicted if t.predicted > 0 else 1.0
-            mu, nu = nielsen_damping(mu, nu, True, gain)
+            mu, nu = nielsen_damping(mu, nu, True, gain, min_factor=min_damping_factor)
             previous = cost
             state, cost, lin = t.state, t.cost, None
             accepted_steps += 1

@@ -55,6 +55,11 @@ class BundleAdjustConfig:
         parameter_tolerance: stop when ``|step| <= tol * (|x| + tol)``.
         initial_damping: initial Levenberg-Marquardt ``lambda`` (Marquardt scaling by the
             clamped diagonal of ``J^T J``).
+        max_damping_decrease: the largest factor by which an accepted step divides ``lambda``
+            (Nielsen's update, ``lambda *= max(1 / this, 1 - (2 rho - 1)^3)`` for a gain ratio
+            ``rho``). None: 10 for ``loss="l2"`` (the Gauss-Newton model of a least-squares
+            cost is trusted sooner: fewer iterations on BAL-like problems), 3 (Nielsen's
+            value) for robust losses, whose reweighted model changes between steps.
         linear_solver: ``"auto"``, ``"dense"`` or ``"cg"`` for the reduced camera system.
         dense_max_size: ``"auto"`` factorises densely up to this many camera-side parameters.
         cg_tolerance: relative residual at which conjugate gradients stop.
@@ -71,6 +76,7 @@ class BundleAdjustConfig:
     gradient_tolerance: float = 1e-10
     parameter_tolerance: float = 1e-8
     initial_damping: float = 1e-4
+    max_damping_decrease: float | None = None
     linear_solver: str = "auto"
     dense_max_size: int = 5000
     cg_tolerance: float = 1e-3
@@ -445,12 +451,23 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
         tau=options.initial_damping, ftol=options.function_tolerance,
         gtol=options.gradient_tolerance * g0, gradient=_max_abs_gradient,
         accept_ratio=1e-3, max_damping=1e16, callback=callback, lin=lin,
+        min_damping_factor=1.0 / _damping_decrease(options, problem.loss),
     )
     report.iterations = out.iterations
     report.successful_iterations += out.accepted
     report.termination = _TERMINATION[out.reason]
     (state, r), cost = out.state, out.cost
     return state, r, cost
+
+
+def _damping_decrease(options: BundleAdjustConfig, loss: RobustLoss) -> float:
+    """The largest factor by which an accepted step divides the damping."""
+    if options.max_damping_decrease is not None:
+        if not options.max_damping_decrease >= 1:
+            raise ValueError("max_damping_decrease must be >= 1, got "
+                             f"{options.max_damping_decrease}")
+        return float(options.max_damping_decrease)
+    return 10.0 if isinstance(loss, L2Loss) else 3.0
 
 
 def _max_abs_gradient(lin: Linearization) -> float:
