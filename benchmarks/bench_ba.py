@@ -297,11 +297,11 @@ def solve_ceres(d: dict, ftol: float, threads: int) -> dict:
         cfg.add_image(image_id)
     cfg.set_constant_rig_from_world_pose(rec.image(1).frame_id)  # the gauge: camera 0
     opts = ceres_options(ftol, threads)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     summary = pycolmap.create_default_bundle_adjuster(opts, cfg, rec).solve()
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     s = summary.ceres_summary
-    return {"time_s": elapsed, "x": reconstruction_to_x(rec, ids, d),
+    return {"time_s": elapsed, "cpu_s": cpu, "x": reconstruction_to_x(rec, ids, d),
             "iterations": s.num_successful_steps + s.num_unsuccessful_steps,
             "solver": str(s.linear_solver_type_used).split(".")[-1],
             "termination": s.message}
@@ -319,14 +319,14 @@ def solve_torchcam3d(d: dict, ftol: float, config_overrides: dict | None = None)
                      t(d["point_index"]), t(d["observations"]))
     cams = bal.cameras()
     config = BundleAdjustConfig(function_tolerance=ftol, **(config_overrides or {}))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = bundle_adjust(cams, bal.points_world, bal.camera_index, bal.point_index, bal.pixels,
                         config=config)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     out = BALProblem.from_cameras(res.cameras, res.points_world, bal.camera_index,
                                   bal.point_index, bal.pixels)
     x = np.concatenate((out.camera_params.numpy().ravel(), out.points_world.numpy().ravel()))
-    return {"time_s": elapsed, "x": x, "iterations": res.iterations,
+    return {"time_s": elapsed, "cpu_s": cpu, "x": x, "iterations": res.iterations,
             "solver": res.report.linear_solver, "termination": res.report.termination}
 
 
@@ -338,7 +338,7 @@ def run_versus_ceres(path: str, ftol: float, threads: int, rounds: int,
             d["point_index"], d["observations"])
     out = {}
     for kind in ("torchcam3d", "ceres"):
-        out[kind] = {"times": []}
+        out[kind] = {"times": [], "cpu_times": []}
     for r in range(rounds + 1):
         for kind in ("torchcam3d", "ceres"):
             res = (solve_torchcam3d(d, ftol, config_overrides) if kind == "torchcam3d"
@@ -349,8 +349,10 @@ def run_versus_ceres(path: str, ftol: float, threads: int, rounds: int,
                 out[kind].update(res)
             else:
                 out[kind]["times"].append(res["time_s"])
+                out[kind]["cpu_times"].append(res["cpu_s"])
     for kind in out:
         out[kind]["time_s"] = min(out[kind]["times"])
+        out[kind]["cpu_s"] = min(out[kind]["cpu_times"])
     return out
 
 
@@ -449,20 +451,23 @@ def main_ceres(args) -> None:
             for kind in ("torchcam3d", "ceres"):
                 r = out[kind]
                 times = ", ".join(f"{t:.3f}" for t in r["times"])
-                print(f"  {kind:10s} {r['time_s']:8.3f} s (rounds: {times})  sum of squares "
+                print(f"  {kind:10s} {r['time_s']:8.3f} s (rounds: {times}; CPU {r['cpu_s']:.3f} s)"
+                      "  sum of squares "
                       f"{r['cost']:.12g}  iterations {r['iterations']}  [{r['solver']}; "
                       f"{r['termination']}]")
             a, b = out["torchcam3d"], out["ceres"]
             rel = (a["cost"] - b["cost"]) / b["cost"]
             ratio = b["time_s"] / a["time_s"]
-            print(f"  final cost torchcam3d vs Ceres: {rel:+.3e} (relative); speed-up {ratio:.2f}x")
-            rows.append((label, a, b, ratio, rel))
+            cpu_ratio = b["cpu_s"] / a["cpu_s"]
+            print(f"  final cost torchcam3d vs Ceres: {rel:+.3e} (relative); speed-up {ratio:.2f}x "
+                  f"wall, {cpu_ratio:.2f}x CPU time")
+            rows.append((label, a, b, ratio, cpu_ratio, rel))
     print(f"\nload average {os.getloadavg()[0]:.1f}")
-    print("problem | torchcam3d s (iterations) | Ceres s (iterations) | speed-up | "
-          "cost difference (relative)")
-    for label, a, b, ratio, rel in rows:
+    print("problem | torchcam3d s (iterations) | Ceres s (iterations) | speed-up wall | "
+          "speed-up CPU | cost difference (relative)")
+    for label, a, b, ratio, cpu_ratio, rel in rows:
         print(f"{label} | {a['time_s']:.3f} ({a['iterations']}) | {b['time_s']:.3f} "
-              f"({b['iterations']}) | {ratio:.2f}x | {rel:+.2e}")
+              f"({b['iterations']}) | {ratio:.2f}x | {cpu_ratio:.2f}x | {rel:+.2e}")
 
 
 def main_scipy(args) -> None:
