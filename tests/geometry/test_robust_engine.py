@@ -95,3 +95,29 @@ def test_gradients_still_flow_through_the_robust_homography():
     res.H[0, 2].backward()
     assert x2.grad is not None and float(x2.grad[res.inliers].abs().sum()) > 0
     assert float(x2.grad[~res.inliers].abs().sum()) == 0
+
+
+def test_local_optimisation_on_every_better_sample():
+    solver, errors, n, inl = _line_problem(seed=2)
+    truth = torch.tensor([2.0, 1.0], dtype=F64)
+    calls = {"best": 0, "sample": 0}
+    outs = {}
+    for mode in ("best", "sample"):
+
+        def fit(mask, mode=mode):  # a refit that returns the true line
+            calls[mode] += 1
+            return truth.clone()
+
+        outs[mode] = ransac(solver, errors, n, 2, method="ransac", threshold=0.03,
+                            confidence=0.999, max_iterations=400,
+                            generator=torch.Generator().manual_seed(5), local_fit=fit,
+                            score="msac", local_on=mode, chunk=2, first_chunk=2)
+    # "sample" runs the local optimisation from every better minimal sample: more often than
+    # "best" (which stops once the refit line is the best model), ending at the refit either way
+    assert calls["sample"] > calls["best"] >= 1
+    for out in outs.values():
+        assert torch.equal(out.model, truth)
+        assert float((out.inliers & inl).sum()) >= 0.95 * float(inl.sum())
+    with pytest.raises(ValueError, match="local_on"):
+        ransac(solver, errors, n, 2, method="ransac", threshold=0.03, confidence=0.5,
+               max_iterations=5, generator=None, local_on="always")

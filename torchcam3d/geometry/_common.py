@@ -300,6 +300,7 @@ def ransac(
     score: str = "count",
     first_chunk: int | None = None,
     local_steps: int = 4,
+    local_on: str = "best",
 ) -> RansacOutcome:
     """Vectorised hypothesise-and-verify.
 
@@ -323,10 +324,14 @@ def ransac(
             total error) or "msac" (the truncated quadratic cost ``sum min(e, threshold^2)``
             of all points, lower is better; Torr & Zisserman 2000, as COLMAP's LO-RANSAC).
         chunk: samples per round after the first; first_chunk: samples of the first round
-            (default ``max(chunk // 2, 16)``).
-        local_steps: most refits of one local optimisation (each kept only if it scores
-            better).  Each round costs the solver's fixed number of
+            (default ``max(chunk // 2, 16)``).  Each round costs the solver's fixed number of
             tensor operations: a first round that covers the usual adaptive count saves one.
+        local_steps: most refits of one local optimisation (each kept only if it scores
+            better).
+        local_on: when the local optimisation runs: "best" (a hypothesis beats the best
+            model so far, local optimisations included) or "sample" (it beats the best
+            minimal-sample hypothesis so far: more local optimisations, each from a better
+            sample; the pre-test then compares with that hypothesis' inlier ratio).
 
     Returns:
         :class:`RansacOutcome`.  LMedS inliers use OpenCV's robust threshold
@@ -340,6 +345,8 @@ def ransac(
         raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
     if method == "ransac" and not threshold > 0:
         raise ValueError(f"threshold must be positive (pixels), got {threshold}")
+    if local_on not in ("best", "sample"):
+        raise ValueError(f"local_on must be 'best' or 'sample', got {local_on!r}")
     if score not in ("count", "msac"):
         raise ValueError(f"score must be 'count' or 'msac', got {score!r}")
     thr2 = float(threshold) ** 2
@@ -350,6 +357,8 @@ def ransac(
         required = _required_iterations(0.5, sample_size, confidence, max_iterations)
     best = None  # (score, model, errors)
     best_ratio = 0.0
+    raw_best = -math.inf  # best score of a minimal-sample hypothesis (local_on="sample")
+    raw_ratio = None
     done = 0
     while done < required:
         k = min(chunk if done else first, required - done)
@@ -362,20 +371,29 @@ def ransac(
             continue
         models = models[valid]
         if method == "ransac" and n >= 4 * _PRE and models.shape[0] > 1:
-            models = _pretest(models, error_fn, n, thr2, best_ratio if best else None, generator)
+            ref = raw_ratio if local_on == "sample" else (best_ratio if best else None)
+            models = _pretest(models, error_fn, n, thr2, ref, generator)
             if models.shape[0] == 0:
                 continue
         key = _score_all(models, error_fn, key_method, thr2, n)
         j = int(key.argmax())
         score = float(key[j])
-        if best is None or score > best[0]:
+        new_raw = local_on == "sample" and score > raw_best
+        if best is None or score > best[0] or new_raw:
             err = _finite_errors(error_fn(models[j : j + 1], None))[0]
-            best = (score, models[j], err)
+            cand = (score, models[j], err)
+            if new_raw:
+                raw_best = score
+                if method == "ransac":
+                    raw_ratio = float((err <= thr2).sum()) / n
             if local_fit is not None:
-                best = _local_optimisation(
-                    best, local_fit, error_fn, key_method, thr2, n, min_inliers or sample_size + 1,
+                cand = _local_optimisation(
+                    cand, local_fit, error_fn, key_method, thr2, n, min_inliers or sample_size + 1,
                     local_steps,
                 )
+            if best is not None and not cand[0] > best[0]:
+                continue
+            best = cand
             if method == "ransac":
                 ratio = float((best[2] <= thr2).sum()) / n
                 best_ratio = ratio

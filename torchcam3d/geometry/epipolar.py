@@ -411,6 +411,8 @@ def _generators(dtype, device):
 
 
 _TAU = 1e-8
+_LO_STEPS = 30
+_LO_ON = "sample"
 
 
 def _gauss_newton_fundamental(F, points1, points2, max_iterations, ftol=1e-10):
@@ -616,6 +618,8 @@ def _robust_fundamental(
             local_fit=local_fit,
             min_inliers=8,
             score="msac",
+            local_steps=_LO_STEPS,
+            local_on=_LO_ON,
             chunk=128,  # 7-point RANSAC needs ~10^3 samples at 50 % outliers: fewer, larger chunks
         )
     inl = out.inliers
