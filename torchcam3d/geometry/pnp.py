@@ -40,7 +40,7 @@ from ._common import (
 from .calibration import pose_from_homography
 from .camera_matrix import estimate_camera_matrix
 from .homography import homography_dlt
-from .p3p import p3p
+from .p3p import _p3p
 
 __all__ = ["PnPResult", "solve_pnp", "epnp", "reprojection_errors"]
 
@@ -503,12 +503,14 @@ def _ransac_pose(
     of samples drawn."""
     n = X.shape[0]
     s = 3 if minimal == "p3p" else (4 if init == "homography" else (6 if init == "dlt" else 5))
+    wide = torch.promote_types(X.dtype, torch.float64)  # p3p's quartic needs float64
+    Xw, xw, Kw = X.to(wide), x.to(wide), K.to(wide)
 
     def solver(idx):
         idx = idx.to(X.device)
-        if minimal == "p3p":
-            Ts, ok = p3p(X[idx], x[idx], K)
-            return Ts.flatten(0, 1), ok.flatten()
+        if minimal == "p3p":  # the solver of p3p without its input checks (validated above)
+            Ts, ok = _p3p(Xw[idx], xw[idx], Kw)
+            return Ts.flatten(0, 1).to(X.dtype), ok.flatten()
         if init == "epnp":
             Ts = epnp(X[idx], x[idx], K)
         else:
