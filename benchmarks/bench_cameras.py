@@ -97,6 +97,28 @@ def projection_contenders(s) -> dict:
     return {"ours": lambda: cam.project(pts), "kornia": kornia}
 
 
+def gradient_contenders(s) -> dict:
+    """Forward + backward w.r.t. points, pose / K and distortion (the autograd path)."""
+    from kornia.geometry.calibration import distort_points
+    from kornia.geometry.camera import project_points
+    from kornia.geometry.linalg import transform_points
+
+    dtype = s["dtype"]
+    cam = PinholeCamera(K=s["cam"].K[0].detach(), cam_from_world=s["cam"].cam_from_world[0].detach(),
+                        height=HEIGHT, width=WIDTH, distortion=s["cam"].distortion[0].detach(),
+                        learn_pose=True, learn_intrinsics=True, learn_distortion=True)
+    pts = s["points_world"].clone().requires_grad_()
+    T, K, d = (s[k].to(dtype).clone().requires_grad_() for k in ("T", "K", "d"))
+
+    def kornia():
+        distort_points(project_points(transform_points(T, pts), K), K, d).sum().backward()
+
+    def ours():
+        cam.project(pts)[0].sum().backward()
+
+    return {"ours": ours, "kornia": kornia}
+
+
 def unprojection_contenders(s) -> dict:
     import cv2
     from kornia.geometry.calibration import undistort_points
@@ -190,15 +212,20 @@ def main(argv=None) -> None:
                     print(f"(compiled backend: first calls incl. compilation "
                           f"{time.perf_counter() - start:.1f} s, excluded)")
                 proj = _time_interleaved(projection_contenders(s), args.rounds)
+                with torch.enable_grad():
+                    grad = _time_interleaved(gradient_contenders(s), max(3, args.rounds // 2))
                 con = unprojection_contenders(s)
                 unproj = _time_interleaved(con, args.rounds)
                 err = accuracy(s, con)
             label = "default" if backend == "eager" else "compiled"
             rows.append((f"cam.project ({label})", proj["ours"], f"{proj['kornia'] / proj['ours']:.2f}x kornia", ""))
+            rows.append((f"cam.project fwd+bwd ({label})", grad["ours"],
+                         f"{grad['kornia'] / grad['ours']:.2f}x kornia fwd+bwd", ""))
             rows.append((f"cam.unproject ({label})", unproj["ours"],
                          f"{unproj['kornia'] / unproj['ours']:.2f}x kornia, "
                          f"{unproj['OpenCV'] / unproj['ours']:.2f}x OpenCV", f"{err['ours']:.1e}"))
         rows.append(("kornia transform + project_points + distort_points", proj["kornia"], "", ""))
+        rows.append(("kornia fwd+bwd (points, pose, K, distortion)", grad["kornia"], "", ""))
         rows.append(("kornia undistort_points", unproj["kornia"], "", f"{err['kornia']:.1e}"))
         rows.append(("cv2.undistortPoints", unproj["OpenCV"], "", f"{err['OpenCV']:.1e}"))
     print(f"\n{'what':<52} {'ms':>8}  {'ours faster by':<30} max error [px]")

@@ -7,6 +7,8 @@ accurate as Newton's method from the distorted point in the input precision.
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 import torch
 
@@ -198,7 +200,7 @@ def test_finite_points_that_overflow_keep_the_checking_paths_result(generator):
     torch.testing.assert_close(pixels, pixels_c, equal_nan=True)
 
 
-def test_planar_path_not_taken_with_gradients_or_compiled_backend(generator, monkeypatch):
+def test_planar_path_not_taken_with_gradients(generator, monkeypatch):
     cam = _camera(generator, 1, BC5, torch.float64)
     pts = points_in_front(cam.cam_from_world, 10, generator)[0]
 
@@ -214,8 +216,43 @@ def test_planar_path_not_taken_with_gradients_or_compiled_backend(generator, mon
     cam.project(pts)
     cam.unproject(torch.rand(5, 2, dtype=torch.float64) * 40 + 1, torch.ones(5, dtype=torch.float64))
     cam.set_learnable(intrinsics=False)
-    with set_backend("compiled"), torch.no_grad():
-        assert cam._planar_ok(pts, 3) is False
     # integer, empty and mismatched inputs go to the checking path (its errors)
     assert not cam._planar_ok(pts.float(), 3) and not cam._planar_ok(pts[:0], 3)
     assert not cam._planar_ok(torch.rand(5, 2), 2, torch.ones(4))
+
+
+def _compiled_matches_eager(generator, dist, dtype, enter):
+    cam = _camera(generator, 2, DISTORTIONS[dist], dtype)
+    pts = points_in_front(cam.cam_from_world, 200, generator, spread=0.5)
+    with torch.no_grad():
+        pixels, depth, valid = cam.project(pts, return_valid=True)
+        world, valid_u = cam.unproject(pixels, depth, return_valid=True)
+        with enter():
+            pixels_c, depth_c, valid_c = cam.project(pts, return_valid=True)
+            world_c, valid_uc = cam.unproject(pixels, depth, return_valid=True)
+            bad = pts.clone()
+            bad[0, 7, 2] = float("nan")
+            with pytest.raises(ValueError, match="points_world contains non-finite"):
+                cam.project(bad)
+            with pytest.raises(ValueError, match="depth contains non-finite"):
+                cam.unproject(pixels, depth.masked_fill(depth > 3.9, float("inf")))
+    tol = 1e-4 if dtype == torch.float32 else 1e-9
+    assert torch.equal(valid, valid_c) and torch.equal(valid_u, valid_uc) and bool(valid_u.all())
+    torch.testing.assert_close(pixels_c, pixels, atol=tol, rtol=1e-6)
+    torch.testing.assert_close(depth_c, depth, atol=tol, rtol=1e-6)
+    torch.testing.assert_close(world_c, world, atol=10 * tol, rtol=1e-5)
+
+
+@pytest.mark.parametrize("dist", ["none", "bc5", "bc8"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_backend_planar_kernels_run_eagerly_match(generator, dist, dtype, compiled_eagerly):
+    """The compiled backend's branch-free planar kernels (torch.compile replaced by the
+    identity) give the eager planar path's results."""
+    _compiled_matches_eager(generator, dist, dtype, compiled_eagerly)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("g++") is None and shutil.which("c++") is None,
+                    reason="needs a C++ compiler")
+def test_compiled_backend_planar_kernels_match(generator):
+    _compiled_matches_eager(generator, "bc5", torch.float32, lambda: set_backend("compiled"))

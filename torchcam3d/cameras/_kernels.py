@@ -157,26 +157,32 @@ def _undistort_pixels_fused(
     def up(t):
         return None if t is None else t.to(wide)
 
-    narrow = uv.dtype
     cw = tuple(up(k) for k in (k1, k2, p1, p2, k3, k4, k5, k6))
-    cn = tuple(None if k is None else k.to(narrow) for k in cw)
     xd, yd = uv[..., 0].to(wide), uv[..., 1].to(wide)
     if fx is not None:
         xd, yd = (xd - up(cx)) / up(fx), (yd - up(cy)) / up(fy)
-    # cheap steps in the input precision, the last Newton step and the test in float64
+    x, y, valid = undistort_planes(xd, yd, uv.dtype, cw, up(r2max), iterations, tol_valid)
+    if fx is not None:
+        x, y = x * up(fx) + up(cx), y * up(fy) + up(cy)
+    return torch.stack((x, y), dim=-1).to(uv.dtype), valid
+
+
+def undistort_planes(xd, yd, narrow, cw, r2max, iterations: int, tol_valid: float):
+    """The compiled kernels' fixed-step undistortion of wide (float64 for lower precision
+    input) planes ``xd, yd``: one fixed-point step and ``iterations - 1`` Newton steps in the
+    input precision ``narrow``, the last Newton step and the validity test in the wide one.
+    Returns wide ``x, y`` and ``valid``; ``cw``: the wide coefficients."""
+    cn = tuple(None if k is None else k.to(narrow) for k in cw)
     xdn, ydn = xd.to(narrow), yd.to(narrow)
     x, y = _fixed_point_start(xdn, ydn, cn)
     for _ in range(iterations - 1):
         ex, ey, a, b, d = bc_distort_jacobian(x, y, xdn, ydn, cn)
         x, y = _newton_step(x, y, ex, ey, a, b, d)
-    x, y = x.to(wide), y.to(wide)
+    x, y = x.to(xd.dtype), y.to(xd.dtype)
     ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, cw)
     x, y = _newton_step(x, y, ex, ey, a, b, d)
     ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, cw)
-    x, y, valid = _finish(x, y, xd, yd, ex, ey, a, b, d, up(r2max), tol_valid)
-    if fx is not None:
-        x, y = x * up(fx) + up(cx), y * up(fy) + up(cy)
-    return torch.stack((x, y), dim=-1).to(uv.dtype), valid
+    return _finish(x, y, xd, yd, ex, ey, a, b, d, r2max, tol_valid)
 
 
 def undistort_pixels_compiled(uv, intrinsics, c, r2max, iterations: int, tol_valid: float):

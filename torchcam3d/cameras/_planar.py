@@ -24,7 +24,15 @@ import torch
 
 from ._bc import _bc_coeffs
 from ._fused import forward_planes
-from ._kernels import _fixed_point_start, _max_abs, bc_newton
+from ._kernels import (
+    COMPILED_NEWTON_STEPS,
+    _fixed_point_start,
+    _max_abs,
+    bc_newton,
+    compiled_kernels_enabled,
+    maybe_compiled,
+    undistort_planes,
+)
 from .distortion import _tolerances, brown_conrady_max_radius2
 
 __all__ = ["project_planar", "unproject_planar"]
@@ -72,6 +80,10 @@ def project_planar(T, points_world, intrinsics, distortion, chunk: int | None = 
     if distortion is not None:
         _bc_coeffs(distortion)
         r2max = brown_conrady_max_radius2(distortion)
+    if compiled_kernels_enabled():
+        fn = maybe_compiled(_project_fused)
+        pixels, depth, valid, finite = fn(points_world, R, t, intrinsics, distortion, r2max)
+        return (pixels, depth, valid) if bool(finite) else None
     pixels, depth = torch.empty(n, p, 2, **like), torch.empty(n, p, **like)
     valid = torch.empty(n, p, dtype=torch.bool, device=like["device"])
     for s in range(0, p, chunk):
@@ -93,7 +105,7 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
     float32 input (the float32 residual's rounding would otherwise be the largest error);
     the result is rounded once, when the points are written.
     """
-    if not (_finite(pixels) and _finite(depth)):
+    if not compiled_kernels_enabled() and not (_finite(pixels) and _finite(depth)):
         return None
     wide = dict(dtype=torch.float64, device=pixels.device)
     T, intrinsics = T.to(**wide), intrinsics.to(**wide)
@@ -106,6 +118,12 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
         c_args = _bc_coeffs(distortion.to(**wide))  # (N, 1) each
         r2max = brown_conrady_max_radius2(distortion).to(**wide)
         tol, tol_valid = _tolerances(pixels)
+    if compiled_kernels_enabled():
+        fn = maybe_compiled(_unproject_fused)
+        c_args = c_args or (None,) * 8
+        points, valid, finite = fn(pixels, depth, R, t, intrinsics, *c_args, r2max,
+                                   COMPILED_NEWTON_STEPS, tol_valid)
+        return (points, valid) if bool(finite) else None
     points = torch.empty(n, p, 3, dtype=pixels.dtype, device=pixels.device)
     valid = torch.ones(n, p, dtype=torch.bool, device=pixels.device)
     for s in range(0, p, chunk):
@@ -122,3 +140,33 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
         for j in range(3):
             points[:, s:e, j] = (dx * R[:, 0, j]).addcmul_(dy, R[:, 1, j]).addcmul_(dz, R[:, 2, j])
     return points, valid
+
+
+# --------------------------------------------------------------------------- compiled backend
+
+
+def _project_fused(points_world, R, t, intrinsics, coeffs, r2max):
+    """:func:`project_planar` as one branch-free kernel for ``torch.compile`` (the compiled
+    backend): pixels, depth, validity and whether every transformed ``z`` is finite."""
+    x, y, z = transform_planes(R, t, points_world)
+    pixels, valid, _ = forward_planes(x, y, z, intrinsics, coeffs, r2max, True)
+    return pixels, z, valid, torch.isfinite(z).all()
+
+
+def _unproject_fused(pixels, depth, R, t, intrinsics, k1, k2, p1, p2, k3, k4, k5, k6, r2max,
+                     iterations: int, tol_valid):
+    """:func:`unproject_planar` as one branch-free kernel for ``torch.compile``: the compiled
+    backend's fixed-step undistortion (:func:`~torchcam3d.cameras._kernels.undistort_planes`),
+    back-projection and the inverse pose; also whether pixels and depth are finite."""
+    fx, fy, cx, cy = intrinsics.unbind(-1)
+    xd, yd = (pixels[..., 0] - cx) / fx, (pixels[..., 1] - cy) / fy  # float64 (intrinsics)
+    if k1 is None:
+        x, y, valid = xd, yd, torch.ones(xd.shape, dtype=torch.bool, device=xd.device)
+    else:
+        cw = (k1, k2, p1, p2, k3, k4, k5, k6)
+        x, y, valid = undistort_planes(xd, yd, pixels.dtype, cw, r2max, iterations, tol_valid)
+    d = depth.to(x.dtype)
+    dx, dy, dz = x * d - t[:, 0], y * d - t[:, 1], d - t[:, 2]
+    planes = [dx * R[:, 0, j] + dy * R[:, 1, j] + dz * R[:, 2, j] for j in range(3)]
+    finite = torch.isfinite(pixels).all() & torch.isfinite(depth).all()
+    return torch.stack(planes, dim=-1).to(pixels.dtype), valid, finite

@@ -42,7 +42,6 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
-from .._backend import get_backend
 from .._checks import (
     ShapeError,
     check_finite,
@@ -606,7 +605,7 @@ class CameraBase(nn.Module):
         """Whether the planar no-grad kernels of :mod:`._planar` may run (``True``: the
         structural checks of the checking path would pass; the value checks are folded into
         the kernels, which return ``None`` to hand over to the checking path)."""
-        if not self._has_planar or get_backend() != "eager":
+        if not self._has_planar:
             return False
         if (
             not isinstance(points, torch.Tensor)
