@@ -14,7 +14,7 @@ accuracy of each against the ground truth:
 - PnP: rotation error (degrees) and translation error (scene units) of the pose.
 
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_geometry.py [--repeats 11]
-        [--threads 2] [--seed 0] [--only HFPC]
+        [--threads 2] [--seed 0] [--scenes 20] [--only HFPC]
 
 ``--threads`` sets torch's, OpenCV's and pycolmap's thread count.
 """
@@ -158,7 +158,7 @@ def bench_homography(repeats, seed):
         fns["colmap"] = lambda: torch.from_numpy(
             pycolmap.estimate_homography_matrix(a1, a2, opt)["H"])
     res = interleaved(fns, repeats)
-    return [("RANSAC homography", k, t, c, f"{homography_accuracy(o, H, x1, inl):.4f}")
+    return [("RANSAC homography", k, t, c, (homography_accuracy(o, H, x1, inl),))
             for k, (o, t, c) in res.items()], "mean transfer px to the true H, true inliers"
 
 
@@ -178,7 +178,7 @@ def bench_fundamental(repeats, seed):
         fns["colmap"] = lambda: torch.from_numpy(
             pycolmap.estimate_fundamental_matrix(a1, a2, opt)["F"])
     res = interleaved(fns, repeats)
-    return [("RANSAC fundamental", k, t, c, f"{fundamental_accuracy(o, c1, c2, inl):.4f}")
+    return [("RANSAC fundamental", k, t, c, (fundamental_accuracy(o, c1, c2, inl),))
             for k, (o, t, c) in res.items()], "RMS Sampson px of the noise-free true inliers"
 
 
@@ -217,9 +217,8 @@ def bench_pnp(repeats, seed):
     res = interleaved(fns, repeats)
     rows = []
     for k, (o, t, c) in res.items():
-        ang, dt = pose_accuracy(o, T)
-        rows.append(("RANSAC PnP", k, t, c, f"R {ang:.4f} deg, t {dt:.5f}"))
-    return rows, "pose error to the ground truth"
+        rows.append(("RANSAC PnP", k, t, c, pose_accuracy(o, T)))
+    return rows, "pose error to the ground truth: rotation deg, translation"
 
 
 def bench_essential(repeats, seed):
@@ -286,7 +285,7 @@ def bench_calibration(repeats, seed):
         "ours": lambda: float(calibrate_camera(obj, pix, height=H, width=W).rms),
         "cv2": lambda: float(cv2.calibrateCamera(o32, cvpix, (W, H), None, None)[0]),
     }, repeats)
-    return [("calibration (14 images)", k, t, c, f"{o:.7f}") for k, (o, t, c) in res.items()], (
+    return [("calibration (14 images)", k, t, c, (o,)) for k, (o, t, c) in res.items()], (
         "RMS reprojection px")
 
 
@@ -300,6 +299,9 @@ def main() -> None:
     )
     ap.add_argument("--threads", type=int, default=2, help="torch, OpenCV and pycolmap threads")
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic data")
+    ap.add_argument("--scenes", type=int, default=0,
+                    help="also report the accuracy over this many scenes (seeds seed+1, ...; "
+                         "one call each, mean and median)")
     args = ap.parse_args()
     THREADS = args.threads
     torch.set_num_threads(args.threads)
@@ -319,8 +321,17 @@ def main() -> None:
         rows, unit = cases[c](args.repeats if c != "C" else max(1, args.repeats // 4), args.seed)
         ours = rows[0][2]
         for name, who, t, cpu, acc in rows:
-            print(f"{name:<22}{who:<8}{1e3 * t:>9.2f}{1e3 * cpu:>9.2f}{ours / t:>9.2f}   {acc}")
+            print(f"{name:<22}{who:<8}{1e3 * t:>9.2f}{1e3 * cpu:>9.2f}{ours / t:>9.2f}   "
+                  + " / ".join(f"{a:.5f}" for a in acc))
         print(f"{'':<22}({unit})")
+        if args.scenes and c != "C":
+            accs: dict = {}
+            for sd in range(args.seed + 1, args.seed + 1 + args.scenes):
+                for _, who, _, _, acc in cases[c](1, sd)[0]:
+                    accs.setdefault(who, []).append(acc[0])
+            print(f"{'':<22}over {args.scenes} more scenes (first accuracy figure), mean / median: "
+                  + ", ".join(f"{w} {statistics.mean(a):.4f} / {statistics.median(a):.4f}"
+                              for w, a in accs.items()))
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
