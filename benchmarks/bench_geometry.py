@@ -264,9 +264,8 @@ def bench_essential(repeats, seed):
         ang, _ = pose_accuracy(o, T2)
         cos = float(o[:3, 3] @ t_true / o[:3, 3].norm())
         rows.append(("RANSAC essential+pose", k, t, c,
-                     f"R {ang:.4f} deg, t {math.degrees(math.acos(max(-1.0, min(1.0, cos)))):.4f}"
-                     " deg"))
-    return rows, "rotation and translation-direction error to the ground truth"
+                     (ang, math.degrees(math.acos(max(-1.0, min(1.0, cos)))))))
+    return rows, "error to the ground truth: rotation deg, translation direction deg"
 
 
 def bench_calibration(repeats, seed):
