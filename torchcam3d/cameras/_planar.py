@@ -28,6 +28,8 @@ from ._kernels import (
     COMPILED_NEWTON_STEPS,
     _fixed_point_start,
     _max_abs,
+    _newton_step,
+    bc_distort_jacobian,
     bc_newton,
     compiled_kernels_enabled,
     maybe_compiled,
@@ -100,10 +102,10 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
     """``(points_world (N, P, 3), valid (N, P))`` or ``None`` (non-finite input).
 
     ``pixels (P, 2)`` or ``(N, P, 2)``, ``depth`` of the same batch shape.  Undistortion by
-    Newton's method from one fixed-point step, to the input precision's tolerance, plus one
-    polishing step (:func:`~torchcam3d.cameras._kernels.bc_newton`), computed in float64 for
-    float32 input (the float32 residual's rounding would otherwise be the largest error);
-    the result is rounded once, when the points are written.
+    Newton's method (:func:`~torchcam3d.cameras._kernels.bc_newton`) to the input precision's
+    tolerance plus one polishing step, in float64 for float32 input (the float32 residual's
+    rounding would otherwise be the largest error), from one fixed-point step and one Newton
+    step in the input precision; the result is rounded once, when the points are written.
     """
     if not compiled_kernels_enabled() and not (_finite(pixels) and _finite(depth)):
         return None
@@ -131,15 +133,28 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
         u, v = pixels[..., s:e, :].unbind(-1)
         x, y = torch.sub(u, cx).div_(fx), torch.sub(v, cy).div_(fy)  # float64
         if distortion is not None:
+            if pixels.dtype != x.dtype:  # the first steps in the input precision
+                start = _start_narrow(x, y, pixels.dtype, c_args)
+            else:
+                start = _fixed_point_start(x, y, c_args)
             x, y, valid[:, s:e] = bc_newton(
                 x, y, c_args, r2max, MAX_ITERATIONS, tol, tol_valid,
-                start=_fixed_point_start(x, y, c_args), polish=True, scale=1 + _max_abs(x, y),
+                start=start, polish=True, scale=1 + _max_abs(x, y),
             )
         d = depth[..., s:e]
         dx, dy, dz = x.mul_(d).sub_(t[:, 0]), y.mul_(d).sub_(t[:, 1]), d - t[:, 2]
         for j in range(3):
             points[:, s:e, j] = (dx * R[:, 0, j]).addcmul_(dy, R[:, 1, j]).addcmul_(dz, R[:, 2, j])
     return points, valid
+
+
+def _start_narrow(xd, yd, narrow, c):
+    """One fixed-point step and one Newton step in the input precision ``narrow``."""
+    xn, yn = xd.to(narrow), yd.to(narrow)
+    cn = tuple(None if k is None else k.to(narrow) for k in c)
+    x, y = _fixed_point_start(xn, yn, cn)
+    x, y = _newton_step(x, y, *bc_distort_jacobian(x, y, xn, yn, cn))
+    return x.to(xd.dtype), y.to(xd.dtype)
 
 
 # --------------------------------------------------------------------------- compiled backend
