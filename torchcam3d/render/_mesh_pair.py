@@ -53,10 +53,11 @@ def _min_weights(ds):
     d0, d1, d2 = ds
     m01 = torch.minimum(d0, d1)
     half = torch.full_like(d0, 0.5)
-    w01 = torch.where(m01 == d2, half, (m01 < d2).to(d0.dtype))  # share of min(d0, d1)
-    w2 = torch.where(m01 == d2, half, (d2 < m01).to(d0.dtype))
-    w0 = torch.where(d0 == d1, half, (d0 < d1).to(d0.dtype)) * w01
-    w1 = torch.where(d0 == d1, half, (d1 < d0).to(d0.dtype)) * w01
+    tie2, tie01 = m01 == d2, d0 == d1
+    w01 = torch.where(tie2, half, (m01 < d2).to(d0.dtype))  # share of min(d0, d1)
+    w2 = torch.where(tie2, half, (d2 < m01).to(d0.dtype))
+    w0 = torch.where(tie01, half, (d0 < d1).to(d0.dtype)) * w01
+    w1 = torch.where(tie01, half, (d1 < d0).to(d0.dtype)) * w01
     return w0, w1, w2
 
 
@@ -109,13 +110,15 @@ def _backward(vx, vy, vz, px, py, bary, depth, area2, b, total_b, bc, t, qx, qy,
     if g_dist is not None:
         pos = d > 0
         g_d2 = g_d2 + torch.where(pos, g_dist * sign / torch.where(pos, 2 * d, 1.0), zero)
+    g2 = 2 * g_d2
     for i, w in enumerate(_min_weights(ds.unbind(0))):
         j, k = (i + 1) % 3, (i + 2) % 3
-        gq = 2 * g_d2 * w  # dL / d|q|^2 times 2: q = (1 - t) a + t c - p
-        gx[j] = gx[j] + gq * qx[i] * (1 - t[i])
-        gy[j] = gy[j] + gq * qy[i] * (1 - t[i])
-        gx[k] = gx[k] + gq * qx[i] * t[i]
-        gy[k] = gy[k] + gq * qy[i] * t[i]
+        gq = g2 * w  # dL / d|q|^2 times 2: q = (1 - t) a + t c - p
+        gqx, gqy, omt = gq * qx[i], gq * qy[i], 1 - t[i]
+        gx[j] = gx[j] + gqx * omt
+        gy[j] = gy[j] + gqy * omt
+        gx[k] = gx[k] + gqx * t[i]
+        gy[k] = gy[k] + gqy * t[i]
     # gz follows g_bary's (M, 3) layout: make it (3, M)-contiguous like gx, gy (fused when
     # compiled; the same copy that reshaping it would do otherwise)
     return torch.stack(gx), torch.stack(gy), gz.contiguous()
