@@ -533,8 +533,9 @@ def _ransac_pose(
             confidence=confidence,
             max_iterations=max_iterations,
             generator=generator,
-            # one P3P round covers the adaptive count up to ~55 % outliers (99 %: 48 samples)
-            first_chunk=48 if minimal == "p3p" else None,
+            # one P3P round covers the adaptive count at 50 % outliers even when the best
+            # hypothesis sees only ~42 % inliers (99 %: 61 samples)
+            first_chunk=64 if minimal == "p3p" else None,
         )
     if int(out.inliers.sum()) < 4:
         raise ValueError("fewer than 4 inliers; no pose is supported by the data")
