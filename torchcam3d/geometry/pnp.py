@@ -13,6 +13,7 @@ re-selected at the refined pose and the refinement repeated while the set change
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -295,6 +296,14 @@ _JT_ROWS = [[2, 2], [2, 2], [0, 1], [5, 7], [6, 5], [4, 3], [8, 9]]
 _JT_SIGNS = [[1, 0], [0, 1], [-1, -1], [-1, -1], [1, 1], [-1, 1], [1, 1]]
 
 
+@functools.lru_cache(maxsize=8)
+def _jt_tables(dtype, device):
+    """``_JT_ROWS``, ``_JT_SIGNS`` and the mask of the Jacobian rows as tensors (built once)."""
+    jac = torch.tensor([[True, True]] * 6 + [[False, False]], device=device)
+    return (torch.tensor(_JT_ROWS, device=device),
+            torch.tensor(_JT_SIGNS, dtype=dtype, device=device), jac)
+
+
 def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
     """Minimise the squared reprojection error of ``cam_from_world T (4, 4)`` on points given
     as columns, ``Xh (4, N)`` homogeneous and ``xt (2, N)`` pixels, by the library's
@@ -307,13 +316,9 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
     perturbation of :func:`_refine_pose_lm`) with Rodrigues' formula evaluated on the host."""
     with torch.no_grad():
         dt, dev = Xh.dtype, Xh.device
-        fx, fy = K[0, 0].item(), K[1, 1].item()
         f, cx = K.diagonal()[:2, None], K[:2, 2:] - xt
-        rows = torch.tensor(_JT_ROWS, device=dev)
-        scale = torch.tensor(_JT_SIGNS, dtype=dt, device=dev)
-        scale = (scale * torch.tensor([[fx, fy]] * 6 + [[1.0, 1.0]], dtype=dt, device=dev))[
-            ..., None
-        ]
+        rows, signs, jac = _jt_tables(dt, dev)
+        scale = (signs * torch.where(jac, f.T, 1.0))[..., None]  # f_u, f_v on the J rows
 
         def project(T):  # atoms 0-4 (x/z, y/z, 1/z, x, y), pixel residuals, cost
             Xc = T[:3] @ Xh
