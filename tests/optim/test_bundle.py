@@ -327,3 +327,28 @@ def test_observation_order_does_not_matter():
     assert abs(a.cost - b.cost) <= 1e-10 * a.cost
     torch.testing.assert_close(b.residuals, a.residuals[perm], atol=1e-9, rtol=0)
     torch.testing.assert_close(b.points_world, a.points_world, atol=1e-9, rtol=0)
+
+
+def test_max_damping_decrease_default_for_least_squares_and_robust_losses(monkeypatch):
+    """l2: the damping falls up to 10x per accepted step by default (3x for robust losses);
+    the faster decrease reaches the same minimum in no more iterations here."""
+    import torchcam3d.optim.bundle as bundle
+
+    p = _problem(seed=3, num_cameras=10, num_points=200, layout="along")
+    seen = []
+    real_loop = bundle.lm_loop
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["min_damping_factor"])
+        return real_loop(*args, **kwargs)
+
+    monkeypatch.setattr(bundle, "lm_loop", spy)
+    fast = _solve(p, config=BundleAdjustConfig(function_tolerance=1e-10))
+    nielsen = _solve(p, config=BundleAdjustConfig(function_tolerance=1e-10,
+                                                  max_damping_decrease=3.0))
+    _solve(p, loss="cauchy", max_iterations=3)
+    assert seen == pytest.approx([0.1, 1 / 3, 1 / 3])
+    assert fast.cost == pytest.approx(nielsen.cost, rel=1e-9)
+    assert fast.iterations <= nielsen.iterations
+    with pytest.raises(ValueError, match="max_damping_decrease must be >= 1"):
+        _solve(p, config=BundleAdjustConfig(max_damping_decrease=0.5))

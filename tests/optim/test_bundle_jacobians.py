@@ -73,3 +73,27 @@ def test_jacobians_keep_dtype(dtype, device, generator):
     assert out["valid"].dtype == torch.bool
     assert all(v.dtype == dtype and v.device.type == device.type
                for k, v in out.items() if k != "valid")
+
+
+def test_distortion_rows_with_known_zeros_match_the_full_tensor():
+    """Rows given as a list with None for zero coefficients (bundle adjustment leaves out
+    coefficients that are zero and not optimised) give the same pixels and Jacobians."""
+    from torchcam3d.optim._ba_model import project_observations
+
+    g = torch.Generator().manual_seed(5)
+    M = 40
+    R = torch.linalg.qr(torch.randn(M, 3, 3, generator=g, dtype=torch.float64))[0]
+    R = R * torch.linalg.det(R)[:, None, None]
+    X = torch.randn(3, M, generator=g, dtype=torch.float64)
+    t = torch.tensor([[0.0], [0.0], [4.0]], dtype=torch.float64).expand(3, M)
+    K = torch.tensor([[500.0], [480.0], [320.0], [240.0]], dtype=torch.float64).expand(4, M)
+    for present in ((0, 1), (0, 1, 4), (2, 3), (0, 5, 6)):  # k1 k2 / + k3 / p1 p2 / k1 k4 k5
+        dist = torch.zeros(8, M, dtype=torch.float64)
+        for j in present:
+            dist[j] = 0.05 * (j + 1) * torch.rand(M, generator=g, dtype=torch.float64)
+        rows = [dist[j] if j in present else None for j in range(max(present) + 1)]
+        names = ("focal", "k1", "p2")
+        full = project_observations(R.reshape(M, 9).T, t, X, K, dist, names)
+        short = project_observations(R.reshape(M, 9).T, t, X, K, rows, names)
+        for key in ("pixels", "camera", "point"):
+            torch.testing.assert_close(short[key], full[key], rtol=1e-13, atol=1e-12)

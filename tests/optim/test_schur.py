@@ -68,3 +68,74 @@ def test_dense_solve_in_envelope_order_matches_lapack(monkeypatch):
     envelope, lapack = solve(2.0), solve(0.0)  # this envelope is not sparse: forced
     assert envelope.report.costs == pytest.approx(lapack.report.costs, rel=1e-9)
     torch.testing.assert_close(envelope.points_world, lapack.points_world, atol=1e-8, rtol=0)
+
+
+def _random_linearization(generator, N=5, P=12, q=2, G=2):
+    """Random Jacobians of a small problem: every point seen by 2-4 cameras, camera 1 seeing
+    point 0 twice, intrinsics shared in ``G`` groups, camera 0's pose fixed."""
+    g = generator
+    ci, pi = [], []
+    for p in range(P):
+        cams = torch.randperm(N, generator=g)[: 2 + p % 3].tolist()
+        ci += cams
+        pi += [p] * len(cams)
+    ci += [1, 1]
+    pi += [0, 0]  # camera 1 observes point 0 twice (plus possibly once more above)
+    ci, pi = torch.tensor(ci), torch.tensor(pi)
+    order = torch.argsort(ci, stable=True)
+    ci, pi = ci[order], pi[order]
+    M, m = ci.numel(), 6 + q
+    group = torch.arange(N) % G
+    plan = schur.SchurPlan(ci, pi, group, num_points=P, num_groups=G, num_intrinsics=q,
+                           dense=True)
+    free = torch.ones(plan.size, dtype=torch.bool)
+    free[:6] = False
+    Jc = torch.randn(2, m, M, generator=g, dtype=torch.float64)
+    Jc[:, :6, ci == 0] = 0  # the fixed pose's columns
+    lin = schur.Linearization(
+        torch.randn(2, M, generator=g, dtype=torch.float64), Jc,
+        torch.randn(2, 3, M, generator=g, dtype=torch.float64), ci, plan.layout, pi,
+        plan.size, P, free)
+    return lin, plan
+
+
+def _explicit_step(lin, plan, lam):
+    """The damped Gauss-Newton step from the explicit Jacobian ``(2 M, n + 3 P)``."""
+    M, n, P = lin.r.shape[1], plan.size, lin.num_points
+    J = torch.zeros(2 * M, n + 3 * P, dtype=torch.float64)
+    for k in range(M):
+        cols = plan.layout[lin.camera_index[k]]
+        for c in range(2):
+            J[2 * k + c, cols] += lin.Jc[c, :, k]
+            J[2 * k + c, n + 3 * lin.point_index[k] + torch.arange(3)] = lin.Jp[c, :, k]
+    r = lin.r.T.reshape(-1)
+    free = torch.cat((lin.free, torch.ones(3 * P, dtype=torch.bool)))
+    J = J[:, free]
+    A = J.T @ J
+    D = torch.diagonal(A).clamp(1e-6, 1e32)
+    x = torch.linalg.solve(A + lam * torch.diag(D), -J.T @ r)
+    full = torch.zeros(n + 3 * P, dtype=torch.float64)
+    full[free] = x
+    return full[:n], full[n:].reshape(P, 3).T
+
+
+@pytest.mark.parametrize("solver", ["dense", "cg"])
+def test_schur_solve_matches_the_explicit_normal_equations(generator, solver):
+    lin, plan = _random_linearization(generator)
+    assert len(plan.camera_buckets) >= 1 and plan.buckets
+    lam = 0.3
+    dc, dp, n_cg, Jdc = schur.solve_damped(lin, lam, solver=solver, plan=plan,
+                                           cg_tolerance=1e-13, cg_max_iterations=500)
+    dc_ref, dp_ref = _explicit_step(lin, plan, lam)
+    torch.testing.assert_close(dc, dc_ref, rtol=1e-8, atol=1e-10)
+    torch.testing.assert_close(dp, dp_ref, rtol=1e-8, atol=1e-10)
+    assert bool((dc[:6] == 0).all())
+    assert (n_cg > 0) == (solver == "cg")
+    torch.testing.assert_close(Jdc, lin.camera_products(dc))
+
+
+def test_observation_pairs_are_each_unordered_pair_once():
+    point_index = torch.tensor([0, 1, 0, 2, 1, 0, 2])
+    a, b = schur._observation_pairs(point_index, 3)
+    pairs = sorted(zip(a.tolist(), b.tolist(), strict=True))
+    assert pairs == [(0, 2), (0, 5), (1, 4), (2, 5), (3, 6)]
