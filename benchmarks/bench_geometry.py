@@ -284,7 +284,7 @@ def bench_calibration(repeats, seed):
         "ours": lambda: float(calibrate_camera(obj, pix, height=H, width=W).rms),
         "cv2": lambda: float(cv2.calibrateCamera(o32, cvpix, (W, H), None, None)[0]),
     }, repeats)
-    return [("calibration (14 images)", k, t, c, (o,)) for k, (o, t, c) in res.items()], (
+    return [("calibration, 14 images", k, t, c, (o,)) for k, (o, t, c) in res.items()], (
         "RMS reprojection px")
 
 
