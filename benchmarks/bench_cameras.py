@@ -13,7 +13,8 @@ Brown-Conrady coefficients, ``cam.project(points_world)`` against kornia's
 kornia's ``undistort_points`` and ``cv2.undistortPoints(..., P=K)`` (which only undistort).
 Each row is the minimum over ``--rounds`` rounds in which ours and the peers run one after
 the other (interleaved, so that load from other processes hits every contender alike);
-ratios are peer time / our time.  Accuracy: the largest error in pixels against a float64
+ratios are peer time / our time.  The "checking path" rows time the same calls through the
+camera's autograd path, the default before the no-grad planar kernels.  Accuracy: the largest error in pixels against a float64
 ground truth (pixels of the ideal camera).  First call: ``cam.project`` / ``cam.unproject``
 timed on their first call in a fresh Python process (after import and camera construction).
 ``--compiled`` adds the rows of ``torchcam3d.set_backend("compiled")`` (torch.compile; the
@@ -94,7 +95,22 @@ def projection_contenders(s) -> dict:
     def kornia():
         return distort_points(project_points(transform_points(T, pts), K), K, d)
 
-    return {"ours": lambda: cam.project(pts), "kornia": kornia}
+    return {"ours": lambda: cam.project(pts), "kornia": kornia,
+            "checking": _checking_path(cam, lambda: cam.project(pts))}
+
+
+def _checking_path(cam, fn):
+    """``fn`` through the camera's checking (autograd) path: the default before the planar
+    no-grad kernels (a private switch, for this comparison only)."""
+
+    def run():
+        cam._has_planar = False
+        try:
+            return fn()
+        finally:
+            del cam._has_planar
+
+    return run
 
 
 def gradient_contenders(s) -> dict:
@@ -133,6 +149,7 @@ def unprojection_contenders(s) -> dict:
 
     return {
         "ours": lambda: cam.unproject(uv, depth),
+        "checking": _checking_path(cam, lambda: cam.unproject(uv, depth)),
         "kornia": lambda: undistort_points(uv - 0.5, K, d),
         "OpenCV": opencv,
     }
@@ -146,7 +163,10 @@ def accuracy(s, contenders) -> dict:
     undistortion's error), pixels recomputed from the returned points in float64.
     """
     ideal = s["ideal"]
-    out = {"ours": _ideal_from_cam(s, s["cam_eye"].unproject(s["pixels"], s["depth"])[0])}
+    eye = s["cam_eye"]
+    out = {"ours": _ideal_from_cam(s, eye.unproject(s["pixels"], s["depth"])[0]),
+           "checking": _ideal_from_cam(
+               s, _checking_path(eye, lambda: eye.unproject(s["pixels"], s["depth"]))()[0])}
     out["kornia"] = contenders["kornia"]().double() + 0.5
     out["OpenCV"] = contenders["OpenCV"]().double() + 0.5
     return {k: float((v - ideal).abs().max()) for k, v in out.items()}
@@ -219,11 +239,20 @@ def main(argv=None) -> None:
                 err = accuracy(s, con)
             label = "default" if backend == "eager" else "compiled"
             rows.append((f"cam.project ({label})", proj["ours"], f"{proj['kornia'] / proj['ours']:.2f}x kornia", ""))
+            if backend == "eager":
+                rows.append(("cam.project (checking path, the previous default)",
+                             proj["checking"], f"{proj['kornia'] / proj['checking']:.2f}x kornia", ""))
             rows.append((f"cam.project fwd+bwd ({label})", grad["ours"],
                          f"{grad['kornia'] / grad['ours']:.2f}x kornia fwd+bwd", ""))
             rows.append((f"cam.unproject ({label})", unproj["ours"],
                          f"{unproj['kornia'] / unproj['ours']:.2f}x kornia, "
                          f"{unproj['OpenCV'] / unproj['ours']:.2f}x OpenCV", f"{err['ours']:.1e}"))
+            if backend == "eager":
+                rows.append(("cam.unproject (checking path, the previous default)",
+                             unproj["checking"],
+                             f"{unproj['kornia'] / unproj['checking']:.2f}x kornia, "
+                             f"{unproj['OpenCV'] / unproj['checking']:.2f}x OpenCV",
+                             f"{err['checking']:.1e}"))
         rows.append(("kornia transform + project_points + distort_points", proj["kornia"], "", ""))
         rows.append(("kornia fwd+bwd (points, pose, K, distortion)", grad["kornia"], "", ""))
         rows.append(("kornia undistort_points", unproj["kornia"], "", f"{err['kornia']:.1e}"))
