@@ -242,17 +242,6 @@ def _epipolar_terms(F, points1, points2):
     return num, a2 * a2 + b2 * b2, a1 * a1 + b1 * b1
 
 
-def _max_line_distance2_cols(F, hom1, hom2):
-    """:func:`_max_line_distance2` of ``F (K, 3, 3)`` for homogeneous points given as columns
-    ``hom1, hom2 (3, N)`` -> ``(K, N)``: two batched matmuls and a few in-place passes."""
-    Fx1 = F @ hom1  # (K, 3, N): epipolar lines in image 2
-    Ftx2 = F.transpose(-1, -2) @ hom2  # lines in image 1
-    num = (Fx1 * hom2).sum(-2)
-    n2 = Fx1[:, :2].square_().sum(-2)
-    n1 = Ftx2[:, :2].square_().sum(-2)
-    return num.square_().div_(torch.minimum(n1, n2))
-
-
 def _sampson2_cols(F, hom1, hom2):
     """Squared Sampson distances ``(K, N)`` of ``F (K, 3, 3)`` for homogeneous points given as
     columns ``hom1, hom2 (3, N)`` (last row ones).  Two batched matmuls, then per-component
@@ -264,12 +253,6 @@ def _sampson2_cols(F, hom1, hom2):
     den = torch.addcmul(torch.addcmul(a * a, b, b), Ftx2[:, 0], Ftx2[:, 0])
     den.addcmul_(Ftx2[:, 1], Ftx2[:, 1])
     return num.square_().div_(den)
-
-
-def _max_line_distance2(F, points1, points2):
-    # OpenCV's RANSAC error for F: max of the two squared point-to-epipolar-line distances.
-    num, n2, n1 = _epipolar_terms(F, points1, points2)
-    return num * num / torch.minimum(n1, n2)
 
 
 @validate_args(F=("...", 3, 3), points=("...", 2))
