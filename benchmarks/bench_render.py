@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick] [--only mesh|points|all]
 [--compiled]`` (``--compiled``: also the soft case through the opt-in ``torch.compile``'d kernels;
-their compilation, tens of seconds on first use, is timed separately). The mesh rows and Open3D
+their compilation, tens of seconds on first use, is timed separately; so is the default path's
+first soft call in the process). The mesh rows and Open3D
 are timed in interleaved rounds (minima over 7), so a drift of the shared machine's speed
 reaches the reference and ours alike.
 
@@ -205,6 +206,9 @@ def main():
         cast = open3d_caster(verts, faces, camera(256), args.threads)
         cast_auto = open3d_caster(verts, faces, camera(256))
         cases = [("hard", hard_fn(verts, faces, 256)), ("soft", soft_fn(verts, faces, 256))]
+        t0 = time.perf_counter()
+        cases[1][1]()
+        print(f"default path: first soft fwd+bwd call in this process {time.perf_counter() - t0:.2f} s")
         if args.compiled:
             t0 = time.perf_counter()
             with_compiled(soft_fn(verts, faces, 256))()
