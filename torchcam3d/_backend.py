@@ -1,7 +1,8 @@
 """The kernel backend: eager PyTorch (the default) or ``torch.compile``-d kernels.
 
-``torchcam3d.set_backend("compiled")`` routes undistortion, the fused projection and the soft
-mesh rasteriser's elementwise kernels through :func:`torch.compile` (it needs a C++ compiler
+``torchcam3d.set_backend("compiled")`` routes undistortion, the fused projection, the
+no-gradient ``PinholeCamera.project`` / ``unproject`` kernels and the soft mesh rasteriser's
+elementwise kernels through :func:`torch.compile` (it needs a C++ compiler
 and costs tens of seconds on first use, cached on disk by PyTorch afterwards; results agree
 with the eager kernels to rounding). The environment variable ``TORCHCAM3D_COMPILE=1`` makes
 ``"compiled"`` the starting value. Used as a context manager the change is scoped:
