@@ -14,37 +14,32 @@ import torch
 
 def _forward(vx, vy, vz, px, py, perspective_correct):
     area2 = (vx[1] - vx[0]) * (vy[2] - vy[0]) - (vy[1] - vy[0]) * (vx[2] - vx[0])
-    b, d2, ts, qs, ds = [], None, [], [], []
-    for i in range(3):  # w_i: edge opposite vertex i, from a = v_{i+1} to c = v_{i+2}
-        ax, ay, cx, cy = vx[(i + 1) % 3], vy[(i + 1) % 3], vx[(i + 2) % 3], vy[(i + 2) % 3]
-        ex, ey = cx - ax, cy - ay
-        rx, ry = px - ax, py - ay
-        b.append((ex * ry - ey * rx) / area2)
-        t = ((rx * ex + ry * ey) / (ex * ex + ey * ey)).clamp(0, 1)
-        qx, qy = ax + t * ex - px, ay + t * ey - py
-        di = qx * qx + qy * qy  # squared distance to the edge segment
-        ts.append(t)
-        qs.append((qx, qy))
-        ds.append(di)
-        d2 = di if d2 is None else torch.minimum(d2, di)
+    # row i: w_i, the edge opposite vertex i, from a = v_{i+1} to c = v_{i+2}; the three
+    # edges in one pass per step over (3, M) rows (the same arithmetic per element)
+    ax, ay, cx, cy = vx.roll(-1, 0), vy.roll(-1, 0), vx.roll(-2, 0), vy.roll(-2, 0)
+    ex, ey = cx - ax, cy - ay
+    rx, ry = px - ax, py - ay
+    b = (ex * ry - ey * rx) / area2
+    t = ((rx * ex + ry * ey) / (ex * ex + ey * ey)).clamp(0, 1)
+    qx, qy = ax + t * ex - px, ay + t * ey - py
+    ds = qx * qx + qy * qy  # squared distances to the edge segments
+    d2 = torch.minimum(torch.minimum(ds[0], ds[1]), ds[2])
     inside = (b[0] >= 0) & (b[1] >= 0) & (b[2] >= 0)
     pos = d2 > 0
     d = torch.where(pos, torch.where(pos, d2, torch.ones_like(d2)).sqrt(), torch.zeros_like(d2))
     dist = torch.where(inside, -d, d)
     dist2 = torch.where(inside, -d2, d2)
-    bc = [t.clamp(min=0) for t in b]
+    bc = b.clamp(min=0)
     total_b = bc[0] + bc[1] + bc[2]
-    bc = [t / total_b for t in bc]
+    bc = bc / total_b
     if perspective_correct:
-        qz = [bc[i] / vz[i] for i in range(3)]
+        qz = bc / vz
         depth = (qz[0] + qz[1] + qz[2]).reciprocal()
-        bary = torch.stack([q * depth for q in qz], -1)
+        bary = (qz * depth).t().contiguous()
     else:
-        bary = torch.stack(bc, -1)
+        bary = bc.t().contiguous()
         depth = bc[0] * vz[0] + bc[1] * vz[1] + bc[2] * vz[2]
-    saved = (area2, torch.stack(b), total_b, torch.stack(bc), torch.stack(ts),
-             torch.stack([q[0] for q in qs]), torch.stack([q[1] for q in qs]), torch.stack(ds),
-             d, inside)
+    saved = (area2, b, total_b, bc, t, qx, qy, ds, d, inside)
     return (bary, depth, dist, dist2), saved
 
 
