@@ -53,11 +53,13 @@ def _forward_impl(points_cam, intrinsics, coeffs, r2max, branchless: bool):
     return forward_planes(x, y, z, intrinsics, coeffs, r2max, branchless)
 
 
-def forward_planes(x, y, z, intrinsics, coeffs, r2max, branchless: bool, out=None):
+def forward_planes(x, y, z, intrinsics, coeffs, r2max, branchless: bool, out=None, in_front=None):
     """:func:`_forward_impl` on the coordinates ``x, y, z (...)`` given separately (contiguous
     planes in the no-grad path of the camera modules, :mod:`._planar`); ``out``: a
-    ``(..., 2)`` tensor the eager path writes the pixels into."""
-    in_front = True if branchless else bool(z.amin() > 0) if z.numel() else True
+    ``(..., 2)`` tensor the eager path writes the pixels into; ``in_front``: whether every
+    ``z > 0``, when the caller knows it."""
+    if in_front is None:
+        in_front = True if branchless else bool(z.amin() > 0) if z.numel() else True
     if branchless or not in_front:
         valid = z > 0
         z_safe = torch.where(valid, z, torch.ones((), dtype=z.dtype, device=z.device))

@@ -91,9 +91,12 @@ def project_planar(T, points_world, intrinsics, distortion, chunk: int | None = 
     for s in range(0, p, chunk):
         e = min(s + chunk, p)
         x, y, z = transform_planes(R, t, points_world[..., s:e, :], depth[:, s:e])
-        if not _finite(z):
+        lo, hi = torch.aminmax(z)
+        if not bool(torch.isfinite(lo) & torch.isfinite(hi)):
             return None
-        _, v, _ = forward_planes(x, y, z, intrinsics, distortion, r2max, False, pixels[:, s:e])
+        in_front = bool(lo > 0)
+        _, v, _ = forward_planes(x, y, z, intrinsics, distortion, r2max, False, pixels[:, s:e],
+                                 in_front)
         valid[:, s:e] = v
     return pixels, depth, valid
 
