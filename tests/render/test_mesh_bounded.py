@@ -67,6 +67,32 @@ def test_bounded_grid_equals_the_grid_filtered_by_the_bound(dtype, sigma):
     assert kept > 0
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("sigma", [0.2, 0.8])
+def test_flat_pairs_with_the_bound_equal_the_flat_pairs_filtered(dtype, sigma):
+    # the flat (face, pixel) pair lists test the bound before gathering the faces' rows: the
+    # same candidates, keys and order as the unbounded lists filtered by the bound
+    height, width = 19, 17
+    pix, z, faces = _layers(dtype, 90, height, width, seed=int(sigma * 100))
+    radius = math.sqrt(sigma * math.log(1 / 1e-4 - 1))
+    ft = _table(pix, z, faces, radius, height, width)
+    lower, upper = mesh_mod._key_bounds(ft)
+    g = torch.Generator().manual_seed(5)
+    lb = (torch.rand(height * width, generator=g) * (float(upper.max()) - float(lower.min()))
+          + float(lower.min()))
+    lb[torch.rand(height * width, generator=g) < 0.2] = -math.inf
+    up_by_gid = torch.full((faces.shape[0],), math.nan)
+    up_by_gid[ft.gid] = upper
+    sel = torch.arange(ft.gid.numel())
+    cnt = ft.nb[0] * ft.nb[1]
+    pid, key, gid = mesh_mod._flat_candidates(ft, sel, cnt, radius, True, False, width)
+    ok = lb.index_select(0, pid) <= up_by_gid.index_select(0, gid)
+    got = mesh_mod._flat_candidates(ft, sel, cnt, radius, True, False, width, (lb, upper))
+    assert 0 < int(ok.sum()) < pid.numel()
+    for a, b in zip(got, (pid[ok], key[ok], gid[ok]), strict=True):
+        assert torch.equal(a, b)
+
+
 def test_rest_pass_forms_few_keys_on_the_bunny(monkeypatch):
     # the faces of the orientation away from the camera are tested against the first pass's
     # k-th best keys before their keys are formed: on the bunny (64x64, K = 8, PyTorch3D's

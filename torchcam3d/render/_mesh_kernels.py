@@ -551,17 +551,25 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None)
     a fixed number of passes over all pairs instead of a few dozen small ops per box size.
     The pixel of pair ``o`` of a face is ``(o mod nbx, o div nbx)`` from its box's corner,
     computed in floating point (exact: the offsets are small integers). ``bound``: as for
-    :func:`_grid_candidates`. Returns the candidates' flat pixel ids, keys (larger is better)
-    and global face ids.
+    :func:`_grid_candidates`, tested first, so that only the pairs it keeps are gathered and
+    get edge functions. Returns the candidates' flat pixel ids, keys (larger is better) and
+    global face ids.
     """
     dt = ft.rows.dtype
     g = torch.repeat_interleave(cnt)  # (P,) position in sel of each pair's face
     cols = sel.index_select(0, g)
     start = (cnt.cumsum(0) - cnt).to(dt)
     off = torch.arange(g.numel(), dtype=dt, device=g.device) - start.index_select(0, g)
-    r = ft.rows[:10].index_select(1, cols)  # x (3), y (3), area2, c0 (2), nbx
-    ly = torch.floor((off + 0.5) / r[9])
-    lx = off - ly * r[9]
+    nbx = ft.rows[9].index_select(0, cols)
+    ly = torch.floor((off + 0.5) / nbx)
+    lx = off - ly * nbx
+    if soft and bound is not None:  # the bound first: its survivors alone get edge functions
+        lb, upper = bound
+        pid_all = ft.base.index_select(0, cols) + (ly * width + lx).long()
+        ok = torch.nonzero(lb.index_select(0, pid_all) <= upper.index_select(0, cols))
+        ok = ok.squeeze(-1)
+        cols, ly, lx = cols.index_select(0, ok), ly.index_select(0, ok), lx.index_select(0, ok)
+    r = ft.rows[:9].index_select(1, cols)  # x (3), y (3), area2, c0 (2)
     px, py = r[7] + lx, r[8] + ly  # = (j0 + l) + 0.5 exactly
     x = [r[i] - px for i in range(3)]
     y = [r[3 + i] - py for i in range(3)]
@@ -573,12 +581,7 @@ def _flat_candidates(ft, sel, cnt, radius, soft, by_distance, width, bound=None)
             ex, ey = r[(i + 2) % 3] - r[(i + 1) % 3], r[3 + (i + 2) % 3] - r[3 + (i + 1) % 3]
             li = sw[i] * -(ex * ex + ey * ey).rsqrt()
             line = li if line is None else torch.maximum(line, li)
-        cand = line < radius
-        if bound is not None:
-            lb, upper = bound
-            pid_all = ft.base.index_select(0, cols) + (ly * width + lx).long()
-            cand &= lb.index_select(0, pid_all) <= upper.index_select(0, cols)
-        idx = torch.nonzero(cand).squeeze(-1)
+        idx = torch.nonzero(line < radius).squeeze(-1)
         c = cols.index_select(0, idx)
         if by_distance:
             key = -line.index_select(0, idx)
