@@ -9,6 +9,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .._checks import (
@@ -21,7 +22,7 @@ from .._checks import (
 )
 from ..lie._coefficients import host_coefficients
 from ..lie._fast import _rot_entries
-from ..optim._loop import DenseSystem, dense_trial, lm_loop
+from ..optim._loop import DenseSystem, Trial, dense_trial, lm_loop
 
 __all__ = [
     "to_homogeneous",
@@ -33,6 +34,8 @@ __all__ = [
     "RansacOutcome",
     "ROBUST_METHODS",
     "refine_on_host",
+    "HostSystem",
+    "host_trial",
     "rodrigues_host",
     "without_autograd",
 ]
@@ -77,10 +80,19 @@ def hartley_normalisation(points: torch.Tensor) -> torch.Tensor:
     dist = (points - mean.unsqueeze(-2)).norm(dim=-1).mean(-1)  # (...)
     if bool((dist <= 0).any()):
         raise ValueError("all points coincide; cannot normalise them")
-    s = math.sqrt(2.0) / dist
-    z, o = torch.zeros_like(s), torch.ones_like(s)
-    rows = [s, z, -s * mean[..., 0], z, s, -s * mean[..., 1], z, z, o]
-    return torch.stack(rows, dim=-1).unflatten(-1, (3, 3))
+    s = (math.sqrt(2.0) / dist)[..., None, None]
+    eye, last = _similarity_template(points.dtype, points.device)
+    batch = mean.shape[:-1]
+    top = torch.cat([eye.expand(*batch, 2, 2), mean.neg().unsqueeze(-1)], -1) * s  # (..., 2, 3)
+    return torch.cat([top, last.expand(*batch, 1, 3)], -2)
+
+
+@functools.lru_cache(maxsize=8)
+def _similarity_template(dtype: torch.dtype, device: torch.device):
+    """The constant parts of :func:`hartley_normalisation`'s similarity: ``I_2`` and the last
+    row ``(0, 0, 1)``."""
+    return (torch.eye(2, dtype=dtype, device=device),
+            torch.tensor([[0.0, 0.0, 1.0]], dtype=dtype, device=device))
 
 
 def _collinear(points: torch.Tensor, rtol: float) -> torch.Tensor:
@@ -117,6 +129,8 @@ def check_correspondences(
     if n1 < minimum or n2 < minimum:
         raise ValueError(f"{names[0]} and {names[1]}: need at least {minimum} correspondences, "
                          f"got {n1}")
+    if points1.dim() == 2 and _spread_out(points1, points2):
+        return n1
     check_finite(points1, names[0])
     check_finite(points2, names[1])
     if check_collinear:
@@ -125,6 +139,25 @@ def check_correspondences(
             if bool(_collinear(p, rtol).any()):
                 raise ValueError(f"all points of {nm} are collinear (degenerate configuration)")
     return n1
+
+
+def _spread_out(points1: torch.Tensor, points2: torch.Tensor) -> bool:
+    """A sufficient test, one matmul and one read, that two ``(N, 2)`` point sets are finite
+    and each far from collinear: the ``(2, 2)`` scatter matrices of both (float64) are finite
+    and their smaller eigenvalue exceeds ``1e-6`` of the larger (the singular values of the
+    centred points then differ by less than ``1e3``, far inside the collinearity test of
+    :func:`check_correspondences`, whatever the scatter matrices' rounding).  ``False`` leaves
+    the verdict to the exact checks (non-finite values give NaN here)."""
+    p = torch.stack([points1.detach(), points2.detach()]).to(torch.float64)
+    c = p - p.mean(-2, keepdim=True)
+    for (a, b), (_, d) in (c.transpose(-1, -2) @ c).tolist():
+        if not all(math.isfinite(v) for v in (a, b, d)):
+            return False
+        half, mid = 0.5 * (a - d), 0.5 * (a + d)
+        root = math.sqrt(half * half + b * b)
+        if not (mid - root > 1e-6 * (mid + root)):
+            return False
+    return True
 
 
 def check_intrinsics(K: torch.Tensor, name: str = "K", like: tuple[str, torch.Tensor] | None = None,
@@ -425,6 +458,46 @@ def rodrigues_host(w: list) -> list:
     return [list(r[0:3]), list(r[3:6]), list(r[6:9])]
 
 
+@dataclass
+class HostSystem:
+    """Normal equations ``A s = -g`` of a small dense problem held on the host (NumPy), the
+    host counterpart of :class:`torchcam3d.optim._loop.DenseSystem` for the one-model
+    refinements, whose 6x6 / 8x8 systems cost more in tensor operations than in arithmetic:
+    Marquardt's scale ``diag(A)`` floored at ``1e-9`` of its largest entry, as
+    :func:`torchcam3d.optim._loop.damping_scale` (the test suite compares the two)."""
+
+    A: np.ndarray
+    g: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def of(cls, A, g) -> HostSystem:
+        A, g = np.asarray(A, dtype=np.float64), np.asarray(g, dtype=np.float64)
+        diag = A.diagonal()
+        floor = max(float(diag.max()), np.finfo(np.float64).tiny) * 1e-9
+        return cls(A, g, np.maximum(diag, floor))
+
+
+def host_trial(state, lin: HostSystem, mu: float, retract, step_tolerance: float | None = None):
+    """:func:`torchcam3d.optim._loop.dense_trial` for a :class:`HostSystem`: the damped step
+    ``(A + mu diag(scale)) s = -g`` solved on the host, the predicted decrease ``0.5 s . (mu
+    diag(scale) s - g)``; ``retract(state, step_list, None) -> (new_state, new_cost)``.
+    ``None`` when the damped matrix is singular or the step not finite."""
+    Ad = lin.A + np.diag(mu * lin.scale)
+    try:
+        s = np.linalg.solve(Ad, -lin.g)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.isfinite(s).all():
+        return None
+    predicted = 0.5 * float(s @ (mu * lin.scale * s - lin.g))
+    d = s.tolist()
+    if step_tolerance is not None and max(abs(v) for v in d) <= step_tolerance:
+        return Trial(state, math.inf, predicted, small=True)
+    new_state, new_cost = retract(state, d, None)
+    return Trial(new_state, new_cost, predicted)
+
+
 def refine_on_host(state, cost: float, linearize, retract, max_iterations: int, ftol: float,
                    step_tolerance: float | None = None, tau: float = 1e-4):
     """The dedicated refinements of this package (PnP pose, homography, fundamental matrix) on
@@ -432,7 +505,9 @@ def refine_on_host(state, cost: float, linearize, retract, max_iterations: int, 
     dense steps (:func:`torchcam3d.optim._loop.dense_trial`).
 
     ``linearize(state) -> (A, g)``, the normal equations of the cost ``0.5 ||r||^2`` (``g = J^T
-    r``); ``retract(state, step_list, step_tensor) -> (state, cost)``.  Starts nearly undamped
+    r``), as tensors, or as host arrays / nested lists (then the damped steps are solved on
+    the host, :func:`host_trial`, and ``retract`` gets ``None`` for the step tensor);
+    ``retract(state, step_list, step_tensor) -> (state, cost)``.  Starts nearly undamped
     (``mu = tau = 1e-4`` times Marquardt's diagonal; ill-conditioned problems pass a smaller
     ``tau``, whose first steps the damping would otherwise shorten); stops when an accepted
     step lowers the cost by less than ``ftol`` (relative), when a rejected one raises it by no
@@ -440,9 +515,17 @@ def refine_on_host(state, cost: float, linearize, retract, max_iterations: int, 
     when a step's largest entry is at most ``step_tolerance``, or after ``max_iterations``
     steps.  Returns the final state and the number of steps tried.
     """
+    def system(st):
+        A, g = linearize(st)
+        return DenseSystem.of(A, g) if isinstance(A, torch.Tensor) else HostSystem.of(A, g)
+
+    def trial(st, lin, mu):
+        if isinstance(lin, HostSystem):
+            return host_trial(st, lin, mu, retract, step_tolerance)
+        return dense_trial(st, lin, mu, retract, step_tolerance)
+
     out = lm_loop(
-        state, cost, lambda st: DenseSystem.of(*linearize(st)),
-        lambda st, lin, mu: dense_trial(st, lin, mu, retract, step_tolerance),
+        state, cost, system, trial,
         max_iterations=max_iterations, tau=tau, ftol=ftol, accept_ratio=0.0, max_damping=1e8,
         rounding=ftol,
     )

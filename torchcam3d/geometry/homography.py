@@ -10,6 +10,8 @@ by :func:`warp_image`.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -112,7 +114,8 @@ def _scale_h(H: torch.Tensor) -> torch.Tensor:
 
 
 def _dlt_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
-    """The two DLT rows ``(..., N, 2, 9)`` of each correspondence (normalised points)."""
+    """The two DLT rows ``(..., N, 2, 9)`` of each correspondence (normalised points):
+    ``(-h, 0, u' h)`` and ``(0, -h, v' h)`` with ``h = (u, v, 1)``."""
     u, v = x1[..., 0], x1[..., 1]
     up, vp = x2[..., 0], x2[..., 1]
     o, z = torch.ones_like(u), torch.zeros_like(u)
@@ -121,20 +124,50 @@ def _dlt_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
     return torch.stack([r1, r2], dim=-2)
 
 
+def _dlt_features(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
+    """Per-point features ``(..., 9, N)``, ``(h, u' h, v' h)`` with ``h = (u, v, 1)``, of
+    normalised points ``(..., N, 2)``: every entry of the normal matrix ``A^T A`` of the DLT
+    rows (:func:`_dlt_rows`) is a signed sum of entries of their Gram matrix
+    (:func:`_dlt_normal_matrix`)."""
+    h = to_homogeneous(x1).transpose(-1, -2)  # (..., 3, N)
+    return torch.cat([h, h * x2[..., None, :, 0], h * x2[..., None, :, 1]], -2)
+
+
+@functools.lru_cache(maxsize=8)
+def _normal_map(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    """``(81, 81)``: ``vec(A^T A) = vec(G) @ map`` for the Gram matrix ``G`` of
+    :func:`_dlt_features`.  The rows are ``(-h, 0, u' h)``, ``(0, -h, v' h)``, so ``A^T A`` has
+    the blocks ``[[G_hh, 0, -G_hu], [0, G_hh, -G_hv], [-G_uh, -G_vh, G_uu + G_vv]]``."""
+    M = torch.zeros(81, 81, dtype=torch.float64)
+    blocks = {(0, 0): [(0, 0, 1.0)], (1, 1): [(0, 0, 1.0)], (0, 2): [(0, 1, -1.0)],
+              (2, 0): [(1, 0, -1.0)], (1, 2): [(0, 2, -1.0)], (2, 1): [(2, 0, -1.0)],
+              (2, 2): [(1, 1, 1.0), (2, 2, 1.0)]}
+    for (bi, bj), terms in blocks.items():
+        for gi, gj, sign in terms:
+            for i in range(3):
+                for j in range(3):
+                    M[9 * (3 * gi + i) + 3 * gj + j, 9 * (3 * bi + i) + 3 * bj + j] += sign
+    return M.to(dtype=dtype, device=device)
+
+
+def _dlt_normal_matrix(F: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """``A^T A (..., 9, 9)`` of the DLT rows of the points whose features are ``F (..., 9,
+    N)`` (:func:`_dlt_features`), each point weighted by ``weights (N,)`` (a mask: the
+    inliers) when given: one Gram matrix and one fixed linear map."""
+    G = (F if weights is None else F * weights) @ F.transpose(-1, -2)
+    return (G.flatten(-2) @ _normal_map(F.dtype, F.device)).unflatten(-1, (9, 9))
+
+
 def _dlt_normalised(x1: torch.Tensor, x2: torch.Tensor, fast: bool = False) -> torch.Tensor:
     """DLT on already normalised points ``(..., N, 2)`` -> ``(..., 3, 3)`` (unit Frobenius).
 
-    ``fast``: null vector from the eigenvectors of the 9x9 normal matrix ``A^T A`` instead of
-    the SVD of ``A`` (squares the condition number; used inside RANSAC's local optimisation,
-    whose result is refined afterwards)."""
-    u, v = x1[..., 0], x1[..., 1]
-    up, vp = x2[..., 0], x2[..., 1]
-    o, z = torch.ones_like(u), torch.zeros_like(u)
-    r1 = torch.stack([-u, -v, -o, z, z, z, up * u, up * v, up], dim=-1)
-    r2 = torch.stack([z, z, z, -u, -v, -o, vp * u, vp * v, vp], dim=-1)
-    A = torch.cat([r1, r2], dim=-2)  # (..., 2N, 9)
+    ``fast``: null vector from the eigenvectors of the 9x9 normal matrix ``A^T A``
+    (:func:`_dlt_normal_matrix`) instead of the SVD of ``A`` (squares the condition number;
+    used inside RANSAC's local optimisation, whose result is refined afterwards)."""
     if fast:
-        return torch.linalg.eigh(A.transpose(-1, -2) @ A).eigenvectors[..., 0].unflatten(-1, (3, 3))
+        AtA = _dlt_normal_matrix(_dlt_features(x1, x2))
+        return torch.linalg.eigh(AtA).eigenvectors[..., 0].unflatten(-1, (3, 3))
+    A = _dlt_rows(x1, x2).transpose(-3, -2).flatten(-3, -2)  # (..., 2N, 9)
     if A.shape[-2] < 9:  # pad to a square system so the null vector is the last row of V^T
         A = torch.cat(
             [A, torch.zeros(*A.shape[:-2], 9 - A.shape[-2], 9, dtype=A.dtype, device=A.device)], -2
@@ -183,6 +216,12 @@ def _check_four_points(points: torch.Tensor, name: str) -> None:
 
 
 def _check_invertible(H: torch.Tensor) -> None:
+    if H.dim() == 2:  # sufficient on the host: |det| > rtol |H|_F^3 gives s3 > rtol s1
+        (a, b, c), (d, e, f), (g, h, i) = H.detach().tolist()
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        fro2 = a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i
+        if math.isfinite(det) and math.isfinite(fro2) and abs(det) > 2e-10 * fro2 ** 1.5:
+            return
     check_rank(H, "the homography estimated from points1 and points2", 3, rtol=1e-10,
                what="the points are degenerate, e.g. three of four collinear")
 
@@ -239,8 +278,12 @@ def _refine(
     return _attach_h_gradients(H1, H, points1, points2)
 
 
-def _attach_h_gradients(H1, H, points1, points2):
+def _attach_h_gradients(H1, H, points1, points2, mask=None):
+    """``H1`` with the implicit-function gradients of :func:`_refine_lm` on the points (those
+    of ``mask`` when given) when a gradient is recorded."""
     if torch.is_grad_enabled() and any(a.requires_grad for a in (H, points1, points2)):
+        if mask is not None:
+            points1, points2 = points1[mask], points2[mask]
         return _refine_lm(H1, points1, points2, 0)
     return H1
 
@@ -305,38 +348,34 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
     ``H`` with ``H[2, 2] = 1`` (OpenCV's refinement) by the library's Levenberg-Marquardt loop
     (:func:`~torchcam3d.geometry._common.refine_on_host`, nearly undamped); values only.
     Points as columns: ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of
-    image 2.  The normal equations come from one ``(9, 9)`` Gram matrix of per-point rows (one
-    matmul, :func:`_normal_equations_h`)."""
+    image 2.  Each evaluation is one ``(9, 9)`` Gram matrix of per-point rows (one matmul),
+    read to the host: it holds the cost and the normal equations
+    (:func:`_normal_equations_h`); the damped steps are solved there."""
     with torch.no_grad():
         dt, dev = hom1.dtype, hom1.device
 
-        def project(H):  # 1/w, transferred pixels, residuals, cost
-            P = H @ hom1
+        def evaluate(h):  # state (h, Gram matrix) and cost at the 9 entries h of H
+            P = torch.tensor(h, dtype=dt, device=dev).reshape(3, 3) @ hom1
             iw = P[2:].reciprocal()
+            g = hom1 * iw
             uv = P[:2] * iw
-            r = uv - p2t
-            rf = r.reshape(-1)
-            return iw, uv, r, 0.5 * float(rf @ rf)
+            F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), uv - p2t])  # (9, N)
+            G = (F @ F.T).tolist()
+            return (h, G), 0.5 * (G[7][7] + G[8][8])
 
-        H = _scale_h(H).clone()
-        H[2, 2] = 1.0
-        iw, uv, r, cost = project(H)
+        h0 = _scale_h(H).reshape(-1).tolist()
+        h0[8] = 1.0
+        state, cost = evaluate(h0)
 
         def linearize(state):
-            _, iw, uv, r = state
-            g = hom1 * iw
-            F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), r])  # (9, N)
-            Ab = torch.tensor(_normal_equations_h((F @ F.T).tolist()), dtype=dt, device=dev)
-            return Ab[:, :8], -Ab[:, 8]  # J^T J, J^T r
+            Ab = _normal_equations_h(state[1])
+            return [row[:8] for row in Ab], [-row[8] for row in Ab]  # J^T J, J^T r
 
-        def retract(state, _, delta):
-            H1 = state[0] + torch.nn.functional.pad(delta, (0, 1)).reshape(3, 3)
-            *rest, cost1 = project(H1)
-            return (H1, *rest), cost1
+        def retract(state, d, _):
+            return evaluate([a + b for a, b in zip(state[0], [*d, 0.0], strict=True)])
 
-        (H, *_), _ = refine_on_host((H, iw, uv, r), cost, linearize, retract, max_iterations,
-                                    ftol)
-        return H
+        (h, _), _ = refine_on_host(state, cost, linearize, retract, max_iterations, ftol)
+        return torch.tensor(h, dtype=dt, device=dev).reshape(3, 3)
 
 
 _FIRST_ROUND = 96
@@ -347,21 +386,24 @@ def _refine_with_reselection(H, hom1, p2t, inl, thr2):
     """Gauss-Newton on the inliers of the robust search, then re-select the inliers at the
     refined homography and refine again while the set changes (at most three times, as the
     local optimisation of LO-RANSAC).  The first refinement takes two steps only (the set
-    usually changes after it); the last one runs to convergence.  Returns the homography and
-    the final inliers."""
+    usually changes after it); the last one runs to convergence.  Returns the homography, the
+    final inliers and the squared transfer errors of all points at the returned homography
+    (``None`` when the last refinement moved it after they were computed)."""
     with torch.no_grad():
         H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 2)
-        converged = False
+        converged, err = False, None
         for _ in range(3):
-            new = _transfer_error_batch(H[None], hom1, p2t)[0] <= thr2
+            err = _transfer_error_batch(H[None], hom1, p2t)[0]
+            new = err <= thr2
             if int(new.sum()) <= 4 or torch.equal(new, inl):
                 break
             inl = new
             H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
-            converged = True
+            converged, err = True, None
         if not converged:
             H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
-    return H, inl
+            err = None
+    return H, inl, err
 
 
 @without_autograd
@@ -442,14 +484,14 @@ def find_homography(
             return _transfer_error_batch(Hs, hom1, p2t)
         return _transfer_error_batch(Hs, hom1[:, sel], p2t[:, sel])
 
-    rows = None
+    features = None
 
     def local_fit(mask):  # LO-RANSAC: DLT on the inliers of a new best model
-        nonlocal rows
-        if rows is None:  # the two DLT rows of every point, built on the first call
-            rows = _dlt_rows(x1n, x2n)
-        A = rows[mask].reshape(-1, 9)
-        return T2inv @ torch.linalg.eigh(A.T @ A).eigenvectors[:, 0].reshape(3, 3) @ T1
+        nonlocal features
+        if features is None:  # the DLT features of every point, built on the first call
+            features = _dlt_features(x1n, x2n)
+        h = torch.linalg.eigh(_dlt_normal_matrix(features, mask)).eigenvectors[:, 0]
+        return T2inv @ h.reshape(3, 3) @ T1
 
     with torch.no_grad():
         out = ransac(
@@ -472,9 +514,12 @@ def find_homography(
         thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
     if int(inl.sum()) < 4:
         raise ValueError("fewer than 4 inliers; no homography is supported by the data")
+    err = None
     if refine and int(inl.sum()) > 4:
-        H, inl = _refine_with_reselection(out.model, hom1, p2t, inl, thr2)
-        H = _attach_h_gradients(H, H, points1[inl], points2[inl])
+        H, inl, err = _refine_with_reselection(out.model, hom1, p2t, inl, thr2)
+        H1 = _attach_h_gradients(H, H, points1, points2, inl)
+        if H1 is not H:
+            H, err = H1, None
     else:
         with torch.no_grad():
             for _ in range(3):  # local optimisation: refit on the inliers until the set is stable
@@ -485,7 +530,8 @@ def find_homography(
                 inl = new
         H = _dlt(points1[inl], points2[inl])
     _check_invertible(H)
-    err = homography_transfer_error(H, points1, points2)
+    if err is None:
+        err = homography_transfer_error(H, points1, points2)
     rms = err[inl].mean().sqrt()
     return HomographyResult(H, inl, err.sqrt(), rms, out.iterations)
 
