@@ -18,7 +18,9 @@ the scale is left free in both. Ceres runs pycolmap's default bundle adjuster
 (``create_default_bundle_adjuster``: Levenberg-Marquardt, ``DENSE_SCHUR`` up to 50 images,
 ``SPARSE_SCHUR`` beyond) with the same stopping rule as torchcam3d: relative function
 tolerance ``--ftol``, gradient tolerance 1e-10 of the initial gradient's largest entry,
-parameter tolerance 1e-8, at most 100 iterations, and ``num_threads = --threads``. Both run in
+parameter tolerance 1e-8, at most 100 iterations, and ``num_threads = --threads`` for Ceres;
+``bundle_adjust`` runs with its default thread choice (one torch thread below 100,000
+observations, ``--threads`` above) unless ``--torch-threads`` sets its ``num_threads``. Both run in
 one child process, alternately for ``--rounds`` rounds after one untimed solve each; the table
 shows each solver's minimum. The time of Ceres is pycolmap's whole ``solve`` call (its problem
 set-up included, as torchcam3d's ``bundle_adjust`` includes its own); building the
@@ -364,6 +366,8 @@ def _child(args) -> dict:
     cmd = [sys.executable, __file__, "--worker", args.worker_kind, "--data", args.data,
            "--threads", str(args.threads), "--ftol", str(args.ftol), "--seed", str(args.seed),
            "--scales", str(args.scale), "--rounds", str(args.rounds), "--peer", args.peer]
+    if args.torch_threads:
+        cmd += ["--torch-threads", str(args.torch_threads)]
     if args.cg:
         cmd += ["--cg", args.cg]
     timeout = args.scipy_timeout if args.worker_kind == "scipy" else None
@@ -434,7 +438,8 @@ def _cost(x, d):
 
 def main_ceres(args) -> None:
     print(f"bench_ba (against pycolmap/Ceres): {os.cpu_count()} CPUs visible, {args.threads} "
-          f"thread(s) per solver, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, "
+          f"thread(s) for Ceres, torch threads of bundle_adjust: "
+          f"{args.torch_threads or 'its default'}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, "
           f"load average {os.getloadavg()[0]:.1f}, ftol {args.ftol:g} for both, intrinsics "
           f"fixed, camera 0 fixed; minimum of {args.rounds} interleaved rounds")
     rows = []
@@ -530,7 +535,11 @@ def main() -> None:
     ap.add_argument("--scales", type=int, nargs="*", default=[1, 10],
                     help="synthetic Ladybug-like problems (1: 49 cameras, 10: 490 cameras)")
     ap.add_argument("--bal", nargs="*", default=[], help="real BAL files (.txt or .txt.bz2)")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2,
+                    help="Ceres' num_threads and the torch thread count of the process")
+    ap.add_argument("--torch-threads", type=int, default=None,
+                    help="bundle_adjust's num_threads (default: its own choice, one thread "
+                    "below 100,000 observations)")
     ap.add_argument("--rounds", type=int, default=3,
                     help="timed rounds per solver against Ceres (interleaved; minimum shown)")
     ap.add_argument("--seed", type=int, default=0)
@@ -558,7 +567,9 @@ def main() -> None:
         elif args.worker == "scipy":
             result = run_scipy(args.data, args.ftol)
         else:
-            overrides = {"linear_solver": args.cg} if args.cg else None
+            overrides = {"linear_solver": args.cg} if args.cg else {}
+            if args.torch_threads:
+                overrides["num_threads"] = args.torch_threads
             result = run_versus_ceres(args.data, args.ftol, args.threads, args.rounds, overrides)
         print(json.dumps(result))
         return

@@ -352,3 +352,35 @@ def test_max_damping_decrease_default_for_least_squares_and_robust_losses(monkey
     assert fast.iterations <= nielsen.iterations
     with pytest.raises(ValueError, match="max_damping_decrease must be >= 1"):
         _solve(p, config=BundleAdjustConfig(max_damping_decrease=0.5))
+
+
+def test_thread_count_for_the_solve_and_restored(monkeypatch):
+    """Below 100,000 observations the solve runs on one torch thread by default; num_threads
+    sets the count; the caller's count is restored afterwards (also after an error)."""
+    import torchcam3d.optim.bundle as bundle
+
+    p = _problem(seed=4)
+    seen = []
+    real_loop = bundle.lm_loop
+
+    def spy(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return real_loop(*args, **kwargs)
+
+    monkeypatch.setattr(bundle, "lm_loop", spy)
+    torch.set_num_threads(2)
+    try:
+        default = _solve(p)
+        assert torch.get_num_threads() == 2
+        two = _solve(p, config=BundleAdjustConfig(num_threads=2))
+        monkeypatch.setattr(bundle, "_SINGLE_THREAD_OBSERVATIONS", 1)
+        _solve(p)  # above the threshold: the caller's count
+        with pytest.raises(ValueError, match="num_threads must be None or an integer >= 1"):
+            _solve(p, config=BundleAdjustConfig(num_threads=0))
+        with pytest.raises(ValueError):  # an input error inside the solve
+            _solve(p, config=BundleAdjustConfig(num_threads=1, linear_solver="qr"))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)
+    assert seen == [1, 2, 2]
+    assert default.cost == pytest.approx(two.cost, rel=1e-9)

@@ -139,3 +139,14 @@ def test_observation_pairs_are_each_unordered_pair_once():
     a, b = schur._observation_pairs(point_index, 3)
     pairs = sorted(zip(a.tolist(), b.tolist(), strict=True))
     assert pairs == [(0, 2), (0, 5), (1, 4), (2, 5), (3, 6)]
+
+
+def test_camera_sum_matrix_sums_per_camera():
+    """values @ camera_sum_matrix: per-camera sums, sorted or not, cameras without
+    observations zero (the sparse product that replaces index_add_)."""
+    ci = torch.tensor([2, 0, 2, 3, 0, 2])
+    values = torch.arange(12, dtype=torch.float64).reshape(2, 6) ** 2
+    A = schur.camera_sum_matrix(ci, 5, torch.float64)
+    expected = values.new_zeros(2, 5).index_add_(1, ci, values)
+    assert torch.equal(values @ A, expected)
+    assert torch.equal((values @ A)[:, [1, 4]], torch.zeros(2, 2, dtype=torch.float64))

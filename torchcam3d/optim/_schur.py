@@ -34,11 +34,13 @@ their shared points (:class:`SchurPlan`).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Linearization", "SchurPlan", "gather_columns", "observation_layout", "solve_damped"]
+__all__ = ["Linearization", "SchurPlan", "camera_sum_matrix", "gather_columns",
+           "observation_layout", "solve_damped"]
 
 # Marquardt's scaling of the damping uses diag(J^T J), clamped like Ceres' LM strategy.
 _MIN_DIAGONAL = 1e-6
@@ -79,12 +81,19 @@ class Linearization:
     free: torch.Tensor
 
     obs_layout: torch.Tensor | None = None
+    camera_sum: torch.Tensor | None = None
+    point_flat: dict | None = None
 
     def __post_init__(self) -> None:
         Jc, Jp, r = self.Jc, self.Jp, self.r
         self._layout_t = self.layout.T.reshape(-1)  # (m N,) rows of (m, N) -> camera side
         if self.obs_layout is None:
             self.obs_layout = observation_layout(self.layout, self.camera_index)
+        if self.camera_sum is None:
+            self.camera_sum = camera_sum_matrix(self.camera_index, self.layout.shape[0],
+                                                r.dtype)
+        if self.point_flat is None:
+            self.point_flat = {}
         V = torch.stack([torch.addcmul(Jp[0, i] * Jp[0, j], Jp[1, i], Jp[1, j]) for i, j in _TRI])
         self.V = self.scatter_points(V)
         self.gp = self.scatter_points(torch.addcmul(Jp[0] * r[0], Jp[1], r[1]))
@@ -100,11 +109,15 @@ class Linearization:
 
     def scatter_cameras(self, values: torch.Tensor) -> torch.Tensor:
         """``(m, M)`` per-observation values -> ``(n,)`` summed into the camera side."""
-        N = self.layout.shape[0]
-        per_camera = values.new_zeros(values.shape[0], N).index_add_(1, self.camera_index, values)
+        per_camera = values @ self.camera_sum  # (m, N)
         out = values.new_zeros(self.num_camera_params)
         out.index_add_(0, self._layout_t, per_camera.reshape(-1))
         return out * self.free
+
+    def gather_points(self, values: torch.Tensor) -> torch.Tensor:
+        """``(k, P)`` per-point values -> ``(k, M)`` per observation (one flat gather: a gather
+        along the columns is several times slower)."""
+        return gather_columns(values, self.point_index, self.point_flat)
 
     def gather_cameras(self, x: torch.Tensor) -> torch.Tensor:
         """``(n,)`` camera-side vector -> ``(m, M)`` per observation."""
@@ -121,9 +134,26 @@ class Linearization:
 
     def point_products(self, dp: torch.Tensor) -> torch.Tensor:
         """``Jp dp`` ``(2, M)`` for ``dp`` ``(3, P)``."""
-        d = dp.index_select(1, self.point_index)
+        d = self.gather_points(dp)
         Jp = self.Jp
         return torch.addcmul(torch.addcmul(Jp[:, 0] * d[0], Jp[:, 1], d[1]), Jp[:, 2], d[2])
+
+
+def camera_sum_matrix(camera_index: torch.Tensor, num_cameras: int,
+                      dtype: torch.dtype) -> torch.Tensor:
+    """``(M, N)`` sparse (CSC) indicator of each observation's camera: ``values @ it`` sums
+    ``(k, M)`` per-observation values per camera. For observations sorted by camera this is
+    several times faster than ``index_add_``, whose consecutive additions into one camera's
+    total wait on each other."""
+    M = camera_index.numel()
+    order = torch.argsort(camera_index, stable=True)
+    crow = camera_index.new_zeros(num_cameras + 1)
+    crow[1:] = torch.cumsum(torch.bincount(camera_index, minlength=num_cameras), 0)
+    with warnings.catch_warnings():  # "sparse CSR support is in beta state", checks disabled
+        warnings.simplefilter("ignore", UserWarning)
+        A = torch.sparse_csr_tensor(crow, order, torch.ones(M, dtype=dtype,
+                                    device=camera_index.device), (num_cameras, M))
+    return A.t()
 
 
 def observation_layout(layout: torch.Tensor, camera_index: torch.Tensor) -> torch.Tensor:
@@ -490,7 +520,7 @@ def _reduced_matvec(lin: Linearization, Z: torch.Tensor, lam: float, x: torch.Te
     xo = lin.gather_cameras(x)  # (m, M)
     Jx = _columns_times(lin.Jc, xo)  # (2, M)
     per_obs = torch.addcmul(lin.Jc[0] * Jx[0], lin.Jc[1], Jx[1])  # Jc^T Jc x
-    s = lin.scatter_points(_columns_times(Z, xo)).index_select(1, lin.point_index)  # sum Z^T x
+    s = lin.gather_points(lin.scatter_points(_columns_times(Z, xo)))  # sum Z^T x
     per_obs -= (Z * s.unsqueeze(1)).sum(0)
     return lin.scatter_cameras(per_obs) + lam * lin.Dc * x
 
@@ -550,13 +580,13 @@ def solve_damped(
     Li = _point_factor(lin, lam)
     if Li is None:
         return None
-    Lo = Li.index_select(1, lin.point_index)  # (6, M)
+    Lo = lin.gather_points(Li)  # (6, M)
     j0, j1, j2 = lin.Jp[:, 0], lin.Jp[:, 1], lin.Jp[:, 2]  # (2, M) each
     i00, i10, i11, i20, i21, i22 = Lo.unbind(0)
     Q = torch.stack((j0 * i00, torch.addcmul(j0 * i10, j1, i11),
                      torch.addcmul(torch.addcmul(j0 * i20, j1, i21), j2, i22)), dim=1)  # (2,3,M)
     Z = torch.addcmul(Q[0].unsqueeze(1) * lin.Jc[0], Q[1].unsqueeze(1), lin.Jc[1])  # (3, m, M)
-    w = _apply_lower(Li, lin.gp).index_select(1, lin.point_index)  # L^-1 gp per observation
+    w = lin.gather_points(_apply_lower(Li, lin.gp))  # L^-1 gp per observation
     Qw = torch.addcmul(torch.addcmul(Q[:, 0] * w[0], Q[:, 1], w[1]), Q[:, 2], w[2])  # (2, M)
     rhs = lin.scatter_cameras(torch.addcmul(lin.Jc[0] * Qw[0], lin.Jc[1], Qw[1])) - lin.gc
     Zt = _observation_major(Z)

@@ -37,10 +37,20 @@ from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, project_observations
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
 from ._loop import Trial, lm_loop
-from ._schur import Linearization, SchurPlan, gather_columns, observation_layout, solve_damped
+from ._schur import (
+    Linearization,
+    SchurPlan,
+    camera_sum_matrix,
+    gather_columns,
+    observation_layout,
+    solve_damped,
+)
 from .robust import CauchyLoss, L2Loss, RobustLoss, get_loss
 
 __all__ = ["BundleAdjustConfig", "BundleAdjustReport", "BundleAdjustResult", "bundle_adjust"]
+
+# below this many observations bundle_adjust runs on one torch thread by default
+_SINGLE_THREAD_OBSERVATIONS = 100_000
 
 
 @dataclass(frozen=True)
@@ -69,6 +79,11 @@ class BundleAdjustConfig:
             refine with the redescending loss (each stage up to ``max_iterations``). Without
             it, observations whose initial residuals exceed the scale are ignored from the
             start and never come back.
+        num_threads: torch threads for the solve (the caller's count is restored after it).
+            None: one thread for problems of fewer than 100,000 observations (their
+            per-iteration passes over the observations are too small to gain from a second
+            thread: on a 2-core CPU the 49-camera problems ran 1.07x faster single-threaded,
+            and up to 1.7x when other work shared the cores), the caller's count otherwise.
         verbose: print one line per iteration.
     """
 
@@ -82,6 +97,7 @@ class BundleAdjustConfig:
     cg_tolerance: float = 1e-3
     cg_max_iterations: int = 200
     redescending_warm_start: bool = True
+    num_threads: int | None = None
     verbose: bool = False
 
 
@@ -179,7 +195,9 @@ class _Problem:
         self.loss: RobustLoss = loss
         self.camera_layout = layout.camera_layout()  # (N, m)
         self.obs_layout = observation_layout(self.camera_layout, camera_index)
+        self.camera_sum = camera_sum_matrix(camera_index, layout.num_cameras, pixels.dtype)
         self._flat_index: dict = {}
+        self._point_flat: dict = {}  # flat gather indices of the points, per (rows, P)
         ends = torch.cumsum(torch.bincount(camera_index, minlength=layout.num_cameras), 0)
         ends = ends.tolist()
         starts = [0, *ends[:-1]]
@@ -224,7 +242,7 @@ class _Problem:
             rows = [None] * (max(self.active_distortion) + 1)
             for j, c in enumerate(self.active_distortion):
                 rows[c] = table[16 + j]
-        X = state.points.T.contiguous().index_select(1, self.point_index)
+        X = gather_columns(state.points.T.contiguous(), self.point_index, self._point_flat)
         out = project_observations(R, t, X, intr_o, rows, self.layout.names, with_jacobians)
         r = out["pixels"] - self.pixels
         s = torch.addcmul(r[0] * r[0], r[1], r[1])
@@ -243,7 +261,8 @@ class _Problem:
             rw, Jc, Jp = r * w, Jc.mul_(w), Jp.mul_(w)
         lin = Linearization(
             rw, Jc, Jp, self.camera_index, self.camera_layout, self.point_index, self.layout.size,
-            state.points.shape[0], self.layout.free, self.obs_layout,
+            state.points.shape[0], self.layout.free, self.obs_layout, self.camera_sum,
+            self._point_flat,
         )
         return r, cost, lin
 
@@ -340,6 +359,26 @@ def bundle_adjust(
         True
     """
     options = config or BundleAdjustConfig()
+    threads = options.num_threads
+    if threads is None:
+        threads = 1 if camera_index.numel() < _SINGLE_THREAD_OBSERVATIONS else 0
+    elif not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+        raise ValueError(f"num_threads must be None or an integer >= 1, got {threads!r}")
+    before = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        return _bundle_adjust(cameras, points_world, camera_index, point_index, pixels, loss,
+                              loss_scale, optimize_intrinsics, intrinsics_groups, fix_cameras,
+                              fix_scale, max_iterations, options)
+    finally:
+        if threads and torch.get_num_threads() != before:
+            torch.set_num_threads(before)
+
+
+def _bundle_adjust(cameras, points_world, camera_index, point_index, pixels, loss, loss_scale,
+                   optimize_intrinsics, intrinsics_groups, fix_cameras, fix_scale,
+                   max_iterations, options):
     t0 = time.perf_counter()
     K, T, dist = camera_tensors(cameras)
     validate(K, T, dist, points_world, camera_index, point_index, pixels)
