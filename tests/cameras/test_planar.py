@@ -256,3 +256,21 @@ def test_compiled_backend_planar_kernels_run_eagerly_match(generator, dist, dtyp
                     reason="needs a C++ compiler")
 def test_compiled_backend_planar_kernels_match(generator):
     _compiled_matches_eager(generator, "bc5", torch.float32, lambda: set_backend("compiled"))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("shapes", [((1, 5000), (1, 1)), ((5000,), ()), ((5000,), (3, 1)), ((3, 700), (3, 1)), ((9,), (9,))])
+def test_bc_polynomials_are_bit_identical_to_out_of_place_addcmul(generator, dtype, shapes):
+    """The radial polynomials accumulate a broadcast coefficient in place (faster) with the
+    arithmetic of ``torch.addcmul`` (fused multiply-add): bundle adjustment and every other
+    caller keep their results bit for bit."""
+    from torchcam3d.cameras._bc import _bc_polynomial, _bc_polynomial_slope2
+
+    r_shape, c_shape = shapes
+    r2 = torch.rand(r_shape, generator=generator, dtype=dtype)
+    c1, c2, c3 = (torch.randn(c_shape, generator=generator, dtype=dtype) for _ in range(3))
+    poly = torch.addcmul(c1, r2, torch.addcmul(c2, r2, c3)).mul_(r2).add_(1)
+    slope = torch.addcmul(2 * c1, r2, torch.addcmul(4 * c2, r2, 6 * c3))
+    assert torch.equal(_bc_polynomial(r2, c1, c2, c3), poly)
+    assert torch.equal(_bc_polynomial_slope2(r2, c1, c2, c3), slope)
+    assert torch.equal(_bc_polynomial(r2, c1, c2), torch.addcmul(c1, r2, c2).mul_(r2).add_(1))

@@ -36,6 +36,17 @@ def _bc_coeffs(coeffs: torch.Tensor) -> tuple[torch.Tensor, ...]:
     return (c[0], c[1], c[2], c[3], k3, *k456)
 
 
+def _addcmul(c, t1, t2):
+    """``torch.addcmul(c, t1, t2)``; a broadcast ``c`` (per-camera coefficients) is expanded
+    and the product accumulated in place, the same arithmetic (fused multiply-add, bit for bit
+    on the CPU kernels) in about half the time of the out-of-place kernel with a broadcast
+    first operand."""
+    shape = torch.broadcast_shapes(c.shape, t1.shape, t2.shape)
+    if tuple(c.shape) == tuple(shape) or not (c.dtype == t1.dtype == t2.dtype):
+        return torch.addcmul(c, t1, t2)
+    return c.expand(shape).clone().addcmul_(t1, t2)
+
+
 def _bc_polynomial(r2, c1, c2, c3=None):
     """``1 + c1 r2 + c2 r2^2 + c3 r2^3`` (``c3=None``: no cubic term), Horner in ``addcmul``.
 
@@ -43,14 +54,14 @@ def _bc_polynomial(r2, c1, c2, c3=None):
     rational denominator ``k4, k5, k6``), shared by the public functions, the undistortion and
     fused projection kernels and bundle adjustment's model.
     """
-    inner = c2 if c3 is None else torch.addcmul(c2, r2, c3)
-    return torch.addcmul(c1, r2, inner).mul_(r2).add_(1)
+    inner = c2 if c3 is None else _addcmul(c2, r2, c3)
+    return _addcmul(c1, r2, inner).mul_(r2).add_(1)
 
 
 def _bc_polynomial_slope2(r2, c1, c2, c3=None):
     """Twice the derivative in ``r2`` of :func:`_bc_polynomial`: ``2 c1 + 4 c2 r2 + 6 c3 r2^2``."""
-    inner = 4 * c2 if c3 is None else torch.addcmul(4 * c2, r2, 6 * c3)
-    return torch.addcmul(2 * c1, r2, inner)
+    inner = 4 * c2 if c3 is None else _addcmul(4 * c2, r2, 6 * c3)
+    return _addcmul(2 * c1, r2, inner)
 
 
 def _bc_radial(r2, k1, k2, k3=None, k4=None, k5=None, k6=None):
