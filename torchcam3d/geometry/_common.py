@@ -34,6 +34,8 @@ __all__ = [
     "RansacOutcome",
     "ROBUST_METHODS",
     "refine_on_host",
+    "scatter_spectra",
+    "well_spread",
     "HostSystem",
     "host_trial",
     "rodrigues_host",
@@ -141,23 +143,31 @@ def check_correspondences(
     return n1
 
 
-def _spread_out(points1: torch.Tensor, points2: torch.Tensor) -> bool:
-    """A sufficient test, one matmul and one read, that two ``(N, 2)`` point sets are finite
-    and each far from collinear: the ``(2, 2)`` scatter matrices of both (float64) are finite
-    and their smaller eigenvalue exceeds ``1e-6`` of the larger (the singular values of the
-    centred points then differ by less than ``1e3``, far inside the collinearity test of
-    :func:`check_correspondences`, whatever the scatter matrices' rounding).  ``False`` leaves
-    the verdict to the exact checks (non-finite values give NaN here)."""
-    p = torch.stack([points1.detach(), points2.detach()]).to(torch.float64)
+def scatter_spectra(points: torch.Tensor) -> np.ndarray | None:
+    """Eigenvalues ``(..., D)`` (ascending) of the float64 scatter matrices of point sets
+    ``(..., N, D)``: one matmul and one read.  ``None`` when a scatter matrix is not finite
+    (the points hold NaN or infinity, or overflow).  The quick pre-tests of the estimators'
+    input checks: a smallest eigenvalue above ``1e-6`` of the largest puts the singular values
+    of the centred points within a factor ``1e3`` of each other, far inside the exact
+    collinearity / coplanarity tests whatever the scatter matrix's rounding."""
+    p = points.detach().to(torch.float64)
     c = p - p.mean(-2, keepdim=True)
-    for (a, b), (_, d) in (c.transpose(-1, -2) @ c).tolist():
-        if not all(math.isfinite(v) for v in (a, b, d)):
-            return False
-        half, mid = 0.5 * (a - d), 0.5 * (a + d)
-        root = math.sqrt(half * half + b * b)
-        if not (mid - root > 1e-6 * (mid + root)):
-            return False
-    return True
+    G = (c.transpose(-1, -2) @ c).cpu().numpy()
+    if not np.isfinite(G).all():
+        return None
+    return np.linalg.eigvalsh(G)
+
+
+def well_spread(points: torch.Tensor) -> bool:
+    """Sufficient test that point sets ``(..., N, D)`` are finite and far from degenerate
+    (:func:`scatter_spectra`); ``False`` leaves the verdict to the exact checks."""
+    ev = scatter_spectra(points)
+    return ev is not None and bool((ev[..., 0] > 1e-6 * ev[..., -1]).all())
+
+
+def _spread_out(points1: torch.Tensor, points2: torch.Tensor) -> bool:
+    """:func:`well_spread` for two ``(N, 2)`` point sets at once."""
+    return well_spread(torch.stack([points1, points2]))
 
 
 def check_intrinsics(K: torch.Tensor, name: str = "K", like: tuple[str, torch.Tensor] | None = None,
@@ -173,6 +183,11 @@ def check_intrinsics(K: torch.Tensor, name: str = "K", like: tuple[str, torch.Te
     if like is not None:
         check_same_device_dtype(like, (name, K))
     check_supported_float(K, name)
+    if K.dim() == 2:  # one read: finite, positive focal lengths, K[2, 2] != 0
+        k = K.detach().tolist()
+        if (all(math.isfinite(v) for row in k for v in row) and k[0][0] > 0 and k[1][1] > 0
+                and k[2][2] != 0):
+            return
     check_finite(K, name)
     check_positive(K[..., 0, 0].detach(), f"the focal length {name}[0, 0]")
     check_positive(K[..., 1, 1].detach(), f"the focal length {name}[1, 1]")

@@ -17,6 +17,7 @@ import functools
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
 
 from .._checks import (
@@ -36,6 +37,8 @@ from ._common import (
     ransac,
     refine_on_host,
     rodrigues_host,
+    scatter_spectra,
+    well_spread,
     without_autograd,
 )
 from .calibration import pose_from_homography
@@ -320,34 +323,30 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
         rows, signs, jac = _jt_tables(dt, dev)
         scale = (signs * torch.where(jac, f.T, 1.0))[..., None]  # f_u, f_v on the J rows
 
-        def project(T):  # atoms 0-4 (x/z, y/z, 1/z, x, y), pixel residuals, cost
-            Xc = T[:3] @ Xh
+        def evaluate(T):  # state (T on the host, Gram matrix of [J | r]) and cost
+            Xc = torch.as_tensor(T[:3], dtype=dt, device=dev) @ Xh
             iz = Xc[2:].reciprocal()
-            n = Xc * iz
-            r = torch.addcmul(cx, n[:2], f)
-            rf = r.reshape(-1)
-            return torch.cat([n[:2] * iz, iz, n[:2]]), r, 0.5 * float(rf @ rf)
+            n = Xc[:2] * iz
+            r = torch.addcmul(cx, n, f)
+            atoms = torch.cat([n * iz, iz, n, n[:1] * n[1:], 1 + n.square(), r])  # (10, N)
+            Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
+            M = (Jt @ Jt.T).tolist()
+            return (T, M), 0.5 * M[6][6]
 
-        a, r, cost = project(T)
+        state, cost = evaluate(T.detach().cpu().double().numpy())
 
         def linearize(state):
-            _, a, r = state
-            xy = a[3:]
-            atoms = torch.cat([a, xy[:1] * xy[1:], 1 + xy.square(), r])  # (10, N)
-            Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
-            M = Jt @ Jt.T
-            return M[:6, :6], M[:6, 6]  # J^T J, J^T r
+            M = state[1]
+            return [row[:6] for row in M[:6]], M[6][:6]  # J^T J, J^T r
 
         def retract(state, d, _):
             dR = rodrigues_host(d[3:])
-            G = [[*dR[0], d[0]], [*dR[1], d[1]], [*dR[2], d[2]], [0.0, 0.0, 0.0, 1.0]]
-            T1 = torch.tensor(G, dtype=dt, device=dev) @ state[0]
-            a1, r1, cost1 = project(T1)
-            return (T1, a1, r1), cost1
+            G = np.array([[*dR[0], d[0]], [*dR[1], d[1]], [*dR[2], d[2]], [0.0, 0.0, 0.0, 1.0]])
+            return evaluate(G @ state[0])
 
-        (T, _, _), it = refine_on_host((T, a, r), cost, linearize, retract, max_iterations,
-                                       ftol, step_tolerance=1e-15)
-        return T, it
+        (T, _), it = refine_on_host(state, cost, linearize, retract, max_iterations, ftol,
+                                    step_tolerance=1e-15)
+        return torch.as_tensor(T, dtype=dt, device=dev), it
 
 
 def _refine_pose(T, X, x, K, iters):
@@ -358,8 +357,12 @@ def _refine_pose(T, X, x, K, iters):
     return _attach_pose_gradients(T1, T, X, x, K)
 
 
-def _attach_pose_gradients(T1, T, X, x, K):
+def _attach_pose_gradients(T1, T, X, x, K, mask=None):
+    """``T1`` with the implicit-function gradients of :func:`_refine_pose_lm` on the
+    correspondences (those of ``mask`` when given) when a gradient is recorded."""
     if torch.is_grad_enabled() and any(a.requires_grad for a in (T, X, x, K)):
+        if mask is not None:
+            X, x = X[mask], x[mask]
         return _refine_pose_lm(T1, X, x, K, 0)
     return T1
 
@@ -426,22 +429,30 @@ def solve_pnp(
         raise ValueError(f"init must be 'auto', 'epnp', 'dlt' or 'homography', got {init!r}")
     if method not in (None, "ransac"):
         raise ValueError(f"method must be None or 'ransac', got {method!r}")
-    check_finite(points_world, "points_world")
-    check_finite(pixels, "pixels")
+    # quick pre-tests (finite, far from collinear / coplanar), the exact checks where they fail
+    quick_pixels = well_spread(pixels)
+    spectrum = scatter_spectra(points_world) if quick_pixels else None
+    quick = spectrum is not None and spectrum[0] > 1e-6 * spectrum[-1]
+    if not quick:
+        check_finite(points_world, "points_world")
+        check_finite(pixels, "pixels")
     if n < 4:
         raise ValueError(f"points_world and pixels: need at least 4 correspondences for PnP, "
                          f"got {n}")
-    check_not_collinear(pixels, "pixels")
+    if not quick_pixels:
+        check_not_collinear(pixels, "pixels")
     if distortion is not None:
         from ..cameras.distortion import brown_conrady_undistort
 
         f = torch.stack([K[0, 0], K[1, 1]])
         xu, _ = brown_conrady_undistort((pixels - K[:2, 2]) / f, distortion)
         pixels = xu * f + K[:2, 2]
-    sv = torch.linalg.svdvals(points_world - points_world.mean(0)).tolist()
-    if sv[1] <= 1e-9 * sv[0]:
-        raise ValueError("the 3D points are collinear; the pose is not determined")
-    planar = sv[2] <= 1e-6 * sv[0]
+    planar = False
+    if not quick:
+        sv = torch.linalg.svdvals(points_world - points_world.mean(0)).tolist()
+        if sv[1] <= 1e-9 * sv[0]:
+            raise ValueError("the 3D points are collinear; the pose is not determined")
+        planar = sv[2] <= 1e-6 * sv[0]
     minimal = "p3p" if init == "auto" and not planar else None
     if init == "auto":
         init = "homography" if planar else "epnp"
@@ -452,7 +463,7 @@ def solve_pnp(
     fit = {"epnp": epnp, "dlt": _dlt_pose, "homography": _planar_pose}[init]
     X, x = points_world, pixels
     inl = torch.ones(n, dtype=torch.bool, device=X.device)
-    iters = 0
+    iters, err2 = 0, None
     if method == "ransac":
         with torch.no_grad():  # points as columns for the batched scoring
             Xh = torch.cat([X, torch.ones_like(X[:, :1])], -1).T.contiguous()  # (4, N)
@@ -461,14 +472,14 @@ def solve_pnp(
             X, x, Xh, xt, K, init, minimal, fit, threshold, confidence, max_iterations, generator
         )
         if refine:
-            T, inl = _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold)
+            T, inl, err2 = _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold)
         else:
             T = fit(X[inl], x[inl], K)
     else:
         T = fit(X, x, K)
         if refine:
             T = _refine_pose(T, X, x, K, 30)
-    err = reprojection_errors(K, T, X, x).sqrt()
+    err = (reprojection_errors(K, T, X, x) if err2 is None else err2).sqrt()
     rms = err[inl].pow(2).mean().sqrt()
     if not bool(torch.isfinite(rms)):
         raise ValueError(
@@ -483,21 +494,25 @@ def _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold):
     refine again while the set changes (at most three times; a set that would shrink is not
     taken).  The first refinement takes two steps only (from a minimal-sample pose the set
     changes anyway); the last one runs to convergence.  Returns the pose (with implicit
-    gradients when recorded) and the final inliers."""
+    gradients when recorded), the final inliers and the squared reprojection errors of all
+    points at the returned pose (``None`` when the pose moved after they were computed)."""
     thr2 = float(threshold) ** 2
     with torch.no_grad():
         T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 2)
-        converged = False
+        converged, err = False, None
         for _ in range(3):
-            new = _reprojection_errors_cols((K @ T[:3])[None], Xh, xt)[0] <= thr2
+            err = _reprojection_errors_cols((K @ T[:3])[None], Xh, xt)[0]
+            new = err <= thr2
             if int(new.sum()) < int(inl.sum()) or bool((new == inl).all()):
                 break
             inl = new
             T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
-            converged = True
+            converged, err = True, None
         if not converged:
             T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
-    return _attach_pose_gradients(T, T, X[inl], x[inl], K), inl
+            err = None
+    T1 = _attach_pose_gradients(T, T, X, x, K, inl)
+    return T1, inl, (err if T1 is T else None)
 
 
 def _ransac_pose(
