@@ -10,7 +10,10 @@ is loaded):
 * ``passive-auto`` (on request): passive, and ``torchcam3d.set_threads("auto")`` at start (one
   thread per idle core, measured when the child starts);
 * ``spin20k-2`` (on request): OpenMP's default policy with a short spin
-  (``GOMP_SPINCOUNT=20000``), 2 threads.
+  (``GOMP_SPINCOUNT=20000``), 2 threads;
+* ``glibc-malloc``: as ``passive-2`` but with glibc's own malloc settings
+  (``TORCHCAM3D_MALLOC=default``; every other configuration has the settings ``import
+  torchcam3d`` makes, :func:`torchcam3d.cpu.tune_malloc`).
 
 For every configuration the rounds alternate a quiet run and a loaded run (one busy Python
 process per core, started before the child and stopped after it), so a drift of the machine
@@ -49,8 +52,9 @@ CONFIGS = {  # name -> (extra environment, threads or "auto")
     "passive-1": ({"OMP_WAIT_POLICY": "PASSIVE"}, 1),
     "passive-auto": ({"OMP_WAIT_POLICY": "PASSIVE"}, "auto"),
     "spin20k-2": ({"GOMP_SPINCOUNT": "20000"}, 2),
+    "glibc-malloc": ({"OMP_WAIT_POLICY": "PASSIVE", "TORCHCAM3D_MALLOC": "default"}, 2),
 }
-DEFAULT_CONFIGS = ("default-2", "passive-2", "passive-1")
+DEFAULT_CONFIGS = ("default-2", "passive-2", "passive-1", "glibc-malloc")
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -166,7 +170,8 @@ def _busy(count: int) -> list[subprocess.Popen]:
 
 
 def _child(names, policy, threads, repeats, busy) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT",
+                                                        "TORCHCAM3D_MALLOC")}
     env.update(policy)
     load = _busy(busy)
     try:

@@ -24,12 +24,12 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
 _SUBPACKAGES = ("lie", "cameras", "geometry", "optim", "render", "scene", "refine", "io", "viz",
-                "cli", "threads")
+                "cli", "cpu")
 _NAMES = {  # top-level name -> the module that defines it
     "ShapeError": "._checks",
     "set_backend": "._backend",
     "get_backend": "._backend",
-    "set_threads": ".threads",
+    "set_threads": ".cpu",
     **{name: ".cameras" for name in (
         "CameraBase", "PinholeCamera", "FisheyeCamera", "OrthographicCamera", "concat_cameras",
         "look_at_view_transform", "from_opencv", "from_blender", "from_pytorch3d",
@@ -37,6 +37,20 @@ _NAMES = {  # top-level name -> the module that defines it
 }
 
 __all__ = ["__version__", *_NAMES, *_SUBPACKAGES]
+
+
+def _tune_allocator() -> None:
+    """glibc's malloc keeps and reuses freed tensor-sized blocks (:func:`torchcam3d.cpu.
+    tune_malloc`), unless ``TORCHCAM3D_MALLOC=default``."""
+    import os
+
+    if os.environ.get("TORCHCAM3D_MALLOC", "").lower() != "default":
+        from .cpu import tune_malloc
+
+        tune_malloc()
+
+
+_tune_allocator()
 
 
 def __getattr__(name: str):

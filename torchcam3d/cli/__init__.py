@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     # Before torch is imported: idle OpenMP threads sleep instead of spinning, so a run beside
     # other busy processes does not fall off a cliff (docs: Results, "Shared CPUs").
-    from torchcam3d.threads import prefer_passive_wait
+    from torchcam3d.cpu import prefer_passive_wait
 
     prefer_passive_wait()
     try:

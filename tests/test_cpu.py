@@ -1,4 +1,4 @@
-"""torchcam3d.threads: the OpenMP wait policy and thread counts for shared CPUs."""
+"""torchcam3d.cpu: the allocator, the OpenMP wait policy and thread counts."""
 
 import os
 import subprocess
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import torchcam3d as tc
-from torchcam3d import threads
+from torchcam3d import cpu as cpu_module
 
 
 def _run(code: str, env_policy: str | None) -> str:
@@ -22,7 +22,7 @@ def _run(code: str, env_policy: str | None) -> str:
 
 
 def test_passive_wait_is_set_before_torch_and_kept_when_the_user_chose():
-    code = ("import os, torchcam3d.threads as t; ok = t.prefer_passive_wait(); "
+    code = ("import os, torchcam3d.cpu as t; ok = t.prefer_passive_wait(); "
             "print(ok, os.environ.get('OMP_WAIT_POLICY'))")
     assert _run(code, None) == "True PASSIVE"
     assert _run(code, "ACTIVE") == "False ACTIVE"  # the user's choice wins
@@ -30,7 +30,7 @@ def test_passive_wait_is_set_before_torch_and_kept_when_the_user_chose():
 
 
 def test_passive_wait_after_torch_does_not_pretend():
-    code = ("import os, torch, torchcam3d.threads as t; ok = t.prefer_passive_wait(); "
+    code = ("import os, torch, torchcam3d.cpu as t; ok = t.prefer_passive_wait(); "
             "print(ok, os.environ.get('OMP_WAIT_POLICY'))")
     assert _run(code, None) == "False None"  # too late: OpenMP has read its environment
 
@@ -49,7 +49,7 @@ def test_set_threads_applies_and_checks():
         assert tc.set_threads(1) == 1
         assert torch.get_num_threads() == 1
         n = tc.set_threads("auto")
-        assert 1 <= n <= threads._usable_cores()
+        assert 1 <= n <= cpu_module._usable_cores()
     finally:
         torch.set_num_threads(before)
     for bad in (0, -1, 1.5, True, "many", None):
@@ -60,31 +60,51 @@ def test_set_threads_applies_and_checks():
 def test_idle_cores_counts_other_processes_not_itself(monkeypatch):
     # Two readings of /proc/stat 100 jiffies apart on 2 CPUs: 150 of 200 busy.
     readings = iter([(1000, 2000), (1150, 2200)])
-    monkeypatch.setattr(threads, "_cpu_times", lambda: next(readings))
-    monkeypatch.setattr(threads, "_usable_cores", lambda: 2)
-    monkeypatch.setattr(threads.os, "cpu_count", lambda: 2)
-    assert threads.idle_cores(0.01) == pytest.approx(0.5, abs=0.05)
+    monkeypatch.setattr(cpu_module, "_cpu_times", lambda: next(readings))
+    monkeypatch.setattr(cpu_module, "_usable_cores", lambda: 2)
+    monkeypatch.setattr(cpu_module.os, "cpu_count", lambda: 2)
+    assert cpu_module.idle_cores(0.01) == pytest.approx(0.5, abs=0.05)
     # Off Linux (no /proc/stat): every usable core counts as idle.
-    monkeypatch.setattr(threads, "_cpu_times", lambda: None)
-    assert threads.idle_cores(0.01) == 2.0
+    monkeypatch.setattr(cpu_module, "_cpu_times", lambda: None)
+    assert cpu_module.idle_cores(0.01) == 2.0
     with pytest.raises(ValueError, match="sample_s"):
-        threads.idle_cores(0.0)
+        cpu_module.idle_cores(0.0)
 
 
 def test_recommended_threads_rounds_the_idle_cores_within_bounds(monkeypatch):
-    monkeypatch.setattr(threads, "_usable_cores", lambda: 8)
+    monkeypatch.setattr(cpu_module, "_usable_cores", lambda: 8)
     for idle, cap, expected in [(0.1, None, 1), (1.6, None, 2), (7.9, None, 8), (7.9, 3, 3)]:
-        monkeypatch.setattr(threads, "idle_cores", lambda s, idle=idle: idle)
-        assert threads.recommended_threads(max_threads=cap) == expected
+        monkeypatch.setattr(cpu_module, "idle_cores", lambda s, idle=idle: idle)
+        assert cpu_module.recommended_threads(max_threads=cap) == expected
     for bad in (0, 2.5):
         with pytest.raises(ValueError, match="max_threads"):
-            threads.recommended_threads(max_threads=bad)
+            cpu_module.recommended_threads(max_threads=bad)
 
 
 def test_cpu_times_reads_the_aggregate_line():
-    parsed = threads._cpu_times()
+    parsed = cpu_module._cpu_times()
     if not os.path.exists("/proc/stat"):
         assert parsed is None
     else:
         busy, total = parsed
         assert 0 <= busy <= total
+
+
+def test_tune_malloc_checks_its_sizes():
+    for bad in (0, -1, 1.5, True, 33):
+        with pytest.raises(ValueError, match="mmap_threshold_mib"):
+            cpu_module.tune_malloc(mmap_threshold_mib=bad)
+    with pytest.raises(ValueError, match="top_pad_mib"):
+        cpu_module.tune_malloc(top_pad_mib=0)
+    assert cpu_module.tune_malloc() is (cpu_module._glibc() is not None)
+
+
+def test_import_tunes_malloc_unless_asked_not_to(monkeypatch):
+    calls = []
+    monkeypatch.setattr(cpu_module, "tune_malloc", lambda: calls.append(1) or True)
+    monkeypatch.setenv("TORCHCAM3D_MALLOC", "default")
+    tc._tune_allocator()
+    assert calls == []
+    monkeypatch.setenv("TORCHCAM3D_MALLOC", "")
+    tc._tune_allocator()
+    assert calls == [1]

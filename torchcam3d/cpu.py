@@ -1,4 +1,12 @@
-"""Thread counts and OpenMP's wait policy, chosen for shared CPUs.
+"""CPU runtime settings: the allocator, OpenMP's wait policy and thread counts.
+
+**The allocator.** glibc's ``malloc`` serves every block above a threshold (128 KiB, rising
+with use to at most 32 MiB) with a fresh ``mmap`` and returns freed memory at the top of the
+heap to the system soon after. Tensor code that allocates and frees the same few megabytes on
+every call then pays for page faults and for zeroing new pages on each call, which costs as
+much as the arithmetic of an elementwise kernel. :func:`tune_malloc` raises both thresholds,
+so freed blocks are reused; ``import torchcam3d`` calls it once (on glibc systems; set
+``TORCHCAM3D_MALLOC=default`` in the environment to keep glibc's settings).
 
 PyTorch's CPU kernels run on an OpenMP thread pool. With OpenMP's default wait policy an idle
 pool thread spins for a while before it sleeps, and every parallel region waits for its
@@ -18,9 +26,9 @@ slower than on a quiet machine. Two settings avoid that cliff:
 Library users who run beside other work should start their programs as::
 
     import torchcam3d as tc
-    tc.threads.prefer_passive_wait()   # before the first `import torch`
+    tc.cpu.prefer_passive_wait()   # before the first `import torch`
     import torch
-    tc.set_threads("auto")             # or a fixed count, e.g. 1 on a busy machine
+    tc.set_threads(1)              # or "auto": one thread per idle core
 
 or export ``OMP_WAIT_POLICY=PASSIVE`` in the shell. The measured effect of both settings is
 in the documentation (Results, "Shared CPUs").
@@ -32,7 +40,69 @@ import os
 import sys
 import time
 
-__all__ = ["prefer_passive_wait", "idle_cores", "recommended_threads", "set_threads"]
+__all__ = ["tune_malloc", "prefer_passive_wait", "idle_cores", "recommended_threads",
+           "set_threads"]
+
+_MIB = 1 << 20
+# mallopt parameters of glibc's malloc.h
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
+
+
+def tune_malloc(mmap_threshold_mib: int = 32, trim_threshold_mib: int = 256,
+                top_pad_mib: int = 16) -> bool:
+    """Let glibc's ``malloc`` keep and reuse freed blocks of up to ``mmap_threshold_mib``.
+
+    Blocks below ``mmap_threshold_mib`` (at most 32, glibc's largest accepted value) come from
+    the heap instead of a fresh ``mmap``; up to
+    ``trim_threshold_mib`` of free memory at the top of the heap is kept instead of being given
+    back, and the heap grows by ``top_pad_mib`` extra at a time. The process keeps at most
+    that much more memory than it uses, and repeated calls stop paying page faults. Other C
+    libraries (musl, macOS, Windows) are left alone.
+
+    Returns:
+        ``True`` when glibc accepted the settings, ``False`` when they were not applied.
+
+    Raises:
+        ValueError: a size below 1 MiB, or ``mmap_threshold_mib`` above 32 (glibc would ignore
+            it silently).
+
+    Examples:
+        >>> import torchcam3d as tc
+        >>> isinstance(tc.cpu.tune_malloc(), bool)
+        True
+    """
+    sizes = {"mmap_threshold_mib": mmap_threshold_mib, "trim_threshold_mib": trim_threshold_mib,
+             "top_pad_mib": top_pad_mib}
+    for name, value in sizes.items():
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if mmap_threshold_mib > 32:
+        raise ValueError("mmap_threshold_mib must be at most 32 (glibc ignores larger values), "
+                         f"got {mmap_threshold_mib}")
+    libc = _glibc()
+    if libc is None:
+        return False
+    ok = True
+    for param, value in ((_M_MMAP_THRESHOLD, mmap_threshold_mib),
+                         (_M_TRIM_THRESHOLD, trim_threshold_mib), (_M_TOP_PAD, top_pad_mib)):
+        ok = bool(libc.mallopt(param, value * _MIB)) and ok
+    return ok
+
+
+def _glibc():
+    """The process's C library when it is glibc (has ``mallopt`` and ``gnu_get_libc_version``),
+    else ``None``."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        libc.gnu_get_libc_version  # noqa: B018 (glibc only)
+        libc.mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+        return libc
+    except (OSError, AttributeError):
+        return None
 
 
 def prefer_passive_wait() -> bool:
@@ -49,7 +119,7 @@ def prefer_passive_wait() -> bool:
 
     Examples:
         >>> import os, torchcam3d as tc
-        >>> isinstance(tc.threads.prefer_passive_wait(), bool)
+        >>> isinstance(tc.cpu.prefer_passive_wait(), bool)
         True
     """
     if "torch" not in sys.modules:
@@ -95,7 +165,7 @@ def idle_cores(sample_s: float = 0.05) -> float:
 
     Examples:
         >>> import torchcam3d as tc
-        >>> 0.0 <= tc.threads.idle_cores(0.01) <= __import__("os").cpu_count()
+        >>> 0.0 <= tc.cpu.idle_cores(0.01) <= __import__("os").cpu_count()
         True
     """
     if not sample_s > 0:
@@ -126,7 +196,7 @@ def recommended_threads(sample_s: float = 0.05, max_threads: int | None = None) 
 
     Examples:
         >>> import torchcam3d as tc
-        >>> 1 <= tc.threads.recommended_threads(0.01, max_threads=2) <= 2
+        >>> 1 <= tc.cpu.recommended_threads(0.01, max_threads=2) <= 2
         True
     """
     cap = _usable_cores() if max_threads is None else max_threads
