@@ -120,3 +120,19 @@ def test_spread_out_is_only_sufficient():
         check_correspondences(p, bad, 4)
     with pytest.raises(ValueError, match="collinear"):
         check_correspondences(line, p, 4)
+
+
+def test_single_threaded_scope():
+    from torchcam3d.geometry._common import SINGLE_THREAD_POINTS, single_threaded
+
+    seen = []
+    probe = single_threaded(lambda x: seen.append(torch.get_num_threads()))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        probe(torch.zeros(10, 2))
+        probe(torch.zeros(SINGLE_THREAD_POINTS + 1, 2))  # large problems keep the threads
+        assert seen == [1, 2]
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

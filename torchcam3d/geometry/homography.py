@@ -26,6 +26,7 @@ from ._common import (
     hartley_normalisation,
     ransac,
     refine_on_host,
+    single_threaded,
     to_homogeneous,
     without_autograd,
 )
@@ -406,6 +407,7 @@ def _refine_with_reselection(H, hom1, p2t, inl, thr2):
     return H, inl, err
 
 
+@single_threaded
 @without_autograd
 def find_homography(
     points1: torch.Tensor,

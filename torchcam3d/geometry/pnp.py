@@ -38,6 +38,7 @@ from ._common import (
     refine_on_host,
     rodrigues_host,
     scatter_spectra,
+    single_threaded,
     well_spread,
     without_autograd,
 )
@@ -367,6 +368,7 @@ def _attach_pose_gradients(T1, T, X, x, K, mask=None):
     return T1
 
 
+@single_threaded
 @without_autograd
 def solve_pnp(
     points_world: torch.Tensor,
