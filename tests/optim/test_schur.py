@@ -70,7 +70,7 @@ def test_dense_solve_in_envelope_order_matches_lapack(monkeypatch):
     torch.testing.assert_close(envelope.points_world, lapack.points_world, atol=1e-8, rtol=0)
 
 
-def _random_linearization(generator, N=5, P=12, q=2, G=2):
+def _random_linearization(generator, N=5, P=12, q=2, G=2, dense=True, explicit=False):
     """Random Jacobians of a small problem: every point seen by 2-4 cameras, camera 1 seeing
     point 0 twice, intrinsics shared in ``G`` groups, camera 0's pose fixed."""
     g = generator
@@ -87,7 +87,7 @@ def _random_linearization(generator, N=5, P=12, q=2, G=2):
     M, m = ci.numel(), 6 + q
     group = torch.arange(N) % G
     plan = schur.SchurPlan(ci, pi, group, num_points=P, num_groups=G, num_intrinsics=q,
-                           dense=True)
+                           dense=dense, explicit=explicit)
     free = torch.ones(plan.size, dtype=torch.bool)
     free[:6] = False
     Jc = torch.randn(2, m, M, generator=g, dtype=torch.float64)
@@ -119,9 +119,15 @@ def _explicit_step(lin, plan, lam):
     return full[:n], full[n:].reshape(P, 3).T
 
 
-@pytest.mark.parametrize("solver", ["dense", "cg"])
-def test_schur_solve_matches_the_explicit_normal_equations(generator, solver):
-    lin, plan = _random_linearization(generator)
+@pytest.mark.parametrize("solver", ["dense", "cg", "cg-explicit"])
+@pytest.mark.parametrize("G", [2, 5])
+def test_schur_solve_matches_the_explicit_normal_equations(generator, solver, G):
+    """Shared intrinsics (G=2) and each camera its own (G=5: the dense solve assembles only
+    the lower triangle); the CG solve matrix-free and with the sparse S."""
+    lin, plan = _random_linearization(generator, G=G, dense=solver != "cg-explicit",
+                                      explicit=solver == "cg-explicit")
+    assert plan.explicit == (solver == "cg-explicit")
+    solver = solver.split("-")[0]
     assert len(plan.camera_buckets) >= 1 and plan.buckets
     lam = 0.3
     dc, dp, n_cg, Jdc = schur.solve_damped(lin, lam, solver=solver, plan=plan,
@@ -150,3 +156,23 @@ def test_camera_sum_matrix_sums_per_camera():
     expected = values.new_zeros(2, 5).index_add_(1, ci, values)
     assert torch.equal(values @ A, expected)
     assert torch.equal((values @ A)[:, [1, 4]], torch.zeros(2, 2, dtype=torch.float64))
+
+
+def test_explicit_cg_matches_the_matrix_free_products():
+    """The CG solve with S assembled as a sparse matrix reaches the same minimum as the
+    matrix-free products and as the dense solve, with shared intrinsics (whose blocks two
+    cameras share) and without."""
+    p = make_ba_problem(BAProblemConfig(num_cameras=6, num_points=80),
+                        generator=torch.Generator().manual_seed(5))
+    for kw in ({}, {"optimize_intrinsics": ("focal",), "intrinsics_groups": "all"}):
+        out = {}
+        for name, cfg in (("dense", dict(linear_solver="dense")),
+                          ("explicit", dict(linear_solver="cg", cg_tolerance=1e-10)),
+                          ("free", dict(linear_solver="cg", cg_tolerance=1e-10,
+                                        cg_explicit=False))):
+            out[name] = bundle_adjust(
+                p.initial_cameras(), p.initial_points, p.camera_index, p.point_index, p.pixels,
+                fix_scale=True, config=BundleAdjustConfig(function_tolerance=1e-12, **cfg), **kw)
+        assert out["explicit"].cost == pytest.approx(out["dense"].cost, rel=1e-9)
+        assert out["explicit"].cost == pytest.approx(out["free"].cost, rel=1e-9)
+        assert out["explicit"].report.cg_iterations > 0

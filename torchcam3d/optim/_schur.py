@@ -245,7 +245,7 @@ class SchurPlan:
     _CHUNK = 1 << 17  # padded pairs per batched product (bounds the gathered memory)
 
     def __init__(self, camera_index, point_index, group, *, num_points, num_groups,
-                 num_intrinsics, dense):
+                 num_intrinsics, dense, explicit=False):
         N, q = group.numel(), num_intrinsics
         m = 6 + q
         self.num_cameras, self.num_groups, self.m = N, num_groups, m
@@ -264,10 +264,33 @@ class SchurPlan:
         self.camera_buckets = _camera_buckets(counts, ends, camera_index.numel())
         self.buckets = []
         self.perm = self.last_row = None
-        if dense:
-            self._dense_structure(camera_index, point_index, num_points, n)
+        self.explicit = False
+        if dense or explicit:
+            self._dense_structure(camera_index, point_index, num_points, n, lower=dense)
+        if explicit and not dense:
+            self._sparse_structure(n)
 
-    def _dense_structure(self, camera_index, point_index, num_points, n):
+    def _sparse_structure(self, n):
+        """CSR pattern of the whole ``S`` (factorisation order) for the explicit CG solve: the
+        flat targets of the blocks become slots of one value array."""
+        dev = self.diag_index.device
+        diagonal = torch.arange(n, device=dev) * (n + 1)
+        parts = [self.diag_index, diagonal]
+        for _, _, target, _, target_t in self.buckets:
+            parts += [target, target_t]
+        flat, slot = torch.unique(torch.cat(parts), return_inverse=True)  # row-major order
+        sizes = [p.numel() for p in parts]
+        slots = list(torch.split(slot, sizes))
+        self.diag_slot, self.diagonal_slot = slots[0], slots[1]
+        self.buckets = [(a, b, slots[2 + 2 * k], off, slots[3 + 2 * k])
+                        for k, (a, b, _, off, _) in enumerate(self.buckets)]
+        self.crow = torch.zeros(n + 1, dtype=torch.long, device=dev)
+        self.crow[1:] = torch.cumsum(torch.bincount(flat // n, minlength=n), 0)
+        self.col = flat % n
+        self.nnz = flat.numel()
+        self.explicit = True
+
+    def _dense_structure(self, camera_index, point_index, num_points, n, lower=True):
         """Pair buckets, the factorisation order of the camera side and the envelope of S."""
         M, N, dev = camera_index.numel(), self.num_cameras, camera_index.device
         # S is symmetric: only blocks (i, j), i <= j; (j, i) are their transposes
@@ -291,6 +314,10 @@ class SchurPlan:
         lay = inv[self.layout]  # (N, m) position of each parameter in the factorisation order
         self.diag_index = (lay[:, :, None] * n + lay[:, None, :]).reshape(-1)
         targets = [self.diag_index]
+        # without camera-side parameters shared by several cameras the blocks of two cameras
+        # have no entry in common, and only the lower triangle is assembled
+        lower_only = lower and not bool(
+            (torch.bincount(self.group, minlength=self.num_groups) > 1).any() and self.m > 6)
         starts = torch.cumsum(lengths, 0) - lengths
         padded = _padded_lengths(lengths) if keys.numel() else lengths
         for L in torch.unique(padded).tolist():
@@ -304,8 +331,18 @@ class SchurPlan:
                 a_idx = torch.where(valid, a[idx], M)  # M: the appended zero observation
                 b_idx = torch.where(valid, b[idx], M)
                 rows, cols = lay[ki_all[s]], lay[kj_all[s]]  # (K, m)
-                target = (rows[:, :, None] * n + cols[:, None, :]).reshape(-1)
-                off = ki_all[s] != kj_all[s]  # (j, i) also gets the transpose (i == j has both)
+                r3, c3 = rows[:, :, None], cols[:, None, :]
+                off = ki_all[s] != kj_all[s]  # i == j (a camera seeing a point twice): both
+                if lower_only:  # orders of its pairs are listed, the block is whole
+                    # each entry of block (i, j) at its place in the lower triangle (the
+                    # Cholesky factorisations read no other)
+                    flip = (r3 < c3) & off[:, None, None]
+                    target = torch.where(flip, c3 * n + r3, r3 * n + c3).reshape(-1)
+                    self.buckets.append((a_idx, b_idx, target, off[:0], target[:0]))
+                    targets.append(target)
+                    continue
+                target = (r3 * n + c3).reshape(-1)
+                # (j, i) gets the transpose
                 target_t = (cols[off][:, None, :] * n + rows[off][:, :, None]).reshape(-1)
                 self.buckets.append((a_idx, b_idx, target, torch.nonzero(off).flatten(), target_t))
                 targets += [target, target_t]
@@ -457,23 +494,46 @@ def _camera_blocks(lin: Linearization, Zt: torch.Tensor, plan: SchurPlan) -> tor
 
 def _dense_reduced_system(lin, Zt, blocks, plan: SchurPlan, lam: float) -> torch.Tensor:
     """Dense ``S + lam Dc`` ``(n, n)`` in the factorisation order ``plan.perm``, with identity
-    rows for the fixed parameters (``Zt``: :func:`_observation_major` ``Z``)."""
-    n, m = plan.size, plan.m
-    S = Zt.new_zeros(n * n)
-    S.index_add_(0, plan.diag_index, blocks.reshape(-1))
-    if plan.buckets:
-        for a_idx, b_idx, target, off, target_t in plan.buckets:
-            K, L = a_idx.shape
-            Za = Zt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)
-            Zb = Zt.index_select(0, b_idx.reshape(-1)).reshape(K, 3 * L, m)
-            pair = torch.bmm(Za.transpose(1, 2), Zb)  # (K, m, m) blocks (i, j), i <= j
-            S.index_add_(0, target, pair.reshape(-1), alpha=-1)
-            if off.numel():
-                S.index_add_(0, target_t, pair.index_select(0, off).reshape(-1), alpha=-1)
-    S = S.reshape(n, n)
-    free, Dc = lin.free[plan.perm], lin.Dc[plan.perm]
-    S.diagonal().add_(torch.where(free, lam * Dc, torch.ones_like(Dc)))
+    rows for the fixed parameters (``Zt``: :func:`_observation_major` ``Z``); only its lower
+    triangle when no camera-side parameter is shared (the Cholesky factorisations read only
+    that triangle)."""
+    n = plan.size
+    S = _assemble(Zt, blocks, plan, Zt.new_zeros(n * n), plan.diag_index).reshape(n, n)
+    S.diagonal().add_(_damped_diagonal(lin, plan, lam))
     return S
+
+
+def _damped_diagonal(lin, plan: SchurPlan, lam: float) -> torch.Tensor:
+    """``lam Dc`` (1 for fixed parameters) in the factorisation order."""
+    free, Dc = lin.free[plan.perm], lin.Dc[plan.perm]
+    return torch.where(free, lam * Dc, torch.ones_like(Dc))
+
+
+def _assemble(Zt, blocks, plan: SchurPlan, out: torch.Tensor, diag_target) -> torch.Tensor:
+    """``out[targets] += S``'s camera blocks ``blocks`` and its pair blocks ``-Z_a^T Z_b``,
+    one batched product per bucket of camera pairs."""
+    m = plan.m
+    out.index_add_(0, diag_target, blocks.reshape(-1))
+    for a_idx, b_idx, target, off, target_t in plan.buckets:
+        K, L = a_idx.shape
+        Za = Zt.index_select(0, a_idx.reshape(-1)).reshape(K, 3 * L, m)
+        Zb = Zt.index_select(0, b_idx.reshape(-1)).reshape(K, 3 * L, m)
+        pair = torch.bmm(Za.transpose(1, 2), Zb)  # (K, m, m) blocks (i, j), i <= j
+        out.index_add_(0, target, pair.reshape(-1), alpha=-1)
+        if off.numel():
+            out.index_add_(0, target_t, pair.index_select(0, off).reshape(-1), alpha=-1)
+    return out
+
+
+def _sparse_reduced_system(lin, Zt, blocks, plan: SchurPlan, lam: float) -> torch.Tensor:
+    """``S + lam Dc`` as an ``(n, n)`` CSR matrix in the factorisation order (the pattern of
+    :meth:`SchurPlan._sparse_structure`)."""
+    n = plan.size
+    values = _assemble(Zt, blocks, plan, Zt.new_zeros(plan.nnz), plan.diag_slot)
+    values.index_add_(0, plan.diagonal_slot, _damped_diagonal(lin, plan, lam))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(plan.crow, plan.col, values, (n, n))
 
 
 def _block_jacobi(lin: Linearization, blocks: torch.Tensor, plan: SchurPlan, lam: float):
@@ -608,8 +668,18 @@ def solve_damped(
         dc[plan.perm] = torch.linalg.solve_triangular(L.T, y, upper=True)[..., 0]
     else:
         inverses = _block_jacobi(lin, blocks, plan, lam)
+        matvec = lambda v: _reduced_matvec(lin, Z, lam, v)  # noqa: E731
+        if plan.explicit:  # products with the assembled sparse S
+            S = _sparse_reduced_system(lin, Zt, blocks, plan, lam)
+            perm = plan.perm
+
+            def matvec(v):
+                out = torch.empty_like(v)
+                out[perm] = (S @ v[perm].unsqueeze(1)).squeeze(1)
+                return out
+
         dc, cg_iterations = _pcg(
-            lambda v: _reduced_matvec(lin, Z, lam, v) * lin.free,
+            lambda v: matvec(v) * lin.free,
             lambda v: _apply_block_jacobi(inverses, v) * lin.free,
             rhs,
             cg_tolerance,

@@ -74,6 +74,9 @@ class BundleAdjustConfig:
         dense_max_size: ``"auto"`` factorises densely up to this many camera-side parameters.
         cg_tolerance: relative residual at which conjugate gradients stop.
         cg_max_iterations: conjugate-gradient iteration cap per LM iteration.
+        cg_explicit: the conjugate-gradient solve multiplies by ``S`` assembled as a sparse
+            matrix (its camera-pair blocks, as the dense solve builds them) instead of
+            recomputing ``S x`` from the observations at every product.
         redescending_warm_start: for a redescending loss (``"tukey"``, whose weight is zero
             beyond its scale), first converge with the Cauchy loss of the same scale and then
             refine with the redescending loss (each stage up to ``max_iterations``). Without
@@ -96,6 +99,7 @@ class BundleAdjustConfig:
     dense_max_size: int = 5000
     cg_tolerance: float = 1e-3
     cg_max_iterations: int = 200
+    cg_explicit: bool = True
     redescending_warm_start: bool = True
     num_threads: int | None = None
     verbose: bool = False
@@ -439,7 +443,8 @@ def _levenberg_marquardt(problem: _Problem, state: _State, solver: str, max_iter
     lay = problem.layout
     plan = SchurPlan(problem.camera_index, problem.point_index, lay.group,
                      num_points=state.points.shape[0], num_groups=lay.num_groups,
-                     num_intrinsics=len(lay.names), dense=solver == "dense")
+                     num_intrinsics=len(lay.names), dense=solver == "dense",
+                     explicit=solver == "cg" and options.cg_explicit)
     r, cost, lin = problem.evaluate(state, True)
     if not math.isfinite(cost):
         raise ValueError(
