@@ -289,28 +289,28 @@ def _required_iterations(inlier_ratio: float, s: int, confidence: float, cap: in
 
 
 def _score(err: torch.Tensor, method: str, thr2: float, n: int) -> float:
-    if method == "msac":
-        return -float(err.clamp(max=thr2).sum())
-    if method == "ransac":
-        inl = err <= thr2
-        return float(inl.sum()) * (1 + thr2 * n) - float(
-            torch.where(inl, err, torch.zeros_like(err)).sum()
-        )
-    return -float(err.median())
+    """The score of :func:`_score_all` for one model's errors ``(N,)``, in float64 (one
+    read)."""
+    return float(_score_all(err[None].to(torch.float64), lambda m, _: m, method, thr2, n)[0])
 
 
 def _finite_errors(err: torch.Tensor) -> torch.Tensor:
-    return torch.where(torch.isfinite(err), err, torch.full_like(err, float("inf")))
+    """NaN and -inf errors (points a model cannot map) as ``inf``: never inliers."""
+    inf = float("inf")
+    return torch.nan_to_num(err, nan=inf, posinf=inf, neginf=inf)
 
 
-def _score_all(models, error_fn, method, thr2, n, budget=1 << 16):
+def _score_all(models, error_fn, method, thr2, n, budget=1 << 16, errors=None):
     """Scores ``(K,)`` (higher is better) of all models on all points, in groups of models
     whose ``(k, N)`` error matrices stay cache-sized (the large temporaries of one
-    ``(K, N)`` evaluation cost more in memory traffic than in arithmetic)."""
+    ``(K, N)`` evaluation cost more in memory traffic than in arithmetic).  ``errors``: a
+    list that receives the ``(k, N)`` error matrix of each group."""
     step = max(1, budget // max(n, 1))
     keys = []
     for i in range(0, models.shape[0], step):
         err = error_fn(models[i : i + step], None)
+        if errors is not None:
+            errors.append(err)
         if method == "msac":  # truncated quadratic cost (Torr & Zisserman 2000); NaN -> thr2
             keys.append(-err.clamp(max=thr2).nan_to_num_(thr2).sum(-1))
         elif method == "ransac":  # lexicographic: inlier count, then the inliers' total error
@@ -348,8 +348,7 @@ def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers,
         cand = local_fit(mask)
         if not bool(torch.isfinite(cand).all()):
             break
-        cerr = error_fn(cand[None], None)[0]
-        cerr = torch.where(torch.isfinite(cerr), cerr, torch.full_like(cerr, float("inf")))
+        cerr = _finite_errors(error_fn(cand[None], None)[0])
         cscore = _score(cerr, method, thr2, n)
         if cscore <= score:
             break
@@ -449,12 +448,14 @@ def ransac(
             models = _pretest(models, error_fn, n, thr2, ref, generator)
             if models.shape[0] == 0:
                 continue
-        key = _score_all(models, error_fn, key_method, thr2, n)
+        groups: list = []
+        key = _score_all(models, error_fn, key_method, thr2, n, errors=groups)
         j = int(key.argmax())
         score = float(key[j])
         new_raw = local_on == "sample" and score > raw_best
         if best is None or score > best[0] or new_raw:
-            err = _finite_errors(error_fn(models[j : j + 1], None))[0]
+            size = groups[0].shape[0]
+            err = _finite_errors(groups[j // size][j % size])
             cand = (score, models[j], err)
             if new_raw:
                 raw_best = score
