@@ -464,9 +464,10 @@ def find_homography(
         inl = torch.ones(err.shape, dtype=torch.bool, device=err.device)
         return HomographyResult(H, inl, err.sqrt(), err.mean(-1).sqrt(), 0)
     n = check_correspondences(points1, points2, 4, batched=False)
-    T1, T2 = hartley_normalisation(points1), hartley_normalisation(points2)
-    x1n = torch.addcmul(T1[:2, 2], points1, T1[0, 0])  # similarities: s x + t
-    x2n = torch.addcmul(T2[:2, 2], points2, T2[0, 0])
+    both = torch.stack([points1, points2])
+    T = hartley_normalisation(both)  # both at once: (2, 3, 3)
+    x1n, x2n = torch.addcmul(T[:, None, :2, 2], both, T[:, None, None, 0, 0]).unbind(0)  # s x + t
+    T1, T2 = T.unbind(0)
     T2inv = torch.linalg.inv(T2)
 
     hom1 = to_homogeneous(points1).T.contiguous()  # (3, N)
