@@ -391,7 +391,13 @@ def _refine_with_reselection(H, hom1, p2t, inl, thr2):
     final inliers and the squared transfer errors of all points at the returned homography
     (``None`` when the last refinement moved it after they were computed)."""
     with torch.no_grad():
-        H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 2)
+        both = torch.cat([hom1, p2t])  # one gather per inlier set
+
+        def refine(H, inl, steps):
+            sel = both[:, inl]
+            return _gauss_newton_h(H, sel[:3], sel[3:], steps)
+
+        H = refine(H, inl, 2)
         converged, err = False, None
         for _ in range(3):
             err = _transfer_error_batch(H[None], hom1, p2t)[0]
@@ -399,10 +405,10 @@ def _refine_with_reselection(H, hom1, p2t, inl, thr2):
             if int(new.sum()) <= 4 or torch.equal(new, inl):
                 break
             inl = new
-            H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
+            H = refine(H, inl, 30)
             converged, err = True, None
         if not converged:
-            H = _gauss_newton_h(H, hom1[:, inl], p2t[:, inl], 30)
+            H = refine(H, inl, 30)
             err = None
     return H, inl, err
 

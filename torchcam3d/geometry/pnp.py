@@ -500,7 +500,13 @@ def _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold):
     points at the returned pose (``None`` when the pose moved after they were computed)."""
     thr2 = float(threshold) ** 2
     with torch.no_grad():
-        T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 2)
+        both = torch.cat([Xh, xt])  # one gather per inlier set
+
+        def refine(T, inl, steps):
+            sel = both[:, inl]
+            return _gauss_newton_pose(T, sel[:4], sel[4:], K, steps)[0]
+
+        T = refine(T, inl, 2)
         converged, err = False, None
         for _ in range(3):
             err = _reprojection_errors_cols((K @ T[:3])[None], Xh, xt)[0]
@@ -508,10 +514,10 @@ def _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold):
             if int(new.sum()) < int(inl.sum()) or bool((new == inl).all()):
                 break
             inl = new
-            T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
+            T = refine(T, inl, 30)
             converged, err = True, None
         if not converged:
-            T, _ = _gauss_newton_pose(T, Xh[:, inl], xt[:, inl], K, 30)
+            T = refine(T, inl, 30)
             err = None
     T1 = _attach_pose_gradients(T, T, X, x, K, inl)
     return T1, inl, (err if T1 is T else None)
