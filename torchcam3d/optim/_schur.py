@@ -146,7 +146,10 @@ def camera_sum_matrix(camera_index: torch.Tensor, num_cameras: int,
     several times faster than ``index_add_``, whose consecutive additions into one camera's
     total wait on each other."""
     M = camera_index.numel()
-    order = torch.argsort(camera_index, stable=True)
+    if bool((camera_index[1:] >= camera_index[:-1]).all()):
+        order = torch.arange(M, device=camera_index.device)
+    else:
+        order = torch.argsort(camera_index, stable=True)
     crow = camera_index.new_zeros(num_cameras + 1)
     crow[1:] = torch.cumsum(torch.bincount(camera_index, minlength=num_cameras), 0)
     with warnings.catch_warnings():  # "sparse CSR support is in beta state", checks disabled
