@@ -128,7 +128,7 @@ def test_schur_solve_matches_the_explicit_normal_equations(generator, solver, G)
                                       explicit=solver == "cg-explicit")
     assert plan.explicit == (solver == "cg-explicit")
     solver = solver.split("-")[0]
-    assert len(plan.camera_buckets) >= 1 and plan.buckets
+    assert len(plan.slices) == 5 and plan.buckets
     lam = 0.3
     dc, dp, n_cg, Jdc = schur.solve_damped(lin, lam, solver=solver, plan=plan,
                                            cg_tolerance=1e-13, cg_max_iterations=500)

@@ -27,7 +27,7 @@ the reduced camera system
 solved densely (Cholesky) or by conjugate gradients with a block-Jacobi preconditioner and
 matrix-free products (Triggs et al. 2000, "Bundle adjustment - a modern synthesis", section
 6.1; Agarwal et al. 2010, "Bundle adjustment in the large"). ``S``'s camera-diagonal blocks are
-one batched product per group of cameras of similar observation counts over their slices; its
+one matrix product per camera over its slice of observations (no gather); its
 off-diagonal blocks one batched product per group of camera pairs over the observation pairs of
 their shared points (:class:`SchurPlan`).
 """
@@ -206,26 +206,6 @@ def _padded_lengths(lengths: torch.Tensor) -> torch.Tensor:
     return (lengths + step - 1) // step * step
 
 
-def _camera_buckets(counts: torch.Tensor, ends: list[int], M: int):
-    """Cameras grouped by padded observation count: ``(cameras (K,), observations (K, L))``
-    per group, each camera's observations (a contiguous slice) padded with ``M`` (the index of
-    an appended zero row)."""
-    out = []
-    dev = counts.device
-    ends_t = torch.tensor(ends, dtype=torch.long, device=dev)
-    starts = ends_t - counts
-    seen = counts > 0
-    if not bool(seen.any()):
-        return out
-    padded = torch.where(seen, _padded_lengths(counts.clamp_min(1)), 0)
-    for L in torch.unique(padded[seen]).tolist():
-        cams = torch.nonzero(padded == L).flatten()
-        slot = torch.arange(L, device=dev)
-        idx = torch.where(slot < counts[cams, None], starts[cams, None] + slot, M)
-        out.append((cams, idx))
-    return out
-
-
 class SchurPlan:
     """Observation structure of the reduced camera system, built once per solve.
 
@@ -264,7 +244,6 @@ class SchurPlan:
         intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
         self.layout = torch.cat((pose, intr), dim=1)  # (N, m) camera-side index per parameter
         self.group = group
-        self.camera_buckets = _camera_buckets(counts, ends, camera_index.numel())
         self.buckets = []
         self.perm = self.last_row = None
         self.explicit = False
@@ -465,15 +444,15 @@ def _apply_lower(Li: torch.Tensor, y: torch.Tensor, transpose: bool = False) -> 
     return torch.stack((i00 * y0, i10 * y0 + i11 * y1, i20 * y0 + i21 * y1 + i22 * y2))
 
 
-def _bucket_grams(rows: torch.Tensor, plan: SchurPlan) -> torch.Tensor:
+def _camera_grams(rows: torch.Tensor, plan: SchurPlan) -> torch.Tensor:
     """``(N, m, m)``: per camera, ``sum over its observations of X^T X`` for observation-major
-    ``rows`` ``(M + 1, k, m)`` (the last row zero), one batched product per camera bucket."""
-    _, k, m = rows.shape
-    out = rows.new_zeros(plan.num_cameras, m, m)
-    for cams, idx in plan.camera_buckets:
-        K, L = idx.shape
-        X = rows.index_select(0, idx.reshape(-1)).reshape(K, k * L, m)
-        out.index_copy_(0, cams, torch.bmm(X.transpose(1, 2), X))
+    ``rows`` ``(M + 1, k, m)``, one product per camera over its contiguous slice of rows (as
+    fast as batched products over padded gathers at 49 cameras, faster at 490)."""
+    m = rows.shape[2]
+    out = rows.new_empty(plan.num_cameras, m, m)
+    for i, (s, e) in enumerate(plan.slices):
+        X = rows[s:e].reshape(-1, m)
+        torch.mm(X.T, X, out=out[i])
     return out
 
 
@@ -491,8 +470,8 @@ def _camera_blocks(lin: Linearization, Zt: torch.Tensor, plan: SchurPlan) -> tor
     :func:`_observation_major` ``Z``); ``sum Jc^T Jc`` is computed once per linearisation."""
     U = getattr(lin, "_camera_gram", None)
     if U is None:
-        U = lin._camera_gram = _bucket_grams(_observation_major(lin.Jc), plan)
-    return U - _bucket_grams(Zt, plan)
+        U = lin._camera_gram = _camera_grams(_observation_major(lin.Jc), plan)
+    return U - _camera_grams(Zt, plan)
 
 
 def _dense_reduced_system(lin, Zt, blocks, plan: SchurPlan, lam: float) -> torch.Tensor:
