@@ -446,6 +446,10 @@ def find_homography(
     Returns:
         :class:`HomographyResult`.
 
+    Threads: on CPU problems of up to 20,000 points the estimator runs with one torch thread
+    (the caller's count is restored afterwards): its many small tensor operations gain nothing
+    from a parallel region but its thread wake-ups.
+
     Raises:
         ShapeError / ValueError: mismatched shapes, fewer than 4 points, collinear points,
             non-finite values, unknown method, mixed dtypes / devices; degenerate data that

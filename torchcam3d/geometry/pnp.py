@@ -400,6 +400,10 @@ def solve_pnp(
     Returns:
         :class:`PnPResult`.
 
+    Threads: on CPU problems of up to 20,000 points the estimator runs with one torch thread
+    (the caller's count is restored afterwards): its many small tensor operations gain nothing
+    from a parallel region but its thread wake-ups.
+
     Raises:
         ShapeError: wrong shapes.
         TypeError: not float32 / float64.
