@@ -58,8 +58,11 @@ THREADS = 1
 
 
 def interleaved(fns: dict, repeats: int) -> dict:
-    """Run each callable once per round, ``repeats`` rounds; return ``name -> (last output,
-    median wall s, median CPU s)`` (on a shared machine CPU time is the steadier measure)."""
+    """Run each callable once per round, ``repeats`` rounds after one untimed warm-up round;
+    return ``name -> (last output, median wall s, median CPU s)`` (on a shared machine CPU time
+    is the steadier measure)."""
+    for fn in fns.values():
+        fn()
     wall = {k: [] for k in fns}
     cpu = {k: [] for k in fns}
     out = {}

@@ -7,13 +7,8 @@ is loaded):
 * ``default-2``: OpenMP's default wait policy (idle threads spin), torch on 2 threads;
 * ``passive-2``: ``OMP_WAIT_POLICY=PASSIVE`` (what the ``torchcam3d`` command sets);
 * ``passive-1``: passive, one torch thread;
-* ``passive-auto`` (on request): passive, and ``torchcam3d.set_threads("auto")`` at start (one
-  thread per idle core, measured when the child starts);
-* ``spin20k-2`` (on request): OpenMP's default policy with a short spin
-  (``GOMP_SPINCOUNT=20000``), 2 threads;
-* ``glibc-malloc``: as ``passive-2`` but with glibc's own malloc settings
-  (``TORCHCAM3D_MALLOC=default``; every other configuration has the settings ``import
-  torchcam3d`` makes, :func:`torchcam3d.cpu.tune_malloc`).
+* ``spin20k-2``: OpenMP's default policy with a short spin
+  (``GOMP_SPINCOUNT=20000``), 2 threads.
 
 For every configuration the rounds alternate a quiet run and a loaded run (one busy Python
 process per core, started before the child and stopped after it), so a drift of the machine
@@ -46,15 +41,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OPS = ("ba", "project", "unproject", "soft", "homography", "essential")
-CONFIGS = {  # name -> (extra environment, threads or "auto")
+CONFIGS = {  # name -> (extra environment, torch threads)
     "default-2": ({}, 2),
     "passive-2": ({"OMP_WAIT_POLICY": "PASSIVE"}, 2),
     "passive-1": ({"OMP_WAIT_POLICY": "PASSIVE"}, 1),
-    "passive-auto": ({"OMP_WAIT_POLICY": "PASSIVE"}, "auto"),
     "spin20k-2": ({"GOMP_SPINCOUNT": "20000"}, 2),
-    "glibc-malloc": ({"OMP_WAIT_POLICY": "PASSIVE", "TORCHCAM3D_MALLOC": "default"}, 2),
 }
-DEFAULT_CONFIGS = ("default-2", "passive-2", "passive-1", "glibc-malloc")
+DEFAULT_CONFIGS = ("default-2", "spin20k-2", "passive-2", "passive-1")
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -153,10 +146,10 @@ def _ops(names):
 
 
 def worker(names, threads, repeats) -> dict:
+    import torch
 
-    import torchcam3d as tc
-
-    n = tc.set_threads(threads)
+    torch.set_num_threads(threads)
+    n = torch.get_num_threads()
     fns = _ops(names)
     return {"threads": n,
             **{name: _median_time(fns[name], repeats) for name in names}}
@@ -170,8 +163,7 @@ def _busy(count: int) -> list[subprocess.Popen]:
 
 
 def _child(names, policy, threads, repeats, busy) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT",
-                                                        "TORCHCAM3D_MALLOC")}
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     env.update(policy)
     load = _busy(busy)
     try:
@@ -200,8 +192,7 @@ def main() -> None:
     parser.add_argument("--threads", default="2", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker is not None:
-        threads = args.threads if args.threads == "auto" else int(args.threads)
-        print(json.dumps(worker(args.worker.split(","), threads, args.repeats)))
+        print(json.dumps(worker(args.worker.split(","), int(args.threads), args.repeats)))
         return
     names = [n for n in args.ops.split(",") if n]
     unknown = set(names) - set(OPS)

@@ -29,7 +29,6 @@ _NAMES = {  # top-level name -> the module that defines it
     "ShapeError": "._checks",
     "set_backend": "._backend",
     "get_backend": "._backend",
-    "set_threads": ".cpu",
     **{name: ".cameras" for name in (
         "CameraBase", "PinholeCamera", "FisheyeCamera", "OrthographicCamera", "concat_cameras",
         "look_at_view_transform", "from_opencv", "from_blender", "from_pytorch3d",
@@ -37,20 +36,6 @@ _NAMES = {  # top-level name -> the module that defines it
 }
 
 __all__ = ["__version__", *_NAMES, *_SUBPACKAGES]
-
-
-def _tune_allocator() -> None:
-    """glibc's malloc keeps and reuses freed tensor-sized blocks (:func:`torchcam3d.cpu.
-    tune_malloc`), unless ``TORCHCAM3D_MALLOC=default``."""
-    import os
-
-    if os.environ.get("TORCHCAM3D_MALLOC", "").lower() != "default":
-        from .cpu import tune_malloc
-
-        tune_malloc()
-
-
-_tune_allocator()
 
 
 def __getattr__(name: str):

@@ -20,6 +20,7 @@ from .._checks import (
     check_shape,
     check_supported_float,
 )
+from ..cpu import torch_threads
 from ..lie._coefficients import host_coefficients
 from ..lie._fast import _rot_entries
 from ..optim._loop import DenseSystem, Trial, dense_trial, lm_loop
@@ -248,8 +249,6 @@ def single_threaded(fn):
         if (torch.get_num_threads() == 1 or not isinstance(x, torch.Tensor) or x.dim() < 2
                 or x.device.type != "cpu" or x.shape[-2] > SINGLE_THREAD_POINTS):
             return fn(*args, **kwargs)
-        from ..refine._runtime import torch_threads
-
         with torch_threads(1):
             return fn(*args, **kwargs)
 

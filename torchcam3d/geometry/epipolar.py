@@ -26,6 +26,7 @@ from ._common import (
     ransac,
     refine_on_host,
     rodrigues_host,
+    single_threaded,
     to_homogeneous,
     without_autograd,
 )
@@ -503,6 +504,7 @@ def _refine_fundamental_lm(F, points1, points2, iters=30):
     return _unit(build(*res.params)[0])
 
 
+@single_threaded
 @without_autograd
 def find_fundamental(
     points1: torch.Tensor,

@@ -27,6 +27,7 @@ from ._common import (
     ransac,
     refine_on_host,
     rodrigues_host,
+    single_threaded,
 )
 from ._five_point import essential_five_point
 from .epipolar import (
@@ -290,6 +291,7 @@ def _robust_final(E, inl, thr2, errors, m1, m2, points1, points2, K1i, K2it, ref
     return E
 
 
+@single_threaded
 def find_essential(
     points1: torch.Tensor,
     points2: torch.Tensor,

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ..cpu import torch_threads
 from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, project_observations
 from ._ba_setup import Layout, camera_tensors, make_layout, resolve_intrinsic_names, validate
@@ -368,16 +369,10 @@ def bundle_adjust(
         threads = 1 if camera_index.numel() < _SINGLE_THREAD_OBSERVATIONS else 0
     elif not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
         raise ValueError(f"num_threads must be None or an integer >= 1, got {threads!r}")
-    before = torch.get_num_threads()
-    if threads:
-        torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         return _bundle_adjust(cameras, points_world, camera_index, point_index, pixels, loss,
                               loss_scale, optimize_intrinsics, intrinsics_groups, fix_cameras,
                               fix_scale, max_iterations, options)
-    finally:
-        if threads and torch.get_num_threads() != before:
-            torch.set_num_threads(before)
 
 
 def _bundle_adjust(cameras, points_world, camera_index, point_index, pixels, loss, loss_scale,

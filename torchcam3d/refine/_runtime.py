@@ -11,7 +11,7 @@ import signal
 import threading
 from collections.abc import Iterator
 
-import torch
+from ..cpu import torch_threads
 
 __all__ = ["StopRequest", "deferred_interrupts", "torch_threads", "frozen"]
 
@@ -64,6 +64,7 @@ def frozen(parameters) -> Iterator[None]:
     """``requires_grad=False`` on ``parameters`` for the block, each flag restored after.
 
     Examples:
+        >>> import torch
         >>> p = torch.nn.Parameter(torch.zeros(2))
         >>> with frozen([p]):
         ...     p.requires_grad
@@ -80,25 +81,3 @@ def frozen(parameters) -> Iterator[None]:
     finally:
         for p, flag in zip(parameters, flags, strict=True):
             p.requires_grad_(flag)
-
-
-@contextlib.contextmanager
-def torch_threads(n: int) -> Iterator[None]:
-    """``torch.set_num_threads(n)`` for the block (``n <= 0``: unchanged), then restored.
-
-    Examples:
-        >>> before = torch.get_num_threads()
-        >>> with torch_threads(1):
-        ...     torch.get_num_threads()
-        1
-        >>> torch.get_num_threads() == before
-        True
-    """
-    before = torch.get_num_threads()
-    if n > 0:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        if torch.get_num_threads() != before:
-            torch.set_num_threads(before)
