@@ -147,8 +147,13 @@ def unprojection_contenders(s) -> dict:
     def opencv():
         return torch.from_numpy(cv2.undistortPoints(uv_cv, K_np, d_np, P=K_np).reshape(-1, 2))
 
+    def eager():
+        with tc.set_backend("eager"):
+            return cam.unproject(uv, depth)
+
     return {
         "ours": lambda: cam.unproject(uv, depth),
+        "eager": eager,
         "checking": _checking_path(cam, lambda: cam.unproject(uv, depth)),
         "kornia": lambda: undistort_points(uv - 0.5, K, d),
         "OpenCV": opencv,
@@ -164,7 +169,9 @@ def accuracy(s, contenders) -> dict:
     """
     ideal = s["ideal"]
     eye = s["cam_eye"]
-    out = {"ours": _ideal_from_cam(s, eye.unproject(s["pixels"], s["depth"])[0]),
+    with tc.set_backend("eager"):
+        eager = _ideal_from_cam(s, eye.unproject(s["pixels"], s["depth"])[0])
+    out = {"ours": _ideal_from_cam(s, eye.unproject(s["pixels"], s["depth"])[0]), "eager": eager,
            "checking": _ideal_from_cam(
                s, _checking_path(eye, lambda: eye.unproject(s["pixels"], s["depth"]))()[0])}
     out["kornia"] = contenders["kornia"]().double() + 0.5
@@ -194,13 +201,17 @@ print(json.dumps(dict(import_s=t1 - t0, first_s=t3 - t2, second_s=t4 - t3)))
 """
 
 
-def first_call(op: str, n: int, threads: int, backend: str) -> dict:
-    """First and second call of ``cam.<op>`` in a fresh process (seconds)."""
+def first_call(op: str, n: int, threads: int, backend: str, cache: str | None = None) -> dict:
+    """First and second call of ``cam.<op>`` in a fresh process (seconds); ``cache``: the
+    native kernels' cache directory (an empty one times the build)."""
+    import os
     from pathlib import Path
 
     code = _FIRST_CALL.format(threads=threads, here=str(Path(__file__).parent), n=n, op=op,
                               backend=backend)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    env = dict(os.environ, **({"TORCHCAM3D_CACHE_DIR": cache} if cache else {}))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=env)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -220,7 +231,8 @@ def main(argv=None) -> None:
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, n = {args.n}, float32, "
           f"no grad, minimum of {args.rounds} interleaved rounds")
     s = _setup(args.n)
-    backends = ["eager"] + (["compiled"] if args.compiled else [])
+    print(f"native kernels: {tc.native_status()}")
+    backends = ["native"] + (["compiled"] if args.compiled else [])
     rows = []
     with torch.no_grad():
         for backend in backends:
@@ -237,9 +249,9 @@ def main(argv=None) -> None:
                 con = unprojection_contenders(s)
                 unproj = _time_interleaved(con, args.rounds)
                 err = accuracy(s, con)
-            label = "default" if backend == "eager" else "compiled"
+            label = "default" if backend == "native" else "compiled"
             rows.append((f"cam.project ({label})", proj["ours"], f"{proj['kornia'] / proj['ours']:.2f}x kornia", ""))
-            if backend == "eager":
+            if backend == "native":
                 rows.append(("cam.project (checking path, the previous default)",
                              proj["checking"], f"{proj['kornia'] / proj['checking']:.2f}x kornia", ""))
             rows.append((f"cam.project fwd+bwd ({label})", grad["ours"],
@@ -247,8 +259,13 @@ def main(argv=None) -> None:
             rows.append((f"cam.unproject ({label})", unproj["ours"],
                          f"{unproj['kornia'] / unproj['ours']:.2f}x kornia, "
                          f"{unproj['OpenCV'] / unproj['ours']:.2f}x OpenCV", f"{err['ours']:.1e}"))
-            if backend == "eager":
-                rows.append(("cam.unproject (checking path, the previous default)",
+            if backend == "native":
+                rows.append(("cam.unproject (eager: PyTorch kernel, no C compiler)",
+                             unproj["eager"],
+                             f"{unproj['kornia'] / unproj['eager']:.2f}x kornia, "
+                             f"{unproj['OpenCV'] / unproj['eager']:.2f}x OpenCV",
+                             f"{err['eager']:.1e}"))
+                rows.append(("cam.unproject (checking path, the autograd path)",
                              unproj["checking"],
                              f"{unproj['kornia'] / unproj['checking']:.2f}x kornia, "
                              f"{unproj['OpenCV'] / unproj['checking']:.2f}x OpenCV",
@@ -262,13 +279,21 @@ def main(argv=None) -> None:
         print(f"{name:<52} {1e3 * t:>8.1f}  {ratio:<30} {e}")
     if not args.skip_first_call:
         print("\nfirst call in a fresh process (after import and camera construction):")
-        for backend in backends:
-            for op in ("project(s['points_world'])", "unproject(s['pixels'], s['depth'])"):
-                r = first_call(op, args.n, args.threads, backend)
-                name = op.split("(")[0]
-                print(f"  cam.{name} ({'default' if backend == 'eager' else backend}): first "
-                      f"{1e3 * r['first_s']:.0f} ms, second {1e3 * r['second_s']:.0f} ms "
-                      f"(import {r['import_s']:.1f} s)")
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as cache:
+            for backend in backends:
+                for op in ("project(s['points_world'])", "unproject(s['pixels'], s['depth'])"):
+                    runs = [("", None)]
+                    if backend == "native" and op.startswith("unproject"):
+                        runs = [(", empty kernel cache: includes the C build", cache),
+                                (", kernel cache filled", cache)]
+                    for note, where in runs:
+                        r = first_call(op, args.n, args.threads, backend, where)
+                        name = op.split("(")[0]
+                        print(f"  cam.{name} ({'default' if backend == 'native' else backend}"
+                              f"{note}): first {1e3 * r['first_s']:.0f} ms, second "
+                              f"{1e3 * r['second_s']:.0f} ms (import {r['import_s']:.1f} s)")
 
 
 if __name__ == "__main__":

@@ -692,6 +692,7 @@ SKIP = {
     "torchcam3d.refine.ConfigError": _EXC,
     "torchcam3d.refine.NonFiniteLossError": _EXC,
     "torchcam3d.set_backend": _NO_TENSOR, "torchcam3d.get_backend": _NO_TENSOR,
+    "torchcam3d.native_status": _NO_TENSOR,
     "torchcam3d.from_kornia": "needs a kornia camera object (optional dependency, not installed "
                               "in the test environment)",
     "torchcam3d.cameras.to_opencv": _NO_TENSOR, "torchcam3d.cameras.to_blender": _NO_TENSOR,

@@ -29,6 +29,7 @@ _NAMES = {  # top-level name -> the module that defines it
     "ShapeError": "._checks",
     "set_backend": "._backend",
     "get_backend": "._backend",
+    "native_status": "._native",
     **{name: ".cameras" for name in (
         "CameraBase", "PinholeCamera", "FisheyeCamera", "OrthographicCamera", "concat_cameras",
         "look_at_view_transform", "from_opencv", "from_blender", "from_pytorch3d",

@@ -1,11 +1,18 @@
-"""The kernel backend: eager PyTorch (the default) or ``torch.compile``-d kernels.
+"""The kernel backend: native C kernels (the default), eager PyTorch, or ``torch.compile``.
 
-``torchcam3d.set_backend("compiled")`` routes undistortion, the fused projection, the
-no-gradient ``PinholeCamera.project`` / ``unproject`` kernels and the soft mesh rasteriser's
-elementwise kernels through :func:`torch.compile` (it needs a C++ compiler
-and costs tens of seconds on first use, cached on disk by PyTorch afterwards; results agree
-with the eager kernels to rounding). The environment variable ``TORCHCAM3D_COMPILE=1`` makes
-``"compiled"`` the starting value. Used as a context manager the change is scoped:
+- ``"native"`` (the default): the operations that have a C kernel (:mod:`torchcam3d._native`;
+  today the no-gradient ``PinholeCamera.unproject``) run it, built on first use with the
+  system C compiler and cached on disk; without a compiler they run their PyTorch kernels,
+  silently (:func:`torchcam3d.native_status` says which).  Everything else is eager PyTorch.
+- ``"eager"``: PyTorch kernels only.
+- ``"compiled"``: undistortion, the fused projection, the no-gradient
+  ``PinholeCamera.project`` / ``unproject`` kernels and the soft mesh rasteriser's
+  elementwise kernels go through :func:`torch.compile` (it needs a C++ compiler and costs
+  tens of seconds on first use, cached on disk by PyTorch afterwards).
+
+Results agree across backends to rounding.  The environment variable
+``TORCHCAM3D_BACKEND`` sets the starting value (``TORCHCAM3D_COMPILE=1`` is the same as
+``TORCHCAM3D_BACKEND=compiled``).  Used as a context manager the change is scoped:
 
     >>> import torchcam3d as tc
     >>> with tc.set_backend("eager"):
@@ -19,8 +26,19 @@ import os
 
 __all__ = ["BACKENDS", "set_backend", "get_backend"]
 
-BACKENDS = ("eager", "compiled")
-_current = ["compiled" if os.environ.get("TORCHCAM3D_COMPILE", "0") == "1" else "eager"]
+BACKENDS = ("native", "eager", "compiled")
+
+
+def _initial() -> str:
+    name = os.environ.get("TORCHCAM3D_BACKEND", "")
+    if name:
+        if name not in BACKENDS:
+            raise ValueError(f"TORCHCAM3D_BACKEND must be one of {BACKENDS}, got {name!r}")
+        return name
+    return "compiled" if os.environ.get("TORCHCAM3D_COMPILE", "0") == "1" else "native"
+
+
+_current = [_initial()]
 
 
 class _BackendScope:
@@ -41,7 +59,7 @@ class _BackendScope:
 
 
 def set_backend(name: str) -> _BackendScope:
-    """Select the kernel backend, ``"eager"`` or ``"compiled"``.
+    """Select the kernel backend, ``"native"`` (the default), ``"eager"`` or ``"compiled"``.
 
     Takes effect at once; used as ``with set_backend(...):`` it is undone when the block ends.
 
@@ -55,5 +73,5 @@ def set_backend(name: str) -> _BackendScope:
 
 
 def get_backend() -> str:
-    """The current kernel backend, ``"eager"`` or ``"compiled"``."""
+    """The current kernel backend, ``"native"``, ``"eager"`` or ``"compiled"``."""
     return _current[0]

@@ -12,7 +12,7 @@ import shutil
 import pytest
 import torch
 
-from torchcam3d import set_backend
+from torchcam3d import _native, set_backend
 from torchcam3d.cameras import PinholeCamera, _kernels, _planar
 from torchcam3d.cameras import _reference as ref
 from torchcam3d.cameras._bc import _bc_coeffs
@@ -87,10 +87,20 @@ def test_project_matches_checking_path_and_reference(generator, dist, dtype, sha
                                atol=tol, rtol=rtol)
 
 
+@pytest.fixture(params=["native", "eager"])
+def unproject_backend(request):
+    """The native C kernel (the default backend) and the PyTorch planar kernel."""
+    if request.param == "native" and _native.load("unproject") is None:
+        pytest.skip(f"native kernel unavailable: {_native.native_status()['unproject']}")
+    with set_backend(request.param):
+        yield request.param
+
+
 @pytest.mark.parametrize("dist", sorted(DISTORTIONS))
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("shared", [True, False])
-def test_unproject_matches_checking_path(generator, dist, dtype, shared, small_chunks):
+def test_unproject_matches_checking_path(generator, dist, dtype, shared, small_chunks,
+                                         unproject_backend):
     cam = _camera(generator, 3, DISTORTIONS[dist], dtype)
     pts = points_in_front(cam.cam_from_world, 150, generator, spread=0.5)
     with torch.no_grad():
@@ -130,7 +140,7 @@ def _old_newton_error(xd64, coeffs64, truth):
 
 
 @pytest.mark.parametrize("dist", ["bc5", "bc8"])
-def test_unproject_float32_accuracy(generator, dist):
+def test_unproject_float32_accuracy(generator, dist, unproject_backend):
     """Max error in pixels against a float64 truth: within float32 input rounding, and no
     worse than float32 Newton from the distorted point (the previous default)."""
     k64 = torch.tensor(DISTORTIONS[dist], dtype=torch.float64)
@@ -181,7 +191,8 @@ def test_non_finite_points_raise_through_planar_path(generator, where, bad, smal
 
 @pytest.mark.parametrize("arg", ["pixels", "depth"])
 @pytest.mark.parametrize("bad", [float("nan"), float("inf")])
-def test_non_finite_pixels_or_depth_raise_through_planar_path(generator, arg, bad):
+def test_non_finite_pixels_or_depth_raise_through_planar_path(generator, arg, bad,
+                                                              unproject_backend):
     cam = _camera(generator, 2, BC5, torch.float32)
     pixels, depth = torch.rand(100, 2) * 40, torch.full((100,), 2.0)
     (pixels if arg == "pixels" else depth).view(-1)[-1] = bad

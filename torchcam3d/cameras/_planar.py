@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import torch
 
+from .. import _native
+from .._backend import get_backend
 from ._bc import _bc_coeffs
 from ._fused import forward_planes
 from ._kernels import (
@@ -110,6 +112,10 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
     rounding would otherwise be the largest error), from one fixed-point step and one Newton
     step in the input precision; the result is rounded once, when the points are written.
     """
+    if get_backend() == "native" and pixels.device.type == "cpu":
+        lib = _native.load("unproject")
+        if lib is not None:
+            return _unproject_native(lib, T, pixels, depth, intrinsics, distortion)
     if not compiled_kernels_enabled() and not (_finite(pixels) and _finite(depth)):
         return None
     wide = dict(dtype=torch.float64, device=pixels.device)
@@ -149,6 +155,43 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
         for j in range(3):
             points[:, s:e, j] = (dx * R[:, 0, j]).addcmul_(dy, R[:, 1, j]).addcmul_(dz, R[:, 2, j])
     return points, valid
+
+
+def _unproject_native(lib, T, pixels, depth, intrinsics, distortion):
+    """:func:`unproject_planar` by the C kernel ``torchcam3d/_csrc/unproject.c`` (the same
+    steps in double precision; the first Newton steps vectorised), split over
+    :func:`torch.get_num_threads` threads."""
+    n, p = T.shape[0], pixels.shape[-2]
+    wide = dict(dtype=torch.float64, device=pixels.device)
+    cams = torch.zeros(n, _CAM_STRIDE, **wide)
+    cams[:, 0:4] = intrinsics[:, 0].to(**wide)
+    cams[:, 12] = float("inf")
+    if distortion is not None:
+        _bc_coeffs(distortion)  # checks the size; OpenCV's order is the kernel's
+        cams[:, 4:4 + distortion.shape[-1]] = distortion[:, 0].to(**wide)
+        cams[:, 12] = brown_conrady_max_radius2(distortion).to(**wide).reshape(n)
+        tol, tol_valid = _tolerances(pixels)
+    else:
+        tol = tol_valid = 0.0
+    cams[:, 13:22] = T[:, :3, :3].reshape(n, 9).to(**wide)
+    cams[:, 22:25] = T[:, :3, 3].to(**wide)
+    pixels, depth = pixels.contiguous(), depth.contiguous()
+    shared = pixels.dim() == 2
+    points = torch.empty(n, p, 3, dtype=pixels.dtype, device=pixels.device)
+    valid = torch.empty(n, p, dtype=torch.bool, device=pixels.device)
+    single = pixels.dtype == torch.float32
+    fn = lib.torchcam3d_unproject_float if single else lib.torchcam3d_unproject_double
+    args = (cams.data_ptr(), n)
+    rest = (p, pixels.data_ptr(), 0 if shared else 2 * p, depth.data_ptr(), 0 if shared else p,
+            points.data_ptr(), valid.data_ptr(), int(distortion is not None), MAX_ITERATIONS,
+            tol, tol_valid)
+    flags = _native.parallel_ranges(lambda s, e: fn(*args, s, e, *rest), p,
+                                    _native.thread_count(n * p))
+    return None if any(flags) else (points, valid)
+
+
+#: Doubles per camera in the native kernel's parameter block (``torchcam3d/_csrc/unproject.c``).
+_CAM_STRIDE = 25
 
 
 def _start_narrow(xd, yd, narrow, c):

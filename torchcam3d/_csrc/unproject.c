@@ -1,0 +1,207 @@
+/* Native kernel of PinholeCamera.unproject without gradients (the "native" backend).
+ *
+ * Built on first use with the system C compiler by torchcam3d/_native.py and called through
+ * ctypes; torchcam3d/cameras/_planar.py holds the PyTorch version of the same computation,
+ * which the tests compare this kernel with.  Per pixel, in double precision:
+ *
+ *   1. normalise: x_d = (u - cx) / fx, y_d = (v - cy) / fy;
+ *   2. undistort (Brown-Conrady, OpenCV's 4, 5 and 8-coefficient models; the formulas of
+ *      torchcam3d/cameras/_bc.py): one fixed-point step x = (x_d - tangential(x_d)) /
+ *      radial(x_d), then Newton's method on distort(x, y) = (x_d, y_d) until the residual is
+ *      below tol (1 + max |x_d|, |y_d|) or max_iter steps, then one polishing step; valid when
+ *      the last residual is below tol_valid (1 + max |x_d|, |y_d|), the Jacobian determinant
+ *      is positive and r^2 < r2max (the monotonic radius); an invalid pixel keeps (x_d, y_d);
+ *   3. back-project at depth z and apply the inverse pose: p = R^T (z (x, y, 1) - t).
+ *
+ * The first Newton steps run branch-free on blocks of pixels (the compiler vectorises
+ * them); the pixels not converged by then continue one by one.
+ */
+#include <stdint.h>
+
+/* Per camera: fx fy cx cy, k1 k2 p1 p2 k3 k4 k5 k6 (zeros where absent), r2max,
+ * R (row-major 3x3, camera from world), t. */
+#define CAM_STRIDE 25
+#define BLOCK 256
+
+typedef struct { double ex, ey, a, b, d; } eval_t;
+
+static inline double dabs(double a) { return a < 0 ? -a : a; }
+static inline double dmax(double a, double b) { return a > b ? a : b; }
+
+/* Residual distort(x, y) - (xd, yd) and the symmetric Jacobian (a, b; b, d); rational: the
+ * k4..k6 denominator (a constant, so that each caller compiles without it when absent). */
+static inline __attribute__((always_inline)) eval_t distort_residual(
+    const double *c, const int rational, double x, double y, double xd, double yd) {
+  const double k1 = c[4], k2 = c[5], p1 = c[6], p2 = c[7], k3 = c[8];
+  const double k4 = c[9], k5 = c[10], k6 = c[11];
+  double xx = x * x, yy = y * y, xy = x * y, r2 = xx + yy;
+  double radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+  double slope2 = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3); /* 2 d radial / d r2 */
+  if (rational) {
+    double inv_den = 1 / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)));
+    radial *= inv_den;
+    slope2 = (slope2 - radial * (2 * k4 + r2 * (4 * k5 + r2 * 6 * k6))) * inv_den;
+  }
+  eval_t e;
+  e.ex = x * (radial + 2 * p1 * y + 2 * p2 * x) + p2 * r2 - xd;
+  e.ey = y * (radial + 2 * p2 * x + 2 * p1 * y) + p1 * r2 - yd;
+  e.a = radial + xx * slope2 + 2 * p1 * y + 6 * p2 * x;
+  e.b = xy * slope2 + 2 * p1 * x + 2 * p2 * y;
+  e.d = radial + yy * slope2 + 6 * p1 * y + 2 * p2 * x;
+  return e;
+}
+
+static inline __attribute__((always_inline)) void newton_step(double *x, double *y, eval_t e) {
+  double inv_det = 1 / (e.a * e.d - e.b * e.b);
+  *x -= (e.d * e.ex - e.b * e.ey) * inv_det;
+  *y -= (e.a * e.ey - e.b * e.ex) * inv_det;
+}
+
+/* The fixed-point start and `steps` Newton steps, branch-free; done: converged (and
+ * polished), ok: the residual and determinant tests passed.  `steps` and `rational` are
+ * constants in each caller below, so each variant compiles to one vectorised loop. */
+static inline __attribute__((always_inline)) void undistort_block_impl(
+    const double *c, const int rational, const int steps, int64_t m, const double *restrict XD,
+    const double *restrict YD, double *restrict X, double *restrict Y, double *restrict ok,
+    double *restrict done, double tol, double tol_valid) {
+  const double k1 = c[4], k2 = c[5], p1 = c[6], p2 = c[7], k3 = c[8];
+  const double k4 = c[9], k5 = c[10], k6 = c[11];
+  for (int64_t k = 0; k < m; ++k) {
+    double xd = XD[k], yd = YD[k];
+    double r2 = xd * xd + yd * yd;
+    double inv_radial = 1 / (1 + r2 * (k1 + r2 * (k2 + r2 * k3)));
+    if (rational) inv_radial *= 1 + r2 * (k4 + r2 * (k5 + r2 * k6));
+    double x = (xd - (2 * p1 * xd * yd + p2 * (r2 + 2 * xd * xd))) * inv_radial;
+    double y = (yd - (p1 * (r2 + 2 * yd * yd) + 2 * p2 * xd * yd)) * inv_radial;
+    for (int s = 0; s < steps; ++s)
+      newton_step(&x, &y, distort_residual(c, rational, x, y, xd, yd));
+    eval_t e = distort_residual(c, rational, x, y, xd, yd);
+    double scale = 1 + dmax(dabs(xd), dabs(yd));
+    double residual = dmax(dabs(e.ex), dabs(e.ey));
+    done[k] = residual <= tol * scale ? 1.0 : 0.0;
+    ok[k] = ((residual <= tol_valid * scale) & (e.a * e.d - e.b * e.b > 0)) ? 1.0 : 0.0;
+    newton_step(&x, &y, e); /* the polishing step (or the next step when not converged) */
+    X[k] = x;
+    Y[k] = y;
+  }
+}
+
+#define UNDISTORT_VARIANT(R, S)                                                               \
+  static void undistort_block_##R##_##S(const double *c, int64_t m, const double *XD,        \
+                                        const double *YD, double *X, double *Y, double *ok,  \
+                                        double *done, double tol, double tol_valid) {        \
+    undistort_block_impl(c, R, S, m, XD, YD, X, Y, ok, done, tol, tol_valid);                \
+  }
+UNDISTORT_VARIANT(0, 2)
+UNDISTORT_VARIANT(0, 3)
+UNDISTORT_VARIANT(1, 2)
+UNDISTORT_VARIANT(1, 3)
+
+/* Newton steps before the first stopping test: 2 reach float32's tolerance from the
+ * fixed-point start for the usual lens distortions, 3 float64's; the rest continue one by
+ * one in finish_block. */
+static void undistort_block(const double *c, int64_t m, const double *XD, const double *YD,
+                            double *X, double *Y, double *ok, double *done, double tol,
+                            double tol_valid, int steps) {
+  int rational = c[9] != 0 || c[10] != 0 || c[11] != 0;
+  if (rational) {
+    if (steps == 2) undistort_block_1_2(c, m, XD, YD, X, Y, ok, done, tol, tol_valid);
+    else undistort_block_1_3(c, m, XD, YD, X, Y, ok, done, tol, tol_valid);
+  } else {
+    if (steps == 2) undistort_block_0_2(c, m, XD, YD, X, Y, ok, done, tol, tol_valid);
+    else undistort_block_0_3(c, m, XD, YD, X, Y, ok, done, tol, tol_valid);
+  }
+}
+
+/* The pixels not converged after the first steps: Newton one by one up to max_iter steps. */
+static void finish_block(const double *c, int64_t m, const double *XD, const double *YD,
+                         double *X, double *Y, double *ok, const double *done, int max_iter,
+                         double tol, double tol_valid, int steps) {
+  int rational = c[9] != 0 || c[10] != 0 || c[11] != 0;
+  for (int64_t k = 0; k < m; ++k) {
+    if (done[k] != 0) continue;
+    double xd = XD[k], yd = YD[k], x = X[k], y = Y[k];
+    double scale = 1 + dmax(dabs(xd), dabs(yd));
+    int good = 0;
+    for (int it = steps + 1; it <= max_iter; ++it) {
+      eval_t e = distort_residual(c, rational, x, y, xd, yd);
+      double residual = dmax(dabs(e.ex), dabs(e.ey));
+      int converged = residual <= tol * scale;
+      if (converged || it == max_iter) {
+        good = (residual <= tol_valid * scale) & (e.a * e.d - e.b * e.b > 0);
+        if (converged) newton_step(&x, &y, e);
+        break;
+      }
+      newton_step(&x, &y, e);
+    }
+    X[k] = x;
+    Y[k] = y;
+    ok[k] = good;
+  }
+}
+
+/* Validity by radius, the invalid pixels' fallback, back-projection and the inverse pose
+ * (in place in X, Y, Z); returns 1 when an input is not finite. */
+static int world_block(const double *c, int64_t m, const double *restrict XD,
+                       const double *restrict YD, double *restrict X, double *restrict Y,
+                       double *restrict Z, double *restrict ok) {
+  const double r2max = c[12], *R = c + 13, *t = c + 22;
+  int nonfinite = 0;
+  for (int64_t k = 0; k < m; ++k) {
+    double x = X[k], y = Y[k], z = Z[k];
+    double good = ((ok[k] != 0) & (x * x + y * y < r2max)) ? 1.0 : 0.0;
+    x = good != 0 ? x : XD[k];
+    y = good != 0 ? y : YD[k];
+    double dx = x * z - t[0], dy = y * z - t[1], dz = z - t[2];
+    X[k] = dx * R[0] + dy * R[3] + dz * R[6];
+    Y[k] = dx * R[1] + dy * R[4] + dz * R[7];
+    Z[k] = dx * R[2] + dy * R[5] + dz * R[8];
+    ok[k] = good;
+    nonfinite |= ((XD[k] - XD[k]) + (YD[k] - YD[k]) + (z - z)) != 0; /* NaN: not finite */
+  }
+  return nonfinite;
+}
+
+/* cams: (n, CAM_STRIDE); pixels (n or 1, P, 2) and depth (n or 1, P) with camera strides
+ * pix_stride / depth_stride (0: shared); out (n, P, 3); valid (n, P).  Pixels j0 <= j < j1
+ * of every camera.  Returns 1 when a pixel or depth is not finite (the outputs are then
+ * unspecified), else 0. */
+#define UNPROJECT(T, STEPS)                                                                   \
+  int torchcam3d_unproject_##T(const double *cams, int64_t n, int64_t j0, int64_t j1,         \
+                               int64_t P, const T *pix, int64_t pix_stride, const T *depth,  \
+                               int64_t depth_stride, T *out, uint8_t *valid, int distorted,  \
+                               int max_iter, double tol, double tol_valid) {                 \
+    double XD[BLOCK], YD[BLOCK], X[BLOCK], Y[BLOCK], Z[BLOCK], ok[BLOCK], done[BLOCK];       \
+    int nonfinite = 0;                                                                        \
+    for (int64_t i = 0; i < n; ++i) {                                                         \
+      const double *c = cams + i * CAM_STRIDE;                                                \
+      const T *pp = pix + i * pix_stride, *dp = depth + i * depth_stride;                     \
+      for (int64_t s = j0; s < j1; s += BLOCK) {                                              \
+        int64_t m = j1 - s < BLOCK ? j1 - s : BLOCK;                                          \
+        const T *q = pp + 2 * s, *zq = dp + s;                                                \
+        for (int64_t k = 0; k < m; ++k) {                                                     \
+          XD[k] = X[k] = ((double)q[2 * k] - c[2]) / c[0];                                    \
+          YD[k] = Y[k] = ((double)q[2 * k + 1] - c[3]) / c[1];                                \
+          Z[k] = zq[k];                                                                       \
+          ok[k] = 1;                                                                          \
+        }                                                                                     \
+        if (distorted) {                                                                      \
+          undistort_block(c, m, XD, YD, X, Y, ok, done, tol, tol_valid, STEPS);               \
+          finish_block(c, m, XD, YD, X, Y, ok, done, max_iter, tol, tol_valid, STEPS);        \
+        }                                                                                     \
+        nonfinite |= world_block(c, m, XD, YD, X, Y, Z, ok);                                  \
+        T *o = out + (i * P + s) * 3;                                                         \
+        uint8_t *vo = valid + i * P + s;                                                      \
+        for (int64_t k = 0; k < m; ++k) {                                                     \
+          o[3 * k] = (T)X[k];                                                                 \
+          o[3 * k + 1] = (T)Y[k];                                                             \
+          o[3 * k + 2] = (T)Z[k];                                                             \
+          vo[k] = (uint8_t)(ok[k] != 0);                                                      \
+        }                                                                                     \
+      }                                                                                       \
+    }                                                                                         \
+    return nonfinite;                                                                         \
+  }
+
+UNPROJECT(float, 2)
+UNPROJECT(double, 3)

@@ -1,0 +1,209 @@
+"""Native kernels: small C files of :mod:`torchcam3d` built on first use and cached on disk.
+
+The ``"native"`` backend (the default, :mod:`torchcam3d._backend`) runs the operations that
+have a C kernel through it: today the no-gradient :meth:`PinholeCamera.unproject
+<torchcam3d.cameras.PinholeCamera.unproject>` (``torchcam3d/_csrc/unproject.c``).  The first
+call compiles the file with the system C compiler (``$CC``, else ``cc``, ``gcc`` or
+``clang``; about half a second) into the cache directory (``$TORCHCAM3D_CACHE_DIR``, else
+``$XDG_CACHE_HOME/torchcam3d``, else ``~/.cache/torchcam3d``), named by a hash of the source,
+the compiler, its flags and the processor, so later processes load it at once.  Without a
+compiler, on an unwritable cache or when the build fails, the operation runs its PyTorch
+kernel instead, with the same results to rounding; :func:`native_status` says which happened.
+Nothing is built at install time, so installing needs no compiler.
+
+Each kernel is a plain C function of raw pointers (no PyTorch headers, so the build is fast),
+called through :mod:`ctypes`, which releases the GIL: :func:`parallel_ranges` splits the
+work over :func:`torch.get_num_threads` Python threads (no second OpenMP runtime, so no
+spinning threads on a shared machine).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+__all__ = ["native_status", "load", "cache_dir", "thread_count", "parallel_ranges"]
+
+#: The C sources (``torchcam3d/_csrc/<name>.c``) and the ctypes signatures of their functions.
+_SOURCES = {
+    "unproject": {
+        f"torchcam3d_unproject_{t}": [
+            ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64,
+            ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64,
+            ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
+            ctypes.c_double, ctypes.c_double,
+        ]
+        for t in ("float", "double")
+    },
+}
+
+_LOCK = threading.Lock()
+_LIBS: dict[str, ctypes.CDLL | None] = {}
+_STATUS: dict[str, str] = {}
+
+
+def cache_dir() -> Path:
+    """Where built kernels are kept (``$TORCHCAM3D_CACHE_DIR``, ``$XDG_CACHE_HOME/torchcam3d``
+    or ``~/.cache/torchcam3d``)."""
+    if os.environ.get("TORCHCAM3D_CACHE_DIR"):
+        return Path(os.environ["TORCHCAM3D_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "torchcam3d"
+
+
+def _compiler() -> str | None:
+    """The C compiler: ``$CC`` when set (``None`` if it is not found), else the first of
+    ``cc``, ``gcc``, ``clang`` on the ``PATH``."""
+    if os.environ.get("CC"):
+        return shutil.which(os.environ["CC"])
+    for name in ("cc", "gcc", "clang"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+def _cpu_tag() -> str:
+    """The processor's feature list (``-march=native`` builds are specific to it)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _flag_sets() -> list[list[str]]:
+    """Compiler flags to try in order: tuned for this processor first, then portable."""
+    base = ["-O3", "-shared", "-fPIC", "-std=c99"]
+    tuned = ["-march=native"]
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        tuned.append("-mprefer-vector-width=256")
+    return [base + tuned, base]
+
+
+def _build(name: str, source: Path) -> tuple[Path | None, str]:
+    """Compile ``source`` into the cache (or find it there); ``(path, message)``."""
+    if sys.platform == "win32":
+        return None, "not built on Windows (uses the PyTorch kernel)"
+    cc = _compiler()
+    if cc is None:
+        return None, "no C compiler found ($CC, cc, gcc, clang); uses the PyTorch kernel"
+    try:
+        directory = cache_dir()
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return None, f"cache directory unusable ({exc}); uses the PyTorch kernel"
+    text = source.read_bytes()
+    errors = []
+    for flags in _flag_sets():
+        key = hashlib.sha256(
+            b"\0".join([text, cc.encode(), " ".join(flags).encode(), _cpu_tag().encode(),
+                        sys.platform.encode(), platform.machine().encode()])
+        ).hexdigest()[:16]
+        target = directory / f"{name}-{key}.so"
+        if target.exists():
+            return target, f"loaded from {target}"
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=directory)
+        os.close(fd)
+        try:
+            run = subprocess.run([cc, *flags, "-o", tmp, str(source)], capture_output=True,
+                                 text=True, timeout=120)
+            if run.returncode == 0:
+                os.replace(tmp, target)
+                return target, f"built {target}"
+            errors.append(run.stderr.strip().splitlines()[-1:] or [f"exit {run.returncode}"])
+        except (OSError, subprocess.SubprocessError) as exc:
+            errors.append([str(exc)])
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    return None, f"build failed ({'; '.join(e[0] for e in errors)}); uses the PyTorch kernel"
+
+
+def load(name: str) -> ctypes.CDLL | None:
+    """The built library of kernel ``name`` (building it on first use), ``None`` if it cannot
+    be built or loaded; the reason is kept for :func:`native_status`."""
+    lib = _LIBS.get(name, False)
+    if lib is not False:
+        return lib
+    with _LOCK:
+        if name in _LIBS:
+            return _LIBS[name]
+        source = Path(__file__).parent / "_csrc" / f"{name}.c"
+        path, message = _build(name, source)
+        lib = None
+        if path is not None:
+            try:
+                lib = ctypes.CDLL(str(path))
+                for fn_name, argtypes in _SOURCES[name].items():
+                    fn = getattr(lib, fn_name)
+                    fn.argtypes, fn.restype = argtypes, ctypes.c_int
+            except (OSError, AttributeError) as exc:
+                lib, message = None, f"could not load {path} ({exc}); uses the PyTorch kernel"
+        _LIBS[name], _STATUS[name] = lib, message
+        return lib
+
+
+def native_status() -> dict[str, str]:
+    """Per native kernel, whether it is in use: where it was built or loaded from, or why the
+    PyTorch kernel runs instead (building the kernels that were not tried yet).
+
+    Examples:
+        >>> import torchcam3d as tc
+        >>> sorted(tc.native_status())
+        ['unproject']
+    """
+    for name in _SOURCES:
+        load(name)
+    return dict(_STATUS)
+
+
+#: Work items per thread below which a kernel runs on the calling thread alone.
+MIN_PER_THREAD = 1 << 15
+
+
+def thread_count(work: int) -> int:
+    """Threads for ``work`` items: :func:`torch.get_num_threads`, fewer for small work
+    (``MIN_PER_THREAD`` items each at least)."""
+    import torch
+
+    return max(1, min(torch.get_num_threads(), work // MIN_PER_THREAD))
+
+
+def parallel_ranges(fn, total: int, threads: int) -> list:
+    """Run ``fn(start, stop)`` on ``threads`` contiguous ranges of ``range(total)`` (one on
+    the calling thread, the rest on new threads; ``fn`` releases the GIL) and return its
+    results in order."""
+    threads = max(1, min(threads, total))
+    bounds = [total * k // threads for k in range(threads + 1)]
+    results: list = [None] * threads
+    errors: list[BaseException] = []
+
+    def work(k: int) -> None:
+        try:
+            results[k] = fn(bounds[k], bounds[k + 1])
+        except BaseException as exc:  # re-raised on the calling thread
+            errors.append(exc)
+
+    workers = [threading.Thread(target=work, args=(k,)) for k in range(1, threads)]
+    for w in workers:
+        w.start()
+    try:
+        work(0)
+    finally:
+        for w in workers:
+            w.join()
+    if errors:
+        raise errors[0]
+    return results
