@@ -160,3 +160,26 @@ def test_bundle_adjust_keeps_the_pose_frame(generator):
     result = bundle_adjust(cam, pts, ci, pi, pixels.reshape(-1, 2), max_iterations=2)
     assert result.cameras.pose_frame == "world"
     torch.testing.assert_close(result.cameras.cam_from_world, T, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("frame", ["camera", "world"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_zero_delta_without_gradient_is_the_initial_pose_bit_for_bit(generator, frame, dtype):
+    """The shortcut for a zero residual (no se3_exp) gives what the product gives, returns a
+    copy, and is not taken when the residual needs a gradient or is not zero."""
+    T0 = random_poses(3, generator, dtype)
+    zero = torch.zeros(3, 6, dtype=dtype)
+    full = T0 @ se3_exp(zero) if frame == "world" else se3_exp(zero) @ T0
+    with torch.no_grad():
+        short = compose_pose_delta(T0, zero, frame)
+    assert torch.equal(short, full) and short.data_ptr() != T0.data_ptr()
+    learnable = zero.clone().requires_grad_()
+    out = compose_pose_delta(T0, learnable, frame)
+    assert out.requires_grad and torch.equal(out.detach(), full)
+    out.sum().backward()
+    assert learnable.grad is not None and bool(learnable.grad.abs().sum() > 0)
+    small = torch.zeros(3, 6, dtype=dtype)
+    small[1, 4] = 1e-3
+    with torch.no_grad():
+        moved = compose_pose_delta(T0, small, frame)
+    assert bool((moved[1] != T0[1]).any())

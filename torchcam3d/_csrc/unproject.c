@@ -23,83 +23,108 @@
 #define CAM_STRIDE 25
 #define BLOCK 256
 
-typedef struct { double ex, ey, a, b, d; } eval_t;
-
 static inline double dabs(double a) { return a < 0 ? -a : a; }
 static inline double dmax(double a, double b) { return a > b ? a : b; }
 
-/* Residual distort(x, y) - (xd, yd) and the symmetric Jacobian (a, b; b, d); rational: the
- * k4..k6 denominator (a constant, so that each caller compiles without it when absent). */
-static inline __attribute__((always_inline)) eval_t distort_residual(
-    const double *c, const int rational, double x, double y, double xd, double yd) {
-  const double k1 = c[4], k2 = c[5], p1 = c[6], p2 = c[7], k3 = c[8];
-  const double k4 = c[9], k5 = c[10], k6 = c[11];
-  double xx = x * x, yy = y * y, xy = x * y, r2 = xx + yy;
-  double radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
-  double slope2 = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3); /* 2 d radial / d r2 */
-  if (rational) {
-    double inv_den = 1 / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)));
-    radial *= inv_den;
-    slope2 = (slope2 - radial * (2 * k4 + r2 * (4 * k5 + r2 * 6 * k6))) * inv_den;
+/* The Brown-Conrady residual distort(x, y) - (xd, yd) with its symmetric Jacobian
+ * (a, b; b, d), a Newton step with it, and the fixed-point start, in precision T: double, and
+ * float for the first steps of float32 input (twice the vector lanes).  c: the coefficients
+ * k1 k2 p1 p2 k3 k4 k5 k6 in T; rational: the k4..k6 denominator, a constant in each caller
+ * so that each variant compiles without it when absent. */
+#define BROWN_CONRADY(T, S)                                                                   \
+  typedef struct { T ex, ey, a, b, d; } eval_##S;                                             \
+                                                                                              \
+  static inline __attribute__((always_inline)) eval_##S residual_##S(                         \
+      const T *c, const int rational, T x, T y, T xd, T yd) {                                 \
+    const T k1 = c[0], k2 = c[1], p1 = c[2], p2 = c[3], k3 = c[4];                            \
+    const T k4 = c[5], k5 = c[6], k6 = c[7];                                                  \
+    T xx = x * x, yy = y * y, xy = x * y, r2 = xx + yy;                                       \
+    T radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));                                           \
+    T slope2 = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3); /* 2 d radial / d r2 */                  \
+    if (rational) {                                                                           \
+      T inv_den = 1 / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)));                                  \
+      radial *= inv_den;                                                                      \
+      slope2 = (slope2 - radial * (2 * k4 + r2 * (4 * k5 + r2 * 6 * k6))) * inv_den;          \
+    }                                                                                         \
+    eval_##S e;                                                                               \
+    e.ex = x * (radial + 2 * p1 * y + 2 * p2 * x) + p2 * r2 - xd;                             \
+    e.ey = y * (radial + 2 * p2 * x + 2 * p1 * y) + p1 * r2 - yd;                             \
+    e.a = radial + xx * slope2 + 2 * p1 * y + 6 * p2 * x;                                     \
+    e.b = xy * slope2 + 2 * p1 * x + 2 * p2 * y;                                              \
+    e.d = radial + yy * slope2 + 6 * p1 * y + 2 * p2 * x;                                     \
+    return e;                                                                                 \
+  }                                                                                           \
+                                                                                              \
+  static inline __attribute__((always_inline)) void step_##S(T *x, T *y, eval_##S e) {        \
+    T inv_det = 1 / (e.a * e.d - e.b * e.b);                                                  \
+    *x -= (e.d * e.ex - e.b * e.ey) * inv_det;                                                \
+    *y -= (e.a * e.ey - e.b * e.ex) * inv_det;                                                \
+  }                                                                                           \
+                                                                                              \
+  /* x = (x_d - tangential(x_d)) / radial(x_d) */                                             \
+  static inline __attribute__((always_inline)) void start_##S(                                \
+      const T *c, const int rational, T xd, T yd, T *x, T *y) {                               \
+    T r2 = xd * xd + yd * yd;                                                                 \
+    T inv_radial = 1 / (1 + r2 * (c[0] + r2 * (c[1] + r2 * c[4])));                           \
+    if (rational) inv_radial *= 1 + r2 * (c[5] + r2 * (c[6] + r2 * c[7]));                    \
+    *x = (xd - (2 * c[2] * xd * yd + c[3] * (r2 + 2 * xd * xd))) * inv_radial;                \
+    *y = (yd - (c[2] * (r2 + 2 * yd * yd) + 2 * c[3] * xd * yd)) * inv_radial;                \
   }
-  eval_t e;
-  e.ex = x * (radial + 2 * p1 * y + 2 * p2 * x) + p2 * r2 - xd;
-  e.ey = y * (radial + 2 * p2 * x + 2 * p1 * y) + p1 * r2 - yd;
-  e.a = radial + xx * slope2 + 2 * p1 * y + 6 * p2 * x;
-  e.b = xy * slope2 + 2 * p1 * x + 2 * p2 * y;
-  e.d = radial + yy * slope2 + 6 * p1 * y + 2 * p2 * x;
-  return e;
-}
 
-static inline __attribute__((always_inline)) void newton_step(double *x, double *y, eval_t e) {
-  double inv_det = 1 / (e.a * e.d - e.b * e.b);
-  *x -= (e.d * e.ex - e.b * e.ey) * inv_det;
-  *y -= (e.a * e.ey - e.b * e.ex) * inv_det;
-}
+BROWN_CONRADY(double, d)
+BROWN_CONRADY(float, f)
 
-/* The fixed-point start and `steps` Newton steps, branch-free; done: converged (and
- * polished), ok: the residual and determinant tests passed.  `steps` and `rational` are
- * constants in each caller below, so each variant compiles to one vectorised loop. */
+/* The fixed-point start and `steps` Newton steps, branch-free (the first steps - 1 of them in
+ * float when `narrow`, the last one in double); done: converged (and polished), ok: the
+ * residual and determinant tests passed.  `rational`, `steps` and `narrow` are constants in
+ * each caller below, so each variant compiles to one vectorised loop. */
 static inline __attribute__((always_inline)) void undistort_block_impl(
-    const double *c, const int rational, const int steps, int64_t m, const double *restrict XD,
-    const double *restrict YD, double *restrict X, double *restrict Y, double *restrict ok,
-    double *restrict done, double tol, double tol_valid) {
-  const double k1 = c[4], k2 = c[5], p1 = c[6], p2 = c[7], k3 = c[8];
-  const double k4 = c[9], k5 = c[10], k6 = c[11];
+    const double *c, const int rational, const int steps, const int narrow, int64_t m,
+    const double *restrict XD, const double *restrict YD, double *restrict X,
+    double *restrict Y, double *restrict ok, double *restrict done, double tol,
+    double tol_valid) {
+  const double *cd = c + 4;
+  float cf[8];
+  for (int i = 0; i < 8; ++i) cf[i] = (float)cd[i];
   for (int64_t k = 0; k < m; ++k) {
-    double xd = XD[k], yd = YD[k];
-    double r2 = xd * xd + yd * yd;
-    double inv_radial = 1 / (1 + r2 * (k1 + r2 * (k2 + r2 * k3)));
-    if (rational) inv_radial *= 1 + r2 * (k4 + r2 * (k5 + r2 * k6));
-    double x = (xd - (2 * p1 * xd * yd + p2 * (r2 + 2 * xd * xd))) * inv_radial;
-    double y = (yd - (p1 * (r2 + 2 * yd * yd) + 2 * p2 * xd * yd)) * inv_radial;
-    for (int s = 0; s < steps; ++s)
-      newton_step(&x, &y, distort_residual(c, rational, x, y, xd, yd));
-    eval_t e = distort_residual(c, rational, x, y, xd, yd);
+    double xd = XD[k], yd = YD[k], x, y;
+    if (narrow) {
+      float xf, yf, xdf = (float)xd, ydf = (float)yd;
+      start_f(cf, rational, xdf, ydf, &xf, &yf);
+      for (int s = 0; s < steps - 1; ++s)
+        step_f(&xf, &yf, residual_f(cf, rational, xf, yf, xdf, ydf));
+      x = xf;
+      y = yf;
+      step_d(&x, &y, residual_d(cd, rational, x, y, xd, yd));
+    } else {
+      start_d(cd, rational, xd, yd, &x, &y);
+      for (int s = 0; s < steps; ++s) step_d(&x, &y, residual_d(cd, rational, x, y, xd, yd));
+    }
+    eval_d e = residual_d(cd, rational, x, y, xd, yd);
     double scale = 1 + dmax(dabs(xd), dabs(yd));
     double residual = dmax(dabs(e.ex), dabs(e.ey));
     done[k] = residual <= tol * scale ? 1.0 : 0.0;
     ok[k] = ((residual <= tol_valid * scale) & (e.a * e.d - e.b * e.b > 0)) ? 1.0 : 0.0;
-    newton_step(&x, &y, e); /* the polishing step (or the next step when not converged) */
+    step_d(&x, &y, e); /* the polishing step (or the next step when not converged) */
     X[k] = x;
     Y[k] = y;
   }
 }
 
-#define UNDISTORT_VARIANT(R, S)                                                               \
+#define UNDISTORT_VARIANT(R, S, N)                                                            \
   static void undistort_block_##R##_##S(const double *c, int64_t m, const double *XD,        \
                                         const double *YD, double *X, double *Y, double *ok,  \
                                         double *done, double tol, double tol_valid) {        \
-    undistort_block_impl(c, R, S, m, XD, YD, X, Y, ok, done, tol, tol_valid);                \
+    undistort_block_impl(c, R, S, N, m, XD, YD, X, Y, ok, done, tol, tol_valid);             \
   }
-UNDISTORT_VARIANT(0, 2)
-UNDISTORT_VARIANT(0, 3)
-UNDISTORT_VARIANT(1, 2)
-UNDISTORT_VARIANT(1, 3)
+UNDISTORT_VARIANT(0, 2, 1)
+UNDISTORT_VARIANT(0, 3, 0)
+UNDISTORT_VARIANT(1, 2, 1)
+UNDISTORT_VARIANT(1, 3, 0)
 
-/* Newton steps before the first stopping test: 2 reach float32's tolerance from the
- * fixed-point start for the usual lens distortions, 3 float64's; the rest continue one by
- * one in finish_block. */
+/* Newton steps before the first stopping test: 2 (the first in float) reach float32's
+ * tolerance from the fixed-point start for the usual lens distortions, 3 float64's; the rest
+ * continue one by one in finish_block. */
 static void undistort_block(const double *c, int64_t m, const double *XD, const double *YD,
                             double *X, double *Y, double *ok, double *done, double tol,
                             double tol_valid, int steps) {
@@ -124,15 +149,15 @@ static void finish_block(const double *c, int64_t m, const double *XD, const dou
     double scale = 1 + dmax(dabs(xd), dabs(yd));
     int good = 0;
     for (int it = steps + 1; it <= max_iter; ++it) {
-      eval_t e = distort_residual(c, rational, x, y, xd, yd);
+      eval_d e = residual_d(c + 4, rational, x, y, xd, yd);
       double residual = dmax(dabs(e.ex), dabs(e.ey));
       int converged = residual <= tol * scale;
       if (converged || it == max_iter) {
         good = (residual <= tol_valid * scale) & (e.a * e.d - e.b * e.b > 0);
-        if (converged) newton_step(&x, &y, e);
+        if (converged) step_d(&x, &y, e);
         break;
       }
-      newton_step(&x, &y, e);
+      step_d(&x, &y, e);
     }
     X[k] = x;
     Y[k] = y;

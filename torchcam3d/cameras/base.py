@@ -89,7 +89,15 @@ def compose_pose_delta(
     check_floating(init_cam_from_world, "init_cam_from_world")
     check_floating(delta, "delta")
     check_same_device_dtype(("init_cam_from_world", init_cam_from_world), ("delta", delta))
-    if _check_pose_frame(frame, "frame") == "world":
+    frame = _check_pose_frame(frame, "frame")
+    if (
+        not (torch.is_grad_enabled() and delta.requires_grad)
+        and delta.device.type == "cpu"
+        and delta.shape[:-1] == init_cam_from_world.shape[:-2]
+        and not bool(delta.any())
+    ):  # se3_exp(0) is the identity, and the product with it is exact: skip both
+        return init_cam_from_world.clone()
+    if frame == "world":
         return init_cam_from_world @ se3_exp(delta)
     return se3_exp(delta) @ init_cam_from_world
 
