@@ -3,7 +3,10 @@
 Run: ``.venv/bin/python benchmarks/bench_render.py [--threads 2] [--quick] [--only mesh|points|all]
 [--compiled]`` (``--compiled``: also the soft case through the opt-in ``torch.compile``'d kernels;
 their compilation, tens of seconds on first use, is timed separately; so is the default path's
-first soft call in the process). The mesh rows and Open3D
+first soft call in the process). The default rows run the default backend (``"native"``: the
+mesh rasteriser's face selection in C where a C compiler is found); the "eager" rows the
+PyTorch kernels alone (``set_backend("eager")``, what runs without a compiler). The mesh rows
+and Open3D
 are timed in interleaved rounds (minima over 7), so a drift of the shared machine's speed
 reaches the reference and ours alike.
 
@@ -132,12 +135,19 @@ def soft(verts, faces, size, repeats, warmup=1):
     return best_of(run, repeats)
 
 
+def with_backend(name, fn):
+    """``fn`` run under ``set_backend(name)``."""
+
+    def run():
+        with set_backend(name):
+            return fn()
+
+    return run
+
+
 def with_compiled(fn):
     """``fn`` run with the opt-in compiled kernels switched on (and the switch restored)."""
-    def run():
-        with set_backend("compiled"):
-            fn()
-    return run
+    return with_backend("compiled", fn)
 
 
 def interleaved(cases, rounds):
@@ -191,7 +201,10 @@ def main():
     do_mesh = args.only in ("mesh", "all")
     do_points = args.only in ("points", "all")
     torch.set_num_threads(args.threads)
-    set_backend("eager")  # the default rows are eager even with TORCHCAM3D_COMPILE=1
+    set_backend("native")  # the default rows: the default backend even with TORCHCAM3D_COMPILE=1
+    from torchcam3d import native_status
+
+    print(f"native kernels: {native_status()}")
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, load average {load} "
           "(shared CPU: absolute times are noisy, ratios are taken in this run)")
@@ -205,7 +218,9 @@ def main():
     if do_mesh:
         cast = open3d_caster(verts, faces, camera(256), args.threads)
         cast_auto = open3d_caster(verts, faces, camera(256))
-        cases = [("hard", hard_fn(verts, faces, 256)), ("soft", soft_fn(verts, faces, 256))]
+        cases = [("hard", hard_fn(verts, faces, 256)), ("soft", soft_fn(verts, faces, 256)),
+                 ("hard eager", with_backend("eager", hard_fn(verts, faces, 256))),
+                 ("soft eager", with_backend("eager", soft_fn(verts, faces, 256)))]
         t0 = time.perf_counter()
         cases[1][1]()
         print(f"default path: first soft fwd+bwd call in this process {time.perf_counter() - t0:.2f} s")
@@ -227,6 +242,8 @@ def main():
             o3d_auto = t["o3d auto"][0]
         rows.append(("bunny 256 hard K=1 forward", *t["hard"], "<= 10x Open3D"))
         rows.append(("bunny 256 soft K=8 sigma=1e-4 NDC^2 fwd+bwd", *t["soft"], "<= 50x Open3D"))
+        rows.append(("  hard, eager (PyTorch kernels only)", *t["hard eager"], "<= 10x Open3D"))
+        rows.append(("  soft, eager (PyTorch kernels only)", *t["soft eager"], "<= 50x Open3D"))
         if args.compiled:
             rows.append(("  same, compiled kernels", *t["soft compiled"], "<= 50x Open3D"))
         ref = (f"{o3d * 1e3:.1f} ms with {args.threads} thread(s) (CPU time {o3d_cpu * 1e3:.1f} ms), "
@@ -240,7 +257,7 @@ def main():
     for name, t, cpu, target in rows:
         ratio = (f"{t / o3d:6.1f}x Open3D ({t / o3d_auto:.1f}x auto-threaded; CPU time "
                  f"{cpu * 1e3:.1f} ms = {cpu / o3d_cpu:.1f}x Open3D's)"
-                 if o3d and ("bunny" in name or "compiled" in name)
+                 if o3d and ("bunny" in name or "compiled" in name or "eager" in name)
                  else f"(CPU time {cpu * 1e3:.1f} ms)")
         print(f"{name:46s} {t * 1e3:9.1f} ms  {t / unit:7.1f} matmuls  {ratio}  (target {target})")
     print("PyTorch3D CPU (issue 3, not run): hard 256 = 22 s; 100k points = 12 s = ~170 matmuls")

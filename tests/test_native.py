@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -58,7 +59,10 @@ def test_build_lands_in_the_cache_and_is_reused(tmp_path):
     second = _probe({}, tmp_path)
     assert second["status"] == f"loaded from {built[0]}"
     assert first["diff"] < 1e-4 and second["diff"] < 1e-4  # pixels up to 600: float32 rounding
-    assert list((tmp_path / "cache").iterdir()) == built  # no temporary files left behind
+    # the status call builds the other kernels too: one library per source, no temporary files
+    left = sorted(p.name for p in (tmp_path / "cache").iterdir())
+    assert [n.split("-")[0] for n in left] == sorted(_native._SOURCES)
+    assert all(re.fullmatch(r"[a-z_]+-[0-9a-f]{16}\.so", n) for n in left)
 
 
 def test_without_a_compiler_the_pytorch_kernel_runs(tmp_path):
@@ -94,10 +98,11 @@ def test_backend_from_the_environment(tmp_path):
 
 def test_status_names_every_kernel():
     status = tc.native_status()
-    assert set(status) == {"unproject"}
-    assert status["unproject"].startswith(("built ", "loaded from ", "no C compiler",
-                                           "not built on Windows", "build failed",
-                                           "cache directory unusable", "could not load"))
+    assert set(status) == {"unproject", "mesh_select"}
+    for message in status.values():
+        assert message.startswith(("built ", "loaded from ", "no C compiler",
+                                   "not built on Windows", "build failed",
+                                   "cache directory unusable", "could not load"))
 
 
 @pytest.mark.skipif(_native.load("unproject") is None, reason="native kernel unavailable")

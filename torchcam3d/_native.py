@@ -2,14 +2,16 @@
 
 The ``"native"`` backend (the default, :mod:`torchcam3d._backend`) runs the operations that
 have a C kernel through it: today the no-gradient :meth:`PinholeCamera.unproject
-<torchcam3d.cameras.PinholeCamera.unproject>` (``torchcam3d/_csrc/unproject.c``).  The first
-call compiles the file with the system C compiler (``$CC``, else ``cc``, ``gcc`` or
-``clang``; about half a second) into the cache directory (``$TORCHCAM3D_CACHE_DIR``, else
+<torchcam3d.cameras.PinholeCamera.unproject>` (``torchcam3d/_csrc/unproject.c``) and the mesh
+rasteriser's face selection (``torchcam3d/_csrc/mesh_select.c``).  The first call compiles
+the file with the system C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``; a few
+seconds) into the cache directory (``$TORCHCAM3D_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/torchcam3d``, else ``~/.cache/torchcam3d``), named by a hash of the source,
 the compiler, its flags and the processor, so later processes load it at once.  Without a
 compiler, on an unwritable cache or when the build fails, the operation runs its PyTorch
-kernel instead, with the same results to rounding; :func:`native_status` says which happened.
-Nothing is built at install time, so installing needs no compiler.
+kernel instead, with the same results (to rounding for the unprojection, bit for bit for the
+face selection); :func:`native_status` says which happened.  Nothing is built at install
+time, so installing needs no compiler.
 
 Each kernel is a plain C function of raw pointers (no PyTorch headers, so the build is fast),
 called through :mod:`ctypes`, which releases the GIL: :func:`parallel_ranges` splits the
@@ -32,17 +34,22 @@ from pathlib import Path
 
 __all__ = ["native_status", "load", "cache_dir", "thread_count", "parallel_ranges"]
 
-#: The C sources (``torchcam3d/_csrc/<name>.c``) and the ctypes signatures of their functions.
+#: The C sources (``torchcam3d/_csrc/<name>.c``): the ctypes signatures of their functions and
+#: extra compiler flags (``-ffp-contract=off``: no fused multiply-adds, so that the arithmetic
+#: rounds exactly as the PyTorch kernels it must agree with bit for bit).
+_P, _I64, _INT, _F64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int, ctypes.c_double
 _SOURCES = {
-    "unproject": {
-        f"torchcam3d_unproject_{t}": [
-            ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64,
-            ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64,
-            ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
-            ctypes.c_double, ctypes.c_double,
-        ]
-        for t in ("float", "double")
-    },
+    "unproject": (
+        {f"torchcam3d_unproject_{t}": [_P, _I64, _I64, _I64, _I64, _P, _I64, _P, _I64, _P, _P,
+                                       _INT, _INT, _F64, _F64] for t in ("float", "double")},
+        [],
+    ),
+    "mesh_select": (
+        {f"torchcam3d_select_faces_{t}": [_P, _I64, _P, _P, _P, _P, _P, _P, _I64, _I64, _P,
+                                          _I64, _INT, _INT, _INT, _F64, _P, _P, _P]
+         for t in ("float", "double")},
+        ["-ffp-contract=off"],
+    ),
 }
 
 _LOCK = threading.Lock()
@@ -92,7 +99,7 @@ def _flag_sets() -> list[list[str]]:
     return [base + tuned, base]
 
 
-def _build(name: str, source: Path) -> tuple[Path | None, str]:
+def _build(name: str, source: Path, extra: list[str]) -> tuple[Path | None, str]:
     """Compile ``source`` into the cache (or find it there); ``(path, message)``."""
     if sys.platform == "win32":
         return None, "not built on Windows (uses the PyTorch kernel)"
@@ -107,6 +114,7 @@ def _build(name: str, source: Path) -> tuple[Path | None, str]:
     text = source.read_bytes()
     errors = []
     for flags in _flag_sets():
+        flags = flags + extra
         key = hashlib.sha256(
             b"\0".join([text, cc.encode(), " ".join(flags).encode(), _cpu_tag().encode(),
                         sys.platform.encode(), platform.machine().encode()])
@@ -141,12 +149,13 @@ def load(name: str) -> ctypes.CDLL | None:
         if name in _LIBS:
             return _LIBS[name]
         source = Path(__file__).parent / "_csrc" / f"{name}.c"
-        path, message = _build(name, source)
+        functions, extra = _SOURCES[name]
+        path, message = _build(name, source, extra)
         lib = None
         if path is not None:
             try:
                 lib = ctypes.CDLL(str(path))
-                for fn_name, argtypes in _SOURCES[name].items():
+                for fn_name, argtypes in functions.items():
                     fn = getattr(lib, fn_name)
                     fn.argtypes, fn.restype = argtypes, ctypes.c_int
             except (OSError, AttributeError) as exc:
@@ -162,7 +171,7 @@ def native_status() -> dict[str, str]:
     Examples:
         >>> import torchcam3d as tc
         >>> sorted(tc.native_status())
-        ['unproject']
+        ['mesh_select', 'unproject']
     """
     for name in _SOURCES:
         load(name)

@@ -9,9 +9,18 @@ import pytest
 import torch
 
 import torchcam3d.render._mesh_kernels as mesh_mod
+from torchcam3d import set_backend
 from torchcam3d.render import _mesh_pair, rasterize_mesh, sigma_from_ndc
 
 from ._scenes import bunny, bunny_camera
+
+
+@pytest.fixture(autouse=True)
+def _pytorch_selection():
+    """These tests take the PyTorch face selection's speed paths apart; the native backend
+    (the default) selects in C, compared with this one in test_mesh_native.py."""
+    with set_backend("eager"):
+        yield
 
 
 def _layers(dtype, n_faces, height, width, seed):

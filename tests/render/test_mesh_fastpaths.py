@@ -6,12 +6,21 @@ import pytest
 import torch
 
 import torchcam3d.render._mesh_kernels as mesh_mod
+from torchcam3d import set_backend
 from torchcam3d.render import rasterize_mesh, rasterize_mesh_screen, sigma_from_ndc
 from torchcam3d.render._reference import rasterize_reference
 
 from ._scenes import bunny, bunny_camera
 
 H, W = 7, 8
+
+
+@pytest.fixture(autouse=True)
+def _pytorch_selection():
+    """These tests take the PyTorch face selection's speed paths apart; the native backend
+    (the default) selects in C, compared with this one in test_mesh_native.py."""
+    with set_backend("eager"):
+        yield
 
 
 def _layers(dtype, f=24, seed=0):

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import torch
 
+from .. import _native
+from .._backend import get_backend
 from ..cameras._kernels import compiled_kernels_enabled, maybe_compiled
 from . import _mesh_fused
 from ._mesh_fused import edge_functions, nearest_line, soft_key, weighted_key
@@ -792,6 +794,10 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     """
     N, F, height, width = dims
     npix = N * height * width
+    if get_backend() == "native" and ft.rows.device.type == "cpu":
+        lib = _native.load("mesh_select")
+        if lib is not None:
+            return _select_faces_native(lib, ft, dims, k, radius, soft, by_distance)
     best = (torch.full((npix, k), -math.inf, dtype=ft.x.dtype, device=ft.x.device),
             torch.full((npix, k), -1, dtype=torch.long, device=ft.x.device))
     live = torch.arange(ft.gid.numel(), device=ft.gid.device)
@@ -813,3 +819,43 @@ def _select_faces(ft, dims, k, radius, soft, chunk, by_distance):
     rest = rest[~_hidden_faces(ft, rest, upper, kth, dims, soft)]
     _evaluate_faces(ft, rest, *args, kth=kth, bound=(kth, upper))
     return best[1]
+
+
+def _select_faces_native(lib, ft, dims, k, radius, soft, by_distance):
+    """:func:`_select_faces` by the C kernel ``torchcam3d/_csrc/mesh_select.c``: every face's
+    box evaluated pixel by pixel with the same arithmetic (bitwise the same keys) into per-pixel
+    sorted top-k lists.  In soft depth order the faces go nearest first with a bound on their
+    keys, so that the pairs of a face behind a pixel's k-th best are skipped before their edge
+    functions (the hard rasteriser's few pairs per face make the sort cost more than it
+    saves).  Bands of image rows are interleaved over :func:`torch.get_num_threads` threads."""
+    N, _, height, width = dims
+    npix, nrows = N * height * width, N * height
+    dev = ft.rows.device
+    best_key = torch.empty(npix, k, dtype=torch.float64, device=dev)
+    best_code = torch.empty(npix, k, dtype=torch.int32, device=dev)  # uint32 in the kernel
+    best_face = torch.empty(npix, k, dtype=torch.long, device=dev)
+    rows, nb = ft.rows.contiguous(), ft.nb.contiguous()
+    base, gid = ft.base.contiguous(), ft.gid.contiguous()
+    top = torch.div(base, width, rounding_mode="floor")
+    order = upper = None
+    if soft and not by_distance:
+        # every key of a face is a convex combination of its vertex keys, up to rounding
+        kz = ft.kz.double()
+        upper = kz.amax(0) + 16 * torch.finfo(rows.dtype).eps * kz.abs().amax(0)
+        order = torch.sort(upper.float(), descending=True).indices
+    threads = min(_native.thread_count(npix), 255)  # owner ids are bytes
+    owner = torch.div(torch.arange(nrows, device=dev), _NATIVE_BAND,
+                      rounding_mode="floor").remainder_(threads).to(torch.uint8)
+    single = rows.dtype == torch.float32
+    fn = lib.torchcam3d_select_faces_float if single else lib.torchcam3d_select_faces_double
+    args = (rows.data_ptr(), rows.shape[1], nb.data_ptr(), base.data_ptr(), gid.data_ptr(),
+            top.data_ptr(), None if order is None else order.data_ptr(),
+            None if upper is None else upper.data_ptr(), width, nrows, owner.data_ptr())
+    rest = (k, int(soft), int(by_distance), float(radius), best_key.data_ptr(),
+            best_code.data_ptr(), best_face.data_ptr())
+    _native.parallel_ranges(lambda t, _: fn(*args, t, *rest), threads, threads)
+    return best_face
+
+
+#: Image rows per band of the native face selection (bands interleaved over the threads).
+_NATIVE_BAND = 4
