@@ -35,14 +35,14 @@ from pathlib import Path
 __all__ = ["native_status", "load", "cache_dir", "thread_count", "parallel_ranges"]
 
 #: The C sources (``torchcam3d/_csrc/<name>.c``): the ctypes signatures of their functions and
-#: extra compiler flags (``-ffp-contract=off``: no fused multiply-adds, so that the arithmetic
-#: rounds exactly as the PyTorch kernels it must agree with bit for bit).
+#: extra compiler flags (fused multiply-adds where results agree with the PyTorch kernel to
+#: rounding; none, ``-ffp-contract=off``, where they must agree bit for bit).
 _P, _I64, _INT, _F64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int, ctypes.c_double
 _SOURCES = {
     "unproject": (
         {f"torchcam3d_unproject_{t}": [_P, _I64, _I64, _I64, _I64, _P, _I64, _P, _I64, _P, _P,
                                        _INT, _INT, _F64, _F64] for t in ("float", "double")},
-        [],
+        ["-ffp-contract=fast"],
     ),
     "mesh_select": (
         {f"torchcam3d_select_faces_{t}": [_P, _I64, _P, _P, _P, _P, _P, _P, _I64, _I64, _P,

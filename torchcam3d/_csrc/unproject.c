@@ -4,7 +4,7 @@
  * ctypes; torchcam3d/cameras/_planar.py holds the PyTorch version of the same computation,
  * which the tests compare this kernel with.  Per pixel, in double precision:
  *
- *   1. normalise: x_d = (u - cx) / fx, y_d = (v - cy) / fy;
+ *   1. normalise: x_d = (u - cx) (1 / fx), y_d = (v - cy) (1 / fy);
  *   2. undistort (Brown-Conrady, OpenCV's 4, 5 and 8-coefficient models; the formulas of
  *      torchcam3d/cameras/_bc.py): one fixed-point step x = (x_d - tangential(x_d)) /
  *      radial(x_d), then Newton's method on distort(x, y) = (x_d, y_d) until the residual is
@@ -14,7 +14,8 @@
  *   3. back-project at depth z and apply the inverse pose: p = R^T (z (x, y, 1) - t).
  *
  * The first Newton steps run branch-free on blocks of pixels (the compiler vectorises
- * them); the pixels not converged by then continue one by one.
+ * them; for float32 input they run in float, and the stopping test and the polishing step
+ * in double); the pixels not converged by then continue one by one.
  */
 #include <stdint.h>
 
@@ -74,10 +75,12 @@ static inline double dmax(double a, double b) { return a > b ? a : b; }
 BROWN_CONRADY(double, d)
 BROWN_CONRADY(float, f)
 
-/* The fixed-point start and `steps` Newton steps, branch-free (the first steps - 1 of them in
- * float when `narrow`, the last one in double); done: converged (and polished), ok: the
- * residual and determinant tests passed.  `rational`, `steps` and `narrow` are constants in
- * each caller below, so each variant compiles to one vectorised loop. */
+/* The fixed-point start and `steps` Newton steps, branch-free (in float when `narrow`, for
+ * float32 input: twice the vector lanes, and float32's resolution is what they reach), then
+ * the stopping test on the residual in double and one polishing Newton step in double;
+ * done: converged (and polished), ok: the residual and determinant tests passed.
+ * `rational`, `steps` and `narrow` are constants in each caller below, so each variant
+ * compiles to one vectorised loop. */
 static inline __attribute__((always_inline)) void undistort_block_impl(
     const double *c, const int rational, const int steps, const int narrow, int64_t m,
     const double *restrict XD, const double *restrict YD, double *restrict X,
@@ -88,14 +91,12 @@ static inline __attribute__((always_inline)) void undistort_block_impl(
   for (int i = 0; i < 8; ++i) cf[i] = (float)cd[i];
   for (int64_t k = 0; k < m; ++k) {
     double xd = XD[k], yd = YD[k], x, y;
-    if (narrow) {
+    if (narrow) { /* the start and `steps` Newton steps in float (twice the vector lanes) */
       float xf, yf, xdf = (float)xd, ydf = (float)yd;
       start_f(cf, rational, xdf, ydf, &xf, &yf);
-      for (int s = 0; s < steps - 1; ++s)
-        step_f(&xf, &yf, residual_f(cf, rational, xf, yf, xdf, ydf));
+      for (int s = 0; s < steps; ++s) step_f(&xf, &yf, residual_f(cf, rational, xf, yf, xdf, ydf));
       x = xf;
       y = yf;
-      step_d(&x, &y, residual_d(cd, rational, x, y, xd, yd));
     } else {
       start_d(cd, rational, xd, yd, &x, &y);
       for (int s = 0; s < steps; ++s) step_d(&x, &y, residual_d(cd, rational, x, y, xd, yd));
@@ -122,9 +123,9 @@ UNDISTORT_VARIANT(0, 3, 0)
 UNDISTORT_VARIANT(1, 2, 1)
 UNDISTORT_VARIANT(1, 3, 0)
 
-/* Newton steps before the first stopping test: 2 (the first in float) reach float32's
- * tolerance from the fixed-point start for the usual lens distortions, 3 float64's; the rest
- * continue one by one in finish_block. */
+/* Newton steps before the first stopping test: 2 in float reach float32's tolerance from the
+ * fixed-point start for the usual lens distortions (k1 = -0.28 at a 640x480 image's corners
+ * included), 3 in double float64's; the rest continue one by one in finish_block. */
 static void undistort_block(const double *c, int64_t m, const double *XD, const double *YD,
                             double *X, double *Y, double *ok, double *done, double tol,
                             double tol_valid, int steps) {
@@ -148,7 +149,7 @@ static void finish_block(const double *c, int64_t m, const double *XD, const dou
     double xd = XD[k], yd = YD[k], x = X[k], y = Y[k];
     double scale = 1 + dmax(dabs(xd), dabs(yd));
     int good = 0;
-    for (int it = steps + 1; it <= max_iter; ++it) {
+    for (int it = steps + 2; it <= max_iter; ++it) {
       eval_d e = residual_d(c + 4, rational, x, y, xd, yd);
       double residual = dmax(dabs(e.ex), dabs(e.ey));
       int converged = residual <= tol * scale;
@@ -201,12 +202,13 @@ static int world_block(const double *c, int64_t m, const double *restrict XD,
     for (int64_t i = 0; i < n; ++i) {                                                         \
       const double *c = cams + i * CAM_STRIDE;                                                \
       const T *pp = pix + i * pix_stride, *dp = depth + i * depth_stride;                     \
+      const double ifx = 1 / c[0], ify = 1 / c[1];                                            \
       for (int64_t s = j0; s < j1; s += BLOCK) {                                              \
         int64_t m = j1 - s < BLOCK ? j1 - s : BLOCK;                                          \
         const T *q = pp + 2 * s, *zq = dp + s;                                                \
         for (int64_t k = 0; k < m; ++k) {                                                     \
-          XD[k] = X[k] = ((double)q[2 * k] - c[2]) / c[0];                                    \
-          YD[k] = Y[k] = ((double)q[2 * k + 1] - c[3]) / c[1];                                \
+          XD[k] = X[k] = ((double)q[2 * k] - c[2]) * ifx;                                     \
+          YD[k] = Y[k] = ((double)q[2 * k + 1] - c[3]) * ify;                                 \
           Z[k] = zq[k];                                                                       \
           ok[k] = 1;                                                                          \
         }                                                                                     \
