@@ -13,6 +13,8 @@ import os
 import re
 import subprocess
 import sys
+import threading
+import time
 
 import pytest
 import torch
@@ -142,3 +144,20 @@ def test_parallel_ranges_cover_the_range_and_reraise():
 
     with pytest.raises(RuntimeError, match="worker failed"):
         _native.parallel_ranges(boom, 10, 2)
+
+
+def test_parallel_ranges_hand_out_pieces_to_free_threads():
+    # piece 0 holds its thread; the other thread must take every other piece meanwhile
+    ran = {}
+
+    def fn(s, e):
+        if s == 0:
+            time.sleep(0.3)
+        ran[s] = threading.get_ident()
+        return (s, e)
+
+    out = _native.parallel_ranges(fn, 12, 2, pieces=6)
+    assert out == [(0, 2), (2, 4), (4, 6), (6, 8), (8, 10), (10, 12)]  # in range order
+    held = ran[0]
+    assert [s for s, t in ran.items() if t == held] == [0]
+    assert _native.parallel_ranges(lambda s, e: e - s, 5, 2, pieces=50) == [1] * 5

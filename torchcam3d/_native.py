@@ -45,8 +45,8 @@ _SOURCES = {
         ["-ffp-contract=fast"],
     ),
     "mesh_select": (
-        {f"torchcam3d_select_faces_{t}": [_P, _I64, _P, _P, _P, _P, _P, _P, _I64, _I64, _P,
-                                          _I64, _INT, _INT, _INT, _F64, _P, _P, _P]
+        {f"torchcam3d_select_faces_{t}": [_P, _I64, _P, _P, _P, _P, _P, _P, _I64, _I64, _I64,
+                                          _INT, _INT, _INT, _F64, _P, _P, _P]
          for t in ("float", "double")},
         ["-ffp-contract=off"],
     ),
@@ -190,26 +190,36 @@ def thread_count(work: int) -> int:
     return max(1, min(torch.get_num_threads(), work // MIN_PER_THREAD))
 
 
-def parallel_ranges(fn, total: int, threads: int) -> list:
-    """Run ``fn(start, stop)`` on ``threads`` contiguous ranges of ``range(total)`` (one on
-    the calling thread, the rest on new threads; ``fn`` releases the GIL) and return its
-    results in order."""
+def parallel_ranges(fn, total: int, threads: int, pieces: int | None = None) -> list:
+    """Run ``fn(start, stop)`` over ``range(total)`` cut into ``pieces`` contiguous ranges
+    (default: one per thread) on ``threads`` threads (the calling thread and new ones; ``fn``
+    releases the GIL), each thread taking the next range when it finishes one, so that a
+    thread the operating system holds back (a busy machine) delays only its own range; the
+    results in range order."""
     threads = max(1, min(threads, total))
-    bounds = [total * k // threads for k in range(threads + 1)]
-    results: list = [None] * threads
+    pieces = max(threads, min(pieces or threads, total))
+    bounds = [total * k // pieces for k in range(pieces + 1)]
+    results: list = [None] * pieces
     errors: list[BaseException] = []
+    queue = iter(range(pieces))
+    lock = threading.Lock()
 
-    def work(k: int) -> None:
-        try:
-            results[k] = fn(bounds[k], bounds[k + 1])
-        except BaseException as exc:  # re-raised on the calling thread
-            errors.append(exc)
+    def work() -> None:
+        while not errors:
+            with lock:
+                k = next(queue, None)
+            if k is None:
+                return
+            try:
+                results[k] = fn(bounds[k], bounds[k + 1])
+            except BaseException as exc:  # re-raised on the calling thread
+                errors.append(exc)
 
-    workers = [threading.Thread(target=work, args=(k,)) for k in range(1, threads)]
+    workers = [threading.Thread(target=work) for _ in range(1, threads)]
     for w in workers:
         w.start()
     try:
-        work(0)
+        work()
     finally:
         for w in workers:
             w.join()

@@ -20,8 +20,8 @@
  * may be visited nearest first (`order`, NULL: as stored), and with a key bound per face
  * (`upper`, at least every key of the face; NULL: none) a pair is skipped without its edge
  * functions where the bound is below the pixel's K-th best.  `top_row`: the global image row
- * (rows of all N images stacked) of each face's box; call `tid` fills the rows r with
- * owner[r] == tid, so threads never write the same pixel.
+ * (rows of all N images stacked) of each face's box; a call fills the rows r0 <= r < r1, so
+ * calls on disjoint row bands may run on separate threads.
  */
 #include <math.h>
 #include <stdint.h>
@@ -39,8 +39,8 @@ static inline uint32_t descending_code(float key) {
   int torchcam3d_select_faces_##T(const T *rows, int64_t M, const int64_t *nb,               \
                                   const int64_t *base, const int64_t *gid,                   \
                                   const int64_t *top_row, const int64_t *order,              \
-                                  const double *upper, int64_t width, int64_t nrows,         \
-                                  const uint8_t *owner, int64_t tid,                         \
+                                  const double *upper, int64_t width, int64_t r0,            \
+                                  int64_t r1,                                                \
                                   int k, int soft, int by_distance, double radius_d,         \
                                   double *best_key, uint32_t *best_code,                     \
                                   int64_t *best_face) {                                      \
@@ -48,19 +48,19 @@ static inline uint32_t descending_code(float key) {
     const T *C0Y = rows + 8 * M, *KZ = rows + 10 * M;                                       \
     const T radius = (T)radius_d;                                                           \
     const int bounded = upper != 0;                                                         \
-    for (int64_t r = 0; r < nrows; ++r) {                                                   \
-      if (owner[r] != tid) continue;                                                        \
-      for (int64_t p = r * width; p < (r + 1) * width; ++p) {                               \
-        for (int s = 0; s < k; ++s) {                                                       \
-          best_key[p * k + s] = -INFINITY;                                                  \
-          best_code[p * k + s] = UINT32_MAX;                                                \
-          best_face[p * k + s] = -1;                                                        \
-        }                                                                                   \
+    for (int64_t p = r0 * width; p < r1 * width; ++p) {                                     \
+      for (int s = 0; s < k; ++s) {                                                         \
+        best_key[p * k + s] = -INFINITY;                                                    \
+        best_code[p * k + s] = UINT32_MAX;                                                  \
+        best_face[p * k + s] = -1;                                                          \
       }                                                                                     \
     }                                                                                       \
     for (int64_t o = 0; o < M; ++o) {                                                       \
       const int64_t f = order ? order[o] : o;                                               \
-      const int64_t top = top_row[f], nx = nb[f], ny = nb[M + f];                           \
+      const int64_t top = top_row[f], nx = nb[f];                                           \
+      const int64_t ly0 = r0 > top ? r0 - top : 0;                                          \
+      const int64_t ly1 = r1 - top < nb[M + f] ? r1 - top : nb[M + f];                      \
+      if (ly0 >= ly1) continue; /* the box misses rows r0 <= r < r1 */                      \
       const double ub = bounded ? upper[f] : 0;                                             \
       const uint32_t ub_code = descending_code((float)ub);                                  \
       const T x0 = X[f], x1 = X[M + f], x2 = X[2 * M + f];                                  \
@@ -77,8 +77,7 @@ static inline uint32_t descending_code(float key) {
         n2 = -((T)1 / (T)sqrt(ex * ex + ey * ey));                                          \
       }                                                                                     \
       const int64_t g = gid[f];                                                             \
-      for (int64_t ly = 0; ly < ny; ++ly) {                                                 \
-        if (owner[top + ly] != tid) continue;                                               \
+      for (int64_t ly = ly0; ly < ly1; ++ly) {                                              \
         const T py = C0Y[f] + (T)ly;                                                        \
         const T dy0 = y0 - py, dy1 = y1 - py, dy2 = y2 - py;                                \
         int64_t prow = base[f] + ly * width;                                                \

@@ -159,8 +159,8 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
 
 def _unproject_native(lib, T, pixels, depth, intrinsics, distortion):
     """:func:`unproject_planar` by the C kernel ``torchcam3d/_csrc/unproject.c`` (the same
-    steps in double precision; the first Newton steps vectorised), split over
-    :func:`torch.get_num_threads` threads."""
+    steps in double precision; the first Newton steps vectorised), in ranges of pixels taken
+    in turn by :func:`torch.get_num_threads` threads."""
     n, p = T.shape[0], pixels.shape[-2]
     wide = dict(dtype=torch.float64, device=pixels.device)
     cams = torch.zeros(n, _CAM_STRIDE, **wide)
@@ -185,13 +185,16 @@ def _unproject_native(lib, T, pixels, depth, intrinsics, distortion):
     rest = (p, pixels.data_ptr(), 0 if shared else 2 * p, depth.data_ptr(), 0 if shared else p,
             points.data_ptr(), valid.data_ptr(), int(distortion is not None), MAX_ITERATIONS,
             tol, tol_valid)
-    flags = _native.parallel_ranges(lambda s, e: fn(*args, s, e, *rest), p,
-                                    _native.thread_count(n * p))
+    threads = _native.thread_count(n * p)
+    pieces = 1 if threads == 1 else -(-n * p // _NATIVE_PIECE)  # taken by the threads in turn
+    flags = _native.parallel_ranges(lambda s, e: fn(*args, s, e, *rest), p, threads, pieces)
     return None if any(flags) else (points, valid)
 
 
 #: Doubles per camera in the native kernel's parameter block (``torchcam3d/_csrc/unproject.c``).
 _CAM_STRIDE = 25
+#: Pixels (over all cameras) per range of the native kernel's threads.
+_NATIVE_PIECE = 1 << 16
 
 
 def _start_narrow(xd, yd, narrow, c):

@@ -827,7 +827,8 @@ def _select_faces_native(lib, ft, dims, k, radius, soft, by_distance):
     sorted top-k lists.  In soft depth order the faces go nearest first with a bound on their
     keys, so that the pairs of a face behind a pixel's k-th best are skipped before their edge
     functions (the hard rasteriser's few pairs per face make the sort cost more than it
-    saves).  Bands of image rows are interleaved over :func:`torch.get_num_threads` threads."""
+    saves).  Bands of image rows are taken in turn by :func:`torch.get_num_threads`
+    threads."""
     N, _, height, width = dims
     npix, nrows = N * height * width, N * height
     dev = ft.rows.device
@@ -843,19 +844,22 @@ def _select_faces_native(lib, ft, dims, k, radius, soft, by_distance):
         kz = ft.kz.double()
         upper = kz.amax(0) + 16 * torch.finfo(rows.dtype).eps * kz.abs().amax(0)
         order = torch.sort(upper.float(), descending=True).indices
-    threads = min(_native.thread_count(npix), 255)  # owner ids are bytes
-    owner = torch.div(torch.arange(nrows, device=dev), _NATIVE_BAND,
-                      rounding_mode="floor").remainder_(threads).to(torch.uint8)
+    threads = _native.thread_count(npix)
     single = rows.dtype == torch.float32
     fn = lib.torchcam3d_select_faces_float if single else lib.torchcam3d_select_faces_double
     args = (rows.data_ptr(), rows.shape[1], nb.data_ptr(), base.data_ptr(), gid.data_ptr(),
             top.data_ptr(), None if order is None else order.data_ptr(),
-            None if upper is None else upper.data_ptr(), width, nrows, owner.data_ptr())
+            None if upper is None else upper.data_ptr(), width)
     rest = (k, int(soft), int(by_distance), float(radius), best_key.data_ptr(),
             best_code.data_ptr(), best_face.data_ptr())
-    _native.parallel_ranges(lambda t, _: fn(*args, t, *rest), threads, threads)
+    # bands of rows taken by the threads in turn (each call visits every face's box rows
+    # inside its band)
+    bands = 1 if threads == 1 else min(nrows, _NATIVE_BANDS_PER_THREAD * threads)
+    _native.parallel_ranges(lambda r0, r1: fn(*args, r0, r1, *rest), nrows, threads, bands)
     return best_face
 
 
-#: Image rows per band of the native face selection (bands interleaved over the threads).
-_NATIVE_BAND = 4
+#: Row bands per thread of the native face selection: more bands balance the threads' work
+#: (and a thread held back on a busy machine delays only its band); each band costs one pass
+#: over the faces.
+_NATIVE_BANDS_PER_THREAD = 4
