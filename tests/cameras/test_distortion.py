@@ -140,3 +140,24 @@ def test_undistort_pixels_inverts_projection(generator):
     out, valid = undistort_pixels(distorted, intr, k)
     assert valid.all()
     torch.testing.assert_close(out, ideal, atol=1e-10, rtol=0)
+
+
+def test_max_radius2_cache_follows_the_values():
+    # brown_conrady_max_radius2 is cached by value on the CPU: the same values give the
+    # uncached result, changed values (in place included) a new one, and a caller writing to
+    # the result does not change later results
+    from torchcam3d.cameras.distortion import _max_radius2
+
+    k = torch.tensor([[-0.5, 0.0, 0.0, 0.0], [0.1, -0.05, 1e-3, 2e-3]], dtype=torch.float64)
+    first = brown_conrady_max_radius2(k)
+    assert torch.equal(first, _max_radius2(k, 1e4, 1024))
+    first.zero_()
+    assert torch.equal(brown_conrady_max_radius2(k), _max_radius2(k, 1e4, 1024))
+    k[0, 0] = -0.2
+    assert torch.equal(brown_conrady_max_radius2(k), _max_radius2(k, 1e4, 1024))
+    assert float(brown_conrady_max_radius2(k)[0]) > float(_max_radius2(
+        torch.tensor([-0.5, 0.0, 0.0, 0.0], dtype=torch.float64), 1e4, 1024))
+    assert torch.equal(brown_conrady_max_radius2(k, samples=64), _max_radius2(k, 1e4, 64))
+    k32 = k.float()
+    assert brown_conrady_max_radius2(k32).dtype == torch.float32
+    assert torch.equal(brown_conrady_max_radius2(k32), _max_radius2(k32, 1e4, 1024))

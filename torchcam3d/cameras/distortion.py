@@ -33,6 +33,8 @@ meaningless as undistorted coordinates) and receive zero gradient; always check 
 
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from .._checks import ShapeError, broadcast_batch, check_floating, check_shape
@@ -163,6 +165,33 @@ def brown_conrady_max_radius2(
         >>> brown_conrady_max_radius2(torch.tensor([-0.5, 0.0, 0.0, 0.0]))  # 1 - 1.5 r2 > 0
         tensor(0.6550)
     """
+    if (coeffs.device.type == "cpu" and coeffs.dtype in (torch.float32, torch.float64)
+            and coeffs.numel() <= _R2MAX_CACHE_NUMEL) and not (
+            _is_compiling() or torch.jit.is_tracing()):
+        # a pure function of a few values, called by every no-gradient projection: cached
+        # by value (the same bytes, dtype and shape give the same result)
+        c = coeffs.detach().contiguous()
+        key = (c.numpy().tobytes(), c.dtype, tuple(c.shape), float(r2_limit), int(samples))
+        return _max_radius2_cached(*key).clone()
+    return _max_radius2(coeffs, r2_limit, samples)
+
+
+def _is_compiling() -> bool:
+    fn = getattr(torch.compiler, "is_compiling", None)  # torch >= 2.3
+    return bool(fn()) if fn is not None else False
+
+
+#: Coefficient tensors up to this many values are cached by :func:`brown_conrady_max_radius2`.
+_R2MAX_CACHE_NUMEL = 1024
+
+
+@functools.lru_cache(maxsize=256)
+def _max_radius2_cached(data: bytes, dtype, shape, r2_limit, samples) -> torch.Tensor:
+    coeffs = torch.frombuffer(bytearray(data), dtype=dtype).reshape(shape)
+    return _max_radius2(coeffs, r2_limit, samples)
+
+
+def _max_radius2(coeffs: torch.Tensor, r2_limit: float, samples: int) -> torch.Tensor:
     c = _bc_coeffs(coeffs)
     k1, k2, _, _, k3, k4, k5, k6 = c
     grid = torch.logspace(
