@@ -99,6 +99,10 @@ def _flag_sets() -> list[list[str]]:
     return [base + tuned, base]
 
 
+#: Libraries the kernels link (``sqrt`` from the C maths library).
+_LIBS_FLAGS = ["-lm"]
+
+
 def _build(name: str, source: Path, extra: list[str]) -> tuple[Path | None, str]:
     """Compile ``source`` into the cache (or find it there); ``(path, message)``."""
     if sys.platform == "win32":
@@ -116,7 +120,8 @@ def _build(name: str, source: Path, extra: list[str]) -> tuple[Path | None, str]
     for flags in _flag_sets():
         flags = flags + extra
         key = hashlib.sha256(
-            b"\0".join([text, cc.encode(), " ".join(flags).encode(), _cpu_tag().encode(),
+            b"\0".join([text, cc.encode(), " ".join(flags + _LIBS_FLAGS).encode(),
+                        _cpu_tag().encode(),
                         sys.platform.encode(), platform.machine().encode()])
         ).hexdigest()[:16]
         target = directory / f"{name}-{key}.so"
@@ -125,8 +130,8 @@ def _build(name: str, source: Path, extra: list[str]) -> tuple[Path | None, str]
         fd, tmp = tempfile.mkstemp(suffix=".so", dir=directory)
         os.close(fd)
         try:
-            run = subprocess.run([cc, *flags, "-o", tmp, str(source)], capture_output=True,
-                                 text=True, timeout=120)
+            run = subprocess.run([cc, *flags, "-o", tmp, str(source), *_LIBS_FLAGS],
+                                 capture_output=True, text=True, timeout=120)
             if run.returncode == 0:
                 os.replace(tmp, target)
                 return target, f"built {target}"
