@@ -94,7 +94,8 @@ static inline __attribute__((always_inline)) void undistort_block_impl(
     if (narrow) { /* the start and `steps` Newton steps in float (twice the vector lanes) */
       float xf, yf, xdf = (float)xd, ydf = (float)yd;
       start_f(cf, rational, xdf, ydf, &xf, &yf);
-      for (int s = 0; s < steps; ++s) step_f(&xf, &yf, residual_f(cf, rational, xf, yf, xdf, ydf));
+      for (int s = 0; s < steps; ++s)
+        step_f(&xf, &yf, residual_f(cf, rational, xf, yf, xdf, ydf));
       x = xf;
       y = yf;
     } else {
