@@ -285,3 +285,30 @@ def test_bc_polynomials_are_bit_identical_to_out_of_place_addcmul(generator, dty
     assert torch.equal(_bc_polynomial(r2, c1, c2, c3), poly)
     assert torch.equal(_bc_polynomial_slope2(r2, c1, c2, c3), slope)
     assert torch.equal(_bc_polynomial(r2, c1, c2), torch.addcmul(c1, r2, c2).mul_(r2).add_(1))
+
+
+@pytest.mark.skipif(_native.load("unproject") is None, reason="native kernel unavailable")
+@pytest.mark.parametrize("coeffs", [[-0.28, 0.07, 1e-3, -5e-4], [-0.4, 0.2, 1e-3, 2e-3, -0.05],
+                                    [-0.5, 0.3, 0.0, 0.0, -0.1],
+                                    [0.1, -0.05, 1e-3, 2e-3, 0.01, 0.05, -0.02, 0.01]])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_unproject_of_strong_lenses_over_the_whole_image(coeffs, dtype):
+    # every pixel of a 640x480 image, corners and the region past the monotonic radius
+    # included: the pixels the native kernel's vectorised pass leaves unconverged finish one
+    # by one, so the validity masks and the points are the PyTorch kernel's
+    v, u = torch.meshgrid(torch.arange(480, dtype=dtype) + 0.5,
+                          torch.arange(640, dtype=dtype) + 0.5, indexing="ij")
+    pixels = torch.stack([u, v], -1).reshape(-1, 2)
+    depth = 1 + torch.rand(pixels.shape[0], generator=torch.Generator().manual_seed(0),
+                           dtype=dtype)
+    K = torch.tensor([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]], dtype=dtype)
+    cam = PinholeCamera(K=K, height=480, width=640, distortion=torch.tensor(coeffs, dtype=dtype))
+    with torch.no_grad():
+        native, valid_n = cam.unproject(pixels, depth, return_valid=True)
+        with set_backend("eager"):
+            eager, valid_e = cam.unproject(pixels, depth, return_valid=True)
+    assert int((valid_n != valid_e).sum()) <= 2  # a pixel on the validity test's edge at most
+    both = valid_n & valid_e
+    assert int(both.sum()) > 0.9 * pixels.shape[0]
+    tol = 2e-5 if dtype == torch.float32 else 1e-10
+    assert float((native - eager)[both].abs().max()) < tol * 2
