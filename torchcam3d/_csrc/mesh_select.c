@@ -18,8 +18,9 @@
  * the keys at float32 resolution (ties: the smaller face id), best first, -1 in empty slots.
  * The result does not depend on the order the faces are visited in (a total order), so they
  * may be visited nearest first (`order`, NULL: as stored), and with a key bound per face
- * (`upper`, at least every key of the face; NULL: none) a pair is skipped without its edge
- * functions where the bound is below the pixel's K-th best.  `top_row`: the global image row
+ * (`upper`, float32, at least every key of the face rounded to float32; NULL: none) a pair
+ * is skipped without its edge functions where the bound is below the pixel's K-th best
+ * rounded to float32 (rounding is monotonic, so the face's key is below it too).  `top_row`: the global image row
  * (rows of all N images stacked) of each face's box; a call fills the rows r0 <= r < r1, so
  * calls on disjoint row bands may run on separate threads.
  */
@@ -39,7 +40,7 @@ static inline uint32_t descending_code(float key) {
   int torchcam3d_select_faces_##T(const T *rows, int64_t M, const int64_t *nb,               \
                                   const int64_t *base, const int64_t *gid,                   \
                                   const int64_t *top_row, const int64_t *order,              \
-                                  const double *upper, int64_t width, int64_t r0,            \
+                                  const float *upper, int64_t width, int64_t r0,             \
                                   int64_t r1,                                                \
                                   int k, int soft, int by_distance, double radius_d,         \
                                   double *best_key, uint32_t *best_code,                     \
@@ -61,8 +62,8 @@ static inline uint32_t descending_code(float key) {
       const int64_t ly0 = r0 > top ? r0 - top : 0;                                          \
       const int64_t ly1 = r1 - top < nb[M + f] ? r1 - top : nb[M + f];                      \
       if (ly0 >= ly1) continue; /* the box misses rows r0 <= r < r1 */                      \
-      const double ub = bounded ? upper[f] : 0;                                             \
-      const uint32_t ub_code = descending_code((float)ub);                                  \
+      const float ub = bounded ? upper[f] : 0;                                              \
+      const uint32_t ub_code = descending_code(ub);                                         \
       const T x0 = X[f], x1 = X[M + f], x2 = X[2 * M + f];                                  \
       const T y0 = Y[f], y1 = Y[M + f], y2 = Y[2 * M + f];                                  \
       const T area = A[f], sg = area > 0 ? (T)1 : (T)-1, absa = area > 0 ? area : -area;    \
@@ -84,7 +85,8 @@ static inline uint32_t descending_code(float key) {
         for (int64_t lx = 0; lx < nx; ++lx) {                                               \
           const int64_t p = prow + lx;                                                      \
           if (bounded) { /* the face cannot reach this pixel's top k */                     \
-            if (k == 1 ? ub < best_key[p] : ub_code > best_code[p * k + k - 1]) continue;   \
+            if (k == 1 ? ub < (float)best_key[p] : ub_code > best_code[p * k + k - 1])      \
+              continue;                                                                     \
           }                                                                                 \
           const T px = C0X[f] + (T)lx;                                                      \
           const T dx0 = x0 - px, dx1 = x1 - px, dx2 = x2 - px;                              \

@@ -840,10 +840,8 @@ def _select_faces_native(lib, ft, dims, k, radius, soft, by_distance):
     top = torch.div(base, width, rounding_mode="floor")
     order = upper = None
     if soft and not by_distance:
-        # every key of a face is a convex combination of its vertex keys, up to rounding
-        kz = ft.kz.double()
-        upper = kz.amax(0) + 16 * torch.finfo(rows.dtype).eps * kz.abs().amax(0)
-        order = torch.sort(upper.float(), descending=True).indices
+        upper = _key_bounds(ft)[1].contiguous()
+        order = torch.sort(upper, descending=True).indices
     threads = _native.thread_count(npix)
     single = rows.dtype == torch.float32
     fn = lib.torchcam3d_select_faces_float if single else lib.torchcam3d_select_faces_double
