@@ -167,18 +167,24 @@ def _undistort_pixels_fused(
     return torch.stack((x, y), dim=-1).to(uv.dtype), valid
 
 
+def narrow_start(xd, yd, narrow, cw, steps: int):
+    """The fixed-point start and ``steps`` Newton steps in the precision ``narrow`` from the
+    wide planes ``xd, yd`` (``cw``: the wide coefficients); returns wide ``x, y``."""
+    cn = tuple(None if k is None else k.to(narrow) for k in cw)
+    xdn, ydn = xd.to(narrow), yd.to(narrow)
+    x, y = _fixed_point_start(xdn, ydn, cn)
+    for _ in range(steps):
+        ex, ey, a, b, d = bc_distort_jacobian(x, y, xdn, ydn, cn)
+        x, y = _newton_step(x, y, ex, ey, a, b, d)
+    return x.to(xd.dtype), y.to(xd.dtype)
+
+
 def undistort_planes(xd, yd, narrow, cw, r2max, iterations: int, tol_valid: float):
     """The compiled kernels' fixed-step undistortion of wide (float64 for lower precision
     input) planes ``xd, yd``: one fixed-point step and ``iterations - 1`` Newton steps in the
     input precision ``narrow``, the last Newton step and the validity test in the wide one.
     Returns wide ``x, y`` and ``valid``; ``cw``: the wide coefficients."""
-    cn = tuple(None if k is None else k.to(narrow) for k in cw)
-    xdn, ydn = xd.to(narrow), yd.to(narrow)
-    x, y = _fixed_point_start(xdn, ydn, cn)
-    for _ in range(iterations - 1):
-        ex, ey, a, b, d = bc_distort_jacobian(x, y, xdn, ydn, cn)
-        x, y = _newton_step(x, y, ex, ey, a, b, d)
-    x, y = x.to(xd.dtype), y.to(xd.dtype)
+    x, y = narrow_start(xd, yd, narrow, cw, iterations - 1)
     ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, cw)
     x, y = _newton_step(x, y, ex, ey, a, b, d)
     ex, ey, a, b, d = bc_distort_jacobian(x, y, xd, yd, cw)

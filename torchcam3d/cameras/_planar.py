@@ -1,6 +1,7 @@
 """The no-grad default path of :meth:`PinholeCamera.project` / ``unproject``: planar kernels.
 
-When no gradient is needed (and the backend is eager) the camera modules compute on
+When no gradient is needed (and the backend is not ``"compiled"``; the ``"native"`` backend
+sends ``unproject`` to its C kernel, :func:`_unproject_native`) the camera modules compute on
 *planes*: the pose transform writes ``x``, ``y``, ``z`` as three contiguous ``(N, P)``
 tensors (nine ``addcmul`` passes reading the interleaved ``(P, 3)`` input once per
 coordinate, instead of a ``(P, 3) @ (3, 3)`` batched GEMM whose inner size 3 runs far below
@@ -30,11 +31,10 @@ from ._kernels import (
     COMPILED_NEWTON_STEPS,
     _fixed_point_start,
     _max_abs,
-    _newton_step,
-    bc_distort_jacobian,
     bc_newton,
     compiled_kernels_enabled,
     maybe_compiled,
+    narrow_start,
     undistort_planes,
 )
 from .distortion import _tolerances, brown_conrady_max_radius2
@@ -82,8 +82,7 @@ def project_planar(T, points_world, intrinsics, distortion, chunk: int | None = 
     like = dict(dtype=points_world.dtype, device=points_world.device)
     r2max = None
     if distortion is not None:
-        _bc_coeffs(distortion)
-        r2max = brown_conrady_max_radius2(distortion)
+        r2max = brown_conrady_max_radius2(distortion)  # also checks the coefficient count
     if compiled_kernels_enabled():
         fn = maybe_compiled(_project_fused)
         pixels, depth, valid, finite = fn(points_world, R, t, intrinsics, distortion, r2max)
@@ -143,7 +142,7 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
         x, y = torch.sub(u, cx).div_(fx), torch.sub(v, cy).div_(fy)  # float64
         if distortion is not None:
             if pixels.dtype != x.dtype:  # the first steps in the input precision
-                start = _start_narrow(x, y, pixels.dtype, c_args)
+                start = narrow_start(x, y, pixels.dtype, c_args, 1)
             else:
                 start = _fixed_point_start(x, y, c_args)
             x, y, valid[:, s:e] = bc_newton(
@@ -159,17 +158,18 @@ def unproject_planar(T, pixels, depth, intrinsics, distortion, chunk: int | None
 
 def _unproject_native(lib, T, pixels, depth, intrinsics, distortion):
     """:func:`unproject_planar` by the C kernel ``torchcam3d/_csrc/unproject.c`` (the same
-    steps in double precision; the first Newton steps vectorised), in ranges of pixels taken
-    in turn by :func:`torch.get_num_threads` threads."""
+    steps, vectorised; for float32 input the start and the first Newton steps in float, the
+    stopping test and the polishing step in double), in ranges of pixels taken in turn by
+    :func:`torch.get_num_threads` threads."""
     n, p = T.shape[0], pixels.shape[-2]
     wide = dict(dtype=torch.float64, device=pixels.device)
     cams = torch.zeros(n, _CAM_STRIDE, **wide)
     cams[:, 0:4] = intrinsics[:, 0].to(**wide)
     cams[:, 12] = float("inf")
     if distortion is not None:
-        _bc_coeffs(distortion)  # checks the size; OpenCV's order is the kernel's
-        cams[:, 4:4 + distortion.shape[-1]] = distortion[:, 0].to(**wide)
+        # (the radius scan checks the coefficient count); OpenCV's order is the kernel's
         cams[:, 12] = brown_conrady_max_radius2(distortion).to(**wide).reshape(n)
+        cams[:, 4:4 + distortion.shape[-1]] = distortion[:, 0].to(**wide)
         tol, tol_valid = _tolerances(pixels)
     else:
         tol = tol_valid = 0.0
@@ -195,15 +195,6 @@ def _unproject_native(lib, T, pixels, depth, intrinsics, distortion):
 _CAM_STRIDE = 25
 #: Pixels (over all cameras) per range of the native kernel's threads.
 _NATIVE_PIECE = 1 << 16
-
-
-def _start_narrow(xd, yd, narrow, c):
-    """One fixed-point step and one Newton step in the input precision ``narrow``."""
-    xn, yn = xd.to(narrow), yd.to(narrow)
-    cn = tuple(None if k is None else k.to(narrow) for k in c)
-    x, y = _fixed_point_start(xn, yn, cn)
-    x, y = _newton_step(x, y, *bc_distort_jacobian(x, y, xn, yn, cn))
-    return x.to(xd.dtype), y.to(xd.dtype)
 
 
 # --------------------------------------------------------------------------- compiled backend
