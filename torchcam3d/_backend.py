@@ -1,18 +1,20 @@
 """The kernel backend: native C kernels (the default), eager PyTorch, or ``torch.compile``.
 
 - ``"native"`` (the default): the operations that have a C kernel (:mod:`torchcam3d._native`;
-  today the no-gradient ``PinholeCamera.unproject``) run it, built on first use with the
-  system C compiler and cached on disk; without a compiler they run their PyTorch kernels,
-  silently (:func:`torchcam3d.native_status` says which).  Everything else is eager PyTorch.
+  today the no-gradient ``PinholeCamera.unproject`` and the mesh rasteriser's face
+  selection) run it, built on first use with the system C compiler and cached on disk;
+  without a compiler they run their PyTorch kernels, silently
+  (:func:`torchcam3d.native_status` says which).  Everything else is eager PyTorch.
 - ``"eager"``: PyTorch kernels only.
 - ``"compiled"``: undistortion, the fused projection, the no-gradient
   ``PinholeCamera.project`` / ``unproject`` kernels and the soft mesh rasteriser's
   elementwise kernels go through :func:`torch.compile` (it needs a C++ compiler and costs
   tens of seconds on first use, cached on disk by PyTorch afterwards).
 
-Results agree across backends to rounding.  The environment variable
-``TORCHCAM3D_BACKEND`` sets the starting value (``TORCHCAM3D_COMPILE=1`` is the same as
-``TORCHCAM3D_BACKEND=compiled``).  Used as a context manager the change is scoped:
+Results agree across backends to rounding (the native face selection: bit for bit).  The
+environment variable ``TORCHCAM3D_BACKEND`` sets the starting value
+(``TORCHCAM3D_COMPILE=1`` is the same as ``TORCHCAM3D_BACKEND=compiled``).  Used as a
+context manager the change is scoped:
 
     >>> import torchcam3d as tc
     >>> with tc.set_backend("eager"):

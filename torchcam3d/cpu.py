@@ -38,6 +38,7 @@ from collections.abc import Iterator
 
 __all__ = ["prefer_passive_wait", "torch_threads"]
 
+
 def prefer_passive_wait() -> bool:
     """Ask OpenMP to put idle threads to sleep at once (``OMP_WAIT_POLICY=PASSIVE``).
 
