@@ -430,6 +430,13 @@ def drop_behind(path: str) -> str:
             f"{pts.shape[0] - used.size} points)")
 
 
+def _versus(a: dict, b: dict) -> tuple[float, float, float]:
+    """Final cost of ``a`` relative to the peer ``b``'s, and the peer's wall and CPU time over
+    ``a``'s (the speed-ups)."""
+    return ((a["cost"] - b["cost"]) / b["cost"], b["time_s"] / a["time_s"],
+            b["cpu_s"] / a["cpu_s"])
+
+
 def _cost(x, d):
     args = (d["camera_params"].shape[0], d["points"].shape[0], d["camera_index"],
             d["point_index"], d["observations"])
@@ -461,9 +468,7 @@ def main_ceres(args) -> None:
                       f"{r['cost']:.12g}  iterations {r['iterations']}  [{r['solver']}; "
                       f"{r['termination']}]")
             a, b = out["torchcam3d"], out["ceres"]
-            rel = (a["cost"] - b["cost"]) / b["cost"]
-            ratio = b["time_s"] / a["time_s"]
-            cpu_ratio = b["cpu_s"] / a["cpu_s"]
+            rel, ratio, cpu_ratio = _versus(a, b)
             print(f"  final cost torchcam3d vs Ceres: {rel:+.3e} (relative); speed-up {ratio:.2f}x "
                   f"wall, {cpu_ratio:.2f}x CPU time")
             rows.append((label, a, b, ratio, cpu_ratio, rel))
@@ -507,9 +512,7 @@ def main_scipy(args) -> None:
                       f"{r['termination']}]  load average {os.getloadavg()[0]:.1f}")
             if "scipy" in results:
                 a, b = results["torchcam3d"], results["scipy"]
-                rel = (a["cost"] - b["cost"]) / b["cost"]
-                ratio = b["time_s"] / a["time_s"]
-                cpu_ratio = b["cpu_s"] / a["cpu_s"]
+                rel, ratio, cpu_ratio = _versus(a, b)
                 print(f"  final cost torchcam3d vs scipy: {100 * rel:+.4f} %;  speed-up "
                       f"{ratio:.1f}x wall, {cpu_ratio:.1f}x CPU time")
                 rows.append((label, a["time_s"], b["time_s"], ratio, cpu_ratio, rel))

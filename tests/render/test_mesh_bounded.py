@@ -42,6 +42,25 @@ def _table(pix, z, faces, radius, height, width):
                                  radius=radius, height=height, width=width)
 
 
+def _bounded_scene(dtype, n_faces, height, width, sigma, seed, bound_seed, above=0.0):
+    """A random soup's face table at blur ``sigma``, random per-pixel lower bounds ``lb``
+    spanning the keys (a fifth of them ``-inf``, a fraction ``above`` of them ``+inf``), the
+    faces' upper key bounds and those bounds by global face id."""
+    pix, z, faces = _layers(dtype, n_faces, height, width, seed=seed)
+    radius = math.sqrt(sigma * math.log(1 / 1e-4 - 1))
+    ft = _table(pix, z, faces, radius, height, width)
+    lower, upper = mesh_mod._key_bounds(ft)
+    g = torch.Generator().manual_seed(bound_seed)
+    lb = (torch.rand(height * width, generator=g) * (float(upper.max()) - float(lower.min()))
+          + float(lower.min()))
+    lb[torch.rand(height * width, generator=g) < 0.2] = -math.inf
+    if above:
+        lb[torch.rand(height * width, generator=g) < above] = math.inf
+    up_by_gid = torch.full((faces.shape[0],), math.nan)
+    up_by_gid[ft.gid] = upper
+    return ft, radius, lb, upper, up_by_gid
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("sigma", [0.4, 1.6, 4.0])
 def test_bounded_grid_equals_the_grid_filtered_by_the_bound(dtype, sigma):
@@ -50,17 +69,8 @@ def test_bounded_grid_equals_the_grid_filtered_by_the_bound(dtype, sigma):
     # unpadded grids (faces of mixed box sizes) and with bounds of every kind (-inf, finite
     # near the keys, above every key)
     height, width = 23, 29
-    pix, z, faces = _layers(dtype, 70, height, width, seed=int(sigma * 10))
-    radius = math.sqrt(sigma * math.log(1 / 1e-4 - 1))
-    ft = _table(pix, z, faces, radius, height, width)
-    lower, upper = mesh_mod._key_bounds(ft)
-    g = torch.Generator().manual_seed(3)
-    lb = (torch.rand(height * width, generator=g) * (float(upper.max()) - float(lower.min()))
-          + float(lower.min()))
-    lb[torch.rand(height * width, generator=g) < 0.2] = -math.inf
-    lb[torch.rand(height * width, generator=g) < 0.1] = math.inf
-    up_by_gid = torch.full((faces.shape[0],), math.nan)
-    up_by_gid[ft.gid] = upper
+    ft, radius, lb, upper, up_by_gid = _bounded_scene(dtype, 70, height, width, sigma,
+                                                      int(sigma * 10), 3, above=0.1)
     n = ft.nb
     same = torch.nonzero((n[0] == n[0, 0]) & (n[1] == n[1, 0])).squeeze(-1)
     kept = 0
@@ -82,16 +92,8 @@ def test_flat_pairs_with_the_bound_equal_the_flat_pairs_filtered(dtype, sigma):
     # the flat (face, pixel) pair lists test the bound before gathering the faces' rows: the
     # same candidates, keys and order as the unbounded lists filtered by the bound
     height, width = 19, 17
-    pix, z, faces = _layers(dtype, 90, height, width, seed=int(sigma * 100))
-    radius = math.sqrt(sigma * math.log(1 / 1e-4 - 1))
-    ft = _table(pix, z, faces, radius, height, width)
-    lower, upper = mesh_mod._key_bounds(ft)
-    g = torch.Generator().manual_seed(5)
-    lb = (torch.rand(height * width, generator=g) * (float(upper.max()) - float(lower.min()))
-          + float(lower.min()))
-    lb[torch.rand(height * width, generator=g) < 0.2] = -math.inf
-    up_by_gid = torch.full((faces.shape[0],), math.nan)
-    up_by_gid[ft.gid] = upper
+    ft, radius, lb, upper, up_by_gid = _bounded_scene(dtype, 90, height, width, sigma,
+                                                      int(sigma * 100), 5)
     sel = torch.arange(ft.gid.numel())
     cnt = ft.nb[0] * ft.nb[1]
     pid, key, gid = mesh_mod._flat_candidates(ft, sel, cnt, radius, True, False, width)
