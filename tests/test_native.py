@@ -161,3 +161,16 @@ def test_parallel_ranges_hand_out_pieces_to_free_threads():
     held = ran[0]
     assert [s for s, t in ran.items() if t == held] == [0]
     assert _native.parallel_ranges(lambda s, e: e - s, 5, 2, pieces=50) == [1] * 5
+
+
+def test_set_backend_refuses_unknown_names_and_scopes():
+    before = tc.get_backend()
+    with pytest.raises(ValueError, match="backend must be one of"):
+        tc.set_backend("fast")
+    assert tc.get_backend() == before  # a refused name changes nothing
+    with tc.set_backend("eager"):
+        assert tc.get_backend() == "eager"
+        with tc.set_backend("native"):
+            assert tc.get_backend() == "native"
+        assert tc.get_backend() == "eager"
+    assert tc.get_backend() == before
