@@ -50,6 +50,17 @@ _SOURCES = {
          for t in ("float", "double")},
         ["-ffp-contract=off"],
     ),
+    "geometry": (
+        {"torchcam3d_h_errors": [_I64, _P, _P, _P, _I64, _P, _I64, _P, _INT, _F64],
+         "torchcam3d_pnp_errors": [_I64, _P, _P, _P, _I64, _P, _I64, _P, _INT, _F64],
+         "torchcam3d_h_minimal": [_I64, _P, _P, _P, _P, _P, _P, _P],
+         "torchcam3d_h_prepare": [_I64, _P, _P, _P, _P, _P, _P, _P, _P],
+         "torchcam3d_h_gram": [_P, _P, _P, _I64, _P, _P],
+         "torchcam3d_dlt_gram": [_P, _P, _I64, _P, _P],
+         "torchcam3d_pnp_gram": [_P, _P, _P, _I64, _P, _P, _P],
+         "torchcam3d_p3p": [_I64, _P, _P, _P, _P, _P, _P]},
+        ["-ffp-contract=fast"],
+    ),
 }
 
 _LOCK = threading.Lock()
@@ -176,7 +187,7 @@ def native_status() -> dict[str, str]:
     Examples:
         >>> import torchcam3d as tc
         >>> sorted(tc.native_status())
-        ['mesh_select', 'unproject']
+        ['geometry', 'mesh_select', 'unproject']
     """
     for name in _SOURCES:
         load(name)

@@ -3,6 +3,7 @@ normalisation, and a vectorised RANSAC / LMedS engine."""
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import functools
 import math
@@ -12,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .. import _native
+from .._backend import get_backend
 from .._checks import (
     ShapeError,
     check_finite,
@@ -43,10 +46,61 @@ __all__ = [
     "without_autograd",
     "single_threaded",
     "SINGLE_THREAD_POINTS",
+    "native_geometry",
+    "native_errors",
+    "native_gram",
 ]
 
 ROBUST_METHODS = ("ransac", "lmeds")
 _PRE = 100  # points of the bail-out pre-test
+
+
+def native_geometry(*tensors: torch.Tensor) -> ctypes.CDLL | None:
+    """The estimators' C kernels (``torchcam3d/_csrc/geometry.c``) when the backend is
+    ``"native"``, every tensor is a float64 CPU tensor and the kernels are built; else ``None``
+    and the PyTorch kernels run (float32 and other devices always take them)."""
+    if get_backend() != "native":
+        return None
+    if any(t.dtype != torch.float64 or t.device.type != "cpu" for t in tensors):
+        return None
+    return _native.load("geometry")
+
+
+#: The score modes of the C error kernels (``geometry.c``): the key of :func:`_score_all`.
+_NATIVE_SCORES = {"msac": 1, "ransac": 2}
+
+
+def native_errors(fn, models: torch.Tensor, cols: tuple, n: int, sel: torch.Tensor | None,
+                  method: str | None = None, thr2: float = 0.0) -> torch.Tensor:
+    """Squared errors ``(K, M)`` of ``models (K, ...)`` by the C kernel ``fn`` (the
+    ``*_errors`` functions of ``geometry.c``) on the point columns ``cols`` (contiguous
+    ``(d, n)`` tensors), at the indices ``sel`` or at all ``n`` points; with ``method``
+    ("msac" or "ransac") the scores ``(K,)`` of :func:`_score_all` instead, without the error
+    matrix."""
+    models = models.contiguous()
+    k = models.shape[0]
+    if sel is not None:
+        sel = sel.contiguous()
+    m = n if sel is None else sel.shape[0]
+    out = torch.empty(k, m, dtype=torch.float64) if method is None else torch.empty(
+        k, dtype=torch.float64)
+    fn(k, models.data_ptr(), *(c.data_ptr() for c in cols), n,
+       None if sel is None else sel.data_ptr(), m, out.data_ptr(),
+       0 if method is None else _NATIVE_SCORES[method], thr2)
+    return out
+
+
+def native_gram(size: int):
+    """``(buffer, read)``: a ctypes buffer for a ``(size, size)`` Gram matrix written by a C
+    kernel, and ``read()`` that returns a copy of it as a NumPy array (the host-side
+    refinements' normal equations)."""
+    buf = (ctypes.c_double * (size * size))()
+    view = np.ctypeslib.as_array(buf).reshape(size, size)
+
+    def read() -> np.ndarray:
+        return view.copy()
+
+    return buf, read
 
 
 def to_homogeneous(x: torch.Tensor) -> torch.Tensor:
@@ -333,7 +387,8 @@ def _pretest(models, error_fn, n, thr2, ratio, generator):
     return models[keep]
 
 
-def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers, steps=4):
+def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers, steps=4,
+                        score_fn=None):
     score, model, err = best
     for _ in range(steps):
         if method != "lmeds":
@@ -342,13 +397,16 @@ def _local_optimisation(best, local_fit, error_fn, method, thr2, n, min_inliers,
             med = float(err.median())
             sigma = 2.5 * 1.4826 * (1 + 5.0 / max(n - min_inliers + 1, 1)) * math.sqrt(med)
             mask = err <= sigma * sigma
-        if int(mask.sum()) < min_inliers:
+        if int(mask.count_nonzero()) < min_inliers:
             break
         cand = local_fit(mask)
         if not bool(torch.isfinite(cand).all()):
             break
         cerr = _finite_errors(error_fn(cand[None], None)[0])
-        cscore = _score(cerr, method, thr2, n)
+        if score_fn is not None and method != "lmeds":
+            cscore = float(score_fn(cand[None], method, thr2)[0])
+        else:
+            cscore = _score(cerr, method, thr2, n)
         if cscore <= score:
             break
         score, model, err = cscore, cand, cerr
@@ -373,6 +431,7 @@ def ransac(
     first_chunk: int | None = None,
     local_steps: int = 4,
     local_on: str = "best",
+    score_fn: Callable[[torch.Tensor, str, float], torch.Tensor] | None = None,
 ) -> RansacOutcome:
     """Vectorised hypothesise-and-verify.
 
@@ -404,6 +463,9 @@ def ransac(
             model so far, local optimisations included) or "sample" (it beats the best
             minimal-sample hypothesis so far: more local optimisations, each from a better
             sample; the pre-test then compares with that hypothesis' inlier ratio).
+        score_fn: optional ``score_fn(models (K', ...), method, thr2) -> (K',)``, the scores
+            of :func:`_score_all` for ``method`` "msac" or "ransac" computed without the
+            error matrix (a fused kernel); the best model's errors are then computed again.
 
     Returns:
         :class:`RansacOutcome`.  LMedS inliers use OpenCV's robust threshold
@@ -448,28 +510,34 @@ def ransac(
             if models.shape[0] == 0:
                 continue
         groups: list = []
-        key = _score_all(models, error_fn, key_method, thr2, n, errors=groups)
+        if score_fn is not None and key_method != "lmeds":
+            key = score_fn(models, key_method, thr2)
+        else:
+            key = _score_all(models, error_fn, key_method, thr2, n, errors=groups)
         j = int(key.argmax())
         score = float(key[j])
         new_raw = local_on == "sample" and score > raw_best
         if best is None or score > best[0] or new_raw:
-            size = groups[0].shape[0]
-            err = _finite_errors(groups[j // size][j % size])
+            if groups:
+                size = groups[0].shape[0]
+                err = _finite_errors(groups[j // size][j % size])
+            else:
+                err = _finite_errors(error_fn(models[j:j + 1], None)[0])
             cand = (score, models[j], err)
             if new_raw:
                 raw_best = score
                 if method == "ransac":
-                    raw_ratio = float((err <= thr2).sum()) / n
+                    raw_ratio = float((err <= thr2).count_nonzero()) / n
             if local_fit is not None:
                 cand = _local_optimisation(
                     cand, local_fit, error_fn, key_method, thr2, n, min_inliers or sample_size + 1,
-                    local_steps,
+                    local_steps, score_fn,
                 )
             if best is not None and not cand[0] > best[0]:
                 continue
             best = cand
             if method == "ransac":
-                ratio = float((best[2] <= thr2).sum()) / n
+                ratio = float((best[2] <= thr2).count_nonzero()) / n
                 best_ratio = ratio
                 required = min(
                     required, _required_iterations(ratio, sample_size, confidence, max_iterations)

@@ -10,11 +10,13 @@ by :func:`warp_image`.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
 
 from .._checks import check_finite, check_rank, check_shape, validate_args
@@ -24,6 +26,9 @@ from ._common import (
     ROBUST_METHODS,
     check_correspondences,
     hartley_normalisation,
+    native_errors,
+    native_geometry,
+    native_gram,
     ransac,
     refine_on_host,
     single_threaded,
@@ -93,10 +98,18 @@ def homography_transfer_error(
     return du * du + dv * dv
 
 
-def _transfer_error_batch(H: torch.Tensor, hom1: torch.Tensor, p2t: torch.Tensor) -> torch.Tensor:
+def _transfer_error_batch(
+    H: torch.Tensor, hom1: torch.Tensor, p2t: torch.Tensor, sel: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Squared transfer errors ``(K, N)`` of ``H (K, 3, 3)`` for points given as columns:
-    ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of image 2.  One
-    batched matmul and a few in-place passes (the hypothesis scoring of RANSAC)."""
+    ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of image 2 (the
+    columns ``sel`` only, when given).  One batched matmul and a few in-place passes (the
+    hypothesis scoring of RANSAC), or the C kernel ``torchcam3d_h_errors``."""
+    lib = native_geometry(H, hom1)
+    if lib is not None:
+        return native_errors(lib.torchcam3d_h_errors, H, (hom1, p2t), hom1.shape[1], sel)
+    if sel is not None:
+        hom1, p2t = hom1[:, sel], p2t[:, sel]
     P = H @ hom1  # (K, 3, N)
     uv = P[:, :2]
     uv /= P[:, 2:]
@@ -112,6 +125,13 @@ def _scale_h(H: torch.Tensor) -> torch.Tensor:
     ok = h22.abs() > 1e-12 * fro
     denom = torch.where(ok, h22, fro)
     return H / denom
+
+
+def _scale_h_host(h: list) -> list:
+    """:func:`_scale_h` of one homography given as its nine entries (host floats)."""
+    fro = math.sqrt(sum(v * v for v in h))
+    denom = h[8] if abs(h[8]) > 1e-12 * fro else fro
+    return [v / denom for v in h]
 
 
 def _dlt_rows(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
@@ -155,8 +175,13 @@ def _dlt_normal_matrix(F: torch.Tensor, weights: torch.Tensor | None = None) -> 
     """``A^T A (..., 9, 9)`` of the DLT rows of the points whose features are ``F (..., 9,
     N)`` (:func:`_dlt_features`), each point weighted by ``weights (N,)`` (a mask: the
     inliers) when given: one Gram matrix and one fixed linear map."""
-    G = (F if weights is None else F * weights) @ F.transpose(-1, -2)
-    return (G.flatten(-2) @ _normal_map(F.dtype, F.device)).unflatten(-1, (9, 9))
+    return _normal_from_gram((F if weights is None else F * weights) @ F.transpose(-1, -2))
+
+
+def _normal_from_gram(G: torch.Tensor) -> torch.Tensor:
+    """``A^T A (..., 9, 9)`` of the DLT rows from the Gram matrix ``G (..., 9, 9)`` of their
+    features (:func:`_normal_map`)."""
+    return (G.flatten(-2) @ _normal_map(G.dtype, G.device)).unflatten(-1, (9, 9))
 
 
 def _dlt_normalised(x1: torch.Tensor, x2: torch.Tensor, fast: bool = False) -> torch.Tensor:
@@ -326,9 +351,10 @@ def _refine_lm(
 
 def _normal_equations_h(G: list) -> list:
     """``[A | -J^T r]`` (8 x 9 nested lists) of the transfer error w.r.t. h11..h32
-    from the Gram matrix ``G = F F^T`` of the per-point rows ``F = (g, u g_xy, v g_xy, r_u,
-    r_v)`` with ``g = (x, y, 1) / w``: the Jacobian rows are ``(g, 0, -u g_xy)`` and
-    ``(0, g, -v g_xy)``, so every entry of ``J^T J`` and ``J^T r`` is a (sum of) entry of ``G``."""
+    from the Gram matrix ``G = F F^T`` (nested lists) of the per-point rows ``F = (g, u g_xy,
+    v g_xy, r_u, r_v)`` with ``g = (x, y, 1) / w``: the Jacobian rows are ``(g, 0, -u g_xy)``
+    and ``(0, g, -v g_xy)``, so every entry of ``J^T J`` and ``J^T r`` is a (sum of) entry of
+    ``G``.  The refinement applies it as the linear map :func:`_normal_equations_map`."""
     A = [[0.0] * 9 for _ in range(8)]
     for i in range(3):
         for j in range(3):
@@ -344,33 +370,60 @@ def _normal_equations_h(G: list) -> list:
     return A
 
 
-def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10):
+@functools.lru_cache(maxsize=1)
+def _normal_equations_map() -> np.ndarray:
+    """``(81, 72)``: ``vec([A | -J^T r]) = vec(G) @ map``, :func:`_normal_equations_h` applied
+    to the unit matrices (one small matmul per linearisation instead of the nested loops)."""
+    rows = []
+    for k in range(81):
+        unit = [[1.0 if 9 * i + j == k else 0.0 for j in range(9)] for i in range(9)]
+        rows.append([v for row in _normal_equations_h(unit) for v in row])
+    return np.array(rows)
+
+
+def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10, mask=None):
     """Minimise the forward transfer error ``sum ||x2 - H x1||^2`` over the eight entries of
     ``H`` with ``H[2, 2] = 1`` (OpenCV's refinement) by the library's Levenberg-Marquardt loop
     (:func:`~torchcam3d.geometry._common.refine_on_host`, nearly undamped); values only.
     Points as columns: ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of
-    image 2.  Each evaluation is one ``(9, 9)`` Gram matrix of per-point rows (one matmul),
-    read to the host: it holds the cost and the normal equations
-    (:func:`_normal_equations_h`); the damped steps are solved there."""
+    image 2; those of ``mask (N,)`` only when given.  Each evaluation is one ``(9, 9)`` Gram
+    matrix of per-point rows (one matmul, or the C kernel ``torchcam3d_h_gram``), read to the
+    host: it holds the cost and the normal equations (:func:`_normal_equations_h`); the damped
+    steps are solved there."""
     with torch.no_grad():
         dt, dev = hom1.dtype, hom1.device
+        lib = native_geometry(hom1, p2t)
+        if lib is not None:
+            hom1, p2t = hom1.contiguous(), p2t.contiguous()
+            mask = None if mask is None else mask.contiguous()
+            buf, read = native_gram(9)
+            args = (hom1.data_ptr(), p2t.data_ptr(), hom1.shape[1],
+                    None if mask is None else mask.data_ptr(), buf)
 
-        def evaluate(h):  # state (h, Gram matrix) and cost at the 9 entries h of H
-            P = torch.tensor(h, dtype=dt, device=dev).reshape(3, 3) @ hom1
-            iw = P[2:].reciprocal()
-            g = hom1 * iw
-            uv = P[:2] * iw
-            F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), uv - p2t])  # (9, N)
-            G = (F @ F.T).tolist()
-            return (h, G), 0.5 * (G[7][7] + G[8][8])
+            def evaluate(h):
+                lib.torchcam3d_h_gram((ctypes.c_double * 9)(*h), *args)
+                G = read()
+                return (h, G), 0.5 * float(G[7, 7] + G[8, 8])
+        else:
+            if mask is not None:
+                hom1, p2t = hom1[:, mask], p2t[:, mask]
 
-        h0 = _scale_h(H).reshape(-1).tolist()
+            def evaluate(h):  # state (h, Gram matrix) and cost at the 9 entries h of H
+                P = torch.tensor(h, dtype=dt, device=dev).reshape(3, 3) @ hom1
+                iw = P[2:].reciprocal()
+                g = hom1 * iw
+                uv = P[:2] * iw
+                F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), uv - p2t])  # (9, N)
+                G = (F @ F.T).numpy()
+                return (h, G), 0.5 * float(G[7, 7] + G[8, 8])
+
+        h0 = _scale_h_host(H.reshape(-1).tolist())
         h0[8] = 1.0
         state, cost = evaluate(h0)
 
         def linearize(state):
-            Ab = _normal_equations_h(state[1])
-            return [row[:8] for row in Ab], [-row[8] for row in Ab]  # J^T J, J^T r
+            Ab = (state[1].reshape(81) @ _normal_equations_map()).reshape(8, 9)
+            return Ab[:, :8], -Ab[:, 8]  # J^T J, J^T r
 
         def retract(state, d, _):
             return evaluate([a + b for a, b in zip(state[0], [*d, 0.0], strict=True)])
@@ -391,18 +444,16 @@ def _refine_with_reselection(H, hom1, p2t, inl, thr2):
     final inliers and the squared transfer errors of all points at the returned homography
     (``None`` when the last refinement moved it after they were computed)."""
     with torch.no_grad():
-        both = torch.cat([hom1, p2t])  # one gather per inlier set
 
         def refine(H, inl, steps):
-            sel = both[:, inl]
-            return _gauss_newton_h(H, sel[:3], sel[3:], steps)
+            return _gauss_newton_h(H, hom1, p2t, steps, mask=inl)
 
         H = refine(H, inl, 2)
         converged, err = False, None
         for _ in range(3):
             err = _transfer_error_batch(H[None], hom1, p2t)[0]
             new = err <= thr2
-            if int(new.sum()) <= 4 or torch.equal(new, inl):
+            if int(new.count_nonzero()) <= 4 or torch.equal(new, inl):
                 break
             inl = new
             H = refine(H, inl, 30)
@@ -411,6 +462,23 @@ def _refine_with_reselection(H, hom1, p2t, inl, thr2):
             H = refine(H, inl, 30)
             err = None
     return H, inl, err
+
+
+def _prepare_native(lib, points1, points2):
+    """Hartley's normalisation of both point sets and the pixels as columns by the C kernel
+    ``torchcam3d_h_prepare``: ``T1, T2^-1 (3, 3)``, the normalised points ``x1n, x2n (N,
+    2)``, ``hom1 (3, N)`` and ``p2t (2, N)``."""
+    n = points1.shape[0]
+    p1, p2 = points1.detach().contiguous(), points2.detach().contiguous()
+    f64 = dict(dtype=torch.float64)
+    T, T2inv = torch.empty(2, 3, 3, **f64), torch.empty(3, 3, **f64)
+    xn = torch.empty(2, n, 2, **f64)
+    hom1, p2t, dist = torch.empty(3, n, **f64), torch.empty(2, n, **f64), torch.empty(2, **f64)
+    lib.torchcam3d_h_prepare(n, p1.data_ptr(), p2.data_ptr(), T.data_ptr(), T2inv.data_ptr(),
+                             xn.data_ptr(), hom1.data_ptr(), p2t.data_ptr(), dist.data_ptr())
+    if not bool((dist > 0).all()):
+        raise ValueError("all points coincide; cannot normalise them")
+    return T[0], T2inv, xn[0], xn[1], hom1, p2t
 
 
 @single_threaded
@@ -474,17 +542,31 @@ def find_homography(
         inl = torch.ones(err.shape, dtype=torch.bool, device=err.device)
         return HomographyResult(H, inl, err.sqrt(), err.mean(-1).sqrt(), 0)
     n = check_correspondences(points1, points2, 4, batched=False)
-    both = torch.stack([points1, points2])
-    T = hartley_normalisation(both)  # both at once: (2, 3, 3)
-    x1n, x2n = torch.addcmul(T[:, None, :2, 2], both, T[:, None, None, 0, 0]).unbind(0)  # s x + t
-    T1, T2 = T.unbind(0)
-    T2inv = torch.linalg.inv(T2)
-
-    hom1 = to_homogeneous(points1).T.contiguous()  # (3, N)
-    p2t = points2.T.contiguous()  # (2, N)
+    lib = native_geometry(points1, points2)
+    if lib is None:
+        both = torch.stack([points1, points2])
+        T = hartley_normalisation(both)  # both at once: (2, 3, 3)
+        x1n, x2n = torch.addcmul(T[:, None, :2, 2], both, T[:, None, None, 0, 0]).unbind(0)
+        T1, T2 = T.unbind(0)
+        T2inv = torch.linalg.inv(T2)
+        hom1 = to_homogeneous(points1).T.contiguous()  # (3, N)
+        p2t = points2.T.contiguous()  # (2, N)
+    else:  # the same in one C call
+        T1, T2inv, x1n, x2n, hom1, p2t = _prepare_native(lib, points1, points2)
+        T1_np, T2inv_np = T1.numpy(), T2inv.numpy()
+        normal_map = _normal_map(torch.float64, T1.device).numpy()
+        buf, read = native_gram(9)
 
     def solver(idx):
         idx = idx.to(points1.device)
+        if lib is not None:  # _minimal_4point and the checks below, in C
+            idx = idx.contiguous()
+            Hp = torch.empty(idx.shape[0], 3, 3, dtype=torch.float64)
+            ok = torch.empty(idx.shape[0], dtype=torch.bool)
+            lib.torchcam3d_h_minimal(idx.shape[0], idx.data_ptr(), x1n.data_ptr(),
+                                     x2n.data_ptr(), T1.data_ptr(), T2inv.data_ptr(),
+                                     Hp.data_ptr(), ok.data_ptr())
+            return Hp, ok
         Hn, ok = _minimal_4point(x1n[idx], x2n[idx])  # (K, 3, 3)
         Hp = T2inv @ Hn @ T1
         # a sample with three collinear points gives a singular H (normalised coordinates)
@@ -493,14 +575,21 @@ def find_homography(
         return Hp, ok & regular & torch.isfinite(Hp).flatten(-2).all(-1)
 
     def errors(Hs, sel=None):
-        if sel is None:
-            return _transfer_error_batch(Hs, hom1, p2t)
-        return _transfer_error_batch(Hs, hom1[:, sel], p2t[:, sel])
+        return _transfer_error_batch(Hs, hom1, p2t, sel)
+
+    def scores(Hs, key, thr2):  # RANSAC's scores in the C kernel, without the error matrix
+        return native_errors(lib.torchcam3d_h_errors, Hs, (hom1, p2t), n, None, key, thr2)
 
     features = None
 
     def local_fit(mask):  # LO-RANSAC: DLT on the inliers of a new best model
         nonlocal features
+        if lib is not None:  # the Gram matrix in C, the 9x9 eigenproblem on the host
+            lib.torchcam3d_dlt_gram(x1n.data_ptr(), x2n.data_ptr(), n,
+                                    mask.contiguous().data_ptr(), buf)
+            AtA = (read().reshape(81) @ normal_map).reshape(9, 9)
+            h = np.linalg.eigh(AtA)[1][:, 0].reshape(3, 3)
+            return torch.from_numpy(T2inv_np @ h @ T1_np)
         if features is None:  # the DLT features of every point, built on the first call
             features = _dlt_features(x1n, x2n)
         h = torch.linalg.eigh(_dlt_normal_matrix(features, mask)).eigenvectors[:, 0]
@@ -522,13 +611,15 @@ def find_homography(
             # one round covers the adaptive count up to ~50 % outliers (99.5 %: 82 samples)
             first_chunk=_FIRST_ROUND,
             local_steps=_LO_STEPS,
+            score_fn=None if lib is None else scores,
         )
         inl = out.inliers
         thr2 = float(threshold) ** 2 if method == "ransac" else float(out.errors[inl].max())
-    if int(inl.sum()) < 4:
+    count = int(inl.count_nonzero())
+    if count < 4:
         raise ValueError("fewer than 4 inliers; no homography is supported by the data")
     err = None
-    if refine and int(inl.sum()) > 4:
+    if refine and count > 4:
         H, inl, err = _refine_with_reselection(out.model, hom1, p2t, inl, thr2)
         H1 = _attach_h_gradients(H, H, points1, points2, inl)
         if H1 is not H:
@@ -538,7 +629,7 @@ def find_homography(
             for _ in range(3):  # local optimisation: refit on the inliers until the set is stable
                 H = _dlt(points1[inl], points2[inl], fast=True)
                 new = homography_transfer_error(H, points1, points2) <= thr2
-                if torch.equal(new, inl) or int(new.sum()) < 4:
+                if torch.equal(new, inl) or int(new.count_nonzero()) < 4:
                     break
                 inl = new
         H = _dlt(points1[inl], points2[inl])

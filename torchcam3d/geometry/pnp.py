@@ -13,6 +13,7 @@ re-selected at the refined pose and the refinement repeated while the set change
 
 from __future__ import annotations
 
+import ctypes
 import functools
 from dataclasses import dataclass
 from typing import Literal
@@ -34,6 +35,9 @@ from ..cameras.jacobians import pinhole_project_jacobians, pose_jacobian_from_po
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
     check_intrinsics,
+    native_errors,
+    native_geometry,
+    native_gram,
     ransac,
     refine_on_host,
     rodrigues_host,
@@ -88,11 +92,19 @@ def reprojection_errors(
     return torch.where(z > 0, e, torch.full_like(e, float("inf")))
 
 
-def _reprojection_errors_cols(C: torch.Tensor, Xh: torch.Tensor, xt: torch.Tensor) -> torch.Tensor:
+def _reprojection_errors_cols(
+    C: torch.Tensor, Xh: torch.Tensor, xt: torch.Tensor, sel: torch.Tensor | None = None
+) -> torch.Tensor:
     """Squared reprojection errors ``(K, N)`` of camera matrices ``C = K [R | t] (K, 3, 4)``
     (zero skew, ``K[2] = (0, 0, 1)``) for points as columns, ``Xh (4, N)`` homogeneous and
-    ``xt (2, N)`` pixels; ``inf`` behind the camera.  One batched matmul and in-place passes
-    (RANSAC scoring)."""
+    ``xt (2, N)`` pixels (the columns ``sel`` only, when given); ``inf`` behind the camera.
+    One batched matmul and in-place passes (RANSAC scoring), or the C kernel
+    ``torchcam3d_pnp_errors``."""
+    lib = native_geometry(C, Xh)
+    if lib is not None:
+        return native_errors(lib.torchcam3d_pnp_errors, C, (Xh, xt), Xh.shape[1], sel)
+    if sel is not None:
+        Xh, xt = Xh[:, sel], xt[:, sel]
     P = C @ Xh  # (K, 3, N)
     z = P[:, 2]
     uv = P[:, :2]
@@ -308,7 +320,7 @@ def _jt_tables(dtype, device):
             torch.tensor(_JT_SIGNS, dtype=dtype, device=device), jac)
 
 
-def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
+def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10, mask=None):
     """Minimise the squared reprojection error of ``cam_from_world T (4, 4)`` on points given
     as columns, ``Xh (4, N)`` homogeneous and ``xt (2, N)`` pixels, by the library's
     Levenberg-Marquardt loop (:func:`~torchcam3d.geometry._common.refine_on_host`, nearly
@@ -316,29 +328,47 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10):
 
     The one-pose problem is bound by the number of tensor operations, so its linearisation is
     written for it: the normal equations, gradient and cost come from one ``(7, 7)`` Gram
-    matrix of ``[J | r]`` (one matmul), and the update is ``T <- [exp(w) | rho] T`` (the left
-    perturbation of :func:`_refine_pose_lm`) with Rodrigues' formula evaluated on the host."""
+    matrix of ``[J | r]`` (one matmul, or the C kernel ``torchcam3d_pnp_gram``), and the
+    update is ``T <- [exp(w) | rho] T`` (the left perturbation of :func:`_refine_pose_lm`)
+    with Rodrigues' formula evaluated on the host.  Only the points of ``mask (N,)`` when
+    given."""
     with torch.no_grad():
         dt, dev = Xh.dtype, Xh.device
-        f, cx = K.diagonal()[:2, None], K[:2, 2:] - xt
-        rows, signs, jac = _jt_tables(dt, dev)
-        scale = (signs * torch.where(jac, f.T, 1.0))[..., None]  # f_u, f_v on the J rows
+        lib = native_geometry(Xh, xt, K)
+        if lib is not None:
+            Xh, xt = Xh.contiguous(), xt.contiguous()
+            mask = None if mask is None else mask.contiguous()
+            fc = (ctypes.c_double * 4)(*K[[0, 1, 0, 1], [0, 1, 2, 2]].tolist())
+            buf, read = native_gram(7)
+            args = (Xh.data_ptr(), xt.data_ptr(), Xh.shape[1],
+                    None if mask is None else mask.data_ptr(), fc, buf)
 
-        def evaluate(T):  # state (T on the host, Gram matrix of [J | r]) and cost
-            Xc = torch.as_tensor(T[:3], dtype=dt, device=dev) @ Xh
-            iz = Xc[2:].reciprocal()
-            n = Xc[:2] * iz
-            r = torch.addcmul(cx, n, f)
-            atoms = torch.cat([n * iz, iz, n, n[:1] * n[1:], 1 + n.square(), r])  # (10, N)
-            Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
-            M = (Jt @ Jt.T).tolist()
-            return (T, M), 0.5 * M[6][6]
+            def evaluate(T):
+                lib.torchcam3d_pnp_gram((ctypes.c_double * 12)(*T[:3].ravel().tolist()), *args)
+                M = read()
+                return (T, M), 0.5 * float(M[6, 6])
+        else:
+            if mask is not None:
+                Xh, xt = Xh[:, mask], xt[:, mask]
+            f, cx = K.diagonal()[:2, None], K[:2, 2:] - xt
+            rows, signs, jac = _jt_tables(dt, dev)
+            scale = (signs * torch.where(jac, f.T, 1.0))[..., None]  # f_u, f_v on the J rows
+
+            def evaluate(T):  # state (T on the host, Gram matrix of [J | r]) and cost
+                Xc = torch.as_tensor(T[:3], dtype=dt, device=dev) @ Xh
+                iz = Xc[2:].reciprocal()
+                n = Xc[:2] * iz
+                r = torch.addcmul(cx, n, f)
+                atoms = torch.cat([n * iz, iz, n, n[:1] * n[1:], 1 + n.square(), r])  # (10, N)
+                Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
+                M = (Jt @ Jt.T).numpy()
+                return (T, M), 0.5 * float(M[6, 6])
 
         state, cost = evaluate(T.detach().cpu().double().numpy())
 
         def linearize(state):
             M = state[1]
-            return [row[:6] for row in M[:6]], M[6][:6]  # J^T J, J^T r
+            return M[:6, :6], M[6, :6]  # J^T J, J^T r
 
         def retract(state, d, _):
             dR = rodrigues_host(d[3:])
@@ -504,18 +534,16 @@ def _refine_with_reselection(T, X, x, Xh, xt, K, inl, threshold):
     points at the returned pose (``None`` when the pose moved after they were computed)."""
     thr2 = float(threshold) ** 2
     with torch.no_grad():
-        both = torch.cat([Xh, xt])  # one gather per inlier set
 
         def refine(T, inl, steps):
-            sel = both[:, inl]
-            return _gauss_newton_pose(T, sel[:4], sel[4:], K, steps)[0]
+            return _gauss_newton_pose(T, Xh, xt, K, steps, mask=inl)[0]
 
         T = refine(T, inl, 2)
         converged, err = False, None
         for _ in range(3):
             err = _reprojection_errors_cols((K @ T[:3])[None], Xh, xt)[0]
             new = err <= thr2
-            if int(new.sum()) < int(inl.sum()) or bool((new == inl).all()):
+            if int(new.count_nonzero()) < int(inl.count_nonzero()) or torch.equal(new, inl):
                 break
             inl = new
             T = refine(T, inl, 30)
@@ -537,9 +565,20 @@ def _ransac_pose(
     s = 3 if minimal == "p3p" else (4 if init == "homography" else (6 if init == "dlt" else 5))
     wide = torch.promote_types(X.dtype, torch.float64)  # p3p's quartic needs float64
     Xw, xw, Kw = X.to(wide), x.to(wide), K.to(wide)
+    lib = native_geometry(X, x, K) if minimal == "p3p" else None
+    if lib is not None:
+        Xw, xw = Xw.contiguous(), xw.contiguous()
+        fc = torch.stack([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
 
     def solver(idx):
         idx = idx.to(X.device)
+        if lib is not None:  # _p3p in C
+            idx = idx.contiguous()
+            Ts = torch.empty(idx.shape[0] * 4, 4, 4, dtype=torch.float64)
+            ok = torch.empty(idx.shape[0] * 4, dtype=torch.bool)
+            lib.torchcam3d_p3p(idx.shape[0], idx.data_ptr(), Xw.data_ptr(), xw.data_ptr(),
+                               fc.data_ptr(), Ts.data_ptr(), ok.data_ptr())
+            return Ts, ok
         if minimal == "p3p":  # the solver of p3p without its input checks (validated above)
             Ts, ok = _p3p(Xw[idx], xw[idx], Kw)
             return Ts.flatten(0, 1).to(X.dtype), ok.flatten()
@@ -550,9 +589,13 @@ def _ransac_pose(
         return Ts, torch.isfinite(Ts).flatten(1).all(-1)
 
     def errors(Ts, sel=None):
-        if sel is None:
-            return _reprojection_errors_cols(K @ Ts[:, :3], Xh, xt)
-        return _reprojection_errors_cols(K @ Ts[:, :3], Xh[:, sel], xt[:, sel])
+        return _reprojection_errors_cols(K @ Ts[:, :3], Xh, xt, sel)
+
+    scorer = native_geometry(Xh, xt, K)
+
+    def scores(Ts, key, thr2):  # RANSAC's scores in the C kernel, without the error matrix
+        return native_errors(scorer.torchcam3d_pnp_errors, K @ Ts[:, :3], (Xh, xt), n, None,
+                             key, thr2)
 
     with torch.no_grad():
         out = ransac(
@@ -568,7 +611,8 @@ def _ransac_pose(
             # one P3P round covers the adaptive count at 50 % outliers even when the best
             # hypothesis sees only ~42 % inliers (99 %: 61 samples)
             first_chunk=64 if minimal == "p3p" else None,
+            score_fn=None if scorer is None else scores,
         )
-    if int(out.inliers.sum()) < 4:
+    if int(out.inliers.count_nonzero()) < 4:
         raise ValueError("fewer than 4 inliers; no pose is supported by the data")
     return out.model, out.inliers, out.iterations
