@@ -282,6 +282,19 @@ def _minimal_4point(x1: torch.Tensor, x2: torch.Tensor) -> tuple[torch.Tensor, t
     return H, (info == 0) & _same_orientation(x1, x2)
 
 
+def _minimal_homographies(x1n, x2n, idx, T1, T2inv):
+    """RANSAC's hypotheses: the homographies ``(K, 3, 3)`` in pixels, ``T2^-1 Hn T1``, of the
+    4-point samples ``idx (K, 4)`` of the normalised points ``x1n, x2n (N, 2)``
+    (:func:`_minimal_4point`), and ``ok (K,)``: the sample is regular, keeps its orientation,
+    ``|det Hn| > 1e-8 ||Hn||_F^3`` (three collinear points give a singular ``Hn``) and ``H``
+    is finite.  The C kernel ``torchcam3d_h_minimal`` is its twin."""
+    Hn, ok = _minimal_4point(x1n[idx], x2n[idx])  # (K, 3, 3)
+    Hp = T2inv @ Hn @ T1
+    det = torch.linalg.det(Hn).abs()
+    regular = det > 1e-8 * Hn.flatten(-2).norm(dim=-1).pow(3)
+    return Hp, ok & regular & torch.isfinite(Hp).flatten(-2).all(-1)
+
+
 def _same_orientation(x1: torch.Tensor, x2: torch.Tensor) -> torch.Tensor:
     """``(K,)``: the signed areas of the four triangles ``(i, i+1, i+2)`` of each sample keep
     their signs, or all flip (a mirroring homography)."""
@@ -370,6 +383,19 @@ def _normal_equations_h(G: list) -> list:
     return A
 
 
+def _transfer_gram(h: list, hom1: torch.Tensor, p2t: torch.Tensor) -> np.ndarray:
+    """``G = F F^T (9, 9)`` (host array) of the rows ``F = (g, u g_xy, v g_xy, u - u_2, v -
+    v_2)`` with ``g = (x, y, 1) / w`` at the homography of entries ``h`` (list of 9), points as
+    columns ``hom1 (3, N)``, ``p2t (2, N)``: the cost and normal equations of the transfer
+    error (:func:`_normal_equations_h`; the C kernel ``torchcam3d_h_gram`` is its twin)."""
+    P = torch.tensor(h, dtype=hom1.dtype, device=hom1.device).reshape(3, 3) @ hom1
+    iw = P[2:].reciprocal()
+    g = hom1 * iw
+    uv = P[:2] * iw
+    F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), uv - p2t])  # (9, N)
+    return (F @ F.T).cpu().numpy()
+
+
 @functools.lru_cache(maxsize=1)
 def _normal_equations_map() -> np.ndarray:
     """``(81, 72)``: ``vec([A | -J^T r]) = vec(G) @ map``, :func:`_normal_equations_h` applied
@@ -409,12 +435,7 @@ def _gauss_newton_h(H, hom1, p2t, max_iterations, ftol=1e-10, mask=None):
                 hom1, p2t = hom1[:, mask], p2t[:, mask]
 
             def evaluate(h):  # state (h, Gram matrix) and cost at the 9 entries h of H
-                P = torch.tensor(h, dtype=dt, device=dev).reshape(3, 3) @ hom1
-                iw = P[2:].reciprocal()
-                g = hom1 * iw
-                uv = P[:2] * iw
-                F = torch.cat([g, (uv[:, None] * g[:2]).reshape(4, -1), uv - p2t])  # (9, N)
-                G = (F @ F.T).numpy()
+                G = _transfer_gram(h, hom1, p2t)
                 return (h, G), 0.5 * float(G[7, 7] + G[8, 8])
 
         h0 = _scale_h_host(H.reshape(-1).tolist())
@@ -559,7 +580,7 @@ def find_homography(
 
     def solver(idx):
         idx = idx.to(points1.device)
-        if lib is not None:  # _minimal_4point and the checks below, in C
+        if lib is not None:  # _minimal_homographies in C
             idx = idx.contiguous()
             Hp = torch.empty(idx.shape[0], 3, 3, dtype=torch.float64)
             ok = torch.empty(idx.shape[0], dtype=torch.bool)
@@ -567,12 +588,7 @@ def find_homography(
                                      x2n.data_ptr(), T1.data_ptr(), T2inv.data_ptr(),
                                      Hp.data_ptr(), ok.data_ptr())
             return Hp, ok
-        Hn, ok = _minimal_4point(x1n[idx], x2n[idx])  # (K, 3, 3)
-        Hp = T2inv @ Hn @ T1
-        # a sample with three collinear points gives a singular H (normalised coordinates)
-        det = torch.linalg.det(Hn).abs()
-        regular = det > 1e-8 * Hn.flatten(-2).norm(dim=-1).pow(3)
-        return Hp, ok & regular & torch.isfinite(Hp).flatten(-2).all(-1)
+        return _minimal_homographies(x1n, x2n, idx, T1, T2inv)
 
     def errors(Hs, sel=None):
         return _transfer_error_batch(Hs, hom1, p2t, sel)

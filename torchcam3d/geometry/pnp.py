@@ -320,6 +320,29 @@ def _jt_tables(dtype, device):
             torch.tensor(_JT_SIGNS, dtype=dtype, device=device), jac)
 
 
+def _pose_gram_consts(xt: torch.Tensor, K: torch.Tensor) -> tuple:
+    """The parts of :func:`_pose_gram` that do not depend on the pose."""
+    f, cx = K.diagonal()[:2, None], K[:2, 2:] - xt
+    rows, signs, jac = _jt_tables(xt.dtype, xt.device)
+    scale = (signs * torch.where(jac, f.T, 1.0))[..., None]  # f_u, f_v on the J rows
+    return f, cx, rows, scale
+
+
+def _pose_gram(T: np.ndarray, Xh: torch.Tensor, consts: tuple) -> np.ndarray:
+    """``M = [J | r]^T [J | r] (7, 7)`` (host array) of the pixel residuals of the pose ``T (4,
+    4)`` (host array) w.r.t. its left perturbation, points as columns ``Xh (4, N)``, pixels
+    and intrinsics in ``consts`` (:func:`_pose_gram_consts`): the per-point "atoms" gathered by
+    ``_JT_ROWS`` (the C kernel ``torchcam3d_pnp_gram`` is its twin)."""
+    f, cx, rows, scale = consts
+    Xc = torch.as_tensor(T[:3], dtype=Xh.dtype, device=Xh.device) @ Xh
+    iz = Xc[2:].reciprocal()
+    n = Xc[:2] * iz
+    r = torch.addcmul(cx, n, f)
+    atoms = torch.cat([n * iz, iz, n, n[:1] * n[1:], 1 + n.square(), r])  # (10, N)
+    Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
+    return (Jt @ Jt.T).cpu().numpy()
+
+
 def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10, mask=None):
     """Minimise the squared reprojection error of ``cam_from_world T (4, 4)`` on points given
     as columns, ``Xh (4, N)`` homogeneous and ``xt (2, N)`` pixels, by the library's
@@ -350,18 +373,10 @@ def _gauss_newton_pose(T, Xh, xt, K, max_iterations, ftol=1e-10, mask=None):
         else:
             if mask is not None:
                 Xh, xt = Xh[:, mask], xt[:, mask]
-            f, cx = K.diagonal()[:2, None], K[:2, 2:] - xt
-            rows, signs, jac = _jt_tables(dt, dev)
-            scale = (signs * torch.where(jac, f.T, 1.0))[..., None]  # f_u, f_v on the J rows
+            consts = _pose_gram_consts(xt, K)
 
             def evaluate(T):  # state (T on the host, Gram matrix of [J | r]) and cost
-                Xc = torch.as_tensor(T[:3], dtype=dt, device=dev) @ Xh
-                iz = Xc[2:].reciprocal()
-                n = Xc[:2] * iz
-                r = torch.addcmul(cx, n, f)
-                atoms = torch.cat([n * iz, iz, n, n[:1] * n[1:], 1 + n.square(), r])  # (10, N)
-                Jt = (atoms[rows] * scale).reshape(7, -1)  # (7, 2N): [J | r]^T
-                M = (Jt @ Jt.T).numpy()
+                M = _pose_gram(T, Xh, consts)
                 return (T, M), 0.5 * float(M[6, 6])
 
         state, cost = evaluate(T.detach().cpu().double().numpy())
