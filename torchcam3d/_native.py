@@ -55,6 +55,7 @@ _SOURCES = {
          "torchcam3d_pnp_errors": [_I64, _P, _P, _P, _I64, _P, _I64, _P, _INT, _F64],
          "torchcam3d_h_minimal": [_I64, _P, _P, _P, _P, _P, _P, _P],
          "torchcam3d_h_prepare": [_I64, _P, _P, _P, _P, _P, _P, _P, _P],
+         "torchcam3d_scatter": [_I64, _I64, _P, _P],
          "torchcam3d_h_gram": [_P, _P, _P, _I64, _P, _P],
          "torchcam3d_dlt_gram": [_P, _P, _I64, _P, _P],
          "torchcam3d_pnp_gram": [_P, _P, _P, _I64, _P, _P, _P],

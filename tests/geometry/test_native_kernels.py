@@ -17,6 +17,7 @@ from torchcam3d.geometry._common import (
     native_geometry,
     native_gram,
     ransac,
+    scatter_spectra,
 )
 from torchcam3d.geometry.homography import (
     _dlt_features,
@@ -310,3 +311,18 @@ def test_float32_estimators_take_the_pytorch_kernels():
     with tc.set_backend("eager"):
         ref = run()
     assert torch.equal(got.H, ref.H) and torch.equal(got.inliers, ref.inliers)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_scatter_spectra_match_torch(d):
+    g = torch.Generator().manual_seed(d)
+    x = torch.randn(999, d, generator=g, dtype=F64) * torch.tensor([3.0, 1.0, 1e-4][:d],
+                                                                     dtype=F64) + 50
+    got = scatter_spectra(x)
+    with tc.set_backend("eager"):
+        ref = scatter_spectra(x)
+    np.testing.assert_allclose(got, ref, rtol=1e-9)
+    x[3, d - 1] = float("nan")
+    assert scatter_spectra(x) is None
+    x[3, d - 1] = float("inf")
+    assert scatter_spectra(x) is None

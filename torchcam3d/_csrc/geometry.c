@@ -4,6 +4,7 @@
  * ctypes.  Each function is the C twin of one PyTorch function, which the tests compare it
  * with and which runs where this file cannot be built:
  *
+ *   torchcam3d_scatter      geometry/_common.py     scatter_spectra's scatter matrix
  *   torchcam3d_h_prepare    geometry/homography.py  find_homography's normalisation
  *   torchcam3d_h_errors     geometry/homography.py  _transfer_error_batch
  *   torchcam3d_h_minimal    geometry/homography.py  _minimal_4point + the solver's checks
@@ -63,6 +64,31 @@ static inline double dabs(double a) { return a < 0 ? -a : a; }
     }                                                                                         \
     return 0;                                                                                 \
   }
+
+/* G (d, d): the scatter matrix sum (x - mean)(x - mean)^T of the points p (n, d), d <= 3
+ * (geometry/_common.py, scatter_spectra: the quick test of the estimators' input checks). */
+static inline __attribute__((always_inline)) void scatter(int64_t n, const int d,
+                                                          const double *p, double *G) {
+  double mean[3] = {0, 0, 0}, acc[9] = {0};
+  for (int64_t i = 0; i < n; i++)
+    for (int k = 0; k < d; k++) mean[k] += p[d * i + k];
+  for (int k = 0; k < d; k++) mean[k] /= (double)n;
+  for (int64_t i = 0; i < n; i++) {
+    double c[3];
+    for (int k = 0; k < d; k++) c[k] = p[d * i + k] - mean[k];
+    for (int k = 0; k < d; k++)
+      for (int l = k; l < d; l++) acc[3 * k + l] += c[k] * c[l];
+  }
+  for (int k = 0; k < d; k++)
+    for (int l = k; l < d; l++) G[d * k + l] = G[d * l + k] = acc[3 * k + l];
+}
+
+int torchcam3d_scatter(int64_t n, int64_t d, const double *p, double *G) {
+  if (d == 2) scatter(n, 2, p, G); /* the dimension a constant in each variant */
+  else if (d == 3) scatter(n, 3, p, G);
+  else if (d == 1) scatter(n, 1, p, G);
+  return 0;
+}
 
 /* ------------------------------------------------------------------ homography */
 

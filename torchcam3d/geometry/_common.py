@@ -207,9 +207,16 @@ def scatter_spectra(points: torch.Tensor) -> np.ndarray | None:
     input checks: a smallest eigenvalue above ``1e-6`` of the largest puts the singular values
     of the centred points within a factor ``1e3`` of each other, far inside the exact
     collinearity / coplanarity tests whatever the scatter matrix's rounding."""
-    p = points.detach().to(torch.float64)
-    c = p - p.mean(-2, keepdim=True)
-    G = (c.transpose(-1, -2) @ c).cpu().numpy()
+    lib = native_geometry(points) if points.dim() == 2 and points.shape[-1] <= 3 else None
+    if lib is not None:  # the scatter matrix in one C call
+        p = points.detach().contiguous()
+        G = torch.empty(p.shape[1], p.shape[1], dtype=torch.float64)
+        lib.torchcam3d_scatter(p.shape[0], p.shape[1], p.data_ptr(), G.data_ptr())
+        G = G.numpy()
+    else:
+        p = points.detach().to(torch.float64)
+        c = p - p.mean(-2, keepdim=True)
+        G = (c.transpose(-1, -2) @ c).cpu().numpy()
     if not np.isfinite(G).all():
         return None
     return np.linalg.eigvalsh(G)
@@ -223,7 +230,10 @@ def well_spread(points: torch.Tensor) -> bool:
 
 
 def _spread_out(points1: torch.Tensor, points2: torch.Tensor) -> bool:
-    """:func:`well_spread` for two ``(N, 2)`` point sets at once."""
+    """:func:`well_spread` for two ``(N, 2)`` point sets at once (one set at a time with the
+    native kernels)."""
+    if native_geometry(points1) is not None:
+        return well_spread(points1) and well_spread(points2)
     return well_spread(torch.stack([points1, points2]))
 
 
