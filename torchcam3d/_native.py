@@ -2,16 +2,18 @@
 
 The ``"native"`` backend (the default, :mod:`torchcam3d._backend`) runs the operations that
 have a C kernel through it: today the no-gradient :meth:`PinholeCamera.unproject
-<torchcam3d.cameras.PinholeCamera.unproject>` (``torchcam3d/_csrc/unproject.c``) and the mesh
-rasteriser's face selection (``torchcam3d/_csrc/mesh_select.c``).  The first call compiles
+<torchcam3d.cameras.PinholeCamera.unproject>` (``torchcam3d/_csrc/unproject.c``), the mesh
+rasteriser's face selection (``torchcam3d/_csrc/mesh_select.c``) and the model evaluations of
+the float64 homography and PnP estimators (``torchcam3d/_csrc/geometry.c``, called by
+:mod:`torchcam3d.geometry`).  The first call compiles
 the file with the system C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``; a few
 seconds) into the cache directory (``$TORCHCAM3D_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/torchcam3d``, else ``~/.cache/torchcam3d``), named by a hash of the source,
 the compiler, its flags and the processor, so later processes load it at once.  Without a
 compiler, on an unwritable cache or when the build fails, the operation runs its PyTorch
-kernel instead, with the same results (to rounding for the unprojection, bit for bit for the
-face selection); :func:`native_status` says which happened.  Nothing is built at install
-time, so installing needs no compiler.
+kernel instead, with the same results (to rounding for the unprojection and the estimators,
+bit for bit for the face selection); :func:`native_status` says which happened.  Nothing is
+built at install time, so installing needs no compiler.
 
 Each kernel is a plain C function of raw pointers (no PyTorch headers, so the build is fast),
 called through :mod:`ctypes`, which releases the GIL: :func:`parallel_ranges` splits the
