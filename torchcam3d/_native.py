@@ -52,6 +52,11 @@ _SOURCES = {
          for t in ("float", "double")},
         ["-ffp-contract=off"],
     ),
+    "schur": (
+        {"torchcam3d_schur_dense": [_I64, _I64, _I64, _I64, _I64, _P, _P, _P, _P, _P, _P, _P,
+                                    _P, _P, _P, _P]},
+        ["-ffp-contract=fast"],
+    ),
     "geometry": (
         {"torchcam3d_h_errors": [_I64, _P, _P, _P, _I64, _P, _I64, _P, _INT, _F64],
          "torchcam3d_pnp_errors": [_I64, _P, _P, _P, _I64, _P, _I64, _P, _INT, _F64],
@@ -190,7 +195,7 @@ def native_status() -> dict[str, str]:
     Examples:
         >>> import torchcam3d as tc
         >>> sorted(tc.native_status())
-        ['geometry', 'mesh_select', 'unproject']
+        ['geometry', 'mesh_select', 'schur', 'unproject']
     """
     for name in _SOURCES:
         load(name)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+import torchcam3d as tc
 import torchcam3d.optim._schur as schur
 from torchcam3d.optim.ba_problems import BAProblemConfig, make_ba_problem
 from torchcam3d.optim.bundle import BundleAdjustConfig, bundle_adjust
@@ -176,3 +177,67 @@ def test_explicit_cg_matches_the_matrix_free_products():
         assert out["explicit"].cost == pytest.approx(out["dense"].cost, rel=1e-9)
         assert out["explicit"].cost == pytest.approx(out["free"].cost, rel=1e-9)
         assert out["explicit"].report.cg_iterations > 0
+
+
+@pytest.mark.parametrize("G", [2, 5])
+def test_native_reduced_system_matches_the_pytorch_assembly(generator, G):
+    """The C kernel (torchcam3d/_csrc/schur.c) gives the lower triangle of the PyTorch
+    assembly's S and its right-hand side: shared intrinsics (G=2) or not, a camera seeing a
+    point twice, a fixed pose."""
+    lin, plan = _random_linearization(generator, G=G)
+    lam = 0.7
+    Li = schur._point_factor(lin, lam)
+    native = schur._native_reduced_system(lin, Li, plan, lam)
+    if native is None:
+        pytest.skip("native kernel unavailable")
+    S, rhs = native
+    with tc.set_backend("eager"):
+        assert schur._native_reduced_system(lin, Li, plan, lam) is None
+        dc_ref, dp_ref, _, _ = schur.solve_damped(lin, lam, solver="dense", plan=plan,
+                                                  cg_tolerance=1e-12, cg_max_iterations=10)
+    # the PyTorch S, rebuilt as solve_damped builds it
+    Lo = lin.gather_points(Li)
+    j0, j1, j2 = lin.Jp[:, 0], lin.Jp[:, 1], lin.Jp[:, 2]
+    i00, i10, i11, i20, i21, i22 = Lo.unbind(0)
+    Q = torch.stack((j0 * i00, j0 * i10 + j1 * i11, j0 * i20 + j1 * i21 + j2 * i22), dim=1)
+    Z = Q[0].unsqueeze(1) * lin.Jc[0] + Q[1].unsqueeze(1) * lin.Jc[1]
+    Zt = schur._observation_major(Z)
+    ref = schur._dense_reduced_system(lin, Zt, schur._camera_blocks(lin, Zt, plan), plan, lam)
+    torch.testing.assert_close(torch.tril(S), torch.tril(ref), rtol=1e-12, atol=1e-12)
+    w = lin.gather_points(schur._apply_lower(Li, lin.gp))
+    Qw = (Q * w.unsqueeze(0)).sum(1)
+    rhs_ref = lin.scatter_cameras(lin.Jc[0] * Qw[0] + lin.Jc[1] * Qw[1]) - lin.gc
+    torch.testing.assert_close(rhs, rhs_ref, rtol=1e-12, atol=1e-12)
+    dc, dp, _, _ = schur.solve_damped(lin, lam, solver="dense", plan=plan, cg_tolerance=1e-12,
+                                      cg_max_iterations=10)
+    torch.testing.assert_close(dc, dc_ref, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(dp, dp_ref, rtol=1e-10, atol=1e-12)
+
+
+def test_native_reduced_system_falls_back_when_its_blocks_are_too_large(generator, monkeypatch):
+    lin, plan = _random_linearization(generator)
+    monkeypatch.setattr(schur, "_NATIVE_MAX_BLOCKS", 10)
+    assert schur._native_reduced_system(lin, schur._point_factor(lin, 0.1), plan, 0.1) is None
+    dc, _, _, _ = schur.solve_damped(lin, 0.1, solver="dense", plan=plan, cg_tolerance=1e-12,
+                                     cg_max_iterations=10)
+    torch.testing.assert_close(dc, _explicit_step(lin, plan, 0.1)[0], rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("kw", [{}, {"optimize_intrinsics": ("focal", "k1"), "loss": "huber",
+                                     "loss_scale": 2.0}])
+def test_bundle_adjust_same_on_both_backends(kw):
+    p = make_ba_problem(BAProblemConfig(num_cameras=8, num_points=120,
+                                        distortion=(0.01, 0.0, 0.0, 0.0, 0.0)),
+                        generator=torch.Generator().manual_seed(3))
+
+    def run():
+        return bundle_adjust(p.initial_cameras(), p.initial_points, p.camera_index,
+                             p.point_index, p.pixels, fix_scale=True,
+                             config=BundleAdjustConfig(linear_solver="dense"), **kw)
+
+    got = run()
+    with tc.set_backend("eager"):
+        ref = run()
+    assert got.iterations == ref.iterations
+    assert got.report.costs == pytest.approx(ref.report.costs, rel=1e-10)
+    torch.testing.assert_close(got.points_world, ref.points_world, rtol=1e-9, atol=1e-9)

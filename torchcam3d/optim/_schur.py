@@ -39,6 +39,9 @@ from dataclasses import dataclass
 
 import torch
 
+from .. import _native
+from .._backend import get_backend
+
 __all__ = ["Linearization", "SchurPlan", "camera_sum_matrix", "gather_columns",
            "observation_layout", "solve_damped"]
 
@@ -47,6 +50,9 @@ _MIN_DIAGONAL = 1e-6
 _MAX_DIAGONAL = 1e32
 # the envelope Cholesky replaces LAPACK's dense one when its work is below this fraction
 _ENVELOPE_FRACTION = 0.25
+# the native kernel keeps one m x m block per pair of cameras: at most this many doubles
+# (256 MB; the dense S of that many cameras holds as many)
+_NATIVE_MAX_BLOCKS = 1 << 25
 # lower triangle of a symmetric 3x3 block, row-major: 00, 10, 11, 20, 21, 22
 _TRI = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2))
 
@@ -294,6 +300,11 @@ class SchurPlan:
         inv = torch.empty_like(self.perm)
         inv[self.perm] = torch.arange(n, device=dev)
         lay = inv[self.layout]  # (N, m) position of each parameter in the factorisation order
+        self.lay = lay.contiguous()
+        # each point's observations (in camera order), for the native kernel
+        self.track = torch.argsort(point_index, stable=True)
+        self.track_ptr = torch.zeros(num_points + 1, dtype=torch.long, device=dev)
+        self.track_ptr[1:] = torch.cumsum(torch.bincount(point_index, minlength=num_points), 0)
         self.diag_index = (lay[:, :, None] * n + lay[:, None, :]).reshape(-1)
         targets = [self.diag_index]
         # without camera-side parameters shared by several cameras the blocks of two cameras
@@ -485,6 +496,34 @@ def _dense_reduced_system(lin, Zt, blocks, plan: SchurPlan, lam: float) -> torch
     return S
 
 
+def _native_reduced_system(lin: Linearization, Li: torch.Tensor, plan: SchurPlan, lam: float):
+    """``(S + lam Dc, rhs)`` of the dense solve by the C kernel ``torchcam3d/_csrc/schur.c``
+    (the lower triangle of ``S``, in the factorisation order; ``rhs`` in the camera-side
+    order), or None where it does not run: another backend, not float64 on the CPU, or the
+    kernel unavailable (the PyTorch assembly of :func:`solve_damped` then runs)."""
+    if get_backend() != "native" or lin.Jc.dtype != torch.float64 or lin.Jc.device.type != "cpu":
+        return None
+    if plan.num_cameras**2 * plan.m**2 > _NATIVE_MAX_BLOCKS:  # its per-pair blocks: too large
+        return None
+    lib = _native.load("schur")
+    if lib is None:
+        return None
+    Jc, Jp, Li, gp = (t.contiguous() for t in (lin.Jc, lin.Jp, Li, lin.gp))
+    camera_index, layout = lin.camera_index.contiguous(), lin.layout.contiguous()
+    n = plan.size
+    S = Jc.new_zeros(n, n)
+    rhs = Jc.new_zeros(lin.num_camera_params)
+    status = lib.torchcam3d_schur_dense(
+        Jc.shape[2], Jc.shape[1], lin.num_points, plan.num_cameras, n, Jc.data_ptr(),
+        Jp.data_ptr(), Li.data_ptr(),
+        gp.data_ptr(), plan.track_ptr.data_ptr(), plan.track.data_ptr(), camera_index.data_ptr(),
+        plan.lay.data_ptr(), layout.data_ptr(), S.data_ptr(), rhs.data_ptr())
+    if status != 0:
+        return None
+    S.diagonal().add_(_damped_diagonal(lin, plan, lam))
+    return S, rhs * lin.free - lin.gc
+
+
 def _damped_diagonal(lin, plan: SchurPlan, lam: float) -> torch.Tensor:
     """``lam Dc`` (1 for fixed parameters) in the factorisation order."""
     free, Dc = lin.free[plan.perm], lin.Dc[plan.perm]
@@ -622,6 +661,11 @@ def solve_damped(
     Li = _point_factor(lin, lam)
     if Li is None:
         return None
+    native = _native_reduced_system(lin, Li, plan, lam) if solver == "dense" else None
+    if native is not None:
+        S, rhs = native
+        dc = _dense_solve(S, rhs, plan)
+        return None if dc is None else _back_substitute(lin, Li, dc, 0)
     Lo = lin.gather_points(Li)  # (6, M)
     j0, j1, j2 = lin.Jp[:, 0], lin.Jp[:, 1], lin.Jp[:, 2]  # (2, M) each
     i00, i10, i11, i20, i21, i22 = Lo.unbind(0)
@@ -635,19 +679,9 @@ def solve_damped(
     blocks = _camera_blocks(lin, Zt, plan)
     cg_iterations = 0
     if solver == "dense":
-        S = _dense_reduced_system(lin, Zt, blocks, plan, lam)
-        n = S.shape[0]
-        if plan.envelope_work < _ENVELOPE_FRACTION * n**3 / 3:  # e.g. a camera sequence
-            L = _envelope_cholesky(S, plan.last_row)
-        else:
-            L, info = torch.linalg.cholesky_ex(S)
-            L = None if int(info) != 0 else L
-        if L is None:
+        dc = _dense_solve(_dense_reduced_system(lin, Zt, blocks, plan, lam), rhs, plan)
+        if dc is None:
             return None
-        # two triangular solves read L in place (cholesky_solve copies the whole matrix)
-        y = torch.linalg.solve_triangular(L, rhs[plan.perm].unsqueeze(-1), upper=False)
-        dc = torch.empty_like(rhs)
-        dc[plan.perm] = torch.linalg.solve_triangular(L.T, y, upper=True)[..., 0]
     else:
         inverses = _block_jacobi(lin, blocks, plan, lam)
         matvec = lambda v: _reduced_matvec(lin, Z, lam, v)  # noqa: E731
@@ -667,6 +701,31 @@ def solve_damped(
             cg_tolerance,
             cg_max_iterations,
         )
+    return _back_substitute(lin, Li, dc, cg_iterations)
+
+
+def _dense_solve(S: torch.Tensor, rhs: torch.Tensor, plan: SchurPlan) -> torch.Tensor | None:
+    """``dc`` of ``S dc = rhs`` (``S`` in the factorisation order, its lower triangle read;
+    ``rhs`` in the camera-side order) by a Cholesky factorisation (the envelope one where it
+    is cheaper), or None if ``S`` is not positive definite."""
+    n = S.shape[0]
+    if plan.envelope_work < _ENVELOPE_FRACTION * n**3 / 3:  # e.g. a camera sequence
+        L = _envelope_cholesky(S, plan.last_row)
+    else:
+        L, info = torch.linalg.cholesky_ex(S)
+        L = None if int(info) != 0 else L
+    if L is None:
+        return None
+    # two triangular solves read L in place (cholesky_solve copies the whole matrix)
+    y = torch.linalg.solve_triangular(L, rhs[plan.perm].unsqueeze(-1), upper=False)
+    dc = torch.empty_like(rhs)
+    dc[plan.perm] = torch.linalg.solve_triangular(L.T, y, upper=True)[..., 0]
+    return dc
+
+
+def _back_substitute(lin: Linearization, Li: torch.Tensor, dc: torch.Tensor, cg_iterations: int):
+    """``(dc, dp, cg_iterations, Jc dc)`` from the camera step: the point step
+    ``dp = -L^-T L^-1 (gp + W^T dc)``."""
     dc = dc * lin.free
     Jdc = lin.camera_products(dc)  # (2, M)
     Wtdc = lin.scatter_points(torch.addcmul(lin.Jp[0] * Jdc[0], lin.Jp[1], Jdc[1]))
