@@ -54,7 +54,8 @@ _SOURCES = {
     ),
     "schur": (
         {"torchcam3d_schur_dense": [_I64, _I64, _I64, _I64, _I64, _P, _P, _P, _P, _P, _P, _P,
-                                    _P, _P, _P, _P]},
+                                    _P, _P, _P, _P],
+         "torchcam3d_camera_graph": [_I64, _P, _P, _P, _I64, _P]},
         ["-ffp-contract=fast"],
     ),
     "geometry": (

@@ -241,3 +241,28 @@ def test_bundle_adjust_same_on_both_backends(kw):
     assert got.iterations == ref.iterations
     assert got.report.costs == pytest.approx(ref.report.costs, rel=1e-10)
     torch.testing.assert_close(got.points_world, ref.points_world, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("G", [2, 5])
+@pytest.mark.parametrize("backend", ["native", "eager"])
+def test_envelope_is_that_of_the_assembled_entries(generator, G, backend):
+    """The envelope and factorisation order computed from the camera graph: each row's first
+    column is the smallest column the assembly writes in that row (both triangles with shared
+    intrinsics, G=2; the lower one otherwise, G=5), and the graph is the same on both
+    backends."""
+    with tc.set_backend(backend):
+        lin, plan = _random_linearization(generator, G=G)
+    n = plan.size
+    flat = torch.cat([plan.diag_index] + [t for _, _, t, _, tt in plan.buckets for t in (t, tt)])
+    first = torch.arange(n).scatter_reduce_(0, flat // n, flat % n, "amin")
+    last = torch.full((n,), -1, dtype=torch.long)
+    last.scatter_reduce_(0, first, torch.arange(n), "amax")
+    assert plan.last_row == torch.cummax(last, 0).values.tolist()
+    assert plan.envelope_work == float(((torch.arange(n) - first + 1.0) ** 2).sum())
+    graphs = []
+    for b in ("native", "eager"):
+        with tc.set_backend(b):
+            graphs.append(schur._camera_graph(plan.track_ptr, plan.track, lin.camera_index,
+                                              lin.point_index, plan.num_cameras))
+    assert torch.equal(graphs[0], graphs[1])
+    assert bool(graphs[0][1, 1]) and bool((graphs[0] == graphs[0].T).all())

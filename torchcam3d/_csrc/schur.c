@@ -154,3 +154,19 @@ int torchcam3d_schur_dense(int64_t M, int64_t m, int64_t P, int64_t N, int64_t n
   free(Zbuf), free(G), free(X);
   return 0;
 }
+
+/* adj (N, N), one byte per camera pair, set for the cameras that observe a common point
+ * (both orders; the caller adds the diagonal): the camera graph of the factorisation order
+ * and of S's envelope. */
+int torchcam3d_camera_graph(int64_t P, const int64_t *ptr, const int64_t *track,
+                            const int64_t *camera_index, int64_t N, uint8_t *adj) {
+  for (int64_t p = 0; p < P; p++)
+    for (int64_t t = ptr[p]; t < ptr[p + 1]; t++) {
+      const int64_t ca = camera_index[track[t]];
+      for (int64_t u = ptr[p]; u < t; u++) {
+        const int64_t cb = camera_index[track[u]];
+        adj[ca * N + cb] = adj[cb * N + ca] = 1;
+      }
+    }
+  return 0;
+}

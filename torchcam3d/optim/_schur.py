@@ -206,6 +206,27 @@ def _observation_pairs(point_index: torch.Tensor, num_points: int):
     return a, order[torch.repeat_interleave(pos + 1, after) + j]
 
 
+def _camera_graph(track_ptr, track, camera_index, point_index, num_cameras) -> torch.Tensor:
+    """``(N, N)`` bool: cameras that observe a common point (each camera with itself), from
+    the tracks by the C kernel ``torchcam3d_camera_graph`` on the native backend, else from
+    the observation pairs (:func:`_observation_pairs`)."""
+    N = num_cameras
+    lib = _native.load("schur") if get_backend() == "native" and track.device.type == "cpu" else None
+    if lib is not None:
+        adj = torch.zeros(N, N, dtype=torch.bool)
+        lib.torchcam3d_camera_graph(track_ptr.numel() - 1, track_ptr.contiguous().data_ptr(),
+                                    track.contiguous().data_ptr(),
+                                    camera_index.contiguous().data_ptr(), N, adj.data_ptr())
+    else:
+        a, b = _observation_pairs(point_index, track_ptr.numel() - 1)
+        adj = torch.zeros(N * N, dtype=torch.bool, device=track.device)
+        ca, cb = camera_index[a], camera_index[b]
+        adj[ca * N + cb] = True
+        adj = adj.reshape(N, N)
+        adj = adj | adj.T
+    return adj | torch.eye(N, dtype=torch.bool, device=adj.device)
+
+
 def _padded_lengths(lengths: torch.Tensor) -> torch.Tensor:
     """Round up to 4 steps per octave (<= 25 % padding, few distinct batch shapes)."""
     step = (2 ** (torch.floor(torch.log2(lengths.double())).long() - 2)).clamp_min(1)
@@ -250,10 +271,11 @@ class SchurPlan:
         intr = 6 * N + q * group[:, None] + torch.arange(q, device=dev)
         self.layout = torch.cat((pose, intr), dim=1)  # (N, m) camera-side index per parameter
         self.group = group
-        self.buckets = []
+        self._buckets: list | None = []
         self.perm = self.last_row = None
         self.explicit = False
         if dense or explicit:
+            self._buckets = None
             self._dense_structure(camera_index, point_index, num_points, n, lower=dense)
         if explicit and not dense:
             self._sparse_structure(n)
@@ -270,8 +292,8 @@ class SchurPlan:
         sizes = [p.numel() for p in parts]
         slots = list(torch.split(slot, sizes))
         self.diag_slot, self.diagonal_slot = slots[0], slots[1]
-        self.buckets = [(a, b, slots[2 + 2 * k], off, slots[3 + 2 * k])
-                        for k, (a, b, _, off, _) in enumerate(self.buckets)]
+        self._buckets = [(a, b, slots[2 + 2 * k], off, slots[3 + 2 * k])
+                         for k, (a, b, _, off, _) in enumerate(self.buckets)]
         self.crow = torch.zeros(n + 1, dtype=torch.long, device=dev)
         self.crow[1:] = torch.cumsum(torch.bincount(flat // n, minlength=n), 0)
         self.col = flat % n
@@ -279,8 +301,57 @@ class SchurPlan:
         self.explicit = True
 
     def _dense_structure(self, camera_index, point_index, num_points, n, lower=True):
-        """Pair buckets, the factorisation order of the camera side and the envelope of S."""
-        M, N, dev = camera_index.numel(), self.num_cameras, camera_index.device
+        """The factorisation order of the camera side, the envelope of S and each point's
+        observations; the pair buckets of the PyTorch assembly are built when first used
+        (:attr:`buckets`)."""
+        N, dev = self.num_cameras, camera_index.device
+        # each point's observations (in camera order): the tracks
+        self.track = torch.argsort(point_index, stable=True)
+        self.track_ptr = torch.zeros(num_points + 1, dtype=torch.long, device=dev)
+        self.track_ptr[1:] = torch.cumsum(torch.bincount(point_index, minlength=num_points), 0)
+        adj = _camera_graph(self.track_ptr, self.track, camera_index, point_index, N)
+        # S is factorised in an order of small envelope: cameras by reverse Cuthill-McKee on
+        # the camera graph (or as given, whichever is smaller), each camera's pose followed by
+        # its own intrinsics; intrinsics shared by several cameras last
+        ki, kj = torch.nonzero(torch.triu(adj), as_tuple=True)  # camera pairs i <= j
+        self.perm = self._solve_order(ki, kj)
+        inv = torch.empty_like(self.perm)
+        inv[self.perm] = torch.arange(n, device=dev)
+        lay = inv[self.layout]  # (N, m) position of each parameter in the factorisation order
+        self.lay = lay.contiguous()
+        self.diag_index = (lay[:, :, None] * n + lay[:, None, :]).reshape(-1)
+        # without camera-side parameters shared by several cameras the blocks of two cameras
+        # have no entry in common, and only the lower triangle is assembled
+        self._lower_only = lower and not bool(
+            (torch.bincount(self.group, minlength=self.num_groups) > 1).any() and self.m > 6)
+        self._pair_input = (camera_index, point_index, num_points)
+        # envelope: the first structurally non-zero column of each row (the fill stays inside
+        # it) is the smallest position of the cameras that share a point with the row's camera
+        # (the camera itself included), in either triangle: the lower-triangle assembly has
+        # the same first columns, the row's diagonal being always present
+        cmin = lay.min(1).values  # (N,)
+        near = torch.where(adj, cmin[None, :], n).min(1).values  # (N,)
+        first = torch.arange(n, device=dev).scatter_reduce_(
+            0, lay.reshape(-1), near[:, None].expand(N, self.m).reshape(-1), "amin")
+        last = torch.full((n,), -1, dtype=torch.long, device=dev)
+        last.scatter_reduce_(0, first, torch.arange(n, device=dev), "amax")
+        self.last_row = torch.cummax(last, 0).values.tolist()  # max row reaching column c
+        self.envelope_work = float(((torch.arange(n, device=dev) - first + 1.0) ** 2).sum())
+
+    @property
+    def buckets(self) -> list:
+        """Camera-pair buckets of the PyTorch assembly (:func:`_assemble`): ``(a_idx, b_idx,
+        target, off, target_t)`` per batch of camera pairs, built on first use."""
+        if self._buckets is None:
+            self._buckets = self._pair_buckets()
+        return self._buckets
+
+    def _pair_buckets(self) -> list:
+        """The off-diagonal structure of S: the pairs ``(a, b)`` of observations of one point
+        (``camera(a) <= camera(b)``) sorted by camera pair, and per bucket of pairs of similar
+        count the flat targets of their blocks in S."""
+        camera_index, point_index, num_points = self._pair_input
+        M, N, n, dev = camera_index.numel(), self.num_cameras, self.size, camera_index.device
         # S is symmetric: only blocks (i, j), i <= j; (j, i) are their transposes
         a, b = _observation_pairs(point_index, num_points)
         ca, cb = camera_index[a], camera_index[b]
@@ -292,25 +363,9 @@ class SchurPlan:
         order = torch.argsort(key, stable=True)
         a, b, key = a[order], b[order], key[order]
         keys, lengths = torch.unique_consecutive(key, return_counts=True)
-        # S is factorised in an order of small envelope: cameras by reverse Cuthill-McKee on
-        # the camera graph (or as given, whichever is smaller), each camera's pose followed by
-        # its own intrinsics; intrinsics shared by several cameras last
         ki_all, kj_all = torch.div(keys, N, rounding_mode="floor"), keys % N
-        self.perm = self._solve_order(ki_all, kj_all)
-        inv = torch.empty_like(self.perm)
-        inv[self.perm] = torch.arange(n, device=dev)
-        lay = inv[self.layout]  # (N, m) position of each parameter in the factorisation order
-        self.lay = lay.contiguous()
-        # each point's observations (in camera order), for the native kernel
-        self.track = torch.argsort(point_index, stable=True)
-        self.track_ptr = torch.zeros(num_points + 1, dtype=torch.long, device=dev)
-        self.track_ptr[1:] = torch.cumsum(torch.bincount(point_index, minlength=num_points), 0)
-        self.diag_index = (lay[:, :, None] * n + lay[:, None, :]).reshape(-1)
-        targets = [self.diag_index]
-        # without camera-side parameters shared by several cameras the blocks of two cameras
-        # have no entry in common, and only the lower triangle is assembled
-        lower_only = lower and not bool(
-            (torch.bincount(self.group, minlength=self.num_groups) > 1).any() and self.m > 6)
+        lay = self.lay
+        buckets = []
         starts = torch.cumsum(lengths, 0) - lengths
         padded = _padded_lengths(lengths) if keys.numel() else lengths
         for L in torch.unique(padded).tolist():
@@ -326,26 +381,18 @@ class SchurPlan:
                 rows, cols = lay[ki_all[s]], lay[kj_all[s]]  # (K, m)
                 r3, c3 = rows[:, :, None], cols[:, None, :]
                 off = ki_all[s] != kj_all[s]  # i == j (a camera seeing a point twice): both
-                if lower_only:  # orders of its pairs are listed, the block is whole
+                if self._lower_only:  # orders of its pairs are listed, the block is whole
                     # each entry of block (i, j) at its place in the lower triangle (the
                     # Cholesky factorisations read no other)
                     flip = (r3 < c3) & off[:, None, None]
                     target = torch.where(flip, c3 * n + r3, r3 * n + c3).reshape(-1)
-                    self.buckets.append((a_idx, b_idx, target, off[:0], target[:0]))
-                    targets.append(target)
+                    buckets.append((a_idx, b_idx, target, off[:0], target[:0]))
                     continue
                 target = (r3 * n + c3).reshape(-1)
                 # (j, i) gets the transpose
                 target_t = (cols[off][:, None, :] * n + rows[off][:, :, None]).reshape(-1)
-                self.buckets.append((a_idx, b_idx, target, torch.nonzero(off).flatten(), target_t))
-                targets += [target, target_t]
-        # envelope: first structurally non-zero column of each row (the fill stays inside it)
-        flat = torch.cat(targets)
-        first = torch.arange(n, device=dev).scatter_reduce_(0, flat // n, flat % n, "amin")
-        last = torch.full((n,), -1, dtype=torch.long, device=dev)
-        last.scatter_reduce_(0, first, torch.arange(n, device=dev), "amax")
-        self.last_row = torch.cummax(last, 0).values.tolist()  # max row reaching column c
-        self.envelope_work = float(((torch.arange(n, device=dev) - first + 1.0) ** 2).sum())
+                buckets.append((a_idx, b_idx, target, torch.nonzero(off).flatten(), target_t))
+        return buckets
 
     def _solve_order(self, ki: torch.Tensor, kj: torch.Tensor) -> torch.Tensor:
         """``(n,)`` layout index at each position of the factorisation order."""
