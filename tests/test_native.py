@@ -11,10 +11,12 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -100,7 +102,7 @@ def test_backend_from_the_environment(tmp_path):
 
 def test_status_names_every_kernel():
     status = tc.native_status()
-    assert set(status) == {"unproject", "mesh_select", "geometry", "schur"}
+    assert set(status) == {"unproject", "mesh_select", "geometry", "schur", "ba"}
     for message in status.values():
         assert message.startswith(("built ", "loaded from ", "no C compiler",
                                    "not built on Windows", "build failed",
@@ -174,3 +176,23 @@ def test_set_backend_refuses_unknown_names_and_scopes():
             assert tc.get_backend() == "native"
         assert tc.get_backend() == "eager"
     assert tc.get_backend() == before
+
+
+@needs_compiler
+def test_a_changed_header_rebuilds(tmp_path, monkeypatch):
+    """The cache key covers the headers next to a source (brown_conrady.h, shared by
+    unproject.c and ba.c): editing one builds a new library."""
+    src = tmp_path / "src"
+    src.mkdir()
+    csrc = Path(_native.__file__).parent / "_csrc"
+    for name in ("ba.c", "brown_conrady.h"):
+        shutil.copy(csrc / name, src / name)
+    monkeypatch.setenv("TORCHCAM3D_CACHE_DIR", str(tmp_path / "cache"))
+    first, message = _native._build("ba", src / "ba.c", [])
+    assert first is not None and message.startswith("built ")
+    again, message = _native._build("ba", src / "ba.c", [])
+    assert again == first and message.startswith("loaded from ")
+    with open(src / "brown_conrady.h", "a") as f:
+        f.write("/* edited */\n")
+    edited, message = _native._build("ba", src / "ba.c", [])
+    assert edited is not None and edited != first and message.startswith("built ")

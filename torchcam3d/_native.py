@@ -58,6 +58,11 @@ _SOURCES = {
          "torchcam3d_camera_graph": [_I64, _P, _P, _P, _I64, _P]},
         ["-ffp-contract=fast"],
     ),
+    "ba": (
+        {"torchcam3d_ba_project": [_I64, _I64, _I64, _P, _P, _P, _P, _INT, _INT, _P, _P, _P, _P,
+                                   _P]},
+        ["-ffp-contract=fast"],
+    ),
     "geometry": (
         {"torchcam3d_h_errors": [_I64, _P, _P, _P, _I64, _P, _I64, _P, _INT, _F64],
          "torchcam3d_pnp_errors": [_I64, _P, _P, _P, _I64, _P, _I64, _P, _INT, _F64],
@@ -135,7 +140,8 @@ def _build(name: str, source: Path, extra: list[str]) -> tuple[Path | None, str]
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return None, f"cache directory unusable ({exc}); uses the PyTorch kernel"
-    text = source.read_bytes()
+    text = source.read_bytes() + b"".join(  # with the headers it may include
+        h.read_bytes() for h in sorted(source.parent.glob("*.h")))
     errors = []
     for flags in _flag_sets():
         flags = flags + extra
@@ -196,7 +202,7 @@ def native_status() -> dict[str, str]:
     Examples:
         >>> import torchcam3d as tc
         >>> sorted(tc.native_status())
-        ['geometry', 'mesh_select', 'schur', 'unproject']
+        ['ba', 'geometry', 'mesh_select', 'schur', 'unproject']
     """
     for name in _SOURCES:
         load(name)

@@ -211,7 +211,8 @@ def _camera_graph(track_ptr, track, camera_index, point_index, num_cameras) -> t
     the tracks by the C kernel ``torchcam3d_camera_graph`` on the native backend, else from
     the observation pairs (:func:`_observation_pairs`)."""
     N = num_cameras
-    lib = _native.load("schur") if get_backend() == "native" and track.device.type == "cpu" else None
+    native = get_backend() == "native" and track.device.type == "cpu"
+    lib = _native.load("schur") if native else None
     if lib is not None:
         adj = torch.zeros(N, N, dtype=torch.bool)
         lib.torchcam3d_camera_graph(track_ptr.numel() - 1, track_ptr.contiguous().data_ptr(),

@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .. import _native
+from .._backend import get_backend
 from ..cpu import torch_threads
 from ..lie import se3_exp, so3_exp
 from ._ba_model import DISTORTION_NAMES, project_observations
@@ -194,7 +196,7 @@ class _Problem:
             self.order = torch.argsort(camera_index, stable=True)
             camera_index, point_index = camera_index[self.order], point_index[self.order]
             pixels = pixels[self.order]
-        self.camera_index, self.point_index = camera_index, point_index
+        self.camera_index, self.point_index = camera_index.contiguous(), point_index.contiguous()
         self.pixels = pixels.T.contiguous()  # (2, M)
         self.layout = layout
         self.loss: RobustLoss = loss
@@ -232,11 +234,16 @@ class _Problem:
                     dist[:, j] = dist[:, j] + col[n]
         return torch.stack((fx, fy, cx, cy), dim=-1), dist
 
-    def evaluate(self, state: _State, with_jacobians: bool):
-        """``(r (2, M), cost)`` or, with Jacobians, ``(r, cost, Linearization)``."""
+    def project(self, state: _State, with_jacobians: bool) -> dict:
+        """:func:`~torchcam3d.optim._ba_model.project_observations` of every observation at
+        ``state``; by the C kernel ``torchcam3d/_csrc/ba.c`` on the native backend when the
+        intrinsics are fixed and the problem is float64 on the CPU."""
         intr, dist = self.intrinsics(state.delta)
         N = state.T.shape[0]
         per_camera = [state.T[:, :3, :3].reshape(N, 9), state.T[:, :3, 3], intr]
+        native = self._native_project(per_camera, dist, state.points, with_jacobians)
+        if native is not None:
+            return native
         if self.active_distortion:
             per_camera.append(dist[:, self.active_distortion])
         table = gather_columns(torch.cat(per_camera, dim=1).T.contiguous(), self.camera_index,
@@ -248,7 +255,40 @@ class _Problem:
             for j, c in enumerate(self.active_distortion):
                 rows[c] = table[16 + j]
         X = gather_columns(state.points.T.contiguous(), self.point_index, self._point_flat)
-        out = project_observations(R, t, X, intr_o, rows, self.layout.names, with_jacobians)
+        return project_observations(R, t, X, intr_o, rows, self.layout.names, with_jacobians)
+
+    def _native_project(self, per_camera, dist, points, with_jacobians) -> dict | None:
+        """The C kernel's projection (``None`` where the PyTorch kernel runs)."""
+        if (self.layout.names or get_backend() != "native" or points.dtype != torch.float64
+                or points.device.type != "cpu"):
+            return None
+        lib = _native.load("ba")
+        if lib is None:
+            return None
+        N, M = per_camera[0].shape[0], self.camera_index.numel()
+        cams = points.new_zeros(N, 24)  # R, t, fx fy cx cy, k1 k2 p1 p2 k3 k4 k5 k6
+        cams[:, :16] = torch.cat(per_camera, dim=1)
+        rational = False
+        if dist is not None:
+            cams[:, 16:16 + dist.shape[1]] = dist
+            rational = dist.shape[1] > 5 and bool((dist[:, 5:] != 0).any())
+        points = points.contiguous()
+        f64 = dict(dtype=torch.float64)
+        pixels, depth, r2 = torch.empty(2, M, **f64), torch.empty(M, **f64), torch.empty(M, **f64)
+        Jc = torch.empty(2, 6, M, **f64) if with_jacobians else pixels
+        Jp = torch.empty(2, 3, M, **f64) if with_jacobians else pixels
+        lib.torchcam3d_ba_project(
+            0, M, M, self.camera_index.data_ptr(), self.point_index.data_ptr(), cams.data_ptr(),
+            points.data_ptr(), int(rational), int(with_jacobians), pixels.data_ptr(),
+            depth.data_ptr(), r2.data_ptr(), Jc.data_ptr(), Jp.data_ptr())
+        out = {"pixels": pixels, "depth": depth, "r2": r2}
+        if with_jacobians:
+            out["camera"], out["point"] = Jc, Jp
+        return out
+
+    def evaluate(self, state: _State, with_jacobians: bool):
+        """``(r (2, M), cost)`` or, with Jacobians, ``(r, cost, Linearization)``."""
+        out = self.project(state, with_jacobians)
         r = out["pixels"] - self.pixels
         s = torch.addcmul(r[0] * r[0], r[1], r[1])
         cost = float(self.loss.rho(s).sum())
