@@ -2,7 +2,8 @@
 
 - ``"native"`` (the default): the operations that have a C kernel (:mod:`torchcam3d._native`;
   today the no-gradient ``PinholeCamera.unproject``, the mesh rasteriser's face selection
-  and the float64 homography and PnP estimators' model evaluations) run it, built on first
+  the float64 homography and PnP estimators' model evaluations, bundle adjustment's
+  projection and reduced camera system) run it, built on first
   use with the system C compiler and cached on disk; without a compiler they run their
   PyTorch kernels, silently
   (:func:`torchcam3d.native_status` says which).  Everything else is eager PyTorch.

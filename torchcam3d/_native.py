@@ -5,7 +5,8 @@ have a C kernel through it: today the no-gradient :meth:`PinholeCamera.unproject
 <torchcam3d.cameras.PinholeCamera.unproject>` (``torchcam3d/_csrc/unproject.c``), the mesh
 rasteriser's face selection (``torchcam3d/_csrc/mesh_select.c``) and the model evaluations of
 the float64 homography and PnP estimators (``torchcam3d/_csrc/geometry.c``, called by
-:mod:`torchcam3d.geometry`).  The first call compiles
+:mod:`torchcam3d.geometry`), and bundle adjustment's projection and reduced camera system
+(``ba.c``, ``schur.c``, called by :mod:`torchcam3d.optim`).  The first call compiles
 the file with the system C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``; a few
 seconds) into the cache directory (``$TORCHCAM3D_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/torchcam3d``, else ``~/.cache/torchcam3d``), named by a hash of the source,
