@@ -68,6 +68,13 @@ def _pnp_scene(seed, n=300, outliers=0.3):
     return X, x, K, T, g
 
 
+def _both_backends(run):
+    """``run()`` on the native backend and on the eager one."""
+    got = run()
+    with tc.set_backend("eager"):
+        return got, run()
+
+
 def _columns(x1, x2):
     return torch.cat([x1, torch.ones_like(x1[:, :1])], -1).T.contiguous(), x2.T.contiguous()
 
@@ -248,13 +255,8 @@ def test_refinements_match_across_backends():
 def test_find_homography_same_on_both_backends(seed, method):
     x1, x2, _, _ = _homography_scene(seed, outliers=0.3 if method else 0.0)
 
-    def run():
-        return find_homography(x1, x2, method=method, threshold=3.0,
-                               generator=torch.Generator().manual_seed(seed))
-
-    got = run()
-    with tc.set_backend("eager"):
-        ref = run()
+    got, ref = _both_backends(lambda: find_homography(
+        x1, x2, method=method, threshold=3.0, generator=torch.Generator().manual_seed(seed)))
     assert torch.equal(got.inliers, ref.inliers) and got.iterations == ref.iterations
     torch.testing.assert_close(got.H, ref.H, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(got.errors, ref.errors, rtol=1e-7, atol=1e-9)
@@ -265,13 +267,8 @@ def test_find_homography_same_on_both_backends(seed, method):
 def test_solve_pnp_same_on_both_backends(seed, method):
     X, x, K, _, _ = _pnp_scene(seed, outliers=0.3 if method else 0.0)
 
-    def run():
-        return solve_pnp(X, x, K, method=method, threshold=3.0,
-                         generator=torch.Generator().manual_seed(seed))
-
-    got = run()
-    with tc.set_backend("eager"):
-        ref = run()
+    got, ref = _both_backends(lambda: solve_pnp(
+        X, x, K, method=method, threshold=3.0, generator=torch.Generator().manual_seed(seed)))
     assert torch.equal(got.inliers, ref.inliers) and got.iterations == ref.iterations
     torch.testing.assert_close(got.cam_from_world, ref.cam_from_world, rtol=1e-9, atol=1e-9)
 
@@ -304,12 +301,8 @@ def test_float32_estimators_take_the_pytorch_kernels():
     x1, x2, _, _ = _homography_scene(12)
     x1, x2 = x1.float(), x2.float()
 
-    def run():
-        return find_homography(x1, x2, method="ransac", generator=torch.Generator().manual_seed(0))
-
-    got = run()
-    with tc.set_backend("eager"):
-        ref = run()
+    got, ref = _both_backends(lambda: find_homography(
+        x1, x2, method="ransac", generator=torch.Generator().manual_seed(0)))
     assert torch.equal(got.H, ref.H) and torch.equal(got.inliers, ref.inliers)
 
 

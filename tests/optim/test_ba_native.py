@@ -66,10 +66,18 @@ def test_projection_kernel_matches_project_observations(D, rational):
     assert torch.equal(values[1], depth)
 
 
-@pytest.mark.parametrize("distortion", [None, (0.02, -0.01, 0.0, 0.0, 0.0),
-                                        (0.02, -0.01, 1e-3, -1e-3, 1e-3)])
-@pytest.mark.parametrize("kw", [{"fix_scale": True}, {"fix_cameras": (0, 2)},
-                                {"loss": "cauchy", "loss_scale": 2.0}])
+_RADIAL = (0.02, -0.01, 0.0, 0.0, 0.0)
+_FULL = (0.02, -0.01, 1e-3, -1e-3, 1e-3)
+
+
+@pytest.mark.parametrize("distortion,kw", [
+    *((d, kw) for d in (None, _RADIAL, _FULL)
+      for kw in ({"fix_scale": True}, {"fix_cameras": (0, 2)},
+                 {"loss": "cauchy", "loss_scale": 2.0})),
+    # intrinsics optimised: the PyTorch projection, the native reduced system with m = 8
+    (_RADIAL, {"optimize_intrinsics": ("focal", "k1"), "loss": "huber", "loss_scale": 2.0,
+               "fix_scale": True}),
+])
 def test_bundle_adjust_same_on_both_backends(distortion, kw):
     cfg = BAProblemConfig(num_cameras=6, num_points=90, distortion=distortion)
     p = make_ba_problem(cfg, generator=torch.Generator().manual_seed(8))

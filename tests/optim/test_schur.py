@@ -223,26 +223,6 @@ def test_native_reduced_system_falls_back_when_its_blocks_are_too_large(generato
     torch.testing.assert_close(dc, _explicit_step(lin, plan, 0.1)[0], rtol=1e-8, atol=1e-10)
 
 
-@pytest.mark.parametrize("kw", [{}, {"optimize_intrinsics": ("focal", "k1"), "loss": "huber",
-                                     "loss_scale": 2.0}])
-def test_bundle_adjust_same_on_both_backends(kw):
-    p = make_ba_problem(BAProblemConfig(num_cameras=8, num_points=120,
-                                        distortion=(0.01, 0.0, 0.0, 0.0, 0.0)),
-                        generator=torch.Generator().manual_seed(3))
-
-    def run():
-        return bundle_adjust(p.initial_cameras(), p.initial_points, p.camera_index,
-                             p.point_index, p.pixels, fix_scale=True,
-                             config=BundleAdjustConfig(linear_solver="dense"), **kw)
-
-    got = run()
-    with tc.set_backend("eager"):
-        ref = run()
-    assert got.iterations == ref.iterations
-    assert got.report.costs == pytest.approx(ref.report.costs, rel=1e-10)
-    torch.testing.assert_close(got.points_world, ref.points_world, rtol=1e-9, atol=1e-9)
-
-
 @pytest.mark.parametrize("G", [2, 5])
 @pytest.mark.parametrize("backend", ["native", "eager"])
 def test_envelope_is_that_of_the_assembled_entries(generator, G, backend):
