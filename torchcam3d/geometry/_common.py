@@ -78,6 +78,7 @@ def native_errors(fn, models: torch.Tensor, cols: tuple, n: int, sel: torch.Tens
     ("msac" or "ransac") the scores ``(K,)`` of :func:`_score_all` instead, without the error
     matrix."""
     models = models.contiguous()
+    cols = [c.contiguous() for c in cols]
     k = models.shape[0]
     if sel is not None:
         sel = sel.contiguous()

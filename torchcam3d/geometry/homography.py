@@ -105,7 +105,7 @@ def _transfer_error_batch(
     ``hom1 (3, N)`` homogeneous pixels of image 1, ``p2t (2, N)`` pixels of image 2 (the
     columns ``sel`` only, when given).  One batched matmul and a few in-place passes (the
     hypothesis scoring of RANSAC), or the C kernel ``torchcam3d_h_errors``."""
-    lib = native_geometry(H, hom1)
+    lib = native_geometry(H, hom1, p2t)
     if lib is not None:
         return native_errors(lib.torchcam3d_h_errors, H, (hom1, p2t), hom1.shape[1], sel)
     if sel is not None:
@@ -601,8 +601,8 @@ def find_homography(
     def local_fit(mask):  # LO-RANSAC: DLT on the inliers of a new best model
         nonlocal features
         if lib is not None:  # the Gram matrix in C, the 9x9 eigenproblem on the host
-            lib.torchcam3d_dlt_gram(x1n.data_ptr(), x2n.data_ptr(), n,
-                                    mask.contiguous().data_ptr(), buf)
+            mask = mask.contiguous()  # held while the kernel reads it
+            lib.torchcam3d_dlt_gram(x1n.data_ptr(), x2n.data_ptr(), n, mask.data_ptr(), buf)
             AtA = (read().reshape(81) @ normal_map).reshape(9, 9)
             h = np.linalg.eigh(AtA)[1][:, 0].reshape(3, 3)
             return torch.from_numpy(T2inv_np @ h @ T1_np)

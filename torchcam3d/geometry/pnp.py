@@ -100,7 +100,7 @@ def _reprojection_errors_cols(
     ``xt (2, N)`` pixels (the columns ``sel`` only, when given); ``inf`` behind the camera.
     One batched matmul and in-place passes (RANSAC scoring), or the C kernel
     ``torchcam3d_pnp_errors``."""
-    lib = native_geometry(C, Xh)
+    lib = native_geometry(C, Xh, xt)
     if lib is not None:
         return native_errors(lib.torchcam3d_pnp_errors, C, (Xh, xt), Xh.shape[1], sel)
     if sel is not None:

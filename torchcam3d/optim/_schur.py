@@ -215,9 +215,10 @@ def _camera_graph(track_ptr, track, camera_index, point_index, num_cameras) -> t
     lib = _native.load("schur") if native else None
     if lib is not None:
         adj = torch.zeros(N, N, dtype=torch.bool)
-        lib.torchcam3d_camera_graph(track_ptr.numel() - 1, track_ptr.contiguous().data_ptr(),
-                                    track.contiguous().data_ptr(),
-                                    camera_index.contiguous().data_ptr(), N, adj.data_ptr())
+        # (the contiguous copies are held by names while the kernel reads them)
+        ptr, trk, cams = (t.contiguous() for t in (track_ptr, track, camera_index))
+        lib.torchcam3d_camera_graph(ptr.numel() - 1, ptr.data_ptr(), trk.data_ptr(),
+                                    cams.data_ptr(), N, adj.data_ptr())
     else:
         a, b = _observation_pairs(point_index, track_ptr.numel() - 1)
         adj = torch.zeros(N * N, dtype=torch.bool, device=track.device)
