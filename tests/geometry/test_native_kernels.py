@@ -42,6 +42,14 @@ LIB = _native.load("geometry")
 pytestmark = pytest.mark.skipif(LIB is None, reason="native geometry kernels unavailable")
 
 
+@pytest.fixture(autouse=True)
+def _native_backend():
+    """These tests compare the native backend with the eager one, whatever
+    TORCHCAM3D_BACKEND says."""
+    with tc.set_backend("native"):
+        yield
+
+
 def _homography_scene(seed, n=300, outliers=0.3):
     g = torch.Generator().manual_seed(seed)
     H = torch.eye(3, dtype=F64) + 0.1 * torch.randn(3, 3, generator=g, dtype=F64)

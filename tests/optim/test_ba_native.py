@@ -16,6 +16,14 @@ LIB = _native.load("ba")
 pytestmark = pytest.mark.skipif(LIB is None, reason="native kernel unavailable")
 
 
+@pytest.fixture(autouse=True)
+def _native_backend():
+    """These tests compare the native backend with the eager one, whatever
+    TORCHCAM3D_BACKEND says."""
+    with tc.set_backend("native"):
+        yield
+
+
 def _scene(seed, N=4, P=50, M=300, D=8, rational=True):
     g = torch.Generator().manual_seed(seed)
     R = so3_exp(0.3 * torch.randn(N, 3, generator=g, dtype=F64))

@@ -187,7 +187,8 @@ def test_native_reduced_system_matches_the_pytorch_assembly(generator, G):
     lin, plan = _random_linearization(generator, G=G)
     lam = 0.7
     Li = schur._point_factor(lin, lam)
-    native = schur._native_reduced_system(lin, Li, plan, lam)
+    with tc.set_backend("native"):
+        native = schur._native_reduced_system(lin, Li, plan, lam)
     if native is None:
         pytest.skip("native kernel unavailable")
     S, rhs = native
@@ -208,8 +209,9 @@ def test_native_reduced_system_matches_the_pytorch_assembly(generator, G):
     Qw = (Q * w.unsqueeze(0)).sum(1)
     rhs_ref = lin.scatter_cameras(lin.Jc[0] * Qw[0] + lin.Jc[1] * Qw[1]) - lin.gc
     torch.testing.assert_close(rhs, rhs_ref, rtol=1e-12, atol=1e-12)
-    dc, dp, _, _ = schur.solve_damped(lin, lam, solver="dense", plan=plan, cg_tolerance=1e-12,
-                                      cg_max_iterations=10)
+    with tc.set_backend("native"):
+        dc, dp, _, _ = schur.solve_damped(lin, lam, solver="dense", plan=plan,
+                                          cg_tolerance=1e-12, cg_max_iterations=10)
     torch.testing.assert_close(dc, dc_ref, rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(dp, dp_ref, rtol=1e-10, atol=1e-12)
 
@@ -217,7 +219,8 @@ def test_native_reduced_system_matches_the_pytorch_assembly(generator, G):
 def test_native_reduced_system_falls_back_when_its_blocks_are_too_large(generator, monkeypatch):
     lin, plan = _random_linearization(generator)
     monkeypatch.setattr(schur, "_NATIVE_MAX_BLOCKS", 10)
-    assert schur._native_reduced_system(lin, schur._point_factor(lin, 0.1), plan, 0.1) is None
+    with tc.set_backend("native"):
+        assert schur._native_reduced_system(lin, schur._point_factor(lin, 0.1), plan, 0.1) is None
     dc, _, _, _ = schur.solve_damped(lin, 0.1, solver="dense", plan=plan, cg_tolerance=1e-12,
                                      cg_max_iterations=10)
     torch.testing.assert_close(dc, _explicit_step(lin, plan, 0.1)[0], rtol=1e-8, atol=1e-10)
