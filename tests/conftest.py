@@ -1,5 +1,5 @@
 """Shared fixtures: ``dtype`` (float32, float64), ``device`` (cpu, plus cuda when present),
-``generator`` and ``compiled_eagerly``."""
+``generator``, ``compiled_eagerly`` and ``native_backend``."""
 
 from __future__ import annotations
 
@@ -40,3 +40,13 @@ def compiled_eagerly(monkeypatch):
     monkeypatch.setattr(_kernels, "_COMPILED", {})
     monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: fn)
     return lambda: tc.set_backend("compiled")
+
+
+@pytest.fixture
+def native_backend():
+    """The native backend for one test, whatever ``TORCHCAM3D_BACKEND`` says (the tests that
+    compare the native kernels with the eager ones)."""
+    import torchcam3d as tc
+
+    with tc.set_backend("native"):
+        yield

@@ -9,8 +9,9 @@ the float64 homography and PnP estimators (``torchcam3d/_csrc/geometry.c``, call
 (``ba.c``, ``schur.c``, called by :mod:`torchcam3d.optim`).  The first call compiles
 the file with the system C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``; a few
 seconds) into the cache directory (``$TORCHCAM3D_CACHE_DIR``, else
-``$XDG_CACHE_HOME/torchcam3d``, else ``~/.cache/torchcam3d``), named by a hash of the source,
-the compiler, its flags and the processor, so later processes load it at once.  Without a
+``$XDG_CACHE_HOME/torchcam3d``, else ``~/.cache/torchcam3d``), named by a hash of the source
+and the headers next to it, the compiler, its flags and the processor, so later processes
+load it at once.  Without a
 compiler, on an unwritable cache or when the build fails, the operation runs its PyTorch
 kernel instead, with the same results (to rounding for the unprojection and the estimators,
 bit for bit for the face selection); :func:`native_status` says which happened.  Nothing is

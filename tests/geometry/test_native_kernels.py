@@ -39,15 +39,8 @@ from torchcam3d.lie import so3_exp
 
 F64 = torch.float64
 LIB = _native.load("geometry")
-pytestmark = pytest.mark.skipif(LIB is None, reason="native geometry kernels unavailable")
-
-
-@pytest.fixture(autouse=True)
-def _native_backend():
-    """These tests compare the native backend with the eager one, whatever
-    TORCHCAM3D_BACKEND says."""
-    with tc.set_backend("native"):
-        yield
+pytestmark = [pytest.mark.skipif(LIB is None, reason="native geometry kernels unavailable"),
+              pytest.mark.usefixtures("native_backend")]  # whatever TORCHCAM3D_BACKEND says
 
 
 def _homography_scene(seed, n=300, outliers=0.3):

@@ -13,15 +13,8 @@ from torchcam3d.optim.bundle import BundleAdjustConfig, bundle_adjust
 
 F64 = torch.float64
 LIB = _native.load("ba")
-pytestmark = pytest.mark.skipif(LIB is None, reason="native kernel unavailable")
-
-
-@pytest.fixture(autouse=True)
-def _native_backend():
-    """These tests compare the native backend with the eager one, whatever
-    TORCHCAM3D_BACKEND says."""
-    with tc.set_backend("native"):
-        yield
+pytestmark = [pytest.mark.skipif(LIB is None, reason="native kernel unavailable"),
+              pytest.mark.usefixtures("native_backend")]
 
 
 def _scene(seed, N=4, P=50, M=300, D=8, rational=True):

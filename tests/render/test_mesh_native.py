@@ -19,8 +19,9 @@ from torchcam3d.render import _mesh_kernels, rasterize_mesh, rasterize_mesh_scre
 
 from ._scenes import bunny, bunny_camera
 
-pytestmark = pytest.mark.skipif(_native.load("mesh_select") is None,
-                                reason="native kernel unavailable (no C compiler)")
+pytestmark = [pytest.mark.skipif(_native.load("mesh_select") is None,
+                                reason="native kernel unavailable (no C compiler)"),
+              pytest.mark.usefixtures("native_backend")]
 
 
 def _both(fn):
