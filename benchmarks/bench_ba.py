@@ -447,6 +447,7 @@ def main_ceres(args) -> None:
     print(f"bench_ba (against pycolmap/Ceres): {os.cpu_count()} CPUs visible, {args.threads} "
           f"thread(s) for Ceres, torch threads of bundle_adjust: "
           f"{args.torch_threads or 'its default'}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, "
+          f"torchcam3d backend {os.environ.get('TORCHCAM3D_BACKEND') or 'native (default)'}, "
           f"load average {os.getloadavg()[0]:.1f}, ftol {args.ftol:g} for both, intrinsics "
           f"fixed, camera 0 fixed; minimum of {args.rounds} interleaved rounds")
     rows = []

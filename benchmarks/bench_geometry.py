@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 import torch
 
+import torchcam3d as tc
 from torchcam3d.geometry import (
     apply_homography,
     calibrate_camera,
@@ -311,7 +312,8 @@ def main() -> None:
     print(
         f"torch {torch.__version__}, OpenCV {cv2.__version__}, pycolmap "
         f"{getattr(pycolmap, '__version__', 'missing')}, threads {args.threads}, "
-        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}"
+        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, torchcam3d backend "
+        f"{tc.get_backend()} (geometry kernels: {tc.native_status()['geometry']})"
     )
     print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     cases = {"H": bench_homography, "F": bench_fundamental, "P": bench_pnp,
