@@ -29,6 +29,19 @@ def two_view_scene():
     return X, K, T1, T2, g
 
 
+def pnp_scene(g, K, t, n, noise=1.0):
+    """``(X (n, 3), x (n, 2), cam_from_world (4, 4))``: points in the box ``[-1, 1]^3`` seen
+    by a camera rotated by :func:`random_rotation` (scale 0.3) and translated by ``t``, their
+    pixels (intrinsics ``K``) with Gaussian noise of std ``noise``; outliers are the caller's."""
+    T = torch.eye(4, dtype=F64)
+    T[:3, :3] = random_rotation(g, 0.3)
+    T[:3, 3] = t
+    X = torch.rand(n, 3, generator=g, dtype=F64) * 2 - 1
+    Xc = X @ T[:3, :3].T + T[:3, 3]
+    x = Xc[:, :2] / Xc[:, 2:] * K.diagonal()[:2] + K[:2, 2]
+    return X, x + noise * torch.randn(n, 2, generator=g, dtype=F64), T
+
+
 def project(K, cam_from_world, X):
     pc = X @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
     uv = pc @ K.T

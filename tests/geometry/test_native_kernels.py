@@ -35,7 +35,8 @@ from torchcam3d.geometry.pnp import (
     _pose_gram_consts,
     _reprojection_errors_cols,
 )
-from torchcam3d.lie import so3_exp
+
+from .conftest import pnp_scene
 
 F64 = torch.float64
 LIB = _native.load("geometry")
@@ -57,13 +58,7 @@ def _homography_scene(seed, n=300, outliers=0.3):
 def _pnp_scene(seed, n=300, outliers=0.3):
     g = torch.Generator().manual_seed(seed)
     K = torch.tensor([[700.0, 0, 330], [0, 690, 250], [0, 0, 1]], dtype=F64)
-    T = torch.eye(4, dtype=F64)
-    T[:3, :3] = so3_exp(0.3 * torch.randn(3, generator=g, dtype=F64))
-    T[:3, 3] = torch.tensor([0.1, -0.2, 4.0], dtype=F64)
-    X = torch.rand(n, 3, generator=g, dtype=F64) * 2 - 1
-    Xc = X @ T[:3, :3].T + T[:3, 3]
-    x = Xc[:, :2] / Xc[:, 2:] * K.diagonal()[:2] + K[:2, 2]
-    x = x + 0.5 * torch.randn(n, 2, generator=g, dtype=F64)
+    X, x, T = pnp_scene(g, K, torch.tensor([0.1, -0.2, 4.0], dtype=F64), n, noise=0.5)
     bad = torch.rand(n, generator=g) < outliers
     x[bad] = torch.rand(int(bad.sum()), 2, generator=g, dtype=F64) * 600
     return X, x, K, T, g

@@ -19,6 +19,8 @@ from torchcam3d.geometry import (
 )
 from torchcam3d.lie import so3_exp
 
+from .conftest import pnp_scene
+
 pycolmap = pytest.importorskip("pycolmap")
 
 F64 = torch.float64
@@ -94,13 +96,8 @@ def _fundamental_case(seed):
 def _pnp_case(seed):
     g = torch.Generator().manual_seed(seed)
     K = torch.tensor([[800.0, 0, 320], [0, 780, 240], [0, 0, 1]], dtype=F64)
-    T = torch.eye(4, dtype=F64)
-    T[:3, :3] = so3_exp(0.3 * torch.randn(3, generator=g, dtype=F64))
-    T[:3, 3] = torch.tensor([0.2, -0.1, 5.0], dtype=F64)
-    X = torch.rand(N, 3, generator=g, dtype=F64) * 2 - 1
-    Xc = X @ T[:3, :3].T + T[:3, 3]
-    x = Xc[:, :2] / Xc[:, 2:] * torch.stack([K[0, 0], K[1, 1]]) + K[:2, 2]
-    x, _ = _outliers(x + torch.randn(N, 2, generator=g, dtype=F64), g)
+    X, x, T = pnp_scene(g, K, torch.tensor([0.2, -0.1, 5.0], dtype=F64), N)
+    x, _ = _outliers(x, g)
     ours = solve_pnp(X, x, K, method="ransac", threshold=THRESHOLD,
                      generator=torch.Generator().manual_seed(seed)).cam_from_world
     cam = pycolmap.Camera(model="PINHOLE", width=640, height=480,
