@@ -1,11 +1,10 @@
 """The kernel backend: native C kernels (the default), eager PyTorch, or ``torch.compile``.
 
 - ``"native"`` (the default): the operations that have a C kernel (:mod:`torchcam3d._native`;
-  today the no-gradient ``PinholeCamera.unproject``, the mesh rasteriser's face selection
+  today the no-gradient ``PinholeCamera.unproject``, the mesh rasteriser's face selection,
   the float64 homography and PnP estimators' model evaluations, bundle adjustment's
-  projection and reduced camera system) run it, built on first
-  use with the system C compiler and cached on disk; without a compiler they run their
-  PyTorch kernels, silently
+  projection and reduced camera system) run it, built on first use with the system C
+  compiler and cached on disk; without a compiler they run their PyTorch kernels, silently
   (:func:`torchcam3d.native_status` says which).  Everything else is eager PyTorch.
 - ``"eager"``: PyTorch kernels only.
 - ``"compiled"``: undistortion, the fused projection, the no-gradient

@@ -11,11 +11,11 @@ the file with the system C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``;
 seconds) into the cache directory (``$TORCHCAM3D_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/torchcam3d``, else ``~/.cache/torchcam3d``), named by a hash of the source
 and the headers next to it, the compiler, its flags and the processor, so later processes
-load it at once.  Without a
-compiler, on an unwritable cache or when the build fails, the operation runs its PyTorch
-kernel instead, with the same results (to rounding for the unprojection and the estimators,
-bit for bit for the face selection); :func:`native_status` says which happened.  Nothing is
-built at install time, so installing needs no compiler.
+load it at once.  Without a compiler, on an unwritable cache or when the build fails, the
+operation runs its PyTorch kernel instead, with the same results (to rounding for the
+unprojection, the estimators and bundle adjustment, bit for bit for the face selection);
+:func:`native_status` says which happened.  Nothing is built at install time, so installing
+needs no compiler.
 
 Each kernel is a plain C function of raw pointers (no PyTorch headers, so the build is fast),
 called through :mod:`ctypes`, which releases the GIL: :func:`parallel_ranges` splits the

@@ -246,6 +246,6 @@ def test_envelope_is_that_of_the_assembled_entries(generator, G, backend):
     for b in ("native", "eager"):
         with tc.set_backend(b):
             graphs.append(schur._camera_graph(plan.track_ptr, plan.track, lin.camera_index,
-                                              lin.point_index, plan.num_cameras))
+                                              plan._observation_pairs, plan.num_cameras))
     assert torch.equal(graphs[0], graphs[1])
     assert bool(graphs[0][1, 1]) and bool((graphs[0] == graphs[0].T).all())

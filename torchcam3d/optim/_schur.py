@@ -206,10 +206,10 @@ def _observation_pairs(point_index: torch.Tensor, num_points: int):
     return a, order[torch.repeat_interleave(pos + 1, after) + j]
 
 
-def _camera_graph(track_ptr, track, camera_index, point_index, num_cameras) -> torch.Tensor:
+def _camera_graph(track_ptr, track, camera_index, pairs, num_cameras) -> torch.Tensor:
     """``(N, N)`` bool: cameras that observe a common point (each camera with itself), from
     the tracks by the C kernel ``torchcam3d_camera_graph`` on the native backend, else from
-    the observation pairs (:func:`_observation_pairs`)."""
+    the observation pairs ``pairs()`` (:func:`_observation_pairs`)."""
     N = num_cameras
     native = get_backend() == "native" and track.device.type == "cpu"
     lib = _native.load("schur") if native else None
@@ -220,7 +220,7 @@ def _camera_graph(track_ptr, track, camera_index, point_index, num_cameras) -> t
         lib.torchcam3d_camera_graph(ptr.numel() - 1, ptr.data_ptr(), trk.data_ptr(),
                                     cams.data_ptr(), N, adj.data_ptr())
     else:
-        a, b = _observation_pairs(point_index, track_ptr.numel() - 1)
+        a, b = pairs()
         adj = torch.zeros(N * N, dtype=torch.bool, device=track.device)
         ca, cb = camera_index[a], camera_index[b]
         adj[ca * N + cb] = True
@@ -311,7 +311,9 @@ class SchurPlan:
         self.track = torch.argsort(point_index, stable=True)
         self.track_ptr = torch.zeros(num_points + 1, dtype=torch.long, device=dev)
         self.track_ptr[1:] = torch.cumsum(torch.bincount(point_index, minlength=num_points), 0)
-        adj = _camera_graph(self.track_ptr, self.track, camera_index, point_index, N)
+        self._pair_input = (point_index, num_points)
+        self._pairs: tuple | None = None
+        adj = _camera_graph(self.track_ptr, self.track, camera_index, self._observation_pairs, N)
         # S is factorised in an order of small envelope: cameras by reverse Cuthill-McKee on
         # the camera graph (or as given, whichever is smaller), each camera's pose followed by
         # its own intrinsics; intrinsics shared by several cameras last
@@ -326,7 +328,7 @@ class SchurPlan:
         # have no entry in common, and only the lower triangle is assembled
         self._lower_only = lower and not bool(
             (torch.bincount(self.group, minlength=self.num_groups) > 1).any() and self.m > 6)
-        self._pair_input = (camera_index, point_index, num_points)
+        self._camera_index = camera_index
         # envelope: the first structurally non-zero column of each row (the fill stays inside
         # it) is the smallest position of the cameras that share a point with the row's camera
         # (the camera itself included), in either triangle: the lower-triangle assembly has
@@ -348,14 +350,21 @@ class SchurPlan:
             self._buckets = self._pair_buckets()
         return self._buckets
 
+    def _observation_pairs(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """:func:`_observation_pairs` of the plan's observations, computed once (the PyTorch
+        camera graph and the pair buckets both read them)."""
+        if self._pairs is None:
+            self._pairs = _observation_pairs(*self._pair_input)
+        return self._pairs
+
     def _pair_buckets(self) -> list:
         """The off-diagonal structure of S: the pairs ``(a, b)`` of observations of one point
         (``camera(a) <= camera(b)``) sorted by camera pair, and per bucket of pairs of similar
         count the flat targets of their blocks in S."""
-        camera_index, point_index, num_points = self._pair_input
+        camera_index = self._camera_index
         M, N, n, dev = camera_index.numel(), self.num_cameras, self.size, camera_index.device
         # S is symmetric: only blocks (i, j), i <= j; (j, i) are their transposes
-        a, b = _observation_pairs(point_index, num_points)
+        a, b = self._observation_pairs()
         ca, cb = camera_index[a], camera_index[b]
         same = ca == cb  # a camera observing a point twice: its block needs both orders
         if bool(same.any()):
@@ -564,9 +573,9 @@ def _native_reduced_system(lin: Linearization, Li: torch.Tensor, plan: SchurPlan
     rhs = Jc.new_zeros(lin.num_camera_params)
     status = lib.torchcam3d_schur_dense(
         Jc.shape[2], Jc.shape[1], lin.num_points, plan.num_cameras, n, Jc.data_ptr(),
-        Jp.data_ptr(), Li.data_ptr(),
-        gp.data_ptr(), plan.track_ptr.data_ptr(), plan.track.data_ptr(), camera_index.data_ptr(),
-        plan.lay.data_ptr(), layout.data_ptr(), S.data_ptr(), rhs.data_ptr())
+        Jp.data_ptr(), Li.data_ptr(), gp.data_ptr(), plan.track_ptr.data_ptr(),
+        plan.track.data_ptr(), camera_index.data_ptr(), plan.lay.data_ptr(), layout.data_ptr(),
+        S.data_ptr(), rhs.data_ptr())
     if status != 0:
         return None
     S.diagonal().add_(_damped_diagonal(lin, plan, lam))
