@@ -457,3 +457,72 @@ def test_training_clock_sums_ticks_and_skips_time_before_a_restart():
     assert clock.seconds >= 10.05 and clock.cpu_seconds >= 0.05
     again = _TrainingClock(**clock.as_dict())
     assert again.as_dict() == clock.as_dict()
+
+
+def _grid_optimizer(cams, images, grid_tv, generator):
+    from torchcam3d.scene.fields import GridField
+
+    cfg = OptimConfig(iterations=10, rays_per_batch=64, num_samples=8, importance_samples=0,
+                      near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                      lr_grid=(1e-2, 1e-3), lr_pose=(2e-2, 1e-3), grid_tv=grid_tv,
+                      occupancy_every=0)
+    torch.manual_seed(0)
+    field = GridField(resolutions=[4, 8], features=2, hidden=8, coarse_to_fine=None)
+    return JointOptimizer(field, _refinement_cameras(cams, 15.0, images.shape[-1]), images,
+                          cfg, generator)
+
+
+def test_grid_tv_adds_the_penalty_to_the_objective_not_to_the_reported_loss():
+    true = _look_at_origin(4)
+    images = _render_truth(true, size=8)
+    opts = [_grid_optimizer(true, images, w, torch.Generator().manual_seed(0))
+            for w in (0.0, 0.5, 0.5)]
+    for opt in opts[:2]:
+        opt.scene_optimizer.step = lambda: None  # keep the gradients of the first step
+    plain, smooth, check = opts
+    assert float(plain.step()) == float(smooth.step())  # same batch and state: same MSE
+    check.field.zero_grad()
+    (0.5 * check.field.total_variation()).backward()
+    named = dict(plain.field.named_parameters())
+    grids = 0
+    for n, p in smooth.field.named_parameters():
+        tv = dict(check.field.named_parameters())[n].grad
+        if tv is None:  # the decoder: no penalty
+            torch.testing.assert_close(p.grad, named[n].grad, atol=0, rtol=0)
+            continue
+        grids += 1
+        assert float(tv.abs().max()) > 0
+        torch.testing.assert_close(p.grad, named[n].grad + tv, atol=1e-7, rtol=1e-6)
+    assert grids == 2
+
+
+def test_grid_tv_needs_a_grid_field_and_a_non_negative_weight():
+    true = _look_at_origin(3)
+    images = torch.zeros(3, 3, 8, 8)
+    cfg = OptimConfig(iterations=10, rays_per_batch=8, num_samples=4, importance_samples=0,
+                      near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                      lr_grid=(1e-2, 1e-3), lr_pose=(2e-2, 1e-3), grid_tv=0.1)
+    with pytest.raises(ValueError, match="grid_tv > 0 needs a grid field"):
+        JointOptimizer(BlobField(), _refinement_cameras(true, 15.0, 8), images, cfg,
+                       torch.Generator())
+    with pytest.raises(ValueError, match="grid_tv must be >= 0"):
+        OptimConfig(**{**cfg.__dict__, "grid_tv": -1.0})
+    from torchcam3d.refine.config import ConfigError
+
+    with pytest.raises(ConfigError, match="grid_tv needs field: grid"):
+        load_config(RefineConfig, None, ["scene.field=mlp", "scene.grid_tv=0.1"])
+    assert load_config(RefineConfig, None, ["scene.grid_tv=0.1"]).scene.grid_tv == 0.1
+
+
+def test_pose_pivot_reaches_the_refinement_cameras_and_reregistration():
+    from torchcam3d.refine.reregister import _set_pose
+
+    true = _look_at_origin(3)
+    cams = _refinement_cameras(true, 15.0, 8, pose_pivot=(0.0, 0.0, 2.0))
+    assert cams.pose_pivot == (0.0, 0.0, 2.0) and cams.pose_frame == "world"
+    target = perturb_rotation_translation(true[1:2], 10.0, 0.3,
+                                          torch.Generator().manual_seed(3))[0]
+    _set_pose(cams, 1, target, None)  # delta such that S exp(delta) S^-1 reaches the target
+    torch.testing.assert_close(cams.cam_from_world[1].detach(), target, atol=1e-5, rtol=0)
+    cfg = load_config(RefineConfig, None, ["protocol.pose_pivot=[0, 0, 2]"])
+    assert cfg.protocol.pose_pivot == (0.0, 0.0, 2.0)

@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from torchcam3d import ShapeError
-from torchcam3d.scene.fields import FeatureGrid, GridField, NeuralField
+from torchcam3d.scene.fields import FeatureGrid, GridField, NDCField, NeuralField
 from torchcam3d.scene.image_fields import ImageGridField, ImageMLP
 
 
@@ -97,3 +97,35 @@ def test_ndc_field_maps_the_reference_frustum_onto_the_cube():
     assert seen and seen[-1].shape == (2, 3)
     with pytest.raises(ValueError, match="positive"):
         NDCField(torch.nn.Identity(), 0.0, fy, W, H, near)
+
+
+def test_total_variation_is_the_mean_squared_neighbour_difference_per_axis_and_level():
+    grid = FeatureGrid(3, [3, 4], features=2, bounds=(-1.0, 1.0)).double()
+    want = 0.0
+    for g in grid.grids:
+        a = g.detach()[0]  # (C, D, H, W)
+        for axis in (1, 2, 3):
+            want += float((a.narrow(axis, 1, a.shape[axis] - 1)
+                           - a.narrow(axis, 0, a.shape[axis] - 1)).square().mean())
+    assert float(grid.total_variation().detach()) == pytest.approx(want, rel=1e-12)
+    # a grid linear along one axis: every difference along it is the slope, 0 across
+    flat = FeatureGrid(2, [5], features=1, bounds=(-1.0, 1.0)).double()
+    with torch.no_grad():
+        flat.grids[0].copy_(0.25 * torch.arange(5.0).reshape(1, 1, 1, 5).expand(1, 1, 5, 5))
+    assert float(flat.total_variation().detach()) == pytest.approx(0.0625, rel=1e-12)
+
+
+def test_total_variation_gradient_and_wrappers():
+    grid = FeatureGrid(3, [3, 5], features=2, bounds=(-1.0, 1.0), coarse_to_fine=None).double()
+    grid.total_variation().backward()
+    for g in grid.grids:  # d/dv mean((v[i+1] - v[i])^2) written out with narrow, per axis
+        v = g.detach().clone().requires_grad_()
+        ref = sum((v.narrow(a, 1, v.shape[a] - 1) - v.narrow(a, 0, v.shape[a] - 1)
+                   ).square().mean() for a in (2, 3, 4))
+        want = torch.autograd.grad(ref, v)[0]
+        torch.testing.assert_close(g.grad, want, atol=1e-15, rtol=1e-12)
+        assert float(g.grad.abs().max()) > 0
+    field = GridField(resolutions=[4, 8], features=2, hidden=8)
+    assert torch.equal(field.total_variation(), field.grid.total_variation())
+    ndc = NDCField(field, 50.0, 50.0, 64, 48, 1.0)
+    assert torch.equal(ndc.total_variation(), field.total_variation())

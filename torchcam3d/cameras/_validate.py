@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import operator
 from typing import Any
 
@@ -86,6 +87,22 @@ def _check_pose_frame(frame: Any, name: str) -> str:
     if frame not in ("camera", "world"):
         raise ValueError(f"{name} must be 'camera' or 'world', got {frame!r}")
     return frame
+
+
+def _check_pose_pivot(pivot: Any, name: str) -> tuple[float, float, float]:
+    """``pivot`` as a tuple of three finite floats (``None``: the origin), else
+    ``ValueError`` naming ``name``."""
+    if pivot is None:
+        return (0.0, 0.0, 0.0)
+    if isinstance(pivot, torch.Tensor):
+        pivot = pivot.detach().cpu().reshape(-1).tolist()
+    try:
+        values = tuple(float(v) for v in pivot)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be 3 numbers (x, y, z), got {pivot!r}") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{name} must be 3 finite numbers (x, y, z), got {pivot!r}")
+    return values
 
 
 def _check_finite_fast(x: torch.Tensor, name: str) -> None:

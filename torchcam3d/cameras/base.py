@@ -55,6 +55,7 @@ from ._validate import (
     _check_finite_fast,
     _check_image_size,
     _check_pose_frame,
+    _check_pose_pivot,
     _to_cam,
     _validate_K,
     _validate_pose,
@@ -64,16 +65,25 @@ __all__ = ["CameraBase", "CameraJacobians", "compose_pose_delta"]
 
 
 def compose_pose_delta(
-    init_cam_from_world: torch.Tensor, delta: torch.Tensor, frame: str = "camera"
+    init_cam_from_world: torch.Tensor, delta: torch.Tensor, frame: str = "camera",
+    pivot: Sequence[float] | None = None,
 ) -> torch.Tensor:
     """``(..., 4, 4)`` cameras ``se3_exp(delta) @ init`` (``frame="camera"``) or
     ``init @ se3_exp(delta)`` (``frame="world"``), the two pose residuals of the camera modules.
+
+    With a ``pivot`` ``p``, ``se3_exp(delta)`` is replaced by ``S @ se3_exp(delta) @ S^-1``,
+    ``S`` the translation by ``p``: the rotation part of ``delta`` then turns about ``p``
+    instead of the frame's origin (the same cameras are reachable; only the parametrisation
+    of the residual changes).
 
     Args:
         init_cam_from_world: ``(..., 4, 4)`` world -> camera (OpenCV camera frame).
         delta: ``(..., 6)`` se(3) residuals ``(rho, omega)``, broadcast against the cameras.
         frame: ``"camera"`` (left perturbation, the camera turns about its centre) or
             ``"world"`` (right perturbation, the world turns about its origin).
+        pivot: ``(x, y, z)`` centre of the residual's rotation, in the frame where it acts
+            (camera coordinates for ``"camera"``, world coordinates for ``"world"``);
+            ``None`` or zeros: the origin.
 
     Raises:
         ShapeError: ``init_cam_from_world`` not ``(..., 4, 4)`` or ``delta`` not ``(..., 6)``.
@@ -90,6 +100,7 @@ def compose_pose_delta(
     check_floating(delta, "delta")
     check_same_device_dtype(("init_cam_from_world", init_cam_from_world), ("delta", delta))
     frame = _check_pose_frame(frame, "frame")
+    pivot = _check_pose_pivot(pivot, "pivot")
     if (
         not (torch.is_grad_enabled() and delta.requires_grad)
         and delta.device.type == "cpu"
@@ -97,9 +108,15 @@ def compose_pose_delta(
         and not bool(delta.any())
     ):  # se3_exp(0) is the identity, and the product with it is exact: skip both
         return init_cam_from_world.clone()
+    E = se3_exp(delta)
+    if any(pivot):  # S E S^-1 = [R, t + p - R p]
+        p = delta.new_tensor(pivot)
+        R, t = E[..., :3, :3], E[..., :3, 3]
+        t = t + p - (R @ p.unsqueeze(-1)).squeeze(-1)
+        E = torch.cat((torch.cat((R, t.unsqueeze(-1)), -1), E[..., 3:, :]), -2)
     if frame == "world":
-        return init_cam_from_world @ se3_exp(delta)
-    return se3_exp(delta) @ init_cam_from_world
+        return init_cam_from_world @ E
+    return E @ init_cam_from_world
 
 
 class CameraBase(nn.Module):
@@ -122,11 +139,16 @@ class CameraBase(nn.Module):
             physical camera; see the module docstring).
         pose_frame: ``"camera"`` (``se3_exp(delta) @ init``) or ``"world"``
             (``init @ se3_exp(delta)``); see the module docstring.
+        pose_pivot: ``(x, y, z)`` point about which the pose residual's rotation turns, in
+            the frame named by ``pose_frame`` (:func:`compose_pose_delta`); default the
+            origin. For a forward-facing capture in the mean camera's frame, a point at the
+            scene's depth on the optical axis makes the rotation an orbit about the scene.
 
     Raises:
         ShapeError: wrong shapes or inconsistent N.
         ValueError: non-finite values, non-positive focal or image size, a non-rotation,
-            mismatched dtype/device, an unknown ``pose_frame``.
+            mismatched dtype/device, an unknown ``pose_frame``, a ``pose_pivot`` that is not
+            3 finite numbers.
     """
 
     model: str = "base"
@@ -146,9 +168,11 @@ class CameraBase(nn.Module):
         shared_focal: bool = False,
         shared_intrinsics: bool = False,
         pose_frame: str = "camera",
+        pose_pivot: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
         self.pose_frame = _check_pose_frame(pose_frame, "pose_frame")
+        self.pose_pivot = _check_pose_pivot(pose_pivot, "pose_pivot")
         self.height = _check_image_size(height, "height")
         self.width = _check_image_size(width, "width")
         K, n_k = _batched(K, (3, 3), "K")
@@ -228,7 +252,7 @@ class CameraBase(nn.Module):
         self, K, cam_from_world, distortion, height: int | None = None, width: int | None = None
     ) -> CameraBase:
         """A new camera of this class with the same image size (unless given), focal sharing
-        and pose frame."""
+        and pose frame and pivot."""
         return type(self)(
             K=K,
             cam_from_world=cam_from_world,
@@ -238,6 +262,7 @@ class CameraBase(nn.Module):
             shared_focal=self.shared_focal,
             shared_intrinsics=self.shared_intrinsics,
             pose_frame=self.pose_frame,
+            pose_pivot=self.pose_pivot,
         )
 
     # ------------------------------------------------------------------ learnable switches
@@ -343,7 +368,8 @@ class CameraBase(nn.Module):
     def cam_from_world(self) -> torch.Tensor:
         """``(N, 4, 4)`` world -> camera: ``se3_exp(delta) @ init_cam_from_world``, or
         ``init_cam_from_world @ se3_exp(delta)`` with ``pose_frame="world"``."""
-        return compose_pose_delta(self.init_cam_from_world, self.delta, self.pose_frame)
+        return compose_pose_delta(self.init_cam_from_world, self.delta, self.pose_frame,
+                                  self.pose_pivot)
 
     @property
     def world_from_cam(self) -> torch.Tensor:
@@ -521,11 +547,13 @@ class CameraBase(nn.Module):
             "shared_focal": self.shared_focal,
             "shared_intrinsics": self.shared_intrinsics,
             "pose_frame": self.pose_frame,
+            "pose_pivot": list(self.pose_pivot),
         }
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        # state dicts written before pose_frame / shared_intrinsics existed
-        state = {"pose_frame": "camera", "shared_intrinsics": False, **state}
+        # state dicts written before pose_frame / shared_intrinsics / pose_pivot existed
+        state = {"pose_frame": "camera", "shared_intrinsics": False,
+                 "pose_pivot": [0.0, 0.0, 0.0], **state}
         mine = self.get_extra_state()
         if state != mine:
             raise ValueError(f"state_dict is for a camera {state}, this camera is {mine}")
@@ -550,7 +578,8 @@ class CameraBase(nn.Module):
             f"dtype={self.dtype}, device={self.device}, distortion={dist}, "
             f"learnable=[{', '.join(groups)}]{', shared_focal' if self.shared_focal else ''}"
             f"{', shared_intrinsics' if self.shared_intrinsics else ''}"
-            f"{', pose_frame=world' if self.pose_frame == 'world' else ''})"
+            f"{', pose_frame=world' if self.pose_frame == 'world' else ''}"
+            f"{f', pose_pivot={list(self.pose_pivot)}' if any(self.pose_pivot) else ''})"
         )
 
     model_distortion: str = "none"

@@ -36,10 +36,11 @@ def concat_cameras(cameras: Sequence[CameraBase]) -> CameraBase:
         d0 = None if first.init_distortion is None else first.init_distortion.shape[-1]
         di = None if c.init_distortion is None else c.init_distortion.shape[-1]
         if (d0 != di or c.shared_focal != first.shared_focal or c.pose_frame != first.pose_frame
-                or c.shared_intrinsics != first.shared_intrinsics):
+                or c.shared_intrinsics != first.shared_intrinsics
+                or c.pose_pivot != first.pose_pivot):
             raise ValueError(
                 f"camera {i} differs from camera 0 in distortion size, shared_focal, "
-                "shared_intrinsics or pose_frame"
+                "shared_intrinsics, pose_frame or pose_pivot"
             )
     K = torch.cat([c.K for c in cameras])
     T = torch.cat([c.cam_from_world for c in cameras])

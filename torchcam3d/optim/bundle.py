@@ -563,6 +563,7 @@ def _result(cameras, problem: _Problem, state: _State, r, cost, report) -> Bundl
         K=K, cam_from_world=state.T, height=cameras.height, width=cameras.width,
         distortion=dist, shared_focal=getattr(cameras, "shared_focal", False),
         pose_frame=getattr(cameras, "pose_frame", "camera"),
+        pose_pivot=getattr(cameras, "pose_pivot", None),
     )
     squared_error = float((r * r).sum())
     M = r.shape[1]

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -199,7 +200,8 @@ def check_finite_loss(loss: torch.Tensor | float, iteration: int) -> None:
 
 def refinement_cameras(true_cameras: CameraBase, init_cam_from_world: torch.Tensor, *,
                        focal_scale: float = 1.0, learn_pose: bool = True,
-                       learn_focal: bool = False, pose_frame: str = "world") -> CameraBase:
+                       learn_focal: bool = False, pose_frame: str = "world",
+                       pose_pivot: Sequence[float] | None = None) -> CameraBase:
     """The camera module a refinement learns: the data's intrinsics and distortion, the initial
     (perturbed) poses, and one focal shared by all views.
 
@@ -216,6 +218,8 @@ def refinement_cameras(true_cameras: CameraBase, init_cam_from_world: torch.Tens
         learn_pose: learn ``delta``.
         learn_focal: learn ``dlog_focal`` (the principal point and distortion stay fixed).
         pose_frame: ``"world"`` or ``"camera"``.
+        pose_pivot: centre of the residuals' rotation in ``pose_frame``
+            (:func:`~torchcam3d.cameras.compose_pose_delta`); ``None``: the origin.
 
     Examples:
         >>> from torchcam3d.cameras import PinholeCamera
@@ -238,7 +242,7 @@ def refinement_cameras(true_cameras: CameraBase, init_cam_from_world: torch.Tens
     cams = type(true_cameras)(
         K=K, cam_from_world=init_cam_from_world, height=true_cameras.height,
         width=true_cameras.width, distortion=None if dist is None else dist.detach(),
-        shared_focal=True, shared_intrinsics=True, pose_frame=pose_frame,
+        shared_focal=True, shared_intrinsics=True, pose_frame=pose_frame, pose_pivot=pose_pivot,
         learn_pose=learn_pose)
     cams.dlog_focal.requires_grad_(bool(learn_focal))
     return cams
@@ -298,6 +302,10 @@ class OptimConfig:
     (:func:`~torchcam3d.refine.reregister.reregister_outliers`)."""
     reregister_factor: float = 3.0
     """A camera is an outlier when its residual exceeds this factor times the median."""
+    grid_tv: float = 0.0
+    """Weight of the grid field's smoothness penalty
+    (:meth:`~torchcam3d.scene.fields.FeatureGrid.total_variation`) in the training loss (0:
+    none). The returned loss stays the photometric MSE."""
     spacing: str = "linear"
     """Samples along each ray uniform in distance (``"linear"``) or in disparity
     (``"disparity"``, forward-facing scenes; :func:`~torchcam3d.render.volume.render_rays`)."""
@@ -309,6 +317,8 @@ class OptimConfig:
             raise ValueError("reregister_at cannot be combined with focal_dolly (the "
                              "re-registration sets the module's poses directly): set "
                              "reregister_at to []")
+        if not self.grid_tv >= 0:
+            raise ValueError(f"grid_tv must be >= 0, got {self.grid_tv}")
         if not 0.0 < self.focal_end <= 1.0:
             raise ValueError(f"focal_end must satisfy 0 < focal_end <= 1, got {self.focal_end}")
         if self.focal_anneal and self.focal_end >= 1.0:
@@ -409,6 +419,9 @@ class JointOptimizer:
                              f"{images.device}, {cameras.device} and {generator.device}")
         if config.focal_dolly:
             dolly_factor(cameras)  # checks that the focal is one shared value
+        if config.grid_tv > 0 and not hasattr(getattr(field, "field", field), "total_variation"):
+            raise ValueError(f"grid_tv > 0 needs a grid field (one with total_variation()), "
+                             f"got {type(getattr(field, 'field', field)).__name__}")
         self.colors = images.permute(0, 2, 3, 1).contiguous()  # (N, H, W, 3)
         self.iteration = 0
         self.ray_cdf = self._ray_cdf(images, config.background, config.background_ray_weight)
@@ -540,7 +553,9 @@ class JointOptimizer:
             check_finite_loss(loss_all, self.iteration)
         self.scene_optimizer.zero_grad(set_to_none=True)
         self.pose_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        # every process adds the same penalty, so the averaged gradients hold it once
+        objective = loss + c.grid_tv * self.field.total_variation() if c.grid_tv > 0 else loss
+        objective.backward()
         distributed.all_reduce_gradients(
             [p for g in self.scene_optimizer.param_groups + self.pose_optimizer.param_groups
              for p in g["params"]])

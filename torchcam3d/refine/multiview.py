@@ -272,7 +272,8 @@ def setup(cfg: RefineConfig):
     cameras = refinement_cameras(data.cameras[train_idx], init,
                                  focal_scale=1 + prot.focal_init_error,
                                  learn_pose=prot.learn_poses, learn_focal=prot.learn_focal,
-                                 pose_frame=prot.pose_frame).to(device)
+                                 pose_frame=prot.pose_frame,
+                                 pose_pivot=prot.pose_pivot).to(device)
     generator = torch.Generator(device).manual_seed(prot.seed)
     images = data.images.to(device)
     opt = JointOptimizer(field, cameras, images[train_idx.to(device)], _optim_config(cfg),

@@ -367,6 +367,10 @@ def _set_pose(cameras: CameraBase, i: int, target: torch.Tensor,
         init = cameras.init_cam_from_world[i]
         rel = (se3_inverse(init) @ target if cameras.pose_frame == "world"
                else target @ se3_inverse(init))
+        if any(cameras.pose_pivot):  # rel = S exp(delta) S^-1, S the translation by the pivot
+            S = torch.eye(4, dtype=rel.dtype, device=rel.device)
+            S[:3, 3] = rel.new_tensor(cameras.pose_pivot)
+            rel = se3_inverse(S) @ rel @ S
         cameras.delta[i] = se3_log(rel)
     if optimizer is not None:
         state = optimizer.state.get(cameras.delta, {})

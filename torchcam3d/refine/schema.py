@@ -92,6 +92,14 @@ class ProtocolConfig:
     """Optimise the camera poses (False gives the no-refinement baseline)."""
     pose_frame: Literal["world", "camera"] = "world"
     """Pose corrections act in the world frame (BARF, ``P0 @ exp(d)``) or the camera frame."""
+    pose_pivot: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Point (in ``pose_frame``'s coordinates, scene units) about which the pose corrections
+    rotate (:func:`~torchcam3d.cameras.compose_pose_delta`). The origin suits object-centred
+    scenes; for a forward-facing capture in the mean camera's frame (``rescale:
+    near_bound``) a point on the optical axis at the scene's depth makes a rotation an orbit
+    about the scene, so Adam's per-parameter steps follow the weakly constrained
+    parallax direction instead of fighting the yaw/sideways ambiguity (the fern config:
+    ``[0, 0, 2]``; docs/barf.md)."""
     learn_focal: bool = False
     """Also optimise one focal length shared by all views (a log-space residual)."""
     focal_init_error: float = 0.0
@@ -156,6 +164,10 @@ class FieldConfig:
     """The grid covers the cube ``[lo, hi]^3`` in scene units."""
     grid_hidden: int = 64
     """Hidden width of the grid field's colour decoder."""
+    grid_tv: float = 0.0
+    """Weight of the grids' total-variation penalty in the loss (0: none; the fern config:
+    0.1). Without it, cells that few views see grow floaters that explain single views and
+    hold the cameras in a wrong solution (docs/barf.md)."""
     view_freqs: int | None = 4
     """Bands of the view-direction encoding (BARF: 4; null: view-independent colour)."""
     mlp_width: int = 256
@@ -188,6 +200,9 @@ class FieldConfig:
         _check(len(self.grid_resolutions) > 0 and min(self.grid_resolutions) >= 2,
                f"grid_resolutions must hold sizes >= 2, got {self.grid_resolutions}")
         _check(self.grid_bounds[0] < self.grid_bounds[1], "grid_bounds must be [lo, hi], lo < hi")
+        _check(self.grid_tv >= 0, f"grid_tv must be >= 0, got {self.grid_tv}")
+        _check(self.grid_tv == 0 or self.field == "grid",
+               f"grid_tv needs field: grid (got field: {self.field})")
         _check(0 < self.near < self.far, f"need 0 < near < far, got {self.near}, {self.far}")
         _check(self.forward_facing or self.far < float("inf"),
                "far = inf needs forward_facing: true (samples uniform in disparity)")

@@ -307,7 +307,8 @@ def setup(cfg: SplatConfig):
     generator = torch.Generator().manual_seed(cfg.protocol.seed)
     images = data.images[train_idx]
     cameras = refinement_cameras(data.cameras[train_idx], init, learn_pose=cfg.protocol.learn_poses,
-                                 pose_frame=cfg.protocol.pose_frame)
+                                 pose_frame=cfg.protocol.pose_frame,
+                                 pose_pivot=cfg.protocol.pose_pivot)
     cloud = _init_cloud(cfg, images, cameras, generator)
     trainer = SplatTrainer(cloud, cameras, images, cfg, generator)
     return data, trainer, true_train, data.cam_from_world[test_idx], data.images[test_idx]

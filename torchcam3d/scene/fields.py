@@ -171,6 +171,27 @@ class FeatureGrid(nn.Module):
             return one.expand(n)
         return torch.cat((one, c2f_weights(self.progress, n - 1, *self.coarse_to_fine)))
 
+    def total_variation(self) -> torch.Tensor:
+        """Smoothness penalty of the grids (0-dim): over the levels, the sum of the mean
+        squared differences of neighbouring cells along each axis.
+
+        Added to a loss (``grid_tv`` of the refinement) it pulls cells that few rays see
+        towards their neighbours, so an under-constrained grid does not grow floaters that
+        explain single views (Plenoxels' and DVGO's regulariser of forward-facing scenes). It
+        ignores the coarse-to-fine weights: a level that is not yet active is smoothed too.
+
+        Examples:
+            >>> grid = FeatureGrid(3, [4, 8], features=2, bounds=(-1.0, 1.0))
+            >>> _ = [g.data.fill_(0.5) for g in grid.grids]
+            >>> float(grid.total_variation().detach())
+            0.0
+        """
+        total = self.grids[0].new_zeros(())
+        for grid in self.grids:
+            for axis in range(2, grid.dim()):
+                total = total + grid.diff(dim=axis).square().mean()
+        return total
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x (..., dim)`` -> concatenated weighted features ``(..., out_dim)``."""
         if x.shape[-1] != self.dim:
@@ -239,6 +260,10 @@ class GridField(nn.Module):
     def set_progress(self, progress: float) -> None:
         """Set training progress for the coarse-to-fine schedule."""
         self.grid.set_progress(progress)
+
+    def total_variation(self) -> torch.Tensor:
+        """The feature grids' smoothness penalty (:meth:`FeatureGrid.total_variation`)."""
+        return self.grid.total_variation()
 
     def _evaluate(self, points: torch.Tensor, directions: torch.Tensor):
         feat = self.grid(points)
@@ -328,6 +353,10 @@ class NDCField(nn.Module):
 
     def update_occupancy(self) -> float:
         return self.field.update_occupancy()
+
+    def total_variation(self) -> torch.Tensor:
+        """The wrapped field's ``total_variation()`` (an AttributeError if it has none)."""
+        return self.field.total_variation()
 
     def ndc(self, points: torch.Tensor) -> torch.Tensor:
         """World points ``(..., 3)`` -> NDC ``(..., 3)`` (far outside the cube when behind)."""
