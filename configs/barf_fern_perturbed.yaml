@@ -11,12 +11,14 @@ noise: se3
 noise_std: 0.15
 field: grid
 forward_facing: true
+pose_pivot: [0.0, 0.0, 2.0]
 near: 1.0
 far: .inf
 coarse_to_fine: [0.1, 0.5]
 grid_resolutions: [16, 32, 64]
 grid_features: 4
 grid_bounds: [-1.3, 1.3]
+grid_tv: 0.1
 view_freqs: null
 threads: 1
 iterations: 20000
@@ -26,6 +28,7 @@ lr_grid: [0.02, 0.002]
 lr_scene: [0.005, 0.0005]
 lr_pose: [0.01, 0.0001]
 pose_warmup: 0.05
+centre_pose_gradient: true
 background_ray_weight: 1.0
 reregister_at: []
 occupancy_every: 0

@@ -526,3 +526,31 @@ def test_pose_pivot_reaches_the_refinement_cameras_and_reregistration():
     torch.testing.assert_close(cams.cam_from_world[1].detach(), target, atol=1e-5, rtol=0)
     cfg = load_config(RefineConfig, None, ["protocol.pose_pivot=[0, 0, 2]"])
     assert cfg.protocol.pose_pivot == (0.0, 0.0, 2.0)
+
+
+def test_centre_pose_gradient_removes_the_cameras_common_mode():
+    true = _look_at_origin(5)
+    images = _render_truth(true)
+    init = perturb_rotation_translation(true, 2.0, 0.03, torch.Generator().manual_seed(1))
+    grads = []
+    for centre in (False, True):
+        opt = _optimizer(init, images, 10, torch.Generator().manual_seed(0))
+        opt.config = OptimConfig(**{**opt.config.__dict__, "centre_pose_gradient": centre})
+        opt = JointOptimizer(opt.field, opt.cameras, images, opt.config,
+                             torch.Generator().manual_seed(0))
+        opt.step()
+        grads.append(opt.cameras.delta.grad.clone())
+    plain, centred = grads
+    assert float(plain.mean(0).abs().max()) > 1e-4  # there is a common mode to remove
+    torch.testing.assert_close(centred, plain - plain.mean(0), atol=1e-7, rtol=1e-6)
+    torch.testing.assert_close(centred.mean(0), torch.zeros(6), atol=1e-7, rtol=0)
+
+
+def test_centre_pose_gradient_needs_the_world_frame():
+    true = _look_at_origin(3)
+    cfg = OptimConfig(iterations=10, rays_per_batch=8, num_samples=4, importance_samples=0,
+                      near=1.5, far=4.5, background=1.0, lr_scene=(1e-3, 1e-4),
+                      lr_grid=(1e-2, 1e-3), lr_pose=(2e-2, 1e-3), centre_pose_gradient=True)
+    cams = _refinement_cameras(true, 15.0, 8, pose_frame="camera")
+    with pytest.raises(ValueError, match="centre_pose_gradient needs pose_frame='world'"):
+        JointOptimizer(BlobField(), cams, torch.zeros(3, 3, 8, 8), cfg, torch.Generator())

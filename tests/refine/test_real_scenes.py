@@ -107,6 +107,7 @@ def test_the_fern_configs_load():
         cfg = load_config(RefineConfig, ROOT / "configs" / name)
         assert cfg.protocol.init_poses == init and cfg.scene.forward_facing
         assert cfg.data.rescale == "near_bound" and cfg.data.holdout_last == 0.1
+        assert cfg.scene.grid_tv == 0.1 and cfg.protocol.pose_pivot == (0.0, 0.0, 2.0)
 
 
 def test_no_refinement_baseline_of_an_identity_run_reports_nan(tmp_path):

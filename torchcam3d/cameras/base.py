@@ -27,7 +27,8 @@ the camera turns about its own centre) is what bundle adjusters and the analytic
 camera's view: for cameras orbiting an object at the origin, one rotation then undoes an orbit
 error that the camera frame has to express as a rotation plus a translation, which conditions
 joint pose + scene refinement better (measured in docs/barf.md). Both frames reach the same
-cameras; only the parametrisation of the residual differs.
+cameras; only the parametrisation of the residual differs. ``pose_pivot`` moves the centre of
+the residual's rotation from the frame's origin to a point (:func:`compose_pose_delta`).
 
 ``learn_pose``/``learn_intrinsics``/``learn_distortion`` set ``requires_grad`` of the matching
 residuals (:meth:`CameraBase.set_learnable` changes them later).  ``se3_exp(0)`` is exactly the

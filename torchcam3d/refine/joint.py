@@ -302,6 +302,13 @@ class OptimConfig:
     (:func:`~torchcam3d.refine.reregister.reregister_outliers`)."""
     reregister_factor: float = 3.0
     """A camera is an outlier when its residual exceeds this factor times the median."""
+    centre_pose_gradient: bool = False
+    """Subtract the mean over the cameras from every step's gradient of the pose residuals
+    (world frame only). A residual shared by all cameras is one rigid motion of the whole rig
+    about the pivot, which the images cannot tell from a moved scene: while the scene is
+    still blank, that common mode drifts freely and can carry the cameras out of the scene's
+    frustum. The projection removes it from the steps (the Sim(3)-aligned errors do not
+    depend on it)."""
     grid_tv: float = 0.0
     """Weight of the grid field's smoothness penalty
     (:meth:`~torchcam3d.scene.fields.FeatureGrid.total_variation`) in the training loss (0:
@@ -324,6 +331,11 @@ class OptimConfig:
         if self.focal_anneal and self.focal_end >= 1.0:
             raise ValueError("focal_anneal needs focal_end < 1 (the focal's decay then ends "
                              "where it is frozen)")
+
+
+def _centred(grad: torch.Tensor) -> torch.Tensor:
+    """The gradient of the ``(N, 6)`` pose residuals less its mean over the cameras."""
+    return grad - grad.mean(0, keepdim=True)
 
 
 def lr_gamma(start: float, end: float, iterations: int) -> float:
@@ -441,6 +453,11 @@ class JointOptimizer:
         self.pose_optimizer = torch.optim.Adam(
             pose_groups or [{"params": [cameras.delta], "lr": 0.0, "name": "pose"}])
         self.learn_any_pose = bool(pose_groups)
+        if config.centre_pose_gradient and cameras.delta.requires_grad:
+            if cameras.pose_frame != "world":
+                raise ValueError("centre_pose_gradient needs pose_frame='world' (a residual "
+                                 "shared by all cameras is then one rigid motion of the rig)")
+            cameras.delta.register_hook(_centred)
         self.reregistrations: list[dict] = []
         self._reregister_iterations = sorted({round(p * config.iterations)
                                               for p in config.reregister_at})

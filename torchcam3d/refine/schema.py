@@ -260,6 +260,10 @@ class TrainConfig:
     reregister_factor: float = 3.0
     """A camera is an outlier when its photometric residual exceeds this factor times the
     median."""
+    centre_pose_gradient: bool = False
+    """Remove the cameras' common mode from every step of the pose residuals (world frame):
+    one rigid motion of the whole rig, which the images do not constrain and which otherwise
+    drifts while the scene is blank (the fern config; docs/barf.md)."""
 
     def __post_init__(self):
         _check(self.iterations >= 1, f"iterations must be >= 1, got {self.iterations}")
