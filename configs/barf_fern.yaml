@@ -5,8 +5,12 @@
 # (x100, after Sim(3) alignment over the training cameras) compare with BARF's table.
 # Forward-facing: samples uniform in disparity from depth 1 to infinity, the feature grids in
 # the NDC of the identity camera; view-independent colour (view-dependent colour lets the scene
-# absorb pose error on this scene); 20000 iterations at 1/16 resolution (252x189), about 23
-# CPU minutes on one thread. docs/barf.md has the numbers, which do not reach BARF's.
+# absorb pose error on this scene); a total-variation penalty on the grids (grid_tv: without it
+# floaters that explain single views hold the cameras in a wrong solution), the pose residuals'
+# rotation about a point at the scene's depth (pose_pivot) and the rig's common pose mode
+# removed from every step (centre_pose_gradient); 20000 iterations at 1/16 resolution
+# (252x189), about 20-25 CPU minutes on one thread. docs/barf.md has the numbers, which do not
+# reach BARF's.
 data: llff_fern
 factor: 16
 holdout_last: 0.1

@@ -1,6 +1,7 @@
 # Cleaning up a real capture's poses: the LLFF fern scene (configs/barf_fern.yaml) with the
 # training cameras starting at COLMAP's poses perturbed by BARF's se(3) noise (std 0.15 per
-# component, in the scene scale of barf_fern.yaml) instead of at the identity.
+# component, in the scene scale of barf_fern.yaml) instead of at the identity. The scene and
+# pose keys are those of barf_fern.yaml.
 data: llff_fern
 factor: 16
 holdout_last: 0.1
