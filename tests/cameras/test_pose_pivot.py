@@ -120,3 +120,15 @@ def test_bad_pivot_raises(generator, bad):
         _camera(generator, bad)
     with pytest.raises(ValueError, match="pivot must be 3"):
         compose_pose_delta(torch.eye(4), torch.zeros(6), "world", bad)
+
+
+@pytest.mark.parametrize("frame", ["camera", "world"])
+@pytest.mark.parametrize("pivot", [(0.0, 0.0, 0.0), (0.3, -0.2, 2.0)])
+def test_pose_delta_reaching_inverts_compose_pose_delta(generator, frame, pivot):
+    from torchcam3d.cameras.base import _pose_delta_reaching
+
+    T = random_poses(3, generator)
+    d = _delta(generator, 3)
+    target = compose_pose_delta(T, d, frame, pivot)
+    torch.testing.assert_close(_pose_delta_reaching(T, target, frame, pivot), d,
+                               atol=1e-10, rtol=0)

@@ -505,6 +505,12 @@ def test_grid_tv_needs_a_grid_field_and_a_non_negative_weight():
     with pytest.raises(ValueError, match="grid_tv > 0 needs a grid field"):
         JointOptimizer(BlobField(), _refinement_cameras(true, 15.0, 8), images, cfg,
                        torch.Generator())
+    from torchcam3d.scene.fields import NDCField, NeuralField
+
+    wrapped = NDCField(NeuralField(2, None, 8, 2, 4, None), 15.0, 15.0, 8, 8, 1.0)
+    with pytest.raises(ValueError, match="got a NDCField without one"):
+        JointOptimizer(wrapped, _refinement_cameras(true, 15.0, 8), images, cfg,
+                       torch.Generator())
     with pytest.raises(ValueError, match="grid_tv must be >= 0"):
         OptimConfig(**{**cfg.__dict__, "grid_tv": -1.0})
     from torchcam3d.refine.config import ConfigError

@@ -50,7 +50,7 @@ from .._checks import (
     check_same_device_dtype,
     check_shape,
 )
-from ..lie import se3_exp, se3_inverse
+from ..lie import se3_exp, se3_inverse, se3_log
 from ._validate import (
     _batched,
     _check_finite_fast,
@@ -109,15 +109,32 @@ def compose_pose_delta(
         and not bool(delta.any())
     ):  # se3_exp(0) is the identity, and the product with it is exact: skip both
         return init_cam_from_world.clone()
-    E = se3_exp(delta)
-    if any(pivot):  # S E S^-1 = [R, t + p - R p]
-        p = delta.new_tensor(pivot)
-        R, t = E[..., :3, :3], E[..., :3, 3]
-        t = t + p - (R @ p.unsqueeze(-1)).squeeze(-1)
-        E = torch.cat((torch.cat((R, t.unsqueeze(-1)), -1), E[..., 3:, :]), -2)
+    E = _about_pivot(se3_exp(delta), pivot)
     if frame == "world":
         return init_cam_from_world @ E
     return E @ init_cam_from_world
+
+
+def _about_pivot(E: torch.Tensor, pivot: tuple[float, float, float],
+                 inverse: bool = False) -> torch.Tensor:
+    """``S @ E @ S^-1`` (``inverse``: ``S^-1 @ E @ S``) for rigid ``E (..., 4, 4)``, ``S`` the
+    translation by ``pivot``: ``[R, t +- (p - R p)]``. ``E`` itself for the origin."""
+    if not any(pivot):
+        return E
+    p = E.new_tensor(pivot)
+    R, t = E[..., :3, :3], E[..., :3, 3]
+    shift = p - (R @ p.unsqueeze(-1)).squeeze(-1)
+    t = t - shift if inverse else t + shift
+    return torch.cat((torch.cat((R, t.unsqueeze(-1)), -1), E[..., 3:, :]), -2)
+
+
+def _pose_delta_reaching(init_cam_from_world: torch.Tensor, target: torch.Tensor, frame: str,
+                         pivot: tuple[float, float, float]) -> torch.Tensor:
+    """The ``(..., 6)`` residual with which :func:`compose_pose_delta` turns
+    ``init_cam_from_world (..., 4, 4)`` into ``target (..., 4, 4)`` (its inverse)."""
+    rel = (se3_inverse(init_cam_from_world) @ target if frame == "world"
+           else target @ se3_inverse(init_cam_from_world))
+    return se3_log(_about_pivot(rel, pivot, inverse=True))
 
 
 class CameraBase(nn.Module):

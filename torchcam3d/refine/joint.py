@@ -431,9 +431,13 @@ class JointOptimizer:
                              f"{images.device}, {cameras.device} and {generator.device}")
         if config.focal_dolly:
             dolly_factor(cameras)  # checks that the focal is one shared value
-        if config.grid_tv > 0 and not hasattr(getattr(field, "field", field), "total_variation"):
-            raise ValueError(f"grid_tv > 0 needs a grid field (one with total_variation()), "
-                             f"got {type(getattr(field, 'field', field)).__name__}")
+        if config.grid_tv > 0:
+            try:  # a wrapper (NDCField) forwards it to the field it wraps, whatever that is
+                field.total_variation()
+            except AttributeError:
+                raise ValueError(f"grid_tv > 0 needs a grid field (one with "
+                                 f"total_variation()), got a {type(field).__name__} without "
+                                 "one") from None
         self.colors = images.permute(0, 2, 3, 1).contiguous()  # (N, H, W, 3)
         self.iteration = 0
         self.ray_cdf = self._ray_cdf(images, config.background, config.background_ray_weight)

@@ -25,8 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..cameras.base import CameraBase
-from ..lie import se3_inverse, se3_log
+from ..cameras.base import CameraBase, _pose_delta_reaching
 from ._runtime import frozen
 
 __all__ = ["ReregisterConfig", "camera_residuals", "focus_point", "look_at_hypotheses",
@@ -364,14 +363,8 @@ def _set_pose(cameras: CameraBase, i: int, target: torch.Tensor,
     """Set ``cameras.delta[i]`` so that camera ``i`` is at ``target (4, 4)``; reset the Adam
     momentum of that row (the direction it held belongs to the old basin)."""
     with torch.no_grad():
-        init = cameras.init_cam_from_world[i]
-        rel = (se3_inverse(init) @ target if cameras.pose_frame == "world"
-               else target @ se3_inverse(init))
-        if any(cameras.pose_pivot):  # rel = S exp(delta) S^-1, S the translation by the pivot
-            S = torch.eye(4, dtype=rel.dtype, device=rel.device)
-            S[:3, 3] = rel.new_tensor(cameras.pose_pivot)
-            rel = se3_inverse(S) @ rel @ S
-        cameras.delta[i] = se3_log(rel)
+        cameras.delta[i] = _pose_delta_reaching(cameras.init_cam_from_world[i], target,
+                                                cameras.pose_frame, cameras.pose_pivot)
     if optimizer is not None:
         state = optimizer.state.get(cameras.delta, {})
         if "exp_avg" in state:
