@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .._checks import ShapeError
+from ._grid_kernels import sample_grid3
 from .encoding import CoarseToFineEncoding, c2f_weights
 
 __all__ = ["NeuralField", "FeatureGrid", "GridField", "NDCField", "mlp"]
@@ -107,7 +108,9 @@ class FeatureGrid(nn.Module):
     """Multi-resolution dense feature grids in 2D or 3D with a coarse-to-fine level schedule.
 
     Level ``l`` is a ``(C, R_l, R_l[, R_l])`` grid over the box ``[lo, hi]^dim`` sampled with
-    bi/trilinear interpolation (``grid_sample``, ``align_corners=True``, border padding).
+    bi/trilinear interpolation (``grid_sample``, ``align_corners=True``, border padding; in 3D
+    on the ``"native"`` backend a C kernel with the same formula and its gradients, for CPU
+    float32 / float64, and the 3D levels are stored channels-last).
     The coarsest level is always on (the analogue of the raw input in BARF's encoding); levels
     ``1 .. n-1`` are weighted with :func:`c2f_weights` ``(progress, n - 1, start, end)`` exactly as
     BARF weights frequency bands, so the fine levels (and their gradients) fade in.
@@ -148,8 +151,12 @@ class FeatureGrid(nn.Module):
         self.dim = dim
         self.bounds = (float(bounds[0]), float(bounds[1]))
         self.coarse_to_fine = None if coarse_to_fine is None else tuple(coarse_to_fine)
+        # 3D levels are stored channels-last (shape unchanged): the native lookup then reads
+        # and accumulates a corner's channels together
+        layout = torch.channels_last_3d if dim == 3 else torch.contiguous_format
         self.grids = nn.ParameterList(
-            nn.Parameter((torch.rand(1, features, *([r] * dim)) * 2 - 1) * init_scale)
+            nn.Parameter(((torch.rand(1, features, *([r] * dim)) * 2 - 1) * init_scale)
+                         .contiguous(memory_format=layout))
             for r in resolutions
         )
         self.register_buffer("progress", torch.tensor(1.0))
@@ -207,9 +214,12 @@ class FeatureGrid(nn.Module):
             if w == 0:  # level not yet active: its contribution and gradient are exactly zero
                 feats.append(coords.new_zeros(coords.shape[-2], grid.shape[1]))
                 continue
-            f = F.grid_sample(grid, coords, mode="bilinear", padding_mode="border",
-                              align_corners=True)
-            feats.append(f.reshape(grid.shape[1], -1).t() * w)  # (P, C)
+            if self.dim == 3:
+                f = sample_grid3(grid, coords.view(-1, 3))
+            else:
+                f = F.grid_sample(grid, coords, mode="bilinear", padding_mode="border",
+                                  align_corners=True).reshape(grid.shape[1], -1).t()
+            feats.append(f * w)  # (P, C)
         return torch.cat(feats, dim=-1).reshape(*batch, self.out_dim)
 
 
