@@ -102,7 +102,7 @@ def test_backend_from_the_environment(tmp_path):
 
 def test_status_names_every_kernel():
     status = tc.native_status()
-    assert set(status) == {"unproject", "mesh_select", "geometry", "schur", "ba", "grid_sample"}
+    assert set(status) == {"unproject", "mesh_select", "geometry", "schur", "ba", "feature_grid"}
     for message in status.values():
         assert message.startswith(("built ", "loaded from ", "no C compiler",
                                    "not built on Windows", "build failed",

@@ -4,7 +4,8 @@ The ``"native"`` backend (the default, :mod:`torchcam3d._backend`) runs the oper
 have a C kernel through it: today the no-gradient :meth:`PinholeCamera.unproject
 <torchcam3d.cameras.PinholeCamera.unproject>` (``torchcam3d/_csrc/unproject.c``), the mesh
 rasteriser's face selection (``torchcam3d/_csrc/mesh_select.c``), the feature grids'
-trilinear lookup with its gradients (``torchcam3d/_csrc/grid_sample.c``) and the model
+trilinear lookup and total variation with their gradients
+(``torchcam3d/_csrc/feature_grid.c``) and the model
 evaluations of the float64 homography and PnP estimators (``torchcam3d/_csrc/geometry.c``, called by
 :mod:`torchcam3d.geometry`), and bundle adjustment's projection and reduced camera system
 (``ba.c``, ``schur.c``, called by :mod:`torchcam3d.optim`).  The first call compiles
@@ -61,11 +62,13 @@ _SOURCES = {
          "torchcam3d_camera_graph": [_I64, _P, _P, _P, _I64, _P]},
         ["-ffp-contract=fast"],
     ),
-    "grid_sample": (
+    "feature_grid": (
         {**{f"torchcam3d_grid3_forward_{t}": [_P, _I64, _I64, _I64, _I64, _P, _P, _I64, _I64,
                                               _P] for t in ("float", "double")},
          **{f"torchcam3d_grid3_backward_{t}": [_P, _I64, _I64, _I64, _I64, _P, _P, _I64, _I64,
-                                               _P, _P, _P] for t in ("float", "double")}},
+                                               _P, _P, _P] for t in ("float", "double")},
+         **{f"torchcam3d_grid3_tv_{t}": [_P, _I64, _I64, _I64, _I64, _P, _P, _P]
+            for t in ("float", "double")}},
         ["-ffp-contract=fast"],
     ),
     "ba": (
@@ -212,7 +215,7 @@ def native_status() -> dict[str, str]:
     Examples:
         >>> import torchcam3d as tc
         >>> sorted(tc.native_status())
-        ['ba', 'geometry', 'grid_sample', 'mesh_select', 'schur', 'unproject']
+        ['ba', 'feature_grid', 'geometry', 'mesh_select', 'schur', 'unproject']
     """
     for name in _SOURCES:
         load(name)

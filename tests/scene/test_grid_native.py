@@ -1,4 +1,4 @@
-"""The native trilinear lookup (torchcam3d/_csrc/grid_sample.c) is F.grid_sample's.
+"""The native feature-grid kernels (torchcam3d/_csrc/feature_grid.c) are the PyTorch formulas.
 
 ``FeatureGrid`` samples its 3D levels through :func:`sample_grid3`: on the default backend a C
 kernel with hand-written gradients, with ``set_backend("eager")`` ``F.grid_sample`` (border
@@ -19,7 +19,7 @@ from torchcam3d import _native
 from torchcam3d.scene import FeatureGrid, GridField, _grid_kernels
 from torchcam3d.scene._grid_kernels import sample_grid3
 
-pytestmark = [pytest.mark.skipif(_native.load("grid_sample") is None,
+pytestmark = [pytest.mark.skipif(_native.load("feature_grid") is None,
                                 reason="native kernel unavailable (no C compiler)"),
               pytest.mark.usefixtures("native_backend")]
 
@@ -180,3 +180,48 @@ def test_state_dict_round_trip_keeps_values(tmp_path):
     b.load_state_dict(contiguous)  # a state dict saved before the channels-last layout
     torch.testing.assert_close(a(x), b(x), rtol=0, atol=0)
     assert b.grids[0].is_contiguous(memory_format=torch.channels_last_3d)
+
+
+def _tv_reference(grid):
+    total = grid.sum() * 0  # a graph even with no pairs
+    for axis in range(2, grid.dim()):
+        if grid.shape[axis] > 1:
+            total = total + grid.diff(dim=axis).square().mean()
+    return total
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float32, 1e-6), (torch.float64, 1e-14)])
+@pytest.mark.parametrize("shape", [(3, 5, 6, 7), (2, 1, 4, 3), (4, 2, 2, 2), (1, 1, 1, 1)])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_total_variation_kernel_is_the_formula(dtype, tol, shape, channels_last, monkeypatch):
+    g = torch.Generator().manual_seed(6)
+    grid = torch.randn(1, *shape, generator=g, dtype=dtype)
+    if channels_last:
+        grid = grid.contiguous(memory_format=torch.channels_last_3d)
+    calls = []
+    real = _grid_kernels._NativeTV.apply
+    monkeypatch.setattr(_grid_kernels._NativeTV, "apply",
+                        staticmethod(lambda *a: calls.append(1) or real(*a)))
+    a = grid.clone().requires_grad_()
+    value = _grid_kernels.grid_total_variation(a)
+    (ga,) = torch.autograd.grad(3.0 * value, (a,))
+    assert calls and value.dtype == dtype and value.dim() == 0
+    b = grid.clone().requires_grad_()
+    ref = _tv_reference(b)
+    (gb,) = torch.autograd.grad(3.0 * ref, (b,))
+    torch.testing.assert_close(value, ref.detach(), rtol=tol, atol=tol)
+    torch.testing.assert_close(ga, gb, rtol=0, atol=tol * 10)
+
+
+def test_total_variation_gradcheck_and_eager():
+    g = torch.Generator().manual_seed(7)
+    grid = torch.randn(1, 2, 3, 4, 5, generator=g, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(_grid_kernels.grid_total_variation, (grid,))
+    with tc.set_backend("eager"):
+        eager = _grid_kernels.grid_total_variation(grid)
+    torch.testing.assert_close(_grid_kernels.grid_total_variation(grid), eager, rtol=1e-14,
+                               atol=0)
+    field = FeatureGrid(3, [3, 5], features=2)
+    with tc.set_backend("eager"):
+        slow = field.total_variation()
+    torch.testing.assert_close(field.total_variation(), slow, rtol=1e-6, atol=0)

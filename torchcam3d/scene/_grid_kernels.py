@@ -1,11 +1,14 @@
-"""Trilinear lookup of one 3D feature grid: :func:`F.grid_sample` (border padding,
-``align_corners=True``) or, on the ``"native"`` backend for CPU float32 / float64 tensors, the
-C kernel ``torchcam3d/_csrc/grid_sample.c`` with the same formula and hand-written gradients.
+"""Trilinear lookup and total variation of one 3D feature grid: :func:`F.grid_sample` (border
+padding, ``align_corners=True``) and the mean squared neighbour differences in PyTorch, or, on
+the ``"native"`` backend for CPU float32 / float64 tensors, the C kernels
+``torchcam3d/_csrc/feature_grid.c`` with the same formulas and hand-written gradients.
 
 PyTorch's CPU ``grid_sampler_3d`` backward runs its single grid on one thread and was most of
 a training step of the LLFF refinement (about 25 ms of fwd+bwd per 64^3 level at 32k points
 against a few ms for the kernel); the kernel's backward splits the points over
-:func:`torch.get_num_threads` threads, each with its own gradient buffer.
+:func:`torch.get_num_threads` threads, each with its own gradient buffer.  The total
+variation by autograd (three ``diff``, ``square``, ``mean`` and their backward per level) took
+about 30 ms a step on the same grids, the kernel's one pass a few.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from torch.autograd.function import once_differentiable
 from .. import _native
 from .._backend import get_backend
 
-__all__ = ["sample_grid3"]
+__all__ = ["sample_grid3", "grid_total_variation"]
 
 #: Points per thread below which the kernel runs on the calling thread only (a thread costs
 #: a gradient buffer of the grid's size to clear and add).
@@ -38,15 +41,41 @@ def sample_grid3(grid: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
         tensor([[3.5000],
                 [1.0000]])
     """
-    lib = None
-    if (get_backend() == "native" and grid.device.type == "cpu" and coords.device == grid.device
-            and grid.dtype in (torch.float32, torch.float64) and coords.dtype == grid.dtype):
-        lib = _native.load("grid_sample")
+    lib = _kernels(grid) if coords.device == grid.device and coords.dtype == grid.dtype else None
     if lib is None:
         f = F.grid_sample(grid, coords.view(1, 1, 1, -1, 3), mode="bilinear",
                           padding_mode="border", align_corners=True)
         return f.reshape(grid.shape[1], -1).t()
     return _NativeGrid3.apply(grid, coords, lib)
+
+
+def grid_total_variation(grid: torch.Tensor) -> torch.Tensor:
+    """``grid (1, C, ...)`` -> 0-dim: the sum over its spatial axes of the mean squared
+    difference of neighbouring cells (over all pairs and channels); the native kernel for 3D
+    CPU float32 / float64 grids.
+
+    Examples:
+        >>> grid = torch.tensor([0.0, 1.0, 3.0]).reshape(1, 1, 1, 1, 3)
+        >>> grid_total_variation(grid)  # ((1 - 0)^2 + (3 - 1)^2) / 2
+        tensor(2.5000)
+    """
+    lib = _kernels(grid) if grid.dim() == 5 else None
+    if lib is None:
+        total = grid.new_zeros(())
+        for axis in range(2, grid.dim()):
+            if grid.shape[axis] > 1:
+                total = total + grid.diff(dim=axis).square().mean()
+        return total
+    return _NativeTV.apply(grid, lib)
+
+
+def _kernels(grid: torch.Tensor):
+    """The native library for ``grid``, or ``None`` (another backend, device or dtype, or no
+    kernel)."""
+    if (get_backend() == "native" and grid.device.type == "cpu"
+            and grid.dtype in (torch.float32, torch.float64)):
+        return _native.load("feature_grid")
+    return None
 
 
 def _dense(grid: torch.Tensor) -> torch.Tensor:
@@ -111,3 +140,26 @@ class _NativeGrid3(torch.autograd.Function):
             for extra in buffers[1:]:
                 grad_grid.add_(extra)
         return grad_grid, grad_coords, None
+
+
+class _NativeTV(torch.autograd.Function):
+    """The total variation and its gradient in one pass (the gradient is kept for backward,
+    one grid-sized buffer)."""
+
+    @staticmethod
+    def forward(ctx, grid, lib):
+        g = _dense(grid.detach())
+        C, D, H, W = g.shape[1:]
+        grad = torch.empty_like(g)  # every cell written
+        value = ctypes.c_double()
+        fn = (lib.torchcam3d_grid3_tv_float if g.dtype == torch.float32
+              else lib.torchcam3d_grid3_tv_double)
+        fn(g.data_ptr(), C, D, H, W, _strides(g), grad.data_ptr(), ctypes.byref(value))
+        ctx.save_for_backward(grad)
+        return torch.tensor(value.value, dtype=g.dtype)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out):
+        (grad,) = ctx.saved_tensors
+        return grad * grad_out.to(grad.dtype), None

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .._checks import ShapeError
-from ._grid_kernels import sample_grid3
+from ._grid_kernels import grid_total_variation, sample_grid3
 from .encoding import CoarseToFineEncoding, c2f_weights
 
 __all__ = ["NeuralField", "FeatureGrid", "GridField", "NDCField", "mlp"]
@@ -186,6 +186,8 @@ class FeatureGrid(nn.Module):
         towards their neighbours, so an under-constrained grid does not grow floaters that
         explain single views (Plenoxels' and DVGO's regulariser of forward-facing scenes). It
         ignores the coarse-to-fine weights: a level that is not yet active is smoothed too.
+        In 3D on the ``"native"`` backend a C kernel computes it with its gradient in one pass
+        (:func:`~torchcam3d.scene._grid_kernels.grid_total_variation`).
 
         Examples:
             >>> grid = FeatureGrid(3, [4, 8], features=2, bounds=(-1.0, 1.0))
@@ -195,8 +197,7 @@ class FeatureGrid(nn.Module):
         """
         total = self.grids[0].new_zeros(())
         for grid in self.grids:
-            for axis in range(2, grid.dim()):
-                total = total + grid.diff(dim=axis).square().mean()
+            total = total + grid_total_variation(grid)
         return total
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -1,6 +1,7 @@
-/* Native kernel of the feature grids' trilinear lookup (the "native" backend): forward and
- * backward of F.grid_sample on one (C, D, H, W) grid at P points, with border padding and
- * align_corners=True, the mode torchcam3d.scene.FeatureGrid uses.
+/* Native kernels of the 3D feature grids (the "native" backend): the trilinear lookup, forward
+ * and backward of F.grid_sample on one (C, D, H, W) grid at P points, with border padding and
+ * align_corners=True, the mode torchcam3d.scene.FeatureGrid uses; and the grid's total
+ * variation with its gradient (FeatureGrid.total_variation).
  *
  * Built on first use by torchcam3d/_native.py and called through ctypes; the PyTorch version
  * is F.grid_sample itself (torchcam3d/scene/_grid_kernels.py calls one or the other), which
@@ -140,3 +141,55 @@ FORWARD(float)
 FORWARD(double)
 BACKWARD(float)
 BACKWARD(double)
+
+/* Total variation of one (C, D, H, W) grid with strides st: over the three spatial axes, the
+ * mean over all neighbour pairs and channels of the squared difference, as
+ * sum_a mean(diff(g, a)^2) (FeatureGrid.total_variation's PyTorch formula); the value in
+ * *value (accumulated in double) and its gradient written to grad (the grid's strides), in one
+ * pass over the cells: per cell and axis a with n_a pairs, the gradient is
+ * (2 / n_a) ((g - g_prev) - (g_next - g)) over the neighbours that exist.  The channels are
+ * the innermost loop (stride 1 in the channels-last layout).
+ */
+#define TOTAL_VARIATION(T)                                                                    \
+  void torchcam3d_grid3_tv_##T(const T *grid, int64_t C, int64_t D, int64_t H, int64_t W,     \
+                               const int64_t *st, T *grad, double *value) {                  \
+    const int64_t size[3] = {D, H, W};                                                        \
+    double inv[3];                                                                            \
+    T k[3];                                                                                   \
+    for (int a = 0; a < 3; ++a) {                                                             \
+      inv[a] = size[a] > 1 ? 1.0 / ((double)C * (double)(D * H * W / size[a]) *              \
+                                    (double)(size[a] - 1))                                    \
+                           : 0.0;                                                             \
+      k[a] = (T)(2.0 * inv[a]);                                                               \
+    }                                                                                         \
+    double acc[3] = {0, 0, 0};                                                                \
+    for (int64_t z = 0; z < D; ++z)                                                           \
+      for (int64_t y = 0; y < H; ++y) {                                                       \
+        T part[3] = {0, 0, 0};                                                                \
+        for (int64_t x = 0; x < W; ++x) {                                                     \
+          const int64_t o = z * st[1] + y * st[2] + x * st[3];                                \
+          const int64_t pos[3] = {z, y, x};                                                   \
+          const int has_next[3] = {z + 1 < D, y + 1 < H, x + 1 < W};                          \
+          for (int64_t c = 0; c < C; ++c) {                                                   \
+            const int64_t i = o + c * st[0];                                                  \
+            const T v = grid[i];                                                              \
+            T gi = 0;                                                                         \
+            for (int a = 0; a < 3; ++a) {                                                     \
+              const int64_t step = st[1 + a];                                                 \
+              if (has_next[a]) {                                                              \
+                const T d = grid[i + step] - v;                                               \
+                part[a] += d * d;                                                             \
+                gi -= k[a] * d;                                                               \
+              }                                                                               \
+              if (pos[a] > 0) gi += k[a] * (v - grid[i - step]);                              \
+            }                                                                                 \
+            grad[i] = gi;                                                                     \
+          }                                                                                   \
+        }                                                                                     \
+        for (int a = 0; a < 3; ++a) acc[a] += (double)part[a];                                \
+      }                                                                                       \
+    *value = acc[0] * inv[0] + acc[1] * inv[1] + acc[2] * inv[2];                             \
+  }
+
+TOTAL_VARIATION(float)
+TOTAL_VARIATION(double)
