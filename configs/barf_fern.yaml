@@ -9,7 +9,7 @@
 # floaters that explain single views hold the cameras in a wrong solution), the pose residuals'
 # rotation about a point at the scene's depth (pose_pivot) and the rig's common pose mode
 # removed from every step (centre_pose_gradient); 20000 iterations at 1/16 resolution
-# (252x189), about 20-25 CPU minutes on one thread. docs/barf.md has the numbers, which do not
+# (252x189), under 30 minutes on a 2-core CPU. docs/barf.md has the numbers, which do not
 # reach BARF's.
 data: llff_fern
 factor: 16
