@@ -225,3 +225,10 @@ def test_total_variation_gradcheck_and_eager():
     with tc.set_backend("eager"):
         slow = field.total_variation()
     torch.testing.assert_close(field.total_variation(), slow, rtol=1e-6, atol=0)
+
+
+def test_bad_shapes_are_reported_by_grid_sample():
+    with pytest.raises(RuntimeError):
+        sample_grid3(torch.zeros(1, 2, 3, 3), torch.zeros(4, 3))  # a 2D grid
+    with pytest.raises(RuntimeError):
+        sample_grid3(torch.zeros(1, 2, 3, 3, 3), torch.zeros(4, 2))  # 2D coordinates

@@ -41,8 +41,11 @@ def sample_grid3(grid: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
         tensor([[3.5000],
                 [1.0000]])
     """
-    lib = _kernels(grid) if coords.device == grid.device and coords.dtype == grid.dtype else None
-    if lib is None:
+    lib = None
+    if (grid.dim() == 5 and coords.dim() == 2 and coords.shape[1] == 3
+            and coords.device == grid.device and coords.dtype == grid.dtype):
+        lib = _kernels(grid)
+    if lib is None:  # F.grid_sample (which also reports bad shapes)
         f = F.grid_sample(grid, coords.view(1, 1, 1, -1, 3), mode="bilinear",
                           padding_mode="border", align_corners=True)
         return f.reshape(grid.shape[1], -1).t()
@@ -132,8 +135,7 @@ class _NativeGrid3(torch.autograd.Function):
             fn(*args, p0, p1, go.data_ptr(), None if buf is None else buf.data_ptr(), gc)
             return buf
 
-        threads = _threads(P) if want_grid else max(1, min(torch.get_num_threads(), P))
-        buffers = _native.parallel_ranges(run, P, threads)
+        buffers = _native.parallel_ranges(run, P, _threads(P))
         grad_grid = None
         if want_grid:
             grad_grid = buffers[0]
