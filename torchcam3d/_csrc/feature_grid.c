@@ -16,9 +16,12 @@
  *
  * At u = W - 1 the kernel takes i = W - 2 and a = 1 where PyTorch takes i = W - 1 and a = 0:
  * the same value and the same gradient.  A size-1 axis ignores its coordinate (even an
- * infinite one); a coordinate that is NaN gives NaN features and no gradient.  `out` and `grad_coords` are (P, C) and (P, 3) row-major; `grad_grid` (C, D, H, W)
- * is accumulated into (a caller that splits the points over threads gives each its own).
- * A call handles the points p0 <= p < p1.
+ * infinite one); a coordinate that is NaN gives NaN features and no gradient.  The grid is
+ * read through the element strides `st` of its channel, depth, height and width axes (the
+ * standard or the channels-last layout); `grad_grid` has the same strides and is accumulated
+ * into (a caller that splits the points over threads gives each range its own).  `coords`,
+ * `out` and `grad_coords` are (P, 3), (P, C) and (P, 3) row-major.  A call handles the
+ * points p0 <= p < p1.
  */
 #include <math.h>
 #include <stdint.h>
