@@ -38,7 +38,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-__all__ = ["native_status", "load", "cache_dir", "thread_count", "parallel_ranges"]
+__all__ = ["native_status", "load", "cache_dir", "thread_count", "parallel_ranges", "typed"]
 
 #: The C sources (``torchcam3d/_csrc/<name>.c``): the ctypes signatures of their functions and
 #: extra compiler flags (fused multiply-adds where results agree with the PyTorch kernel to
@@ -220,6 +220,14 @@ def native_status() -> dict[str, str]:
     for name in _SOURCES:
         load(name)
     return dict(_STATUS)
+
+
+def typed(lib: ctypes.CDLL, stem: str, dtype) -> ctypes._CFuncPtr:
+    """The ``float`` or ``double`` version of kernel ``stem`` (``<stem>_float`` for float32
+    tensors, ``<stem>_double`` for float64) in ``lib``."""
+    import torch
+
+    return getattr(lib, f"{stem}_{'float' if dtype == torch.float32 else 'double'}")
 
 
 #: Work items per thread below which a kernel runs on the calling thread alone.

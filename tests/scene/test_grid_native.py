@@ -46,12 +46,17 @@ def _values_and_grads(fn, grid, coords, grad_out):
     return out.detach(), gg, gc
 
 
-def _native_ran(monkeypatch):
+def _native_ran(monkeypatch, kernel=_grid_kernels._NativeGrid3):
+    """A list that each call of the native autograd function ``kernel`` appends to."""
     calls = []
-    real = _grid_kernels._NativeGrid3.apply
-    monkeypatch.setattr(_grid_kernels._NativeGrid3, "apply",
-                        staticmethod(lambda *a: calls.append(1) or real(*a)))
+    real = kernel.apply
+    monkeypatch.setattr(kernel, "apply", staticmethod(lambda *a: calls.append(1) or real(*a)))
     return calls
+
+
+def _random_grid(shape, dtype, channels_last, g):
+    grid = torch.randn(1, *shape, generator=g, dtype=dtype)
+    return grid.contiguous(memory_format=torch.channels_last_3d) if channels_last else grid
 
 
 @pytest.mark.parametrize("dtype,tol", [(torch.float32, 2e-5), (torch.float64, 1e-12)])
@@ -59,9 +64,7 @@ def _native_ran(monkeypatch):
 @pytest.mark.parametrize("channels_last", [False, True])
 def test_kernel_is_grid_sample(dtype, tol, shape, channels_last, monkeypatch):
     g = torch.Generator().manual_seed(1)
-    grid = torch.randn(1, *shape, generator=g, dtype=dtype)
-    if channels_last:
-        grid = grid.contiguous(memory_format=torch.channels_last_3d)
+    grid = _random_grid(shape, dtype, channels_last, g)
     coords = _coords(500, dtype)
     if min(shape[1:]) == 1:  # PyTorch forms inf * 0 = NaN on a size-1 axis; the kernel ignores it
         coords[3] = torch.tensor([0.7, 0.2, -0.4], dtype=dtype)
@@ -194,14 +197,8 @@ def _tv_reference(grid):
 @pytest.mark.parametrize("shape", [(3, 5, 6, 7), (2, 1, 4, 3), (4, 2, 2, 2), (1, 1, 1, 1)])
 @pytest.mark.parametrize("channels_last", [False, True])
 def test_total_variation_kernel_is_the_formula(dtype, tol, shape, channels_last, monkeypatch):
-    g = torch.Generator().manual_seed(6)
-    grid = torch.randn(1, *shape, generator=g, dtype=dtype)
-    if channels_last:
-        grid = grid.contiguous(memory_format=torch.channels_last_3d)
-    calls = []
-    real = _grid_kernels._NativeTV.apply
-    monkeypatch.setattr(_grid_kernels._NativeTV, "apply",
-                        staticmethod(lambda *a: calls.append(1) or real(*a)))
+    grid = _random_grid(shape, dtype, channels_last, torch.Generator().manual_seed(6))
+    calls = _native_ran(monkeypatch, _grid_kernels._NativeTV)
     a = grid.clone().requires_grad_()
     value = _grid_kernels.grid_total_variation(a)
     (ga,) = torch.autograd.grad(3.0 * value, (a,))

@@ -26,9 +26,12 @@
 #include <math.h>
 #include <stdint.h>
 
+/* One point's cell: the offset of its base corner, the fractions along x, y, z, the scales of
+ * d u / d x (0 where clamped) and the weights of the 8 corners; 0 for a NaN coordinate. */
 #define CORNERS(T)                                                                            \
-  static inline int corners_##T(const T *xyz, int64_t D, int64_t H, int64_t W,               \
-                                const int64_t *st, int64_t *base, T *frac, T *scale) {        \
+  static inline int corners_##T(const T *xyz, int64_t D, int64_t H, int64_t W,                \
+                                const int64_t *st, int64_t *base, T *frac, T *scale,          \
+                                T *weight) {                                                  \
     const int64_t size[3] = {W, H, D};                                                        \
     int64_t index[3];                                                                         \
     for (int d = 0; d < 3; ++d) {                                                             \
@@ -50,6 +53,9 @@
       frac[d] = size[d] > 1 ? u - (T)i : (T)0;                                                \
     }                                                                                         \
     *base = index[2] * st[1] + index[1] * st[2] + index[0] * st[3];                           \
+    for (int n = 0; n < 8; ++n) /* corner n: bit 0 the x step, bit 1 y, bit 2 z */            \
+      weight[n] = (n & 1 ? frac[0] : 1 - frac[0]) * (n & 2 ? frac[1] : 1 - frac[1]) *         \
+                  (n & 4 ? frac[2] : 1 - frac[2]);                                            \
     return 1;                                                                                 \
   }
 
@@ -61,23 +67,19 @@ static inline void offsets(int64_t D, int64_t H, int64_t W, const int64_t *st, i
 
 #define FORWARD(T)                                                                            \
   void torchcam3d_grid3_forward_##T(const T *grid, int64_t C, int64_t D, int64_t H,           \
-                                    int64_t W, const int64_t *st, const T *coords, int64_t p0,  \
-                                    int64_t p1, T *out) {                                                 \
+                                    int64_t W, const int64_t *st, const T *coords, int64_t p0, \
+                                    int64_t p1, T *out) {                                     \
     const int64_t plane = st[0];                                                              \
     int64_t off[8];                                                                           \
-    offsets(D, H, W, st, off);                                                                    \
+    offsets(D, H, W, st, off);                                                                \
     for (int64_t p = p0; p < p1; ++p) {                                                       \
       int64_t base;                                                                           \
-      T f[3], s[3];                                                                           \
+      T f[3], s[3], w[8];                                                                     \
       T *o = out + p * C;                                                                     \
-      if (!corners_##T(coords + 3 * p, D, H, W, st, &base, f, s)) {                               \
+      if (!corners_##T(coords + 3 * p, D, H, W, st, &base, f, s, w)) {                        \
         for (int64_t ch = 0; ch < C; ++ch) o[ch] = (T)NAN;                                    \
         continue;                                                                             \
       }                                                                                       \
-      T w[8];                                                                                 \
-      for (int n = 0; n < 8; ++n)                                                             \
-        w[n] = (n & 1 ? f[0] : 1 - f[0]) * (n & 2 ? f[1] : 1 - f[1]) *                        \
-               (n & 4 ? f[2] : 1 - f[2]);                                                     \
       for (int64_t ch = 0; ch < C; ++ch) {                                                    \
         const T *g = grid + ch * plane + base;                                                \
         T acc = 0;                                                                            \
@@ -91,23 +93,19 @@ static inline void offsets(int64_t D, int64_t H, int64_t W, const int64_t *st, i
   void torchcam3d_grid3_backward_##T(const T *grid, int64_t C, int64_t D, int64_t H,          \
                                      int64_t W, const int64_t *st, const T *coords, int64_t p0, \
                                      int64_t p1, const T *grad_out, T *grad_grid,             \
-                                     T *grad_coords) {       \
+                                     T *grad_coords) {                                        \
     const int64_t plane = st[0];                                                              \
     int64_t off[8];                                                                           \
-    offsets(D, H, W, st, off);                                                                    \
+    offsets(D, H, W, st, off);                                                                \
     for (int64_t p = p0; p < p1; ++p) {                                                       \
       int64_t base;                                                                           \
-      T f[3], s[3];                                                                           \
+      T f[3], s[3], w[8];                                                                     \
       const T *go = grad_out + p * C;                                                         \
       T *gc = grad_coords ? grad_coords + 3 * p : 0;                                          \
-      if (!corners_##T(coords + 3 * p, D, H, W, st, &base, f, s)) {                               \
+      if (!corners_##T(coords + 3 * p, D, H, W, st, &base, f, s, w)) {                        \
         if (gc) gc[0] = gc[1] = gc[2] = 0;                                                    \
         continue;                                                                             \
       }                                                                                       \
-      T w[8];                                                                                 \
-      for (int n = 0; n < 8; ++n)                                                             \
-        w[n] = (n & 1 ? f[0] : 1 - f[0]) * (n & 2 ? f[1] : 1 - f[1]) *                        \
-               (n & 4 ? f[2] : 1 - f[2]);                                                     \
       if (grad_grid) {                                                                        \
         for (int64_t ch = 0; ch < C; ++ch) {                                                  \
           T *g = grad_grid + ch * plane + base;                                               \
@@ -155,12 +153,12 @@ BACKWARD(double)
  */
 #define TOTAL_VARIATION(T)                                                                    \
   void torchcam3d_grid3_tv_##T(const T *grid, int64_t C, int64_t D, int64_t H, int64_t W,     \
-                               const int64_t *st, T *grad, double *value) {                  \
+                               const int64_t *st, T *grad, double *value) {                   \
     const int64_t size[3] = {D, H, W};                                                        \
     double inv[3];                                                                            \
     T k[3];                                                                                   \
     for (int a = 0; a < 3; ++a) {                                                             \
-      inv[a] = size[a] > 1 ? 1.0 / ((double)C * (double)(D * H * W / size[a]) *              \
+      inv[a] = size[a] > 1 ? 1.0 / ((double)C * (double)(D * H * W / size[a]) *               \
                                     (double)(size[a] - 1))                                    \
                            : 0.0;                                                             \
       k[a] = (T)(2.0 * inv[a]);                                                               \

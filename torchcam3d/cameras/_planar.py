@@ -179,8 +179,7 @@ def _unproject_native(lib, T, pixels, depth, intrinsics, distortion):
     shared = pixels.dim() == 2
     points = torch.empty(n, p, 3, dtype=pixels.dtype, device=pixels.device)
     valid = torch.empty(n, p, dtype=torch.bool, device=pixels.device)
-    single = pixels.dtype == torch.float32
-    fn = lib.torchcam3d_unproject_float if single else lib.torchcam3d_unproject_double
+    fn = _native.typed(lib, "torchcam3d_unproject", pixels.dtype)
     args = (cams.data_ptr(), n)
     rest = (p, pixels.data_ptr(), 0 if shared else 2 * p, depth.data_ptr(), 0 if shared else p,
             points.data_ptr(), valid.data_ptr(), int(distortion is not None), MAX_ITERATIONS,

@@ -843,8 +843,7 @@ def _select_faces_native(lib, ft, dims, k, radius, soft, by_distance):
         upper = _key_bounds(ft)[1].contiguous()
         order = torch.sort(upper, descending=True).indices
     threads = _native.thread_count(npix)
-    single = rows.dtype == torch.float32
-    fn = lib.torchcam3d_select_faces_float if single else lib.torchcam3d_select_faces_double
+    fn = _native.typed(lib, "torchcam3d_select_faces", rows.dtype)
     args = (rows.data_ptr(), rows.shape[1], nb.data_ptr(), base.data_ptr(), gid.data_ptr(),
             top.data_ptr(), None if order is None else order.data_ptr(),
             None if upper is None else upper.data_ptr(), width)

@@ -106,8 +106,7 @@ class _NativeGrid3(torch.autograd.Function):
         C, D, H, W = g.shape[1:]
         P = c.shape[0]
         out = torch.empty(P, C, dtype=g.dtype)
-        fn = (lib.torchcam3d_grid3_forward_float if g.dtype == torch.float32
-              else lib.torchcam3d_grid3_forward_double)
+        fn = _native.typed(lib, "torchcam3d_grid3_forward", g.dtype)
         args = (g.data_ptr(), C, D, H, W, _strides(g), c.data_ptr())
         _native.parallel_ranges(lambda p0, p1: fn(*args, p0, p1, out.data_ptr()), P,
                                 _threads(P))
@@ -124,8 +123,7 @@ class _NativeGrid3(torch.autograd.Function):
         P = c.shape[0]
         go = grad_out.contiguous().to(g.dtype)
         lib = ctx.lib
-        fn = (lib.torchcam3d_grid3_backward_float if g.dtype == torch.float32
-              else lib.torchcam3d_grid3_backward_double)
+        fn = _native.typed(lib, "torchcam3d_grid3_backward", g.dtype)
         grad_coords = torch.empty_like(c) if want_coords else None
         gc = None if grad_coords is None else grad_coords.data_ptr()
         args = (g.data_ptr(), C, D, H, W, _strides(g), c.data_ptr())
@@ -154,8 +152,7 @@ class _NativeTV(torch.autograd.Function):
         C, D, H, W = g.shape[1:]
         grad = torch.empty_like(g)  # every cell written
         value = ctypes.c_double()
-        fn = (lib.torchcam3d_grid3_tv_float if g.dtype == torch.float32
-              else lib.torchcam3d_grid3_tv_double)
+        fn = _native.typed(lib, "torchcam3d_grid3_tv", g.dtype)
         fn(g.data_ptr(), C, D, H, W, _strides(g), grad.data_ptr(), ctypes.byref(value))
         ctx.save_for_backward(grad)
         return torch.tensor(value.value, dtype=g.dtype)
