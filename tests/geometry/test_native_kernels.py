@@ -18,6 +18,7 @@ from torchcam3d.geometry._common import (
     native_gram,
     ransac,
     scatter_spectra,
+    well_spread,
 )
 from torchcam3d.geometry.homography import (
     _dlt_features,
@@ -315,3 +316,25 @@ def test_scatter_spectra_match_torch(d):
     assert scatter_spectra(x) is None
     x[3, d - 1] = float("inf")
     assert scatter_spectra(x) is None
+
+
+@pytest.mark.parametrize("thin", [1.0, 1e-2, 2e-3, 5e-4, 1e-4, 0.0])
+def test_well_spread_closed_form_matches_the_eigensolver(thin):
+    """The native 2-D test (closed-form eigenvalues of the C scatter matrix) gives the
+    eager verdict (NumPy's eigensolver), on both sides of its 1e-6 eigenvalue ratio (a
+    thinness of 1e-3 is the boundary), rotated so that no axis is special."""
+    g = torch.Generator().manual_seed(int(thin * 1e4) + 1)
+    for _ in range(5):
+        x = torch.rand(200, 2, generator=g, dtype=F64) * torch.tensor([640.0, 480 * thin],
+                                                                      dtype=F64)
+        a = float(torch.rand((), generator=g, dtype=F64)) * 3.0
+        R = torch.tensor([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]], dtype=F64)
+        x = x @ R.T + 1e3
+        with tc.set_backend("eager"):
+            ref = well_spread(x)
+        assert well_spread(x) == ref
+        assert ref == (thin > 1e-3)  # eigenvalue ratio about thin^2
+    for bad in (float("nan"), float("inf")):
+        x[7, 1] = bad
+        assert not well_spread(x)
+    assert not well_spread(torch.full((10, 2), 3.0, dtype=F64))  # coincident points

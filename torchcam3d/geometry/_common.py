@@ -225,9 +225,28 @@ def scatter_spectra(points: torch.Tensor) -> np.ndarray | None:
 
 def well_spread(points: torch.Tensor) -> bool:
     """Sufficient test that point sets ``(..., N, D)`` are finite and far from degenerate
-    (:func:`scatter_spectra`); ``False`` leaves the verdict to the exact checks."""
+    (:func:`scatter_spectra`); ``False`` leaves the verdict to the exact checks.  One
+    ``(N, 2)`` set with the native kernels: the C scatter matrix and its eigenvalues in closed
+    form (a few microseconds instead of the tens that a NumPy eigensolver call costs)."""
+    lib = native_geometry(points) if points.dim() == 2 and points.shape[-1] == 2 else None
+    if lib is not None:
+        p = points.detach().contiguous()
+        G = (ctypes.c_double * 4)()
+        lib.torchcam3d_scatter(p.shape[0], 2, p.data_ptr(), G)
+        return _well_conditioned_2x2(G[0], G[1], G[3])
     ev = scatter_spectra(points)
     return ev is not None and bool((ev[..., 0] > 1e-6 * ev[..., -1]).all())
+
+
+def _well_conditioned_2x2(a: float, b: float, c: float) -> bool:
+    """:func:`well_spread`'s test on the symmetric ``[[a, b], [b, c]]``: finite, and its
+    smallest eigenvalue above ``1e-6`` of its largest (``lo = det / hi``, free of the
+    cancellation of ``tr / 2 - disc``)."""
+    half, det = 0.5 * (a + c), a * c - b * b
+    if not (math.isfinite(half) and math.isfinite(det)):
+        return False
+    hi = half + math.sqrt(max(half * half - det, 0.0))
+    return hi > 0 and det / hi > 1e-6 * hi
 
 
 def _spread_out(points1: torch.Tensor, points2: torch.Tensor) -> bool:
