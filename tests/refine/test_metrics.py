@@ -7,6 +7,8 @@ from torchcam3d import ShapeError
 from torchcam3d.lie import se3_exp, so3_exp
 from torchcam3d.refine.metrics import (
     align_cameras,
+    common_rotation,
+    pose_error_summary,
     pose_errors,
     psnr,
     rotation_error_deg,
@@ -106,3 +108,47 @@ def test_sim3_inverse_undoes_the_similarity():
     back = inv.scale * dst @ inv.R.t() + inv.t
     torch.testing.assert_close(back, src, rtol=0, atol=1e-12)
     torch.testing.assert_close(float(inv.scale), 1 / 2.5, rtol=1e-12, atol=0)
+
+
+def test_common_rotation_is_scipys_chordal_mean(generator):
+    """The common part is the chordal L2 mean of the per-camera errors (SciPy's
+    ``Rotation.mean``), and each residual is the angle left once it is removed."""
+    Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
+    R_true = so3_exp(torch.randn(12, 3, dtype=torch.float64, generator=generator))
+    C = so3_exp(torch.tensor([0.012, -0.004, 0.006], dtype=torch.float64))
+    noise = so3_exp(0.003 * torch.randn(12, 3, dtype=torch.float64, generator=generator))
+    R_est = noise @ C @ R_true
+    C_est, residual = common_rotation(R_est, R_true)
+    ref = Rotation.from_matrix((R_est @ R_true.transpose(-1, -2)).numpy()).mean().as_matrix()
+    torch.testing.assert_close(C_est, torch.from_numpy(ref), atol=1e-12, rtol=0)
+    expected = rotation_error_deg(C_est.T @ R_est @ R_true.transpose(-1, -2), torch.eye(3,
+                                  dtype=torch.float64))
+    torch.testing.assert_close(residual, expected, atol=1e-9, rtol=0)
+    assert float(rotation_error_deg(C_est, C)) < 0.1  # near the planted rotation (0.8 deg)
+    assert float(residual.mean()) < float(rotation_error_deg(R_est, R_true).mean())
+
+
+def test_common_rotation_rejects_mismatched_shapes():
+    with pytest.raises(ShapeError):
+        common_rotation(torch.eye(3).expand(4, 3, 3), torch.eye(3).expand(5, 3, 3))
+
+
+def test_pose_error_summary_splits_the_rotation_error(generator):
+    """A rotation shared by every camera about its own centre survives the alignment by the
+    centres and shows as the common rotation; the residual is then zero."""
+    T = _random_cameras(8, generator)
+    C = so3_exp(torch.tensor([0.0, 0.0, 0.01], dtype=torch.float64))
+    est = T.clone()
+    est[:, :3, :3] = C @ T[:, :3, :3]
+    est[:, :3, 3] = (C @ T[:, :3, 3:])[..., 0]  # the same centres, turned cameras
+    out = pose_error_summary(pose_errors(est, T), T)
+    assert out["rotation_common_deg"] == pytest.approx(math.degrees(0.01), abs=1e-9)
+    assert out["rotation_error_deg"] == pytest.approx(math.degrees(0.01), abs=1e-9)
+    assert out["rotation_residual_deg"] < 1e-6
+    assert out["translation_error_x100"] == pytest.approx(
+        100 * float((est[:, :3, 3] - T[:, :3, 3]).norm(dim=-1).mean()))
+    assert len(out["per_camera"]["rotation_residual_deg"]) == 8
+    undefined = pose_errors(torch.eye(4, dtype=torch.float64).expand(8, 4, 4), T,
+                            undefined="nan")
+    out = pose_error_summary(undefined, T)
+    assert math.isnan(out["rotation_common_deg"]) and math.isnan(out["rotation_residual_deg"])

@@ -31,6 +31,8 @@ __all__ = [
     "rotation_error_deg",
     "translation_error",
     "pose_errors",
+    "common_rotation",
+    "pose_error_summary",
     "psnr",
     "ssim",
 ]
@@ -214,6 +216,62 @@ def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Ten
         "rotation_deg": rotation_error_deg(aligned[..., :3, :3], cam_from_world_true[..., :3, :3]),
         "translation": translation_error(aligned, cam_from_world_true),
         "aligned": aligned,
+    }
+
+
+@validate_args(R_est=("N", 3, 3), R_true=("N", 3, 3), floating=True)
+def common_rotation(R_est: torch.Tensor, R_true: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rotation error shared by all cameras, and what is left of each camera's.
+
+    The error of camera ``i`` in its own frame is ``D_i = R_est_i R_true_i^T`` (``R``: the
+    ``cam_from_world`` rotations, after :func:`align_cameras`). Their chordal mean ``C``
+    (``sum_i D_i`` projected onto SO(3) by an SVD) is the common part, one rotation of every
+    camera against the rig of camera centres that the alignment has fitted; the residual of
+    camera ``i`` is the angle of ``C^T D_i``. On a forward-facing capture the alignment
+    determines the rig's rotation from centres that span little depth, and most of the
+    rotation error can sit in ``C``.
+
+    Returns:
+        ``(C (3, 3), residual_deg (N,))``.
+
+    Examples:
+        >>> from torchcam3d.lie import so3_exp
+        >>> C = so3_exp(torch.tensor([0.01, 0.0, 0.0], dtype=torch.float64))
+        >>> R = so3_exp(torch.randn(5, 3, dtype=torch.float64))
+        >>> C_est, residual = common_rotation(C @ R, R)
+        >>> bool(torch.allclose(C_est, C)), bool(residual.max() < 1e-6)
+        (True, True)
+    """
+    if R_est.shape != R_true.shape:
+        raise ShapeError(f"R_est {tuple(R_est.shape)} and R_true {tuple(R_true.shape)} differ")
+    D = R_est @ R_true.transpose(-1, -2)
+    U, _, Vh = torch.linalg.svd(D.sum(0).double())
+    sign = torch.ones(3, dtype=U.dtype, device=U.device)
+    sign[2] = torch.sign(torch.linalg.det(U @ Vh))
+    C = ((U * sign) @ Vh).to(D.dtype)
+    return C, rotation_error_deg(D, C)
+
+
+def pose_error_summary(errs: dict[str, torch.Tensor],
+                       cam_from_world_true: torch.Tensor) -> dict:
+    """The pose part of a refinement's ``metrics.json`` from :func:`pose_errors`' result:
+    the mean rotation (degrees) and translation (x100) errors, the common rotation of
+    :func:`common_rotation` (its angle, and the mean residual once it is removed) and the
+    per-camera values (NaN where the alignment is undefined)."""
+    rot, trans = errs["rotation_deg"], 100 * errs["translation"]
+    if bool(rot.isnan().any()):
+        common, residual = float("nan"), torch.full_like(rot, float("nan"))
+    else:
+        C, residual = common_rotation(errs["aligned"][..., :3, :3],
+                                      cam_from_world_true[..., :3, :3])
+        common = float(rotation_error_deg(C, torch.eye(3, dtype=C.dtype, device=C.device)))
+    return {
+        "rotation_error_deg": float(rot.mean()),
+        "translation_error_x100": float(trans.mean()),
+        "rotation_common_deg": common,
+        "rotation_residual_deg": float(residual.mean()),
+        "per_camera": {"rotation_deg": rot.tolist(), "translation_x100": trans.tolist(),
+                       "rotation_residual_deg": residual.tolist()},
     }
 
 

@@ -24,7 +24,14 @@ from .joint import (
     OptimConfig,
     refinement_cameras,
 )
-from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
+from .metrics import (
+    align_cameras,
+    apply_sim3_to_cameras,
+    pose_error_summary,
+    pose_errors,
+    psnr,
+    ssim,
+)
 from .perturb import perturb_rotation_translation, perturb_se3
 from .schema import EvalConfig, FieldConfig, ProtocolConfig, RefineConfig
 
@@ -191,13 +198,7 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
     identity-initialised run; the errors are then NaN)."""
     est = opt.cam_from_world().detach()
     errs = pose_errors(est, true_train, undefined="nan")
-    result = {
-        "rotation_error_deg": float(errs["rotation_deg"].mean()),
-        "translation_error_x100": float(100 * errs["translation"].mean()),
-        "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
-                       "translation_x100": (100 * errs["translation"]).tolist()},
-        "focal": float(opt.focal().detach()),
-    }
+    result = {**pose_error_summary(errs, true_train), "focal": float(opt.focal().detach())}
     if true_test.shape[0] > 0 and not bool(errs["rotation_deg"].isnan().any()):
         _, sim = align_cameras(est, true_train)
         cams = heldout_cameras(opt, apply_sim3_to_cameras(true_test, sim.inverse()))

@@ -31,7 +31,14 @@ from .joint import (
     lr_gamma,
     refinement_cameras,
 )
-from .metrics import align_cameras, apply_sim3_to_cameras, pose_errors, psnr, ssim
+from .metrics import (
+    align_cameras,
+    apply_sim3_to_cameras,
+    pose_error_summary,
+    pose_errors,
+    psnr,
+    ssim,
+)
 from .multiview import heldout_cameras, perturb, split_views
 from .schema import SplatConfig
 
@@ -276,10 +283,7 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
     errs = pose_errors(est, true_train)
     _, sim = align_cameras(est, true_train)
     result = {
-        "rotation_error_deg": float(errs["rotation_deg"].mean()),
-        "translation_error_x100": float(100 * errs["translation"].mean()),
-        "per_camera": {"rotation_deg": errs["rotation_deg"].tolist(),
-                       "translation_x100": (100 * errs["translation"]).tolist()},
+        **pose_error_summary(errs, true_train),
         "focal": float(trainer.focal()),
         "num_gaussians": len(trainer.cloud),
     }
