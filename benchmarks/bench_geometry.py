@@ -14,7 +14,7 @@ accuracy of each against the ground truth:
 - PnP: rotation error (degrees) and translation error (scene units) of the pose.
 
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/bench_geometry.py [--repeats 11]
-        [--threads 2] [--seed 0] [--scenes 20] [--only HFPC]
+        [--threads 2] [--seed 0] [--scenes 20] [--only HFPC] [--block 8]
 
 ``--threads`` sets torch's, OpenCV's and pycolmap's thread count.
 """
@@ -58,10 +58,17 @@ N, OUTLIERS, THRESHOLD = 2000, 0.5, 3.0
 THREADS = 1
 
 
+BLOCK = 1
+
+
 def interleaved(fns: dict, repeats: int) -> dict:
-    """Run each callable once per round, ``repeats`` rounds after one untimed warm-up round;
-    return ``name -> (last output, median wall s, median CPU s)`` (on a shared machine CPU time
-    is the steadier measure)."""
+    """Run each callable ``BLOCK`` times in a row per round (one call by default; ``--block``),
+    ``repeats`` rounds after one untimed warm-up round; return ``name -> (last output, median
+    wall s, median CPU s)`` per call (on a shared machine CPU time is the steadier measure).
+    With one call per round each library runs right after another one, whose worker threads
+    may still be busy (pycolmap's OpenMP threads spin on after a call with 2 threads, OpenMP's
+    default wait policy): they slow the next library's call. With blocks they slow mostly
+    the library's own calls, as when a program calls one estimator in a loop."""
     for fn in fns.values():
         fn()
     wall = {k: [] for k in fns}
@@ -70,9 +77,10 @@ def interleaved(fns: dict, repeats: int) -> dict:
     for _ in range(repeats):
         for k, fn in fns.items():
             t0, c0 = time.perf_counter(), time.process_time()
-            out[k] = fn()
-            wall[k].append(time.perf_counter() - t0)
-            cpu[k].append(time.process_time() - c0)
+            for _ in range(BLOCK):
+                out[k] = fn()
+            wall[k].append((time.perf_counter() - t0) / BLOCK)
+            cpu[k].append((time.process_time() - c0) / BLOCK)
     return {k: (out[k], statistics.median(wall[k]), statistics.median(cpu[k])) for k in fns}
 
 
@@ -293,9 +301,11 @@ def bench_calibration(repeats, seed):
 
 
 def main() -> None:
-    global THREADS
+    global THREADS, BLOCK
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=11)
+    ap.add_argument("--block", type=int, default=1,
+                    help="calls of each library in a row per round (timed as their mean)")
     ap.add_argument(
         "--only", default="HFEPC",
         help="cases to run: H(omography) F(undamental) E(ssential + pose) P(nP) C(alib.)"
@@ -306,12 +316,12 @@ def main() -> None:
                     help="also report the accuracy over this many scenes (seeds seed+1, ...; "
                          "one call each, mean and median)")
     args = ap.parse_args()
-    THREADS = args.threads
+    THREADS, BLOCK = args.threads, max(1, args.block)
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     print(
         f"torch {torch.__version__}, OpenCV {cv2.__version__}, pycolmap "
-        f"{getattr(pycolmap, '__version__', 'missing')}, threads {args.threads}, "
+        f"{getattr(pycolmap, '__version__', 'missing')}, threads {args.threads}, block {BLOCK}, "
         f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, torchcam3d backend "
         f"{tc.get_backend()} (geometry kernels: {tc.native_status()['geometry']})"
     )
