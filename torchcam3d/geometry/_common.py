@@ -38,6 +38,7 @@ __all__ = [
     "RansacOutcome",
     "ROBUST_METHODS",
     "refine_on_host",
+    "SPREAD_RATIO",
     "scatter_spectra",
     "well_spread",
     "HostSystem",
@@ -201,13 +202,18 @@ def check_correspondences(
     return n1
 
 
+#: The quick degeneracy test's bound: a scatter matrix is well spread when its smallest
+#: eigenvalue exceeds this fraction of its largest (:func:`scatter_spectra`).
+SPREAD_RATIO = 1e-6
+
+
 def scatter_spectra(points: torch.Tensor) -> np.ndarray | None:
     """Eigenvalues ``(..., D)`` (ascending) of the float64 scatter matrices of point sets
     ``(..., N, D)``: one matmul and one read.  ``None`` when a scatter matrix is not finite
     (the points hold NaN or infinity, or overflow).  The quick pre-tests of the estimators'
-    input checks: a smallest eigenvalue above ``1e-6`` of the largest puts the singular values
-    of the centred points within a factor ``1e3`` of each other, far inside the exact
-    collinearity / coplanarity tests whatever the scatter matrix's rounding."""
+    input checks: a smallest eigenvalue above ``SPREAD_RATIO = 1e-6`` of the largest puts the
+    singular values of the centred points within a factor ``1e3`` of each other, far inside
+    the exact collinearity / coplanarity tests whatever the scatter matrix's rounding."""
     lib = native_geometry(points) if points.dim() == 2 and points.shape[-1] <= 3 else None
     if lib is not None:  # the scatter matrix in one C call
         p = points.detach().contiguous()
@@ -235,18 +241,18 @@ def well_spread(points: torch.Tensor) -> bool:
         lib.torchcam3d_scatter(p.shape[0], 2, p.data_ptr(), G)
         return _well_conditioned_2x2(G[0], G[1], G[3])
     ev = scatter_spectra(points)
-    return ev is not None and bool((ev[..., 0] > 1e-6 * ev[..., -1]).all())
+    return ev is not None and bool((ev[..., 0] > SPREAD_RATIO * ev[..., -1]).all())
 
 
 def _well_conditioned_2x2(a: float, b: float, c: float) -> bool:
     """:func:`well_spread`'s test on the symmetric ``[[a, b], [b, c]]``: finite, and its
-    smallest eigenvalue above ``1e-6`` of its largest (``lo = det / hi``, free of the
+    smallest eigenvalue above :data:`SPREAD_RATIO` of its largest (``lo = det / hi``, free of the
     cancellation of ``tr / 2 - disc``)."""
     half, det = 0.5 * (a + c), a * c - b * b
     if not (math.isfinite(half) and math.isfinite(det)):
         return False
     hi = half + math.sqrt(max(half * half - det, 0.0))
-    return hi > 0 and det / hi > 1e-6 * hi
+    return hi > 0 and det / hi > SPREAD_RATIO * hi
 
 
 def _spread_out(points1: torch.Tensor, points2: torch.Tensor) -> bool:

@@ -34,6 +34,7 @@ from .._checks import (
 from ..cameras.jacobians import pinhole_project_jacobians, pose_jacobian_from_point_jacobian
 from ..optim import LMConfig, levenberg_marquardt
 from ._common import (
+    SPREAD_RATIO,
     check_intrinsics,
     native_errors,
     native_geometry,
@@ -483,7 +484,7 @@ def solve_pnp(
     # quick pre-tests (finite, far from collinear / coplanar), the exact checks where they fail
     quick_pixels = well_spread(pixels)
     spectrum = scatter_spectra(points_world) if quick_pixels else None
-    quick = spectrum is not None and spectrum[0] > 1e-6 * spectrum[-1]
+    quick = spectrum is not None and spectrum[0] > SPREAD_RATIO * spectrum[-1]
     if not quick:
         check_finite(points_world, "points_world")
         check_finite(pixels, "pixels")
