@@ -152,3 +152,9 @@ def test_pose_error_summary_splits_the_rotation_error(generator):
                             undefined="nan")
     out = pose_error_summary(undefined, T)
     assert math.isnan(out["rotation_common_deg"]) and math.isnan(out["rotation_residual_deg"])
+
+
+def test_pose_error_summary_rejects_other_true_cameras(generator):
+    T = _random_cameras(6, generator)
+    with pytest.raises(ShapeError, match="R_true must have shape"):
+        pose_error_summary(pose_errors(T, T), T[:5])
