@@ -34,6 +34,25 @@ def test_exponent_floats_without_a_dot_are_floats(tmp_path):
     assert yaml.safe_load("5e-5") == "5e-5"  # PyYAML's own loader is left as it is
 
 
+def test_a_run_config_json_with_an_infinite_far_loads_back(tmp_path):
+    # json writes float("inf") as Infinity, which PyYAML reads as a string: the forward-facing
+    # configs (far: .inf) must still load from their own config.json
+    import json
+    import math
+
+    from torchcam3d.refine.config import _parse, config_to_dict
+
+    cfg = load_config(RefineConfig, None, ["far=.inf", "forward_facing=true", "near=1.0"])
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(config_to_dict(cfg), indent=2))
+    assert '"far": Infinity' in path.read_text()
+    back = load_config(RefineConfig, path)
+    assert back == cfg and math.isinf(back.scene.far)
+    inf, minus, nan, *words = _parse("[Infinity, -Infinity, NaN, Infinite, NaNa, infinity]")
+    assert inf == math.inf and minus == -math.inf and math.isnan(nan)
+    assert words == ["Infinite", "NaNa", "infinity"]  # only JSON's exact spellings
+
+
 def test_unknown_key_is_an_error_naming_it(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text("iterashuns: 10\n")

@@ -102,13 +102,17 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
 
 class _Loader(yaml.SafeLoader):
     """Safe YAML loader that also reads ``5e-5`` and ``1E3`` as floats (YAML 1.2, JSON), which
-    PyYAML's YAML 1.1 rules read as strings: so ``--set lr=[1e-3,1e-5]`` and a run's own
-    ``config.json`` (whose floats ``json`` writes as ``5e-05``) load as written."""
+    PyYAML's YAML 1.1 rules read as strings, and JSON's ``Infinity``, ``-Infinity`` and
+    ``NaN`` (how Python's ``json`` writes them) as the floats they are: so ``--set
+    lr=[1e-3,1e-5]`` and a run's own ``config.json`` (whose floats ``json`` writes as ``5e-05``,
+    and ``far: .inf`` as ``Infinity``) load as written."""
 
 
 _Loader.add_implicit_resolver("tag:yaml.org,2002:float",
                               re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
                               list("-+0123456789."))
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^(?:[-+]?Infinity|NaN)$"),
+                              list("-+IN"))
 
 
 def _parse(text: str, where: str = "") -> Any:
