@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import random
 import statistics
 import time
 from pathlib import Path
@@ -59,6 +60,7 @@ THREADS = 1
 
 
 BLOCK = 1
+SHUFFLE = False
 
 
 def interleaved(fns: dict, repeats: int) -> dict:
@@ -67,15 +69,22 @@ def interleaved(fns: dict, repeats: int) -> dict:
     wall s, median CPU s)`` per call (on a shared machine CPU time is the steadier measure).
     With one call per round each library runs right after another one, whose worker threads
     may still be busy (pycolmap's OpenMP threads spin on after a call with 2 threads, OpenMP's
-    default wait policy): they slow the next library's call. With blocks they slow mostly
-    the library's own calls, as when a program calls one estimator in a loop."""
+    default wait policy): they slow the next library's call. In the fixed order that penalty
+    always lands on the same library (the one after pycolmap); ``--shuffle`` draws the order
+    of each round at random (seeded), so every library follows each of the others about
+    equally often. With blocks the spinning threads slow mostly the library's own calls, as
+    when a program calls one estimator in a loop."""
     for fn in fns.values():
         fn()
     wall = {k: [] for k in fns}
     cpu = {k: [] for k in fns}
     out = {}
+    order, rng = list(fns), random.Random(0)
     for _ in range(repeats):
-        for k, fn in fns.items():
+        if SHUFFLE:
+            rng.shuffle(order)
+        for k in order:
+            fn = fns[k]
             t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(BLOCK):
                 out[k] = fn()
@@ -301,11 +310,13 @@ def bench_calibration(repeats, seed):
 
 
 def main() -> None:
-    global THREADS, BLOCK
+    global THREADS, BLOCK, SHUFFLE
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=11)
     ap.add_argument("--block", type=int, default=1,
                     help="calls of each library in a row per round (timed as their mean)")
+    ap.add_argument("--shuffle", action="store_true",
+                    help="draw the libraries' order of each round at random (seeded)")
     ap.add_argument(
         "--only", default="HFEPC",
         help="cases to run: H(omography) F(undamental) E(ssential + pose) P(nP) C(alib.)"
@@ -316,12 +327,13 @@ def main() -> None:
                     help="also report the accuracy over this many scenes (seeds seed+1, ...; "
                          "one call each, mean and median)")
     args = ap.parse_args()
-    THREADS, BLOCK = args.threads, max(1, args.block)
+    THREADS, BLOCK, SHUFFLE = args.threads, max(1, args.block), args.shuffle
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
     print(
         f"torch {torch.__version__}, OpenCV {cv2.__version__}, pycolmap "
         f"{getattr(pycolmap, '__version__', 'missing')}, threads {args.threads}, block {BLOCK}, "
+        f"{'shuffled' if SHUFFLE else 'fixed'} order, "
         f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, torchcam3d backend "
         f"{tc.get_backend()} (geometry kernels: {tc.native_status()['geometry']})"
     )
