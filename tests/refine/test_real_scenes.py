@@ -12,7 +12,7 @@ import torch
 
 import torchcam3d
 from torchcam3d.io import load_scene
-from torchcam3d.refine.config import load_config
+from torchcam3d.refine.config import ConfigError, load_config
 from torchcam3d.refine.data import load_multiview
 from torchcam3d.refine.driver import run_refinement
 from torchcam3d.refine.multiview import perturb, rescaled, split_views
@@ -100,6 +100,49 @@ def test_refinement_on_a_colmap_scene_with_distortion(tmp_path):
     assert float(r.trainer.cameras.distortion[0, 0]) != 0.0  # COLMAP's k, as read
     assert np.isfinite(r.metrics["rotation_error_deg"])
     assert r.metrics["initial_rotation_error_deg"] > 0
+
+
+def test_data_distortion_reaches_the_rays_and_the_export(tmp_path):
+    """``data.distortion`` replaces the file's (none in LLFF): the training cameras' rays
+    go through it, and the exported COLMAP model and transforms.json carry it."""
+    pycolmap = pytest.importorskip("pycolmap")
+    k = [0.02, -0.01, 0.0, 0.0]
+    cfg = load_config(RefineConfig, ROOT / "configs" / "barf_fern.yaml",
+                      _TINY + ["init_poses=perturb", "noise_std=0", "learn_poses=false",
+                               "test_iterations=0", f"distortion={k}"])
+    r = run_refinement(cfg, tmp_path, progress=False)
+    cams = r.trainer.cameras
+    torch.testing.assert_close(cams.distortion, torch.tensor(k).expand(18, 4))
+    corner = torch.tensor([[0.5, 0.5]])
+    _, d = cams.rays(corner, index=torch.tensor([0]))
+    _, d0 = cams._like(cams.K.detach(), cams.cam_from_world.detach(), None).rays(
+        corner, index=torch.tensor([0]))
+    assert float((d - d0).norm()) > 1e-3  # the corner ray moved with the distortion
+    cam = next(iter(pycolmap.Reconstruction(str(tmp_path / "cameras" / "colmap"))
+                    .cameras.values()))
+    assert cam.model.name == "RADIAL"  # the smallest COLMAP model that holds k1, k2
+    assert cam.params[3:5].tolist() == pytest.approx(k[:2], abs=1e-7)
+    again = load_scene(tmp_path / "cameras", images=False).cameras
+    torch.testing.assert_close(again.distortion[:, :2].float(), torch.tensor(k[:2]).expand(18, 2))
+
+
+def test_data_distortion_is_checked():
+    for value, match in (("[0.1]", "4, 5 or 8 finite"), ("[.nan, 0, 0, 0]", "4, 5 or 8 finite"),
+                         ("[1, 2, 3]", "4, 5 or 8 finite")):
+        with pytest.raises(ConfigError, match=match):
+            load_config(RefineConfig, None, [f"distortion={value}"])
+    from torchcam3d.cameras import OrthographicCamera
+    from torchcam3d.refine.data import MultiViewData, with_distortion
+
+    ortho = OrthographicCamera(K=torch.tensor([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]),
+                               height=48, width=64)
+    with pytest.raises(ValueError, match="takes no coefficients, got 4"):
+        with_distortion(MultiViewData(torch.zeros(1, 3, 48, 64), ortho, ["a"]), [0.1, 0, 0, 0])
+    from torchcam3d.refine.schema import SplatConfig
+    from torchcam3d.refine.splat import setup as splat_setup
+
+    with pytest.raises(ConfigError, match="pinhole cameras only"):
+        splat_setup(load_config(SplatConfig, None, ["distortion=[0.1, 0, 0, 0]"]))
 
 
 def test_the_fern_configs_load():

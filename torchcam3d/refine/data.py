@@ -11,6 +11,8 @@ happens in :mod:`torchcam3d.cameras.conventions`.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +20,8 @@ import torch
 
 from ..cameras.base import CameraBase
 
-__all__ = ["MultiViewData", "load_blender", "load_multiview", "resolve_data_path"]
+__all__ = ["MultiViewData", "load_blender", "load_multiview", "resolve_data_path",
+           "with_distortion"]
 
 _DATA_ROOT = Path(__file__).resolve().parent.parent / "data"
 
@@ -76,6 +79,36 @@ class MultiViewData:
     @property
     def width(self) -> int:
         return self.cameras.width
+
+
+def with_distortion(data: MultiViewData, coefficients: Sequence[float]) -> MultiViewData:
+    """``data`` with every view's lens distortion set to ``coefficients`` (the camera model's
+    own: Brown-Conrady ``k1 k2 p1 p2 [k3 [k4 k5 k6]]`` for a
+    :class:`~torchcam3d.cameras.PinholeCamera`, Kannala-Brandt ``k1..k4`` for a
+    :class:`~torchcam3d.cameras.FisheyeCamera`), replacing what the files gave
+    (``DataConfig.distortion``).
+
+    Raises:
+        ValueError: a number of coefficients the data's camera model does not take.
+
+    Examples:
+        >>> from torchcam3d.cameras import PinholeCamera
+        >>> cams = PinholeCamera(K=torch.tensor([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]),
+        ...                      cam_from_world=torch.eye(4).expand(2, 4, 4), height=48, width=64)
+        >>> data = MultiViewData(torch.zeros(2, 3, 48, 64), cams, ["a", "b"])
+        >>> with_distortion(data, [0.02, 0.0, 0.0, 0.0]).cameras.distortion.tolist()
+        [[0.019999999552965164, 0.0, 0.0, 0.0], [0.019999999552965164, 0.0, 0.0, 0.0]]
+    """
+    cams = data.cameras
+    sizes = getattr(cams, "distortion_sizes", ())
+    if len(coefficients) not in sizes:
+        raise ValueError(f"distortion: a {type(cams).__name__} takes "
+                         f"{' or '.join(map(str, sizes)) or 'no'} coefficients, got "
+                         f"{len(coefficients)}")
+    dist = torch.tensor([float(v) for v in coefficients], dtype=cams.K.dtype,
+                        device=cams.K.device).expand(len(cams), -1).clone()
+    return dataclasses.replace(data, cameras=cams._like(cams.K.detach(),
+                                                        cams.cam_from_world.detach(), dist))
 
 
 def resolve_data_path(name: str | Path) -> Path:

@@ -18,7 +18,7 @@ import torch
 from ..cameras.base import CameraBase
 from ..scene.fields import GridField, NDCField, NeuralField
 from ._runtime import frozen
-from .data import MultiViewData, load_multiview
+from .data import MultiViewData, load_multiview, with_distortion
 from .joint import (
     JointOptimizer,
     OptimConfig,
@@ -260,6 +260,13 @@ def setup(cfg: RefineConfig):
     dtype, device, prot = getattr(torch, cfg.data.dtype), run_device(cfg), cfg.protocol
     data = load_multiview(cfg.data.data, cfg.data.split, factor=cfg.data.factor,
                           background=cfg.data.background, dtype=dtype)
+    if cfg.data.distortion is not None:
+        from .config import ConfigError
+
+        try:
+            data = with_distortion(data, cfg.data.distortion)
+        except ValueError as err:
+            raise ConfigError(f"config key 'data.distortion': {err}") from None
     data = rescaled(data, cfg.data.rescale)
     train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every,
                                       cfg.data.holdout_last)

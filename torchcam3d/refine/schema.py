@@ -16,6 +16,7 @@ Examples:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -54,6 +55,11 @@ class DataConfig:
     background: float = 1.0
     """Background grey level the images are composited over and the scene renders (BARF:
     white)."""
+    distortion: tuple[float, ...] | None = None
+    """Lens distortion of every view's camera, replacing what the files give (LLFF's
+    ``poses_bounds.npy`` gives none): 4, 5 or 8 coefficients of the data's camera model
+    (Brown-Conrady ``k1 k2 p1 p2 [k3 [k4 k5 k6]]`` for pinhole data, Kannala-Brandt ``k1..k4``
+    for fisheye). ``None``: as the files give it. The 3D refinement only."""
     dtype: Literal["float32", "float64"] = "float32"
     """Floating-point type of the run."""
     device: str = "cpu"
@@ -69,6 +75,10 @@ class DataConfig:
         _check(self.factor >= 1, f"factor must be >= 1, got {self.factor}")
         _check(0.0 <= self.background <= 1.0,
                f"background must be in [0, 1], got {self.background}")
+        if self.distortion is not None:
+            _check(len(self.distortion) in (4, 5, 8) and all(
+                math.isfinite(v) for v in self.distortion),
+                f"distortion must be 4, 5 or 8 finite coefficients, got {list(self.distortion)}")
 
 
 @dataclass(frozen=True)
