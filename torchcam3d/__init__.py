@@ -1,6 +1,6 @@
 """torchcam3d: differentiable cameras, multi-view geometry and small renderers for PyTorch.
 
-Subpackages (DESIGN.md section 1): :mod:`~torchcam3d.lie`, :mod:`~torchcam3d.cameras`,
+Subpackages (docs/architecture.md): :mod:`~torchcam3d.lie`, :mod:`~torchcam3d.cameras`,
 :mod:`~torchcam3d.geometry`, :mod:`~torchcam3d.optim`, :mod:`~torchcam3d.render`,
 :mod:`~torchcam3d.scene`, :mod:`~torchcam3d.refine`, :mod:`~torchcam3d.io`,
 :mod:`~torchcam3d.viz`, and the command line :mod:`~torchcam3d.cli`. Each is imported on first

@@ -2,7 +2,7 @@
 
 Every closed-form Lie-group coefficient such as ``sin(t)/t`` has a removable singularity at
 ``t = 0``.  We evaluate a truncated Taylor series below a threshold on ``t**2`` and the closed
-form above it.  Two rules (DESIGN.md section 4):
+form above it.  Two rules:
 
 * The threshold is chosen per dtype so that the truncation error of the series at the switch is
   below the dtype's resolution; it is *not* ``finfo.eps``.  With series kept to the ``t**4``

@@ -1,4 +1,4 @@
-"""Common base class of the learnable camera modules (DESIGN.md section 3).
+"""Common base class of the learnable camera modules (docs/cameras.md).
 
 A camera module holds a batch of ``N`` cameras sharing one image size.  Initial values are
 buffers; the learnable parts are zero-initialised :class:`torch.nn.Parameter` residuals:

@@ -1,7 +1,7 @@
 """Conversions between torchcam3d's camera conventions and those of other libraries.
 
 This is the ONLY module of torchcam3d where camera axes flip or the principal point shifts
-between conventions (DESIGN.md section 2). It works on plain tensors; the converters of whole
+between conventions (docs/conventions.md). It works on plain tensors; the converters of whole
 camera objects (``from_opencv``, ``to_blender``, ...) live in :mod:`torchcam3d.cameras.interop`
 and call these (they are also importable from here and from :mod:`torchcam3d.cameras`). Every
 converter is lossless: converting there and back returns the same camera up to floating-point

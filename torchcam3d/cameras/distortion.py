@@ -1,6 +1,6 @@
 """Lens distortion models on normalised camera coordinates (plain tensors).
 
-Two models, both with OpenCV's coefficient order and meaning (DESIGN.md section 2):
+Two models, both with OpenCV's coefficient order and meaning (docs/conventions.md):
 
 * **Brown-Conrady** ``(k1, k2, p1, p2[, k3[, k4, k5, k6]])`` (``cv2.projectPoints``; with 8
   coefficients the rational model, ``k4..k6`` in the denominator, as ``CALIB_RATIONAL_MODEL``)::

@@ -1,6 +1,6 @@
 """SE(3): rigid transforms as ``(..., 4, 4)`` matrices, tangent vectors ``xi = (rho, omega)``.
 
-Tangent order is translation first, then rotation (DESIGN.md section 2), as in jaxlie and
+Tangent order is translation first, then rotation (docs/conventions.md), as in jaxlie and
 Sophus. ``se3_exp(xi)`` returns ``[[R, V rho], [0, 1]]`` with ``R = so3_exp(omega)`` and ``V`` the
 left Jacobian of SO(3).
 """

@@ -6,7 +6,7 @@ distortion in OpenCV's order ``(k1, k2, p1, p2, k3, k4, k5, k6)`` (shorter vecto
 missing coefficients are zero), pixels ``u = fx * xd + cx``, ``v = fy * yd + cy`` (origin at the
 image's top-left corner; the principal point carries that convention, nothing is shifted here).
 
-Parameterisation of the Jacobians (the one of the camera modules, DESIGN.md section 3):
+Parameterisation of the Jacobians (the one of the camera modules, docs/cameras.md):
 
 * pose: left perturbation ``cam_from_world <- se3_exp(delta) @ cam_from_world`` with
   ``delta = (rho, omega)``, so ``d points_cam / d delta = [I, -hat(points_cam)]`` at ``delta = 0``;
