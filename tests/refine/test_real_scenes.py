@@ -136,8 +136,13 @@ def test_data_distortion_is_checked():
 
     ortho = OrthographicCamera(K=torch.tensor([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]),
                                height=48, width=64)
-    with pytest.raises(ValueError, match="takes no coefficients, got 4"):
+    with pytest.raises(ValueError, match="OrthographicCamera has no distortion model"):
         with_distortion(MultiViewData(torch.zeros(1, 3, 48, 64), ortho, ["a"]), [0.1, 0, 0, 0])
+    from torchcam3d.cameras import FisheyeCamera
+
+    fisheye = FisheyeCamera(K=ortho.K[0], height=48, width=64, distortion=torch.zeros(4))
+    with pytest.raises(ValueError, match=r"FisheyeCamera must have D in \(4,\)"):
+        with_distortion(MultiViewData(torch.zeros(1, 3, 48, 64), fisheye, ["a"]), [0.1] * 5)
     from torchcam3d.refine.schema import SplatConfig
     from torchcam3d.refine.splat import setup as splat_setup
 

@@ -89,7 +89,8 @@ def with_distortion(data: MultiViewData, coefficients: Sequence[float]) -> Multi
     (``DataConfig.distortion``).
 
     Raises:
-        ValueError: a number of coefficients the data's camera model does not take.
+        ValueError: a camera model without distortion, or (``ShapeError``) a number of
+            coefficients the model does not take: the camera constructor's checks.
 
     Examples:
         >>> from torchcam3d.cameras import PinholeCamera
@@ -100,11 +101,6 @@ def with_distortion(data: MultiViewData, coefficients: Sequence[float]) -> Multi
         [[0.019999999552965164, 0.0, 0.0, 0.0], [0.019999999552965164, 0.0, 0.0, 0.0]]
     """
     cams = data.cameras
-    sizes = getattr(cams, "distortion_sizes", ())
-    if len(coefficients) not in sizes:
-        raise ValueError(f"distortion: a {type(cams).__name__} takes "
-                         f"{' or '.join(map(str, sizes)) or 'no'} coefficients, got "
-                         f"{len(coefficients)}")
     dist = torch.tensor([float(v) for v in coefficients], dtype=cams.K.dtype,
                         device=cams.K.device).expand(len(cams), -1).clone()
     return dataclasses.replace(data, cameras=cams._like(cams.K.detach(),
