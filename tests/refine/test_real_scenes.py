@@ -144,10 +144,9 @@ def test_data_distortion_is_checked():
     with pytest.raises(ValueError, match=r"FisheyeCamera must have D in \(4,\)"):
         with_distortion(MultiViewData(torch.zeros(1, 3, 48, 64), fisheye, ["a"]), [0.1] * 5)
     from torchcam3d.refine.schema import SplatConfig
-    from torchcam3d.refine.splat import setup as splat_setup
 
     with pytest.raises(ConfigError, match="pinhole cameras only"):
-        splat_setup(load_config(SplatConfig, None, ["distortion=[0.1, 0, 0, 0]"]))
+        load_config(SplatConfig, None, ["distortion=[0.1, 0, 0, 0]"])
 
 
 def test_the_fern_configs_load():

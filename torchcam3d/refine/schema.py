@@ -393,3 +393,5 @@ class SplatConfig:
                "focal_init_error are for torchcam3d refine")
         _check(self.data.device == "cpu", "the splatting refinement runs on the CPU only "
                                           f"(device {self.data.device!r})")
+        _check(self.data.distortion is None, "data.distortion: the splatting run renders "
+                                             "undistorted pinhole cameras only (leave it null)")

@@ -303,11 +303,6 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
 def setup(cfg: SplatConfig):
     """Data, trainer, true training / held-out cameras and held-out images of a run."""
     dtype = getattr(torch, cfg.data.dtype)
-    if cfg.data.distortion is not None:
-        from .config import ConfigError
-
-        raise ConfigError("config key 'data.distortion': the splatting run renders "
-                          "undistorted pinhole cameras only (leave it null)")
     data = load_blender(cfg.data.data, cfg.data.split, cfg.data.background, dtype=dtype)
     train_idx, test_idx = split_views(len(data.names), cfg.data.holdout_every,
                                       cfg.data.holdout_last)
