@@ -69,8 +69,14 @@ def test_alignment_removes_a_global_similarity(generator):
     moved[:, :3, 3] = moved[:, :3, 3] * s
     errs = pose_errors(moved, cams)
     assert errs["rotation_deg"].max() < 1e-5 and errs["translation"].max() < 1e-9
+    back = errs["sim"].inverse()  # the similarity from the true world to the moved one
+    assert float(back.scale) == pytest.approx(s)
+    torch.testing.assert_close(back.R, R)
+    torch.testing.assert_close(back.t, t)
     unaligned = pose_errors(moved, cams, align=False)
-    assert unaligned["rotation_deg"].min() > 1.0
+    assert unaligned["rotation_deg"].min() > 1.0 and unaligned["sim"] is None
+    at_identity = torch.eye(4, dtype=torch.float64).expand(8, 4, 4)
+    assert pose_errors(at_identity, cams, undefined="nan")["sim"] is None
 
 
 def test_rotation_error_known_angle(dtype):

@@ -191,7 +191,9 @@ def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Ten
             ``"nan"``: NaN errors and the estimates unaligned.
 
     Returns:
-        dict with ``rotation_deg (N,)``, ``translation (N,)`` and ``aligned (N, 4, 4)``.
+        dict with ``rotation_deg (N,)``, ``translation (N,)``, ``aligned (N, 4, 4)`` and
+        ``sim``: the :class:`Sim3` from the estimated world to the true one (``None`` with
+        ``align=False`` or where the alignment is undefined).
 
     Examples:
         >>> T = torch.eye(4).expand(4, 4, 4).clone(); T[:, :3, 3] = torch.randn(4, 3)
@@ -205,17 +207,19 @@ def pose_errors(cam_from_world_est: torch.Tensor, cam_from_world_true: torch.Ten
     if undefined not in ("raise", "nan"):
         raise ValueError(f"undefined must be 'raise' or 'nan', got {undefined!r}")
     try:
-        aligned = align_cameras(cam_from_world_est, cam_from_world_true)[0] if align \
-            else cam_from_world_est
+        aligned, sim = align_cameras(cam_from_world_est, cam_from_world_true) if align \
+            else (cam_from_world_est, None)
     except ValueError:
         if undefined == "raise":
             raise
         nan = cam_from_world_est.new_full(cam_from_world_est.shape[:-2], float("nan"))
-        return {"rotation_deg": nan, "translation": nan, "aligned": cam_from_world_est}
+        return {"rotation_deg": nan, "translation": nan, "aligned": cam_from_world_est,
+                "sim": None}
     return {
         "rotation_deg": rotation_error_deg(aligned[..., :3, :3], cam_from_world_true[..., :3, :3]),
         "translation": translation_error(aligned, cam_from_world_true),
         "aligned": aligned,
+        "sim": sim,
     }
 
 

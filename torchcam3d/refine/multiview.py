@@ -25,7 +25,6 @@ from .joint import (
     refinement_cameras,
 )
 from .metrics import (
-    align_cameras,
     apply_sim3_to_cameras,
     pose_error_summary,
     pose_errors,
@@ -200,8 +199,7 @@ def evaluate(opt: JointOptimizer, true_train: torch.Tensor, true_test: torch.Ten
     errs = pose_errors(est, true_train, undefined="nan")
     result = {**pose_error_summary(errs, true_train), "focal": float(opt.focal().detach())}
     if true_test.shape[0] > 0 and not bool(errs["rotation_deg"].isnan().any()):
-        _, sim = align_cameras(est, true_train)
-        cams = heldout_cameras(opt, apply_sim3_to_cameras(true_test, sim.inverse()))
+        cams = heldout_cameras(opt, apply_sim3_to_cameras(true_test, errs["sim"].inverse()))
         g = torch.Generator(cams.device).manual_seed(cfg.protocol.seed + 1)
         if cfg.evaluation.test_iterations > 0:
             test_time_optimize(opt, cams, test_images, cfg.evaluation, g)

@@ -32,7 +32,6 @@ from .joint import (
     refinement_cameras,
 )
 from .metrics import (
-    align_cameras,
     apply_sim3_to_cameras,
     pose_error_summary,
     pose_errors,
@@ -281,14 +280,14 @@ def evaluate(trainer: SplatTrainer, true_train: torch.Tensor, true_test: torch.T
     held-out renders (``None`` without held-out views)."""
     est = trainer.cam_from_world().detach()
     errs = pose_errors(est, true_train)
-    _, sim = align_cameras(est, true_train)
     result = {
         **pose_error_summary(errs, true_train),
         "focal": float(trainer.focal()),
         "num_gaussians": len(trainer.cloud),
     }
     if true_test.shape[0] > 0:
-        cams = heldout_cameras(trainer, apply_sim3_to_cameras(true_test, sim.inverse()))
+        cams = heldout_cameras(trainer, apply_sim3_to_cameras(true_test,
+                                                              errs["sim"].inverse()))
         if cfg.evaluation.test_iterations > 0:
             optimize_heldout_poses(trainer, cams, test_images)
         with torch.no_grad():
