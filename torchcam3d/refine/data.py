@@ -82,8 +82,10 @@ class MultiViewData:
 
 
 def with_distortion(data: MultiViewData, coefficients: Sequence[float]) -> MultiViewData:
-    """``data`` with every view's lens distortion set to ``coefficients`` (the camera model's
-    own: Brown-Conrady ``k1 k2 p1 p2 [k3 [k4 k5 k6]]`` for a
+    """``data`` with the lens distortion of each of its ``N`` views set to ``coefficients``
+    (``D`` floats, shared by the views: the ``(N, D)`` distortion of the cameras, which keep
+    their intrinsics and ``cam_from_world`` poses; the camera model's own coefficients:
+    Brown-Conrady ``k1 k2 p1 p2 [k3 [k4 k5 k6]]`` for a
     :class:`~torchcam3d.cameras.PinholeCamera`, Kannala-Brandt ``k1..k4`` for a
     :class:`~torchcam3d.cameras.FisheyeCamera`), replacing what the files gave
     (``DataConfig.distortion``).
